@@ -45,7 +45,8 @@ class Channel:
 
     def __post_init__(self) -> None:
         P = self.poly.shape[0]
-        if self.edges.shape != (P - 1,) or self.origin.shape != (P,) or self.sin.shape[:2] != self.poly.shape[:2]:
+        shapes_ok = self.edges.shape == (P - 1,) and self.origin.shape == (P,)
+        if not shapes_ok or self.sin.shape[:2] != self.poly.shape[:2]:
             raise ValueError("inconsistent channel arrays")
         if self.poly.shape[2] != MAX_DEGREE + 1 or self.sin.shape[2] != 3:
             raise ValueError("channel arrays have the wrong trailing size")

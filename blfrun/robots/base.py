@@ -52,7 +52,7 @@ class Robot(ABC):
 
     @abstractmethod
     def ik(self, x: np.ndarray, q_guess: np.ndarray | None = None) -> np.ndarray:
-        """Joint angles reaching the base-frame position ``x`` (shape (n,)); raises ValueError if unreachable."""
+        """Joints reaching the base-frame position ``x`` (n,); ValueError if unreachable."""
 
     # --- true dynamics (1) ----------------------------------------------------------------------
     @abstractmethod
@@ -89,7 +89,7 @@ class Robot(ABC):
         """Slotine–Li joint regressor.
 
         Returns ``(Y, y0)`` with ``Y @ θ_u + y0 = M(q) a_r + C(q, q̇) v_r + G(q) + F(q̇)`` evaluated with
-        the parameters θ_u; ``y0`` is the part the controller knows exactly (zero when everything is uncertain).
+        the parameters θ_u; ``y0`` is the part the controller knows exactly (zero if all is uncertain).
 
         Returns
         -------

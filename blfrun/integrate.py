@@ -1,0 +1,221 @@
+"""Adaptive Dormand–Prince 5(4) integration that never steps over a barrier unseen.
+
+The right-hand side reports, besides the derivative, whether its argument lies in the domain of the
+closed loop (|ξ_i| < 1, k_a, k_b > 0, inside the box, k_b resolvable, finite). A step with any stage
+outside the domain is rejected and halved, exactly like a step with too large an error, so accepted
+states are always in the domain; if the step size underflows while the domain keeps being violated,
+the run stops with the violation's code at the last accepted time. This doubles as event location:
+the stop time is accurate to the minimum step.
+
+The function is written in the subset of Python that numba compiles: the compiled engine
+(:mod:`blfrun.kernel`) jit-compiles this very function with a compiled right-hand side, and the
+reference engine calls it as plain Python with a numpy right-hand side.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["dopri5", "STATUS_OK", "STATUS_MAX_STEPS", "STATUS_STEP_UNDERFLOW", "STATUS_STOPPED"]
+
+STATUS_OK = 0
+STATUS_STOPPED = 1  # the right-hand side reported a domain violation that step refinement could not avoid
+STATUS_MAX_STEPS = 2
+STATUS_STEP_UNDERFLOW = 3
+
+# Dormand–Prince 5(4) tableau (the pair of scipy's RK45) and its quartic dense output.
+_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0])
+_A = np.array(
+    [
+        [0.0, 0.0, 0.0, 0.0, 0.0],
+        [1 / 5, 0.0, 0.0, 0.0, 0.0],
+        [3 / 40, 9 / 40, 0.0, 0.0, 0.0],
+        [44 / 45, -56 / 15, 32 / 9, 0.0, 0.0],
+        [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729, 0.0],
+        [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656],
+    ]
+)
+_B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84])
+_E = np.array([-71 / 57600, 0.0, 71 / 16695, -71 / 1920, 17253 / 339200, -22 / 525, 1 / 40])
+_P = np.array(
+    [
+        [1.0, -8048581381 / 2820520608, 8663915743 / 2820520608, -12715105075 / 11282082432],
+        [0.0, 0.0, 0.0, 0.0],
+        [0.0, 131558114200 / 32700410799, -68118460800 / 10900136933, 87487479700 / 32700410799],
+        [0.0, -1754552775 / 470086768, 14199869525 / 1410260304, -10690763975 / 1880347072],
+        [0.0, 127303824393 / 49829197408, -318862633887 / 49829197408, 701980252875 / 199316789632],
+        [0.0, -282668133 / 205662961, 2019193451 / 616988883, -1453857185 / 822651844],
+        [0.0, 40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423],
+    ]
+)
+
+
+def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step_log):
+    """Integrate ``dy/dt = rhs(t, y)`` from ``t_out[0]`` to ``t_out[-1]``, sampling at ``t_out``.
+
+    Parameters
+    ----------
+    rhs : callable
+        ``rhs(t, y, args, out) -> int`` writes dy/dt into ``out`` and returns 0, or a positive code when
+        ``y`` is outside the domain of the system at time ``t``.
+    args : object
+        Passed through to ``rhs``.
+    y0 : ndarray (N,)
+        Initial state at ``t_out[0]``; must be in the domain.
+    t_out : ndarray (K,)
+        Increasing output times; the first is the initial time.
+    t_stops : ndarray
+        Times where the right-hand side is discontinuous; steps end exactly on them.
+    rtol, atol : float
+        Error tolerances (error measured as the RMS of err / (atol + rtol·|y|)).
+    h0 : float
+        First trial step (0 picks one from the initial derivative).
+    h_max : float
+        Largest step.
+    max_steps : int
+        Budget of attempted steps.
+    step_log : ndarray (L, N + 1)
+        Receives [t, y] of up to L accepted steps (so that extrema between output samples, e.g. the
+        closest approach to a barrier, are seen); pass a (0, N + 1) array to log nothing.
+
+    Returns
+    -------
+    y_out : ndarray (K, N)
+        States at the output times that were reached (rows beyond ``n_out`` are zero).
+    n_out : int
+        Number of output rows filled.
+    status : int
+        STATUS_OK, STATUS_STOPPED, STATUS_MAX_STEPS or STATUS_STEP_UNDERFLOW.
+    code : int
+        The last non-zero domain code reported by ``rhs`` (meaningful with STATUS_STOPPED).
+    t_last : float
+        Time of the last accepted state.
+    y_last : ndarray (N,)
+        The last accepted state.
+    stats : ndarray (5,) of int64
+        Right-hand-side evaluations, accepted steps, error rejections, domain rejections, logged steps.
+    h : float
+        The step size the integrator would try next (to resume a segmented integration).
+    """
+    N = y0.shape[0]
+    K = t_out.shape[0]
+    y_out = np.zeros((K, N))
+    stats = np.zeros(5, dtype=np.int64)
+    n_log_max = step_log.shape[0]
+    t = t_out[0]
+    t_end = t_out[K - 1]
+    y = y0.copy()
+    y_out[0, :] = y
+    n_out = 1
+    k = np.zeros((7, N))
+    ynew = np.zeros(N)
+    ystage = np.zeros(N)
+    f = np.zeros(N)
+    code = rhs(t, y, args, f)
+    stats[0] += 1
+    if code != 0:
+        return y_out, n_out, STATUS_STOPPED, code, t, y, stats, 0.0
+    last_code = 0
+    h_min_abs = 1e-13
+    # Initial step from the derivative scale (Hairer's first guess, without the second evaluation).
+    if h0 <= 0.0:
+        d0 = np.sqrt(np.mean((y / (atol + rtol * np.abs(y))) ** 2))
+        d1 = np.sqrt(np.mean((f / (atol + rtol * np.abs(y))) ** 2))
+        h = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+    else:
+        h = h0
+    h = min(h, h_max)
+    i_stop = 0
+    n_stops = t_stops.shape[0]
+    while i_stop < n_stops and t_stops[i_stop] <= t:
+        i_stop += 1
+    attempts = 0
+    while t < t_end:
+        if attempts >= max_steps:
+            return y_out, n_out, STATUS_MAX_STEPS, last_code, t, y, stats, h
+        attempts += 1
+        t_target = t_end
+        if i_stop < n_stops and t_stops[i_stop] < t_target:
+            t_target = t_stops[i_stop]
+        hit = False
+        h_free = h
+        if t + h >= t_target:
+            h = t_target - t
+            hit = True
+        h_floor = h_min_abs * max(1.0, abs(t))
+        # Stages.
+        k[0, :] = f
+        bad = 0
+        for s in range(1, 6):
+            ystage[:] = y
+            for j in range(s):
+                if _A[s, j] != 0.0:
+                    ystage += (h * _A[s, j]) * k[j]
+            c = rhs(t + _C[s] * h, ystage, args, k[s])
+            stats[0] += 1
+            if c != 0:
+                bad = c
+                break
+        if bad == 0:
+            ynew[:] = y
+            for j in range(6):
+                if _B[j] != 0.0:
+                    ynew += (h * _B[j]) * k[j]
+            c = rhs(t + h, ynew, args, k[6])
+            stats[0] += 1
+            if c != 0:
+                bad = c
+        if bad != 0:
+            stats[3] += 1
+            last_code = bad
+            if h <= h_floor:
+                return y_out, n_out, STATUS_STOPPED, last_code, t, y, stats, h
+            h = max(0.5 * h, h_floor)
+            continue
+        # Error estimate of the embedded 4th-order solution.
+        err2 = 0.0
+        for i in range(N):
+            e = 0.0
+            for j in range(7):
+                e += _E[j] * k[j, i]
+            sc = atol + rtol * max(abs(y[i]), abs(ynew[i]))
+            r = h * e / sc
+            err2 += r * r
+        err = np.sqrt(err2 / N)
+        if not np.isfinite(err):
+            err = 1e10
+        if err > 1.0:
+            stats[2] += 1
+            if h <= h_floor:
+                return y_out, n_out, STATUS_STEP_UNDERFLOW, last_code, t, y, stats, h
+            h = max(h * max(0.2, 0.9 * err**-0.2), h_floor)
+            continue
+        # Accepted: dense output for the samples in (t, t + h].
+        t_new = t_target if hit else t + h
+        while n_out < K and t_out[n_out] <= t_new:
+            th = (t_out[n_out] - t) / h
+            for i in range(N):
+                acc = 0.0
+                for j in range(7):
+                    q = 0.0
+                    p = th
+                    for m in range(4):
+                        q += _P[j, m] * p
+                        p *= th
+                    acc += k[j, i] * q
+                y_out[n_out, i] = y[i] + h * acc
+            n_out += 1
+        stats[1] += 1
+        t = t_new
+        y[:] = ynew
+        if stats[4] < n_log_max:
+            step_log[stats[4], 0] = t
+            step_log[stats[4], 1:] = y
+            stats[4] += 1
+        f[:] = k[6]
+        if hit and i_stop < n_stops and t_target == t_stops[i_stop]:
+            i_stop += 1
+        factor = 10.0 if err == 0.0 else min(10.0, 0.9 * err**-0.2)
+        # A step shortened to land on a stop says nothing about the scale: resume from the free step.
+        h = min(max(h * factor, h_free) if hit else h * factor, h_max)
+    return y_out, n_out, STATUS_OK, last_code, t, y, stats, h

@@ -1,0 +1,432 @@
+"""The scenario format: pydantic models of a TOML file, their validation and their content hash.
+
+Defaults are the paper's Section IV values, so an empty file (plus a name) is the paper's simulation.
+Per-axis values are a scalar (every axis) or a list with one value per task axis; the task dimension n is
+the length of ``task.origin``. Units are SI throughout (m, s, N, kg, rad).
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import json
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
+
+from blfrun.config import PositiveAxisValues, Section, per_axis
+from blfrun.errors import ScenarioError
+from blfrun.forces import ForceConfig, PulseForce
+from blfrun.robots.urdf import UrdfRobotConfig
+from blfrun.trajectories import CircleTrajectory, TrajectoryConfig
+
+__all__ = [
+    "Scenario",
+    "TwoLinkConfig",
+    "TaskConfig",
+    "InitialConfig",
+    "AdmittanceConfig",
+    "ReferenceConfig",
+    "ControllerConfig",
+    "SimulationConfig",
+    "ChecksConfig",
+    "load_scenario",
+    "scenario_from_dict",
+    "scenario_hash",
+    "PAPER_Q0",
+]
+
+PAPER_Q0 = (0.5236, 2.0944)  # q(0) of Section IV as printed (rounded; x(0) ≈ −1e-6 m)
+
+
+class TwoLinkConfig(Section):
+    """The builtin planar two-link arm of (45): point masses at the link ends, frictionless."""
+
+    kind: Literal["twolink"] = "twolink"
+    lengths: tuple[Annotated[float, Field(gt=0)], Annotated[float, Field(gt=0)]] = Field(
+        (0.3, 0.3), description="Link lengths l1, l2 (m)."
+    )
+    masses: tuple[Annotated[float, Field(gt=0)], Annotated[float, Field(gt=0)]] = Field(
+        (1.5, 1.0),
+        description="True point masses m1, m2 at the link ends (kg); the controller estimates them.",
+    )
+    gravity: tuple[float, float] = Field(
+        (0.0, 0.0),
+        description="Gravity acceleration in the plane of motion (m/s²); (0, 0) for the paper's horizontal "
+        "plane, (0, -9.81) for a vertical plane.",
+    )
+
+    def build(self, base_dir: Path):
+        """The :class:`blfrun.robots.TwoLink` this section describes."""
+        from blfrun.robots.twolink import TwoLink
+
+        return TwoLink(self.lengths, self.masses, self.gravity)
+
+
+RobotConfig = Annotated[TwoLinkConfig | UrdfRobotConfig, Field(discriminator="kind")]
+
+
+class TaskConfig(Section):
+    """Task-space origin and the constraint box |x_i| < k_c,i."""
+
+    origin: list[float] = Field(
+        [0.0, 0.3],
+        min_length=2,
+        max_length=3,
+        description="Base-frame position of the task origin x = 0 (m); its length is the task dimension n.",
+    )
+    k_c: PositiveAxisValues | None = Field(
+        None, description="Half-widths of the box around the origin (m); default 0.15 per axis."
+    )
+    box: list[tuple[float, float]] | None = Field(
+        None,
+        description="Asymmetric box as [lo, hi] per axis relative to `origin` (m); resolved by moving the "
+        "origin to the box centre. Give either `k_c` or `box`.",
+    )
+
+    @model_validator(mode="after")
+    def _one_box(self) -> TaskConfig:
+        if self.k_c is not None and self.box is not None:
+            raise ValueError("give either k_c (symmetric) or box ([lo, hi] per axis), not both")
+        if self.box is not None:
+            if len(self.box) != len(self.origin):
+                raise ValueError(f"box needs one [lo, hi] per axis ({len(self.origin)}), got {len(self.box)}")
+            for i, (lo, hi) in enumerate(self.box):
+                if not lo < hi:
+                    raise ValueError(f"box axis {i + 1}: lo = {lo} must be below hi = {hi}")
+        return self
+
+    def resolved(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(origin of the centred frame in the base frame, half-widths k_c, shift from the given origin)."""
+        n = len(self.origin)
+        origin = np.asarray(self.origin, dtype=float)
+        if self.box is not None:
+            b = np.asarray(self.box, dtype=float)
+            shift = b.mean(axis=1)
+            return origin + shift, 0.5 * (b[:, 1] - b[:, 0]), shift
+        k_c = per_axis(0.15 if self.k_c is None else self.k_c, n, "task.k_c")
+        return origin, k_c, np.zeros(n)
+
+
+class InitialConfig(Section):
+    """Initial state: joint angles, or a task-space position solved by inverse kinematics; at rest by default."""
+
+    q: list[float] | None = Field(None, description="Initial joint angles (rad). Default: the paper's q(0).")
+    x: list[float] | None = Field(
+        None, description="Initial end-effector position relative to the task origin (m); solved by IK."
+    )
+    elbow: Literal["positive", "negative"] = Field(
+        "positive", description="Two-link IK branch: sign of q2 (the paper's arm has q2 > 0)."
+    )
+    dq: list[float] | None = Field(None, description="Initial joint velocities (rad/s). Default: zero.")
+
+    @model_validator(mode="after")
+    def _q_or_x(self) -> InitialConfig:
+        if self.q is not None and self.x is not None:
+            raise ValueError("give either q (joint angles) or x (task position), not both")
+        return self
+
+
+class AdmittanceConfig(Section):
+    """The target impedance (12): k_m ζ̈ + k_v ζ̇ + k_k ζ = f_e, per axis."""
+
+    k_m: PositiveAxisValues = Field(20.0, description="Admittance mass k_m (kg).")
+    k_v: PositiveAxisValues = Field(20.0, description="Admittance damping k_v (N·s/m).")
+    k_k: PositiveAxisValues = Field(100.0, description="Admittance stiffness k_k (N/m).")
+
+
+class ReferenceConfig(Section):
+    """Reference shaping (13)."""
+
+    beta: float = Field(0.97, gt=0, lt=1, description="Saturation onset β as a fraction of k_c (0 < β < 1).")
+    saturation: Literal["soft", "hard", "none"] = Field(
+        "soft",
+        description="soft: the paper's C¹ saturation (13); hard: clip at ±βk_c (voids Property 4); "
+        "none: x_r = x̄_r (the reference may leave the box).",
+    )
+
+
+class ControllerConfig(Section):
+    """Adaptive BLF backstepping controller (24), (30)–(33)."""
+
+    kappa_z: PositiveAxisValues = Field(4.0, description="κ_z,i of (24) (1/s).")
+    K_v: PositiveAxisValues | list[list[float]] = Field(
+        1.0, description="K_v of (31): scalar, diagonal per axis, or full n×n matrix (N·s/m)."
+    )
+    Gamma: PositiveAxisValues | list[list[float]] = Field(
+        1.0, description="Adaptation gain Γ of (30): scalar, diagonal per parameter, or full p×p matrix."
+    )
+    sigma: float = Field(0.01, ge=0, description="σ-modification leakage of (30); 0 gives Corollary 1's law.")
+    lam: float = Field(1.0, gt=0, alias="lambda", description="λ of (24) (1/s², inside the root).")
+    lambda_placement: Literal["inside", "outside"] = Field(
+        "inside",
+        description="inside: S = sqrt((k̇_a/k_a)² + (k̇_b/k_b)² + λ) (smooth, default); outside: S = sqrt(…) + λ.",
+    )
+    theta_hat_0: list[float] | None = Field(
+        None, description="Initial parameter estimate θ̂(0) (kg for masses). Default: zero."
+    )
+    barrier: Literal["time-varying", "constant", "none"] = Field(
+        "time-varying",
+        description="time-varying: the paper's asymmetric BLF (16)–(17); constant: symmetric fixed limit "
+        "(refs [11],[12]); none: quadratic Lyapunov function (plain adaptive backstepping).",
+    )
+    k_barrier: PositiveAxisValues | None = Field(
+        None, description="Limit of the constant barrier (m). Default k_c − k_d as in refs [11], [12]."
+    )
+
+    model_config = {**Section.model_config, "populate_by_name": True}
+
+
+class SimulationConfig(Section):
+    """Integration horizon, tolerances and output sampling."""
+
+    duration: float = Field(40.0, gt=0, description="Simulated time (s).")
+    rtol: float = Field(1e-8, gt=0, lt=1, description="Relative tolerance of the adaptive integrator.")
+    atol: float = Field(1e-10, gt=0, description="Absolute tolerance of the adaptive integrator.")
+    output_dt: float = Field(0.01, gt=0, description="Spacing of the output samples (s).")
+    max_step: float = Field(0.05, gt=0, description="Largest integration step (s).")
+    max_steps: int = Field(5_000_000, gt=0, description="Budget of attempted steps before `solver-failed`.")
+    engine: Literal["auto", "compiled", "reference"] = Field(
+        "auto",
+        description="compiled: numba kernel (builtin robot); reference: the numpy implementation; "
+        "auto: compiled when available.",
+    )
+    k_resolution: float = Field(
+        1e-13,
+        gt=0,
+        description="Smallest barrier limit k_a, k_b (m) treated as resolvable in double precision; "
+        "below it the run stops with `precision-lost`.",
+    )
+
+
+class ChecksConfig(Section):
+    """Which Theorem 1 checks a scenario requires, and which outcome each is expected to have."""
+
+    required: list[str] | None = Field(
+        None, description="Names of the checks that decide the verdict. Default: every check."
+    )
+    expect: dict[str, Literal["passed", "failed", "not-applicable"]] = Field(
+        {},
+        description="Expected status per check name (default: passed, or not-applicable where a "
+        "hypothesis is missing).",
+    )
+    expect_status: str = Field(
+        "ok", description="Expected run status (e.g. `barrier-crossed` for an ablation)."
+    )
+
+
+class Scenario(Section):
+    """A complete, validated blfrun scenario."""
+
+    name: str = Field("scenario", min_length=1, description="Name of the scenario (the run folder's name).")
+    description: str = Field("", description="Free text shown in the report.")
+    robot: RobotConfig = Field(default_factory=TwoLinkConfig, description="The manipulator.")
+    task: TaskConfig = Field(default_factory=TaskConfig, description="Task origin and constraint box.")
+    initial: InitialConfig = Field(default_factory=InitialConfig, description="Initial state.")
+    trajectory: TrajectoryConfig = Field(
+        default_factory=CircleTrajectory, description="Desired trajectory x_d(t)."
+    )
+    force: ForceConfig = Field(default_factory=PulseForce, description="Interaction force f_e(t).")
+    admittance: AdmittanceConfig = Field(
+        default_factory=AdmittanceConfig, description="Admittance model (12)."
+    )
+    reference: ReferenceConfig = Field(default_factory=ReferenceConfig, description="Reference shaping (13).")
+    controller: ControllerConfig = Field(default_factory=ControllerConfig, description="Controller.")
+    simulation: SimulationConfig = Field(default_factory=SimulationConfig, description="Simulation.")
+    checks: ChecksConfig = Field(default_factory=ChecksConfig, description="Checks and expected outcomes.")
+
+    _base_dir: Path = PrivateAttr(default_factory=Path.cwd)
+    _source: Path | None = PrivateAttr(default=None)
+
+    @field_validator("name")
+    @classmethod
+    def _plain_name(cls, v: str) -> str:
+        if v.strip() != v or any(c in v for c in "\0\n\r"):
+            raise ValueError("name must be a single line without leading or trailing spaces")
+        return v
+
+    @property
+    def n(self) -> int:
+        """Task dimension."""
+        return len(self.task.origin)
+
+    @property
+    def base_dir(self) -> Path:
+        """Folder that relative paths in the scenario (URDF, CSV) are resolved against."""
+        return self._base_dir
+
+    @property
+    def source(self) -> Path | None:
+        """The file the scenario was read from, if any."""
+        return self._source
+
+    def with_base(self, base_dir: Path, source: Path | None = None) -> Scenario:
+        """A copy that resolves relative paths against ``base_dir``."""
+        s = self.model_copy()
+        s._base_dir, s._source = Path(base_dir), source
+        return s
+
+    def resolved_dict(self) -> dict[str, Any]:
+        """The scenario with every default filled in, as JSON-able data (keys as written in TOML)."""
+        return self.model_dump(mode="json", by_alias=True)
+
+
+def _closest_key(model: type, loc: tuple) -> str | None:
+    """The valid key nearest to an unknown one, walking the model along ``loc``."""
+    cls: Any = model
+    for part in loc[:-1]:
+        fields = getattr(cls, "model_fields", None)
+        if not fields or part not in fields:
+            # a union member name (e.g. 'circle') or a list index: try the union members
+            continue
+        ann = fields[part].annotation
+        args = getattr(ann, "__args__", ()) or getattr(getattr(ann, "__origin__", None), "__args__", ())
+        candidates = [a for a in (ann, *args) if hasattr(a, "model_fields")]
+        cls = candidates[0] if candidates else None
+        if cls is None:
+            return None
+    fields = getattr(cls, "model_fields", {})
+    names = [f.alias or k for k, f in fields.items()]
+    match = difflib.get_close_matches(str(loc[-1]), names, n=1, cutoff=0.5)
+    return match[0] if match else None
+
+
+def _format_validation_error(err: ValidationError, model: type) -> tuple[str, str]:
+    """(dotted key, message) of the first error pydantic found."""
+    e = err.errors()[0]
+    loc = tuple(str(p) for p in e["loc"])
+    # drop discriminator tags pydantic inserts into the location (e.g. 'circle' for trajectory)
+    key = ".".join(loc)
+    msg = e["msg"]
+    if e["type"] == "extra_forbidden":
+        hint = _closest_key(model, tuple(e["loc"]))
+        msg = "unknown key" + (f" (did you mean '{hint}'?)" if hint else "")
+    elif e["type"] == "union_tag_invalid":
+        msg = f"unknown kind {e.get('input', '')!r}: {msg}"
+    elif "input" in e and not isinstance(e["input"], dict):
+        msg += f" (got {e['input']!r})"
+    if len(err.errors()) > 1:
+        msg += f" [and {len(err.errors()) - 1} more problem(s)]"
+    return key, msg
+
+
+def scenario_from_dict(
+    data: dict[str, Any], base_dir: Path | None = None, source: Path | None = None
+) -> Scenario:
+    """Validate a scenario given as a dict (the parsed TOML).
+
+    Raises
+    ------
+    ScenarioError
+        Naming the key at fault.
+    """
+    try:
+        scenario = Scenario.model_validate(data)
+    except ValidationError as err:
+        key, msg = _format_validation_error(err, Scenario)
+        raise ScenarioError(source, key, msg) from None
+    scenario = scenario.with_base(base_dir or (source.parent if source else Path.cwd()), source)
+    _check_dimensions(scenario)
+    return scenario
+
+
+def _check_dimensions(s: Scenario) -> None:
+    """Per-axis lists must have one entry per task axis; matrices the right shape."""
+    n = s.n
+    src = s.source
+    checks: list[tuple[str, Any]] = [
+        ("admittance.k_m", s.admittance.k_m),
+        ("admittance.k_v", s.admittance.k_v),
+        ("admittance.k_k", s.admittance.k_k),
+        ("controller.kappa_z", s.controller.kappa_z),
+    ]
+    if s.task.k_c is not None:
+        checks.append(("task.k_c", s.task.k_c))
+    if s.controller.k_barrier is not None:
+        checks.append(("controller.k_barrier", s.controller.k_barrier))
+    for key, value in checks:
+        try:
+            per_axis(value, n, key)
+        except ValueError as e:
+            raise ScenarioError(src, key, str(e)) from None
+    for key, value in (("initial.q", s.initial.q), ("initial.x", s.initial.x), ("initial.dq", s.initial.dq)):
+        if value is not None and len(value) != n:
+            raise ScenarioError(src, key, f"needs {n} values (the task dimension), got {len(value)}")
+    Kv = s.controller.K_v
+    if isinstance(Kv, list) and Kv and isinstance(Kv[0], list):
+        if np.asarray(Kv).shape != (n, n):
+            raise ScenarioError(src, "controller.K_v", f"a full K_v must be {n}×{n}")
+    else:
+        try:
+            per_axis(Kv, n, "controller.K_v")
+        except ValueError as e:
+            raise ScenarioError(src, "controller.K_v", str(e)) from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario TOML file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The TOML file; relative paths inside it are resolved against its folder.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        If the file is missing, is not valid TOML (with line and column), or does not validate.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(path, None, "file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ScenarioError(path, None, f"cannot read: {e}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(path, None, f"TOML syntax error: {e}") from None
+    data.setdefault("name", path.stem)
+    return scenario_from_dict(data, path.parent, path)
+
+
+def _file_digests(s: Scenario) -> dict[str, str]:
+    """Content hashes of the files a scenario refers to (URDF, CSV samples)."""
+    out: dict[str, str] = {}
+
+    def visit(obj: Any) -> None:
+        if isinstance(obj, Section):
+            for name in type(obj).model_fields:
+                value = getattr(obj, name)
+                if name in ("urdf", "path") and isinstance(value, str):
+                    p = (s.base_dir / value).resolve()
+                    if p.is_file():
+                        out[value] = hashlib.sha256(p.read_bytes()).hexdigest()
+                else:
+                    visit(value)
+        elif isinstance(obj, list | tuple):
+            for v in obj:
+                visit(v)
+
+    visit(s)
+    return out
+
+
+def scenario_hash(s: Scenario) -> str:
+    """SHA-256 of the resolved scenario and of the files it refers to.
+
+    The name and description are left out: they label a run without changing it.
+    """
+    data = s.resolved_dict()
+    data.pop("description", None)
+    data.pop("name", None)
+    payload = json.dumps({"scenario": data, "files": _file_digests(s)}, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(payload.encode()).hexdigest()

@@ -1,0 +1,124 @@
+"""Run one scenario: build, integrate, evaluate every signal, and classify how the run ended."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from blfrun.build import Setup, build
+from blfrun.closedloop import DOMAIN_OK, describe_code
+from blfrun.engines import RawResult, integrate_setup
+from blfrun.integrate import STATUS_MAX_STEPS, STATUS_OK, STATUS_STEP_UNDERFLOW, STATUS_STOPPED
+from blfrun.metrics import compute_metrics
+from blfrun.run import Run, provenance, signals_frame
+from blfrun.scenario import Scenario
+
+__all__ = ["simulate", "simulate_setup", "classify"]
+
+_KIND = {"barrier-crossed": "barrier", "precision-lost": "resolution", "non-finite": "non-finite"}
+
+
+def classify(setup: Setup, raw: RawResult) -> tuple[str, str, dict | None]:
+    """(status, message, event) of an integration result."""
+    sim = setup.scenario.simulation
+    t = raw.t_last
+    if raw.status == STATUS_OK:
+        return "ok", f"reached t = {t:g} s", None
+    if raw.status == STATUS_MAX_STEPS:
+        return "solver-failed", f"step budget of {sim.max_steps} attempts exhausted at t = {t:.9g} s", {
+            "time": t, "coordinate": None, "kind": "max-steps"}  # fmt: skip
+    if raw.status == STATUS_STEP_UNDERFLOW:
+        return "solver-failed", f"step size underflow (error control) at t = {t:.9g} s", {
+            "time": t, "coordinate": None, "kind": "step-underflow"}  # fmt: skip
+    assert raw.status == STATUS_STOPPED
+    status, i = describe_code(raw.code)
+    coord = None if i is None else i + 1
+    if status == "barrier-crossed":
+        from blfrun.closedloop import CODE_BOX
+
+        box = raw.code >= CODE_BOX
+        what = (
+            f"the end-effector reaches the box face on axis {coord}"
+            if box
+            else f"the error z_{coord} reaches its barrier (|ξ_{coord}| → 1 or a barrier limit → 0)"
+        )
+        msg = f"{what} at t = {t:.9g} s; integration cannot continue inside the domain"
+        kind = "box" if box else "barrier"
+    elif status == "precision-lost":
+        msg = (
+            f"barrier limit on axis {coord} fell below k_resolution = {sim.k_resolution:g} m at t = {t:.9g} s: "
+            "double precision no longer resolves the error z (the reference is too deep in the saturation band)"
+        )
+        kind = "resolution"
+    else:
+        msg = f"non-finite value in the closed loop at t = {t:.9g} s"
+        kind = "non-finite"
+    if t == 0.0 and raw.stats.get("steps_accepted", 0) == 0 and status == "barrier-crossed":
+        status = "infeasible-start"
+        msg = (
+            f"the initial error violates the {setup.scenario.controller.barrier} barrier on axis {coord} "
+            "(|ξ_i(0)| ≥ 1): this start is outside the barrier's set of feasible initial positions"
+        )
+    return status, msg, {"time": t, "coordinate": coord, "kind": kind}
+
+
+def simulate_setup(
+    setup: Setup, engine: str | None = None, progress: Callable[[float], None] | None = None
+) -> Run:
+    """Simulate an already built set-up (see :func:`simulate`)."""
+    s = setup.scenario
+    loop = setup.loop
+    t0 = time.perf_counter()
+    with np.errstate(all="ignore"):
+        sig0 = loop.evaluate(0.0, setup.y0)
+    code0 = loop.domain_code(sig0)
+    if code0 != DOMAIN_OK:
+        raw = RawResult(setup.t_out[:1], setup.y0[None, :], np.zeros(0), np.zeros((0, len(setup.y0))),
+                        STATUS_STOPPED, code0, 0.0, "none", {"rhs_evaluations": 1, "steps_accepted": 0})  # fmt: skip
+    else:
+        raw = integrate_setup(setup, engine or s.simulation.engine, progress)
+    t_int = time.perf_counter() - t0
+    status, message, event = classify(setup, raw)
+    with np.errstate(all="ignore"):
+        sig = loop.evaluate(raw.t, raw.y)
+        step_sig = loop.evaluate(raw.step_t, raw.step_y)
+    data = signals_frame(raw.t, sig)
+    steps = signals_frame(raw.step_t, step_sig)
+    both = {k: np.concatenate([sig[k], step_sig[k]]) for k in sig}
+    final = {k: v[-1] for k, v in sig.items()}
+    metrics = compute_metrics(both, loop.params.k_c, final)
+    wall = time.perf_counter() - t0
+    metrics.update(rhs_evaluations=raw.stats.get("rhs_evaluations", 0), wall_time_s=wall)
+    solver = {"engine": raw.engine, **raw.stats, "integration_time_s": t_int, "wall_time_s": wall,
+              "t_end": raw.t_last}  # fmt: skip
+    return Run(s, status, message, event, data, steps, metrics, solver, provenance(s), setup=setup)
+
+
+def simulate(
+    scenario: Scenario, engine: str | None = None, progress: Callable[[float], None] | None = None
+) -> Run:
+    """Simulate a scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A validated scenario (:func:`blfrun.load_scenario`).
+    engine : {"auto", "compiled", "reference"}, optional
+        Overrides ``simulation.engine``.
+    progress : callable, optional
+        Receives the fraction of simulated time done.
+
+    Returns
+    -------
+    Run
+        Whatever happened: a barrier crossing, a loss of precision or a solver failure is a status of the
+        run, not an exception.
+
+    Raises
+    ------
+    ScenarioError
+        If the scenario's hypotheses fail before simulating (see :func:`blfrun.build.build`).
+    """
+    return simulate_setup(build(scenario), engine, progress)
