@@ -167,7 +167,7 @@ class ClosedLoop:
     def domain_code(self, sig: dict[str, np.ndarray]) -> int:
         """0 when a single evaluated state is inside the loop's domain, else the first violation's code."""
         P = self.params
-        if not np.all(np.isfinite(sig["dy"])) or not np.isfinite(sig["V_2"]):
+        if not (np.all(np.isfinite(sig["x"])) and np.all(np.isfinite(sig["z"])) and np.all(np.isfinite(sig["dq"]))):
             return CODE_NONFINITE
         if P.barrier != "none":
             bad = (sig["k_a"] <= 0) | (sig["k_b"] <= 0) | ~(np.abs(sig["xi"]) < 1.0)
@@ -180,6 +180,8 @@ class ClosedLoop:
             low = np.minimum(sig["k_a"], sig["k_b"]) < P.k_resolution
             if low.any():
                 return CODE_RESOLUTION + int(np.argmax(low))
+        if not np.all(np.isfinite(sig["dy"])) or not np.isfinite(sig["V_2"]):
+            return CODE_NONFINITE
         return DOMAIN_OK
 
     def rhs(self, t: float, y: np.ndarray, args: object, out: np.ndarray) -> int:

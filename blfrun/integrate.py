@@ -143,6 +143,8 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
             h = t_target - t
             hit = True
         h_floor = h_min_abs * max(1.0, abs(t))
+        # A step ending on a discontinuity evaluates its end stages just left of it (the left limit).
+        t_end_stage = np.nextafter(t_target, -np.inf) if hit else t + h
         # Stages.
         k[0, :] = f
         bad = 0
@@ -151,7 +153,7 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
             for j in range(s):
                 if _A[s, j] != 0.0:
                     ystage += (h * _A[s, j]) * k[j]
-            c = rhs(t + _C[s] * h, ystage, args, k[s])
+            c = rhs(t_end_stage if _C[s] == 1.0 else t + _C[s] * h, ystage, args, k[s])
             stats[0] += 1
             if c != 0:
                 bad = c
@@ -161,7 +163,7 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
             for j in range(6):
                 if _B[j] != 0.0:
                     ynew += (h * _B[j]) * k[j]
-            c = rhs(t + h, ynew, args, k[6])
+            c = rhs(t_end_stage, ynew, args, k[6])
             stats[0] += 1
             if c != 0:
                 bad = c
@@ -213,6 +215,11 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
             step_log[stats[4], 1:] = y
             stats[4] += 1
         f[:] = k[6]
+        if hit and t < t_end:  # right of a discontinuity the derivative differs: re-evaluate, no FSAL
+            c = rhs(t, y, args, f)
+            stats[0] += 1
+            if c != 0:
+                return y_out, n_out, STATUS_STOPPED, c, t, y, stats, h
         if hit and i_stop < n_stops and t_target == t_stops[i_stop]:
             i_stop += 1
         factor = 10.0 if err == 0.0 else min(10.0, 0.9 * err**-0.2)

@@ -22,7 +22,6 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from numpy.polynomial import polynomial as npoly
 from pydantic import Field, field_validator, model_validator
-from scipy.interpolate import CubicSpline
 
 from blfrun.config import AxisValues, Section, per_axis
 from blfrun.signals import MAX_DEGREE, Channel, Signal
@@ -327,6 +326,8 @@ class WaypointsTrajectory(_Trajectory):
         """Hold, one cubic piece per interval, hold; see :meth:`_Trajectory.build`."""
         t = np.asarray(self.times, dtype=float)
         P = np.stack([_axis(p, n, f"waypoints.points[{j}]") for j, p in enumerate(self.points)])
+        from scipy.interpolate import CubicSpline  # lazily: scipy.interpolate costs 0.2 s to import
+
         spline = CubicSpline(t, P, bc_type="clamped", axis=0)
         m = t.size
         poly, sin = Channel.empty_pieces(m + 1, n)

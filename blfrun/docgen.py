@@ -1,0 +1,99 @@
+"""Generate the scenario reference (docs/scenario-reference.md) from the pydantic models."""
+
+from __future__ import annotations
+
+import typing
+from typing import Any
+
+from pydantic import BaseModel
+
+__all__ = ["scenario_reference"]
+
+
+def _type_name(ann: Any) -> str:
+    origin = typing.get_origin(ann)
+    if origin is typing.Annotated:
+        return _type_name(typing.get_args(ann)[0])
+    if origin is typing.Literal:
+        return " \\| ".join(f"`{a!r}`".replace("'", '"') for a in typing.get_args(ann))
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        return " or ".join(_type_name(a) for a in typing.get_args(ann))
+    if origin is not None:
+        args = ", ".join(_type_name(a) for a in typing.get_args(ann))
+        return f"{getattr(origin, '__name__', str(origin))}[{args}]"
+    if isinstance(ann, type) and issubclass(ann, BaseModel):
+        return f"table `{_kind(ann) or ann.__name__}`"
+    return getattr(ann, "__name__", str(ann)).replace("NoneType", "none")
+
+
+def _kind(model: type[BaseModel]) -> str | None:
+    f = model.model_fields.get("kind")
+    if f is None:
+        return None
+    if f.is_required():
+        args = typing.get_args(f.annotation)
+        return args[0] if args else None
+    return f.default
+
+
+def _members(ann: Any) -> list[type[BaseModel]]:
+    """Model classes inside an annotation (unions of sections)."""
+    out: list[type[BaseModel]] = []
+    if isinstance(ann, type) and issubclass(ann, BaseModel):
+        return [ann]
+    for a in typing.get_args(ann):
+        out += _members(a)
+    return out
+
+
+def _default(field: Any) -> str:
+    if field.is_required():
+        return "required"
+    if field.default_factory is not None:
+        return "(section defaults)"
+    return f"`{field.default!r}`".replace("'", '"').replace("None", "none").replace("True", "true").replace(
+        "False", "false"
+    )
+
+
+def _table(model: type[BaseModel]) -> list[str]:
+    lines = ["| key | type | default | description |", "|---|---|---|---|"]
+    for name, f in model.model_fields.items():
+        key = f.alias or name
+        desc = (f.description or "").replace("|", "\\|").replace("\n", " ")
+        lines.append(f"| `{key}` | {_type_name(f.annotation)} | {_default(f)} | {desc} |")
+    return lines
+
+
+def scenario_reference() -> str:
+    """Markdown reference of every scenario section, generated from the models so the two never drift."""
+    from blfrun.scenario import Scenario
+
+    out = [
+        "# Scenario reference",
+        "",
+        "Generated from the pydantic models by `blfrun schema --markdown` (a test keeps this file in sync).",
+        "Units are SI. Per-axis values take a scalar (all axes) or one value per task axis.",
+        "",
+        "## Top level",
+        "",
+        *_table(Scenario),
+        "",
+    ]
+    seen: set[type] = set()
+    for name, f in Scenario.model_fields.items():
+        for m in _members(f.annotation):
+            if m in seen:
+                continue
+            seen.add(m)
+            kind = _kind(m)
+            title = f"## `[{name}]`" + (f" with `kind = \"{kind}\"`" if kind else "")
+            out += [title, "", (m.__doc__ or "").strip().split("\n\n")[0], "", *_table(m), ""]
+            for sub in m.model_fields.values():
+                for sm in _members(sub.annotation):
+                    if sm not in seen and sm is not m:
+                        seen.add(sm)
+                        k = _kind(sm)
+                        out += [f"### `{name}` term" + (f" `kind = \"{k}\"`" if k else f" `{sm.__name__}`"), "",
+                                *_table(sm), ""]  # fmt: skip
+    return "\n".join(out)

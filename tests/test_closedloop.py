@@ -1,0 +1,132 @@
+"""The closed loop's equations against independent derivatives along its own vector field.
+
+For a state y at time t with ẏ = F(t, y), the total derivative of any signal s(t, y) is the directional
+derivative (s(t + h, y + hF) − s(t − h, y − hF)) / 2h — no integration error involved. This checks α̇ (24)
+and dV_2/dt of (29) after the cancellations, which is what proves the corrected adaptation sign.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import make_scenario
+
+import blfrun.closedloop as closedloop_module
+from blfrun.build import build
+
+
+def states_along_run(setup, times):
+    """In-domain states: the initial state pushed along the flow, plus perturbations of it."""
+    rng = np.random.default_rng(0)
+    loop = setup.loop
+    out = []
+    for t in times:
+        y = setup.y0.copy()
+        y[: loop.n] += rng.normal(scale=0.02, size=loop.n)  # joint angles
+        y[loop.n : 2 * loop.n] = rng.normal(scale=0.3, size=loop.n)  # joint rates
+        y[2 * loop.n : 4 * loop.n] = rng.normal(scale=0.01, size=2 * loop.n)  # ζ, ζ̇
+        y[4 * loop.n :] = rng.uniform(0, 2, size=loop.p)  # θ̂
+        sig = loop.evaluate(t, y)
+        if loop.domain_code(sig) == 0:
+            out.append((t, y))
+    assert len(out) >= len(times) // 2
+    return out
+
+
+def directional(loop, key, t, y, h=1e-6):
+    f = loop.evaluate(t, y)["dy"]
+    return (loop.evaluate(t + h, y + h * f)[key] - loop.evaluate(t - h, y - h * f)[key]) / (2 * h)
+
+
+SCENARIOS = {
+    "paper": {},
+    "outside-lambda": {"controller": {"lambda_placement": "outside"}},
+    "constant-barrier": {"controller": {"barrier": "constant", "k_barrier": 0.2}},
+    "no-barrier": {"controller": {"barrier": "none"}},
+    "gravity-full-gains": {
+        "robot": {"kind": "twolink", "gravity": [0.0, -9.81]},
+        "controller": {"K_v": [[2.0, 0.3], [0.3, 1.5]], "Gamma": [[1.0, 0.2], [0.2, 0.5]], "sigma": 0.1},
+    },
+}
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_alpha_dot_is_the_time_derivative_of_alpha(name):
+    setup = build(make_scenario(**SCENARIOS[name]))
+    for t, y in states_along_run(setup, [0.3, 2.0, 10.5, 15.0, 20.4, 33.0]):
+        got = setup.loop.evaluate(t, y)["dalpha"]
+        np.testing.assert_allclose(got, directional(setup.loop, "alpha", t, y), rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_dV2_closed_form_equals_the_derivative_of_V2(name):
+    """(29) with (30)–(31) substituted: the cross terms vᵀψθ̃ and θ̃ᵀψᵀv cancel only with the corrected sign."""
+    setup = build(make_scenario(**SCENARIOS[name]))
+    for t, y in states_along_run(setup, [0.3, 2.0, 10.5, 15.0, 20.4, 33.0]):
+        closed = setup.loop.evaluate(t, y)["dV_2"]
+        numeric = directional(setup.loop, "V_2", t, y)
+        assert closed == pytest.approx(numeric, rel=1e-6, abs=1e-6)
+
+
+def test_the_printed_adaptation_sign_breaks_the_cancellation(monkeypatch):
+    """With (30) as printed, dθ̂/dt = +Γ(ψᵀv − σθ̂), the closed form no longer matches: the test can fail."""
+    import blfrun.controller as ctl
+
+    printed = lambda psi, v, th, G, s: np.einsum("ij,...j->...i", G, np.einsum("...ki,...k->...i", psi, v) - s * th)  # noqa: E731
+    monkeypatch.setattr(closedloop_module, "adaptation_rate", printed)
+    assert ctl.adaptation_rate is not printed
+    setup = build(make_scenario())
+    mismatches = [
+        abs(setup.loop.evaluate(t, y)["dV_2"] - directional(setup.loop, "V_2", t, y))
+        for t, y in states_along_run(setup, [0.3, 2.0, 15.0])
+    ]
+    assert max(mismatches) > 1e-3
+
+
+def test_regressor_reproduces_task_space_dynamics_property_3():
+    """ψθ = M_x φ1 + C_x φ2 + G_x with M_x, C_x of (4), for the builtin robot with gravity."""
+    setup = build(make_scenario(robot={"kind": "twolink", "gravity": [0.0, -9.81]}))
+    robot = setup.robot
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        q = np.array([0.5, 2.0]) + rng.normal(scale=0.2, size=2)
+        dq, phi1, phi2 = rng.normal(size=(3, 2))
+        J, Jd = robot.jacobian(q), robot.jacobian_dot(q, dq)
+        Ji = np.linalg.inv(J)
+        v_r = Ji @ phi2
+        a_r = Ji @ (phi1 - Jd @ v_r)
+        Y, y0 = robot.regressor(q, dq, v_r, a_r)
+        psi_theta = Ji.T @ (Y @ robot.theta_true + y0)
+        M, C, G = robot.mass_matrix(q), robot.coriolis_matrix(q, dq), robot.gravity(q)
+        Mx = Ji.T @ M @ Ji
+        Cx = Ji.T @ (C - M @ Ji @ Jd) @ Ji
+        np.testing.assert_allclose(psi_theta, Mx @ phi1 + Cx @ phi2 + Ji.T @ G, rtol=1e-12, atol=1e-12)
+
+
+def test_V1_derivative_matches_23_with_the_xr_correction():
+    """V̇_1 = Σ ξ/(k(1−ξ²)) (ż − z k̇/k): the bracket holds ẋ_r (DESIGN.md: (23) prints ẋ_d)."""
+    setup = build(make_scenario())
+    loop = setup.loop
+    for t, y in states_along_run(setup, [10.5, 15.0, 20.4]):
+        sig = loop.evaluate(t, y)
+        from blfrun.barriers import barrier_limits, barrier_terms
+        from blfrun.reference import ShapedReference
+
+        ref = ShapedReference(sig["x_r"], sig["dx_r"], sig["ddx_r"], sig["k_a"], sig["k_b"])
+        bt = barrier_terms(sig["z"], barrier_limits(ref, "time-varying", loop.params.k_const), "time-varying")
+        dz = sig["dx"] - sig["dx_r"]
+        closed = np.sum(bt.weight * (dz - sig["z"] * bt.rate))
+        assert closed == pytest.approx(directional(loop, "V_1", t, y), rel=1e-6, abs=1e-8)
+
+
+def test_domain_codes():
+    setup = build(make_scenario())
+    loop = setup.loop
+    y = setup.y0.copy()
+    assert loop.domain_code(loop.evaluate(0.0, y)) == 0
+    # move the end-effector onto the upper face of axis 2 (x_2 = k_c): barrier code for coordinate 2
+    q = setup.robot.ik(loop.params.origin + np.array([0.0, 0.15 + 1e-9]))
+    y[:2] = q
+    assert loop.domain_code(loop.evaluate(0.0, y)) == closedloop_module.CODE_BARRIER + 1
+    y[0] = np.nan
+    assert loop.domain_code(loop.evaluate(0.0, y)) == closedloop_module.CODE_NONFINITE
