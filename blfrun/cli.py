@@ -81,7 +81,7 @@ def simulate(
     """Simulate one scenario and write its run folder (time series, summary, figures, report)."""
     from blfrun.publish import default_run_dir, guard_run_dir, publish_run
     from blfrun.scenario import load_scenario
-    from blfrun.simulate import simulate as run_sim
+    from blfrun.simulation import simulate as run_sim
 
     s = load_scenario(scenario)
     if engine is not None and engine not in ("auto", "compiled", "reference"):

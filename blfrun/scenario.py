@@ -271,45 +271,89 @@ class Scenario(Section):
 
     def resolved_dict(self) -> dict[str, Any]:
         """The scenario with every default filled in, as JSON-able data (keys as written in TOML)."""
-        return self.model_dump(mode="json", by_alias=True)
+        data = self.model_dump(mode="json", by_alias=True)
+        if self.task.box is None:
+            data["task"]["k_c"] = self.task.resolved()[1].tolist()
+        return data
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_kinds(cls, data: Any) -> Any:
+        """A section without ``kind`` is the paper's: two-link robot, circle (46), pulse (47)."""
+        if isinstance(data, dict):
+            data = dict(data)
+            for section, kind in (("robot", "twolink"), ("trajectory", "circle"), ("force", "pulse")):
+                if isinstance(data.get(section), dict) and "kind" not in data[section]:
+                    data[section] = {"kind": kind, **data[section]}
+        return data
 
 
-def _closest_key(model: type, loc: tuple) -> str | None:
-    """The valid key nearest to an unknown one, walking the model along ``loc``."""
-    cls: Any = model
-    for part in loc[:-1]:
-        fields = getattr(cls, "model_fields", None)
-        if not fields or part not in fields:
-            # a union member name (e.g. 'circle') or a list index: try the union members
+def _models_in(ann: Any) -> list[type]:
+    """Pydantic model classes inside an annotation (through unions, lists and Annotated)."""
+    if isinstance(ann, type) and hasattr(ann, "model_fields"):
+        return [ann]
+    out: list[type] = []
+    for a in getattr(ann, "__args__", ()) or ():
+        out += _models_in(a)
+    return out
+
+
+def _keys(m: type) -> set[str]:
+    """Field names and TOML aliases of a model."""
+    return {k for k in m.model_fields} | {f.alias for f in m.model_fields.values() if f.alias}
+
+
+def _clean_loc(model: type, loc: tuple, keep_last: bool = False) -> tuple[tuple, type | None]:
+    """Drop the union-member tags pydantic puts into error locations ('float', 'twolink', 'list[...]').
+
+    Returns the cleaned location and the model class that owns its last key (for suggestions).
+    """
+    clean: list = []
+    current: list[type] = [model]
+    owner: type | None = model
+    for part in loc:
+        if isinstance(part, int):
+            clean.append(part)
             continue
-        ann = fields[part].annotation
-        args = getattr(ann, "__args__", ()) or getattr(getattr(ann, "__origin__", None), "__args__", ())
-        candidates = [a for a in (ann, *args) if hasattr(a, "model_fields")]
-        cls = candidates[0] if candidates else None
-        if cls is None:
-            return None
-    fields = getattr(cls, "model_fields", {})
-    names = [f.alias or k for k, f in fields.items()]
-    match = difflib.get_close_matches(str(loc[-1]), names, n=1, cutoff=0.5)
-    return match[0] if match else None
+        hit = next((m for m in current if part in _keys(m)), None)
+        if hit is None and part == loc[-1] and keep_last:
+            clean.append(part)
+            owner = current[0] if current else owner
+            continue
+        if hit is not None:
+            owner = hit
+            clean.append(part)
+            name = part if part in hit.model_fields else next(k for k, f in hit.model_fields.items() if f.alias == part)
+            current = _models_in(hit.model_fields[name].annotation)
+            continue
+        tagged = [m for m in current if getattr(m.model_fields.get("kind"), "default", None) == part]
+        tagged += [m for m in current if part in str(getattr(m.model_fields.get("kind"), "annotation", ""))]
+        if tagged:
+            current = tagged[:1]
+            owner = tagged[0]
+        # else: a type tag of a scalar union ('float', 'list[float]'): drop it
+    return tuple(clean), owner
 
 
 def _format_validation_error(err: ValidationError, model: type) -> tuple[str, str]:
     """(dotted key, message) of the first error pydantic found."""
     e = err.errors()[0]
-    loc = tuple(str(p) for p in e["loc"])
-    # drop discriminator tags pydantic inserts into the location (e.g. 'circle' for trajectory)
-    key = ".".join(loc)
+    loc, owner = _clean_loc(model, tuple(e["loc"]), keep_last=e["type"] == "extra_forbidden")
+    key = ".".join(str(p) for p in loc)
     msg = e["msg"]
     if e["type"] == "extra_forbidden":
-        hint = _closest_key(model, tuple(e["loc"]))
-        msg = "unknown key" + (f" (did you mean '{hint}'?)" if hint else "")
+        names = [f.alias or k for k, f in getattr(owner, "model_fields", {}).items()]
+        hint = difflib.get_close_matches(str(loc[-1]), names, n=1, cutoff=0.5) if loc else []
+        msg = "unknown key" + (f" (did you mean '{hint[0]}'?)" if hint else "")
+        if names:
+            msg += f"; valid keys here: {', '.join(names)}"
     elif e["type"] == "union_tag_invalid":
         msg = f"unknown kind {e.get('input', '')!r}: {msg}"
     elif "input" in e and not isinstance(e["input"], dict):
         msg += f" (got {e['input']!r})"
-    if len(err.errors()) > 1:
-        msg += f" [and {len(err.errors()) - 1} more problem(s)]"
+    n_more = len({tuple(x["loc"][:2]) for x in err.errors()}) - 1
+    if n_more > 0:
+        msg += f" [and {n_more} more problem(s)]"
     return key, msg
 
 

@@ -20,6 +20,20 @@ __all__ = ["simulate", "simulate_setup", "classify"]
 _KIND = {"barrier-crossed": "barrier", "precision-lost": "resolution", "non-finite": "non-finite"}
 
 
+def _closing_barrier(setup: Setup, raw: RawResult) -> tuple[int, float] | None:
+    """(axis, limit) when the last state sits on a collapsing barrier (limit ≪ k_c or |ξ| ≈ 1)."""
+    if setup.scenario.controller.barrier == "none":
+        return None
+    with np.errstate(all="ignore"):
+        sig = setup.loop.evaluate(raw.t_last, raw.y[-1])
+    k = np.minimum(sig["k_a"], sig["k_b"])
+    tight = (k < 1e-6 * setup.loop.params.k_c) | (np.abs(sig["xi"]) > 1.0 - 1e-9)
+    if not tight.any():
+        return None
+    i = int(np.argmax(tight))
+    return i, float(k[i])
+
+
 def classify(setup: Setup, raw: RawResult) -> tuple[str, str, dict | None]:
     """(status, message, event) of an integration result."""
     sim = setup.scenario.simulation
@@ -30,6 +44,13 @@ def classify(setup: Setup, raw: RawResult) -> tuple[str, str, dict | None]:
         return "solver-failed", f"step budget of {sim.max_steps} attempts exhausted at t = {t:.9g} s", {
             "time": t, "coordinate": None, "kind": "max-steps"}  # fmt: skip
     if raw.status == STATUS_STEP_UNDERFLOW:
+        closing = _closing_barrier(setup, raw)
+        if closing is not None:
+            i, k = closing
+            return "barrier-crossed", (
+                f"the barrier on axis {i + 1} closed (min(k_a, k_b) = {k:.3g} m, |ξ| → 1) at t = {t:.9g} s: "
+                "the error cannot stay inside it and the step size underflowed there"
+            ), {"time": t, "coordinate": i + 1, "kind": "barrier-collapse"}
         return "solver-failed", f"step size underflow (error control) at t = {t:.9g} s", {
             "time": t, "coordinate": None, "kind": "step-underflow"}  # fmt: skip
     assert raw.status == STATUS_STOPPED

@@ -1,0 +1,90 @@
+"""The command line as a user meets it: exit codes, one-line errors, files written, nothing lost."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from helpers import ROOT
+
+SHORT = '[simulation]\nduration = 0.5\noutput_dt = 0.05\nengine = "reference"\n'
+
+
+def blfrun(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=300)  # fmt: skip
+
+
+def scenario(tmp_path: Path, text: str = "", name: str = "short") -> Path:
+    p = tmp_path / f"{name}.toml"
+    p.write_text(f'name = "{name}"\n' + text + SHORT)
+    return p
+
+
+def test_simulate_writes_the_run_folder(tmp_path):
+    out = tmp_path / "run"
+    r = blfrun("simulate", str(scenario(tmp_path)), "--out", str(out), "--no-report")
+    assert r.returncode == 0, r.stderr
+    assert "short: ok" in r.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["provenance"]["scenario_hash"]
+    assert summary["scenario"]["controller"]["sigma"] == 0.01  # resolved defaults are filled in
+    for key in ("max_abs_x", "min_constraint_margin", "min_barrier_margin_upper", "min_barrier_margin_lower",
+                "tracking_error_final", "theta_hat_final", "max_abs_tau", "rhs_evaluations", "wall_time_s"):
+        assert key in summary["metrics"]  # fmt: skip
+    header = (out / "timeseries.csv").read_text().splitlines()[0].split(",")
+    assert header[:3] == ["t", "q_1", "q_2"] and "theta_hat_2" in header and header[-3:] == ["V_1", "V_2", "dV_2"]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary folders left
+
+
+def test_validate_and_schema():
+    assert blfrun("validate", str(ROOT / "scenarios" / "paper.toml")).returncode == 0
+    r = blfrun("schema")
+    assert r.returncode == 0 and json.loads(r.stdout)["title"] == "Scenario"
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("[controller]\nsigam = 0.1\n", "controller.sigam: unknown key (did you mean 'sigma'?)"),
+        ("[controller\n", "TOML syntax error"),
+        ("[initial]\nx = [0.2, 0.0]\n", "initial: x(0)"),
+        ("[trajectory]\nradius = 0.149\n", "trajectory: |x_d,1| reaches"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, text, needle):
+    p = scenario(tmp_path, text)
+    for cmd in ("validate", "simulate"):
+        r = blfrun(cmd, str(p), "--out", str(tmp_path / "o")) if cmd == "simulate" else blfrun(cmd, str(p))
+        assert r.returncode == 2, (cmd, r.stdout, r.stderr)
+        assert needle in r.stderr and str(p) in r.stderr
+        assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
+
+
+def test_debug_shows_the_traceback(tmp_path):
+    r = blfrun("--debug", "validate", str(scenario(tmp_path, "[controller\n")))
+    assert r.returncode != 0 and "Traceback" in r.stderr
+
+
+def test_a_different_scenario_does_not_overwrite_a_run_without_force(tmp_path):
+    out = tmp_path / "run"
+    assert blfrun("simulate", str(scenario(tmp_path)), "--out", str(out), "--no-report").returncode == 0
+    before = (out / "summary.json").read_text()
+    other = scenario(tmp_path, "[controller]\nsigma = 0.05\n", name="other")
+    r = blfrun("simulate", str(other), "--out", str(out), "--no-report")
+    assert r.returncode == 2 and "--force" in r.stderr
+    assert (out / "summary.json").read_text() == before
+    assert blfrun("simulate", str(other), "--out", str(out), "--no-report", "--force").returncode == 0
+    assert json.loads((out / "summary.json").read_text())["scenario"]["controller"]["sigma"] == 0.05
+
+
+def test_default_folder_stays_under_reports_whatever_the_name(tmp_path):
+    p = tmp_path / "evil.toml"
+    p.write_text('name = "../../escape"\n' + SHORT)
+    r = blfrun("simulate", str(p), "--no-report", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "reports" / "escape" / "summary.json").is_file()

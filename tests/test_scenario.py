@@ -1,0 +1,101 @@
+"""Scenario files: defaults are the paper, errors name the file and the key."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from helpers import ROOT, make_scenario
+
+import blfrun
+from blfrun.errors import ScenarioError
+from blfrun.scenario import scenario_hash
+
+
+def write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_paper_file_equals_the_defaults(paper):
+    """paper.toml writes out every default; only the explicit q(0) and θ̂(0) differ from omitted keys."""
+    explicit = make_scenario(initial={"q": [0.5236, 2.0944]}, controller={"theta_hat_0": [0.0, 0.0]})
+    assert scenario_hash(paper) == scenario_hash(explicit)
+    assert paper.name == "paper" and paper.controller.lam == 1.0 and paper.controller.sigma == 0.01
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "scenarios").glob("*.toml")), ids=lambda p: p.stem)
+def test_every_shipped_scenario_validates_and_builds(path):
+    from blfrun.build import build
+
+    setup = build(blfrun.load_scenario(path))
+    assert setup.y0.shape == (setup.loop.n_states,)
+
+
+def test_unknown_key_names_the_key_and_suggests(tmp_path):
+    p = write(tmp_path, "[controller]\nsigam = 0.1\n")
+    with pytest.raises(ScenarioError) as e:
+        blfrun.load_scenario(p)
+    assert e.value.key == "controller.sigam" and "did you mean 'sigma'" in e.value.message
+    assert str(p) in str(e.value)
+
+
+def test_toml_syntax_error_gives_line_and_column(tmp_path):
+    p = write(tmp_path, "name = 'x'\n[controller\nsigma = 1\n")
+    with pytest.raises(ScenarioError, match=r"line 2"):
+        blfrun.load_scenario(p)
+
+
+@pytest.mark.parametrize(
+    ("text", "key"),
+    [
+        ("[reference]\nbeta = 1.2\n", "reference.beta"),
+        ("[controller]\nsigma = -1\n", "controller.sigma"),
+        ("[controller]\nkappa_z = 'fast'\n", "controller.kappa_z"),
+        ("[admittance]\nk_m = [1.0, 2.0, 3.0]\n", "admittance.k_m"),
+        ("[robot]\nmasses = [0.0, 1.0]\n", "robot.masses.0"),
+        ("[trajectory]\nkind = 'spiral'\n", "trajectory"),
+        ("[task]\nk_c = 0.1\nbox = [[-0.1, 0.1], [-0.1, 0.1]]\n", "task"),
+    ],
+)
+def test_invalid_values_name_their_key(tmp_path, text, key):
+    with pytest.raises(ScenarioError) as e:
+        blfrun.load_scenario(write(tmp_path, text))
+    assert e.value.key == key, e.value
+
+
+def test_missing_file():
+    with pytest.raises(ScenarioError, match="file not found"):
+        blfrun.load_scenario("does/not/exist.toml")
+
+
+def test_name_defaults_to_the_file_stem(tmp_path):
+    assert blfrun.load_scenario(write(tmp_path, "", "my-run.toml")).name == "my-run"
+
+
+def test_asymmetric_box_moves_the_origin():
+    s = make_scenario(task={"origin": [0.0, 0.3], "box": [[-0.1, 0.2], [-0.05, 0.15]]})
+    origin, k_c, shift = s.task.resolved()
+    np.testing.assert_allclose(origin, [0.05, 0.35])
+    np.testing.assert_allclose(k_c, [0.15, 0.1])
+    np.testing.assert_allclose(shift, [0.05, 0.05])
+
+
+def test_hash_changes_with_content_not_with_name():
+    a, b = make_scenario(name="a"), make_scenario(name="b")
+    assert scenario_hash(a) == scenario_hash(b)
+    assert scenario_hash(a) != scenario_hash(make_scenario(controller={"sigma": 0.02}))
+
+
+def test_lambda_is_read_from_its_toml_name(tmp_path):
+    s = blfrun.load_scenario(write(tmp_path, "[controller]\nlambda = 2.5\n"))
+    assert s.controller.lam == 2.5 and s.resolved_dict()["controller"]["lambda"] == 2.5
+
+
+def test_scenario_reference_doc_is_in_sync():
+    from blfrun.docgen import scenario_reference
+
+    committed = (ROOT / "docs" / "scenario-reference.md").read_text()
+    assert committed == scenario_reference(), "regenerate: blfrun schema --markdown > docs/scenario-reference.md"

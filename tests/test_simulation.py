@@ -1,0 +1,61 @@
+"""Simulation outcomes: ok runs, barrier crossings, precision loss, infeasible starts — never NaN."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import make_scenario
+
+import blfrun
+from blfrun.run import SERIES
+
+SHORT = {"duration": 1.5, "output_dt": 0.05}
+
+
+def test_short_paper_run_is_ok_and_complete():
+    run = blfrun.simulate(make_scenario(simulation=SHORT), engine="reference")
+    assert run.status == "ok" and run.event is None
+    assert len(run.data) == 31 and run.data["t"].iloc[-1] == 1.5
+    for stem, kind in SERIES:
+        assert (stem in run.data) or (f"{stem}_1" in run.data)
+    assert np.isfinite(run.data.to_numpy()).all()
+    m = run.metrics
+    assert all(v > 0 for v in m["min_constraint_margin"]) and m["rhs_evaluations"] > 0
+
+
+def test_no_saturation_under_a_large_force_crosses_the_barrier():
+    """The ablation 'saturation = none' lets x_r leave the box: reported, not crashed, no NaN."""
+    s = make_scenario(
+        reference={"saturation": "none"},
+        force={"kind": "step", "time": 0.2, "amplitude": [0.0, 12.0]},
+        simulation={"duration": 3.0, "output_dt": 0.01},
+    )
+    run = blfrun.simulate(s, engine="reference")
+    assert run.status == "barrier-crossed"
+    assert run.event["coordinate"] == 2 and 0.2 < run.event["time"] < 3.0
+    assert run.data["t"].iloc[-1] == pytest.approx(run.event["time"])
+    assert np.isfinite(run.data.to_numpy()).all()
+
+
+def test_deep_saturation_stops_with_precision_lost():
+    s = make_scenario(
+        trajectory={"kind": "constant", "point": [0.0, 0.1]},
+        initial={"x": [0.0, 0.1]},
+        force={"kind": "step", "time": 0.0, "amplitude": [0.0, 30.0]},
+        simulation={"duration": 3.0, "output_dt": 0.01},
+    )
+    run = blfrun.simulate(s, engine="reference")
+    assert run.status == "precision-lost", run.message
+    assert run.event["coordinate"] == 2 and "k_resolution" in run.message
+
+
+def test_constant_barrier_cannot_start_far_from_the_reference():
+    s = make_scenario(controller={"barrier": "constant"}, initial={"x": [-0.1, -0.1]}, simulation=SHORT)
+    run = blfrun.simulate(s, engine="reference")
+    assert run.status == "infeasible-start" and run.event["coordinate"] == 1
+
+
+def test_time_varying_barrier_starts_next_to_a_corner():
+    s = make_scenario(initial={"x": [-0.145, -0.145]}, simulation=SHORT)
+    run = blfrun.simulate(s, engine="reference")
+    assert run.status == "ok" and min(run.metrics["min_constraint_margin"]) > 0
