@@ -16,7 +16,7 @@ def test_short_paper_run_is_ok_and_complete():
     run = blfrun.simulate(make_scenario(simulation=SHORT), engine="reference")
     assert run.status == "ok" and run.event is None
     assert len(run.data) == 31 and run.data["t"].iloc[-1] == 1.5
-    for stem, kind in SERIES:
+    for stem, _kind in SERIES:
         assert (stem in run.data) or (f"{stem}_1" in run.data)
     assert np.isfinite(run.data.to_numpy()).all()
     m = run.metrics

@@ -1,0 +1,53 @@
+"""URDF robots end to end: the paper on the URDF two-link, and the 3-D arm scenario."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import ROOT
+
+import blfrun
+from blfrun.build import build
+from blfrun.engines import integrate_reference
+from blfrun.scenario import scenario_from_dict
+
+
+def load(name: str, **simulation) -> blfrun.Scenario:
+    s = blfrun.load_scenario(ROOT / "scenarios" / f"{name}.toml")
+    d = s.model_dump(by_alias=True)
+    d["simulation"] = {**d["simulation"], **simulation}
+    return scenario_from_dict(d, base_dir=s.base_dir, source=s.source)
+
+
+def same_steps_deviation(duration: float) -> float:
+    """Max |x_builtin − x_urdf| when the URDF run is made to land on every step of the builtin run.
+
+    Two adaptive runs of models that agree to 1e-12 still pick different step sequences, and then differ by
+    their truncation errors (~rtol). Landing the second run on the first one's steps removes that, so what
+    remains is the difference of the models themselves, accumulated over the whole closed-loop trajectory.
+    """
+    builtin = build(load("paper", duration=duration))
+    urdf = build(load("paper-urdf", duration=duration))
+    a = integrate_reference(builtin)
+    urdf.loop.t_stops = np.union1d(urdf.loop.t_stops, a.step_t)
+    b = integrate_reference(urdf)
+    assert a.status == b.status == 0
+    xa = builtin.robot.fk(a.y[:, :2])
+    xb = urdf.robot.fk(b.y[:, :2])
+    return float(np.abs(xa - xb).max())
+
+
+def test_urdf_two_link_reproduces_the_builtin_paper_run_through_the_force_onset():
+    assert same_steps_deviation(11.5) < 1e-9
+
+
+@pytest.mark.slow
+def test_urdf_two_link_reproduces_the_builtin_paper_run_over_40_s():
+    assert same_steps_deviation(40.0) < 1e-9
+
+
+def test_arm3_short_run_stays_in_its_3d_box():
+    run = blfrun.simulate(load("arm3", duration=1.0, output_dt=0.05))
+    assert run.status == "ok" and len(run.metrics["min_constraint_margin"]) == 3
+    assert min(run.metrics["min_constraint_margin"]) > 0
+    assert run.data.filter(like="theta_hat_").shape[1] == 3
