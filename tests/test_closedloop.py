@@ -119,6 +119,7 @@ def test_V1_derivative_matches_23_with_the_xr_correction():
         assert closed == pytest.approx(directional(loop, "V_1", t, y), rel=1e-6, abs=1e-8)
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
 def test_domain_codes():
     setup = build(make_scenario())
     loop = setup.loop
@@ -130,3 +131,27 @@ def test_domain_codes():
     assert loop.domain_code(loop.evaluate(0.0, y)) == closedloop_module.CODE_BARRIER + 1
     y[0] = np.nan
     assert loop.domain_code(loop.evaluate(0.0, y)) == closedloop_module.CODE_NONFINITE
+
+
+def test_error_dynamics_40_need_the_coriolis_term():
+    """M_x v̇ = ψθ̃ − K_v v + g − C_x v: (40) as printed omits −C_x v (DESIGN.md §3)."""
+    setup = build(make_scenario(robot={"kind": "twolink", "gravity": [0.0, -9.81]}))
+    loop, robot = setup.loop, setup.robot
+    worst_printed = 0.0
+    for t, y in states_along_run(setup, [0.3, 2.0, 10.5, 15.0]):
+        s = loop.evaluate(t, y)
+        q, dq = s["q"], s["dq"]
+        J, Jd = robot.jacobian(q), robot.jacobian_dot(q, dq)
+        Ji = np.linalg.inv(J)
+        v_r = Ji @ s["alpha"]
+        a_r = Ji @ (s["dalpha"] - Jd @ v_r)
+        Y, y0 = robot.regressor(q, dq, v_r, a_r)
+        psi = Ji.T @ Y
+        M, C = robot.mass_matrix(q), robot.coriolis_matrix(q, dq)
+        Mx, Cx = Ji.T @ M @ Ji, Ji.T @ (C - M @ Ji @ Jd) @ Ji
+        dv = directional(loop, "v", t, y)
+        g = loop.evaluate(t, y)["f"] + s["f_e"] - psi @ s["theta_hat"] + loop.params.K_v @ s["v"]  # g from (31)
+        common = psi @ (s["theta_hat"] - robot.theta_true) - loop.params.K_v @ s["v"] + g
+        np.testing.assert_allclose(Mx @ dv, common - Cx @ s["v"], rtol=1e-6, atol=1e-6)
+        worst_printed = max(worst_printed, float(np.abs(Mx @ dv - common).max()))
+    assert worst_printed > 1e-3
