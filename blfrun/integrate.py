@@ -50,6 +50,12 @@ _P = np.array(
 )
 
 
+def _axpy(y, a, x):
+    """y += a·x in place. A function of its own so that the compiled engine binds an explicit loop here
+    (numba allocates a temporary for ``a * x``); the arithmetic, element by element, is the same."""
+    y += a * x
+
+
 def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step_log):
     """Integrate ``dy/dt = rhs(t, y)`` from ``t_out[0]`` to ``t_out[-1]``, sampling at ``t_out``.
 
@@ -152,7 +158,7 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
             ystage[:] = y
             for j in range(s):
                 if _A[s, j] != 0.0:
-                    ystage += (h * _A[s, j]) * k[j]
+                    _axpy(ystage, h * _A[s, j], k[j])
             c = rhs(t_end_stage if _C[s] == 1.0 else t + _C[s] * h, ystage, args, k[s])
             stats[0] += 1
             if c != 0:
@@ -162,7 +168,7 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
             ynew[:] = y
             for j in range(6):
                 if _B[j] != 0.0:
-                    ynew += (h * _B[j]) * k[j]
+                    _axpy(ynew, h * _B[j], k[j])
             c = rhs(t_end_stage, ynew, args, k[6])
             stats[0] += 1
             if c != 0:

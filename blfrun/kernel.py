@@ -1,0 +1,724 @@
+"""The compiled engine: the whole closed loop of the builtin two-link arm as one numba function.
+
+:func:`_rhs` is the right-hand side of :meth:`blfrun.closedloop.ClosedLoop.rhs` (derivative *and* domain
+code) written out for n = p = 2 with explicit 2×2 algebra and no array temporaries: admittance (12),
+saturation (13) soft/hard/none with the cancellation-free gaps, barrier limits (16)–(17) time-varying /
+constant / none, ξ (20)–(21), α (24) with λ inside or outside the root and its exact derivative, g (33),
+the Slotine–Li regressor through joint space, f (31), τ (32), the corrected adaptation law and the plant (1)
+of (45). Trajectory and force are the packed piecewise channels of :meth:`blfrun.signals.Signal.pack`.
+
+The integration algorithm is :func:`blfrun.integrate.dopri5` itself, jit-compiled here (one algorithm for
+both engines). All parameters are packed into flat arrays when a set-up is integrated; many set-ups are laid
+out one after the other (with offsets) so that :func:`integrate_many` integrates them in parallel with
+``numba.prange``, each with its own adaptive step, and every run is bit-for-bit what :func:`integrate`
+gives for it alone.
+
+Compiled code is cached on disk (``cache=True``). Numba keys a cache on the file of the cached function only,
+so a change of :mod:`blfrun.integrate` (compiled into this module's functions) would not be seen: this module
+drops its cache files when the source of either file changes (see :func:`_invalidate_stale_cache`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+from pathlib import Path
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from blfrun import integrate as _integrate_mod
+
+__all__ = ["supports", "integrate", "integrate_many", "pack", "Packed", "rhs_function", "STATE_SIZE"]
+
+STATE_SIZE = 10  # [q (2), q̇ (2), ζ (2), ζ̇ (2), θ̂ (2)]
+
+# --- layout of the float parameter row ------------------------------------------------------------------
+_ORIGIN, _KC, _KM, _KVA, _KK = 0, 2, 4, 6, 8
+_BETA = 10
+_KCONST = 11
+_KAPPA = 13
+_KV = 15  # K_v row-major (4)
+_GAMMA = 19  # Γ row-major (4)
+_GINV = 23  # Γ⁻¹ row-major (4)
+_SIGMA, _LAM, _KRES = 27, 28, 29
+_L1, _L2, _M1, _M2 = 30, 31, 32, 33
+_G = 34  # gravity (2)
+_NF = 36
+# --- layout of the int parameter row ----------------------------------------------------------------------
+_SAT, _BAR, _LAMIN = 0, 1, 2
+_NI = 3
+SAT_SOFT, SAT_HARD, SAT_NONE = 0, 1, 2
+BAR_TV, BAR_CONST, BAR_NONE = 0, 1, 2
+_SAT_CODES = {"soft": SAT_SOFT, "hard": SAT_HARD, "none": SAT_NONE}
+_BAR_CODES = {"time-varying": BAR_TV, "constant": BAR_CONST, "none": BAR_NONE}
+
+# domain codes (blfrun.closedloop)
+_CODE_BARRIER, _CODE_BOX, _CODE_RESOLUTION, _CODE_NONFINITE = 1, 100, 200, 300
+
+
+# --- cache hygiene --------------------------------------------------------------------------------------------
+def _invalidate_stale_cache() -> None:
+    """Remove this module's numba cache files when kernel.py or integrate.py changed since they were written."""
+    here = Path(__file__).resolve()
+    sources = (here, Path(_integrate_mod.__file__).resolve())
+    try:
+        digest = hashlib.sha256(b"".join(p.read_bytes() for p in sources)).hexdigest()
+    except OSError:
+        return
+    cache_dir = Path(numba.config.CACHE_DIR) if numba.config.CACHE_DIR else here.parent / "__pycache__"
+    stamp = cache_dir / "blfrun-kernel.sources"
+    try:
+        if stamp.is_file() and stamp.read_text() == digest:
+            return
+        for p in cache_dir.glob("*.nb[ic]"):
+            if p.name.startswith(("kernel.", "integrate.")):
+                p.unlink(missing_ok=True)
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(digest)
+    except OSError:  # read-only installation: numba falls back to its own cache location
+        pass
+
+
+_invalidate_stale_cache()
+
+
+def _bind_rhs(func, name: str, rhs, **overrides):
+    """``func`` (a function whose first parameter is ``rhs``) with that parameter bound to a global ``rhs``.
+
+    Numba cannot cache a function that receives a jitted function as a value (the dispatcher becomes a
+    "dynamic global"), but it caches one that calls a jitted global. So the very source of ``func`` is
+    compiled again with its first parameter removed and ``rhs`` resolved in its globals; the code keeps
+    ``func``'s file name and line numbers, so numba's cache of it is keyed on (and invalidated with) that file.
+    ``overrides`` replace further globals of ``func`` (compiled equivalents of its helpers).
+    """
+    lines, first = inspect.getsourcelines(func)
+    src = "".join(lines)
+    head = f"def {func.__name__}(rhs, "
+    if not src.startswith(head):
+        raise RuntimeError(f"cannot specialise {func.__name__}: its first parameter must be `rhs`")
+    src = src.replace(head, f"def {name}(", 1)
+    ns = dict(func.__globals__)
+    ns["rhs"] = rhs
+    ns.update(overrides)
+    exec(compile("\n" * (first - 1) + src, func.__code__.co_filename, "exec"), ns)
+    return ns[name]
+
+
+# --- piecewise signals ------------------------------------------------------------------------------------------
+@njit(cache=True, fastmath=False, inline="always")
+def _signal(t, ptr, c0, c1, edges, origin, poly, sin, derivs):
+    """Value (and, if ``derivs``, 1st and 2nd derivative) of the channels c0..c1-1 of a packed two-axis signal.
+
+    ``sin[k, i]`` = (A, ω, φ, cos φ, sin φ, number of polynomial coefficients in use) (see :class:`Packed`):
+    sin(ωτ + φ) = sin(ωτ) cos φ + cos(ωτ) sin φ, so axes sharing ω cost one sine and one cosine.
+    """
+    v0 = 0.0
+    v1 = 0.0
+    d0 = 0.0
+    d1 = 0.0
+    a0 = 0.0
+    a1 = 0.0
+    for c in range(c0, c1):
+        lo = ptr[c]
+        hi = ptr[c + 1] - 1
+        while lo < hi:  # first piece whose upper edge is above t (the last edge is +inf)
+            mid = (lo + hi) >> 1
+            if edges[mid] > t:
+                hi = mid
+            else:
+                lo = mid + 1
+        k = lo
+        tau = t - origin[k]
+        w_last = np.nan
+        sb = 0.0
+        cb = 0.0
+        for i in range(2):
+            p = 0.0
+            dp = 0.0
+            ddp = 0.0
+            for d in range(int(sin[k, i, 5]) - 1, -1, -1):  # Horner for the polynomial and its derivatives
+                if derivs:
+                    ddp = ddp * tau + 2.0 * dp
+                    dp = dp * tau + p
+                p = p * tau + poly[k, i, d]
+            A = sin[k, i, 0]
+            if A != 0.0:
+                w = sin[k, i, 1]
+                if w != w_last:
+                    sb = np.sin(w * tau)
+                    cb = np.cos(w * tau)
+                    w_last = w
+                s = sb * sin[k, i, 3] + cb * sin[k, i, 4]
+                p += A * s
+                if derivs:
+                    co = cb * sin[k, i, 3] - sb * sin[k, i, 4]
+                    dp += A * w * co
+                    ddp -= A * w * w * s
+            if i == 0:
+                v0 += p
+                d0 += dp
+                a0 += ddp
+            else:
+                v1 += p
+                d1 += dp
+                a1 += ddp
+    return v0, v1, d0, d1, a0, a1
+
+
+# --- saturation (13) ----------------------------------------------------------------------------------------------
+@njit(cache=True, fastmath=False, inline="always")
+def _shape(xb, dxb, ddxb, k_c, beta, mode):
+    """(x_r, ẋ_r, ẍ_r, gap to the lower face, gap to the upper face) of one axis."""
+    if mode == SAT_NONE:
+        return xb, dxb, ddxb, k_c + xb, k_c - xb
+    edge = beta * k_c
+    if mode == SAT_HARD:
+        if abs(xb) <= edge:
+            return xb, dxb, ddxb, k_c + xb, k_c - xb
+        xr = edge if xb > edge else -edge
+        return xr, 0.0, 0.0, k_c + xr, k_c - xr
+    gamma = (1.0 - beta) * k_c
+    over = abs(xb) - edge
+    if over > 0.0:
+        e = np.exp(-over / gamma)
+        sign = 1.0 if xb > 0.0 else -1.0
+        xr = sign * (gamma * (1.0 - e) + edge)
+        dds = -sign * e / gamma
+        dxr = e * dxb
+        ddxr = dds * dxb * dxb + e * ddxb
+        near = gamma * e
+        if sign > 0.0:
+            return xr, dxr, ddxr, k_c + xr, near
+        return xr, dxr, ddxr, near, k_c - xr
+    if not over <= 0.0:  # NaN: keep it flowing into the non-finite check
+        return xb + over, dxb + over, ddxb + over, k_c + xb + over, k_c - xb + over
+    return xb, dxb, ddxb, k_c + xb, k_c - xb
+
+
+# --- the closed loop -------------------------------------------------------------------------------------------------
+@njit(cache=True, fastmath=False)
+def _rhs(t, y, args, out):
+    """dy/dt of the two-link closed loop into ``out``; returns the domain code (0 inside the domain).
+
+    ``args`` = (pf, pi, traj_ptr, traj_c0, traj_c1, traj_edges, traj_origin, traj_poly, traj_sin,
+    force_ptr, force_c0, force_c1, force_edges, force_origin, force_poly, force_sin).
+    """
+    pf, pi, tptr, tc0, tc1, tedg, tori, tpol, tsin, fptr, fc0, fc1, fedg, fori, fpol, fsin = args
+    l1 = pf[_L1]
+    l2 = pf[_L2]
+    q0, q1 = y[0], y[1]
+    w0, w1 = y[2], y[3]
+    ze0, ze1 = y[4], y[5]
+    dze0, dze1 = y[6], y[7]
+    th0, th1 = y[8], y[9]
+    s1 = np.sin(q0)
+    c1 = np.cos(q0)
+    s2 = np.sin(q1)
+    c2 = np.cos(q1)
+    s12 = s1 * c2 + c1 * s2
+    c12 = c1 * c2 - s1 * s2
+    # kinematics (3)
+    x0 = l1 * c1 + l2 * c12 - pf[_ORIGIN]
+    x1 = l1 * s1 + l2 * s12 - pf[_ORIGIN + 1]
+    J00 = -l1 * s1 - l2 * s12
+    J01 = -l2 * s12
+    J10 = l1 * c1 + l2 * c12
+    J11 = l2 * c12
+    det = J00 * J11 - J01 * J10
+    Ji00 = J11 / det
+    Ji01 = -J01 / det
+    Ji10 = -J10 / det
+    Ji11 = J00 / det
+    dx0 = J00 * w0 + J01 * w1
+    dx1 = J10 * w0 + J11 * w1
+    # desired trajectory and force
+    xd0, xd1, dxd0, dxd1, ddxd0, ddxd1 = _signal(t, tptr, tc0, tc1, tedg, tori, tpol, tsin, True)
+    fe0, fe1, _u0, _u1, _u2, _u3 = _signal(t, fptr, fc0, fc1, fedg, fori, fpol, fsin, False)
+    # admittance (12)
+    ddze0 = (fe0 - pf[_KVA] * dze0 - pf[_KK] * ze0) / pf[_KM]
+    ddze1 = (fe1 - pf[_KVA + 1] * dze1 - pf[_KK + 1] * ze1) / pf[_KM + 1]
+    # reference shaping (13)
+    sat = pi[_SAT]
+    beta = pf[_BETA]
+    kc0 = pf[_KC]
+    kc1 = pf[_KC + 1]
+    xr0, dxr0, ddxr0, gl0, gu0 = _shape(xd0 + ze0, dxd0 + dze0, ddxd0 + ddze0, kc0, beta, sat)
+    xr1, dxr1, ddxr1, gl1, gu1 = _shape(xd1 + ze1, dxd1 + dze1, ddxd1 + ddze1, kc1, beta, sat)
+    # barrier limits (16)–(17)
+    bar = pi[_BAR]
+    if bar == BAR_TV:
+        ka0, kb0, dka0, dkb0, ddka0, ddkb0 = gl0, gu0, dxr0, -dxr0, ddxr0, -ddxr0
+        ka1, kb1, dka1, dkb1, ddka1, ddkb1 = gl1, gu1, dxr1, -dxr1, ddxr1, -ddxr1
+    else:
+        ka0 = pf[_KCONST]
+        kb0 = ka0
+        ka1 = pf[_KCONST + 1]
+        kb1 = ka1
+        dka0 = dkb0 = ddka0 = ddkb0 = 0.0
+        dka1 = dkb1 = ddka1 = ddkb1 = 0.0
+    z0 = x0 - xr0
+    z1 = x1 - xr1
+    dz0 = dx0 - dxr0
+    dz1 = dx1 - dxr1
+    # BLF terms (20)–(22)
+    if bar == BAR_NONE:
+        xi0 = 0.0
+        xi1 = 0.0
+        V1 = 0.5 * z0 * z0 + 0.5 * z1 * z1
+        wt0 = z0
+        wt1 = z1
+    else:
+        k0 = kb0 if z0 > 0.0 else ka0
+        k1 = kb1 if z1 > 0.0 else ka1
+        xi0 = z0 / k0
+        xi1 = z1 / k1
+        V1 = 0.0  # finite whenever |ξ_i| < 1, which the domain test requires (see below)
+        wt0 = xi0 / (k0 * (1.0 - xi0 * xi0))
+        wt1 = xi1 / (k1 * (1.0 - xi1 * xi1))
+    # stabilizing function (24) and its exact derivative
+    ra0 = dka0 / ka0
+    rb0 = dkb0 / kb0
+    ra1 = dka1 / ka1
+    rb1 = dkb1 / kb1
+    dra0 = ddka0 / ka0 - ra0 * ra0
+    drb0 = ddkb0 / kb0 - rb0 * rb0
+    dra1 = ddka1 / ka1 - ra1 * ra1
+    drb1 = ddkb1 / kb1 - rb1 * rb1
+    num0 = ra0 * dra0 + rb0 * drb0
+    num1 = ra1 * dra1 + rb1 * drb1
+    lam = pf[_LAM]
+    if pi[_LAMIN] != 0:
+        S0 = np.sqrt(ra0 * ra0 + rb0 * rb0 + lam)
+        S1 = np.sqrt(ra1 * ra1 + rb1 * rb1 + lam)
+        dS0 = num0 / S0
+        dS1 = num1 / S1
+    else:
+        R0 = np.sqrt(ra0 * ra0 + rb0 * rb0)
+        R1 = np.sqrt(ra1 * ra1 + rb1 * rb1)
+        S0 = R0 + lam
+        S1 = R1 + lam
+        dS0 = num0 / R0 if R0 > 0.0 else 0.0
+        dS1 = num1 / R1 if R1 > 0.0 else 0.0
+    kz0 = pf[_KAPPA]
+    kz1 = pf[_KAPPA + 1]
+    al0 = -kz0 * z0 + dxr0 - z0 * S0
+    al1 = -kz1 * z1 + dxr1 - z1 * S1
+    dal0 = -kz0 * dz0 + ddxr0 - dz0 * S0 - z0 * dS0
+    dal1 = -kz1 * dz1 + ddxr1 - dz1 * S1 - z1 * dS1
+    v0 = dx0 - al0
+    v1 = dx1 - al1
+    # regressor (5) through joint space: v_r = J⁻¹α, a_r = J⁻¹(α̇ − J̇ v_r)
+    ww0 = w0
+    ww12 = w0 + w1
+    Jd00 = -l1 * c1 * ww0 - l2 * c12 * ww12
+    Jd01 = -l2 * c12 * ww12
+    Jd10 = -l1 * s1 * ww0 - l2 * s12 * ww12
+    Jd11 = -l2 * s12 * ww12
+    vr0 = Ji00 * al0 + Ji01 * al1
+    vr1 = Ji10 * al0 + Ji11 * al1
+    b0 = dal0 - (Jd00 * vr0 + Jd01 * vr1)
+    b1 = dal1 - (Jd10 * vr0 + Jd11 * vr1)
+    ar0 = Ji00 * b0 + Ji01 * b1
+    ar1 = Ji10 * b0 + Ji11 * b1
+    # ∂M/∂m1, ∂M/∂m2, ∂C/∂m2, ∂G/∂m1, ∂G/∂m2 of (45)
+    M1_00 = l1 * l1
+    Ma = l1 * l1 + l2 * l2 + 2 * l1 * l2 * c2
+    Mb = l2 * l2 + l1 * l2 * c2
+    Mc = l2 * l2
+    h = l1 * l2 * s2
+    C00 = -h * w1
+    C01 = -h * (w0 + w1)
+    C10 = h * w0
+    g0 = pf[_G]
+    g1 = pf[_G + 1]
+    G1_0 = -(-l1 * s1 * g0 + l1 * c1 * g1)
+    G2_0 = -(J00 * g0 + J10 * g1)
+    G2_1 = -(J01 * g0 + J11 * g1)
+    # joint regressor columns y1 (m1), y2 (m2)
+    y1_0 = M1_00 * ar0 + G1_0
+    y1_1 = 0.0
+    y2_0 = Ma * ar0 + Mb * ar1 + (C00 * vr0 + C01 * vr1) + G2_0
+    y2_1 = Mb * ar0 + Mc * ar1 + C10 * vr0 + G2_1
+    # ψ = J⁻ᵀ Y
+    ps00 = Ji00 * y1_0 + Ji10 * y1_1
+    ps10 = Ji01 * y1_0 + Ji11 * y1_1
+    ps01 = Ji00 * y2_0 + Ji10 * y2_1
+    ps11 = Ji01 * y2_0 + Ji11 * y2_1
+    pth0 = ps00 * th0 + ps01 * th1
+    pth1 = ps10 * th0 + ps11 * th1
+    # control (31)–(32)
+    f0 = -(pf[_KV] * v0 + pf[_KV + 1] * v1) + pth0 - wt0 - fe0
+    f1 = -(pf[_KV + 2] * v0 + pf[_KV + 3] * v1) + pth1 - wt1 - fe1
+    tau0 = J00 * f0 + J10 * f1
+    tau1 = J01 * f0 + J11 * f1
+    # adaptation: dθ̂/dt = −Γ(ψᵀv + σθ̂)
+    sig = pf[_SIGMA]
+    u0 = ps00 * v0 + ps10 * v1 + sig * th0
+    u1 = ps01 * v0 + ps11 * v1 + sig * th1
+    dth0 = -(pf[_GAMMA] * u0 + pf[_GAMMA + 1] * u1)
+    dth1 = -(pf[_GAMMA + 2] * u0 + pf[_GAMMA + 3] * u1)
+    # plant (1): M q̈ = τ + Jᵀ f_e − C q̇ − G with the true masses
+    m1 = pf[_M1]
+    m2 = pf[_M2]
+    te0 = J00 * fe0 + J10 * fe1
+    te1 = J01 * fe0 + J11 * fe1
+    M00 = m1 * M1_00 + m2 * Ma
+    M01 = m2 * Mb
+    M11 = m2 * Mc
+    r0 = tau0 + te0 - (m2 * (C00 * w0 + C01 * w1) + (m1 * G1_0 + m2 * G2_0))
+    r1 = tau1 + te1 - (m2 * (C10 * w0) + m2 * G2_1)
+    detM = M00 * M11 - M01 * M01
+    ddq0 = (M11 * r0 - M01 * r1) / detM
+    ddq1 = (M00 * r1 - M01 * r0) / detM
+    # domain, in the order of ClosedLoop.domain_code
+    if not (np.isfinite(x0) and np.isfinite(x1) and np.isfinite(z0) and np.isfinite(z1)
+            and np.isfinite(w0) and np.isfinite(w1)):  # fmt: skip
+        return _CODE_NONFINITE
+    if bar != BAR_NONE:
+        if ka0 <= 0.0 or kb0 <= 0.0 or not abs(xi0) < 1.0:
+            return _CODE_BARRIER
+        if ka1 <= 0.0 or kb1 <= 0.0 or not abs(xi1) < 1.0:
+            return _CODE_BARRIER + 1
+    if not abs(x0) < kc0:
+        return _CODE_BOX
+    if not abs(x1) < kc1:
+        return _CODE_BOX + 1
+    if bar == BAR_TV:
+        kres = pf[_KRES]
+        if min(ka0, kb0) < kres:
+            return _CODE_RESOLUTION
+        if min(ka1, kb1) < kres:
+            return _CODE_RESOLUTION + 1
+    # V_2 (28): only its finiteness enters the domain test. With |ξ_i| < 1 (checked above) the barrier
+    # terms of V_1 are finite, so they are not evaluated here.
+    jv0 = Ji00 * v0 + Ji01 * v1
+    jv1 = Ji10 * v0 + Ji11 * v1
+    tt0 = th0 - m1
+    tt1 = th1 - m2
+    V2 = (
+        V1
+        + 0.5 * (jv0 * (M00 * jv0 + M01 * jv1) + jv1 * (M01 * jv0 + M11 * jv1))
+        + 0.5 * (tt0 * (pf[_GINV] * tt0 + pf[_GINV + 1] * tt1) + tt1 * (pf[_GINV + 2] * tt0 + pf[_GINV + 3] * tt1))
+    )
+    if not (np.isfinite(ddq0) and np.isfinite(ddq1) and np.isfinite(dze0) and np.isfinite(dze1)
+            and np.isfinite(ddze0) and np.isfinite(ddze1) and np.isfinite(dth0) and np.isfinite(dth1)
+            and np.isfinite(V2)):  # fmt: skip
+        return _CODE_NONFINITE
+    out[0] = w0
+    out[1] = w1
+    out[2] = ddq0
+    out[3] = ddq1
+    out[4] = dze0
+    out[5] = dze1
+    out[6] = ddze0
+    out[7] = ddze1
+    out[8] = dth0
+    out[9] = dth1
+    return 0
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _axpy(y, a, x):
+    """y += a·x as a loop (blfrun.integrate._axpy without numba's temporary for a·x)."""
+    for i in range(y.shape[0]):
+        y[i] += a * x[i]
+
+
+_dopri5 = njit(cache=True, fastmath=False)(_bind_rhs(_integrate_mod.dopri5, "dopri5_twolink", _rhs, _axpy=_axpy))
+
+
+# --- drivers ---------------------------------------------------------------------------------------------------------
+@njit(cache=True, fastmath=False)
+def _args(i, pf, pi, tptr, toff, tedg, tori, tpol, tsin, fptr, foff, fedg, fori, fpol, fsin):
+    """The right-hand side's argument tuple of run ``i`` of a packed batch."""
+    return (pf[i], pi[i], tptr, toff[i], toff[i + 1], tedg, tori, tpol, tsin,
+            fptr, foff[i], foff[i + 1], fedg, fori, fpol, fsin)  # fmt: skip
+
+
+@njit(cache=True, fastmath=False)
+def _rhs_packed(t, y, pf, pi, tptr, toff, tedg, tori, tpol, tsin, fptr, foff, fedg, fori, fpol, fsin, out):
+    """:func:`_rhs` of run 0 of a packed batch (the Python-callable entry point of :func:`rhs_function`)."""
+    a = _args(0, pf, pi, tptr, toff, tedg, tori, tpol, tsin, fptr, foff, fedg, fori, fpol, fsin)
+    return _rhs(t, y, a, out)
+
+
+@njit(cache=True, fastmath=False)
+def _run(i, pf, pi, tptr, toff, tedg, tori, tpol, tsin, fptr, foff, fedg, fori, fpol, fsin,
+         y0, t_out, o_off, stops, s_off, tol, max_steps, step_log,
+         y_all, n_out, status, code, t_last, y_last, stats):  # fmt: skip
+    """Integrate run ``i`` of a packed batch and store its results in row/slice ``i`` of the outputs."""
+    a = _args(i, pf, pi, tptr, toff, tedg, tori, tpol, tsin, fptr, foff, fedg, fori, fpol, fsin)
+    t_i = t_out[o_off[i] : o_off[i + 1]]
+    y_i, n_i, st, cd, tl, yl, sts, _h = _dopri5(
+        a, y0[i], t_i, stops[s_off[i] : s_off[i + 1]], tol[i, 0], tol[i, 1], 0.0, tol[i, 2],
+        max_steps[i], step_log,
+    )  # fmt: skip
+    y_all[o_off[i] : o_off[i] + n_i, :] = y_i[:n_i]
+    n_out[i] = n_i
+    status[i] = st
+    code[i] = cd
+    t_last[i] = tl
+    y_last[i, :] = yl
+    stats[i, :] = sts
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _run_many(pf, pi, tptr, toff, tedg, tori, tpol, tsin, fptr, foff, fedg, fori, fpol, fsin,
+              y0, t_out, o_off, stops, s_off, tol, max_steps, step_logs,
+              y_all, n_out, status, code, t_last, y_last, stats):  # fmt: skip
+    """:func:`_run` for every run of a packed batch, in parallel (one adaptive integration per run)."""
+    R = pf.shape[0]
+    for i in prange(R):
+        _run(i, pf, pi, tptr, toff, tedg, tori, tpol, tsin, fptr, foff, fedg, fori, fpol, fsin,
+             y0, t_out, o_off, stops, s_off, tol, max_steps, step_logs[i],
+             y_all, n_out, status, code, t_last, y_last, stats)  # fmt: skip
+
+
+# --- packing -----------------------------------------------------------------------------------------------------------
+def supports(setup) -> bool:
+    """True when the compiled engine can integrate ``setup`` (the builtin two-link robot)."""
+    from blfrun.robots.twolink import TwoLink
+
+    return type(setup.loop.robot) is TwoLink
+
+
+def _sinusoid_table(poly: np.ndarray, sin: np.ndarray) -> np.ndarray:
+    """(A, ω, φ, cos φ, sin φ, polynomial coefficients in use) per piece and axis."""
+    tab = np.zeros((*sin.shape[:2], 6))
+    tab[..., :3] = sin
+    tab[..., 3] = np.cos(sin[..., 2])
+    tab[..., 4] = np.sin(sin[..., 2])
+    nz = poly != 0.0
+    tab[..., 5] = np.where(nz.any(axis=-1), poly.shape[-1] - np.argmax(nz[..., ::-1], axis=-1), 0)
+    return tab
+
+
+class Packed:
+    """Flat arrays describing a batch of two-link set-ups (see :func:`pack`)."""
+
+    def __init__(self, setups) -> None:
+        R = len(setups)
+        pf = np.zeros((R, _NF))
+        pi = np.zeros((R, _NI), np.int64)
+        tol = np.zeros((R, 3))
+        max_steps = np.zeros(R, np.int64)
+        y0 = np.zeros((R, STATE_SIZE))
+        sig = {"t": [[], [], [], [], []], "f": [[], [], [], [], []]}
+        offs = {"t": [0], "f": [0]}
+        base = {"t": 0, "f": 0}
+        t_outs, stops = [], []
+        for r, s in enumerate(setups):
+            if not supports(s):
+                raise ValueError("the compiled engine supports the builtin two-link robot only")
+            loop, P, robot = s.loop, s.loop.params, s.loop.robot
+            pf[r, _ORIGIN : _ORIGIN + 2] = P.origin
+            pf[r, _KC : _KC + 2] = P.k_c
+            pf[r, _KM : _KM + 2] = P.k_m
+            pf[r, _KVA : _KVA + 2] = P.k_v
+            pf[r, _KK : _KK + 2] = P.k_k
+            pf[r, _BETA] = P.beta
+            pf[r, _KCONST : _KCONST + 2] = np.broadcast_to(np.asarray(P.k_const, float), (2,))
+            pf[r, _KAPPA : _KAPPA + 2] = P.kappa_z
+            pf[r, _KV : _KV + 4] = np.asarray(P.K_v, float).reshape(4)
+            pf[r, _GAMMA : _GAMMA + 4] = np.asarray(P.Gamma, float).reshape(4)
+            pf[r, _GINV : _GINV + 4] = np.asarray(loop.Gamma_inv, float).reshape(4)
+            pf[r, _SIGMA] = P.sigma
+            pf[r, _LAM] = P.lam
+            pf[r, _KRES] = P.k_resolution
+            pf[r, _L1], pf[r, _L2] = robot.l1, robot.l2
+            pf[r, _M1], pf[r, _M2] = robot.theta_true
+            pf[r, _G : _G + 2] = robot.g
+            pi[r, _SAT] = _SAT_CODES[P.saturation]
+            pi[r, _BAR] = _BAR_CODES[P.barrier]
+            pi[r, _LAMIN] = 1 if P.lam_inside else 0
+            sim = s.scenario.simulation
+            tol[r] = (sim.rtol, sim.atol, sim.max_step)
+            max_steps[r] = sim.max_steps
+            y0[r] = s.y0
+            t_outs.append(np.asarray(s.t_out, float))
+            stops.append(np.asarray(loop.t_stops, float))
+            for key, signal in (("t", loop.trajectory), ("f", loop.force)):
+                ptr, edges, origin, poly, sn = signal.pack()
+                lst = sig[key]
+                lst[0].append(ptr[1:] + base[key])  # absolute piece index ranges
+                lst[1].append(edges)
+                lst[2].append(origin)
+                lst[3].append(poly.reshape(-1, 2, 6))
+                lst[4].append(_sinusoid_table(poly.reshape(-1, 2, 6), sn.reshape(-1, 2, 3)))
+                base[key] += len(origin)
+                offs[key].append(offs[key][-1] + len(ptr) - 1)
+        self.R = R
+        self.pf, self.pi, self.tol, self.max_steps, self.y0 = pf, pi, tol, max_steps, y0
+        packed = {}
+        for key in ("t", "f"):
+            lst = sig[key]
+            packed[key] = (
+                np.concatenate([np.zeros(1, np.int64), *lst[0]]).astype(np.int64),
+                np.asarray(offs[key], np.int64),
+                np.ascontiguousarray(np.concatenate(lst[1])) if lst[1] else np.zeros(0),
+                np.ascontiguousarray(np.concatenate(lst[2])) if lst[2] else np.zeros(0),
+                np.ascontiguousarray(np.concatenate(lst[3])) if lst[3] else np.zeros((0, 2, 6)),
+                np.ascontiguousarray(np.concatenate(lst[4])) if lst[4] else np.zeros((0, 2, 6)),
+            )
+        self.signals = (*packed["t"], *packed["f"])
+        self.t_outs = t_outs
+        self.t_out = np.concatenate(t_outs)
+        self.o_off = np.concatenate([[0], np.cumsum([len(t) for t in t_outs])]).astype(np.int64)
+        self.stops = np.concatenate(stops) if stops else np.zeros(0)
+        self.s_off = np.concatenate([[0], np.cumsum([len(s) for s in stops])]).astype(np.int64)
+
+    def params(self) -> tuple:
+        """(pf, pi, tptr, toff, tedg, tori, tpol, tsin, fptr, foff, fedg, fori, fpol, fsin)."""
+        return (self.pf, self.pi, *self.signals)
+
+
+def pack(setups) -> Packed:
+    """Pack one set-up or a list of set-ups into the flat arrays of the compiled kernel."""
+    return Packed(setups if isinstance(setups, list | tuple) else [setups])
+
+
+def rhs_function(setup):
+    """The compiled right-hand side of ``setup`` as a Python callable ``f(t, y, args, out) -> code``.
+
+    Same calling convention as :meth:`blfrun.closedloop.ClosedLoop.rhs` (``args`` is ignored), so it can be
+    passed to :func:`blfrun.integrate.dopri5` or wrapped for :func:`scipy.integrate.solve_ivp`.
+    """
+    params = pack(setup).params()
+
+    def f(t, y, args, out):
+        return _rhs_packed(float(t), y, *params, out)
+
+    return f
+
+
+# --- integration ------------------------------------------------------------------------------------------------------
+def _allocate(pk: Packed):
+    R = pk.R
+    N = STATE_SIZE
+    return (
+        np.zeros((len(pk.t_out), N)),
+        np.zeros(R, np.int64),
+        np.zeros(R, np.int64),
+        np.zeros(R, np.int64),
+        np.zeros(R),
+        np.zeros((R, N)),
+        np.zeros((R, 5), np.int64),
+    )
+
+
+def _results(pk: Packed, outs, logs) -> list[tuple]:
+    y_all, n_out, status, code, t_last, y_last, stats = outs
+    res = []
+    for i in range(pk.R):
+        a, b = pk.o_off[i], pk.o_off[i + 1]
+        y_i = y_all[a:b].copy()
+        res.append((pk.t_outs[i], y_i, int(n_out[i]), int(status[i]), int(code[i]), float(t_last[i]),
+                    y_last[i].copy(), [logs[i]], stats[i, :4].copy()))  # fmt: skip
+    return res
+
+
+def _log_capacity() -> int:
+    from blfrun.engines import STEP_LOG_CAPACITY
+
+    return STEP_LOG_CAPACITY
+
+
+def integrate(setup) -> tuple:
+    """Integrate a two-link set-up with the compiled kernel.
+
+    Returns
+    -------
+    tuple
+        ``(t_out, y_out, n_out, status, code, t_last, y_last, logs, stats)`` as
+        :func:`blfrun.engines._finish` takes it: ``logs`` is a one-element list with the (L, 11) array of
+        logged accepted steps [t, y], ``stats`` the rhs evaluations, accepted, error- and domain-rejected steps.
+    """
+    pk = pack(setup)
+    outs = _allocate(pk)
+    step_log = np.empty((_log_capacity(), STATE_SIZE + 1))  # only the rows written become resident
+    _run(0, *pk.params(), pk.y0, pk.t_out, pk.o_off, pk.stops, pk.s_off, pk.tol, pk.max_steps, step_log, *outs)
+    n_log = int(outs[6][0, 4])
+    return _results(pk, outs, [step_log[:n_log].copy()])[0]
+
+
+def integrate_many(setups, workers: int | None = None, batch_log_rows: int = 65_536) -> list[tuple]:
+    """Integrate many two-link set-ups in parallel (``numba.prange`` over runs).
+
+    Parameters
+    ----------
+    setups : sequence of Setup
+    workers : int, optional
+        Threads to use (default: numba's default, the number of cores).
+    batch_log_rows : int
+        Step-log rows reserved per run inside the parallel loop; a run that logs more is integrated again
+        on its own with the full :data:`blfrun.engines.STEP_LOG_CAPACITY` (the integration is deterministic,
+        so the result is the same).
+
+    Returns
+    -------
+    list of tuple
+        One :func:`integrate` tuple per set-up, in order, each identical to ``integrate(setup)``.
+    """
+    setups = list(setups)
+    if not setups:
+        return []
+    cap = _log_capacity()
+    rows = min(batch_log_rows, cap)
+    pk = pack(setups)
+    outs = _allocate(pk)
+    logs_buf = np.empty((pk.R, rows, STATE_SIZE + 1))  # virtual until written
+    previous = numba.get_num_threads()
+    if workers is not None:
+        numba.set_num_threads(max(1, min(int(workers), numba.config.NUMBA_NUM_THREADS)))
+    try:
+        _run_many(*pk.params(), pk.y0, pk.t_out, pk.o_off, pk.stops, pk.s_off, pk.tol, pk.max_steps,
+                  logs_buf, *outs)  # fmt: skip
+    finally:
+        numba.set_num_threads(previous)
+    stats = outs[6]
+    logs = [logs_buf[i, : int(stats[i, 4])].copy() for i in range(pk.R)]
+    del logs_buf
+    res = _results(pk, outs, logs)
+    for i in range(pk.R):
+        if stats[i, 4] >= rows and rows < cap and stats[i, 1] > rows:
+            res[i] = integrate(setups[i])  # the log overflowed the batch buffer
+    return res
+
+
+
+def solve_ivp_reference(setup, method: str = "DOP853", rtol: float = 1e-10, atol: float = 1e-12) -> np.ndarray:
+    """States at ``setup.t_out`` from :func:`scipy.integrate.solve_ivp` over the compiled right-hand side.
+
+    The independent accuracy reference of the compiled engine (issue 2): a different integrator (DOP853 by
+    default, at tight tolerances), run piecewise between the loop's discontinuities ``t_stops`` (each piece
+    starting from the state the previous one reached). A stage outside the domain returns NaN, which makes
+    scipy shrink the step. Returns an array (len(t_out), 10); rows past a failure are NaN.
+    """
+    from scipy.integrate import solve_ivp
+
+    f = rhs_function(setup)
+    out = np.zeros(STATE_SIZE)
+
+    def fun(t, y):
+        if f(t, y, None, out) != 0:
+            return np.full(STATE_SIZE, np.nan)
+        return out.copy()
+
+    t_out = np.asarray(setup.t_out, float)
+    t0, t1 = t_out[0], t_out[-1]
+    stops = [t for t in np.asarray(setup.loop.t_stops, float) if t0 < t < t1]
+    bounds = [t0, *stops, t1]
+    Y = np.full((len(t_out), STATE_SIZE), np.nan)
+    Y[0] = setup.y0
+    y = np.asarray(setup.y0, float)
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        sel = np.nonzero((t_out > a) & (t_out <= b))[0]
+        t_eval = np.union1d(t_out[sel], [b])
+        sol = solve_ivp(fun, (a, b), y, method=method, rtol=rtol, atol=atol, t_eval=t_eval)
+        if sol.status != 0:
+            break
+        Y[sel] = sol.y.T[np.searchsorted(t_eval, t_out[sel])]
+        y = sol.y[:, -1]
+    return Y

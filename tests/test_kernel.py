@@ -1,0 +1,216 @@
+"""The compiled engine (blfrun.kernel) against the numpy reference closed loop and an independent integrator.
+
+* the compiled right-hand side equals ``ClosedLoop.rhs`` (derivative and domain code) on random states, in and
+  out of the domain, for every saturation × barrier × λ placement (with full K_v and Γ, gravity, σ, θ̂(0)),
+  and for every trajectory and force kind;
+* ``kernel.integrate`` follows the reference engine's trajectory (same algorithm, other implementation);
+* issue 2's acceptance test: over the whole 40 s paper run the compiled engine stays within 1e-6 m (in x) of
+  ``solve_ivp(method="DOP853", rtol=1e-10, atol=1e-12)``;
+* ``integrate_many`` gives, run by run, exactly what ``integrate`` gives.
+
+The first use compiles the kernel (≈10 s once); numba caches it on disk afterwards.
+"""
+
+from __future__ import annotations
+
+import os
+import zlib
+
+import numpy as np
+import pytest
+from helpers import make_scenario
+
+from blfrun import kernel
+from blfrun.build import build
+from blfrun.engines import integrate_reference
+
+SEED = int(os.environ.get("BLFRUN_TEST_SEED", "0"))
+FULL_KV = [[1.2, 0.3], [0.3, 0.9]]
+FULL_GAMMA = [[1.0, 0.2], [0.2, 0.5]]
+
+
+def _random_states(setup, n, rng, spread=1.0):
+    """States around the initial one: mostly in the domain, some (larger spread) outside."""
+    y0 = setup.y0
+    scale = np.r_[0.05, 0.05, 0.3, 0.3, 0.01, 0.01, 0.05, 0.05, 1.0, 1.0] * spread
+    return [(rng.uniform(0, setup.t_out[-1]), y0 + rng.normal(size=10) * scale) for _ in range(n)]
+
+
+def _compare(setup, states):
+    """Assert kernel == reference on every state; return (number in the domain, set of codes seen)."""
+    f = kernel.rhs_function(setup)
+    inside, codes = 0, set()
+    a, b = np.zeros(10), np.zeros(10)
+    for t, y in states:
+        a[:] = 0.0
+        b[:] = 0.0
+        ca = f(t, y, None, a)
+        cb = setup.loop.rhs(t, y, None, b)
+        assert ca == cb, f"domain code {ca} (kernel) != {cb} (reference) at t={t}, y={y.tolist()}"
+        codes.add(cb)
+        if cb == 0:
+            inside += 1
+            # ~1e-12 relative per block of the state, loosened by the factor 1/(1 − ξ²) that the BLF terms
+            # apply to rounding errors (the equations are evaluated in a different order)
+            xi = np.max(np.abs(setup.loop.evaluate(t, y)["xi"]))
+            tol = 1e-12 / (1.0 - xi * xi)
+            for k in range(0, 10, 2):
+                scale = np.max(np.abs(b[k : k + 2]))
+                assert np.max(np.abs(a[k : k + 2] - b[k : k + 2])) <= tol * scale, (t, y.tolist(), a, b)
+    return inside, codes
+
+
+OPTIONS = [
+    (sat, bar, lam)
+    for sat in ("soft", "hard", "none")
+    for bar in ("time-varying", "constant", "none")
+    for lam in ("inside", "outside")
+]
+
+
+@pytest.mark.parametrize(("saturation", "barrier", "lam"), OPTIONS)
+def test_rhs_matches_reference_for_every_option(saturation, barrier, lam):
+    controller = {"barrier": barrier, "lambda_placement": lam, "K_v": FULL_KV, "Gamma": FULL_GAMMA,
+                  "sigma": 0.05, "theta_hat_0": [0.7, 1.3], "kappa_z": [4.0, 3.0]}  # fmt: skip
+    if barrier == "constant":
+        controller["k_barrier"] = [0.12, 0.1]
+    s = build(
+        make_scenario(
+            robot={"kind": "twolink", "lengths": [0.3, 0.32], "masses": [1.5, 1.0], "gravity": [0.3, -9.81]},
+            reference={"saturation": saturation, "beta": 0.95},
+            controller=controller,
+            force={"kind": "pulse", "amplitude": [3.0, 6.0], "onset": 1.0},
+            admittance={"k_m": [20.0, 15.0], "k_v": [20.0, 25.0], "k_k": [100.0, 60.0]},
+        )
+    )
+    rng = np.random.default_rng(zlib.crc32(f"{saturation}/{barrier}/{lam}/{SEED}".encode()))
+    states = _random_states(s, 150, rng) + _random_states(s, 100, rng, spread=6.0)
+    # states whose reference x̄_r is deep in the saturation band (tiny k_b): resolution and barrier codes
+    for t, y in _random_states(s, 50, rng):
+        y = y.copy()
+        y[4:6] = rng.uniform(-0.06, 0.06, 2)  # ζ
+        states.append((t, y))
+    inside, codes = _compare(s, states)
+    assert inside >= 50
+    if barrier != "none":
+        assert codes & {1, 2}, codes  # barrier violations were exercised
+    assert codes & {100, 101} or barrier != "none", codes
+
+
+def _csv(tmp_path):
+    p = tmp_path / "f.csv"
+    t = np.linspace(0, 40, 81)
+    rows = ["t,f_e_1,f_e_2", *[f"{a},{np.sin(a)},{np.cos(0.3 * a)}" for a in t]]
+    p.write_text("\n".join(rows))
+    return str(p)
+
+
+TRAJECTORIES = [
+    {"kind": "circle", "radius": 0.1, "omega": 0.7, "phase": 0.3, "center": [0.01, -0.02]},
+    {"kind": "lissajous", "amplitude": [0.1, 0.08], "omega": [0.5, 1.1], "phase": [0.0, 0.4]},
+    {"kind": "constant", "point": [0.05, -0.03]},
+    {"kind": "min-jerk", "start": [0.0, 0.0], "goal": [0.1, -0.05], "t_start": 2.0, "duration": 3.0},
+    {"kind": "waypoints", "times": [0.0, 5.0, 12.0, 30.0], "points": [[0.0, 0.0], [0.1, 0.05], [-0.05, 0.1],
+                                                                     [0.0, 0.0]]},
+]
+FORCES = [
+    {"kind": "pulse"},
+    {"kind": "step", "time": 5.0, "amplitude": [1.0, -2.0], "duration": 7.0},
+    {"kind": "constant", "amplitude": [0.5, -0.3]},
+    {"kind": "sinusoid", "amplitude": [1.0, 2.0], "omega": [0.5, 2.0], "phase": [0.1, 0.0], "offset": [0.2, 0.0],
+     "start": 3.0, "stop": 25.0},
+    {"kind": "none"},
+    {"kind": "sum", "terms": [{"kind": "pulse"}, {"kind": "sinusoid", "amplitude": 0.5, "omega": 3.0}]},
+    "csv",
+]
+
+
+@pytest.mark.parametrize("trajectory", TRAJECTORIES, ids=lambda d: d["kind"])
+@pytest.mark.parametrize("force", FORCES, ids=lambda d: d if isinstance(d, str) else d["kind"])
+def test_rhs_matches_reference_for_every_signal(trajectory, force, tmp_path):
+    if force == "csv":
+        force = {"kind": "csv", "path": _csv(tmp_path)}
+    s = build(make_scenario(trajectory=trajectory, force=force, initial={"x": [0.0, 0.0]}))
+    rng = np.random.default_rng(7)
+    states = _random_states(s, 60, rng)
+    # every piece of every signal: times at and around the breakpoints
+    for tb in s.loop.t_stops:
+        for dt in (-1e-9, 0.0, 1e-9, 0.3):
+            states.append((tb + dt, states[0][1]))
+    inside, _ = _compare(s, states)
+    assert inside >= 10
+
+
+def test_rhs_nonfinite_and_box_codes():
+    s = build(make_scenario(controller={"barrier": "none"}, reference={"saturation": "none"}))
+    y = s.y0.copy()
+    y[2] = np.nan
+    _compare(s, [(1.0, y)])
+    y = s.y0.copy()
+    y[0] += 1.2  # far outside the box
+    inside, codes = _compare(s, [(1.0, y)])
+    assert codes == {100}
+
+
+def _x(setup, Y):
+    return setup.robot.fk(Y[:, :2]) - setup.loop.params.origin
+
+
+def _engines_agree(s, atol_x):
+    ref = integrate_reference(s)
+    out = kernel.integrate(s)
+    t_out, y_out, n_out, status, code, t_last, y_last, logs, stats = out
+    assert status == ref.status == 0 and n_out == len(s.t_out) and t_last == s.t_out[-1]
+    np.testing.assert_allclose(_x(s, y_out), _x(s, ref.y), rtol=0, atol=atol_x)
+    assert logs[0].shape == (stats[1], 11)
+    np.testing.assert_allclose(logs[0][-1, 1:], y_last)
+
+
+# The two engines run the same algorithm on right-hand sides equal to ~1e-15; the step sequences coincide
+# until a rounding-level difference flips one accept/reject decision, after which the trajectories differ by
+# the integration error (~1e-7 m at the paper's rtol 1e-8). So "same trajectory to 1e-8 m" is tested at
+# tolerances whose integration error is below that.
+def test_integrate_follows_reference_engine_through_force_onset():
+    s = build(make_scenario(force={"kind": "pulse", "onset": 1.5}, simulation={"duration": 3.0, "rtol": 1e-10,
+                                                                              "atol": 1e-12}))  # fmt: skip
+    _engines_agree(s, 1e-8)
+
+
+@pytest.mark.slow
+def test_integrate_follows_reference_engine_paper_12s():
+    s = build(make_scenario(simulation={"duration": 12.0, "rtol": 1e-10, "atol": 1e-12}))
+    _engines_agree(s, 1e-8)
+
+
+def test_issue2_acceptance_compiled_paper_run_within_1e6_m_of_dop853():
+    """Issue 2 acceptance: the 40 s paper run, compiled engine vs DOP853 rtol 1e-10 / atol 1e-12 (1e-6 m in x)."""
+    s = build(make_scenario())
+    out = kernel.integrate(s)
+    assert out[3] == 0 and out[2] == len(s.t_out)
+    Y = kernel.solve_ivp_reference(s, "DOP853", rtol=1e-10, atol=1e-12)
+    assert np.all(np.isfinite(Y))
+    dev = np.abs(_x(s, out[1]) - _x(s, Y)).max()
+    assert dev < 1e-6, f"max deviation in x {dev:.3g} m"
+
+
+def test_integrate_many_equals_sequential_integrate():
+    setups = [build(make_scenario(force={"kind": "pulse", "amplitude": [a, 2 * a]}, simulation={"duration": d}))
+              for a, d in ((0.0, 6.0), (1.0, 12.0), (2.5, 4.0), (1.7, 8.0))]  # fmt: skip
+    many = kernel.integrate_many(setups, workers=2)
+    # a run whose log overflows the per-run batch buffer is redone alone: same result
+    few_rows = kernel.integrate_many(setups[:2], batch_log_rows=50)
+    for i, s in enumerate(setups):
+        one = kernel.integrate(s)
+        for got in (many[i], few_rows[i]) if i < 2 else (many[i],):
+            assert np.array_equal(got[0], one[0]) and np.array_equal(got[1], one[1])
+            assert got[2:7:1][:4] == one[2:7:1][:4] and np.array_equal(got[6], one[6])
+            assert np.array_equal(got[7][0], one[7][0]) and np.array_equal(got[8], one[8])
+
+
+def test_engines_use_the_kernel_for_twolink():
+    from blfrun.engines import integrate_setup
+
+    s = build(make_scenario(simulation={"duration": 2.0}))
+    assert kernel.supports(s)
+    raw = integrate_setup(s, "compiled")
+    assert raw.engine == "compiled" and raw.status == 0 and raw.stats["steps_accepted"] > 0
