@@ -107,7 +107,7 @@ def _bind_rhs(func, name: str, rhs, **overrides):
 
 
 # --- piecewise signals ------------------------------------------------------------------------------------------
-@njit(cache=True, fastmath=False, inline="always")
+@njit(cache=True, fastmath=False)
 def _signal(t, ptr, c0, c1, edges, origin, poly, sin, derivs):
     """Value (and, if ``derivs``, 1st and 2nd derivative) of the channels c0..c1-1 of a packed two-axis signal.
 
@@ -168,7 +168,7 @@ def _signal(t, ptr, c0, c1, edges, origin, poly, sin, derivs):
 
 
 # --- saturation (13) ----------------------------------------------------------------------------------------------
-@njit(cache=True, fastmath=False, inline="always")
+@njit(cache=True, fastmath=False)
 def _shape(xb, dxb, ddxb, k_c, beta, mode):
     """(x_r, ẋ_r, ẍ_r, gap to the lower face, gap to the upper face) of one axis."""
     if mode == SAT_NONE:
@@ -478,10 +478,10 @@ def _run_many(pf, pi, tptr, toff, tedg, tori, tpol, tsin, fptr, foff, fedg, fori
 
 # --- packing -----------------------------------------------------------------------------------------------------------
 def supports(setup) -> bool:
-    """True when the compiled engine can integrate ``setup`` (the builtin two-link robot)."""
+    """True when the compiled engine can integrate ``setup`` (the builtin two-link robot, no departures)."""
     from blfrun.robots.twolink import TwoLink
 
-    return type(setup.loop.robot) is TwoLink
+    return type(setup.loop.robot) is TwoLink and getattr(setup.loop, "departures", None) is None
 
 
 def _sinusoid_table(poly: np.ndarray, sin: np.ndarray) -> np.ndarray:
@@ -636,11 +636,16 @@ def integrate(setup) -> tuple:
         logged accepted steps [t, y], ``stats`` the rhs evaluations, accepted, error- and domain-rejected steps.
     """
     pk = pack(setup)
-    outs = _allocate(pk)
+    pf, pi, tptr, toff, tedg, tori, tpol, tsin, fptr, foff, fedg, fori, fpol, fsin = pk.params()
+    args = (pf[0], pi[0], tptr, toff[0], toff[1], tedg, tori, tpol, tsin,
+            fptr, foff[0], foff[1], fedg, fori, fpol, fsin)  # what _args(0, ...) builds in compiled code
     step_log = np.empty((_log_capacity(), STATE_SIZE + 1))  # only the rows written become resident
-    _run(0, *pk.params(), pk.y0, pk.t_out, pk.o_off, pk.stops, pk.s_off, pk.tol, pk.max_steps, step_log, *outs)
-    n_log = int(outs[6][0, 4])
-    return _results(pk, outs, [step_log[:n_log].copy()])[0]
+    # _dopri5 is called from Python (not through _run) so that a first use compiles one function level less
+    y_out, n_out, status, code, t_last, y_last, stats, _h = _dopri5(
+        args, pk.y0[0], pk.t_out, pk.stops, pk.tol[0, 0], pk.tol[0, 1], 0.0, pk.tol[0, 2], pk.max_steps[0], step_log
+    )
+    return (pk.t_outs[0], y_out, int(n_out), int(status), int(code), float(t_last), y_last,
+            [step_log[: int(stats[4])].copy()], stats[:4].copy())  # fmt: skip
 
 
 def integrate_many(setups, workers: int | None = None, batch_log_rows: int = 65_536) -> list[tuple]:

@@ -1,0 +1,219 @@
+"""Speed benchmarks of issue 6: prints a table (target, baseline, blfrun, ratio, max deviation) and exits 1
+when a target is missed.
+
+    python benchmarks/run.py            # every target (a few minutes)
+    python benchmarks/run.py 1 2 5      # selected targets
+
+Targets (all ratios measured in this process, against benchmarks/baseline.py on the same machine):
+1. single warm paper run ≥ 300× the baseline (stretch 800×), within 1e-6 m of DOP853 (rtol 1e-10) in x;
+2. 256 paper runs, force scale in [0, 3], in ≤ 3 s wall on 2 cores and ≥ 1000× the baseline's sequential
+   throughput (baseline timed on a few runs and extrapolated);
+3. first use: ``blfrun simulate`` with an empty numba cache ≤ 10 s, warm without the report ≤ 1.5 s;
+4. URDF 3-joint arm (scenarios/arm3.toml), reference engine, ≥ 20× real time;
+5. start-up: ``blfrun --help`` ≤ 0.5 s, ``blfrun validate scenarios/paper.toml`` ≤ 1 s;
+6. memory: RSS stays flat over a 1000-run sweep in batches of integrate_many.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+
+import baseline  # noqa: E402
+
+import blfrun  # noqa: E402
+from blfrun import kernel  # noqa: E402
+from blfrun.build import build  # noqa: E402
+
+PAPER = ROOT / "scenarios" / "paper.toml"
+ROWS: list[tuple[str, str, str, str, str, bool]] = []  # target, baseline, blfrun, ratio, deviation, met
+
+
+def row(target, base, ours, ratio, dev, met):
+    ROWS.append((target, base, ours, ratio, dev, bool(met)))
+    print(f"  {'ok  ' if met else 'MISS'} {target}: baseline {base} | blfrun {ours} | {ratio} | {dev}", flush=True)
+
+
+def best_of(fn, n):
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def x_of(setup, Y):
+    return setup.robot.fk(np.asarray(Y)[:, :2]) - setup.loop.params.origin
+
+
+def scaled(scale: float):
+    sc = blfrun.load_scenario(PAPER)
+    f = sc.force.model_copy(update={"amplitude": [scale * 1.0, scale * 2.0]})
+    return sc.model_copy(update={"force": f})
+
+
+def cli(*args, env=None, n=1):
+    exe = Path(sys.executable).with_name("blfrun")
+    cmd = [str(exe), *args] if exe.exists() else [sys.executable, "-m", "blfrun.cli", *args]
+    best = np.inf
+    for _ in range(n):
+        t0 = time.perf_counter()
+        p = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+        best = min(best, time.perf_counter() - t0)
+        if p.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed ({p.returncode}): {p.stderr[-2000:]}")
+    return best
+
+
+# --- targets ---------------------------------------------------------------------------------------------------
+def target1():
+    s = build(blfrun.load_scenario(PAPER))
+    kernel.integrate(s)  # warm (compiles or loads the cache)
+    t_ours = best_of(lambda: kernel.integrate(s), 15)
+    out = kernel.integrate(s)
+    sol, t_base = baseline.run_baseline(s)
+    t_base = min(t_base, baseline.run_baseline(s)[1])  # best of two, like blfrun's best of 15
+    ref = kernel.solve_ivp_reference(s, "DOP853", 1e-10, 1e-12)
+    xr = x_of(s, ref)
+    dev_ours = np.abs(x_of(s, out[1]) - xr).max()
+    dev_base = np.abs(x_of(s, sol.y.T) - xr).max()
+    ratio = t_base / t_ours
+    st = out[8]
+    print(f"    rhs evaluations {st[0]}, accepted {st[1]}, rejected (error) {st[2]}, rejected (domain) {st[3]}; "
+          f"baseline nfev {sol.nfev}; baseline rhs check vs ClosedLoop {baseline.check_against_reference(s):.1e}")
+    t_sim = best_of(lambda: blfrun.simulate(blfrun.load_scenario(PAPER)), 3)
+    print(f"    whole blfrun.simulate (load, build, integrate, signals, metrics): {t_sim * 1e3:.0f} ms")
+    row("1 single paper run (warm)", f"{t_base:.2f} s (dev {dev_base:.1e} m)", f"{t_ours * 1e3:.1f} ms",
+        f"{ratio:.0f}× (≥300, stretch 800)", f"{dev_ours:.1e} m (≤1e-6)", ratio >= 300 and dev_ours <= 1e-6)
+    return t_base
+
+
+def target2(t_base_single=None):
+    scales = np.linspace(0.0, 3.0, 256)
+    t0 = time.perf_counter()
+    setups = [build(scaled(a)) for a in scales]
+    t_build = time.perf_counter() - t0
+    kernel.integrate_many(setups[:2], workers=2)  # warm the parallel kernel
+    t0 = time.perf_counter()
+    res = kernel.integrate_many(setups, workers=2)
+    t_ours = time.perf_counter() - t0
+    from blfrun.closedloop import describe_code
+
+    counts: dict[str, int] = {}
+    for r in res:
+        key = "ok" if r[3] == 0 else (describe_code(r[4])[0] if r[3] == 1 else f"solver-status-{r[3]}")
+        counts[key] = counts.get(key, 0) + 1
+    # baseline: a few runs, extrapolated to 256
+    probe = [0, 128, 255]
+    t_probe = [baseline.run_baseline(setups[i])[1] for i in probe]
+    t_base = float(np.mean(t_probe)) * len(scales)
+    # accuracy of a few runs against DOP853, up to where each run ended
+    devs = []
+    for i in (64, 170, 255):
+        s, r = setups[i], res[i]
+        ref = kernel.solve_ivp_reference(s, "DOP853", 1e-10, 1e-12)
+        n = r[2]
+        ok = np.all(np.isfinite(ref[:n]), axis=1)
+        devs.append(np.abs(x_of(s, r[1][:n][ok]) - x_of(s, ref[:n][ok])).max())
+    ratio = t_base / t_ours
+    print(f"    statuses: {counts}; building the 256 set-ups took {t_build:.2f} s (not in the time); "
+          f"baseline per run {', '.join(f'{t:.2f}' for t in t_probe)} s at scales {scales[probe].round(2).tolist()}")
+    row("2 sweep 256 runs, 2 threads", f"{t_base:.0f} s (extrapolated from 3 runs)", f"{t_ours:.2f} s",
+        f"{ratio:.0f}× (≥1000), wall ≤3 s", f"{max(devs):.1e} m on 3 runs", ratio >= 1000 and t_ours <= 3.0
+        and max(devs) <= 1e-6)  # fmt: skip
+
+
+def target3():
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {**os.environ, "NUMBA_CACHE_DIR": str(Path(tmp) / "numba-cache")}
+        t_cold = cli("simulate", str(PAPER), "--out", str(Path(tmp) / "cold"), env=env)
+        t_warm_report = cli("simulate", str(PAPER), "--out", str(Path(tmp) / "warm"), "--force", env=env)
+        t_warm = cli("simulate", str(PAPER), "--out", str(Path(tmp) / "warm2"), "--no-report", env=env, n=3)
+    row("3 first use (empty numba cache)", "-", f"{t_cold:.2f} s", "-", "with report, ≤10 s", t_cold <= 10)
+    row("3 warm CLI run, --no-report", "-", f"{t_warm:.2f} s", "-", f"≤1.5 s (with report {t_warm_report:.2f} s)",
+        t_warm <= 1.5)
+
+
+def target4():
+    from blfrun.engines import integrate_reference
+
+    sc = blfrun.load_scenario(ROOT / "scenarios" / "arm3.toml")
+    s = build(sc)
+    t0 = time.perf_counter()
+    raw = integrate_reference(s)
+    wall = time.perf_counter() - t0
+    rtf = raw.t_last / wall
+    print(f"    arm3: status {raw.status}, t_end {raw.t_last}, {raw.stats}, "
+          f"{wall / max(1, raw.stats['rhs_evaluations']) * 1e6:.0f} µs per rhs evaluation")
+    row("4 URDF arm3 40 s, reference engine", "-", f"{wall:.2f} s", f"{rtf:.1f}× real time (≥20)", "-", rtf >= 20)
+
+
+def target5():
+    t_help = cli("--help", n=3)
+    t_val = cli("validate", str(PAPER), n=3)
+    row("5 blfrun --help", "-", f"{t_help:.2f} s", "-", "≤0.5 s", t_help <= 0.5)
+    row("5 blfrun validate paper.toml", "-", f"{t_val:.2f} s", "-", "≤1 s", t_val <= 1.0)
+
+
+def _rss_mb():
+    with open("/proc/self/status") as f:
+        d = dict(line.split(":", 1) for line in f)
+    return int(d["VmRSS"].split()[0]) / 1024, int(d["VmHWM"].split()[0]) / 1024
+
+
+def target6(n_runs=1000, batch=64):
+    scales = np.linspace(0.0, 3.0, n_runs)
+    rss = []
+    t0 = time.perf_counter()
+    for a in range(0, n_runs, batch):
+        setups = [build(scaled(x)) for x in scales[a : a + batch]]
+        res = kernel.integrate_many(setups, workers=2)
+        # stand-in for streaming to disk: keep only a summary of each run
+        _ = [(r[3], r[5], float(np.abs(r[1][: r[2], :2]).max())) for r in res]
+        del res, setups
+        rss.append(_rss_mb())
+    wall = time.perf_counter() - t0
+    cur = [r[0] for r in rss]
+    peak = [r[1] for r in rss]
+    growth = peak[-1] - peak[1]
+    print(f"    RSS after each batch of {batch} (MB): {', '.join(f'{c:.0f}' for c in cur)}; peak {peak[-1]:.0f} MB; "
+          f"{n_runs} runs (build + integrate) in {wall:.1f} s")
+    row(f"6 memory, {n_runs}-run sweep", "-", f"peak RSS +{growth:.0f} MB after batch 2", "-",
+        "flat (≤ 50 MB growth)", growth <= 50)
+
+
+def main(argv):
+    import numba
+
+    sel = set(argv) or {"1", "2", "3", "4", "5", "6"}
+    info = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+    model = next((ln.split(":", 1)[1].strip() for ln in info.splitlines() if ln.startswith("Model name")), "?")
+    print(f"machine: {model}, {os.cpu_count()} cores; numba {numba.__version__}, numpy {np.__version__}; "
+          f"load average at start {os.getloadavg()[0]:.2f}")
+    t_base = target1() if "1" in sel else None
+    if "2" in sel:
+        target2(t_base)
+    for k, fn in (("3", target3), ("4", target4), ("5", target5), ("6", target6)):
+        if k in sel:
+            fn()
+    print(f"\nload average at the end {os.getloadavg()[0]:.2f} (timings are wall clock; other load inflates them)")
+    print("| target | baseline | blfrun | ratio | max deviation / bound | met |")
+    print("|---|---|---|---|---|---|")
+    for r in ROWS:
+        print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]} | {'yes' if r[5] else '**no**'} |")
+    return 0 if all(r[5] for r in ROWS) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
