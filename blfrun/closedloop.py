@@ -10,6 +10,8 @@ State vector: y = [q (n), q̇ (n), ζ (n), ζ̇ (n), θ̂ (p)].
 
 from __future__ import annotations
 
+import math
+from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +41,70 @@ def describe_code(code: int) -> tuple[str, int | None]:
     if CODE_RESOLUTION <= code < CODE_NONFINITE:
         return "precision-lost", code - CODE_RESOLUTION
     return "non-finite", None
+
+
+def _matvec(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """A x for one matrix and one vector."""
+    return A @ x
+
+
+def _batch_matvec(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """A x over matching leading batch axes."""
+    return np.einsum("...ij,...j->...i", A, x)
+
+
+def _quad(x: np.ndarray, A: np.ndarray, single: bool) -> np.ndarray:
+    """xᵀ A x (A batched or one matrix)."""
+    if single:
+        return x @ A @ x
+    return np.einsum("...i,...ij,...j->...", x, A, x)
+
+
+class _ScalarSignal:
+    """A :class:`~blfrun.signals.Signal` evaluated at one time with plain floats (the single-state fast path).
+
+    Same pieces and formulas as :meth:`Signal.evaluate` (Horner instead of a power table; only the nonzero
+    polynomial coefficients and sinusoids), without numpy's per-call overhead on arrays of 2–3 elements.
+    """
+
+    def __init__(self, signal: Signal) -> None:
+        self.n = signal.n
+        self.channels = []
+        for c in signal.channels:
+            pieces = []
+            for k in range(len(c.origin)):
+                axes = []
+                for i in range(self.n):
+                    nz = np.nonzero(c.poly[k, i])[0]
+                    coef = tuple(float(v) for v in c.poly[k, i, : nz[-1] + 1][::-1]) if len(nz) else ()
+                    A, w, ph = (float(v) for v in c.sin[k, i])
+                    axes.append((coef, A, w, ph))
+                pieces.append((float(c.origin[k]), axes))
+            self.channels.append((c.edges.tolist(), pieces))
+
+    def evaluate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Value, first and second derivative at the time ``t``, each (n,)."""
+        n = self.n
+        v, d1, d2 = [0.0] * n, [0.0] * n, [0.0] * n
+        for edges, pieces in self.channels:
+            org, axes = pieces[bisect_right(edges, t)]
+            tau = t - org
+            for i, (coef, A, w, ph) in enumerate(axes):
+                p = dp = ddp = 0.0
+                for cf in coef:  # highest power first
+                    ddp = ddp * tau + 2.0 * dp
+                    dp = dp * tau + p
+                    p = p * tau + cf
+                if A != 0.0:
+                    arg = w * tau + ph
+                    sn = math.sin(arg)
+                    p += A * sn
+                    dp += A * w * math.cos(arg)
+                    ddp -= A * w * w * sn
+                v[i] += p
+                d1[i] += dp
+                d2[i] += ddp
+        return np.array(v), np.array(d1), np.array(d2)
 
 
 @dataclass(frozen=True)
@@ -82,6 +148,7 @@ class ClosedLoop:
         self.n, self.p = robot.n, robot.n_params
         self.Gamma_inv = np.linalg.inv(params.Gamma)
         self.t_stops = np.union1d(trajectory.breakpoints(), force.breakpoints())
+        self._traj1, self._force1 = _ScalarSignal(trajectory), _ScalarSignal(force)
 
     # --- state layout ------------------------------------------------------------------------------
     @property
@@ -108,13 +175,21 @@ class ClosedLoop:
         """
         P, robot = self.params, self.robot
         t = np.asarray(t, dtype=float)
-        q, dq, zeta, dzeta, theta_hat = self.split(np.asarray(y, dtype=float))
+        y = np.asarray(y, dtype=float)
+        single = t.ndim == 0 and y.ndim == 1  # one state: matmul instead of einsum, scalar signals
+        mv = _matvec if single else _batch_matvec
+        q, dq, zeta, dzeta, theta_hat = self.split(y)
         x = robot.fk(q) - P.origin
         J = robot.jacobian(q)
         Jinv = np.linalg.inv(J)
-        dx = np.einsum("...ij,...j->...i", J, dq)  # (3)
-        xd, dxd, ddxd = self.trajectory.evaluate(t)
-        f_e = self.force.value(t)
+        dx = mv(J, dq)  # (3)
+        if single:
+            tf = float(t)
+            xd, dxd, ddxd = self._traj1.evaluate(tf)
+            f_e = self._force1.evaluate(tf)[0]
+        else:
+            xd, dxd, ddxd = self.trajectory.evaluate(t)
+            f_e = self.force.value(t)
         ddzeta = admittance_acceleration(zeta, dzeta, f_e, P.k_m, P.k_v, P.k_k)  # (12)
         ref = shape_reference(xd + zeta, dxd + dzeta, ddxd + ddzeta, P.k_c, P.beta, P.saturation)  # (13)
         lim = barrier_limits(ref, P.barrier, P.k_const)  # (16)–(17)
@@ -126,34 +201,30 @@ class ClosedLoop:
         g = -bt.weight  # (33)
         # Regressor (5) with φ1 = α̇, φ2 = α through joint space: v_r = J⁻¹α, a_r = J⁻¹(α̇ − J̇ v_r).
         Jdot = robot.jacobian_dot(q, dq)
-        v_r = np.einsum("...ij,...j->...i", Jinv, stab.alpha)
-        a_r = np.einsum("...ij,...j->...i", Jinv, stab.dalpha - np.einsum("...ij,...j->...i", Jdot, v_r))
+        v_r = mv(Jinv, stab.alpha)
+        a_r = mv(Jinv, stab.dalpha - mv(Jdot, v_r))
         Y, y0 = robot.regressor(q, dq, v_r, a_r)
         JinvT = np.swapaxes(Jinv, -1, -2)
         psi = JinvT @ Y  # (..., n, p)
-        psi0 = np.einsum("...ij,...j->...i", JinvT, y0)
-        psi_theta_hat = np.einsum("...ip,...p->...i", psi, theta_hat) + psi0
+        psi0 = mv(JinvT, y0)
+        psi_theta_hat = mv(psi, theta_hat) + psi0
         f = control_force(v, psi_theta_hat, g, f_e, P.K_v)  # (31)
         JT = np.swapaxes(J, -1, -2)
-        tau = np.einsum("...ij,...j->...i", JT, f)  # (32)
+        tau = mv(JT, f)  # (32)
         dtheta_hat = adaptation_rate(psi, v, theta_hat, P.Gamma, P.sigma)  # (30), corrected sign
-        tau_e = np.einsum("...ij,...j->...i", JT, f_e)  # f_e = J^{-T} τ_e (4)
+        tau_e = mv(JT, f_e)  # f_e = J^{-T} τ_e (4)
         ddq = robot.forward_dynamics(q, dq, tau + tau_e)  # (1)
         # Lyapunov function (28) with the true M_x = J^{-T} M J^{-1} and θ̃ = θ̂ − θ.
         M = robot.mass_matrix(q)
         Mx = JinvT @ M @ Jinv
         theta_tilde = theta_hat - robot.theta_true
         V1 = bt.V1.sum(axis=-1)
-        V2 = (
-            V1
-            + 0.5 * np.einsum("...i,...ij,...j->...", v, Mx, v)
-            + 0.5 * np.einsum("...i,ij,...j->...", theta_tilde, self.Gamma_inv, theta_tilde)
-        )
+        V2 = V1 + 0.5 * _quad(v, Mx, single) + 0.5 * _quad(theta_tilde, self.Gamma_inv, single)
         # dV2/dt of (29) after the cancellations: Σ w(−κz − zS − z k̇/k) − vᵀK_v v − σ θ̃ᵀθ̂.
         dV2 = (
             (bt.weight * (-P.kappa_z * z - z * stab.S - z * bt.rate)).sum(axis=-1)
-            - np.einsum("...i,ij,...j->...", v, P.K_v, v)
-            - P.sigma * np.einsum("...i,...i->...", theta_tilde, theta_hat)
+            - _quad(v, P.K_v, single)
+            - P.sigma * (theta_tilde @ theta_hat if single else np.einsum("...i,...i->...", theta_tilde, theta_hat))
         )
         dy = np.concatenate([dq, ddq, dzeta, ddzeta, dtheta_hat], axis=-1)
         return {

@@ -214,3 +214,27 @@ def test_engines_use_the_kernel_for_twolink():
     assert kernel.supports(s)
     raw = integrate_setup(s, "compiled")
     assert raw.engine == "compiled" and raw.status == 0 and raw.stats["steps_accepted"] > 0
+
+
+@pytest.mark.parametrize("scenario", ["paper.toml", "arm3.toml"])
+def test_closedloop_single_state_fast_path_equals_batch(scenario):
+    """ClosedLoop.evaluate on one state (matmul, scalar signals) equals its batch evaluation to rounding."""
+    from helpers import ROOT
+
+    import blfrun
+
+    s = build(blfrun.load_scenario(ROOT / "scenarios" / scenario))
+    loop = s.loop
+    rng = np.random.default_rng(3)
+    Y = s.y0 + rng.normal(size=(40, len(s.y0))) * 0.01
+    T = np.r_[rng.uniform(0, 40, 36), loop.t_stops[:4]]
+    with np.errstate(all="ignore"):
+        batch = loop.evaluate(T, Y)
+        for k in range(len(T)):
+            one = loop.evaluate(float(T[k]), Y[k])
+            assert one.keys() == batch.keys()
+            for key, val in one.items():
+                ref = np.asarray(batch[key][k])
+                assert np.shape(val) == ref.shape, key
+                scale = max(float(np.max(np.abs(ref))), 1e-300) if ref.size else 1.0
+                assert np.max(np.abs(np.asarray(val) - ref), initial=0.0) <= 1e-13 * scale, key
