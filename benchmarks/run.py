@@ -172,7 +172,23 @@ def _rss_mb():
     return int(d["VmRSS"].split()[0]) / 1024, int(d["VmHWM"].split()[0]) / 1024
 
 
-def target6(n_runs=1000, batch=64):
+def target6():
+    """Run in a fresh process, so that the peak RSS is the sweep's own (not an earlier target's)."""
+    import json
+
+    p = subprocess.run([sys.executable, __file__, "--memory-child"], cwd=ROOT, capture_output=True, text=True)
+    line = next((ln for ln in p.stdout.splitlines() if ln.startswith("{")), None)
+    if p.returncode != 0 or line is None:
+        raise RuntimeError(f"memory benchmark failed: {p.stderr[-2000:]}")
+    r = json.loads(line)
+    print(f"    RSS after each batch of {r['batch']} (MB): {', '.join(f'{c:.0f}' for c in r['current'])}; "
+          f"peak {r['peak'][-1]:.0f} MB; {r['n_runs']} runs (build + integrate) in {r['wall']:.1f} s")
+    growth = r["peak"][-1] - r["peak"][1]
+    row(f"6 memory, {r['n_runs']}-run sweep", "-", f"peak RSS {r['peak'][1]:.0f} → {r['peak'][-1]:.0f} MB "
+        f"(batch 2 → {len(r['peak'])})", "-", "flat (≤ 50 MB growth)", growth <= 50)
+
+
+def memory_child(n_runs=1000, batch=64):
     scales = np.linspace(0.0, 3.0, n_runs)
     rss = []
     t0 = time.perf_counter()
@@ -183,14 +199,11 @@ def target6(n_runs=1000, batch=64):
         _ = [(r[3], r[5], float(np.abs(r[1][: r[2], :2]).max())) for r in res]
         del res, setups
         rss.append(_rss_mb())
+    import json
+
     wall = time.perf_counter() - t0
-    cur = [r[0] for r in rss]
-    peak = [r[1] for r in rss]
-    growth = peak[-1] - peak[1]
-    print(f"    RSS after each batch of {batch} (MB): {', '.join(f'{c:.0f}' for c in cur)}; peak {peak[-1]:.0f} MB; "
-          f"{n_runs} runs (build + integrate) in {wall:.1f} s")
-    row(f"6 memory, {n_runs}-run sweep", "-", f"peak RSS +{growth:.0f} MB after batch 2", "-",
-        "flat (≤ 50 MB growth)", growth <= 50)
+    print(json.dumps({"batch": batch, "n_runs": n_runs, "wall": wall, "current": [r[0] for r in rss],
+                      "peak": [r[1] for r in rss]}))  # fmt: skip
 
 
 def main(argv):
@@ -216,4 +229,7 @@ def main(argv):
 
 
 if __name__ == "__main__":
+    if sys.argv[1:] == ["--memory-child"]:
+        memory_child()
+        sys.exit(0)
     sys.exit(main(sys.argv[1:]))

@@ -136,6 +136,7 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
     while i_stop < n_stops and t_stops[i_stop] <= t:
         i_stop += 1
     attempts = 0
+    rejected = False  # the last attempt was rejected: the next accepted step may not grow (Hairer & Wanner)
     while t < t_end:
         if attempts >= max_steps:
             return y_out, n_out, STATUS_MAX_STEPS, last_code, t, y, stats, h
@@ -179,6 +180,7 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
             if h <= h_floor:
                 return y_out, n_out, STATUS_STOPPED, last_code, t, y, stats, h
             h = max(0.5 * h, h_floor)
+            rejected = True
             continue
         # Error estimate of the embedded 4th-order solution.
         err2 = 0.0
@@ -197,6 +199,7 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
             if h <= h_floor:
                 return y_out, n_out, STATUS_STEP_UNDERFLOW, last_code, t, y, stats, h
             h = max(h * max(0.2, 0.9 * err**-0.2), h_floor)
+            rejected = True
             continue
         # Accepted: dense output for the samples in (t, t + h].
         t_new = t_target if hit else t + h
@@ -229,6 +232,9 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
         if hit and i_stop < n_stops and t_target == t_stops[i_stop]:
             i_stop += 1
         factor = 10.0 if err == 0.0 else min(10.0, 0.9 * err**-0.2)
+        if rejected:
+            factor = min(factor, 1.0)
+            rejected = False
         # A step shortened to land on a stop says nothing about the scale: resume from the free step.
         h = min(max(h * factor, h_free) if hit else h * factor, h_max)
     return y_out, n_out, STATUS_OK, last_code, t, y, stats, h
