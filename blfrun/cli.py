@@ -101,6 +101,8 @@ def simulate(
         f"{m['tracking_error_final']:.3g} m, {m['rhs_evaluations']} rhs evaluations, {m['wall_time_s']:.2f} s"
     )
     checks = run.extra.get("checks")
+    if run.extra.get("checks_error"):
+        typer.echo(f"  checks could not be evaluated: {run.extra['checks_error']}", err=True)
     if checks:
         bad = [c["name"] for c in checks if not c.get("as_expected", True)]
         typer.echo(f"  checks: {len(checks) - len(bad)}/{len(checks)} as expected" + (f" (not: {', '.join(bad)})"
@@ -125,6 +127,77 @@ def validate(scenario: Annotated[list[Path], typer.Argument(help="Scenario TOML 
 
 
 @app.command()
+def report(
+    run_dir: Annotated[Path, typer.Argument(help="A run folder (written by `blfrun simulate`).")],
+    animation: Annotated[
+        bool | None, typer.Option("--animation/--no-animation", help="Write the GIF (default: keep as it was).")
+    ] = None,
+) -> None:
+    """Re-render report.html and figures/ of a run folder from its saved results (no simulation)."""
+    from blfrun.report import render_report
+
+    if not (run_dir / "summary.json").is_file():
+        fail(f"{run_dir}: not a run folder (no summary.json)")
+    typer.echo(f"wrote {render_report(run_dir, animation=animation)}")
+
+
+@app.command()
+def check(
+    targets: Annotated[
+        list[Path] | None, typer.Argument(metavar="SCENARIO_OR_RUN_DIR...", help="Scenario files or run folders.")
+    ] = None,
+    junit: Annotated[Path | None, typer.Option("--junit", help="Also write JUnit XML to this file.")] = None,
+    engine: Annotated[str | None, typer.Option(help="auto | compiled | reference (for scenarios).")] = None,
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Also publish each run under this folder.")] = None,
+    list_checks: Annotated[bool, typer.Option("--list", help="List the checks and exit.")] = False,
+) -> None:
+    """Assert Theorem 1 in CI: exit 0 when every required check is as expected, 1 when one is not, 2 on bad input."""
+    from blfrun.checks import CHECKS, format_limit, format_value, load_target, run_target
+    from blfrun.junit import SuiteResult, write_junit
+
+    if list_checks:
+        for name, fn in CHECKS:
+            typer.echo(f"{name:22s} {(fn.__doc__ or '').strip().splitlines()[0]}")
+        return
+    if not targets:
+        fail("give at least one scenario file or run folder (or --list)")
+    if engine is not None and engine not in ("auto", "compiled", "reference"):
+        fail(f"--engine must be auto, compiled or reference, not {engine!r}")
+    loaded, errors = [], []
+    for path in targets:
+        try:
+            loaded.append(load_target(path))
+        except BlfrunError as e:
+            errors.append(SuiteResult(path.stem, str(path), error=str(e)))
+            typer.echo(f"error: {e}", err=True)
+    if errors:
+        if junit is not None:
+            write_junit(junit, errors)
+        raise typer.Exit(2)
+    results, all_ok = [], True
+    for target in loaded:
+        res = run_target(target, engine, out)
+        results.append(res)
+        req = [c for c in res.checks if c.get("required", True)]
+        bad = [c for c in req if not c.get("as_expected")]
+        all_ok &= not bad
+        counts = {k: sum(c["status"] == k for c in res.checks) for k in ("passed", "failed", "not-applicable")}
+        typer.echo(f"{res.name} ({res.source}): run {res.status}; {counts['passed']} passed, {counts['failed']} "
+                   f"failed, {counts['not-applicable']} not applicable — "
+                   + ("as expected" if not bad else f"NOT as expected ({len(bad)})") + f" [{res.seconds:.1f} s]")
+        for c in res.checks:
+            mark = "ok  " if c.get("as_expected") else ("FAIL" if c.get("required", True) else "--  ")
+            line = f"  {mark} {c['name']:21s} {c['status']:15s} {format_value(c):>16s} {format_limit(c):<18s}"
+            if not c.get("as_expected"):
+                line += f" expected {c.get('expected')}" + (f": {c['reason']}" if c.get("reason") else "")
+            typer.echo(line.rstrip())
+    if junit is not None:
+        write_junit(junit, results)
+        typer.echo(f"wrote {junit}")
+    raise typer.Exit(0 if all_ok else 1)
+
+
+@app.command()
 def schema(
     markdown: Annotated[bool, typer.Option("--markdown", help="The scenario reference as Markdown.")] = False,
 ) -> None:
@@ -142,7 +215,9 @@ def schema(
 def main() -> None:
     """Console-script entry point: run the app, turning user errors into exit code 2."""
     try:
-        app(standalone_mode=False)
+        rv = app(standalone_mode=False)  # click returns typer.Exit's code here instead of raising it
+        if isinstance(rv, int) and not isinstance(rv, bool):
+            sys.exit(rv)
     except typer.Exit as e:
         sys.exit(e.exit_code)
     except BlfrunError as e:

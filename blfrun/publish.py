@@ -55,6 +55,18 @@ def guard_run_dir(s: Scenario, out_dir: Path, force: bool) -> None:
         )
 
 
+def _attach_checks(run: Run) -> None:
+    """Theorem 1's constants and the checks into ``run.extra`` (so into summary.json), unless already there."""
+    if "checks" in run.extra or "checks_error" in run.extra:
+        return
+    from blfrun.checks import check_run
+
+    try:
+        check_run(run)
+    except Exception as e:  # noqa: BLE001 - the run's results are still written; the error is reported
+        run.extra["checks_error"] = f"{type(e).__name__}: {e}"
+
+
 def publish_run(run: Run, out_dir: Path, report: bool = True, animation: bool = False) -> Path:
     """Evaluate the checks, write the run files and (optionally) the report, then swap the folder into place.
 
@@ -72,7 +84,12 @@ def publish_run(run: Run, out_dir: Path, report: bool = True, animation: bool = 
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".tmp", dir=out_dir.parent))
     try:
+        _attach_checks(run)
         write_run(run, tmp)
+        if report:
+            from blfrun.report import render_report
+
+            render_report(tmp, animation=animation)
         backup = None
         if out_dir.exists():
             backup = out_dir.with_name(f".{out_dir.name}.old-{tmp.name.rsplit('.', 2)[-2]}")

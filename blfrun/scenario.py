@@ -33,6 +33,7 @@ __all__ = [
     "ControllerConfig",
     "SimulationConfig",
     "ChecksConfig",
+    "SanityLimits",
     "load_scenario",
     "scenario_from_dict",
     "scenario_hash",
@@ -202,8 +203,24 @@ class SimulationConfig(Section):
     )
 
 
+class SanityLimits(Section):
+    """Theorem 1 (iii) made testable: every signal must be finite and stay below these magnitudes."""
+
+    dq: float = Field(100.0, gt=0, description="Largest |q̇_i| (rad/s).")
+    dx: float = Field(10.0, gt=0, description="Largest |ẋ_i| (m/s).")
+    v: float = Field(100.0, gt=0, description="Largest |v_i| = |ẋ_i − α_i| (m/s).")
+    alpha: float = Field(100.0, gt=0, description="Largest |α_i| of (24) (m/s).")
+    f: float = Field(1e4, gt=0, description="Largest |f_i| of (31) (N).")
+    tau: float = Field(1e4, gt=0, description="Largest |τ_i| of (32) (N·m).")
+    theta_hat: float = Field(1e4, gt=0, description="Largest |θ̂_j| (units of the parameters).")
+    V_2: float = Field(1e6, gt=0, description="Largest V_2 of (28).")
+
+
 class ChecksConfig(Section):
-    """Which Theorem 1 checks a scenario requires, and which outcome each is expected to have."""
+    """Which Theorem 1 checks a scenario requires, which outcome each is expected to have, and their tolerances.
+
+    Check names: see ``blfrun check --list`` (``theorem-1-i``, ``theorem-1-ii``, ``lyapunov-certificate`` …).
+    """
 
     required: list[str] | None = Field(
         None, description="Names of the checks that decide the verdict. Default: every check."
@@ -216,6 +233,66 @@ class ChecksConfig(Section):
     expect_status: str = Field(
         "ok", description="Expected run status (e.g. `barrier-crossed` for an ablation)."
     )
+    certificate_rtol: float = Field(
+        1e-6,
+        gt=0,
+        lt=1,
+        description="Relative tolerance of V_2(t) ≤ (V_2(0) − c/μ)e^{−μt} + c/μ for the integration error; "
+        "also the allowed relative rise of V_2 in Corollary 1.",
+    )
+    lyapunov_tol: float = Field(
+        1e-9,
+        gt=0,
+        description="Tolerance of the pointwise inequalities (34) and Corollary 1 on the closed-form dV_2/dt, "
+        "relative to max(1, |dV_2/dt|) (only rounding can break them).",
+    )
+    jacobian_min_sv: float = Field(
+        1e-3, gt=0, description="Smallest singular value of J over the box accepted as non-singular (m/rad)."
+    )
+    box_grid: int | None = Field(
+        None,
+        ge=3,
+        le=401,
+        description="Grid points per axis of the box survey (λ_max(M_x), σ(J)). Default: 41 in 2-D, 15 in 3-D.",
+    )
+    limits: SanityLimits = Field(
+        default_factory=SanityLimits, description="Sanity limits of Theorem 1 (iii) (bounded signals)."
+    )
+
+    @field_validator("required")
+    @classmethod
+    def _known_required(cls, v: list[str] | None) -> list[str] | None:
+        if v is not None:
+            for name in v:
+                _known_check(name)
+        return v
+
+    @field_validator("expect")
+    @classmethod
+    def _known_expect(cls, v: dict[str, str]) -> dict[str, str]:
+        for name in v:
+            _known_check(name)
+        return v
+
+    @field_validator("expect_status")
+    @classmethod
+    def _known_status(cls, v: str) -> str:
+        from blfrun.run import STATUSES
+
+        if v not in STATUSES:
+            raise ValueError(f"unknown run status {v!r}; expected one of {', '.join(STATUSES)}")
+        return v
+
+
+def _known_check(name: str) -> None:
+    from blfrun.checks import CHECK_NAMES
+
+    if name not in CHECK_NAMES:
+        hint = difflib.get_close_matches(name, CHECK_NAMES, n=1, cutoff=0.5)
+        raise ValueError(
+            f"unknown check {name!r}" + (f" (did you mean '{hint[0]}'?)" if hint else "")
+            + f"; checks: {', '.join(CHECK_NAMES)}"
+        )
 
 
 class Scenario(Section):

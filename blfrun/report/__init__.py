@@ -1,0 +1,95 @@
+"""The run report: ``report.html`` and ``figures/*.png`` (and optionally ``animation.gif``) in a run folder.
+
+:func:`render_report` draws everything from the *saved* folder (summary.json, timeseries.csv, steps.csv), so that
+``blfrun simulate`` (which calls it on the folder it is assembling) and ``blfrun report RUN_DIR`` (which re-renders
+an existing folder) produce the same report. The checks shown are summary.json's; a folder written before checks
+existed gets them evaluated from its saved data (without modifying summary.json).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from blfrun.io import atomic_write_text
+
+__all__ = ["render_report", "REPORT_FILE", "FIGURES_DIR", "ANIMATION_FILE"]
+
+REPORT_FILE = "report.html"
+FIGURES_DIR = "figures"
+ANIMATION_FILE = "animation.gif"
+
+
+def _robot_for(summary: dict, run_dir: Path):
+    """The run's robot when it is not the builtin two-link (for drawing the arm), or None."""
+    if (summary.get("scenario") or {}).get("robot", {}).get("kind") == "twolink":
+        return None
+    try:
+        from blfrun.checks import scenario_of_summary
+
+        s = scenario_of_summary(summary, run_dir)
+        return s.robot.build(s.base_dir)
+    except Exception:  # noqa: BLE001 - the animation then shows the end-effector only
+        return None
+
+
+def render_report(run_dir: Path, animation: bool | None = None) -> Path:
+    """Render the report of a run folder in place.
+
+    Parameters
+    ----------
+    run_dir : Path
+        A complete run folder.
+    animation : bool, optional
+        Write ``animation.gif``. Default: keep whatever the folder had (re-render it if present).
+
+    Returns
+    -------
+    Path
+        The report.html written.
+    """
+    from blfrun.report.figures import make_figures
+    from blfrun.report.html import render_html
+    from blfrun.run import read_run
+
+    run_dir = Path(run_dir)
+    summary, data, steps = read_run(run_dir)
+    checks = summary.get("checks")
+    if checks is None and "checks_error" in summary:
+        checks = []
+    elif checks is None:
+        from blfrun.checks import check_folder
+
+        _, th, objs = check_folder(run_dir)
+        checks = [c.to_dict() for c in objs]
+        summary = {**summary, "theory": th.to_dict()}
+    if animation is None:
+        animation = (run_dir / ANIMATION_FILE).is_file()
+    tmp = Path(tempfile.mkdtemp(prefix=".report.", dir=run_dir))
+    try:
+        figures = make_figures(summary, data, steps, tmp / FIGURES_DIR)
+        anim = None
+        if animation:
+            from blfrun.report.animation import make_animation
+
+            make_animation(summary, data, tmp / ANIMATION_FILE, robot=_robot_for(summary, run_dir))
+            anim = ANIMATION_FILE
+        html = render_html(summary, checks, figures, anim)
+        fig_dir = run_dir / FIGURES_DIR
+        old = None
+        if fig_dir.exists():
+            old = run_dir / f".figures.old.{os.getpid()}"
+            fig_dir.rename(old)
+        (tmp / FIGURES_DIR).rename(fig_dir)
+        if anim:
+            os.replace(tmp / ANIMATION_FILE, run_dir / ANIMATION_FILE)
+        else:
+            (run_dir / ANIMATION_FILE).unlink(missing_ok=True)
+        atomic_write_text(run_dir / REPORT_FILE, html)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return run_dir / REPORT_FILE

@@ -1,0 +1,36 @@
+"""Short runs shared by the checks, report and CLI tests (importable as ``run_helpers``)."""
+
+from __future__ import annotations
+
+import copy
+import functools
+import json
+from pathlib import Path
+
+from helpers import make_scenario
+
+import blfrun
+from blfrun.checks import check_run
+from blfrun.run import Run, write_run
+
+
+@functools.lru_cache(maxsize=16)
+def _cached(key: str) -> Run:
+    sections = json.loads(key)
+    run = blfrun.simulate(make_scenario(**sections))
+    check_run(run)
+    return run
+
+
+def short_run(duration: float = 2.0, **sections) -> Run:
+    """A checked run of the paper's scenario with some sections replaced and a short horizon (cached; a copy)."""
+    sim = {**sections.pop("simulation", {}), "duration": duration}
+    run = _cached(json.dumps({**sections, "simulation": sim}, sort_keys=True))
+    out = copy.copy(run)
+    out.data, out.steps, out.extra = run.data.copy(), run.steps.copy(), copy.deepcopy(run.extra)
+    return out
+
+
+def run_folder(tmp: Path, run: Run, name: str = "run") -> Path:
+    """Write a run (with its checks) into ``tmp/name`` and return the folder."""
+    return write_run(run, Path(tmp) / name)

@@ -1,0 +1,267 @@
+"""Every check passes on a good run and fails on a crafted one; not-applicable says which hypothesis is missing."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from helpers import ROOT, make_scenario
+from run_helpers import run_folder, short_run
+
+import blfrun
+from blfrun.build import build
+from blfrun.checks import (
+    CHECK_NAMES,
+    RunView,
+    apply_expectations,
+    check_folder,
+    evaluate_checks,
+)
+from blfrun.errors import ScenarioError
+from blfrun.theory import Theory, compute_theory
+
+
+def view_of(run, scenario=None) -> RunView:
+    return RunView(scenario or run.scenario, run.status, run.message, run.event, run.data, run.steps)
+
+
+def by_name(checks) -> dict:
+    return {c.name: c for c in checks}
+
+
+@pytest.fixture
+def good():
+    run = short_run(2.0)
+    return run, Theory.from_dict(run.extra["theory"])
+
+
+def test_good_run_passes_everything_applicable(good):
+    run, th = good
+    checks = by_name(evaluate_checks(view_of(run), th))
+    assert tuple(checks) == CHECK_NAMES
+    for name, c in checks.items():
+        expected = "not-applicable" if name == "corollary-1" else "passed"
+        assert c.status == expected, (name, c.status, c.reason, c.where)
+        assert c.as_expected and c.required
+    assert "σ = 0.01 > 0" in checks["corollary-1"].reason
+    assert run.extra["verdict"]["as_expected"]
+
+
+def _steps_and_samples(run, stem: str, axis: int, row_sample: int, value: float, in_steps: bool = False):
+    df = run.steps if in_steps else run.data
+    df.loc[row_sample, f"{stem}_{axis}"] = value
+    return float(df.loc[row_sample, "t"])
+
+
+def test_theorem_1_i_fails_when_z_leaves_the_bound(good):
+    run, th = good
+    j = 50
+    kb = run.data.loc[j, "k_b_2"]
+    run.data.loc[j, "z_2"] = 0.99995 * kb  # inside the barrier, but beyond D̄ = 0.99982 k_b
+    run.data.loc[j, "xi_2"] = 0.99995
+    c = by_name(evaluate_checks(view_of(run), th))["theorem-1-i"]
+    assert c.status == "failed" and not c.as_expected
+    assert c.value == pytest.approx(0.99995 / th.bound_factor)
+    assert c.axis == 2 and c.t == pytest.approx(run.data.loc[j, "t"])
+
+
+def test_theorem_1_i_sees_an_approach_between_samples(good):
+    run, th = good
+    j = len(run.steps) // 2
+    run.steps.loc[j, "z_1"] = -0.9999 * run.steps.loc[j, "k_a_1"]
+    c = by_name(evaluate_checks(view_of(run), th))["theorem-1-i"]
+    assert c.status == "failed" and "integration step" in c.where
+
+
+def test_certificate_fails_when_V2_rises_above_it(good):
+    run, th = good
+    j = 150
+    t = run.data.loc[j, "t"]
+    B = (th.V2_0 - th.c_over_mu) * np.exp(-th.mu * t) + th.c_over_mu
+    run.data.loc[j, "V_2"] = B * (1 + 1e-4)
+    c = by_name(evaluate_checks(view_of(run), th))["lyapunov-certificate"]
+    assert c.status == "failed" and c.value == pytest.approx(1 + 1e-4)
+    assert c.t == pytest.approx(t) and "1e-06 relative" in c.detail
+    # within the tolerance it passes
+    run.data.loc[j, "V_2"] = B * (1 + 1e-7)
+    assert by_name(evaluate_checks(view_of(run), th))["lyapunov-certificate"].status == "passed"
+
+
+def test_pointwise_34_fails_on_a_positive_excess(good):
+    run, th = good
+    j = 120
+    V = run.data.loc[j, "V_2"]
+    run.data.loc[j, "dV_2"] = -th.mu * V + th.c + 1e-6
+    c = by_name(evaluate_checks(view_of(run), th))["lyapunov-34"]
+    assert c.status == "failed" and c.value == pytest.approx(1e-6, rel=1e-3)
+
+
+def test_constraint_fails_outside_the_box_with_where_and_when(good):
+    run, th = good
+    j = len(run.steps) // 3
+    run.steps.loc[j, "x_1"] = 0.1500001
+    c = by_name(evaluate_checks(view_of(run), th))["theorem-1-ii"]
+    assert c.status == "failed" and c.value == pytest.approx(-1e-7, rel=1e-6)
+    assert c.axis == 1 and "integration step" in c.where and c.t == pytest.approx(run.steps.loc[j, "t"])
+
+
+def test_constraint_fails_when_the_run_stopped_at_the_face(good):
+    run, th = good
+    v = view_of(run)
+    v.status, v.event = "barrier-crossed", {"time": 1.5, "coordinate": 2, "kind": "box"}
+    checks = by_name(evaluate_checks(v, th))
+    assert checks["theorem-1-ii"].status == "failed" and checks["theorem-1-ii"].value == 0.0
+    assert "axis 2" in checks["theorem-1-ii"].reason
+    assert checks["run-status"].status == "failed" and not checks["run-status"].as_expected
+    assert checks["theorem-1-i"].status == "failed"
+
+
+def test_boundedness_fails_on_nan_and_on_a_sanity_limit(good):
+    run, th = good
+    r1 = short_run(2.0)
+    r1.data.loc[10, "tau_2"] = np.nan
+    c = by_name(evaluate_checks(view_of(r1), th))["theorem-1-iii"]
+    assert c.status == "failed" and c.value == "non-finite" and "tau_2" in c.where
+    run.data.loc[10, "tau_1"] = 2e4  # default limit 1e4 N·m
+    c = by_name(evaluate_checks(view_of(run), th))["theorem-1-iii"]
+    assert c.status == "failed" and c.value == pytest.approx(2.0) and "tau_1" in c.where
+    # a configurable limit
+    s = make_scenario(simulation={"duration": 2.0}, checks={"limits": {"tau": 1e5}})
+    assert by_name(evaluate_checks(view_of(run, s), th))["theorem-1-iii"].status == "passed"
+
+
+def test_pre_simulation_checks_fail_on_crafted_theory(good):
+    run, th = good
+    d = th.to_dict()
+    d["assumption_1"]["margin"] = [-1e-3, 0.0055]
+    d["initial"]["margin"] = [0.1, -1e-6]
+    d["box"]["sigma_min_J"] = 1e-5
+    d["k_limits"]["scenario"]["min_k_b"] = [1e-14, 1e-6]
+    d["remark_1"]["fraction"] = 0.5
+    checks = by_name(evaluate_checks(view_of(run), Theory.from_dict(d)))
+    for name in ("assumption-1", "initial-in-box", "jacobian-nonsingular", "barrier-resolution", "remark-1"):
+        assert checks[name].status == "failed", name
+    assert checks["barrier-resolution"].value == 1e-14 and checks["barrier-resolution"].axis == 1
+    assert checks["initial-in-box"].axis == 2
+
+
+def test_three_times_the_force_is_not_resolvable_a_priori(good):
+    run, _ = good
+    s = make_scenario(force={"kind": "pulse", "amplitude": [3.0, 6.0]})
+    th = compute_theory(build(s))
+    c = by_name(evaluate_checks(view_of(run, s), th))["barrier-resolution"]
+    assert c.status == "failed" and 5e-15 < c.value < 3e-14 and "not resolvable" in c.detail
+
+
+@pytest.mark.parametrize(
+    ("sections", "needle"),
+    [
+        ({"controller": {"sigma": 0.0}}, "σ = 0"),
+        ({"controller": {"K_v": 0.5}}, "K_v ≤ ½I"),
+        ({"reference": {"saturation": "hard"}}, "hard saturation"),
+    ],
+)
+def test_theorem_checks_not_applicable_with_the_reason(good, sections, needle):
+    run, _ = good
+    s = make_scenario(**sections)
+    th = compute_theory(build(s))
+    checks = by_name(evaluate_checks(view_of(run, s), th))
+    for name in ("theorem-1-i", "lyapunov-34", "lyapunov-certificate"):
+        c = checks[name]
+        assert c.status == "not-applicable" and needle in c.reason, (name, c.reason)
+        assert c.as_expected and c.expected == "not-applicable"
+    # the constraint and boundedness are properties of the run: still evaluated, but not guaranteed
+    assert checks["theorem-1-ii"].status == "passed" and "not guaranteed" in checks["theorem-1-ii"].detail
+
+
+def test_corollary_1_passes_without_leakage_and_force_and_fails_on_a_rise():
+    run = short_run(3.0, controller={"sigma": 0.0}, force={"kind": "none"})
+    th = Theory.from_dict(run.extra["theory"])
+    checks = by_name(run_checks := evaluate_checks(view_of(run), th))
+    c = checks["corollary-1"]
+    assert c.status == "passed", (c.reason, c.detail)
+    assert np.isfinite(c.data["int_rho"]) and c.data["int_rho"] < 0
+    assert "asymptotic" in c.detail and c.data["z_norm_end"] > 0  # honest: z is not zero after 3 s
+    assert checks["theorem-1-i"].status == "not-applicable"
+    assert all(x.as_expected for x in run_checks)
+    j = len(run.data) // 2
+    run.data.loc[j, "V_2"] += 1e-3
+    c = by_name(evaluate_checks(view_of(run), th))["corollary-1"]
+    assert c.status == "failed" and "V_2 rises" in c.reason
+
+
+def test_expectations_and_required(good):
+    run, th = good
+    s = make_scenario(checks={"expect": {"theorem-1-ii": "failed"}, "required": ["theorem-1-ii", "run-status"]})
+    checks = by_name(evaluate_checks(view_of(run, s), th))
+    assert checks["theorem-1-ii"].status == "passed" and not checks["theorem-1-ii"].as_expected
+    assert checks["theorem-1-i"].required is False
+    v = apply_expectations(list(checks.values()), s.checks, "ok")
+    assert v["not_as_expected"] == ["theorem-1-ii"] and not v["as_expected"]
+    s2 = make_scenario(checks={"expect_status": "barrier-crossed"})
+    c = by_name(evaluate_checks(view_of(run, s2), th))["run-status"]
+    assert c.status == "passed" and not c.as_expected and c.limit == "barrier-crossed"
+
+
+def test_unknown_check_names_are_scenario_errors():
+    with pytest.raises(ScenarioError, match="did you mean 'theorem-1-ii'"):
+        make_scenario(checks={"expect": {"therem-1-ii": "passed"}})
+    with pytest.raises(ScenarioError, match="unknown run status"):
+        make_scenario(checks={"expect_status": "crashed"})
+
+
+def test_checks_from_a_saved_folder_equal_the_live_ones(tmp_path, good):
+    run, _ = good
+    folder = run_folder(tmp_path, run)
+    summary, th, checks = check_folder(folder)
+    live = run.extra["checks"]
+    assert [c.to_dict() for c in checks] == json.loads(json.dumps(live))
+    assert summary["verdict"]["as_expected"]
+    # an edited CSV is seen by the re-evaluation
+    import pandas as pd
+
+    df = pd.read_csv(folder / "timeseries.csv")
+    df.loc[30, "x_2"] = -0.2
+    df.to_csv(folder / "timeseries.csv", index=False, float_format="%.17g")
+    assert by_name(check_folder(folder)[2])["theorem-1-ii"].status == "failed"
+
+
+def test_constant_barrier_breaks_the_constraint_quickly():
+    """A fast version of the shipped ablation: a constant barrier and a push into the face."""
+    run = short_run(
+        4.0,
+        controller={"barrier": "constant"},
+        initial={"x": [0.14, 0.0]},
+        force={"kind": "step", "time": 0.5, "amplitude": [8.0, 0.0]},
+    )
+    checks = by_name(evaluate_checks(view_of(run), Theory.from_dict(run.extra["theory"])))
+    assert run.status == "barrier-crossed" and run.event["kind"] == "box"
+    assert checks["theorem-1-ii"].status == "failed"
+    assert checks["remark-1"].status == "failed" and checks["remark-1"].value == pytest.approx((0.02 / 0.3) ** 2)
+    assert checks["theorem-1-i"].status == "not-applicable" and "constant" in checks["theorem-1-i"].reason
+
+
+@pytest.mark.slow
+def test_shipped_ablation_is_as_expected():
+    s = blfrun.load_scenario(ROOT / "scenarios" / "ablation-constant-barrier.toml")
+    run = blfrun.simulate(s)
+    from blfrun.checks import check_run
+
+    _, checks = check_run(run)
+    checks = by_name(checks)
+    assert run.status == "barrier-crossed"
+    assert checks["theorem-1-ii"].status == "failed" and checks["theorem-1-ii"].as_expected
+    assert run.extra["verdict"]["as_expected"]
+
+
+@pytest.mark.slow
+def test_paper_run_passes_every_applicable_check():
+    run = blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml"))
+    from blfrun.checks import check_run
+
+    _, checks = check_run(run)
+    assert run.extra["verdict"]["as_expected"]
+    checks = by_name(checks)
+    assert checks["barrier-resolution"].data["measured_min"] == pytest.approx(checks["barrier-resolution"].value,
+                                                                              rel=1e-3)  # fmt: skip

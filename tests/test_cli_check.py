@@ -1,0 +1,135 @@
+"""`blfrun check` (exit codes 0 / 1 / 2, the table, JUnit XML) and `blfrun report`."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from run_helpers import run_folder, short_run
+from typer.testing import CliRunner
+
+from blfrun.cli import app
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def good_folder(tmp_path_factory) -> Path:
+    return run_folder(tmp_path_factory.mktemp("good"), short_run(2.0), "good")
+
+
+@pytest.fixture
+def bad_folder(tmp_path) -> Path:
+    """A run folder whose saved time series leaves the box at one sample."""
+    folder = run_folder(tmp_path, short_run(2.0), "bad")
+    df = pd.read_csv(folder / "timeseries.csv")
+    df.loc[100, "x_1"] = 0.151
+    df.to_csv(folder / "timeseries.csv", index=False, float_format="%.17g")
+    return folder
+
+
+def junit(path: Path) -> ET.Element:
+    return ET.parse(path).getroot()
+
+
+def test_check_run_folder_as_expected_exit_0(good_folder, tmp_path):
+    xml = tmp_path / "j.xml"
+    res = runner.invoke(app, ["check", str(good_folder), "--junit", str(xml)])
+    assert res.exit_code == 0, res.output
+    assert "as expected" in res.output and "theorem-1-ii" in res.output
+    root = junit(xml)
+    suites = root.findall("testsuite")
+    assert len(suites) == 1 and suites[0].get("name") == "test"
+    cases = suites[0].findall("testcase")
+    assert [c.get("name") for c in cases][:3] == ["assumption-1", "initial-in-box", "jacobian-nonsingular"]
+    assert len(cases) == 12 and root.get("failures") == "0" and root.get("errors") == "0"
+    assert all(c.find("system-out") is not None for c in cases)
+
+
+def test_check_not_as_expected_exit_1_with_a_junit_failure(good_folder, bad_folder, tmp_path):
+    xml = tmp_path / "j.xml"
+    res = runner.invoke(app, ["check", str(good_folder), str(bad_folder), "--junit", str(xml)])
+    assert res.exit_code == 1, res.output
+    assert "FAIL theorem-1-ii" in res.output and "NOT as expected" in res.output
+    root = junit(xml)
+    assert root.get("tests") == "24" and root.get("failures") == "1"
+    failing = [c for c in root.iter("testcase") if c.find("failure") is not None]
+    assert [(c.get("classname"), c.get("name")) for c in failing] == [("blfrun.test", "theorem-1-ii")]
+    assert "expected passed" in failing[0].find("failure").get("message")
+
+
+def test_not_required_not_applicable_is_skipped(tmp_path):
+    toml = tmp_path / "req.toml"
+    toml.write_text('name = "req"\n[simulation]\nduration = 1.5\n'
+                    '[checks]\nrequired = ["theorem-1-ii", "run-status"]\n')  # fmt: skip
+    xml = tmp_path / "j.xml"
+    res = runner.invoke(app, ["check", str(toml), "--junit", str(xml)])
+    assert res.exit_code == 0, res.output
+    root = junit(xml)
+    skipped = {c.get("name") for c in root.iter("testcase") if c.find("skipped") is not None}
+    assert "corollary-1" in skipped and "theorem-1-ii" not in skipped
+    assert root.get("skipped") == "10"
+
+
+def test_scenario_expected_failure_is_as_expected(tmp_path):
+    """A scenario declaring that the constraint breaks: exit 0 when it does."""
+    toml = tmp_path / "abl.toml"
+    toml.write_text(
+        'name = "abl"\n[initial]\nx = [0.14, 0.0]\n[controller]\nbarrier = "constant"\n'
+        '[force]\nkind = "step"\ntime = 0.5\namplitude = [8.0, 0.0]\n[simulation]\nduration = 4.0\n'
+        '[checks]\nexpect_status = "barrier-crossed"\n[checks.expect]\ntheorem-1-ii = "failed"\nremark-1 = "failed"\n'
+    )
+    res = runner.invoke(app, ["check", str(toml)])
+    assert res.exit_code == 0, res.output
+    assert "run barrier-crossed" in res.output and "as expected" in res.output
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda p: p / "missing.toml",
+        lambda p: (p / "empty").mkdir() or p / "empty",
+        lambda p: (p / "bad.toml").write_text("name = [") and p / "bad.toml",
+        lambda p: (p / "unknown.toml").write_text("[checks.expect]\nno-such-check = 'passed'\n") and p / "unknown.toml",
+    ],
+)
+def test_invalid_input_exit_2(tmp_path, make):
+    target = make(tmp_path)
+    xml = tmp_path / "j.xml"
+    res = runner.invoke(app, ["check", str(target), "--junit", str(xml)])
+    assert res.exit_code == 2, res.output
+    errors = [c for c in junit(xml).iter("testcase") if c.find("error") is not None]
+    assert len(errors) == 1
+
+
+def test_console_script_exit_codes(good_folder, bad_folder, tmp_path):
+    """The real entry point (not CliRunner) propagates the exit codes."""
+
+    def rc(*args: str) -> int:
+        return subprocess.run([sys.executable, "-c", "from blfrun.cli import main; main()", *args],
+                              capture_output=True, text=True).returncode  # fmt: skip
+
+    assert rc("check", str(good_folder)) == 0
+    assert rc("check", str(bad_folder)) == 1
+    assert rc("check", str(tmp_path / "nope.toml")) == 2
+    assert rc("check") == 2
+
+
+def test_check_list():
+    res = runner.invoke(app, ["check", "--list"])
+    assert res.exit_code == 0 and "lyapunov-certificate" in res.output and "corollary-1" in res.output
+
+
+def test_report_command(good_folder, tmp_path):
+    import shutil
+
+    folder = tmp_path / "r"
+    shutil.copytree(good_folder, folder)
+    res = runner.invoke(app, ["report", str(folder)])
+    assert res.exit_code == 0, res.output
+    assert (folder / "report.html").is_file() and (folder / "figures" / "fig6_errors.png").is_file()
+    assert runner.invoke(app, ["report", str(tmp_path)]).exit_code == 2

@@ -1,0 +1,186 @@
+"""Theorem 1's constants (35), the bound factor (38)–(39), the box survey, the a-priori barrier limits, Remark 1."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from helpers import ROOT, make_scenario
+from scipy.integrate import quad
+
+import blfrun
+from blfrun.build import build
+from blfrun.theory import (
+    Theory,
+    _snake,
+    admittance_l1_gain,
+    bound_factor,
+    box_survey,
+    certificate,
+    compute_theory,
+    feasible_fraction,
+    reference_envelope,
+    theorem_hypotheses,
+    worst_case_gap,
+)
+
+
+@pytest.fixture(scope="module")
+def paper_theory() -> Theory:
+    return compute_theory(build(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml")))
+
+
+def test_paper_constants(paper_theory):
+    th = paper_theory
+    assert th.applicable and th.missing == []
+    # σ/λ_max(Γ⁻¹) = 0.01 is the smallest term of (35); 2κ_z = 8
+    assert th.mu == pytest.approx(0.01)
+    assert th.mu_terms["active"] == "σ/λ_max(Γ⁻¹)"
+    assert th.mu_terms["2*kappa_z"] == [8.0, 8.0]
+    # c = (σ/2)‖θ‖² with the TRUE θ = [1.5, 1.0] (not θ̃ as printed)
+    assert th.c == pytest.approx(0.005 * (1.5**2 + 1.0**2))
+    # V_2(0) of (28) by hand: the arm rests at x(0) ≈ 0 while x_r(0) = x_d(0) = [0.14, 0], ẋ_r(0) = [0, 0.07]
+    setup = build(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml"))
+    robot, q0 = setup.robot, setup.y0[:2]
+    x0 = robot.fk(q0) - np.array([0.0, 0.3])
+    z = x0 - np.array([0.14, 0.0])
+    dxr = np.array([0.0, 0.07])
+    k_a, k_b = 0.15 + np.array([0.14, 0.0]), 0.15 - np.array([0.14, 0.0])
+    xi = np.where(z > 0, z / k_b, z / k_a)
+    S = np.sqrt((dxr / k_a) ** 2 + (dxr / k_b) ** 2 + 1.0)  # λ = 1 inside the root
+    v = -(-4.0 * z + dxr - z * S)  # v = ẋ − α with ẋ(0) = 0
+    Ji = np.linalg.inv(robot.jacobian(q0))
+    Mx = Ji.T @ robot.mass_matrix(q0) @ Ji
+    V2 = -0.5 * np.log1p(-xi * xi).sum() + 0.5 * v @ Mx @ v + 0.5 * (1.5**2 + 1.0**2)
+    assert th.V2_0 == pytest.approx(V2, rel=1e-12)
+    assert th.bound_factor == pytest.approx(math.sqrt(1 - math.exp(-2 * (th.V2_0 + 1.625))))
+    assert 0.9998 < th.bound_factor < 0.99985  # DESIGN.md §3: ≈ 0.9998
+
+
+def test_lambda_max_Mx_is_the_maximum_over_the_box(paper_theory):
+    """An independent dense survey (closed-form IK, 121 × 121) never exceeds the reported maximum."""
+    setup = build(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml"))
+    robot, origin = setup.robot, setup.loop.params.origin
+    g = np.linspace(-0.15, 0.15, 121)
+    Q = np.array([robot.ik(origin + np.array([a, b])) for a in g for b in g])
+    J, M = robot.jacobian(Q), robot.mass_matrix(Q)
+    Ji = np.linalg.inv(J)
+    lam = np.linalg.eigvalsh(np.swapaxes(Ji, -1, -2) @ M @ Ji)[:, -1]
+    assert lam.max() <= paper_theory.lambda_max_Mx * (1 + 1e-9)
+    assert lam.max() == pytest.approx(paper_theory.lambda_max_Mx, rel=1e-6)
+    assert "41 points per axis" in paper_theory.box["method"]
+
+
+def test_snake_visits_neighbours():
+    for n in (1, 2, 3):
+        order = _snake(4, n)
+        assert len(set(order)) == 4**n
+        steps = [sum(abs(a - b) for a, b in zip(p, q, strict=True)) for p, q in zip(order, order[1:], strict=False)]
+        assert set(steps) == {1}
+
+
+def test_box_survey_3d_arm():
+    """arm3.urdf documents min σ(J) = 0.163 m over an 11³ grid of its 0.08 m box (IK continued from the centre)."""
+    setup = build(blfrun.load_scenario(ROOT / "scenarios" / "arm3.toml"))
+    b = box_survey(setup, grid=11)
+    assert b["unreachable"] == 0
+    assert b["sigma_min_J_grid"] == pytest.approx(0.163, abs=1e-3)
+    assert b["sigma_min_J"] <= b["sigma_min_J_grid"]
+    assert b["lambda_max_Mx"] >= b["lambda_max_Mx_grid"] > 0
+    assert "numerical IK continued" in b["method"]
+
+
+def test_admittance_l1_gain_matches_quadrature():
+    for k_m, k_v, k_k in ((20.0, 20.0, 100.0), (1.0, 0.5, 4.0), (1.0, 10.0, 4.0), (2.0, 4.0, 2.0)):
+        disc = k_v * k_v - 4 * k_m * k_k
+        if disc < 0:
+            wd = math.sqrt(-disc) / (2 * k_m)
+
+            def h(t, k_m=k_m, k_v=k_v, wd=wd):
+                return math.exp(-k_v * t / (2 * k_m)) * math.sin(wd * t) / (k_m * wd)
+        else:
+            r1, r2 = ((-k_v + s * math.sqrt(disc)) / (2 * k_m) for s in (1, -1))
+
+            def h(t, k_m=k_m, r1=r1, r2=r2):
+                return (
+                    (math.exp(r1 * t) - math.exp(r2 * t)) / (k_m * (r1 - r2))
+                    if r1 != r2
+                    else t * math.exp(r1 * t) / k_m
+                )
+
+        val, _ = quad(lambda t, h=h: abs(h(t)), 0, 200, limit=2000)
+        got = float(admittance_l1_gain(np.array([k_m]), np.array([k_v]), np.array([k_k]))[0])
+        assert got == pytest.approx(val, rel=1e-5), (k_m, k_v, k_k)
+
+
+def test_a_priori_smallest_k_b_reproduces_the_measured_values():
+    """x_r does not depend on the closed loop: integrating (12) alone predicts the run's smallest k_b.
+
+    The issue quotes the measured values: ~2e-6 m for the paper's force, ~2e-10 m twice it, ~1e-14 m three times.
+    """
+    got = []
+    for k in (1, 2, 3):
+        s = make_scenario(force={"kind": "pulse", "amplitude": [k * 1.0, k * 2.0]})
+        got.append(min(reference_envelope(build(s))["min_k_b"]))
+    assert got[0] == pytest.approx(1.9438e-6, rel=1e-3)  # the paper run measures 1.94388e-6 m
+    assert 1e-10 < got[1] < 3e-10
+    assert 5e-15 < got[2] < 3e-14
+
+
+def test_worst_case_gap_under_assumption_2(paper_theory):
+    kl = paper_theory.k_limits
+    # F_e = 2‖[1, 2]‖ = 4.47 N, ‖h‖₁ = 0.02894 m/N: |ζ| ≤ 0.1294 m, far deeper than the pulse ever goes
+    assert kl["worst_case_F_e"]["F_e"] == pytest.approx(2 * math.sqrt(5))
+    zeta = kl["worst_case_F_e"]["zeta_max"][0]
+    gamma, edge = 0.0045, 0.1455
+    assert kl["worst_case_F_e"]["min_k"][0] == pytest.approx(gamma * math.exp(-(0.14 + zeta - edge) / gamma))
+    assert kl["worst_case_F_e"]["min_k"][0] < 1e-13 < kl["scenario"]["min_k_b"][1]
+    # the a-priori worst case bounds the actual profile's value from below
+    assert min(kl["worst_case_axis_peaks"]["min_k"]) <= min(kl["scenario"]["min_k_b"])
+    # hard saturation never goes below γ; no saturation leaves the box
+    assert worst_case_gap(np.array([0.3]), np.array([0.15]), 0.97, "hard")[0] == pytest.approx(gamma)
+    assert worst_case_gap(np.array([0.3]), np.array([0.15]), 0.97, "none")[0] < 0
+
+
+def test_hypotheses_name_what_is_missing():
+    base = build(make_scenario())
+    assert theorem_hypotheses(base.scenario, base.robot, base.loop.params.K_v) == []
+    cases = {
+        "σ = 0": {"controller": {"sigma": 0.0}},
+        "K_v ≤ ½I": {"controller": {"K_v": 0.5}},
+        "Property 4": {"reference": {"saturation": "hard"}},
+        "time-varying asymmetric BLF": {"controller": {"barrier": "constant"}, "initial": {"x": [0.14, 0.0]}},
+    }
+    for needle, sections in cases.items():
+        st = build(make_scenario(**sections))
+        th = compute_theory(st)
+        assert not th.applicable
+        assert any(needle in m for m in th.missing), (needle, th.missing)
+        assert math.isnan(th.bound_factor) and np.isnan(th.certificate(np.array([1.0]))).all()
+
+
+def test_remark_1_fraction():
+    tv = feasible_fraction(build(make_scenario()))
+    assert tv["fraction"] == 1.0 and tv["fraction_grid"] == 1.0
+    const = feasible_fraction(build(make_scenario(controller={"barrier": "constant"}, initial={"x": [0.14, 0.0]})))
+    # |x − x_r(0)| < k = k_c − k_d = 0.01 around x_r(0) = [0.14, 0], clipped by the box: (0.02/0.3)²
+    assert const["fraction"] == pytest.approx((0.02 / 0.3) ** 2)
+    assert const["fraction_grid"] == pytest.approx(const["fraction"], rel=0.05)
+
+
+def test_certificate_and_bound_factor():
+    t = np.array([0.0, 10.0, 1e9])
+    B = certificate(t, 2.0, 0.1, 0.05)
+    assert B[0] == 2.0 and B[-1] == pytest.approx(0.5) and B[1] == pytest.approx(1.5 * math.exp(-1) + 0.5)
+    assert bound_factor(0.0, 1.0, 0.0) == 0.0
+
+
+def test_theory_round_trips_through_json(paper_theory):
+    d = json.loads(json.dumps(paper_theory.to_dict()))
+    for key in ("mu", "c", "V2_0", "lambda_max_Mx", "bound_factor"):
+        assert key in d
+    back = Theory.from_dict(d)
+    assert back.to_dict() == paper_theory.to_dict()
+    assert Theory.from_dict({**d, "bound_factor": None}).bound_factor != Theory.from_dict(d).bound_factor
