@@ -120,17 +120,20 @@ def target2(t_base_single=None):
     t_base = float(np.mean(t_probe)) * len(scales)
     # accuracy of a few runs against DOP853, up to where each run ended
     devs = []
-    for i in (64, 170, 255):
+    for i in (32, 64, 128, 170, 255):
         s, r = setups[i], res[i]
         ref = kernel.solve_ivp_reference(s, "DOP853", 1e-10, 1e-12)
         n = r[2]
         ok = np.all(np.isfinite(ref[:n]), axis=1)
-        devs.append(np.abs(x_of(s, r[1][:n][ok]) - x_of(s, ref[:n][ok])).max())
+        d = np.abs(x_of(s, r[1][:n][ok]) - x_of(s, ref[:n][ok])).max(axis=1)
+        devs.append(d.max())
+        print(f"    scale {scales[i]:.2f}: status {r[3]}, t_end {r[5]:.3f} s, max |Δx| vs DOP853 {d.max():.1e} m at "
+              f"t = {s.t_out[:n][ok][np.argmax(d)]:.2f} s (DOP853 finite up to {s.t_out[:n][ok][-1]:.2f} s)")
     ratio = t_base / t_ours
     print(f"    statuses: {counts}; building the 256 set-ups took {t_build:.2f} s (not in the time); "
           f"baseline per run {', '.join(f'{t:.2f}' for t in t_probe)} s at scales {scales[probe].round(2).tolist()}")
     row("2 sweep 256 runs, 2 threads", f"{t_base:.0f} s (extrapolated from 3 runs)", f"{t_ours:.2f} s",
-        f"{ratio:.0f}× (≥1000), wall ≤3 s", f"{max(devs):.1e} m on 3 runs", ratio >= 1000 and t_ours <= 3.0
+        f"{ratio:.0f}× (≥1000), wall ≤3 s", f"{max(devs):.1e} m (worst of 5 runs)", ratio >= 1000 and t_ours <= 3.0
         and max(devs) <= 1e-6)  # fmt: skip
 
 
