@@ -10,8 +10,6 @@ State vector: y = [q (n), q̇ (n), ζ (n), ζ̇ (n), θ̂ (p)].
 
 from __future__ import annotations
 
-import math
-from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,7 +18,7 @@ from blfrun.barriers import barrier_limits, barrier_terms
 from blfrun.controller import adaptation_rate, control_force, stabilizing_function
 from blfrun.reference import admittance_acceleration, shape_reference
 from blfrun.robots.base import Robot
-from blfrun.signals import Signal
+from blfrun.signals import ScalarSignal, Signal
 
 __all__ = ["LoopParams", "ClosedLoop", "DOMAIN_OK", "describe_code"]
 
@@ -58,53 +56,6 @@ def _quad(x: np.ndarray, A: np.ndarray, single: bool) -> np.ndarray:
     if single:
         return x @ A @ x
     return np.einsum("...i,...ij,...j->...", x, A, x)
-
-
-class _ScalarSignal:
-    """A :class:`~blfrun.signals.Signal` evaluated at one time with plain floats (the single-state fast path).
-
-    Same pieces and formulas as :meth:`Signal.evaluate` (Horner instead of a power table; only the nonzero
-    polynomial coefficients and sinusoids), without numpy's per-call overhead on arrays of 2–3 elements.
-    """
-
-    def __init__(self, signal: Signal) -> None:
-        self.n = signal.n
-        self.channels = []
-        for c in signal.channels:
-            pieces = []
-            for k in range(len(c.origin)):
-                axes = []
-                for i in range(self.n):
-                    nz = np.nonzero(c.poly[k, i])[0]
-                    coef = tuple(float(v) for v in c.poly[k, i, : nz[-1] + 1][::-1]) if len(nz) else ()
-                    A, w, ph = (float(v) for v in c.sin[k, i])
-                    axes.append((coef, A, w, ph))
-                pieces.append((float(c.origin[k]), axes))
-            self.channels.append((c.edges.tolist(), pieces))
-
-    def evaluate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Value, first and second derivative at the time ``t``, each (n,)."""
-        n = self.n
-        v, d1, d2 = [0.0] * n, [0.0] * n, [0.0] * n
-        for edges, pieces in self.channels:
-            org, axes = pieces[bisect_right(edges, t)]
-            tau = t - org
-            for i, (coef, A, w, ph) in enumerate(axes):
-                p = dp = ddp = 0.0
-                for cf in coef:  # highest power first
-                    ddp = ddp * tau + 2.0 * dp
-                    dp = dp * tau + p
-                    p = p * tau + cf
-                if A != 0.0:
-                    arg = w * tau + ph
-                    sn = math.sin(arg)
-                    p += A * sn
-                    dp += A * w * math.cos(arg)
-                    ddp -= A * w * w * sn
-                v[i] += p
-                d1[i] += dp
-                d2[i] += ddp
-        return np.array(v), np.array(d1), np.array(d2)
 
 
 @dataclass(frozen=True)
@@ -148,7 +99,7 @@ class ClosedLoop:
         self.n, self.p = robot.n, robot.n_params
         self.Gamma_inv = np.linalg.inv(params.Gamma)
         self.t_stops = np.union1d(trajectory.breakpoints(), force.breakpoints())
-        self._traj1, self._force1 = _ScalarSignal(trajectory), _ScalarSignal(force)
+        self._traj1, self._force1 = ScalarSignal(trajectory), ScalarSignal(force)
 
     # --- state layout ------------------------------------------------------------------------------
     @property

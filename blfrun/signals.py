@@ -12,11 +12,13 @@ and its first and second time derivatives are exact.
 
 from __future__ import annotations
 
+import math
+from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Channel", "Signal", "MAX_DEGREE"]
+__all__ = ["Channel", "Signal", "ScalarSignal", "MAX_DEGREE"]
 
 MAX_DEGREE = 5  # quintic pieces (minimum-jerk) are the highest order needed
 
@@ -160,3 +162,50 @@ class Signal:
                     np.zeros((0, self.n, 3)))
         return (np.asarray(ptr, np.int64), np.concatenate(edges), np.concatenate(origin),
                 np.concatenate(poly), np.concatenate(sin))
+
+
+class ScalarSignal:
+    """A :class:`~blfrun.signals.Signal` evaluated at one time with plain floats (the single-state fast path).
+
+    Same pieces and formulas as :meth:`Signal.evaluate` (Horner instead of a power table; only the nonzero
+    polynomial coefficients and sinusoids), without numpy's per-call overhead on arrays of 2–3 elements.
+    """
+
+    def __init__(self, signal: Signal) -> None:
+        self.n = signal.n
+        self.channels = []
+        for c in signal.channels:
+            pieces = []
+            for k in range(len(c.origin)):
+                axes = []
+                for i in range(self.n):
+                    nz = np.nonzero(c.poly[k, i])[0]
+                    coef = tuple(float(v) for v in c.poly[k, i, : nz[-1] + 1][::-1]) if len(nz) else ()
+                    A, w, ph = (float(v) for v in c.sin[k, i])
+                    axes.append((coef, A, w, ph))
+                pieces.append((float(c.origin[k]), axes))
+            self.channels.append((c.edges.tolist(), pieces))
+
+    def evaluate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Value, first and second derivative at the time ``t``, each (n,)."""
+        n = self.n
+        v, d1, d2 = [0.0] * n, [0.0] * n, [0.0] * n
+        for edges, pieces in self.channels:
+            org, axes = pieces[bisect_right(edges, t)]
+            tau = t - org
+            for i, (coef, A, w, ph) in enumerate(axes):
+                p = dp = ddp = 0.0
+                for cf in coef:  # highest power first
+                    ddp = ddp * tau + 2.0 * dp
+                    dp = dp * tau + p
+                    p = p * tau + cf
+                if A != 0.0:
+                    arg = w * tau + ph
+                    sn = math.sin(arg)
+                    p += A * sn
+                    dp += A * w * math.cos(arg)
+                    ddp -= A * w * w * sn
+                v[i] += p
+                d1[i] += dp
+                d2[i] += ddp
+        return np.array(v), np.array(d1), np.array(d2)

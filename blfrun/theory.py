@@ -46,6 +46,7 @@ import numpy as np
 
 from blfrun.barriers import barrier_limits, barrier_terms
 from blfrun.reference import shape_reference
+from blfrun.signals import ScalarSignal
 
 if TYPE_CHECKING:
     from blfrun.build import Setup
@@ -193,8 +194,10 @@ def reference_envelope(setup: Setup, dt: float = 1e-3) -> dict[str, Any]:
     T = float(s.simulation.duration)
     k_m, k_v, k_k = P.k_m, P.k_v, P.k_k
 
+    force = ScalarSignal(loop.force)
+
     def rhs(t: float, y: np.ndarray) -> np.ndarray:
-        f = loop.force.value(t)
+        f = force.evaluate(t)[0]
         return np.concatenate([y[n:], (f - k_v * y[n:] - k_k * y[:n]) / k_m])
 
     stops = np.unique(np.concatenate([[0.0], loop.t_stops[(loop.t_stops > 0) & (loop.t_stops < T)], [T]]))
