@@ -6,17 +6,22 @@ outside the box (36), an unreachable initial position) are :class:`ScenarioError
 
 from __future__ import annotations
 
+import os
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
 
 from blfrun.closedloop import ClosedLoop, LoopParams
 from blfrun.config import per_axis
+from blfrun.departures import make_loop
 from blfrun.errors import ScenarioError
 from blfrun.robots.base import Robot
 from blfrun.scenario import PAPER_Q0, Scenario
 
-__all__ = ["Setup", "build", "gain_matrix", "output_times"]
+__all__ = ["Setup", "build", "gain_matrix", "output_times", "check_box_regular", "quiet_stderr"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +63,100 @@ def output_times(duration: float, dt: float) -> np.ndarray:
     return t
 
 
+@contextmanager
+def quiet_stderr() -> Iterator[None]:
+    """Silence file descriptor 2 (C++ libraries such as urdfdom print parse errors there themselves)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+SINGULAR_RTOL = 1e-6  # σ_min(J)/σ_max(J) at or below this: a singular Jacobian
+
+
+def check_box_regular(s: Scenario, robot: Robot, origin: np.ndarray, k_c: np.ndarray, q0: np.ndarray) -> None:
+    """Every point of the closed box must be reachable with a regular Jacobian, on the branch of q(0).
+
+    The box is sampled on a grid (21 points per axis in 2-D, 9 in 3-D, faces included) solved by inverse
+    kinematics: closed form on the elbow of q(0) for the builtin arm, Newton continued from the neighbouring
+    grid point for other robots. A grid point out of reach, σ_min(J)/σ_max(J) ≤ 1e-6 at a grid point, or det J
+    of the opposite sign to det J(q(0)) (a singular surface lies in between) is an error. For the builtin
+    two-link arm the test is also exact: the box must keep its distance r from the base strictly between
+    |l1 − l2| (folded arm, q2 = ±π) and l1 + l2 (stretched arm, q2 = 0).
+
+    Raises
+    ------
+    ScenarioError
+        Naming ``task.k_c`` (or ``task.box``), with the value and where.
+    """
+    src, n = s.source, robot.n
+    key = "task.box" if s.task.box is not None else "task.k_c"
+    where = "shrink the box or move task.origin"
+    if s.robot.kind == "twolink":
+        l1, l2 = robot.l1, robot.l2
+        near = np.clip(np.zeros(n), origin - k_c, origin + k_c)
+        far = origin + np.sign(origin + (origin == 0)) * k_c
+        for p, bad, what, lim in ((far, np.linalg.norm(far) >= l1 + l2, "stretched", l1 + l2),
+                                  (near, np.linalg.norm(near) <= abs(l1 - l2), "folded", abs(l1 - l2))):  # fmt: skip
+            if bad:
+                raise ScenarioError(src, key, (
+                    f"the box reaches base-frame point {np.round(p, 9).tolist()} m at r = {np.linalg.norm(p):.6g} m "
+                    f"from the base: the arm is {what} (singular Jacobian, q2 = {'0' if what == 'stretched' else 'π'}) "
+                    f"at r = {lim:.6g} m and cannot reach beyond; {where}"))  # fmt: skip
+        elbow = "negative" if q0[1] < 0 else "positive"
+
+        def ik(x: np.ndarray, guess: np.ndarray) -> np.ndarray:
+            return robot.ik(x, elbow=elbow)
+    else:
+
+        def ik(x: np.ndarray, guess: np.ndarray) -> np.ndarray:
+            return robot.ik(x, guess)
+
+    m = 21 if n <= 2 else 9
+    grid = np.linspace(-1.0, 1.0, m)
+    x_start = robot.fk(q0)
+    Q: dict[tuple[int, ...], np.ndarray] = {}
+    for idx in np.ndindex(*(m,) * n):
+        x = origin + grid[list(idx)] * k_c
+        if not Q:  # continuation from x(0) to the first corner
+            guess = q0
+            for a in np.linspace(0.1, 1.0, 10):
+                try:
+                    guess = ik(x_start + a * (x - x_start), guess)
+                except ValueError:
+                    break
+        else:
+            last = max(i for i, v in enumerate(idx) if v > 0)  # the neighbour one step back along that axis
+            guess = Q[idx[:last] + (idx[last] - 1,) + (0,) * (n - last - 1)]
+        try:
+            q = ik(x, guess)
+            if not np.all(np.abs(robot.fk(q) - x) < 1e-8):
+                raise ValueError(f"inverse kinematics residual {np.abs(robot.fk(q) - x).max():.2g} m")
+        except ValueError as e:
+            raise ScenarioError(src, key, f"the box point {np.round(x, 9).tolist()} m (base frame) is out of reach "
+                                f"of the robot ({e}); {where}") from None  # fmt: skip
+        Q[idx] = q
+    qs = np.array(list(Q.values()))
+    J = robot.jacobian(qs)
+    sv = np.linalg.svd(J, compute_uv=False)
+    ratio = sv[:, -1] / sv[:, 0]
+    det = np.linalg.det(J) * np.sign(np.linalg.det(robot.jacobian(q0)))
+    j = int(np.argmin(ratio))
+    if ratio[j] <= SINGULAR_RTOL or det.min() <= 0:
+        j = j if ratio[j] <= SINGULAR_RTOL else int(np.argmin(det))
+        x = robot.fk(qs[j])
+        raise ScenarioError(src, key, (
+            f"the Jacobian is singular in the box: σ_min(J) = {sv[j, -1]:.3g} (σ_min/σ_max = {ratio[j]:.3g}"
+            + ("" if ratio[j] <= SINGULAR_RTOL else ", det J changes sign on the way from q(0)")
+            + f") near base-frame point {np.round(x, 6).tolist()} m, q = {np.round(qs[j], 6).tolist()} rad; {where}"))
+
+
 def _initial_joints(s: Scenario, robot: Robot, origin: np.ndarray, shift: np.ndarray) -> np.ndarray:
     init = s.initial
     if init.x is not None:
@@ -69,7 +168,12 @@ def _initial_joints(s: Scenario, robot: Robot, origin: np.ndarray, shift: np.nda
         except ValueError as e:
             raise ScenarioError(s.source, "initial.x", f"inverse kinematics failed: {e}") from None
     if init.q is not None:
-        return np.asarray(init.q, dtype=float)
+        q = np.asarray(init.q, dtype=float)
+        if np.any(np.abs(q) > 2 * np.pi):
+            i = int(np.argmax(np.abs(q)))
+            raise ScenarioError(s.source, "initial.q", f"|q_{i + 1}| = {abs(q[i]):g} > 2π: joint angles are in "
+                                f"radians (degrees? {q[i]:g}° = {np.radians(q[i]):.6g} rad)")  # fmt: skip
+        return q
     if s.robot.kind == "twolink":
         return np.asarray(PAPER_Q0, dtype=float)
     raise ScenarioError(s.source, "initial", "give the initial joint angles `q` or task position `x`")
@@ -87,7 +191,8 @@ def build(s: Scenario) -> Setup:
     n = s.n
     origin, k_c, shift = s.task.resolved()
     try:
-        robot = s.robot.build(s.base_dir)
+        with quiet_stderr():  # URDF parsers print their own diagnostics; the error message says enough
+            robot = s.robot.build(s.base_dir)
     except ValueError as e:
         raise ScenarioError(src, "robot", str(e)) from None
     if robot.n != n:
@@ -128,6 +233,8 @@ def build(s: Scenario) -> Setup:
         )
     q0 = _initial_joints(s, robot, origin, shift)
     x0 = robot.fk(q0) - origin
+    if s.initial.x is not None:  # judge the position as given: IK and FK may round a point on a face inwards
+        x0 = np.asarray(s.initial.x, dtype=float) - shift
     if np.any(np.abs(x0) >= k_c):  # (36)
         i = int(np.argmax(np.abs(x0) - k_c))
         raise ScenarioError(
@@ -136,6 +243,7 @@ def build(s: Scenario) -> Setup:
             f"x(0) = {np.round(x0 + shift, 9).tolist()} m is outside the box: |x_{i + 1}(0)| = {abs(x0[i]):.6g} "
             f"≥ k_c = {k_c[i]:.6g} (condition (36))",
         )
+    check_box_regular(s, robot, origin, k_c, q0)
     dq0 = np.zeros(n) if s.initial.dq is None else np.asarray(s.initial.dq, dtype=float)
     p = robot.n_params
     c = s.controller
@@ -173,6 +281,6 @@ def build(s: Scenario) -> Setup:
         lam_inside=c.lambda_placement == "inside",
         k_resolution=s.simulation.k_resolution,
     )
-    loop = ClosedLoop(robot, trajectory, force, params)
+    loop, extra_F_e = make_loop(s, robot, trajectory, force, params)  # ClosedLoop, or DepartedLoop
     y0 = loop.initial_state(q0, dq0, th0)
-    return Setup(s, loop, y0, output_times(duration, s.simulation.output_dt), k_d, F_e, shift)
+    return Setup(s, loop, y0, output_times(duration, s.simulation.output_dt), k_d, F_e + extra_F_e, shift)

@@ -79,18 +79,20 @@ def simulate(
     animation: Annotated[bool, typer.Option("--animation", help="Also write the arm animation (GIF).")] = False,
 ) -> None:
     """Simulate one scenario and write its run folder (time series, summary, figures, report)."""
+    from blfrun.build import build
     from blfrun.publish import default_run_dir, guard_run_dir, publish_run
     from blfrun.scenario import load_scenario
-    from blfrun.simulation import simulate as run_sim
+    from blfrun.simulation import simulate_setup
 
     s = load_scenario(scenario)
     if engine is not None and engine not in ("auto", "compiled", "reference"):
         fail(f"--engine must be auto, compiled or reference, not {engine!r}")
     out_dir = default_run_dir(s) if out is None else out
+    setup = build(s)  # an invalid scenario is reported as such, before any question about the output folder
     guard_run_dir(s, out_dir, force)
     progress = _Progress(f"simulating {s.name}")
     try:
-        run = run_sim(s, engine=engine, progress=progress)
+        run = simulate_setup(setup, engine=engine, progress=progress)
     finally:
         progress.close()
     publish_run(run, out_dir, report=report, animation=animation)

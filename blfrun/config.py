@@ -11,9 +11,9 @@ __all__ = ["Section", "AxisValues", "PositiveAxisValues", "per_axis"]
 
 
 class Section(BaseModel):
-    """Base of every scenario section: unknown keys are errors, instances are immutable."""
+    """Base of every scenario section: unknown keys are errors, numbers are finite, instances are immutable."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
 
 
 # A scalar applies to every axis; a list gives one value per task axis (its length is checked

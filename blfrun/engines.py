@@ -118,6 +118,10 @@ def integrate_setup(
     progress : callable, optional
         Called with the fraction of simulated time done (reference engine only: the compiled one is fast).
     """
+    if getattr(setup.loop, "departures", None) is not None:  # realistic departures: numpy engines only
+        from blfrun.departures import integrate_departed
+
+        return integrate_departed(setup, engine, progress)
     if engine in ("auto", "compiled"):
         try:
             from blfrun import kernel

@@ -94,7 +94,12 @@ def publish_run(run: Run, out_dir: Path, report: bool = True, animation: bool = 
         if out_dir.exists():
             backup = out_dir.with_name(f".{out_dir.name}.old-{tmp.name.rsplit('.', 2)[-2]}")
             out_dir.rename(backup)
-        tmp.rename(out_dir)
+        try:
+            tmp.rename(out_dir)
+        except BaseException:
+            if backup is not None:  # put the previous results back
+                backup.rename(out_dir)
+            raise
         if backup is not None:
             shutil.rmtree(backup, ignore_errors=True)
     except BaseException:

@@ -29,6 +29,9 @@ SERIES: list[tuple[str, str | None]] = [
     ("dV_2", None),
 ]  # fmt: skip
 
+# Columns written only when the loop provides them (runs with departures: blfrun.departures).
+OPTIONAL_SERIES: list[tuple[str, str | None]] = [("f_e_true", "n"), ("tau_applied", "n"), ("dV_2_departure", None)]
+
 STATUSES = ("ok", "barrier-crossed", "precision-lost", "non-finite", "solver-failed", "infeasible-start")
 
 
@@ -37,7 +40,7 @@ def signals_frame(t: np.ndarray, sig: dict[str, np.ndarray]) -> pd.DataFrame:
     import pandas as pd
 
     cols: dict[str, np.ndarray] = {"t": np.asarray(t, dtype=float)}
-    for stem, kind in SERIES:
+    for stem, kind in SERIES + [c for c in OPTIONAL_SERIES if c[0] in sig]:
         a = np.asarray(sig[stem])
         if kind is None:
             cols[stem] = a

@@ -10,6 +10,7 @@ from __future__ import annotations
 import difflib
 import hashlib
 import json
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -18,6 +19,7 @@ import numpy as np
 from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from blfrun.config import PositiveAxisValues, Section, per_axis
+from blfrun.departures import DeparturesConfig
 from blfrun.errors import ScenarioError
 from blfrun.forces import ForceConfig, PulseForce
 from blfrun.robots.urdf import UrdfRobotConfig
@@ -314,6 +316,9 @@ class Scenario(Section):
     controller: ControllerConfig = Field(default_factory=ControllerConfig, description="Controller.")
     simulation: SimulationConfig = Field(default_factory=SimulationConfig, description="Simulation.")
     checks: ChecksConfig = Field(default_factory=ChecksConfig, description="Checks and expected outcomes.")
+    departures: DeparturesConfig = Field(
+        default_factory=DeparturesConfig, description="Realistic departures from the paper (all off by default)."
+    )
 
     _base_dir: Path = PrivateAttr(default_factory=Path.cwd)
     _source: Path | None = PrivateAttr(default=None)
@@ -349,6 +354,8 @@ class Scenario(Section):
     def resolved_dict(self) -> dict[str, Any]:
         """The scenario with every default filled in, as JSON-able data (keys as written in TOML)."""
         data = self.model_dump(mode="json", by_alias=True)
+        if not self.departures.active:  # absent, so that hashes of scenarios without departures do not change
+            data.pop("departures")
         if self.task.box is None:
             data["task"]["k_c"] = self.task.resolved()[1].tolist()
         return data
@@ -425,9 +432,11 @@ def _format_validation_error(err: ValidationError, model: type) -> tuple[str, st
         if names:
             msg += f"; valid keys here: {', '.join(names)}"
     elif e["type"] == "union_tag_invalid":
-        msg = f"unknown kind {e.get('input', '')!r}: {msg}"
+        msg = f"unknown kind {e.get('ctx', {}).get('tag', e.get('input', ''))!r}: {msg}"
     elif "input" in e and not isinstance(e["input"], dict):
         msg += f" (got {e['input']!r})"
+        if isinstance(e["input"], str) and re.fullmatch(r"\s*[-+]?[\d.]+(e[-+]?\d+)?\s*[^\d\s.].*", e["input"]):
+            msg += "; give plain numbers in SI units (m, s, N, kg, rad), without a unit"
     n_more = len({tuple(x["loc"][:2]) for x in err.errors()}) - 1
     if n_more > 0:
         msg += f" [and {n_more} more problem(s)]"

@@ -114,7 +114,12 @@ def simulate_setup(
     metrics.update(rhs_evaluations=raw.stats.get("rhs_evaluations", 0), wall_time_s=wall)
     solver = {"engine": raw.engine, **raw.stats, "integration_time_s": t_int, "wall_time_s": wall,
               "t_end": raw.t_last}  # fmt: skip
-    return Run(s, status, message, event, data, steps, metrics, solver, provenance(s), setup=setup)
+    run = Run(s, status, message, event, data, steps, metrics, solver, provenance(s), setup=setup)
+    if s.departures.active:
+        from blfrun.departures import run_report
+
+        run.extra["departures"] = run_report(setup, run)
+    return run
 
 
 def simulate(

@@ -1,0 +1,232 @@
+"""Realistic departures: validation, the departed loop's physics, the sampled engine, reproducibility, and what the
+run's summary says about Theorem 1."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from helpers import make_scenario
+
+import blfrun
+from blfrun.build import build
+from blfrun.closedloop import ClosedLoop
+from blfrun.departures import DepartedLoop, describe, theorem_rule
+from blfrun.errors import ScenarioError
+from blfrun.scenario import scenario_hash
+
+SHORT = {"duration": 0.4, "output_dt": 0.01, "engine": "reference"}
+NOISE = {"x": 1e-5, "dx": 1e-4, "f_e": 0.05, "seed": 7}
+
+
+def run(departures: dict, **sections):
+    sections.setdefault("simulation", SHORT)
+    return blfrun.simulate(make_scenario(departures=departures, **sections))
+
+
+# --- the section -----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("departures", "key", "needle"),
+    [
+        ({"noise": {"x": 1e-5}}, "departures", "set departures.sample_rate too"),
+        ({"sample_rate": -5.0}, "departures.sample_rate", "greater than 0"),
+        ({"torque_limit": [1.0, 2.0, 3.0]}, "departures.torque_limit", "needs 1 or 2 values"),
+        ({"torque_limit": 0.0}, "departures.torque_limit", "greater than 0"),
+        ({"friction": {"viscous": -0.1}}, "departures.friction.viscous", "greater than or equal to 0"),
+        ({"spike": {"time": 1.0}}, "departures.spike.amplitude", "Field required"),
+        ({"force_bias": [1.0, 0.0, 2.0]}, "departures.force_bias", "needs 1 or 2 values"),
+        ({"sample_rate": 1e9}, "departures.sample_rate", "controller samples"),
+        ({"spike": {"amplitude": 5.0, "measured": "yes please"}}, "departures.spike.measured", "boolean"),
+    ],
+)
+def test_invalid_departures_name_their_key(departures, key, needle):
+    with pytest.raises(ScenarioError) as e:
+        build(make_scenario(departures=departures))
+    assert e.value.key == key and needle in e.value.message, e.value
+
+
+def test_the_compiled_engine_refuses_departures():
+    with pytest.raises(ScenarioError) as e:
+        build(make_scenario(departures={"force_bias": 0.1}, simulation={"engine": "compiled"}))
+    assert e.value.key == "simulation.engine"
+    setup = build(make_scenario(departures={"force_bias": 0.1}))
+    from blfrun import kernel
+    from blfrun.engines import integrate_setup
+
+    assert not kernel.supports(setup)
+    with pytest.raises(ValueError, match="compiled engine does not model"):
+        integrate_setup(setup, "compiled")
+
+
+def test_no_departures_is_the_paper_loop_with_the_same_hash():
+    plain, empty = make_scenario(), make_scenario(departures={})
+    assert type(build(empty).loop) is ClosedLoop
+    assert scenario_hash(plain) == scenario_hash(empty) and "departures" not in empty.resolved_dict()
+    assert describe(empty) == [] and theorem_rule(empty, None) is None
+    on = make_scenario(departures={"sample_rate": 100.0})
+    assert scenario_hash(on) != scenario_hash(plain) and on.resolved_dict()["departures"]["sample_rate"] == 100.0
+
+
+# --- the continuous departed loop ------------------------------------------------------------------------------
+
+
+def test_inactive_limits_leave_every_signal_unchanged():
+    """A departed loop whose departures never act (a huge torque limit, zero friction) is the paper's loop."""
+    base = build(make_scenario())
+    dep = build(make_scenario(departures={"torque_limit": 1e9, "friction": {"viscous": 0.0, "coulomb": 0.0}}))
+    assert isinstance(dep.loop, DepartedLoop)
+    rng = np.random.default_rng(0)
+    y = base.y0 + 0.01 * rng.standard_normal((5, len(base.y0)))
+    t = np.linspace(0.0, 12.0, 5)
+    a, b = base.loop.evaluate(t, y), dep.loop.evaluate(t, y)
+    for k in a:
+        np.testing.assert_allclose(b[k], a[k], rtol=1e-12, atol=1e-12, err_msg=k)
+    np.testing.assert_allclose(b["dV_2_departure"], 0.0, atol=1e-12)
+
+
+def test_the_plant_gets_the_true_force_clipped_torque_and_friction():
+    s = make_scenario(
+        departures={
+            "torque_limit": [2.0, 1.0],
+            "force_bias": [0.3, -0.2],
+            "friction": {"viscous": 0.1, "coulomb": 0.05},
+            "spike": {"time": 0.1, "duration": 0.2, "amplitude": [0.0, 8.0], "measured": False},
+        }
+    )
+    setup = build(s)
+    loop, robot = setup.loop, setup.robot
+    t, y = 0.2, setup.y0 + np.r_[0.0, 0.0, 0.4, -0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    sig = loop.evaluate(t, y)
+    base = ClosedLoop.evaluate(loop, t, y)  # the controller's view
+    np.testing.assert_allclose(sig["f_e"], base["f_e"])  # measured: f_e + bias, no spike (unmeasured)
+    np.testing.assert_allclose(sig["f_e_true"] - sig["f_e"], np.r_[-0.3, 8.0 + 0.2])  # spike peak at t = 0.2
+    np.testing.assert_allclose(sig["tau_applied"], np.clip(sig["tau"], [-2, -1], [2, 1]))
+    q, dq = y[:2], y[2:4]
+    J = robot.jacobian(q)
+    fric = 0.1 * dq + 0.05 * np.tanh(dq / 0.01)
+    ddq = robot.forward_dynamics(q, dq, sig["tau_applied"] + J.T @ sig["f_e_true"] - fric)
+    np.testing.assert_allclose(sig["dy"][2:4], ddq, rtol=1e-12)
+    np.testing.assert_allclose(sig["dy"][4:], base["dy"][4:])  # ζ, θ̂ follow the controller's measured force
+    assert setup.F_e == pytest.approx(2 * np.linalg.norm([1.0, 2.0]) + np.linalg.norm([0.3, -0.2]))
+
+
+def test_dV2_is_the_true_derivative_with_departures():
+    """dV_2 = (29) + vᵀΔf equals the finite difference of V_2 along a run with every continuous departure."""
+    r = run(
+        {
+            "force_bias": [0.5, -0.5],
+            "friction": {"viscous": 0.05, "coulomb": 0.02},
+            "torque_limit": 30.0,
+            "spike": {"time": 0.05, "duration": 0.2, "amplitude": [3.0, 0.0], "measured": False},
+        },
+        simulation={"duration": 0.3, "output_dt": 5e-4, "rtol": 1e-11, "atol": 1e-13, "engine": "reference"},
+    )
+    d = r.data
+    fd = np.gradient(d["V_2"].to_numpy(), d["t"].to_numpy())[2:-2]
+    dv = d["dV_2"].to_numpy()[2:-2]
+    power = d["dV_2_departure"].to_numpy()[2:-2]
+    assert np.abs(power).max() > 1e-2 * np.abs(dv).max()  # the departures matter here
+    np.testing.assert_allclose(fd, dv, atol=2e-3 * np.abs(dv).max())
+    assert np.abs(fd - (dv - power)).max() > 10 * np.abs(fd - dv).max()  # (29) alone is off by the power
+
+
+def test_torque_limit_engagement_decides_whether_theorem1_is_void():
+    tight, loose = run({"torque_limit": 0.6}), run({"torque_limit": 1e4})
+    for r, engaged in ((tight, True), (loose, False)):
+        (entry,) = r.extra["departures"]
+        assert entry["name"] == "torque_limit" and entry["engaged"] is engaged and entry["voids_theorem1"] is engaged
+    assert np.abs(tight.data[["tau_applied_1", "tau_applied_2"]].to_numpy()).max() <= 0.6
+    assert np.abs(tight.data[["tau_1", "tau_2"]].to_numpy()).max() > 0.6
+
+
+# --- sampled control -------------------------------------------------------------------------------------------
+
+
+FAST = {"duration": 0.2, "output_dt": 0.01, "engine": "reference"}
+
+
+@pytest.fixture(scope="module")
+def continuous():
+    return run({}, simulation=FAST)
+
+
+def test_sampled_control_converges_to_the_continuous_loop(continuous):
+    x = continuous.data[["x_1", "x_2"]].to_numpy()
+    errors = []
+    for rate in (250.0, 2000.0):
+        r = run({"sample_rate": rate}, simulation=FAST)
+        assert r.status == "ok" and r.solver["engine"] == "sampled"
+        errors.append(np.abs(r.data[["x_1", "x_2"]].to_numpy() - x).max())
+    assert errors[1] < errors[0] / 4 and errors[1] < 1e-4  # first order in the sample period
+
+
+def test_the_torque_is_held_between_samples():
+    r = run({"sample_rate": 50.0}, simulation={"duration": 0.2, "output_dt": 0.005, "engine": "reference"})
+    d = r.data
+    k = np.floor(d["t"].to_numpy() * 50.0 + 1e-9).astype(int)
+    for col in ("tau_1", "tau_2", "theta_hat_1", "f_e_2"):
+        for kk in np.unique(k[:-1]):
+            assert d[col][k == kk].nunique() == 1, (col, kk)
+    assert d["tau_1"].nunique() >= 10
+    assert r.extra["departures"][0]["samples"] == 10
+    assert d["dV_2"].isna().all() and np.isfinite(d[["x_1", "x_2", "V_2", "tau_1"]].to_numpy()).all()
+
+
+def test_same_seed_is_bit_identical_and_the_seed_matters(tmp_path):
+    dep = {"sample_rate": 500.0, "noise": NOISE, "force_bias": 0.1, "friction": {"viscous": 0.02}}
+    a, b = run(dep, simulation=FAST), run(dep, simulation=FAST)
+    c = run({**dep, "noise": {**NOISE, "seed": 8}}, simulation=FAST)
+    for r, name in ((a, "a"), (b, "b")):
+        blfrun.write_run(r, tmp_path / name)
+    for f in ("timeseries.csv", "steps.csv"):
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes()
+    assert not a.data.equals(c.data)
+    quiet = run({**dep, "noise": {"seed": 7}}, simulation=FAST)
+    loud = run({k: v for k, v in dep.items() if k != "noise"}, simulation=FAST)
+    assert quiet.data.equals(loud.data)  # zero standard deviations: the noise table changes nothing
+
+
+def test_a_slow_controller_leaves_the_box_and_says_where():
+    r = run({"sample_rate": 15.0}, simulation={"duration": 2.0, "output_dt": 0.01, "engine": "reference"})
+    assert r.status == "barrier-crossed" and r.event["coordinate"] in (1, 2), r.message
+    assert r.data["t"].iloc[-1] == pytest.approx(r.event["time"])
+    assert np.isfinite(r.data[["x_1", "x_2", "tau_1", "tau_2"]].to_numpy()).all()
+
+
+# --- what the summary says -------------------------------------------------------------------------------------
+
+
+def test_summary_lists_the_departures_and_theorem1(tmp_path):
+    dep = {
+        "sample_rate": 400.0,
+        "noise": NOISE,
+        "force_bias": 0.2,
+        "friction": {"coulomb": 0.01},
+        "torque_limit": 50.0,
+        "spike": {"time": 0.1, "duration": 0.1, "amplitude": [0.0, 4.0]},
+    }
+    s = make_scenario(departures=dep, simulation=SHORT)
+    r = blfrun.simulate(s)
+    blfrun.write_run(r, tmp_path)
+    entries = json.loads((tmp_path / "summary.json").read_text())["departures"]
+    assert [e["name"] for e in entries] == ["sample_rate", "noise", "force_bias", "friction", "torque_limit", "spike"]
+    assert {e["name"]: e["voids_theorem1"] for e in entries} == {
+        "sample_rate": True,
+        "noise": True,
+        "force_bias": True,
+        "friction": True,
+        "torque_limit": False,
+        "spike": False,
+    }
+    assert all(set(e) >= {"name", "setting", "summary", "voids_theorem1", "reason"} for e in entries)
+    assert entries[1]["setting"]["seed"] == 7 and entries[5]["peak"] == pytest.approx(4.0)
+    from blfrun.theory import HYPOTHESIS_RULES, theorem_hypotheses
+
+    assert theorem_rule in HYPOTHESIS_RULES
+    reasons = theorem_hypotheses(s, r.setup.robot, r.setup.loop.params.K_v)
+    assert any("zero-order hold" in x and "friction" in x for x in reasons)
+    measured_spike = make_scenario(departures={"spike": {"amplitude": 5.0}})
+    assert theorem_rule(measured_spike, None) is None and describe(measured_spike)[0]["voids_theorem1"] is False
