@@ -129,6 +129,32 @@ def validate(scenario: Annotated[list[Path], typer.Argument(help="Scenario TOML 
 
 
 @app.command()
+def sweep(
+    sweep_file: Annotated[Path, typer.Argument(metavar="SWEEP", help="Sweep TOML file.")],
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="Sweep folder (reports/sweeps/<name>).")] = None,
+    workers: Annotated[int | None, typer.Option(help="Worker processes (default: every core).")] = None,
+    executor: Annotated[str, typer.Option(help="local (process pool) | dask | serial.")] = "local",
+    address: Annotated[str | None, typer.Option(help="Dask scheduler address (default: a LocalCluster).")] = None,
+    worst: Annotated[int | None, typer.Option(help="Worst runs that get a full run report.")] = None,
+    report: Annotated[bool, typer.Option("--report/--no-report", help="Write report.html and figures.")] = True,
+) -> None:
+    """Run an ablation sweep in parallel, resumably (finished runs are kept), and write its table and report."""
+    from blfrun.sweep import run_sweep
+
+    res = run_sweep(sweep_file, out, executor, workers, address, report=report, worst=worst)
+    counts = res.table["status"].value_counts().to_dict() if not res.table.empty else {}
+    typer.echo(f"{res.sweep.name}: {len(res.runs)} runs ({res.outcome.executed} executed, {res.skipped} resumed) in "
+               f"{res.outcome.wall_time_s:.1f} s — " + ", ".join(f"{n} {s}" for s, n in counts.items()))  # fmt: skip
+    typer.echo(f"  wrote {res.out_dir / 'results.csv'}" + (f" and {res.report}" if res.report else ""))
+    if res.outcome.interrupted:
+        typer.echo("interrupted: the finished runs are kept; run the same command again to resume", err=True)
+        raise typer.Exit(130)
+    if res.outcome.statuses.get("error"):
+        typer.echo(f"  {res.outcome.statuses['error']} run(s) raised an exception (see their rows)", err=True)
+        raise typer.Exit(1)
+
+
+@app.command()
 def report(
     run_dir: Annotated[Path, typer.Argument(help="A run folder (written by `blfrun simulate`).")],
     animation: Annotated[

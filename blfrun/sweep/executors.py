@@ -1,0 +1,600 @@
+"""Running the runs of a sweep: each one isolated, on a local process pool or a Dask cluster, with progress.
+
+A run is a :class:`Task` (store key + validated scenario). :func:`execute` simulates it in the worker and
+returns a plain record (status, message, event, metrics, checks, solver facts, wall time) and, optionally,
+its compact time series; it never raises — an exception becomes a record with status ``error`` and the
+traceback. Records travel back to the process that drives the sweep, which writes them to the store (so a
+remote Dask worker needs no access to the sweep folder, only to the files the scenarios refer to).
+
+Executors:
+
+* ``local`` — a :class:`concurrent.futures.ProcessPoolExecutor`, all cores by default. A worker process that
+  dies (a crash in compiled code, the OOM killer) breaks the pool: the pool is restarted and the runs that
+  were in flight are rerun one at a time, so only the run that kills a worker on its own is recorded as an
+  ``error``; the sweep goes on.
+* ``dask`` — Dask distributed through its own :class:`distributed.Client`: an existing scheduler at
+  ``address``, or a :class:`distributed.LocalCluster` (one thread per worker process). Dask is an optional
+  extra (``pip install 'blfrun[dask]'``), imported only here and only when asked for.
+* ``serial`` — in this process (for debugging and tests).
+
+Only a bounded number of tasks is in flight at once, so memory stays flat in the number of runs. Ctrl-C
+cancels what is pending, stops the workers and keeps every finished run (see :func:`run_tasks`).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import os
+import signal
+import sys
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import IO, Any
+
+from blfrun.errors import BlfrunError
+from blfrun.scenario import Scenario
+
+__all__ = [
+    "Task",
+    "execute",
+    "run_batch",
+    "SerialExecutor",
+    "LocalExecutor",
+    "DaskExecutor",
+    "make_executor",
+    "map_batches",
+    "Progress",
+    "Outcome",
+    "run_tasks",
+    "evaluate_checks",
+]
+
+_SOLVER_KEYS = ("engine", "rhs_evaluations", "steps_accepted", "steps_rejected_error", "steps_rejected_domain",
+                "t_end")  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Task:
+    """One run to execute: its store key, its validated scenario, whether to keep its series and evaluate checks."""
+
+    key: str
+    scenario: Scenario
+    series: bool = True
+    checks: bool = True
+
+
+# --- inside a worker ------------------------------------------------------------------------------------------
+
+
+def evaluate_checks(run: Any) -> list[dict]:
+    """The checks of a run (:func:`blfrun.checks.check_run`) as ``{name, status, required, as_expected}`` dicts."""
+    if "checks" not in run.extra:
+        from blfrun.checks import check_run
+
+        check_run(run)
+    return [
+        {"name": c["name"], "status": c.get("status"), "required": bool(c.get("required", True)),
+         "as_expected": bool(c.get("as_expected", True))}
+        for c in run.extra.get("checks") or []
+    ]  # fmt: skip
+
+
+def execute(task: Task) -> tuple[dict, bytes | None]:
+    """Simulate one task and evaluate its checks; never raises.
+
+    Returns
+    -------
+    (dict, bytes or None)
+        The record for the store and the compact series (see :func:`blfrun.sweep.store.series_bytes`).
+    """
+    from blfrun.simulation import simulate
+    from blfrun.sweep.store import series_bytes
+
+    t0 = time.perf_counter()
+    try:
+        run = simulate(task.scenario)
+        t1 = time.perf_counter()
+        checks, checks_error = [], None
+        try:
+            checks = evaluate_checks(run) if task.checks else []
+        except Exception as e:  # a run the checks cannot judge keeps its result; the row says why
+            checks_error = f"{type(e).__name__}: {e}"
+        checks_time = time.perf_counter() - t1
+        record = {
+            **_base(task),
+            "status": run.status,
+            "message": run.message,
+            "event": run.event,
+            "metrics": {k: v for k, v in run.metrics.items() if k != "wall_time_s"},
+            "checks": checks,
+            "solver": {k: run.solver.get(k) for k in _SOLVER_KEYS},
+            "scenario_hash": run.provenance.get("scenario_hash"),
+            "checks_time_s": checks_time,
+            "checks_evaluated": task.checks,
+            "checks_error": checks_error,
+        }
+        series = series_bytes(run.data) if task.series else None
+    except (Exception, SystemExit) as e:  # isolation: the sweep goes on, the row says what happened
+        record, series = _error_record(task, type(e).__name__, f"{type(e).__name__}: {e}", traceback.format_exc())
+    record["wall_time_s"] = time.perf_counter() - t0
+    return record, series
+
+
+def _base(task: Task) -> dict:
+    from blfrun import __version__
+
+    return {"key": task.key, "name": task.scenario.name, "blfrun_version": __version__}
+
+
+def _error_record(task: Task, kind: str, message: str, tb: str) -> tuple[dict, None]:
+    """The record of a run that produced no result (an exception, or a worker that died under it)."""
+    record = {**_base(task), "status": "error", "message": message, "event": None, "metrics": {}, "checks": [],
+              "error": {"type": kind, "traceback": tb}, "wall_time_s": None}  # fmt: skip
+    return record, None
+
+
+def run_batch(tasks: list[Task], runner: Callable[[Task], tuple[dict, bytes | None]] | None = None) -> list:
+    """Execute a batch of tasks in order (the unit of work sent to a worker)."""
+    runner = runner or execute
+    return [runner(t) for t in tasks]
+
+
+def _worker_init() -> None:
+    """Pool workers leave Ctrl-C to the parent, which stops them."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+# --- executors ------------------------------------------------------------------------------------------------
+
+
+class WorkerLost(Exception):
+    """The worker running a batch died (the batch's runs are retried or recorded as errors)."""
+
+
+class _Executor:
+    """Common shape: a re-entrant context (opened by the first ``with``, closed by the last)."""
+
+    name = "executor"
+    workers = 1
+    _depth = 0
+
+    def __enter__(self) -> Any:
+        if self._depth == 0:
+            self._open()
+        self._depth += 1
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self._depth -= 1
+        if self._depth == 0:
+            self._close()
+
+    def _open(self) -> None:
+        pass
+
+    def _close(self) -> None:
+        pass
+
+
+class SerialExecutor(_Executor):
+    """Runs every batch in this process, at submission."""
+
+    name = "serial"
+
+    def submit(self, fn: Callable, *args: Any) -> cf.Future:
+        fut: cf.Future = cf.Future()
+        fut.set_result(fn(*args))
+        return fut
+
+    def wait(self, handles: list, timeout: float) -> list:
+        return list(handles)
+
+    def result(self, handle: cf.Future) -> Any:
+        return handle.result()
+
+    def stop(self) -> None:
+        pass
+
+    def describe(self) -> str:
+        return "serial (this process)"
+
+
+class LocalExecutor(_Executor):
+    """A process pool on this machine.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Worker processes (default: every core).
+    """
+
+    name = "local"
+
+    def __init__(self, workers: int | None = None) -> None:
+        self.workers = max(1, int(workers or os.cpu_count() or 1))
+        self._pool: cf.ProcessPoolExecutor | None = None
+        self.restarts = 0
+
+    def _start(self) -> cf.ProcessPoolExecutor:
+        if self._pool is None:
+            self._pool = cf.ProcessPoolExecutor(self.workers, initializer=_worker_init)
+        return self._pool
+
+    def _open(self) -> None:
+        self._start()
+
+    def _close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def submit(self, fn: Callable, *args: Any) -> cf.Future:
+        try:
+            return self._start().submit(fn, *args)
+        except cf.BrokenExecutor:
+            self._restart()
+            return self._start().submit(fn, *args)
+
+    def wait(self, handles: list, timeout: float) -> list:
+        done, _ = cf.wait(handles, timeout=timeout, return_when=cf.FIRST_COMPLETED)
+        return list(done)
+
+    def result(self, handle: cf.Future) -> Any:
+        try:
+            return handle.result()
+        except cf.BrokenExecutor as e:
+            self._restart()
+            raise WorkerLost(f"a worker process died ({type(e).__name__})") from None
+
+    def _restart(self) -> None:
+        if self._pool is not None:
+            self._kill()
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+            self.restarts += 1
+
+    def _kill(self) -> None:
+        # ProcessPoolExecutor has no public way to stop running tasks: end its processes (ours, by object)
+        for p in list((getattr(self._pool, "_processes", None) or {}).values()):
+            if p.is_alive():
+                p.terminate()
+
+    def stop(self) -> None:
+        if self._pool is not None:
+            self._kill()
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+    def describe(self) -> str:
+        return f"local process pool, {self.workers} worker(s)"
+
+
+class DaskExecutor(_Executor):
+    """Dask distributed: an existing scheduler at ``address``, or a LocalCluster started (and closed) here.
+
+    Parameters
+    ----------
+    address : str, optional
+        Scheduler address (``tcp://host:8786``); default: start a LocalCluster.
+    workers : int, optional
+        Worker processes of the LocalCluster (default: every core); ignored with ``address``.
+    processes : bool
+        LocalCluster workers as processes (default) or threads of this process.
+    """
+
+    name = "dask"
+
+    def __init__(self, address: str | None = None, workers: int | None = None, processes: bool = True) -> None:
+        try:
+            import distributed
+        except ImportError:
+            raise BlfrunError(
+                "--executor dask needs Dask distributed, an optional dependency: pip install 'blfrun[dask]'"
+            ) from None
+        self._dist = distributed
+        self.address = address
+        self.n_workers = max(1, int(workers or os.cpu_count() or 1))
+        self.processes = processes
+        self.client: Any = None
+        self.cluster: Any = None
+        self.workers = self.n_workers
+        self._futures: set = set()
+
+    def _open(self) -> None:
+        d = self._dist
+        try:
+            if self.address:
+                self.client = d.Client(self.address, timeout="20s")
+            else:
+                self.cluster = d.LocalCluster(
+                    n_workers=self.n_workers, threads_per_worker=1, processes=self.processes,
+                    dashboard_address=None, silence_logs=50,
+                )  # fmt: skip
+                self.client = d.Client(self.cluster)
+        except (OSError, TimeoutError) as e:
+            self._close()
+            where = self.address or "a LocalCluster"
+            raise BlfrunError(f"cannot connect to the Dask scheduler at {where}: {e}") from None
+        self.workers = max(1, sum(self.client.nthreads().values()))
+
+    def _close(self) -> None:
+        for obj in (self.client, self.cluster):
+            if obj is not None:
+                try:
+                    obj.close()
+                except Exception:  # closing a cluster that is already gone
+                    pass
+        self.client = self.cluster = None
+
+    def submit(self, fn: Callable, *args: Any) -> Any:
+        fut = self.client.submit(fn, *args, pure=False)
+        self._futures.add(fut)
+        return fut
+
+    def wait(self, handles: list, timeout: float) -> list:
+        try:
+            done, _ = self._dist.wait(handles, timeout=timeout, return_when="FIRST_COMPLETED")
+        except self._dist.TimeoutError:
+            return []
+        return list(done)
+
+    def result(self, handle: Any) -> Any:
+        self._futures.discard(handle)
+        try:
+            return handle.result()
+        except self._dist.KilledWorker as e:
+            raise WorkerLost(f"Dask gave up on the task after its workers died ({e})") from None
+        finally:
+            handle.release()
+
+    def stop(self) -> None:
+        if self.client is not None and self._futures:
+            try:
+                self.client.cancel(list(self._futures), force=True)
+            except Exception:  # the scheduler may already be gone
+                pass
+        self._futures.clear()
+
+    def describe(self) -> str:
+        where = f"scheduler {self.address}" if self.address else f"LocalCluster, {self.workers} worker(s)"
+        return f"Dask ({where})"
+
+
+Executor = SerialExecutor | LocalExecutor | DaskExecutor
+
+
+def make_executor(
+    kind: str = "local", workers: int | None = None, address: str | None = None, processes: bool = True
+) -> Executor:
+    """An executor by name: ``local``, ``dask`` or ``serial``.
+
+    Raises
+    ------
+    BlfrunError
+        For an unknown name, ``--address`` without Dask, or Dask not installed.
+    """
+    if workers is not None and workers < 1:
+        raise BlfrunError(f"--workers must be at least 1, got {workers}")
+    if address and kind != "dask":
+        raise BlfrunError("--address needs --executor dask")
+    if kind == "local":
+        return LocalExecutor(workers)
+    if kind == "dask":
+        return DaskExecutor(address, workers, processes)
+    if kind == "serial":
+        return SerialExecutor()
+    raise BlfrunError(f"--executor must be local or dask (or serial), not {kind!r}")
+
+
+def map_batches(executor: Executor, fn: Callable[[list], list], items: list, batch_size: int) -> list:
+    """``fn`` over ``items`` in batches on the executor; the concatenated results, in order.
+
+    For work that cannot fail but by a bug (validation): a lost worker or an exception is raised here.
+    """
+    batches = [items[i : i + batch_size] for i in range(0, len(items), max(1, batch_size))]
+    with executor:
+        handles = [executor.submit(fn, b) for b in batches]
+        pending = set(handles)
+        while pending:
+            pending -= set(executor.wait(list(pending), timeout=0.25))
+        return [x for h in handles for x in executor.result(h)]
+
+
+# --- progress -------------------------------------------------------------------------------------------------
+
+
+class Progress:
+    """A progress bar with rate, ETA and live failure counts on stderr.
+
+    On a terminal it redraws one line; elsewhere (CI logs) it prints a line every ``interval`` seconds.
+    """
+
+    def __init__(
+        self, total: int, label: str = "sweep", skipped: int = 0, stream: IO[str] | None = None,
+        interval: float = 10.0, enabled: bool = True,
+    ) -> None:  # fmt: skip
+        self.total, self.label, self.skipped = total, label, skipped
+        self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.interval = interval if not self.tty else 0.1
+        self.enabled = enabled
+        self.done = 0
+        self.failed = 0
+        self.errors = 0
+        self.t0 = time.monotonic()
+        self._last = -1e9
+        self._width = 0
+
+    def update(self, status: str) -> None:
+        """Count one finished run."""
+        self.done += 1
+        if status == "error":
+            self.errors += 1
+        elif status != "ok":
+            self.failed += 1
+        self.tick()
+
+    def line(self) -> str:
+        """The current progress line."""
+        todo = self.total - self.skipped
+        frac = self.done / todo if todo else 1.0
+        elapsed = time.monotonic() - self.t0
+        if self.done and self.done < todo:
+            eta = _hms(elapsed / self.done * (todo - self.done))
+        else:
+            eta = "--:--" if self.done < todo else "done"
+        bar = "#" * int(24 * frac)
+        resumed = f" ({self.skipped} resumed)" if self.skipped else ""
+        rate = f"{self.done / elapsed:.1f} runs/s" if elapsed > 0 and self.done else "…"
+        return (
+            f"{self.label} [{bar:<24}] {self.skipped + self.done}/{self.total}{resumed} | failed {self.failed} | "
+            f"errors {self.errors} | {rate} | elapsed {_hms(elapsed)} | ETA {eta}"
+        )
+
+    def tick(self, force: bool = False) -> None:
+        """Redraw (rate-limited)."""
+        now = time.monotonic()
+        if not self.enabled or (not force and now - self._last < self.interval):
+            return
+        self._last = now
+        text = self.line()
+        if self.tty:
+            self.stream.write("\r" + text.ljust(self._width))
+            self._width = len(text)
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        """Final line."""
+        if self.enabled:
+            self._last = -1e9
+            self.tick(force=True)
+            if self.tty:
+                self.stream.write("\n")
+                self.stream.flush()
+
+
+def _hms(seconds: float) -> str:
+    s = int(round(seconds))
+    return f"{s // 3600}:{s // 60 % 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
+
+
+# --- the loop -------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Outcome:
+    """What :func:`run_tasks` did."""
+
+    executed: int = 0  # tasks whose record came back (this invocation)
+    statuses: dict[str, int] = field(default_factory=dict)
+    interrupted: bool = False
+    worker_restarts: int = 0
+    wall_time_s: float = 0.0
+
+
+@dataclass
+class _Batch:
+    tasks: list[Task]
+    suspect: bool = False  # rerun alone after a worker died
+
+
+def _done(handle: Any) -> bool:
+    try:
+        return bool(handle.done()) and not handle.cancelled()
+    except Exception:  # a Dask future whose client is gone
+        return False
+
+
+def _batches(tasks: list[Task], size: int) -> Iterable[_Batch]:
+    for i in range(0, len(tasks), size):
+        yield _Batch(tasks[i : i + size])
+
+
+def run_tasks(
+    tasks: list[Task],
+    executor: Executor,
+    save: Callable[[dict, bytes | None], None],
+    progress: Progress | None = None,
+    batch_size: int = 1,
+    runner: Callable[[Task], tuple[dict, bytes | None]] | None = None,
+) -> Outcome:
+    """Execute tasks on an executor, saving each record as it arrives.
+
+    Parameters
+    ----------
+    tasks : list of Task
+    executor : executor
+        Entered and left here.
+    save : callable
+        ``save(record, series)``, called in this process for every finished run.
+    progress : Progress, optional
+    batch_size : int
+        Runs per unit of work sent to a worker.
+    runner : callable, optional
+        Replaces :func:`execute` (must be picklable for a pool: a module-level function).
+
+    Returns
+    -------
+    Outcome
+        With ``interrupted`` set when Ctrl-C stopped the loop; every run finished by then is saved.
+    """
+    out = Outcome()
+    t0 = time.perf_counter()
+    pending: deque[_Batch] = deque(_batches(tasks, max(1, batch_size)))
+
+    def finish(results: list) -> None:
+        for record, series in results:
+            save(record, series)
+            out.executed += 1
+            out.statuses[record["status"]] = out.statuses.get(record["status"], 0) + 1
+            if progress is not None:
+                progress.update(record["status"])
+
+    with executor:
+        window = 1 if isinstance(executor, SerialExecutor) else 2 * executor.workers + 1
+        inflight: dict[Any, _Batch] = {}
+        try:
+            while pending or inflight:
+                while pending and len(inflight) < window:
+                    if pending[0].suspect and inflight:
+                        break  # a suspect runs alone, so that a dying worker points at it
+                    b = pending.popleft()
+                    inflight[executor.submit(run_batch, b.tasks, runner)] = b
+                    if b.suspect:
+                        break
+                for h in executor.wait(list(inflight), timeout=0.25):
+                    b = inflight.pop(h)
+                    try:
+                        finish(executor.result(h))
+                    except WorkerLost as e:
+                        if b.suspect or (len(b.tasks) == 1 and isinstance(executor, DaskExecutor)):
+                            finish([_error_record(t, "WorkerLost", f"worker lost: {e}", str(e)) for t in b.tasks])
+                        else:
+                            pending.extendleft(_Batch([t], suspect=True) for t in reversed(b.tasks))
+                    except Exception as e:  # an infrastructure failure of this unit of work only
+                        finish(
+                            [
+                                _error_record(t, type(e).__name__, f"{type(e).__name__}: {e}", traceback.format_exc())
+                                for t in b.tasks
+                            ]
+                        )
+                if progress is not None:
+                    progress.tick()
+        except KeyboardInterrupt:
+            out.interrupted = True
+            executor.stop()
+            for h in [h for h in inflight if _done(h)]:  # finished before the interrupt: keep them
+                try:
+                    finish(executor.result(h))
+                except (Exception, KeyboardInterrupt):  # cancelled or lost with the pool
+                    pass
+    out.worker_restarts = getattr(executor, "restarts", 0)
+    out.wall_time_s = time.perf_counter() - t0
+    if progress is not None:
+        progress.close()
+    return out

@@ -1,0 +1,596 @@
+"""Sweep files: a base scenario, fixed overrides and axes over dotted scenario paths, expanded into runs.
+
+A sweep file is TOML::
+
+    name = "ablation"
+    base = "../paper.toml"            # a scenario file (relative to this file), or an inline [base] table
+    unset = ["initial.q"]             # keys removed from the base before anything else
+    worst = 6                         # runs that get a full run report in the sweep report
+
+    [set]                             # fixed overrides, merged into the base (dotted keys or tables);
+    simulation.duration = 20.0        # a table with a `kind` replaces the base's table
+    force = { kind = "step", time = 5.0, amplitude = [0.0, 3.0] }
+
+    [grid]                            # cartesian product, first axis varies slowest
+    controller.barrier = ["time-varying", "constant", "none"]
+    controller.sigma = [0.0, 0.01]
+    force.amplitude = { values = [0.5, 1.0, 2.0], multiply = true, name = "force_scale" }
+    "initial.x[0]" = { linspace = [-0.14, 0.14, 15] }
+
+    [[zip]]                           # lock-step group: one factor of the product, axes of equal length
+    trajectory.radius = [0.10, 0.12]
+    trajectory.omega = [0.6, 0.5]
+
+    [random]                          # n samples, one factor of the product; reproducible from the seed
+    n = 64
+    seed = 1
+    controller.theta_hat_0 = { low = [-2.0, -2.0], high = [6.0, 6.0] }
+    controller.sigma = { low = 1e-4, high = 0.1, log = true }
+
+Paths use the TOML names of the scenario format (``controller.lambda``, not ``lam``); ``[i]`` indexes a list
+(0-based). An axis value replaces the value at its path; with ``multiply = true`` it multiplies the base
+scenario's value there (element-wise for per-axis lists), which is how a "force scale" axis is written.
+The runs are the product of the grid axes, the zip groups and the random block (each group and the random
+block count as one factor). Every expanded scenario is validated — by the scenario models and by
+:func:`blfrun.build.build` (Assumption 1, (14), (36)) — before anything runs; an error names the run and the key.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import itertools
+import math
+import tomllib
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from blfrun.errors import ScenarioError
+from blfrun.scenario import Scenario, scenario_from_dict
+
+__all__ = [
+    "Axis",
+    "SweepFile",
+    "Sweep",
+    "RunSpec",
+    "load_sweep",
+    "sweep_from_dict",
+    "build_errors",
+    "parse_path",
+    "get_path",
+    "set_path",
+]
+
+# Keys of an axis table (anything else makes a table a nested path instead).
+_VALUE_KEYS = {"values", "linspace", "geomspace", "low", "high", "choice"}
+_SPEC_KEYS = _VALUE_KEYS | {"multiply", "name", "log", "integer"}
+
+
+class SweepFile(BaseModel):
+    """The top level of a sweep file (axis tables are checked by :func:`sweep_from_dict`)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str = Field(..., min_length=1, description="Name of the sweep (default: the file's stem).")
+    description: str = Field("", description="Free text shown in the sweep report.")
+    base: str | dict[str, Any] = Field(..., description="Base scenario: a TOML path, or an inline table.")
+    unset: list[str] = Field([], description="Dotted keys removed from the base before `set` and the axes.")
+    set: dict[str, Any] = Field({}, description="Fixed overrides merged into the base (a table with `kind` replaces).")
+    grid: dict[str, Any] = Field({}, description="Axes of the cartesian product.")
+    zip: list[dict[str, Any]] | dict[str, Any] = Field([], description="Lock-step groups of axes.")
+    random: dict[str, Any] | None = Field(None, description="`n`, `seed` and ranges of random axes.")
+    worst: int = Field(6, ge=0, description="How many of the worst runs get a full run report.")
+    series: Literal["compact", "none"] = Field(
+        "compact", description="compact: keep ≤ 500 float32 samples of the key signals per run; none: keep none."
+    )
+    checks: bool = Field(
+        True,
+        description="Evaluate the Theorem 1 checks of every run (their statuses become columns); false skips them "
+        "for throughput.",
+    )
+    on_invalid: Literal["stop", "record"] = Field(
+        "stop",
+        description="stop: a point that fails build-time validation (Assumption 1, (14), (36)) stops the sweep "
+        "before anything runs; record: it becomes a row with status `invalid`.",
+    )
+
+
+# --- dotted paths ---------------------------------------------------------------------------------------------
+
+
+def parse_path(path: str) -> list[str | int]:
+    """``"initial.x[0]"`` → ``["initial", "x", 0]``.
+
+    Raises
+    ------
+    ValueError
+        On an empty part or a malformed index.
+    """
+    tokens: list[str | int] = []
+    for part in path.split("."):
+        name, _, rest = part.partition("[")
+        if not name:
+            raise ValueError(f"empty key in path {path!r}")
+        tokens.append(name)
+        while rest:
+            idx, sep, rest = rest.partition("]")
+            if not sep or not idx.strip().lstrip("-").isdigit() or (rest and not rest.startswith("[")):
+                raise ValueError(f"malformed index in path {path!r} (write e.g. initial.x[0])")
+            tokens.append(int(idx))
+            rest = rest[1:]
+    return tokens
+
+
+def get_path(data: Any, path: str) -> Any:
+    """The value at a dotted path of nested dicts/lists.
+
+    Raises
+    ------
+    KeyError
+        If the path does not exist.
+    """
+    cur = data
+    for tok in parse_path(path):
+        try:
+            cur = cur[tok]
+        except (KeyError, IndexError, TypeError):
+            raise KeyError(path) from None
+    return cur
+
+
+def set_path(data: dict, path: str, value: Any, defaults: dict | None = None) -> None:
+    """Set the value at a dotted path in place, creating tables on the way.
+
+    A list that an index needs but ``data`` lacks is copied from ``defaults`` (the resolved base), so that
+    ``force.amplitude[1]`` works when the base file leaves the amplitude at its default.
+
+    Raises
+    ------
+    ValueError
+        If the path runs through a value that is not a table or a list, or an index is out of range.
+    """
+    tokens = parse_path(path)
+    cur: Any = data
+    dcur: Any = defaults
+    for i, tok in enumerate(tokens[:-1]):
+        nxt = tokens[i + 1]
+        dnext = _child(dcur, tok)
+        if isinstance(tok, int):
+            if not isinstance(cur, list) or not -len(cur) <= tok < len(cur):
+                raise ValueError(f"index [{tok}] is out of range in {path!r}")
+        elif not isinstance(cur, dict):
+            raise ValueError(f"{'.'.join(map(str, tokens[:i]))!r} is not a table, cannot set {path!r}")
+        elif tok not in cur or cur[tok] is None:
+            if isinstance(nxt, int):
+                if not isinstance(dnext, list):
+                    raise ValueError(f"{path!r} indexes a list that neither the base nor its defaults hold")
+                cur[tok] = copy.deepcopy(dnext)
+            else:
+                cur[tok] = {}
+        cur, dcur = cur[tok], dnext
+    last = tokens[-1]
+    if isinstance(last, int):
+        if not isinstance(cur, list) or not -len(cur) <= last < len(cur):
+            raise ValueError(f"index [{last}] is out of range in {path!r}")
+    elif not isinstance(cur, dict):
+        raise ValueError(f"the parent of {path!r} is not a table")
+    cur[last] = value
+
+
+def _child(obj: Any, tok: str | int) -> Any:
+    try:
+        return obj[tok]
+    except (KeyError, IndexError, TypeError):
+        return None
+
+
+def _unset(data: dict, path: str) -> None:
+    tokens = parse_path(path)
+    cur: Any = data
+    for tok in tokens[:-1]:
+        cur = _child(cur, tok)
+    if isinstance(cur, dict):
+        cur.pop(tokens[-1], None)
+
+
+# --- axes -----------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One swept scenario path and its values (``block`` is "grid", "zip <k>" or "random")."""
+
+    path: str
+    name: str
+    values: tuple
+    block: str
+    multiply: bool = False
+
+    @property
+    def random(self) -> bool:
+        """True for the axes of the random block (drawn as scatter, never as lines through samples)."""
+        return self.block == "random"
+
+
+def _is_spec(v: dict) -> bool:
+    return bool(v) and set(v) <= _SPEC_KEYS and bool(set(v) & _VALUE_KEYS)
+
+
+def _flatten(table: dict, prefix: str = "") -> list[tuple[str, Any]]:
+    out: list[tuple[str, Any]] = []
+    for k, v in table.items():
+        path = f"{prefix}.{k}" if prefix else str(k)
+        if isinstance(v, dict) and not _is_spec(v):
+            out += _flatten(v, path)
+        else:
+            out.append((path, v))
+    return out
+
+
+def _floats(spec: dict, key: str, where: str, src: Path | None) -> list[float]:
+    v = spec[key]
+    if not (isinstance(v, list) and len(v) == 3 and all(isinstance(e, int | float) for e in v[:2])):
+        raise ScenarioError(src, where, f"{key} must be [start, stop, count], got {v!r}")
+    count = v[2]
+    if not isinstance(count, int) or count < 1:
+        raise ScenarioError(src, where, f"{key} count must be a positive integer, got {count!r}")
+    if key == "geomspace" and (v[0] <= 0 or v[1] <= 0):
+        raise ScenarioError(src, where, "geomspace needs positive start and stop")
+    fn = np.linspace if key == "linspace" else np.geomspace
+    return [float(x) for x in fn(float(v[0]), float(v[1]), count)]
+
+
+def _listed_axis(path: str, raw: Any, block: str, where: str, src: Path | None) -> Axis:
+    """An axis of the grid or of a zip group."""
+    multiply, name = False, None
+    if isinstance(raw, dict):
+        unknown = set(raw) - _SPEC_KEYS
+        if unknown:
+            raise ScenarioError(src, where, f"unknown key(s) {sorted(unknown)} in an axis table")
+        given = [k for k in ("values", "linspace", "geomspace") if k in raw]
+        if len(given) != 1 or set(raw) & {"low", "high", "choice", "log", "integer"}:
+            raise ScenarioError(
+                src, where, "a grid/zip axis table needs exactly one of values, linspace, geomspace "
+                "(ranges with low/high belong in [random])",
+            )  # fmt: skip
+        multiply, name = bool(raw.get("multiply", False)), raw.get("name")
+        values = raw["values"] if given[0] == "values" else _floats(raw, given[0], where, src)
+    else:
+        values = raw
+    if not isinstance(values, list) or not values:
+        raise ScenarioError(src, where, f"an axis needs a non-empty list of values, got {values!r}")
+    return Axis(path, _axis_name(path, name, multiply, where, src), tuple(values), block, multiply)
+
+
+def _axis_name(path: str, name: Any, multiply: bool, where: str, src: Path | None) -> str:
+    if name is None:
+        return f"{path}:scale" if multiply else path
+    if not isinstance(name, str) or not name.strip():
+        raise ScenarioError(src, where, "name must be a non-empty string")
+    return name
+
+
+def _random_axes(block: dict, src: Path | None) -> tuple[list[Axis], int]:
+    block = dict(block)
+    n, seed = block.pop("n", None), block.pop("seed", 0)
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise ScenarioError(src, "random.n", f"the number of samples must be a positive integer, got {n!r}")
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise ScenarioError(src, "random.seed", f"the seed must be a non-negative integer, got {seed!r}")
+    axes = []
+    for path, raw in _flatten(block):
+        where = f"random.{path}"
+        # one stream per (seed, path): adding an axis or samples leaves the other draws unchanged
+        rng = np.random.default_rng([seed, zlib.crc32(path.encode())])
+        if isinstance(raw, list):
+            raw = {"choice": raw}
+        if not isinstance(raw, dict):
+            raise ScenarioError(src, where, "a random axis is {low, high[, log, integer]} or {choice = [...]}")
+        unknown = set(raw) - _SPEC_KEYS
+        if unknown or set(raw) & {"values", "linspace", "geomspace"}:
+            raise ScenarioError(src, where, f"unknown key(s) in a random axis: {sorted(unknown) or 'values'}")
+        if "choice" in raw:
+            choice = raw["choice"]
+            if not isinstance(choice, list) or not choice:
+                raise ScenarioError(src, where, "choice must be a non-empty list")
+            values = [copy.deepcopy(choice[int(i)]) for i in rng.integers(0, len(choice), n)]
+        else:
+            values = _draw(raw, n, rng, where, src)
+        name = _axis_name(path, raw.get("name"), bool(raw.get("multiply", False)), where, src)
+        axes.append(Axis(path, name, tuple(values), "random", bool(raw.get("multiply", False))))
+    if not axes:
+        raise ScenarioError(src, "random", "the random block needs at least one axis besides n and seed")
+    return axes, n
+
+
+def _draw(raw: dict, n: int, rng: np.random.Generator, where: str, src: Path | None) -> list:
+    if "low" not in raw or "high" not in raw:
+        raise ScenarioError(src, where, "a random range needs both low and high")
+    lo, hi = raw["low"], raw["high"]
+    vector = isinstance(lo, list)
+    lo_a, hi_a = np.atleast_1d(np.asarray(lo, dtype=float)), np.atleast_1d(np.asarray(hi, dtype=float))
+    if vector != isinstance(hi, list) or lo_a.shape != hi_a.shape or lo_a.ndim != 1:
+        raise ScenarioError(src, where, "low and high must both be numbers or lists of the same length")
+    if not np.all(hi_a > lo_a):
+        raise ScenarioError(src, where, f"high must exceed low (low = {lo}, high = {hi})")
+    log, integer = bool(raw.get("log", False)), bool(raw.get("integer", False))
+    if log and np.any(lo_a <= 0):
+        raise ScenarioError(src, where, "a log-uniform range needs low > 0")
+    u = rng.random((n, lo_a.size))
+    if integer:
+        x = np.floor(lo_a + u * (hi_a + 1 - lo_a)).clip(lo_a, hi_a)
+        rows = [[int(e) for e in r] for r in x]
+    else:
+        x = np.exp(np.log(lo_a) + u * (np.log(hi_a) - np.log(lo_a))) if log else lo_a + u * (hi_a - lo_a)
+        rows = [[float(e) for e in r] for r in x]
+    return rows if vector else [r[0] for r in rows]
+
+
+# --- the expanded sweep ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One expanded, validated run of a sweep."""
+
+    index: int
+    values: dict[str, Any]  # axis name → swept value (the factor for multiply axes)
+    label: str
+    scenario: Scenario
+    invalid: str | None = None  # build-time validation message when on_invalid = "record"
+    invalid_key: str | None = None
+
+
+@dataclass
+class Sweep:
+    """A validated sweep file: its settings, axes and the base scenario (raw TOML dict and resolved)."""
+
+    file: SweepFile
+    axes: list[Axis]
+    factors: list[list[Axis]]  # the product's factors: each grid axis alone, each zip group, the random block
+    base_raw: dict[str, Any]
+    base_resolved: dict[str, Any]
+    base_dir: Path
+    source: Path | None = None
+
+    @property
+    def name(self) -> str:
+        """The sweep's name."""
+        return self.file.name
+
+    def __len__(self) -> int:
+        return math.prod(len(f[0].values) for f in self.factors) if self.factors else 1
+
+    def points(self) -> list[dict[str, Any]]:
+        """Axis name → value for every run, in run order (first grid axis slowest)."""
+        combos = itertools.product(*[range(len(f[0].values)) for f in self.factors])
+        return [{a.name: a.values[i] for f, i in zip(self.factors, combo, strict=True) for a in f} for combo in combos]
+
+    def scenario_dict(self, point: dict[str, Any]) -> dict[str, Any]:
+        """The raw scenario dict of one point (the base with the axes applied)."""
+        data = copy.deepcopy(self.base_raw)
+        for a in self.axes:
+            value = point[a.name]
+            if a.multiply:
+                value = _scaled(self.base_value(a.path), value, a.path)
+            set_path(data, a.path, copy.deepcopy(value), self.base_resolved)
+        return data
+
+    def base_value(self, path: str) -> Any:
+        """The base scenario's value at ``path`` (as written, else its default)."""
+        try:
+            return get_path(self.base_raw, path)
+        except KeyError:
+            return get_path(self.base_resolved, path)
+
+    def expand(self) -> list[RunSpec]:
+        """Every run with its scenario validated by the scenario models (not yet by the build-time checks).
+
+        Raises
+        ------
+        ScenarioError
+            Naming the sweep file, the run and the key at fault.
+        """
+        out: list[RunSpec] = []
+        width = len(str(max(len(self) - 1, 0)))
+        for i, point in enumerate(self.points()):
+            label = ", ".join(f"{_short(a, self.axes)}={_fmt(point[a.name])}" for a in self.axes)
+            try:
+                data = self.scenario_dict(point)
+            except ValueError as e:
+                raise ScenarioError(self.source, None, f"{_what(i, label)}: {e}") from None
+            data["name"] = f"{self.name}-{i:0{width}d}"
+            data["description"] = label
+            try:
+                s = scenario_from_dict(data, self.base_dir, None)
+            except ScenarioError as e:
+                raise ScenarioError(self.source, e.key, f"{_what(i, label)}: {e.message}") from None
+            out.append(RunSpec(i, point, label, s.with_base(self.base_dir, self.source)))
+        return out
+
+    def apply_build_checks(self, runs: list[RunSpec], errors: dict[int, tuple[str | None, str]]) -> list[RunSpec]:
+        """The runs with the build-time errors found (run index → (key, message)) applied per ``on_invalid``.
+
+        Raises
+        ------
+        ScenarioError
+            For the first run in error, when ``on_invalid = "stop"``.
+        """
+        if errors and self.file.on_invalid == "stop":
+            i = min(errors)
+            key, msg = errors[i]
+            raise ScenarioError(self.source, key, f"{_what(i, runs[i].label)}: {msg}")
+        return [dataclasses.replace(r, invalid=errors[r.index][1], invalid_key=errors[r.index][0])
+                if r.index in errors else r for r in runs]  # fmt: skip
+
+    def runs(self, check: Any = None) -> list[RunSpec]:
+        """Expand and fully validate every run (scenario models, then :func:`blfrun.build.build`), here.
+
+        Parameters
+        ----------
+        check : callable, optional
+            ``check(scenario) -> bool``: True when a scenario needs no build-time validation (it has a
+            finished result already); default: validate every run.
+
+        Raises
+        ------
+        ScenarioError
+            Naming the sweep file, the run and the key at fault.
+        """
+        runs = self.expand()
+        todo = [r for r in runs if check is None or not check(r.scenario)]
+        found = build_errors([(r.index, r.scenario) for r in todo])
+        return self.apply_build_checks(runs, {i: (k, m) for i, k, m in found})
+
+
+def _what(i: int, label: str) -> str:
+    return f"run {i} ({label})" if label else f"run {i}"
+
+
+def build_errors(items: list[tuple[int, Scenario]]) -> list[tuple[int, str | None, str]]:
+    """(index, key, message) of every scenario that :func:`blfrun.build.build` rejects (mappable on workers)."""
+    from blfrun.build import build
+
+    out = []
+    for i, s in items:
+        try:
+            build(s)
+        except ScenarioError as e:
+            out.append((i, e.key, e.message))
+    return out
+
+
+def _scaled(base: Any, factor: Any, path: str) -> Any:
+    if not isinstance(factor, int | float) or isinstance(factor, bool):
+        raise ValueError(f"{path}: a multiply axis needs numbers, got {factor!r}")
+    if isinstance(base, int | float) and not isinstance(base, bool):
+        return float(base) * float(factor)
+    if isinstance(base, list) and all(isinstance(e, int | float) for e in base):
+        return [float(e) * float(factor) for e in base]
+    raise ValueError(f"{path}: cannot multiply the base value {base!r}")
+
+
+def _short(axis: Axis, axes: list[Axis]) -> str:
+    """The axis' last path component, unless another axis shares it or it has its own name."""
+    if axis.name != axis.path:
+        return axis.name
+    last = axis.path.rsplit(".", 1)[-1]
+    if sum(a.path.rsplit(".", 1)[-1] == last for a in axes) > 1:
+        return axis.path
+    return last
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, list):
+        return "[" + ", ".join(_fmt(e) for e in v) + "]"
+    return str(v)
+
+
+def sweep_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: Path | None = None) -> Sweep:
+    """Validate a sweep given as a dict (the parsed TOML).
+
+    Raises
+    ------
+    ScenarioError
+        Naming the key at fault (``grid.controller.sigma``, ``base``, …).
+    """
+    base_dir = Path(base_dir or (source.parent if source else Path.cwd()))
+    try:
+        f = SweepFile.model_validate(data)
+    except ValidationError as err:
+        e = err.errors()[0]
+        key = ".".join(str(p) for p in e["loc"])
+        msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
+        raise ScenarioError(source, key, msg) from None
+
+    # the base scenario, as a raw dict, with unset and set applied
+    if isinstance(f.base, str):
+        base_path = (base_dir / f.base).resolve()
+        try:
+            base_raw = tomllib.loads(base_path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ScenarioError(source, "base", f"base scenario {f.base!r} not found (looked in {base_dir})") from None
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+            raise ScenarioError(source, "base", f"cannot read base scenario {f.base!r}: {e}") from None
+        scenario_dir = base_path.parent
+    else:
+        base_raw, scenario_dir = copy.deepcopy(f.base), base_dir
+    for path in f.unset:
+        try:
+            _unset(base_raw, path)
+        except ValueError as e:
+            raise ScenarioError(source, "unset", str(e)) from None
+    for path, value in _flatten_set(f.set):
+        try:
+            set_path(base_raw, path, copy.deepcopy(value))
+        except ValueError as e:
+            raise ScenarioError(source, f"set.{path}", str(e)) from None
+    try:
+        base = scenario_from_dict(base_raw, scenario_dir, None)
+    except ScenarioError as e:
+        raise ScenarioError(source, e.key, f"the base scenario (with set/unset): {e.message}") from None
+
+    factors: list[list[Axis]] = [[_listed_axis(p, raw, "grid", f"grid.{p}", source)] for p, raw in _flatten(f.grid)]
+    groups = [f.zip] if isinstance(f.zip, dict) else f.zip
+    for k, group in enumerate(groups):
+        where = "zip" if isinstance(f.zip, dict) else f"zip[{k}]"
+        axes = [_listed_axis(p, raw, f"zip {k + 1}", f"{where}.{p}", source) for p, raw in _flatten(group)]
+        if not axes:
+            continue
+        lengths = {a.name: len(a.values) for a in axes}
+        if len(set(lengths.values())) > 1:
+            raise ScenarioError(source, where, f"the axes of a zip group need equal lengths, got {lengths}")
+        factors.append(axes)
+    if f.random is not None:
+        axes, n = _random_axes(f.random, source)
+        factors.append(axes)
+    all_axes = [a for fac in factors for a in fac]
+    for what in ("path", "name"):
+        seen: set[str] = set()
+        for a in all_axes:
+            if getattr(a, what) in seen:
+                raise ScenarioError(source, a.path, f"two axes share the {what} {getattr(a, what)!r}")
+            seen.add(getattr(a, what))
+    for a in all_axes:
+        try:
+            parse_path(a.path)
+        except ValueError as e:
+            raise ScenarioError(source, a.path, str(e)) from None
+    return Sweep(f, all_axes, factors, base_raw, base.resolved_dict(), scenario_dir, source)
+
+
+def _flatten_set(table: dict, prefix: str = "") -> list[tuple[str, Any]]:
+    """Leaf paths of ``[set]``; a table with a ``kind`` (a force, trajectory, robot) is one value: it replaces."""
+    out: list[tuple[str, Any]] = []
+    for k, v in table.items():
+        path = f"{prefix}.{k}" if prefix else str(k)
+        out += _flatten_set(v, path) if isinstance(v, dict) and "kind" not in v else [(path, v)]
+    return out
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """Read and validate a sweep TOML file (the name defaults to the file's stem).
+
+    Raises
+    ------
+    ScenarioError
+        If the file is missing, is not valid TOML, or does not validate.
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ScenarioError(path, None, "file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ScenarioError(path, None, f"cannot read: {e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(path, None, f"TOML syntax error: {e}") from None
+    data.setdefault("name", path.stem)
+    return sweep_from_dict(data, path.parent, path)

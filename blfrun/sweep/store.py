@@ -1,0 +1,231 @@
+"""The results store of a sweep: one record per run, keyed by content, written atomically; the results table.
+
+Layout of a sweep folder::
+
+    sweep.json                  the expanded plan: axes, and per run its index, key, label and swept values
+    validated.json              keys whose scenarios passed the build-time checks (skipped on resume)
+    records/<key>.json          one finished run: status, message, event, metrics, checks, solver facts
+    series/<key>.npz            its key signals, compact (≤ 500 float32 samples), when the sweep keeps them
+    results.csv, results.parquet  one row per run of the plan (written at the end, and on Ctrl-C)
+
+The key of a run is a hash of its resolved scenario's content hash and the blfrun version, so the same
+scenario in another sweep, or in an edited version of this one, is found again: a rerun skips every run
+whose record exists (resume) and a changed axis only runs the new points. A record is written after its
+series, each by an atomic rename, so a record on disk always describes a complete run. Runs that raised an
+exception (status ``error``) are recorded on their row but retried by the next invocation.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+from collections.abc import Iterable
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from blfrun.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from blfrun.scenario import Scenario
+    from blfrun.sweep.spec import RunSpec, Sweep
+
+__all__ = ["ResultStore", "run_key", "results_frame", "series_bytes", "load_series", "SERIES_COLUMNS"]
+
+RECORD_FORMAT = 1
+RETRIED = ("error",)  # statuses a rerun does not count as finished
+SERIES_COLUMNS = ("x", "x_r", "x_d", "z", "k_a", "k_b", "f_e", "theta_hat")  # per-axis stems kept, plus t, V_2
+SERIES_SAMPLES = 500
+
+
+def run_key(scenario: Scenario) -> str:
+    """Store key of a run: hash of the scenario's content hash and the blfrun version (20 hex digits)."""
+    from blfrun import __version__
+    from blfrun.scenario import scenario_hash
+
+    return hashlib.sha256(f"{scenario_hash(scenario)}|blfrun {__version__}".encode()).hexdigest()[:20]
+
+
+def series_bytes(data: pd.DataFrame) -> bytes:
+    """The key signals of a run's time series as a compressed ``.npz`` (float32, ≤ 500 samples + the last)."""
+    cols = ["t"] + [c for c in data.columns if c.rsplit("_", 1)[0] in SERIES_COLUMNS] + ["V_2"]
+    cols = [c for c in cols if c in data.columns]
+    n = len(data)
+    idx = np.unique(np.append(np.linspace(0, n - 1, min(n, SERIES_SAMPLES)).astype(int), n - 1)) if n else []
+    buf = io.BytesIO()
+    arrays = {c: data[c].to_numpy()[idx].astype(np.float32) for c in cols}
+    np.savez_compressed(buf, **arrays)
+    return buf.getvalue()
+
+
+def load_series(path: Path) -> dict[str, np.ndarray]:
+    """Read a compact series written by :func:`series_bytes`."""
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
+
+
+class ResultStore:
+    """Records of finished runs in ``root/records``, series in ``root/series``.
+
+    Parameters
+    ----------
+    root : Path
+        The sweep folder.
+    """
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        self.records = self.root / "records"
+        self.series = self.root / "series"
+
+    def record_path(self, key: str) -> Path:
+        """Where the record of ``key`` lives."""
+        return self.records / f"{key}.json"
+
+    def series_path(self, key: str) -> Path:
+        """Where the compact series of ``key`` lives."""
+        return self.series / f"{key}.npz"
+
+    def load(self, key: str) -> dict | None:
+        """The record of ``key``, or None when there is none (or it is unreadable: it is then rerun)."""
+        try:
+            rec = json.loads(self.record_path(key).read_text())
+        except (OSError, ValueError):
+            return None
+        return rec if isinstance(rec, dict) and rec.get("key") == key else None
+
+    def finished(self, key: str, checks: bool = False) -> bool:
+        """True when ``key`` has a record that a rerun keeps (not an exception; with its checks if ``checks``)."""
+        rec = self.load(key)
+        if rec is None or rec.get("status") in RETRIED:
+            return False
+        return not checks or rec.get("checks_evaluated", True)
+
+    def validated(self) -> set[str]:
+        """Keys whose scenarios passed the build-time checks before (so a resumed sweep skips them)."""
+        try:
+            return set(json.loads((self.root / "validated.json").read_text()))
+        except (OSError, ValueError, TypeError):
+            return set()
+
+    def mark_validated(self, keys: Iterable[str]) -> None:
+        """Add keys to ``validated.json``."""
+        new = set(keys)
+        if new:
+            atomic_write_json(self.root / "validated.json", sorted(self.validated() | new))
+
+    def save(self, record: dict, series: bytes | None = None) -> None:
+        """Write a run's series (if any), then its record; both atomically."""
+        key = record["key"]
+        if series is not None:
+            atomic_write_bytes(self.series_path(key), series)
+        atomic_write_json(self.record_path(key), {"record_format": RECORD_FORMAT, **record})
+
+    def write_manifest(self, sweep: Sweep, runs: list[RunSpec], keys: list[str]) -> None:
+        """``sweep.json``: the axes and the expanded plan."""
+        atomic_write_json(
+            self.root / "sweep.json",
+            {
+                "name": sweep.name,
+                "description": sweep.file.description,
+                "source": None if sweep.source is None else str(sweep.source),
+                "axes": [
+                    {"path": a.path, "name": a.name, "block": a.block, "multiply": a.multiply, "values": list(a.values)}
+                    for a in sweep.axes
+                ],  # fmt: skip
+                "runs": [
+                    {"index": r.index, "key": k, "label": r.label, "values": r.values}
+                    for r, k in zip(runs, keys, strict=True)
+                ],
+            },
+        )
+
+    def write_tables(self, sweep: Sweep, runs: list[RunSpec], keys: list[str]) -> pd.DataFrame:
+        """Write ``results.csv`` (and ``results.parquet`` when pyarrow is installed) for the runs that have records.
+
+        Returns
+        -------
+        pandas.DataFrame
+            The table written (runs without a record yet are left out).
+        """
+        rows = []
+        for r, k in zip(runs, keys, strict=True):
+            rec = self.load(k) if r.invalid is None else _invalid_record(r, k)
+            if rec is not None:
+                rows.append(result_row(sweep, r, rec))
+        df = results_frame(rows)
+        atomic_write_text(self.root / "results.csv", df.to_csv(index=False))
+        try:
+            buf = io.BytesIO()
+            df.to_parquet(buf, index=False)
+            atomic_write_bytes(self.root / "results.parquet", buf.getvalue())
+        except (ImportError, ValueError, TypeError):  # no pyarrow, or a column of mixed types
+            (self.root / "results.parquet").unlink(missing_ok=True)
+        return df
+
+
+def _invalid_record(r: RunSpec, key: str) -> dict:
+    key_txt = f"{r.invalid_key}: " if r.invalid_key else ""
+    return {"key": key, "status": "invalid", "message": f"{key_txt}{r.invalid}", "metrics": {}, "checks": []}
+
+
+def _flat(name: str, value: Any, out: dict[str, Any]) -> None:
+    """Scalars as they are; lists as name_1, name_2, … (1-based like the time-series columns)."""
+    if isinstance(value, list | tuple):
+        for i, v in enumerate(value):
+            _flat(f"{name}_{i + 1}", v, out)
+    elif isinstance(value, dict):
+        out[name] = json.dumps(value, sort_keys=True)
+    else:
+        out[name] = value
+
+
+def result_row(sweep: Sweep, r: RunSpec, rec: dict) -> dict[str, Any]:
+    """One row of ``results.csv``: swept values, status, event, metrics, check statuses, wall time."""
+    row: dict[str, Any] = {"run": r.index}
+    for a in sweep.axes:
+        _flat(a.name, r.values[a.name], row)
+    event = rec.get("event") or {}
+    row.update(
+        status=rec.get("status"),
+        message=rec.get("message", ""),
+        event_time=event.get("time"),
+        event_coordinate=event.get("coordinate"),
+        event_kind=event.get("kind"),
+        t_end=(rec.get("solver") or {}).get("t_end"),
+    )
+    for name, value in (rec.get("metrics") or {}).items():
+        if name != "wall_time_s":
+            _flat(name, value, row)
+    checks = rec.get("checks") or []
+    for c in checks:
+        row[f"check:{c['name']}"] = c.get("status")
+    required = [c for c in checks if c.get("required", True)]
+    row["checks_as_expected"] = all(c.get("as_expected", True) for c in required) if checks else None
+    if rec.get("checks_error"):
+        row["checks_error"] = rec["checks_error"]
+    solver = rec.get("solver") or {}
+    row.update(
+        engine=solver.get("engine"),
+        steps_accepted=solver.get("steps_accepted"),
+        key=rec.get("key"),
+        scenario_hash=rec.get("scenario_hash"),
+        wall_time_s=rec.get("wall_time_s"),
+        checks_time_s=rec.get("checks_time_s"),
+    )
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}
+
+
+def results_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
+    """The rows as a DataFrame, ordered by run index."""
+    import pandas as pd
+
+    df = pd.DataFrame(rows)
+    if "run" in df.columns:
+        df = df.sort_values("run", kind="stable").reset_index(drop=True)
+    return df

@@ -1,0 +1,166 @@
+"""Executors: isolated runs on the local pool, a dying worker, Ctrl-C, progress, and Dask = local."""
+
+from __future__ import annotations
+
+import io
+import os
+import sys
+
+import pandas as pd
+import pytest
+from sweep_helpers import HEADER, comparable, write_sweep
+
+from blfrun.errors import BlfrunError
+from blfrun.sweep import run_sweep
+from blfrun.sweep.executors import LocalExecutor, Progress, SerialExecutor, Task, execute, make_executor, run_tasks
+from blfrun.sweep.spec import load_sweep
+from blfrun.sweep.store import run_key
+
+# run 0: ok; run 1: crosses the barrier (no saturation under a 12 N step); run 2: raises inside simulate (see
+# `raising_runner`); run 3: ok again — the sweep goes on after both
+MIXED = """
+force = { kind = "step", time = 0.2, amplitude = [0.0, 12.0] }
+[[zip]]
+reference.saturation = ["hard", "none", "hard", "soft"]
+controller.sigma = [0.01, 0.01, 0.5, 0.01]
+"""
+
+
+def raising_runner(task: Task):
+    """:func:`execute` with a ``simulate`` that raises inside the worker for σ = 0.5 (a bug in a run)."""
+    import blfrun.simulation as simulation
+
+    real = simulation.simulate
+
+    def simulate(scenario, *a, **k):
+        if scenario.controller.sigma == 0.5:
+            raise RuntimeError("boom inside simulate")
+        return real(scenario, *a, **k)
+
+    simulation.simulate = simulate
+    try:
+        return execute(task)
+    finally:
+        simulation.simulate = real
+
+
+def _mixed(tmp_path):
+    # the [set] table of the header is still open: the first line of MIXED extends it
+    return write_sweep(tmp_path, MIXED, header=HEADER.replace("duration = 1.0", "duration = 3.0"))
+
+
+def test_a_failing_run_does_not_stop_the_others_and_is_recorded_on_its_row(tmp_path):
+    res = run_sweep(_mixed(tmp_path), tmp_path / "out", "local", workers=2, report=False, progress=False,
+                    runner=raising_runner)  # fmt: skip
+    df = res.table
+    assert df["status"].tolist()[:3] == ["ok", "barrier-crossed", "error"]
+    assert df["status"].iat[3] != "error"
+    assert df["event_coordinate"].iat[1] == 2 and 0.2 < df["event_time"].iat[1] < 3.0
+    assert df["message"].iat[2] == "RuntimeError: boom inside simulate"
+    rec = res.out_dir / "records" / f"{df['key'].iat[2]}.json"
+    assert "Traceback" in rec.read_text() and "boom inside simulate" in rec.read_text()
+    assert res.outcome.statuses["error"] == 1 and res.outcome.executed == 4
+
+
+def test_error_rows_are_retried_by_the_next_invocation(tmp_path):
+    path = _mixed(tmp_path)
+    run_sweep(path, tmp_path / "out", "serial", report=False, progress=False, runner=raising_runner)
+    again = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
+    assert again.outcome.executed == 1 and again.table["status"].iat[2] != "error"  # fixed: it runs now
+
+
+def crash_on_sigma(task: Task):
+    """A runner whose worker process dies on the run with σ = 0.5 (as a segfault in compiled code would)."""
+    if task.scenario.controller.sigma == 0.5:
+        os._exit(3)
+    return execute(task)
+
+
+def test_a_worker_that_dies_costs_only_its_own_run(tmp_path):
+    path = write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0, 0.5, 0.01, 0.02, 0.03]\n")
+    res = run_sweep(path, tmp_path / "out", "local", workers=2, report=False, progress=False, runner=crash_on_sigma)
+    status = res.table.set_index("controller.sigma")["status"]
+    assert status[0.5] == "error" and "worker" in res.table.set_index("controller.sigma")["message"][0.5]
+    assert (status.drop(0.5) == "ok").all()
+    assert res.outcome.worker_restarts >= 1
+
+
+class _StopAfter:
+    def __init__(self, n: int) -> None:
+        self.n, self.saved = n, []
+
+    def __call__(self, record, series):
+        self.saved.append(record["key"])
+        if len(self.saved) >= self.n:
+            raise KeyboardInterrupt
+
+
+def _tasks(tmp_path, n: int) -> list[Task]:
+    sw = load_sweep(
+        write_sweep(tmp_path, "[grid]\ncontroller.sigma = [" + ", ".join(f"0.0{i}" for i in range(n)) + "]")
+    )
+    return [Task(run_key(r.scenario), r.scenario, False, False) for r in sw.runs()]
+
+
+def test_ctrl_c_stops_the_pool_and_keeps_the_finished_runs(tmp_path):
+    tasks = _tasks(tmp_path, 8)
+    ex = LocalExecutor(2)
+    save = _StopAfter(2)
+    out = run_tasks(tasks, ex, save)
+    assert out.interrupted and out.executed == 1 and len(save.saved) == 2  # the 2nd save was interrupted
+    assert ex._pool is None  # the workers are gone
+
+
+def interrupt_third(task: Task):
+    if task.scenario.controller.sigma == 0.02:
+        raise KeyboardInterrupt
+    return execute(task)
+
+
+def test_an_interrupted_sweep_keeps_its_rows_and_resumes(tmp_path):
+    path = write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0, 0.01, 0.02, 0.03]\n")
+    res = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False, runner=interrupt_third)
+    assert res.outcome.interrupted and res.report is None
+    assert pd.read_csv(res.out_dir / "results.csv")["controller.sigma"].tolist() == [0.0, 0.01]
+    done = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
+    assert done.outcome.executed == 2 and done.skipped == 2 and len(done.table) == 4
+
+
+def test_progress_shows_counts_rate_and_eta():
+    buf = io.StringIO()
+    p = Progress(10, "sweep x", skipped=2, stream=buf, interval=0.0)
+    for s in ("ok", "barrier-crossed", "error"):
+        p.update(s)
+    line = p.line()
+    assert "5/10 (2 resumed)" in line and "failed 1" in line and "errors 1" in line and "ETA" in line
+    p.close()
+    assert buf.getvalue().count("\n") >= 3
+
+
+def test_executor_choice_errors():
+    with pytest.raises(BlfrunError, match="--address needs --executor dask"):
+        make_executor("local", address="tcp://x:1")
+    with pytest.raises(BlfrunError, match="local or dask"):
+        make_executor("slurm")
+    with pytest.raises(BlfrunError, match="at least 1"):
+        make_executor("local", workers=0)
+    assert isinstance(make_executor("serial"), SerialExecutor)
+
+
+def test_dask_missing_gives_a_clear_error(monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)
+    with pytest.raises(BlfrunError, match=r"pip install 'blfrun\[dask\]'"):
+        make_executor("dask")
+
+
+def test_dask_local_cluster_gives_the_same_table_as_the_local_pool(tmp_path):
+    pytest.importorskip("distributed")
+    path = write_sweep(tmp_path, """
+[grid]
+controller.barrier = ["time-varying", "constant"]
+reference.saturation = ["soft", "none"]
+""")  # fmt: skip
+    local = run_sweep(path, tmp_path / "local", "local", workers=2, report=False, progress=False)
+    dask = run_sweep(path, tmp_path / "dask", "dask", workers=2, report=False, progress=False, dask_processes=False)
+    assert dask.outcome.executed == 4
+    pd.testing.assert_frame_equal(comparable(local.table), comparable(dask.table))

@@ -1,0 +1,121 @@
+"""The sweep report and the ``blfrun sweep`` command: well-formed HTML, every linked file there, the map of x(0)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from html.parser import HTMLParser
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from sweep_helpers import HEADER, write_sweep
+
+from blfrun.errors import ScenarioError
+from blfrun.sweep import run_sweep
+from blfrun.sweep.executors import LocalExecutor
+from blfrun.sweep.report import worst_runs
+from blfrun.sweep.runner import plan
+from blfrun.sweep.spec import load_sweep
+from blfrun.sweep.store import ResultStore
+
+MAP = """
+initial.x = [0.0, 0.0]
+[grid]
+controller.barrier = ["time-varying", "constant"]
+"initial.x[0]" = { linspace = [-0.12, 0.135, 3], name = "x0_1" }
+"initial.x[1]" = { linspace = [-0.1, 0.0, 2], name = "x0_2" }
+"""
+
+
+class _Links(HTMLParser):
+    VOID = {"meta", "img", "br", "hr", "link", "input"}
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.stack: list[str] = []
+        self.links: list[str] = []
+        self.errors: list[str] = []
+
+    def handle_starttag(self, tag, attrs):
+        if tag not in self.VOID:
+            self.stack.append(tag)
+        self.links += [v for k, v in attrs if k in ("href", "src") and v]
+
+    def handle_endtag(self, tag):
+        if not self.stack or self.stack.pop() != tag:
+            self.errors.append(f"unbalanced </{tag}>")
+
+
+def test_report_is_well_formed_links_exist_and_draws_the_map(tmp_path):
+    header = HEADER.replace("checks = false", "checks = true")
+    path = write_sweep(tmp_path, MAP, "map", top='unset = ["initial.q"]\nworst = 2', header=header)
+    res = run_sweep(path, tmp_path / "out", "local", workers=2, progress=False)
+    html = res.report.read_text()
+    parser = _Links()
+    parser.feed(html)
+    assert parser.errors == [] and parser.stack == []
+    for link in parser.links:
+        assert (res.out_dir / link).is_file(), link
+    figures = {p.name for p in (res.out_dir / "figures").glob("*.png")}
+    assert {"x0_map.png", "checks_grid.png", "metrics_vs_controller.barrier.png"} <= figures
+    assert "metrics_vs_x0_1.png" not in figures  # x(0) is drawn as the map
+    worst = [p for p in (res.out_dir / "worst").iterdir() if p.is_dir()]
+    assert len(worst) == 2 and all((p / "summary.json").is_file() for p in worst)
+    assert any(link.startswith("worst/") for link in parser.links)
+    # the constant barrier admits only starts near x_d(0) = (0.14, 0): (0.135, 0) here
+    df = pd.read_csv(res.out_dir / "results.csv")
+    const = df[df["controller.barrier"] == "constant"].set_index(["x0_1", "x0_2"])["status"]
+    assert const[(0.135, 0.0)] == "ok" and (const.drop((0.135, 0.0)) == "infeasible-start").all()
+    assert (df[df["controller.barrier"] == "time-varying"]["status"] == "ok").all()
+
+
+def test_worst_runs_take_one_of_each_status_first():
+    df = pd.DataFrame({
+        "run": range(6),
+        "status": ["ok", "ok", "barrier-crossed", "infeasible-start", "barrier-crossed", "ok"],
+        "min_constraint_margin_1": [0.01, 0.001, 1e-15, 0.1, 2e-15, 0.02],
+        "checks_as_expected": [True, True, False, False, False, False],
+    })  # fmt: skip
+    assert worst_runs(df, 3) == [2, 3, 5]  # crossed, infeasible, then the ok run whose checks are not as expected
+    assert worst_runs(df, 5) == [2, 3, 5, 4, 1]
+    assert worst_runs(df, 0) == []
+
+
+def test_parallel_validation_names_the_first_bad_run(tmp_path):
+    values = ", ".join(f"[{0.001 * i:.3f}, 0.0]" for i in range(70)) + ", [0.2, 0.0]"
+    body = f"[grid]\ninitial.x = [{values}]\n"
+    sw = load_sweep(write_sweep(tmp_path, body, top='unset = ["initial.q"]'))
+    with pytest.raises(ScenarioError) as e:
+        plan(sw, ResultStore(tmp_path / "out"), LocalExecutor(2))
+    assert e.value.key == "initial" and e.value.message.startswith("run 70 (x=[0.2, 0])")
+    sw = load_sweep(write_sweep(tmp_path, body, "rec", top='unset = ["initial.q"]\non_invalid = "record"'))
+    runs, keys = plan(sw, ResultStore(tmp_path / "out"), LocalExecutor(2))
+    assert [r.index for r in runs if r.invalid] == [70] and len(keys) == 71
+
+
+def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=300)  # fmt: skip
+
+
+def test_the_sweep_command_runs_resumes_and_reports(tmp_path):
+    path = write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0, 0.01]\n", "cli")
+    r = _cli("sweep", str(path), "--workers", "2", "--no-report", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "reports" / "sweeps" / "cli"
+    assert "2 runs (2 executed, 0 resumed)" in r.stdout and (out / "results.csv").is_file()
+    assert "ETA" in r.stderr and "failed 0" in r.stderr
+    assert json.loads((out / "sweep.json").read_text())["name"] == "cli"
+    again = _cli("sweep", str(path), "--out", str(out), "--executor", "serial", "--no-report", cwd=tmp_path)
+    assert again.returncode == 0 and "(0 executed, 2 resumed)" in again.stdout
+
+
+def test_the_sweep_command_reports_invalid_input_in_one_line(tmp_path):
+    path = write_sweep(tmp_path, "[grid]\ncontroller.sigmaa = [0.0]\n", "bad")
+    r = _cli("sweep", str(path), cwd=tmp_path)
+    assert r.returncode == 2 and "controller.sigmaa" in r.stderr and "run 0" in r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "reports").exists()
+    r = _cli("sweep", str(write_sweep(tmp_path, "", "ok")), "--executor", "local", "--address", "x", cwd=tmp_path)
+    assert r.returncode == 2 and "--address needs --executor dask" in r.stderr

@@ -1,0 +1,217 @@
+"""Sweep files: grid / zip / random expansion over dotted paths, validation naming the run and the key."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sweep_helpers import PAPER, write_sweep
+
+from blfrun.errors import ScenarioError
+from blfrun.sweep.spec import build_errors, get_path, load_sweep, parse_path, set_path, sweep_from_dict
+
+
+def test_grid_is_the_cartesian_product_first_axis_slowest(tmp_path):
+    sw = load_sweep(write_sweep(tmp_path, """
+[grid]
+controller.sigma = [0.0, 0.01]
+reference.saturation = ["soft", "hard", "none"]
+"""))  # fmt: skip
+    runs = sw.runs()
+    assert len(sw) == len(runs) == 6
+    assert [(r.scenario.controller.sigma, r.scenario.reference.saturation) for r in runs] == [
+        (0.0, "soft"), (0.0, "hard"), (0.0, "none"), (0.01, "soft"), (0.01, "hard"), (0.01, "none"),
+    ]  # fmt: skip
+    assert runs[4].values == {"controller.sigma": 0.01, "reference.saturation": "hard"}
+    assert runs[4].label == "sigma=0.01, saturation=hard"
+    # the fixed overrides and the untouched base values are there in every run
+    assert all(r.scenario.simulation.duration == 1.0 and r.scenario.trajectory.radius == 0.14 for r in runs)
+    assert len({r.scenario.name for r in runs}) == 6
+
+
+def test_zip_groups_are_lock_step_and_one_factor_of_the_product(tmp_path):
+    sw = load_sweep(write_sweep(tmp_path, """
+[grid]
+controller.barrier = ["time-varying", "constant"]
+[[zip]]
+controller.kappa_z = [2.0, 4.0, 8.0]
+controller.K_v = [0.6, 1.0, 2.0]
+"""))  # fmt: skip
+    runs = sw.runs()
+    assert len(runs) == 6
+    pairs = [(r.scenario.controller.kappa_z, r.scenario.controller.K_v) for r in runs]
+    assert pairs[:3] == [(2.0, 0.6), (4.0, 1.0), (8.0, 2.0)] and pairs[3:] == pairs[:3]
+
+
+def test_zip_axes_of_unequal_length_are_an_error(tmp_path):
+    path = write_sweep(tmp_path, "[[zip]]\ncontroller.kappa_z = [2.0, 4.0]\ncontroller.K_v = [1.0]\n")
+    with pytest.raises(ScenarioError, match="equal lengths") as e:
+        load_sweep(path)
+    assert e.value.key == "zip[0]"
+
+
+def test_random_samples_are_in_range_and_reproducible_from_the_seed(tmp_path):
+    body = """
+[random]
+n = 40
+seed = {seed}
+controller.theta_hat_0 = {{ low = [-1.0, 0.0], high = [3.0, 2.0] }}
+controller.sigma = {{ low = 1e-4, high = 1e-1, log = true }}
+reference.saturation = {{ choice = ["soft", "hard"] }}
+"""
+    a = load_sweep(write_sweep(tmp_path, body.format(seed=7), "a")).expand()
+    b = load_sweep(write_sweep(tmp_path, body.format(seed=7), "b")).expand()
+    c = load_sweep(write_sweep(tmp_path, body.format(seed=8), "c")).expand()
+    assert len(a) == 40
+    th = np.array([r.scenario.controller.theta_hat_0 for r in a])
+    assert np.all((th >= [-1.0, 0.0]) & (th <= [3.0, 2.0])) and th.std(axis=0).min() > 0.2
+    sig = np.array([r.scenario.controller.sigma for r in a])
+    assert np.all((sig >= 1e-4) & (sig <= 1e-1))
+    assert np.median(np.log10(sig)) == pytest.approx(-2.5, abs=0.6)  # log-uniform: half below 10^-2.5
+    assert {r.scenario.reference.saturation for r in a} == {"soft", "hard"}
+    assert [r.values for r in a] == [r.values for r in b]
+    assert [r.values for r in a] != [r.values for r in c]
+
+
+def test_more_random_samples_keep_the_earlier_ones(tmp_path):
+    """Growing n only adds points (so a resumed sweep runs only the new samples)."""
+    body = "[random]\nn = {n}\nseed = 3\ncontroller.sigma = {{ low = 0.0, high = 0.1 }}\n"
+    few = [r.values for r in load_sweep(write_sweep(tmp_path, body.format(n=5), "few")).expand()]
+    many = [r.values for r in load_sweep(write_sweep(tmp_path, body.format(n=9), "many")).expand()]
+    assert many[:5] == few
+
+
+def test_random_block_times_grid_and_integer_ranges(tmp_path):
+    sw = load_sweep(write_sweep(tmp_path, """
+[grid]
+controller.barrier = ["time-varying", "constant", "none"]
+[random]
+n = 4
+simulation.max_steps = { low = 1000, high = 1003, integer = true }
+"""))  # fmt: skip
+    runs = sw.runs()
+    assert len(runs) == 12
+    steps = [r.scenario.simulation.max_steps for r in runs]
+    assert set(steps) <= {1000, 1001, 1002, 1003} and steps[:4] == steps[4:8] == steps[8:]
+
+
+def test_multiply_scales_the_base_value_even_a_default_one(tmp_path):
+    sw = load_sweep(write_sweep(tmp_path, """
+[grid]
+force.amplitude = { values = [0.5, 2.0], multiply = true, name = "force_scale" }
+"""))  # fmt: skip
+    runs = sw.runs()
+    assert [r.scenario.force.amplitude for r in runs] == [[0.5, 1.0], [2.0, 4.0]]
+    assert runs[1].values == {"force_scale": 2.0}
+    # an inline base without a [force] section: the default pulse (47) is scaled
+    inline = sweep_from_dict({
+        "name": "inline", "base": {"simulation": {"duration": 1.0}},
+        "grid": {"force": {"amplitude": {"values": [3.0], "multiply": True}}},
+    })  # fmt: skip
+    (run,) = inline.runs()
+    assert run.scenario.force.amplitude == [3.0, 6.0] and "force.amplitude:scale" in run.values
+
+
+def test_indexed_paths_linspace_and_unset(tmp_path):
+    sw = load_sweep(write_sweep(tmp_path, """
+initial.x = [0.0, 0.0]
+[grid]
+"initial.x[0]" = { linspace = [-0.1, 0.1, 3], name = "x0_1" }
+"initial.x[1]" = [0.05]
+""", top='unset = ["initial.q"]'))  # fmt: skip
+    runs = sw.runs()
+    assert [r.scenario.initial.x for r in runs] == [[-0.1, 0.05], [0.0, 0.05], [0.1, 0.05]]
+    assert all(r.scenario.initial.q is None for r in runs)
+
+
+def test_toml_names_are_used_for_aliased_fields(tmp_path):
+    sw = load_sweep(write_sweep(tmp_path, "[grid]\ncontroller.lambda = [0.5, 2.0]\n"))
+    assert [r.scenario.controller.lam for r in sw.runs()] == [0.5, 2.0]
+
+
+def test_an_unknown_axis_path_names_the_run_and_the_key(tmp_path):
+    path = write_sweep(tmp_path, '[grid]\ncontroller.barrier = ["constant"]\ncontroller.sigmaa = [0.0, 0.1]\n')
+    with pytest.raises(ScenarioError) as e:
+        load_sweep(path).runs()
+    assert e.value.key == "controller.sigmaa"
+    assert (
+        e.value.message.startswith("run 0 (barrier=constant, sigmaa=0)") and "did you mean 'sigma'" in e.value.message
+    )
+    assert e.value.path == str(path)
+
+
+def test_an_invalid_value_names_the_run_where_it_occurs(tmp_path):
+    path = write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.01, 0.1, -1.0]\n")
+    with pytest.raises(ScenarioError) as e:
+        load_sweep(path).runs()
+    assert e.value.key == "controller.sigma" and e.value.message.startswith("run 2 (sigma=-1)")
+
+
+def test_build_time_validation_stops_the_sweep_or_records_the_point(tmp_path):
+    """x(0) outside the box (36) is found before anything runs; with on_invalid = "record" it becomes a row."""
+    body, top = "[grid]\ninitial.x = [[0.0, 0.0], [0.2, 0.0]]\n", 'unset = ["initial.q"]\n'
+    with pytest.raises(ScenarioError) as e:
+        load_sweep(write_sweep(tmp_path, body, "stop", top)).runs()
+    assert e.value.key == "initial" and "run 1" in e.value.message and "outside the box" in e.value.message
+    runs = load_sweep(write_sweep(tmp_path, body, "record", top + 'on_invalid = "record"\n')).runs()
+    assert runs[0].invalid is None and "outside the box" in runs[1].invalid
+
+
+@pytest.mark.parametrize(
+    ("body", "key"),
+    [
+        ("[grid]\ncontroller.sigma = 0.1\n", "grid.controller.sigma"),
+        ("[grid]\ncontroller.sigma = []\n", "grid.controller.sigma"),
+        ("[grid]\ncontroller.sigma = { low = 0.0, high = 1.0 }\n", "grid.controller.sigma"),
+        ("[random]\ncontroller.sigma = { low = 0.0, high = 1.0 }\n", "random.n"),
+        ("[random]\nn = 3\ncontroller.sigma = { low = 1.0, high = 0.5 }\n", "random.controller.sigma"),
+        ("[random]\nn = 3\ncontroller.sigma = { low = 0.0, high = 1.0, log = true }\n", "random.controller.sigma"),
+        ("[grid]\nforce.amplitude = { values = [\"x\"], multiply = true }\n", None),
+        ("[grid.controller]\nsigma = [0.0]\n[bogus]\nx = 1\n", "bogus"),
+        ("[grid]\ncontroller.sigma = [0.0]\n[random]\nn = 2\ncontroller.sigma = { low = 0.0, high = 1.0 }\n",
+         "controller.sigma"),
+    ],
+)  # fmt: skip
+def test_malformed_sweep_files_name_the_key(tmp_path, body, key):
+    with pytest.raises(ScenarioError) as e:
+        load_sweep(write_sweep(tmp_path, body)).runs()
+    assert e.value.key == key
+
+
+def test_a_missing_base_is_reported(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text('base = "nowhere.toml"\n')
+    with pytest.raises(ScenarioError, match="not found") as e:
+        load_sweep(path)
+    assert e.value.key == "base"
+
+
+def test_dotted_path_helpers():
+    assert parse_path("initial.x[1]") == ["initial", "x", 1]
+    with pytest.raises(ValueError):
+        parse_path("initial..x")
+    with pytest.raises(ValueError):
+        parse_path("initial.x[a]")
+    d = {"a": {"b": [1, 2]}}
+    set_path(d, "a.b[1]", 5)
+    set_path(d, "c.d", 1)
+    assert d == {"a": {"b": [1, 5]}, "c": {"d": 1}} and get_path(d, "a.b[1]") == 5
+    with pytest.raises(ValueError):
+        set_path(d, "a.b[7]", 0)
+    with pytest.raises(ValueError):
+        set_path(d, "c.d.e", 0)
+
+
+def test_the_shipped_sweeps_expand_and_validate():
+    root = PAPER.parent / "sweeps"
+    sweeps = {name: load_sweep(root / f"{name}.toml") for name in ("ablation", "remark1", "theta-hat")}
+    runs = {name: sw.expand() for name, sw in sweeps.items()}
+    assert {name: len(r) for name, r in runs.items()} == {"ablation": 54, "remark1": 2 * 31 * 31, "theta-hat": 64}
+    assert build_errors([(r.index, r.scenario) for r in runs["ablation"]]) == []
+    corners = [r for r in runs["remark1"] if {abs(v) for v in r.scenario.initial.x} == {0.145}]
+    assert len(corners) == 8 and build_errors([(r.index, r.scenario) for r in corners]) == []
+
+
+@pytest.mark.slow
+def test_every_run_of_the_shipped_sweeps_passes_the_build_time_checks():
+    for path in sorted((PAPER.parent / "sweeps").glob("*.toml")):
+        assert all(r.invalid is None for r in load_sweep(path).runs()), path

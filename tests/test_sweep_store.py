@@ -1,0 +1,126 @@
+"""The results store: resume, changed axes, determinism, the results table, retried errors."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+from sweep_helpers import HEADER, comparable, write_sweep
+
+import blfrun.simulation
+from blfrun.errors import BlfrunError
+from blfrun.sweep import run_sweep
+from blfrun.sweep.store import load_series
+
+GRID = """
+[grid]
+controller.barrier = ["time-varying", "constant"]
+force.amplitude = { values = [0.5, 2.0], multiply = true, name = "force_scale" }
+"""
+
+
+@pytest.fixture
+def count_simulations(monkeypatch):
+    """Count the simulations run in this process (the serial executor runs them here)."""
+    calls = []
+    real = blfrun.simulation.simulate
+
+    def counting(scenario, *a, **k):
+        calls.append(scenario.name)
+        return real(scenario, *a, **k)
+
+    monkeypatch.setattr(blfrun.simulation, "simulate", counting)
+    return calls
+
+
+def test_resume_runs_nothing_the_second_time(tmp_path, count_simulations):
+    path = write_sweep(tmp_path, GRID)
+    out = tmp_path / "out"
+    first = run_sweep(path, out, "serial", report=False, progress=False)
+    assert first.outcome.executed == 4 and len(count_simulations) == 4
+    second = run_sweep(path, out, "serial", report=False, progress=False)
+    assert second.outcome.executed == 0 and second.skipped == 4
+    assert len(count_simulations) == 4  # zero simulations the second time
+    pd.testing.assert_frame_equal(first.table, second.table)
+
+
+def test_a_changed_axis_only_runs_the_new_points(tmp_path, count_simulations):
+    out = tmp_path / "out"
+    run_sweep(write_sweep(tmp_path, GRID), out, "serial", report=False, progress=False)
+    wider = GRID.replace("[0.5, 2.0]", "[0.5, 1.0, 2.0]")
+    res = run_sweep(write_sweep(tmp_path, wider), out, "serial", report=False, progress=False)
+    assert res.outcome.executed == 2 and res.skipped == 4  # force_scale = 1 for both barriers
+    assert len(count_simulations) == 6
+    assert sorted(count_simulations[4:]) == ["tiny-1", "tiny-4"]
+    assert res.table["force_scale"].tolist() == [0.5, 1.0, 2.0] * 2
+
+
+def test_the_same_sweep_twice_gives_the_same_table(tmp_path):
+    path = write_sweep(tmp_path, GRID)
+    a = run_sweep(path, tmp_path / "a", "serial", report=False, progress=False)
+    b = run_sweep(path, tmp_path / "b", "serial", report=False, progress=False)
+    ta, tb = (pd.read_csv(r.out_dir / "results.csv") for r in (a, b))
+    pd.testing.assert_frame_equal(comparable(ta), comparable(tb))
+    assert (ta["wall_time_s"] > 0).all()
+
+
+def test_results_csv_has_one_row_per_run_with_values_status_metrics_checks(tmp_path):
+    path = write_sweep(tmp_path, GRID, header=HEADER.replace("checks = false", "checks = true"))
+    res = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
+    df = pd.read_csv(res.out_dir / "results.csv")
+    assert len(df) == 4 and df["run"].tolist() == [0, 1, 2, 3]
+    for col in ("controller.barrier", "force_scale", "status", "message", "max_abs_x_1", "max_abs_x_2",
+                "min_constraint_margin_2", "theta_hat_final_2", "check:theorem-1-ii", "checks_as_expected",
+                "wall_time_s", "key"):  # fmt: skip
+        assert col in df.columns, col
+    # the paper's x(0) = 0 is outside the constant barrier's feasible set (Remark 1)
+    assert df["status"].tolist() == ["ok", "ok", "infeasible-start", "infeasible-start"]
+    assert df.loc[df["status"] == "ok", "check:theorem-1-ii"].eq("passed").all()
+    if (res.out_dir / "results.parquet").is_file():
+        pd.testing.assert_frame_equal(pd.read_parquet(res.out_dir / "results.parquet"), res.table)
+    series = load_series(res.out_dir / "series" / f"{df['key'][0]}.npz")
+    assert series["t"][-1] == pytest.approx(1.0) and series["x_1"].dtype.name == "float32"
+
+
+def test_a_record_on_disk_is_complete_and_keyed_by_content(tmp_path):
+    path = write_sweep(tmp_path, GRID)
+    res = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
+    files = sorted((res.out_dir / "records").glob("*.json"))
+    assert len(files) == 4 and not list(res.out_dir.rglob("*.tmp"))
+    rec = json.loads(files[0].read_text())
+    assert {"key", "status", "metrics", "scenario_hash", "blfrun_version"} <= set(rec)
+    # renaming the sweep (and so every scenario) changes no key
+    renamed = run_sweep(write_sweep(tmp_path, GRID, "other"), tmp_path / "out", "serial", report=False,
+                        progress=False)  # fmt: skip
+    assert renamed.outcome.executed == 0 and renamed.keys == res.keys
+
+
+def test_a_corrupt_record_is_run_again(tmp_path):
+    path = write_sweep(tmp_path, GRID)
+    res = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
+    (res.out_dir / "records" / f"{res.keys[2]}.json").write_text("{ truncated")
+    again = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
+    assert again.outcome.executed == 1
+
+
+def test_a_folder_that_is_not_a_sweep_is_refused(tmp_path):
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "precious.txt").write_text("keep me")
+    with pytest.raises(BlfrunError, match="holds no blfrun sweep"):
+        run_sweep(write_sweep(tmp_path, GRID), tmp_path / "out", "serial", report=False, progress=False)
+
+
+def test_an_interrupted_sweep_does_not_validate_its_points_again(tmp_path, monkeypatch):
+    import blfrun.sweep.runner as runner
+    from blfrun.sweep.runner import plan
+    from blfrun.sweep.spec import load_sweep
+    from blfrun.sweep.store import ResultStore
+
+    validated = []
+    real = runner.build_errors
+    monkeypatch.setattr(runner, "build_errors", lambda items: validated.append(len(items)) or real(items))
+    sw, store = load_sweep(write_sweep(tmp_path, GRID)), ResultStore(tmp_path / "out")
+    plan(sw, store)
+    plan(sw, store)
+    assert validated == [4, 0]
