@@ -600,11 +600,19 @@ CHECKS: list[tuple[str, Callable[[RunView, Theory, ChecksConfig], Check]]] = [
 assert tuple(n for n, _ in CHECKS) == CHECK_NAMES
 
 
+_ALONG_THE_RUN = ("theorem-1-i", "theorem-1-ii", "theorem-1-iii", "lyapunov-34", "lyapunov-certificate", "corollary-1")
+
+
 def evaluate_checks(view: RunView, th: Theory) -> list[Check]:
     """Every check of :data:`CHECKS` on one run, with the verdict of the scenario's ``[checks]`` section."""
     cfg = view.scenario.checks
     out = []
     for name, fn in CHECKS:
+        if view.status == "infeasible-start" and name in _ALONG_THE_RUN:
+            # nothing was integrated: the run checks have no trajectory to judge
+            reason = "the run never started: its initial state is outside the barrier's domain (|ξ_i(0)| ≥ 1)"
+            out.append(Check(name, name, "run", NA, reason=reason))
+            continue
         with np.errstate(all="ignore"):
             try:
                 chk = fn(view, th, cfg)

@@ -44,11 +44,13 @@ SERIES_SAMPLES = 500
 
 
 def run_key(scenario: Scenario) -> str:
-    """Store key of a run: hash of the scenario's content hash and the blfrun version (20 hex digits)."""
+    """Store key of a run: hash of the scenario's content hash, the blfrun version and the code fingerprint."""
     from blfrun import __version__
+    from blfrun.fingerprint import code_fingerprint
     from blfrun.scenario import scenario_hash
 
-    return hashlib.sha256(f"{scenario_hash(scenario)}|blfrun {__version__}".encode()).hexdigest()[:20]
+    text = f"{scenario_hash(scenario)}|blfrun {__version__}|code {code_fingerprint()}"
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
 def series_bytes(data: pd.DataFrame) -> bytes:
