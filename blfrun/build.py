@@ -20,6 +20,7 @@ from blfrun.departures import make_loop
 from blfrun.errors import ScenarioError
 from blfrun.robots.base import Robot
 from blfrun.scenario import PAPER_Q0, Scenario
+from blfrun.workspace import box_grid, default_grid
 
 __all__ = ["Setup", "build", "gain_matrix", "output_times", "check_box_regular", "quiet_stderr"]
 
@@ -83,9 +84,10 @@ SINGULAR_RTOL = 1e-6  # σ_min(J)/σ_max(J) at or below this: a singular Jacobia
 def check_box_regular(s: Scenario, robot: Robot, origin: np.ndarray, k_c: np.ndarray, q0: np.ndarray) -> None:
     """Every point of the closed box must be reachable with a regular Jacobian, on the branch of q(0).
 
-    The box is sampled on a grid (21 points per axis in 2-D, 9 in 3-D, faces included) solved by inverse
-    kinematics: closed form on the elbow of q(0) for the builtin arm, Newton continued from the neighbouring
-    grid point for other robots. A grid point out of reach, σ_min(J)/σ_max(J) ≤ 1e-6 at a grid point, or det J
+    The box is sampled on the grid of :func:`blfrun.workspace.box_grid` (41 points per axis in 2-D, 15 in 3-D,
+    faces included; solved once per process and shared with the Theorem 1 box survey): closed form on the
+    elbow of q(0) for the builtin arm, Newton continued from the neighbouring grid point for other robots.
+    A grid point out of reach, σ_min(J)/σ_max(J) ≤ 1e-6 at a grid point, or det J
     of the opposite sign to det J(q(0)) (a singular surface lies in between) is an error. For the builtin
     two-link arm the test is also exact: the box must keep its distance r from the base strictly between
     |l1 − l2| (folded arm, q2 = ±π) and l1 + l2 (stretched arm, q2 = 0).
@@ -109,40 +111,12 @@ def check_box_regular(s: Scenario, robot: Robot, origin: np.ndarray, k_c: np.nda
                     f"the box reaches base-frame point {np.round(p, 9).tolist()} m at r = {np.linalg.norm(p):.6g} m "
                     f"from the base: the arm is {what} (singular Jacobian, q2 = {'0' if what == 'stretched' else 'π'}) "
                     f"at r = {lim:.6g} m and cannot reach beyond; {where}"))  # fmt: skip
-        elbow = "negative" if q0[1] < 0 else "positive"
-
-        def ik(x: np.ndarray, guess: np.ndarray) -> np.ndarray:
-            return robot.ik(x, elbow=elbow)
-    else:
-
-        def ik(x: np.ndarray, guess: np.ndarray) -> np.ndarray:
-            return robot.ik(x, guess)
-
-    m = 21 if n <= 2 else 9
-    grid = np.linspace(-1.0, 1.0, m)
-    x_start = robot.fk(q0)
-    Q: dict[tuple[int, ...], np.ndarray] = {}
-    for idx in np.ndindex(*(m,) * n):
-        x = origin + grid[list(idx)] * k_c
-        if not Q:  # continuation from x(0) to the first corner
-            guess = q0
-            for a in np.linspace(0.1, 1.0, 10):
-                try:
-                    guess = ik(x_start + a * (x - x_start), guess)
-                except ValueError:
-                    break
-        else:
-            last = max(i for i, v in enumerate(idx) if v > 0)  # the neighbour one step back along that axis
-            guess = Q[idx[:last] + (idx[last] - 1,) + (0,) * (n - last - 1)]
-        try:
-            q = ik(x, guess)
-            if not np.all(np.abs(robot.fk(q) - x) < 1e-8):
-                raise ValueError(f"inverse kinematics residual {np.abs(robot.fk(q) - x).max():.2g} m")
-        except ValueError as e:
-            raise ScenarioError(src, key, f"the box point {np.round(x, 9).tolist()} m (base frame) is out of reach "
-                                f"of the robot ({e}); {where}") from None  # fmt: skip
-        Q[idx] = q
-    qs = np.array(list(Q.values()))
+    bg = box_grid(robot, s.robot.kind, origin, k_c, q0, default_grid(n))
+    if not bg.reachable.all():
+        x = origin + bg.X[int(np.argmin(bg.reachable))]
+        raise ScenarioError(src, key, f"the box point {np.round(x, 9).tolist()} m (base frame) is out of reach "
+                            f"of the robot on the branch of q(0); {where}")  # fmt: skip
+    qs = bg.Q
     J = robot.jacobian(qs)
     sv = np.linalg.svd(J, compute_uv=False)
     ratio = sv[:, -1] / sv[:, 0]

@@ -135,8 +135,9 @@ def write_run(run: Run, out_dir: Path) -> Path:
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out_dir / "timeseries.csv", run.data.to_csv(index=False, float_format="%.17g"))
-    atomic_write_text(out_dir / "steps.csv", run.steps.to_csv(index=False, float_format="%.17g"))
+    # pandas writes floats with repr(): the shortest text that reads back bit for bit
+    atomic_write_text(out_dir / "timeseries.csv", run.data.to_csv(index=False))
+    atomic_write_text(out_dir / "steps.csv", run.steps.to_csv(index=False))
     atomic_write_json(out_dir / "scenario.json", run.scenario.resolved_dict())
     atomic_write_json(out_dir / "summary.json", run.summary())
     return out_dir

@@ -553,10 +553,11 @@ def _file_digests(s: Scenario) -> dict[str, str]:
 def scenario_hash(s: Scenario) -> str:
     """SHA-256 of the resolved scenario and of the files it refers to.
 
-    The name and description are left out: they label a run without changing it.
+    The name, the description and the ``[checks]`` section are left out: they label or judge a run without
+    changing what is simulated (so editing an expectation does not invalidate stored results).
     """
     data = s.resolved_dict()
-    data.pop("description", None)
-    data.pop("name", None)
+    for key in ("description", "name", "checks"):
+        data.pop(key, None)
     payload = json.dumps({"scenario": data, "files": _file_digests(s)}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(payload.encode()).hexdigest()

@@ -47,6 +47,7 @@ import numpy as np
 from blfrun.barriers import barrier_limits, barrier_terms
 from blfrun.reference import shape_reference
 from blfrun.signals import ScalarSignal
+from blfrun.workspace import box_grid, default_grid
 
 if TYPE_CHECKING:
     from blfrun.build import Setup
@@ -261,22 +262,6 @@ def reference_envelope(setup: Setup, dt: float = 1e-3) -> dict[str, Any]:
 # --- the box survey ------------------------------------------------------------------------------------------
 
 
-def default_grid(n: int) -> int:
-    """Grid points per axis of the box survey: 41 in 2-D (1681 points), 15 in 3-D (3375 points)."""
-    return 41 if n <= 2 else 15
-
-
-def _snake(m: int, n: int) -> list[tuple[int, ...]]:
-    """All n-tuples of range(m) in boustrophedon order: consecutive tuples are grid neighbours."""
-    if n == 1:
-        return [(i,) for i in range(m)]
-    sub = _snake(m, n - 1)
-    out: list[tuple[int, ...]] = []
-    for i in range(m):
-        out.extend((i, *rest) for rest in (sub if i % 2 == 0 else sub[::-1]))
-    return out
-
-
 def _ik_solver(setup: Setup) -> tuple[Callable[[np.ndarray, np.ndarray], np.ndarray], str]:
     """An IK function ``(x_task, q_neighbour) -> q`` on the branch of the initial configuration."""
     robot = setup.robot
@@ -324,30 +309,13 @@ def box_survey(setup: Setup, grid: int | None = None, refine: bool = True) -> di
     n = robot.n
     k_c = P.k_c
     m = grid or default_grid(n)
-    ik, how = _ik_solver(setup)
-    axes = [np.linspace(-k, k, m) for k in k_c]
-    order = _snake(m, n)
-    X = np.array([[axes[d][idx[d]] for d in range(n)] for idx in order])
-    q = setup.y0[:n].copy()
-    x0 = robot.fk(q) - P.origin
-    for s_ in np.linspace(0.0, 1.0, 21)[1:]:  # continuation from x(0) to the first grid point
-        try:
-            q = ik(x0 + s_ * (X[0] - x0), q)
-        except ValueError:
-            break
-    Q = np.full((len(X), n), np.nan)
-    failed: list[list[float]] = []
-    for k, x in enumerate(X):
-        try:
-            q = ik(x, q)
-            if not np.all(np.abs(robot.fk(q) - P.origin - x) < 1e-9):
-                raise ValueError("residual")
-            Q[k] = q
-        except ValueError:
-            failed.append(x.tolist())
+    ik, _ = _ik_solver(setup)  # for the local refinement
+    bg = box_grid(robot, setup.scenario.robot.kind, P.origin, k_c, setup.y0[:n], m)
+    X, Q = bg.X, bg.Q
+    failed = X[~bg.reachable].tolist()
     ok = ~np.isnan(Q[:, 0])
     out: dict[str, Any] = {
-        "method": f"grid of {m} points per axis ({len(X)} points, box faces included), {how}"
+        "method": f"grid of {m} points per axis ({len(X)} points, box faces included), {bg.method}"
         + (", refined by L-BFGS-B" if refine else ""),
         "grid_per_axis": m,
         "points": int(len(X)),

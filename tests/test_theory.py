@@ -14,7 +14,6 @@ import blfrun
 from blfrun.build import build
 from blfrun.theory import (
     Theory,
-    _snake,
     admittance_l1_gain,
     bound_factor,
     box_survey,
@@ -25,6 +24,7 @@ from blfrun.theory import (
     theorem_hypotheses,
     worst_case_gap,
 )
+from blfrun.workspace import snake_order as _snake
 
 
 @pytest.fixture(scope="module")
