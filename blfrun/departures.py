@@ -594,7 +594,9 @@ def run_report(setup: Setup, run: Run) -> list[dict[str, Any]]:
 
     Adds to ``torque_limit``: ``engaged`` (did the commanded τ exceed a limit at any output sample or step),
     ``max_abs_tau_commanded`` (per joint) and ``voids_theorem1 = engaged``; to ``spike``: ``peak`` (N) and
-    ``F_e`` (the profile's bound it exceeds); to ``sample_rate``: ``samples`` (how many the run took).
+    ``F_e`` (the profile's bound it exceeds); to ``sample_rate``: ``samples`` (how many the run took) and
+    ``stopped_at_sample`` (the run ended because the controller, evaluating what it *measured* at a sample, left its
+    domain, e.g. a noisy |ξ| ≥ 1, rather than the true state reaching the box face between samples).
     """
     out = describe(setup.scenario)
     loop = setup.loop
@@ -607,7 +609,11 @@ def run_report(setup: Setup, run: Run) -> list[dict[str, Any]]:
         elif entry["name"] == "spike":
             entry.update(peak=loop.departures.spike_peak, F_e=setup.F_e - _measured_extra(loop.departures))
         elif entry["name"] == "sample_rate":
-            entry.update(samples=0 if loop.held is None else len(loop.held.t))
+            rate, ev = loop.departures.sample_rate, run.event or {}
+            at_sample = ev.get("kind") in ("barrier", "resolution", "non-finite") and abs(
+                ev["time"] * rate - round(ev["time"] * rate)
+            ) < 1e-6 * max(1.0, ev["time"] * rate)
+            entry.update(samples=0 if loop.held is None else len(loop.held.t), stopped_at_sample=bool(at_sample))
     return out
 
 

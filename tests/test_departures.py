@@ -193,6 +193,7 @@ def test_a_slow_controller_leaves_the_box_and_says_where():
     r = run({"sample_rate": 15.0}, simulation={"duration": 2.0, "output_dt": 0.01, "engine": "reference"})
     assert r.status == "barrier-crossed" and r.event["coordinate"] in (1, 2), r.message
     assert r.data["t"].iloc[-1] == pytest.approx(r.event["time"])
+    assert r.extra["departures"][0]["stopped_at_sample"] is False  # the true state reached the face in between
     assert np.isfinite(r.data[["x_1", "x_2", "tau_1", "tau_2"]].to_numpy()).all()
 
 
@@ -230,3 +231,11 @@ def test_summary_lists_the_departures_and_theorem1(tmp_path):
     assert any("zero-order hold" in x and "friction" in x for x in reasons)
     measured_spike = make_scenario(departures={"spike": {"amplitude": 5.0}})
     assert theorem_rule(measured_spike, None) is None and describe(measured_spike)[0]["voids_theorem1"] is False
+
+
+def test_a_noisy_measurement_outside_the_barrier_stops_at_a_sample():
+    r = run({"sample_rate": 200.0, "noise": {"x": 0.05}}, simulation={**FAST, "duration": 0.3})
+    assert r.status == "barrier-crossed" and r.event["kind"] == "barrier"
+    assert r.event["time"] * 200.0 == pytest.approx(round(r.event["time"] * 200.0))
+    assert r.extra["departures"][0]["stopped_at_sample"] is True
+    assert min(r.metrics["min_constraint_margin"]) > 0  # the true end-effector is still inside the box
