@@ -36,6 +36,7 @@ precision resolves (z = x − x_r is a difference of two numbers ≈ k_c).
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 from collections.abc import Callable
@@ -186,6 +187,28 @@ def reference_envelope(setup: Setup, dt: float = 1e-3) -> dict[str, Any]:
         ``min_k_a``, ``min_k_b`` (per axis, m), ``t_min_k_a``, ``t_min_k_b`` (s), ``zeta_max`` (per axis, m),
         ``x_bar_max`` (per axis, max |x̄_r|, m), ``f_peak`` (per axis, max |f_e,i|, N).
     """
+    key = _envelope_key(setup, dt)
+    if key not in _ENVELOPES:
+        if len(_ENVELOPES) >= 64:
+            _ENVELOPES.pop(next(iter(_ENVELOPES)))
+        _ENVELOPES[key] = _reference_envelope(setup, dt)
+    return copy.deepcopy(_ENVELOPES[key])
+
+
+_ENVELOPES: dict[str, dict[str, Any]] = {}
+
+
+def _envelope_key(setup: Setup, dt: float) -> str:
+    """What x_r(t) depends on: the trajectory, force, admittance, shaping, box and horizon (not the loop)."""
+    from blfrun.scenario import _file_digests
+
+    d = setup.scenario.resolved_dict()
+    parts = {k: d.get(k) for k in ("trajectory", "force", "admittance", "reference", "task", "departures")}
+    parts.update(duration=setup.scenario.simulation.duration, dt=dt, files=_file_digests(setup.scenario))
+    return json.dumps(parts, sort_keys=True, default=str)
+
+
+def _reference_envelope(setup: Setup, dt: float) -> dict[str, Any]:
     from scipy.integrate import solve_ivp
     from scipy.optimize import minimize_scalar
 
