@@ -123,7 +123,7 @@ class PulseForce(_Force):
         pieces: list[tuple[float, float, tuple[float, float] | None]] = []  # (start, origin, (ω, φ))
         # (47) a(1 − cos u) = a + a sin(u − π/2), u = π(t − onset)/rise
         pieces.append((self.onset, self.onset, (math.pi / self.rise, -math.pi / 2)))
-        if self.hold > 0:
+        if t2 > t1:  # a hold too short to move t_1 in floating point is no piece at all
             pieces.append((t1, t1, None))
         # (47) a(1 + cos u) = a + a sin(u + π/2), u = π(t − t_2)/fall
         pieces.append((t2, t2, (math.pi / self.fall, math.pi / 2)))

@@ -146,7 +146,7 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
             t_target = t_stops[i_stop]
         hit = False
         h_free = h
-        if t + h >= t_target:
+        if t + h >= t_target - 4e-16 * abs(t_target):  # within rounding of the target: land on it
             h = t_target - t
             hit = True
         h_floor = h_min_abs * max(1.0, abs(t))

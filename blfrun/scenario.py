@@ -479,7 +479,7 @@ def _check_dimensions(s: Scenario) -> None:
         checks.append(("controller.k_barrier", s.controller.k_barrier))
     for key, value in checks:
         try:
-            per_axis(value, n, key)
+            per_axis(value, n, "the value")
         except ValueError as e:
             raise ScenarioError(src, key, str(e)) from None
     for key, value in (("initial.q", s.initial.q), ("initial.x", s.initial.x), ("initial.dq", s.initial.dq)):
@@ -491,7 +491,7 @@ def _check_dimensions(s: Scenario) -> None:
             raise ScenarioError(src, "controller.K_v", f"a full K_v must be {n}×{n}")
     else:
         try:
-            per_axis(Kv, n, "controller.K_v")
+            per_axis(Kv, n, "the value")
         except ValueError as e:
             raise ScenarioError(src, "controller.K_v", str(e)) from None
 
