@@ -13,7 +13,7 @@ import tempfile
 from pathlib import Path
 
 from blfrun.errors import BlfrunError
-from blfrun.io import _umask, safe_name
+from blfrun.io import current_umask, safe_name
 from blfrun.run import Run, write_run
 from blfrun.scenario import Scenario, scenario_hash
 
@@ -83,7 +83,7 @@ def publish_run(run: Run, out_dir: Path, report: bool = True, animation: bool = 
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".tmp", dir=out_dir.parent))
-    tmp.chmod(0o777 & ~_umask())  # mkdtemp makes it 0700; the published folder is an ordinary folder
+    tmp.chmod(0o777 & ~current_umask())  # mkdtemp makes it 0700; the published folder is an ordinary folder
     try:
         _attach_checks(run)
         write_run(run, tmp)
