@@ -9,7 +9,7 @@ Targets (all ratios measured in this process, against benchmarks/baseline.py on 
 2. 256 paper runs, force scale in [0, 3], in ≤ 3 s wall on 2 cores and ≥ 1000× the baseline's sequential
    throughput (baseline timed on a few runs and extrapolated);
 3. first use: ``blfrun simulate`` with an empty numba cache ≤ 10 s, warm without the report ≤ 1.5 s;
-4. URDF 3-joint arm (scenarios/arm3.toml), reference engine, ≥ 20× real time;
+4. URDF 3-joint arm (scenarios/arm3.toml), compiled chain kernel, ≥ 20× real time (40 s simulated in ≤ 2 s);
 5. start-up: ``blfrun --help`` ≤ 0.5 s, ``blfrun validate scenarios/paper.toml`` ≤ 1 s;
 6. memory: RSS stays flat over a 1000-run sweep in batches of integrate_many.
 """
@@ -149,17 +149,38 @@ def target3():
 
 
 def target4():
+    """arm3 on the compiled chain kernel: warm run, its accuracy, the reference engine, the CLI cold and warm."""
     from blfrun.engines import integrate_reference
 
-    sc = blfrun.load_scenario(ROOT / "scenarios" / "arm3.toml")
+    arm3 = ROOT / "scenarios" / "arm3.toml"
+    sc = blfrun.load_scenario(arm3)
     s = build(sc)
     t0 = time.perf_counter()
-    raw = integrate_reference(s)
-    wall = time.perf_counter() - t0
-    rtf = raw.t_last / wall
-    print(f"    arm3: status {raw.status}, t_end {raw.t_last}, {raw.stats}, "
-          f"{wall / max(1, raw.stats['rhs_evaluations']) * 1e6:.0f} µs per rhs evaluation")
-    row("4 URDF arm3 40 s, reference engine", "-", f"{wall:.2f} s", f"{rtf:.1f}× real time (≥20)", "-", rtf >= 20)
+    kernel.integrate(s)  # warm (compiles or loads the cache)
+    t_first = time.perf_counter() - t0
+    t_ours = best_of(lambda: kernel.integrate(s), 5)
+    out = kernel.integrate(s)
+    st = out[8]
+    rtf = out[5] / t_ours
+    ref = kernel.solve_ivp_reference(s, "DOP853", 1e-10, 1e-12)
+    dev = np.abs(s.robot.fk(out[1][:, :3]) - s.robot.fk(ref[:, :3])).max()
+    # the reference engine (Python + Pinocchio) over the first 4 s, extrapolated per evaluation to the 40 s run
+    s4 = build(sc.model_copy(update={"simulation": sc.simulation.model_copy(update={"duration": 4.0})}))
+    t0 = time.perf_counter()
+    raw = integrate_reference(s4)
+    t_ref4 = time.perf_counter() - t0
+    us_ref = t_ref4 / raw.stats["rhs_evaluations"]
+    t_ref = us_ref * st[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {**os.environ, "NUMBA_CACHE_DIR": str(Path(tmp) / "numba-cache")}
+        t_cold = cli("simulate", str(arm3), "--out", str(Path(tmp) / "cold"), "--no-report", env=env)
+        t_warm = cli("simulate", str(arm3), "--out", str(Path(tmp) / "warm"), "--no-report", env=env, n=3)
+    print(f"    arm3: status {out[3]}, t_end {out[5]}, rhs evaluations {st[0]}, accepted {st[1]}, rejected (error) "
+          f"{st[2]}, (domain) {st[3]}; {t_ours / st[0] * 1e6:.2f} µs per evaluation compiled, {us_ref * 1e6:.0f} µs "
+          f"reference engine; first kernel.integrate in this process {t_first:.2f} s; CLI simulate --no-report "
+          f"{t_cold:.2f} s with an empty numba cache, {t_warm:.2f} s warm")  # fmt: skip
+    row("4 URDF arm3 40 s, compiled chain kernel", f"{t_ref:.1f} s reference engine (extrapolated from 4 s)",
+        f"{t_ours:.2f} s", f"{rtf:.0f}× real time (≥20)", f"{dev:.1e} m vs DOP853", rtf >= 20)  # fmt: skip
 
 
 def target5():

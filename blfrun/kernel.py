@@ -1,11 +1,11 @@
 """The compiled engine: the whole closed loop of the builtin two-link arm as one numba function.
 
 :func:`_rhs` is the right-hand side of :meth:`blfrun.closedloop.ClosedLoop.rhs` (derivative *and* domain
-code) written out for n = p = 2 with explicit 2×2 algebra and no array temporaries: admittance (12),
-saturation (13) soft/hard/none with the cancellation-free gaps, barrier limits (16)–(17) time-varying /
-constant / none, ξ (20)–(21), α (24) with λ inside or outside the root and its exact derivative, g (33),
-the Slotine–Li regressor through joint space, f (31), τ (32), the corrected adaptation law and the plant (1)
-of (45). Trajectory and force are the packed piecewise channels of :meth:`blfrun.signals.Signal.pack`.
+code) written out for n = p = 2 with explicit 2×2 algebra and no array temporaries. What each task axis does
+on its own (admittance (12), saturation (13), barrier limits (16)–(17), ξ (20)–(21), α (24) with its exact
+derivative, the trajectory and force signals) is :mod:`blfrun.kernel_loop`'s, shared with the URDF chain
+kernel; here are the two-link's kinematics, the Slotine–Li regressor of (45) through joint space, f (31),
+τ (32), the corrected adaptation law and the plant (1).
 
 The integration algorithm is :func:`blfrun.integrate.dopri5` itself, jit-compiled here (one algorithm for
 both engines). All parameters are packed into flat arrays when a set-up is integrated; many set-ups are laid
@@ -13,15 +13,18 @@ out one after the other (with offsets) so that :func:`integrate_many` integrates
 ``numba.prange``, each with its own adaptive step, and every run is bit-for-bit what :func:`integrate`
 gives for it alone.
 
+This module is also the compiled engine's entry point for every robot it supports: :func:`supports`,
+:func:`integrate`, :func:`integrate_many`, :func:`rhs_function` and :func:`solve_ivp_reference` hand URDF
+chains of revolute joints to :mod:`blfrun.kernel_chain`.
+
 Compiled code is cached on disk (``cache=True``). Numba keys a cache on the file of the cached function only,
-so a change of :mod:`blfrun.integrate` (compiled into this module's functions) would not be seen: this module
-drops its cache files when the source of either file changes (see :func:`_invalidate_stale_cache`).
+so a change of :mod:`blfrun.integrate` or :mod:`blfrun.kernel_loop` (compiled into this module's functions)
+would not be seen: this module drops its cache files when the source of any of them changes
+(:func:`blfrun.kernel_loop.invalidate_stale_cache`).
 """
 
 from __future__ import annotations
 
-import hashlib
-import inspect
 from pathlib import Path
 
 import numba
@@ -29,6 +32,22 @@ import numpy as np
 from numba import njit, prange
 
 from blfrun import integrate as _integrate_mod
+from blfrun.kernel_loop import (
+    BAR_CODES,
+    BAR_NONE,
+    BAR_TV,
+    CODE_BARRIER,
+    CODE_BOX,
+    CODE_NONFINITE,
+    CODE_RESOLUTION,
+    SAT_CODES,
+    axis_terms,
+    axpy,
+    bind_rhs,
+    invalidate_stale_cache,
+    pack_signals,
+    signal,
+)
 
 __all__ = ["supports", "integrate", "integrate_many", "pack", "Packed", "rhs_function", "STATE_SIZE"]
 
@@ -49,152 +68,15 @@ _NF = 36
 # --- layout of the int parameter row ----------------------------------------------------------------------
 _SAT, _BAR, _LAMIN = 0, 1, 2
 _NI = 3
-SAT_SOFT, SAT_HARD, SAT_NONE = 0, 1, 2
-BAR_TV, BAR_CONST, BAR_NONE = 0, 1, 2
-_SAT_CODES = {"soft": SAT_SOFT, "hard": SAT_HARD, "none": SAT_NONE}
-_BAR_CODES = {"time-varying": BAR_TV, "constant": BAR_CONST, "none": BAR_NONE}
-
-# domain codes (blfrun.closedloop)
-_CODE_BARRIER, _CODE_BOX, _CODE_RESOLUTION, _CODE_NONFINITE = 1, 100, 200, 300
 
 
 # --- cache hygiene --------------------------------------------------------------------------------------------
-def _invalidate_stale_cache() -> None:
-    """Remove this module's numba cache files when kernel.py or integrate.py changed since they were written."""
-    here = Path(__file__).resolve()
-    sources = (here, Path(_integrate_mod.__file__).resolve())
-    try:
-        digest = hashlib.sha256(b"".join(p.read_bytes() for p in sources)).hexdigest()
-    except OSError:
-        return
-    cache_dir = Path(numba.config.CACHE_DIR) if numba.config.CACHE_DIR else here.parent / "__pycache__"
-    stamp = cache_dir / "blfrun-kernel.sources"
-    try:
-        if stamp.is_file() and stamp.read_text() == digest:
-            return
-        for p in cache_dir.glob("*.nb[ic]"):
-            if p.name.startswith(("kernel.", "integrate.")):
-                p.unlink(missing_ok=True)
-        cache_dir.mkdir(parents=True, exist_ok=True)
-        stamp.write_text(digest)
-    except OSError:  # read-only installation: numba falls back to its own cache location
-        pass
-
-
-_invalidate_stale_cache()
-
-
-def _bind_rhs(func, name: str, rhs, **overrides):
-    """``func`` (a function whose first parameter is ``rhs``) with that parameter bound to a global ``rhs``.
-
-    Numba cannot cache a function that receives a jitted function as a value (the dispatcher becomes a
-    "dynamic global"), but it caches one that calls a jitted global. So the very source of ``func`` is
-    compiled again with its first parameter removed and ``rhs`` resolved in its globals; the code keeps
-    ``func``'s file name and line numbers, so numba's cache of it is keyed on (and invalidated with) that file.
-    ``overrides`` replace further globals of ``func`` (compiled equivalents of its helpers).
-    """
-    lines, first = inspect.getsourcelines(func)
-    src = "".join(lines)
-    head = f"def {func.__name__}(rhs, "
-    if not src.startswith(head):
-        raise RuntimeError(f"cannot specialise {func.__name__}: its first parameter must be `rhs`")
-    src = src.replace(head, f"def {name}(", 1)
-    ns = dict(func.__globals__)
-    ns["rhs"] = rhs
-    ns.update(overrides)
-    exec(compile("\n" * (first - 1) + src, func.__code__.co_filename, "exec"), ns)
-    return ns[name]
-
-
-# --- piecewise signals ------------------------------------------------------------------------------------------
-@njit(cache=True, fastmath=False)
-def _signal(t, ptr, c0, c1, edges, origin, poly, sin, derivs):
-    """Value (and, if ``derivs``, 1st and 2nd derivative) of the channels c0..c1-1 of a packed two-axis signal.
-
-    ``sin[k, i]`` = (A, ω, φ, cos φ, sin φ, number of polynomial coefficients in use) (see :class:`Packed`):
-    sin(ωτ + φ) = sin(ωτ) cos φ + cos(ωτ) sin φ, so axes sharing ω cost one sine and one cosine.
-    """
-    v0 = 0.0
-    v1 = 0.0
-    d0 = 0.0
-    d1 = 0.0
-    a0 = 0.0
-    a1 = 0.0
-    for c in range(c0, c1):
-        lo = ptr[c]
-        hi = ptr[c + 1] - 1
-        while lo < hi:  # first piece whose upper edge is above t (the last edge is +inf)
-            mid = (lo + hi) >> 1
-            if edges[mid] > t:
-                hi = mid
-            else:
-                lo = mid + 1
-        k = lo
-        tau = t - origin[k]
-        w_last = np.nan
-        sb = 0.0
-        cb = 0.0
-        for i in range(2):
-            p = 0.0
-            dp = 0.0
-            ddp = 0.0
-            for d in range(int(sin[k, i, 5]) - 1, -1, -1):  # Horner for the polynomial and its derivatives
-                if derivs:
-                    ddp = ddp * tau + 2.0 * dp
-                    dp = dp * tau + p
-                p = p * tau + poly[k, i, d]
-            A = sin[k, i, 0]
-            if A != 0.0:
-                w = sin[k, i, 1]
-                if w != w_last:
-                    sb = np.sin(w * tau)
-                    cb = np.cos(w * tau)
-                    w_last = w
-                s = sb * sin[k, i, 3] + cb * sin[k, i, 4]
-                p += A * s
-                if derivs:
-                    co = cb * sin[k, i, 3] - sb * sin[k, i, 4]
-                    dp += A * w * co
-                    ddp -= A * w * w * s
-            if i == 0:
-                v0 += p
-                d0 += dp
-                a0 += ddp
-            else:
-                v1 += p
-                d1 += dp
-                a1 += ddp
-    return v0, v1, d0, d1, a0, a1
-
-
-# --- saturation (13) ----------------------------------------------------------------------------------------------
-@njit(cache=True, fastmath=False)
-def _shape(xb, dxb, ddxb, k_c, beta, mode):
-    """(x_r, ẋ_r, ẍ_r, gap to the lower face, gap to the upper face) of one axis."""
-    if mode == SAT_NONE:
-        return xb, dxb, ddxb, k_c + xb, k_c - xb
-    edge = beta * k_c
-    if mode == SAT_HARD:
-        if abs(xb) <= edge:
-            return xb, dxb, ddxb, k_c + xb, k_c - xb
-        xr = edge if xb > edge else -edge
-        return xr, 0.0, 0.0, k_c + xr, k_c - xr
-    gamma = (1.0 - beta) * k_c
-    over = abs(xb) - edge
-    if over > 0.0:
-        e = np.exp(-over / gamma)
-        sign = 1.0 if xb > 0.0 else -1.0
-        xr = sign * (gamma * (1.0 - e) + edge)
-        dds = -sign * e / gamma
-        dxr = e * dxb
-        ddxr = dds * dxb * dxb + e * ddxb
-        near = gamma * e
-        if sign > 0.0:
-            return xr, dxr, ddxr, k_c + xr, near
-        return xr, dxr, ddxr, near, k_c - xr
-    if not over <= 0.0:  # NaN: keep it flowing into the non-finite check
-        return xb + over, dxb + over, ddxb + over, k_c + xb + over, k_c - xb + over
-    return xb, dxb, ddxb, k_c + xb, k_c - xb
+_HERE = Path(__file__).resolve()
+invalidate_stale_cache(
+    "blfrun-kernel.sources",
+    [_HERE, _HERE.with_name("kernel_loop.py"), _integrate_mod.__file__],
+    ("kernel.", "integrate.dopri5_twolink"),
+)
 
 
 # --- the closed loop -------------------------------------------------------------------------------------------------
@@ -234,79 +116,25 @@ def _rhs(t, y, args, out):
     dx0 = J00 * w0 + J01 * w1
     dx1 = J10 * w0 + J11 * w1
     # desired trajectory and force
-    xd0, xd1, dxd0, dxd1, ddxd0, ddxd1 = _signal(t, tptr, tc0, tc1, tedg, tori, tpol, tsin, True)
-    fe0, fe1, _u0, _u1, _u2, _u3 = _signal(t, fptr, fc0, fc1, fedg, fori, fpol, fsin, False)
-    # admittance (12)
-    ddze0 = (fe0 - pf[_KVA] * dze0 - pf[_KK] * ze0) / pf[_KM]
-    ddze1 = (fe1 - pf[_KVA + 1] * dze1 - pf[_KK + 1] * ze1) / pf[_KM + 1]
-    # reference shaping (13)
+    xd0, xd1, _x2, dxd0, dxd1, _d2, ddxd0, ddxd1, _a2 = signal(t, tptr, tc0, tc1, tedg, tori, tpol, tsin, 2, True)
+    fe0, fe1, _u0, _u1, _u2, _u3, _u4, _u5, _u6 = signal(t, fptr, fc0, fc1, fedg, fori, fpol, fsin, 2, False)
+    # each axis: admittance (12), shaping (13), barrier limits (16)–(17), BLF terms (20)–(22), α (24)
     sat = pi[_SAT]
+    bar = pi[_BAR]
+    lamin = pi[_LAMIN]
     beta = pf[_BETA]
+    lam = pf[_LAM]
     kc0 = pf[_KC]
     kc1 = pf[_KC + 1]
-    xr0, dxr0, ddxr0, gl0, gu0 = _shape(xd0 + ze0, dxd0 + dze0, ddxd0 + ddze0, kc0, beta, sat)
-    xr1, dxr1, ddxr1, gl1, gu1 = _shape(xd1 + ze1, dxd1 + dze1, ddxd1 + ddze1, kc1, beta, sat)
-    # barrier limits (16)–(17)
-    bar = pi[_BAR]
-    if bar == BAR_TV:
-        ka0, kb0, dka0, dkb0, ddka0, ddkb0 = gl0, gu0, dxr0, -dxr0, ddxr0, -ddxr0
-        ka1, kb1, dka1, dkb1, ddka1, ddkb1 = gl1, gu1, dxr1, -dxr1, ddxr1, -ddxr1
-    else:
-        ka0 = pf[_KCONST]
-        kb0 = ka0
-        ka1 = pf[_KCONST + 1]
-        kb1 = ka1
-        dka0 = dkb0 = ddka0 = ddkb0 = 0.0
-        dka1 = dkb1 = ddka1 = ddkb1 = 0.0
-    z0 = x0 - xr0
-    z1 = x1 - xr1
-    dz0 = dx0 - dxr0
-    dz1 = dx1 - dxr1
-    # BLF terms (20)–(22)
-    if bar == BAR_NONE:
-        xi0 = 0.0
-        xi1 = 0.0
-        V1 = 0.5 * z0 * z0 + 0.5 * z1 * z1
-        wt0 = z0
-        wt1 = z1
-    else:
-        k0 = kb0 if z0 > 0.0 else ka0
-        k1 = kb1 if z1 > 0.0 else ka1
-        xi0 = z0 / k0
-        xi1 = z1 / k1
-        V1 = 0.0  # finite whenever |ξ_i| < 1, which the domain test requires (see below)
-        wt0 = xi0 / (k0 * (1.0 - xi0 * xi0))
-        wt1 = xi1 / (k1 * (1.0 - xi1 * xi1))
-    # stabilizing function (24) and its exact derivative
-    ra0 = dka0 / ka0
-    rb0 = dkb0 / kb0
-    ra1 = dka1 / ka1
-    rb1 = dkb1 / kb1
-    dra0 = ddka0 / ka0 - ra0 * ra0
-    drb0 = ddkb0 / kb0 - rb0 * rb0
-    dra1 = ddka1 / ka1 - ra1 * ra1
-    drb1 = ddkb1 / kb1 - rb1 * rb1
-    num0 = ra0 * dra0 + rb0 * drb0
-    num1 = ra1 * dra1 + rb1 * drb1
-    lam = pf[_LAM]
-    if pi[_LAMIN] != 0:
-        S0 = np.sqrt(ra0 * ra0 + rb0 * rb0 + lam)
-        S1 = np.sqrt(ra1 * ra1 + rb1 * rb1 + lam)
-        dS0 = num0 / S0
-        dS1 = num1 / S1
-    else:
-        R0 = np.sqrt(ra0 * ra0 + rb0 * rb0)
-        R1 = np.sqrt(ra1 * ra1 + rb1 * rb1)
-        S0 = R0 + lam
-        S1 = R1 + lam
-        dS0 = num0 / R0 if R0 > 0.0 else 0.0
-        dS1 = num1 / R1 if R1 > 0.0 else 0.0
-    kz0 = pf[_KAPPA]
-    kz1 = pf[_KAPPA + 1]
-    al0 = -kz0 * z0 + dxr0 - z0 * S0
-    al1 = -kz1 * z1 + dxr1 - z1 * S1
-    dal0 = -kz0 * dz0 + ddxr0 - dz0 * S0 - z0 * dS0
-    dal1 = -kz1 * dz1 + ddxr1 - dz1 * S1 - z1 * dS1
+    ddze0, z0, ka0, kb0, xi0, wt0, V1_0, al0, dal0 = axis_terms(
+        x0, dx0, xd0, dxd0, ddxd0, fe0, ze0, dze0, pf[_KM], pf[_KVA], pf[_KK], kc0, beta, sat, bar,
+        pf[_KCONST], pf[_KAPPA], lam, lamin,
+    )  # fmt: skip
+    ddze1, z1, ka1, kb1, xi1, wt1, V1_1, al1, dal1 = axis_terms(
+        x1, dx1, xd1, dxd1, ddxd1, fe1, ze1, dze1, pf[_KM + 1], pf[_KVA + 1], pf[_KK + 1], kc1, beta, sat, bar,
+        pf[_KCONST + 1], pf[_KAPPA + 1], lam, lamin,
+    )  # fmt: skip
+    V1 = V1_0 + V1_1
     v0 = dx0 - al0
     v1 = dx1 - al1
     # regressor (5) through joint space: v_r = J⁻¹α, a_r = J⁻¹(α̇ − J̇ v_r)
@@ -375,22 +203,22 @@ def _rhs(t, y, args, out):
     # domain, in the order of ClosedLoop.domain_code
     if not (np.isfinite(x0) and np.isfinite(x1) and np.isfinite(z0) and np.isfinite(z1)
             and np.isfinite(w0) and np.isfinite(w1)):  # fmt: skip
-        return _CODE_NONFINITE
+        return CODE_NONFINITE
     if bar != BAR_NONE:
         if ka0 <= 0.0 or kb0 <= 0.0 or not abs(xi0) < 1.0:
-            return _CODE_BARRIER
+            return CODE_BARRIER
         if ka1 <= 0.0 or kb1 <= 0.0 or not abs(xi1) < 1.0:
-            return _CODE_BARRIER + 1
+            return CODE_BARRIER + 1
     if not abs(x0) < kc0:
-        return _CODE_BOX
+        return CODE_BOX
     if not abs(x1) < kc1:
-        return _CODE_BOX + 1
+        return CODE_BOX + 1
     if bar == BAR_TV:
         kres = pf[_KRES]
         if min(ka0, kb0) < kres:
-            return _CODE_RESOLUTION
+            return CODE_RESOLUTION
         if min(ka1, kb1) < kres:
-            return _CODE_RESOLUTION + 1
+            return CODE_RESOLUTION + 1
     # V_2 (28): only its finiteness enters the domain test. With |ξ_i| < 1 (checked above) the barrier
     # terms of V_1 are finite, so they are not evaluated here.
     jv0 = Ji00 * v0 + Ji01 * v1
@@ -405,7 +233,7 @@ def _rhs(t, y, args, out):
     if not (np.isfinite(ddq0) and np.isfinite(ddq1) and np.isfinite(dze0) and np.isfinite(dze1)
             and np.isfinite(ddze0) and np.isfinite(ddze1) and np.isfinite(dth0) and np.isfinite(dth1)
             and np.isfinite(V2)):  # fmt: skip
-        return _CODE_NONFINITE
+        return CODE_NONFINITE
     out[0] = w0
     out[1] = w1
     out[2] = ddq0
@@ -419,14 +247,7 @@ def _rhs(t, y, args, out):
     return 0
 
 
-@njit(cache=True, fastmath=False, inline="always")
-def _axpy(y, a, x):
-    """y += a·x as a loop (blfrun.integrate._axpy without numba's temporary for a·x)."""
-    for i in range(y.shape[0]):
-        y[i] += a * x[i]
-
-
-_dopri5 = njit(cache=True, fastmath=False)(_bind_rhs(_integrate_mod.dopri5, "dopri5_twolink", _rhs, _axpy=_axpy))
+_dopri5 = njit(cache=True, fastmath=False)(bind_rhs(_integrate_mod.dopri5, "dopri5_twolink", _rhs, _axpy=axpy))
 
 
 # --- drivers ---------------------------------------------------------------------------------------------------------
@@ -476,23 +297,26 @@ def _run_many(pf, pi, tptr, toff, tedg, tori, tpol, tsin, fptr, foff, fedg, fori
              y_all, n_out, status, code, t_last, y_last, stats)  # fmt: skip
 
 
-# --- packing -----------------------------------------------------------------------------------------------------------
-def supports(setup) -> bool:
-    """True when the compiled engine can integrate ``setup`` (the builtin two-link robot, no departures)."""
+# --- packing ----------------------------------------------------------------------------------------------------------
+def _is_twolink(setup) -> bool:
     from blfrun.robots.twolink import TwoLink
 
-    return type(setup.loop.robot) is TwoLink and getattr(setup.loop, "departures", None) is None
+    return type(setup.loop.robot) is TwoLink
 
 
-def _sinusoid_table(poly: np.ndarray, sin: np.ndarray) -> np.ndarray:
-    """(A, ω, φ, cos φ, sin φ, polynomial coefficients in use) per piece and axis."""
-    tab = np.zeros((*sin.shape[:2], 6))
-    tab[..., :3] = sin
-    tab[..., 3] = np.cos(sin[..., 2])
-    tab[..., 4] = np.sin(sin[..., 2])
-    nz = poly != 0.0
-    tab[..., 5] = np.where(nz.any(axis=-1), poly.shape[-1] - np.argmax(nz[..., ::-1], axis=-1), 0)
-    return tab
+def _chain(setup):
+    """:mod:`blfrun.kernel_chain` if it integrates ``setup`` (a URDF chain of revolute joints), else None."""
+    from blfrun import kernel_chain
+
+    return kernel_chain if kernel_chain.supports(setup) else None
+
+
+def supports(setup) -> bool:
+    """True when the compiled engine can integrate ``setup``: the builtin two-link robot, or a URDF chain of
+    revolute joints with a task of 2 or 3 axes (:func:`blfrun.kernel_chain.supports`); no departures."""
+    if getattr(setup.loop, "departures", None) is not None:
+        return False
+    return _is_twolink(setup) or _chain(setup) is not None
 
 
 class Packed:
@@ -505,13 +329,10 @@ class Packed:
         tol = np.zeros((R, 3))
         max_steps = np.zeros(R, np.int64)
         y0 = np.zeros((R, STATE_SIZE))
-        sig = {"t": [[], [], [], [], []], "f": [[], [], [], [], []]}
-        offs = {"t": [0], "f": [0]}
-        base = {"t": 0, "f": 0}
         t_outs, stops = [], []
         for r, s in enumerate(setups):
-            if not supports(s):
-                raise ValueError("the compiled engine supports the builtin two-link robot only")
+            if not (_is_twolink(s) and getattr(s.loop, "departures", None) is None):
+                raise ValueError("the two-link kernel supports the builtin two-link robot only")
             loop, P, robot = s.loop, s.loop.params, s.loop.robot
             pf[r, _ORIGIN : _ORIGIN + 2] = P.origin
             pf[r, _KC : _KC + 2] = P.k_c
@@ -530,8 +351,8 @@ class Packed:
             pf[r, _L1], pf[r, _L2] = robot.l1, robot.l2
             pf[r, _M1], pf[r, _M2] = robot.theta_true
             pf[r, _G : _G + 2] = robot.g
-            pi[r, _SAT] = _SAT_CODES[P.saturation]
-            pi[r, _BAR] = _BAR_CODES[P.barrier]
+            pi[r, _SAT] = SAT_CODES[P.saturation]
+            pi[r, _BAR] = BAR_CODES[P.barrier]
             pi[r, _LAMIN] = 1 if P.lam_inside else 0
             sim = s.scenario.simulation
             tol[r] = (sim.rtol, sim.atol, sim.max_step)
@@ -539,30 +360,10 @@ class Packed:
             y0[r] = s.y0
             t_outs.append(np.asarray(s.t_out, float))
             stops.append(np.asarray(loop.t_stops, float))
-            for key, signal in (("t", loop.trajectory), ("f", loop.force)):
-                ptr, edges, origin, poly, sn = signal.pack()
-                lst = sig[key]
-                lst[0].append(ptr[1:] + base[key])  # absolute piece index ranges
-                lst[1].append(edges)
-                lst[2].append(origin)
-                lst[3].append(poly.reshape(-1, 2, 6))
-                lst[4].append(_sinusoid_table(poly.reshape(-1, 2, 6), sn.reshape(-1, 2, 3)))
-                base[key] += len(origin)
-                offs[key].append(offs[key][-1] + len(ptr) - 1)
         self.R = R
         self.pf, self.pi, self.tol, self.max_steps, self.y0 = pf, pi, tol, max_steps, y0
-        packed = {}
-        for key in ("t", "f"):
-            lst = sig[key]
-            packed[key] = (
-                np.concatenate([np.zeros(1, np.int64), *lst[0]]).astype(np.int64),
-                np.asarray(offs[key], np.int64),
-                np.ascontiguousarray(np.concatenate(lst[1])) if lst[1] else np.zeros(0),
-                np.ascontiguousarray(np.concatenate(lst[2])) if lst[2] else np.zeros(0),
-                np.ascontiguousarray(np.concatenate(lst[3])) if lst[3] else np.zeros((0, 2, 6)),
-                np.ascontiguousarray(np.concatenate(lst[4])) if lst[4] else np.zeros((0, 2, 6)),
-            )
-        self.signals = (*packed["t"], *packed["f"])
+        self.signals = (*pack_signals([s.loop.trajectory for s in setups], 2),
+                        *pack_signals([s.loop.force for s in setups], 2))  # fmt: skip
         self.t_outs = t_outs
         self.t_out = np.concatenate(t_outs)
         self.o_off = np.concatenate([[0], np.cumsum([len(t) for t in t_outs])]).astype(np.int64)
@@ -585,6 +386,9 @@ def rhs_function(setup):
     Same calling convention as :meth:`blfrun.closedloop.ClosedLoop.rhs` (``args`` is ignored), so it can be
     passed to :func:`blfrun.integrate.dopri5` or wrapped for :func:`scipy.integrate.solve_ivp`.
     """
+    chain = None if _is_twolink(setup) else _chain(setup)
+    if chain is not None:
+        return chain.rhs_function(setup)
     params = pack(setup).params()
 
     def f(t, y, args, out):
@@ -626,7 +430,7 @@ def _log_capacity() -> int:
 
 
 def integrate(setup) -> tuple:
-    """Integrate a two-link set-up with the compiled kernel.
+    """Integrate a set-up with the compiled kernel (the two-link's here, a URDF chain's in :mod:`blfrun.kernel_chain`).
 
     Returns
     -------
@@ -635,6 +439,9 @@ def integrate(setup) -> tuple:
         :func:`blfrun.engines._finish` takes it: ``logs`` is a one-element list with the (L, 11) array of
         logged accepted steps [t, y], ``stats`` the rhs evaluations, accepted, error- and domain-rejected steps.
     """
+    chain = None if _is_twolink(setup) else _chain(setup)
+    if chain is not None:
+        return chain.integrate(setup)
     pk = pack(setup)
     pf, pi, tptr, toff, tedg, tori, tpol, tsin, fptr, foff, fedg, fori, fpol, fsin = pk.params()
     args = (pf[0], pi[0], tptr, toff[0], toff[1], tedg, tori, tpol, tsin,
@@ -649,7 +456,8 @@ def integrate(setup) -> tuple:
 
 
 def integrate_many(setups, workers: int | None = None, batch_log_rows: int = 65_536) -> list[tuple]:
-    """Integrate many two-link set-ups in parallel (``numba.prange`` over runs).
+    """Integrate many set-ups in parallel: two-link ones with ``numba.prange`` over runs, URDF chains on threads
+    (:func:`blfrun.kernel_chain.integrate_many`).
 
     Parameters
     ----------
@@ -669,6 +477,19 @@ def integrate_many(setups, workers: int | None = None, batch_log_rows: int = 65_
     setups = list(setups)
     if not setups:
         return []
+    twolink = [i for i, s in enumerate(setups) if _is_twolink(s)]
+    if len(twolink) < len(setups):  # URDF chains (or a mix)
+        from blfrun import kernel_chain
+
+        others = sorted(set(range(len(setups))) - set(twolink))
+        res: list = [None] * len(setups)
+        for i, r in zip(others, kernel_chain.integrate_many([setups[i] for i in others], workers), strict=True):
+            res[i] = r
+        if twolink:
+            for i, r in zip(twolink, integrate_many([setups[i] for i in twolink], workers, batch_log_rows),
+                            strict=True):  # fmt: skip
+                res[i] = r
+        return res
     cap = _log_capacity()
     rows = min(batch_log_rows, cap)
     pk = pack(setups)
@@ -692,30 +513,30 @@ def integrate_many(setups, workers: int | None = None, batch_log_rows: int = 65_
     return res
 
 
-
 def solve_ivp_reference(setup, method: str = "DOP853", rtol: float = 1e-10, atol: float = 1e-12) -> np.ndarray:
     """States at ``setup.t_out`` from :func:`scipy.integrate.solve_ivp` over the compiled right-hand side.
 
     The independent accuracy reference of the compiled engine (issue 2): a different integrator (DOP853 by
     default, at tight tolerances), run piecewise between the loop's discontinuities ``t_stops`` (each piece
     starting from the state the previous one reached). A stage outside the domain returns NaN, which makes
-    scipy shrink the step. Returns an array (len(t_out), 10); rows past a failure are NaN.
+    scipy shrink the step. Returns an array (len(t_out), number of states); rows past a failure are NaN.
     """
     from scipy.integrate import solve_ivp
 
     f = rhs_function(setup)
-    out = np.zeros(STATE_SIZE)
+    N = len(setup.y0)
+    out = np.zeros(N)
 
     def fun(t, y):
         if f(t, y, None, out) != 0:
-            return np.full(STATE_SIZE, np.nan)
+            return np.full(N, np.nan)
         return out.copy()
 
     t_out = np.asarray(setup.t_out, float)
     t0, t1 = t_out[0], t_out[-1]
     stops = [t for t in np.asarray(setup.loop.t_stops, float) if t0 < t < t1]
     bounds = [t0, *stops, t1]
-    Y = np.full((len(t_out), STATE_SIZE), np.nan)
+    Y = np.full((len(t_out), N), np.nan)
     Y[0] = setup.y0
     y = np.asarray(setup.y0, float)
     for a, b in zip(bounds[:-1], bounds[1:], strict=True):

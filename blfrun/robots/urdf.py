@@ -514,6 +514,68 @@ class UrdfRobot(Robot):
                     col += self.n
         return Y, y0
 
+    # --- export for the compiled engine -----------------------------------------------------------
+    def chain_arrays(self) -> dict[str, Any] | None:
+        """The model as plain arrays for the compiled chain kernel (:mod:`blfrun.kernel_chain`), or None.
+
+        Only a serial chain of 1-DoF revolute joints is exported (joint i's parent is joint i − 1, joints of
+        type RX, RY, RZ or RevoluteUnaligned); anything else returns None and runs on the reference engine.
+
+        Returns
+        -------
+        dict or None
+            ``placement_rotation`` (n, 3, 3) and ``placement_translation`` (n, 3): each joint's fixed
+            placement in its parent joint's frame (``model.jointPlacements``); ``axis`` (n, 3): the joint axis
+            in its own frame; ``body_nominal``, ``body_true`` (n, 10): each body's dynamic parameters
+            [m, m c, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz] (inertia about the joint origin) of the nominal model and
+            the true plant (mass scale and payload included); ``frame_joint``: 0-based joint carrying the
+            end-effector frame (−1: the base), ``frame_translation`` (3,): the frame's offset in that joint's
+            frame; ``gravity`` (3,); ``task_axes`` (n,) int; ``Phi`` (10 n, p_dyn) and ``theta_known`` (10 n,)
+            of θ_full = θ_known + Φ θ_dyn; ``friction_viscous``, ``friction_coulomb`` (n,) (zeros when not
+            given), ``friction_eps``, ``friction``: "none", "known" (compensated in y0) or "estimated", and
+            ``friction_estimated``: the estimated kinds in column order ("viscous", "coulomb").
+        """
+        m = self.model
+        n = m.njoints - 1
+        aligned = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
+        rot = np.zeros((n, 3, 3))
+        trans = np.zeros((n, 3))
+        axis = np.zeros((n, 3))
+        for j in range(1, m.njoints):
+            if m.parents[j] != j - 1 or m.nqs[j] != 1 or m.nvs[j] != 1:
+                return None
+            kind = m.joints[j].shortname()
+            if kind in aligned:
+                axis[j - 1] = aligned[kind]
+            elif kind == "JointModelRevoluteUnaligned":
+                axis[j - 1] = np.asarray(m.joints[j].extract().axis, dtype=float)
+            else:
+                return None
+            rot[j - 1] = m.jointPlacements[j].rotation
+            trans[j - 1] = m.jointPlacements[j].translation
+        if not self._has_friction:
+            friction = "none"
+        else:
+            friction = "known" if self.nominal_friction_known else "estimated"
+        return {
+            "placement_rotation": rot,
+            "placement_translation": trans,
+            "axis": axis,
+            "body_nominal": self.theta_full_nominal.reshape(n, 10).copy(),
+            "body_true": self.theta_full_true.reshape(n, 10).copy(),
+            "frame_joint": self._frame_parent - 1,
+            "frame_translation": self._frame_offset.copy(),
+            "gravity": self.g.copy(),
+            "task_axes": np.asarray(self.task_axes, dtype=np.int64),
+            "Phi": self._Phi.copy(),
+            "theta_known": self._theta_known.copy(),
+            "friction_viscous": self._fv.astype(float).copy(),
+            "friction_coulomb": self._fc.astype(float).copy(),
+            "friction_eps": self.friction_eps,
+            "friction": friction,
+            "friction_estimated": list(self._fric_uncertain),
+        }
+
     def describe(self) -> dict:
         return {
             **super().describe(),
