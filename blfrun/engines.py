@@ -2,8 +2,9 @@
 
 ``reference`` runs :func:`blfrun.integrate.dopri5` as plain Python over the numpy closed loop (any robot);
 ``compiled`` runs the same algorithm jit-compiled over the compiled right-hand side of
-:mod:`blfrun.kernel` (builtin robot). Both return a :class:`RawResult`; everything downstream (signals,
-metrics, checks, files) is computed from it by the same code.
+:mod:`blfrun.kernel` (the builtin two-link arm, and URDF arms whose joints form a serial chain of revolute
+joints, through :mod:`blfrun.kernel_chain`; not runs with departures). Both return a :class:`RawResult`;
+everything downstream (signals, metrics, checks, files) is computed from it by the same code.
 """
 
 from __future__ import annotations
@@ -131,5 +132,8 @@ def integrate_setup(
             out = kernel.integrate(setup)
             return _finish(setup, *out, "compiled")
         if engine == "compiled":
-            raise ValueError("the compiled engine supports the builtin two-link robot only")
+            raise ValueError(
+                "the compiled engine supports the builtin two-link arm and serial revolute URDF chains without "
+                "[departures]; use engine = 'auto' or 'reference'"
+            )
     return integrate_reference(setup, progress)

@@ -56,6 +56,12 @@ def _axpy(y, a, x):
     y += a * x
 
 
+def _copy(y, x):
+    """y[:] = x. A function of its own so that the compiled engine binds a plain loop here (numba's slice
+    assignment instantiates a shape-check error path per use, which costs ~1.2 s of compile time)."""
+    y[:] = x
+
+
 def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step_log):
     """Integrate ``dy/dt = rhs(t, y)`` from ``t_out[0]`` to ``t_out[-1]``, sampling at ``t_out``.
 
@@ -111,7 +117,7 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
     t = t_out[0]
     t_end = t_out[K - 1]
     y = y0.copy()
-    y_out[0, :] = y
+    _copy(y_out[0], y)
     n_out = 1
     k = np.zeros((7, N))
     ynew = np.zeros(N)
@@ -153,10 +159,10 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
         # A step ending on a discontinuity evaluates its end stages just left of it (the left limit).
         t_end_stage = np.nextafter(t_target, -np.inf) if hit else t + h
         # Stages.
-        k[0, :] = f
+        _copy(k[0], f)
         bad = 0
         for s in range(1, 6):
-            ystage[:] = y
+            _copy(ystage, y)
             for j in range(s):
                 if _A[s, j] != 0.0:
                     _axpy(ystage, h * _A[s, j], k[j])
@@ -166,7 +172,7 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
                 bad = c
                 break
         if bad == 0:
-            ynew[:] = y
+            _copy(ynew, y)
             for j in range(6):
                 if _B[j] != 0.0:
                     _axpy(ynew, h * _B[j], k[j])
@@ -218,12 +224,12 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
             n_out += 1
         stats[1] += 1
         t = t_new
-        y[:] = ynew
+        _copy(y, ynew)
         if stats[4] < n_log_max:
             step_log[stats[4], 0] = t
-            step_log[stats[4], 1:] = y
+            _copy(step_log[stats[4], 1:], y)
             stats[4] += 1
-        f[:] = k[6]
+        _copy(f, k[6])
         if hit and t < t_end:  # right of a discontinuity the derivative differs: re-evaluate, no FSAL
             c = rhs(t, y, args, f)
             stats[0] += 1

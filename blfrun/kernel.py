@@ -44,6 +44,7 @@ from blfrun.kernel_loop import (
     axis_terms,
     axpy,
     bind_rhs,
+    copy,
     invalidate_stale_cache,
     pack_signals,
     signal,
@@ -80,7 +81,7 @@ invalidate_stale_cache(
 
 
 # --- the closed loop -------------------------------------------------------------------------------------------------
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _rhs(t, y, args, out):
     """dy/dt of the two-link closed loop into ``out``; returns the domain code (0 inside the domain).
 
@@ -247,25 +248,27 @@ def _rhs(t, y, args, out):
     return 0
 
 
-_dopri5 = njit(cache=True, fastmath=False)(bind_rhs(_integrate_mod.dopri5, "dopri5_twolink", _rhs, _axpy=axpy))
+_dopri5 = njit(cache=True, fastmath=False, error_model="numpy")(
+    bind_rhs(_integrate_mod.dopri5, "dopri5_twolink", _rhs, _axpy=axpy, _copy=copy)
+)
 
 
 # --- drivers ---------------------------------------------------------------------------------------------------------
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _args(i, pf, pi, tptr, toff, tedg, tori, tpol, tsin, fptr, foff, fedg, fori, fpol, fsin):
     """The right-hand side's argument tuple of run ``i`` of a packed batch."""
     return (pf[i], pi[i], tptr, toff[i], toff[i + 1], tedg, tori, tpol, tsin,
             fptr, foff[i], foff[i + 1], fedg, fori, fpol, fsin)  # fmt: skip
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _rhs_packed(t, y, pf, pi, tptr, toff, tedg, tori, tpol, tsin, fptr, foff, fedg, fori, fpol, fsin, out):
     """:func:`_rhs` of run 0 of a packed batch (the Python-callable entry point of :func:`rhs_function`)."""
     a = _args(0, pf, pi, tptr, toff, tedg, tori, tpol, tsin, fptr, foff, fedg, fori, fpol, fsin)
     return _rhs(t, y, a, out)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _run(i, pf, pi, tptr, toff, tedg, tori, tpol, tsin, fptr, foff, fedg, fori, fpol, fsin,
          y0, t_out, o_off, stops, s_off, tol, max_steps, step_log,
          y_all, n_out, status, code, t_last, y_last, stats):  # fmt: skip

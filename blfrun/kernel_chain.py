@@ -43,6 +43,7 @@ from blfrun.kernel_loop import (
     axis_terms,
     axpy,
     bind_rhs,
+    copy,
     invalidate_stale_cache,
     pack_signals,
     signal,
@@ -354,7 +355,7 @@ def _rhs(t, y, args, out):
 
 
 _dopri5 = njit(cache=True, fastmath=False, nogil=True)(
-    bind_rhs(_integrate_mod.dopri5, "dopri5_chain", _rhs, _axpy=axpy)
+    bind_rhs(_integrate_mod.dopri5, "dopri5_chain", _rhs, _axpy=axpy, _copy=copy)
 )
 
 

@@ -93,6 +93,13 @@ def axpy(y, a, x):
         y[i] += a * x[i]
 
 
+@njit(cache=True, fastmath=False, inline="always")
+def copy(y, x):
+    """y[:] = x as a loop (blfrun.integrate._copy without numba's shape-check error path)."""
+    for i in range(y.shape[0]):
+        y[i] = x[i]
+
+
 # --- piecewise signals ------------------------------------------------------------------------------------------
 @njit(cache=True, fastmath=False, inline="always")
 def signal(t, ptr, c0, c1, edges, origin, poly, sin, naxes, derivs):

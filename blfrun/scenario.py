@@ -194,7 +194,8 @@ class SimulationConfig(Section):
     max_steps: int = Field(5_000_000, gt=0, description="Budget of attempted steps before `solver-failed`.")
     engine: Literal["auto", "compiled", "reference"] = Field(
         "auto",
-        description="compiled: numba kernel (builtin robot); reference: the numpy implementation; "
+        description="compiled: numba kernel (builtin two-link, serial revolute URDF chains); reference: the numpy "
+        "implementation (any robot, departures); "
         "auto: compiled when available.",
     )
     k_resolution: float = Field(
