@@ -7,7 +7,7 @@ from typing import Annotated
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-__all__ = ["Section", "AxisValues", "PositiveAxisValues", "per_axis"]
+__all__ = ["Section", "AxisValues", "PositiveAxisValues", "per_axis", "finite_per_axis"]
 
 
 class Section(BaseModel):
@@ -35,4 +35,12 @@ def per_axis(value: float | list[float] | tuple[float, ...], n: int, name: str =
         return np.full(n, float(arr[0]))
     if arr.shape != (n,):
         raise ValueError(f"{name} needs 1 or {n} values (one per task axis), got {arr.size}")
+    return arr
+
+
+def finite_per_axis(value: float | list[float], n: int, name: str) -> np.ndarray:
+    """:func:`per_axis` plus a finiteness check; ``name`` names the offending field in errors."""
+    arr = per_axis(value, n, name)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {value!r}")
     return arr

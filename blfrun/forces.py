@@ -23,7 +23,8 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from pydantic import Field, model_validator
 
-from blfrun.config import AxisValues, Section, per_axis
+from blfrun.config import AxisValues, Section
+from blfrun.config import finite_per_axis as _axis
 from blfrun.signals import Channel, Signal
 
 __all__ = [
@@ -38,13 +39,6 @@ __all__ = [
     "DEFAULT_FORCE",
 ]
 
-
-def _axis(value: float | list[float], n: int, name: str) -> np.ndarray:
-    """``per_axis`` plus a finiteness check; ``name`` names the offending field in errors."""
-    arr = per_axis(value, n, name)
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return arr
 
 
 def _norm(v: np.ndarray) -> float:

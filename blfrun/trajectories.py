@@ -23,7 +23,8 @@ import numpy as np
 from numpy.polynomial import polynomial as npoly
 from pydantic import Field, field_validator, model_validator
 
-from blfrun.config import AxisValues, Section, per_axis
+from blfrun.config import AxisValues, Section
+from blfrun.config import finite_per_axis as _axis
 from blfrun.signals import MAX_DEGREE, Channel, Signal
 
 __all__ = [
@@ -42,13 +43,6 @@ _N_SAMPLES = 20001  # dense grid used by ``bound`` on top of the analytic extrem
 
 # --- helpers ----------------------------------------------------------------------------------------
 
-
-def _axis(value: float | list[float], n: int, name: str) -> np.ndarray:
-    """``per_axis`` plus a finiteness check; ``name`` names the offending field in errors."""
-    arr = per_axis(value, n, name)
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return arr
 
 
 def _single_piece(n: int) -> tuple[np.ndarray, np.ndarray]:
