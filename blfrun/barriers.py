@@ -3,7 +3,8 @@
 Three barriers serve the ablations:
 
 * ``time-varying`` (the paper): k_a = k_c + x_r, k_b = k_c − x_r, so −k_a < z < k_b is exactly the box.
-* ``constant``: a symmetric fixed limit k_a = k_b = k (the paper's refs [11], [12]; default k_c − k_d).
+* ``constant``: a symmetric fixed limit k_a = k_b = k (the paper's refs [11], [12]; default k_c − k_d, their
+  rule for |x_d| ≤ k_d — with admittance the tracked x_r exceeds k_d, so it no longer guarantees the box).
 * ``none``: no barrier; V_1 = ½ Σ z² (plain adaptive backstepping).
 """
 

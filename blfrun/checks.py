@@ -496,22 +496,36 @@ def check_theorem_iii(view: RunView, th: Theory, cfg: ChecksConfig) -> Check:
 
 
 def check_lyapunov_34(view: RunView, th: Theory, cfg: ChecksConfig) -> Check:
-    """(34) pointwise: dV_2/dt ≤ −μV_2 + c along the run, on the closed form of dV_2/dt."""
-    title = "(34): dV_2/dt ≤ −μ V_2 + c at every sample and step"
+    """(34): dV_2/dt ≤ −μV_2 + c along the run, judged on the increments of the simulated V_2."""
+    title = "(34): dV_2/dt ≤ −μ V_2 + c along the simulated run"
     if not th.applicable:
         return _na_theorem("lyapunov-34", title, th)
-    dV, V = view.col("dV_2"), view.col("V_2")
-    excess = dV + th.mu * V - th.c
-    norm = excess / np.maximum(1.0, np.abs(dV))
-    r, _ = _argworst(norm)
-    where, t = _where(view, r)
+    # Judged on the simulated V_2, not on the closed form of (29): over every interval between consecutive
+    # samples/steps, V_2(t_k+1) − V_2(t_k) ≤ ∫ (c − μV_2) dt (trapezoid). The closed form satisfies (34) by
+    # algebra alone, so it can only tell whether the constants are right; the increments tell whether the
+    # dynamics do what (29) claims.
+    t_all, V = view.col("t"), view.col("V_2")
+    keep = np.concatenate([[True], np.diff(t_all) > 0]) if len(t_all) else np.zeros(0, bool)
+    t_all, V = t_all[keep], V[keep]
+    if len(V) < 2:
+        return Check("lyapunov-34", title, "run", NA, reason="fewer than two points along the run")
+    dt = np.diff(t_all)
+    allowed = dt * (th.c - th.mu * 0.5 * (V[1:] + V[:-1]))
+    tol = cfg.certificate_rtol * np.maximum(1.0, np.abs(V[1:]))
+    excess = (np.diff(V) - allowed) / np.maximum(1.0, np.abs(V[1:]))
+    j = int(np.nanargmax(excess))
+    where, t = _where(view, int(np.flatnonzero(keep)[j + 1]))
+    dV = view.col("dV_2")
+    closed = float(np.nanmax(dV + th.mu * view.col("V_2") - th.c))
+    ok = bool(np.all(excess <= cfg.certificate_rtol))
     return Check(
-        "lyapunov-34", title, "run", PASSED if norm[r] <= cfg.lyapunov_tol else FAILED, float(norm[r]),
-        cfg.lyapunov_tol, "≤", "", where=where, t=t,
-        detail=f"largest (dV_2 + μV_2 − c)/max(1, |dV_2|) with dV_2 the closed form of (29) after the "
-        f"cancellations (μ = {th.mu:.6g}, c = {th.c:.6g}); worst absolute excess {float(excess[r]):.4g} 1/s "
-        "(negative: slack); only rounding can make it positive",
-        data={"max_excess": float(np.nanmax(excess))},
+        "lyapunov-34", title, "run", PASSED if ok else FAILED, float(excess[j]), cfg.certificate_rtol, "≤", "",
+        where=where, t=t,
+        detail=f"largest [ΔV_2 − ∫(c − μV_2)dt]/max(1, V_2) over the {len(dt)} intervals between consecutive samples "
+        f"and steps of the simulated run (μ = {th.mu:.6g}, c = {th.c:.6g}; tolerance {cfg.certificate_rtol:g} "
+        f"relative, integration error); the closed form of (29) gives max(dV_2 + μV_2 − c) = {closed:.4g} 1/s "
+        f"(≤ 0 by algebra: it checks the constants, not the run); tolerance per interval {float(tol[j]):.3g}",
+        data={"max_excess": float(np.nanmax(excess)), "closed_form_max_excess": closed},
     )  # fmt: skip
 
 
@@ -600,6 +614,14 @@ CHECKS: list[tuple[str, Callable[[RunView, Theory, ChecksConfig], Check]]] = [
 assert tuple(n for n, _ in CHECKS) == CHECK_NAMES
 
 
+_CLAIMED_FOR_ALL_T = ("theorem-1-i", "theorem-1-ii", "lyapunov-34", "lyapunov-certificate", "corollary-1")
+
+
+def _stopped_early(view: RunView) -> bool:
+    """The run ended before its horizon for a reason other than reaching the barrier or the box."""
+    return view.status not in ("ok", "barrier-crossed", "infeasible-start")
+
+
 _ALONG_THE_RUN = ("theorem-1-i", "theorem-1-ii", "theorem-1-iii", "lyapunov-34", "lyapunov-certificate", "corollary-1")
 
 
@@ -618,6 +640,12 @@ def evaluate_checks(view: RunView, th: Theory) -> list[Check]:
                 chk = fn(view, th, cfg)
             except (KeyError, ValueError, IndexError) as e:  # a run too short or a column missing
                 chk = Check(name, name, "run", FAILED, reason=f"could not be evaluated: {type(e).__name__}: {e}")
+        if chk.status == PASSED and name in _CLAIMED_FOR_ALL_T and _stopped_early(view):
+            # held on the part that ran, but Theorem 1 claims all t: not evaluated beyond the stop
+            t_end = float(view.col("t")[-1])
+            chk.status = NA
+            chk.reason = (f"held on [0, {t_end:.6g}] s, but the run stopped early ({view.status}) before the horizon "
+                          f"{view.scenario.simulation.duration:g} s: not evaluated beyond the stop")  # fmt: skip
         out.append(chk)
     apply_expectations(out, cfg, view.status)
     return out

@@ -69,6 +69,9 @@ def _finish(
             "steps_accepted": int(stats[1]),
             "steps_rejected_error": int(stats[2]),
             "steps_rejected_domain": int(stats[3]),
+            "steps_logged": int(len(log)),
+            # between-sample extrema (margins, bounds) are seen only at logged steps
+            "step_log_complete": bool(len(log) >= int(stats[1])),
         },
     )
 

@@ -1,4 +1,4 @@
-"""Adaptive Dormand–Prince 5(4) integration that never steps over a barrier unseen.
+"""Adaptive Dormand–Prince 5(4) integration that rejects every step touching the outside of the domain.
 
 The right-hand side reports, besides the derivative, whether its argument lies in the domain of the
 closed loop (|ξ_i| < 1, k_a, k_b > 0, inside the box, k_b resolvable, finite). A step with any stage
@@ -6,6 +6,11 @@ outside the domain is rejected and halved, exactly like a step with too large an
 states are always in the domain; if the step size underflows while the domain keeps being violated,
 the run stops with the violation's code at the last accepted time. This doubles as event location:
 the stop time is accurate to the minimum step.
+
+What is tested are the six stage points and the end point of each step. An excursion that starts and ends
+between them is not seen: under the time-varying BLF the exact solution cannot leave the domain (V_1 → ∞), so
+this concerns the barrier-free ablations, where a graze shorter than a step (a few ms at rtol 1e-8) can be
+missed, and the reported margins, which are minima over samples and steps.
 
 The function is written in the subset of Python that numba compiles: the compiled engine
 (:mod:`blfrun.kernel`) jit-compiles this very function with a compiled right-hand side, and the

@@ -177,7 +177,10 @@ class ControllerConfig(Section):
         "(refs [11],[12]); none: quadratic Lyapunov function (plain adaptive backstepping).",
     )
     k_barrier: PositiveAxisValues | None = Field(
-        None, description="Limit of the constant barrier (m). Default k_c − k_d as in refs [11], [12]."
+        None,
+        description="Limit of the constant barrier (m). Default k_c − k_d: refs [11], [12]'s rule for tracking x_d "
+        "(|x_d| ≤ k_d). Under force the tracked x_r goes beyond k_d, so this barrier then no longer protects the box "
+        "— which is what the constant-barrier ablation shows.",
     )
 
     model_config = {**Section.model_config, "populate_by_name": True}

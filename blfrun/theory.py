@@ -543,14 +543,16 @@ def compute_theory(setup: Setup, grid: int | None = None) -> Theory:
         "sigma/lambda_max(Gamma^-1)": P.sigma / lam_Gi,
     }
     flat = [*terms["2*kappa_z"], terms["2*lambda_min(K_v-I/2)/lambda_max(M_x)"], terms["sigma/lambda_max(Gamma^-1)"]]
-    mu = float(np.nanmin(flat))
+    mu = float(np.min(flat))  # a NaN term (λ_max(M_x) undefined) makes μ NaN: the theorem is then not applicable
     names = [f"2κ_z,{i + 1}" for i in range(n)] + ["2λ_min(K_v − ½I)/λ_max(M_x)", "σ/λ_max(Γ⁻¹)"]
-    terms["active"] = names[int(np.nanargmin(flat))]
+    terms["active"] = names[int(np.nanargmin(flat))] if np.isfinite(flat).any() else "undefined"
     theta = np.asarray(robot.theta_true, dtype=float)
     c = 0.5 * P.sigma * float(theta @ theta)  # (35) with the true θ
     with np.errstate(all="ignore"):
         sig0 = loop.evaluate(0.0, setup.y0)
     V2_0 = float(sig0["V_2"])
+    if not np.isfinite(mu) and not missing:
+        missing = [*missing, "μ of (35) is undefined (λ_max(M_x) over the box could not be computed)"]
     applicable = not missing and mu > 0 and np.isfinite(V2_0)
     if applicable:
         c_over_mu, bf = c / mu, bound_factor(V2_0, mu, c)

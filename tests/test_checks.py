@@ -88,13 +88,15 @@ def test_certificate_fails_when_V2_rises_above_it(good):
     assert by_name(evaluate_checks(view_of(run), th))["lyapunov-certificate"].status == "passed"
 
 
-def test_pointwise_34_fails_on_a_positive_excess(good):
+def test_34_fails_when_V2_rises_faster_than_it_allows(good):
+    """(34) is judged on the increments of the simulated V_2: a jump of V_2 by 1 % breaks it there."""
     run, th = good
-    j = 120
-    V = run.data.loc[j, "V_2"]
-    run.data.loc[j, "dV_2"] = -th.mu * V + th.c + 1e-6
+    step_times = set(run.steps["t"])
+    j = next(k for k in range(120, len(run.data)) if run.data.loc[k, "t"] not in step_times)
+    run.data.loc[j, "V_2"] *= 1.01
     c = by_name(evaluate_checks(view_of(run), th))["lyapunov-34"]
-    assert c.status == "failed" and c.value == pytest.approx(1e-6, rel=1e-3)
+    assert c.status == "failed" and c.value > 1e-3
+    assert c.t == pytest.approx(run.data.loc[j, "t"])
 
 
 def test_constraint_fails_outside_the_box_with_where_and_when(good):
@@ -265,3 +267,25 @@ def test_paper_run_passes_every_applicable_check():
     checks = by_name(checks)
     assert checks["barrier-resolution"].data["measured_min"] == pytest.approx(checks["barrier-resolution"].value,
                                                                               rel=1e-3)  # fmt: skip
+
+
+def test_lyapunov_34_is_judged_on_the_simulated_run_not_the_closed_form(monkeypatch):
+    """With (30)'s printed sign the closed form of dV_2/dt still satisfies (34) by algebra; the run does not."""
+    import numpy as np
+
+    import blfrun
+    import blfrun.closedloop as cl
+    from blfrun.checks import check_run
+
+    def printed(psi, v, th, G, s):
+        return np.einsum("ij,...j->...i", G, np.einsum("...ki,...k->...i", psi, v) - s * th)
+
+    s = make_scenario(simulation={"duration": 4.0, "engine": "reference", "output_dt": 0.01},
+                      controller={"theta_hat_0": [3.0, 3.0]})  # fmt: skip
+    _, good = check_run(blfrun.simulate(s))
+    monkeypatch.setattr(cl, "adaptation_rate", printed)
+    _, bad = check_run(blfrun.simulate(s))
+    status = {c.name: c.status for c in bad}
+    assert {c.name: c.status for c in good}["lyapunov-34"] == "passed"
+    assert status["lyapunov-34"] == "failed"
+    assert bad[[c.name for c in bad].index("lyapunov-34")].data["closed_form_max_excess"] <= 0

@@ -155,3 +155,25 @@ def test_error_dynamics_40_need_the_coriolis_term():
         np.testing.assert_allclose(Mx @ dv, common - Cx @ s["v"], rtol=1e-6, atol=1e-6)
         worst_printed = max(worst_printed, float(np.abs(Mx @ dv - common).max()))
     assert worst_printed > 1e-3
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_domain_code_catches_a_closed_barrier_and_the_box():
+    """k_b ≤ 0 with |ξ| < 1 (the reference outside the box) and x outside the box under a constant barrier."""
+    # saturation "none" and ζ pushing x̄_r past the face: k_b = k_c − x̄_r < 0 while z > 0 gives ξ < 0, |ξ| < 1
+    setup = build(make_scenario(reference={"saturation": "none"}, trajectory={"kind": "constant", "point": [0, 0]}))
+    loop = setup.loop
+    y = setup.y0.copy()
+    y[2 * loop.n + 1] = 0.16  # ζ_2: x̄_r,2 = 0.16 > k_c
+    sig = loop.evaluate(0.0, y)
+    assert sig["k_b"][1] < 0 and abs(sig["xi"][1]) < 1
+    assert loop.domain_code(sig) == closedloop_module.CODE_BARRIER + 1
+    # constant barrier k = 0.2: x_2 = 0.155 is outside the box although |z_2| < k
+    setup = build(make_scenario(controller={"barrier": "constant", "k_barrier": 0.2},
+                                trajectory={"kind": "constant", "point": [0.0, 0.14]}))  # fmt: skip
+    loop = setup.loop
+    y = setup.y0.copy()
+    y[:2] = setup.robot.ik(loop.params.origin + np.array([0.0, 0.155]))
+    sig = loop.evaluate(0.0, y)
+    assert abs(sig["xi"][1]) < 1
+    assert loop.domain_code(sig) == closedloop_module.CODE_BOX + 1

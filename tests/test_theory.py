@@ -184,3 +184,20 @@ def test_theory_round_trips_through_json(paper_theory):
     back = Theory.from_dict(d)
     assert back.to_dict() == paper_theory.to_dict()
     assert Theory.from_dict({**d, "bound_factor": None}).bound_factor != Theory.from_dict(d).bound_factor
+
+
+def test_c_uses_the_true_theta_not_the_initial_error():
+    """(35) prints c = (σ/2)‖θ̃‖²; the bound needs the constant (σ/2)‖θ‖². With θ̂(0) ≠ 0 the two differ."""
+    th = compute_theory(build(make_scenario(controller={"theta_hat_0": [3.0, 3.0]})))
+    assert th.c == pytest.approx(0.5 * 0.01 * (1.5**2 + 1.0**2))  # 0.01625, not 0.5·0.01·(1.5² + 2²) = 0.03125
+
+
+def test_mu_terms_of_35_with_a_full_gamma():
+    th = compute_theory(build(make_scenario(controller={"Gamma": [[2.0, 0.5], [0.5, 1.0]], "sigma": 0.1})))
+    terms = th.to_dict()["mu_terms"]
+    lam_Gi = np.linalg.eigvalsh(np.linalg.inv([[2.0, 0.5], [0.5, 1.0]])).max()
+    assert terms["sigma/lambda_max(Gamma^-1)"] == pytest.approx(0.1 / lam_Gi)
+    # K_v = I: 2·λ_min(K_v − ½I)/λ_max(M_x) = 1/λ_max(M_x) with λ_max(M_x) = 7.40 kg over the paper's box
+    assert terms["2*lambda_min(K_v-I/2)/lambda_max(M_x)"] == pytest.approx(1.0 / th.lambda_max_Mx)
+    assert th.lambda_max_Mx == pytest.approx(7.40, abs=0.01)
+    assert th.mu == pytest.approx(min(8.0, 1.0 / th.lambda_max_Mx, 0.1 / lam_Gi))
