@@ -16,7 +16,7 @@ from blfrun.build import build
 
 
 def states_along_run(setup, times):
-    """In-domain states: the initial state pushed along the flow, plus perturbations of it."""
+    """In-domain states: random perturbations of the initial state (joints, rates, ζ, ζ̇, θ̂) at the given times."""
     rng = np.random.default_rng(0)
     loop = setup.loop
     out = []
@@ -177,3 +177,30 @@ def test_domain_code_catches_a_closed_barrier_and_the_box():
     sig = loop.evaluate(0.0, y)
     assert abs(sig["xi"][1]) < 1
     assert loop.domain_code(sig) == closedloop_module.CODE_BOX + 1
+
+
+def test_derivatives_inside_the_saturation_band():
+    """α̇ and dV_2/dt also where x̄_r lies in the band of (13) (s' < 1, s'' ≠ 0), the force phase's regime."""
+    setup = build(make_scenario())
+    loop = setup.loop
+    rng = np.random.default_rng(3)
+    tested = 0
+    for t in (14.0, 15.5, 16.0):
+        xd = loop.trajectory.value(t)
+        for _ in range(20):
+            y = setup.y0.copy()
+            zeta = np.array([0.0, 0.1475 + rng.uniform(0, 0.02) - xd[1]])  # x̄_r,2 in (βk_c, βk_c + 0.02)
+            y[2 * loop.n : 3 * loop.n] = zeta
+            y[3 * loop.n : 4 * loop.n] = rng.normal(scale=0.02, size=2)
+            x_r = loop.evaluate(t, y)["x_r"]
+            y[:2] = setup.robot.ik(loop.params.origin + x_r - np.array([0.0, rng.uniform(0, 1) * 1e-6]))
+            y[loop.n : 2 * loop.n] = rng.normal(scale=0.05, size=2)
+            y[4 * loop.n :] = rng.uniform(0, 2, size=2)
+            sig = loop.evaluate(t, y)
+            if loop.domain_code(sig) != 0:
+                continue
+            assert sig["x_bar_r"][1] > 0.97 * 0.15
+            np.testing.assert_allclose(sig["dalpha"], directional(loop, "alpha", t, y, h=1e-8), rtol=1e-4, atol=1e-6)
+            assert sig["dV_2"] == pytest.approx(directional(loop, "V_2", t, y, h=1e-8), rel=1e-4, abs=1e-6)
+            tested += 1
+    assert tested >= 20
