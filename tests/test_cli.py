@@ -88,3 +88,13 @@ def test_default_folder_stays_under_reports_whatever_the_name(tmp_path):
     r = blfrun("simulate", str(p), "--no-report", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "reports" / "escape" / "summary.json").is_file()
+
+
+def test_asymmetric_box_run_gets_its_report(tmp_path):
+    """A box given as [lo, hi] has no k_c in the resolved scenario: the figures use its half-widths."""
+    p = scenario(tmp_path, "[task]\norigin = [0.0, 0.3]\nbox = [[-0.10, 0.20], [-0.05, 0.15]]\n"
+                 "[initial]\nx = [0.0, 0.0]\n[trajectory]\nkind = 'constant'\npoint = [0.0, 0.0]\n", name="asym")
+    out = tmp_path / "run"
+    r = blfrun("simulate", str(p), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert (out / "report.html").is_file() and (out / "figures" / "fig5_path.png").is_file()

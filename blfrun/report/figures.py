@@ -104,9 +104,18 @@ def _new(rows: int, height: float, cols: int = 1, sharex: bool = True, **kw: Any
     return fig, axs
 
 
+def _half_widths(summary: dict, n: int) -> np.ndarray:
+    """Box half-widths k_c of a run (an asymmetric ``box`` resolves to its half-widths about its centre)."""
+    task = summary["scenario"]["task"]
+    if task.get("k_c") is not None:
+        return np.asarray(task["k_c"], dtype=float) * np.ones(n)
+    box = np.asarray(task["box"], dtype=float)
+    return 0.5 * (box[:, 1] - box[:, 0])
+
+
 def _save(fig: Figure, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI, metadata={"Software": None})
+    fig.savefig(path, dpi=DPI, metadata={"Software": None}, bbox_inches="tight", pad_inches=0.03)
 
 
 def _lines(ax: Axes, t: np.ndarray, a: np.ndarray, label: str, lw: float = 1.1) -> None:
@@ -150,7 +159,7 @@ def fig_reference(summary: dict, data: pd.DataFrame, path: Path, window: tuple) 
     t = data["t"].to_numpy()
     xb, xr, xd = _axes(data, "x_bar_r"), _axes(data, "x_r"), _axes(data, "x_d")
     n = xr.shape[1]
-    k_c = np.asarray(summary["scenario"]["task"]["k_c"], dtype=float) * np.ones(n)
+    k_c = _half_widths(summary, n)
     beta = summary["scenario"]["reference"]["beta"]
     fig, axs = _new(n, 1.9 * n + 0.3)
     for i in range(n):
@@ -190,7 +199,7 @@ def fig_path(summary: dict, data: pd.DataFrame, path: Path, window: tuple) -> Fi
     t = data["t"].to_numpy()
     x, xr, xd = _axes(data, "x"), _axes(data, "x_r"), _axes(data, "x_d")
     n = x.shape[1]
-    k_c = np.asarray(summary["scenario"]["task"]["k_c"], dtype=float) * np.ones(n)
+    k_c = _half_widths(summary, n)
     pairs = [(0, 1)] if n == 2 else [(0, 1), (0, 2), (1, 2)]
     if n == 2:
         from matplotlib.figure import Figure
@@ -383,7 +392,7 @@ def fig_margins(summary: dict, merged: pd.DataFrame, path: Path, window: tuple) 
     t = merged["t"].to_numpy()
     x, ka, kb = _axes(merged, "x"), _axes(merged, "k_a"), _axes(merged, "k_b")
     n = x.shape[1]
-    k_c = np.asarray(summary["scenario"]["task"]["k_c"], dtype=float) * np.ones(n)
+    k_c = _half_widths(summary, n)
     res = summary["scenario"]["simulation"].get("k_resolution")
     fig, axs = _new(2, 4.4)
     styles = ["-", "--", "-."]
