@@ -428,7 +428,7 @@ def _format_validation_error(err: ValidationError, model: type) -> tuple[str, st
     e = err.errors()[0]
     loc, owner = _clean_loc(model, tuple(e["loc"]), keep_last=e["type"] == "extra_forbidden")
     key = ".".join(str(p) for p in loc)
-    msg = e["msg"]
+    msg = e["msg"].removeprefix("Value error, ")
     if e["type"] == "extra_forbidden":
         names = [f.alias or k for k, f in getattr(owner, "model_fields", {}).items()]
         hint = difflib.get_close_matches(str(loc[-1]), names, n=1, cutoff=0.5) if loc else []
@@ -483,7 +483,7 @@ def _check_dimensions(s: Scenario) -> None:
         checks.append(("controller.k_barrier", s.controller.k_barrier))
     for key, value in checks:
         try:
-            per_axis(value, n, "the value")
+            per_axis(value, n, key.rsplit(".", 1)[-1])
         except ValueError as e:
             raise ScenarioError(src, key, str(e)) from None
     for key, value in (("initial.q", s.initial.q), ("initial.x", s.initial.x), ("initial.dq", s.initial.dq)):
@@ -495,7 +495,7 @@ def _check_dimensions(s: Scenario) -> None:
             raise ScenarioError(src, "controller.K_v", f"a full K_v must be {n}×{n}")
     else:
         try:
-            per_axis(Kv, n, "the value")
+            per_axis(Kv, n, "K_v")
         except ValueError as e:
             raise ScenarioError(src, "controller.K_v", str(e)) from None
 

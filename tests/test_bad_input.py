@@ -100,7 +100,7 @@ CATALOGUE = [
     Row(
         "noise-without-sample-rate",
         "[departures.noise]\nx = 1e-5\n",
-        ("departures: Value error, noise is drawn at each controller sample: set departures.sample_rate too",),
+        ("departures: noise is drawn at each controller sample: set departures.sample_rate too",),
     ),
     Row("empty-name", "", ("name: String should have at least 1 character",), raw=True),
 ]

@@ -667,6 +667,11 @@ class UrdfRobotConfig(Section):
             path = Path(self.urdf)
             if not path.is_absolute():
                 path = Path(base_dir) / path
+            if not path.is_file():
+                raise ValueError(
+                    f"URDF file {self.urdf!r} does not exist (relative paths are resolved against the scenario "
+                    f"file's folder: looked for {path.resolve()})"
+                )
             return UrdfRobot(path, self.frame, self.task_axes, **kwargs)
         try:
             import example_robot_data
