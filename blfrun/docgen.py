@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import typing
 from typing import Any
 
@@ -50,7 +51,10 @@ def _default(field: Any) -> str:
     if field.is_required():
         return "required"
     if field.default_factory is not None:
-        return "(section defaults)"
+        value = field.default_factory()
+        if isinstance(value, BaseModel):
+            return "(section defaults)"
+        return f"`{value!r}`".replace("'", '"')
     return f"`{field.default!r}`".replace("'", '"').replace("None", "none").replace("True", "true").replace(
         "False", "false"
     )
@@ -60,8 +64,10 @@ def _table(model: type[BaseModel]) -> list[str]:
     lines = ["| key | type | default | description |", "|---|---|---|---|"]
     for name, f in model.model_fields.items():
         key = f.alias or name
-        desc = (f.description or "").replace("|", "\\|").replace("\n", " ")
-        lines.append(f"| `{key}` | {_type_name(f.annotation)} | {_default(f)} | {desc} |")
+        desc = re.sub(r"``([^`]+)``", r"`\1`", (f.description or "").replace("|", "\\|").replace("\n", " "))
+        desc = re.sub(r":(?:mod|func|class|meth):`~?([^`]+)`", r"`\1`", desc)
+        default = "the file's stem" if (model.__name__ == "Scenario" and key == "name") else _default(f)
+        lines.append(f"| `{key}` | {_type_name(f.annotation)} | {default} | {desc} |")
     return lines
 
 
