@@ -60,12 +60,17 @@ def _default(field: Any) -> str:
     )
 
 
+def _plain(text: str) -> str:
+    """reStructuredText inline markup (``x``, :mod:`x`) as Markdown code."""
+    text = re.sub(r"``([^`]+)``", r"`\1`", text)
+    return re.sub(r":(?:mod|func|class|meth|data):`~?([^`]+)`", r"`\1`", text)
+
+
 def _table(model: type[BaseModel]) -> list[str]:
     lines = ["| key | type | default | description |", "|---|---|---|---|"]
     for name, f in model.model_fields.items():
         key = f.alias or name
-        desc = re.sub(r"``([^`]+)``", r"`\1`", (f.description or "").replace("|", "\\|").replace("\n", " "))
-        desc = re.sub(r":(?:mod|func|class|meth):`~?([^`]+)`", r"`\1`", desc)
+        desc = _plain((f.description or "").replace("|", "\\|").replace("\n", " "))
         default = "the file's stem" if (model.__name__ == "Scenario" and key == "name") else _default(f)
         lines.append(f"| `{key}` | {_type_name(f.annotation)} | {default} | {desc} |")
     return lines
@@ -94,7 +99,7 @@ def scenario_reference() -> str:
             seen.add(m)
             kind = _kind(m)
             title = f"## `[{name}]`" + (f" with `kind = \"{kind}\"`" if kind else "")
-            out += [title, "", (m.__doc__ or "").strip().split("\n\n")[0], "", *_table(m), ""]
+            out += [title, "", _plain((m.__doc__ or "").strip().split("\n\n")[0]), "", *_table(m), ""]
             for sub in m.model_fields.values():
                 for sm in _members(sub.annotation):
                     if sm not in seen and sm is not m:
