@@ -143,8 +143,11 @@ def sweep(
 
     res = run_sweep(sweep_file, out, executor, workers, address, report=report, worst=worst)
     counts = res.table["status"].value_counts().to_dict() if not res.table.empty else {}
-    typer.echo(f"{res.sweep.name}: {len(res.runs)} runs ({res.outcome.executed} executed, {res.skipped} resumed) in "
-               f"{res.outcome.wall_time_s:.1f} s — " + ", ".join(f"{n} {s}" for s, n in counts.items()))  # fmt: skip
+    done = len(res.table)
+    stopped = f", {len(res.runs) - done} not run yet" if res.outcome.interrupted else ""
+    typer.echo(f"{res.sweep.name}: {len(res.runs)} runs ({res.outcome.executed} executed, {res.skipped} resumed"
+               f"{stopped}) in {res.outcome.wall_time_s:.1f} s — "
+               + ", ".join(f"{n} {s}" for s, n in counts.items()))  # fmt: skip
     typer.echo(f"  wrote {res.out_dir / 'results.csv'}" + (f" and {res.report}" if res.report else ""))
     if res.outcome.interrupted:
         typer.echo("interrupted: the finished runs are kept; run the same command again to resume", err=True)
