@@ -104,6 +104,14 @@ def _new(rows: int, height: float, cols: int = 1, sharex: bool = True, **kw: Any
     return fig, axs
 
 
+def _time_axis(ax: Axes, t: np.ndarray) -> None:
+    """The run's time span on the x axis (a run that stopped at t = 0 gets a small window around it)."""
+    lo, hi = float(t[0]), float(t[-1])
+    if hi <= lo:
+        lo, hi = lo - 0.05, lo + 0.05
+    ax.set_xlim(lo, hi)
+
+
 def _half_widths(summary: dict, n: int) -> np.ndarray:
     """Box half-widths k_c of a run (an asymmetric ``box`` resolves to its half-widths about its centre)."""
     task = summary["scenario"]["task"]
@@ -144,7 +152,7 @@ def fig_force(summary: dict, data: pd.DataFrame, path: Path, window: tuple) -> F
     _event(ax, summary)
     ax.set_xlabel("$t$ (s)")
     ax.set_ylabel("force (N)")
-    ax.set_xlim(t[0], t[-1])
+    _time_axis(ax, t)
     _legend_top(ax, f.shape[1])
     _save(fig, path)
     on, off = window
@@ -177,7 +185,7 @@ def fig_reference(summary: dict, data: pd.DataFrame, path: Path, window: tuple) 
         ax.set_ylim(-hi, hi)
     _legend_top(axs[0, 0], 3)
     axs[-1, 0].set_xlabel("$t$ (s)")
-    axs[-1, 0].set_xlim(t[0], t[-1])
+    _time_axis(axs[-1, 0], t)
     _save(fig, path)
     return FigureInfo(
         f"figures/{path.name}",
@@ -264,7 +272,7 @@ def fig_errors(summary: dict, merged: pd.DataFrame, path: Path, window: tuple) -
         ax.set_ylabel(f"$z_{{{i + 1}}}$ (m)")
     _legend_top(axs[0, 0], 5)
     axs[-1, 0].set_xlabel("$t$ (s)")
-    axs[-1, 0].set_xlim(t[0], t[-1])
+    _time_axis(axs[-1, 0], t)
     _save(fig, path)
     bound = ""
     if bf is not None and np.isfinite(bf):
@@ -293,7 +301,7 @@ def fig_xi(summary: dict, merged: pd.DataFrame, path: Path, window: tuple) -> Fi
     _marks(ax, window)
     _event(ax, summary)
     ax.set_ylim(-1.08, 1.08)
-    ax.set_xlim(t[0], t[-1])
+    _time_axis(ax, t)
     ax.set_xlabel("$t$ (s)")
     ax.set_ylabel(r"$\xi_i$ (–)")
     _legend_top(ax, xi.shape[1])
@@ -336,7 +344,7 @@ def fig_lyapunov(summary: dict, merged: pd.DataFrame, path: Path, window: tuple)
     ax.set_ylabel("$V_2$")
     _legend_top(ax, 4 if ok else 1)
     axs[-1, 0].set_xlabel("$t$ (s)")
-    axs[-1, 0].set_xlim(t[0], t[-1])
+    _time_axis(axs[-1, 0], t)
     _save(fig, path)
     return FigureInfo(f"figures/{path.name}", "Lyapunov function and certificate", cap)
 
@@ -357,7 +365,7 @@ def fig_theta(summary: dict, data: pd.DataFrame, path: Path, window: tuple) -> F
             ax.axhline(true[j], color=col, lw=0.8, ls="--")
     _marks(ax, window)
     _event(ax, summary)
-    ax.set_xlim(t[0], t[-1])
+    _time_axis(ax, t)
     ax.set_xlabel("$t$ (s)")
     ax.set_ylabel("parameter estimate")
     _legend_top(ax, min(4, th_hat.shape[1]))
@@ -376,7 +384,7 @@ def fig_tau(summary: dict, merged: pd.DataFrame, path: Path, window: tuple) -> F
     _lines(ax, t, tau, "$\\tau_{{{i}}}$", lw=0.9)
     _marks(ax, window)
     _event(ax, summary)
-    ax.set_xlim(t[0], t[-1])
+    _time_axis(ax, t)
     ax.set_xlabel("$t$ (s)")
     ax.set_ylabel("torque (N·m)")
     _legend_top(ax, tau.shape[1])
@@ -414,7 +422,7 @@ def fig_margins(summary: dict, merged: pd.DataFrame, path: Path, window: tuple) 
     axs[0, 0].set_ylabel("margin to the box (m)")
     axs[1, 0].set_ylabel("barrier limit (m)")
     axs[-1, 0].set_xlabel("$t$ (s)")
-    axs[-1, 0].set_xlim(t[0], t[-1])
+    _time_axis(axs[-1, 0], t)
     _save(fig, path)
     mm = (summary.get("metrics") or {}).get("min_constraint_margin")
     extra = "" if not mm else " Smallest margins: " + ", ".join(f"{v:.3g} m" for v in mm) + "."
@@ -436,7 +444,7 @@ def fig_steps(summary: dict, steps: pd.DataFrame, path: Path, window: tuple) -> 
     ax.set_yscale("log")
     _marks(ax, window)
     _event(ax, summary)
-    ax.set_xlim(0.0, t[-1])
+    _time_axis(ax, np.array([0.0, t[-1]]))
     ax.set_xlabel("$t$ (s)")
     ax.set_ylabel("step size (s)")
     _save(fig, path)
