@@ -385,6 +385,11 @@ def fig_tau(summary: dict, merged: pd.DataFrame, path: Path, window: tuple) -> F
     _marks(ax, window)
     _event(ax, summary)
     _time_axis(ax, t)
+    typical = float(np.nanpercentile(np.abs(tau), 99)) if tau.size else 0.0
+    peak = float(np.nanmax(np.abs(tau))) if tau.size else 0.0
+    if typical > 0 and peak > 10 * typical:
+        # microsecond spikes would flatten the rest: linear up to the 99th percentile, logarithmic beyond
+        ax.set_yscale("symlog", linthresh=typical, linscale=2.0)
     ax.set_xlabel("$t$ (s)")
     ax.set_ylabel("torque (N·m)")
     _legend_top(ax, tau.shape[1])
@@ -392,7 +397,8 @@ def fig_tau(summary: dict, merged: pd.DataFrame, path: Path, window: tuple) -> F
     return FigureInfo(f"figures/{path.name}", "Joint torques",
                       "The control torques τ = Jᵀf of (32), from output samples and every integration step: the "
                       "spikes are the barrier term g (33) acting for microseconds where x approaches a face; τ also "
-                      "jumps where x̄_r enters the saturation band ((13) is C¹ but not C²).")  # fmt: skip
+                      "jumps where x̄_r enters the saturation band ((13) is C¹ but not C²). When spikes dominate, the "
+                      "axis is linear up to the 99th percentile of |τ| and logarithmic beyond.")  # fmt: skip
 
 
 def fig_margins(summary: dict, merged: pd.DataFrame, path: Path, window: tuple) -> FigureInfo:
