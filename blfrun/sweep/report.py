@@ -218,7 +218,12 @@ def _plot_metrics_vs(
             else:
                 order = np.argsort(x[m], kind="stable")
                 xs, ys, oks = x[m][order], y[m][order], ok[m][order]
-                (h,) = ax.plot(xs, ys, style, color=color, lw=1.5, alpha=0.9)
+                if ticks is None:
+                    (h,) = ax.plot(xs, ys, style, color=color, lw=1.5, alpha=0.9)
+                else:  # categories are not a continuum: no connecting lines, variants side by side
+                    gi = groups.index(g)
+                    xs = xs + (gi - (len(groups) - 1) / 2) * (0.6 / max(len(groups), 1))
+                    (h,) = ax.plot([], [], style, color=color, lw=1.5, marker="o", ms=4)
                 ax.scatter(xs[oks], ys[oks], color=color, s=22, zorder=3)
                 ax.scatter(xs[~oks], ys[~oks], color=color, marker="x", s=40, zorder=3, linewidths=1.6)
                 handles[g] = h
