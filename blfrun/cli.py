@@ -118,14 +118,24 @@ def _fmt(values: list[float]) -> str:
 
 @app.command()
 def validate(scenario: Annotated[list[Path], typer.Argument(help="Scenario TOML file(s).")]) -> None:
-    """Validate scenario files without simulating (exit 0, or 2 with the first error)."""
+    """Validate scenario files without simulating (exit 0, or 2 after reporting every invalid file)."""
     from blfrun.build import build
     from blfrun.scenario import load_scenario
 
+    bad = 0
     for path in scenario:
-        setup = build(load_scenario(path))
+        try:
+            setup = build(load_scenario(path))
+        except BlfrunError as e:
+            if _state["debug"]:
+                raise
+            typer.echo(f"error: {e}", err=True)
+            bad += 1
+            continue
         typer.echo(f"{path}: ok ({setup.scenario.name}, n = {setup.scenario.n}, "
                    f"{setup.robot.n_params} uncertain parameters)")  # fmt: skip
+    if bad:
+        raise typer.Exit(2)
 
 
 @app.command()

@@ -98,3 +98,12 @@ def test_asymmetric_box_run_gets_its_report(tmp_path):
     r = blfrun("simulate", str(p), "--out", str(out))
     assert r.returncode == 0, r.stderr
     assert (out / "report.html").is_file() and (out / "figures" / "fig5_path.png").is_file()
+
+
+def test_validate_reports_every_invalid_file(tmp_path):
+    good = ROOT / "scenarios" / "paper.toml"
+    bad1 = scenario(tmp_path, "[controller]\nsigam = 0.1\n", name="bad1")
+    bad2 = scenario(tmp_path, "[reference]\nbeta = 2.0\n", name="bad2")
+    r = blfrun("validate", str(bad1), str(good), str(bad2))
+    assert r.returncode == 2
+    assert "controller.sigam" in r.stderr and "reference.beta" in r.stderr and "paper.toml: ok" in r.stdout
