@@ -362,13 +362,13 @@ def fig_theta(summary: dict, data: pd.DataFrame, path: Path, window: tuple) -> F
         col = colors[j % len(colors)]
         ax.plot(t, th_hat[:, j], color=col, lw=1.1, label=f"$\\hat\\theta_{{{j + 1}}}$ ({names[j]})")
         if j < len(true):
-            ax.axhline(true[j], color=col, lw=0.8, ls="--")
+            ax.axhline(true[j], color=col, lw=0.8, ls="--", label=f"$\\theta_{{{j + 1}}}$ true")
     _marks(ax, window)
     _event(ax, summary)
     _time_axis(ax, t)
     ax.set_xlabel("$t$ (s)")
-    ax.set_ylabel("parameter estimate")
-    _legend_top(ax, min(4, th_hat.shape[1]))
+    ax.set_ylabel("parameter estimate (SI)")
+    _legend_top(ax, min(4, th_hat.shape[1] + len(true)))
     _save(fig, path)
     tv = ", ".join(f"{n} = {v:g}" for n, v in zip(names, true, strict=False))
     return FigureInfo(f"figures/{path.name}", "Parameter estimates",
