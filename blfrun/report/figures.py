@@ -327,16 +327,26 @@ def fig_lyapunov(summary: dict, merged: pd.DataFrame, path: Path, window: tuple)
         ax.plot(t, B, color=C_R, lw=1.0, ls="--", label=r"$(V_2(0)-c/\mu)e^{-\mu t}+c/\mu$")
         ax.axhline(V0 + c / mu, color="0.4", lw=0.8, ls=":", label=r"$V_2(0)+c/\mu$")
         ax.axhline(c / mu, color="0.6", lw=0.6, ls="-.", label=r"$c/\mu$")
-        slack = dV + mu * V - c
         ax2 = axs[1, 0]
-        ax2.plot(t, slack, color="black", lw=0.8)
+        # what the (34) check judges: the mean of dV_2/dt + μV_2 − c over each interval of the simulated run
+        keep = np.concatenate([[True], np.diff(t) > 0])
+        tk, Vk = t[keep], V[keep]
+        dt = np.diff(tk)
+        sim = (np.diff(Vk) - dt * (c - mu * 0.5 * (Vk[1:] + Vk[:-1]))) / dt
+        closed = dV + mu * V - c
+        ax2.plot(t, closed, color="0.6", lw=0.7, label="closed form of (29)")
+        ax2.plot(0.5 * (tk[1:] + tk[:-1]), sim, color="black", lw=0.8, label="simulated $V_2$ (interval means)")
         ax2.axhline(0.0, color="#b00020", lw=0.9)
         ax2.set_yscale("symlog", linthresh=1e-4)
+        low = np.nanmin(np.concatenate([sim, closed])) if len(sim) else -1.0
+        ax2.set_ylim(min(-1e-3, 2.0 * low), 1e-2)
         ax2.set_ylabel(r"$\dot V_2+\mu V_2-c$")
+        ax2.legend(loc="lower right", fontsize=8, frameon=False)
         _marks(ax2, window)
         cap = (f"V_2(t) of (28) (black) below its certificate (dashed; μ = {mu:.4g}, c = {c:.4g}, c/μ = {c / mu:.4g}) "
-               "and the paper's constant bound V_2(0) + c/μ (dotted). Below: dV_2/dt + μV_2 − c, which (34) keeps ≤ 0 "
-               "(symmetric-log scale).")  # fmt: skip
+               "and the paper's constant bound V_2(0) + c/μ (dotted). Below: dV_2/dt + μV_2 − c, which (34) keeps "
+               "≤ 0, from the simulated V_2 (mean over each interval between samples and steps: what the check "
+               "judges) and from the closed form of (29) (grey; ≤ 0 by algebra); symmetric-log scale.")  # fmt: skip
     else:
         cap += " Theorem 1 does not apply (" + "; ".join(th.get("missing", [])) + "): no certificate."
     _marks(ax, window)
