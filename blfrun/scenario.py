@@ -39,6 +39,7 @@ __all__ = [
     "load_scenario",
     "scenario_from_dict",
     "scenario_hash",
+    "format_validation_error",
     "PAPER_Q0",
 ]
 
@@ -423,8 +424,9 @@ def _clean_loc(model: type, loc: tuple, keep_last: bool = False) -> tuple[tuple,
     return tuple(clean), owner
 
 
-def _format_validation_error(err: ValidationError, model: type) -> tuple[str, str]:
-    """(dotted key, message) of the first error pydantic found."""
+def format_validation_error(err: ValidationError, model: type) -> tuple[str, str]:
+    """(dotted key, message) of the first error pydantic found in ``model`` (union tags stripped from the key;
+    an unknown key gets the closest valid one and the list of valid keys)."""
     e = err.errors()[0]
     loc, owner = _clean_loc(model, tuple(e["loc"]), keep_last=e["type"] == "extra_forbidden")
     key = ".".join(str(p) for p in loc)
@@ -460,7 +462,7 @@ def scenario_from_dict(
     try:
         scenario = Scenario.model_validate(data)
     except ValidationError as err:
-        key, msg = _format_validation_error(err, Scenario)
+        key, msg = format_validation_error(err, Scenario)
         raise ScenarioError(source, key, msg) from None
     scenario = scenario.with_base(base_dir or (source.parent if source else Path.cwd()), source)
     _check_dimensions(scenario)

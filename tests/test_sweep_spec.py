@@ -215,3 +215,12 @@ def test_the_shipped_sweeps_expand_and_validate():
 def test_every_run_of_the_shipped_sweeps_passes_the_build_time_checks():
     for path in sorted((PAPER.parent / "sweeps").glob("*.toml")):
         assert all(r.invalid is None for r in load_sweep(path).runs()), path
+
+
+def test_a_typo_in_a_sweep_section_gets_the_closest_key(tmp_path):
+    from blfrun.errors import ScenarioError
+    from blfrun.sweep.spec import sweep_from_dict
+
+    with pytest.raises(ScenarioError) as e:
+        sweep_from_dict({"name": "x", "base": {}, "gird": {"controller.sigma": [0.0, 0.01]}}, tmp_path)
+    assert e.value.key == "gird" and "did you mean 'grid'" in e.value.message

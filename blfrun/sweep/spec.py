@@ -505,9 +505,9 @@ def sweep_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: 
     try:
         f = SweepFile.model_validate(data)
     except ValidationError as err:
-        e = err.errors()[0]
-        key = ".".join(str(p) for p in e["loc"])
-        msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
+        from blfrun.scenario import format_validation_error
+
+        key, msg = format_validation_error(err, SweepFile)
         raise ScenarioError(source, key, msg) from None
 
     # the base scenario, as a raw dict, with unset and set applied
