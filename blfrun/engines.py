@@ -17,7 +17,7 @@ import numpy as np
 from blfrun.build import Setup
 from blfrun.integrate import dopri5
 
-__all__ = ["RawResult", "integrate_setup", "available_engines", "STEP_LOG_CAPACITY"]
+__all__ = ["RawResult", "integrate_setup", "STEP_LOG_CAPACITY"]
 
 STEP_LOG_CAPACITY = 400_000  # accepted steps kept for between-sample extrema (~32 MB for 10 states)
 
@@ -35,15 +35,6 @@ class RawResult:
     t_last: float
     engine: str
     stats: dict = field(default_factory=dict)
-
-
-def available_engines() -> list[str]:
-    """Engines usable in this installation."""
-    try:
-        import blfrun.kernel  # noqa: F401
-    except ImportError:
-        return ["reference"]
-    return ["compiled", "reference"]
 
 
 def _finish(

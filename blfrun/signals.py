@@ -108,16 +108,6 @@ class Signal:
         poly[0, :, 0] = offset
         return self + Signal(self.n, (Channel(np.zeros(0), np.zeros(1), poly, sin),))
 
-    def scaled(self, factor: float) -> Signal:
-        """The signal times a scalar."""
-        return Signal(
-            self.n,
-            tuple(
-                Channel(c.edges, c.origin, c.poly * factor, c.sin * np.array([factor, 1.0, 1.0]))
-                for c in self.channels
-            ),
-        )
-
     def evaluate(self, t: np.ndarray | float) -> np.ndarray:
         """Value, first and second derivative at ``t``: shape (3, *t.shape, n)."""
         t = np.asarray(t, dtype=float)
