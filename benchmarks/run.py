@@ -169,7 +169,7 @@ def target4():
     t0 = time.perf_counter()
     raw = integrate_reference(s4)
     t_ref4 = time.perf_counter() - t0
-    us_ref = t_ref4 / raw.stats["rhs_evaluations"]
+    us_ref = t_ref4 / raw.stats.rhs_evaluations
     t_ref = us_ref * st[0]
     with tempfile.TemporaryDirectory() as tmp:
         env = {**os.environ, "NUMBA_CACHE_DIR": str(Path(tmp) / "numba-cache")}

@@ -424,7 +424,7 @@ def integrate_departed(
 
 def integrate_sampled(setup: Setup, progress: Callable[[float], None] | None = None) -> RawResult:
     """Sampled control with zero-order hold (see the module docstring); fills ``setup.loop.held``."""
-    from blfrun.engines import STEP_LOG_CAPACITY, _finish
+    from blfrun.engines.base import STEP_LOG_CAPACITY, assemble_result
     from blfrun.integrate import STATUS_STOPPED
 
     loop: DepartedLoop = setup.loop
@@ -496,8 +496,8 @@ def integrate_sampled(setup: Setup, progress: Callable[[float], None] | None = N
     loop.held = HeldInputs(ts[:k_done].copy(), held_tau[:k_done], held_f[:k_done], held_fe[:k_done]) if k_done else None
     if progress is not None:
         progress(1.0)
-    return _finish(
-        setup, t_out, y_all, n_done, status, code, t_last, np.concatenate([yp, ctrl]), logs, total, "sampled"
+    return assemble_result(
+        N, t_out, y_all, n_done, status, code, t_last, np.concatenate([yp, ctrl]), logs, total, "sampled"
     )
 
 

@@ -427,7 +427,7 @@ def _results(pk: Packed, outs, logs) -> list[tuple]:
 
 
 def _log_capacity() -> int:
-    from blfrun.engines import STEP_LOG_CAPACITY
+    from blfrun.engines.base import STEP_LOG_CAPACITY
 
     return STEP_LOG_CAPACITY
 
@@ -439,7 +439,8 @@ def integrate(setup) -> tuple:
     -------
     tuple
         ``(t_out, y_out, n_out, status, code, t_last, y_last, logs, stats)`` as
-        :func:`blfrun.engines._finish` takes it: ``logs`` is a one-element list with the (L, 11) array of
+        :func:`blfrun.engines.base.assemble_result` takes it (after
+        ``n_states``): ``logs`` is a one-element list with the (L, 11) array of
         logged accepted steps [t, y], ``stats`` the rhs evaluations, accepted, error- and domain-rejected steps.
     """
     chain = None if _is_twolink(setup) else _chain(setup)

@@ -435,7 +435,7 @@ def rhs_function(setup):
 # --- integration ------------------------------------------------------------------------------------------------------
 def integrate(setup) -> tuple:
     """Integrate a chain set-up with the compiled kernel; returns the tuple of :func:`blfrun.kernel.integrate`."""
-    from blfrun.engines import STEP_LOG_CAPACITY
+    from blfrun.engines.base import STEP_LOG_CAPACITY
 
     args = pack(setup)
     sim = setup.scenario.simulation

@@ -9,7 +9,7 @@ import numpy as np
 
 from blfrun.build import Setup, build
 from blfrun.closedloop import DOMAIN_OK, describe_code
-from blfrun.engines import RawResult, integrate_setup
+from blfrun.engines import RawResult, SolverStats, integrate_setup
 from blfrun.integrate import STATUS_MAX_STEPS, STATUS_OK, STATUS_STEP_UNDERFLOW, STATUS_STOPPED
 from blfrun.metrics import compute_metrics
 from blfrun.run import Run, provenance, signals_frame
@@ -76,7 +76,7 @@ def classify(setup: Setup, raw: RawResult) -> tuple[str, str, dict | None]:
     else:
         msg = f"non-finite value in the closed loop at t = {t:.9g} s"
         kind = "non-finite"
-    if t == 0.0 and raw.stats.get("steps_accepted", 0) == 0 and status == "barrier-crossed":
+    if t == 0.0 and raw.stats.steps_accepted == 0 and status == "barrier-crossed":
         status = "infeasible-start"
         msg = (
             f"the initial error violates the {setup.scenario.controller.barrier} barrier on axis {coord} "
@@ -97,7 +97,7 @@ def simulate_setup(
     code0 = loop.domain_code(sig0)
     if code0 != DOMAIN_OK:
         raw = RawResult(setup.t_out[:1], setup.y0[None, :], np.zeros(0), np.zeros((0, len(setup.y0))),
-                        STATUS_STOPPED, code0, 0.0, "none", {"rhs_evaluations": 1, "steps_accepted": 0})  # fmt: skip
+                        STATUS_STOPPED, code0, 0.0, "none", SolverStats(rhs_evaluations=1))  # fmt: skip
     else:
         raw = integrate_setup(setup, engine or s.simulation.engine, progress)
     t_int = time.perf_counter() - t0
@@ -111,8 +111,8 @@ def simulate_setup(
     final = {k: v[-1] for k, v in sig.items()}
     metrics = compute_metrics(both, loop.params.k_c, final)
     wall = time.perf_counter() - t0
-    metrics.update(rhs_evaluations=raw.stats.get("rhs_evaluations", 0), wall_time_s=wall)
-    solver = {"engine": raw.engine, **raw.stats, "integration_time_s": t_int, "wall_time_s": wall,
+    metrics.update(rhs_evaluations=raw.stats.rhs_evaluations, wall_time_s=wall)
+    solver = {"engine": raw.engine, **raw.stats.to_dict(), "integration_time_s": t_int, "wall_time_s": wall,
               "t_end": raw.t_last}  # fmt: skip
     run = Run(s, status, message, event, data, steps, metrics, solver, provenance(s), setup=setup)
     if s.departures.active:

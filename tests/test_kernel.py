@@ -213,7 +213,7 @@ def test_engines_use_the_kernel_for_twolink():
     s = build(make_scenario(simulation={"duration": 2.0}))
     assert kernel.supports(s)
     raw = integrate_setup(s, "compiled")
-    assert raw.engine == "compiled" and raw.status == 0 and raw.stats["steps_accepted"] > 0
+    assert raw.engine == "compiled" and raw.status == 0 and raw.stats.steps_accepted > 0
 
 
 @pytest.mark.parametrize("scenario", ["paper.toml", "arm3.toml"])

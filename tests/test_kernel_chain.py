@@ -203,14 +203,14 @@ def test_short_arm3_run_equals_reference_engine():
     np.testing.assert_allclose(y_out[:, :3], ref.y[:, :3], rtol=0, atol=1e-8)
     for lo, hi in ((3, 6), (6, 9), (9, 12), (12, 15)):
         np.testing.assert_allclose(y_out[:, lo:hi], ref.y[:, lo:hi], rtol=0, atol=1e-6 * np.abs(ref.y[:, lo:hi]).max())
-    assert abs(stats[0] - ref.stats["rhs_evaluations"]) < 0.05 * stats[0]
+    assert abs(stats[0] - ref.stats.rhs_evaluations) < 0.05 * stats[0]
     assert logs[0].shape == (stats[1], len(s.y0) + 1)
 
 
 def test_engines_pick_the_chain_kernel():
     s = _arm3(simulation={"duration": 0.5})
     raw = integrate_setup(s, "compiled")
-    assert raw.engine == "compiled" and raw.status == 0 and raw.stats["steps_accepted"] > 0
+    assert raw.engine == "compiled" and raw.status == 0 and raw.stats.steps_accepted > 0
     assert integrate_setup(s, "reference").engine == "reference"
     paper = build(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml"))
     assert kernel.supports(paper) and not kernel_chain.supports(paper)  # the builtin robot has its own kernel

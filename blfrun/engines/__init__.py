@@ -10,62 +10,14 @@ everything downstream (signals, metrics, checks, files) is computed from it by t
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from blfrun.build import Setup
+from blfrun.engines.base import STEP_LOG_CAPACITY, RawResult, SolverStats, assemble_result
 from blfrun.integrate import dopri5
 
-__all__ = ["RawResult", "integrate_setup", "STEP_LOG_CAPACITY"]
-
-STEP_LOG_CAPACITY = 400_000  # accepted steps kept for between-sample extrema (~32 MB for 10 states)
-
-
-@dataclass
-class RawResult:
-    """States at the output samples (and at the stop, if early), the logged steps, and solver facts."""
-
-    t: np.ndarray
-    y: np.ndarray
-    step_t: np.ndarray
-    step_y: np.ndarray
-    status: int  # blfrun.integrate.STATUS_*
-    code: int  # domain code of the stop (closedloop.CODE_*), 0 otherwise
-    t_last: float
-    engine: str
-    stats: dict = field(default_factory=dict)
-
-
-def _finish(
-    setup: Setup, t_out, y_out, n_out, status, code, t_last, y_last, logs, stats, engine
-) -> RawResult:
-    t = t_out[:n_out]
-    y = y_out[:n_out]
-    if t_last > (t[-1] if len(t) else -np.inf) + 1e-15:
-        t = np.append(t, t_last)
-        y = np.vstack([y, y_last[None, :]])
-    log = np.vstack(logs) if logs else np.zeros((0, setup.loop.n_states + 1))
-    return RawResult(
-        t=t,
-        y=y,
-        step_t=log[:, 0],
-        step_y=log[:, 1:],
-        status=int(status),
-        code=int(code),
-        t_last=float(t_last),
-        engine=engine,
-        stats={
-            "rhs_evaluations": int(stats[0]),
-            "steps_accepted": int(stats[1]),
-            "steps_rejected_error": int(stats[2]),
-            "steps_rejected_domain": int(stats[3]),
-            "steps_logged": int(len(log)),
-            # between-sample extrema (margins, bounds) are seen only at logged steps
-            "step_log_complete": bool(len(log) >= int(stats[1])),
-        },
-    )
-
+__all__ = ["RawResult", "SolverStats", "integrate_setup", "integrate_reference", "STEP_LOG_CAPACITY"]
 
 def integrate_reference(setup: Setup, progress: Callable[[float], None] | None = None) -> RawResult:
     """Integrate with the numpy closed loop, in segments so that progress can be reported."""
@@ -97,7 +49,7 @@ def integrate_reference(setup: Setup, progress: Callable[[float], None] | None =
             progress(float(seg[n_seg_out - 1] / t_out[-1]))
         if status != 0:
             break
-    return _finish(setup, t_out, y_all, n_done, status, code, t_last, y, logs, total, "reference")
+    return assemble_result(N, t_out, y_all, n_done, status, code, t_last, y, logs, total, "reference")
 
 
 def integrate_setup(
@@ -124,7 +76,7 @@ def integrate_setup(
             kernel = None
         if kernel is not None and kernel.supports(setup):
             out = kernel.integrate(setup)
-            return _finish(setup, *out, "compiled")
+            return assemble_result(setup.loop.n_states, *out, "compiled")
         if engine == "compiled":
             raise ValueError(
                 "the compiled engine supports the builtin two-link arm and serial revolute URDF chains without "
