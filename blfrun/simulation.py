@@ -9,6 +9,7 @@ import numpy as np
 
 from blfrun.build import Setup, build
 from blfrun.closedloop import DOMAIN_OK, describe_code
+from blfrun.departures import departed_signals
 from blfrun.engines import RawResult, SolverStats, integrate_setup
 from blfrun.integrate import STATUS_MAX_STEPS, STATUS_OK, STATUS_STEP_UNDERFLOW, STATUS_STOPPED
 from blfrun.metrics import compute_metrics
@@ -102,9 +103,9 @@ def simulate_setup(
         raw = integrate_setup(setup, engine or s.simulation.engine, progress)
     t_int = time.perf_counter() - t0
     status, message, event = classify(setup, raw)
-    with np.errstate(all="ignore"):
-        sig = loop.evaluate(raw.t, raw.y)
-        step_sig = loop.evaluate(raw.step_t, raw.step_y)
+    with np.errstate(all="ignore"):  # a sampled run's tau, f, f_e are the held inputs of raw.held
+        sig = departed_signals(setup, raw)
+        step_sig = departed_signals(setup, raw, steps=True)
     data = signals_frame(raw.t, sig)
     steps = signals_frame(raw.step_t, step_sig)
     both = {k: np.concatenate([sig[k], step_sig[k]]) for k in sig}
@@ -116,9 +117,9 @@ def simulate_setup(
               "t_end": raw.t_last}  # fmt: skip
     run = Run(s, status, message, event, data, steps, metrics, solver, provenance(s), setup=setup)
     if s.departures.active:
-        from blfrun.departures import run_report
+        from blfrun.departures_report import run_report
 
-        run.extra["departures"] = run_report(setup, run)
+        run.extra["departures"] = run_report(setup, run, raw.held)
     return run
 
 

@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from blfrun.barriers import barrier_limits, barrier_terms
+from blfrun.departures_report import theorem_rule
 from blfrun.reference import shape_reference
 from blfrun.signals import ScalarSignal
 from blfrun.workspace import box_grid, default_grid
@@ -98,7 +99,7 @@ HYPOTHESIS_RULES.append(_parametrisation_rule)
 
 def _common_rules(s: Scenario, robot: Robot) -> list[str]:
     out = []
-    for rule in HYPOTHESIS_RULES:
+    for rule in (*HYPOTHESIS_RULES, theorem_rule):  # the departures' rule, asked for explicitly
         reason = rule(s, robot)
         if reason:
             out.append(reason)

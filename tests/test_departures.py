@@ -12,7 +12,8 @@ from helpers import make_scenario
 import blfrun
 from blfrun.build import build
 from blfrun.closedloop import ClosedLoop
-from blfrun.departures import DepartedLoop, describe, theorem_rule
+from blfrun.departures import DepartedLoop
+from blfrun.departures_report import describe, theorem_rule
 from blfrun.errors import ScenarioError
 from blfrun.scenario import scenario_hash
 
@@ -100,7 +101,7 @@ def test_the_plant_gets_the_true_force_clipped_torque_and_friction():
     loop, robot = setup.loop, setup.robot
     t, y = 0.2, setup.y0 + np.r_[0.0, 0.0, 0.4, -0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     sig = loop.evaluate(t, y)
-    base = ClosedLoop.evaluate(loop, t, y)  # the controller's view
+    base = loop.controller.evaluate(t, y)  # the controller's view
     np.testing.assert_allclose(sig["f_e"], base["f_e"])  # measured: f_e + bias, no spike (unmeasured)
     np.testing.assert_allclose(sig["f_e_true"] - sig["f_e"], np.r_[-0.3, 8.0 + 0.2])  # spike peak at t = 0.2
     np.testing.assert_allclose(sig["tau_applied"], np.clip(sig["tau"], [-2, -1], [2, 1]))
@@ -226,7 +227,7 @@ def test_summary_lists_the_departures_and_theorem1(tmp_path):
     assert entries[1]["setting"]["seed"] == 7 and entries[5]["peak"] == pytest.approx(4.0)
     from blfrun.theory import HYPOTHESIS_RULES, theorem_hypotheses
 
-    assert theorem_rule in HYPOTHESIS_RULES
+    assert theorem_rule not in HYPOTHESIS_RULES  # asked for explicitly by theory, not registered on import
     reasons = theorem_hypotheses(s, r.setup.robot, r.setup.loop.params.K_v)
     assert any("zero-order hold" in x and "friction" in x for x in reasons)
     measured_spike = make_scenario(departures={"spike": {"amplitude": 5.0}})

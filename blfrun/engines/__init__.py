@@ -66,9 +66,13 @@ def integrate_setup(
         Called with the fraction of simulated time done (reference engine only: the compiled one is fast).
     """
     if getattr(setup.loop, "departures", None) is not None:  # realistic departures: numpy engines only
-        from blfrun.departures import integrate_departed
+        from blfrun.engines.sampled import SAMPLED
 
-        return integrate_departed(setup, engine, progress)
+        if engine == "compiled":
+            raise ValueError("the compiled engine does not model [departures]; use --engine auto or reference")
+        if SAMPLED.supports(setup) is None:
+            return SAMPLED.integrate(setup, progress)
+        return integrate_reference(setup, progress)
     if engine in ("auto", "compiled"):
         try:
             from blfrun import kernel
