@@ -55,3 +55,17 @@ def test_output_times_end_exactly_at_the_horizon():
     t = output_times(1.0, 0.3)
     assert t[-1] == 1.0 and np.allclose(t[:-1], [0, 0.3, 0.6, 0.9])
     assert output_times(40.0, 0.01).shape == (4001,)
+
+
+def test_departures_wrap_a_plain_closed_loop_on_the_measured_force():
+    from blfrun.closedloop import ClosedLoop
+    from blfrun.departures import DepartedLoop
+
+    plain = build(make_scenario())
+    dep = build(make_scenario(departures={"force_bias": [0.3, -0.4], "spike": {"amplitude": 2.0, "measured": False}}))
+    assert type(plain.loop) is ClosedLoop and isinstance(dep.loop, DepartedLoop)
+    assert type(dep.loop.controller) is ClosedLoop and dep.loop.force is dep.loop.controller.force
+    t = np.linspace(0.0, 20.0, 41)
+    np.testing.assert_array_equal(dep.loop.force.value(t), plain.loop.force.value(t) + [0.3, -0.4])
+    assert dep.F_e == pytest.approx(plain.F_e + 0.5)  # the bias raises F_e; an unmeasured spike does not
+    assert set(dep.loop.t_stops) >= set(plain.loop.t_stops) and len(dep.loop.t_stops) > len(plain.loop.t_stops)

@@ -12,7 +12,7 @@ from helpers import make_scenario
 import blfrun
 from blfrun.build import build
 from blfrun.closedloop import ClosedLoop
-from blfrun.departures import DepartedLoop
+from blfrun.departures import Actuator, DepartedLoop, JointFriction, Sensor
 from blfrun.departures_report import describe, theorem_rule
 from blfrun.errors import ScenarioError
 from blfrun.scenario import scenario_hash
@@ -71,6 +71,33 @@ def test_no_departures_is_the_paper_loop_with_the_same_hash():
     assert scenario_hash(on) != scenario_hash(plain) and on.resolved_dict()["departures"]["sample_rate"] == 100.0
 
 
+# --- the blocks ------------------------------------------------------------------------------------------------
+
+
+def test_actuator_friction_and_sensor_blocks():
+    act = Actuator(np.array([1.0, 2.0]))
+    tau = np.array([[3.0, -3.0], [0.5, 1.0]])
+    np.testing.assert_array_equal(act.applied(tau), [[1.0, -2.0], [0.5, 1.0]])
+    assert Actuator().applied(tau) is tau  # the ideal actuator passes τ through
+    fr = JointFriction(np.array([0.1, 0.2]), np.array([0.05, 0.0]), 0.01)
+    np.testing.assert_allclose(fr.torque(np.array([0.02, -1.0])), [0.1 * 0.02 + 0.05 * np.tanh(2.0), -0.2])
+    setup = build(make_scenario())
+    robot, q, dq = setup.robot, setup.y0[:2], np.array([0.3, -0.2])
+    n_x, n_dx = np.array([1e-4, -2e-4]), np.array([1e-3, 0.0])
+    qm, dqm = Sensor.measured_joints(robot, q, dq, n_x, n_dx)
+    np.testing.assert_allclose(robot.fk(qm), robot.fk(q) + n_x, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(robot.jacobian(qm) @ dqm, robot.jacobian(q) @ dq + n_dx, rtol=0, atol=1e-14)
+    assert Sensor.measured_joints(robot, q, dq, 0 * n_x, 0 * n_dx)[0] is q
+    sensor = Sensor(bias=np.array([0.5, -0.5]), noise_std=np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 2.0]]), seed=4)
+    t = np.linspace(0.0, 20.0, 9)
+    np.testing.assert_array_equal(
+        sensor.measured_force(setup.loop.force).value(t), setup.loop.force.value(t) + [0.5, -0.5]
+    )
+    draws = sensor.noise_draws(500, 2)
+    np.testing.assert_array_equal(draws, Sensor(noise_std=sensor.noise_std, seed=4).noise_draws(500, 2))
+    assert np.all(draws[:, :2] == 0) and 1.5 < draws[:, 2, 1].std() < 2.5
+
+
 # --- the continuous departed loop ------------------------------------------------------------------------------
 
 
@@ -78,7 +105,7 @@ def test_inactive_limits_leave_every_signal_unchanged():
     """A departed loop whose departures never act (a huge torque limit, zero friction) is the paper's loop."""
     base = build(make_scenario())
     dep = build(make_scenario(departures={"torque_limit": 1e9, "friction": {"viscous": 0.0, "coulomb": 0.0}}))
-    assert isinstance(dep.loop, DepartedLoop)
+    assert isinstance(dep.loop, DepartedLoop) and type(dep.loop.controller) is ClosedLoop
     rng = np.random.default_rng(0)
     y = base.y0 + 0.01 * rng.standard_normal((5, len(base.y0)))
     t = np.linspace(0.0, 12.0, 5)
