@@ -34,10 +34,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from blfrun.closedloop import ClosedLoop, LoopParams
-from blfrun.config import per_axis
+from blfrun.config import finite_per_axis
 from blfrun.departures_format import DeparturesConfig, FrictionConfig, NoiseConfig, SpikeConfig
 from blfrun.domain import CODE_BOX, CODE_NONFINITE, DOMAIN_OK
 from blfrun.errors import ScenarioError
+from blfrun.forces import PulseForce
 from blfrun.robots.base import Robot
 from blfrun.signals import Signal
 
@@ -228,12 +229,9 @@ class Departures:
 
 def _axis(value: Any, n: int, key: str, src: Any) -> np.ndarray:
     try:
-        arr = per_axis(value, n, key)
+        return finite_per_axis(value, n, key)
     except ValueError as e:
         raise ScenarioError(src, key, str(e)) from None
-    if not np.all(np.isfinite(arr)):
-        raise ScenarioError(src, key, f"must be finite, got {value!r}")
-    return arr
 
 
 def resolve(s: Scenario) -> Departures | None:
@@ -276,8 +274,6 @@ def resolve(s: Scenario) -> Departures | None:
         )
     limit = None if d.torque_limit is None else _axis(d.torque_limit, n, "departures.torque_limit", src)
     if d.spike is not None:
-        from blfrun.forces import PulseForce
-
         peak = _axis(d.spike.amplitude, n, "departures.spike.amplitude", src)
         half = 0.5 * d.spike.duration  # the pulse (47) with no plateau: peak 2a at the middle
         pulse = PulseForce(amplitude=(0.5 * peak).tolist(), onset=d.spike.time, rise=half, hold=0.0, fall=half)
