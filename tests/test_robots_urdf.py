@@ -305,15 +305,24 @@ def test_config_build_and_validation():
         assert field.description, name
 
 
-def test_config_example_without_package():
-    try:
-        import example_robot_data  # noqa: F401
-    except ImportError:
-        cfg = UrdfRobotConfig(kind="urdf", example="ur5", frame="tool0", task_axes=[0, 1, 2])
-        with pytest.raises(ValueError, match="example-robot-data"):
-            cfg.build(Path("."))
-    else:
-        pytest.skip("example_robot_data is installed")
+def test_config_example_without_package(monkeypatch):
+    monkeypatch.setitem(sys.modules, "example_robot_data", None)  # `import example_robot_data` raises ImportError
+    cfg = UrdfRobotConfig(kind="urdf", example="ur5", frame="tool0", task_axes=[0, 1, 2])
+    with pytest.raises(ValueError, match=r"needs the optional package .*pip install 'blfrun\[robots\]'"):
+        cfg.build(Path("."))
+
+
+def test_config_example_ur5_with_the_wrist_locked():
+    pytest.importorskip("example_robot_data")
+    wrist = {"wrist_1_joint": -np.pi / 2, "wrist_2_joint": np.pi / 2, "wrist_3_joint": 0.0}
+    cfg = UrdfRobotConfig(kind="urdf", example="ur5", frame="tool0", task_axes=[0, 1, 2], locked_joints=wrist,
+                          uncertain="payload", payload_mass=2.0)  # fmt: skip
+    r = cfg.build(Path("."))
+    assert r.joint_names == ["shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint"]
+    assert r.urdf == "example_robot_data:ur5" and r.param_names == ["payload_mass"] and r.parametrisation_exact
+    q, dq, v, a = states(11, 4, 3)
+    Y, y0 = r.regressor(q, dq, v, a)
+    np.testing.assert_allclose(Y @ r.theta_true + y0, true_dynamics(r, q, dq, v, a), atol=1e-9)
 
 
 def test_module_import_does_not_import_pinocchio():
@@ -329,3 +338,52 @@ def test_pickle_round_trip(arm3):
     for got, want in zip(r.regressor(q, dq, v, a), arm3.regressor(q, dq, v, a), strict=True):
         np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(r.forward_dynamics(q, dq, a), arm3.forward_dynamics(q, dq, a))
+
+
+# --- inertial values (issue 14 item 18) -----------------------------------------------------------
+def _twolink_with(tmp_path: Path, mass1: str, mass2: str = "1.0", name: str = "arm.urdf") -> Path:
+    text = TWOLINK.read_text()
+    assert text.count('<mass value="1.5"/>') == 1 and text.count('<mass value="1.0"/>') == 1
+    text = text.replace('<mass value="1.5"/>', f'<mass value="{mass1}"/>').replace(
+        '<mass value="1.0"/>', f'<mass value="{mass2}"/>'
+    )
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    "mass, why", [("abc", "not a finite number"), ("nan", "not a finite number"), ("1e400", "not a finite number"),
+                  ("", "not a finite number"), ("-1.5", "negative")]  # fmt: skip
+)
+def test_bad_mass_is_rejected_naming_the_link_and_file(tmp_path, mass, why):
+    path = _twolink_with(tmp_path, mass)
+    with pytest.raises(ValueError, match=rf"arm\.urdf'?: link 'link1': <mass value=\"{mass}\"> is {why}"):
+        UrdfRobot(path, "ee", [0, 1])
+
+
+def test_bad_inertia_entry_is_rejected(tmp_path):
+    path = tmp_path / "arm.urdf"
+    path.write_text(TWOLINK.read_text().replace('ixx="0"', 'ixx="inf"', 1))
+    with pytest.raises(ValueError, match=r"link 'link1': <inertia ixx=\"inf\"> is not a finite number"):
+        UrdfRobot(path, "ee", [0, 1])
+
+
+def test_all_zero_masses_are_rejected(tmp_path):
+    with pytest.raises(ValueError, match=r"every moving link \['link1', 'link2', 'ee'\] has zero mass"):
+        UrdfRobot(_twolink_with(tmp_path, "0", "0.0"), "ee", [0, 1])
+    assert UrdfRobot(_twolink_with(tmp_path, "0", "1.0", "one.urdf"), "ee", [0, 1]).param_names == ["m_joint2"]
+
+
+def test_bad_mass_is_one_line_exit_2_from_the_cli(tmp_path):
+    (tmp_path / "robots").mkdir()
+    _twolink_with(tmp_path / "robots", "abc", name="twolink.urdf")
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(
+        (ROBOTS.parent / "paper-urdf.toml").read_text().replace('name = "paper-urdf"', 'name = "s"')
+    )
+    r = subprocess.run([sys.executable, "-m", "blfrun.cli", "validate", str(scenario)], capture_output=True, text=True)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "s.toml" in lines[0] and "robot" in lines[0] and "twolink.urdf" in lines[0], r.stderr
+    assert "link 'link1'" in lines[0] and "Traceback" not in r.stderr

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from helpers import ROOT
@@ -51,3 +54,21 @@ def test_arm3_short_run_stays_in_its_3d_box():
     assert run.status == "ok" and len(run.metrics["min_constraint_margin"]) == 3
     assert min(run.metrics["min_constraint_margin"]) > 0
     assert run.data.filter(like="theta_hat_").shape[1] == 3
+
+
+def test_ur5_with_the_wrist_locked_passes_blfrun_check(tmp_path):
+    """The shipped real-arm scenario (needs the robots extra: example-robot-data-loaders)."""
+    pytest.importorskip("example_robot_data")
+    junit = tmp_path / "junit.xml"
+    r = subprocess.run([sys.executable, "-m", "blfrun.cli", "check", str(ROOT / "scenarios" / "ur5.toml"),
+                        "--junit", str(junit)], capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "ur5 (" in r.stdout and "run ok" in r.stdout and "as expected" in r.stdout
+    assert 'failures="0"' in junit.read_text()
+
+
+def test_ur5_estimates_its_payload():
+    pytest.importorskip("example_robot_data")
+    run = blfrun.simulate(load("ur5", output_dt=0.1))
+    assert run.status == "ok" and min(run.metrics["min_constraint_margin"]) > 0
+    assert abs(run.metrics["theta_hat_final"][0] - 2.0) < 0.05  # the 2 kg payload, from θ̂(0) = 0

@@ -44,7 +44,7 @@ from blfrun.robots.base import Robot
 if TYPE_CHECKING:  # pragma: no cover
     import pinocchio as pin
 
-__all__ = ["UrdfRobot", "UrdfRobotConfig", "FRICTION_EPS", "GRAVITY"]
+__all__ = ["UrdfRobot", "UrdfRobotConfig", "FRICTION_EPS", "GRAVITY", "check_urdf_inertials"]
 
 FRICTION_EPS = 1e-3
 """Smoothing velocity ε of the Coulomb friction F_c tanh(q̇/ε), rad/s."""
@@ -63,6 +63,57 @@ def _point_mass_params(c: np.ndarray) -> np.ndarray:
     return np.array(
         [1.0, cx, cy, cz, cy * cy + cz * cz, -cx * cy, cx * cx + cz * cz, -cx * cz, -cy * cz, cx * cx + cy * cy]
     )
+
+
+def check_urdf_inertials(path: Path) -> None:
+    """Reject a URDF whose ``<inertial>`` numbers are not finite, or whose masses are negative.
+
+    urdfdom reads an unparsable mass (``"abc"``, ``"nan"``, ``"1e400"``) as 0 and accepts a negative one, so
+    such a link would silently become massless (or unphysical) and every check would still pass.
+
+    Parameters
+    ----------
+    path : Path
+        The URDF file.
+
+    Raises
+    ------
+    ValueError
+        Naming the file and the link, if the XML is malformed, a ``<mass value>`` or an ``<inertia>`` entry is
+        not a finite number, or a mass is negative.
+    """
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError) as exc:
+        raise ValueError(f"could not parse URDF file {str(path)!r}: {exc}") from None
+    for link in root.iter("link"):
+        name = link.get("name", "?")
+        for inertial in link.findall("inertial"):
+            where = f"URDF file {str(path)!r}: link {name!r}"
+            mass = inertial.find("mass")
+            entries = [] if mass is None else [("mass value", mass.get("value"))]
+            inertia = inertial.find("inertia")
+            if inertia is not None:
+                entries += [(f"inertia {k}", inertia.get(k, "0")) for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")]
+            for what, text in entries:
+                try:
+                    value = float(text) if text is not None else float("nan")
+                except ValueError:
+                    value = float("nan")
+                if not np.isfinite(value):
+                    raise ValueError(f'{where}: <{what}="{text}"> is not a finite number')
+                if what == "mass value" and value < 0:
+                    raise ValueError(f'{where}: <mass value="{text}"> is negative (a mass in kg must be >= 0)')
+
+
+def _check_model_masses(model: pin.Model, source: str) -> None:
+    """Reject a Pinocchio model (from a URDF or a loader) with a body of non-finite or negative mass."""
+    for j in range(1, model.njoints):
+        m = float(model.inertias[j].mass)
+        if not (np.isfinite(m) and m >= 0):
+            raise ValueError(f"URDF {source!r}: the body of joint {model.names[j]!r} has mass {m} (must be >= 0)")
 
 
 class UrdfRobot(Robot):
@@ -146,10 +197,12 @@ class UrdfRobot(Robot):
             self.urdf = str(source or path)
             if not path.is_file():
                 raise ValueError(f"URDF file {str(path)!r} does not exist")
+            check_urdf_inertials(path)
             try:
                 full = pin.buildModelFromUrdf(str(path))
             except Exception as exc:  # pinocchio raises ValueError/RuntimeError on malformed files
                 raise ValueError(f"could not parse URDF file {str(path)!r}: {exc}") from exc
+        _check_model_masses(full, self.urdf)
 
         # --- lock joints --------------------------------------------------------------------------
         if self.locked_joints:
@@ -172,6 +225,12 @@ class UrdfRobot(Robot):
         else:
             model = full
         self.joint_names = [model.names[j] for j in range(1, model.njoints)]
+        if not any(model.inertias[j].mass > 0 for j in range(1, model.njoints)):
+            links = [f.name for f in model.frames if f.type == pin.FrameType.BODY and f.parentJoint != 0]
+            raise ValueError(
+                f"URDF {self.urdf!r}: every moving link {links} has zero mass, so the arm has no inertia "
+                "(give the links their <inertial><mass value=...> in kg)"
+            )
         if model.nq != model.nv:
             bad = [model.names[j] for j in range(1, model.njoints) if model.nqs[j] != model.nvs[j]]
             raise ValueError(
