@@ -353,8 +353,14 @@ def _twolink_with(tmp_path: Path, mass1: str, mass2: str = "1.0", name: str = "a
 
 
 @pytest.mark.parametrize(
-    "mass, why", [("abc", "not a finite number"), ("nan", "not a finite number"), ("1e400", "not a finite number"),
-                  ("", "not a finite number"), ("-1.5", "negative")]  # fmt: skip
+    "mass, why",
+    [
+        ("abc", "not a finite number"),
+        ("nan", "not a finite number"),
+        ("1e400", "not a finite number"),
+        ("", "not a finite number"),
+        ("-1.5", "negative"),
+    ],  # fmt: skip
 )
 def test_bad_mass_is_rejected_naming_the_link_and_file(tmp_path, mass, why):
     path = _twolink_with(tmp_path, mass)
@@ -379,9 +385,7 @@ def test_bad_mass_is_one_line_exit_2_from_the_cli(tmp_path):
     (tmp_path / "robots").mkdir()
     _twolink_with(tmp_path / "robots", "abc", name="twolink.urdf")
     scenario = tmp_path / "s.toml"
-    scenario.write_text(
-        (ROBOTS.parent / "paper-urdf.toml").read_text().replace('name = "paper-urdf"', 'name = "s"')
-    )
+    scenario.write_text((ROBOTS.parent / "paper-urdf.toml").read_text().replace('name = "paper-urdf"', 'name = "s"'))
     r = subprocess.run([sys.executable, "-m", "blfrun.cli", "validate", str(scenario)], capture_output=True, text=True)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
