@@ -253,6 +253,28 @@ def schema(
     typer.echo(json.dumps(Scenario.model_json_schema(by_alias=True), indent=2))
 
 
+@app.command()
+def init(
+    template: Annotated[str, typer.Argument(help="Starter: paper, urdf or ablation (see --list).")] = "paper",
+    directory: Annotated[Path, typer.Argument(help="Folder to write into (created if missing).")] = Path("."),
+    force: Annotated[bool, typer.Option("--force", help="Overwrite the starter's files if they exist.")] = False,
+    list_: Annotated[bool, typer.Option("--list", help="List the starters and exit.")] = False,
+) -> None:
+    """Write a commented starter scenario (and sweep file) into a folder; existing files are kept (exit 2)."""
+    from blfrun.starters import STARTERS, write_starter
+
+    if list_:
+        for s in STARTERS.values():
+            typer.echo(f"{s.name:10s} {s.summary}")
+        return
+    written = write_starter(template, directory, force=force)
+    for path in written:
+        typer.echo(f"wrote {path}")
+    typer.echo("next" + ("" if directory == Path(".") else f", in {directory}") + ":")
+    for step in STARTERS[template].next_steps:
+        typer.echo(f"  {step}")
+
+
 def main() -> None:
     """Console-script entry point: run the app, turning user errors into exit code 2."""
     try:

@@ -1,0 +1,112 @@
+"""``blfrun init``: the starters are written, validate and run, and existing files are never lost."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from helpers import ROOT
+
+from blfrun.starters import STARTERS, StarterError, shipped_scenarios, starter_files, write_starter
+from blfrun.sweep.spec import load_sweep
+
+
+def blfrun(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=600)  # fmt: skip
+
+
+def test_shipped_scenarios_of_a_source_checkout_are_the_root_scenarios():
+    assert shipped_scenarios() == ROOT / "scenarios"
+
+
+def test_list():
+    r = blfrun("init", "--list")
+    assert r.returncode == 0, r.stderr
+    assert [line.split()[0] for line in r.stdout.splitlines()] == ["paper", "urdf", "ablation"]
+
+
+@pytest.mark.parametrize("name", list(STARTERS))
+def test_written_scenarios_validate(tmp_path, name):
+    r = blfrun("init", name, str(tmp_path / "x"))
+    assert r.returncode == 0, r.stderr
+    written = sorted(p.relative_to(tmp_path / "x").as_posix() for p in (tmp_path / "x").rglob("*") if p.is_file())
+    assert written == sorted(f.path for f in STARTERS[name].files)
+    for f in STARTERS[name].files:
+        text = (tmp_path / "x" / f.path).read_text()
+        assert f"wrote {tmp_path / 'x' / f.path}" in r.stdout
+        if f.source:  # the shipped file, below a header of comments
+            assert text.endswith((shipped_scenarios() / f.source).read_text())
+    scenarios = [f.path for f in STARTERS[name].files if f.path.endswith(".toml") and f.path != "ablation.toml"]
+    v = blfrun("validate", *scenarios, cwd=tmp_path / "x")
+    assert v.returncode == 0, v.stderr
+    assert v.stdout.count(": ok (") == len(scenarios)
+
+
+def test_paper_starter_runs_from_the_current_folder(tmp_path):
+    assert blfrun("init", cwd=tmp_path).returncode == 0  # the defaults: the paper starter, here
+    r = blfrun("simulate", "paper.toml", "--no-report", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((tmp_path / "reports" / "paper" / "summary.json").read_text())
+    assert summary["status"] == "ok" and all(c["as_expected"] for c in summary["checks"])
+
+
+def test_urdf_starter_runs(tmp_path):
+    assert blfrun("init", "urdf", str(tmp_path)).returncode == 0
+    r = blfrun("check", "arm3.toml", cwd=tmp_path)  # robot.urdf = "robots/arm3.urdf", written beside it
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "as expected" in r.stdout
+
+
+def test_ablation_sweep_expands_and_validates(tmp_path):
+    write_starter("ablation", tmp_path)
+    sweep = load_sweep(tmp_path / "ablation.toml")
+    runs = sweep.runs()  # the scenario models and the build-time checks of every run
+    assert len(runs) == 4 and not any(r.invalid for r in runs)
+    assert {(r.scenario.controller.barrier, r.scenario.controller.sigma) for r in runs} == {
+        ("time-varying", 0.0), ("time-varying", 0.01), ("constant", 0.0), ("constant", 0.01)}  # fmt: skip
+    assert all(r.scenario.simulation.duration == 25.0 for r in runs)
+
+
+@pytest.mark.slow
+def test_ablation_sweep_runs(tmp_path):
+    write_starter("ablation", tmp_path)
+    r = blfrun("sweep", "ablation.toml", "--workers", "1", cwd=tmp_path)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert (tmp_path / "reports" / "sweeps" / "ablation" / "results.csv").is_file()
+
+
+def test_existing_files_are_kept_exit_2(tmp_path):
+    (tmp_path / "paper.toml").write_text("mine\n")
+    r = blfrun("init", "ablation", str(tmp_path))
+    assert r.returncode == 2
+    assert (
+        r.stderr.strip()
+        == f"error: {tmp_path / 'paper.toml'} already exists; nothing written (use --force to overwrite)"
+    )
+    assert (tmp_path / "paper.toml").read_text() == "mine\n"
+    assert not (tmp_path / "ablation.toml").exists()  # all or nothing
+    r = blfrun("init", "ablation", str(tmp_path), "--force")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "paper.toml").read_text().startswith("# The base scenario of ablation.toml.")
+
+
+def test_unknown_starter_and_bad_target_exit_2(tmp_path):
+    r = blfrun("init", "papr", str(tmp_path))
+    assert r.returncode == 2 and "unknown starter 'papr' (did you mean 'paper'?)" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not list(tmp_path.iterdir())
+    (tmp_path / "file").write_text("")
+    r = blfrun("init", "paper", str(tmp_path / "file"))
+    assert r.returncode == 2 and "not a folder" in r.stderr
+    (tmp_path / "d" / "paper.toml").mkdir(parents=True)
+    with pytest.raises(StarterError, match="a folder where the starter writes a file"):
+        write_starter("paper", tmp_path / "d", force=True)
+
+
+def test_starter_lookup():
+    assert starter_files("urdf").name == "urdf"
+    with pytest.raises(StarterError, match="the starters are paper, urdf, ablation"):
+        starter_files("nope")
