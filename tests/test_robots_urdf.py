@@ -391,3 +391,20 @@ def test_bad_mass_is_one_line_exit_2_from_the_cli(tmp_path):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "s.toml" in lines[0] and "robot" in lines[0] and "twolink.urdf" in lines[0], r.stderr
     assert "link 'link1'" in lines[0] and "Traceback" not in r.stderr
+
+
+def test_a_description_urdf_copied_away_from_its_meshes_gives_the_same_dynamics(tmp_path):
+    """docs/robots.md: package:// mesh URIs need not resolve; only joints and inertials are read."""
+    erd = pytest.importorskip("example_robot_data")
+    source = Path(erd.getModelPath("ur_description/urdf/ur5_robot.urdf")) / "ur_description/urdf/ur5_robot.urdf"
+    assert "package://" in source.read_text()
+    copy = tmp_path / "ur5.urdf"
+    copy.write_text(source.read_text())
+    wrist = {"wrist_1_joint": -np.pi / 2, "wrist_2_joint": np.pi / 2, "wrist_3_joint": 0.0}
+    cfg = dict(kind="urdf", frame="tool0", task_axes=[0, 1, 2], locked_joints=wrist)
+    from_file = UrdfRobotConfig(urdf=str(copy), **cfg).build(tmp_path)
+    from_example = UrdfRobotConfig(example="ur5", **cfg).build(tmp_path)
+    q, dq, v, a = states(12, 3, 3)
+    np.testing.assert_allclose(from_file.fk(q), from_example.fk(q), atol=1e-14)
+    np.testing.assert_allclose(from_file.mass_matrix(q), from_example.mass_matrix(q), atol=1e-12)
+    np.testing.assert_allclose(from_file.gravity(q), from_example.gravity(q), atol=1e-12)
