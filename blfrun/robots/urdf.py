@@ -79,15 +79,15 @@ def check_urdf_inertials(path: Path) -> None:
     Raises
     ------
     ValueError
-        Naming the file and the link, if the XML is malformed, a ``<mass value>`` or an ``<inertia>`` entry is
-        not a finite number, or a mass is negative.
+        Naming the file and the link, if a ``<mass value>`` or an ``<inertia>`` entry is not a finite number,
+        or a mass is negative.
     """
     import xml.etree.ElementTree as ET
 
     try:
         root = ET.parse(path).getroot()
-    except (ET.ParseError, OSError) as exc:
-        raise ValueError(f"could not parse URDF file {str(path)!r}: {exc}") from None
+    except (ET.ParseError, OSError):
+        return  # malformed XML: Pinocchio's parser reports it (in the message users already know)
     for link in root.iter("link"):
         name = link.get("name", "?")
         for inertial in link.findall("inertial"):
