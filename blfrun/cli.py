@@ -255,8 +255,12 @@ def schema(
 
 @app.command()
 def init(
-    template: Annotated[str, typer.Argument(help="Starter: paper, urdf or ablation (see --list).")] = "paper",
-    directory: Annotated[Path, typer.Argument(help="Folder to write into (created if missing).")] = Path("."),
+    template: Annotated[
+        str, typer.Argument(metavar="TEMPLATE", help="Starter: paper, urdf or ablation (see --list).")
+    ] = "paper",
+    directory: Annotated[
+        Path, typer.Argument(metavar="DIR", help="Folder to write into (created if missing).")
+    ] = Path("."),
     force: Annotated[bool, typer.Option("--force", help="Overwrite the starter's files if they exist.")] = False,
     list_: Annotated[bool, typer.Option("--list", help="List the starters and exit.")] = False,
 ) -> None:
