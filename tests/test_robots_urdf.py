@@ -308,7 +308,9 @@ def test_config_build_and_validation():
 def test_config_example_without_package(monkeypatch):
     monkeypatch.setitem(sys.modules, "example_robot_data", None)  # `import example_robot_data` raises ImportError
     cfg = UrdfRobotConfig(kind="urdf", example="ur5", frame="tool0", task_axes=[0, 1, 2])
-    with pytest.raises(ValueError, match=r"needs the optional package .*pip install 'blfrun\[robots\]'"):
+    with pytest.raises(
+        ValueError, match=r"the optional package example-robot-data-loaders \(pip install 'blfrun\[robots\]'\)"
+    ):
         cfg.build(Path("."))
 
 

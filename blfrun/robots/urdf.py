@@ -736,8 +736,8 @@ class UrdfRobotConfig(Section):
             import example_robot_data
         except ImportError as exc:
             raise ValueError(
-                f"robot example {self.example!r} needs the optional package example-robot-data "
-                "(pip install 'blfrun[robots]'), which is not installed"
+                f"robot example {self.example!r} needs the example_robot_data module, from the optional package "
+                "example-robot-data-loaders (pip install 'blfrun[robots]'), which is not installed"
             ) from exc
         try:
             wrapper = example_robot_data.load(self.example)
