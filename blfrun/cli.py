@@ -102,11 +102,11 @@ def simulate(
         f"  min constraint margin {_fmt(m['min_constraint_margin'])} m, final tracking error "
         f"{m['tracking_error_final']:.3g} m, {m['rhs_evaluations']} rhs evaluations, {m['wall_time_s']:.2f} s"
     )
-    checks = run.extra.get("checks")
-    if run.extra.get("checks_error"):
-        typer.echo(f"  checks could not be evaluated: {run.extra['checks_error']}", err=True)
+    checks = run.checks
+    if run.checks_error:
+        typer.echo(f"  checks could not be evaluated: {run.checks_error}", err=True)
     if checks:
-        bad = [c["name"] for c in checks if not c.get("as_expected", True)]
+        bad = [c.name for c in checks if c.as_expected is False]
         typer.echo(f"  checks: {len(checks) - len(bad)}/{len(checks)} as expected" + (f" (not: {', '.join(bad)})"
                                                                                         if bad else ""))
     typer.echo(f"  wrote {out_dir}")
@@ -193,7 +193,8 @@ def check(
     list_checks: Annotated[bool, typer.Option("--list", help="List the checks and exit.")] = False,
 ) -> None:
     """Assert Theorem 1 in CI: exit 0 when every required check is as expected, 1 when one is not, 2 on bad input."""
-    from blfrun.checks import CHECKS, format_limit, format_value, load_target, run_target
+    from blfrun.checks import CHECKS, format_limit, format_value
+    from blfrun.ci import load_target, run_target
     from blfrun.junit import SuiteResult, write_junit
 
     if list_checks:

@@ -48,7 +48,7 @@ Theorem 1 and the departures
 :func:`describe` lists the active departures for ``run.extra["departures"]`` and says which void Theorem 1: all
 but a *measured* spike (a bounded force the controller measures is just a larger F_e: Assumption 2 still holds,
 with the F_e of the set-up raised accordingly). A torque limit voids it only if the run reaches the limit
-(``engaged``, known after the run). :func:`theorem_rule` is registered in :data:`blfrun.theory.HYPOTHESIS_RULES`.
+(``engaged``, known after the run). :func:`theorem_rule` is listed in :data:`blfrun.theory.HYPOTHESIS_RULES`.
 """
 
 from __future__ import annotations
@@ -631,15 +631,3 @@ def theorem_rule(s: Scenario, robot: Robot) -> str | None:
     """Why the scenario's departures void Theorem 1 (for :data:`blfrun.theory.HYPOTHESIS_RULES`), or None."""
     reasons = [f"{d['summary']}: {d['reason']}" for d in describe(s) if d["voids_theorem1"]]
     return "; ".join(reasons) or None
-
-
-def _register() -> None:
-    try:
-        from blfrun import theory
-    except ImportError:  # pragma: no cover - the theory module is optional here
-        return
-    if theorem_rule not in theory.HYPOTHESIS_RULES:
-        theory.HYPOTHESIS_RULES.append(theorem_rule)
-
-
-_register()

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
+from blfrun.checks.formatting import format_limit, format_value
 from blfrun.io import atomic_write_bytes
 
 __all__ = ["SuiteResult", "junit_xml", "write_junit"]
@@ -48,8 +49,6 @@ class SuiteResult:
 
 
 def _text(c: dict) -> str:
-    from blfrun.checks import format_limit, format_value
-
     lines = [
         f"{c['name']}: {c.get('title', '')}",
         f"status {c['status']} (expected {c.get('expected')}), value {format_value(c)}, limit {format_limit(c)}",

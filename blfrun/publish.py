@@ -56,15 +56,15 @@ def guard_run_dir(s: Scenario, out_dir: Path, force: bool) -> None:
 
 
 def _attach_checks(run: Run) -> None:
-    """Theorem 1's constants and the checks into ``run.extra`` (so into summary.json), unless already there."""
-    if "checks" in run.extra or "checks_error" in run.extra:
+    """Theorem 1's constants and the checks into the run (so into summary.json), unless already there."""
+    if run.checks is not None or run.checks_error is not None:
         return
     from blfrun.checks import check_run
 
     try:
         check_run(run)
     except Exception as e:  # noqa: BLE001 - the run's results are still written; the error is reported
-        run.extra["checks_error"] = f"{type(e).__name__}: {e}"
+        run.checks_error = f"{type(e).__name__}: {e}"
 
 
 def publish_run(run: Run, out_dir: Path, report: bool = True, animation: bool = False) -> Path:

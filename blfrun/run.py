@@ -1,4 +1,10 @@
-"""A finished run: its time series, status, metrics and provenance; writing and reading run folders."""
+"""A finished run: its time series, status, metrics, theory, checks and provenance; writing and reading run folders.
+
+The time series are read as arrays through :meth:`Run.signal` (:class:`TimeSeries`: ``run.signal("z")`` is the
+(N, n) array of z at the output samples, ``run.signal("z", steps=True)`` the samples and the accepted integration
+steps merged in time order, computed once); the DataFrames ``run.data`` / ``run.steps`` are the export format
+(timeseries.csv, steps.csv, :meth:`Run.to_pandas`).
+"""
 
 from __future__ import annotations
 
@@ -12,14 +18,17 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from blfrun.io import atomic_write_json, atomic_write_text
+from blfrun.statuses import RunStatus
 
 if TYPE_CHECKING:
     import pandas as pd
 
     from blfrun.build import Setup
+    from blfrun.checks import Check, Verdict
     from blfrun.scenario import Scenario
+    from blfrun.theory import Theory
 
-__all__ = ["Run", "signals_frame", "write_run", "read_run", "SERIES", "STATUSES", "provenance"]
+__all__ = ["Run", "TimeSeries", "signals_frame", "write_run", "read_run", "SERIES", "STATUSES", "provenance"]
 
 # Time-series columns: (stem, per-axis kind) with kind "n" (task/joint axes), "p" (parameters), or None.
 SERIES: list[tuple[str, str | None]] = [
@@ -32,7 +41,66 @@ SERIES: list[tuple[str, str | None]] = [
 # Columns written only when the loop provides them (runs with departures: blfrun.departures).
 OPTIONAL_SERIES: list[tuple[str, str | None]] = [("f_e_true", "n"), ("tau_applied", "n"), ("dV_2_departure", None)]
 
-STATUSES = ("ok", "barrier-crossed", "precision-lost", "non-finite", "solver-failed", "infeasible-start")
+STATUSES: tuple[str, ...] = tuple(RunStatus)  # kept for callers that list the statuses
+
+
+class TimeSeries:
+    """A run's time series as arrays, at the output samples and at the accepted integration steps.
+
+    In the spirit of python-control's ``TimeResponseData``: :meth:`signal` returns a signal by name as an array,
+    per-axis signals (columns ``stem_1 … stem_n``) as (N, n), scalar ones (``t``, ``V_2``, ``dV_2``) as (N,).
+    ``steps=True`` merges the samples and the steps in time order (samples first at equal times), so extrema
+    lasting microseconds between samples are seen. Every array is computed once and cached; treat the frames as
+    read-only.
+    """
+
+    def __init__(self, data: pd.DataFrame, steps: pd.DataFrame) -> None:
+        self.data, self.steps = data, steps
+        self._cache: dict[tuple[str, bool], np.ndarray] = {}
+        self._order: np.ndarray | None = None
+
+    def _columns(self, name: str) -> list[str]:
+        cols = list(self.data.columns)
+        if name in cols:
+            return [name]
+        stem = name + "_"
+        found = [c for c in cols if c.startswith(stem) and c[len(stem):].isdigit()]
+        if not found:
+            raise KeyError(f"no signal {name!r} in this run (columns: {', '.join(cols)})")
+        return sorted(found, key=lambda c: int(c[len(stem):]))
+
+    @property
+    def order(self) -> np.ndarray:
+        """Indices that put the concatenated samples and steps in time order (stable)."""
+        if self._order is None:
+            t = np.concatenate([self.data["t"].to_numpy(float), self._steps_col("t")])
+            self._order = np.argsort(t, kind="stable")
+        return self._order
+
+    def _steps_col(self, col: str) -> np.ndarray:
+        return self.steps[col].to_numpy(float) if len(self.steps) else np.zeros(0)
+
+    def signal(self, name: str, steps: bool = False) -> np.ndarray:
+        """The signal ``name`` at the samples, or (``steps=True``) at the samples and steps in time order."""
+        key = (name, steps)
+        if key not in self._cache:
+            cols = self._columns(name)
+            a = self.data[cols].to_numpy(float)
+            if steps:
+                b = self.steps[cols].to_numpy(float) if len(self.steps) else np.zeros((0, len(cols)))
+                a = np.concatenate([a, b])[self.order]
+            self._cache[key] = a[:, 0] if cols == [name] else a
+        return self._cache[key]
+
+    def is_step(self) -> np.ndarray:
+        """For each row of the merged series: True at an integration step, False at an output sample."""
+        return (self.order >= len(self.data))
+
+    def matrix(self) -> tuple[list[str], np.ndarray]:
+        """Every column (names, merged (N, C) array in time order): for checks over all signals at once."""
+        cols = list(self.data.columns)
+        b = self.steps[cols].to_numpy(float) if len(self.steps) else np.zeros((0, len(cols)))
+        return cols, np.concatenate([self.data.to_numpy(float), b])[self.order]
 
 
 def signals_frame(t: np.ndarray, sig: dict[str, np.ndarray]) -> pd.DataFrame:
@@ -77,26 +145,32 @@ class Run:
     Attributes
     ----------
     scenario : Scenario
-    status : str
-        One of :data:`STATUSES`.
+    status : RunStatus
+        How the run ended.
     message : str
         Human-readable explanation of the status.
     event : dict or None
         Where the run stopped early: ``time``, ``coordinate`` (1-based) and ``kind``.
     data : pandas.DataFrame
-        The time series at the output samples (plus the stop time if the run ended early).
+        The time series at the output samples (plus the stop time if the run ended early): the export format;
+        read signals with :meth:`signal`.
     steps : pandas.DataFrame
         The same columns at every accepted integration step (closest approaches between samples).
     metrics : dict
     solver : dict
         Engine, counts of evaluations and steps, wall time.
     provenance : dict
-    extra : dict
-        Sections added by later stages (``checks``, ``theory``).
+    departures : list of dict or None
+        The departures from the paper's setting and what the run showed (:func:`blfrun.departures.run_report`).
+    theory, checks, verdict
+        Theorem 1's constants, the checks and their verdict (:func:`blfrun.checks.check_run`); None until
+        checked.
+    checks_error : str or None
+        Why the checks could not be evaluated (then ``checks`` is None).
     """
 
     scenario: Scenario
-    status: str
+    status: RunStatus
     message: str
     event: dict | None
     data: pd.DataFrame
@@ -104,27 +178,74 @@ class Run:
     metrics: dict
     solver: dict
     provenance: dict
-    extra: dict = field(default_factory=dict)
+    departures: list[dict] | None = None
+    theory: Theory | None = None
+    checks: list[Check] | None = None
+    verdict: Verdict | None = None
+    checks_error: str | None = None
     setup: Setup | None = field(default=None, repr=False)
+    _series: TimeSeries | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def ok(self) -> bool:
         """True when the run reached the end of its horizon."""
-        return self.status == "ok"
+        return self.status == RunStatus.OK
+
+    @property
+    def series(self) -> TimeSeries:
+        """The time series as arrays (rebuilt if ``data`` or ``steps`` was replaced)."""
+        s = self._series
+        if s is None or s.data is not self.data or s.steps is not self.steps:
+            s = self._series = TimeSeries(self.data, self.steps)
+        return s
+
+    def signal(self, name: str, steps: bool = False) -> np.ndarray:
+        """A signal as an array: (N, n) per axis (``"z"``, ``"tau"``), (N,) scalar (``"t"``, ``"V_2"``).
+
+        Parameters
+        ----------
+        name : str
+            A column stem of :data:`SERIES` (or a column name).
+        steps : bool
+            Also the accepted integration steps, merged with the samples in time order.
+        """
+        return self.series.signal(name, steps)
+
+    def to_pandas(self, steps: bool = False) -> pd.DataFrame:
+        """The time series as a DataFrame: the output samples, or samples and steps in time order (column
+        ``step``: True at an integration step)."""
+        if not steps:
+            return self.data.copy()
+        import pandas as pd
+
+        both = pd.concat([self.data.assign(step=False), self.steps.assign(step=True)], ignore_index=True)
+        return both.iloc[self.series.order].reset_index(drop=True)
 
     def summary(self) -> dict[str, Any]:
         """The content of ``summary.json``."""
-        return {
+        out: dict[str, Any] = {
             "name": self.scenario.name,
-            "status": self.status,
+            "status": str(self.status),
             "message": self.message,
             "event": self.event,
             "metrics": self.metrics,
             "solver": self.solver,
             "provenance": self.provenance,
-            **self.extra,
-            "scenario": self.scenario.resolved_dict(),
         }
+        if self.departures is not None:
+            out["departures"] = self.departures
+        if self.theory is not None:
+            out["theory"] = self.theory.to_dict()
+        if self.checks is not None:
+            out["checks"] = [c.to_dict() for c in self.checks]
+        if self.verdict is not None:
+            out["verdict"] = self.verdict.to_dict()
+        if self.checks_error is not None:
+            out["checks_error"] = self.checks_error
+        out["scenario"] = self.scenario.resolved_dict()
+        return out
+
+    # (the report's plot() / _repr_html_() methods follow here)
 
 
 def write_run(run: Run, out_dir: Path) -> Path:

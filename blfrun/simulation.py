@@ -12,17 +12,17 @@ from blfrun.closedloop import DOMAIN_OK, describe_code
 from blfrun.engines import RawResult, SolverStats, integrate_setup
 from blfrun.integrate import STATUS_MAX_STEPS, STATUS_OK, STATUS_STEP_UNDERFLOW, STATUS_STOPPED
 from blfrun.metrics import compute_metrics
+from blfrun.modes import BarrierMode
 from blfrun.run import Run, provenance, signals_frame
 from blfrun.scenario import Scenario
+from blfrun.statuses import RunStatus
 
 __all__ = ["simulate", "simulate_setup", "classify"]
-
-_KIND = {"barrier-crossed": "barrier", "precision-lost": "resolution", "non-finite": "non-finite"}
 
 
 def _closing_barrier(setup: Setup, raw: RawResult) -> tuple[int, float] | None:
     """(axis, limit) when the last state sits on a collapsing barrier (limit ≪ k_c or |ξ| ≈ 1)."""
-    if setup.scenario.controller.barrier == "none":
+    if setup.scenario.controller.barrier == BarrierMode.NONE:
         return None
     with np.errstate(all="ignore"):
         sig = setup.loop.evaluate(raw.t_last, raw.y[-1])
@@ -34,29 +34,30 @@ def _closing_barrier(setup: Setup, raw: RawResult) -> tuple[int, float] | None:
     return i, float(k[i])
 
 
-def classify(setup: Setup, raw: RawResult) -> tuple[str, str, dict | None]:
+def classify(setup: Setup, raw: RawResult) -> tuple[RunStatus, str, dict | None]:
     """(status, message, event) of an integration result."""
     sim = setup.scenario.simulation
     t = raw.t_last
     if raw.status == STATUS_OK:
-        return "ok", f"reached t = {t:g} s", None
+        return RunStatus.OK, f"reached t = {t:g} s", None
     if raw.status == STATUS_MAX_STEPS:
-        return "solver-failed", f"step budget of {sim.max_steps} attempts exhausted at t = {t:.9g} s", {
+        return RunStatus.SOLVER_FAILED, f"step budget of {sim.max_steps} attempts exhausted at t = {t:.9g} s", {
             "time": t, "coordinate": None, "kind": "max-steps"}  # fmt: skip
     if raw.status == STATUS_STEP_UNDERFLOW:
         closing = _closing_barrier(setup, raw)
         if closing is not None:
             i, k = closing
-            return "barrier-crossed", (
+            return RunStatus.BARRIER_CROSSED, (
                 f"the barrier on axis {i + 1} closed (min(k_a, k_b) = {k:.3g} m, |ξ| → 1) at t = {t:.9g} s: "
                 "the error cannot stay inside it and the step size underflowed there"
             ), {"time": t, "coordinate": i + 1, "kind": "barrier-collapse"}
-        return "solver-failed", f"step size underflow (error control) at t = {t:.9g} s", {
+        return RunStatus.SOLVER_FAILED, f"step size underflow (error control) at t = {t:.9g} s", {
             "time": t, "coordinate": None, "kind": "step-underflow"}  # fmt: skip
     assert raw.status == STATUS_STOPPED
-    status, i = describe_code(raw.code)
+    code_status, i = describe_code(raw.code)
+    status = RunStatus(code_status)
     coord = None if i is None else i + 1
-    if status == "barrier-crossed":
+    if status == RunStatus.BARRIER_CROSSED:
         from blfrun.closedloop import CODE_BOX
 
         box = raw.code >= CODE_BOX
@@ -67,7 +68,7 @@ def classify(setup: Setup, raw: RawResult) -> tuple[str, str, dict | None]:
         )
         msg = f"{what} at t = {t:.9g} s; integration cannot continue inside the domain"
         kind = "box" if box else "barrier"
-    elif status == "precision-lost":
+    elif status == RunStatus.PRECISION_LOST:
         msg = (
             f"barrier limit on axis {coord} fell below k_resolution = {sim.k_resolution:g} m at t = {t:.9g} s: "
             "double precision no longer resolves the error z (the reference is too deep in the saturation band)"
@@ -76,8 +77,8 @@ def classify(setup: Setup, raw: RawResult) -> tuple[str, str, dict | None]:
     else:
         msg = f"non-finite value in the closed loop at t = {t:.9g} s"
         kind = "non-finite"
-    if t == 0.0 and raw.stats.steps_accepted == 0 and status == "barrier-crossed":
-        status = "infeasible-start"
+    if t == 0.0 and raw.stats.steps_accepted == 0 and status == RunStatus.BARRIER_CROSSED:
+        status = RunStatus.INFEASIBLE_START
         msg = (
             f"the initial error violates the {setup.scenario.controller.barrier} barrier on axis {coord} "
             "(|ξ_i(0)| ≥ 1): this start is outside the barrier's set of feasible initial positions"
@@ -118,7 +119,7 @@ def simulate_setup(
     if s.departures.active:
         from blfrun.departures import run_report
 
-        run.extra["departures"] = run_report(setup, run)
+        run.departures = run_report(setup, run)
     return run
 
 

@@ -1,6 +1,6 @@
 """Theorem 1's constants and the a-priori facts of a scenario, computed before (and independently of) the run.
 
-Everything here follows DESIGN.md §3, with the paper's misprints corrected:
+Everything here follows docs/mathematics.md, with the paper's misprints corrected:
 
 * μ of (35) = min{2κ_z,i, 2λ_min(K_v − ½I)/λ_max(M_x), σ/λ_max(Γ⁻¹)} with λ_max(M_x) the largest eigenvalue of
   the true task-space inertia M_x = J^{-T} M J^{-1} over the whole constrained box (surveyed on a grid through
@@ -18,8 +18,11 @@ Remark 1's feasible fraction of initial positions.
 The smallest barrier limit
 --------------------------
 x̄_r = x_d + ζ does not depend on the closed loop: ζ obeys the linear admittance (12) driven by the known f_e.
-So k_a = k_c + x_r and k_b = k_c − x_r are known *a priori*; :func:`reference_envelope` integrates (12) to
-1e-12 and takes the minimum. In the saturation band, k_b = γ exp(−(x̄_r − βk_c)/γ), γ = (1 − β)k_c (13).
+So k_a = k_c + x_r and k_b = k_c − x_r are known *a priori*. (12) is linear and the force piecewise polynomial
+plus sinusoid, so ζ has a closed form (:class:`AdmittanceResponse`: a particular solution piece by piece plus
+the homogeneous response carried across the breakpoints); :func:`reference_envelope` searches it on a bounded grid
+and refines the minimum: milliseconds for any force, trajectory or gains, whatever the force's frequency. In the
+saturation band, k_b = γ exp(−(x̄_r − βk_c)/γ), γ = (1 − β)k_c (13).
 
 For any force with |f_e,i(t)| ≤ F (Assumption 2 gives F = F_e for every axis, since |f_e,i| ≤ ‖f_e‖),
 ζ_i = h_i * f_e,i with h_i the impulse response of 1/(k_m s² + k_v s + k_k), so |ζ_i(t)| ≤ F ‖h_i‖₁, and the
@@ -36,18 +39,20 @@ precision resolves (z = x − x_r is a difference of two numbers ≈ k_c).
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING, Any, get_type_hints
 
 import numpy as np
 
 from blfrun.barriers import barrier_limits, barrier_terms
+from blfrun.departures import theorem_rule as departures_rule
+from blfrun.modes import BarrierMode, SaturationMode
 from blfrun.reference import shape_reference
-from blfrun.signals import ScalarSignal
+from blfrun.scenario import _file_digests as file_digests
+from blfrun.signals import Channel, Signal
 from blfrun.workspace import box_grid, default_grid
 
 if TYPE_CHECKING:
@@ -75,15 +80,6 @@ __all__ = [
 
 HypothesisRule = Callable[["Scenario", "Robot"], "str | None"]
 
-HYPOTHESIS_RULES: list[HypothesisRule] = []
-"""Extra hypotheses of Theorem 1 and Corollary 1, each ``rule(scenario, robot) -> reason or None``.
-
-A module that adds a departure from the paper's setting (sampled control, sensor noise, torque limits …)
-appends a rule here that returns why the departure voids the theorem (e.g. "control at 100 Hz with zero-order
-hold: the theorem is for continuous-time control"), so the theorem checks become not-applicable with that reason.
-"""
-
-
 def _parametrisation_rule(s: Scenario, robot: Robot) -> str | None:
     if getattr(robot, "parametrisation_exact", True) is False:
         return (
@@ -93,7 +89,11 @@ def _parametrisation_rule(s: Scenario, robot: Robot) -> str | None:
     return None
 
 
-HYPOTHESIS_RULES.append(_parametrisation_rule)
+HYPOTHESIS_RULES: tuple[HypothesisRule, ...] = (_parametrisation_rule, departures_rule)
+"""Hypotheses of Theorem 1 and Corollary 1 beyond the controller's own, each ``rule(scenario, robot) -> reason
+or None``: the regressor spans the plant (Property 3), and no departure from the paper's setting (sampled control,
+sensor noise, torque limits …: :func:`blfrun.departures.theorem_rule`) voids the theorem. Listed here, explicitly:
+a new rule is one entry of this tuple."""
 
 
 def _common_rules(s: Scenario, robot: Robot) -> list[str]:
@@ -117,14 +117,14 @@ def theorem_hypotheses(s: Scenario, robot: Robot, K_v: np.ndarray) -> list[str]:
     """
     out: list[str] = []
     c = s.controller
-    if c.barrier != "time-varying":
+    if c.barrier != BarrierMode.TIME_VARYING:
         out.append(f"the barrier is '{c.barrier}': Theorem 1 is proved for the time-varying asymmetric BLF (16)–(17)")
-    if s.reference.saturation == "hard":
+    if s.reference.saturation == SaturationMode.HARD:
         out.append(
             "hard saturation of the reference: x_r is not differentiable where x̄_r enters ±βk_c, which voids "
             "Property 4 (bounded ẋ_r, ẍ_r; α̇ needs ẍ_r)"
         )
-    elif s.reference.saturation == "none":
+    elif s.reference.saturation == SaturationMode.NONE:
         out.append("no saturation of the reference: x_r = x̄_r may leave the box, so (19) (k_a, k_b ≥ k̲ > 0) fails")
     if c.sigma <= 0:
         out.append("σ = 0: μ = 0 in (35) and (34) bounds nothing (Corollary 1 covers σ = 0 with f_e ≡ 0)")
@@ -141,9 +141,171 @@ def corollary_hypotheses(s: Scenario, robot: Robot, F_e: float) -> list[str]:
         out.append(f"σ = {s.controller.sigma:g} > 0: Corollary 1 is for the adaptation law without leakage")
     if F_e > 0:
         out.append(f"f_e is not identically zero (F_e = {F_e:.4g} N): Corollary 1 needs f_e ≡ 0")
-    if s.controller.barrier != "time-varying":
+    if s.controller.barrier != BarrierMode.TIME_VARYING:
         out.append(f"the barrier is '{s.controller.barrier}', not the time-varying BLF (16)–(17)")
     return out + _common_rules(s, robot)
+
+
+# --- typed results (each ``to_dict`` is the JSON of summary.json's ``theory`` section) -----------------------
+
+
+class _Section:
+    """JSON round trip of a (nested) dataclass: :meth:`to_dict` / :meth:`from_dict` with the field names as keys."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able data."""
+        return _plain({f.name: _dump(getattr(self, f.name)) for f in fields(self)})  # type: ignore[arg-type]
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None) -> Any:
+        """Inverse of :meth:`to_dict`; a missing key takes the field's default, JSON null a float field's NaN."""
+        d = d or {}
+        hints = get_type_hints(cls)
+        kw: dict[str, Any] = {}
+        for f in fields(cls):  # type: ignore[arg-type]
+            if f.name not in d:
+                continue
+            v, hint = d[f.name], hints[f.name]
+            if isinstance(hint, type) and issubclass(hint, _Section):
+                kw[f.name] = hint.from_dict(v)
+            elif hint is float:
+                kw[f.name] = math.nan if v is None else float(v)
+            else:
+                kw[f.name] = v
+        return cls(**kw)
+
+
+def _dump(v: Any) -> Any:
+    return v.to_dict() if isinstance(v, _Section) else v
+
+
+@dataclass(frozen=True)
+class ReferenceEnvelope(_Section):
+    """x_r(t) without the closed loop (:func:`reference_envelope`): its smallest gaps to the box, per axis."""
+
+    min_k_a: list[float]
+    min_k_b: list[float]
+    t_min_k_a: list[float]
+    t_min_k_b: list[float]
+    zeta_max: list[float]  # max |ζ_i| (m)
+    x_bar_max: list[float]  # max |x̄_r,i| (m)
+    f_peak: list[float]  # max |f_e,i| on the search grid (N)
+    samples: int  # search grid size
+    dt: float  # search grid spacing (s)
+    resolved: bool = True  # False: the horizon was searched on a grid coarser than asked (ENVELOPE_MAX_SAMPLES)
+
+
+@dataclass(frozen=True)
+class WorstCaseGap(_Section):
+    """The smallest gap x_r can leave to the box face when |f_e,i| ≤ a bound (|ζ_i| ≤ bound·‖h_i‖₁)."""
+
+    zeta_max: list[float]
+    min_k: list[float]
+    F_e: float | None = None  # the bound is Assumption 2's F_e on every axis
+    f_peak: list[float] | None = None  # the bound is this profile's per-axis peak
+
+    def to_dict(self) -> dict[str, Any]:
+        """As :meth:`_Section.to_dict`, without the unused bound."""
+        return {k: v for k, v in super().to_dict().items() if v is not None}
+
+
+@dataclass(frozen=True)
+class BarrierLimits(_Section):
+    """The smallest barrier limits k_a, k_b the reference reaches, for this force and in the worst case."""
+
+    barrier: str
+    saturation: str
+    l1_gain: list[float]
+    gamma: list[float]
+    scenario: ReferenceEnvelope
+    worst_case_F_e: WorstCaseGap
+    worst_case_axis_peaks: WorstCaseGap
+
+
+@dataclass(frozen=True)
+class BoxSurvey(_Section):
+    """λ_max(M_x) and the singular values of J over the box (:func:`box_survey`)."""
+
+    method: str
+    grid_per_axis: int
+    points: int
+    unreachable: int
+    first_unreachable: list[float] | None
+    lambda_max_Mx: float = math.nan
+    sigma_min_J: float = 0.0
+    lambda_max_Mx_grid: float = math.nan
+    sigma_min_J_grid: float | None = None
+    sigma_max_J: float | None = None
+    condition_max: float = math.nan
+    argmax_Mx_x: list[float] | None = None
+    sigma_min_J_reached: float | None = None
+    argmin_sigma_J_x: list[float] | None = None
+
+
+@dataclass(frozen=True)
+class Assumption1(_Section):
+    """Assumption 1 / (14): |x_d,i(t)| ≤ k_d,i < limit_i, with the margin per axis."""
+
+    k_d: list[float]
+    limit: list[float]
+    limit_name: str
+    margin: list[float]
+    t_max: list[float]
+    sampled_max: list[float]
+
+
+@dataclass(frozen=True)
+class InitialState(_Section):
+    """(36): x(0) and its margin k_c,i − |x_i(0)| per axis."""
+
+    x0: list[float]
+    margin: list[float]
+
+
+@dataclass(frozen=True)
+class FeasibleSet(_Section):
+    """Remark 1: the fraction of the box of initial positions with |ξ(0)| < 1 (:func:`feasible_fraction`)."""
+
+    fraction: float
+    fraction_grid: float
+    grid_per_axis: int
+    x_r0: list[float]
+    k_a0: list[float]
+    k_b0: list[float]
+    barrier: str
+
+
+@dataclass(frozen=True)
+class MuTerms(_Section):
+    """The terms of μ in (35) and the one that is active (the smallest)."""
+
+    kappa: list[float]  # 2κ_z,i
+    inertia: float  # 2λ_min(K_v − ½I)/λ_max(M_x)
+    leakage: float  # σ/λ_max(Γ⁻¹)
+    active: str
+
+    _KEYS = {"kappa": "2*kappa_z", "inertia": "2*lambda_min(K_v-I/2)/lambda_max(M_x)",
+             "leakage": "sigma/lambda_max(Gamma^-1)", "active": "active"}  # fmt: skip
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON keys name the terms as (35) writes them."""
+        return {self._KEYS[k]: v for k, v in super().to_dict().items()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None) -> MuTerms:
+        """Inverse of :meth:`to_dict`."""
+        d = d or {}
+        inertia, leakage = d.get(cls._KEYS["inertia"]), d.get(cls._KEYS["leakage"])
+        return cls(list(d.get(cls._KEYS["kappa"]) or []), math.nan if inertia is None else float(inertia),
+                   math.nan if leakage is None else float(leakage), str(d.get("active", "undefined")))  # fmt: skip
+
+
+@dataclass(frozen=True)
+class CorollaryHypotheses(_Section):
+    """Whether Corollary 1 applies, and the hypotheses it misses."""
+
+    applicable: bool
+    missing: list[str] = field(default_factory=list)
 
 
 # --- the admittance's worst case ---------------------------------------------------------------------------
@@ -165,121 +327,257 @@ def worst_case_gap(x_bar_max: np.ndarray, k_c: np.ndarray, beta: float, saturati
     Negative when the reference itself can leave the box (``saturation = "none"``).
     """
     x_bar_max, k_c = np.asarray(x_bar_max, dtype=float), np.asarray(k_c, dtype=float)
-    if saturation == "none":
+    if saturation == SaturationMode.NONE:
         return k_c - x_bar_max
     edge = beta * k_c
     gamma = (1.0 - beta) * k_c
-    if saturation == "hard":
+    if saturation == SaturationMode.HARD:
         return np.where(x_bar_max > edge, gamma, k_c - x_bar_max)
     over = np.maximum(x_bar_max - edge, 0.0)
     return np.where(over > 0, gamma * np.exp(-over / gamma), k_c - x_bar_max)
 
 
-def reference_envelope(setup: Setup, dt: float = 1e-3) -> dict[str, Any]:
+# --- the reference envelope: the exact response of the admittance (12) ------------------------------------
+
+ENVELOPE_MAX_SAMPLES = 200_001
+"""Largest search grid of :func:`reference_envelope` (a longer horizon is searched on a coarser grid)."""
+
+
+def _particular(force: Signal, k_m: np.ndarray, k_v: np.ndarray, k_k: np.ndarray) -> Signal:
+    """A particular solution ζ_p of (12) k_m ζ̈ + k_v ζ̇ + k_k ζ = f_e for a piecewise force, as a Signal.
+
+    On every piece of every channel the force is a polynomial plus a sinusoid in the local time τ. (12) is linear
+    and time-invariant, so ζ_p has the same pieces: the polynomial Σ q_d τ^d with
+    k_m (d+2)(d+1) q_{d+2} + k_v (d+1) q_{d+1} + k_k q_d = p_d (solved from the top degree down), and the
+    sinusoid A/|H| sin(ωτ + φ − arg H), H = k_k − k_m ω² + i k_v ω. Exact for any ω: a fast sinusoid only
+    shrinks (as 1/(k_m ω²)), it costs nothing more.
+    """
+    channels = []
+    for c in force.channels:
+        p = c.poly  # (P, n, D + 1)
+        q = np.zeros_like(p)
+        D = p.shape[2] - 1
+        for d in range(D, -1, -1):
+            acc = p[:, :, d].copy()
+            if d + 1 <= D:
+                acc -= k_v * (d + 1) * q[:, :, d + 1]
+            if d + 2 <= D:
+                acc -= k_m * (d + 2) * (d + 1) * q[:, :, d + 2]
+            q[:, :, d] = acc / k_k
+        A, w, ph = c.sin[..., 0], c.sin[..., 1], c.sin[..., 2]
+        H = k_k - k_m * w * w + 1j * k_v * w
+        sin = np.stack([A / np.abs(H), w, ph - np.angle(H)], axis=-1)
+        channels.append(Channel(c.edges, c.origin, q, np.where(A[..., None] != 0, sin, 0.0)))
+    return Signal(force.n, tuple(channels))
+
+
+def _homogeneous(h: np.ndarray, k_m: np.ndarray, k_v: np.ndarray, k_k: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The entries (Φ11, Φ12, Φ21, Φ22) of Φ(h) = exp(A h), A = [[0, 1], [−k_k/k_m, −k_v/k_m]], per axis.
+
+    Closed form with s = −k_v/(2k_m), q = sqrt(s² − k_k/k_m) (complex when underdamped):
+    Φ = e^{sh}[cosh(qh) I + sinh(qh)/q (A − sI)], written with e^{(s±q)h} (both ≤ 1, no overflow) and, for
+    |qh| small (near critical damping), e^{(s−q)h} expm1(2qh)/(2q) (no cancellation).
+    """
+    h = np.asarray(h, dtype=float)[..., None]
+    s = -k_v / (2.0 * k_m)
+    q = np.sqrt((s * s - k_k / k_m).astype(complex))
+    l1, l2 = np.exp((s + q) * h), np.exp((s - q) * h)
+    E1 = 0.5 * (l1 + l2)
+    small = np.abs(q * h) < 0.5
+    with np.errstate(all="ignore"):
+        qs = np.where(q == 0, 1.0, q)
+        E2 = np.where(small, l2 * np.expm1(2.0 * qs * h) / (2.0 * qs), (l1 - l2) / (2.0 * qs))
+        E2 = np.where(q == 0, h * np.exp(s * h), E2)
+    E1, E2 = E1.real, E2.real
+    return E1 - s * E2, E2, -(k_k / k_m) * E2, E1 + s * E2
+
+
+@dataclass(frozen=True)
+class AdmittanceResponse:
+    """ζ of (12) from rest at t = 0, exactly: ζ_p(t) + Φ(t − b_j) e_j on each piece [b_j, b_j+1) of the force.
+
+    ``e_j`` is the homogeneous state (ζ − ζ_p, ζ̇ − ζ̇_p) at the piece's start, carried across the force's
+    breakpoints (where ζ, ζ̇ are continuous and ζ_p may jump). Evaluation at any times is vectorised and exact
+    to rounding; there is no step size.
+    """
+
+    force: Signal
+    particular: Signal
+    starts: np.ndarray  # (J,) piece starts b_j, b_0 = 0
+    e0: np.ndarray  # (J, n) homogeneous ζ at b_j
+    e1: np.ndarray  # (J, n) homogeneous ζ̇ at b_j
+    k_m: np.ndarray
+    k_v: np.ndarray
+    k_k: np.ndarray
+
+    @classmethod
+    def of(cls, force: Signal, k_m: np.ndarray, k_v: np.ndarray, k_k: np.ndarray, t_end: float) -> AdmittanceResponse:
+        """The response to ``force`` over [0, t_end]."""
+        k_m, k_v, k_k = (np.asarray(a, dtype=float) for a in (k_m, k_v, k_k))
+        part = _particular(force, k_m, k_v, k_k)
+        bp = force.breakpoints()
+        starts = np.concatenate([[0.0], bp[(bp > 0.0) & (bp < t_end)]])
+        n = force.n
+        # ζ_p just after and just before each start (a float below b is the left limit to rounding)
+        after = part.evaluate(starts)[:2]
+        before = part.evaluate(np.nextafter(starts, -np.inf))[:2]
+        jump0, jump1 = (before[0] - after[0]).tolist(), (before[1] - after[1]).tolist()
+        P11, P12, P21, P22 = (a.tolist() for a in _homogeneous(np.diff(starts), k_m, k_v, k_k))
+        e0 = np.empty((len(starts), n))
+        e1 = np.empty((len(starts), n))
+        a, b = [-v for v in after[0][0].tolist()], [-v for v in after[1][0].tolist()]  # ζ(0) = ζ̇(0) = 0
+        e0[0], e1[0] = a, b
+        for j in range(1, len(starts)):  # carry the homogeneous state across each breakpoint (plain floats)
+            p11, p12, p21, p22, j0, j1 = P11[j - 1], P12[j - 1], P21[j - 1], P22[j - 1], jump0[j], jump1[j]
+            a, b = ([p11[i] * a[i] + p12[i] * b[i] + j0[i] for i in range(n)],
+                    [p21[i] * a[i] + p22[i] * b[i] + j1[i] for i in range(n)])  # fmt: skip
+            e0[j], e1[j] = a, b
+        return cls(force, part, starts, e0, e1, k_m, k_v, k_k)
+
+    def zeta(self, t: np.ndarray) -> np.ndarray:
+        """ζ at times ``t`` ≥ 0, (*t.shape, n)."""
+        t = np.asarray(t, dtype=float)
+        j = np.clip(np.searchsorted(self.starts, t, side="right") - 1, 0, len(self.starts) - 1)
+        P11, P12, _, _ = _homogeneous(t - self.starts[j], self.k_m, self.k_v, self.k_k)
+        return self.particular.value(t) + P11 * self.e0[j] + P12 * self.e1[j]
+
+    def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(ζ, ζ̇, ζ̈, f_e) at times ``t`` ≥ 0, each (*t.shape, n)."""
+        t = np.asarray(t, dtype=float)
+        j = np.searchsorted(self.starts, t, side="right") - 1
+        j = np.clip(j, 0, len(self.starts) - 1)
+        P11, P12, P21, P22 = _homogeneous(t - self.starts[j], self.k_m, self.k_v, self.k_k)
+        zp, dzp, _ = self.particular.evaluate(t)
+        e0, e1 = self.e0[j], self.e1[j]
+        z = zp + P11 * e0 + P12 * e1
+        dz = dzp + P21 * e0 + P22 * e1
+        f = self.force.value(t)
+        ddz = (f - self.k_v * dz - self.k_k * z) / self.k_m  # (12)
+        return z, dz, ddz, f
+
+
+def reference_envelope(setup: Setup, dt: float | None = None) -> ReferenceEnvelope:
     """The reference x_r(t) of a scenario computed without the closed loop, and its smallest gaps to the box.
 
-    ζ of (12) is integrated exactly enough (DOP853, rtol 1e-12) piece by piece between the force's breakpoints,
-    sampled every ``dt`` and refined around the minimum by a bounded scalar search on the dense output.
-
-    Returns
-    -------
-    dict
-        ``min_k_a``, ``min_k_b`` (per axis, m), ``t_min_k_a``, ``t_min_k_b`` (s), ``zeta_max`` (per axis, m),
-        ``x_bar_max`` (per axis, max |x̄_r|, m), ``f_peak`` (per axis, max |f_e,i|, N).
+    ζ of (12) is the exact response :class:`AdmittanceResponse` (no integration). Its smallest gaps are searched
+    on a grid of spacing ``dt`` (default :func:`search_spacing`: 1/20 of the fastest time scale of x̄_r) plus the
+    force's breakpoints — at most :data:`ENVELOPE_MAX_SAMPLES` points; a longer horizon is searched on a coarser
+    grid and ``resolved`` says so — then the four smallest local minima of each gap are refined by vectorised
+    zooms (each 32× finer, to ~1e-8 of the spacing). Shared by every run with the same trajectory, force,
+    admittance, shaping, box and horizon (memoised on those inputs).
     """
-    key = _envelope_key(setup, dt)
+    key = _memo_key(setup, ("trajectory", "force", "admittance", "reference", "task", "departures"), dt)
     if key not in _ENVELOPES:
-        if len(_ENVELOPES) >= 64:
-            _ENVELOPES.pop(next(iter(_ENVELOPES)))
-        _ENVELOPES[key] = _reference_envelope(setup, dt)
-    return copy.deepcopy(_ENVELOPES[key])
+        _remember(_ENVELOPES, key, _reference_envelope(setup, dt))
+    return _ENVELOPES[key]
 
 
-_ENVELOPES: dict[str, dict[str, Any]] = {}
+_ENVELOPES: dict[str, ReferenceEnvelope] = {}
 
 
-def _envelope_key(setup: Setup, dt: float) -> str:
-    """What x_r(t) depends on: the trajectory, force, admittance, shaping, box and horizon (not the loop)."""
-    from blfrun.scenario import _file_digests
-
+def _memo_key(setup: Setup, sections: tuple[str, ...], *extra: Any) -> str:
+    """The scenario sections (and referenced files' digests) an a-priori result depends on, with the horizon."""
     d = setup.scenario.resolved_dict()
-    parts = {k: d.get(k) for k in ("trajectory", "force", "admittance", "reference", "task", "departures")}
-    parts.update(duration=setup.scenario.simulation.duration, dt=dt, files=_file_digests(setup.scenario))
+    parts = {k: d.get(k) for k in sections}
+    parts.update(duration=setup.scenario.simulation.duration, extra=extra, files=file_digests(setup.scenario))
     return json.dumps(parts, sort_keys=True, default=str)
 
 
-def _reference_envelope(setup: Setup, dt: float) -> dict[str, Any]:
-    from scipy.integrate import solve_ivp
-    from scipy.optimize import minimize_scalar
+def _remember(memo: dict[str, Any], key: str, value: Any, size: int = 64) -> None:
+    """Store ``value`` in a bounded memo (oldest entry out first)."""
+    if len(memo) >= size:
+        memo.pop(next(iter(memo)))
+    memo[key] = value
 
+
+def search_spacing(trajectory: Signal, force: Signal, k_m: np.ndarray, k_k: np.ndarray) -> float:
+    """Grid spacing that resolves x̄_r = x_d + ζ: 1/20 of its fastest time scale, at most 10 ms.
+
+    The time scales are the admittance's natural period 2π sqrt(k_m/k_k), the trajectory's sinusoid periods and
+    piece lengths, and the force's piece lengths (ζ follows a force piece on the admittance's time scale, but a
+    pulse shorter than that still shapes it). A fast force sinusoid is not one of them: ζ's response to it
+    shrinks as 1/(k_m ω²).
+    """
+    scales = [2.0 * math.pi * float(np.min(np.sqrt(np.asarray(k_m) / np.asarray(k_k))))]
+    for sig, with_sin in ((trajectory, True), (force, False)):
+        for c in sig.channels:
+            if len(c.edges) > 1:
+                scales.append(float(np.min(np.diff(c.edges))))
+            w = np.abs(c.sin[..., 1])[c.sin[..., 0] != 0]
+            if with_sin and w.size and w.max() > 0:
+                scales.append(2.0 * math.pi / float(w.max()))
+    return min(1e-2, min(scales) / 20.0)
+
+
+def _reference_envelope(setup: Setup, dt: float | None) -> ReferenceEnvelope:
     s, loop = setup.scenario, setup.loop
     P = loop.params
     n = loop.n
     T = float(s.simulation.duration)
-    k_m, k_v, k_k = P.k_m, P.k_v, P.k_k
-
-    force = ScalarSignal(loop.force)
-
-    def rhs(t: float, y: np.ndarray) -> np.ndarray:
-        f = force.evaluate(t)[0]
-        return np.concatenate([y[n:], (f - k_v * y[n:] - k_k * y[:n]) / k_m])
-
-    stops = np.unique(np.concatenate([[0.0], loop.t_stops[(loop.t_stops > 0) & (loop.t_stops < T)], [T]]))
-    sols = []
-    y = np.zeros(2 * n)
-    for a, b in zip(stops[:-1], stops[1:], strict=True):
-        sol = solve_ivp(rhs, (a, b), y, method="DOP853", rtol=1e-12, atol=1e-15, dense_output=True)
-        sols.append((a, b, sol.sol))
-        y = sol.y[:, -1]
-
-    def zeta_at(t: np.ndarray) -> np.ndarray:
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        out = np.zeros((t.size, 2 * n))
-        for a, b, f in sols:
-            m = (t >= a) & (t <= b)
-            if m.any():
-                out[m] = f(t[m]).T
-        return out
+    resp = AdmittanceResponse.of(loop.force, P.k_m, P.k_v, P.k_k, T)
+    h = dt or search_spacing(loop.trajectory, loop.force, P.k_m, P.k_k)
 
     def gaps(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        t = np.atleast_1d(np.asarray(t, dtype=float))
-        zz = zeta_at(t)
-        xd, dxd, ddxd = loop.trajectory.evaluate(t)
-        f = loop.force.value(t)
-        ddz = (f - k_v * zz[:, n:] - k_k * zz[:, :n]) / k_m
-        ref = shape_reference(xd + zz[:, :n], dxd + zz[:, n:], ddxd + ddz, P.k_c, P.beta, P.saturation)
-        return ref.gap_lower, ref.gap_upper, xd + zz[:, :n]
+        x_bar = loop.trajectory.value(t) + resp.zeta(t)
+        zero = np.zeros_like(x_bar)  # the gaps k_a = k_c + x_r, k_b = k_c − x_r need no derivatives
+        ref = shape_reference(x_bar, zero, zero, P.k_c, P.beta, P.saturation)
+        return ref.gap_lower, ref.gap_upper, x_bar
 
-    m = max(2, int(math.ceil(T / dt)) + 1)
-    tt = np.unique(np.concatenate([np.linspace(0.0, T, m), stops]))
-    ka, kb, xbar = gaps(tt)
-    zeta = zeta_at(tt)[:, :n]
-    out: dict[str, Any] = {
-        "zeta_max": np.abs(zeta).max(axis=0).tolist(),
-        "x_bar_max": np.abs(xbar).max(axis=0).tolist(),
-        "f_peak": np.abs(loop.force.value(tt)).max(axis=0).tolist(),
-        "samples": int(tt.size),
-        "dt": float(dt),
-    }
-    for key, arr, col in (("k_a", ka, 0), ("k_b", kb, 1)):
-        mins, tmins = [], []
-        for i in range(n):
-            j = int(np.argmin(arr[:, i]))
-            lo, hi = tt[max(j - 1, 0)], tt[min(j + 1, tt.size - 1)]
-            best_t, best = float(tt[j]), float(arr[j, i])
-            if hi > lo:
-                r = minimize_scalar(
-                    lambda t, i=i, col=col: math.log(max(gaps(np.array([t]))[col][0, i], 1e-300)),
-                    bounds=(lo, hi), method="bounded", options={"xatol": 1e-9},
-                )  # fmt: skip
-                val = float(gaps(np.array([r.x]))[col][0, i])
-                if val < best:
-                    best_t, best = float(r.x), val
-            mins.append(best)
-            tmins.append(best_t)
-        out[f"min_{key}"] = mins
-        out[f"t_min_{key}"] = tmins
-    return out
+    m = int(min(max(2, math.ceil(T / h) + 1), ENVELOPE_MAX_SAMPLES))
+    stops = resp.starts[1:] if len(resp.starts) <= ENVELOPE_MAX_SAMPLES else np.zeros(0)
+    tt = np.unique(np.concatenate([np.linspace(0.0, T, m), stops, [T]]))
+    with np.errstate(all="ignore"):
+        ka, kb, xbar = gaps(tt)
+    zeta = xbar - loop.trajectory.value(tt)
+    arr = np.concatenate([ka, kb], axis=1)  # (N, 2n): the k_a axes, then the k_b axes
+    best, t_best = _refine_minima(arr, tt, lambda w: np.concatenate(gaps(w)[:2], axis=-1))
+    spacing = T / (m - 1)
+    return ReferenceEnvelope(
+        min_k_a=best[:n].tolist(),
+        min_k_b=best[n:].tolist(),
+        t_min_k_a=t_best[:n].tolist(),
+        t_min_k_b=t_best[n:].tolist(),
+        zeta_max=np.abs(zeta).max(axis=0).tolist(),
+        x_bar_max=np.abs(xbar).max(axis=0).tolist(),
+        f_peak=np.abs(loop.force.value(tt)).max(axis=0).tolist(),
+        samples=int(tt.size),
+        dt=float(spacing),
+        resolved=bool(spacing <= h * (1 + 1e-9)),
+    )
+
+
+def _refine_minima(
+    arr: np.ndarray, tt: np.ndarray, fun: Callable[[np.ndarray], np.ndarray], candidates: int = 4, zooms: int = 4
+) -> tuple[np.ndarray, np.ndarray]:
+    """The minimum of each column of ``arr`` (sampled at ``tt``), refined around its smallest local minima.
+
+    ``fun(w)`` evaluates every column at times ``w`` of shape (C, M) and returns (C, M, columns). All windows
+    (``candidates`` per column) are zoomed at once, 65 points each, ``zooms`` times.
+    """
+    N, C = arr.shape
+    cols = np.arange(C)
+    k = min(candidates, N)
+    j = np.argpartition(arr, k - 1, axis=0)[:k].T  # (C, k) grid indices of the k smallest samples
+    win_col = np.repeat(cols, k)
+    jj = j.reshape(-1)
+    lo, hi = tt[np.maximum(jj - 1, 0)], tt[np.minimum(jj + 1, N - 1)]
+    best = np.min(arr, axis=0)
+    t_best = tt[np.argmin(arr, axis=0)]
+    rows = np.arange(len(jj))
+    for _ in range(zooms):
+        w = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, 65)  # (W, 65)
+        with np.errstate(all="ignore"):
+            g = fun(w)[rows, :, win_col]  # (W, 65)
+        i = np.nanargmin(np.where(np.isnan(g), np.inf, g), axis=1)
+        val, at = g[rows, i], w[rows, i]
+        for c in cols:  # fold the windows of each column into its best value
+            mine = win_col == c
+            r = int(np.argmin(np.where(mine, val, np.inf)))
+            if val[r] < best[c]:
+                best[c], t_best[c] = val[r], at[r]
+        step = (hi - lo) / 64.0
+        lo, hi = np.maximum(at - step, lo), np.minimum(at + step, hi)
+    return best, t_best
 
 
 # --- the box survey ------------------------------------------------------------------------------------------
@@ -316,7 +614,7 @@ def _task_inertia(robot: Robot, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lam, sv
 
 
-def box_survey(setup: Setup, grid: int | None = None, refine: bool = True) -> dict[str, Any]:
+def box_survey(setup: Setup, grid: int | None = None, refine: bool = True) -> BoxSurvey:
     """λ_max(M_x) (true parameters) and the singular values of J over the closed constraint box.
 
     The box [−k_c, k_c]ⁿ (faces included: the supremum over the open box is the maximum over its closure) is
@@ -346,8 +644,7 @@ def box_survey(setup: Setup, grid: int | None = None, refine: bool = True) -> di
         "first_unreachable": failed[0] if failed else None,
     }
     if not ok.any():
-        out.update(lambda_max_Mx=math.nan, sigma_min_J=0.0, lambda_max_Mx_grid=math.nan)
-        return out
+        return BoxSurvey(**out)
     lam, sv = _task_inertia(robot, Q[ok])
     Xok, Qok = X[ok], Q[ok]
     j_lam, j_sv = int(np.nanargmax(lam)), int(np.argmin(sv[:, -1]))
@@ -394,13 +691,13 @@ def box_survey(setup: Setup, grid: int | None = None, refine: bool = True) -> di
         sigma_min_J_reached=best_sv,
         argmin_sigma_J_x=np.asarray(x_sv).tolist(),
     )
-    return out
+    return BoxSurvey(**_plain(out))
 
 
 # --- Remark 1 ----------------------------------------------------------------------------------------------
 
 
-def feasible_fraction(setup: Setup, per_axis_points: int | None = None) -> dict[str, Any]:
+def feasible_fraction(setup: Setup, per_axis_points: int | None = None) -> FeasibleSet:
     """Fraction of the box of initial positions x(0) with |ξ(0)| < 1 for the barrier in use (Remark 1).
 
     Evaluated with the run's own barrier functions on the cell centres of a grid (200 per axis in 2-D, 60 in
@@ -417,7 +714,7 @@ def feasible_fraction(setup: Setup, per_axis_points: int | None = None) -> dict[
     X = np.stack(np.meshgrid(*centres, indexing="ij"), axis=-1).reshape(-1, n)
     z = X - ref.x_r
     limb = type(lim)(*(np.broadcast_to(a, X.shape) for a in lim))
-    if P.barrier == "none":
+    if P.barrier == BarrierMode.NONE:
         feas = np.ones(len(X), dtype=bool)
         exact = 1.0
     else:
@@ -427,15 +724,15 @@ def feasible_fraction(setup: Setup, per_axis_points: int | None = None) -> dict[
         lo = np.maximum(ref.x_r[0] - lim.k_a[0], -P.k_c)
         hi = np.minimum(ref.x_r[0] + lim.k_b[0], P.k_c)
         exact = float(np.prod(np.clip(hi - lo, 0.0, None) / (2 * P.k_c)))
-    return {
-        "fraction": exact,
-        "fraction_grid": float(feas.mean()),
-        "grid_per_axis": m,
-        "x_r0": ref.x_r[0].tolist(),
-        "k_a0": lim.k_a[0].tolist(),
-        "k_b0": lim.k_b[0].tolist(),
-        "barrier": P.barrier,
-    }
+    return FeasibleSet(
+        fraction=exact,
+        fraction_grid=float(feas.mean()),
+        grid_per_axis=m,
+        x_r0=ref.x_r[0].tolist(),
+        k_a0=lim.k_a[0].tolist(),
+        k_b0=lim.k_b[0].tolist(),
+        barrier=str(P.barrier),
+    )
 
 
 # --- Theorem 1 -----------------------------------------------------------------------------------------------
@@ -453,7 +750,7 @@ def bound_factor(V2_0: float, mu: float, c: float) -> float:
 
 
 @dataclass
-class Theory:
+class Theory(_Section):
     """Theorem 1's constants and the a-priori facts of one scenario (JSON-able: :meth:`to_dict`).
 
     ``mu``, ``c``, ``bound_factor`` and ``c_over_mu`` are NaN when the theorem does not apply (``missing``
@@ -465,7 +762,7 @@ class Theory:
     applicable: bool
     missing: list[str]
     mu: float
-    mu_terms: dict[str, Any]
+    mu_terms: MuTerms
     c: float
     c_over_mu: float
     V2_0: float
@@ -474,12 +771,12 @@ class Theory:
     theta_true: list[float]
     param_names: list[str]
     sigma: float
-    box: dict[str, Any]
-    assumption_1: dict[str, Any]
-    initial: dict[str, Any]
-    k_limits: dict[str, Any]
-    remark_1: dict[str, Any]
-    corollary_1: dict[str, Any]
+    box: BoxSurvey
+    assumption_1: Assumption1
+    initial: InitialState
+    k_limits: BarrierLimits
+    remark_1: FeasibleSet
+    corollary_1: CorollaryHypotheses
     k_resolution: float
     F_e: float
     notes: list[str] = field(default_factory=list)
@@ -490,25 +787,19 @@ class Theory:
             return np.full(np.shape(t), np.nan)
         return certificate(t, self.V2_0, self.mu, self.c)
 
-    def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able data (the ``theory`` section of summary.json)."""
-        return _plain(asdict(self))
 
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Theory:
-        """Inverse of :meth:`to_dict` (JSON null → NaN for the float fields)."""
-        kw: dict[str, Any] = {}
-        for f in fields(cls):
-            v = d.get(f.name)
-            if f.type in ("float", float):
-                kw[f.name] = math.nan if v is None else float(v)
-            elif v is None and f.name in ("missing", "theta_true", "param_names", "k_c", "notes"):
-                kw[f.name] = []
-            elif v is None and f.type.startswith("dict"):
-                kw[f.name] = {}
-            else:
-                kw[f.name] = v
-        return cls(**kw)
+def trajectory_peaks(setup: Setup, samples: int = 20001) -> tuple[list[float], list[float]]:
+    """(time, value) of the largest |x_d,i| on ``samples`` points of the horizon, per axis (memoised on x_d)."""
+    key = _memo_key(setup, ("trajectory", "task"), samples)
+    if key not in _PEAKS:
+        tt = np.linspace(0.0, float(setup.scenario.simulation.duration), samples)
+        xd = np.abs(setup.loop.trajectory.value(tt))
+        jmax = np.argmax(xd, axis=0)
+        _remember(_PEAKS, key, ([float(tt[j]) for j in jmax], xd.max(axis=0).tolist()))
+    return _PEAKS[key]
+
+
+_PEAKS: dict[str, tuple[list[float], list[float]]] = {}
 
 
 def _plain(obj: Any) -> Any:
@@ -534,18 +825,16 @@ def compute_theory(setup: Setup, grid: int | None = None) -> Theory:
     grid = grid or getattr(s.checks, "box_grid", None)
     missing = theorem_hypotheses(s, robot, P.K_v)
     box = box_survey(setup, grid)
-    lam_Mx = float(box["lambda_max_Mx"])
+    lam_Mx = float(box.lambda_max_Mx)
     lam_K = float(np.linalg.eigvalsh(0.5 * (P.K_v + P.K_v.T)).min()) - 0.5
     lam_Gi = float(np.linalg.eigvalsh(0.5 * (loop.Gamma_inv + loop.Gamma_inv.T)).max())
-    terms = {
-        "2*kappa_z": (2.0 * P.kappa_z).tolist(),
-        "2*lambda_min(K_v-I/2)/lambda_max(M_x)": 2.0 * lam_K / lam_Mx if lam_Mx > 0 else math.nan,
-        "sigma/lambda_max(Gamma^-1)": P.sigma / lam_Gi,
-    }
-    flat = [*terms["2*kappa_z"], terms["2*lambda_min(K_v-I/2)/lambda_max(M_x)"], terms["sigma/lambda_max(Gamma^-1)"]]
+    kappa = (2.0 * P.kappa_z).tolist()
+    inertia = 2.0 * lam_K / lam_Mx if lam_Mx > 0 else math.nan
+    leakage = float(P.sigma / lam_Gi)
+    flat = [*kappa, inertia, leakage]
     mu = float(np.min(flat))  # a NaN term (λ_max(M_x) undefined) makes μ NaN: the theorem is then not applicable
     names = [f"2κ_z,{i + 1}" for i in range(n)] + ["2λ_min(K_v − ½I)/λ_max(M_x)", "σ/λ_max(Γ⁻¹)"]
-    terms["active"] = names[int(np.nanargmin(flat))] if np.isfinite(flat).any() else "undefined"
+    active = names[int(np.nanargmin(flat))] if np.isfinite(flat).any() else "undefined"
     theta = np.asarray(robot.theta_true, dtype=float)
     c = 0.5 * P.sigma * float(theta @ theta)  # (35) with the true θ
     with np.errstate(all="ignore"):
@@ -559,52 +848,52 @@ def compute_theory(setup: Setup, grid: int | None = None) -> Theory:
     else:
         c_over_mu, bf = math.nan, math.nan
     # Assumption 1 / (14) on the trajectory
-    T = float(s.simulation.duration)
-    tt = np.linspace(0.0, T, 20001)
-    xd = loop.trajectory.value(tt)
-    limit = P.k_c if P.saturation == "none" else P.beta * P.k_c
-    jmax = np.argmax(np.abs(xd), axis=0)
-    a1 = {
-        "k_d": np.asarray(setup.k_d).tolist(),
-        "limit": limit.tolist(),
-        "limit_name": "k_c (Assumption 1)" if P.saturation == "none" else "β·k_c (condition (14))",
-        "margin": (limit - setup.k_d).tolist(),
-        "t_max": [float(tt[j]) for j in jmax],
-        "sampled_max": np.abs(xd).max(axis=0).tolist(),
-    }
+    t_max, sampled_max = trajectory_peaks(setup)
+    limit = P.k_c if P.saturation == SaturationMode.NONE else P.beta * P.k_c
+    a1 = Assumption1(
+        k_d=np.asarray(setup.k_d, dtype=float).tolist(),
+        limit=limit.tolist(),
+        limit_name="k_c (Assumption 1)" if P.saturation == SaturationMode.NONE else "β·k_c (condition (14))",
+        margin=(limit - setup.k_d).tolist(),
+        t_max=t_max,
+        sampled_max=sampled_max,
+    )
     x0 = robot.fk(setup.y0[:n]) - P.origin
-    initial = {"x0": x0.tolist(), "margin": (P.k_c - np.abs(x0)).tolist()}
+    initial = InitialState(x0=x0.tolist(), margin=(P.k_c - np.abs(x0)).tolist())
     # smallest barrier limits: exact for this force, and Assumption 2's worst case
     env = reference_envelope(setup)
     l1 = admittance_l1_gain(P.k_m, P.k_v, P.k_k)
     k_d = np.asarray(setup.k_d, dtype=float)
-    worst_Fe = worst_case_gap(k_d + setup.F_e * l1, P.k_c, P.beta, P.saturation)
-    worst_peak = worst_case_gap(k_d + np.asarray(env["f_peak"]) * l1, P.k_c, P.beta, P.saturation)
-    k_limits = {
-        "barrier": P.barrier,
-        "saturation": P.saturation,
-        "l1_gain": l1.tolist(),
-        "gamma": ((1.0 - P.beta) * P.k_c).tolist(),
-        "scenario": env,
-        "worst_case_F_e": {
-            "F_e": setup.F_e,
-            "zeta_max": (setup.F_e * l1).tolist(),
-            "min_k": worst_Fe.tolist(),
-        },
-        "worst_case_axis_peaks": {
-            "f_peak": env["f_peak"],
-            "zeta_max": (np.asarray(env["f_peak"]) * l1).tolist(),
-            "min_k": worst_peak.tolist(),
-        },
-    }
+    peaks = np.asarray(env.f_peak)
+    k_limits = BarrierLimits(
+        barrier=str(P.barrier),
+        saturation=str(P.saturation),
+        l1_gain=l1.tolist(),
+        gamma=((1.0 - P.beta) * P.k_c).tolist(),
+        scenario=env,
+        worst_case_F_e=WorstCaseGap(
+            zeta_max=(setup.F_e * l1).tolist(),
+            min_k=worst_case_gap(k_d + setup.F_e * l1, P.k_c, P.beta, P.saturation).tolist(),
+            F_e=float(setup.F_e),
+        ),
+        worst_case_axis_peaks=WorstCaseGap(
+            zeta_max=(peaks * l1).tolist(),
+            min_k=worst_case_gap(k_d + peaks * l1, P.k_c, P.beta, P.saturation).tolist(),
+            f_peak=env.f_peak,
+        ),
+    )
     cor = corollary_hypotheses(s, robot, setup.F_e)
+    notes = [] if env.resolved else [
+        f"the reference envelope was searched on a grid of {env.samples} points (spacing {env.dt:.3g} s, coarser "
+        "than 1 ms): ζ is exact, but a minimum of k_a, k_b narrower than the spacing may be missed"
+    ]  # fmt: skip
     return Theory(
         n=n,
         k_c=P.k_c.tolist(),
         applicable=bool(applicable),
         missing=missing,
         mu=mu,
-        mu_terms=terms,
+        mu_terms=MuTerms(kappa, inertia, leakage, active),
         c=c,
         c_over_mu=c_over_mu,
         V2_0=V2_0,
@@ -618,7 +907,8 @@ def compute_theory(setup: Setup, grid: int | None = None) -> Theory:
         initial=initial,
         k_limits=k_limits,
         remark_1=feasible_fraction(setup),
-        corollary_1={"applicable": not cor, "missing": cor},
+        corollary_1=CorollaryHypotheses(not cor, cor),
         k_resolution=float(P.k_resolution),
         F_e=float(setup.F_e),
+        notes=notes,
     )

@@ -27,7 +27,8 @@ def short_run(duration: float = 2.0, **sections) -> Run:
     sim = {**sections.pop("simulation", {}), "duration": duration}
     run = _cached(json.dumps({**sections, "simulation": sim}, sort_keys=True))
     out = copy.copy(run)
-    out.data, out.steps, out.extra = run.data.copy(), run.steps.copy(), copy.deepcopy(run.extra)
+    out.data, out.steps = run.data.copy(), run.steps.copy()
+    out.theory, out.checks, out.verdict = (copy.deepcopy(x) for x in (run.theory, run.checks, run.verdict))
     return out
 
 

@@ -33,7 +33,7 @@ def by_name(checks) -> dict:
 @pytest.fixture
 def good():
     run = short_run(2.0)
-    return run, Theory.from_dict(run.extra["theory"])
+    return run, run.theory
 
 
 def test_good_run_passes_everything_applicable(good):
@@ -45,7 +45,7 @@ def test_good_run_passes_everything_applicable(good):
         assert c.status == expected, (name, c.status, c.reason, c.where)
         assert c.as_expected and c.required
     assert "σ = 0.01 > 0" in checks["corollary-1"].reason
-    assert run.extra["verdict"]["as_expected"]
+    assert run.verdict.as_expected
 
 
 def _steps_and_samples(run, stem: str, axis: int, row_sample: int, value: float, in_steps: bool = False):
@@ -81,7 +81,7 @@ def test_certificate_fails_when_V2_rises_above_it(good):
     B = (th.V2_0 - th.c_over_mu) * np.exp(-th.mu * t) + th.c_over_mu
     run.data.loc[j, "V_2"] = B * (1 + 1e-4)
     c = by_name(evaluate_checks(view_of(run), th))["lyapunov-certificate"]
-    assert c.status == "failed" and c.value == pytest.approx(1 + 1e-4)
+    assert c.status == "failed" and c.value == pytest.approx(-1e-4, rel=1e-6)  # relative slack (B − V_2)/B
     assert c.t == pytest.approx(t) and "1e-06 relative" in c.detail
     # within the tolerance it passes
     run.data.loc[j, "V_2"] = B * (1 + 1e-7)
@@ -119,18 +119,22 @@ def test_constraint_fails_when_the_run_stopped_at_the_face(good):
     assert checks["theorem-1-i"].status == "failed"
 
 
-def test_boundedness_fails_on_nan_and_on_a_sanity_limit(good):
+def test_boundedness_fails_on_nan_and_actuation_sanity_on_a_limit(good):
+    """Theorem 1 (iii) is boundedness (finite signals); the physical limits are actuation-sanity, not the theorem."""
     run, th = good
     r1 = short_run(2.0)
     r1.data.loc[10, "tau_2"] = np.nan
     c = by_name(evaluate_checks(view_of(r1), th))["theorem-1-iii"]
     assert c.status == "failed" and c.value == "non-finite" and "tau_2" in c.where
     run.data.loc[10, "tau_1"] = 2e4  # default limit 1e4 N·m
-    c = by_name(evaluate_checks(view_of(run), th))["theorem-1-iii"]
+    checks = by_name(evaluate_checks(view_of(run), th))
+    assert checks["theorem-1-iii"].status == "passed" and "guaranteed by Theorem 1" in checks["theorem-1-iii"].detail
+    c = checks["actuation-sanity"]
     assert c.status == "failed" and c.value == pytest.approx(2.0) and "tau_1" in c.where
+    assert "checks.limits.tau" in c.reason and "not a claim of Theorem 1" in c.detail
     # a configurable limit
     s = make_scenario(simulation={"duration": 2.0}, checks={"limits": {"tau": 1e5}})
-    assert by_name(evaluate_checks(view_of(run, s), th))["theorem-1-iii"].status == "passed"
+    assert by_name(evaluate_checks(view_of(run, s), th))["actuation-sanity"].status == "passed"
 
 
 def test_pre_simulation_checks_fail_on_crafted_theory(good):
@@ -179,7 +183,7 @@ def test_theorem_checks_not_applicable_with_the_reason(good, sections, needle):
 
 def test_corollary_1_passes_without_leakage_and_force_and_fails_on_a_rise():
     run = short_run(3.0, controller={"sigma": 0.0}, force={"kind": "none"})
-    th = Theory.from_dict(run.extra["theory"])
+    th = run.theory
     checks = by_name(run_checks := evaluate_checks(view_of(run), th))
     c = checks["corollary-1"]
     assert c.status == "passed", (c.reason, c.detail)
@@ -200,7 +204,7 @@ def test_expectations_and_required(good):
     assert checks["theorem-1-ii"].status == "passed" and not checks["theorem-1-ii"].as_expected
     assert checks["theorem-1-i"].required is False
     v = apply_expectations(list(checks.values()), s.checks, "ok")
-    assert v["not_as_expected"] == ["theorem-1-ii"] and not v["as_expected"]
+    assert v.not_as_expected == ["theorem-1-ii"] and not v.as_expected
     s2 = make_scenario(checks={"expect_status": "barrier-crossed"})
     c = by_name(evaluate_checks(view_of(run, s2), th))["run-status"]
     assert c.status == "passed" and not c.as_expected and c.limit == "barrier-crossed"
@@ -217,7 +221,7 @@ def test_checks_from_a_saved_folder_equal_the_live_ones(tmp_path, good):
     run, _ = good
     folder = run_folder(tmp_path, run)
     summary, th, checks = check_folder(folder)
-    live = run.extra["checks"]
+    live = [c.to_dict() for c in run.checks]
     assert [c.to_dict() for c in checks] == json.loads(json.dumps(live))
     assert summary["verdict"]["as_expected"]
     # an edited CSV is seen by the re-evaluation
@@ -237,7 +241,7 @@ def test_constant_barrier_breaks_the_constraint_quickly():
         initial={"x": [0.14, 0.0]},
         force={"kind": "step", "time": 0.5, "amplitude": [8.0, 0.0]},
     )
-    checks = by_name(evaluate_checks(view_of(run), Theory.from_dict(run.extra["theory"])))
+    checks = by_name(evaluate_checks(view_of(run), run.theory))
     assert run.status == "barrier-crossed" and run.event["kind"] == "box"
     assert checks["theorem-1-ii"].status == "failed"
     assert checks["remark-1"].status == "failed" and checks["remark-1"].value == pytest.approx((0.02 / 0.3) ** 2)
@@ -254,7 +258,7 @@ def test_shipped_ablation_is_as_expected():
     checks = by_name(checks)
     assert run.status == "barrier-crossed"
     assert checks["theorem-1-ii"].status == "failed" and checks["theorem-1-ii"].as_expected
-    assert run.extra["verdict"]["as_expected"]
+    assert run.verdict.as_expected
 
 
 @pytest.mark.slow
@@ -263,7 +267,7 @@ def test_paper_run_passes_every_applicable_check():
     from blfrun.checks import check_run
 
     _, checks = check_run(run)
-    assert run.extra["verdict"]["as_expected"]
+    assert run.verdict.as_expected
     checks = by_name(checks)
     assert checks["barrier-resolution"].data["measured_min"] == pytest.approx(checks["barrier-resolution"].value,
                                                                               rel=1e-3)  # fmt: skip

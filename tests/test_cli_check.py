@@ -12,6 +12,7 @@ import pytest
 from run_helpers import run_folder, short_run
 from typer.testing import CliRunner
 
+from blfrun.checks import CHECK_NAMES
 from blfrun.cli import app
 
 runner = CliRunner()
@@ -46,7 +47,7 @@ def test_check_run_folder_as_expected_exit_0(good_folder, tmp_path):
     assert len(suites) == 1 and suites[0].get("name") == "test"
     cases = suites[0].findall("testcase")
     assert [c.get("name") for c in cases][:3] == ["assumption-1", "initial-in-box", "jacobian-nonsingular"]
-    assert len(cases) == 12 and root.get("failures") == "0" and root.get("errors") == "0"
+    assert len(cases) == len(CHECK_NAMES) and root.get("failures") == "0" and root.get("errors") == "0"
     assert all(c.find("system-out") is not None for c in cases)
 
 
@@ -56,7 +57,7 @@ def test_check_not_as_expected_exit_1_with_a_junit_failure(good_folder, bad_fold
     assert res.exit_code == 1, res.output
     assert "FAIL theorem-1-ii" in res.output and "NOT as expected" in res.output
     root = junit(xml)
-    assert root.get("tests") == "24" and root.get("failures") == "1"
+    assert root.get("tests") == str(2 * len(CHECK_NAMES)) and root.get("failures") == "1"
     failing = [c for c in root.iter("testcase") if c.find("failure") is not None]
     assert [(c.get("classname"), c.get("name")) for c in failing] == [("blfrun.test", "theorem-1-ii")]
     assert "expected passed" in failing[0].find("failure").get("message")
@@ -72,7 +73,7 @@ def test_not_required_not_applicable_is_skipped(tmp_path):
     root = junit(xml)
     skipped = {c.get("name") for c in root.iter("testcase") if c.find("skipped") is not None}
     assert "corollary-1" in skipped and "theorem-1-ii" not in skipped
-    assert root.get("skipped") == "10"
+    assert root.get("skipped") == str(len(CHECK_NAMES) - 2)  # every check but the two required
 
 
 def test_scenario_expected_failure_is_as_expected(tmp_path):

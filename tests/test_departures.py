@@ -136,7 +136,7 @@ def test_dV2_is_the_true_derivative_with_departures():
 def test_torque_limit_engagement_decides_whether_theorem1_is_void():
     tight, loose = run({"torque_limit": 0.6}), run({"torque_limit": 1e4})
     for r, engaged in ((tight, True), (loose, False)):
-        (entry,) = r.extra["departures"]
+        (entry,) = r.departures
         assert entry["name"] == "torque_limit" and entry["engaged"] is engaged and entry["voids_theorem1"] is engaged
     assert np.abs(tight.data[["tau_applied_1", "tau_applied_2"]].to_numpy()).max() <= 0.6
     assert np.abs(tight.data[["tau_1", "tau_2"]].to_numpy()).max() > 0.6
@@ -171,7 +171,7 @@ def test_the_torque_is_held_between_samples():
         for kk in np.unique(k[:-1]):
             assert d[col][k == kk].nunique() == 1, (col, kk)
     assert d["tau_1"].nunique() >= 10
-    assert r.extra["departures"][0]["samples"] == 10
+    assert r.departures[0]["samples"] == 10
     assert d["dV_2"].isna().all() and np.isfinite(d[["x_1", "x_2", "V_2", "tau_1"]].to_numpy()).all()
 
 
@@ -193,7 +193,7 @@ def test_a_slow_controller_leaves_the_box_and_says_where():
     r = run({"sample_rate": 15.0}, simulation={"duration": 2.0, "output_dt": 0.01, "engine": "reference"})
     assert r.status == "barrier-crossed" and r.event["coordinate"] in (1, 2), r.message
     assert r.data["t"].iloc[-1] == pytest.approx(r.event["time"])
-    assert r.extra["departures"][0]["stopped_at_sample"] is False  # the true state reached the face in between
+    assert r.departures[0]["stopped_at_sample"] is False  # the true state reached the face in between
     assert np.isfinite(r.data[["x_1", "x_2", "tau_1", "tau_2"]].to_numpy()).all()
 
 
@@ -237,5 +237,5 @@ def test_a_noisy_measurement_outside_the_barrier_stops_at_a_sample():
     r = run({"sample_rate": 200.0, "noise": {"x": 0.05}}, simulation={**FAST, "duration": 0.3})
     assert r.status == "barrier-crossed" and r.event["kind"] == "barrier"
     assert r.event["time"] * 200.0 == pytest.approx(round(r.event["time"] * 200.0))
-    assert r.extra["departures"][0]["stopped_at_sample"] is True
+    assert r.departures[0]["stopped_at_sample"] is True
     assert min(r.metrics["min_constraint_margin"]) > 0  # the true end-effector is still inside the box

@@ -37,8 +37,8 @@ def test_paper_constants(paper_theory):
     assert th.applicable and th.missing == []
     # σ/λ_max(Γ⁻¹) = 0.01 is the smallest term of (35); 2κ_z = 8
     assert th.mu == pytest.approx(0.01)
-    assert th.mu_terms["active"] == "σ/λ_max(Γ⁻¹)"
-    assert th.mu_terms["2*kappa_z"] == [8.0, 8.0]
+    assert th.mu_terms.active == "σ/λ_max(Γ⁻¹)"
+    assert th.mu_terms.kappa == [8.0, 8.0]
     # c = (σ/2)‖θ‖² with the TRUE θ = [1.5, 1.0] (not θ̃ as printed)
     assert th.c == pytest.approx(0.005 * (1.5**2 + 1.0**2))
     # V_2(0) of (28) by hand: the arm rests at x(0) ≈ 0 while x_r(0) = x_d(0) = [0.14, 0], ẋ_r(0) = [0, 0.07]
@@ -70,7 +70,7 @@ def test_lambda_max_Mx_is_the_maximum_over_the_box(paper_theory):
     lam = np.linalg.eigvalsh(np.swapaxes(Ji, -1, -2) @ M @ Ji)[:, -1]
     assert lam.max() <= paper_theory.lambda_max_Mx * (1 + 1e-9)
     assert lam.max() == pytest.approx(paper_theory.lambda_max_Mx, rel=1e-6)
-    assert "41 points per axis" in paper_theory.box["method"]
+    assert "41 points per axis" in paper_theory.box.method
 
 
 def test_snake_visits_neighbours():
@@ -85,11 +85,11 @@ def test_box_survey_3d_arm():
     """arm3.urdf documents min σ(J) = 0.163 m over an 11³ grid of its 0.08 m box (IK continued from the centre)."""
     setup = build(blfrun.load_scenario(ROOT / "scenarios" / "arm3.toml"))
     b = box_survey(setup, grid=11)
-    assert b["unreachable"] == 0
-    assert b["sigma_min_J_grid"] == pytest.approx(0.163, abs=1e-3)
-    assert b["sigma_min_J"] <= b["sigma_min_J_grid"]
-    assert b["lambda_max_Mx"] >= b["lambda_max_Mx_grid"] > 0
-    assert "numerical IK continued" in b["method"]
+    assert b.unreachable == 0
+    assert b.sigma_min_J_grid == pytest.approx(0.163, abs=1e-3)
+    assert b.sigma_min_J <= b.sigma_min_J_grid
+    assert b.lambda_max_Mx >= b.lambda_max_Mx_grid > 0
+    assert "numerical IK continued" in b.method
 
 
 def test_admittance_l1_gain_matches_quadrature():
@@ -123,7 +123,7 @@ def test_a_priori_smallest_k_b_reproduces_the_measured_values():
     got = []
     for k in (1, 2, 3):
         s = make_scenario(force={"kind": "pulse", "amplitude": [k * 1.0, k * 2.0]})
-        got.append(min(reference_envelope(build(s))["min_k_b"]))
+        got.append(min(reference_envelope(build(s)).min_k_b))
     assert got[0] == pytest.approx(1.9438e-6, rel=1e-3)  # the paper run measures 1.94388e-6 m
     assert 1e-10 < got[1] < 3e-10
     assert 5e-15 < got[2] < 3e-14
@@ -132,13 +132,13 @@ def test_a_priori_smallest_k_b_reproduces_the_measured_values():
 def test_worst_case_gap_under_assumption_2(paper_theory):
     kl = paper_theory.k_limits
     # F_e = 2‖[1, 2]‖ = 4.47 N, ‖h‖₁ = 0.02894 m/N: |ζ| ≤ 0.1294 m, far deeper than the pulse ever goes
-    assert kl["worst_case_F_e"]["F_e"] == pytest.approx(2 * math.sqrt(5))
-    zeta = kl["worst_case_F_e"]["zeta_max"][0]
+    assert kl.worst_case_F_e.F_e == pytest.approx(2 * math.sqrt(5))
+    zeta = kl.worst_case_F_e.zeta_max[0]
     gamma, edge = 0.0045, 0.1455
-    assert kl["worst_case_F_e"]["min_k"][0] == pytest.approx(gamma * math.exp(-(0.14 + zeta - edge) / gamma))
-    assert kl["worst_case_F_e"]["min_k"][0] < 1e-13 < kl["scenario"]["min_k_b"][1]
+    assert kl.worst_case_F_e.min_k[0] == pytest.approx(gamma * math.exp(-(0.14 + zeta - edge) / gamma))
+    assert kl.worst_case_F_e.min_k[0] < 1e-13 < kl.scenario.min_k_b[1]
     # the a-priori worst case bounds the actual profile's value from below
-    assert min(kl["worst_case_axis_peaks"]["min_k"]) <= min(kl["scenario"]["min_k_b"])
+    assert min(kl.worst_case_axis_peaks.min_k) <= min(kl.scenario.min_k_b)
     # hard saturation never goes below γ; no saturation leaves the box
     assert worst_case_gap(np.array([0.3]), np.array([0.15]), 0.97, "hard")[0] == pytest.approx(gamma)
     assert worst_case_gap(np.array([0.3]), np.array([0.15]), 0.97, "none")[0] < 0
@@ -163,11 +163,11 @@ def test_hypotheses_name_what_is_missing():
 
 def test_remark_1_fraction():
     tv = feasible_fraction(build(make_scenario()))
-    assert tv["fraction"] == 1.0 and tv["fraction_grid"] == 1.0
+    assert tv.fraction == 1.0 and tv.fraction_grid == 1.0
     const = feasible_fraction(build(make_scenario(controller={"barrier": "constant"}, initial={"x": [0.14, 0.0]})))
     # |x − x_r(0)| < k = k_c − k_d = 0.01 around x_r(0) = [0.14, 0], clipped by the box: (0.02/0.3)²
-    assert const["fraction"] == pytest.approx((0.02 / 0.3) ** 2)
-    assert const["fraction_grid"] == pytest.approx(const["fraction"], rel=0.05)
+    assert const.fraction == pytest.approx((0.02 / 0.3) ** 2)
+    assert const.fraction_grid == pytest.approx(const.fraction, rel=0.05)
 
 
 def test_certificate_and_bound_factor():

@@ -71,14 +71,14 @@ class Task:
 
 def evaluate_checks(run: Any) -> list[dict]:
     """The checks of a run (:func:`blfrun.checks.check_run`) as ``{name, status, required, as_expected}`` dicts."""
-    if "checks" not in run.extra:
+    if run.checks is None:
         from blfrun.checks import check_run
 
         check_run(run)
     return [
-        {"name": c["name"], "status": c.get("status"), "required": bool(c.get("required", True)),
-         "as_expected": bool(c.get("as_expected", True))}
-        for c in run.extra.get("checks") or []
+        {"name": c.name, "status": str(c.status), "required": bool(c.required),
+         "as_expected": bool(True if c.as_expected is None else c.as_expected)}
+        for c in run.checks or []
     ]  # fmt: skip
 
 

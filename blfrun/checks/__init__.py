@@ -1,0 +1,67 @@
+"""Checks: does a run (and its scenario) satisfy the hypotheses and the guarantees of Theorem 1?
+
+Each check is a function of the run (:class:`RunView`: the time series at the output samples *and* at every
+accepted integration step, so that barrier approaches lasting microseconds between samples are seen), the
+scenario's :class:`~blfrun.theory.Theory` and the scenario's ``[checks]`` section, registered once with
+:func:`register` (name, title, stage, applicability). A check is ``passed``, ``failed`` or ``not-applicable`` (with
+the missing hypothesis as the reason); it gives the measured value, the limit, and where and when the worst case
+occurred.
+
+Modules by family: :mod:`~blfrun.checks.base` (the contract and the registry), :mod:`~blfrun.checks.assumptions`
+(before simulating: ``assumption-1``, ``initial-in-box``, ``jacobian-nonsingular``, ``barrier-resolution``,
+``remark-1``), :mod:`~blfrun.checks.theorem` (``run-status``, ``theorem-1-i``, ``theorem-1-ii``, ``theorem-1-iii``
+and ``actuation-sanity``, which is not part of the theorem), :mod:`~blfrun.checks.lyapunov` (``lyapunov-34``,
+``lyapunov-certificate``, ``corollary-1``), :mod:`~blfrun.checks.verdict` (evaluation, expectations, verdict,
+entry points) and :mod:`~blfrun.checks.formatting`. The CI command's targets are :mod:`blfrun.ci`.
+"""
+
+from __future__ import annotations
+
+# The family modules register their checks on import, in this order: the order of the checks everywhere.
+# isort: off
+from blfrun.checks import assumptions  # noqa: F401
+from blfrun.checks import theorem  # noqa: F401
+from blfrun.checks import lyapunov  # noqa: F401
+
+# isort: on
+from blfrun.checks.base import Check, CheckFn, CheckSpec, Finding, RunView, check_names, register, registered, spec
+from blfrun.checks.formatting import format_limit, format_value
+from blfrun.checks.verdict import (
+    Verdict,
+    apply_expectations,
+    check_folder,
+    check_run,
+    evaluate_checks,
+    scenario_of_summary,
+    validate_check_names,
+    verdict,
+)
+
+__all__ = [
+    "Check",
+    "CheckSpec",
+    "Finding",
+    "RunView",
+    "Verdict",
+    "register",
+    "registered",
+    "spec",
+    "check_names",
+    "CHECK_NAMES",
+    "CHECKS",
+    "evaluate_checks",
+    "apply_expectations",
+    "verdict",
+    "validate_check_names",
+    "check_run",
+    "check_folder",
+    "scenario_of_summary",
+    "format_value",
+    "format_limit",
+]
+
+CHECK_NAMES: tuple[str, ...] = check_names()
+"""The names of the built-in checks, in order (a view of the registry)."""
+
+CHECKS: tuple[tuple[str, CheckFn], ...] = tuple((s.name, s.fn) for s in registered())
+"""(name, function) of every built-in check, in order (a view of the registry)."""

@@ -1,0 +1,274 @@
+"""The check contract: :class:`Check` (an outcome), :class:`Finding` (what a check function measures), the one
+registry (:func:`register`, :func:`registered`) and :class:`RunView` (the run as the checks read it).
+
+A check is a function ``fn(view, theory, config) -> Finding`` registered with its name, title, stage (before the
+run, from the scenario alone, or along the run) and applicability::
+
+    @register("theorem-1-ii", "Theorem 1 (ii): the constraint |x_i(t)| < k_c,i", CheckStage.RUN)
+    def constraint(view, th, cfg): ...
+
+``applies(view, th)`` returns why the check is not applicable (a missing hypothesis) or None; ``for_all_t`` marks
+a claim Theorem 1 makes for every t, which a run that stopped early cannot pass. The registry's order is the
+order of the checks everywhere (summary.json, ``blfrun check``, the report).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, fields
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from blfrun.io import json_default
+from blfrun.run import TimeSeries
+from blfrun.statuses import CheckStage, CheckStatus, RunStatus
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from blfrun.run import Run
+    from blfrun.scenario import ChecksConfig, Scenario
+    from blfrun.theory import Theory
+
+__all__ = ["Check", "Finding", "CheckSpec", "RunView", "register", "registered", "spec", "check_names"]
+
+
+@dataclass
+class Finding:
+    """What a check function measured: its status, the worst case and where it occurred.
+
+    Attributes
+    ----------
+    status : CheckStatus
+    value, limit : float or str or None
+        The measured worst case and the limit it is compared with (``relation`` says how it must compare).
+    relation : str
+        "<", "≤", ">", "≥" or "=": passing means ``value relation limit``.
+    unit : str
+    where : str or None
+        Where and when the worst case occurred (axis, time, sample or integration step).
+    t, axis : float or int or None
+        The same as numbers (axis 1-based).
+    reason : str or None
+        Why the check is not applicable (the missing hypothesis), or why it failed beyond the value.
+    detail : str
+        How the value was computed, tolerances.
+    data : dict
+        Further numbers (per-axis values …).
+    """
+
+    status: CheckStatus
+    value: float | str | None = None
+    limit: float | str | None = None
+    relation: str = "≤"
+    unit: str = ""
+    where: str | None = None
+    t: float | None = None
+    axis: int | None = None
+    reason: str | None = None
+    detail: str = ""
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+def not_applicable(reason: str) -> Finding:
+    """A finding for a check whose hypothesis is missing."""
+    return Finding(CheckStatus.NOT_APPLICABLE, reason=reason)
+
+
+@dataclass
+class Check:
+    """The outcome of one check: its identity (from the registry), its :class:`Finding`, and the expectation.
+
+    ``expected``, ``required`` and ``as_expected`` are filled in by :func:`blfrun.checks.apply_expectations`.
+    :meth:`to_dict` is an entry of summary.json's ``checks``.
+    """
+
+    name: str
+    title: str
+    stage: CheckStage
+    status: CheckStatus
+    value: float | str | None = None
+    limit: float | str | None = None
+    relation: str = "≤"
+    unit: str = ""
+    where: str | None = None
+    t: float | None = None
+    axis: int | None = None
+    reason: str | None = None
+    detail: str = ""
+    data: dict[str, Any] = field(default_factory=dict)
+    expected: CheckStatus | None = None
+    required: bool = True
+    as_expected: bool | None = None
+
+    @classmethod
+    def of(cls, spec: CheckSpec, finding: Finding) -> Check:
+        """The check ``spec`` with the outcome ``finding``."""
+        return cls(spec.name, spec.title, spec.stage, **{f.name: getattr(finding, f.name) for f in fields(finding)})
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able form (an entry of summary.json's ``checks``)."""
+        return json.loads(json.dumps(asdict(self), default=json_default))
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Check:
+        """Inverse of :meth:`to_dict`."""
+        names = set(cls.__dataclass_fields__)
+        c = cls(**{k: v for k, v in d.items() if k in names})
+        c.status, c.stage = CheckStatus(c.status), CheckStage(c.stage)
+        c.expected = None if c.expected is None else CheckStatus(c.expected)
+        return c
+
+
+CheckFn = Callable[["RunView", "Theory", "ChecksConfig"], Finding]
+Applies = Callable[["RunView", "Theory"], "str | None"]
+
+
+@dataclass(frozen=True)
+class CheckSpec:
+    """A registered check: identity, stage, applicability and the function that measures it."""
+
+    name: str
+    title: str
+    stage: CheckStage
+    fn: CheckFn
+    applies: Applies | None = None
+    for_all_t: bool = False
+
+    @property
+    def summary(self) -> str:
+        """The first line of the check function's docstring (``blfrun check --list``)."""
+        return (self.fn.__doc__ or self.title).strip().splitlines()[0]
+
+    def evaluate(self, view: RunView, th: Theory, cfg: ChecksConfig) -> Check:
+        """Run the check on one run (not applicable when ``applies`` names a missing hypothesis)."""
+        reason = None if self.applies is None else self.applies(view, th)
+        return Check.of(self, not_applicable(reason) if reason else self.fn(view, th, cfg))
+
+
+_REGISTRY: dict[str, CheckSpec] = {}
+
+
+def register(
+    name: str, title: str, stage: CheckStage, *, applies: Applies | None = None, for_all_t: bool = False
+) -> Callable[[CheckFn], CheckFn]:
+    """Decorator: register ``fn(view, theory, config) -> Finding`` as the check ``name``.
+
+    Parameters
+    ----------
+    name : str
+        Identifier used in summary.json and in ``[checks] required`` / ``expect``.
+    title : str
+        What is checked, with the paper's equation numbers.
+    stage : CheckStage
+        ``PRE``: decided from the scenario before simulating; ``RUN``: along the run.
+    applies : callable, optional
+        ``applies(view, theory) -> reason or None``: why the check is not applicable.
+    for_all_t : bool
+        Theorem 1 claims it for every t: a pass on a run that stopped early becomes not-applicable.
+    """
+
+    def deco(fn: CheckFn) -> CheckFn:
+        if name in _REGISTRY:
+            raise ValueError(f"check {name!r} is registered twice")
+        _REGISTRY[name] = CheckSpec(name, title, CheckStage(stage), fn, applies, for_all_t)
+        return fn
+
+    return deco
+
+
+def registered() -> tuple[CheckSpec, ...]:
+    """Every registered check, in registration order."""
+    return tuple(_REGISTRY.values())
+
+
+def spec(name: str) -> CheckSpec:
+    """The registered check ``name`` (KeyError if unknown)."""
+    return _REGISTRY[name]
+
+
+def check_names() -> tuple[str, ...]:
+    """The names of every registered check, in order."""
+    return tuple(_REGISTRY)
+
+
+# --- the run as the checks see it -------------------------------------------------------------------------
+
+
+@dataclass
+class RunView:
+    """What the checks read from a run: its scenario, how it ended, and its time series.
+
+    :meth:`signal` reads the samples and the accepted integration steps merged in time order
+    (:class:`blfrun.run.TimeSeries`).
+    """
+
+    scenario: Scenario
+    status: RunStatus
+    message: str
+    event: dict | None
+    data: pd.DataFrame
+    steps: pd.DataFrame
+    series: TimeSeries | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        self.status = RunStatus(self.status)
+        if self.series is None:
+            self.series = TimeSeries(self.data, self.steps)
+
+    @classmethod
+    def from_run(cls, run: Run) -> RunView:
+        """The view of a finished :class:`~blfrun.run.Run` (sharing its cached arrays)."""
+        return cls(run.scenario, run.status, run.message, run.event, run.data, run.steps, run.series)
+
+    @property
+    def n(self) -> int:
+        """Task dimension."""
+        return self.scenario.n
+
+    @property
+    def t_end(self) -> float:
+        """Last simulated time."""
+        return float(self.data["t"].iloc[-1]) if len(self.data) else 0.0
+
+    def signal(self, name: str) -> np.ndarray:
+        """A signal over the samples and steps in time order: (N, n) per axis, (N,) scalar."""
+        assert self.series is not None
+        return self.series.signal(name, steps=True)
+
+    def where(self, row: int, axis: int | None = None) -> tuple[str, float]:
+        """An 'axis i at t = … s (integration step)' description of a row of the merged series, and its time."""
+        assert self.series is not None
+        t = float(self.signal("t")[row])
+        what = "integration step" if self.series.is_step()[row] else "output sample"
+        ax = f"axis {axis + 1} " if axis is not None else ""
+        return f"{ax}at t = {t:.9g} s ({what})", t
+
+    def crossing(self) -> tuple[bool, str | None, float | None, int | None]:
+        """Whether the run stopped because the state reached the box face or the barrier (kind, time, axis)."""
+        ev = self.event or {}
+        kind = ev.get("kind")
+        stopped = self.status in (RunStatus.BARRIER_CROSSED, RunStatus.INFEASIBLE_START)
+        if stopped and kind in ("box", "barrier", "barrier-collapse"):
+            axis = ev.get("coordinate")
+            return True, kind, ev.get("time"), None if axis is None else int(axis) - 1
+        return False, None, None, None
+
+
+def argworst(a: np.ndarray, largest: bool = True) -> tuple[int, int | None]:
+    """(row, column) of the largest (or smallest) entry of a 1-D or 2-D array, NaN-safe."""
+    a = np.asarray(a, dtype=float)
+    if a.ndim == 1:
+        return int(np.nanargmax(a) if largest else np.nanargmin(a)), None
+    flat = np.nanargmax(a) if largest else np.nanargmin(a)
+    r, c = np.unravel_index(int(flat), a.shape)
+    return int(r), int(c)
+
+
+def theorem_applies(view: RunView, th: Theory) -> str | None:
+    """Why Theorem 1 does not apply to the scenario (its missing hypotheses), or None."""
+    if th.applicable:
+        return None
+    return "; ".join(th.missing) or "μ ≤ 0 or V_2(0) undefined"

@@ -1,0 +1,166 @@
+"""Checks of Theorem 1 along the run: the run reached its horizon, (i) the error bounds (37)–(39), (ii) the
+constraint, (iii) bounded (finite) signals — and, apart from the theorem, the physical sanity of the actuation."""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from blfrun.checks.base import Finding, RunView, argworst, register, theorem_applies
+from blfrun.checks.formatting import vec
+from blfrun.modes import BarrierMode
+from blfrun.statuses import CheckStage, CheckStatus, RunStatus
+
+if TYPE_CHECKING:
+    from blfrun.scenario import ChecksConfig
+    from blfrun.theory import Theory
+
+__all__ = ["run_status", "theorem_i", "theorem_ii", "theorem_iii", "actuation_sanity", "event_where"]
+
+PASSED, FAILED = CheckStatus.PASSED, CheckStatus.FAILED
+RUN = CheckStage.RUN
+
+
+def event_where(ev: dict) -> str:
+    """'kind on axis i at t = … s' of a run's stop event."""
+    ax = ev.get("coordinate")
+    return f"{ev.get('kind')}" + (f" on axis {ax}" if ax else "") + f" at t = {ev.get('time', math.nan):.9g} s"
+
+
+def _guaranteed(th: Theory) -> str:
+    return "guaranteed by Theorem 1" if th.applicable else "not guaranteed: " + "; ".join(th.missing)
+
+
+@register("run-status", "The run reached the end of its horizon", RUN)
+def run_status(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
+    """The run reached the end of its horizon."""
+    return Finding(
+        PASSED if view.status == RunStatus.OK else FAILED, str(view.status), "ok", "=", "",
+        where=None if not view.event else event_where(view.event), t=(view.event or {}).get("time"),
+        detail=view.message,
+    )  # fmt: skip
+
+
+@register("theorem-1-i", "Theorem 1 (i): −D̲_i(t) ≤ z_i(t) ≤ D̄_i(t), (37)–(39)", RUN,
+          applies=theorem_applies, for_all_t=True)  # fmt: skip
+def theorem_i(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
+    """Theorem 1 (i): −D̲_i(t) ≤ z_i(t) ≤ D̄_i(t), (37)–(39)."""
+    z, ka, kb = view.signal("z"), view.signal("k_a"), view.signal("k_b")
+    bf = th.bound_factor
+    with np.errstate(all="ignore"):
+        ratio = np.where(z > 0, z / (bf * kb), -z / (bf * ka))
+        B = th.certificate(view.signal("t"))[:, None]
+        sharp = np.abs(view.signal("xi")) / np.sqrt(-np.expm1(-2.0 * B))
+    r, c = argworst(ratio)
+    assert c is not None
+    value = float(ratio[r, c])
+    where, t = view.where(r, c)
+    crossed, kind, t_ev, ax_ev = view.crossing()
+    reason = None
+    if crossed:
+        reason = f"the run stopped at the {kind} on axis {(ax_ev or 0) + 1} at t = {t_ev:.9g} s"
+        where, t = f"axis {(ax_ev or 0) + 1} at t = {t_ev:.9g} s ({kind})", t_ev
+        value = max(value, 1.0 / bf)
+    rs, cs = argworst(sharp)
+    return Finding(
+        PASSED if value <= 1.0 and not crossed else FAILED, value, 1.0, "≤", "",
+        where=where, t=t, axis=(c if not crossed else ax_ev or 0) + 1, reason=reason,
+        detail=f"largest z_i/D̄_i (z > 0) or |z_i|/D̲_i (z ≤ 0) over samples and steps, with D̄ = {bf:.6g}·k_b, "
+        f"D̲ = {bf:.6g}·k_a (V_2(0) + c/μ = {th.V2_0 + th.c_over_mu:.6g}); with the certificate B(t) in place of "
+        f"V_2(0) + c/μ the largest |ξ_i|/sqrt(1 − e^{{−2B(t)}}) is {float(sharp[rs, cs]):.6g}",
+        data={"max_ratio_per_axis": np.nanmax(ratio, axis=0).tolist(), "sharp_ratio": float(sharp[rs, cs]),
+              "max_abs_xi": np.nanmax(np.abs(view.signal("xi")), axis=0).tolist()},
+    )  # fmt: skip
+
+
+@register("theorem-1-ii", "Theorem 1 (ii): the constraint |x_i(t)| < k_c,i", RUN, for_all_t=True)
+def theorem_ii(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
+    """Theorem 1 (ii): the constraint |x_i(t)| < k_c,i, with the smallest margin per axis."""
+    margin = np.asarray(th.k_c) - np.abs(view.signal("x"))
+    r, c = argworst(margin, largest=False)
+    assert c is not None
+    value = float(margin[r, c])
+    where, t = view.where(r, c)
+    crossed, kind, t_ev, ax_ev = view.crossing()
+    reason = None
+    if crossed and (kind == "box" or view.scenario.controller.barrier == BarrierMode.TIME_VARYING):
+        # the integrator stops at the last state inside the domain; the state reached the face there
+        reason = f"the end-effector reached the box face on axis {(ax_ev or 0) + 1} at t = {t_ev:.9g} s"
+        value, where, t, c = 0.0, f"axis {(ax_ev or 0) + 1} at t = {t_ev:.9g} s ({kind})", t_ev, ax_ev or 0
+    horizon = "" if view.status == RunStatus.OK else f" (the run ended at t = {view.t_end:.9g} s: {view.status})"
+    return Finding(
+        PASSED if value > 0 else FAILED, value, 0.0, ">", "m", where=where, t=t, axis=c + 1, reason=reason,
+        detail=f"smallest k_c,i − |x_i| over samples and integration steps{horizon}; per axis "
+        f"{vec(np.nanmin(margin, axis=0))} m; {_guaranteed(th)}",
+        data={"min_margin_per_axis": np.nanmin(margin, axis=0).tolist()},
+    )  # fmt: skip
+
+
+@register("theorem-1-iii", "Theorem 1 (iii): all closed-loop signals bounded (finite)", RUN)
+def theorem_iii(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
+    """Theorem 1 (iii): every closed-loop signal finite over samples and integration steps."""
+    cols, num = view.series.matrix() if view.series is not None else ([], np.zeros((0, 0)))
+    # a column undefined over the whole run (e.g. dV_2 under sampled control) is not a signal of this run
+    keep = [j for j, c in enumerate(cols) if not (c.startswith("dV_2") and np.isnan(num[:, j]).all())]
+    undefined = [c for j, c in enumerate(cols) if j not in keep]
+    num, cols = num[:, keep], [cols[j] for j in keep]
+    bad = ~np.isfinite(num)
+    largest = {c: float(np.nanmax(np.abs(num[:, j]))) if len(num) else 0.0 for j, c in enumerate(cols) if c != "t"}
+    skipped = f" ({', '.join(undefined)} undefined in this run: not checked)" if undefined else ""
+    if bad.any() or view.status == RunStatus.NON_FINITE:
+        if bad.any():
+            r, c = np.argwhere(bad)[0]
+            where, t = view.where(int(r))
+            where = f"{cols[c]} {where}"
+        else:
+            where, t = event_where(view.event or {}), (view.event or {}).get("time")
+        return Finding(FAILED, "non-finite", "finite", "=", "", where=where, t=t,
+                       reason="a signal is NaN or infinite", detail=_guaranteed(th) + skipped)  # fmt: skip
+    top = max(largest, key=lambda k: largest[k]) if largest else ""
+    return Finding(
+        PASSED, "finite", "finite", "=", "",
+        where=f"largest magnitude {top} = {largest.get(top, 0.0):.4g}" if top else None,
+        detail=f"every column finite over the {len(num)} samples and steps{skipped}; {_guaranteed(th)}. The size of "
+        "the bound depends on the constants of the proof; physical limits are checked by actuation-sanity",
+        data={"max_abs": largest},
+    )  # fmt: skip
+
+
+_LIMIT_UNITS = {"dq": "rad/s", "dx": "m/s", "v": "m/s", "alpha": "m/s", "f": "N", "tau": "N·m", "theta_hat": "",
+                "V_2": ""}  # fmt: skip
+
+
+@register("actuation-sanity", "Physical sanity: |signal| below checks.limits (not part of Theorem 1)", RUN)
+def actuation_sanity(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
+    """Physical sanity of the run: forces, torques, velocities below ``[checks.limits]`` (not Theorem 1)."""
+    worst = (-math.inf, "", 0, 0)
+    per: dict[str, float] = {}
+    limits = cfg.limits.model_dump()
+    for stem in limits:
+        a = np.abs(view.signal(stem))
+        a = a[:, None] if a.ndim == 1 else a
+        if a.size == 0:
+            continue
+        r, c = argworst(a)
+        c = c or 0
+        per[stem] = float(a[r, c])
+        if a[r, c] / limits[stem] > worst[0]:
+            worst = (float(a[r, c] / limits[stem]), stem, r, c)
+    ratio, stem, r, c = worst
+    if not per:
+        return Finding(PASSED, 0.0, 1.0, "≤", "", detail="no samples")
+    where, t = view.where(r)
+    sym = f"{stem}_{c + 1}" if stem != "V_2" else "V_2"
+    unit = _LIMIT_UNITS.get(stem, "")
+    return Finding(
+        PASSED if ratio <= 1.0 else FAILED, ratio, 1.0, "≤", "",
+        where=f"{sym} = {per[stem]:.4g}{' ' + unit if unit else ''} (limit {limits[stem]:g}) {where}",
+        t=t, axis=None if stem == "V_2" else c + 1,
+        reason=None if ratio <= 1.0 else f"{sym} exceeds its physical limit checks.limits.{stem} = {limits[stem]:g}"
+        " (Theorem 1 bounds the signals, not their size: this is the actuation, not the theorem)",
+        detail=f"largest |signal|/limit over {', '.join(per)} (checks.limits) over samples and steps; "
+        "a sanity check of the actuation, not a claim of Theorem 1",
+        data={"max_abs": per, "limits": limits},
+    )  # fmt: skip

@@ -1,0 +1,90 @@
+"""The targets of ``blfrun check``: scenario files (built, then simulated) or run folders (read), each checked
+into a :class:`blfrun.junit.SuiteResult` for the terminal and JUnit XML."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from blfrun.checks import check_folder, check_run, validate_check_names
+from blfrun.errors import BlfrunError
+from blfrun.junit import SuiteResult
+
+if TYPE_CHECKING:
+    from blfrun.build import Setup
+
+__all__ = ["Target", "load_target", "run_target"]
+
+
+@dataclass
+class Target:
+    """A validated input of ``blfrun check``: a scenario (built) or a run folder (read)."""
+
+    path: Path
+    kind: str  # "scenario" | "run"
+    name: str
+    setup: Setup | None = None
+
+
+def load_target(path: Path) -> Target:
+    """Validate one input of ``blfrun check`` without simulating.
+
+    Raises
+    ------
+    BlfrunError
+        If the file is not a valid scenario (its hypotheses fail up front, or ``[checks]`` names an unknown
+        check), or the folder holds no run.
+    """
+    path = Path(path)
+    if path.is_dir():
+        summary = path / "summary.json"
+        if not summary.is_file():
+            raise BlfrunError(f"{path}: not a run folder (no summary.json)")
+        try:
+            name = json.loads(summary.read_text()).get("name", path.name)
+        except (OSError, ValueError, AttributeError) as e:
+            raise BlfrunError(f"{summary}: cannot read: {e}") from None
+        return Target(path, "run", str(name))
+    from blfrun.build import build
+    from blfrun.scenario import load_scenario
+
+    s = load_scenario(path)
+    validate_check_names(s)
+    return Target(path, "scenario", s.name, build(s))
+
+
+def run_target(target: Target, engine: str | None = None, out_root: Path | None = None) -> SuiteResult:
+    """Simulate a scenario (or read a run folder) and evaluate its checks.
+
+    Parameters
+    ----------
+    target : Target
+    engine : str, optional
+        Engine override for scenarios.
+    out_root : Path, optional
+        Also publish each simulated run (with its report) to ``out_root/<name>``.
+
+    Returns
+    -------
+    blfrun.junit.SuiteResult
+    """
+    t0 = time.perf_counter()
+    if target.kind == "run":
+        summary, _, checks = check_folder(target.path)
+        status = summary["status"]
+    else:
+        from blfrun.simulation import simulate_setup
+
+        assert target.setup is not None
+        run = simulate_setup(target.setup, engine)
+        _, checks = check_run(run)
+        status = run.status
+        if out_root is not None:
+            from blfrun.publish import default_run_dir, publish_run
+
+            publish_run(run, default_run_dir(run.scenario, Path(out_root)))
+    return SuiteResult(target.name, str(target.path), [c.to_dict() for c in checks], str(status),
+                       time.perf_counter() - t0)  # fmt: skip
