@@ -293,3 +293,56 @@ def test_lyapunov_34_is_judged_on_the_simulated_run_not_the_closed_form(monkeypa
     assert {c.name: c.status for c in good}["lyapunov-34"] == "passed"
     assert status["lyapunov-34"] == "failed"
     assert bad[[c.name for c in bad].index("lyapunov-34")].data["closed_form_max_excess"] <= 0
+
+
+def test_one_registry_in_order_and_no_name_twice():
+    from blfrun.checks import CHECKS, check_names, register, registered
+    from blfrun.statuses import CheckStage
+
+    specs = registered()
+    assert CHECK_NAMES == check_names() == tuple(s.name for s in specs) == tuple(n for n, _ in CHECKS)
+    assert CHECK_NAMES.index("theorem-1-iii") + 1 == CHECK_NAMES.index("actuation-sanity")
+    assert {s.stage for s in specs} == {CheckStage.PRE, CheckStage.RUN}
+    assert [s.name for s in specs if s.stage == CheckStage.PRE] == list(CHECK_NAMES[:5])
+    with pytest.raises(ValueError, match="registered twice"):
+        register("theorem-1-ii", "again", CheckStage.RUN)(lambda view, th, cfg: None)
+
+
+def test_unknown_check_names_are_rejected_where_the_registry_is_known(good):
+    """The registry validates `[checks]` names (scenario.py need not import the checks): file, key, closest name."""
+    from blfrun.checks import validate_check_names
+    from blfrun.scenario import ChecksConfig
+
+    run, th = good
+    for cfg, key in ((ChecksConfig.model_construct(expect={"therem-1-ii": "passed"}), "checks.expect.therem-1-ii"),
+                     (ChecksConfig.model_construct(required=["actuation-sanit"]), "checks.required")):  # fmt: skip
+        s = run.scenario.model_copy(update={"checks": cfg})
+        with pytest.raises(ScenarioError, match="did you mean") as e:
+            validate_check_names(s)
+        assert e.value.key == key
+        with pytest.raises(ScenarioError):
+            evaluate_checks(view_of(run, s), th)
+
+
+def test_certificate_slack_is_judged_after_its_initial_rise():
+    from blfrun.checks.lyapunov import certificate_slack
+
+    t = np.linspace(0.0, 10.0, 101)
+    B = np.full_like(t, 2.0)
+    s_true = np.minimum(t, 1.0) * 0.5 - 0.2 * np.exp(-((t - 6.0) ** 2))  # rises from 0, dips to 0.3 at t = 6
+    s, r, start = certificate_slack(t, B * (1 - s_true), B, 1e-6)
+    assert s[0] == 0.0 and t[r] == pytest.approx(6.0) and s[r] == pytest.approx(0.3)
+    assert 0.0 < t[start] < 6.0  # judged from the slack's first peak, not from t = 0⁺ where it is ≈ 0
+    s, r, _ = certificate_slack(t, B * (1 - np.minimum(t, 1.0)), B, 1e-6)  # the slack only grows
+    assert r == len(t) - 1
+    bad = s_true.copy()
+    bad[3] = -1e-3  # a violation early on is a violation
+    s, r, _ = certificate_slack(t, B * (1 - bad), B, 1e-6)
+    assert r == 3 and s[r] == pytest.approx(-1e-3)
+
+
+def test_certificate_value_on_a_good_run_is_not_the_initial_instant(good):
+    run, th = good
+    c = by_name(evaluate_checks(view_of(run), th))["lyapunov-certificate"]
+    assert c.status == "passed" and c.relation == "≥" and c.limit == pytest.approx(-1e-6)
+    assert c.value > 1e-3 and c.t > 0.1 and c.data["max_ratio"] < 1.0

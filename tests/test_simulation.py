@@ -59,3 +59,32 @@ def test_time_varying_barrier_starts_next_to_a_corner():
     s = make_scenario(initial={"x": [-0.145, -0.145]}, simulation=SHORT)
     run = blfrun.simulate(s, engine="reference")
     assert run.status == "ok" and min(run.metrics["min_constraint_margin"]) > 0
+
+
+def test_signal_accessor_and_the_dataframe_export():
+    """run.signal gives (N, n) arrays (samples, or samples and steps merged in time order, cached)."""
+    run = blfrun.simulate(make_scenario(simulation=SHORT))
+    z = run.signal("z")
+    assert z.shape == (len(run.data), 2) and np.array_equal(z[:, 1], run.data["z_2"].to_numpy())
+    assert run.signal("V_2").shape == (len(run.data),)
+    both = run.signal("z", steps=True)
+    t = run.signal("t", steps=True)
+    assert len(both) == len(run.data) + len(run.steps) and np.all(np.diff(t) >= 0)
+    assert run.signal("z", steps=True) is both  # computed once
+    merged = run.to_pandas(steps=True)
+    assert np.array_equal(merged[["z_1", "z_2"]].to_numpy(), both) and merged["step"].sum() == len(run.steps)
+    with pytest.raises(KeyError, match="no signal 'zz'"):
+        run.signal("zz")
+    run.data = run.data.iloc[:3]  # a replaced frame is seen
+    assert run.signal("z").shape == (3, 2)
+
+
+def test_summary_keys_are_unchanged():
+    run = blfrun.simulate(make_scenario(simulation=SHORT))
+    assert list(run.summary()) == ["name", "status", "message", "event", "metrics", "solver", "provenance", "scenario"]
+    from blfrun.checks import check_run
+
+    check_run(run)
+    keys = list(run.summary())
+    assert keys[-4:] == ["theory", "checks", "verdict", "scenario"] and run.summary()["status"] == "ok"
+    assert isinstance(run.summary()["verdict"]["as_expected"], bool)

@@ -201,3 +201,77 @@ def test_mu_terms_of_35_with_a_full_gamma():
     assert terms["2*lambda_min(K_v-I/2)/lambda_max(M_x)"] == pytest.approx(1.0 / th.lambda_max_Mx)
     assert th.lambda_max_Mx == pytest.approx(7.40, abs=0.01)
     assert th.mu == pytest.approx(min(8.0, 1.0 / th.lambda_max_Mx, 0.1 / lam_Gi))
+
+
+def test_admittance_response_is_the_exact_solution_of_12():
+    """The closed form of ζ (particular solution per piece + homogeneous response across breakpoints) against a
+    tight DOP853 solve of (12), for a force mixing pulses, a windowed sinusoid and a step, over- and underdamped."""
+    from scipy.integrate import solve_ivp
+
+    from blfrun.signals import ScalarSignal
+    from blfrun.theory import AdmittanceResponse
+
+    force = {"kind": "sum", "terms": [
+        {"kind": "pulse", "amplitude": [1.0, 2.0]},
+        {"kind": "sinusoid", "amplitude": [0.5, 3.0], "omega": [7.0, 40.0], "phase": 0.3, "start": 1.0, "stop": 6.0},
+        {"kind": "step", "time": 2.5, "amplitude": [-1.0, 0.5]},
+    ]}  # fmt: skip
+    for adm in ({"k_m": 20.0, "k_v": 20.0, "k_k": 100.0}, {"k_m": 1.0, "k_v": 30.0, "k_k": 5.0}):
+        st = build(make_scenario(force=force, admittance=adm, simulation={"duration": 8.0}))
+        P = st.loop.params
+        resp = AdmittanceResponse.of(st.loop.force, P.k_m, P.k_v, P.k_k, 8.0)
+        sig, n = ScalarSignal(st.loop.force), st.loop.n
+
+        def rhs(t, y, sig=sig, n=n, P=P):
+            return np.concatenate([y[n:], (sig.evaluate(t)[0] - P.k_v * y[n:] - P.k_k * y[:n]) / P.k_m])
+
+        stops = np.unique(np.concatenate([[0.0], resp.starts, [8.0]]))
+        y, t_all, z_all, dz_all = np.zeros(2 * n), [], [], []
+        for a, b in zip(stops[:-1], stops[1:], strict=True):
+            tt = np.linspace(a, b, 17)
+            sol = solve_ivp(rhs, (a, b), y, method="DOP853", rtol=1e-12, atol=1e-14, t_eval=tt)
+            t_all.append(tt), z_all.append(sol.y[:n].T), dz_all.append(sol.y[n:].T)
+            y = sol.y[:, -1]
+        t = np.concatenate(t_all)
+        z, dz, ddz, f = resp.evaluate(t)
+        scale = np.abs(np.concatenate(z_all)).max()
+        assert np.abs(z - np.concatenate(z_all)).max() <= 1e-9 * scale
+        assert np.abs(dz - np.concatenate(dz_all)).max() <= 1e-8 * np.abs(np.concatenate(dz_all)).max()
+        assert np.allclose(P.k_m * ddz + P.k_v * dz + P.k_k * z, f, rtol=0, atol=1e-12)  # (12)
+        assert np.allclose(resp.zeta(t), z, rtol=0, atol=1e-15)
+
+
+def test_reference_envelope_is_bounded_for_a_fast_force_and_says_when_approximate():
+    """A sinusoid at ω = 1e15 rad/s costs no more than any force (its response shrinks as 1/(k_m ω²)); a grid that
+    would exceed the bound is coarsened, and the envelope and the theory say so."""
+    from blfrun.theory import ENVELOPE_MAX_SAMPLES, _reference_envelope
+
+    st = build(make_scenario(force={"kind": "sinusoid", "amplitude": [5.0, 10.0], "omega": 1e15}))
+    env = reference_envelope(st)
+    assert env.samples <= ENVELOPE_MAX_SAMPLES and env.resolved
+    assert max(env.zeta_max) < 1e-15  # |ζ| ≤ A/(k_m ω²) = 10/(20·1e30): rounding of x_d + ζ only
+    assert min(env.min_k_b) == pytest.approx(0.01, rel=1e-9)  # k_c − k_d: the force moves nothing
+    fine = _reference_envelope(build(make_scenario()), dt=1e-6)  # 4e7 points asked
+    assert fine.samples <= ENVELOPE_MAX_SAMPLES + 10 and not fine.resolved
+    assert min(fine.min_k_b) == pytest.approx(1.9438e-6, rel=1e-3)  # still refined to the same minimum
+
+
+def test_reference_envelope_is_shared_by_runs_that_share_its_inputs():
+    a = reference_envelope(build(make_scenario()))
+    b = reference_envelope(build(make_scenario(controller={"theta_hat_0": [1.0, 2.0], "sigma": 0.05})))
+    c = reference_envelope(build(make_scenario(force={"kind": "pulse", "amplitude": [1.5, 2.0]})))
+    assert a is b and c is not a and c.min_k_b != a.min_k_b
+
+
+def test_theory_sections_are_typed(paper_theory):
+    from blfrun.theory import BarrierLimits, BoxSurvey, FeasibleSet, MuTerms, ReferenceEnvelope
+
+    th = paper_theory
+    assert isinstance(th.k_limits, BarrierLimits) and isinstance(th.k_limits.scenario, ReferenceEnvelope)
+    assert isinstance(th.box, BoxSurvey) and isinstance(th.remark_1, FeasibleSet)
+    assert isinstance(th.mu_terms, MuTerms) and th.mu == pytest.approx(th.mu_terms.leakage)
+    d = th.to_dict()  # summary.json keeps its keys
+    assert set(d["k_limits"]["worst_case_F_e"]) == {"F_e", "zeta_max", "min_k"}
+    assert set(d["k_limits"]["worst_case_axis_peaks"]) == {"f_peak", "zeta_max", "min_k"}
+    assert set(d["mu_terms"]) == {"2*kappa_z", "2*lambda_min(K_v-I/2)/lambda_max(M_x)", "sigma/lambda_max(Gamma^-1)",
+                                  "active"}  # fmt: skip
