@@ -56,51 +56,51 @@ class TimeSeries:
 
     def __init__(self, data: pd.DataFrame, steps: pd.DataFrame) -> None:
         self.data, self.steps = data, steps
-        self._cache: dict[tuple[str, bool], np.ndarray] = {}
+        self.columns: list[str] = list(data.columns)
+        self._index = {c: j for j, c in enumerate(self.columns)}
+        self._samples = data.to_numpy(float)
+        self._merged: np.ndarray | None = None
         self._order: np.ndarray | None = None
+        self._cache: dict[tuple[str, bool], np.ndarray] = {}
 
-    def _columns(self, name: str) -> list[str]:
-        cols = list(self.data.columns)
-        if name in cols:
-            return [name]
+    def _columns(self, name: str) -> list[int]:
+        if name in self._index:
+            return [self._index[name]]
         stem = name + "_"
-        found = [c for c in cols if c.startswith(stem) and c[len(stem):].isdigit()]
+        found = [(int(c[len(stem) :]), j) for c, j in self._index.items()
+                 if c.startswith(stem) and c[len(stem) :].isdigit()]  # fmt: skip
         if not found:
-            raise KeyError(f"no signal {name!r} in this run (columns: {', '.join(cols)})")
-        return sorted(found, key=lambda c: int(c[len(stem):]))
+            raise KeyError(f"no signal {name!r} in this run (columns: {', '.join(self.columns)})")
+        return [j for _, j in sorted(found)]
 
     @property
     def order(self) -> np.ndarray:
-        """Indices that put the concatenated samples and steps in time order (stable)."""
+        """Indices that put the concatenated samples and steps in time order (stable: samples first at ties)."""
         if self._order is None:
-            t = np.concatenate([self.data["t"].to_numpy(float), self._steps_col("t")])
-            self._order = np.argsort(t, kind="stable")
+            t = self._samples[:, self._index["t"]]
+            ts = self.steps["t"].to_numpy(float) if len(self.steps) else np.zeros(0)
+            self._order = np.argsort(np.concatenate([t, ts]), kind="stable")
         return self._order
 
-    def _steps_col(self, col: str) -> np.ndarray:
-        return self.steps[col].to_numpy(float) if len(self.steps) else np.zeros(0)
+    def matrix(self) -> np.ndarray:
+        """Every column (in :attr:`columns` order) over the samples and steps in time order, (N, C)."""
+        if self._merged is None:
+            steps = self.steps[self.columns].to_numpy(float) if len(self.steps) else np.zeros((0, len(self.columns)))
+            self._merged = np.concatenate([self._samples, steps])[self.order]
+        return self._merged
 
     def signal(self, name: str, steps: bool = False) -> np.ndarray:
         """The signal ``name`` at the samples, or (``steps=True``) at the samples and steps in time order."""
         key = (name, steps)
         if key not in self._cache:
             cols = self._columns(name)
-            a = self.data[cols].to_numpy(float)
-            if steps:
-                b = self.steps[cols].to_numpy(float) if len(self.steps) else np.zeros((0, len(cols)))
-                a = np.concatenate([a, b])[self.order]
-            self._cache[key] = a[:, 0] if cols == [name] else a
+            a = (self.matrix() if steps else self._samples)[:, cols]
+            self._cache[key] = a[:, 0] if self.columns[cols[0]] == name else a
         return self._cache[key]
 
     def is_step(self) -> np.ndarray:
         """For each row of the merged series: True at an integration step, False at an output sample."""
-        return (self.order >= len(self.data))
-
-    def matrix(self) -> tuple[list[str], np.ndarray]:
-        """Every column (names, merged (N, C) array in time order): for checks over all signals at once."""
-        cols = list(self.data.columns)
-        b = self.steps[cols].to_numpy(float) if len(self.steps) else np.zeros((0, len(cols)))
-        return cols, np.concatenate([self.data.to_numpy(float), b])[self.order]
+        return self.order >= len(self._samples)
 
 
 def signals_frame(t: np.ndarray, sig: dict[str, np.ndarray]) -> pd.DataFrame:

@@ -374,21 +374,29 @@ def _particular(force: Signal, k_m: np.ndarray, k_v: np.ndarray, k_k: np.ndarray
 def _homogeneous(h: np.ndarray, k_m: np.ndarray, k_v: np.ndarray, k_k: np.ndarray) -> tuple[np.ndarray, ...]:
     """The entries (Φ11, Φ12, Φ21, Φ22) of Φ(h) = exp(A h), A = [[0, 1], [−k_k/k_m, −k_v/k_m]], per axis.
 
-    Closed form with s = −k_v/(2k_m), q = sqrt(s² − k_k/k_m) (complex when underdamped):
-    Φ = e^{sh}[cosh(qh) I + sinh(qh)/q (A − sI)], written with e^{(s±q)h} (both ≤ 1, no overflow) and, for
-    |qh| small (near critical damping), e^{(s−q)h} expm1(2qh)/(2q) (no cancellation).
+    Φ = E1 I + E2 (A − sI) with s = −k_v/(2k_m) and, by the sign of d = s² − k_k/k_m: underdamped
+    E1 = e^{sh} cos(ωh), E2 = e^{sh} sin(ωh)/ω (ω² = −d); overdamped, with e^{(s±q)h} ≤ 1 (q² = d),
+    E1 = (e^{(s+q)h} + e^{(s−q)h})/2, E2 = (e^{(s+q)h} − e^{(s−q)h})/(2q), written e^{(s−q)h} expm1(2qh)/(2q) for
+    small qh (no cancellation); critically damped E1 = e^{sh}, E2 = h e^{sh}. Real arithmetic, axis by axis.
     """
-    h = np.asarray(h, dtype=float)[..., None]
+    h = np.asarray(h, dtype=float)
+    k_m, k_v, k_k = (np.broadcast_to(np.asarray(a, dtype=float), (np.shape(k_m) or (1,))) for a in (k_m, k_v, k_k))
+    n = len(k_m)
+    E1, E2 = np.empty((*h.shape, n)), np.empty((*h.shape, n))
     s = -k_v / (2.0 * k_m)
-    q = np.sqrt((s * s - k_k / k_m).astype(complex))
-    l1, l2 = np.exp((s + q) * h), np.exp((s - q) * h)
-    E1 = 0.5 * (l1 + l2)
-    small = np.abs(q * h) < 0.5
-    with np.errstate(all="ignore"):
-        qs = np.where(q == 0, 1.0, q)
-        E2 = np.where(small, l2 * np.expm1(2.0 * qs * h) / (2.0 * qs), (l1 - l2) / (2.0 * qs))
-        E2 = np.where(q == 0, h * np.exp(s * h), E2)
-    E1, E2 = E1.real, E2.real
+    for i in range(n):
+        d = s[i] * s[i] - k_k[i] / k_m[i]
+        decay = np.exp(s[i] * h)
+        if d < 0.0:
+            w = math.sqrt(-d)
+            E1[..., i], E2[..., i] = decay * np.cos(w * h), decay * np.sin(w * h) / w
+        elif d > 0.0:
+            q = math.sqrt(d)
+            l1, l2 = np.exp((s[i] + q) * h), np.exp((s[i] - q) * h)
+            E1[..., i] = 0.5 * (l1 + l2)
+            E2[..., i] = np.where(q * h < 0.5, l2 * np.expm1(2.0 * q * h) / (2.0 * q), (l1 - l2) / (2.0 * q))
+        else:
+            E1[..., i], E2[..., i] = decay, h * decay
     return E1 - s * E2, E2, -(k_k / k_m) * E2, E1 + s * E2
 
 
@@ -462,8 +470,8 @@ def reference_envelope(setup: Setup, dt: float | None = None) -> ReferenceEnvelo
     ζ of (12) is the exact response :class:`AdmittanceResponse` (no integration). Its smallest gaps are searched
     on a grid of spacing ``dt`` (default :func:`search_spacing`: 1/20 of the fastest time scale of x̄_r) plus the
     force's breakpoints — at most :data:`ENVELOPE_MAX_SAMPLES` points; a longer horizon is searched on a coarser
-    grid and ``resolved`` says so — then the four smallest local minima of each gap are refined by vectorised
-    zooms (each 32× finer, to ~1e-8 of the spacing). Shared by every run with the same trajectory, force,
+    grid and ``resolved`` says so — then the four smallest samples of each gap are refined by three vectorised
+    zooms (each 64× finer, to ~1e-6 of the spacing). Shared by every run with the same trajectory, force,
     admittance, shaping, box and horizon (memoised on those inputs).
     """
     key = _memo_key(setup, ("trajectory", "force", "admittance", "reference", "task", "departures"), dt)
@@ -488,6 +496,25 @@ def _remember(memo: dict[str, Any], key: str, value: Any, size: int = 64) -> Non
     if len(memo) >= size:
         memo.pop(next(iter(memo)))
     memo[key] = value
+
+
+def _memoised(memo: dict[str, Any], key: str, compute: Callable[[], Any]) -> Any:
+    """``memo[key]``, computed once. The a-priori results are frozen dataclasses: sharing them is safe."""
+    if key not in memo:
+        _remember(memo, key, compute())
+    return memo[key]
+
+
+def _feasible_key(setup: Setup) -> str:
+    """What Remark 1's fraction depends on: x_d(0) and its derivatives, the box, the shaping and the barrier."""
+    P = setup.loop.params
+    x0 = setup.loop.trajectory.evaluate(np.zeros(1))
+    return json.dumps([x0.tolist(), P.k_c.tolist(), P.beta, str(P.saturation), str(P.barrier),
+                       np.asarray(P.k_const).tolist(), setup.loop.n])  # fmt: skip
+
+
+_BOXES: dict[str, BoxSurvey] = {}
+_FEASIBLE: dict[str, FeasibleSet] = {}
 
 
 def search_spacing(trajectory: Signal, force: Signal, k_m: np.ndarray, k_k: np.ndarray) -> float:
@@ -547,12 +574,12 @@ def _reference_envelope(setup: Setup, dt: float | None) -> ReferenceEnvelope:
 
 
 def _refine_minima(
-    arr: np.ndarray, tt: np.ndarray, fun: Callable[[np.ndarray], np.ndarray], candidates: int = 4, zooms: int = 4
+    arr: np.ndarray, tt: np.ndarray, fun: Callable[[np.ndarray], np.ndarray], candidates: int = 4, zooms: int = 3
 ) -> tuple[np.ndarray, np.ndarray]:
     """The minimum of each column of ``arr`` (sampled at ``tt``), refined around its smallest local minima.
 
     ``fun(w)`` evaluates every column at times ``w`` of shape (C, M) and returns (C, M, columns). All windows
-    (``candidates`` per column) are zoomed at once, 65 points each, ``zooms`` times.
+    (``candidates`` per column) are zoomed at once, 129 points each (64× finer per zoom), ``zooms`` times.
     """
     N, C = arr.shape
     cols = np.arange(C)
@@ -565,9 +592,9 @@ def _refine_minima(
     t_best = tt[np.argmin(arr, axis=0)]
     rows = np.arange(len(jj))
     for _ in range(zooms):
-        w = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, 65)  # (W, 65)
+        w = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, 129)  # (W, 129)
         with np.errstate(all="ignore"):
-            g = fun(w)[rows, :, win_col]  # (W, 65)
+            g = fun(w)[rows, :, win_col]  # (W, 129)
         i = np.nanargmin(np.where(np.isnan(g), np.inf, g), axis=1)
         val, at = g[rows, i], w[rows, i]
         for c in cols:  # fold the windows of each column into its best value
@@ -575,7 +602,7 @@ def _refine_minima(
             r = int(np.argmin(np.where(mine, val, np.inf)))
             if val[r] < best[c]:
                 best[c], t_best[c] = val[r], at[r]
-        step = (hi - lo) / 64.0
+        step = (hi - lo) / 128.0
         lo, hi = np.maximum(at - step, lo), np.minimum(at + step, hi)
     return best, t_best
 
@@ -824,7 +851,7 @@ def compute_theory(setup: Setup, grid: int | None = None) -> Theory:
     n = loop.n
     grid = grid or getattr(s.checks, "box_grid", None)
     missing = theorem_hypotheses(s, robot, P.K_v)
-    box = box_survey(setup, grid)
+    box = _memoised(_BOXES, _memo_key(setup, ("robot", "task", "initial"), grid), lambda: box_survey(setup, grid))
     lam_Mx = float(box.lambda_max_Mx)
     lam_K = float(np.linalg.eigvalsh(0.5 * (P.K_v + P.K_v.T)).min()) - 0.5
     lam_Gi = float(np.linalg.eigvalsh(0.5 * (loop.Gamma_inv + loop.Gamma_inv.T)).max())
@@ -906,7 +933,7 @@ def compute_theory(setup: Setup, grid: int | None = None) -> Theory:
         assumption_1=a1,
         initial=initial,
         k_limits=k_limits,
-        remark_1=feasible_fraction(setup),
+        remark_1=_memoised(_FEASIBLE, _feasible_key(setup), lambda: feasible_fraction(setup)),
         corollary_1=CorollaryHypotheses(not cor, cor),
         k_resolution=float(P.k_resolution),
         F_e=float(setup.F_e),

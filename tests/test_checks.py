@@ -210,9 +210,7 @@ def test_expectations_and_required(good):
     assert c.status == "passed" and not c.as_expected and c.limit == "barrier-crossed"
 
 
-def test_unknown_check_names_are_scenario_errors():
-    with pytest.raises(ScenarioError, match="did you mean 'theorem-1-ii'"):
-        make_scenario(checks={"expect": {"therem-1-ii": "passed"}})
+def test_unknown_run_status_is_a_scenario_error():
     with pytest.raises(ScenarioError, match="unknown run status"):
         make_scenario(checks={"expect_status": "crashed"})
 

@@ -101,7 +101,8 @@ def theorem_ii(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
 @register("theorem-1-iii", "Theorem 1 (iii): all closed-loop signals bounded (finite)", RUN)
 def theorem_iii(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
     """Theorem 1 (iii): every closed-loop signal finite over samples and integration steps."""
-    cols, num = view.series.matrix() if view.series is not None else ([], np.zeros((0, 0)))
+    assert view.series is not None
+    cols, num = view.series.columns, view.series.matrix()
     # a column undefined over the whole run (e.g. dV_2 under sampled control) is not a signal of this run
     keep = [j for j, c in enumerate(cols) if not (c.startswith("dV_2") and np.isnan(num[:, j]).all())]
     undefined = [c for j, c in enumerate(cols) if j not in keep]
