@@ -7,7 +7,7 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Literal
 
 from blfrun.checks import check_folder, check_run, validate_check_names
 from blfrun.errors import BlfrunError
@@ -24,7 +24,7 @@ class Target:
     """A validated input of ``blfrun check``: a scenario (built) or a run folder (read)."""
 
     path: Path
-    kind: str  # "scenario" | "run"
+    kind: Literal["scenario", "run"]
     name: str
     setup: Setup | None = None
 

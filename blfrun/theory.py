@@ -544,18 +544,18 @@ def _reference_envelope(setup: Setup, dt: float | None) -> ReferenceEnvelope:
     resp = AdmittanceResponse.of(loop.force, P.k_m, P.k_v, P.k_k, T)
     h = dt or search_spacing(loop.trajectory, loop.force, P.k_m, P.k_k)
 
-    def gaps(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x_bar = loop.trajectory.value(t) + resp.zeta(t)
+    def gaps(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        zeta = resp.zeta(t)
+        x_bar = loop.trajectory.value(t) + zeta
         zero = np.zeros_like(x_bar)  # the gaps k_a = k_c + x_r, k_b = k_c − x_r need no derivatives
         ref = shape_reference(x_bar, zero, zero, P.k_c, P.beta, P.saturation)
-        return ref.gap_lower, ref.gap_upper, x_bar
+        return ref.gap_lower, ref.gap_upper, x_bar, zeta
 
     m = int(min(max(2, math.ceil(T / h) + 1), ENVELOPE_MAX_SAMPLES))
     stops = resp.starts[1:] if len(resp.starts) <= ENVELOPE_MAX_SAMPLES else np.zeros(0)
     tt = np.unique(np.concatenate([np.linspace(0.0, T, m), stops, [T]]))
     with np.errstate(all="ignore"):
-        ka, kb, xbar = gaps(tt)
-    zeta = xbar - loop.trajectory.value(tt)
+        ka, kb, xbar, zeta = gaps(tt)
     arr = np.concatenate([ka, kb], axis=1)  # (N, 2n): the k_a axes, then the k_b axes
     best, t_best = _refine_minima(arr, tt, lambda w: np.concatenate(gaps(w)[:2], axis=-1))
     spacing = T / (m - 1)
