@@ -112,7 +112,7 @@ def describe(s: Scenario) -> list[dict[str, Any]]:
 
 
 def run_report(setup: Setup, run: Run, held: HeldInputs | None = None) -> list[dict[str, Any]]:
-    """:func:`describe` completed with what the run showed (for ``run.extra["departures"]``).
+    """:func:`describe` completed with what the run showed (for ``run.departures``).
 
     Adds to ``torque_limit``: ``engaged`` (did the commanded τ exceed a limit at any output sample or step),
     ``max_abs_tau_commanded`` (per joint) and ``voids_theorem1 = engaged``; to ``spike``: ``peak`` (N) and
@@ -126,7 +126,7 @@ def run_report(setup: Setup, run: Run, held: HeldInputs | None = None) -> list[d
     loop = setup.loop
     for entry in out:
         if entry["name"] == "torque_limit":
-            tau = np.vstack([_columns(run.data, "tau", loop.n), _columns(run.steps, "tau", loop.n)])
+            tau = np.atleast_2d(run.signal("tau", steps=True)).reshape(-1, loop.n)
             top = np.max(np.abs(tau), axis=0) if len(tau) else np.zeros(loop.n)
             engaged = bool(np.any(top > loop.departures.actuator.torque_limit))
             entry.update(engaged=engaged, max_abs_tau_commanded=top.tolist(), voids_theorem1=engaged)
@@ -139,10 +139,6 @@ def run_report(setup: Setup, run: Run, held: HeldInputs | None = None) -> list[d
             ) < 1e-6 * max(1.0, ev["time"] * rate)
             entry.update(samples=0 if held is None else len(held.t), stopped_at_sample=bool(at_sample))
     return out
-
-
-def _columns(frame: Any, stem: str, n: int) -> np.ndarray:
-    return np.column_stack([frame[f"{stem}_{i + 1}"].to_numpy() for i in range(n)]) if len(frame) else np.zeros((0, n))
 
 
 def theorem_rule(s: Scenario, robot: Robot) -> str | None:

@@ -37,8 +37,8 @@ def test_paper_constants(paper_theory):
     assert th.applicable and th.missing == []
     # σ/λ_max(Γ⁻¹) = 0.01 is the smallest term of (35); 2κ_z = 8
     assert th.mu == pytest.approx(0.01)
-    assert th.mu_terms["active"] == "σ/λ_max(Γ⁻¹)"
-    assert th.mu_terms["2*kappa_z"] == [8.0, 8.0]
+    assert th.mu_terms.active == "σ/λ_max(Γ⁻¹)"
+    assert th.mu_terms.kappa == [8.0, 8.0]
     # c = (σ/2)‖θ‖² with the TRUE θ = [1.5, 1.0] (not θ̃ as printed)
     assert th.c == pytest.approx(0.005 * (1.5**2 + 1.0**2))
     # V_2(0) of (28) by hand: the arm rests at x(0) ≈ 0 while x_r(0) = x_d(0) = [0.14, 0], ẋ_r(0) = [0, 0.07]
@@ -70,7 +70,7 @@ def test_lambda_max_Mx_is_the_maximum_over_the_box(paper_theory):
     lam = np.linalg.eigvalsh(np.swapaxes(Ji, -1, -2) @ M @ Ji)[:, -1]
     assert lam.max() <= paper_theory.lambda_max_Mx * (1 + 1e-9)
     assert lam.max() == pytest.approx(paper_theory.lambda_max_Mx, rel=1e-6)
-    assert "41 points per axis" in paper_theory.box["method"]
+    assert "41 points per axis" in paper_theory.box.method
 
 
 def test_snake_visits_neighbours():
@@ -85,11 +85,11 @@ def test_box_survey_3d_arm():
     """arm3.urdf documents min σ(J) = 0.163 m over an 11³ grid of its 0.08 m box (IK continued from the centre)."""
     setup = build(blfrun.load_scenario(ROOT / "scenarios" / "arm3.toml"))
     b = box_survey(setup, grid=11)
-    assert b["unreachable"] == 0
-    assert b["sigma_min_J_grid"] == pytest.approx(0.163, abs=1e-3)
-    assert b["sigma_min_J"] <= b["sigma_min_J_grid"]
-    assert b["lambda_max_Mx"] >= b["lambda_max_Mx_grid"] > 0
-    assert "numerical IK continued" in b["method"]
+    assert b.unreachable == 0
+    assert b.sigma_min_J_grid == pytest.approx(0.163, abs=1e-3)
+    assert b.sigma_min_J <= b.sigma_min_J_grid
+    assert b.lambda_max_Mx >= b.lambda_max_Mx_grid > 0
+    assert "numerical IK continued" in b.method
 
 
 def test_admittance_l1_gain_matches_quadrature():
@@ -123,7 +123,7 @@ def test_a_priori_smallest_k_b_reproduces_the_measured_values():
     got = []
     for k in (1, 2, 3):
         s = make_scenario(force={"kind": "pulse", "amplitude": [k * 1.0, k * 2.0]})
-        got.append(min(reference_envelope(build(s))["min_k_b"]))
+        got.append(min(reference_envelope(build(s)).min_k_b))
     assert got[0] == pytest.approx(1.9438e-6, rel=1e-3)  # the paper run measures 1.94388e-6 m
     assert 1e-10 < got[1] < 3e-10
     assert 5e-15 < got[2] < 3e-14
@@ -132,13 +132,13 @@ def test_a_priori_smallest_k_b_reproduces_the_measured_values():
 def test_worst_case_gap_under_assumption_2(paper_theory):
     kl = paper_theory.k_limits
     # F_e = 2‖[1, 2]‖ = 4.47 N, ‖h‖₁ = 0.02894 m/N: |ζ| ≤ 0.1294 m, far deeper than the pulse ever goes
-    assert kl["worst_case_F_e"]["F_e"] == pytest.approx(2 * math.sqrt(5))
-    zeta = kl["worst_case_F_e"]["zeta_max"][0]
+    assert kl.worst_case_F_e.F_e == pytest.approx(2 * math.sqrt(5))
+    zeta = kl.worst_case_F_e.zeta_max[0]
     gamma, edge = 0.0045, 0.1455
-    assert kl["worst_case_F_e"]["min_k"][0] == pytest.approx(gamma * math.exp(-(0.14 + zeta - edge) / gamma))
-    assert kl["worst_case_F_e"]["min_k"][0] < 1e-13 < kl["scenario"]["min_k_b"][1]
+    assert kl.worst_case_F_e.min_k[0] == pytest.approx(gamma * math.exp(-(0.14 + zeta - edge) / gamma))
+    assert kl.worst_case_F_e.min_k[0] < 1e-13 < kl.scenario.min_k_b[1]
     # the a-priori worst case bounds the actual profile's value from below
-    assert min(kl["worst_case_axis_peaks"]["min_k"]) <= min(kl["scenario"]["min_k_b"])
+    assert min(kl.worst_case_axis_peaks.min_k) <= min(kl.scenario.min_k_b)
     # hard saturation never goes below γ; no saturation leaves the box
     assert worst_case_gap(np.array([0.3]), np.array([0.15]), 0.97, "hard")[0] == pytest.approx(gamma)
     assert worst_case_gap(np.array([0.3]), np.array([0.15]), 0.97, "none")[0] < 0
@@ -163,11 +163,11 @@ def test_hypotheses_name_what_is_missing():
 
 def test_remark_1_fraction():
     tv = feasible_fraction(build(make_scenario()))
-    assert tv["fraction"] == 1.0 and tv["fraction_grid"] == 1.0
+    assert tv.fraction == 1.0 and tv.fraction_grid == 1.0
     const = feasible_fraction(build(make_scenario(controller={"barrier": "constant"}, initial={"x": [0.14, 0.0]})))
     # |x − x_r(0)| < k = k_c − k_d = 0.01 around x_r(0) = [0.14, 0], clipped by the box: (0.02/0.3)²
-    assert const["fraction"] == pytest.approx((0.02 / 0.3) ** 2)
-    assert const["fraction_grid"] == pytest.approx(const["fraction"], rel=0.05)
+    assert const.fraction == pytest.approx((0.02 / 0.3) ** 2)
+    assert const.fraction_grid == pytest.approx(const.fraction, rel=0.05)
 
 
 def test_certificate_and_bound_factor():
@@ -201,3 +201,77 @@ def test_mu_terms_of_35_with_a_full_gamma():
     assert terms["2*lambda_min(K_v-I/2)/lambda_max(M_x)"] == pytest.approx(1.0 / th.lambda_max_Mx)
     assert th.lambda_max_Mx == pytest.approx(7.40, abs=0.01)
     assert th.mu == pytest.approx(min(8.0, 1.0 / th.lambda_max_Mx, 0.1 / lam_Gi))
+
+
+def test_admittance_response_is_the_exact_solution_of_12():
+    """The closed form of ζ (particular solution per piece + homogeneous response across breakpoints) against a
+    tight DOP853 solve of (12), for a force mixing pulses, a windowed sinusoid and a step, over- and underdamped."""
+    from scipy.integrate import solve_ivp
+
+    from blfrun.signals import ScalarSignal
+    from blfrun.theory import AdmittanceResponse
+
+    force = {"kind": "sum", "terms": [
+        {"kind": "pulse", "amplitude": [1.0, 2.0]},
+        {"kind": "sinusoid", "amplitude": [0.5, 3.0], "omega": [7.0, 40.0], "phase": 0.3, "start": 1.0, "stop": 6.0},
+        {"kind": "step", "time": 2.5, "amplitude": [-1.0, 0.5]},
+    ]}  # fmt: skip
+    for adm in ({"k_m": 20.0, "k_v": 20.0, "k_k": 100.0}, {"k_m": 1.0, "k_v": 30.0, "k_k": 5.0}):
+        st = build(make_scenario(force=force, admittance=adm, simulation={"duration": 8.0}))
+        P = st.loop.params
+        resp = AdmittanceResponse.of(st.loop.force, P.k_m, P.k_v, P.k_k, 8.0)
+        sig, n = ScalarSignal(st.loop.force), st.loop.n
+
+        def rhs(t, y, sig=sig, n=n, P=P):
+            return np.concatenate([y[n:], (sig.evaluate(t)[0] - P.k_v * y[n:] - P.k_k * y[:n]) / P.k_m])
+
+        stops = np.unique(np.concatenate([[0.0], resp.starts, [8.0]]))
+        y, t_all, z_all, dz_all = np.zeros(2 * n), [], [], []
+        for a, b in zip(stops[:-1], stops[1:], strict=True):
+            tt = np.linspace(a, b, 17)
+            sol = solve_ivp(rhs, (a, b), y, method="DOP853", rtol=1e-12, atol=1e-14, t_eval=tt)
+            t_all.append(tt), z_all.append(sol.y[:n].T), dz_all.append(sol.y[n:].T)
+            y = sol.y[:, -1]
+        t = np.concatenate(t_all)
+        z, dz, ddz, f = resp.evaluate(t)
+        scale = np.abs(np.concatenate(z_all)).max()
+        assert np.abs(z - np.concatenate(z_all)).max() <= 1e-9 * scale
+        assert np.abs(dz - np.concatenate(dz_all)).max() <= 1e-8 * np.abs(np.concatenate(dz_all)).max()
+        assert np.allclose(P.k_m * ddz + P.k_v * dz + P.k_k * z, f, rtol=0, atol=1e-12)  # (12)
+        assert np.allclose(resp.zeta(t), z, rtol=0, atol=1e-15)
+
+
+def test_reference_envelope_is_bounded_for_a_fast_force_and_says_when_approximate():
+    """A sinusoid at ω = 1e15 rad/s costs no more than any force (its response shrinks as 1/(k_m ω²)); a grid that
+    would exceed the bound is coarsened, and the envelope and the theory say so."""
+    from blfrun.theory import ENVELOPE_MAX_SAMPLES, _reference_envelope
+
+    st = build(make_scenario(force={"kind": "sinusoid", "amplitude": [5.0, 10.0], "omega": 1e15}))
+    env = reference_envelope(st)
+    assert env.samples <= ENVELOPE_MAX_SAMPLES and env.resolved
+    assert max(env.zeta_max) < 1e-15  # |ζ| ≤ A/(k_m ω²) = 10/(20·1e30): rounding of x_d + ζ only
+    assert min(env.min_k_b) == pytest.approx(0.01, rel=1e-9)  # k_c − k_d: the force moves nothing
+    fine = _reference_envelope(build(make_scenario()), dt=1e-6)  # 4e7 points asked
+    assert fine.samples <= ENVELOPE_MAX_SAMPLES + 10 and not fine.resolved
+    assert min(fine.min_k_b) == pytest.approx(1.9438e-6, rel=1e-3)  # still refined to the same minimum
+
+
+def test_reference_envelope_is_shared_by_runs_that_share_its_inputs():
+    a = reference_envelope(build(make_scenario()))
+    b = reference_envelope(build(make_scenario(controller={"theta_hat_0": [1.0, 2.0], "sigma": 0.05})))
+    c = reference_envelope(build(make_scenario(force={"kind": "pulse", "amplitude": [1.5, 2.0]})))
+    assert a is b and c is not a and c.min_k_b != a.min_k_b
+
+
+def test_theory_sections_are_typed(paper_theory):
+    from blfrun.theory import BarrierLimits, BoxSurvey, FeasibleSet, MuTerms, ReferenceEnvelope
+
+    th = paper_theory
+    assert isinstance(th.k_limits, BarrierLimits) and isinstance(th.k_limits.scenario, ReferenceEnvelope)
+    assert isinstance(th.box, BoxSurvey) and isinstance(th.remark_1, FeasibleSet)
+    assert isinstance(th.mu_terms, MuTerms) and th.mu == pytest.approx(th.mu_terms.leakage)
+    d = th.to_dict()  # summary.json keeps its keys
+    assert set(d["k_limits"]["worst_case_F_e"]) == {"F_e", "zeta_max", "min_k"}
+    assert set(d["k_limits"]["worst_case_axis_peaks"]) == {"f_peak", "zeta_max", "min_k"}
+    assert set(d["mu_terms"]) == {"2*kappa_z", "2*lambda_min(K_v-I/2)/lambda_max(M_x)", "sigma/lambda_max(Gamma^-1)",
+                                  "active"}  # fmt: skip
