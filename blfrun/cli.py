@@ -95,7 +95,7 @@ def simulate(
         run = simulate_setup(setup, engine=engine, progress=progress)
     finally:
         progress.close()
-    publish_run(run, out_dir, report=report, animation=animation)
+    publish_run(run, out_dir, report=report, animation=animation, force=force)
     m = run.metrics
     typer.echo(f"{s.name}: {run.status} — {run.message}")
     typer.echo(

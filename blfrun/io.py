@@ -1,15 +1,49 @@
-"""Safe file output: atomic writes and run folders that stay inside their parent."""
+"""Safe file output: atomic writes, folders swapped into place whole, folder locks, recovery after a kill.
+
+Files are written through a temporary file beside them and a rename. A folder (a run folder, a report's
+``figures/``) is assembled under a temporary sibling (:func:`make_sibling_dir`) and put into place by
+:func:`replace_folder`: on Linux one ``renameat2(RENAME_EXCHANGE)``, so the destination always holds either
+the old or the new folder; elsewhere two renames. A process killed in between leaves leftovers beside the
+destination (``.<name>.<hex8>.tmp``, ``.<name>.old-<hex8>``) that :func:`recover_folder` restores or removes.
+:class:`FolderLock` (``fcntl.flock`` on ``.<name>.lock`` beside the destination, removed on release) keeps
+two processes from writing the same destination at once: the second is refused with :class:`FolderBusy`.
+A lock left by a killed process is released by the kernel, so it is never stale.
+"""
 
 from __future__ import annotations
 
+import ctypes
+import errno
 import json
 import os
 import re
+import secrets
+import shutil
+import sys
 import tempfile
+import time
 from pathlib import Path
+from types import TracebackType
 from typing import Any
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_write_json", "safe_name", "json_default", "current_umask"]
+from blfrun.errors import BlfrunError
+
+__all__ = [
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "atomic_write_json",
+    "safe_name",
+    "json_default",
+    "current_umask",
+    "FolderBusy",
+    "FolderLock",
+    "make_sibling_dir",
+    "exchange_paths",
+    "replace_folder",
+    "recover_folder",
+    "resolve_link",
+    "fault_point",
+]
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -80,3 +114,219 @@ def safe_name(name: str) -> str:
     """A single, harmless path component derived from a scenario name (no separators, no '..')."""
     cleaned = re.sub(r"[^A-Za-z0-9._+-]+", "_", name).strip("._")
     return cleaned[:120] or "scenario"
+
+
+# --- folders: lock, swap into place, recover ------------------------------------------------------------------
+
+FAULT_ENV = "BLFRUN_FAULT"  # "point:seconds[,point:seconds]": sleep at a fault point (fault-injection tests)
+NO_EXCHANGE_ENV = "BLFRUN_NO_EXCHANGE"  # set: use the two-rename swap even where RENAME_EXCHANGE exists
+
+
+def fault_point(name: str) -> None:
+    """Sleep here when ``$BLFRUN_FAULT`` names this point (``swap.exchanged:30``): lets a test kill us here."""
+    spec = os.environ.get(FAULT_ENV)
+    if not spec:
+        return
+    for item in spec.split(","):
+        point, _, seconds = item.partition(":")
+        if point.strip() == name:
+            sys.stderr.write(f"blfrun: fault point {name}: pausing\n")
+            sys.stderr.flush()
+            time.sleep(float(seconds or 3600))
+
+
+class FolderBusy(BlfrunError):
+    """Another process holds the lock of the destination folder."""
+
+
+class FolderLock:
+    """An exclusive advisory lock on a destination folder (which need not exist yet).
+
+    ``fcntl.flock`` on ``<parent>/.<name>.lock``, which holds the owner's pid (for the message) and is removed
+    on release. Non-blocking: a second process is refused at once with :class:`FolderBusy`.
+
+    Parameters
+    ----------
+    target : Path
+        The folder to protect.
+    what : str
+        What the holder does, for the message ("written", "running a sweep").
+    required : bool
+        If False, a parent that cannot hold the lock file (read-only, missing) makes this a no-op instead
+        of an error (for checks that only read).
+    """
+
+    def __init__(self, target: Path, what: str = "written", required: bool = True) -> None:
+        self.target = Path(target)
+        self.path = self.target.parent / f".{self.target.name}.lock"
+        self.what = what
+        self.required = required
+        self._fd: int | None = None
+
+    def acquire(self) -> FolderLock:
+        """Take the lock, or raise :class:`FolderBusy`."""
+        import fcntl
+
+        while True:
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666 & ~current_umask())
+            except OSError:
+                if self.required:
+                    raise
+                return self
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+                os.close(fd)
+                raise FolderBusy(
+                    f"{self.target} is being {self.what} by another blfrun process (pid {holder}); "
+                    "wait for it to finish, or choose another folder"
+                ) from None
+            # the previous holder may have removed the file between our open and our flock: lock the live one
+            try:
+                same = os.path.samestat(os.fstat(fd), os.stat(self.path))
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        """Remove the lock file and release the lock (in that order, so nobody locks a removed file)."""
+        if self._fd is not None:
+            try:
+                os.unlink(self.path)
+            except FileNotFoundError:
+                pass
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> FolderLock:
+        return self.acquire()
+
+    def __exit__(self, t: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None) -> None:
+        self.release()
+
+
+def resolve_link(target: Path) -> Path:
+    """The folder a destination really names: a symbolic link is followed (its target is what gets replaced)."""
+    target = Path(target)
+    return Path(os.path.realpath(target)) if target.is_symlink() else target
+
+
+def make_sibling_dir(target: Path) -> Path:
+    """A new empty folder ``.<name>.<hex8>.tmp`` beside ``target`` (same file system), with ordinary permissions."""
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    while True:
+        tmp = target.with_name(f".{target.name}.{secrets.token_hex(4)}.tmp")
+        try:
+            tmp.mkdir(0o777 & ~current_umask())
+            return tmp
+        except FileExistsError:
+            continue
+
+
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
+_renameat2: Any = None
+
+
+def exchange_paths(a: Path, b: Path) -> bool:
+    """Swap two existing paths atomically (Linux ``renameat2(RENAME_EXCHANGE)``).
+
+    Returns
+    -------
+    bool
+        False where the system or the file system has no atomic exchange (nothing was changed then).
+    """
+    global _renameat2
+    if sys.platform != "linux" or os.environ.get(NO_EXCHANGE_ENV):
+        return False
+    if _renameat2 is None:
+        try:
+            _renameat2 = getattr(ctypes.CDLL(None, use_errno=True), "renameat2", False)
+        except OSError:
+            _renameat2 = False
+    if not _renameat2:
+        return False
+    if _renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.ENOSYS, errno.EINVAL, errno.EOPNOTSUPP):
+        return False
+    raise OSError(err, os.strerror(err), str(a), None, str(b))
+
+
+def replace_folder(new: Path, target: Path) -> None:
+    """Put the folder ``new`` at ``target`` and remove what was there; ``target`` is never left missing.
+
+    With an atomic exchange the old folder moves to ``new``'s name and is removed from there; otherwise it is
+    renamed to ``.<name>.old-<hex8>`` first and renamed back if the second rename fails. Leftovers of a process
+    killed in between are handled by :func:`recover_folder`. Call with the :class:`FolderLock` held.
+    """
+    new, target = Path(new), Path(target)
+    if not os.path.lexists(target):
+        os.rename(new, target)
+        return
+    if exchange_paths(new, target):
+        fault_point("swap.exchanged")
+        shutil.rmtree(new, ignore_errors=True)  # the old folder, now under the temporary name
+        return
+    backup = target.with_name(f".{target.name}.old-{secrets.token_hex(4)}")
+    os.rename(target, backup)
+    try:
+        fault_point("swap.moved-aside")
+        os.rename(new, target)
+    except BaseException:
+        if not os.path.lexists(target):
+            os.rename(backup, target)  # put the previous folder back
+        raise
+    shutil.rmtree(backup, ignore_errors=True)
+
+
+def _leftovers(target: Path) -> tuple[list[Path], list[Path]]:
+    """(backups ``.<name>.old-*`` newest first, temporaries ``.<name>.<8>.tmp``) beside ``target``."""
+    name = re.escape(target.name)
+    old_re = re.compile(rf"\.{name}\.old[-.][A-Za-z0-9_]+")  # also the report's ``.figures.old.<pid>``
+    tmp_re = re.compile(rf"\.{name}\.[A-Za-z0-9_]{{8}}\.tmp")
+    try:
+        entries = list(target.parent.iterdir())
+    except OSError:
+        return [], []
+    olds = [p for p in entries if old_re.fullmatch(p.name)]
+    olds.sort(key=lambda p: p.lstat().st_mtime, reverse=True)
+    return olds, [p for p in entries if tmp_re.fullmatch(p.name)]
+
+
+def recover_folder(target: Path) -> list[str]:
+    """Recover what a killed :func:`replace_folder` left beside ``target``; call with the lock held.
+
+    When ``target`` is missing, the newest backup ``.<name>.old-*`` (the previous complete folder) is renamed
+    back; every other backup and every temporary ``.<name>.<hex8>.tmp`` (an unfinished folder, or an old one
+    already replaced) is removed.
+
+    Returns
+    -------
+    list of str
+        What was done, one line each (empty when there was nothing to recover).
+    """
+    target = Path(target)
+    olds, tmps = _leftovers(target)
+    done = []
+    if olds and not os.path.lexists(target):
+        os.rename(olds[0], target)
+        done.append(f"restored {target} from {olds[0].name} (left by an interrupted run)")
+        olds = olds[1:]
+    for p in olds + tmps:
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+        done.append(f"removed {p.name} (left by an interrupted run)")
+    return done

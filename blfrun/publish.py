@@ -1,25 +1,46 @@
-"""Publishing a run folder safely: one folder per run, swapped into place whole.
+"""Publishing a run folder safely: one folder per run, swapped into place whole, under a lock.
 
-The folder is assembled under a temporary name beside its destination and renamed into place, so a run
-folder is never half-written and an interrupted run leaves the previous results untouched. A folder that
-holds a *different* scenario (by content hash) is not overwritten without ``force``.
+The contract (docs/outputs.md lists each guarantee with the test that backs it):
+
+* The folder is assembled under a temporary sibling and swapped into place atomically
+  (:func:`blfrun.io.replace_folder`), so ``--out`` always holds either the previous run or the new one.
+* A lock beside the destination (:class:`blfrun.io.FolderLock`) is held from the guard to the swap: a second
+  process publishing to the same folder meanwhile is refused (:class:`blfrun.io.FolderBusy`, exit 2).
+* Leftovers of a killed publish are recovered under the lock first (:func:`blfrun.io.recover_folder`).
+* :func:`guard_run_dir` runs inside :func:`publish_run` (whoever calls it): a folder is only ever replaced when
+  it holds a blfrun run and nothing else; a run of a *different* scenario (by content hash) only with
+  ``force``; a folder that holds anything else (a sweep, a folder of sweeps, files blfrun did not write) never.
+* ``--out`` a symbolic link: the folder it points to is replaced, the link is kept.
 """
 
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 from pathlib import Path
 
 from blfrun.errors import BlfrunError
-from blfrun.io import current_umask, safe_name
+from blfrun.io import (
+    FolderLock,
+    atomic_write_json,
+    fault_point,
+    make_sibling_dir,
+    recover_folder,
+    replace_folder,
+    resolve_link,
+    safe_name,
+)
 from blfrun.run import Run, write_run
 from blfrun.scenario import Scenario, scenario_hash
 
-__all__ = ["default_run_dir", "guard_run_dir", "publish_run"]
+__all__ = ["default_run_dir", "guard_run_dir", "publish_run", "MANIFEST", "RUN_ENTRIES"]
 
 REPORTS_DIR = Path("reports")
+MANIFEST = ".blfrun-run.json"  # the entries a published run folder holds (what a rerun may replace)
+# what a run folder may hold without a manifest (folders written before it) or beside it: blfrun's own files
+RUN_ENTRIES = frozenset({"summary.json", "timeseries.csv", "steps.csv", "scenario.json", "scenario.toml",
+                         "report.html", "figures", "animation.gif", "error.txt", MANIFEST})  # fmt: skip
+_REPORT_LEFTOVERS = (".report.", ".figures.")  # temporaries of blfrun.report.render_report
+MARKERS = ("sweep.json", "summary.json")  # a folder holding one of these inside is a sweep or a run
 
 
 def default_run_dir(s: Scenario, root: Path = REPORTS_DIR) -> Path:
@@ -27,32 +48,73 @@ def default_run_dir(s: Scenario, root: Path = REPORTS_DIR) -> Path:
     return Path(root) / safe_name(s.name)
 
 
-def guard_run_dir(s: Scenario, out_dir: Path, force: bool) -> None:
-    """Refuse to overwrite a run folder that belongs to a different scenario, or a folder that is no run.
+def _written_by_blfrun(run_dir: Path) -> set[str]:
+    """The entry names a rerun may replace: the folder's manifest and blfrun's own file names."""
+    allowed = set(RUN_ENTRIES)
+    try:
+        entries = json.loads((run_dir / MANIFEST).read_text()).get("entries", [])
+        allowed |= {e for e in entries if isinstance(e, str)}
+    except (OSError, ValueError, AttributeError):
+        pass
+    return allowed
 
-    Raises
-    ------
-    BlfrunError
-    """
-    out_dir = Path(out_dir)
-    if not out_dir.exists() or force:
+
+def _check_run_dir(s: Scenario, out_dir: Path, force: bool) -> None:
+    """The guard proper (no lock): see :func:`guard_run_dir`."""
+    if not out_dir.exists():
         return
     if not out_dir.is_dir():
-        raise BlfrunError(f"{out_dir} exists and is not a folder")
-    summary = out_dir / "summary.json"
-    if not summary.is_file():
-        if any(out_dir.iterdir()):
-            raise BlfrunError(f"{out_dir} is not empty and holds no blfrun run; use --force to replace it")
+        raise BlfrunError(f"{out_dir} exists and is not a folder; choose another --out")
+    entries = sorted(out_dir.iterdir())
+    if not entries:
+        return
+    if (out_dir / "sweep.json").is_file():
+        raise BlfrunError(f"{out_dir} holds a blfrun sweep; a run never replaces it (--force neither): "
+                          "choose another --out")  # fmt: skip
+    nested = [p.name for p in entries if p.is_dir() and any((p / m).is_file() for m in MARKERS)]
+    if nested:
+        raise BlfrunError(f"{out_dir} holds blfrun sweeps or runs ({', '.join(nested[:3])}); a run never "
+                          "replaces them (--force neither): choose another --out")  # fmt: skip
+    if not (out_dir / "summary.json").is_file():
+        raise BlfrunError(f"{out_dir} is not empty and holds no blfrun run; it is never replaced (--force "
+                          "neither): choose another --out")  # fmt: skip
+    allowed = _written_by_blfrun(out_dir)
+    foreign = [p.name for p in entries if p.name not in allowed and not p.name.startswith(_REPORT_LEFTOVERS)]
+    if foreign:
+        raise BlfrunError(f"{out_dir} holds files blfrun did not write ({', '.join(foreign[:3])}"
+                          f"{', …' if len(foreign) > 3 else ''}); move them away or choose another --out")  # fmt: skip
+    if force:
         return
     try:
-        old = json.loads(summary.read_text()).get("provenance", {}).get("scenario_hash")
-    except (OSError, ValueError):
+        old = json.loads((out_dir / "summary.json").read_text()).get("provenance", {}).get("scenario_hash")
+    except (OSError, ValueError, AttributeError):
         old = None
     if old != scenario_hash(s):
         raise BlfrunError(
             f"{out_dir} holds the results of a different scenario (hash {str(old)[:12]}); "
             "use --force to overwrite it, or --out to choose another folder"
         )
+
+
+def guard_run_dir(s: Scenario, out_dir: Path, force: bool) -> None:
+    """Refuse a destination that a run of ``s`` may not replace; recover leftovers of a killed run first.
+
+    A missing or empty folder is fine; a run folder of the same scenario is fine; one of a different
+    scenario needs ``force``. Refused whatever ``force``: a file, a sweep folder, a folder holding sweeps or
+    runs, a folder without ``summary.json``, and a run folder holding files that blfrun did not write.
+    :func:`publish_run` calls this again under its lock, so callers need not.
+
+    Raises
+    ------
+    BlfrunError
+        :class:`blfrun.io.FolderBusy` when another process is publishing to the folder.
+    """
+    out_dir = resolve_link(Path(out_dir))
+    if not out_dir.parent.is_dir():
+        return
+    with FolderLock(out_dir, required=False):
+        recover_folder(out_dir)
+        _check_run_dir(s, out_dir, force)
 
 
 def _attach_checks(run: Run) -> None:
@@ -67,43 +129,59 @@ def _attach_checks(run: Run) -> None:
         run.extra["checks_error"] = f"{type(e).__name__}: {e}"
 
 
-def publish_run(run: Run, out_dir: Path, report: bool = True, animation: bool = False) -> Path:
+def publish_run(
+    run: Run, out_dir: Path, report: bool = True, animation: bool = False, *, force: bool = False
+) -> Path:
     """Evaluate the checks, write the run files and (optionally) the report, then swap the folder into place.
+
+    Under the folder's lock: recover leftovers, :func:`guard_run_dir`'s checks, assemble, swap.
 
     Parameters
     ----------
     run : Run
     out_dir : Path
-        Destination folder.
+        Destination folder (a symbolic link: the folder it points to).
     report : bool
         Write ``figures/*.png`` and ``report.html``.
     animation : bool
         Also write the animation of the arm.
+    force : bool
+        Replace a run folder of a different scenario.
+
+    Returns
+    -------
+    Path
+        ``out_dir``.
+
+    Raises
+    ------
+    BlfrunError
+        The destination may not be replaced (see :func:`guard_run_dir`), or another process is publishing
+        to it (:class:`blfrun.io.FolderBusy`); nothing was written then.
     """
     out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".tmp", dir=out_dir.parent))
-    tmp.chmod(0o777 & ~current_umask())  # mkdtemp makes it 0700; the published folder is an ordinary folder
-    try:
-        _attach_checks(run)
-        write_run(run, tmp)
-        if report:
-            from blfrun.report import render_report
-
-            render_report(tmp, animation=animation)
-        backup = None
-        if out_dir.exists():
-            backup = out_dir.with_name(f".{out_dir.name}.old-{tmp.name.rsplit('.', 2)[-2]}")
-            out_dir.rename(backup)
+    target = resolve_link(out_dir)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with FolderLock(target):
+        recover_folder(target)
+        _check_run_dir(run.scenario, target, force)
+        fault_point("publish.locked")
+        tmp = make_sibling_dir(target)
         try:
-            tmp.rename(out_dir)
+            _attach_checks(run)
+            write_run(run, tmp)
+            if report:
+                from blfrun.report import render_report
+
+                render_report(tmp, animation=animation)
+            entries = sorted(p.name for p in tmp.iterdir()) + [MANIFEST]
+            atomic_write_json(tmp / MANIFEST, {"format": 1, "entries": entries,
+                                               "scenario_hash": scenario_hash(run.scenario)})  # fmt: skip
+            fault_point("publish.assembled")
+            replace_folder(tmp, target)
         except BaseException:
-            if backup is not None:  # put the previous results back
-                backup.rename(out_dir)
+            import shutil
+
+            shutil.rmtree(tmp, ignore_errors=True)
             raise
-        if backup is not None:
-            shutil.rmtree(backup, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out_dir

@@ -64,7 +64,7 @@ def test_a_crash_while_writing_keeps_the_old_run(published, runs, monkeypatch):
 
     monkeypatch.setattr("blfrun.run.atomic_write_json", crash_on_summary)
     with pytest.raises(RuntimeError, match="crash mid-write"):
-        publish_run(runs[1], out, report=False)
+        publish_run(runs[1], out, report=False, force=True)
     assert "scenario.json" in calls  # files were written before the crash …
     assert snapshot(out) == before and leftovers(out.parent) == []  # … into a folder that is gone
 
@@ -77,22 +77,30 @@ def test_an_interrupt_while_writing_keeps_the_old_run(published, runs, monkeypat
 
     monkeypatch.setattr("blfrun.run.atomic_write_text", interrupt)
     with pytest.raises(KeyboardInterrupt):
-        publish_run(runs[1], out, report=False)
+        publish_run(runs[1], out, report=False, force=True)
     assert snapshot(out) == before and leftovers(out.parent) == []
 
 
-def test_a_failed_swap_restores_the_old_run(published, runs, monkeypatch):
+@pytest.mark.parametrize("exchange", [True, False], ids=["exchange", "two-renames"])
+def test_a_failed_swap_restores_the_old_run(published, runs, monkeypatch, exchange):
     out, before = published
-    real = Path.rename
+    real = os.rename
 
-    def fail_into_place(self, target):
-        if Path(target) == out and self.name.endswith(".tmp"):
+    def fail_into_place(src, dst):
+        if Path(dst) == out and Path(src).name.endswith(".tmp"):
             raise OSError("rename failed")
-        return real(self, target)
+        return real(src, dst)
 
-    monkeypatch.setattr(Path, "rename", fail_into_place)
-    with pytest.raises(OSError, match="rename failed"):
-        publish_run(runs[1], out, report=False)
+    def fail_exchange(a, b):
+        raise OSError("exchange failed")
+
+    monkeypatch.setattr(os, "rename", fail_into_place)
+    if exchange:
+        monkeypatch.setattr(io, "exchange_paths", fail_exchange)
+    else:
+        monkeypatch.setenv(io.NO_EXCHANGE_ENV, "1")
+    with pytest.raises(OSError, match="failed"):
+        publish_run(runs[1], out, report=False, force=True)
     assert snapshot(out) == before and leftovers(out.parent) == []
 
 
@@ -147,6 +155,8 @@ def test_folders_that_are_not_this_run_are_refused(tmp_path, runs):
     (corrupt / "summary.json").write_text("{not json")
     with pytest.raises(BlfrunError, match="different scenario"):
         guard_run_dir(s, corrupt, force=False)
+    with pytest.raises(BlfrunError, match="holds no blfrun run"):
+        guard_run_dir(s, stranger, force=True)  # --force never replaces what is not a run
     guard_run_dir(s, tmp_path / "new", force=False)  # a new folder is fine
 
 
@@ -172,13 +182,13 @@ def test_reruns_are_bit_identical(tmp_path, runs):
 def test_publish_module_uses_a_sibling_temporary_folder(tmp_path, runs, monkeypatch):
     """The temporary folder is created beside the destination (same file system: the rename is atomic)."""
     made = []
-    real = publish.tempfile.mkdtemp
+    real = publish.make_sibling_dir
 
-    def spy(*args, **kwargs):
-        made.append(Path(real(*args, **kwargs)))
-        return str(made[-1])
+    def spy(target):
+        made.append(real(target))
+        return made[-1]
 
-    monkeypatch.setattr(publish.tempfile, "mkdtemp", spy)
+    monkeypatch.setattr(publish, "make_sibling_dir", spy)
     out = tmp_path / "deep" / "run"
     publish_run(runs[0], out, report=False)
     assert made and made[0].parent == out.parent and not made[0].exists()

@@ -1,0 +1,253 @@
+"""Publishing run folders under faults and concurrency: the guard in every caller, the lock, the atomic swap,
+recovery of a killed run, symbolic links — with real processes, real signals and real files."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from helpers import make_scenario
+
+import blfrun
+from blfrun import io
+from blfrun.errors import BlfrunError
+from blfrun.publish import MANIFEST, guard_run_dir, publish_run
+
+SHORT = '[simulation]\nduration = 0.5\noutput_dt = 0.05\nengine = "reference"\n'
+
+
+def scenario(folder: Path, name: str = "short", text: str = "") -> Path:
+    p = folder / f"{name}.toml"
+    p.write_text(f'name = "{name}"\n' + text + SHORT)
+    return p
+
+
+def cli(*args: str, cwd: Path | None = None, env: dict | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          env={**os.environ, **(env or {})}, timeout=300)  # fmt: skip
+
+
+def start(*args: str, env: dict | None = None) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "blfrun.cli", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, **(env or {})})  # fmt: skip
+
+
+def wait_for_fault(proc: subprocess.Popen, point: str, timeout: float = 120) -> None:
+    """Read the process's stderr until it says it paused at ``point``."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        line = proc.stderr.readline()
+        if f"fault point {point}" in line:
+            return
+        if not line and proc.poll() is not None:
+            break
+    proc.kill()
+    raise AssertionError(f"never reached {point}: {proc.communicate()}")
+
+
+def snapshot(folder: Path) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def hidden(parent: Path) -> list[str]:
+    return sorted(p.name for p in parent.iterdir() if p.name.startswith("."))
+
+
+@pytest.fixture(scope="module")
+def short_run():
+    return blfrun.simulate(make_scenario(name="short", simulation={"duration": 0.2, "output_dt": 0.05,
+                                                                   "engine": "reference"}))  # fmt: skip
+
+
+# --- item 1: `check --out` gets the guard (it lives in publish_run) ----------------------------------------------
+
+
+def test_check_out_does_not_delete_unrelated_files(tmp_path):
+    mine = tmp_path / "out" / "short"
+    mine.mkdir(parents=True)
+    (mine / "notes.txt").write_text("my notes")
+    r = cli("check", str(scenario(tmp_path)), "--out", str(tmp_path / "out"))
+    assert r.returncode == 2 and "holds no blfrun run" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert (mine / "notes.txt").read_text() == "my notes" and sorted(os.listdir(mine)) == ["notes.txt"]
+
+
+def test_check_out_does_not_overwrite_a_run_of_another_scenario(tmp_path):
+    out = tmp_path / "out"
+    assert cli("simulate", str(scenario(tmp_path)), "--out", str(out / "short"), "--no-report").returncode == 0
+    before = snapshot(out / "short")
+    other = tmp_path / "b"
+    other.mkdir()
+    r = cli("check", str(scenario(other, text="[controller]\nsigma = 0.05\n")), "--out", str(out))
+    assert r.returncode == 2 and "different scenario" in r.stderr, r.stderr
+    assert snapshot(out / "short") == before
+
+
+def test_publish_run_guards_every_caller(tmp_path, short_run):
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "data.bin").write_bytes(b"\0\1")
+    with pytest.raises(BlfrunError, match="holds no blfrun run"):
+        publish_run(short_run, folder, report=False, force=True)
+    assert sorted(os.listdir(folder)) == ["data.bin"] and hidden(tmp_path) == []
+
+
+# --- item 2: --force never deletes sweeps or foreign files ------------------------------------------------------
+
+
+def test_a_scenario_named_sweeps_never_deletes_the_sweeps(tmp_path):
+    sweep = tmp_path / "reports" / "sweeps" / "ablation"
+    sweep.mkdir(parents=True)
+    (sweep / "sweep.json").write_text("{}")
+    (sweep / "results.csv").write_text("run\n0\n")
+    r = cli("simulate", str(scenario(tmp_path, name="sweeps")), "--force", "--no-report", cwd=tmp_path)
+    assert r.returncode == 2 and "sweeps" in r.stderr and "--force neither" in r.stderr, r.stderr
+    assert (sweep / "results.csv").read_text() == "run\n0\n"
+
+
+@pytest.mark.parametrize("marker", ["sweep.json", "nested-sweep", "nested-run", "foreign-file"])
+def test_force_replaces_only_blfrun_runs(tmp_path, short_run, marker):
+    out = tmp_path / "run"
+    publish_run(short_run, out, report=False)
+    if marker == "sweep.json":
+        (out / "sweep.json").write_text("{}")
+    elif marker == "foreign-file":
+        (out / "thesis.tex").write_text("chapter 1")
+    else:
+        (out / "inside").mkdir()
+        (out / "inside" / ("sweep.json" if marker == "nested-sweep" else "summary.json")).write_text("{}")
+    before = snapshot(out)
+    with pytest.raises(BlfrunError, match="choose another --out"):
+        guard_run_dir(short_run.scenario, out, force=True)
+    with pytest.raises(BlfrunError, match="choose another --out"):
+        publish_run(short_run, out, report=False, force=True)
+    assert snapshot(out) == before
+
+
+def test_a_rerun_replaces_what_blfrun_wrote(tmp_path, short_run):
+    out = tmp_path / "run"
+    publish_run(short_run, out, report=False)
+    entries = json.loads((out / MANIFEST).read_text())["entries"]
+    assert "summary.json" in entries and MANIFEST in entries
+    publish_run(short_run, out, report=False)  # its own files are no strangers
+    assert sorted(os.listdir(out)) == sorted(entries) and hidden(tmp_path) == []
+
+
+# --- item 3: two concurrent writers of one folder ---------------------------------------------------------------
+
+
+def test_a_second_simulate_into_the_same_folder_is_refused_while_the_first_publishes(tmp_path):
+    out = tmp_path / "new"
+    first = start("simulate", str(scenario(tmp_path)), "--out", str(out), "--no-report",
+                  env={io.FAULT_ENV: "publish.locked:60"})  # fmt: skip
+    try:
+        wait_for_fault(first, "publish.locked")  # the first holds the lock, nothing is published yet
+        other = tmp_path / "b"
+        other.mkdir()
+        second = cli("simulate", str(scenario(other, text="[controller]\nsigma = 0.05\n")), "--out", str(out),
+                     "--no-report")  # fmt: skip
+        assert second.returncode == 2, second.stderr
+        assert "being written by another blfrun process" in second.stderr and f"pid {first.pid}" in second.stderr
+        assert not out.exists()
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.communicate(timeout=60)
+    assert not out.exists() and hidden(tmp_path) == []  # the interrupted first left nothing behind
+
+
+def test_the_lock_of_a_killed_process_is_not_stale(tmp_path, short_run):
+    out = tmp_path / "run"
+    proc = start("simulate", str(scenario(tmp_path)), "--out", str(out), "--no-report",
+                 env={io.FAULT_ENV: "publish.locked:60"})  # fmt: skip
+    wait_for_fault(proc, "publish.locked")
+    assert (tmp_path / ".run.lock").read_text().strip() == str(proc.pid)
+    with pytest.raises(io.FolderBusy, match=f"pid {proc.pid}"):
+        publish_run(short_run, out, report=False)
+    proc.kill()
+    proc.communicate()
+    publish_run(short_run, out, report=False)  # the kernel dropped the dead process's lock
+    assert (out / "summary.json").is_file() and hidden(tmp_path) == []
+
+
+# --- item 4 and 21: SIGKILL at the swap, recovery on the next run -----------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("point", "env"),
+    [("swap.exchanged", {}), ("swap.moved-aside", {io.NO_EXCHANGE_ENV: "1"}), ("publish.assembled", {})],
+)
+def test_sigkill_during_the_swap_loses_nothing_and_the_next_run_recovers(tmp_path, point, env):
+    out = tmp_path / "run"
+    a = scenario(tmp_path)
+    b_dir = tmp_path / "b"
+    b_dir.mkdir()
+    b = scenario(b_dir, text="[controller]\nsigma = 0.05\n")
+    assert cli("simulate", str(a), "--out", str(out), "--no-report").returncode == 0
+    old = snapshot(out)
+    proc = start("simulate", str(b), "--out", str(out), "--no-report", "--force",
+                 env={io.FAULT_ENV: f"{point}:60", **env})  # fmt: skip
+    wait_for_fault(proc, point)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.communicate()
+    left = [n for n in hidden(tmp_path) if n != ".run.lock"]
+    assert left, "the kill should leave a leftover to recover"
+    if point == "swap.exchanged":
+        assert json.loads((out / "summary.json").read_text())["scenario"]["controller"]["sigma"] == 0.05
+    elif point == "swap.moved-aside":
+        assert not out.exists() and any(n.startswith(".run.old-") for n in left)  # the window exchange closes
+    else:
+        assert snapshot(out) == old
+    # the next run (a's scenario, without --force) finds the previous state restored, then publishes
+    r = cli("simulate", str(a), "--out", str(out), "--no-report")
+    if point == "swap.exchanged":  # b's run is in place: a needs --force, and is refused without
+        assert r.returncode == 2 and "different scenario" in r.stderr, r.stderr
+    else:  # a's run is (back) in place: the same scenario reruns
+        assert r.returncode == 0, r.stderr
+        assert snapshot(out)["timeseries.csv"] == old["timeseries.csv"]
+    assert hidden(tmp_path) == []
+
+
+def test_recover_folder_restores_a_missing_target_and_removes_the_rest(tmp_path):
+    target = tmp_path / "run"
+    for name, content in ((".run.old-aaaaaaaa", "older"), (".run.old-bbbbbbbb", "newer"),
+                          (".run.0123abcd.tmp", "half"), (".run.x.tmp", "not ours"), (".runx.old-cc", "other")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "f").write_text(content)
+        time.sleep(0.01)  # mtimes in order  # fmt: skip
+    done = io.recover_folder(target)
+    assert (target / "f").read_text() == "newer" and len(done) == 3
+    assert hidden(tmp_path) == [".run.x.tmp", ".runx.old-cc"]  # other folders' names are left alone
+    assert io.recover_folder(target) == []
+
+
+def test_the_exchange_is_atomic_on_linux(tmp_path):
+    if sys.platform != "linux":
+        pytest.skip("renameat2 is Linux-only")
+    a, b = tmp_path / "a", tmp_path / "b"
+    a.mkdir()
+    b.mkdir()
+    (a / "x").write_text("a")
+    (b / "y").write_text("b")
+    assert io.exchange_paths(a, b)
+    assert os.listdir(a) == ["y"] and os.listdir(b) == ["x"]
+
+
+def test_out_a_symlink_replaces_what_it_points_to(tmp_path, short_run):
+    real = tmp_path / "real"
+    link = tmp_path / "link"
+    publish_run(short_run, real, report=False)
+    link.symlink_to(real)
+    before = real.stat().st_ino
+    publish_run(short_run, link, report=False)
+    assert link.is_symlink() and os.readlink(link) == str(real)
+    assert real.stat().st_ino != before and (real / "summary.json").is_file()  # a new folder at the target
+    assert hidden(tmp_path) == []
+    dangling = tmp_path / "dangling"
+    dangling.symlink_to(tmp_path / "made")
+    publish_run(short_run, dangling, report=False)
+    assert dangling.is_symlink() and (tmp_path / "made" / "summary.json").is_file()
