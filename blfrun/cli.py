@@ -147,17 +147,13 @@ def sweep(
     address: Annotated[str | None, typer.Option(help="Dask scheduler address (default: a LocalCluster).")] = None,
     worst: Annotated[int | None, typer.Option(help="Worst runs that get a full run report.")] = None,
     report: Annotated[bool, typer.Option("--report/--no-report", help="Write report.html and figures.")] = True,
+    force: Annotated[bool, typer.Option("--force", help="Run into the folder of another sweep.")] = False,
 ) -> None:
     """Run an ablation sweep in parallel, resumably (finished runs are kept), and write its table and report."""
     from blfrun.sweep import run_sweep
 
-    res = run_sweep(sweep_file, out, executor, workers, address, report=report, worst=worst)
-    counts = res.table["status"].value_counts().to_dict() if not res.table.empty else {}
-    done = len(res.table)
-    stopped = f", {len(res.runs) - done} not run yet" if res.outcome.interrupted else ""
-    typer.echo(f"{res.sweep.name}: {len(res.runs)} runs ({res.outcome.executed} executed, {res.skipped} resumed"
-               f"{stopped}) in {res.outcome.wall_time_s:.1f} s — "
-               + ", ".join(f"{n} {s}" for s, n in counts.items()))  # fmt: skip
+    res = run_sweep(sweep_file, out, executor, workers, address, report=report, worst=worst, force=force)
+    typer.echo(res.summary())
     typer.echo(f"  wrote {res.out_dir / 'results.csv'}" + (f" and {res.report}" if res.report else ""))
     if res.outcome.interrupted:
         typer.echo("interrupted: the finished runs are kept; run the same command again to resume", err=True)

@@ -90,9 +90,9 @@ def test_a_record_on_disk_is_complete_and_keyed_by_content(tmp_path):
     assert len(files) == 4 and not list(res.out_dir.rglob("*.tmp"))
     rec = json.loads(files[0].read_text())
     assert {"key", "status", "metrics", "scenario_hash", "blfrun_version"} <= set(rec)
-    # renaming the sweep (and so every scenario) changes no key
+    # renaming the sweep (and so every scenario) changes no key (another sweep's folder needs force)
     renamed = run_sweep(write_sweep(tmp_path, GRID, "other"), tmp_path / "out", "serial", report=False,
-                        progress=False)  # fmt: skip
+                        progress=False, force=True)  # fmt: skip
     assert renamed.outcome.executed == 0 and renamed.keys == res.keys
 
 

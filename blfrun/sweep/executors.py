@@ -27,6 +27,7 @@ import concurrent.futures as cf
 import os
 import signal
 import sys
+import threading
 import time
 import traceback
 from collections import deque
@@ -50,6 +51,9 @@ __all__ = [
     "Outcome",
     "run_tasks",
     "evaluate_checks",
+    "check_workers",
+    "max_workers",
+    "cpu_count",
 ]
 
 _SOLVER_KEYS = ("engine", "rhs_evaluations", "steps_accepted", "steps_rejected_error", "steps_rejected_domain",
@@ -70,16 +74,26 @@ class Task:
 
 
 def evaluate_checks(run: Any) -> list[dict]:
-    """The checks of a run (:func:`blfrun.checks.check_run`) as ``{name, status, required, as_expected}`` dicts."""
+    """The checks of a run (:func:`blfrun.checks.check_run`) as ``{name, status, required, as_expected, value}``."""
     if "checks" not in run.extra:
         from blfrun.checks import check_run
 
         check_run(run)
     return [
         {"name": c["name"], "status": c.get("status"), "required": bool(c.get("required", True)),
-         "as_expected": bool(c.get("as_expected", True))}
+         "as_expected": bool(c.get("as_expected", True)), "value": _scalar(c.get("value"))}
         for c in run.extra.get("checks") or []
     ]  # fmt: skip
+
+
+def _scalar(value: Any) -> float | str | None:
+    """A check's value for a table cell: a number, a short text, or None."""
+    if value is None or isinstance(value, str):
+        return value
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return str(value)
 
 
 def execute(task: Task) -> tuple[dict, bytes | None]:
@@ -142,9 +156,83 @@ def run_batch(tasks: list[Task], runner: Callable[[Task], tuple[dict, bytes | No
     return [runner(t) for t in tasks]
 
 
-def _worker_init() -> None:
-    """Pool workers leave Ctrl-C to the parent, which stops them."""
+_PR_SET_PDEATHSIG = 1
+WATCHDOG_INTERVAL_S = 0.5
+
+
+def _worker_init(parent: int | None = None) -> None:
+    """Pool workers leave Ctrl-C to the parent, which stops them, and never outlive it.
+
+    On Linux ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` has the kernel kill the worker when its parent dies (even by
+    SIGKILL); everywhere a daemon thread polls the parent's pid and exits the worker when it changes.
+    """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if parent is None:
+        return
+    if sys.platform == "linux":
+        try:
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):  # no prctl: the watchdog alone
+            pass
+    if os.getppid() != parent:  # the parent died before the prctl
+        os._exit(1)
+    import threading
+
+    def watchdog() -> None:
+        while os.getppid() == parent:
+            time.sleep(WATCHDOG_INTERVAL_S)
+        os._exit(1)
+
+    threading.Thread(target=watchdog, name="blfrun-parent-watchdog", daemon=True).start()
+
+
+MAX_WORKERS = 64
+MAX_WORKERS_ENV = "BLFRUN_MAX_WORKERS"
+
+
+def cpu_count() -> int:
+    """The cores this process may run on (its affinity mask where the system has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def max_workers() -> int:
+    """The most worker processes a sweep may ask for: ``min(4 × cores, 64)``, or ``$BLFRUN_MAX_WORKERS``."""
+    env = os.environ.get(MAX_WORKERS_ENV, "").strip()
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            raise BlfrunError(f"${MAX_WORKERS_ENV} must be a whole number, not {env!r}") from None
+    return min(4 * cpu_count(), MAX_WORKERS)
+
+
+def check_workers(workers: int | None) -> int:
+    """``workers`` (default: every core), refused below 1 or above :func:`max_workers`.
+
+    Raises
+    ------
+    BlfrunError
+        Naming ``--workers`` and the limit (each worker is a process of ~250 MB: a thousand would exhaust
+        memory or the process limit before the first run).
+    """
+    if workers is None:
+        return min(cpu_count(), max_workers())
+    if isinstance(workers, bool) or not isinstance(workers, int):
+        raise BlfrunError(f"--workers must be a whole number, got {workers!r}")
+    if workers < 1:
+        raise BlfrunError(f"--workers must be at least 1, got {workers}")
+    limit = max_workers()
+    if workers > limit:
+        raise BlfrunError(
+            f"--workers {workers} is more than the limit of {limit} on this machine ({cpu_count()} cores: "
+            f"at most 4 per core and {MAX_WORKERS} in all; ${MAX_WORKERS_ENV} changes it)"
+        )
+    return workers
 
 
 # --- executors ------------------------------------------------------------------------------------------------
@@ -208,19 +296,19 @@ class LocalExecutor(_Executor):
     Parameters
     ----------
     workers : int, optional
-        Worker processes (default: every core).
+        Worker processes (default: every core; at most :func:`max_workers`).
     """
 
     name = "local"
 
     def __init__(self, workers: int | None = None) -> None:
-        self.workers = max(1, int(workers or os.cpu_count() or 1))
+        self.workers = check_workers(workers)
         self._pool: cf.ProcessPoolExecutor | None = None
         self.restarts = 0
 
     def _start(self) -> cf.ProcessPoolExecutor:
         if self._pool is None:
-            self._pool = cf.ProcessPoolExecutor(self.workers, initializer=_worker_init)
+            self._pool = cf.ProcessPoolExecutor(self.workers, initializer=_worker_init, initargs=(os.getpid(),))
         return self._pool
 
     def _open(self) -> None:
@@ -283,11 +371,18 @@ class DaskExecutor(_Executor):
         Worker processes of the LocalCluster (default: every core); ignored with ``address``.
     processes : bool
         LocalCluster workers as processes (default) or threads of this process.
+    timeout : float
+        Seconds to connect to the scheduler at ``address``, handshake included (something that accepts the
+        connection but never answers would otherwise hang the command); ``$BLFRUN_DASK_TIMEOUT`` overrides
+        the default.
     """
 
     name = "dask"
 
-    def __init__(self, address: str | None = None, workers: int | None = None, processes: bool = True) -> None:
+    def __init__(
+        self, address: str | None = None, workers: int | None = None, processes: bool = True,
+        timeout: float | None = None,
+    ) -> None:  # fmt: skip
         try:
             import distributed
         except ImportError:
@@ -295,8 +390,9 @@ class DaskExecutor(_Executor):
                 "--executor dask needs Dask distributed, an optional dependency: pip install 'blfrun[dask]'"
             ) from None
         self._dist = distributed
-        self.address = address
-        self.n_workers = max(1, int(workers or os.cpu_count() or 1))
+        self.address = _check_address(address) if address else None
+        self.timeout = _dask_timeout(timeout)
+        self.n_workers = check_workers(workers)
         self.processes = processes
         self.client: Any = None
         self.cluster: Any = None
@@ -307,7 +403,7 @@ class DaskExecutor(_Executor):
         d = self._dist
         try:
             if self.address:
-                self.client = d.Client(self.address, timeout="20s")
+                self.client = self._connect()
             else:
                 self.cluster = d.LocalCluster(
                     n_workers=self.n_workers, threads_per_worker=1, processes=self.processes,
@@ -319,6 +415,36 @@ class DaskExecutor(_Executor):
             where = self.address or "a LocalCluster"
             raise BlfrunError(f"cannot connect to the Dask scheduler at {where}: {e}") from None
         self.workers = max(1, sum(self.client.nthreads().values()))
+
+    def _connect(self) -> Any:
+        """A Client of the scheduler at ``address`` within ``timeout`` seconds, handshake included.
+
+        ``Client(timeout=)`` bounds the TCP connect but not a peer that accepts and then says nothing, so the
+        connection is made on a daemon thread that is abandoned when it overruns.
+        """
+        box: dict[str, Any] = {}
+
+        def connect() -> None:
+            try:
+                box["client"] = self._dist.Client(self.address, timeout=f"{self.timeout}s")
+            except BaseException as e:  # handed to the caller
+                box["error"] = e
+
+        t = threading.Thread(target=connect, name="blfrun-dask-connect", daemon=True)
+        t.start()
+        t.join(self.timeout + 1.0)
+        if "client" in box:
+            return box["client"]
+        err = box.get("error")
+        if err is None:
+            raise BlfrunError(
+                f"--address {self.address}: no Dask scheduler answered within {self.timeout:g} s (something "
+                f"accepts connections there but does not speak Dask's protocol?); ${DASK_TIMEOUT_ENV} sets the "
+                "timeout"
+            )
+        if isinstance(err, (OSError, TimeoutError, ValueError)):
+            raise BlfrunError(f"cannot connect to the Dask scheduler at {self.address}: {err}") from None
+        raise err
 
     def _close(self) -> None:
         for obj in (self.client, self.cluster):
@@ -365,6 +491,34 @@ class DaskExecutor(_Executor):
 
 Executor = SerialExecutor | LocalExecutor | DaskExecutor
 
+DASK_TIMEOUT_S = 10.0
+DASK_TIMEOUT_ENV = "BLFRUN_DASK_TIMEOUT"
+
+
+def _dask_timeout(timeout: float | None) -> float:
+    if timeout is None:
+        env = os.environ.get(DASK_TIMEOUT_ENV, "").strip()
+        try:
+            timeout = float(env) if env else DASK_TIMEOUT_S
+        except ValueError:
+            raise BlfrunError(f"${DASK_TIMEOUT_ENV} must be a number of seconds, not {env!r}") from None
+    if not timeout > 0 or timeout == float("inf"):
+        raise BlfrunError(f"the Dask connection timeout must be a positive number of seconds, not {timeout!r}")
+    return float(timeout)
+
+
+def _check_address(address: str) -> str:
+    """A scheduler address Dask can parse (``tcp://host:port``), or a clear error naming ``--address``."""
+    from distributed.comm import get_address_host_port, parse_address
+
+    try:
+        scheme, loc = parse_address(address)
+        if scheme in ("tcp", "tls"):
+            get_address_host_port(address)
+    except (ValueError, TypeError) as e:
+        raise BlfrunError(f"--address {address!r} is not a Dask scheduler address (tcp://host:port): {e}") from None
+    return address
+
 
 def make_executor(
     kind: str = "local", workers: int | None = None, address: str | None = None, processes: bool = True
@@ -376,8 +530,7 @@ def make_executor(
     BlfrunError
         For an unknown name, ``--address`` without Dask, or Dask not installed.
     """
-    if workers is not None and workers < 1:
-        raise BlfrunError(f"--workers must be at least 1, got {workers}")
+    check_workers(workers)
     if address and kind != "dask":
         raise BlfrunError("--address needs --executor dask")
     if kind == "local":

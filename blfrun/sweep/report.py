@@ -484,7 +484,7 @@ def publish_batch(items: list[tuple[Scenario, str]]) -> list[None]:
         try:
             run = simulate(scenario)
             evaluate_checks(run)
-            publish_run(run, Path(folder), report=True)
+            publish_run(run, Path(folder), report=True, force=True)  # a worst-run folder is regenerated
         except Exception as e:  # the sweep report still links the row
             atomic_write_text(Path(folder) / "error.txt", f"{type(e).__name__}: {e}\n")
     return [None] * len(items)

@@ -1,14 +1,28 @@
-"""``run_sweep``: a sweep file → validated runs → executor → results store → results table → sweep report."""
+"""``run_sweep``: a sweep file → validated runs → executor → results store → results table → sweep report.
+
+Data safety (docs/sweeps.md, "Faults and concurrency"): every run is validated before anything is written
+into the sweep folder; the folder is used only when it is new, empty, or holds this sweep (same name: a
+resume) — another sweep's folder only with ``force``, a run folder or a folder blfrun did not write never;
+a lock beside the folder (:class:`blfrun.io.FolderLock`) refuses a second concurrent invocation; SIGTERM is
+handled like Ctrl-C (finished runs kept, ``interrupted`` set); a report not rewritten by this invocation
+(``report=False``, or interrupted) is marked stale when ``results.csv`` changed under it.
+"""
 
 from __future__ import annotations
 
+import contextlib
+import json
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 from blfrun.errors import BlfrunError
-from blfrun.io import safe_name
+from blfrun.io import FolderLock, atomic_write_text, recover_folder, resolve_link, safe_name
 from blfrun.sweep.executors import (
     Executor,
     Outcome,
@@ -43,6 +57,19 @@ class SweepResult:
     keys: list[str]
     skipped: int  # runs found finished in the store
     report: Path | None = None
+    table_changed: bool = True  # results.csv differs from what was there before this invocation
+    stale_report: bool = False  # an earlier report.html was kept and marked stale
+
+    def summary(self) -> str:
+        """The one-line account: ``name: 12 runs (4 executed, 8 resumed) in 3.1 s — 10 ok, 2 barrier-crossed``."""
+        n = len(self.runs)
+        stopped = f", {n - len(self.table)} not run yet" if self.outcome.interrupted else ""
+        line = (f"{self.sweep.name}: {n} run{'s' if n != 1 else ''} ({self.outcome.executed} executed, "
+                f"{self.skipped} resumed{stopped}) in {self.outcome.wall_time_s:.1f} s")  # fmt: skip
+        if not self.table.empty and "status" in self.table.columns:
+            counts = self.table["status"].value_counts()
+            line += " — " + ", ".join(f"{c} {s}" for s, c in counts.items())
+        return line
 
 
 def default_sweep_dir(sweep: Sweep, root: Path = SWEEPS_DIR) -> Path:
@@ -50,24 +77,46 @@ def default_sweep_dir(sweep: Sweep, root: Path = SWEEPS_DIR) -> Path:
     return Path(root) / safe_name(sweep.name)
 
 
-def _guard(out_dir: Path) -> None:
+# what a sweep folder holds (a folder holding only these is a sweep whose first invocation stopped early)
+SWEEP_ENTRIES = frozenset({"sweep.json", "validated.json", "records", "series", "results.csv", "results.parquet",
+                           "report.html", "figures", "worst"})  # fmt: skip
+STALE_MARK = "blfrun-stale-report"
+
+
+def _guard(out_dir: Path, sweep: Sweep, force: bool = False) -> None:
+    """Refuse a sweep folder this sweep may not write into (see the module docstring)."""
+    for parent in out_dir.parents:
+        if (parent / "summary.json").is_file():
+            raise BlfrunError(f"{out_dir} would be inside the run folder {parent}; choose another --out")
+        if parent.exists():
+            break
     if not out_dir.exists():
         return
     if not out_dir.is_dir():
         raise BlfrunError(f"{out_dir} exists and is not a folder")
-    if any(out_dir.iterdir()) and not (out_dir / "sweep.json").is_file():
+    if (out_dir / "summary.json").is_file():
+        raise BlfrunError(f"{out_dir} holds a blfrun run, not a sweep; choose another folder with --out")
+    manifest = out_dir / "sweep.json"
+    if manifest.is_file():
+        try:
+            name = json.loads(manifest.read_text()).get("name")
+        except (OSError, ValueError, AttributeError):
+            name = None
+        if name != sweep.name and not force:
+            raise BlfrunError(
+                f"{out_dir} holds the sweep {name!r}, not {sweep.name!r}; use --force to run {sweep.name!r} "
+                "into it (its records are kept, its table and report replaced), or choose another --out"
+            )
+        return
+    foreign = [p.name for p in out_dir.iterdir() if p.name not in SWEEP_ENTRIES and not p.name.startswith(".")]
+    if foreign:
         raise BlfrunError(f"{out_dir} is not empty and holds no blfrun sweep; choose another folder with --out")
 
 
-def plan(
-    sweep: Sweep, store: ResultStore, executor: Executor | None = None, stream: IO[str] | None = None
-) -> tuple[list[RunSpec], list[str]]:
-    """The validated runs of a sweep and their store keys.
-
-    Every run is validated by the scenario models here; the build-time checks (Assumption 1, (14), (36), the
-    box survey), which cost milliseconds a run, run on the executor's workers when there are many, and are
-    skipped for runs the store has finished or validated before.
-    """
+def _validate(
+    sweep: Sweep, store: ResultStore, executor: Executor | None, stream: IO[str] | None
+) -> tuple[list[RunSpec], list[str], list[str]]:
+    """(runs, keys, keys newly validated): every run validated, nothing written (raises on an invalid run)."""
     runs = sweep.expand()
     keys = [run_key(r.scenario) for r in runs]
     known = store.validated()
@@ -82,8 +131,60 @@ def plan(
         size = min(200, max(8, -(-len(todo) // (4 * executor.workers))))
         found = map_batches(executor, build_errors, todo, size)
     bad = {i for i, _, _ in found}
-    store.mark_validated(keys[i] for i, _ in todo if i not in bad)
-    return sweep.apply_build_checks(runs, {i: (k, m) for i, k, m in found}), keys
+    runs = sweep.apply_build_checks(runs, {i: (k, m) for i, k, m in found})  # raises before anything is written
+    return runs, keys, [keys[i] for i, _ in todo if i not in bad]
+
+
+def plan(
+    sweep: Sweep, store: ResultStore, executor: Executor | None = None, stream: IO[str] | None = None
+) -> tuple[list[RunSpec], list[str]]:
+    """The validated runs of a sweep and their store keys (the keys validated are added to ``validated.json``).
+
+    Every run is validated by the scenario models here; the build-time checks (Assumption 1, (14), (36), the
+    box survey), which cost milliseconds a run, run on the executor's workers when there are many, and are
+    skipped for runs the store has finished or validated before. An invalid run raises before anything is
+    written.
+    """
+    runs, keys, valid = _validate(sweep, store, executor, stream)
+    store.mark_validated(valid)
+    return runs, keys
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt in the main thread while the sweep runs (it is handled like Ctrl-C)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _mark_stale_report(out: Path) -> bool:
+    """Put a banner at the top of an earlier ``report.html`` that no longer describes ``results.csv``."""
+    report = out / "report.html"
+    try:
+        text = report.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return False
+    if STALE_MARK in text:
+        return True
+    when = datetime.now(UTC).isoformat(timespec="seconds")
+    banner = (f"<div id='{STALE_MARK}' style='background:#fde2e1;border:2px solid #b00020;padding:.6em;"
+              f"margin:.5em 0'><b>Stale report.</b> results.csv was rewritten at {when} by an invocation that did "
+              "not write the report (--no-report, or interrupted): the tables and figures below describe an "
+              "earlier state. Run the sweep again with the report to refresh it.</div>")  # fmt: skip
+    i = text.lower().find("<body")
+    j = text.find(">", i) + 1 if i >= 0 else 0
+    atomic_write_text(report, text[:j] + banner + text[j:])
+    return True
 
 
 def run_sweep(
@@ -100,6 +201,7 @@ def run_sweep(
     stream: IO[str] | None = None,
     runner: Any = None,
     dask_processes: bool = True,
+    force: bool = False,
 ) -> SweepResult:
     """Run (or resume) a sweep and write its results table and report.
 
@@ -126,6 +228,8 @@ def run_sweep(
         Replaces :func:`blfrun.sweep.executors.execute` (tests).
     dask_processes : bool
         LocalCluster workers as processes (default) or threads.
+    force : bool
+        Run into a folder that holds another sweep (its records are kept, its table and report replaced).
 
     Returns
     -------
@@ -134,21 +238,35 @@ def run_sweep(
     Raises
     ------
     ScenarioError
-        If the sweep file or any expanded scenario is invalid (nothing has run then).
+        If the sweep file or any expanded scenario is invalid (nothing has run, nothing is written then).
+    BlfrunError
+        The folder may not be used (see the module docstring), another invocation is using it
+        (:class:`blfrun.io.FolderBusy`), or the executor cannot start.
     """
     if not isinstance(sweep, Sweep):
         sweep = load_sweep(sweep)
-    out = Path(out_dir) if out_dir is not None else default_sweep_dir(sweep)
-    _guard(out)
-    ex = make_executor(executor, workers, address, dask_processes)  # fails early on a missing Dask
+    out = resolve_link(Path(out_dir) if out_dir is not None else default_sweep_dir(sweep))
+    _guard(out, sweep, force)
+    ex = make_executor(executor, workers, address, dask_processes)  # fails early on a missing Dask, bad workers
     store = ResultStore(out)
-    with ex:
-        runs, keys = plan(sweep, store, ex, (stream or sys.stderr) if progress else None)
-        result = _execute(sweep, store, ex, runs, keys, batch_size, runner, progress, stream)
-        if report and not result.outcome.interrupted:
-            from blfrun.sweep.report import write_report
+    with _sigterm_as_interrupt(), ex:
+        runs, keys, valid = _validate(sweep, store, ex, (stream or sys.stderr) if progress else None)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with FolderLock(out, "used by a sweep"):
+            recover_folder(out)
+            _guard(out, sweep, force)  # again under the lock: nobody changed it meanwhile
+            store.mark_validated(valid)
+            result = _execute(sweep, store, ex, runs, keys, batch_size, runner, progress, stream)
+            if report and not result.outcome.interrupted:
+                from blfrun.sweep.report import write_report
 
-            result.report = write_report(result, sweep.file.worst if worst is None else worst, ex)
+                try:
+                    result.report = write_report(result, sweep.file.worst if worst is None else worst, ex)
+                except KeyboardInterrupt:
+                    result.outcome.interrupted = True
+                    result.report = None
+            if result.report is None and result.table_changed:
+                result.stale_report = _mark_stale_report(out)
     return result
 
 
@@ -168,5 +286,10 @@ def _execute(
             todo[k] = Task(k, r.scenario, sweep.file.series == "compact", sweep.file.checks)
     bar = Progress(len(todo) + len(done), f"sweep {sweep.name}", len(done), stream, enabled=progress)
     outcome = run_tasks(list(todo.values()), ex, store.save, bar, batch_size, runner)
+    try:
+        before = (store.root / "results.csv").read_bytes()
+    except OSError:
+        before = None
     table = store.write_tables(sweep, runs, keys)
-    return SweepResult(sweep, store.root, table, outcome, runs, keys, len(done))
+    changed = (store.root / "results.csv").read_bytes() != before
+    return SweepResult(sweep, store.root, table, outcome, runs, keys, len(done), table_changed=changed)

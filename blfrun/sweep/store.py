@@ -160,7 +160,8 @@ class ResultStore:
             rec = self.load(k) if r.invalid is None else _invalid_record(r, k)
             if rec is not None:
                 rows.append(result_row(sweep, r, rec))
-        df = results_frame(rows)
+        # no row yet (stopped before the first run finished): still a header, so the file always loads
+        df = results_frame(rows, columns=None if rows or not runs else list(result_row(sweep, runs[0], {})))
         atomic_write_text(self.root / "results.csv", df.to_csv(index=False))
         try:
             buf = io.BytesIO()
@@ -207,6 +208,7 @@ def result_row(sweep: Sweep, r: RunSpec, rec: dict) -> dict[str, Any]:
     checks = rec.get("checks") or []
     for c in checks:
         row[f"check:{c['name']}"] = c.get("status")
+        row[f"check.{c['name']}.value"] = c.get("value")  # the measured worst case (why it passed or failed)
     required = [c for c in checks if c.get("required", True)]
     row["checks_as_expected"] = all(c.get("as_expected", True) for c in required) if checks else None
     if rec.get("checks_error"):
@@ -223,11 +225,11 @@ def result_row(sweep: Sweep, r: RunSpec, rec: dict) -> dict[str, Any]:
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}
 
 
-def results_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
-    """The rows as a DataFrame, ordered by run index."""
+def results_frame(rows: list[dict[str, Any]], columns: list[str] | None = None) -> pd.DataFrame:
+    """The rows as a DataFrame, ordered by run index (``columns``: the header of a table without rows)."""
     import pandas as pd
 
-    df = pd.DataFrame(rows)
+    df = pd.DataFrame(rows) if rows or columns is None else pd.DataFrame(columns=columns)
     if "run" in df.columns:
         df = df.sort_values("run", kind="stable").reset_index(drop=True)
     return df
