@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from typing import IO, Any
 
 from blfrun.errors import BlfrunError
+from blfrun.io import fault_point
 from blfrun.scenario import Scenario
 
 __all__ = [
@@ -108,6 +109,7 @@ def execute(task: Task) -> tuple[dict, bytes | None]:
     from blfrun.sweep.store import series_bytes
 
     t0 = time.perf_counter()
+    fault_point("sweep.run")
     try:
         run = simulate(task.scenario)
         t1 = time.perf_counter()
@@ -167,6 +169,7 @@ def _worker_init(parent: int | None = None) -> None:
     SIGKILL); everywhere a daemon thread polls the parent's pid and exits the worker when it changes.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's SIGTERM-as-Ctrl-C handler (inherited by fork)
     if parent is None:
         return
     if sys.platform == "linux":

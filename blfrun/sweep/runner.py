@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 from blfrun.errors import BlfrunError
-from blfrun.io import FolderLock, atomic_write_text, recover_folder, resolve_link, safe_name
+from blfrun.io import FolderLock, atomic_write_text, fault_point, recover_folder, resolve_link, safe_name
 from blfrun.sweep.executors import (
     Executor,
     Outcome,
@@ -255,12 +255,14 @@ def run_sweep(
         with FolderLock(out, "used by a sweep"):
             recover_folder(out)
             _guard(out, sweep, force)  # again under the lock: nobody changed it meanwhile
+            fault_point("sweep.locked")
             store.mark_validated(valid)
             result = _execute(sweep, store, ex, runs, keys, batch_size, runner, progress, stream)
             if report and not result.outcome.interrupted:
                 from blfrun.sweep.report import write_report
 
                 try:
+                    fault_point("sweep.report")
                     result.report = write_report(result, sweep.file.worst if worst is None else worst, ex)
                 except KeyboardInterrupt:
                     result.outcome.interrupted = True
