@@ -124,3 +124,57 @@ def test_an_interrupted_sweep_does_not_validate_its_points_again(tmp_path, monke
     plan(sw, store)
     plan(sw, store)
     assert validated == [4, 0]
+
+
+def interrupt_first(task):
+    raise KeyboardInterrupt
+
+
+def test_results_csv_loads_when_no_run_finished(tmp_path):
+    path = write_sweep(tmp_path, GRID)
+    res = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False, runner=interrupt_first)
+    assert res.outcome.interrupted and res.table.empty
+    df = pd.read_csv(res.out_dir / "results.csv")  # a header, no rows (was a 1-byte file: EmptyDataError)
+    assert len(df) == 0 and {"run", "status", "message", "key"} <= set(df.columns)
+    assert res.summary() == f"tiny: 4 runs (0 executed, 0 resumed, 4 not run yet) in {res.outcome.wall_time_s:.1f} s"
+
+
+def test_the_summary_line_counts_in_words(tmp_path):
+    one = run_sweep(write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0]\n", "one"), tmp_path / "one", "serial",
+                    report=False, progress=False)  # fmt: skip
+    line = one.summary()
+    assert line.startswith("one: 1 run (1 executed, 0 resumed) in ") and line.endswith(" s — 1 ok"), line
+
+
+def test_check_values_sit_beside_their_statuses(tmp_path):
+    path = write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.01]\n", top="checks = true",
+                       header=HEADER.replace("checks = false\n", ""))  # fmt: skip
+    res = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
+    df = pd.read_csv(res.out_dir / "results.csv")
+    status = [c for c in df.columns if c.startswith("check:")]
+    assert status
+    for c in status:
+        name = c[len("check:") :]
+        value = f"check.{name}.value"
+        assert value in df.columns and list(df.columns).index(value) == list(df.columns).index(c) + 1
+    v = df["check.theorem-1-ii.value"]
+    assert v.notna().all() and pd.api.types.is_float_dtype(v)
+
+
+def test_a_no_report_run_marks_the_earlier_report_stale(tmp_path):
+    from blfrun.sweep.runner import STALE_MARK
+
+    out = tmp_path / "out"
+    first = run_sweep(write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0]\n", "s"), out, "serial", worst=0,
+                      progress=False)  # fmt: skip
+    assert first.report is not None and STALE_MARK not in (out / "report.html").read_text()
+    same = run_sweep(write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0]\n", "s"), out, "serial", report=False,
+                     progress=False)  # fmt: skip
+    assert not same.stale_report and STALE_MARK not in (out / "report.html").read_text()  # table unchanged
+    grown = run_sweep(write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0, 0.01]\n", "s"), out, "serial",
+                      report=False, progress=False)  # fmt: skip
+    html = (out / "report.html").read_text()
+    assert grown.stale_report and html.count(STALE_MARK) == 1 and "Stale report" in html
+    again = run_sweep(write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0, 0.01]\n", "s"), out, "serial", worst=0,
+                      progress=False)  # fmt: skip
+    assert again.report is not None and STALE_MARK not in (out / "report.html").read_text()
