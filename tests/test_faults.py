@@ -7,14 +7,13 @@ from __future__ import annotations
 import os
 import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
 import pandas as pd
 import pytest
+from fault_helpers import cli, snapshot, start, wait_for
 from sweep_helpers import write_sweep
 
 from blfrun import io
@@ -27,28 +26,7 @@ GRID3 = '[grid]\ncontroller.sigma = [0.0, 0.01, 0.02]\n'
 INVALID = '[grid]\n"initial.x[0]" = [0.0, 0.5]\n'  # x(0) = 0.5 m is outside the box: a build-time error
 
 
-def cli(*args: str, env: dict | None = None, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True, cwd=cwd,
-                          env={**os.environ, **(env or {})}, timeout=300)  # fmt: skip
 
-
-def start(*args: str, env: dict | None = None) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "blfrun.cli", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env={**os.environ, **(env or {})})  # fmt: skip
-
-
-def wait_for(proc: subprocess.Popen, needle: str, timeout: float = 120) -> list[str]:
-    """Read stderr lines until one contains ``needle``; the lines read."""
-    lines, t0 = [], time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        line = proc.stderr.readline()
-        lines.append(line)
-        if needle in line:
-            return lines
-        if not line and proc.poll() is not None:
-            break
-    proc.kill()
-    raise AssertionError(f"never saw {needle!r}: {lines} {proc.communicate()}")
 
 
 def children(pid: int) -> set[int]:
@@ -73,9 +51,6 @@ def alive(pid: int) -> bool:
         return False
     return state != "Z"
 
-
-def snapshot(folder: Path) -> dict[str, bytes]:
-    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 # --- items 5, 6: another sweep's folder, an invalid sweep ---------------------------------------------------------

@@ -6,12 +6,12 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from fault_helpers import cli, snapshot, start, wait_for
 from helpers import make_scenario
 
 import blfrun
@@ -28,31 +28,8 @@ def scenario(folder: Path, name: str = "short", text: str = "") -> Path:
     return p
 
 
-def cli(*args: str, cwd: Path | None = None, env: dict | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True, cwd=cwd,
-                          env={**os.environ, **(env or {})}, timeout=300)  # fmt: skip
 
 
-def start(*args: str, env: dict | None = None) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "blfrun.cli", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env={**os.environ, **(env or {})})  # fmt: skip
-
-
-def wait_for_fault(proc: subprocess.Popen, point: str, timeout: float = 120) -> None:
-    """Read the process's stderr until it says it paused at ``point``."""
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        line = proc.stderr.readline()
-        if f"fault point {point}" in line:
-            return
-        if not line and proc.poll() is not None:
-            break
-    proc.kill()
-    raise AssertionError(f"never reached {point}: {proc.communicate()}")
-
-
-def snapshot(folder: Path) -> dict[str, bytes]:
-    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 def hidden(parent: Path) -> list[str]:
@@ -146,7 +123,7 @@ def test_a_second_simulate_into_the_same_folder_is_refused_while_the_first_publi
     first = start("simulate", str(scenario(tmp_path)), "--out", str(out), "--no-report",
                   env={io.FAULT_ENV: "publish.locked:60"})  # fmt: skip
     try:
-        wait_for_fault(first, "publish.locked")  # the first holds the lock, nothing is published yet
+        wait_for(first, "fault point publish.locked")  # the first holds the lock, nothing is published yet
         other = tmp_path / "b"
         other.mkdir()
         second = cli("simulate", str(scenario(other, text="[controller]\nsigma = 0.05\n")), "--out", str(out),
@@ -164,7 +141,7 @@ def test_the_lock_of_a_killed_process_is_not_stale(tmp_path, short_run):
     out = tmp_path / "run"
     proc = start("simulate", str(scenario(tmp_path)), "--out", str(out), "--no-report",
                  env={io.FAULT_ENV: "publish.locked:60"})  # fmt: skip
-    wait_for_fault(proc, "publish.locked")
+    wait_for(proc, "fault point publish.locked")
     assert (tmp_path / ".run.lock").read_text().strip() == str(proc.pid)
     with pytest.raises(io.FolderBusy, match=f"pid {proc.pid}"):
         publish_run(short_run, out, report=False)
@@ -191,7 +168,7 @@ def test_sigkill_during_the_swap_loses_nothing_and_the_next_run_recovers(tmp_pat
     old = snapshot(out)
     proc = start("simulate", str(b), "--out", str(out), "--no-report", "--force",
                  env={io.FAULT_ENV: f"{point}:60", **env})  # fmt: skip
-    wait_for_fault(proc, point)
+    wait_for(proc, f"fault point {point}")
     os.kill(proc.pid, signal.SIGKILL)
     proc.communicate()
     left = [n for n in hidden(tmp_path) if n != ".run.lock"]

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 from blfrun.errors import BlfrunError
-from blfrun.io import FolderLock, atomic_write_text, fault_point, recover_folder, resolve_link, safe_name
+from blfrun.io import FolderLock, atomic_write_text, fault_point, resolve_link, safe_name
 from blfrun.sweep.executors import (
     Executor,
     Outcome,
@@ -253,7 +253,6 @@ def run_sweep(
         runs, keys, valid = _validate(sweep, store, ex, (stream or sys.stderr) if progress else None)
         out.parent.mkdir(parents=True, exist_ok=True)
         with FolderLock(out, "used by a sweep"):
-            recover_folder(out)
             _guard(out, sweep, force)  # again under the lock: nobody changed it meanwhile
             fault_point("sweep.locked")
             store.mark_validated(valid)
@@ -264,8 +263,8 @@ def run_sweep(
                 try:
                     fault_point("sweep.report")
                     result.report = write_report(result, sweep.file.worst if worst is None else worst, ex)
-                except KeyboardInterrupt:
-                    result.outcome.interrupted = True
+                except KeyboardInterrupt:  # the figures may be half rewritten: the old report is stale now
+                    result.outcome.interrupted = result.table_changed = True
                     result.report = None
             if result.report is None and result.table_changed:
                 result.stale_report = _mark_stale_report(out)
