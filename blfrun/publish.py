@@ -15,6 +15,7 @@ The contract (docs/outputs.md lists each guarantee with the test that backs it):
 
 from __future__ import annotations
 
+import errno
 import json
 from pathlib import Path
 
@@ -40,6 +41,7 @@ MANIFEST = ".blfrun-run.json"  # the entries a published run folder holds (what 
 RUN_ENTRIES = frozenset({"summary.json", "timeseries.csv", "steps.csv", "scenario.json", "scenario.toml",
                          "report.html", "figures", "animation.gif", "error.txt", MANIFEST})  # fmt: skip
 _REPORT_LEFTOVERS = (".report.", ".figures.")  # temporaries of blfrun.report.render_report
+_DISK_ERRORS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM)
 MARKERS = ("sweep.json", "summary.json")  # a folder holding one of these inside is a sweep or a run
 
 
@@ -179,9 +181,12 @@ def publish_run(
                                                "scenario_hash": scenario_hash(run.scenario)})  # fmt: skip
             fault_point("publish.assembled")
             replace_folder(tmp, target)
-        except BaseException:
+        except BaseException as e:
             import shutil
 
             shutil.rmtree(tmp, ignore_errors=True)
+            if isinstance(e, OSError) and e.errno in _DISK_ERRORS:  # a full or read-only disk is no bug
+                raise BlfrunError(f"cannot write the run folder {out_dir}: {e.strerror}; the previous contents "
+                                  "are kept") from e  # fmt: skip
             raise
     return out_dir

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -228,3 +229,44 @@ def test_out_a_symlink_replaces_what_it_points_to(tmp_path, short_run):
     dangling.symlink_to(tmp_path / "made")
     publish_run(short_run, dangling, report=False)
     assert dangling.is_symlink() and (tmp_path / "made" / "summary.json").is_file()
+
+
+# --- a real full disk: a 192 KB tmpfs in a private mount namespace ----------------------------------------------
+
+IN_NAMESPACE = """
+import json, subprocess, sys
+from pathlib import Path
+fs = Path(sys.argv[1])
+subprocess.run(["mount", "-t", "tmpfs", "-o", "size=192k", "tmpfs", str(fs)], check=True)
+def cli(*a):
+    return subprocess.run([sys.executable, "-m", "blfrun.cli", *a], capture_output=True, text=True)
+def snap(f):
+    return {p.relative_to(f).as_posix(): p.read_bytes().hex() for p in sorted(f.rglob("*")) if p.is_file()}
+a = cli("simulate", sys.argv[2], "--out", str(fs / "run"), "--no-report")
+before = snap(fs / "run") if (fs / "run").is_dir() else None
+b = cli("simulate", sys.argv[3], "--out", str(fs / "run"), "--force")  # the report does not fit
+print(json.dumps({"a": a.returncode, "b": b.returncode, "b_err": b.stderr, "kept": snap(fs / "run") == before,
+                  "left": sorted(p.name for p in fs.iterdir() if p.name != "run")}))
+"""
+
+
+def test_a_full_disk_keeps_the_old_run_and_leaves_nothing(tmp_path):
+    import shutil
+
+    unshare = ["unshare", "-m"] if os.geteuid() == 0 else ["unshare", "-rm"]
+    if not shutil.which("unshare") or subprocess.run([*unshare, "true"], capture_output=True).returncode != 0:
+        pytest.skip("no private mount namespace here (unshare) for a tiny tmpfs")
+    fs = tmp_path / "fs"
+    fs.mkdir()
+    b = tmp_path / "b"
+    b.mkdir()
+    r = subprocess.run([*unshare, sys.executable, "-c", IN_NAMESPACE, str(fs), str(scenario(tmp_path)),
+                        str(scenario(b, text="[controller]\nsigma = 0.05\n"))], capture_output=True, text=True,
+                       timeout=300)  # fmt: skip
+    if r.returncode != 0 and "mount" in r.stderr:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip().splitlines()[-1]}")
+    res = json.loads(r.stdout)
+    assert res["a"] == 0 and res["b"] == 2, res
+    assert "No space left on device" in res["b_err"] and "previous contents are kept" in res["b_err"]
+    assert "Traceback" not in res["b_err"] and len(res["b_err"].strip().splitlines()) == 1
+    assert res["kept"] and res["left"] == []
