@@ -196,11 +196,18 @@ def test_a_garbage_dask_address_is_a_clear_error(address):
 # --- issue 12 item 8 ----------------------------------------------------------------------------------------------
 
 
-def test_ctrl_c_during_the_report_says_interrupted(tmp_path):
-    proc = start("sweep", str(write_sweep(tmp_path, GRID, "s")), "--out", str(tmp_path / "out"), "--executor",
-                 "serial", env={io.FAULT_ENV: "sweep.report:60"})  # fmt: skip
+def test_ctrl_c_during_the_report_says_interrupted_and_marks_the_old_report_stale(tmp_path):
+    from blfrun.sweep.runner import STALE_MARK
+
+    out = tmp_path / "out"
+    first = cli("sweep", str(write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0]\n", "s")), "--out", str(out),
+                "--executor", "serial", "--worst", "0")  # fmt: skip
+    assert first.returncode == 0 and STALE_MARK not in (out / "report.html").read_text()
+    proc = start("sweep", str(write_sweep(tmp_path, GRID, "s")), "--out", str(out), "--executor", "serial",
+                 env={io.FAULT_ENV: "sweep.report:60"})  # fmt: skip
     wait_for(proc, "fault point sweep.report")
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and "interrupted" in err, (out, err)
-    assert "2 runs (2 executed, 0 resumed" in out and len(pd.read_csv(tmp_path / "out" / "results.csv")) == 2
+    stdout, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted" in err, (stdout, err)
+    assert "2 runs (1 executed, 1 resumed" in stdout and len(pd.read_csv(out / "results.csv")) == 2
+    assert STALE_MARK in (out / "report.html").read_text()

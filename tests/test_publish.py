@@ -138,6 +138,19 @@ def test_a_second_simulate_into_the_same_folder_is_refused_while_the_first_publi
     assert not out.exists() and hidden(tmp_path) == []  # the interrupted first left nothing behind
 
 
+def test_a_folder_lock_is_exclusive_and_leaves_no_file(tmp_path):
+    target = tmp_path / "run"
+    with io.FolderLock(target):
+        assert (tmp_path / ".run.lock").read_text().strip() == str(os.getpid())
+        with pytest.raises(io.FolderBusy, match=f"being written by another blfrun process \\(pid {os.getpid()}\\)"):
+            io.FolderLock(target).acquire()
+    assert hidden(tmp_path) == []
+    with io.FolderLock(target):  # free again
+        pass
+    with io.FolderLock(tmp_path / "missing" / "run", required=False):  # nowhere to put the lock: a no-op
+        pass
+
+
 def test_the_lock_of_a_killed_process_is_not_stale(tmp_path, short_run):
     out = tmp_path / "run"
     proc = start("simulate", str(scenario(tmp_path)), "--out", str(out), "--no-report",
