@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import os
 import sys
+import time
 
 import pandas as pd
 import pytest
@@ -164,3 +165,18 @@ reference.saturation = ["soft", "none"]
     dask = run_sweep(path, tmp_path / "dask", "dask", workers=2, report=False, progress=False, dask_processes=False)
     assert dask.outcome.executed == 4
     pd.testing.assert_frame_equal(comparable(local.table), comparable(dask.table))
+
+
+def sleepy(items):
+    time.sleep(60)
+    return items
+
+
+def test_an_interrupt_inside_the_executor_does_not_wait_for_running_work():
+    ex = LocalExecutor(1)
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt), ex:
+        ex.submit(sleepy, [1])
+        time.sleep(1.0)  # the worker is asleep in its task
+        raise KeyboardInterrupt
+    assert time.monotonic() - t0 < 15 and ex._pool is None

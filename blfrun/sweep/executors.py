@@ -261,6 +261,8 @@ class _Executor:
     def __exit__(self, *exc: Any) -> None:
         self._depth -= 1
         if self._depth == 0:
+            if exc and isinstance(exc[1], KeyboardInterrupt):  # Ctrl-C or SIGTERM: do not wait for running work
+                self.stop()
             self._close()
 
     def _open(self) -> None:
