@@ -21,7 +21,7 @@ def test_committed_example_checks_equal_a_fresh_run():
     committed = json.loads((EXAMPLE / "summary.json").read_text())
     run = blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml"))
     check_run(run)
-    fresh = {c["name"]: c["status"] for c in run.extra["checks"]}
+    fresh = {c.name: str(c.status) for c in run.checks}
     stale = {c["name"]: c["status"] for c in committed["checks"]}
     assert stale == fresh, f"docs/example/paper is stale: regenerate it with `{REGENERATE}`"
     assert committed["status"] == run.status and committed["verdict"]["as_expected"]
