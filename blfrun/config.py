@@ -1,19 +1,160 @@
-"""Shared building blocks of the scenario models: the strict base class and per-axis vectors."""
+"""Shared building blocks of the scenario models: the strict base class, per-axis vectors, input limits.
+
+Every number of a scenario must lie in the range the engine computes with: finite, ``|x| ≤ MAX_MAGNITUDE``
+and, unless zero, ``|x| ≥ MIN_MAGNITUDE`` (squares and products of gains stay far from overflow and
+underflow). A boolean where a number is expected, or a number written as a string (``sigma = "0.01"``), is an
+error rather than a silent coercion. Input files (scenarios, sweeps, CSV samples) must be regular files of at
+most ``MAX_INPUT_BYTES`` (a FIFO, a device or a folder is refused before it is opened, so nothing hangs).
+"""
 
 from __future__ import annotations
 
-from typing import Annotated
+import functools
+import math
+import os
+import stat
+import typing
+from pathlib import Path
+from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-__all__ = ["Section", "AxisValues", "PositiveAxisValues", "per_axis", "finite_per_axis"]
+__all__ = [
+    "Section",
+    "AxisValues",
+    "PositiveAxisValues",
+    "per_axis",
+    "finite_per_axis",
+    "check_number",
+    "FieldValueError",
+    "read_input_text",
+    "MAX_MAGNITUDE",
+    "MIN_MAGNITUDE",
+    "MAX_INPUT_BYTES",
+]
+
+MAX_MAGNITUDE = 1e12  # largest |value| of any scenario number: products of a few stay finite in float64
+MIN_MAGNITUDE = 1e-30  # smallest non-zero |value|: far above the subnormals, whose inverses overflow
+MAX_INPUT_BYTES = int(os.environ.get("BLFRUN_MAX_INPUT_BYTES", 64 * 2**20))  # scenario, sweep and CSV files
+
+
+def check_number(v: float, what: str = "") -> None:
+    """Raise ValueError unless ``v`` is finite and within the representable range of a scenario number.
+
+    ``what`` (e.g. ``" (at [1])"``) is appended to the value in the message.
+    """
+    if isinstance(v, float) and not math.isfinite(v):
+        raise ValueError(f"{v!r}{what} is not a finite number")
+    a = abs(v)
+    if a > MAX_MAGNITUDE or 0 < a < MIN_MAGNITUDE:
+        shown = f"{v:.6g}" if isinstance(v, float) or a < 1e16 else f"an integer of {len(str(a))} digits"
+        raise ValueError(
+            f"{shown}{what} is outside the range blfrun computes with ({MIN_MAGNITUDE:g} ≤ |x| ≤ "
+            f"{MAX_MAGNITUDE:g}, or 0)"
+        )
+
+
+@functools.cache
+def _accepts(annotation: Any) -> frozenset[str]:
+    """Which of "bool" / "str" an annotation admits anywhere inside (through unions, lists, Literal)."""
+    if annotation is bool:
+        return frozenset({"bool"})
+    if annotation is str or annotation is Path:
+        return frozenset({"str"})
+    if typing.get_origin(annotation) is Literal:
+        return frozenset("bool" if isinstance(a, bool) else "str" for a in typing.get_args(annotation)
+                         if isinstance(a, bool | str))  # fmt: skip
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return frozenset()  # a nested section checks its own fields
+    out: frozenset[str] = frozenset()
+    for a in typing.get_args(annotation):
+        if not isinstance(a, type | typing.Any.__class__) and typing.get_origin(a) is None and not hasattr(a, "__args__"):
+            continue  # Annotated metadata (Field constraints)
+        out |= _accepts(a)
+    return out
+
+
+def _check_leaves(value: Any, accepts: frozenset[str], where: str) -> None:
+    """Strict types and the representable range for the numbers inside a raw (parsed TOML) value.
+
+    Raises :class:`FieldValueError` naming ``where`` (``sigma``, ``masses.0``); non-finite floats are left to
+    pydantic's finiteness check.
+    """
+    try:
+        if isinstance(value, bool):
+            if "bool" not in accepts:
+                raise ValueError(f"expected a number, got the boolean {str(value).lower()}")
+        elif isinstance(value, int) or (isinstance(value, float) and math.isfinite(value)):
+            check_number(value)
+        elif isinstance(value, str) and "str" not in accepts:
+            try:
+                float(value)
+            except ValueError:
+                return  # let the type check say what is wrong (and hint at units)
+            raise ValueError(f"expected a number, got the string {value!r}: write it without quotes")
+    except ValueError as e:
+        raise FieldValueError(where, str(e)) from None
+    if isinstance(value, list | tuple):
+        for i, v in enumerate(value):
+            _check_leaves(v, accepts, f"{where}.{i}")
 
 
 class Section(BaseModel):
-    """Base of every scenario section: unknown keys are errors, numbers are finite, instances are immutable."""
+    """Base of every scenario section: unknown keys are errors, numbers are finite and within the range the
+    engine represents, types are strict (no bool or quoted number for a number), instances are immutable."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _strict_numbers(cls, data: Any) -> Any:
+        if isinstance(data, dict):
+            for name, value in data.items():
+                field = cls.model_fields.get(name) or next(
+                    (f for f in cls.model_fields.values() if f.alias == name), None)  # fmt: skip
+                if field is not None and not isinstance(value, dict | BaseModel):
+                    _check_leaves(value, _accepts(field.annotation), name)
+        return data
+
+
+class FieldValueError(ValueError):
+    """A ValueError about one field of a section (raised before the fields are validated, so pydantic's error
+    location stops at the section; :func:`blfrun.scenario.format_validation_error` appends ``field``)."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
+
+
+def read_input_text(path: Path, what: str = "file", max_bytes: int | None = None) -> str:
+    """The text of an input file: a regular file of bounded size, UTF-8 (a byte-order mark is accepted).
+
+    Raises
+    ------
+    FileNotFoundError
+        If nothing exists at ``path``.
+    ValueError
+        Saying what is wrong: a folder, a FIFO or device, too large, or not UTF-8 text.
+    """
+    limit = MAX_INPUT_BYTES if max_bytes is None else max_bytes
+    st = os.stat(path)  # stat never blocks, unlike open() on a FIFO
+    if stat.S_ISDIR(st.st_mode):
+        raise ValueError(f"is a folder, not a {what}")
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"is not a regular file (a FIFO, socket or device?); give a {what}")
+    if st.st_size > limit:
+        raise ValueError(f"is {st.st_size / 2**20:.1f} MiB, larger than the {limit / 2**20:.0f} MiB accepted "
+                         f"for a {what} (BLFRUN_MAX_INPUT_BYTES)")  # fmt: skip
+    with open(path, "rb") as fh:
+        raw = fh.read(limit + 1)
+    if len(raw) > limit:
+        raise ValueError(f"grew beyond {limit / 2**20:.0f} MiB while being read")
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"is not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start}); save it as "
+                         "UTF-8") from None  # fmt: skip
 
 
 # A scalar applies to every axis; a list gives one value per task axis (its length is checked

@@ -18,9 +18,10 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
-from blfrun.config import PositiveAxisValues, Section, per_axis
+from blfrun.config import FieldValueError, PositiveAxisValues, Section, per_axis, read_input_text
 from blfrun.departures import DeparturesConfig
 from blfrun.errors import ScenarioError
+from blfrun.overrides import DEFAULT_KINDS, apply_overrides, parse_path
 from blfrun.forces import ForceConfig, PulseForce
 from blfrun.robots.urdf import UrdfRobotConfig
 from blfrun.trajectories import CircleTrajectory, TrajectoryConfig
@@ -38,6 +39,7 @@ __all__ = [
     "SanityLimits",
     "load_scenario",
     "scenario_from_dict",
+    "scenario_to_toml",
     "scenario_hash",
     "format_validation_error",
     "PAPER_Q0",
@@ -327,6 +329,7 @@ class Scenario(Section):
 
     _base_dir: Path = PrivateAttr(default_factory=Path.cwd)
     _source: Path | None = PrivateAttr(default=None)
+    _overrides: dict[str, Any] = PrivateAttr(default_factory=dict)
 
     @field_validator("name")
     @classmethod
@@ -350,10 +353,15 @@ class Scenario(Section):
         """The file the scenario was read from, if any."""
         return self._source
 
+    @property
+    def overrides(self) -> dict[str, Any]:
+        """The ``PATH = VALUE`` overrides applied on top of the file (``--set``), in order; empty if none."""
+        return dict(self._overrides)
+
     def with_base(self, base_dir: Path, source: Path | None = None) -> Scenario:
-        """A copy that resolves relative paths against ``base_dir``."""
+        """A copy that resolves relative paths against ``base_dir`` (the overrides are kept)."""
         s = self.model_copy()
-        s._base_dir, s._source = Path(base_dir), source
+        s._base_dir, s._source, s._overrides = Path(base_dir), source, dict(self._overrides)
         return s
 
     def resolved_dict(self) -> dict[str, Any]:
@@ -371,7 +379,7 @@ class Scenario(Section):
         """A section without ``kind`` is the paper's: two-link robot, circle (46), pulse (47)."""
         if isinstance(data, dict):
             data = dict(data)
-            for section, kind in (("robot", "twolink"), ("trajectory", "circle"), ("force", "pulse")):
+            for section, kind in DEFAULT_KINDS.items():
                 if isinstance(data.get(section), dict) and "kind" not in data[section]:
                     data[section] = {"kind": kind, **data[section]}
         return data
@@ -431,6 +439,9 @@ def format_validation_error(err: ValidationError, model: type) -> tuple[str, str
     loc, owner = _clean_loc(model, tuple(e["loc"]), keep_last=e["type"] == "extra_forbidden")
     key = ".".join(str(p) for p in loc)
     msg = e["msg"].removeprefix("Value error, ")
+    cause = (e.get("ctx") or {}).get("error")
+    if isinstance(cause, FieldValueError):  # raised by Section before its fields: the field is in the error
+        key = f"{key}.{cause.field}" if key else cause.field
     if e["type"] == "extra_forbidden":
         names = [f.alias or k for k, f in getattr(owner, "model_fields", {}).items()]
         hint = difflib.get_close_matches(str(loc[-1]), names, n=1, cutoff=0.5) if loc else []
@@ -502,13 +513,22 @@ def _check_dimensions(s: Scenario) -> None:
             raise ScenarioError(src, "controller.K_v", str(e)) from None
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario TOML file.
+def _is_sweep(data: dict[str, Any]) -> bool:
+    """A sweep file has a ``base`` and no scenario sections of its own."""
+    return "base" in data and not set(data) & (set(Scenario.model_fields) - {"name", "description"})
+
+
+def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Read and validate a scenario: a TOML file, or a run folder's ``scenario.json`` (or the folder itself).
 
     Parameters
     ----------
     path : str or Path
-        The TOML file; relative paths inside it are resolved against its folder.
+        The TOML (or ``scenario.json``) file; relative paths inside it are resolved against its folder.
+    overrides : dict, optional
+        Dotted ``PATH: VALUE`` overrides applied in order on top of the file before validation
+        (``{"controller.sigma": 0.0, "force.kind": "none"}``); see :mod:`blfrun.overrides`. They are kept in
+        :attr:`Scenario.overrides`.
 
     Returns
     -------
@@ -517,21 +537,126 @@ def load_scenario(path: str | Path) -> Scenario:
     Raises
     ------
     ScenarioError
-        If the file is missing, is not valid TOML (with line and column), or does not validate.
+        If the file is missing, not a regular file, not valid TOML/JSON (with line and column), a sweep file, or
+        does not validate; an error caused by an override says so.
     """
     path = Path(path)
+    if path.is_dir() and (path / "scenario.json").is_file():
+        path = path / "scenario.json"
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_input_text(path, "scenario file")
     except FileNotFoundError:
         raise ScenarioError(path, None, "file not found") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ScenarioError(path, None, f"cannot read: {e}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(path, None, f"TOML syntax error: {e}") from None
+    except ValueError as e:
+        raise ScenarioError(path, None, str(e)) from None
+    except OSError as e:
+        raise ScenarioError(path, None, f"cannot read: {e.strerror or e}") from None
+    if path.suffix == ".json":
+        try:
+            data = json.loads(text)
+        except ValueError as e:
+            raise ScenarioError(path, None, f"JSON syntax error: {e}") from None
+        if not isinstance(data, dict):
+            raise ScenarioError(path, None, "a scenario JSON file holds one object")
+    else:
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
+            raise ScenarioError(path, None, f"TOML syntax error: {e}") from None
+    if _is_sweep(data):
+        raise ScenarioError(path, "base", "this is a sweep file (it has `base`), not a scenario: run it with "
+                            "`blfrun sweep`")  # fmt: skip
     data.setdefault("name", path.stem)
-    return scenario_from_dict(data, path.parent, path)
+    overrides = dict(overrides or {})
+    if overrides:
+        data = _overridden(data, overrides, path)
+    try:
+        s = scenario_from_dict(data, path.parent, path)
+    except ScenarioError as e:
+        culprit = _override_of(e.key, overrides)
+        if culprit is None:
+            raise
+        raise ScenarioError(path, e.key, f"{e.message} (from the override {culprit}="
+                            f"{_toml_value(overrides[culprit])})") from None  # fmt: skip
+    s._overrides = overrides
+    return s
+
+
+def _overridden(data: dict[str, Any], overrides: dict[str, Any], path: Path) -> dict[str, Any]:
+    for key in overrides:
+        try:
+            parse_path(key)
+        except ValueError as e:
+            raise ScenarioError(path, key, f"override: {e}") from None
+    try:
+        defaults = Scenario.model_validate({}).resolved_dict()
+        return apply_overrides(data, overrides, defaults)
+    except ValueError as e:
+        key = next((k for k in overrides if repr(k) in str(e)), None)
+        raise ScenarioError(path, key, f"override: {e}") from None
+
+
+def _override_of(key: str | None, overrides: dict[str, Any]) -> str | None:
+    """The override that an error at ``key`` comes from (the key itself, or a path above or below it)."""
+    if not key:
+        return None
+    norm = {k: ".".join(map(str, parse_path(k))) for k in overrides}
+    for k, dotted in reversed(norm.items()):
+        if key == dotted or key.startswith(dotted + ".") or dotted.startswith(key + "."):
+            return k
+    return None
+
+
+def _toml_value(value: Any) -> str:
+    import tomli_w
+
+    return tomli_w.dumps({"v": value}).strip()[4:]
+
+
+def _without_none(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _without_none(v) for k, v in obj.items() if v is not None}
+    if isinstance(obj, list | tuple):
+        return [_without_none(v) for v in obj]
+    return obj
+
+
+def scenario_to_toml(s: Scenario, base_dir: Path | None = None) -> str:
+    """The scenario as a TOML file with every default filled in (absent keys are the ones whose value is None).
+
+    ``load_scenario`` of the text (saved in ``base_dir``, or in the scenario's own folder) gives an equal
+    scenario with the same :func:`scenario_hash`. Floats are written with ``repr`` (they read back bit for bit).
+
+    Parameters
+    ----------
+    s : Scenario
+    base_dir : Path, optional
+        Folder the file will be saved in: relative file paths inside (URDF, CSV) are rewritten as absolute
+        paths when it differs from the scenario's base folder, so that they still find their files.
+    """
+    import tomli_w
+
+    data = _without_none(s.model_dump(mode="json", by_alias=True))
+    if not s.departures.active:
+        data.pop("departures", None)
+    if base_dir is not None and Path(base_dir).resolve() != s.base_dir.resolve():
+        _absolute_paths(data, s.base_dir)
+    head = f"# The resolved scenario {s.name!r}" + (f" (from {s.source})" if s.source else "")
+    if s.overrides:
+        head += "\n# with the overrides " + " ".join(f"{k}={_toml_value(v)}" for k, v in s.overrides.items())
+    return head + "\n# Re-run it with: blfrun simulate <this file>\n" + tomli_w.dumps(data)
+
+
+def _absolute_paths(obj: Any, base: Path) -> None:
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if k in ("urdf", "path") and isinstance(v, str) and not Path(v).expanduser().is_absolute():
+                obj[k] = str((base / v).resolve())
+            else:
+                _absolute_paths(v, base)
+    elif isinstance(obj, list):
+        for v in obj:
+            _absolute_paths(v, base)
 
 
 def _file_digests(s: Scenario) -> dict[str, str]:

@@ -50,7 +50,9 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from blfrun.config import check_number, read_input_text
 from blfrun.errors import ScenarioError
+from blfrun.overrides import _child, apply_overrides, get_path, parse_path, set_path
 from blfrun.scenario import Scenario, scenario_from_dict
 
 __all__ = [
@@ -60,11 +62,16 @@ __all__ = [
     "RunSpec",
     "load_sweep",
     "sweep_from_dict",
+    "sweep_from_args",
+    "sweep_to_toml",
+    "split_values",
     "build_errors",
     "parse_path",
     "get_path",
     "set_path",
 ]
+
+MAX_RUNS = 100_000  # default of SweepFile.max_runs
 
 # Keys of an axis table (anything else makes a table a nested path instead).
 _VALUE_KEYS = {"values", "linspace", "geomspace", "low", "high", "choice"}
@@ -93,6 +100,12 @@ class SweepFile(BaseModel):
         description="Evaluate the Theorem 1 checks of every run (their statuses become columns); false skips them "
         "for throughput.",
     )
+    max_runs: int = Field(
+        MAX_RUNS,
+        ge=1,
+        description="Largest number of runs accepted (a guard against a typo such as a linspace count of 1e9); "
+        "checked before anything is expanded.",
+    )
     on_invalid: Literal["stop", "record"] = Field(
         "stop",
         description="stop: a point that fails build-time validation (Assumption 1, (14), (36)) stops the sweep "
@@ -101,92 +114,6 @@ class SweepFile(BaseModel):
 
 
 # --- dotted paths ---------------------------------------------------------------------------------------------
-
-
-def parse_path(path: str) -> list[str | int]:
-    """``"initial.x[0]"`` → ``["initial", "x", 0]``.
-
-    Raises
-    ------
-    ValueError
-        On an empty part or a malformed index.
-    """
-    tokens: list[str | int] = []
-    for part in path.split("."):
-        name, _, rest = part.partition("[")
-        if not name:
-            raise ValueError(f"empty key in path {path!r}")
-        tokens.append(name)
-        while rest:
-            idx, sep, rest = rest.partition("]")
-            if not sep or not idx.strip().lstrip("-").isdigit() or (rest and not rest.startswith("[")):
-                raise ValueError(f"malformed index in path {path!r} (write e.g. initial.x[0])")
-            tokens.append(int(idx))
-            rest = rest[1:]
-    return tokens
-
-
-def get_path(data: Any, path: str) -> Any:
-    """The value at a dotted path of nested dicts/lists.
-
-    Raises
-    ------
-    KeyError
-        If the path does not exist.
-    """
-    cur = data
-    for tok in parse_path(path):
-        try:
-            cur = cur[tok]
-        except (KeyError, IndexError, TypeError):
-            raise KeyError(path) from None
-    return cur
-
-
-def set_path(data: dict, path: str, value: Any, defaults: dict | None = None) -> None:
-    """Set the value at a dotted path in place, creating tables on the way.
-
-    A list that an index needs but ``data`` lacks is copied from ``defaults`` (the resolved base), so that
-    ``force.amplitude[1]`` works when the base file leaves the amplitude at its default.
-
-    Raises
-    ------
-    ValueError
-        If the path runs through a value that is not a table or a list, or an index is out of range.
-    """
-    tokens = parse_path(path)
-    cur: Any = data
-    dcur: Any = defaults
-    for i, tok in enumerate(tokens[:-1]):
-        nxt = tokens[i + 1]
-        dnext = _child(dcur, tok)
-        if isinstance(tok, int):
-            if not isinstance(cur, list) or not -len(cur) <= tok < len(cur):
-                raise ValueError(f"index [{tok}] is out of range in {path!r}")
-        elif not isinstance(cur, dict):
-            raise ValueError(f"{'.'.join(map(str, tokens[:i]))!r} is not a table, cannot set {path!r}")
-        elif tok not in cur or cur[tok] is None:
-            if isinstance(nxt, int):
-                if not isinstance(dnext, list):
-                    raise ValueError(f"{path!r} indexes a list that neither the base nor its defaults hold")
-                cur[tok] = copy.deepcopy(dnext)
-            else:
-                cur[tok] = {}
-        cur, dcur = cur[tok], dnext
-    last = tokens[-1]
-    if isinstance(last, int):
-        if not isinstance(cur, list) or not -len(cur) <= last < len(cur):
-            raise ValueError(f"index [{last}] is out of range in {path!r}")
-    elif not isinstance(cur, dict):
-        raise ValueError(f"the parent of {path!r} is not a table")
-    cur[last] = value
-
-
-def _child(obj: Any, tok: str | int) -> Any:
-    try:
-        return obj[tok]
-    except (KeyError, IndexError, TypeError):
-        return None
 
 
 def _unset(data: dict, path: str) -> None:
@@ -232,20 +159,37 @@ def _flatten(table: dict, prefix: str = "") -> list[tuple[str, Any]]:
     return out
 
 
-def _floats(spec: dict, key: str, where: str, src: Path | None) -> list[float]:
+def _floats(spec: dict, key: str, where: str, src: Path | None, max_runs: int) -> list[float]:
     v = spec[key]
-    if not (isinstance(v, list) and len(v) == 3 and all(isinstance(e, int | float) for e in v[:2])):
+    if not (isinstance(v, list) and len(v) == 3 and all(_is_number(e) for e in v[:2])):
         raise ScenarioError(src, where, f"{key} must be [start, stop, count], got {v!r}")
     count = v[2]
-    if not isinstance(count, int) or count < 1:
+    if not isinstance(count, int) or isinstance(count, bool) or count < 1:
         raise ScenarioError(src, where, f"{key} count must be a positive integer, got {count!r}")
+    _check_count(count, max_runs, src, where)
+    try:
+        check_number(v[0])
+        check_number(v[1])
+    except ValueError as e:
+        raise ScenarioError(src, where, str(e)) from None
     if key == "geomspace" and (v[0] <= 0 or v[1] <= 0):
         raise ScenarioError(src, where, "geomspace needs positive start and stop")
     fn = np.linspace if key == "linspace" else np.geomspace
     return [float(x) for x in fn(float(v[0]), float(v[1]), count)]
 
 
-def _listed_axis(path: str, raw: Any, block: str, where: str, src: Path | None) -> Axis:
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _check_count(count: int, max_runs: int, src: Path | None, where: str) -> None:
+    """Refuse an axis (or a product) longer than ``max_runs`` before anything is allocated for it."""
+    if count > max_runs:
+        raise ScenarioError(src, where, f"{count:,} values, more than the {max_runs:,} runs a sweep may have "
+                            "(max_runs); is the count a typo?")  # fmt: skip
+
+
+def _listed_axis(path: str, raw: Any, block: str, where: str, src: Path | None, max_runs: int) -> Axis:
     """An axis of the grid or of a zip group."""
     multiply, name = False, None
     if isinstance(raw, dict):
@@ -259,7 +203,7 @@ def _listed_axis(path: str, raw: Any, block: str, where: str, src: Path | None) 
                 "(ranges with low/high belong in [random])",
             )  # fmt: skip
         multiply, name = bool(raw.get("multiply", False)), raw.get("name")
-        values = raw["values"] if given[0] == "values" else _floats(raw, given[0], where, src)
+        values = raw["values"] if given[0] == "values" else _floats(raw, given[0], where, src, max_runs)
     else:
         values = raw
     if not isinstance(values, list) or not values:
@@ -275,11 +219,12 @@ def _axis_name(path: str, name: Any, multiply: bool, where: str, src: Path | Non
     return name
 
 
-def _random_axes(block: dict, src: Path | None) -> tuple[list[Axis], int]:
+def _random_axes(block: dict, src: Path | None, max_runs: int) -> tuple[list[Axis], int]:
     block = dict(block)
     n, seed = block.pop("n", None), block.pop("seed", 0)
     if not isinstance(n, int) or isinstance(n, bool) or n < 1:
         raise ScenarioError(src, "random.n", f"the number of samples must be a positive integer, got {n!r}")
+    _check_count(n, max_runs, src, "random.n")
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise ScenarioError(src, "random.seed", f"the seed must be a non-negative integer, got {seed!r}")
     axes = []
@@ -312,6 +257,13 @@ def _draw(raw: dict, n: int, rng: np.random.Generator, where: str, src: Path | N
     if "low" not in raw or "high" not in raw:
         raise ScenarioError(src, where, "a random range needs both low and high")
     lo, hi = raw["low"], raw["high"]
+    for v in (lo if isinstance(lo, list) else [lo]) + (hi if isinstance(hi, list) else [hi]):
+        if not _is_number(v):
+            raise ScenarioError(src, where, f"low and high must be numbers, got {v!r}")
+        try:
+            check_number(v)
+        except ValueError as e:
+            raise ScenarioError(src, where, str(e)) from None
     vector = isinstance(lo, list)
     lo_a, hi_a = np.atleast_1d(np.asarray(lo, dtype=float)), np.atleast_1d(np.asarray(hi, dtype=float))
     if vector != isinstance(hi, list) or lo_a.shape != hi_a.shape or lo_a.ndim != 1:
@@ -514,11 +466,12 @@ def sweep_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: 
     if isinstance(f.base, str):
         base_path = (base_dir / f.base).resolve()
         try:
-            base_raw = tomllib.loads(base_path.read_text(encoding="utf-8"))
+            base_raw = tomllib.loads(read_input_text(base_path, "scenario file"))
         except FileNotFoundError:
             raise ScenarioError(source, "base", f"base scenario {f.base!r} not found (looked in {base_dir})") from None
-        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
-            raise ScenarioError(source, "base", f"cannot read base scenario {f.base!r}: {e}") from None
+        except (OSError, ValueError) as e:  # TOMLDecodeError is a ValueError
+            raise ScenarioError(source, "base", f"cannot read base scenario {f.base!r}: "
+                                f"{getattr(e, 'strerror', None) or e}") from None  # fmt: skip
         scenario_dir = base_path.parent
     else:
         base_raw, scenario_dir = copy.deepcopy(f.base), base_dir
@@ -528,8 +481,8 @@ def sweep_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: 
         except ValueError as e:
             raise ScenarioError(source, "unset", str(e)) from None
     for path, value in _flatten_set(f.set):
-        try:
-            set_path(base_raw, path, copy.deepcopy(value))
+        try:  # as --set does: setting a different `kind` replaces the section
+            base_raw = apply_overrides(base_raw, {path: value})
         except ValueError as e:
             raise ScenarioError(source, f"set.{path}", str(e)) from None
     try:
@@ -537,11 +490,13 @@ def sweep_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: 
     except ScenarioError as e:
         raise ScenarioError(source, e.key, f"the base scenario (with set/unset): {e.message}") from None
 
-    factors: list[list[Axis]] = [[_listed_axis(p, raw, "grid", f"grid.{p}", source)] for p, raw in _flatten(f.grid)]
+    mx = f.max_runs
+    factors: list[list[Axis]] = [[_listed_axis(p, raw, "grid", f"grid.{p}", source, mx)]
+                                 for p, raw in _flatten(f.grid)]  # fmt: skip
     groups = [f.zip] if isinstance(f.zip, dict) else f.zip
     for k, group in enumerate(groups):
         where = "zip" if isinstance(f.zip, dict) else f"zip[{k}]"
-        axes = [_listed_axis(p, raw, f"zip {k + 1}", f"{where}.{p}", source) for p, raw in _flatten(group)]
+        axes = [_listed_axis(p, raw, f"zip {k + 1}", f"{where}.{p}", source, mx) for p, raw in _flatten(group)]
         if not axes:
             continue
         lengths = {a.name: len(a.values) for a in axes}
@@ -549,8 +504,14 @@ def sweep_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: 
             raise ScenarioError(source, where, f"the axes of a zip group need equal lengths, got {lengths}")
         factors.append(axes)
     if f.random is not None:
-        axes, n = _random_axes(f.random, source)
+        axes, n = _random_axes(f.random, source, mx)
         factors.append(axes)
+    total = 1
+    for fac in factors:  # the product, factor by factor: refused before any run is expanded
+        total *= len(fac[0].values)
+        if total > mx:
+            raise ScenarioError(source, f"grid.{fac[0].path}" if fac[0].block == "grid" else fac[0].block.split()[0],
+                                f"the sweep reaches {total:,} runs at this axis, more than max_runs = {mx:,}")  # fmt: skip
     all_axes = [a for fac in factors for a in fac]
     for what in ("path", "name"):
         seen: set[str] = set()
@@ -585,12 +546,121 @@ def load_sweep(path: str | Path) -> Sweep:
     """
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(read_input_text(path, "sweep file"))
     except FileNotFoundError:
         raise ScenarioError(path, None, "file not found") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ScenarioError(path, None, f"cannot read: {e}") from None
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(path, None, f"TOML syntax error: {e}") from None
+    except ValueError as e:
+        raise ScenarioError(path, None, str(e)) from None
+    except OSError as e:
+        raise ScenarioError(path, None, f"cannot read: {e.strerror or e}") from None
+    if "base" not in data and set(data) & set(Scenario.model_fields) - {"name", "description"}:
+        raise ScenarioError(path, None, "this is a scenario file, not a sweep file: give its axes on the command "
+                            "line (blfrun sweep SCENARIO --grid PATH=V1,V2 ...) or write a sweep file with `base`")
     data.setdefault("name", path.stem)
     return sweep_from_dict(data, path.parent, path)
+
+
+# --- ad-hoc sweeps from the command line ----------------------------------------------------------------------
+
+
+def split_values(text: str) -> list[str]:
+    """``"0,0.01,[1,2]"`` → ``["0", "0.01", "[1,2]"]``: split at the commas outside brackets, braces and quotes."""
+    out, depth, quote, cur = [], 0, "", ""
+    for c in text:
+        if quote:
+            quote = "" if c == quote else quote
+        elif c in "\"'":
+            quote = c
+        elif c in "[{":
+            depth += 1
+        elif c in "]}":
+            depth -= 1
+        elif c == "," and depth == 0:
+            out.append(cur)
+            cur = ""
+            continue
+        cur += c
+    return [*out, cur]
+
+
+def _axis_arg(text: str, option: str) -> tuple[str, Any]:
+    """``PATH=V1,V2,…`` → (path, [values]); ``PATH={linspace = [a, b, n]}`` → (path, that table)."""
+    from blfrun.overrides import parse_value
+
+    path, sep, rest = text.partition("=")
+    path, rest = path.strip(), rest.strip()
+    if not sep or not path or not rest:
+        raise ValueError(f"{option} {text!r}: write {option} PATH=V1,V2,... (e.g. {option} controller.sigma=0,0.01)")
+    parse_path(path)
+    if rest.startswith("{"):
+        return path, parse_value(rest)
+    return path, [parse_value(v.strip()) for v in split_values(rest)]
+
+
+def sweep_from_args(
+    scenario: str | Path,
+    grid: list[str] = (),
+    zip_: list[str] = (),
+    random: list[str] = (),
+    overrides: dict[str, Any] | None = None,
+    name: str | None = None,
+) -> dict[str, Any]:
+    """The sweep-file table of an ad-hoc sweep given on the command line (``blfrun sweep SCENARIO --grid …``).
+
+    Parameters
+    ----------
+    scenario : path
+        The base scenario file (written as an absolute ``base``, so that the table works from any folder).
+    grid : list of str
+        ``PATH=V1,V2,…`` axes of the cartesian product (values are TOML values; a ``{linspace = [a, b, n]}``
+        table also works).
+    zip_ : list of str
+        ``PATH=V1,V2,…`` axes of one lock-step group.
+    random : list of str
+        ``n=64``, ``seed=1`` and ``PATH={low = a, high = b}`` (or ``PATH=V1,V2`` for a choice).
+    overrides : dict, optional
+        Fixed ``--set`` overrides: the sweep's ``[set]``.
+    name : str, optional
+        Default: ``<scenario stem>-<8 hex digits of the table>``, the same for the same command (so the sweep
+        resumes in the same folder).
+
+    Returns
+    -------
+    dict
+        What :func:`sweep_from_dict` (and a TOML sweep file) takes.
+
+    Raises
+    ------
+    ValueError
+        On a malformed argument (the message names it).
+    """
+    import hashlib
+    import json
+
+    data: dict[str, Any] = {"base": str(Path(scenario).resolve())}
+    if overrides:
+        data["set"] = dict(overrides)
+    if grid:
+        data["grid"] = dict(_axis_arg(a, "--grid") for a in grid)
+    if zip_:
+        data["zip"] = [dict(_axis_arg(a, "--zip") for a in zip_)]
+    if random:
+        block: dict[str, Any] = {}
+        for a in random:
+            path, value = _axis_arg(a, "--random")
+            block[path] = value[0] if path in ("n", "seed") and len(value) == 1 else value
+        data["random"] = block
+    if not (grid or zip_ or random):
+        raise ValueError("give the axes: --grid PATH=V1,V2,... (or --zip, --random), or a sweep file")
+    digest = hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:8]
+    return {"name": name or f"{Path(scenario).stem}-{digest}", **data}
+
+
+def sweep_to_toml(table: dict[str, Any]) -> str:
+    """A sweep table as the text of a sweep file (``load_sweep`` of it gives the same sweep)."""
+    import tomli_w
+
+    return "# Generated by `blfrun sweep` from command-line axes; run it again with `blfrun sweep <this file>`\n" + \
+        tomli_w.dumps(table)

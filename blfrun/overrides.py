@@ -1,0 +1,151 @@
+"""Dotted scenario paths and ``PATH=VALUE`` overrides (the command line's ``--set``, the sweeps' axes).
+
+A path uses the TOML names of the scenario format: ``controller.sigma``, ``controller.lambda``, ``initial.x[0]``
+(``[i]`` indexes a list, 0-based). A value is parsed as a TOML value (``0.05``, ``[1, 3]``, ``"soft"``,
+``{kind = "step", time = 5.0}``), falling back to the bare text as a string, so ``controller.barrier=constant``
+works without quotes. Setting the ``kind`` of a section to a different kind replaces the section (its other keys
+belonged to the old kind); keys set after it apply on top — overrides apply in the order given.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from typing import Any
+
+# The kind of a section that does not name one (blfrun.scenario.Scenario._default_kinds).
+DEFAULT_KINDS = {"robot": "twolink", "trajectory": "circle", "force": "pulse"}
+
+__all__ = ["parse_path", "get_path", "set_path", "parse_value", "parse_override", "apply_overrides"]
+
+
+def parse_path(path: str) -> list[str | int]:
+    """``"initial.x[0]"`` → ``["initial", "x", 0]``.
+
+    Raises
+    ------
+    ValueError
+        On an empty part or a malformed index.
+    """
+    tokens: list[str | int] = []
+    for part in path.split("."):
+        name, _, rest = part.partition("[")
+        if not name:
+            raise ValueError(f"empty key in path {path!r}")
+        tokens.append(name)
+        while rest:
+            idx, sep, rest = rest.partition("]")
+            if not sep or not idx.strip().lstrip("-").isdigit() or (rest and not rest.startswith("[")):
+                raise ValueError(f"malformed index in path {path!r} (write e.g. initial.x[0])")
+            tokens.append(int(idx))
+            rest = rest[1:]
+    return tokens
+
+
+def get_path(data: Any, path: str) -> Any:
+    """The value at a dotted path of nested dicts/lists.
+
+    Raises
+    ------
+    KeyError
+        If the path does not exist.
+    """
+    cur = data
+    for tok in parse_path(path):
+        try:
+            cur = cur[tok]
+        except (KeyError, IndexError, TypeError):
+            raise KeyError(path) from None
+    return cur
+
+
+def _child(obj: Any, tok: str | int) -> Any:
+    try:
+        return obj[tok]
+    except (KeyError, IndexError, TypeError):
+        return None
+
+
+def set_path(data: dict, path: str, value: Any, defaults: dict | None = None) -> None:
+    """Set the value at a dotted path in place, creating tables on the way.
+
+    A list that an index needs but ``data`` lacks is copied from ``defaults`` (the resolved base), so that
+    ``force.amplitude[1]`` works when the base file leaves the amplitude at its default.
+
+    Raises
+    ------
+    ValueError
+        If the path runs through a value that is not a table or a list, or an index is out of range.
+    """
+    tokens = parse_path(path)
+    cur: Any = data
+    dcur: Any = defaults
+    for i, tok in enumerate(tokens[:-1]):
+        nxt = tokens[i + 1]
+        dnext = _child(dcur, tok)
+        if isinstance(tok, int):
+            if not isinstance(cur, list) or not -len(cur) <= tok < len(cur):
+                raise ValueError(f"index [{tok}] is out of range in {path!r}")
+        elif not isinstance(cur, dict):
+            raise ValueError(f"{'.'.join(map(str, tokens[:i]))!r} is not a table, cannot set {path!r}")
+        elif tok not in cur or cur[tok] is None:
+            if isinstance(nxt, int):
+                if not isinstance(dnext, list):
+                    raise ValueError(f"{path!r} indexes a list that neither the base nor its defaults hold")
+                cur[tok] = copy.deepcopy(dnext)
+            else:
+                cur[tok] = {}
+        cur, dcur = cur[tok], dnext
+    last = tokens[-1]
+    if isinstance(last, int):
+        if not isinstance(cur, list) or not -len(cur) <= last < len(cur):
+            raise ValueError(f"index [{last}] is out of range in {path!r}")
+    elif not isinstance(cur, dict):
+        raise ValueError(f"the parent of {path!r} is not a table")
+    cur[last] = value
+
+
+def parse_value(text: str) -> Any:
+    """A TOML value (``0.05``, ``[1, 3]``, ``true``, ``"a"``, ``{kind = "none"}``), else the text as a string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"controller.sigma=0.05"`` → ``("controller.sigma", 0.05)``.
+
+    Raises
+    ------
+    ValueError
+        Without ``=``, or with a malformed path.
+    """
+    path, sep, value = text.partition("=")
+    path = path.strip()
+    if not sep or not path:
+        raise ValueError(f"{text!r}: an override is PATH=VALUE, e.g. controller.sigma=0.05")
+    parse_path(path)
+    return path, parse_value(value.strip())
+
+
+def apply_overrides(data: dict, overrides: dict[str, Any], defaults: dict | None = None) -> dict:
+    """A copy of a raw scenario dict with the overrides applied in order (see the module docstring).
+
+    Raises
+    ------
+    ValueError
+        Naming the path, if it runs through a value that is not a table or a list.
+    """
+    out = copy.deepcopy(data)
+    for path, value in overrides.items():
+        tokens = parse_path(path)
+        if tokens[-1] == "kind" and len(tokens) > 1:
+            parent: Any = out
+            for tok in tokens[:-1]:
+                parent = _child(parent, tok)
+            default = DEFAULT_KINDS.get(tokens[0]) if len(tokens) == 2 else None
+            if isinstance(parent, dict) and parent.get("kind", default) not in (None, value):
+                parent.clear()  # a new kind: the old kind's keys do not apply to it
+        set_path(out, path, copy.deepcopy(value), defaults)
+    return out
