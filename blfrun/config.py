@@ -68,9 +68,7 @@ def _accepts(annotation: Any) -> frozenset[str]:
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         return frozenset()  # a nested section checks its own fields
     out: frozenset[str] = frozenset()
-    for a in typing.get_args(annotation):
-        if not isinstance(a, type | typing.Any.__class__) and typing.get_origin(a) is None and not hasattr(a, "__args__"):
-            continue  # Annotated metadata (Field constraints)
+    for a in typing.get_args(annotation):  # (Annotated metadata such as Field constraints adds nothing)
         out |= _accepts(a)
     return out
 

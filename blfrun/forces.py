@@ -16,6 +16,7 @@ force section.
 from __future__ import annotations
 
 import csv
+import io
 import math
 from pathlib import Path
 from typing import Annotated, Literal, Union
@@ -23,9 +24,12 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from pydantic import Field, model_validator
 
-from blfrun.config import AxisValues, Section
+from blfrun.config import MAX_MAGNITUDE, AxisValues, Section, check_number, read_input_text
 from blfrun.config import finite_per_axis as _axis
 from blfrun.signals import Channel, Signal
+
+MAX_CSV_ROWS = 200_000  # force samples (one signal piece each): 200 s at 1 kHz
+MAX_CSV_BYTES = 32 * 2**20
 
 __all__ = [
     "PulseForce",
@@ -305,10 +309,16 @@ class CsvForce(_Force):
         names = list(self.columns) if self.columns is not None else [f"f_e_{i + 1}" for i in range(n)]
         if len(names) != n:
             raise ValueError(f"csv.columns has {len(names)} names but the task has {n} axes (file {path})")
-        if not path.is_file():
-            raise ValueError(f"force CSV file {path} does not exist (csv.path = {self.path!r})")
-        with path.open(newline="") as fh:
-            reader = csv.reader(fh, skipinitialspace=True)
+        try:
+            text = read_input_text(path, "force CSV file", MAX_CSV_BYTES)
+        except FileNotFoundError:
+            raise ValueError(f"force CSV file {path} does not exist (csv.path = {self.path!r})") from None
+        except OSError as e:
+            raise ValueError(f"force CSV file {path}: cannot read: {e.strerror or e}") from None
+        except ValueError as e:
+            raise ValueError(f"force CSV file {path} {e}") from None
+        reader = csv.reader(io.StringIO(text, newline=""), skipinitialspace=True)
+        try:
             header = next(reader, None)
             if header is None:
                 raise ValueError(f"force CSV file {path} is empty (no header row)")
@@ -325,21 +335,24 @@ class CsvForce(_Force):
             for row in reader:
                 if not row or all(not c.strip() for c in row) or row[0].lstrip().startswith("#"):
                     continue
+                if len(rows) >= MAX_CSV_ROWS:
+                    raise ValueError(f"force CSV file {path}: more than {MAX_CSV_ROWS:,} data rows; resample it")
                 vals = []
                 for name, j in zip([self.time_column, *names], idx, strict=True):
                     cell = row[j].strip() if j < len(row) else ""
                     try:
                         v = float(cell)
+                        check_number(v)
                     except ValueError:
-                        v = math.nan
-                    if not math.isfinite(v):
                         raise ValueError(
                             f"force CSV file {path}, line {reader.line_num}, column {name!r}: "
-                            f"{cell!r} is not a finite number"
+                            f"{cell[:40]!r} is not a finite number within ±{MAX_MAGNITUDE:g}"
                         ) from None
                     vals.append(v)
                 rows.append(vals)
                 lines.append(reader.line_num)
+        except csv.Error as e:
+            raise ValueError(f"force CSV file {path}, line {reader.line_num}: {e}") from None
         if not rows:
             raise ValueError(f"force CSV file {path} has no data rows")
         data = np.asarray(rows)

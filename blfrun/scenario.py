@@ -10,6 +10,7 @@ from __future__ import annotations
 import difflib
 import hashlib
 import json
+import os
 import re
 import tomllib
 from pathlib import Path
@@ -21,8 +22,8 @@ from pydantic import Field, PrivateAttr, ValidationError, field_validator, model
 from blfrun.config import FieldValueError, PositiveAxisValues, Section, per_axis, read_input_text
 from blfrun.departures import DeparturesConfig
 from blfrun.errors import ScenarioError
-from blfrun.overrides import DEFAULT_KINDS, apply_overrides, parse_path
 from blfrun.forces import ForceConfig, PulseForce
+from blfrun.overrides import DEFAULT_KINDS, apply_overrides, parse_path
 from blfrun.robots.urdf import UrdfRobotConfig
 from blfrun.trajectories import CircleTrajectory, TrajectoryConfig
 
@@ -44,6 +45,11 @@ __all__ = [
     "format_validation_error",
     "PAPER_Q0",
 ]
+
+# Resource limits checked at validation (before anything is allocated): output samples of a run (≈ 100 float64
+# columns each), and the step budget (every accepted step is also kept, in steps.csv).
+MAX_OUTPUT_SAMPLES = int(float(os.environ.get("BLFRUN_MAX_SAMPLES", 2e6)))
+MAX_STEPS = 10**9
 
 PAPER_Q0 = (0.5236, 2.0944)  # q(0) of Section IV as printed (rounded; x(0) ≈ −1e-6 m)
 
@@ -197,7 +203,9 @@ class SimulationConfig(Section):
     atol: float = Field(1e-10, gt=0, description="Absolute tolerance of the adaptive integrator.")
     output_dt: float = Field(0.01, gt=0, description="Spacing of the output samples (s).")
     max_step: float = Field(0.05, gt=0, description="Largest integration step (s).")
-    max_steps: int = Field(5_000_000, gt=0, description="Budget of attempted steps before `solver-failed`.")
+    max_steps: int = Field(
+        5_000_000, gt=0, le=MAX_STEPS, description="Budget of attempted steps before `solver-failed`."
+    )
     engine: Literal["auto", "compiled", "reference"] = Field(
         "auto",
         description="compiled: numba kernel (builtin two-link, serial revolute URDF chains); reference: the numpy "
@@ -210,6 +218,21 @@ class SimulationConfig(Section):
         description="Smallest barrier limit k_a, k_b (m) treated as resolvable in double precision; "
         "below it the run stops with `precision-lost`.",
     )
+
+
+    @model_validator(mode="after")
+    def _bounded_output(self) -> SimulationConfig:
+        """The resource estimate: refuse a sample count that would not fit in memory, before allocating."""
+        if self.output_dt > self.duration:
+            raise FieldValueError("output_dt", f"the output spacing {self.output_dt:g} s exceeds the duration "
+                                  f"{self.duration:g} s")  # fmt: skip
+        samples = self.duration / self.output_dt + 1
+        if samples > MAX_OUTPUT_SAMPLES:
+            raise FieldValueError("output_dt", (
+                f"duration / output_dt = {samples:.3g} output samples (≈ {samples * 800 / 2**30:.3g} GiB of time "
+                f"series), more than the {MAX_OUTPUT_SAMPLES:.3g} accepted (BLFRUN_MAX_SAMPLES): raise output_dt "
+                "or shorten simulation.duration"))  # fmt: skip
+        return self
 
 
 class SanityLimits(Section):

@@ -510,8 +510,9 @@ def sweep_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: 
     for fac in factors:  # the product, factor by factor: refused before any run is expanded
         total *= len(fac[0].values)
         if total > mx:
-            raise ScenarioError(source, f"grid.{fac[0].path}" if fac[0].block == "grid" else fac[0].block.split()[0],
-                                f"the sweep reaches {total:,} runs at this axis, more than max_runs = {mx:,}")  # fmt: skip
+            where = f"grid.{fac[0].path}" if fac[0].block == "grid" else fac[0].block.split()[0]
+            raise ScenarioError(source, where, f"the sweep reaches {total:,} runs at this axis, more than "
+                                f"max_runs = {mx:,}")  # fmt: skip
     all_axes = [a for fac in factors for a in fac]
     for what in ("path", "name"):
         seen: set[str] = set()
