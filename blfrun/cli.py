@@ -1,30 +1,76 @@
 """The ``blfrun`` command line: a thin layer over the library API.
 
-Every user-facing error is one line on stderr and exit code 2 (``--debug`` shows the traceback).
-Exit codes: 0 success, 1 a check or run not as expected, 2 invalid input.
+Exit codes (every command; ``--debug`` shows tracebacks instead of one-line errors):
+
+- 0: success (``simulate``/``check``: every required check as expected);
+- 1: a run or a required check not as expected (``sweep``: a run raised an exception);
+- 2: bad input — a usage error (unknown option or command, missing argument, bad value: the usage line, a
+  "did you mean" and ``Try 'blfrun CMD --help'``), or an invalid scenario/sweep/run folder (one line naming the
+  file and the key); for ``check`` 2 takes precedence over 1;
+- 130: interrupted (Ctrl-C, SIGINT); what was finished is kept.
+
+Overrides follow Hydra's ``key=value`` and DVC's ``-S``: ``--set PATH=VALUE`` (or a bare ``PATH=VALUE`` argument
+after the files), VALUE a TOML value with a fallback to a bare string; see :mod:`blfrun.overrides`.
 """
 
 from __future__ import annotations
 
+import difflib
+import functools
 import json
+import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
+from typer.core import TyperCommand
 
 from blfrun.errors import BlfrunError
+
+
+class _Command(TyperCommand):
+    """Arguments shown as their metavar exactly (``SCENARIO...``, ``RUN_DIR``), git-style, without typer's
+    ``{}`` and type labels; options as typer shows them (flags without a type)."""
+
+    def collect_usage_pieces(self, ctx: Any) -> list[str]:
+        pieces = [self.options_metavar] if self.options_metavar else []
+        for p in self.get_params(ctx):
+            if p.param_type_name == "argument":
+                name = p.metavar or p.name.upper()
+                pieces.append(name if p.required else f"[{name}]")
+        return pieces
+
+    def format_options(self, ctx: Any, formatter: Any) -> None:
+        args = [(p.metavar or p.name.upper(), p.help or "") for p in self.get_params(ctx)
+                if p.param_type_name == "argument" and not p.hidden]  # fmt: skip
+        opts = [r for p in self.get_params(ctx) if p.param_type_name == "option"
+                and (r := p.get_help_record(ctx)) is not None]  # fmt: skip
+        for title, rows in (("Arguments", args), ("Options", opts)):
+            if rows:
+                with formatter.section(title):
+                    formatter.write_dl(rows)
 
 app = typer.Typer(
     name="blfrun",
     help="Adaptive admittance control under task-space constraints (Tee, Yan & Li, ICRA 2010): "
-    "simulate scenarios, check Theorem 1, sweep ablations.",
+    "simulate scenarios, check Theorem 1, sweep ablations. Exit codes: 0 ok, 1 not as expected, 2 bad input, "
+    "130 interrupted.",
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain click-style help: flags without a type, metavars as declared
 )
 
 _state = {"debug": False}
+
+# typer 0.29 bundles its own click: its usage errors are not click.ClickException. The public typer.BadParameter
+# derives from whichever ClickException typer raises, so take it from there (works with both kinds of typer).
+_CLICK_EXCEPTION: type[Exception] = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
+
+ENGINES = ("auto", "compiled", "reference")
+EXECUTORS = ("local", "dask", "serial")
 
 
 def fail(message: str, code: int = 2) -> None:
@@ -51,42 +97,144 @@ def _main(
     _state["debug"] = debug
 
 
-class _Progress:
-    """A one-line progress indicator on stderr, shown only on a terminal."""
+def _interruptible(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Ctrl-C inside a command: say so on stderr and exit 130 (typer would exit 130 silently)."""
 
-    def __init__(self, label: str) -> None:
-        self.label = label
-        self.tty = sys.stderr.isatty()
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except KeyboardInterrupt:
+            typer.echo("interrupted: nothing was written for the unfinished work", err=True)
+            raise typer.Exit(130) from None
 
-    def __call__(self, fraction: float) -> None:
-        if self.tty:
-            bar = "#" * int(30 * fraction)
-            sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * fraction:5.1f}%")
-            sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.tty:
-            sys.stderr.write("\r" + " " * (len(self.label) + 42) + "\r")
+    return wrapper
 
 
-@app.command()
+# --- parameters shared by the commands ---------------------------------------------------------------------------
+
+
+def _one_of(option: str, values: tuple[str, ...]) -> Callable[[str | None], str | None]:
+    """A callback accepting one of ``values``, with a "did you mean" for a typo."""
+
+    def check(value: str | None) -> str | None:
+        if value is None or value in values:
+            return value
+        hint = difflib.get_close_matches(value, values, n=1, cutoff=0.5)
+        raise typer.BadParameter(
+            f"{value!r} is not one of {', '.join(values)}" + (f" (did you mean {hint[0]!r}?)" if hint else ""),
+            param_hint=f"'{option}'",
+        )
+
+    return check
+
+
+def _complete_files(incomplete: str) -> list[str]:
+    """Shell completion of scenario and sweep files: TOML files and folders under the typed prefix."""
+    base = Path(incomplete or ".")
+    folder, prefix = (base, "") if incomplete.endswith("/") or not incomplete else (base.parent, base.name)
+    try:
+        entries = sorted(folder.iterdir())
+    except OSError:
+        return []
+    shown = folder.as_posix() + "/" if incomplete and folder != Path(".") or incomplete.startswith("./") else ""
+    return [shown + e.name + ("/" if e.is_dir() else "") for e in entries
+            if e.name.startswith(prefix) and not e.name.startswith(".") and (e.is_dir() or e.suffix in (".toml", ".json"))]  # fmt: skip  # noqa: E501
+
+
+def _complete_set(incomplete: str) -> list[str]:
+    """Shell completion of ``--set`` paths from the scenario schema (``controller.sigma=``)."""
+    from blfrun.docgen import scenario_paths
+
+    return [p + "=" for p in scenario_paths() if p.startswith(incomplete)]
+
+
+SetOption = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set", "-S", metavar="PATH=VALUE", autocompletion=_complete_set,
+        help="Override a scenario value (repeatable), e.g. --set controller.sigma=0 --set force.kind=none; VALUE "
+        "is a TOML value (0.05, [1, 3], \"soft\") or a bare string. Also accepted as bare PATH=VALUE arguments.",
+    ),
+]  # fmt: skip
+EngineOption = Annotated[
+    str | None,
+    typer.Option("--engine", metavar="[auto|compiled|reference]", callback=_one_of("--engine", ENGINES),
+                 help="Integration engine (overrides the scenario's simulation.engine)."),
+]  # fmt: skip
+
+
+def _split_args(items: list[str], sets: list[str] | None, what: str) -> tuple[list[Path], dict[str, Any]]:
+    """Positional arguments → (files, overrides): a ``PATH=VALUE`` that is not an existing file is an override.
+
+    ``--set`` values come first, then the bare ones, in order; a later value for the same path wins.
+    """
+    from blfrun.overrides import parse_override
+
+    files: list[Path] = []
+    texts = list(sets or [])
+    for item in items:
+        if "=" in item and not Path(item).exists() and files:
+            texts.append(item)
+        else:
+            files.append(Path(item))
+    overrides: dict[str, Any] = {}
+    for text in texts:
+        try:
+            path, value = parse_override(text)
+        except ValueError as e:
+            raise typer.BadParameter(str(e), param_hint="'--set'") from None
+        overrides.pop(path, None)  # re-inserted last: the order of application is the order given
+        overrides[path] = value
+    if not files:
+        raise typer.BadParameter(f"give at least one {what}", param_hint=f"'{what.upper()}'")
+    return files, overrides
+
+
+def _exit_code_of(checks: list[dict] | None, checks_error: str | None, status: str) -> int:
+    """0 when every required check is as expected, else 1 (also when the checks could not be evaluated)."""
+    if checks_error or checks is None:
+        return 0 if status == "ok" and not checks_error else 1
+    return 0 if all(c.get("as_expected", True) for c in checks if c.get("required", True)) else 1
+
+
+# --- commands ------------------------------------------------------------------------------------------------------
+
+
+@app.command(cls=_Command, no_args_is_help=True)
+@_interruptible
 def simulate(
-    scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
-    out: Annotated[Path | None, typer.Option("--out", "-o", help="Run folder (default reports/<name>).")] = None,
-    engine: Annotated[str | None, typer.Option(help="auto | compiled | reference (overrides the file).")] = None,
+    args: Annotated[
+        list[str],
+        typer.Argument(metavar="SCENARIO [PATH=VALUE]...", autocompletion=_complete_files, show_default=False,
+                       help="A scenario TOML file (or a run folder's scenario.toml / scenario.json), then "
+                       "optional overrides."),
+    ],
+    sets: SetOption = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", metavar="RUN_DIR", help="Run folder (default reports/<name>).")
+    ] = None,
+    engine: EngineOption = None,
     force: Annotated[bool, typer.Option("--force", help="Overwrite a run folder of a different scenario.")] = False,
     report: Annotated[bool, typer.Option("--report/--no-report", help="Write figures and report.html.")] = True,
     animation: Annotated[bool, typer.Option("--animation", help="Also write the arm animation (GIF).")] = False,
 ) -> None:
-    """Simulate one scenario and write its run folder (time series, summary, figures, report)."""
+    """Simulate one scenario and write its run folder (time series, summary, scenario.toml, figures, report).
+
+    Exit 0 when the run's required checks are all as expected (the run-status check compares the status with
+    checks.expect_status, "ok" by default), 1 when one is not (or the checks could not be evaluated), 2 on bad
+    input (nothing is written), 130 when interrupted (the run folder is left as it was).
+    """
     from blfrun.build import build
     from blfrun.publish import default_run_dir, guard_run_dir, publish_run
     from blfrun.scenario import load_scenario
     from blfrun.simulation import simulate_setup
 
-    s = load_scenario(scenario)
-    if engine is not None and engine not in ("auto", "compiled", "reference"):
-        fail(f"--engine must be auto, compiled or reference, not {engine!r}")
+    files, overrides = _split_args(args, sets, "scenario")
+    if len(files) > 1:
+        raise typer.BadParameter(f"one scenario at a time (got {len(files)}); use `blfrun check` or "
+                                 "`blfrun sweep` for several", param_hint="'SCENARIO'")  # fmt: skip
+    s = load_scenario(files[0], overrides)
     out_dir = default_run_dir(s) if out is None else out
     setup = build(s)  # an invalid scenario is reported as such, before any question about the output folder
     guard_run_dir(s, out_dir, force)
@@ -106,26 +254,62 @@ def simulate(
     if run.extra.get("checks_error"):
         typer.echo(f"  checks could not be evaluated: {run.extra['checks_error']}", err=True)
     if checks:
-        bad = [c["name"] for c in checks if not c.get("as_expected", True)]
+        bad = [c["name"] for c in checks if c.get("required", True) and not c.get("as_expected", True)]
         typer.echo(f"  checks: {len(checks) - len(bad)}/{len(checks)} as expected" + (f" (not: {', '.join(bad)})"
                                                                                         if bad else ""))
     typer.echo(f"  wrote {out_dir}")
+    raise typer.Exit(_exit_code_of(checks, run.extra.get("checks_error"), run.status))
+
+
+class _Progress:
+    """A one-line progress indicator on stderr, shown only on a terminal."""
+
+    def __init__(self, label: str) -> None:
+        self.label = label
+        self.tty = sys.stderr.isatty()
+
+    def __call__(self, fraction: float) -> None:
+        if self.tty:
+            bar = "#" * int(30 * fraction)
+            sys.stderr.write(f"\r{self.label} [{bar:<30}] {100 * fraction:5.1f}%")
+            sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            sys.stderr.write("\r" + " " * (len(self.label) + 42) + "\r")
 
 
 def _fmt(values: list[float]) -> str:
     return "[" + ", ".join(f"{v:.3g}" for v in values) + "]"
 
 
-@app.command()
-def validate(scenario: Annotated[list[Path], typer.Argument(help="Scenario TOML file(s).")]) -> None:
-    """Validate scenario files without simulating (exit 0, or 2 after reporting every invalid file)."""
+@app.command(cls=_Command, no_args_is_help=True)
+@_interruptible
+def validate(
+    args: Annotated[
+        list[str],
+        typer.Argument(metavar="SCENARIO... [PATH=VALUE]...", autocompletion=_complete_files, show_default=False,
+                       help="Scenario (or sweep) TOML files, then optional overrides for the scenarios."),
+    ],
+    sets: SetOption = None,
+) -> None:
+    """Validate scenario and sweep files without simulating.
+
+    Exit 0 when every file is valid, else 2 after one line per invalid file.
+    """
     from blfrun.build import build
     from blfrun.scenario import load_scenario
 
+    files, overrides = _split_args(args, sets, "scenario")
     bad = 0
-    for path in scenario:
+    for path in files:
         try:
-            setup = build(load_scenario(path))
+            if _is_sweep_file(path):
+                sw = _load_sweep(path, overrides)
+                sw.runs()
+                typer.echo(f"{path}: ok (sweep {sw.name}, {len(sw)} runs)")
+                continue
+            setup = build(load_scenario(path, overrides))
         except BlfrunError as e:
             if _state["debug"]:
                 raise
@@ -138,26 +322,130 @@ def validate(scenario: Annotated[list[Path], typer.Argument(help="Scenario TOML 
         raise typer.Exit(2)
 
 
-@app.command()
+def _is_sweep_file(path: Path) -> bool:
+    """True for a TOML file with a top-level ``base`` (cheap: unreadable files are left to the loaders)."""
+    import tomllib
+
+    from blfrun.config import read_input_text
+
+    try:
+        return "base" in tomllib.loads(read_input_text(path, "TOML file"))
+    except (OSError, ValueError):
+        return False
+
+
+def _load_sweep(path: Path, overrides: dict[str, Any]):
+    """A sweep file, with ``--set`` overrides added to its ``[set]`` table (they win)."""
+    from blfrun.sweep.spec import load_sweep
+
+    if not overrides:
+        return load_sweep(path)
+    import tomllib
+
+    from blfrun.config import read_input_text
+    from blfrun.sweep.spec import sweep_from_dict
+
+    data = tomllib.loads(read_input_text(path, "sweep file"))
+    data.setdefault("name", path.stem)
+    data["set"] = {**data.get("set", {}), **overrides}
+    return sweep_from_dict(data, path.parent, path)
+
+
+@app.command(cls=_Command, no_args_is_help=True)
+@_interruptible
 def sweep(
-    sweep_file: Annotated[Path, typer.Argument(metavar="SWEEP", help="Sweep TOML file.")],
-    out: Annotated[Path | None, typer.Option("--out", "-o", help="Sweep folder (reports/sweeps/<name>).")] = None,
-    workers: Annotated[int | None, typer.Option(help="Worker processes (default: every core).")] = None,
-    executor: Annotated[str, typer.Option(help="local (process pool) | dask | serial.")] = "local",
-    address: Annotated[str | None, typer.Option(help="Dask scheduler address (default: a LocalCluster).")] = None,
-    worst: Annotated[int | None, typer.Option(help="Worst runs that get a full run report.")] = None,
+    args: Annotated[
+        list[str],
+        typer.Argument(metavar="SWEEP|SCENARIO [PATH=VALUE]...", autocompletion=_complete_files, show_default=False,
+                       help="A sweep TOML file, or a scenario file with --grid/--zip/--random axes; then optional "
+                       "overrides (the sweep's [set])."),
+    ],
+    grid: Annotated[
+        list[str] | None,
+        typer.Option("--grid", "-g", metavar="PATH=V1,V2,...", autocompletion=_complete_set,
+                     help="An axis of the cartesian product (repeatable), e.g. --grid controller.sigma=0,0.01,0.1; "
+                     "values are TOML values, or a table such as {linspace = [0, 0.1, 5]}."),
+    ] = None,
+    zip_: Annotated[
+        list[str] | None,
+        typer.Option("--zip", metavar="PATH=V1,V2,...",
+                     help="An axis of one lock-step group (repeatable; every --zip axis has the same length)."),
+    ] = None,
+    random: Annotated[
+        list[str] | None,
+        typer.Option("--random", metavar="n=N|seed=S|PATH={low=A,high=B}",
+                     help="The random block (repeatable): n=64, seed=1 and axes such as "
+                     "'controller.sigma={low=1e-4, high=0.1, log=true}'."),
+    ] = None,
+    sets: SetOption = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", metavar="SWEEP_DIR", help="Sweep folder (default reports/sweeps/<name>)."),
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option("--workers", min=1, metavar="N", help="Worker processes (default: every core).")
+    ] = None,
+    executor: Annotated[
+        str, typer.Option("--executor", metavar="[local|dask|serial]", callback=_one_of("--executor", EXECUTORS),
+                          help="local (process pool) | dask | serial.")
+    ] = "local",
+    address: Annotated[
+        str | None,
+        typer.Option("--address", metavar="ADDRESS", help="Dask scheduler address (default: a LocalCluster)."),
+    ] = None,
+    worst: Annotated[
+        int | None, typer.Option("--worst", min=0, metavar="N", help="Worst runs that get a full run report.")
+    ] = None,
     report: Annotated[bool, typer.Option("--report/--no-report", help="Write report.html and figures.")] = True,
 ) -> None:
-    """Run an ablation sweep in parallel, resumably (finished runs are kept), and write its table and report."""
+    """Run an ablation sweep in parallel, resumably (finished runs are kept), and write its table and report.
+
+    With a scenario file and --grid/--zip/--random axes the sweep is built from the command line (an ad-hoc
+    multirun); its sweep file is saved as sweep.toml in the sweep folder, and the same command resumes it.
+    Exit 0 when every run was executed (whatever its status), 1 when a run raised an exception, 2 on bad input
+    (nothing runs), 130 when interrupted (finished runs are kept: run the same command again to resume).
+    """
     from blfrun.sweep import run_sweep
 
-    res = run_sweep(sweep_file, out, executor, workers, address, report=report, worst=worst)
+    files, overrides = _split_args(args, sets, "sweep")
+    if len(files) != 1:
+        raise typer.BadParameter(f"one sweep at a time (got {len(files)})", param_hint="'SWEEP'")
+    path = files[0]
+    axes = bool(grid or zip_ or random)
+    generated = None
+    if _is_sweep_file(path):
+        if axes:
+            raise typer.BadParameter(f"{path} is a sweep file: write its axes into the file (--grid, --zip and "
+                                     "--random build a sweep from a scenario file)", param_hint="'--grid'")  # fmt: skip
+        spec = _load_sweep(path, overrides)
+    else:
+        from blfrun.sweep.spec import load_sweep, sweep_from_args, sweep_from_dict
+
+        if not axes:
+            spec = load_sweep(path)  # a scenario file without axes: the loader says what is wrong
+        else:
+            from blfrun.scenario import load_scenario
+
+            load_scenario(path, overrides)  # the base and the overrides, with the file's own error messages
+            try:
+                generated = sweep_from_args(path, grid or [], zip_ or [], random or [], overrides)
+            except ValueError as e:
+                raise typer.BadParameter(str(e), param_hint="'--grid'") from None
+            spec = sweep_from_dict(generated, Path.cwd(), path)
+    if workers is not None and workers > (cap := max(64, 4 * (os.cpu_count() or 1))):
+        fail(f"--workers {workers}: at most {cap} (4 × the {os.cpu_count()} cores, or 64)")
+    try:
+        res = run_sweep(spec, out, executor, workers, address, report=report, worst=worst)
+    finally:
+        if generated is not None:
+            _save_generated(spec, out, generated)
     counts = res.table["status"].value_counts().to_dict() if not res.table.empty else {}
     done = len(res.table)
     stopped = f", {len(res.runs) - done} not run yet" if res.outcome.interrupted else ""
-    typer.echo(f"{res.sweep.name}: {len(res.runs)} runs ({res.outcome.executed} executed, {res.skipped} resumed"
-               f"{stopped}) in {res.outcome.wall_time_s:.1f} s — "
-               + ", ".join(f"{n} {s}" for s, n in counts.items()))  # fmt: skip
+    runs = f"{len(res.runs)} run" + ("" if len(res.runs) == 1 else "s")
+    statuses = ", ".join(f"{n} {s}" for s, n in counts.items()) or "no run finished"
+    typer.echo(f"{res.sweep.name}: {runs} ({res.outcome.executed} executed, {res.skipped} resumed"
+               f"{stopped}) in {res.outcome.wall_time_s:.1f} s — {statuses}")  # fmt: skip
     typer.echo(f"  wrote {res.out_dir / 'results.csv'}" + (f" and {res.report}" if res.report else ""))
     if res.outcome.interrupted:
         typer.echo("interrupted: the finished runs are kept; run the same command again to resume", err=True)
@@ -167,14 +455,31 @@ def sweep(
         raise typer.Exit(1)
 
 
-@app.command()
+def _save_generated(spec: Any, out: Path | None, table: dict[str, Any]) -> None:
+    """Save the sweep file of an ad-hoc sweep beside its results (when the sweep folder was created)."""
+    from blfrun.io import atomic_write_text
+    from blfrun.sweep.runner import default_sweep_dir
+    from blfrun.sweep.spec import sweep_to_toml
+
+    folder = Path(out) if out is not None else default_sweep_dir(spec)
+    if (folder / "sweep.json").is_file():
+        atomic_write_text(folder / "sweep.toml", sweep_to_toml(table))
+
+
+@app.command(cls=_Command, no_args_is_help=True)
+@_interruptible
 def report(
-    run_dir: Annotated[Path, typer.Argument(help="A run folder (written by `blfrun simulate`).")],
+    run_dir: Annotated[
+        Path, typer.Argument(metavar="RUN_DIR", show_default=False, help="A run folder (written by `blfrun simulate`).")
+    ],
     animation: Annotated[
         bool | None, typer.Option("--animation/--no-animation", help="Write the GIF (default: keep as it was).")
     ] = None,
 ) -> None:
-    """Re-render report.html and figures/ of a run folder from its saved results (no simulation)."""
+    """Re-render report.html and figures/ of a run folder from its saved results (no simulation).
+
+    Exit 0 on success, 2 when the folder holds no run, 130 when interrupted.
+    """
     from blfrun.report import render_report
 
     if not (run_dir / "summary.json").is_file():
@@ -182,41 +487,61 @@ def report(
     typer.echo(f"wrote {render_report(run_dir, animation=animation)}")
 
 
-@app.command()
+@app.command(cls=_Command)
+@_interruptible
 def check(
-    targets: Annotated[
-        list[Path] | None, typer.Argument(metavar="SCENARIO_OR_RUN_DIR...", help="Scenario files or run folders.")
+    args: Annotated[
+        list[str] | None,
+        typer.Argument(metavar="SCENARIO_OR_RUN_DIR... [PATH=VALUE]...", autocompletion=_complete_files,
+                       show_default=False, help="Scenario files or run folders, then optional overrides for the "
+                       "scenarios."),
     ] = None,
-    junit: Annotated[Path | None, typer.Option("--junit", help="Also write JUnit XML to this file.")] = None,
-    engine: Annotated[str | None, typer.Option(help="auto | compiled | reference (for scenarios).")] = None,
-    out: Annotated[Path | None, typer.Option("--out", "-o", help="Also publish each run under this folder.")] = None,
+    sets: SetOption = None,
+    junit: Annotated[
+        Path | None, typer.Option("--junit", metavar="FILE", help="Also write JUnit XML to this file.")
+    ] = None,
+    engine: EngineOption = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", metavar="DIR", help="Also publish each run under DIR/<name> (never over a run "
+                     "of a different scenario)."),
+    ] = None,
     list_checks: Annotated[bool, typer.Option("--list", help="List the checks and exit.")] = False,
 ) -> None:
-    """Assert Theorem 1 in CI: exit 0 when every required check is as expected, 1 when one is not, 2 on bad input."""
-    from blfrun.checks import CHECKS, format_limit, format_value, load_target, run_target
+    """Assert Theorem 1 in CI: every input is evaluated, each invalid one is an error test case.
+
+    Exit 2 if any input is invalid (one line each on stderr; the valid ones still run), else 1 if any required
+    check is not as expected, else 0. 130 when interrupted.
+    """
+    from blfrun.checks import CHECKS, format_limit, format_value
     from blfrun.junit import SuiteResult, write_junit
 
     if list_checks:
         for name, fn in CHECKS:
             typer.echo(f"{name:22s} {(fn.__doc__ or '').strip().splitlines()[0]}")
         return
-    if not targets:
-        fail("give at least one scenario file or run folder (or --list)")
-    if engine is not None and engine not in ("auto", "compiled", "reference"):
-        fail(f"--engine must be auto, compiled or reference, not {engine!r}")
-    loaded, errors = [], []
-    for path in targets:
+    if not args:
+        raise typer.BadParameter("give at least one scenario file or run folder (or --list)",
+                                 param_hint="'SCENARIO_OR_RUN_DIR...'")  # fmt: skip
+    files, overrides = _split_args(args, sets, "scenario_or_run_dir")
+    if junit is not None:
+        _check_writable(junit)
+    items: list[tuple[Any, Any]] = []  # (target, None) or (None, SuiteResult of the error), in input order
+    for path in files:
         try:
-            loaded.append(load_target(path))
+            items.append((_load_target(path, overrides, out), None))
         except BlfrunError as e:
-            errors.append(SuiteResult(path.stem, str(path), error=str(e)))
+            if _state["debug"]:
+                raise
+            items.append((None, SuiteResult(path.stem, str(path), error=str(e))))
             typer.echo(f"error: {e}", err=True)
-    if errors:
-        if junit is not None:
-            write_junit(junit, errors)
-        raise typer.Exit(2)
+    from blfrun.checks import run_target
+
     results, all_ok = [], True
-    for target in loaded:
+    for target, error in items:
+        if error is not None:
+            results.append(error)
+            continue
         res = run_target(target, engine, out)
         results.append(res)
         req = [c for c in res.checks if c.get("required", True)]
@@ -235,10 +560,52 @@ def check(
     if junit is not None:
         write_junit(junit, results)
         typer.echo(f"wrote {junit}")
+    invalid = sum(error is not None for _, error in items)
+    if invalid:
+        typer.echo(f"{invalid} of {len(items)} input(s) invalid (see the errors above)", err=True)
+        raise typer.Exit(2)
     raise typer.Exit(0 if all_ok else 1)
 
 
-@app.command()
+def _check_writable(path: Path) -> None:
+    """Refuse an output file that cannot be written, before anything runs (bad input, exit 2)."""
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        fail(f"--junit {path}: is a folder; give a file name")
+    if not parent.is_dir():
+        fail(f"--junit {path}: the folder {parent} does not exist")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        fail(f"--junit {path}: not writable")
+
+
+def _load_target(path: Path, overrides: dict[str, Any], out: Path | None):
+    """One input of ``check``: blfrun.checks.load_target, or the scenario with the overrides applied.
+
+    With ``--out``, a scenario's run folder is guarded as ``simulate`` guards it (a folder of a different
+    scenario is refused, before anything runs).
+    """
+    from blfrun.checks import Target, load_target
+
+    if path.is_dir():  # a saved run (load_target says so when it holds none)
+        if overrides:
+            raise BlfrunError(f"{path}: --set applies to scenario files, not to a saved run folder")
+        return load_target(path)
+    if overrides:
+        from blfrun.build import build
+        from blfrun.scenario import load_scenario
+
+        s = load_scenario(path, overrides)
+        target = Target(path, "scenario", s.name, build(s))
+    else:
+        target = load_target(path)
+    if out is not None:
+        from blfrun.publish import default_run_dir, guard_run_dir
+
+        guard_run_dir(target.setup.scenario, default_run_dir(target.setup.scenario, Path(out)), False)
+    return target
+
+
+@app.command(cls=_Command)
 def schema(
     markdown: Annotated[bool, typer.Option("--markdown", help="The scenario reference as Markdown.")] = False,
 ) -> None:
@@ -253,10 +620,23 @@ def schema(
     typer.echo(json.dumps(Scenario.model_json_schema(by_alias=True), indent=2))
 
 
-def main() -> None:
-    """Console-script entry point: run the app, turning user errors into exit code 2."""
+def _show_usage_error(e: Exception) -> None:
+    """click's usage error display (usage line, help hint, message) with a "did you mean" for unknown options."""
+    ctx = getattr(e, "ctx", None)
+    message = e.format_message() if hasattr(e, "format_message") else str(e)
+    possibilities = getattr(e, "possibilities", None)
+    if possibilities:
+        message = f"{e.message} (did you mean {' or '.join(sorted(possibilities))}?)"
+    if ctx is not None:
+        typer.echo(ctx.get_usage(), err=True)
+        typer.echo(f"Try '{ctx.command_path} --help' for help.\n", err=True)
+    typer.echo(f"error: {message}", err=True)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point: run the app, turning user errors into exit code 2 (130 when interrupted)."""
     try:
-        rv = app(standalone_mode=False)  # click returns typer.Exit's code here instead of raising it
+        rv = app(args=argv, prog_name="blfrun", standalone_mode=False)  # typer returns typer.Exit's code here
         if isinstance(rv, int) and not isinstance(rv, bool):
             sys.exit(rv)
     except typer.Exit as e:
@@ -267,14 +647,15 @@ def main() -> None:
         typer.echo(f"error: {e}", err=True)
         sys.exit(2)
     except (typer.Abort, KeyboardInterrupt):
-        typer.echo("aborted", err=True)
+        typer.echo("interrupted", err=True)
         sys.exit(130)
-    except Exception as e:  # click usage errors carry their own exit code
-        import click
-
-        if isinstance(e, click.ClickException):
-            e.show()
-            sys.exit(e.exit_code)
+    except _CLICK_EXCEPTION as e:
+        if type(e).__name__ == "NoArgsIsHelpError":
+            e.show()  # the command's help
+        else:
+            _show_usage_error(e)
+        sys.exit(getattr(e, "exit_code", 2))
+    except Exception as e:
         if _state["debug"]:
             raise
         typer.echo(f"error: {type(e).__name__}: {e} (run with --debug for the traceback)", err=True)

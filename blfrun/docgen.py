@@ -8,7 +8,7 @@ from typing import Any
 
 from pydantic import BaseModel
 
-__all__ = ["scenario_reference"]
+__all__ = ["scenario_reference", "scenario_paths"]
 
 
 def _type_name(ann: Any) -> str:
@@ -108,3 +108,24 @@ def scenario_reference() -> str:
                         out += [f"### `{name}` term" + (f" `kind = \"{k}\"`" if k else f" `{sm.__name__}`"), "",
                                 *_table(sm), ""]  # fmt: skip
     return "\n".join(out)
+
+
+def scenario_paths() -> list[str]:
+    """Every dotted key of the scenario format (``controller.sigma``, ``force.amplitude``), sorted; the keys of
+    every ``kind`` of a union section are included (for shell completion of ``--set``)."""
+    from blfrun.scenario import Scenario
+
+    out: set[str] = set()
+
+    def visit(model: type[BaseModel], prefix: str) -> None:
+        for name, f in model.model_fields.items():
+            key = f"{prefix}{f.alias or name}"
+            members = [m for m in _members(f.annotation) if m is not model]
+            if members and typing.get_origin(f.annotation) is not list:
+                for m in members:
+                    visit(m, key + ".")
+            else:
+                out.add(key)
+
+    visit(Scenario, "")
+    return sorted(out)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import platform
 from dataclasses import dataclass, field
@@ -50,22 +51,70 @@ def signals_frame(t: np.ndarray, sig: dict[str, np.ndarray]) -> pd.DataFrame:
     return pd.DataFrame(cols)
 
 
+_VERSIONED = ("numpy", "scipy", "pandas", "pydantic", "numba", "pinocchio")
+
+
+def _version_of(module: str) -> str | None:
+    """The installed version of a module, without importing it (None if not installed)."""
+    from importlib import metadata
+
+    for dist in {"pinocchio": ("pin", "pinocchio")}.get(module, (module,)):
+        try:
+            return metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            continue
+    return None
+
+
+def _git_state(path: Path | None) -> dict[str, Any] | None:
+    """Commit and dirty flag of the git repository holding ``path`` (None outside one; never raises)."""
+    if path is None:
+        return None
+    state = _git_state_of(str(Path(path).resolve().parent))
+    return None if state is None else dict(state)
+
+
+@functools.lru_cache(maxsize=16)
+def _git_state_of(folder: str) -> dict[str, Any] | None:
+    """(Cached per process: a sweep's workers ask once per folder.)"""
+    import subprocess
+
+    try:
+        head = subprocess.run(["git", "-C", str(folder), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              timeout=2, check=False)  # fmt: skip
+        if head.returncode != 0:
+            return None
+        status = subprocess.run(["git", "-C", str(folder), "status", "--porcelain", "--untracked-files=no"],
+                                capture_output=True, text=True, timeout=2, check=False)  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return {"commit": head.stdout.strip(), "dirty": bool(status.stdout.strip()) if status.returncode == 0 else None}
+
+
 def provenance(scenario: Scenario) -> dict[str, Any]:
-    """Versions, scenario hash and date of a run."""
-    import numpy
-    import scipy
+    """Versions, code fingerprint, scenario hash, overrides, command line, git state and date of a run.
+
+    ``git`` is the commit and dirty flag (of the scenario file's folder) of the repository holding the scenario
+    file, when there is one; ``command`` is ``sys.argv``; ``overrides`` the ``--set`` values applied on top of
+    the file.
+    """
+    import sys
 
     from blfrun import __version__
+    from blfrun.fingerprint import code_fingerprint
     from blfrun.scenario import scenario_hash
 
     return {
         "blfrun_version": __version__,
+        "code_fingerprint": code_fingerprint(),
         "scenario_hash": scenario_hash(scenario),
         "scenario_file": None if scenario.source is None else str(scenario.source),
+        "overrides": scenario.overrides,
+        "command": list(sys.argv),
+        "git": _git_state(scenario.source),
         "date": datetime.now(UTC).isoformat(timespec="seconds"),
         "python": platform.python_version(),
-        "numpy": numpy.__version__,
-        "scipy": scipy.__version__,
+        **{name: _version_of(name) for name in _VERSIONED},
         "machine": f"{platform.system()} {platform.machine()}",
     }
 
@@ -128,17 +177,21 @@ class Run:
 
 
 def write_run(run: Run, out_dir: Path) -> Path:
-    """Write ``timeseries.csv``, ``steps.csv``, ``scenario.toml``-equivalent JSON and ``summary.json``.
+    """Write ``timeseries.csv``, ``steps.csv``, ``scenario.json``, ``scenario.toml`` and ``summary.json``.
 
-    Every file is written atomically; ``summary.json`` is written last, so a folder with a summary is
-    complete.
+    ``scenario.toml`` is the resolved scenario (:func:`blfrun.scenario.scenario_to_toml`): ``blfrun simulate
+    <run folder>/scenario.toml`` re-runs it. Every file is written atomically; ``summary.json`` is written last,
+    so a folder with a summary is complete.
     """
+    from blfrun.scenario import scenario_to_toml
+
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     # pandas writes floats with repr(): the shortest text that reads back bit for bit
     atomic_write_text(out_dir / "timeseries.csv", run.data.to_csv(index=False))
     atomic_write_text(out_dir / "steps.csv", run.steps.to_csv(index=False))
     atomic_write_json(out_dir / "scenario.json", run.scenario.resolved_dict())
+    atomic_write_text(out_dir / "scenario.toml", scenario_to_toml(run.scenario, out_dir))
     atomic_write_json(out_dir / "summary.json", run.summary())
     return out_dir
 
