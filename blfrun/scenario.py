@@ -606,11 +606,17 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
 
 
 def _overridden(data: dict[str, Any], overrides: dict[str, Any], path: Path) -> dict[str, Any]:
+    from blfrun.docgen import scenario_paths
+
+    leaves = set(scenario_paths())
     for key in overrides:
         try:
-            parse_path(key)
+            names = [t for t in parse_path(key) if isinstance(t, str)]
         except ValueError as e:
             raise ScenarioError(path, key, f"override: {e}") from None
+        above = next((".".join(names[:i]) for i in range(1, len(names)) if ".".join(names[:i]) in leaves), None)
+        if above is not None:
+            raise ScenarioError(path, key, f"override: {above} is a value, not a table")
     try:
         defaults = Scenario.model_validate({}).resolved_dict()
         return apply_overrides(data, overrides, defaults)

@@ -28,7 +28,7 @@ class Row:
     id: str
     text: str  # the scenario file's content after the name line; SHORT is appended unless raw
     needles: tuple[str, ...]
-    files: dict[str, str] = field(default_factory=dict)
+    files: dict[str, str | bytes] = field(default_factory=dict)
     raw: bool = False
 
 
@@ -103,6 +103,53 @@ CATALOGUE = [
         ("departures: noise is drawn at each controller sample: set departures.sample_rate too",),
     ),
     Row("empty-name", "", ("name: String should have at least 1 character",), raw=True),
+    # strict types and the representable range (issue 12.10, 14.15, 14.20, 14.23)
+    Row("bool-for-number", "[controller]\nsigma = true\n",
+        ("controller.sigma: expected a number, got the boolean true",)),
+    Row("quoted-number", '[controller]\nsigma = "0.01"\n', ("controller.sigma: expected a number, got the string "
+                                                          "'0.01': write it without quotes",)),  # fmt: skip
+    Row("overflowing-gain", "[admittance]\nk_k = 1e300\n", ("admittance.k_k: 1e+300 is outside the range blfrun "
+                                                           "computes with (1e-30 ≤ |x| ≤ 1e+12, or 0)",)),  # fmt: skip
+    Row("subnormal-mass", "[robot]\nmasses = [1e-310, 1.0]\n", ("robot.masses.0: 1e-310 is outside the range",)),
+    Row("huge-duration", "[simulation]\nduration = 1e308\n", ("simulation.duration: 1e+308 is outside the range",),
+        raw=True),
+    Row("max-steps-overflow", "[simulation]\nmax_steps = 99999999999999999999\n",
+        ("simulation.max_steps: an integer of 20 digits is outside the range",), raw=True),
+    Row("too-many-samples", "[simulation]\nduration = 1.0\noutput_dt = 1e-9\n",
+        ("simulation.output_dt: duration / output_dt = 1e+09 output samples", "raise output_dt"), raw=True),
+    Row("output-dt-beyond-duration", "[simulation]\nduration = 1.0\noutput_dt = 2.0\n",
+        ("simulation.output_dt: the output spacing 2 s exceeds the duration 1 s",), raw=True),
+    Row("sweep-file-as-scenario", 'base = "paper.toml"\n[grid]\n"controller.sigma" = [0.0, 0.01]\n',
+        ("base: this is a sweep file (it has `base`), not a scenario: run it with `blfrun sweep`",), raw=True),
+    Row(
+        "csv-overflowing-value",
+        '[force]\nkind = "csv"\npath = "big.csv"\n',
+        ("force: force CSV file", "big.csv, line 2, column 'f_e_1': '1e308' is not a finite number within ±1e+12"),
+        {"big.csv": "t,f_e_1,f_e_2\n0,1e308,2\n1,1,3\n"},
+    ),
+    Row(
+        "csv-latin-1",
+        '[force]\nkind = "csv"\npath = "latin.csv"\n',
+        ("force: force CSV file", "latin.csv is not UTF-8 text (byte 0xe9 at offset 6); save it as UTF-8"),
+        {"latin.csv": "t,f_e_\xe9,f_e_2\n0,1,2\n".encode("latin-1")},
+    ),
+    Row(
+        "csv-long-cell",
+        '[force]\nkind = "csv"\npath = "long.csv"\n',
+        ("force: force CSV file", "long.csv, line 2: field larger than field limit"),
+        {"long.csv": "t,f_e_1,f_e_2\n" + "1" * 200_000 + ",1,2\n"},
+    ),
+    Row(
+        "csv-is-a-folder",
+        '[force]\nkind = "csv"\npath = "."\n',
+        ("force: force CSV file", "is a folder, not a force CSV file"),
+    ),
+    Row(
+        "csv-too-many-rows",
+        '[force]\nkind = "csv"\npath = "rows.csv"\n',
+        ("force: force CSV file", "rows.csv: more than 200,000 data rows; resample it"),
+        {"rows.csv": "t,f_e_1,f_e_2\n" + "".join(f"{i},0,0\n" for i in range(200_001))},
+    ),
 ]
 
 
@@ -131,7 +178,7 @@ def catalogue(tmp_path_factory):
         d = base / row.id
         d.mkdir()
         for name, text in row.files.items():
-            (d / name).write_text(text)
+            (d / name).write_bytes(text if isinstance(text, bytes) else text.encode())
         p = d / "s.toml"
         name = 'name = ""\n' if row.id == "empty-name" else f'name = "{row.id}"\n'
         p.write_text(name + row.text + ("" if row.raw else SHORT))
@@ -204,3 +251,66 @@ def test_the_catalogue_doc_names_a_test_for_every_row():
         "test_force_does_not_let_bad_input_touch_results",
     ):
         assert name in doc
+
+
+# --- inputs that are not regular files, encodings, overrides (issue 14.10, 14.19, 12.1) ------------------------
+
+
+@pytest.mark.parametrize("kind", ["folder", "fifo", "device"])
+def test_a_scenario_path_that_is_not_a_regular_file_is_refused_without_hanging(tmp_path, kind):
+    import os
+
+    if kind == "folder":
+        path, needle = tmp_path / "folder.toml", "is a folder, not a scenario file"
+        path.mkdir()
+    elif kind == "fifo":
+        path, needle = tmp_path / "pipe.toml", "is not a regular file (a FIFO, socket or device?)"
+        os.mkfifo(path)
+    else:
+        path, needle = Path("/dev/zero"), "is not a regular file"
+    for cmd in ("validate", "simulate"):
+        r = _cli(cmd, str(path), cwd=tmp_path)  # the 300 s timeout of _cli would fail a hang
+        _assert_clean_error(path, r, (needle,))
+
+
+def test_a_sweep_whose_base_is_a_device_is_refused(tmp_path):
+    sweep = tmp_path / "sw.toml"
+    sweep.write_text('name = "sw"\nbase = "/dev/zero"\n[grid]\n"controller.sigma" = [0.0, 0.01]\n')
+    r = _cli("sweep", str(sweep), "--out", str(tmp_path / "out"), "--no-report", cwd=tmp_path)
+    _assert_clean_error(sweep, r, ("base: cannot read base scenario '/dev/zero': is not a regular file",))
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_utf8_byte_order_mark_is_accepted(tmp_path):
+    p = tmp_path / "bom.toml"
+    p.write_bytes(b"\xef\xbb\xbf" + ('name = "bom"\n' + SHORT).encode())
+    r = _cli("validate", str(p), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+
+
+def test_a_scenario_that_is_not_utf8_names_the_file(tmp_path):
+    p = tmp_path / "latin.toml"
+    p.write_bytes('description = "caf\xe9"\n'.encode("latin-1"))
+    _assert_clean_error(p, _cli("validate", str(p), cwd=tmp_path), ("is not UTF-8 text (byte 0xe9 at offset 18)",))
+
+
+@pytest.mark.parametrize(
+    ("override", "needles"),
+    [
+        ("controller.sigam=0", ("controller.sigam: unknown key (did you mean 'sigma'?)",
+                                "(from the override controller.sigam=0)")),  # fmt: skip
+        ("controler.sigma=0", ("controler: unknown key (did you mean 'controller'?)",)),
+        ("controller.sigma=fast",
+         ("controller.sigma: Input should be a valid number", 'override controller.sigma="fast"')),
+        ("controller.sigma=-1", ("controller.sigma: Input should be greater than or equal to 0",)),
+        ("controller.sigma.x=1", ("controller.sigma.x: override: controller.sigma is a value, not a table",)),
+        ("initial.x[5]=0", ("initial.x[5]: override:", "indexes a list that neither the base nor its defaults hold")),
+        ("force.kind=spiral", ("force: unknown kind 'spiral'",)),
+    ],
+)
+def test_a_bad_override_names_the_path_and_the_closest_key(tmp_path, override, needles):
+    p = tmp_path / "s.toml"
+    p.write_text('name = "s"\n' + SHORT)
+    for args in (["validate", str(p), "--set", override], ["simulate", str(p), override, "--out", str(tmp_path / "o")]):
+        _assert_clean_error(p, _cli(*args, cwd=tmp_path), needles)
+    assert not (tmp_path / "o").exists()

@@ -99,3 +99,86 @@ def test_scenario_reference_doc_is_in_sync():
 
     committed = (ROOT / "docs" / "scenario-reference.md").read_text()
     assert committed == scenario_reference(), "regenerate: blfrun schema --markdown > docs/scenario-reference.md"
+
+
+# --- resolved TOML, run folders, overrides, strict numbers ----------------------------------------------------
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "scenarios").glob("*.toml")), ids=lambda p: p.stem)
+def test_scenario_to_toml_round_trips_to_an_equal_scenario_and_hash(path, tmp_path):
+    import tomllib
+
+    from blfrun.scenario import load_scenario, scenario_to_toml
+
+    s = load_scenario(path)
+    text = scenario_to_toml(s)
+    data = tomllib.loads(text)
+    assert data["simulation"]["duration"] == s.simulation.duration and "controller" in data  # every default
+    again = path.parent / f".roundtrip-{path.stem}-{tmp_path.name}.toml"  # same folder: relative paths agree
+    try:
+        again.write_text(text)
+        back = load_scenario(again)
+    finally:
+        again.unlink()
+    assert back.model_dump() == s.model_dump() and scenario_hash(back) == scenario_hash(s)
+    # saved elsewhere, relative file paths become absolute: the same robot and force files are read
+    elsewhere = tmp_path / "x.toml"
+    elsewhere.write_text(scenario_to_toml(s, tmp_path))
+    moved = load_scenario(elsewhere)
+    assert moved.resolved_dict()["controller"] == s.resolved_dict()["controller"]
+    from blfrun.build import build
+
+    np.testing.assert_array_equal(build(moved).y0, build(s).y0)
+
+
+def test_a_run_folders_scenario_json_loads(tmp_path, paper):
+    import json
+
+    from blfrun.scenario import load_scenario
+
+    (tmp_path / "scenario.json").write_text(json.dumps(paper.resolved_dict()))
+    for p in (tmp_path, tmp_path / "scenario.json"):
+        assert scenario_hash(load_scenario(p)) == scenario_hash(paper)
+    (tmp_path / "bad.json").write_text("[1, 2]")
+    with pytest.raises(ScenarioError, match="a scenario JSON file holds one object"):
+        load_scenario(tmp_path / "bad.json")
+
+
+def test_overrides_apply_in_order_and_are_kept(tmp_path):
+    from blfrun.scenario import load_scenario
+
+    paper = ROOT / "scenarios" / "paper.toml"
+    s = load_scenario(paper, {"controller.sigma": 0.0, "force.kind": "none", "controller.barrier": "constant"})
+    assert s.controller.sigma == 0.0 and s.force.kind == "none" and s.controller.barrier == "constant"
+    assert s.overrides == {"controller.sigma": 0.0, "force.kind": "none", "controller.barrier": "constant"}
+    assert s.with_base(tmp_path).overrides == s.overrides
+    # a new kind drops the old kind's keys; keys given after it apply to the new kind
+    step = load_scenario(paper, {"force.kind": "step", "force.time": 5.0, "force.amplitude": [1.0, 3.0]})
+    assert (step.force.kind, step.force.time, tuple(step.force.amplitude)) == ("step", 5.0, (1.0, 3.0))
+    # an index into a list the file leaves at its default
+    assert load_scenario(paper, {"initial.q[1]": 2.0}).initial.q == [0.5236, 2.0]
+    assert scenario_hash(load_scenario(paper, {"controller.sigma": 0.01})) == scenario_hash(load_scenario(paper))
+
+
+@pytest.mark.parametrize(
+    ("section", "value", "needle"),
+    [
+        ({"controller": {"sigma": True}}, "controller.sigma", "expected a number, got the boolean true"),
+        ({"controller": {"sigma": "0.01"}}, "controller.sigma", "write it without quotes"),
+        ({"admittance": {"k_m": [1.0, False]}}, "admittance.k_m.1", "got the boolean false"),
+        ({"admittance": {"k_k": 1e300}}, "admittance.k_k", "outside the range"),
+        ({"task": {"origin": [1e-40, 0.3]}}, "task.origin.0", "outside the range"),
+        ({"simulation": {"max_steps": 2**70}}, "simulation.max_steps", "an integer of 22 digits"),
+        ({"simulation": {"duration": 1e6}}, "simulation.output_dt", "output samples"),
+    ],
+)
+def test_numbers_are_strict_and_representable(section, value, needle):
+    with pytest.raises(ScenarioError) as e:
+        make_scenario(**section)
+    assert e.value.key == value and needle in e.value.message, e.value
+
+
+def test_strings_booleans_and_zero_stay_valid_where_they_belong():
+    s = make_scenario(controller={"sigma": 0, "barrier": "constant"}, departures={
+        "spike": {"amplitude": [0.0, 1.0], "measured": False}, "sample_rate": 1000.0})  # fmt: skip
+    assert s.controller.sigma == 0.0 and s.departures.spike.measured is False

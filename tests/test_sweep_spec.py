@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sweep_helpers import PAPER, write_sweep
+from sweep_helpers import HEADER, PAPER, write_sweep
 
 from blfrun.errors import ScenarioError
 from blfrun.sweep.spec import build_errors, get_path, load_sweep, parse_path, set_path, sweep_from_dict
@@ -173,7 +173,7 @@ def test_build_time_validation_stops_the_sweep_or_records_the_point(tmp_path):
 )  # fmt: skip
 def test_malformed_sweep_files_name_the_key(tmp_path, body, key):
     with pytest.raises(ScenarioError) as e:
-        load_sweep(write_sweep(tmp_path, body)).runs()
+        load_sweep(write_sweep(tmp_path, body, top="max_runs = 5" if "saturation" in body else "")).runs()
     assert e.value.key == key
 
 
@@ -224,3 +224,82 @@ def test_a_typo_in_a_sweep_section_gets_the_closest_key(tmp_path):
     with pytest.raises(ScenarioError) as e:
         sweep_from_dict({"name": "x", "base": {}, "gird": {"controller.sigma": [0.0, 0.01]}}, tmp_path)
     assert e.value.key == "gird" and "did you mean 'grid'" in e.value.message
+
+
+@pytest.mark.parametrize(
+    ("body", "key", "needle"),
+    [
+        ('[grid]\n"initial.x[0]" = { linspace = [-0.1, 0.1, 1000000000] }\n', "grid.initial.x[0]",
+         "1,000,000,000 values, more than the 100,000 runs"),
+        ("[random]\nn = 1000000000\ncontroller.sigma = { low = 0.0, high = 0.1 }\n", "random.n",
+         "1,000,000,000 values"),
+        ("[grid]\ncontroller.sigma = [0.0, 0.01, 0.1]\nreference.saturation = ['soft', 'hard']\n",
+         "grid.reference.saturation", "the sweep reaches 6 runs at this axis, more than max_runs = 5"),
+        ("[random]\nn = 3\ncontroller.sigma = { low = 0.0, high = 1e300, integer = true }\n", "random.controller.sigma",
+         "1e+300 is outside the range"),
+    ],
+)
+def test_sweep_size_is_refused_before_allocating(tmp_path, body, key, needle):
+    import time
+
+    t0 = time.perf_counter()
+    with pytest.raises(ScenarioError) as e:
+        load_sweep(write_sweep(tmp_path, body, top="max_runs = 5" if "saturation" in body else ""))
+    assert e.value.key == key and needle in e.value.message, e.value
+    assert time.perf_counter() - t0 < 5  # nothing of the 1e9 values was allocated
+
+
+def test_max_runs_admits_a_sweep_of_exactly_that_size(tmp_path):
+    sw = load_sweep(write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0, 0.01, 0.1]\n"
+                                "reference.saturation = ['soft', 'hard']\n", top="max_runs = 6"))  # fmt: skip
+    assert len(sw) == 6
+
+
+def test_a_set_kind_replaces_the_section_like_an_override(tmp_path):
+    sw = load_sweep(write_sweep(tmp_path, '[grid]\ncontroller.sigma = [0.0, 0.01]\n',
+                                header=HEADER.replace("[set]", '[set]\n"force.kind" = "none"')))
+    assert all(r.scenario.force.kind == "none" for r in sw.runs())
+
+
+def test_a_scenario_file_given_as_a_sweep_says_so(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text("[controller]\nsigma = 0.0\n")
+    with pytest.raises(ScenarioError, match="this is a scenario file, not a sweep file"):
+        load_sweep(p)
+
+
+def test_command_line_axes_build_the_same_sweep_as_a_file(tmp_path):
+    from blfrun.sweep.spec import split_values, sweep_from_args, sweep_to_toml
+
+    assert split_values('0,0.01,[1, 2],{a = 1, b = 2},"x,y"') == ["0", "0.01", "[1, 2]", "{a = 1, b = 2}", '"x,y"']
+    table = sweep_from_args(PAPER, ["controller.sigma=0,0.01", "reference.saturation=soft,hard",
+                                    "force.amplitude=[1.0, 2.0],[2.0, 4.0]"],
+                            ["trajectory.radius=0.1,0.12", "trajectory.omega=0.6,0.5"],
+                            overrides={"simulation.duration": 1.0, "simulation.output_dt": 0.05})  # fmt: skip
+    assert table == sweep_from_args(PAPER, ["controller.sigma=0,0.01", "reference.saturation=soft,hard",
+                                            "force.amplitude=[1.0, 2.0],[2.0, 4.0]"],
+                                    ["trajectory.radius=0.1,0.12", "trajectory.omega=0.6,0.5"],
+                                    overrides={"simulation.duration": 1.0, "simulation.output_dt": 0.05})  # fmt: skip
+    generated = tmp_path / "generated.toml"
+    generated.write_text(sweep_to_toml(table))
+    by_hand = write_sweep(tmp_path, """
+[grid]
+controller.sigma = [0, 0.01]
+reference.saturation = ["soft", "hard"]
+force.amplitude = [[1.0, 2.0], [2.0, 4.0]]
+[[zip]]
+trajectory.radius = [0.1, 0.12]
+trajectory.omega = [0.6, 0.5]
+""", name=table["name"])  # fmt: skip
+    a, b = load_sweep(generated), load_sweep(by_hand)
+    assert len(a) == len(b) == 16
+    assert [(x.path, x.values, x.block) for x in a.axes] == [(x.path, x.values, x.block) for x in b.axes]
+    assert [r.scenario.resolved_dict() for r in a.expand()] == [r.scenario.resolved_dict() for r in b.expand()]
+
+
+@pytest.mark.parametrize("arg", ["controller.sigma", "=0,1", "controller.sigma="])
+def test_a_malformed_command_line_axis_says_how_to_write_it(arg):
+    from blfrun.sweep.spec import sweep_from_args
+
+    with pytest.raises(ValueError, match="write --grid PATH=V1,V2"):
+        sweep_from_args(PAPER, [arg])
