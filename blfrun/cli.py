@@ -131,15 +131,15 @@ def _one_of(option: str, values: tuple[str, ...]) -> Callable[[str | None], str 
 
 def _complete_files(incomplete: str) -> list[str]:
     """Shell completion of scenario and sweep files: TOML files and folders under the typed prefix."""
-    base = Path(incomplete or ".")
-    folder, prefix = (base, "") if incomplete.endswith("/") or not incomplete else (base.parent, base.name)
+    head, slash, prefix = incomplete.rpartition("/")
+    shown = head + slash
     try:
-        entries = sorted(folder.iterdir())
+        entries = sorted(Path(shown or ".").iterdir())
     except OSError:
         return []
-    shown = folder.as_posix() + "/" if incomplete and folder != Path(".") or incomplete.startswith("./") else ""
     return [shown + e.name + ("/" if e.is_dir() else "") for e in entries
-            if e.name.startswith(prefix) and not e.name.startswith(".") and (e.is_dir() or e.suffix in (".toml", ".json"))]  # fmt: skip  # noqa: E501
+            if e.name.startswith(prefix) and (prefix.startswith(".") or not e.name.startswith("."))
+            and (e.is_dir() or e.suffix in (".toml", ".json"))]  # fmt: skip
 
 
 def _complete_set(incomplete: str) -> list[str]:
@@ -626,7 +626,7 @@ def _show_usage_error(e: Exception) -> None:
     message = e.format_message() if hasattr(e, "format_message") else str(e)
     possibilities = getattr(e, "possibilities", None)
     if possibilities:
-        message = f"{e.message} (did you mean {' or '.join(sorted(possibilities))}?)"
+        message = f"{e.message} (did you mean {' or '.join(possibilities)}?)"  # closest first
     if ctx is not None:
         typer.echo(ctx.get_usage(), err=True)
         typer.echo(f"Try '{ctx.command_path} --help' for help.\n", err=True)

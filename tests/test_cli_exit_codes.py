@@ -1,0 +1,199 @@
+"""Every documented exit code of every command (docs/cli.md), as subprocesses: 0, 1, 2 and 130 on SIGINT."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+from helpers import ROOT
+
+SHORT = '[simulation]\nduration = 0.5\noutput_dt = 0.05\nengine = "reference"\n'
+LONG = '[simulation]\nduration = 400.0\nengine = "reference"\n'  # minutes with the reference engine
+
+
+def blfrun(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          timeout=300)  # fmt: skip
+
+
+def scenario(folder: Path, name: str, text: str = "", sim: str = SHORT) -> Path:
+    p = folder / f"{name}.toml"
+    p.write_text(f'name = "{name}"\n{text}{sim}')
+    return p
+
+
+def interrupt(args: list[str], cwd: Path, after: float = 4.0) -> subprocess.CompletedProcess:
+    """Start ``blfrun *args``, send SIGINT once it has worked for ``after`` seconds, and wait."""
+    proc = subprocess.Popen([sys.executable, "-m", "blfrun.cli", *args], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+    time.sleep(after)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    return subprocess.CompletedProcess(args, proc.returncode, out, err)
+
+
+# --- simulate ----------------------------------------------------------------------------------------------------
+
+
+def test_simulate_0_when_every_required_check_is_as_expected(tmp_path):
+    r = blfrun("simulate", str(scenario(tmp_path, "ok")), "--out", str(tmp_path / "run"), "--no-report", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "checks: 12/12 as expected" in r.stdout
+
+
+def test_simulate_1_when_a_required_check_is_not_as_expected(tmp_path):
+    # the run ends fine, but the scenario expects the barrier to be crossed: run-status is not as expected
+    p = scenario(tmp_path, "expects-crossing", '[checks]\nexpect_status = "barrier-crossed"\n')
+    r = blfrun("simulate", str(p), "--out", str(tmp_path / "run"), "--no-report", cwd=tmp_path)
+    assert r.returncode == 1, (r.stdout, r.stderr)
+    assert "(not: run-status)" in r.stdout
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "ok"  # the run is written
+
+
+def test_simulate_0_for_an_expected_failure(tmp_path):
+    # the constant-barrier ablation crosses the box, as its [checks] expect
+    p = ROOT / "scenarios" / "ablation-constant-barrier.toml"
+    r = blfrun("simulate", str(p), "--out", str(tmp_path / "run"), "--no-report", cwd=tmp_path)
+    assert r.returncode == 0, (r.stdout, r.stderr)
+    assert "barrier-crossed" in r.stdout and "checks: 12/12 as expected" in r.stdout
+
+
+def test_simulate_2_on_bad_input_writes_nothing(tmp_path):
+    r = blfrun("simulate", str(scenario(tmp_path, "bad", "[controller]\nsigma = -1.0\n")), "--out",
+               str(tmp_path / "run"), cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 2 and r.stderr.startswith("error: ") and not (tmp_path / "run").exists()
+
+
+def test_simulate_130_on_sigint_leaves_the_run_folder_as_it_was(tmp_path):
+    out = tmp_path / "run"
+    assert blfrun("simulate", str(scenario(tmp_path, "long")), "--out", str(out), "--no-report",
+                  cwd=tmp_path).returncode == 0  # fmt: skip
+    before = (out / "summary.json").read_bytes()
+    r = interrupt(["simulate", str(scenario(tmp_path, "long", sim=LONG)), "--out", str(out), "--no-report",
+                   "--force"], tmp_path)  # fmt: skip
+    assert r.returncode == 130, (r.stdout, r.stderr)
+    assert "interrupted" in r.stderr and "Traceback" not in r.stderr
+    assert (out / "summary.json").read_bytes() == before
+
+
+# --- validate ----------------------------------------------------------------------------------------------------
+
+
+def test_validate_0_and_2_with_one_line_per_invalid_file(tmp_path):
+    good = scenario(tmp_path, "good")
+    assert blfrun("validate", str(good), str(ROOT / "scenarios" / "sweeps" / "ablation.toml"),
+                  cwd=tmp_path).returncode == 0  # fmt: skip
+    bad1 = scenario(tmp_path, "bad1", "[controller]\nsigam = 1.0\n")
+    bad2 = scenario(tmp_path, "bad2", "[controller]\nsigma = true\n")
+    r = blfrun("validate", str(bad1), str(good), str(bad2), str(tmp_path / "missing.toml"), cwd=tmp_path)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 3 and "bad1.toml" in lines[0] and "bad2.toml" in lines[1] and "missing.toml" in lines[2]
+    assert "good.toml: ok" in r.stdout
+
+
+def test_validate_applies_overrides(tmp_path):
+    good = scenario(tmp_path, "good")
+    r = blfrun("validate", str(good), "controller.sigma=0", "--set", "force.kind=none", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    r = blfrun("validate", str(good), "--set", "reference.beta=1.5", cwd=tmp_path)
+    assert r.returncode == 2 and "reference.beta" in r.stderr and "override reference.beta=1.5" in r.stderr
+
+
+# --- check -------------------------------------------------------------------------------------------------------
+
+
+def test_check_evaluates_every_input_and_2_wins_over_1(tmp_path):
+    good = scenario(tmp_path, "good")
+    failing = scenario(tmp_path, "failing", '[checks]\nexpect_status = "barrier-crossed"\n')
+    invalid = scenario(tmp_path, "invalid", "[controller]\nsigam = 1.0\n")
+    missing = tmp_path / "missing.toml"
+    xml = tmp_path / "j.xml"
+    r = blfrun("check", str(good), str(invalid), str(failing), str(missing), "--junit", str(xml), cwd=tmp_path)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    errors = [line for line in r.stderr.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 2 and "invalid.toml" in errors[0] and "missing.toml" in errors[1]
+    assert "good (" in r.stdout and "failing (" in r.stdout  # the valid ones still ran
+    root = ET.parse(xml).getroot()
+    names = [s.get("name") for s in root.findall("testsuite")]
+    assert names == ["good", "invalid", "failing", "missing"]
+    assert root.get("errors") == "2" and root.get("failures") == "1"
+    # without the invalid inputs: 1; with only the good one: 0
+    assert blfrun("check", str(good), str(failing), cwd=tmp_path).returncode == 1
+    assert blfrun("check", str(good), cwd=tmp_path).returncode == 0
+
+
+def test_check_applies_overrides_to_scenarios(tmp_path):
+    good = scenario(tmp_path, "good")
+    r = blfrun("check", str(good), "--set", 'checks.expect_status="barrier-crossed"', cwd=tmp_path)
+    assert r.returncode == 1, (r.stdout, r.stderr)
+
+
+def test_check_out_does_not_overwrite_a_run_of_another_scenario(tmp_path):
+    out = tmp_path / "out"
+    (tmp_path / "o").mkdir()
+    other = scenario(tmp_path / "o", "good", "[controller]\nsigma = 0.05\n")  # same name, another scenario
+    assert blfrun("simulate", str(other), "--out", str(out / "good"), "--no-report", cwd=tmp_path).returncode == 0
+    before = (out / "good" / "summary.json").read_bytes()
+    r = blfrun("check", str(scenario(tmp_path, "good")), "--out", str(out), cwd=tmp_path)
+    assert r.returncode == 2 and "--force" in r.stderr, (r.stdout, r.stderr)
+    assert (out / "good" / "summary.json").read_bytes() == before
+
+
+def test_check_an_unwritable_junit_path_is_bad_input_before_anything_runs(tmp_path):
+    r = blfrun("check", str(scenario(tmp_path, "good")), "--junit", str(tmp_path / "no" / "j.xml"), cwd=tmp_path)
+    assert r.returncode == 2 and "--junit" in r.stderr and "does not exist" in r.stderr
+    assert "good (" not in r.stdout
+
+
+def test_check_130_on_sigint(tmp_path):
+    r = interrupt(["check", str(scenario(tmp_path, "long", sim=LONG))], tmp_path)
+    assert r.returncode == 130, (r.stdout, r.stderr)
+    assert "interrupted" in r.stderr and "Traceback" not in r.stderr
+
+
+# --- sweep -------------------------------------------------------------------------------------------------------
+
+
+def test_sweep_0_and_2(tmp_path):
+    base = scenario(tmp_path, "base")
+    r = blfrun("sweep", str(base), "--grid", "controller.sigma=0,0.01", "--out", str(tmp_path / "sw"),
+               "--no-report", "--executor", "serial", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "2 runs (2 executed, 0 resumed)" in r.stdout
+    r = blfrun("sweep", str(base), "--grid", "controller.sigma=0,-1", "--out", str(tmp_path / "bad"),
+               "--no-report", "--executor", "serial", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 2 and "controller.sigma" in r.stderr and "run 1" in r.stderr
+
+
+def test_sweep_130_on_sigint_keeps_finished_runs(tmp_path):
+    base = scenario(tmp_path, "base", sim=LONG)
+    r = interrupt(["sweep", str(base), "--grid", "controller.sigma=0,0.01", "--out", str(tmp_path / "sw"),
+                   "--no-report", "--executor", "serial"], tmp_path, after=6.0)  # fmt: skip
+    assert r.returncode == 130, (r.stdout, r.stderr)
+    assert "interrupted" in r.stderr and "run the same command again to resume" in r.stderr
+    assert "no run finished" in r.stdout and "Traceback" not in r.stderr
+
+
+# --- report, schema ----------------------------------------------------------------------------------------------
+
+
+def test_report_0_and_2(tmp_path):
+    assert blfrun("simulate", str(scenario(tmp_path, "ok")), "--out", str(tmp_path / "run"), "--no-report",
+                  cwd=tmp_path).returncode == 0  # fmt: skip
+    r = blfrun("report", str(tmp_path / "run"), cwd=tmp_path)
+    assert r.returncode == 0 and (tmp_path / "run" / "report.html").is_file(), r.stderr
+    r = blfrun("report", str(tmp_path), cwd=tmp_path)
+    assert r.returncode == 2 and "not a run folder" in r.stderr
+
+
+@pytest.mark.parametrize("args", [["schema"], ["schema", "--markdown"], ["--version"], ["--help"]])
+def test_informational_commands_exit_0(tmp_path, args):
+    assert blfrun(*args, cwd=tmp_path).returncode == 0
