@@ -107,3 +107,86 @@ def test_validate_reports_every_invalid_file(tmp_path):
     r = blfrun("validate", str(bad1), str(good), str(bad2))
     assert r.returncode == 2
     assert "controller.sigam" in r.stderr and "reference.beta" in r.stderr and "paper.toml: ok" in r.stdout
+
+
+# --- overrides, ad-hoc sweeps, re-runnable run folders (issue 12) ---------------------------------------------
+
+
+def test_overrides_run_and_are_recorded_in_the_provenance(tmp_path):
+    out = tmp_path / "run"
+    r = blfrun("simulate", str(scenario(tmp_path)), "--set", "controller.sigma=0", "force.kind=none",
+               "--out", str(out), "--no-report")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    prov = summary["provenance"]
+    assert prov["overrides"] == {"controller.sigma": 0, "force.kind": "none"}
+    assert summary["scenario"]["controller"]["sigma"] == 0.0 and summary["scenario"]["force"] == {"kind": "none"}
+    assert prov["command"][1:3] == ["simulate", str(scenario(tmp_path))] and "--set" in prov["command"]
+    assert len(prov["code_fingerprint"]) == 16 and prov["numba"] and prov["pandas"] and prov["pydantic"]
+    assert "pinocchio" in prov and "git" in prov
+
+
+def test_provenance_has_the_git_state_of_the_scenarios_repository(tmp_path):
+    import shutil
+
+    if shutil.which("git") is None:
+        pytest.skip("no git")
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    p = scenario(repo)
+    git = ["git", "-C", str(repo), "-c", "user.email=a@b", "-c", "user.name=a"]
+    subprocess.run([*git, "init", "-q"], check=True)
+    subprocess.run([*git, "add", "."], check=True)
+    subprocess.run([*git, "commit", "-qm", "x"], check=True)
+    head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
+    from blfrun.run import provenance
+    from blfrun.scenario import load_scenario
+
+    assert provenance(load_scenario(p))["git"] == {"commit": head, "dirty": False}
+    p.write_text(p.read_text() + "\n")
+    from blfrun.run import _git_state_of
+
+    _git_state_of.cache_clear()
+    assert provenance(load_scenario(p))["git"] == {"commit": head, "dirty": True}
+    assert provenance(load_scenario(scenario(tmp_path, name="outside")))["git"] is None
+
+
+def test_a_run_folders_scenario_toml_reproduces_the_run_bit_for_bit(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert blfrun("simulate", str(scenario(tmp_path)), "controller.sigma=0.05", "--out", str(a),
+                  "--no-report").returncode == 0  # fmt: skip
+    r = blfrun("simulate", str(a / "scenario.toml"), "--out", str(b), "--no-report")
+    assert r.returncode == 0, r.stderr
+    assert (a / "timeseries.csv").read_bytes() == (b / "timeseries.csv").read_bytes()
+    hashes = [json.loads((d / "summary.json").read_text())["provenance"]["scenario_hash"] for d in (a, b)]
+    assert hashes[0] == hashes[1]
+    # the run folder itself (its scenario.json) is a scenario too
+    assert blfrun("validate", str(a)).returncode == 0
+
+
+def test_an_adhoc_sweep_writes_the_same_table_as_the_equivalent_sweep_file(tmp_path):
+    import pandas as pd
+
+    base = scenario(tmp_path, name="base")
+    adhoc = tmp_path / "adhoc"
+    args = ["sweep", str(base), "--grid", "controller.sigma=0,0.01", "--grid", "reference.saturation=soft,hard",
+            "--set", "admittance.k_k=120", "--out", str(adhoc), "--no-report", "--executor", "serial"]  # fmt: skip
+    r = blfrun(*args)
+    assert r.returncode == 0, r.stderr
+    assert "4 runs (4 executed, 0 resumed)" in r.stdout
+    generated = (adhoc / "sweep.toml").read_text()
+    assert '"controller.sigma" = [' in generated and "base = " in generated
+    r = blfrun(*args)  # resumes
+    assert r.returncode == 0 and "4 runs (0 executed, 4 resumed)" in r.stdout, r.stdout
+    by_hand = tmp_path / "by-hand.toml"
+    by_hand.write_text('name = "by-hand"\nbase = "base.toml"\n[set]\nadmittance.k_k = 120\n'
+                       '[grid]\ncontroller.sigma = [0, 0.01]\nreference.saturation = ["soft", "hard"]\n')  # fmt: skip
+    r = blfrun("sweep", str(by_hand), "--out", str(tmp_path / "file"), "--no-report", "--executor", "serial")
+    assert r.returncode == 0, r.stderr
+    timing = ["wall_time_s", "checks_time_s"]
+    t1 = pd.read_csv(adhoc / "results.csv").drop(columns=timing)
+    t2 = pd.read_csv(tmp_path / "file" / "results.csv").drop(columns=timing)
+    pd.testing.assert_frame_equal(t1, t2)
+    # the saved sweep file runs as a sweep file (same runs, all resumed)
+    r = blfrun("sweep", str(adhoc / "sweep.toml"), "--out", str(adhoc), "--no-report", "--executor", "serial")
+    assert r.returncode == 0 and "(0 executed, 4 resumed)" in r.stdout, (r.stdout, r.stderr)
