@@ -1,8 +1,8 @@
 """Shared building blocks of the scenario models: the strict base class, per-axis vectors, input limits.
 
 Every number of a scenario must lie in the range the engine computes with: finite, ``|x| ≤ MAX_MAGNITUDE``
-and, unless zero, ``|x| ≥ MIN_MAGNITUDE`` (squares and products of gains stay far from overflow and
-underflow). A boolean where a number is expected, or a number written as a string (``sigma = "0.01"``), is an
+and, for a value constrained positive (a gain, mass, rate or duration, which scales or divides), ``x ≥
+MIN_MAGNITUDE`` (squares and products of gains stay far from overflow, inverses finite). A boolean where a number is expected, or a number written as a string (``sigma = "0.01"``), is an
 error rather than a silent coercion. Input files (scenarios, sweeps, CSV samples) must be regular files of at
 most ``MAX_INPUT_BYTES`` (a FIFO, a device or a folder is refused before it is opened, so nothing hangs).
 """
@@ -39,20 +39,34 @@ MIN_MAGNITUDE = 1e-30  # smallest non-zero |value|: far above the subnormals, wh
 MAX_INPUT_BYTES = int(os.environ.get("BLFRUN_MAX_INPUT_BYTES", 64 * 2**20))  # scenario, sweep and CSV files
 
 
-def check_number(v: float, what: str = "") -> None:
+def check_number(v: float, what: str = "", positive: bool = True) -> None:
     """Raise ValueError unless ``v`` is finite and within the representable range of a scenario number.
 
-    ``what`` (e.g. ``" (at [1])"``) is appended to the value in the message.
+    ``what`` (e.g. ``" (at [1])"``) is appended to the value in the message. With ``positive`` (a value that
+    scales or divides: a gain, mass, rate, duration) a non-zero magnitude below ``MIN_MAGNITUDE`` is refused too.
     """
     if isinstance(v, float) and not math.isfinite(v):
         raise ValueError(f"{v!r}{what} is not a finite number")
     a = abs(v)
-    if a > MAX_MAGNITUDE or 0 < a < MIN_MAGNITUDE:
+    if a > MAX_MAGNITUDE or (positive and 0 < a < MIN_MAGNITUDE):
         shown = f"{v:.6g}" if isinstance(v, float) or a < 1e16 else f"an integer of {len(str(a))} digits"
         raise ValueError(
             f"{shown}{what} is outside the range blfrun computes with ({MIN_MAGNITUDE:g} ≤ |x| ≤ "
             f"{MAX_MAGNITUDE:g}, or 0)"
         )
+
+
+def _constrained_positive(field: Any) -> bool:
+    """True when a field (or a member of its union) carries a ``gt`` bound: a scale or divisor."""
+
+    def has_gt(obj: Any) -> bool:
+        if getattr(obj, "gt", None) is not None:
+            return True
+        if any(has_gt(m) for m in getattr(obj, "metadata", None) or ()):
+            return True
+        return any(has_gt(a) for a in typing.get_args(obj))
+
+    return any(has_gt(m) for m in field.metadata) or has_gt(field.annotation)
 
 
 @functools.cache
@@ -73,7 +87,7 @@ def _accepts(annotation: Any) -> frozenset[str]:
     return out
 
 
-def _check_leaves(value: Any, accepts: frozenset[str], where: str) -> None:
+def _check_leaves(value: Any, accepts: frozenset[str], where: str, positive: bool) -> None:
     """Strict types and the representable range for the numbers inside a raw (parsed TOML) value.
 
     Raises :class:`FieldValueError` naming ``where`` (``sigma``, ``masses.0``); non-finite floats are left to
@@ -84,7 +98,7 @@ def _check_leaves(value: Any, accepts: frozenset[str], where: str) -> None:
             if "bool" not in accepts:
                 raise ValueError(f"expected a number, got the boolean {str(value).lower()}")
         elif isinstance(value, int) or (isinstance(value, float) and math.isfinite(value)):
-            check_number(value)
+            check_number(value, positive=positive)
         elif isinstance(value, str) and "str" not in accepts:
             try:
                 float(value)
@@ -95,7 +109,7 @@ def _check_leaves(value: Any, accepts: frozenset[str], where: str) -> None:
         raise FieldValueError(where, str(e)) from None
     if isinstance(value, list | tuple):
         for i, v in enumerate(value):
-            _check_leaves(v, accepts, f"{where}.{i}")
+            _check_leaves(v, accepts, f"{where}.{i}", positive)
 
 
 class Section(BaseModel):
@@ -112,7 +126,7 @@ class Section(BaseModel):
                 field = cls.model_fields.get(name) or next(
                     (f for f in cls.model_fields.values() if f.alias == name), None)  # fmt: skip
                 if field is not None and not isinstance(value, dict | BaseModel):
-                    _check_leaves(value, _accepts(field.annotation), name)
+                    _check_leaves(value, _accepts(field.annotation), name, _constrained_positive(field))
         return data
 
 
