@@ -482,8 +482,10 @@ def report(
     """
     from blfrun.report import render_report
 
-    if not (run_dir / "summary.json").is_file():
-        fail(f"{run_dir}: not a run folder (no summary.json)")
+    try:
+        _check_run_folder(run_dir)
+    except BlfrunError as e:
+        fail(str(e))
     typer.echo(f"wrote {render_report(run_dir, animation=animation)}")
 
 
@@ -562,7 +564,6 @@ def check(
         typer.echo(f"wrote {junit}")
     invalid = sum(error is not None for _, error in items)
     if invalid:
-        typer.echo(f"{invalid} of {len(items)} input(s) invalid (see the errors above)", err=True)
         raise typer.Exit(2)
     raise typer.Exit(0 if all_ok else 1)
 
@@ -586,9 +587,10 @@ def _load_target(path: Path, overrides: dict[str, Any], out: Path | None):
     """
     from blfrun.checks import Target, load_target
 
-    if path.is_dir():  # a saved run (load_target says so when it holds none)
+    if path.is_dir():  # a saved run
         if overrides:
             raise BlfrunError(f"{path}: --set applies to scenario files, not to a saved run folder")
+        _check_run_folder(path)
         return load_target(path)
     if overrides:
         from blfrun.build import build
@@ -603,6 +605,56 @@ def _load_target(path: Path, overrides: dict[str, Any], out: Path | None):
 
         guard_run_dir(target.setup.scenario, default_run_dir(target.setup.scenario, Path(out)), False)
     return target
+
+
+def _check_run_folder(run_dir: Path) -> None:
+    """Refuse a folder that is not an intact run (missing or tampered summary.json / timeseries.csv), naming the
+    file and the key, before ``report`` or ``check`` reads it.
+
+    Raises
+    ------
+    BlfrunError
+    """
+    from blfrun.config import read_input_text
+    from blfrun.errors import ScenarioError
+    from blfrun.run import STATUSES
+
+    summary_path = run_dir / "summary.json"
+    if not summary_path.is_file():
+        raise BlfrunError(f"{run_dir}: not a run folder (no summary.json)")
+    try:
+        summary = json.loads(read_input_text(summary_path, "run summary"))
+    except (OSError, ValueError) as e:
+        raise BlfrunError(f"{summary_path}: cannot read: {e}") from None
+    if not isinstance(summary, dict):
+        raise BlfrunError(f"{summary_path}: not a run summary (a JSON object is expected)")
+    if summary.get("status") not in STATUSES:
+        raise BlfrunError(f"{summary_path}: status: {summary.get('status')!r} is not a run status")
+    if not isinstance(summary.get("scenario"), dict):
+        raise BlfrunError(f"{summary_path}: scenario: missing (the resolved scenario of the run)")
+    checks = summary.get("checks", [])
+    if not isinstance(checks, list):
+        raise BlfrunError(f"{summary_path}: checks: a list is expected")
+    for i, c in enumerate(checks):
+        if not (isinstance(c, dict) and isinstance(c.get("name"), str) and isinstance(c.get("status"), str)):
+            raise BlfrunError(f"{summary_path}: checks.{i}: each check needs a name and a status")
+    from blfrun.scenario import scenario_from_dict
+
+    try:
+        scenario_from_dict(dict(summary["scenario"]), run_dir, None)
+    except ScenarioError as e:
+        raise ScenarioError(summary_path, f"scenario.{e.key}" if e.key else "scenario", e.message) from None
+    import pandas as pd
+
+    series = run_dir / "timeseries.csv"
+    try:
+        head = pd.read_csv(series)
+    except (OSError, ValueError) as e:
+        raise BlfrunError(f"{series}: cannot read: {e}") from None
+    bad = [c for c in head.columns if not pd.api.types.is_numeric_dtype(head[c])]
+    if bad or "t" not in head.columns:
+        raise BlfrunError(f"{series}: column {bad[0] if bad else 't'!r}: " + (
+            "not numbers throughout" if bad else "missing"))  # fmt: skip
 
 
 @app.command(cls=_Command)

@@ -2,8 +2,9 @@
 
 Every number of a scenario must lie in the range the engine computes with: finite, ``|x| ≤ MAX_MAGNITUDE``
 and, for a value constrained positive (a gain, mass, rate or duration, which scales or divides), ``x ≥
-MIN_MAGNITUDE`` (squares and products of gains stay far from overflow, inverses finite). A boolean where a number is expected, or a number written as a string (``sigma = "0.01"``), is an
-error rather than a silent coercion. Input files (scenarios, sweeps, CSV samples) must be regular files of at
+MIN_MAGNITUDE`` (squares and products of gains stay far from overflow, inverses finite). A boolean where a
+number is expected, or a number written as a string (``sigma = "0.01"``), is an error rather than a silent
+coercion. Input files (scenarios, sweeps, CSV samples) must be regular files of at
 most ``MAX_INPUT_BYTES`` (a FIFO, a device or a folder is refused before it is opened, so nothing hangs).
 """
 

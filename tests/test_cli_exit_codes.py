@@ -197,3 +197,53 @@ def test_report_0_and_2(tmp_path):
 @pytest.mark.parametrize("args", [["schema"], ["schema", "--markdown"], ["--version"], ["--help"]])
 def test_informational_commands_exit_0(tmp_path, args):
     assert blfrun(*args, cwd=tmp_path).returncode == 0
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    tmp = tmp_path_factory.mktemp("run")
+    assert blfrun("simulate", str(scenario(tmp, "ok")), "--out", str(tmp / "run"), "--no-report",
+                  cwd=tmp).returncode == 0  # fmt: skip
+    return tmp / "run"
+
+
+def _tamper(run_dir: Path, dest: Path, how: str) -> Path:
+    import shutil
+
+    shutil.copytree(run_dir, dest)
+    summary = json.loads((dest / "summary.json").read_text())
+    if how == "list":
+        (dest / "summary.json").write_text("[]")
+    elif how == "no-scenario":
+        summary.pop("scenario")
+        (dest / "summary.json").write_text(json.dumps(summary))
+    elif how == "check-without-status":
+        summary["checks"][0].pop("status")
+        (dest / "summary.json").write_text(json.dumps(summary))
+    elif how == "bad-scenario":
+        summary["scenario"]["controller"]["sigma"] = -1
+        (dest / "summary.json").write_text(json.dumps(summary))
+    else:  # text in the time series
+        lines = (dest / "timeseries.csv").read_text().splitlines()
+        lines[3] = "abc," + lines[3].split(",", 1)[1]
+        (dest / "timeseries.csv").write_text("\n".join(lines) + "\n")
+    return dest
+
+
+@pytest.mark.parametrize(
+    ("how", "needle"),
+    [
+        ("list", "summary.json: not a run summary"),
+        ("no-scenario", "summary.json: scenario: missing"),
+        ("check-without-status", "summary.json: checks.0: each check needs a name and a status"),
+        ("bad-scenario", "summary.json: scenario.controller.sigma: Input should be greater than or equal to 0"),
+        ("abc", "timeseries.csv: column 't': not numbers throughout"),
+    ],
+)
+def test_report_and_check_of_a_tampered_run_folder_exit_2(run_dir, tmp_path, how, needle):
+    folder = _tamper(run_dir, tmp_path / how, how)
+    for cmd in ("report", "check"):
+        r = blfrun(cmd, str(folder), cwd=tmp_path)
+        assert r.returncode == 2, (cmd, r.stdout, r.stderr)
+        assert r.stderr.startswith("error: ") and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
