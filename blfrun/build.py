@@ -46,6 +46,9 @@ class Setup:
 def gain_matrix(value: float | list, size: int, key: str) -> np.ndarray:
     """A scalar, a diagonal (list) or a full matrix (list of lists) as a (size, size) array."""
     if isinstance(value, list) and value and isinstance(value[0], list):
+        rows = [len(r) if isinstance(r, list) else 1 for r in value]
+        if any(r != len(rows) for r in rows):  # ragged: numpy would raise "inhomogeneous shape"
+            raise ValueError(f"{key} must be {size}×{size}, got rows of lengths {rows}")
         M = np.asarray(value, dtype=float)
         if M.shape != (size, size):
             raise ValueError(f"{key} must be {size}×{size}, got {M.shape}")

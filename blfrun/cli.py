@@ -97,7 +97,7 @@ def _main(
     _state["debug"] = debug
 
 
-def _interruptible(fn: Callable[..., Any]) -> Callable[..., Any]:
+def _interruptible(fn: Callable[..., Any], message: str = "nothing was written for the unfinished work"):
     """Ctrl-C inside a command: say so on stderr and exit 130 (typer would exit 130 silently)."""
 
     @functools.wraps(fn)
@@ -105,7 +105,7 @@ def _interruptible(fn: Callable[..., Any]) -> Callable[..., Any]:
         try:
             return fn(*args, **kwargs)
         except KeyboardInterrupt:
-            typer.echo("interrupted: nothing was written for the unfinished work", err=True)
+            typer.echo(f"interrupted: {message}", err=True)
             raise typer.Exit(130) from None
 
     return wrapper
@@ -352,7 +352,7 @@ def _load_sweep(path: Path, overrides: dict[str, Any]):
 
 
 @app.command(cls=_Command, no_args_is_help=True)
-@_interruptible
+@functools.partial(_interruptible, message="the finished runs are kept; run the same command again to resume")
 def sweep(
     args: Annotated[
         list[str],

@@ -527,7 +527,7 @@ def _check_dimensions(s: Scenario) -> None:
             raise ScenarioError(src, key, f"needs {n} values (the task dimension), got {len(value)}")
     Kv = s.controller.K_v
     if isinstance(Kv, list) and Kv and isinstance(Kv[0], list):
-        if np.asarray(Kv).shape != (n, n):
+        if len(Kv) != n or any(len(row) != n for row in Kv):
             raise ScenarioError(src, "controller.K_v", f"a full K_v must be {n}×{n}")
     else:
         try:
@@ -637,9 +637,18 @@ def _override_of(key: str | None, overrides: dict[str, Any]) -> str | None:
 
 
 def _toml_value(value: Any) -> str:
-    import tomli_w
-
-    return tomli_w.dumps({"v": value}).strip()[4:]
+    """A value as inline TOML text (``0.05``, ``[1, 3]``, ``"soft"``, ``{kind = "none"}``)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)  # a TOML basic string
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in value.items()) + "}"
+    return json.dumps(str(value))
 
 
 def _without_none(obj: Any) -> Any:

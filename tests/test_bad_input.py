@@ -110,6 +110,9 @@ CATALOGUE = [
                                                           "'0.01': write it without quotes",)),  # fmt: skip
     Row("overflowing-gain", "[admittance]\nk_k = 1e300\n", ("admittance.k_k: 1e+300 is outside the range blfrun "
                                                            "computes with (1e-30 ≤ |x| ≤ 1e+12, or 0)",)),  # fmt: skip
+    Row("ragged-gain", "[controller]\nGamma = [[1.0, 0.0], [0.0]]\n",
+        ("controller: controller.Gamma must be 2×2, got rows of lengths [2, 1]",)),
+    Row("ragged-kv", "[controller]\nK_v = [[1.0, 0.0], [0.0]]\n", ("controller.K_v: a full K_v must be 2×2",)),
     Row("subnormal-mass", "[robot]\nmasses = [1e-310, 1.0]\n", ("robot.masses.0: 1e-310 is outside the range",)),
     Row("huge-duration", "[simulation]\nduration = 1e308\n", ("simulation.duration: 1e+308 is outside the range",),
         raw=True),
