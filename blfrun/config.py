@@ -123,12 +123,24 @@ class Section(BaseModel):
     @classmethod
     def _strict_numbers(cls, data: Any) -> Any:
         if isinstance(data, dict):
+            rules = _field_rules(cls)
             for name, value in data.items():
-                field = cls.model_fields.get(name) or next(
-                    (f for f in cls.model_fields.values() if f.alias == name), None)  # fmt: skip
-                if field is not None and not isinstance(value, dict | BaseModel):
-                    _check_leaves(value, _accepts(field.annotation), name, _constrained_positive(field))
+                rule = rules.get(name)
+                if rule is not None and not isinstance(value, dict | BaseModel):
+                    _check_leaves(value, rule[0], name, rule[1])
         return data
+
+
+@functools.cache
+def _field_rules(cls: type[BaseModel]) -> dict[str, tuple[frozenset[str], bool]]:
+    """Per TOML key of a section (field name and alias): (the types it accepts besides numbers, positive?)."""
+    out: dict[str, tuple[frozenset[str], bool]] = {}
+    for name, f in cls.model_fields.items():
+        rule = (_accepts(f.annotation), _constrained_positive(f))
+        out[name] = rule
+        if f.alias:
+            out[f.alias] = rule
+    return out
 
 
 class FieldValueError(ValueError):
