@@ -247,3 +247,27 @@ def test_report_and_check_of_a_tampered_run_folder_exit_2(run_dir, tmp_path, how
         assert r.returncode == 2, (cmd, r.stdout, r.stderr)
         assert r.stderr.startswith("error: ") and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
         assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_sweep_refuses_an_absurd_worker_count(tmp_path):
+    r = blfrun("sweep", str(scenario(tmp_path, "base")), "--grid", "controller.sigma=0", "--workers", "100000",
+               "--out", str(tmp_path / "sw"), cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 2 and "--workers 100000: at most" in r.stderr and not (tmp_path / "sw").exists()
+
+
+def test_sweep_random_and_zip_axes_from_the_command_line(tmp_path):
+    r = blfrun("sweep", str(scenario(tmp_path, "base")), "--random", "n=2", "--random", "seed=3", "--random",
+               "controller.sigma={low = 0.0, high = 0.1}", "--zip", "controller.kappa_z=3,4", "--zip",
+               "controller.K_v=1,2", "--out", str(tmp_path / "sw"), "--no-report", "--executor", "serial",
+               cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "4 runs (4 executed" in r.stdout
+    assert "[random]" in (tmp_path / "sw" / "sweep.toml").read_text()
+
+
+def test_set_on_a_sweep_file_adds_to_its_set_table(tmp_path):
+    sweep = ROOT / "scenarios" / "sweeps" / "ablation.toml"
+    r = blfrun("validate", str(sweep), "--set", "simulation.duration=2.0", cwd=tmp_path)
+    assert r.returncode == 0 and "(sweep " in r.stdout, r.stderr
+    r = blfrun("validate", str(sweep), "--set", "simulation.duraton=2.0", cwd=tmp_path)
+    assert r.returncode == 2 and "did you mean 'duration'" in r.stderr
