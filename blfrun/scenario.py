@@ -594,7 +594,7 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
     if overrides:
         data = _overridden(data, overrides, path)
     try:
-        s = scenario_from_dict(data, path.parent, path)
+        s = scenario_from_dict(data, _base_dir_of(path), path)
     except ScenarioError as e:
         culprit = _override_of(e.key, overrides)
         if culprit is None:
@@ -603,6 +603,19 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
                             f"{_toml_value(overrides[culprit])})") from None  # fmt: skip
     s._overrides = overrides
     return s
+
+
+def _base_dir_of(path: Path) -> Path:
+    """The folder relative paths are resolved against: the file's own, except for a run folder's scenario.json,
+    whose paths are as written in the original scenario file (named in the folder's summary.json)."""
+    if path.suffix == ".json":
+        try:
+            src = json.loads((path.parent / "summary.json").read_text())["provenance"]["scenario_file"]
+            if src and Path(src).is_file():
+                return Path(src).parent
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+    return path.parent
 
 
 def _overridden(data: dict[str, Any], overrides: dict[str, Any], path: Path) -> dict[str, Any]:

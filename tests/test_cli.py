@@ -190,3 +190,14 @@ def test_an_adhoc_sweep_writes_the_same_table_as_the_equivalent_sweep_file(tmp_p
     # the saved sweep file runs as a sweep file (same runs, all resumed)
     r = blfrun("sweep", str(adhoc / "sweep.toml"), "--out", str(adhoc), "--no-report", "--executor", "serial")
     assert r.returncode == 0 and "(0 executed, 4 resumed)" in r.stdout, (r.stdout, r.stderr)
+
+
+def test_a_run_folder_of_a_urdf_scenario_re_runs_from_its_scenario_files(tmp_path):
+    src = ROOT / "scenarios" / "paper-urdf.toml"
+    out = tmp_path / "run"
+    r = blfrun("simulate", str(src), "simulation.duration=0.3", "simulation.output_dt=0.05", "--out", str(out),
+               "--no-report")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    for again in (out / "scenario.toml", out):  # the resolved TOML (absolute paths), the folder's scenario.json
+        r = blfrun("validate", str(again), cwd=tmp_path)
+        assert r.returncode == 0, (again, r.stderr)
