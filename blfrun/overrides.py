@@ -10,13 +10,24 @@ belonged to the old kind); keys set after it apply on top — overrides apply in
 from __future__ import annotations
 
 import copy
+import json
+import re
 import tomllib
 from typing import Any
 
 # The kind of a section that does not name one (blfrun.scenario.Scenario._default_kinds).
 DEFAULT_KINDS = {"robot": "twolink", "trajectory": "circle", "force": "pulse"}
 
-__all__ = ["parse_path", "get_path", "set_path", "parse_value", "parse_override", "apply_overrides"]
+__all__ = [
+    "parse_path",
+    "get_path",
+    "set_path",
+    "parse_value",
+    "parse_override",
+    "apply_overrides",
+    "toml_value",
+    "dumps_toml",
+]
 
 
 def parse_path(path: str) -> list[str | int]:
@@ -29,9 +40,11 @@ def parse_path(path: str) -> list[str | int]:
     """
     tokens: list[str | int] = []
     for part in path.split("."):
-        name, _, rest = part.partition("[")
+        name, bracket, rest = part.partition("[")
         if not name:
             raise ValueError(f"empty key in path {path!r}")
+        if bracket and not rest:
+            raise ValueError(f"malformed index in path {path!r} (write e.g. initial.x[0])")
         tokens.append(name)
         while rest:
             idx, sep, rest = rest.partition("]")
@@ -149,3 +162,69 @@ def apply_overrides(data: dict, overrides: dict[str, Any], defaults: dict | None
                 parent.clear()  # a new kind: the old kind's keys do not apply to it
         set_path(out, path, copy.deepcopy(value), defaults)
     return out
+
+
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def _string(text: str) -> str:
+    """A TOML basic string: JSON's escapes are TOML's, plus DEL, which TOML also forbids unescaped."""
+    return json.dumps(text, ensure_ascii=False).replace("\x7f", "\\u007f")
+
+
+def _key(k: str) -> str:
+    return k if _BARE_KEY.fullmatch(k) else _string(k)
+
+
+def toml_value(value: Any) -> str:
+    """A value as inline TOML (``0.05``, ``[1, 3]``, ``"soft"``, ``{kind = "none"}``); floats by ``repr``, so they
+    read back bit for bit.
+
+    Raises
+    ------
+    ValueError
+        For a value TOML cannot hold (None, a non-finite float).
+    """
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if value != value or value in (float("inf"), float("-inf")):
+            raise ValueError(f"TOML cannot hold {value!r} here")
+        return repr(value)
+    if isinstance(value, str):
+        return _string(value)
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{_key(str(k))} = {toml_value(v)}" for k, v in value.items()) + "}"
+    raise ValueError(f"TOML cannot hold {value!r}")
+
+
+def dumps_toml(data: dict[str, Any]) -> str:
+    """A TOML document: plain keys first, then one ``[table]`` per nested table (arrays and their tables inline).
+
+    ``None`` values are left out (TOML has no null). ``tomllib.loads(dumps_toml(d))`` equals ``d`` without them.
+    """
+    lines: list[str] = []
+
+    def table(obj: dict[str, Any], prefix: str) -> None:
+        subs = [(k, v) for k, v in obj.items() if isinstance(v, dict)]
+        plain = [(k, v) for k, v in obj.items() if not isinstance(v, dict) and v is not None]
+        if prefix and (plain or not subs):
+            lines.extend(["", f"[{prefix}]"])
+        lines.extend(f"{_key(str(k))} = {toml_value(_no_none(v))}" for k, v in plain)
+        for k, v in subs:
+            table(v, f"{prefix}.{_key(str(k))}" if prefix else _key(str(k)))
+
+    table(data, "")
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def _no_none(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _no_none(x) for k, x in v.items() if x is not None}
+    if isinstance(v, list | tuple):
+        return [_no_none(x) for x in v]
+    return v

@@ -23,7 +23,7 @@ from blfrun.config import FieldValueError, PositiveAxisValues, Section, per_axis
 from blfrun.departures import DeparturesConfig
 from blfrun.errors import ScenarioError
 from blfrun.forces import ForceConfig, PulseForce
-from blfrun.overrides import DEFAULT_KINDS, apply_overrides, parse_path
+from blfrun.overrides import DEFAULT_KINDS, apply_overrides, dumps_toml, parse_path, toml_value
 from blfrun.robots.urdf import UrdfRobotConfig
 from blfrun.trajectories import CircleTrajectory, TrajectoryConfig
 
@@ -600,7 +600,7 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
         if culprit is None:
             raise
         raise ScenarioError(path, e.key, f"{e.message} (from the override {culprit}="
-                            f"{_toml_value(overrides[culprit])})") from None  # fmt: skip
+                            f"{toml_value(overrides[culprit])})") from None  # fmt: skip
     s._overrides = overrides
     return s
 
@@ -649,29 +649,6 @@ def _override_of(key: str | None, overrides: dict[str, Any]) -> str | None:
     return None
 
 
-def _toml_value(value: Any) -> str:
-    """A value as inline TOML text (``0.05``, ``[1, 3]``, ``"soft"``, ``{kind = "none"}``)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int | float):
-        return repr(value)
-    if isinstance(value, str):
-        return json.dumps(value, ensure_ascii=False)  # a TOML basic string
-    if isinstance(value, list | tuple):
-        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in value.items()) + "}"
-    return json.dumps(str(value))
-
-
-def _without_none(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {k: _without_none(v) for k, v in obj.items() if v is not None}
-    if isinstance(obj, list | tuple):
-        return [_without_none(v) for v in obj]
-    return obj
-
-
 def scenario_to_toml(s: Scenario, base_dir: Path | None = None) -> str:
     """The scenario as a TOML file with every default filled in (absent keys are the ones whose value is None).
 
@@ -685,17 +662,15 @@ def scenario_to_toml(s: Scenario, base_dir: Path | None = None) -> str:
         Folder the file will be saved in: relative file paths inside (URDF, CSV) are rewritten as absolute
         paths when it differs from the scenario's base folder, so that they still find their files.
     """
-    import tomli_w
-
-    data = _without_none(s.model_dump(mode="json", by_alias=True))
+    data = s.model_dump(mode="json", by_alias=True)
     if not s.departures.active:
         data.pop("departures", None)
     if base_dir is not None and Path(base_dir).resolve() != s.base_dir.resolve():
         _absolute_paths(data, s.base_dir)
     head = f"# The resolved scenario {s.name!r}" + (f" (from {s.source})" if s.source else "")
     if s.overrides:
-        head += "\n# with the overrides " + " ".join(f"{k}={_toml_value(v)}" for k, v in s.overrides.items())
-    return head + "\n# Re-run it with: blfrun simulate <this file>\n" + tomli_w.dumps(data)
+        head += "\n# with the overrides " + " ".join(f"{k}={toml_value(v)}" for k, v in s.overrides.items())
+    return head + "\n# Re-run it with: blfrun simulate <this file>\n\n" + dumps_toml(data)
 
 
 def _absolute_paths(obj: Any, base: Path) -> None:
