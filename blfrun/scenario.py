@@ -10,6 +10,7 @@ from __future__ import annotations
 import difflib
 import hashlib
 import json
+import os
 import re
 import tomllib
 from pathlib import Path
@@ -18,11 +19,13 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
-from blfrun.config import PositiveAxisValues, Section, per_axis
-from blfrun.departures import DeparturesConfig
+from blfrun.config import FieldValueError, PositiveAxisValues, Section, per_axis, read_input_text
+from blfrun.departures_format import DeparturesConfig
 from blfrun.errors import ScenarioError
 from blfrun.forces import ForceConfig, PulseForce
+from blfrun.overrides import DEFAULT_KINDS, apply_overrides, dumps_toml, parse_path, toml_value
 from blfrun.robots.urdf import UrdfRobotConfig
+from blfrun.statuses import RunStatus
 from blfrun.trajectories import CircleTrajectory, TrajectoryConfig
 
 __all__ = [
@@ -38,10 +41,16 @@ __all__ = [
     "SanityLimits",
     "load_scenario",
     "scenario_from_dict",
+    "scenario_to_toml",
     "scenario_hash",
     "format_validation_error",
     "PAPER_Q0",
 ]
+
+# Resource limits checked at validation (before anything is allocated): output samples of a run (≈ 100 float64
+# columns each), and the step budget (every accepted step is also kept, in steps.csv).
+MAX_OUTPUT_SAMPLES = int(float(os.environ.get("BLFRUN_MAX_SAMPLES", 2e6)))
+MAX_STEPS = 10**9
 
 PAPER_Q0 = (0.5236, 2.0944)  # q(0) of Section IV as printed (rounded; x(0) ≈ −1e-6 m)
 
@@ -195,7 +204,9 @@ class SimulationConfig(Section):
     atol: float = Field(1e-10, gt=0, description="Absolute tolerance of the adaptive integrator.")
     output_dt: float = Field(0.01, gt=0, description="Spacing of the output samples (s).")
     max_step: float = Field(0.05, gt=0, description="Largest integration step (s).")
-    max_steps: int = Field(5_000_000, gt=0, description="Budget of attempted steps before `solver-failed`.")
+    max_steps: int = Field(
+        5_000_000, gt=0, le=MAX_STEPS, description="Budget of attempted steps before `solver-failed`."
+    )
     engine: Literal["auto", "compiled", "reference"] = Field(
         "auto",
         description="compiled: numba kernel (builtin two-link, serial revolute URDF chains); reference: the numpy "
@@ -210,8 +221,23 @@ class SimulationConfig(Section):
     )
 
 
+    @model_validator(mode="after")
+    def _bounded_output(self) -> SimulationConfig:
+        """The resource estimate: refuse a sample count that would not fit in memory, before allocating."""
+        if self.output_dt > self.duration:
+            raise FieldValueError("output_dt", f"the output spacing {self.output_dt:g} s exceeds the duration "
+                                  f"{self.duration:g} s")  # fmt: skip
+        samples = self.duration / self.output_dt + 1
+        if samples > MAX_OUTPUT_SAMPLES:
+            raise FieldValueError("output_dt", (
+                f"duration / output_dt = {samples:.3g} output samples (≈ {samples * 800 / 2**30:.3g} GiB of time "
+                f"series), more than the {MAX_OUTPUT_SAMPLES:.3g} accepted (BLFRUN_MAX_SAMPLES): raise output_dt "
+                "or shorten simulation.duration"))  # fmt: skip
+        return self
+
+
 class SanityLimits(Section):
-    """Theorem 1 (iii) made testable: every signal must be finite and stay below these magnitudes."""
+    """Physical sanity limits of the ``actuation-sanity`` check (not part of Theorem 1, whose (iii) is finiteness)."""
 
     dq: float = Field(100.0, gt=0, description="Largest |q̇_i| (rad/s).")
     dx: float = Field(10.0, gt=0, description="Largest |ẋ_i| (m/s).")
@@ -263,43 +289,18 @@ class ChecksConfig(Section):
         description="Grid points per axis of the box survey (λ_max(M_x), σ(J)). Default: 41 in 2-D, 15 in 3-D.",
     )
     limits: SanityLimits = Field(
-        default_factory=SanityLimits, description="Sanity limits of Theorem 1 (iii) (bounded signals)."
+        default_factory=SanityLimits, description="Physical sanity limits of `actuation-sanity` (not Theorem 1)."
     )
-
-    @field_validator("required")
-    @classmethod
-    def _known_required(cls, v: list[str] | None) -> list[str] | None:
-        if v is not None:
-            for name in v:
-                _known_check(name)
-        return v
-
-    @field_validator("expect")
-    @classmethod
-    def _known_expect(cls, v: dict[str, str]) -> dict[str, str]:
-        for name in v:
-            _known_check(name)
-        return v
 
     @field_validator("expect_status")
     @classmethod
     def _known_status(cls, v: str) -> str:
-        from blfrun.run import STATUSES
-
-        if v not in STATUSES:
-            raise ValueError(f"unknown run status {v!r}; expected one of {', '.join(STATUSES)}")
+        statuses = [str(m) for m in RunStatus]
+        if v not in statuses:
+            hint = difflib.get_close_matches(v, statuses, n=1, cutoff=0.5)
+            raise ValueError(f"unknown run status {v!r}" + (f" (did you mean '{hint[0]}'?)" if hint else "")
+                             + f"; expected one of {', '.join(statuses)}")
         return v
-
-
-def _known_check(name: str) -> None:
-    from blfrun.checks import CHECK_NAMES
-
-    if name not in CHECK_NAMES:
-        hint = difflib.get_close_matches(name, CHECK_NAMES, n=1, cutoff=0.5)
-        raise ValueError(
-            f"unknown check {name!r}" + (f" (did you mean '{hint[0]}'?)" if hint else "")
-            + f"; checks: {', '.join(CHECK_NAMES)}"
-        )
 
 
 class Scenario(Section):
@@ -327,6 +328,7 @@ class Scenario(Section):
 
     _base_dir: Path = PrivateAttr(default_factory=Path.cwd)
     _source: Path | None = PrivateAttr(default=None)
+    _overrides: dict[str, Any] = PrivateAttr(default_factory=dict)
 
     @field_validator("name")
     @classmethod
@@ -350,10 +352,15 @@ class Scenario(Section):
         """The file the scenario was read from, if any."""
         return self._source
 
+    @property
+    def overrides(self) -> dict[str, Any]:
+        """The ``PATH = VALUE`` overrides applied on top of the file (``--set``), in order; empty if none."""
+        return dict(self._overrides)
+
     def with_base(self, base_dir: Path, source: Path | None = None) -> Scenario:
-        """A copy that resolves relative paths against ``base_dir``."""
+        """A copy that resolves relative paths against ``base_dir`` (the overrides are kept)."""
         s = self.model_copy()
-        s._base_dir, s._source = Path(base_dir), source
+        s._base_dir, s._source, s._overrides = Path(base_dir), source, dict(self._overrides)
         return s
 
     def resolved_dict(self) -> dict[str, Any]:
@@ -371,7 +378,7 @@ class Scenario(Section):
         """A section without ``kind`` is the paper's: two-link robot, circle (46), pulse (47)."""
         if isinstance(data, dict):
             data = dict(data)
-            for section, kind in (("robot", "twolink"), ("trajectory", "circle"), ("force", "pulse")):
+            for section, kind in DEFAULT_KINDS.items():
                 if isinstance(data.get(section), dict) and "kind" not in data[section]:
                     data[section] = {"kind": kind, **data[section]}
         return data
@@ -431,6 +438,9 @@ def format_validation_error(err: ValidationError, model: type) -> tuple[str, str
     loc, owner = _clean_loc(model, tuple(e["loc"]), keep_last=e["type"] == "extra_forbidden")
     key = ".".join(str(p) for p in loc)
     msg = e["msg"].removeprefix("Value error, ")
+    cause = (e.get("ctx") or {}).get("error")
+    if isinstance(cause, FieldValueError):  # raised by Section before its fields: the field is in the error
+        key = f"{key}.{cause.field}" if key else cause.field
     if e["type"] == "extra_forbidden":
         names = [f.alias or k for k, f in getattr(owner, "model_fields", {}).items()]
         hint = difflib.get_close_matches(str(loc[-1]), names, n=1, cutoff=0.5) if loc else []
@@ -493,7 +503,7 @@ def _check_dimensions(s: Scenario) -> None:
             raise ScenarioError(src, key, f"needs {n} values (the task dimension), got {len(value)}")
     Kv = s.controller.K_v
     if isinstance(Kv, list) and Kv and isinstance(Kv[0], list):
-        if np.asarray(Kv).shape != (n, n):
+        if len(Kv) != n or any(len(row) != n for row in Kv):
             raise ScenarioError(src, "controller.K_v", f"a full K_v must be {n}×{n}")
     else:
         try:
@@ -502,13 +512,22 @@ def _check_dimensions(s: Scenario) -> None:
             raise ScenarioError(src, "controller.K_v", str(e)) from None
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario TOML file.
+def _is_sweep(data: dict[str, Any]) -> bool:
+    """A sweep file has a ``base`` and no scenario sections of its own."""
+    return "base" in data and not set(data) & (set(Scenario.model_fields) - {"name", "description"})
+
+
+def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Read and validate a scenario: a TOML file, or a run folder's ``scenario.json`` (or the folder itself).
 
     Parameters
     ----------
     path : str or Path
-        The TOML file; relative paths inside it are resolved against its folder.
+        The TOML (or ``scenario.json``) file; relative paths inside it are resolved against its folder.
+    overrides : dict, optional
+        Dotted ``PATH: VALUE`` overrides applied in order on top of the file before validation
+        (``{"controller.sigma": 0.0, "force.kind": "none"}``); see :mod:`blfrun.overrides`. They are kept in
+        :attr:`Scenario.overrides`.
 
     Returns
     -------
@@ -517,24 +536,132 @@ def load_scenario(path: str | Path) -> Scenario:
     Raises
     ------
     ScenarioError
-        If the file is missing, is not valid TOML (with line and column), or does not validate.
+        If the file is missing, not a regular file, not valid TOML/JSON (with line and column), a sweep file, or
+        does not validate; an error caused by an override says so.
     """
     path = Path(path)
+    if path.is_dir() and (path / "scenario.json").is_file():
+        path = path / "scenario.json"
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_input_text(path, "scenario file")
     except FileNotFoundError:
         raise ScenarioError(path, None, "file not found") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ScenarioError(path, None, f"cannot read: {e}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(path, None, f"TOML syntax error: {e}") from None
+    except ValueError as e:
+        raise ScenarioError(path, None, str(e)) from None
+    except OSError as e:
+        raise ScenarioError(path, None, f"cannot read: {e.strerror or e}") from None
+    if path.suffix == ".json":
+        try:
+            data = json.loads(text)
+        except ValueError as e:
+            raise ScenarioError(path, None, f"JSON syntax error: {e}") from None
+        if not isinstance(data, dict):
+            raise ScenarioError(path, None, "a scenario JSON file holds one object")
+    else:
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
+            raise ScenarioError(path, None, f"TOML syntax error: {e}") from None
+    if _is_sweep(data):
+        raise ScenarioError(path, "base", "this is a sweep file (it has `base`), not a scenario: run it with "
+                            "`blfrun sweep`")  # fmt: skip
     data.setdefault("name", path.stem)
-    return scenario_from_dict(data, path.parent, path)
+    overrides = dict(overrides or {})
+    if overrides:
+        data = _overridden(data, overrides, path)
+    try:
+        s = scenario_from_dict(data, _base_dir_of(path), path)
+    except ScenarioError as e:
+        culprit = _override_of(e.key, overrides)
+        if culprit is None:
+            raise
+        raise ScenarioError(path, e.key, f"{e.message} (from the override {culprit}="
+                            f"{toml_value(overrides[culprit])})") from None  # fmt: skip
+    s._overrides = overrides
+    return s
 
 
-def _file_digests(s: Scenario) -> dict[str, str]:
+def _base_dir_of(path: Path) -> Path:
+    """The folder relative paths are resolved against: the file's own, except for a run folder's scenario.json,
+    whose paths are as written in the original scenario file (named in the folder's summary.json)."""
+    if path.suffix == ".json":
+        try:
+            src = json.loads((path.parent / "summary.json").read_text())["provenance"]["scenario_file"]
+            if src and Path(src).is_file():
+                return Path(src).parent
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+    return path.parent
+
+
+def _overridden(data: dict[str, Any], overrides: dict[str, Any], path: Path) -> dict[str, Any]:
+    from blfrun.docgen import scenario_paths
+
+    leaves = set(scenario_paths())
+    for key in overrides:
+        try:
+            names = [t for t in parse_path(key) if isinstance(t, str)]
+        except ValueError as e:
+            raise ScenarioError(path, key, f"override: {e}") from None
+        above = next((".".join(names[:i]) for i in range(1, len(names)) if ".".join(names[:i]) in leaves), None)
+        if above is not None:
+            raise ScenarioError(path, key, f"override: {above} is a value, not a table")
+    try:
+        defaults = Scenario.model_validate({}).resolved_dict()
+        return apply_overrides(data, overrides, defaults)
+    except ValueError as e:
+        key = next((k for k in overrides if repr(k) in str(e)), None)
+        raise ScenarioError(path, key, f"override: {e}") from None
+
+
+def _override_of(key: str | None, overrides: dict[str, Any]) -> str | None:
+    """The override that an error at ``key`` comes from (the key itself, or a path above or below it)."""
+    if not key:
+        return None
+    norm = {k: ".".join(map(str, parse_path(k))) for k in overrides}
+    for k, dotted in reversed(norm.items()):
+        if key == dotted or key.startswith(dotted + ".") or dotted.startswith(key + "."):
+            return k
+    return None
+
+
+def scenario_to_toml(s: Scenario, base_dir: Path | None = None) -> str:
+    """The scenario as a TOML file with every default filled in (absent keys are the ones whose value is None).
+
+    ``load_scenario`` of the text (saved in ``base_dir``, or in the scenario's own folder) gives an equal
+    scenario with the same :func:`scenario_hash`. Floats are written with ``repr`` (they read back bit for bit).
+
+    Parameters
+    ----------
+    s : Scenario
+    base_dir : Path, optional
+        Folder the file will be saved in: relative file paths inside (URDF, CSV) are rewritten as absolute
+        paths when it differs from the scenario's base folder, so that they still find their files.
+    """
+    data = s.model_dump(mode="json", by_alias=True)
+    if not s.departures.active:
+        data.pop("departures", None)
+    if base_dir is not None and Path(base_dir).resolve() != s.base_dir.resolve():
+        _absolute_paths(data, s.base_dir)
+    head = f"# The resolved scenario {s.name!r}" + (f" (from {s.source})" if s.source else "")
+    if s.overrides:
+        head += "\n# with the overrides " + " ".join(f"{k}={toml_value(v)}" for k, v in s.overrides.items())
+    return head + "\n# Re-run it with: blfrun simulate <this file>\n\n" + dumps_toml(data)
+
+
+def _absolute_paths(obj: Any, base: Path) -> None:
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if k in ("urdf", "path") and isinstance(v, str) and not Path(v).expanduser().is_absolute():
+                obj[k] = str((base / v).resolve())
+            else:
+                _absolute_paths(v, base)
+    elif isinstance(obj, list):
+        for v in obj:
+            _absolute_paths(v, base)
+
+
+def file_digests(s: Scenario) -> dict[str, str]:
     """Content hashes of the files a scenario refers to (URDF, CSV samples)."""
     out: dict[str, str] = {}
 
@@ -565,5 +692,5 @@ def scenario_hash(s: Scenario) -> str:
     data = s.resolved_dict()
     for key in ("description", "name", "checks"):
         data.pop(key, None)
-    payload = json.dumps({"scenario": data, "files": _file_digests(s)}, sort_keys=True, separators=(",", ":"))
+    payload = json.dumps({"scenario": data, "files": file_digests(s)}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(payload.encode()).hexdigest()

@@ -51,7 +51,7 @@ from blfrun.barriers import barrier_limits, barrier_terms
 from blfrun.departures_report import theorem_rule as departures_rule
 from blfrun.modes import BarrierMode, SaturationMode
 from blfrun.reference import shape_reference
-from blfrun.scenario import _file_digests as file_digests
+from blfrun.scenario import file_digests
 from blfrun.signals import Channel, Signal
 from blfrun.workspace import box_grid, default_grid
 
