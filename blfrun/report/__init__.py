@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 
 from blfrun.io import atomic_write_text
@@ -35,7 +36,9 @@ def _robot_for(summary: dict, run_dir: Path):
         return None
 
 
-def render_report(run_dir: Path, animation: bool | None = None) -> Path:
+def render_report(
+    run_dir: Path, animation: bool | None = None, *, figure_formats: Sequence[str] = ("png",)
+) -> Path:
     """Render the report of a run folder in place.
 
     Parameters
@@ -44,16 +47,25 @@ def render_report(run_dir: Path, animation: bool | None = None) -> Path:
         A complete run folder.
     animation : bool, optional
         Write ``animation.gif``. Default: keep whatever the folder had (re-render it if present).
+    figure_formats : sequence of str
+        Formats of ``figures/*``: any of ``png``, ``svg``, ``pdf`` (the page shows PNG, else SVG, and links the
+        others).
+
+    Raises
+    ------
+    ValueError
+        For an unknown figure format (before anything is written).
 
     Returns
     -------
     Path
         The report.html written.
     """
-    from blfrun.report.figures import make_figures
+    from blfrun.report.figures import check_formats, make_figures
     from blfrun.report.html import render_html
     from blfrun.run import read_run
 
+    formats = check_formats(figure_formats)
     run_dir = Path(run_dir)
     summary, data, steps = read_run(run_dir)
     checks = summary.get("checks")
@@ -69,7 +81,7 @@ def render_report(run_dir: Path, animation: bool | None = None) -> Path:
         animation = (run_dir / ANIMATION_FILE).is_file()
     tmp = Path(tempfile.mkdtemp(prefix=".report.", dir=run_dir))
     try:
-        figures = make_figures(summary, data, steps, tmp / FIGURES_DIR)
+        figures = make_figures(summary, data, steps, tmp / FIGURES_DIR, formats)
         anim = None
         if animation:
             from blfrun.report.animation import make_animation

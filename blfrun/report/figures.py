@@ -1,17 +1,30 @@
-"""The report's figures: the paper's Figs. 3–6 and what the paper leaves out, as print-quality PNGs.
+"""The report's figures: the paper's Figs. 3–6 and what the paper leaves out, one function per figure.
 
-Every figure is drawn from a saved run (summary.json, the time series at the output samples and at every accepted
-integration step) with matplotlib's object-oriented API on the Agg canvas (no pyplot, no global state), in a
-serif face close to the paper's, 200 dpi. Figures work for n = 2 and n = 3 task axes (the path is shown in the
-plane for n = 2 and as three projections for n = 3).
-
-Signals whose extrema can fall between output samples (z against the barrier, the margins to the box) are drawn
-from samples and steps merged in time order, so that barrier approaches lasting microseconds are visible.
+Contract
+--------
+* :data:`FIGURES` is the one table of figures, in report order: a :class:`FigureSpec` per figure name
+  (``"force"``, ``"reference"``, ``"path"``, ``"errors"``, ``"xi"``, ``"lyapunov"``, ``"theta"``, ``"tau"``,
+  ``"margins"``, ``"steps"``). Each spec's ``draw(rd, ax)`` draws into a new :class:`~matplotlib.figure.Figure`
+  (or into the given Axes, for one-panel figures) and returns the figure and its caption.
+* :func:`plot` is the notebook entry point (a :class:`~blfrun.run.Run`, a run folder or a :class:`RunData`);
+  :func:`make_figures` is what the report calls: the same drawing functions, then :func:`save_figure` in every
+  requested format (png, svg, pdf). There is one drawing code path; saving is separate.
+* Figures are drawn with matplotlib's object API on a fixed layout (margins in inches, no constrained or tight
+  layout, no pyplot state), in a serif face close to the paper's, saved at 200 dpi. The fixed layout is what makes
+  the report fast: a figure is drawn exactly once, when it is saved.
+* Signals whose extrema can fall between output samples (z against the barrier, the margins to the box, τ) are
+  drawn from samples and steps merged in time order, so that barrier approaches lasting microseconds are visible.
+  Series longer than a few pixels per point are thinned to the minimum and maximum of each pixel column
+  (:func:`thin`): the drawn envelope is the same, the extrema are never dropped.
+* Figures work for n = 2 and n = 3 task axes (the path is shown in the plane for n = 2 and as three projections
+  for n = 3).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -22,10 +35,14 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-__all__ = ["FigureInfo", "make_figures", "force_window", "STYLE", "DPI"]
+__all__ = [
+    "FigureInfo", "FigureSpec", "FIGURES", "FORMATS", "RunData", "run_data", "plot", "make_figures",
+    "save_figure", "thin", "force_window", "STYLE", "DPI",
+]  # fmt: skip
 
 DPI = 200
 WIDTH = 6.4  # inches: a full text width of a two-column paper is ~7.1 in
+FORMATS = ("png", "svg", "pdf")
 STYLE: dict[str, Any] = {
     "font.family": "STIXGeneral",
     "mathtext.fontset": "stix",
@@ -42,28 +59,83 @@ STYLE: dict[str, Any] = {
     "legend.framealpha": 0.9,
     "legend.borderaxespad": 0.4,
     "axes.formatter.limits": (-3, 4),
-    "axes.formatter.use_mathtext": True,
-    "figure.constrained_layout.use": True,
+    # linear tick labels as plain text: the same glyphs in STIX, without a mathtext parse per label
+    "axes.formatter.use_mathtext": False,
+    "figure.constrained_layout.use": False,
     "svg.hashsalt": "blfrun",
 }
 C_D, C_R, C_BAR, C_X = "#1f4fd1", "#d62020", "0.55", "black"  # x_d blue, x_r red, x̄_r grey, x black (Fig. 4)
+THIN_BUCKETS = 2000  # pixel columns kept by thin(): more than the 1100 px of a 6.4 in axes at 200 dpi
+# per-format metadata that would otherwise embed the date or the library version (re-renders are byte-identical)
+_METADATA: dict[str, dict[str, None]] = {
+    "png": {"Software": None},
+    "svg": {"Date": None, "Creator": None},
+    "pdf": {"CreationDate": None, "ModDate": None, "Producer": None, "Creator": None},
+}
 
 
 @dataclass
 class FigureInfo:
-    """One figure file of the report."""
+    """One figure of the report: its main file (PNG when written, else the first format), title and caption."""
 
     file: str  # relative to the run folder, e.g. "figures/fig3_force.png"
     title: str
     caption: str
+    files: list[str] = field(default_factory=list)  # every format written, relative to the run folder
 
 
-def _merged(data: pd.DataFrame, steps: pd.DataFrame) -> pd.DataFrame:
-    import pandas as pd
+# --- the data a figure reads ---------------------------------------------------------------------------------
 
-    if len(steps) == 0:
-        return data
-    return pd.concat([data, steps], ignore_index=True).sort_values("t", kind="stable").reset_index(drop=True)
+
+@dataclass
+class RunData:
+    """What the figures read from a run: its summary (summary.json's content) and its two time series."""
+
+    summary: dict
+    data: pd.DataFrame
+    steps: pd.DataFrame
+
+    @cached_property
+    def merged(self) -> pd.DataFrame:
+        """Samples and steps in time order (the closest approaches between samples included)."""
+        import pandas as pd
+
+        if len(self.steps) == 0:
+            return self.data
+        both = pd.concat([self.data, self.steps], ignore_index=True)
+        return both.sort_values("t", kind="stable").reset_index(drop=True)
+
+    @cached_property
+    def window(self) -> tuple[float | None, float | None]:
+        """Onset and offset of the external force."""
+        return force_window(self.data)
+
+    @property
+    def theory(self) -> dict:
+        """Theorem 1's constants (empty when the checks were not evaluated)."""
+        return self.summary.get("theory") or {}
+
+    @property
+    def scenario(self) -> dict:
+        """The resolved scenario as plain values."""
+        return self.summary.get("scenario") or {}
+
+
+def run_data(obj: Any) -> RunData:
+    """A :class:`RunData` from a :class:`~blfrun.run.Run`, a run folder (path) or a :class:`RunData`.
+
+    This is the one place the figures read a ``Run`` object (through ``Run.summary()``, the content of
+    summary.json, so a run in memory and its saved folder draw the same figures).
+    """
+    if isinstance(obj, RunData):
+        return obj
+    if isinstance(obj, str | Path):
+        from blfrun.run import read_run
+
+        return RunData(*read_run(Path(obj)))
+    if hasattr(obj, "summary") and hasattr(obj, "data") and hasattr(obj, "steps"):
+        return RunData(obj.summary(), obj.data, obj.steps)
+    raise TypeError(f"expected a Run, a run folder or RunData, not {type(obj).__name__}")
 
 
 def _axes(df: pd.DataFrame, stem: str) -> np.ndarray:
@@ -84,6 +156,96 @@ def force_window(data: pd.DataFrame) -> tuple[float | None, float | None]:
     return onset, offset
 
 
+def thin(t: np.ndarray, y: np.ndarray, buckets: int = THIN_BUCKETS) -> tuple[np.ndarray, np.ndarray]:
+    """The points of a time series that a plot ``buckets`` pixel columns wide can show.
+
+    Keeps, in every column of equal time width, the samples holding the column's minimum and maximum (so every
+    extremum, however brief — a microsecond barrier approach — is drawn at its true height), the first and last
+    sample, and the edges of NaN gaps. Series shorter than ``3 * buckets`` are returned unchanged.
+
+    Parameters
+    ----------
+    t : ndarray
+        Times, non-decreasing.
+    y : ndarray
+        Values at ``t``.
+    buckets : int
+        Pixel columns.
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        The kept times and values, in time order.
+    """
+    t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
+    if len(t) < 3 * buckets or not np.isfinite(t[0]) or not t[-1] > t[0]:
+        return t, y
+    col = np.minimum(((t - t[0]) * (buckets / (t[-1] - t[0]))).astype(np.intp), buckets - 1)
+    starts = np.flatnonzero(np.r_[True, col[1:] != col[:-1]])
+    counts = np.diff(np.r_[starts, len(t)])
+    with np.errstate(all="ignore"):
+        lo = np.repeat(np.fmin.reduceat(y, starts), counts)
+        hi = np.repeat(np.fmax.reduceat(y, starts), counts)
+    nan = np.isnan(y)
+    gap_edge = nan & ~(np.r_[nan[1:], True] & np.r_[True, nan[:-1]])
+    keep = (y == lo) | (y == hi) | gap_edge
+    keep[0] = keep[-1] = True
+    return t[keep], y[keep]
+
+
+# --- drawing helpers -------------------------------------------------------------------------------------------
+
+
+def _new_figure(width: float, height: float) -> Figure:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=DPI)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _grid(
+    rows: int, height: float, cols: int = 1, *, width: float = WIDTH, sharex: bool = True, left: float = 0.72,
+    right: float = 0.12, top: float = 0.32, bottom: float = 0.48, gap: float = 0.14, wgap: float = 0.55,
+    height_ratios: Sequence[float] | None = None,
+) -> tuple[Figure, np.ndarray]:  # fmt: skip
+    """A figure with a grid of axes on a fixed layout; margins and gaps in inches (legend room above)."""
+    fig = _new_figure(width, height)
+    ah = (height - top - bottom - (rows - 1) * gap) / rows
+    aw = (width - left - right - (cols - 1) * wgap) / cols
+    gs = fig.add_gridspec(rows, cols, left=left / width, right=1 - right / width, top=1 - top / height,
+                          bottom=bottom / height, hspace=gap / ah, wspace=wgap / aw,
+                          height_ratios=height_ratios)  # fmt: skip
+    axs = np.empty((rows, cols), dtype=object)
+    for i in range(rows):
+        for j in range(cols):
+            share = axs[0, j] if sharex and i > 0 else None
+            axs[i, j] = fig.add_subplot(gs[i, j], sharex=share)
+            if sharex and i < rows - 1:
+                axs[i, j].tick_params(labelbottom=False)
+    return fig, axs
+
+
+def _single(ax: Axes | None, height: float, **kw: Any) -> tuple[Figure, Axes]:
+    """The given Axes (and its figure), or a new one-panel figure."""
+    if ax is not None:
+        return ax.figure, ax
+    fig, axs = _grid(1, height, **kw)
+    return fig, axs[0, 0]
+
+
+def _one_panel_only(name: str, ax: Axes | None) -> None:
+    if ax is not None:
+        raise ValueError(f"figure {name!r} has several panels: draw it without ax= (plot(run, {name!r}))")
+
+
+def _plot(ax: Axes, t: np.ndarray, y: np.ndarray, *args: Any, **kw: Any) -> Any:
+    """``ax.plot`` of a time series, thinned to what the axes can show (extrema kept)."""
+    tt, yy = thin(t, y)
+    return ax.plot(tt, yy, *args, **kw)
+
+
 def _marks(ax: Axes, window: tuple[float | None, float | None]) -> None:
     for tt in window:
         if tt is not None:
@@ -96,12 +258,9 @@ def _event(ax: Axes, summary: dict) -> None:
         ax.axvline(ev["time"], color="#b00020", lw=1.0, ls="-", alpha=0.6, zorder=0)
 
 
-def _new(rows: int, height: float, cols: int = 1, sharex: bool = True, **kw: Any) -> tuple[Figure, np.ndarray]:
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(WIDTH, height))
-    axs = fig.subplots(rows, cols, sharex=sharex, squeeze=False, **kw)
-    return fig, axs
+def _decorate(ax: Axes, rd: RunData) -> None:
+    _marks(ax, rd.window)
+    _event(ax, rd.summary)
 
 
 def _time_axis(ax: Axes, t: np.ndarray) -> None:
@@ -121,16 +280,11 @@ def _half_widths(summary: dict, n: int) -> np.ndarray:
     return 0.5 * (box[:, 1] - box[:, 0])
 
 
-def _save(fig: Figure, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI, metadata={"Software": None}, bbox_inches="tight", pad_inches=0.03)
-
-
 def _lines(ax: Axes, t: np.ndarray, a: np.ndarray, label: str, lw: float = 1.1) -> None:
     """One black line per axis, told apart by dash style; ``label`` is formatted with ``i`` (1-based)."""
     styles = ["-", "--", "-."]
     for i in range(a.shape[1]):
-        ax.plot(t, a[:, i], color="black", ls=styles[i % 3], lw=lw, label=label.format(i=i + 1))
+        _plot(ax, t, a[:, i], color="black", ls=styles[i % 3], lw=lw, label=label.format(i=i + 1))
 
 
 def _legend_top(ax: Axes, ncol: int, **kw: Any) -> None:
@@ -139,60 +293,58 @@ def _legend_top(ax: Axes, ncol: int, **kw: Any) -> None:
               handlelength=2.2, columnspacing=1.2, **kw)  # fmt: skip
 
 
+def _time_label(ax: Axes, t: np.ndarray) -> None:
+    ax.set_xlabel("$t$ (s)")
+    _time_axis(ax, t)
+
+
 # --- the paper's figures ---------------------------------------------------------------------------------
 
 
-def fig_force(summary: dict, data: pd.DataFrame, path: Path, window: tuple) -> FigureInfo:
+def fig_force(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     """Fig. 3: the external force f_e(t)."""
-    t, f = data["t"].to_numpy(), _axes(data, "f_e")
-    fig, axs = _new(1, 2.3)
-    ax = axs[0, 0]
+    t, f = rd.data["t"].to_numpy(), _axes(rd.data, "f_e")
+    fig, ax = _single(ax, 2.3)
     _lines(ax, t, f, "$f_{{e{i}}}$")
-    _marks(ax, window)
-    _event(ax, summary)
-    ax.set_xlabel("$t$ (s)")
+    _decorate(ax, rd)
     ax.set_ylabel("force (N)")
-    _time_axis(ax, t)
+    _time_label(ax, t)
     _legend_top(ax, f.shape[1])
-    _save(fig, path)
-    on, off = window
+    on, off = rd.window
     when = (
         "" if on is None else f" The force acts from t = {on:g} s" + ("" if off is None else f" to t = {off:g} s") + "."
     )
-    return FigureInfo(f"figures/{path.name}", "Fig. 3 — external force", "The external force f_e(t)." + when)
+    return fig, "The external force f_e(t)." + when
 
 
-def fig_reference(summary: dict, data: pd.DataFrame, path: Path, window: tuple) -> FigureInfo:
+def fig_reference(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     """Fig. 4: x̄_r (thick grey), x_r (red) and x_d (blue) per axis, onset/offset markers."""
+    _one_panel_only("reference", ax)
+    data = rd.data
     t = data["t"].to_numpy()
     xb, xr, xd = _axes(data, "x_bar_r"), _axes(data, "x_r"), _axes(data, "x_d")
     n = xr.shape[1]
-    k_c = _half_widths(summary, n)
-    beta = summary["scenario"]["reference"]["beta"]
-    fig, axs = _new(n, 1.9 * n + 0.3)
+    k_c = _half_widths(rd.summary, n)
+    beta = rd.scenario["reference"]["beta"]
+    fig, axs = _grid(n, 1.9 * n + 0.3)
     for i in range(n):
         ax = axs[i, 0]
-        ax.plot(t, xb[:, i], color=C_BAR, lw=3.2, alpha=0.55, solid_capstyle="butt", label=r"$\bar{x}_r$")
-        ax.plot(t, xd[:, i], color=C_D, lw=1.0, label="$x_d$")
-        ax.plot(t, xr[:, i], color=C_R, lw=1.1, label="$x_r$")
+        _plot(ax, t, xb[:, i], color=C_BAR, lw=3.2, alpha=0.55, solid_capstyle="butt", label=r"$\bar{x}_r$")
+        _plot(ax, t, xd[:, i], color=C_D, lw=1.0, label="$x_d$")
+        _plot(ax, t, xr[:, i], color=C_R, lw=1.1, label="$x_r$")
         for s in (1, -1):
             ax.axhline(s * k_c[i], color="black", lw=0.8, ls=":")
             ax.axhline(s * beta * k_c[i], color="0.5", lw=0.6, ls=(0, (1, 2)))
-        _marks(ax, window)
-        _event(ax, summary)
+        _decorate(ax, rd)
         ax.set_ylabel(f"$x_{{{i + 1}}}$ (m)")
         hi = max(np.nanmax(np.abs(xb[:, i])), k_c[i]) * 1.08
         ax.set_ylim(-hi, hi)
     _legend_top(axs[0, 0], 3)
-    axs[-1, 0].set_xlabel("$t$ (s)")
-    _time_axis(axs[-1, 0], t)
-    _save(fig, path)
-    return FigureInfo(
-        f"figures/{path.name}",
-        "Fig. 4 — shaped reference",
+    _time_label(axs[-1, 0], t)
+    return fig, (
         "The reference trajectory x_r(t) (red), which deviates from the desired trajectory x_d(t) (blue), is obtained "
         "by saturating x̄_r(t) (thick grey). Vertical dashed lines: onset and offset of the external force; dotted: "
-        "the box ±k_c; fine dotted: the saturation onset ±βk_c.",
+        "the box ±k_c; fine dotted: the saturation onset ±βk_c."
     )
 
 
@@ -202,22 +354,23 @@ def _box(ax: Axes, kx: float, ky: float) -> None:
     ax.add_patch(Rectangle((-kx, -ky), 2 * kx, 2 * ky, fill=False, ec="black", lw=1.2, zorder=1))
 
 
-def fig_path(summary: dict, data: pd.DataFrame, path: Path, window: tuple) -> FigureInfo:
+def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     """Fig. 5: the end-effector path in the plane (or three projections in 3-D) with the box, x_d and x_r."""
+    data = rd.data
     t = data["t"].to_numpy()
     x, xr, xd = _axes(data, "x"), _axes(data, "x_r"), _axes(data, "x_d")
     n = x.shape[1]
-    k_c = _half_widths(summary, n)
+    k_c = _half_widths(rd.summary, n)
     pairs = [(0, 1)] if n == 2 else [(0, 1), (0, 2), (1, 2)]
     if n == 2:
-        from matplotlib.figure import Figure
-
-        fig = Figure(figsize=(WIDTH * 0.86, 4.3))
-        axs = np.array([fig.subplots()])
+        # a square plot and the legend to its right
+        fig, ax = _single(ax, 3.75, width=WIDTH * 0.86, left=0.72, right=1.75, top=0.12, bottom=0.5)
+        axs = [ax]
     else:
-        fig, axs2 = _new(1, 2.7, cols=3, sharex=False)
-        axs = axs2[0]
-    marks = [(w, m) for w, m in zip(window, ("o", "s"), strict=True) if w is not None]
+        _one_panel_only("path", ax)
+        fig, axs2 = _grid(1, 2.9, cols=3, sharex=False, top=0.1, bottom=0.85, left=0.62, wgap=0.62)
+        axs = list(axs2[0])
+    marks = [(w, m) for w, m in zip(rd.window, ("o", "s"), strict=True) if w is not None]
     for k, (a, b) in enumerate(pairs):
         ax = axs[k]
         _box(ax, k_c[a], k_c[b])
@@ -239,87 +392,118 @@ def fig_path(summary: dict, data: pd.DataFrame, path: Path, window: tuple) -> Fi
         axs[0].legend(loc="upper left", bbox_to_anchor=(1.03, 1.0), frameon=False, borderaxespad=0)
     else:
         h, lab = axs[0].get_legend_handles_labels()
-        fig.legend(h, lab, loc="outside lower center", ncol=len(lab), fontsize=8)
-    _save(fig, path)
+        fig.legend(h, lab, loc="lower center", ncol=len(lab), fontsize=8, frameon=False, borderaxespad=0.2)
     extra = "" if not marks else " Markers: x at " + " and ".join(f"t = {w:g} s" for w, _ in marks) + "."
     where = "in the task plane" if n == 2 else "projected on the three coordinate planes"
-    return FigureInfo(
-        f"figures/{path.name}",
-        "Fig. 5 — path in the constrained task space",
+    return fig, (
         f"The end-effector path x (black) {where}, tracking the reference x_r (red) inside the constrained task "
-        f"space (square); the desired trajectory x_d is dotted.{extra}",
+        f"space (square); the desired trajectory x_d is dotted.{extra}"
     )
 
 
-def fig_errors(summary: dict, merged: pd.DataFrame, path: Path, window: tuple) -> FigureInfo:
-    """Fig. 6: z_i between −k_a,i and k_b,i, with the theorem's bounds D̄_i, −D̲_i."""
-    t = merged["t"].to_numpy()
-    z, ka, kb = _axes(merged, "z"), _axes(merged, "k_a"), _axes(merged, "k_b")
+def _symlog_ticks(linthresh: float, top: float, most: int = 4) -> list[float]:
+    """Decade ticks ±10^k from a decade above the linear threshold to ``top``, at most ``most`` a side, and 0."""
+    lo, hi = int(np.round(np.log10(linthresh))) + 1, int(np.floor(np.log10(top)))  # none on the linear band
+    step = max(1, int(np.ceil((hi - lo + 1) / most)))
+    dec = [10.0**k for k in range(hi, lo - 1, -step)]
+    return sorted([-d for d in dec] + [0.0] + dec)
+
+
+def fig_errors(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
+    """Fig. 6: z_i between −k_a,i and k_b,i (the paper's linear view), and z_i on a symmetric-log scale beside."""
+    _one_panel_only("errors", ax)
+    from matplotlib.ticker import FixedLocator, LogFormatterSciNotation, NullLocator
+
+    m = rd.merged
+    t = m["t"].to_numpy()
+    z, ka, kb = _axes(m, "z"), _axes(m, "k_a"), _axes(m, "k_b")
     n = z.shape[1]
-    th = summary.get("theory") or {}
-    bf = th.get("bound_factor")
-    fig, axs = _new(n, 1.9 * n + 0.3)
+    bf = rd.theory.get("bound_factor")
+    # D̄ = bf·k_b and D̲ = bf·k_a of Theorem 1 (i) are drawn only where they stand visibly off the barriers
+    show_d = bf is not None and np.isfinite(bf) and 1.0 - bf > 0.02
+    fig, axs = _grid(2 * n, 3.35 * n + 0.5, left=0.8, gap=0.12, height_ratios=[1.0, 1.25] * n)
     for i in range(n):
-        ax = axs[i, 0]
-        ax.plot(t, kb[:, i], color=C_R, lw=1.8, alpha=0.55, label="$k_b$")
-        ax.plot(t, -ka[:, i], color=C_D, lw=1.8, alpha=0.55, label="$-k_a$")
-        if bf is not None and np.isfinite(bf):
-            ax.plot(t, bf * kb[:, i], color="#7a0000", lw=0.7, ls=(0, (3, 2)), label=r"$\overline{D}$")
-            ax.plot(t, -bf * ka[:, i], color="#0a1f66", lw=0.7, ls=(0, (3, 2)), label=r"$-\underline{D}$")
-        ax.plot(t, z[:, i], color="black", lw=1.1, label="$z$")
-        _marks(ax, window)
-        _event(ax, summary)
-        ax.set_ylabel(f"$z_{{{i + 1}}}$ (m)")
-    _legend_top(axs[0, 0], 5)
-    axs[-1, 0].set_xlabel("$t$ (s)")
-    _time_axis(axs[-1, 0], t)
-    _save(fig, path)
-    bound = ""
-    if bf is not None and np.isfinite(bf):
-        bound = (f" Dashed: the bounds D̄ = {bf:.6g}·k_b and D̲ = {bf:.6g}·k_a of Theorem 1 (i) (they lie almost on the "
-                 "barriers: the Lyapunov certificate is the sharper test).")  # fmt: skip
-    return FigureInfo(
-        f"figures/{path.name}",
-        "Fig. 6 — tracking errors and barriers",
+        lin, log = axs[2 * i, 0], axs[2 * i + 1, 0]
+        for ax_ in (lin, log):
+            _plot(ax_, t, kb[:, i], color=C_R, lw=1.8, alpha=0.55, label="$k_b$")
+            _plot(ax_, t, -ka[:, i], color=C_D, lw=1.8, alpha=0.55, label="$-k_a$")
+            if show_d:
+                _plot(ax_, t, bf * kb[:, i], color="#7a0000", lw=0.7, ls=(0, (3, 2)), label=r"$\overline{D}$")
+                _plot(ax_, t, -bf * ka[:, i], color="#0a1f66", lw=0.7, ls=(0, (3, 2)), label=r"$-\underline{D}$")
+            _plot(ax_, t, z[:, i], color="black", lw=1.0, label="$z$")
+            _decorate(ax_, rd)
+        lin.set_ylabel(f"$z_{{{i + 1}}}$ (m)")
+        # the zoom: linear within a tenth of the smallest barrier limit, logarithmic beyond, so both z's
+        # magnitude and the plateaus of k (microns) can be read
+        with np.errstate(all="ignore"):
+            k_min = np.nanmin(np.where(np.minimum(ka[:, i], kb[:, i]) > 0, np.minimum(ka[:, i], kb[:, i]), np.nan))
+            k_top = np.nanmax(np.maximum(ka[:, i], kb[:, i]))
+        if not np.isfinite(k_min):
+            k_min = max(float(np.nanmax(np.abs(z[:, i]))), 1e-9)
+        if not np.isfinite(k_top) or k_top <= k_min:
+            k_top = 10 * k_min
+        linthresh = 10.0 ** np.floor(np.log10(k_min / 10))
+        log.set_yscale("symlog", linthresh=linthresh, linscale=1.0)
+        top = 10.0 ** np.ceil(np.log10(k_top * 1.05))
+        log.set_ylim(-top, top)
+        log.yaxis.set_major_locator(FixedLocator(_symlog_ticks(linthresh, top)))
+        log.yaxis.set_major_formatter(LogFormatterSciNotation(labelOnlyBase=False, linthresh=linthresh))
+        log.yaxis.set_minor_locator(NullLocator())
+        log.set_ylabel(f"$z_{{{i + 1}}}$ (m), sym. log")
+    _legend_top(axs[0, 0], 5 if show_d else 3)
+    _time_label(axs[-1, 0], t)
+    if show_d:
+        bound = f" Dashed: the bounds D̄ = {bf:.6g}·k_b and D̲ = {bf:.6g}·k_a of Theorem 1 (i)."
+    elif bf is not None and np.isfinite(bf):
+        bound = (f" The bounds D̄ = {bf:.6g}·k_b and D̲ = {bf:.6g}·k_a of Theorem 1 (i) lie within "
+                 f"{100 * (1 - bf):.2g} % of the barriers and are not drawn (the Lyapunov certificate is the sharper "
+                 "test).")  # fmt: skip
+    else:
+        bound = ""
+    return fig, (
         "The tracking errors z_i = x_i − x_r,i (black) stay between the time-varying barriers −k_a,i (blue) and k_b,i "
-        "(red), drawn from output samples and every integration step." + bound,
+        "(red), drawn from output samples and every integration step. For each axis the upper panel is the paper's "
+        "linear view; the lower one shows the same curves on a symmetric-log scale (linear within a tenth of the "
+        "smallest barrier limit), where z and the plateaus of k_a, k_b near the faces can be read." + bound
     )
 
 
 # --- what the paper leaves out ----------------------------------------------------------------------------
 
 
-def fig_xi(summary: dict, merged: pd.DataFrame, path: Path, window: tuple) -> FigureInfo:
+def fig_xi(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     """ξ_i(t) with ±1 (the barrier) and ± the bound factor."""
-    t, xi = merged["t"].to_numpy(), _axes(merged, "xi")
-    bf = (summary.get("theory") or {}).get("bound_factor")
-    fig, axs = _new(1, 2.4)
-    ax = axs[0, 0]
+    m = rd.merged
+    t, xi = m["t"].to_numpy(), _axes(m, "xi")
+    bf = rd.theory.get("bound_factor")
+    fig, ax = _single(ax, 2.4)
     _lines(ax, t, xi, "$\\xi_{{{i}}}$", lw=1.0)
     for s in (1, -1):
         ax.axhline(s, color="#b00020", lw=0.9)
-    _marks(ax, window)
-    _event(ax, summary)
+    _decorate(ax, rd)
     ax.set_ylim(-1.08, 1.08)
-    _time_axis(ax, t)
-    ax.set_xlabel("$t$ (s)")
+    _time_label(ax, t)
     ax.set_ylabel(r"$\xi_i$ (–)")
     _legend_top(ax, xi.shape[1])
-    _save(fig, path)
     extra = "" if bf is None else f" Theorem 1 (i) bounds |ξ_i| by {bf:.6g}."
-    return FigureInfo(f"figures/{path.name}", "Normalised errors ξ_i",
-                      "ξ_i = z_i/k_b,i (z_i > 0) or z_i/k_a,i (z_i ≤ 0) of (20)–(21); the barrier is |ξ_i| = 1 "
-                      "(red)." + extra)  # fmt: skip
+    return fig, ("ξ_i = z_i/k_b,i (z_i > 0) or z_i/k_a,i (z_i ≤ 0) of (20)–(21); the barrier is |ξ_i| = 1 (red)."
+                 + extra)  # fmt: skip
 
 
-def fig_lyapunov(summary: dict, merged: pd.DataFrame, path: Path, window: tuple) -> FigureInfo:
+def fig_lyapunov(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     """V_2(t) against its certificate, and the slack of (34)."""
-    t, V, dV = merged["t"].to_numpy(), merged["V_2"].to_numpy(), merged["dV_2"].to_numpy()
-    th = summary.get("theory") or {}
+    m = rd.merged
+    t, V, dV = m["t"].to_numpy(), m["V_2"].to_numpy(), m["dV_2"].to_numpy()
+    th = rd.theory
     ok = bool(th.get("applicable"))
-    fig, axs = _new(2 if ok else 1, 4.2 if ok else 2.4)
-    ax = axs[0, 0]
-    ax.plot(t, V, color="black", lw=1.1, label="$V_2$")
+    if ok:
+        _one_panel_only("lyapunov", ax)
+        fig, axs = _grid(2, 4.2)
+        ax = axs[0, 0]
+    else:
+        fig, ax = _single(ax, 2.4)
+        axs = np.array([[ax]])
+    _plot(ax, t, V, color="black", lw=1.1, label="$V_2$")
     cap = "V_2(t) of (28)."
     if ok:
         mu, c, V0 = th["mu"], th["c"], th["V2_0"]
@@ -334,145 +518,254 @@ def fig_lyapunov(summary: dict, merged: pd.DataFrame, path: Path, window: tuple)
         dt = np.diff(tk)
         sim = (np.diff(Vk) - dt * (c - mu * 0.5 * (Vk[1:] + Vk[:-1]))) / dt
         closed = dV + mu * V - c
-        ax2.plot(t, closed, color="0.6", lw=0.7, label="closed form of (29)")
-        ax2.plot(0.5 * (tk[1:] + tk[:-1]), sim, color="black", lw=0.8, label="simulated $V_2$ (interval means)")
+        _plot(ax2, t, closed, color="0.6", lw=0.7, label="closed form of (29)")
+        _plot(ax2, 0.5 * (tk[1:] + tk[:-1]), sim, color="black", lw=0.8, label="simulated $V_2$ (interval means)")
         ax2.axhline(0.0, color="#b00020", lw=0.9)
         ax2.set_yscale("symlog", linthresh=1e-4)
         low = np.nanmin(np.concatenate([sim, closed])) if len(sim) else -1.0
         ax2.set_ylim(min(-1e-3, 2.0 * low), 1e-2)
-        ax2.set_ylabel(r"$\dot V_2+\mu V_2-c$")
+        ax2.set_ylabel(r"$\dot V_2+\mu V_2-c$ (1/s)")
         ax2.legend(loc="lower right", fontsize=8, frameon=False)
-        _marks(ax2, window)
-        cap = (f"V_2(t) of (28) (black) below its certificate (dashed; μ = {mu:.4g}, c = {c:.4g}, c/μ = {c / mu:.4g}) "
-               "and the paper's constant bound V_2(0) + c/μ (dotted). Below: dV_2/dt + μV_2 − c, which (34) keeps "
-               "≤ 0, from the simulated V_2 (mean over each interval between samples and steps: what the check "
-               "judges) and from the closed form of (29) (grey; ≤ 0 by algebra); symmetric-log scale.")  # fmt: skip
-    else:
+        _marks(ax2, rd.window)
+        cap = (f"V_2(t) of (28) (black) below its certificate (dashed; μ = {mu:.4g} 1/s, c = {c:.4g} 1/s, "
+               f"c/μ = {c / mu:.4g}) and the paper's constant bound V_2(0) + c/μ (dotted). Below: dV_2/dt + μV_2 − c, "
+               "which (34) keeps ≤ 0, from the simulated V_2 (mean over each interval between samples and steps: "
+               "what the check judges) and from the closed form of (29) (grey; ≤ 0 by algebra); symmetric-log "
+               "scale.")  # fmt: skip
+    elif th:
         cap += " Theorem 1 does not apply (" + "; ".join(th.get("missing", [])) + "): no certificate."
-    _marks(ax, window)
-    _event(ax, summary)
-    ax.set_ylabel("$V_2$")
+    else:
+        cap += " No Theorem 1 constants (checks not evaluated): no certificate."
+    _decorate(ax, rd)
+    ax.set_ylabel("$V_2$ (–)")
     _legend_top(ax, 4 if ok else 1)
-    axs[-1, 0].set_xlabel("$t$ (s)")
-    _time_axis(axs[-1, 0], t)
-    _save(fig, path)
-    return FigureInfo(f"figures/{path.name}", "Lyapunov function and certificate", cap)
+    _time_label(axs[-1, 0], t)
+    return fig, cap
 
 
-def fig_theta(summary: dict, data: pd.DataFrame, path: Path, window: tuple) -> FigureInfo:
+def _param_unit(name: str) -> str:
+    """SI unit of a named parameter of θ: masses m*, viscous fv_* (N·m·s/rad), Coulomb fc_* (N·m); else SI."""
+    if name.startswith("fv_"):
+        return "N·m·s/rad"
+    if name.startswith("fc_"):
+        return "N·m"
+    if name.startswith("m"):
+        return "kg"
+    return "SI"
+
+
+def fig_theta(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     """θ̂_j(t) against the true θ_j."""
+    data = rd.data
     t, th_hat = data["t"].to_numpy(), _axes(data, "theta_hat")
-    th = summary.get("theory") or {}
-    true = th.get("theta_true") or []
-    names = th.get("param_names") or [f"θ{j + 1}" for j in range(th_hat.shape[1])]
-    fig, axs = _new(1, 2.5)
-    ax = axs[0, 0]
+    true = rd.theory.get("theta_true") or []
+    names = rd.theory.get("param_names") or [f"θ{j + 1}" for j in range(th_hat.shape[1])]
+    units = sorted({_param_unit(str(n)) for n in names})
+    fig, ax = _single(ax, 2.5)
     colors = ["#1f4fd1", "#d62020", "#2a9d3a", "#8e44ad", "#e67e22", "#17a2b8"]
     for j in range(th_hat.shape[1]):
         col = colors[j % len(colors)]
-        ax.plot(t, th_hat[:, j], color=col, lw=1.1, label=f"$\\hat\\theta_{{{j + 1}}}$ ({names[j]})")
+        _plot(ax, t, th_hat[:, j], color=col, lw=1.1, label=f"$\\hat\\theta_{{{j + 1}}}$ ({names[j]})")
         if j < len(true):
             ax.axhline(true[j], color=col, lw=0.8, ls="--", label=f"$\\theta_{{{j + 1}}}$ true")
-    _marks(ax, window)
-    _event(ax, summary)
-    _time_axis(ax, t)
-    ax.set_xlabel("$t$ (s)")
-    ax.set_ylabel("parameter estimate (SI)")
+    _decorate(ax, rd)
+    _time_label(ax, t)
+    ax.set_ylabel("parameter estimate (" + ", ".join(units) + ")")
     _legend_top(ax, min(4, th_hat.shape[1] + len(true)))
-    _save(fig, path)
-    tv = ", ".join(f"{n} = {v:g}" for n, v in zip(names, true, strict=False))
-    return FigureInfo(f"figures/{path.name}", "Parameter estimates",
-                      f"The estimates θ̂(t) (solid) and the true parameters (dashed: {tv}). With σ-modification θ̂ "
-                      "need not converge to θ; the theorem only needs it bounded.")  # fmt: skip
+    tv = ", ".join(f"{n} = {v:g} {_param_unit(str(n))}" for n, v in zip(names, true, strict=False))
+    return fig, (f"The estimates θ̂(t) (solid) and the true parameters (dashed: {tv}). With σ-modification θ̂ need "
+                 "not converge to θ; the theorem only needs it bounded.")  # fmt: skip
 
 
-def fig_tau(summary: dict, merged: pd.DataFrame, path: Path, window: tuple) -> FigureInfo:
+def fig_tau(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     """Joint torques τ_i(t) (samples and steps: the spikes near the faces last microseconds)."""
-    t, tau = merged["t"].to_numpy(), _axes(merged, "tau")
-    fig, axs = _new(1, 2.4)
-    ax = axs[0, 0]
+    m = rd.merged
+    t, tau = m["t"].to_numpy(), _axes(m, "tau")
+    fig, ax = _single(ax, 2.4)
     _lines(ax, t, tau, "$\\tau_{{{i}}}$", lw=0.9)
-    _marks(ax, window)
-    _event(ax, summary)
+    _decorate(ax, rd)
     _time_axis(ax, t)
     typical = float(np.nanpercentile(np.abs(tau), 99)) if tau.size else 0.0
     peak = float(np.nanmax(np.abs(tau))) if tau.size else 0.0
     if typical > 0 and peak > 10 * typical:
         # microsecond spikes would flatten the rest: linear up to the 99th percentile, logarithmic beyond
         ax.set_yscale("symlog", linthresh=typical, linscale=2.0)
-    ax.set_xlabel("$t$ (s)")
+    _time_label(ax, t)
     ax.set_ylabel("torque (N·m)")
     _legend_top(ax, tau.shape[1])
-    _save(fig, path)
-    return FigureInfo(f"figures/{path.name}", "Joint torques",
-                      "The control torques τ = Jᵀf of (32), from output samples and every integration step: the "
-                      "spikes are the barrier term g (33) acting for microseconds where x approaches a face; τ also "
-                      "jumps where x̄_r enters the saturation band ((13) is C¹ but not C²). When spikes dominate, the "
-                      "axis is linear up to the 99th percentile of |τ| and logarithmic beyond.")  # fmt: skip
+    return fig, ("The control torques τ = Jᵀf of (32), from output samples and every integration step: the spikes "
+                 "are the barrier term g (33) acting for microseconds where x approaches a face; τ also jumps where "
+                 "x̄_r enters the saturation band ((13) is C¹ but not C²). When spikes dominate, the axis is linear "
+                 "up to the 99th percentile of |τ| and logarithmic beyond.")  # fmt: skip
 
 
-def fig_margins(summary: dict, merged: pd.DataFrame, path: Path, window: tuple) -> FigureInfo:
+def fig_margins(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     """Distances to the box, k_c − |x_i|, and the barrier limits min(k_a, k_b), log scale."""
-    t = merged["t"].to_numpy()
-    x, ka, kb = _axes(merged, "x"), _axes(merged, "k_a"), _axes(merged, "k_b")
+    _one_panel_only("margins", ax)
+    m_ = rd.merged
+    t = m_["t"].to_numpy()
+    x, ka, kb = _axes(m_, "x"), _axes(m_, "k_a"), _axes(m_, "k_b")
     n = x.shape[1]
-    k_c = _half_widths(summary, n)
-    res = summary["scenario"]["simulation"].get("k_resolution")
-    fig, axs = _new(2, 4.4)
+    k_c = _half_widths(rd.summary, n)
+    res = rd.scenario["simulation"].get("k_resolution")
+    fig, axs = _grid(2, 4.4, gap=0.4)
     styles = ["-", "--", "-."]
     with np.errstate(all="ignore"):
         m = k_c - np.abs(x)
         k = np.minimum(ka, kb)
     for i in range(n):
-        axs[0, 0].plot(t, np.where(m[:, i] > 0, m[:, i], np.nan), color="black", ls=styles[i % 3], lw=0.9,
-                       label=f"$k_{{c,{i + 1}}}-|x_{{{i + 1}}}|$")  # fmt: skip
-        axs[1, 0].plot(t, np.where(k[:, i] > 0, k[:, i], np.nan), color="black", ls=styles[i % 3], lw=0.9,
-                       label=f"$\\min(k_{{a,{i + 1}}},k_{{b,{i + 1}}})$")  # fmt: skip
+        _plot(axs[0, 0], t, np.where(m[:, i] > 0, m[:, i], np.nan), color="black", ls=styles[i % 3], lw=0.9,
+              label=f"$k_{{c,{i + 1}}}-|x_{{{i + 1}}}|$")  # fmt: skip
+        _plot(axs[1, 0], t, np.where(k[:, i] > 0, k[:, i], np.nan), color="black", ls=styles[i % 3], lw=0.9,
+              label=f"$\\min(k_{{a,{i + 1}}},k_{{b,{i + 1}}})$")  # fmt: skip
     if res:
         axs[1, 0].axhline(res, color="#b00020", lw=0.9, label=r"$k_\mathrm{res}$")
-    for ax in axs[:, 0]:
-        ax.set_yscale("log")
-        _marks(ax, window)
-        _event(ax, summary)
-        _legend_top(ax, n + 1)
+    for ax_ in axs[:, 0]:
+        ax_.set_yscale("log")
+        _decorate(ax_, rd)
+        _legend_top(ax_, n + 1)
     axs[0, 0].set_ylabel("margin to the box (m)")
     axs[1, 0].set_ylabel("barrier limit (m)")
-    axs[-1, 0].set_xlabel("$t$ (s)")
-    _time_axis(axs[-1, 0], t)
-    _save(fig, path)
-    mm = (summary.get("metrics") or {}).get("min_constraint_margin")
+    _time_label(axs[-1, 0], t)
+    mm = (rd.summary.get("metrics") or {}).get("min_constraint_margin")
     extra = "" if not mm else " Smallest margins: " + ", ".join(f"{v:.3g} m" for v in mm) + "."
-    return FigureInfo(f"figures/{path.name}", "Margins to the box",
-                      "Distance of the end-effector to the faces of the box (top) and the smaller barrier limit "
-                      "(bottom), log scale, from output samples and every integration step; the red line is the "
-                      "smallest limit double precision resolves." + extra)  # fmt: skip
+    return fig, ("Distance of the end-effector to the faces of the box (top) and the smaller barrier limit (bottom), "
+                 "log scale, from output samples and every integration step; the red line is the smallest limit "
+                 "double precision resolves." + extra)  # fmt: skip
 
 
-def fig_steps(summary: dict, steps: pd.DataFrame, path: Path, window: tuple) -> FigureInfo | None:
-    """Accepted step sizes of the integrator."""
+def fig_steps(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str] | None:
+    """Accepted step sizes of the integrator (None when fewer than three steps were logged)."""
+    steps = rd.steps
     if len(steps) < 3:
         return None
     t = steps["t"].to_numpy()
     h = np.diff(t)
-    fig, axs = _new(1, 2.3)
-    ax = axs[0, 0]
-    ax.plot(t[1:], h, color="black", lw=0.7)
+    fig, ax = _single(ax, 2.3)
+    _plot(ax, t[1:], h, color="black", lw=0.7)
     ax.set_yscale("log")
-    _marks(ax, window)
-    _event(ax, summary)
-    _time_axis(ax, np.array([0.0, t[-1]]))
+    _decorate(ax, rd)
     ax.set_xlabel("$t$ (s)")
+    _time_axis(ax, np.array([0.0, t[-1]]))
     ax.set_ylabel("step size (s)")
-    _save(fig, path)
-    s = summary.get("solver") or {}
+    s = rd.summary.get("solver") or {}
     rej = f"{s.get('steps_rejected_error', '?')} rejected by error control, {s.get('steps_rejected_domain', '?')} " \
           "rejected for leaving the domain (|ξ| ≥ 1 or the box)"  # fmt: skip
-    return FigureInfo(f"figures/{path.name}", "Integrator step sizes",
-                      f"Accepted step sizes of the adaptive integrator ({s.get('engine', '?')} engine, "
-                      f"{s.get('steps_accepted', len(t))} accepted steps; {rej}).")  # fmt: skip
+    return fig, (f"Accepted step sizes of the adaptive integrator ({s.get('engine', '?')} engine, "
+                 f"{s.get('steps_accepted', len(t))} accepted steps; {rej}).")  # fmt: skip
 
 
-def make_figures(summary: dict, data: pd.DataFrame, steps: pd.DataFrame, fig_dir: Path) -> list[FigureInfo]:
+# --- the table of figures ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FigureSpec:
+    """One figure of the report: its name (for :func:`plot`), file stem, title and drawing function."""
+
+    name: str
+    stem: str
+    title: str
+    draw: Callable[[RunData, Any], tuple[Figure, str] | None]
+    single_panel: bool  # whether ``ax=`` is accepted (for n = 2)
+
+
+FIGURES: dict[str, FigureSpec] = {
+    s.name: s
+    for s in (
+        FigureSpec("force", "fig3_force", "Fig. 3 — external force", fig_force, True),
+        FigureSpec("reference", "fig4_reference", "Fig. 4 — shaped reference", fig_reference, False),
+        FigureSpec("path", "fig5_path", "Fig. 5 — path in the constrained task space", fig_path, True),
+        FigureSpec("errors", "fig6_errors", "Fig. 6 — tracking errors and barriers", fig_errors, False),
+        FigureSpec("xi", "xi", "Normalised errors ξ_i", fig_xi, True),
+        FigureSpec("lyapunov", "lyapunov", "Lyapunov function and certificate", fig_lyapunov, False),
+        FigureSpec("theta", "theta", "Parameter estimates", fig_theta, True),
+        FigureSpec("tau", "tau", "Joint torques", fig_tau, True),
+        FigureSpec("margins", "margins", "Margins to the box", fig_margins, False),
+        FigureSpec("steps", "steps", "Integrator step sizes", fig_steps, True),
+    )
+}
+DEFAULT_FIGURE = "errors"
+
+
+def _draw(spec: FigureSpec, rd: RunData, ax: Axes | None) -> tuple[Figure, str] | None:
+    import matplotlib
+
+    with matplotlib.rc_context(STYLE), np.errstate(all="ignore"):
+        return spec.draw(rd, ax)
+
+
+def plot(run: Any, name: str | None = None, ax: Axes | None = None) -> Figure:
+    """One report figure of a run, as a matplotlib Figure (for notebooks and scripts).
+
+    Parameters
+    ----------
+    run : Run, path or RunData
+        A run in memory (checks evaluated or not), or a run folder.
+    name : str, optional
+        A key of :data:`FIGURES` (default ``"errors"``, the paper's Fig. 6).
+    ax : matplotlib Axes, optional
+        Draw into this Axes (one-panel figures only: force, path for n = 2, xi, theta, tau, steps, and lyapunov
+        when Theorem 1 does not apply).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The figure drawn (``ax.figure`` when ``ax`` is given).
+
+    Raises
+    ------
+    KeyError
+        For an unknown figure name (the message lists the names).
+    ValueError
+        For ``ax=`` with a figure of several panels, or a figure the run has no data for.
+    """
+    name = DEFAULT_FIGURE if name is None else name
+    if name not in FIGURES:
+        raise KeyError(f"no figure {name!r}; figures: {', '.join(FIGURES)}")
+    out = _draw(FIGURES[name], run_data(run), ax)
+    if out is None:
+        raise ValueError(f"figure {name!r} has no data for this run (fewer than three integration steps logged)")
+    return out[0]
+
+
+def save_figure(fig: Figure, stem: Path, formats: Sequence[str] = ("png",)) -> list[Path]:
+    """Save a figure as ``stem.<format>`` for each format (png at 200 dpi, svg, pdf; no dates embedded)."""
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    out = []
+    for fmt in formats:
+        path = stem.with_name(f"{stem.name}.{fmt}")
+        fig.savefig(path, format=fmt, dpi=DPI, metadata=_METADATA[fmt])
+        out.append(path)
+    return out
+
+
+def check_formats(formats: Sequence[str]) -> tuple[str, ...]:
+    """The figure formats, validated (a ValueError names the bad one and the valid ones)."""
+    out = tuple(dict.fromkeys(f.strip().lower() for f in formats if f.strip()))
+    bad = [f for f in out if f not in FORMATS]
+    if bad or not out:
+        raise ValueError(f"figure format {', '.join(bad) or '(none)'} not supported; choose from {', '.join(FORMATS)}")
+    return out
+
+
+def render_one(rd: RunData, name: str, fig_dir: Path, formats: Sequence[str]) -> FigureInfo | None:
+    """Draw one figure of :data:`FIGURES` and save it into ``fig_dir``."""
+    spec = FIGURES[name]
+    out = _draw(spec, rd, None)
+    if out is None:
+        return None
+    fig, caption = out
+    paths = save_figure(fig, Path(fig_dir) / spec.stem, formats)
+    files = [f"{Path(fig_dir).name}/{p.name}" for p in paths]
+    shown = next((f for f in files if f.endswith((".png", ".svg"))), files[0])
+    return FigureInfo(shown, spec.title, caption, files)
+
+
+def make_figures(
+    summary: dict, data: pd.DataFrame, steps: pd.DataFrame, fig_dir: Path, formats: Sequence[str] = ("png",),
+    workers: int | None = None,
+) -> list[FigureInfo]:
     """Draw every figure of a run into ``fig_dir``; return them in report order.
 
     Parameters
@@ -482,24 +775,70 @@ def make_figures(summary: dict, data: pd.DataFrame, steps: pd.DataFrame, fig_dir
     data, steps : DataFrame
         Time series at the output samples and at the accepted integration steps.
     fig_dir : Path
-        Folder to write the PNGs into (created).
+        Folder to write the figures into (created).
+    formats : sequence of str
+        Any of ``png``, ``svg``, ``pdf``.
+    workers : int, optional
+        Processes drawing the figures (forked, so the data is not copied); default :func:`default_workers`.
     """
-    import matplotlib
-
+    formats = check_formats(formats)
     fig_dir = Path(fig_dir)
     fig_dir.mkdir(parents=True, exist_ok=True)
-    merged = _merged(data, steps)
-    window = force_window(data)
-    out: list[FigureInfo | None] = []
-    with matplotlib.rc_context(STYLE), np.errstate(all="ignore"):
-        out.append(fig_force(summary, data, fig_dir / "fig3_force.png", window))
-        out.append(fig_reference(summary, data, fig_dir / "fig4_reference.png", window))
-        out.append(fig_path(summary, data, fig_dir / "fig5_path.png", window))
-        out.append(fig_errors(summary, merged, fig_dir / "fig6_errors.png", window))
-        out.append(fig_xi(summary, merged, fig_dir / "xi.png", window))
-        out.append(fig_lyapunov(summary, merged, fig_dir / "lyapunov.png", window))
-        out.append(fig_theta(summary, data, fig_dir / "theta.png", window))
-        out.append(fig_tau(summary, merged, fig_dir / "tau.png", window))
-        out.append(fig_margins(summary, merged, fig_dir / "margins.png", window))
-        out.append(fig_steps(summary, steps, fig_dir / "steps.png", window))
+    rd = RunData(summary, data, steps)
+    workers = default_workers() if workers is None else max(1, int(workers))
+    if workers > 1:
+        rd.merged  # noqa: B018 - computed once, before the fork, for every worker
+        _warm()
+        import multiprocessing as mp
+
+        _JOB.update(rd=rd, fig_dir=fig_dir, formats=formats)
+        try:
+            with mp.get_context("fork").Pool(min(workers, len(FIGURES))) as pool:
+                # costliest first, one at a time: the two workers finish together
+                names = sorted(FIGURES, key=lambda n: -_COST.get(n, 1))
+                done = dict(zip(names, pool.map(_render_job, names, chunksize=1), strict=True))
+        finally:
+            _JOB.clear()
+        out = [done[name] for name in FIGURES]
+    else:
+        out = [render_one(rd, name, fig_dir, formats) for name in FIGURES]
     return [f for f in out if f is not None]
+
+
+# relative drawing cost of the figures (measured on the paper run), for scheduling them on the workers
+_COST = {"errors": 5, "margins": 4, "lyapunov": 3, "path": 3, "reference": 2}
+_JOB: dict[str, Any] = {}  # what a forked worker inherits: the run data, the folder and the formats
+
+
+def _warm() -> None:
+    """Load what every figure needs (matplotlib, the fonts, the mathtext grammar) once, before forking."""
+    import matplotlib
+
+    fig = _new_figure(1.0, 1.0)
+    with matplotlib.rc_context(STYLE):
+        fig.text(0.5, 0.5, "$t$ (s)")
+        fig.canvas.draw()
+
+
+def _render_job(name: str) -> FigureInfo | None:
+    return render_one(_JOB["rd"], name, _JOB["fig_dir"], _JOB["formats"])
+
+
+def default_workers() -> int:
+    """Processes to draw a report's figures with: 2 when the machine has two cores and this process may fork
+    (the main process of a POSIX system; not a pool worker, which renders reports in parallel already), else 1.
+
+    ``BLFRUN_REPORT_WORKERS`` overrides it (1 draws in this process).
+    """
+    import multiprocessing as mp
+    import os
+
+    env = os.environ.get("BLFRUN_REPORT_WORKERS")
+    if env is not None:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            return 1
+    if "fork" not in mp.get_all_start_methods() or mp.parent_process() is not None:
+        return 1
+    return 2 if (os.cpu_count() or 1) >= 2 else 1

@@ -169,6 +169,17 @@ def _toml_value(v: Any) -> str:
     return json.dumps(str(v))
 
 
+def _figure(f: FigureInfo) -> str:
+    """A figure with its caption; the image shown is PNG (else SVG), the other formats are linked."""
+    img = (f'<img src="{_e(f.file)}" alt="{_e(f.title)}"/>' if f.file.endswith((".png", ".svg"))
+           else f'<a href="{_e(f.file)}">{_e(f.title)} ({_e(f.file.rsplit(".", 1)[-1].upper())})</a>')  # fmt: skip
+    others = [x for x in f.files if x != f.file]
+    links = "" if not others else " " + " · ".join(
+        f'<a href="{_e(x)}">{_e(x.rsplit(".", 1)[-1].upper())}</a>' for x in others
+    )
+    return f"<figure>{img}<figcaption><b>{_e(f.title)}.</b> {_e(f.caption)}{links}</figcaption></figure>"
+
+
 def render_html(summary: dict, checks: list[dict], figures: list[FigureInfo], animation: str | None = None) -> str:
     """The report page of one run.
 
@@ -216,8 +227,7 @@ def render_html(summary: dict, checks: list[dict], figures: list[FigureInfo], an
     body += ['<h2 id="theory">Theorem 1 constants</h2>', _theory_section(summary.get("theory") or {})]
     body.append('<h2 id="figures">Figures</h2>')
     for f in figures:
-        body.append(f'<figure><img src="{_e(f.file)}" alt="{_e(f.title)}"/><figcaption><b>{_e(f.title)}.</b> '
-                    f"{_e(f.caption)}</figcaption></figure>")  # fmt: skip
+        body.append(_figure(f))
     if animation:
         body += ['<h2 id="animation">Animation</h2>',
                  f'<figure><img src="{_e(animation)}" alt="animation of the arm"/><figcaption>The arm in the box: '
