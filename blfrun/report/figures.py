@@ -30,6 +30,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from blfrun.report.units import param_unit
+
 if TYPE_CHECKING:
     import pandas as pd
     from matplotlib.axes import Axes
@@ -543,24 +545,13 @@ def fig_lyapunov(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     return fig, cap
 
 
-def _param_unit(name: str) -> str:
-    """SI unit of a named parameter of θ: masses m*, viscous fv_* (N·m·s/rad), Coulomb fc_* (N·m); else SI."""
-    if name.startswith("fv_"):
-        return "N·m·s/rad"
-    if name.startswith("fc_"):
-        return "N·m"
-    if name.startswith("m"):
-        return "kg"
-    return "SI"
-
-
 def fig_theta(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     """θ̂_j(t) against the true θ_j."""
     data = rd.data
     t, th_hat = data["t"].to_numpy(), _axes(data, "theta_hat")
     true = rd.theory.get("theta_true") or []
     names = rd.theory.get("param_names") or [f"θ{j + 1}" for j in range(th_hat.shape[1])]
-    units = sorted({_param_unit(str(n)) for n in names})
+    units = sorted({param_unit(str(n)) for n in names})
     fig, ax = _single(ax, 2.5)
     colors = ["#1f4fd1", "#d62020", "#2a9d3a", "#8e44ad", "#e67e22", "#17a2b8"]
     for j in range(th_hat.shape[1]):
@@ -572,7 +563,7 @@ def fig_theta(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     _time_label(ax, t)
     ax.set_ylabel("parameter estimate (" + ", ".join(units) + ")")
     _legend_top(ax, min(4, th_hat.shape[1] + len(true)))
-    tv = ", ".join(f"{n} = {v:g} {_param_unit(str(n))}" for n, v in zip(names, true, strict=False))
+    tv = ", ".join(f"{n} = {v:g} {param_unit(str(n))}" for n, v in zip(names, true, strict=False))
     return fig, (f"The estimates θ̂(t) (solid) and the true parameters (dashed: {tv}). With σ-modification θ̂ need "
                  "not converge to θ; the theorem only needs it bounded.")  # fmt: skip
 

@@ -16,7 +16,7 @@ from typing import Any
 
 from blfrun.report.figures import FigureInfo
 
-__all__ = ["render_html", "to_toml"]
+__all__ = ["render_html", "to_toml", "metrics_table"]
 
 CSS = """
 body { font-family: Georgia, 'Times New Roman', serif; max-width: 70em; margin: 1.5em auto; padding: 0 1em;
@@ -70,6 +70,19 @@ def _kv_table(items: Iterable[tuple[str, Any]]) -> str:
     )
 
 
+def _unit_table(items: Iterable[tuple[str, Any, str]]) -> str:
+    """A quantity / value / unit table (SI units; "–" for a dimensionless quantity)."""
+    return _table(("quantity", "value", "unit"), ([f"<td>{_e(k)}</td>", f'<td class="num">{_e(_num(v))}</td>',
+                                                  f"<td>{_e(u)}</td>"] for k, v, u in items))  # fmt: skip
+
+
+def metrics_table(metrics: dict, param_names: list[str] | None = None) -> str:
+    """The metrics (or solver statistics) with their units."""
+    from blfrun.report.units import metric_unit
+
+    return _unit_table((k, v, metric_unit(k, param_names)) for k, v in metrics.items())
+
+
 def _checks_table(checks: list[dict]) -> str:
     from blfrun.checks import format_limit, format_value
 
@@ -105,32 +118,33 @@ def _theory_section(th: dict) -> str:
     box = th.get("box", {})
     kl = th.get("k_limits", {})
     env = kl.get("scenario", {})
-    items: list[tuple[str, Any]] = [
-        ("Theorem 1 applies", th.get("applicable")),
-        ("μ of (35)", th.get("mu")),
-        ("  active term", (th.get("mu_terms") or {}).get("active")),
-        ("  2κ_z,i", (th.get("mu_terms") or {}).get("2*kappa_z")),
-        ("  2λ_min(K_v − ½I)/λ_max(M_x)", (th.get("mu_terms") or {}).get("2*lambda_min(K_v-I/2)/lambda_max(M_x)")),
-        ("  σ/λ_max(Γ⁻¹)", (th.get("mu_terms") or {}).get("sigma/lambda_max(Gamma^-1)")),
-        ("c = (σ/2)‖θ‖² (true θ)", th.get("c")),
-        ("c/μ", th.get("c_over_mu")),
-        ("V_2(0) of (28)", th.get("V2_0")),
-        ("λ_max(M_x) over the box", th.get("lambda_max_Mx")),
-        ("bound factor sqrt(1 − e^{−2(V_2(0)+c/μ)})", th.get("bound_factor")),
-        ("smallest singular value of J over the box (m/rad)", box.get("sigma_min_J")),
-        ("a-priori min k_a per axis (m)", env.get("min_k_a")),
-        ("a-priori min k_b per axis (m)", env.get("min_k_b")),
-        ("worst-case min k under ‖f_e‖ ≤ F_e (m)", (kl.get("worst_case_F_e") or {}).get("min_k")),
-        ("admittance ‖h‖₁ per axis (m/N)", kl.get("l1_gain")),
-        ("Remark 1: feasible fraction of the box", (th.get("remark_1") or {}).get("fraction")),
-    ]
-    parts = [_kv_table(items)]
+    items: list[tuple[str, Any, str]] = [
+        ("Theorem 1 applies", th.get("applicable"), ""),
+        ("μ of (35)", th.get("mu"), "1/s"),
+        ("  active term", (th.get("mu_terms") or {}).get("active"), ""),
+        ("  2κ_z,i", (th.get("mu_terms") or {}).get("2*kappa_z"), "1/s"),
+        ("  2λ_min(K_v − ½I)/λ_max(M_x)", (th.get("mu_terms") or {}).get("2*lambda_min(K_v-I/2)/lambda_max(M_x)"),
+         "1/s"),
+        ("  σ/λ_max(Γ⁻¹)", (th.get("mu_terms") or {}).get("sigma/lambda_max(Gamma^-1)"), "1/s"),
+        ("c = (σ/2)‖θ‖² (true θ)", th.get("c"), "1/s (V₂ per second)"),
+        ("c/μ", th.get("c_over_mu"), "– (as V₂)"),
+        ("V_2(0) of (28)", th.get("V2_0"), "– (SI terms of (28))"),
+        ("λ_max(M_x) over the box", th.get("lambda_max_Mx"), "kg"),
+        ("bound factor sqrt(1 − e^{−2(V_2(0)+c/μ)})", th.get("bound_factor"), "–"),
+        ("smallest singular value of J over the box", box.get("sigma_min_J"), "m/rad"),
+        ("a-priori min k_a per axis", env.get("min_k_a"), "m"),
+        ("a-priori min k_b per axis", env.get("min_k_b"), "m"),
+        ("worst-case min k under ‖f_e‖ ≤ F_e", (kl.get("worst_case_F_e") or {}).get("min_k"), "m"),
+        ("admittance ‖h‖₁ per axis", kl.get("l1_gain"), "m/N"),
+        ("Remark 1: feasible fraction of the box", (th.get("remark_1") or {}).get("fraction"), "–"),
+    ]  # fmt: skip
+    parts = [_unit_table(items)]
     if th.get("missing"):
         parts.append("<p>Missing hypotheses of Theorem 1:</p><ul>" + "".join(f"<li>{_e(m)}</li>" for m in th["missing"])
                      + "</ul>")  # fmt: skip
     grid_max, where = _e(_num(box.get("lambda_max_Mx_grid"))), _e(_num(box.get("argmax_Mx_x")))
     parts.append(f'<p class="small">λ_max(M_x) and σ(J): {_e(box.get("method", ""))}; grid maximum of λ_max(M_x) '
-                 f"{grid_max}; maximum at x = {where} m.</p>")  # fmt: skip
+                 f"{grid_max} kg; maximum at x = {where} m.</p>")  # fmt: skip
     return "\n".join(parts)
 
 
@@ -233,8 +247,9 @@ def render_html(summary: dict, checks: list[dict], figures: list[FigureInfo], an
                  f'<figure><img src="{_e(animation)}" alt="animation of the arm"/><figcaption>The arm in the box: '
                  "end-effector x (black), reference x_r (red), desired x_d (blue), force f_e (green arrow)."
                  "</figcaption></figure>"]  # fmt: skip
-    body += ['<h2 id="metrics">Metrics</h2>', _kv_table(sorted(metrics.items())),
-             "<h3>Solver</h3>", _kv_table(solver.items()),
+    params = (summary.get("theory") or {}).get("param_names")
+    body += ['<h2 id="metrics">Metrics</h2>', metrics_table(dict(sorted(metrics.items())), params),
+             "<h3>Solver</h3>", metrics_table(solver),
              '<h2 id="provenance">Provenance</h2>', _kv_table(prov.items()),
              '<h2 id="scenario">Resolved scenario</h2>', f"<pre>{_e(to_toml(sc))}</pre>"]  # fmt: skip
     return (
