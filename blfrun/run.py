@@ -126,6 +126,17 @@ class Run:
             "scenario": self.scenario.resolved_dict(),
         }
 
+    def plot(self, name: str | None = None, ax: Any = None) -> Any:
+        """A report figure of this run as a matplotlib Figure (see :func:`blfrun.report.figures.plot`)."""
+        from blfrun.report.figures import plot
+
+        return plot(self, name, ax)
+
+    def _repr_html_(self) -> str:
+        from blfrun.report.notebook import run_html
+
+        return run_html(self)
+
 
 def write_run(run: Run, out_dir: Path) -> Path:
     """Write ``timeseries.csv``, ``steps.csv``, ``scenario.toml``-equivalent JSON and ``summary.json``.

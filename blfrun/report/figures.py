@@ -721,13 +721,16 @@ def plot(run: Any, name: str | None = None, ax: Axes | None = None) -> Figure:
 
 def save_figure(fig: Figure, stem: Path, formats: Sequence[str] = ("png",)) -> list[Path]:
     """Save a figure as ``stem.<format>`` for each format (png at 200 dpi, svg, pdf; no dates embedded)."""
+    import matplotlib
+
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     out = []
-    for fmt in formats:
-        path = stem.with_name(f"{stem.name}.{fmt}")
-        fig.savefig(path, format=fmt, dpi=DPI, metadata=_METADATA[fmt])
-        out.append(path)
+    with matplotlib.rc_context({"svg.hashsalt": STYLE["svg.hashsalt"]}):  # SVG ids from content, not chance
+        for fmt in formats:
+            path = stem.with_name(f"{stem.name}.{fmt}")
+            fig.savefig(path, format=fmt, dpi=DPI, metadata=_METADATA[fmt])
+            out.append(path)
     return out
 
 

@@ -44,6 +44,11 @@ class SweepResult:
     skipped: int  # runs found finished in the store
     report: Path | None = None
 
+    def _repr_html_(self) -> str:
+        from blfrun.report.notebook import sweep_html
+
+        return sweep_html(self)
+
 
 def default_sweep_dir(sweep: Sweep, root: Path = SWEEPS_DIR) -> Path:
     """``reports/sweeps/<sweep name>``."""

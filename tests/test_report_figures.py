@@ -1,0 +1,125 @@
+"""The figure functions (blfrun.report.figures): one per report figure, returning Figures, thinning that keeps
+extrema, every format, units on the axes, Fig. 6's zoom panel."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+from run_helpers import run_folder, short_run
+
+from blfrun.report import render_report
+from blfrun.report.figures import FIGURES, plot, run_data, thin
+
+
+@pytest.fixture(scope="module")
+def run():
+    return short_run(3.0)
+
+
+@pytest.mark.parametrize("name", list(FIGURES))
+def test_every_figure_is_a_figure(run, name):
+    fig = plot(run, name)
+    assert isinstance(fig, Figure) and fig.axes
+    assert all(ax.lines or ax.patches for ax in fig.axes if ax.get_visible())
+
+
+def test_one_panel_figures_draw_into_a_given_axes(run):
+    for name, spec in FIGURES.items():
+        host = Figure()
+        ax = host.add_subplot()
+        if spec.single_panel:
+            assert plot(run, name, ax=ax) is host and ax.lines
+        else:
+            with pytest.raises(ValueError, match="several panels"):
+                plot(run, name, ax=ax)
+
+
+def test_run_plot_and_folder_draw_the_same(run, tmp_path):
+    folder = run_folder(tmp_path, run)
+    a, b = run.plot("errors"), plot(folder, "errors")
+    assert len(a.axes) == len(b.axes) == 4  # per axis: the paper's linear view and the symmetric-log zoom
+    ya = [ln.get_ydata() for ln in a.axes[1].lines]
+    yb = [ln.get_ydata() for ln in b.axes[1].lines]
+    assert all(np.allclose(p, q, equal_nan=True) for p, q in zip(ya, yb, strict=True))
+    assert run.plot().axes[1].get_yscale() == "symlog"  # the default figure is Fig. 6
+
+
+def test_unknown_figure_lists_the_names(run):
+    with pytest.raises(KeyError, match="errors"):
+        plot(run, "nope")
+    with pytest.raises(TypeError):
+        run_data(42)
+
+
+def test_fig6_zoom_shows_the_smallest_barrier_limit(run):
+    rd = run_data(run)
+    fig = plot(rd, "errors")
+    m = rd.merged
+    for i in range(2):
+        zoom = fig.axes[2 * i + 1]
+        k_min = float(np.minimum(m[f"k_a_{i + 1}"], m[f"k_b_{i + 1}"]).min())
+        lin = zoom.yaxis.get_transform().linthresh
+        assert lin < k_min  # the limit lies in the logarithmic part, where it can be read
+        lo, hi = zoom.get_ylim()
+        assert hi >= m[f"k_b_{i + 1}"].max() and lo <= -m[f"k_a_{i + 1}"].max()
+
+
+def test_theta_axis_is_in_kg(run):
+    assert "kg" in plot(run, "theta").axes[0].get_ylabel()
+
+
+def test_thin_keeps_every_extremum():
+    rng = np.random.default_rng(1)
+    t = np.sort(rng.uniform(0, 40, 200_000))
+    y = np.sin(t) + 1e-3 * rng.standard_normal(t.size)
+    y[12345] = 5.0  # a spike one sample wide
+    y[150_000:150_100] = np.nan
+    tt, yy = thin(t, y, buckets=1000)
+    assert len(tt) < 5000 and np.all(np.diff(tt) >= 0)
+    assert 5.0 in yy and np.nanmin(yy) == np.nanmin(y)
+    assert np.isnan(yy).any()  # the gap stays a gap
+    # every pixel column keeps its own extrema
+    col = np.minimum(((t - t[0]) * (1000 / (t[-1] - t[0]))).astype(int), 999)
+    colk = np.minimum(((tt - t[0]) * (1000 / (t[-1] - t[0]))).astype(int), 999)
+    for c in (0, 321, 999):
+        assert np.nanmax(yy[colk == c]) == np.nanmax(y[col == c])
+        assert np.nanmin(yy[colk == c]) == np.nanmin(y[col == c])
+    short = np.arange(10.0)
+    assert thin(short, short)[0] is not None and len(thin(short, short)[0]) == 10
+
+
+def test_every_format_is_written_and_linked(run, tmp_path):
+    folder = run_folder(tmp_path, run)
+    render_report(folder, figure_formats=("png", "svg", "pdf"))
+    for spec in FIGURES.values():
+        for fmt in ("png", "svg", "pdf"):
+            assert (folder / "figures" / f"{spec.stem}.{fmt}").is_file()
+    html = (folder / "report.html").read_text()
+    assert 'src="figures/fig6_errors.png"' in html and 'href="figures/fig6_errors.pdf"' in html
+    before = {p.name: p.read_bytes() for p in (folder / "figures").iterdir()}
+    render_report(folder, figure_formats=("png", "svg", "pdf"))
+    assert before == {p.name: p.read_bytes() for p in (folder / "figures").iterdir()}  # no dates embedded
+    render_report(folder, figure_formats=("svg",))
+    assert 'src="figures/fig6_errors.svg"' in (folder / "report.html").read_text()
+    assert not list((folder / "figures").glob("*.png"))
+
+
+def test_bad_format_writes_nothing(run, tmp_path):
+    folder = run_folder(tmp_path, run)
+    render_report(folder)
+    with pytest.raises(ValueError, match="jpeg"):
+        render_report(folder, figure_formats=("png", "jpeg"))
+    assert (folder / "figures" / "fig6_errors.png").is_file()
+
+
+def test_serial_and_parallel_rendering_agree(run, tmp_path, monkeypatch):
+    a, b = run_folder(tmp_path, run, "a"), run_folder(tmp_path, run, "b")
+    monkeypatch.setenv("BLFRUN_REPORT_WORKERS", "1")
+    render_report(a)
+    monkeypatch.setenv("BLFRUN_REPORT_WORKERS", "2")
+    render_report(b)
+    pa, pb = sorted((a / "figures").iterdir()), sorted((b / "figures").iterdir())
+    assert [p.name for p in pa] == [p.name for p in pb]
+    assert all(p.read_bytes() == q.read_bytes() for p, q in zip(pa, pb, strict=True))
+    assert (a / "report.html").read_text() == (b / "report.html").read_text()

@@ -1,0 +1,38 @@
+"""Rich display (blfrun.report.notebook): a run's and a sweep's _repr_html_ are compact, escaped, well-formed."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+from run_helpers import run_folder, short_run
+from sweep_helpers import write_sweep
+
+from blfrun.report.notebook import folder_html
+from blfrun.sweep import run_sweep
+
+
+def test_run_repr_html_shows_status_verdict_checks_and_metrics(tmp_path):
+    run = short_run(2.0)
+    html = run._repr_html_()
+    ET.fromstring(html)  # well-formed
+    needles = (run.scenario.name, "ok", "as expected", "theorem-1-i", "lyapunov-certificate", "min_constraint_margin")
+    for needle in (*needles, "N·m"):
+        assert needle in html, needle
+    assert len(html) < 12_000  # compact
+    assert folder_html(run_folder(tmp_path, run)) == html
+
+
+def test_run_without_checks_says_so():
+    run = short_run(2.0)
+    run.extra = {}
+    html = run._repr_html_()
+    ET.fromstring(html)
+    assert "not evaluated" in html
+
+
+def test_sweep_repr_html(tmp_path):
+    path = write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0, 0.01]\n", "nb")
+    res = run_sweep(path, tmp_path / "out", "serial", progress=False, report=False)
+    html = res._repr_html_()
+    ET.fromstring(html)
+    assert "nb" in html and "2 runs" in html and ">ok<" in html
