@@ -36,9 +36,7 @@ def _robot_for(summary: dict, run_dir: Path):
         return None
 
 
-def render_report(
-    run_dir: Path, animation: bool | None = None, *, figure_formats: Sequence[str] = ("png",)
-) -> Path:
+def render_report(run_dir: Path, animation: bool | None = None, *, figure_formats: Sequence[str] = ("png",)) -> Path:
     """Render the report of a run folder in place.
 
     Parameters

@@ -757,7 +757,11 @@ def render_one(rd: RunData, name: str, fig_dir: Path, formats: Sequence[str]) ->
 
 
 def make_figures(
-    summary: dict, data: pd.DataFrame, steps: pd.DataFrame, fig_dir: Path, formats: Sequence[str] = ("png",),
+    summary: dict,
+    data: pd.DataFrame,
+    steps: pd.DataFrame,
+    fig_dir: Path,
+    formats: Sequence[str] = ("png",),
     workers: int | None = None,
 ) -> list[FigureInfo]:
     """Draw every figure of a run into ``fig_dir``; return them in report order.

@@ -188,8 +188,10 @@ def _figure(f: FigureInfo) -> str:
     img = (f'<img src="{_e(f.file)}" alt="{_e(f.title)}"/>' if f.file.endswith((".png", ".svg"))
            else f'<a href="{_e(f.file)}">{_e(f.title)} ({_e(f.file.rsplit(".", 1)[-1].upper())})</a>')  # fmt: skip
     others = [x for x in f.files if x != f.file]
-    links = "" if not others else " " + " · ".join(
-        f'<a href="{_e(x)}">{_e(x.rsplit(".", 1)[-1].upper())}</a>' for x in others
+    links = (
+        ""
+        if not others
+        else " " + " · ".join(f'<a href="{_e(x)}">{_e(x.rsplit(".", 1)[-1].upper())}</a>' for x in others)
     )
     return f"<figure>{img}<figcaption><b>{_e(f.title)}.</b> {_e(f.caption)}{links}</figcaption></figure>"
 
