@@ -69,6 +69,19 @@ class _Progress:
             sys.stderr.write("\r" + " " * (len(self.label) + 42) + "\r")
 
 
+_FORMAT_HELP = "Figure formats, comma-separated: png, svg, pdf (e.g. png,pdf)."
+
+
+def _figure_formats(text: str) -> tuple[str, ...]:
+    from blfrun.report.figures import check_formats
+
+    try:
+        return check_formats(text.split(","))
+    except ValueError as e:
+        fail(f"--figure-format: {e}")
+        raise  # unreachable: fail() exits
+
+
 @app.command()
 def simulate(
     scenario: Annotated[Path, typer.Argument(help="Scenario TOML file.")],
@@ -77,8 +90,10 @@ def simulate(
     force: Annotated[bool, typer.Option("--force", help="Overwrite a run folder of a different scenario.")] = False,
     report: Annotated[bool, typer.Option("--report/--no-report", help="Write figures and report.html.")] = True,
     animation: Annotated[bool, typer.Option("--animation", help="Also write the arm animation (GIF).")] = False,
+    figure_format: Annotated[str, typer.Option("--figure-format", help=_FORMAT_HELP)] = "png",
 ) -> None:
     """Simulate one scenario and write its run folder (time series, summary, figures, report)."""
+    formats = _figure_formats(figure_format)
     from blfrun.build import build
     from blfrun.publish import default_run_dir, guard_run_dir, publish_run
     from blfrun.scenario import load_scenario
@@ -95,7 +110,7 @@ def simulate(
         run = simulate_setup(setup, engine=engine, progress=progress)
     finally:
         progress.close()
-    publish_run(run, out_dir, report=report, animation=animation)
+    publish_run(run, out_dir, report=report, animation=animation, figure_formats=formats)
     m = run.metrics
     typer.echo(f"{s.name}: {run.status} — {run.message}")
     typer.echo(
@@ -173,13 +188,33 @@ def report(
     animation: Annotated[
         bool | None, typer.Option("--animation/--no-animation", help="Write the GIF (default: keep as it was).")
     ] = None,
+    figure_format: Annotated[str, typer.Option("--figure-format", help=_FORMAT_HELP)] = "png",
 ) -> None:
     """Re-render report.html and figures/ of a run folder from its saved results (no simulation)."""
     from blfrun.report import render_report
 
+    formats = _figure_formats(figure_format)
     if not (run_dir / "summary.json").is_file():
         fail(f"{run_dir}: not a run folder (no summary.json)")
-    typer.echo(f"wrote {render_report(run_dir, animation=animation)}")
+    typer.echo(f"wrote {render_report(run_dir, animation=animation, figure_formats=formats)}")
+
+
+@app.command("compare")
+def compare_runs(
+    run_dirs: Annotated[list[Path], typer.Argument(metavar="RUN_DIR...", help="Two or more run folders.")],
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Folder of compare.html (default reports/compare/<runs>).")
+    ] = None,
+    figure_format: Annotated[str, typer.Option("--figure-format", help=_FORMAT_HELP)] = "png",
+) -> None:
+    """Compare run folders (a sweep's worst/run-NNNN too): scenario keys that differ, metric deltas, check status
+    changes (a table on stdout) and overlaid figures (compare.html)."""
+    from blfrun.report.compare import compare, default_compare_dir, text_table, write_compare
+
+    formats = _figure_formats(figure_format)
+    cmp = compare(run_dirs)
+    typer.echo(text_table(cmp), nl=False)
+    typer.echo(f"wrote {write_compare(cmp, default_compare_dir(cmp) if out is None else out, formats)}")
 
 
 @app.command()

@@ -67,7 +67,9 @@ def _attach_checks(run: Run) -> None:
         run.extra["checks_error"] = f"{type(e).__name__}: {e}"
 
 
-def publish_run(run: Run, out_dir: Path, report: bool = True, animation: bool = False) -> Path:
+def publish_run(
+    run: Run, out_dir: Path, report: bool = True, animation: bool = False, *, figure_formats: tuple[str, ...] = ("png",)
+) -> Path:
     """Evaluate the checks, write the run files and (optionally) the report, then swap the folder into place.
 
     Parameters
@@ -79,6 +81,8 @@ def publish_run(run: Run, out_dir: Path, report: bool = True, animation: bool = 
         Write ``figures/*.png`` and ``report.html``.
     animation : bool
         Also write the animation of the arm.
+    figure_formats : tuple of str
+        Formats of the report's figures (png, svg, pdf).
     """
     out_dir = Path(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
@@ -90,7 +94,7 @@ def publish_run(run: Run, out_dir: Path, report: bool = True, animation: bool = 
         if report:
             from blfrun.report import render_report
 
-            render_report(tmp, animation=animation)
+            render_report(tmp, animation=animation, figure_formats=figure_formats)
         backup = None
         if out_dir.exists():
             backup = out_dir.with_name(f".{out_dir.name}.old-{tmp.name.rsplit('.', 2)[-2]}")

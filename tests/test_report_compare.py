@@ -1,0 +1,76 @@
+"""``blfrun compare`` (blfrun.report.compare): scenario differences, metric deltas, check changes, overlaid figures."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+
+import pytest
+from run_helpers import run_folder, short_run
+
+from blfrun.errors import BlfrunError
+from blfrun.report.compare import FIGURES, compare, text_table, write_compare
+
+
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("cmp")
+    a = run_folder(tmp, short_run(2.0), "a")
+    b = run_folder(tmp, short_run(2.0, controller={"barrier": "constant"}), "b")
+    return a, b
+
+
+def test_scenario_metric_and_check_differences(folders):
+    cmp = compare(folders)
+    keys = dict(cmp.scenario)
+    assert keys["controller.barrier"] == ["time-varying", "constant"]
+    assert "simulation.duration" not in keys  # equal keys are not listed
+    m = {r.name: r for r in cmp.metrics}
+    mk = m["min_k_b"]
+    assert mk.unit == "m" and mk.changed
+    assert mk.delta[1] == pytest.approx([v - w for v, w in zip(mk.values[1], mk.values[0], strict=True)])
+    assert m["rhs_evaluations"].unit == "count"
+    names = {c.name for c in cmp.checks}
+    assert "theorem-1-i" in names and all(len(c.statuses) == 2 for c in cmp.checks)
+    text = text_table(cmp)
+    assert "controller.barrier" in text and "constant" in text and "min_k_b" in text and "Δ" in text
+
+
+def test_identical_runs_have_no_differences(folders):
+    cmp = compare([folders[0], folders[0]])
+    assert cmp.scenario == [] and not any(c.changed for c in cmp.checks)
+    assert len(set(cmp.labels)) == 2  # told apart even when names and folders repeat
+    assert "identical resolved scenarios" in text_table(cmp)
+
+
+def test_page_is_well_formed_with_every_figure(folders, tmp_path):
+    page = write_compare(compare(folders), tmp_path / "out", ("png", "pdf"))
+    text = page.read_text()
+    root = ET.fromstring(text.split("\n", 1)[1])
+    srcs = [e.get("src") for e in root.iter("{http://www.w3.org/1999/xhtml}img")]
+    assert len(srcs) == len(FIGURES)
+    for src in srcs:
+        assert (page.parent / src).is_file() and src.endswith(".png")
+    assert all((page.parent / "figures" / f"{stem}.pdf").is_file() for _, stem, _, _ in FIGURES)
+    assert "controller.barrier" in text and 'class="changed"' in text
+
+
+def test_bad_inputs(folders, tmp_path):
+    with pytest.raises(BlfrunError, match="at least two"):
+        compare([folders[0]])
+    (tmp_path / "sweep.json").write_text("{}")
+    with pytest.raises(BlfrunError, match="worst/run-NNNN"):
+        compare([folders[0], tmp_path])
+
+
+def test_command_line(folders, tmp_path):
+    out = tmp_path / "page"
+    cmd = [sys.executable, "-m", "blfrun.cli", "compare", *map(str, folders), "--out", str(out)]
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert "controller.barrier" in p.stdout and (out / "compare.html").is_file()
+    bad = subprocess.run([*cmd[:4], str(folders[0]), str(tmp_path / "missing")], capture_output=True, text=True)
+    assert bad.returncode == 2 and "not a run folder" in bad.stderr and "Traceback" not in bad.stderr
+    fmt = subprocess.run([*cmd, "--figure-format", "png,gif"], capture_output=True, text=True)
+    assert fmt.returncode == 2 and "gif" in fmt.stderr
