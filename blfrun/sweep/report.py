@@ -48,6 +48,7 @@ SUMMARY_METRICS: list[tuple[str, str, str, str]] = [
     ("max_abs_tau", "max |τ| (N·m)", "max", "high"),
     ("t_end", "time reached (s)", "max", "low"),
 ]
+MAX_VARIANTS = 24  # more variants than this: the metric figures show points coloured by status, not lines
 HUES = ["Blues", "Oranges", "Greens", "Purples", "Reds", "Greys"]
 LINESTYLES = ["-", "--", ":", "-."]
 
@@ -184,6 +185,9 @@ def _short(col: str) -> str:
 def _plot_metrics_vs(
     df: pd.DataFrame, sm: pd.DataFrame, col: str, axis: Axis, others: list[str], scatter: bool, path: Path
 ) -> None:
+    import pandas as pd
+    from matplotlib.colors import to_hex
+
     x_raw = df[col]
     uniq = list(dict.fromkeys(x_raw.tolist()))
     numeric = _is_numeric(x_raw) and (axis.random or len(uniq) > 4)
@@ -197,6 +201,11 @@ def _plot_metrics_vs(
     group_cols = [] if scatter else [c for c in others if c in df.columns]
     labels = _variant_labels(df, group_cols)
     groups = list(dict.fromkeys(labels.tolist()))
+    many = len(groups) > MAX_VARIANTS
+    if many:  # more lines than a reader can tell apart: every run as a point coloured by its status
+        scatter, group_cols = True, []
+        labels = _variant_labels(df, [])
+        groups = list(dict.fromkeys(labels.tolist()))
     look = _line_looks(df, group_cols, labels)
     ok = (df["status"] == "ok").to_numpy()
     n = len(SUMMARY_METRICS)
@@ -205,28 +214,46 @@ def _plot_metrics_vs(
     legend_rows = math.ceil(len(groups) / 3) if len(groups) > 1 and not scatter else 0
     fig = _figure(16, 3.4 * nrow + 0.28 * legend_rows + 0.8)
     axs = fig.subplots(nrow, ncol, squeeze=False, sharex=True).ravel()  # x tick labels on the bottom row
+    # per run, computed once for every metric: its group, its x position and its colour
+    gidx = pd.Series(labels.to_numpy()).map({g: i for i, g in enumerate(groups)}).to_numpy()
+    xpos = x.copy()
+    if scatter:
+        colors = np.array([_status_color(v) for v in df["status"]], dtype=object)
+        if ticks is not None and many:  # categories: spread the runs of a category side by side (deterministic)
+            xpos = xpos + (np.modf(np.arange(len(x)) * 0.6180339887)[0] - 0.5) * 0.5
+    else:
+        colors = np.array([to_hex(look[g][0]) for g in labels], dtype=object)
+        if ticks is not None:  # categories are not a continuum: no connecting lines, variants side by side
+            xpos = xpos + (gidx - (len(groups) - 1) / 2) * (0.6 / max(len(groups), 1))
     handles = {}
+    if not scatter:
+        from matplotlib.lines import Line2D
+
+        for g in groups:
+            color, style = look[g]
+            marker = {} if ticks is None else {"marker": "o", "ms": 4}
+            handles[g] = Line2D([], [], ls=style, color=color, lw=1.5, **marker)
+        members = [np.flatnonzero(gidx == i) for i in range(len(groups))]
+        members = [m[np.argsort(x[m], kind="stable")] for m in members]
     for k, (name, label, _, _) in enumerate(SUMMARY_METRICS):
         ax = axs[k]
         y = sm[name].to_numpy(dtype=float)
-        for g in groups:
-            m = (labels == g).to_numpy()
-            color, style = look[g]
-            if scatter:
-                colors = [_status_color(s) for s in df["status"][m]]
-                ax.scatter(x[m], y[m], c=colors, s=18, linewidths=0)
-            else:
-                order = np.argsort(x[m], kind="stable")
-                xs, ys, oks = x[m][order], y[m][order], ok[m][order]
-                if ticks is None:
-                    (h,) = ax.plot(xs, ys, style, color=color, lw=1.5, alpha=0.9)
-                else:  # categories are not a continuum: no connecting lines, variants side by side
-                    gi = groups.index(g)
-                    xs = xs + (gi - (len(groups) - 1) / 2) * (0.6 / max(len(groups), 1))
-                    (h,) = ax.plot([], [], style, color=color, lw=1.5, marker="o", ms=4)
-                ax.scatter(xs[oks], ys[oks], color=color, s=22, zorder=3)
-                ax.scatter(xs[~oks], ys[~oks], color=color, marker="x", s=40, zorder=3, linewidths=1.6)
-                handles[g] = h
+        if scatter:
+            ax.scatter(xpos, y, c=list(colors), s=18 if not many else 10, linewidths=0)
+        else:
+            if ticks is None:  # one collection for every variant's line
+                from matplotlib.collections import LineCollection
+
+                segs, seg_c, seg_s = [], [], []
+                for g, m in zip(groups, members, strict=True):
+                    fin = m[np.isfinite(y[m])]
+                    segs.append(np.column_stack([x[fin], y[fin]]))
+                    seg_c.append(look[g][0])
+                    seg_s.append(look[g][1])
+                ax.add_collection(LineCollection(segs, colors=seg_c, linestyles=seg_s, lw=1.5, alpha=0.9))
+            ax.scatter(xpos[ok], y[ok], c=list(colors[ok]), s=22, zorder=3)
+            ax.scatter(xpos[~ok], y[~ok], c=list(colors[~ok]), marker="x", s=40, zorder=3, linewidths=1.6)
+            ax.autoscale_view()
         ax.set_title(label, fontsize=10)
         pos_y = y[np.isfinite(y)]
         if name != "t_end" and pos_y.size and pos_y.min() > 0 and pos_y.max() / pos_y.min() > 1e3:
@@ -369,6 +396,7 @@ def _x0_axes(axes: list[Axis]) -> tuple[Axis, Axis] | None:
 
 
 def _plot_x0_map(result: SweepResult, df: pd.DataFrame, path: Path) -> bool:
+    from matplotlib.collections import PatchCollection
     from matplotlib.patches import Patch, Rectangle
 
     pair = _x0_axes(result.sweep.axes)
@@ -397,13 +425,13 @@ def _plot_x0_map(result: SweepResult, df: pd.DataFrame, path: Path) -> bool:
             # a feasible set much smaller than the box: zoom on it in an inset
             inset = ax.inset_axes([0.1, 0.5, 0.42, 0.42])
             targets.append(inset)
+        xs = df[ax0.name].iloc[rows].to_numpy(dtype=float)
+        ys = df[ax1.name].iloc[rows].to_numpy(dtype=float)
+        cell_colors = [_status_color(v) for v in df["status"].iloc[rows]]
         for target in targets:
-            for i in rows:
-                x, y = float(df[ax0.name].iat[i]), float(df[ax1.name].iat[i])
-                color = _status_color(df["status"].iat[i])
-                target.add_patch(
-                    Rectangle((x - d0 / 2, y - d1 / 2), d0, d1, facecolor=color, edgecolor="white", lw=0.3)
-                )
+            # one collection of cells (not one patch per start: a 31 × 31 map draws in milliseconds)
+            cells = [Rectangle((x - d0 / 2, y - d1 / 2), d0, d1) for x, y in zip(xs, ys, strict=True)]
+            target.add_collection(PatchCollection(cells, facecolors=cell_colors, edgecolors="white", linewidths=0.3))
             if geo is not None:
                 k_c, x_r0, lo, hi, x_d0 = geo
                 target.add_patch(Rectangle((-k_c[0], -k_c[1]), 2 * k_c[0], 2 * k_c[1], fill=False, lw=2, color="k"))
