@@ -51,6 +51,7 @@ __all__ = [
 
 COMPARE_FILE = "compare.html"
 COLORS = ["#000000", "#d62020", "#1f4fd1", "#2a9d3a", "#8e44ad", "#e67e22", "#17a2b8", "#7f7f7f"]
+COLOR_NAMES = ["black", "red", "blue", "green", "purple", "orange", "teal", "grey"]
 STYLES = ["-", "--", "-.", ":"]
 
 
@@ -454,7 +455,10 @@ table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.9em; }
 th, td { border: 1px solid #d4d4d0; padding: 0.2em 0.5em; text-align: left; vertical-align: top; }
 th { background: #efefeb; } td.num { font-family: 'DejaVu Sans Mono', Menlo, monospace; font-size: 0.85em;
   text-align: right; white-space: nowrap; }
-tr.changed td { background: #fff6d6; } .passed { background: #dff2e1; } .failed { background: #f9d9d6; }
+tr.changed td:first-child { background: #fff6d6; font-weight: bold; }
+td.val { font-family: 'DejaVu Sans Mono', Menlo, monospace; font-size: 0.85em; max-width: 28em;
+  overflow-wrap: anywhere; }
+.passed { background: #dff2e1; } .failed { background: #f9d9d6; }
 .not-applicable { background: #ececec; } .small { font-size: 0.85em; color: #444; }
 figure { margin: 1em 0; } figure img { max-width: 100%; border: 1px solid #e2e2dd; }
 figcaption { font-size: 0.92em; color: #333; }
@@ -488,7 +492,7 @@ def _html(cmp: Comparison, figures: list[tuple[str, str]], out_dir: Path) -> str
     if cmp.scenario:
         rows = "".join(
             f"<tr><td><code>{_e(k)}</code></td>"
-            + "".join(f'<td class="num">{_e(_fmt(v))}</td>' for v in vals)
+            + "".join(f'<td class="val">{_e(_fmt(v, 160))}</td>' for v in vals)
             + "</tr>"
             for k, vals in cmp.scenario
         )
@@ -523,7 +527,7 @@ def _html(cmp: Comparison, figures: list[tuple[str, str]], out_dir: Path) -> str
     body.append('<p class="small">Δ: the run\'s value minus run [1]\'s; highlighted rows differ.</p>'
                 f"<table><tr><th>metric</th><th>unit</th>{head}</tr>{''.join(rows)}</table>")  # fmt: skip
     body.append('<h2 id="figures">Figures</h2>')
-    legend = ", ".join(f"[{i + 1}] {r.label}: {COLORS[i % len(COLORS)]}" for i, r in enumerate(cmp.runs))
+    legend = ", ".join(f"[{i + 1}] {r.label}: {COLOR_NAMES[i % len(COLORS)]}" for i, r in enumerate(cmp.runs))
     body.append(f'<p class="small">One colour per run ({_e(legend)}).</p>')
     for file, caption in figures:
         body.append(
