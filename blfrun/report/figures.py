@@ -370,7 +370,7 @@ def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
         axs = [ax]
     else:
         _one_panel_only("path", ax)
-        fig, axs2 = _grid(1, 2.9, cols=3, sharex=False, top=0.1, bottom=0.85, left=0.62, wgap=0.62)
+        fig, axs2 = _grid(1, 2.45, cols=3, sharex=False, top=0.08, bottom=0.72, left=0.62, wgap=0.62)
         axs = list(axs2[0])
     marks = [(w, m) for w, m in zip(rd.window, ("o", "s"), strict=True) if w is not None]
     for k, (a, b) in enumerate(pairs):
