@@ -824,12 +824,14 @@ def _render_job(name: str) -> FigureInfo | None:
 
 def default_workers() -> int:
     """Processes to draw a report's figures with: 2 when the machine has two cores and this process may fork
-    (the main process of a POSIX system; not a pool worker, which renders reports in parallel already), else 1.
+    (the main process of a POSIX system, without other threads; not a pool worker, which renders reports in
+    parallel already), else 1.
 
     ``BLFRUN_REPORT_WORKERS`` overrides it (1 draws in this process).
     """
     import multiprocessing as mp
     import os
+    import threading
 
     env = os.environ.get("BLFRUN_REPORT_WORKERS")
     if env is not None:
@@ -838,5 +840,7 @@ def default_workers() -> int:
         except ValueError:
             return 1
     if "fork" not in mp.get_all_start_methods() or mp.parent_process() is not None:
+        return 1
+    if threading.active_count() > 1:  # forking beside other threads (a Dask client, a GUI) can deadlock
         return 1
     return 2 if (os.cpu_count() or 1) >= 2 else 1
