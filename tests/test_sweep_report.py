@@ -119,3 +119,47 @@ def test_the_sweep_command_reports_invalid_input_in_one_line(tmp_path):
     assert "Traceback" not in r.stderr and not (tmp_path / "reports").exists()
     r = _cli("sweep", str(write_sweep(tmp_path, "", "ok")), "--executor", "local", "--address", "x", cwd=tmp_path)
     assert r.returncode == 2 and "--address needs --executor dask" in r.stderr
+
+
+def _synthetic(n_b: int):
+    """A results table over a categorical axis ``a`` (2 values) × a numeric axis ``b`` (n_b values)."""
+    import numpy as np
+
+    from blfrun.sweep.spec import Axis
+
+    rows = [{"run": i, "a": a, "b": b, "status": "ok" if (i % 3) else "barrier-crossed",
+             "min_constraint_margin_1": 1e-3 * (1 + b), "max_abs_xi_1": 0.1 * b, "t_end": 1.0}
+            for i, (a, b) in enumerate((a, b) for a in ("x", "y") for b in np.linspace(0, 1, n_b))]  # fmt: skip
+    axes = [Axis("p.a", "a", ("x", "y"), "grid"), Axis("p.b", "b", tuple(np.linspace(0, 1, n_b)), "grid")]
+    return pd.DataFrame(rows), axes
+
+
+@pytest.mark.parametrize("n_b", [5, 30])
+def test_metric_figures_lines_or_points_by_variant_count(tmp_path, monkeypatch, n_b):
+    """Few variants: one line per variant in one collection; more than MAX_VARIANTS: points coloured by status."""
+    from matplotlib.collections import LineCollection, PathCollection
+
+    from blfrun.sweep import report as sr
+
+    drawn = {}
+    orig = sr._figure
+
+    def spy(*a, **k):
+        drawn["fig"] = orig(*a, **k)
+        return drawn["fig"]
+
+    monkeypatch.setattr(sr, "_figure", spy)
+    df, axes = _synthetic(n_b)
+    sr._plot_metrics_vs(df, sr.summary_metrics(df), "a", axes[0], ["b"], False, tmp_path / "m.png")
+    assert (tmp_path / "m.png").is_file()
+    points = [c for c in drawn["fig"].axes[0].collections if isinstance(c, PathCollection)]
+    assert sum(len(c.get_offsets()) for c in points) == len(df)  # every run drawn once
+    legend_texts = [t.get_text() for lg in drawn["fig"].legends for t in lg.get_texts()]
+    if n_b > sr.MAX_VARIANTS:
+        assert set(legend_texts) == {"ok", "barrier-crossed"}  # statuses, not 30 variants
+    else:
+        assert len(legend_texts) == n_b
+    # a numeric axis with few variants of the other: one line per variant, all in one collection
+    sr._plot_metrics_vs(df, sr.summary_metrics(df), "b", axes[1], ["a"], False, tmp_path / "l.png")
+    lines = [c for c in drawn["fig"].axes[0].collections if isinstance(c, LineCollection)]
+    assert len(lines) == 1 and len(lines[0].get_segments()) == 2
