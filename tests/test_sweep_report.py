@@ -134,7 +134,7 @@ def _synthetic(n_b: int):
     return pd.DataFrame(rows), axes
 
 
-@pytest.mark.parametrize("n_b", [5, 30])
+@pytest.mark.parametrize("n_b", [5, 60])
 def test_metric_figures_lines_or_points_by_variant_count(tmp_path, monkeypatch, n_b):
     """Few variants: one line per variant in one collection; more than MAX_VARIANTS: points coloured by status."""
     from matplotlib.collections import LineCollection, PathCollection
@@ -156,7 +156,7 @@ def test_metric_figures_lines_or_points_by_variant_count(tmp_path, monkeypatch, 
     assert sum(len(c.get_offsets()) for c in points) == len(df)  # every run drawn once
     legend_texts = [t.get_text() for lg in drawn["fig"].legends for t in lg.get_texts()]
     if n_b > sr.MAX_VARIANTS:
-        assert set(legend_texts) == {"ok", "barrier-crossed"}  # statuses, not 30 variants
+        assert set(legend_texts) == {"ok", "barrier-crossed"}  # statuses, not 60 variants
     else:
         assert len(legend_texts) == n_b
     # a numeric axis with few variants of the other: one line per variant, all in one collection

@@ -48,7 +48,7 @@ SUMMARY_METRICS: list[tuple[str, str, str, str]] = [
     ("max_abs_tau", "max |τ| (N·m)", "max", "high"),
     ("t_end", "time reached (s)", "max", "low"),
 ]
-MAX_VARIANTS = 24  # more variants than this: the metric figures show points coloured by status, not lines
+MAX_VARIANTS = 48  # more variants than this: the metric figures show points coloured by status, not lines
 HUES = ["Blues", "Oranges", "Greens", "Purples", "Reds", "Greys"]
 LINESTYLES = ["-", "--", ":", "-."]
 
@@ -211,9 +211,17 @@ def _plot_metrics_vs(
     n = len(SUMMARY_METRICS)
     ncol = 4
     nrow = math.ceil(n / ncol)
-    legend_rows = math.ceil(len(groups) / 3) if len(groups) > 1 and not scatter else 0
-    fig = _figure(16, 3.4 * nrow + 0.28 * legend_rows + 0.8)
+    legend_rows = math.ceil(len(groups) / 3) if len(groups) > 1 and not scatter else (1 if scatter else 0)
+    # a fixed layout (margins in inches): constrained layout would lay out this 8-panel figure twice per save
+    rot = 0 if ticks is None or max(map(len, ticks)) <= 6 else (60 if len(ticks) > 8 else 25)
+    tick_h = 0.2 if not rot else 0.15 + 0.075 * max(map(len, ticks)) * math.sin(math.radians(rot))
+    legend_h = 0.0 if not legend_rows else 0.2 * legend_rows + (0.25 if not scatter else 0.1)
+    bottom = 0.35 + tick_h + legend_h  # x label, tick labels, legend
+    w, h = 16.0, 3.0 * nrow + 0.55 * (nrow - 1) + 0.55 + bottom
+    fig = _figure(w, h, layout=None)
     axs = fig.subplots(nrow, ncol, squeeze=False, sharex=True).ravel()  # x tick labels on the bottom row
+    fig.subplots_adjust(left=0.75 / w, right=1 - 0.15 / w, top=1 - 0.55 / h, bottom=bottom / h,
+                        wspace=0.85 / ((w - 0.9 - 3 * 0.85) / ncol), hspace=0.55 / 3.0)  # fmt: skip
     # per run, computed once for every metric: its group, its x position and its colour
     gidx = pd.Series(labels.to_numpy()).map({g: i for i, g in enumerate(groups)}).to_numpy()
     xpos = x.copy()
@@ -259,9 +267,8 @@ def _plot_metrics_vs(
         if name != "t_end" and pos_y.size and pos_y.min() > 0 and pos_y.max() / pos_y.min() > 1e3:
             ax.set_yscale("log")  # margins and limits that span orders of magnitude (1e-15 … 1e-2 m)
         if ticks is not None:
-            long = max(map(len, ticks)) > 6
-            ax.set_xticks(range(len(ticks)), ticks, rotation=(60 if len(ticks) > 8 else 25) if long else 0,
-                          ha="right" if long else "center", fontsize=7 if len(ticks) > 8 else 8)  # fmt: skip
+            ax.set_xticks(range(len(ticks)), ticks, rotation=rot, ha="right" if rot else "center",
+                          fontsize=7 if len(ticks) > 8 else 8)  # fmt: skip
         if k >= n - ncol:
             ax.set_xlabel(_short(col), fontsize=9)
         if ax.get_yscale() == "linear":
@@ -276,11 +283,14 @@ def _plot_metrics_vs(
 
         present = list(dict.fromkeys(df["status"]))
         hs = [Line2D([], [], marker="o", ls="", color=_status_color(s), label=s) for s in present]
-        fig.legend(handles=hs, loc="outside lower center", ncols=min(6, len(hs)), fontsize=9, frameon=False)
+        fig.legend(handles=hs, loc="lower center", ncols=min(6, len(hs)), fontsize=9, frameon=False,
+                   borderaxespad=0.2)  # fmt: skip
     elif len(groups) > 1:
-        fig.legend(list(handles.values()), list(handles.keys()), loc="outside lower center", ncols=3, fontsize=8,
-                   frameon=False, title=", ".join(_short(c) for c in group_cols), title_fontsize=8)  # fmt: skip
-    fig.suptitle(f"{title}   (● run reached its horizon, × run stopped early: metrics up to the stop)", fontsize=11)
+        fig.legend(list(handles.values()), list(handles.keys()), loc="lower center", ncols=3, fontsize=8,
+                   frameon=False, title=", ".join(_short(c) for c in group_cols), title_fontsize=8,
+                   borderaxespad=0.2)  # fmt: skip
+    fig.suptitle(f"{title}   (● run reached its horizon, × run stopped early: metrics up to the stop)", fontsize=11,
+                 y=1 - 0.12 / h)  # fmt: skip
     fig.savefig(path)
 
 
