@@ -201,6 +201,19 @@ def _exit_code_of(checks: list[Check] | None, checks_error: str | None, status: 
     return 0 if all(c.as_expected is not False for c in checks if c.required) else 1
 
 
+_FORMAT_HELP = "Figure formats, comma-separated: png, svg, pdf (e.g. png,pdf)."
+
+
+def _figure_formats(text: str) -> tuple[str, ...]:
+    from blfrun.report.figures import check_formats
+
+    try:
+        return check_formats(text.split(","))
+    except ValueError as e:
+        fail(f"--figure-format: {e}")
+        raise  # unreachable: fail() exits
+
+
 # --- commands ------------------------------------------------------------------------------------------------------
 
 
@@ -221,6 +234,7 @@ def simulate(
     force: Annotated[bool, typer.Option("--force", help="Overwrite a run folder of a different scenario.")] = False,
     report: Annotated[bool, typer.Option("--report/--no-report", help="Write figures and report.html.")] = True,
     animation: Annotated[bool, typer.Option("--animation", help="Also write the arm animation (GIF).")] = False,
+    figure_format: Annotated[str, typer.Option("--figure-format", metavar="FORMATS", help=_FORMAT_HELP)] = "png",
 ) -> None:
     """Simulate one scenario and write its run folder (time series, summary, scenario.toml, figures, report).
 
@@ -234,6 +248,7 @@ def simulate(
     from blfrun.scenario import load_scenario
     from blfrun.simulation import simulate_setup
 
+    formats = _figure_formats(figure_format)
     files, overrides = _split_args(args, sets, "scenario")
     if len(files) > 1:
         raise typer.BadParameter(f"one scenario at a time (got {len(files)}); use `blfrun check` or "
@@ -248,7 +263,7 @@ def simulate(
         run = simulate_setup(setup, engine=engine, progress=progress)
     finally:
         progress.close()
-    publish_run(run, out_dir, report=report, animation=animation, force=force)
+    publish_run(run, out_dir, report=report, animation=animation, force=force, figure_formats=formats)
     m = run.metrics
     typer.echo(f"{s.name}: {run.status} — {run.message}")
     typer.echo(
@@ -282,6 +297,8 @@ class _Progress:
     def close(self) -> None:
         if self.tty:
             sys.stderr.write("\r" + " " * (len(self.label) + 42) + "\r")
+
+
 
 
 def _fmt(values: list[float]) -> str:
@@ -476,6 +493,7 @@ def report(
     animation: Annotated[
         bool | None, typer.Option("--animation/--no-animation", help="Write the GIF (default: keep as it was).")
     ] = None,
+    figure_format: Annotated[str, typer.Option("--figure-format", metavar="FORMATS", help=_FORMAT_HELP)] = "png",
 ) -> None:
     """Re-render report.html and figures/ of a run folder from its saved results (no simulation).
 
@@ -483,11 +501,33 @@ def report(
     """
     from blfrun.report import render_report
 
+    formats = _figure_formats(figure_format)
     try:
         _check_run_folder(run_dir)
     except BlfrunError as e:
         fail(str(e))
-    typer.echo(f"wrote {render_report(run_dir, animation=animation)}")
+    typer.echo(f"wrote {render_report(run_dir, animation=animation, figure_formats=formats)}")
+
+
+@app.command("compare", cls=_Command, no_args_is_help=True)
+def compare_runs(
+    run_dirs: Annotated[
+        list[Path], typer.Argument(metavar="RUN_DIR...", show_default=False, help="Two or more run folders.")
+    ],
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", metavar="DIR", help="Folder of compare.html (default reports/compare/<runs>)."),
+    ] = None,
+    figure_format: Annotated[str, typer.Option("--figure-format", metavar="FORMATS", help=_FORMAT_HELP)] = "png",
+) -> None:
+    """Compare run folders (a sweep's worst/run-NNNN too): scenario keys that differ, metric deltas, check status
+    changes (a table on stdout) and overlaid figures (compare.html)."""
+    from blfrun.report.compare import compare, default_compare_dir, text_table, write_compare
+
+    formats = _figure_formats(figure_format)
+    cmp = compare(run_dirs)
+    typer.echo(text_table(cmp), nl=False)
+    typer.echo(f"wrote {write_compare(cmp, default_compare_dir(cmp) if out is None else out, formats)}")
 
 
 @app.command(cls=_Command)

@@ -132,7 +132,13 @@ def _attach_checks(run: Run) -> None:
 
 
 def publish_run(
-    run: Run, out_dir: Path, report: bool = True, animation: bool = False, *, force: bool = False
+    run: Run,
+    out_dir: Path,
+    report: bool = True,
+    animation: bool = False,
+    *,
+    force: bool = False,
+    figure_formats: tuple[str, ...] = ("png",),
 ) -> Path:
     """Evaluate the checks, write the run files and (optionally) the report, then swap the folder into place.
 
@@ -149,6 +155,8 @@ def publish_run(
         Also write the animation of the arm.
     force : bool
         Replace a run folder of a different scenario.
+    figure_formats : tuple of str
+        Formats of the report's figures (png, svg, pdf).
 
     Returns
     -------
@@ -175,7 +183,7 @@ def publish_run(
             if report:
                 from blfrun.report import render_report
 
-                render_report(tmp, animation=animation)
+                render_report(tmp, animation=animation, figure_formats=figure_formats)
             entries = sorted(p.name for p in tmp.iterdir()) + [MANIFEST]
             atomic_write_json(tmp / MANIFEST, {"format": 1, "entries": entries,
                                                "scenario_hash": scenario_hash(run.scenario)})  # fmt: skip

@@ -13,6 +13,7 @@ import json
 import platform
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
+from importlib import import_module
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -30,6 +31,8 @@ if TYPE_CHECKING:
     from blfrun.theory import Theory
 
 __all__ = ["Run", "TimeSeries", "signals_frame", "write_run", "read_run", "SERIES", "STATUSES", "provenance"]
+
+_FIGURES, _NOTEBOOK = "blfrun.report.figures", "blfrun.report.notebook"  # see Run.plot
 
 # Time-series columns: (stem, per-axis kind) with kind "n" (task/joint axes), "p" (parameters), or None.
 SERIES: list[tuple[str, str | None]] = [
@@ -294,7 +297,16 @@ class Run:
         out["scenario"] = self.scenario.resolved_dict()
         return out
 
-    # (the report's plot() / _repr_html_() methods follow here)
+    # Notebook conveniences. They delegate to the report layer, which sits above this one: the module is named
+    # and imported at call time, as pandas' DataFrame.plot resolves its plotting backend, so that the import graph
+    # stays one-way (docs/architecture.md, "The one upward reference").
+
+    def plot(self, name: str | None = None, ax: Any = None) -> Any:
+        """A report figure of this run as a matplotlib Figure (see :func:`blfrun.report.figures.plot`)."""
+        return import_module(_FIGURES).plot(self, name, ax)
+
+    def _repr_html_(self) -> str:
+        return import_module(_NOTEBOOK).run_html(self)
 
 
 def write_run(run: Run, out_dir: Path) -> Path:

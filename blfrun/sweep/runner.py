@@ -71,6 +71,11 @@ class SweepResult:
             line += " — " + ", ".join(f"{c} {s}" for s, c in counts.items())
         return line
 
+    def _repr_html_(self) -> str:
+        from blfrun.report.notebook import sweep_html
+
+        return sweep_html(self)
+
 
 def default_sweep_dir(sweep: Sweep, root: Path = SWEEPS_DIR) -> Path:
     """``reports/sweeps/<sweep name>``."""
