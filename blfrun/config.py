@@ -22,6 +22,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 __all__ = [
+    "model_members",
+    "model_paths",
     "Section",
     "AxisValues",
     "PositiveAxisValues",
@@ -210,3 +212,31 @@ def finite_per_axis(value: float | list[float], n: int, name: str) -> np.ndarray
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {value!r}")
     return arr
+
+
+def model_members(ann: Any) -> list[type[BaseModel]]:
+    """Model classes inside an annotation (unions of sections)."""
+    out: list[type[BaseModel]] = []
+    if isinstance(ann, type) and issubclass(ann, BaseModel):
+        return [ann]
+    for a in typing.get_args(ann):
+        out += model_members(a)
+    return out
+
+
+def model_paths(model: type[BaseModel]) -> list[str]:
+    """Every dotted key of a model (``controller.sigma``), sorted; every member of a union section is visited."""
+    out: set[str] = set()
+
+    def visit(m: type[BaseModel], prefix: str) -> None:
+        for name, f in m.model_fields.items():
+            key = f"{prefix}{f.alias or name}"
+            members = [x for x in model_members(f.annotation) if x is not m]
+            if members and typing.get_origin(f.annotation) is not list:
+                for x in members:
+                    visit(x, key + ".")
+            else:
+                out.add(key)
+
+    visit(model, "")
+    return sorted(out)

@@ -8,6 +8,9 @@ from typing import Any
 
 from pydantic import BaseModel
 
+from blfrun.config import model_members as _members
+from blfrun.config import model_paths
+
 __all__ = ["scenario_reference", "scenario_paths"]
 
 
@@ -35,16 +38,6 @@ def _kind(model: type[BaseModel]) -> str | None:
         args = typing.get_args(f.annotation)
         return args[0] if args else None
     return f.default
-
-
-def _members(ann: Any) -> list[type[BaseModel]]:
-    """Model classes inside an annotation (unions of sections)."""
-    out: list[type[BaseModel]] = []
-    if isinstance(ann, type) and issubclass(ann, BaseModel):
-        return [ann]
-    for a in typing.get_args(ann):
-        out += _members(a)
-    return out
 
 
 def _default(field: Any) -> str:
@@ -115,17 +108,4 @@ def scenario_paths() -> list[str]:
     every ``kind`` of a union section are included (for shell completion of ``--set``)."""
     from blfrun.scenario import Scenario
 
-    out: set[str] = set()
-
-    def visit(model: type[BaseModel], prefix: str) -> None:
-        for name, f in model.model_fields.items():
-            key = f"{prefix}{f.alias or name}"
-            members = [m for m in _members(f.annotation) if m is not model]
-            if members and typing.get_origin(f.annotation) is not list:
-                for m in members:
-                    visit(m, key + ".")
-            else:
-                out.add(key)
-
-    visit(Scenario, "")
-    return sorted(out)
+    return model_paths(Scenario)

@@ -19,7 +19,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
-from blfrun.config import FieldValueError, PositiveAxisValues, Section, per_axis, read_input_text
+from blfrun.config import FieldValueError, PositiveAxisValues, Section, model_paths, per_axis, read_input_text
 from blfrun.departures_format import DeparturesConfig
 from blfrun.errors import ScenarioError
 from blfrun.forces import ForceConfig, PulseForce
@@ -595,9 +595,7 @@ def _base_dir_of(path: Path) -> Path:
 
 
 def _overridden(data: dict[str, Any], overrides: dict[str, Any], path: Path) -> dict[str, Any]:
-    from blfrun.docgen import scenario_paths
-
-    leaves = set(scenario_paths())
+    leaves = set(model_paths(Scenario))
     for key in overrides:
         try:
             names = [t for t in parse_path(key) if isinstance(t, str)]
