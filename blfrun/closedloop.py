@@ -1,9 +1,15 @@
-"""The closed loop: robot + desired trajectory + force + admittance reference + barrier + controller.
+"""The closed loop: robot (plant block) + desired trajectory + force + the controller block.
 
-:class:`ClosedLoop` holds the assembled pieces as plain arrays (:class:`LoopParams`) and evaluates every
-signal of the loop at given times and states, vectorised over a leading batch axis. The same evaluation is
-the right-hand side of the reference engine and the post-processing of every engine, so the time series a
-run writes are computed by one readable implementation of the equations.
+:class:`ClosedLoop` holds the assembled pieces as plain arrays (:class:`LoopParams`, and their packed form
+:class:`~blfrun.controller.LoopPack`) and evaluates every signal of the loop at given times and states,
+vectorised over a leading batch axis. The controller's equations are not written here: the per-axis block
+(12), (13), (16)–(17), (20)–(22), (24), (33) and the task space (30)–(32) are the compiled functions of
+:mod:`blfrun.controller`, which the compiled kernels call too, run here over the batch
+(:func:`~blfrun.controller.axes_batch`, :func:`~blfrun.controller.task_space_batch`). What is numpy here is
+the plant block (the :class:`~blfrun.robots.base.Robot`: kinematics, regressor, dynamics, any robot) and the
+Lyapunov analysis V₂ (28), V̇₂ (29). The same evaluation is the right-hand side of the reference engine and
+the post-processing of every engine, so the time series a run writes are computed by the controller's one
+implementation.
 
 State vector: y = [q (n), q̇ (n), ζ (n), ζ̇ (n), θ̂ (p)].
 """
@@ -14,31 +20,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from blfrun.barriers import barrier_limits, barrier_terms
-from blfrun.controller import adaptation_rate, control_force, stabilizing_function
-from blfrun.reference import admittance_acceleration, shape_reference
+from blfrun.controller import AXIS_FIELDS, axes_batch, pack_params, task_space_batch
+from blfrun.domain import CODE_BARRIER, CODE_BOX, CODE_NONFINITE, CODE_RESOLUTION, DOMAIN_OK, describe_code
 from blfrun.robots.base import Robot
 from blfrun.signals import ScalarSignal, Signal
 
-__all__ = ["LoopParams", "ClosedLoop", "DOMAIN_OK", "describe_code"]
-
-DOMAIN_OK = 0
-# Domain codes reported by the right-hand side (coordinate i is 0-based in the code).
-CODE_BARRIER = 1  # 1 + i: |ξ_i| ≥ 1 or a non-positive barrier limit
-CODE_BOX = 100  # 100 + i: |x_i| ≥ k_c,i
-CODE_RESOLUTION = 200  # 200 + i: a barrier limit below what double precision resolves
-CODE_NONFINITE = 300
-
-
-def describe_code(code: int) -> tuple[str, int | None]:
-    """Map a domain code to (status, 0-based coordinate or None)."""
-    if CODE_BARRIER <= code < CODE_BOX:
-        return "barrier-crossed", code - CODE_BARRIER
-    if CODE_BOX <= code < CODE_RESOLUTION:
-        return "barrier-crossed", code - CODE_BOX
-    if CODE_RESOLUTION <= code < CODE_NONFINITE:
-        return "precision-lost", code - CODE_RESOLUTION
-    return "non-finite", None
+# the domain codes are blfrun.domain's; re-exported for the modules that import them from here
+__all__ = ["LoopParams", "ClosedLoop", "DOMAIN_OK", "CODE_BARRIER", "CODE_BOX", "CODE_RESOLUTION",
+           "CODE_NONFINITE", "describe_code"]  # fmt: skip
 
 
 def _matvec(A: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -56,6 +45,11 @@ def _quad(x: np.ndarray, A: np.ndarray, single: bool) -> np.ndarray:
     if single:
         return x @ A @ x
     return np.einsum("...i,...ij,...j->...", x, A, x)
+
+
+def _rows(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """``a`` broadcast to ``shape`` as a C-contiguous float array."""
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), shape), dtype=float)
 
 
 @dataclass(frozen=True)
@@ -98,6 +92,7 @@ class ClosedLoop:
         self.robot, self.trajectory, self.force, self.params = robot, trajectory, force, params
         self.n, self.p = robot.n, robot.n_params
         self.Gamma_inv = np.linalg.inv(params.Gamma)
+        self.pack = pack_params(params, robot.theta_true)  # the controller's parameters as the compiled code takes them
         self.t_stops = np.union1d(trajectory.breakpoints(), force.breakpoints())
         self._traj1, self._force1 = ScalarSignal(trajectory), ScalarSignal(force)
 
@@ -141,67 +136,66 @@ class ClosedLoop:
         else:
             xd, dxd, ddxd = self.trajectory.evaluate(t)
             f_e = self.force.value(t)
-        ddzeta = admittance_acceleration(zeta, dzeta, f_e, P.k_m, P.k_v, P.k_k)  # (12)
-        ref = shape_reference(xd + zeta, dxd + dzeta, ddxd + ddzeta, P.k_c, P.beta, P.saturation)  # (13)
-        lim = barrier_limits(ref, P.barrier, P.k_const)  # (16)–(17)
-        z = x - ref.x_r
-        dz = dx - ref.dx_r
-        bt = barrier_terms(z, lim, P.barrier)  # (20)–(22)
-        stab = stabilizing_function(z, dz, ref.dx_r, ref.ddx_r, lim, P.kappa_z, P.lam, P.lam_inside)  # (24)
-        v = dx - stab.alpha
-        g = -bt.weight  # (33)
+        # the controller block, per axis: (12), (13), (16)–(17), (20)–(22), (24), (33)
+        batch, n, p = np.shape(x)[:-1], self.n, self.p
+        m = int(np.prod(batch, dtype=int))
+
+        def flat(a: np.ndarray, *tail: int) -> np.ndarray:  # (m, *tail) rows for the compiled loops
+            return _rows(a, (*batch, *tail)).reshape(m, *tail)
+
+        ax_out = np.empty((len(AXIS_FIELDS), m, n))
+        axes_batch(self.pack, *(flat(a, n) for a in (x, dx, xd, dxd, ddxd, f_e, zeta, dzeta)), ax_out)
+        ax = {k: ax_out[i].reshape(*batch, n) for i, k in enumerate(AXIS_FIELDS)}
+        z, alpha, dalpha = ax["z"], ax["alpha"], ax["dalpha"]
+        v = dx - alpha
         # Regressor (5) with φ1 = α̇, φ2 = α through joint space: v_r = J⁻¹α, a_r = J⁻¹(α̇ − J̇ v_r).
         Jdot = robot.jacobian_dot(q, dq)
-        v_r = mv(Jinv, stab.alpha)
-        a_r = mv(Jinv, stab.dalpha - mv(Jdot, v_r))
+        v_r = mv(Jinv, alpha)
+        a_r = mv(Jinv, dalpha - mv(Jdot, v_r))
         Y, y0 = robot.regressor(q, dq, v_r, a_r)
         JinvT = np.swapaxes(Jinv, -1, -2)
         psi = JinvT @ Y  # (..., n, p)
         psi0 = mv(JinvT, y0)
         psi_theta_hat = mv(psi, theta_hat) + psi0
-        f = control_force(v, psi_theta_hat, g, f_e, P.K_v)  # (31)
+        # the controller block, task space: f (31), τ (32), dθ̂/dt (30)
+        f, tau, dtheta_hat = (np.empty((m, k)) for k in (n, n, p))
+        task_space_batch(self.pack, flat(psi, n, p), flat(psi_theta_hat, n), flat(v, n), flat(ax["weight"], n),
+                         flat(f_e, n), flat(J, n, n), flat(theta_hat, p), f, tau, dtheta_hat)  # fmt: skip
+        f, tau, dtheta_hat = f.reshape(*batch, n), tau.reshape(*batch, n), dtheta_hat.reshape(*batch, p)
         JT = np.swapaxes(J, -1, -2)
-        tau = mv(JT, f)  # (32)
-        dtheta_hat = adaptation_rate(psi, v, theta_hat, P.Gamma, P.sigma)  # (30), corrected sign
         tau_e = mv(JT, f_e)  # f_e = J^{-T} τ_e (4)
         ddq = robot.forward_dynamics(q, dq, tau + tau_e)  # (1)
         # Lyapunov function (28) with the true M_x = J^{-T} M J^{-1} and θ̃ = θ̂ − θ.
         M = robot.mass_matrix(q)
         Mx = JinvT @ M @ Jinv
         theta_tilde = theta_hat - robot.theta_true
-        V1 = bt.V1.sum(axis=-1)
+        V1 = ax["V1"].sum(axis=-1)
         V2 = V1 + 0.5 * _quad(v, Mx, single) + 0.5 * _quad(theta_tilde, self.Gamma_inv, single)
         # dV2/dt of (29) after the cancellations: Σ w(−κz − zS − z k̇/k) − vᵀK_v v − σ θ̃ᵀθ̂.
         dV2 = (
-            (bt.weight * (-P.kappa_z * z - z * stab.S - z * bt.rate)).sum(axis=-1)
+            (ax["weight"] * (-P.kappa_z * z - z * ax["S"] - z * ax["rate"])).sum(axis=-1)
             - _quad(v, P.K_v, single)
             - P.sigma * (theta_tilde @ theta_hat if single else np.einsum("...i,...i->...", theta_tilde, theta_hat))
         )
-        dy = np.concatenate([dq, ddq, dzeta, ddzeta, dtheta_hat], axis=-1)
+        dy = np.concatenate([dq, ddq, dzeta, ax["ddzeta"], dtheta_hat], axis=-1)
         return {
             "q": q, "dq": dq, "x": x, "dx": dx, "x_d": xd, "dx_d": dxd, "x_bar_r": xd + zeta,
-            "x_r": ref.x_r, "dx_r": ref.dx_r, "ddx_r": ref.ddx_r, "z": z, "k_a": lim.k_a, "k_b": lim.k_b,
-            "xi": bt.xi, "alpha": stab.alpha, "dalpha": stab.dalpha, "v": v, "f_e": f_e, "f": f,
+            "x_r": ax["x_r"], "dx_r": ax["dx_r"], "ddx_r": ax["ddx_r"], "z": z, "k_a": ax["k_a"],
+            "k_b": ax["k_b"], "xi": ax["xi"], "alpha": alpha, "dalpha": dalpha, "v": v, "f_e": f_e, "f": f,
             "tau": tau, "theta_hat": theta_hat, "V_1": V1, "V_2": V2, "dV_2": dV2, "dy": dy,
-            "zeta": zeta, "dzeta": dzeta,
+            "zeta": zeta, "dzeta": dzeta, "barrier_crossed": ax["crossed"] != 0.0,
+            "barrier_unresolved": ax["unresolved"] != 0.0,
         }  # fmt: skip
 
     def domain_code(self, sig: dict[str, np.ndarray]) -> int:
-        """0 when a single evaluated state is inside the loop's domain, else the first violation's code."""
-        P = self.params
+        """0 when a single evaluated state is inside the loop's domain, else the first violation's code, in the
+        order of :mod:`blfrun.domain` (the barrier flags are :func:`blfrun.barriers.terms`')."""
         if not (np.all(np.isfinite(sig["x"])) and np.all(np.isfinite(sig["z"])) and np.all(np.isfinite(sig["dq"]))):
             return CODE_NONFINITE
-        if P.barrier != "none":
-            bad = (sig["k_a"] <= 0) | (sig["k_b"] <= 0) | ~(np.abs(sig["xi"]) < 1.0)
+        for base, bad in ((CODE_BARRIER, sig["barrier_crossed"]), (CODE_BOX, ~(np.abs(sig["x"]) < self.params.k_c)),
+                          (CODE_RESOLUTION, sig["barrier_unresolved"])):  # fmt: skip
             if bad.any():
-                return CODE_BARRIER + int(np.argmax(bad))
-        out = ~(np.abs(sig["x"]) < P.k_c)
-        if out.any():
-            return CODE_BOX + int(np.argmax(out))
-        if P.barrier == "time-varying":
-            low = np.minimum(sig["k_a"], sig["k_b"]) < P.k_resolution
-            if low.any():
-                return CODE_RESOLUTION + int(np.argmax(low))
+                return base + int(np.argmax(bad))
         if not np.all(np.isfinite(sig["dy"])) or not np.isfinite(sig["V_2"]):
             return CODE_NONFINITE
         return DOMAIN_OK

@@ -68,18 +68,20 @@ def test_dV2_closed_form_equals_the_derivative_of_V2(name):
         assert closed == pytest.approx(numeric, rel=1e-6, abs=1e-6)
 
 
-def test_the_printed_adaptation_sign_breaks_the_cancellation(monkeypatch):
-    """With (30) as printed, dθ̂/dt = +Γ(ψᵀv − σθ̂), the closed form no longer matches: the test can fail."""
-    import blfrun.controller as ctl
+def test_the_printed_adaptation_sign_breaks_the_cancellation():
+    """With (30) as printed, dθ̂/dt = +Γ(ψᵀv − σθ̂), the closed form no longer matches: the test can fail.
 
-    printed = lambda psi, v, th, G, s: np.einsum("ij,...j->...i", G, np.einsum("...ki,...k->...i", psi, v) - s * th)  # noqa: E731
-    monkeypatch.setattr(closedloop_module, "adaptation_rate", printed)
-    assert ctl.adaptation_rate is not printed
-    setup = build(make_scenario())
-    mismatches = [
-        abs(setup.loop.evaluate(t, y)["dV_2"] - directional(setup.loop, "V_2", t, y))
-        for t, y in states_along_run(setup, [0.3, 2.0, 15.0])
-    ]
+    The printed law is −(the corrected rate) − 2σΓθ̂, since the corrected one is −Γ(ψᵀv + σθ̂); V_2 is
+    differentiated along the vector field with that θ̂ rate instead."""
+    setup = build(make_scenario(controller={"sigma": 0.05}))
+    loop, n, h = setup.loop, setup.loop.n, 1e-6
+    mismatches = []
+    for t, y in states_along_run(setup, [0.3, 2.0, 15.0]):
+        sig = loop.evaluate(t, y)
+        F = sig["dy"].copy()
+        F[4 * n :] = -F[4 * n :] - 2 * loop.params.sigma * loop.params.Gamma @ sig["theta_hat"]
+        numeric = (loop.evaluate(t + h, y + h * F)["V_2"] - loop.evaluate(t - h, y - h * F)["V_2"]) / (2 * h)
+        mismatches.append(abs(sig["dV_2"] - numeric))
     assert max(mismatches) > 1e-3
 
 
