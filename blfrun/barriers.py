@@ -7,12 +7,12 @@ Three barriers serve the ablations:
   rule for |x_d| ≤ k_d — with admittance the tracked x_r exceeds k_d, so it no longer guarantees the box).
 * ``none``: no barrier; V_1 = ½ Σ z² (plain adaptive backstepping).
 
-Contract: a barrier variant is defined in ONE place, :func:`limits` (which limits it uses, whether it bounds the
-error at all, whether its limits move with the reference). Everything else — ξ, V₁, ∂V₁/∂z (:func:`terms`),
-α (24), the domain tests of every engine — follows from what :func:`limits` returns. Both functions are
-numba-compiled scalar functions; the compiled kernels call them per axis, the numpy path through
-:func:`barrier_limits` / :func:`barrier_terms` (compiled loops over a batch) or
-:func:`blfrun.controller.axis_block`. See docs/architecture.md, "Add a barrier variant".
+Contract: a barrier variant is defined in ONE place, :func:`limits` (which limits it uses, whether it bounds
+the error at all, whether its limits move with the reference). Everything else — ξ, ∂V₁/∂z (:func:`terms`),
+V₁ (:func:`lyapunov_term`), α (24), the domain tests of every engine — follows from what :func:`limits`
+returns. All are numba-compiled scalar functions; the compiled kernels call them per axis, the numpy path
+through :func:`barrier_limits` / :func:`barrier_terms` (compiled loops over a batch) or
+:func:`blfrun.controller.axes_batch`. See docs/architecture.md, "Add a barrier variant".
 """
 
 from __future__ import annotations
@@ -22,12 +22,13 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from blfrun.jitcache import BLOCK_JIT
 from blfrun.modes import BarrierMode
 from blfrun.reference import ShapedReference
 
 __all__ = [
-    "BARRIER_MODES", "BARRIER_CODES", "BarrierLimits", "BarrierTerms", "limits", "terms", "barrier_flags",
-    "barrier_limits", "barrier_terms",
+    "BARRIER_MODES", "BARRIER_CODES", "BarrierLimits", "BarrierTerms", "limits", "terms", "lyapunov_term",
+    "barrier_flags", "barrier_limits", "barrier_terms",
 ]  # fmt: skip
 
 BARRIER_MODES = tuple(BarrierMode)
@@ -63,7 +64,7 @@ class BarrierTerms(NamedTuple):
     rate: np.ndarray
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(**BLOCK_JIT)
 def limits(mode, dx_r, ddx_r, gap_lower, gap_upper, k_const):
     """The barrier variant: its limits on one axis, and what kind of barrier it is.
 
@@ -94,25 +95,36 @@ def limits(mode, dx_r, ddx_r, gap_lower, gap_upper, k_const):
     return k_const, k_const, 0.0, 0.0, 0.0, 0.0, False, False
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(**BLOCK_JIT)
 def terms(bounded, moving, z, k_a, k_b, dk_a, dk_b, k_res):
-    """ξ, V₁ term, ∂V₁/∂z, the active k̇/k, and the domain flags of one axis at the error ``z``.
+    """ξ, ∂V₁/∂z, the active k̇/k, and the domain flags of one axis at the error ``z``.
 
-    Returns (ξ, V₁ term, weight, rate, crossed, unresolved): ``crossed`` when a barrier is violated
-    (|ξ| ≥ 1 or a non-positive limit), ``unresolved`` when a moving limit fell below ``k_res``. Outside the
-    domain the other values are not meaningful.
+    Returns (ξ, weight, rate, crossed, unresolved): ``crossed`` when a barrier is violated (|ξ| ≥ 1 or a
+    non-positive limit), ``unresolved`` when a moving limit fell below ``k_res``. Outside the domain the other
+    values are not meaningful.
     """
     if not bounded:
-        return 0.0, 0.5 * z * z, z, 0.0, False, False
+        return 0.0, z, 0.0, False, False  # V₁ = ½z²: ∂V₁/∂z = z
     pos = z > 0.0  # p(z_i) of (15)
     k = k_b if pos else k_a
     dk = dk_b if pos else dk_a
     xi = z / k  # (20)–(21)
-    V1 = -0.5 * np.log1p(-xi * xi)  # (22): ½ log 1/(1 − ξ²)
-    weight = xi / (k * (1.0 - xi * xi))  # ∂V₁/∂z
+    weight = xi / (k * (1.0 - xi * xi))  # ∂V₁/∂z of (22)
     crossed = k_a <= 0.0 or k_b <= 0.0 or not abs(xi) < 1.0
     unresolved = moving and min(k_a, k_b) < k_res
-    return xi, V1, weight, dk / k, crossed, unresolved
+    return xi, weight, dk / k, crossed, unresolved
+
+
+@njit(**BLOCK_JIT)
+def lyapunov_term(bounded, z, xi):
+    """The axis' term of V₁ (22): ½ log 1/(1 − ξ²) for a barrier, ½z² without one.
+
+    Only the analysis needs it (the control law uses its gradient, :func:`terms`); inside the domain it is
+    finite, so the compiled kernels skip it.
+    """
+    if not bounded:
+        return 0.5 * z * z
+    return -0.5 * np.log1p(-xi * xi)  # (22)
 
 
 def barrier_flags(mode: str) -> tuple[bool, bool]:
@@ -123,7 +135,7 @@ def barrier_flags(mode: str) -> tuple[bool, bool]:
     return bool(out[6]), bool(out[7])
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(**BLOCK_JIT)
 def _limits_batch(mode, dx_r, ddx_r, gl, gu, k_const, out):
     m, n = dx_r.shape
     for r in range(m):
@@ -138,15 +150,15 @@ def _limits_batch(mode, dx_r, ddx_r, gl, gu, k_const, out):
             out[5, r, i] = ddkb
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(**BLOCK_JIT)
 def _terms_batch(bounded, moving, z, ka, kb, dka, dkb, out):
     m, n = z.shape
     for r in range(m):
         for i in range(n):
-            xi, V1, weight, rate, _crossed, _unresolved = terms(bounded, moving, z[r, i], ka[r, i], kb[r, i],
-                                                                dka[r, i], dkb[r, i], 0.0)  # fmt: skip
+            xi, weight, rate, _crossed, _unresolved = terms(bounded, moving, z[r, i], ka[r, i], kb[r, i], dka[r, i],
+                                                            dkb[r, i], 0.0)  # fmt: skip
             out[0, r, i] = xi
-            out[1, r, i] = V1
+            out[1, r, i] = lyapunov_term(bounded, z[r, i], xi)
             out[2, r, i] = weight
             out[3, r, i] = rate
 

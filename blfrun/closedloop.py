@@ -1,7 +1,7 @@
 """The closed loop: robot (plant block) + desired trajectory + force + the controller block.
 
 :class:`ClosedLoop` holds the assembled pieces as plain arrays (:class:`LoopParams`, and their packed form
-:class:`~blfrun.controller.LoopPack`) and evaluates every signal of the loop at given times and states,
+:func:`~blfrun.controller.pack_params`) and evaluates every signal of the loop at given times and states,
 vectorised over a leading batch axis. The controller's equations are not written here: the per-axis block
 (12), (13), (16)–(17), (20)–(22), (24), (33) and the task space (30)–(32) are the compiled functions of
 :mod:`blfrun.controller`, which the compiled kernels call too, run here over the batch
@@ -20,8 +20,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from blfrun.controller import AXIS_FIELDS, axes_batch, pack_params, task_space_batch
-from blfrun.domain import CODE_BARRIER, CODE_BOX, CODE_NONFINITE, CODE_RESOLUTION, DOMAIN_OK, describe_code
+from blfrun.controller import BATCH_FIELDS, axes_batch, pack_params, task_space_batch
+from blfrun.domain import (
+    CODE_BARRIER,
+    CODE_BOX,
+    CODE_NONFINITE,
+    CODE_RESOLUTION,
+    DOMAIN_OK,
+    describe_code,
+    first_violation,
+)
 from blfrun.robots.base import Robot
 from blfrun.signals import ScalarSignal, Signal
 
@@ -143,9 +151,9 @@ class ClosedLoop:
         def flat(a: np.ndarray, *tail: int) -> np.ndarray:  # (m, *tail) rows for the compiled loops
             return _rows(a, (*batch, *tail)).reshape(m, *tail)
 
-        ax_out = np.empty((len(AXIS_FIELDS), m, n))
+        ax_out = np.empty((len(BATCH_FIELDS), m, n))
         axes_batch(self.pack, *(flat(a, n) for a in (x, dx, xd, dxd, ddxd, f_e, zeta, dzeta)), ax_out)
-        ax = {k: ax_out[i].reshape(*batch, n) for i, k in enumerate(AXIS_FIELDS)}
+        ax = {k: ax_out[i].reshape(*batch, n) for i, k in enumerate(BATCH_FIELDS)}
         z, alpha, dalpha = ax["z"], ax["alpha"], ax["dalpha"]
         v = dx - alpha
         # Regressor (5) with φ1 = α̇, φ2 = α through joint space: v_r = J⁻¹α, a_r = J⁻¹(α̇ − J̇ v_r).
@@ -160,7 +168,7 @@ class ClosedLoop:
         # the controller block, task space: f (31), τ (32), dθ̂/dt (30)
         f, tau, dtheta_hat = (np.empty((m, k)) for k in (n, n, p))
         task_space_batch(self.pack, flat(psi, n, p), flat(psi_theta_hat, n), flat(v, n), flat(ax["weight"], n),
-                         flat(f_e, n), flat(J, n, n), flat(theta_hat, p), f, tau, dtheta_hat)  # fmt: skip
+                         flat(f_e, n), flat(J, n, n), flat(theta_hat, p), np.empty(p), f, tau, dtheta_hat)  # fmt: skip
         f, tau, dtheta_hat = f.reshape(*batch, n), tau.reshape(*batch, n), dtheta_hat.reshape(*batch, p)
         JT = np.swapaxes(J, -1, -2)
         tau_e = mv(JT, f_e)  # f_e = J^{-T} τ_e (4)
@@ -190,12 +198,12 @@ class ClosedLoop:
     def domain_code(self, sig: dict[str, np.ndarray]) -> int:
         """0 when a single evaluated state is inside the loop's domain, else the first violation's code, in the
         order of :mod:`blfrun.domain` (the barrier flags are :func:`blfrun.barriers.terms`')."""
-        if not (np.all(np.isfinite(sig["x"])) and np.all(np.isfinite(sig["z"])) and np.all(np.isfinite(sig["dq"]))):
-            return CODE_NONFINITE
-        for base, bad in ((CODE_BARRIER, sig["barrier_crossed"]), (CODE_BOX, ~(np.abs(sig["x"]) < self.params.k_c)),
-                          (CODE_RESOLUTION, sig["barrier_unresolved"])):  # fmt: skip
-            if bad.any():
-                return base + int(np.argmax(bad))
+        finite = bool(all(np.all(np.isfinite(sig[k])) for k in ("x", "z", "dq")))
+        outside = ~(np.abs(sig["x"]) < self.params.k_c)
+        code = first_violation(finite, *(np.atleast_1d(a) for a in (sig["barrier_crossed"], outside,
+                                                                      sig["barrier_unresolved"])))  # fmt: skip
+        if code != DOMAIN_OK:
+            return int(code)
         if not np.all(np.isfinite(sig["dy"])) or not np.isfinite(sig["V_2"]):
             return CODE_NONFINITE
         return DOMAIN_OK

@@ -9,85 +9,91 @@ right-hand side and the numpy path (:class:`blfrun.closedloop.ClosedLoop`) calls
 batch (:func:`axes_batch`, :func:`task_space_batch`). The robot enters only through the regressor, which the
 caller evaluates.
 
-The parameters travel in one packed layout with named fields, :class:`LoopPack` (a named tuple numba
-compiles), shared by the numpy path and both compiled kernels.
+The parameters travel in one packed layout with named fields, a record of :func:`loop_dtype` (a structured
+array numba compiles), shared by the numpy path and both compiled kernels.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
-from blfrun.barriers import BARRIER_CODES, limits, terms
+from blfrun import barriers, reference
+from blfrun.barriers import BARRIER_CODES, limits, lyapunov_term, terms
+from blfrun.jitcache import BLOCK_JIT, invalidate_stale_cache
 from blfrun.modes import LambdaPlacement
 from blfrun.reference import SATURATION_CODES, admittance, saturate
 
 __all__ = [
-    "LoopPack", "pack_params", "stack_packs", "run_params", "AxisTerms", "stabilizing_function", "axis_block",
-    "control_force", "joint_torque", "adaptation_rate", "axes_batch", "task_space_batch", "AXIS_FIELDS",
+    "LOOP_FIELDS", "loop_dtype", "pack_params", "stack_packs", "AxisTerms", "stabilizing_function", "axis_block",
+    "control_force", "joint_torque", "adaptation_rate", "axes_batch", "task_space_batch", "BATCH_FIELDS",
     "LAMBDA_PLACEMENTS",
 ]  # fmt: skip
 
 LAMBDA_PLACEMENTS = tuple(LambdaPlacement)
 
-
-class LoopPack(NamedTuple):
-    """The closed loop's parameters as numba takes them: per-axis arrays (n,), scalars, matrices.
-
-    A batch of runs stacks every field along a leading run axis (:func:`stack_packs`); :func:`run_params` takes
-    run i's pack out of it in compiled code.
-    """
-
-    origin: np.ndarray  # task-space origin in the base frame
-    k_c: np.ndarray  # box half-widths
-    k_m: np.ndarray  # admittance (12)
-    k_v: np.ndarray
-    k_k: np.ndarray
-    k_const: np.ndarray  # the fixed limit of the constant barrier
-    kappa_z: np.ndarray  # κ_z of (24)
-    beta: float  # saturation onset (13)
-    sigma: float  # σ-leakage of (30)
-    lam: float  # λ of (24)
-    k_resolution: float  # smallest barrier limit double precision resolves here
-    saturation: int  # blfrun.reference.SATURATION_CODES
-    barrier: int  # blfrun.barriers.BARRIER_CODES
-    lam_inside: bool  # λ inside the root of S (24)
-    K_v: np.ndarray  # (n, n) of (31)
-    Gamma: np.ndarray  # (p, p) of (30)
-    Gamma_inv: np.ndarray  # (p, p), for V₂ (28)
-    theta_true: np.ndarray  # (p,), for θ̃ in V₂ (28)
+# this module's compiled loops call the functions of blfrun.reference and blfrun.barriers
+invalidate_stale_cache("blfrun-controller.sources", [__file__, reference.__file__, barriers.__file__], ("controller.",))
 
 
-def pack_params(params, theta_true: np.ndarray) -> LoopPack:
-    """The :class:`LoopPack` of a :class:`~blfrun.closedloop.LoopParams` (and the plant's true θ, for V₂)."""
-    n = len(params.k_c)
+#: The closed loop's parameters as the compiled code takes them: one record of a structured array with named
+#: fields (n task axes, p uncertain parameters), shared by the numpy path and both compiled kernels. A record is
+#: one pointer in compiled code (no reference counting, unlike a tuple of arrays), and a batch of runs is an
+#: array of records.
+LOOP_FIELDS = (
+    ("origin", "n"),  # task-space origin in the base frame
+    ("k_c", "n"),  # box half-widths
+    ("k_m", "n"),  # admittance (12)
+    ("k_v", "n"),
+    ("k_k", "n"),
+    ("k_const", "n"),  # the fixed limit of the constant barrier
+    ("kappa_z", "n"),  # κ_z of (24)
+    ("beta", ""),  # saturation onset (13)
+    ("sigma", ""),  # σ-leakage of (30)
+    ("lam", ""),  # λ of (24)
+    ("k_resolution", ""),  # smallest barrier limit double precision resolves here
+    ("saturation", "int"),  # blfrun.reference.SATURATION_CODES
+    ("barrier", "int"),  # blfrun.barriers.BARRIER_CODES
+    ("lam_inside", "bool"),  # λ inside the root of S (24)
+    ("K_v", "nn"),  # (31)
+    ("Gamma", "pp"),  # (30)
+    ("Gamma_inv", "pp"),  # for V₂ (28)
+    ("theta_true", "p"),  # for θ̃ in V₂ (28)
+)
 
-    def vec(a) -> np.ndarray:
-        return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), (n,)))
 
-    Gamma = np.ascontiguousarray(params.Gamma, dtype=float)
-    return LoopPack(
-        vec(params.origin), vec(params.k_c), vec(params.k_m), vec(params.k_v), vec(params.k_k),
-        vec(params.k_const), vec(params.kappa_z), float(params.beta), float(params.sigma), float(params.lam),
-        float(params.k_resolution), SATURATION_CODES[params.saturation], BARRIER_CODES[params.barrier],
-        bool(params.lam_inside), np.ascontiguousarray(params.K_v, dtype=float), Gamma,
-        np.ascontiguousarray(np.linalg.inv(Gamma)), np.ascontiguousarray(theta_true, dtype=float),
-    )  # fmt: skip
+@functools.cache
+def loop_dtype(n: int, p: int) -> np.dtype:
+    """The structured dtype of :data:`LOOP_FIELDS` for n task axes and p uncertain parameters."""
+    kinds = {"n": (np.float64, (n,)), "": (np.float64, ()), "int": (np.int64, ()), "bool": (np.bool_, ()),
+             "nn": (np.float64, (n, n)), "pp": (np.float64, (p, p)), "p": (np.float64, (p,))}  # fmt: skip
+    return np.dtype([(name, *kinds[kind]) for name, kind in LOOP_FIELDS], align=True)
 
 
-def stack_packs(packs: list[LoopPack]) -> LoopPack:
-    """One :class:`LoopPack` whose fields stack the runs' fields along a leading axis (same n and p)."""
-    return LoopPack(*(np.ascontiguousarray(np.stack([np.asarray(v) for v in f])) for f in zip(*packs, strict=True)))
+def pack_params(params, theta_true: np.ndarray) -> np.ndarray:
+    """The packed parameters (a (1,) array of :func:`loop_dtype`) of a :class:`~blfrun.closedloop.LoopParams`
+    and the plant's true θ (for V₂)."""
+    n, p = len(params.k_c), len(theta_true)
+    rec = np.zeros(1, loop_dtype(n, p))
+    Gamma = np.asarray(params.Gamma, dtype=float)
+    values = {
+        "origin": params.origin, "k_c": params.k_c, "k_m": params.k_m, "k_v": params.k_v, "k_k": params.k_k,
+        "k_const": params.k_const, "kappa_z": params.kappa_z, "beta": params.beta, "sigma": params.sigma,
+        "lam": params.lam, "k_resolution": params.k_resolution, "saturation": SATURATION_CODES[params.saturation],
+        "barrier": BARRIER_CODES[params.barrier], "lam_inside": bool(params.lam_inside), "K_v": params.K_v,
+        "Gamma": Gamma, "Gamma_inv": np.linalg.inv(Gamma), "theta_true": theta_true,
+    }  # fmt: skip
+    for name, _kind in LOOP_FIELDS:
+        rec[name][0] = values[name]
+    return rec
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
-def run_params(B, i):
-    """Run ``i``'s :class:`LoopPack` out of a stacked batch ``B`` (views, no copies)."""
-    return LoopPack(B.origin[i], B.k_c[i], B.k_m[i], B.k_v[i], B.k_k[i], B.k_const[i], B.kappa_z[i], B.beta[i],
-                    B.sigma[i], B.lam[i], B.k_resolution[i], B.saturation[i], B.barrier[i], B.lam_inside[i],
-                    B.K_v[i], B.Gamma[i], B.Gamma_inv[i], B.theta_true[i])  # fmt: skip
+def stack_packs(packs: list[np.ndarray]) -> np.ndarray:
+    """One array of records from the runs' packed parameters (same n and p): run r's is record r."""
+    return np.concatenate(packs)
 
 
 class AxisTerms(NamedTuple):
@@ -101,7 +107,6 @@ class AxisTerms(NamedTuple):
     k_a: float  # barrier limits (16)–(17)
     k_b: float
     xi: float  # ξ (20)–(21)
-    V1: float  # the axis' term of V₁ (22)
     weight: float  # ∂V₁/∂z; g = −weight (33)
     rate: float  # the active k̇/k of (23)
     alpha: float  # α (24) and α̇
@@ -111,11 +116,11 @@ class AxisTerms(NamedTuple):
     unresolved: bool  # a moving limit fell below k_resolution
 
 
-#: the fields of :class:`AxisTerms`, in order (rows of :func:`axes_batch`'s output)
-AXIS_FIELDS = AxisTerms._fields
+#: the rows of :func:`axes_batch`'s output: the fields of :class:`AxisTerms`, then V₁'s term (22)
+BATCH_FIELDS = (*AxisTerms._fields, "V1")
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(**BLOCK_JIT)
 def stabilizing_function(z, dz, dx_r, ddx_r, k_a, k_b, dk_a, dk_b, ddk_a, ddk_b, kappa_z, lam, lam_inside):
     """The stabilizing function α (24) and α̇ in closed form, on one axis: (α, α̇, S).
 
@@ -140,11 +145,11 @@ def stabilizing_function(z, dz, dx_r, ddx_r, k_a, k_b, dk_a, dk_b, ddk_a, ddk_b,
     return alpha, dalpha, S
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(**BLOCK_JIT)
 def axis_block(P, i, x, dx, x_d, dx_d, ddx_d, f_e, zeta, dzeta):
     """The controller on task axis ``i``: (12), (13), (16)–(17), (20)–(22), (24), from the position x (relative
     to the task origin), its rate, the desired trajectory, the force and the admittance state; P a
-    :class:`LoopPack`. Returns :class:`AxisTerms`."""
+    record of :func:`loop_dtype`. Returns :class:`AxisTerms`."""
     ddzeta = admittance(zeta, dzeta, f_e, P.k_m[i], P.k_v[i], P.k_k[i])  # (12)
     x_r, dx_r, ddx_r, gap_lo, gap_up = saturate(x_d + zeta, dx_d + dzeta, ddx_d + ddzeta, P.k_c[i], P.beta,
                                                 P.saturation)  # (13)  # fmt: skip
@@ -152,15 +157,15 @@ def axis_block(P, i, x, dx, x_d, dx_d, ddx_d, f_e, zeta, dzeta):
                                                                  P.k_const[i])  # (16)–(17)  # fmt: skip
     z = x - x_r
     dz = dx - dx_r
-    xi, V1, weight, rate, crossed, unresolved = terms(bounded, moving, z, k_a, k_b, dk_a, dk_b,
-                                                      P.k_resolution)  # (20)–(22)  # fmt: skip
+    xi, weight, rate, crossed, unresolved = terms(bounded, moving, z, k_a, k_b, dk_a, dk_b,
+                                                  P.k_resolution)  # (20)–(22)  # fmt: skip
     alpha, dalpha, S = stabilizing_function(z, dz, dx_r, ddx_r, k_a, k_b, dk_a, dk_b, ddk_a, ddk_b, P.kappa_z[i],
                                             P.lam, P.lam_inside)  # (24)  # fmt: skip
-    return AxisTerms(ddzeta, x_r, dx_r, ddx_r, z, k_a, k_b, xi, V1, weight, rate, alpha, dalpha, S, crossed,
+    return AxisTerms(ddzeta, x_r, dx_r, ddx_r, z, k_a, k_b, xi, weight, rate, alpha, dalpha, S, crossed,
                      unresolved)  # fmt: skip
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(**BLOCK_JIT, inline="always")
 def control_force(K_v, v, psi_theta_hat, weight, f_e, out):
     """Task-space control (31) into ``out``: f = −K_v v + ψθ̂ + g − f_e with g = −∂V₁/∂z (33)
     (ψθ̂ includes the known part of the model)."""
@@ -172,7 +177,7 @@ def control_force(K_v, v, psi_theta_hat, weight, f_e, out):
         out[a] = -s + psi_theta_hat[a] - weight[a] - f_e[a]  # (31), (33)
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(**BLOCK_JIT, inline="always")
 def joint_torque(J, f, out):
     """The joint torque (32) into ``out``: τ = Jᵀ f."""
     n = J.shape[0]
@@ -183,7 +188,7 @@ def joint_torque(J, f, out):
         out[j] = s  # (32)
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(**BLOCK_JIT, inline="always")
 def adaptation_rate(Gamma, psi, v, theta_hat, sigma, scratch, out):
     """dθ̂/dt = −Γ(ψᵀ v + σ θ̂) into ``out``: (30) with the sign that makes the cross terms of (29) cancel, and
     σ-leakage. ``scratch`` is a (p,) work array."""
@@ -201,9 +206,12 @@ def adaptation_rate(Gamma, psi, v, theta_hat, sigma, scratch, out):
 
 
 # --- the numpy path: the same functions over a batch ---------------------------------------------------------------
-@njit(cache=True, fastmath=False, error_model="numpy")
-def axes_batch(P, x, dx, x_d, dx_d, ddx_d, f_e, zeta, dzeta, out):
-    """:func:`axis_block` on every row (m, n) of the inputs into ``out`` (len(AXIS_FIELDS), m, n)."""
+@njit(**BLOCK_JIT)
+def axes_batch(packed, x, dx, x_d, dx_d, ddx_d, f_e, zeta, dzeta, out):
+    """:func:`axis_block` on every row (m, n) of the inputs into ``out`` (len(BATCH_FIELDS), m, n): the fields of
+    :class:`AxisTerms`, then the axis' term of V₁ (22); ``packed`` is a (1,) array of :func:`loop_dtype`."""
+    P = packed[0]
+    bounded = limits(P.barrier, 0.0, 0.0, 1.0, 1.0, 1.0)[6]
     m, n = x.shape
     for r in range(m):
         for i in range(n):
@@ -217,21 +225,22 @@ def axes_batch(P, x, dx, x_d, dx_d, ddx_d, f_e, zeta, dzeta, out):
             out[5, r, i] = a.k_a
             out[6, r, i] = a.k_b
             out[7, r, i] = a.xi
-            out[8, r, i] = a.V1
-            out[9, r, i] = a.weight
-            out[10, r, i] = a.rate
-            out[11, r, i] = a.alpha
-            out[12, r, i] = a.dalpha
-            out[13, r, i] = a.S
-            out[14, r, i] = a.crossed
-            out[15, r, i] = a.unresolved
+            out[8, r, i] = a.weight
+            out[9, r, i] = a.rate
+            out[10, r, i] = a.alpha
+            out[11, r, i] = a.dalpha
+            out[12, r, i] = a.S
+            out[13, r, i] = a.crossed
+            out[14, r, i] = a.unresolved
+            out[15, r, i] = lyapunov_term(bounded, a.z, a.xi)
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
-def task_space_batch(P, psi, psi_theta_hat, v, weight, f_e, J, theta_hat, f, tau, dtheta_hat):
-    """(31), (32), (30) on every row of a batch: ψ (m, n, p), J (m, n, n), vectors (m, n) or (m, p)."""
+@njit(**BLOCK_JIT)
+def task_space_batch(packed, psi, psi_theta_hat, v, weight, f_e, J, theta_hat, scratch, f, tau, dtheta_hat):
+    """(31), (32), (30) on every row of a batch: ψ (m, n, p), J (m, n, n), vectors (m, n) or (m, p); ``scratch``
+    a (p,) work array."""
+    P = packed[0]
     m = v.shape[0]
-    scratch = np.empty(theta_hat.shape[1])
     for r in range(m):
         control_force(P.K_v, v[r], psi_theta_hat[r], weight[r], f_e[r], f[r])  # (31)
         joint_torque(J[r], f[r], tau[r])  # (32)

@@ -10,14 +10,20 @@ test in the same order, so they stop with the same code):
 4. resolution (time-varying barrier: min(k_a, k_b) below what double precision resolves) → ``CODE_RESOLUTION + i``
 5. non-finite derivative or V_2 → :data:`CODE_NONFINITE`
 
-i is the 0-based task axis.
+i is the 0-based task axis. Tests 1–4 need no dynamics (compiled kernels return before evaluating them);
+:func:`first_violation` applies them in this order and is the one implementation of it, called by the numpy
+loop and by both compiled kernels.
 """
 
 from __future__ import annotations
 
+from numba import njit
+
+from blfrun.jitcache import BLOCK_JIT
 from blfrun.statuses import RunStatus
 
-__all__ = ["DOMAIN_OK", "CODE_BARRIER", "CODE_BOX", "CODE_RESOLUTION", "CODE_NONFINITE", "describe_code"]
+__all__ = ["DOMAIN_OK", "CODE_BARRIER", "CODE_BOX", "CODE_RESOLUTION", "CODE_NONFINITE", "describe_code",
+           "first_violation"]  # fmt: skip
 
 DOMAIN_OK = 0
 CODE_BARRIER = 1  # 1 + i: |ξ_i| ≥ 1 or a non-positive barrier limit
@@ -35,3 +41,29 @@ def describe_code(code: int) -> tuple[RunStatus, int | None]:
     if CODE_RESOLUTION <= code < CODE_NONFINITE:
         return RunStatus.PRECISION_LOST, code - CODE_RESOLUTION
     return RunStatus.NON_FINITE, None
+
+
+@njit(**BLOCK_JIT, inline="always")
+def first_violation(finite, crossed, outside, unresolved):
+    """The code of the first violation among tests 1–4, or :data:`DOMAIN_OK`.
+
+    Parameters
+    ----------
+    finite : bool
+        Position, error and joint velocity are finite on every axis.
+    crossed, outside, unresolved : ndarray of bool (n,)
+        Per axis: the barrier is violated (:func:`blfrun.barriers.terms`), |x_i| ≥ k_c,i, a moving limit fell
+        below the resolution.
+    """
+    if not finite:
+        return CODE_NONFINITE
+    for i in range(crossed.shape[0]):
+        if crossed[i]:
+            return CODE_BARRIER + i
+    for i in range(outside.shape[0]):
+        if outside[i]:
+            return CODE_BOX + i
+    for i in range(unresolved.shape[0]):
+        if unresolved[i]:
+            return CODE_RESOLUTION + i
+    return DOMAIN_OK

@@ -17,6 +17,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from blfrun.jitcache import BLOCK_JIT
 from blfrun.modes import SaturationMode
 
 __all__ = [
@@ -40,13 +41,13 @@ class ShapedReference(NamedTuple):
     gap_upper: np.ndarray
 
 
-@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+@njit(**BLOCK_JIT, inline="always")
 def admittance(zeta, dzeta, f_e, k_m, k_v, k_k):
     """ζ̈ from the impedance equation (12): k_m ζ̈ + k_v ζ̇ + k_k ζ = f_e (one axis)."""
     return (f_e - k_v * dzeta - k_k * zeta) / k_m  # (12)
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(**BLOCK_JIT)
 def saturate(xb, dxb, ddxb, k_c, beta, mode):
     """Saturation (13) of one axis and its derivatives by the chain rule.
 
@@ -91,7 +92,7 @@ def saturate(xb, dxb, ddxb, k_c, beta, mode):
     return xb, dxb, ddxb, k_c + xb, k_c - xb  # (13) inside the linear band: x_r = x̄_r
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
+@njit(**BLOCK_JIT)
 def _saturate_batch(xb, dxb, ddxb, k_c, beta, mode, out):
     """:func:`saturate` over rows (m, n) of x̄_r with per-axis k_c (n,) into out (5, m, n)."""
     m, n = xb.shape

@@ -1,0 +1,372 @@
+"""The compiled closed loop of the builtin two-link arm: its closed-form plant block composed with the controller.
+
+:func:`_rhs` is :meth:`blfrun.closedloop.ClosedLoop.rhs` (derivative *and* domain code) for n = p = 2. The plant
+block is written out here in closed form (the paper's (45): kinematics (3), the Slotine–Li regressor through
+joint space, the dynamics (1) with the true masses), with explicit 2×2 algebra. The controller is not written
+here: each task axis is :func:`blfrun.controller.axis_block`, the task space :func:`~blfrun.controller.control_force`
+(31), :func:`~blfrun.controller.joint_torque` (32) and :func:`~blfrun.controller.adaptation_rate` (30), the
+domain order :func:`blfrun.domain.first_violation` — the very functions the numpy path and the chain kernel run.
+
+The integration algorithm is :func:`blfrun.integrate.dopri5` itself, jit-compiled with this right-hand side.
+Many set-ups are packed into one :class:`Batch` (an array of the runs' parameter records,
+:func:`blfrun.controller.loop_dtype`, an array of :data:`PLANT_DTYPE` records, the runs' signals) so that
+:func:`integrate_many` integrates them in parallel with ``numba.prange``, each with its own adaptive step, and
+every run is bit-for-bit what :func:`integrate` gives for it alone.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+from blfrun import integrate as integrate_module
+from blfrun.controller import adaptation_rate, axis_block, control_force, joint_torque, stack_packs
+from blfrun.domain import CODE_NONFINITE, first_violation
+from blfrun.engines.base import STEP_LOG_CAPACITY, RawResult, assemble_result
+from blfrun.engines.compiled_loop import KERNEL_SOURCES, SignalPack, axpy, bind_rhs, copy, pack_signals, run_signal
+from blfrun.jitcache import BLOCK_JIT, invalidate_stale_cache
+from blfrun.robots.twolink import TwoLink
+
+__all__ = ["PLANT_DTYPE", "Batch", "pack", "supports", "rhs_function", "integrate", "integrate_many", "STATE_SIZE"]
+
+STATE_SIZE = 10  # [q (2), q̇ (2), ζ (2), ζ̇ (2), θ̂ (2)]
+
+invalidate_stale_cache("blfrun-twolink.sources", [__file__, *KERNEL_SOURCES], ("twolink.", "integrate.dopri5_twolink"))
+
+
+#: The plant block's parameters (one record per run): link lengths, true point masses, gravity.
+PLANT_DTYPE = np.dtype([("l1", np.float64), ("l2", np.float64), ("m", np.float64, (2,)), ("g", np.float64, (2,))],
+                       align=True)  # fmt: skip
+# rows of the workspace: the arrays the controller's task-space functions read and write
+_J, _PSI, _V, _PTH, _WT, _F, _TAU, _FE, _SCRATCH, _FLAGS = 0, 2, 4, 5, 6, 7, 8, 9, 10, 11
+_WS_ROWS = 14  # the last three: the domain flags (barrier crossed, outside the box, unresolved), 1.0 = True
+
+
+@njit(cache=True, fastmath=False)
+def workspace():
+    """The right-hand side's work array (rows, 2).
+
+    One array (not one per quantity): every array in the right-hand side's arguments costs reference counting
+    around each call from the (reference-counted) integrator."""
+    return np.zeros((_WS_ROWS, 2))
+
+
+# --- the closed loop -------------------------------------------------------------------------------------------------
+@njit(**BLOCK_JIT)
+def _rhs(t, y, args, out):
+    """dy/dt of the two-link closed loop into ``out``; returns the domain code (0 inside the domain).
+
+    ``args`` = (params, plants, signals, r, ws): the batch's parameter records
+    (:func:`blfrun.controller.loop_dtype`) and :data:`PLANT_DTYPE` records, its packed signals (run r's
+    trajectory is signal 2r, its force signal 2r + 1), this run's index, the :func:`workspace`.
+    """
+    params, plants, sg, r, ws = args
+    P = params[r]
+    pl = plants[r]
+    l1 = pl.l1
+    l2 = pl.l2
+    q0, q1 = y[0], y[1]
+    w0, w1 = y[2], y[3]
+    s1 = np.sin(q0)
+    c1 = np.cos(q0)
+    s2 = np.sin(q1)
+    c2 = np.cos(q1)
+    s12 = s1 * c2 + c1 * s2
+    c12 = c1 * c2 - s1 * s2
+    # plant: kinematics (3)
+    x0 = l1 * c1 + l2 * c12 - P.origin[0]
+    x1 = l1 * s1 + l2 * s12 - P.origin[1]
+    J00 = -l1 * s1 - l2 * s12
+    J01 = -l2 * s12
+    J10 = l1 * c1 + l2 * c12
+    J11 = l2 * c12
+    det = J00 * J11 - J01 * J10
+    Ji00 = J11 / det
+    Ji01 = -J01 / det
+    Ji10 = -J10 / det
+    Ji11 = J00 / det
+    dx0 = J00 * w0 + J01 * w1
+    dx1 = J10 * w0 + J11 * w1
+    # desired trajectory and force
+    xd0, xd1, _x2, dxd0, dxd1, _d2, ddxd0, ddxd1, _a2 = run_signal(sg, 2 * r, t, 2, True)
+    fe0, fe1, _u0, _u1, _u2, _u3, _u4, _u5, _u6 = run_signal(sg, 2 * r + 1, t, 2, False)
+    # controller, per axis: (12), (13), (16)–(17), (20)–(22), (24)
+    a0 = axis_block(P, 0, x0, dx0, xd0, dxd0, ddxd0, fe0, y[4], y[6])
+    a1 = axis_block(P, 1, x1, dx1, xd1, dxd1, ddxd1, fe1, y[5], y[7])
+    # domain tests 1–4 (blfrun.domain)
+    fl = ws[_FLAGS : _FLAGS + 3]
+    fl[0, 0] = a0.crossed
+    fl[0, 1] = a1.crossed
+    fl[1, 0] = not abs(x0) < P.k_c[0]
+    fl[1, 1] = not abs(x1) < P.k_c[1]
+    fl[2, 0] = a0.unresolved
+    fl[2, 1] = a1.unresolved
+    finite = (np.isfinite(x0) and np.isfinite(x1) and np.isfinite(a0.z) and np.isfinite(a1.z)
+              and np.isfinite(w0) and np.isfinite(w1))  # fmt: skip
+    code = first_violation(finite, fl[0], fl[1], fl[2])
+    if code != 0:
+        return code
+    v0 = dx0 - a0.alpha
+    v1 = dx1 - a1.alpha
+    # plant: regressor (5) through joint space, v_r = J⁻¹α, a_r = J⁻¹(α̇ − J̇ v_r)
+    ww12 = w0 + w1
+    Jd00 = -l1 * c1 * w0 - l2 * c12 * ww12
+    Jd01 = -l2 * c12 * ww12
+    Jd10 = -l1 * s1 * w0 - l2 * s12 * ww12
+    Jd11 = -l2 * s12 * ww12
+    vr0 = Ji00 * a0.alpha + Ji01 * a1.alpha
+    vr1 = Ji10 * a0.alpha + Ji11 * a1.alpha
+    b0 = a0.dalpha - (Jd00 * vr0 + Jd01 * vr1)
+    b1 = a1.dalpha - (Jd10 * vr0 + Jd11 * vr1)
+    ar0 = Ji00 * b0 + Ji01 * b1
+    ar1 = Ji10 * b0 + Ji11 * b1
+    # ∂M/∂m1, ∂M/∂m2, ∂C/∂m2, ∂G/∂m1, ∂G/∂m2 of (45)
+    M1_00 = l1 * l1
+    Ma = l1 * l1 + l2 * l2 + 2 * l1 * l2 * c2
+    Mb = l2 * l2 + l1 * l2 * c2
+    Mc = l2 * l2
+    h = l1 * l2 * s2
+    C00 = -h * w1
+    C01 = -h * (w0 + w1)
+    C10 = h * w0
+    g0 = pl.g[0]
+    g1 = pl.g[1]
+    G1_0 = -(-l1 * s1 * g0 + l1 * c1 * g1)
+    G2_0 = -(J00 * g0 + J10 * g1)
+    G2_1 = -(J01 * g0 + J11 * g1)
+    # joint regressor columns y1 (m1), y2 (m2), and ψ = J⁻ᵀ Y
+    y1_0 = M1_00 * ar0 + G1_0
+    y2_0 = Ma * ar0 + Mb * ar1 + (C00 * vr0 + C01 * vr1) + G2_0
+    y2_1 = Mb * ar0 + Mc * ar1 + C10 * vr0 + G2_1
+    psi = ws[_PSI : _PSI + 2]
+    psi[0, 0] = Ji00 * y1_0
+    psi[1, 0] = Ji01 * y1_0
+    psi[0, 1] = Ji00 * y2_0 + Ji10 * y2_1
+    psi[1, 1] = Ji01 * y2_0 + Ji11 * y2_1
+    th = y[8:10]
+    v, pth, wt, f, tau, fe = ws[_V], ws[_PTH], ws[_WT], ws[_F], ws[_TAU], ws[_FE]
+    v[0] = v0
+    v[1] = v1
+    pth[0] = psi[0, 0] * th[0] + psi[0, 1] * th[1]
+    pth[1] = psi[1, 0] * th[0] + psi[1, 1] * th[1]
+    wt[0] = a0.weight
+    wt[1] = a1.weight
+    fe[0] = fe0
+    fe[1] = fe1
+    J = ws[_J : _J + 2]
+    J[0, 0] = J00
+    J[0, 1] = J01
+    J[1, 0] = J10
+    J[1, 1] = J11
+    # controller, task space: (31), (32), (30)
+    control_force(P.K_v, v, pth, wt, fe, f)
+    joint_torque(J, f, tau)
+    adaptation_rate(P.Gamma, psi, v, th, P.sigma, ws[_SCRATCH], out[8:10])
+    # plant (1): M q̈ = τ + Jᵀ f_e − C q̇ − G with the true masses
+    m1 = pl.m[0]
+    m2 = pl.m[1]
+    te0 = J00 * fe0 + J10 * fe1
+    te1 = J01 * fe0 + J11 * fe1
+    M00 = m1 * M1_00 + m2 * Ma
+    M01 = m2 * Mb
+    M11 = m2 * Mc
+    r0 = tau[0] + te0 - (m2 * (C00 * w0 + C01 * w1) + (m1 * G1_0 + m2 * G2_0))
+    r1 = tau[1] + te1 - (m2 * (C10 * w0) + m2 * G2_1)
+    detM = M00 * M11 - M01 * M01
+    ddq0 = (M11 * r0 - M01 * r1) / detM
+    ddq1 = (M00 * r1 - M01 * r0) / detM
+    # V_2 (28): only its finiteness enters the domain test (test 5). With tests 1–4 passed the terms of V_1
+    # are finite, so they are left out here.
+    jv0 = Ji00 * v0 + Ji01 * v1
+    jv1 = Ji10 * v0 + Ji11 * v1
+    tt0 = th[0] - P.theta_true[0]
+    tt1 = th[1] - P.theta_true[1]
+    Gi = P.Gamma_inv
+    V2 = (
+        0.5 * (jv0 * (M00 * jv0 + M01 * jv1) + jv1 * (M01 * jv0 + M11 * jv1))
+        + 0.5 * (tt0 * (Gi[0, 0] * tt0 + Gi[0, 1] * tt1) + tt1 * (Gi[1, 0] * tt0 + Gi[1, 1] * tt1))
+    )
+    if not (np.isfinite(ddq0) and np.isfinite(ddq1) and np.isfinite(y[6]) and np.isfinite(y[7])
+            and np.isfinite(a0.ddzeta) and np.isfinite(a1.ddzeta) and np.isfinite(out[8]) and np.isfinite(out[9])
+            and np.isfinite(V2)):  # fmt: skip
+        return CODE_NONFINITE
+    out[0] = w0
+    out[1] = w1
+    out[2] = ddq0
+    out[3] = ddq1
+    out[4] = y[6]
+    out[5] = y[7]
+    out[6] = a0.ddzeta
+    out[7] = a1.ddzeta
+    return 0
+
+
+_dopri5 = njit(cache=True, fastmath=False, error_model="numpy")(
+    bind_rhs(integrate_module.dopri5, "dopri5_twolink", _rhs, _axpy=axpy, _copy=copy)
+)
+
+
+# --- drivers ---------------------------------------------------------------------------------------------------------
+class Batch(NamedTuple):
+    """Set-ups packed for the kernel: every field of the packs stacked along a leading run axis."""
+
+    params: np.ndarray  # (R,) records of blfrun.controller.loop_dtype(2, 2)
+    plant: np.ndarray  # (R,) records of PLANT_DTYPE
+    signals: SignalPack  # run r's trajectory is signal 2r, its force 2r + 1
+    y0: np.ndarray  # (R, STATE_SIZE)
+    tol: np.ndarray  # (R, 3): rtol, atol, max_step
+    max_steps: np.ndarray  # (R,)
+    t_out: np.ndarray  # all runs' output times, one after the other
+    o_off: np.ndarray  # (R + 1,) run r's output times are t_out[o_off[r]:o_off[r+1]]
+    stops: np.ndarray
+    s_off: np.ndarray
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _args(B, i):
+    """The right-hand side's arguments for run ``i`` of a batch."""
+    return (B.params, B.plant, B.signals, i, workspace())
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _run(B, i, step_log, y_all, n_out, status, code, t_last, y_last, stats):
+    """Integrate run ``i`` of a batch and store its results in row/slice ``i`` of the outputs."""
+    a = _args(B, i)
+    t_i = B.t_out[B.o_off[i] : B.o_off[i + 1]]
+    y_i, n_i, st, cd, tl, yl, sts, _h = _dopri5(
+        a, B.y0[i], t_i, B.stops[B.s_off[i] : B.s_off[i + 1]], B.tol[i, 0], B.tol[i, 1], 0.0, B.tol[i, 2],
+        B.max_steps[i], step_log,
+    )  # fmt: skip
+    y_all[B.o_off[i] : B.o_off[i] + n_i, :] = y_i[:n_i]
+    n_out[i] = n_i
+    status[i] = st
+    code[i] = cd
+    t_last[i] = tl
+    y_last[i, :] = yl
+    stats[i, :] = sts
+
+
+@njit(cache=True, fastmath=False, parallel=True)
+def _run_many(B, step_logs, y_all, n_out, status, code, t_last, y_last, stats):
+    """:func:`_run` for every run of a batch, in parallel (one adaptive integration per run)."""
+    for i in prange(B.y0.shape[0]):
+        _run(B, i, step_logs[i], y_all, n_out, status, code, t_last, y_last, stats)
+
+
+def supports(setup) -> str | None:
+    """None when this kernel integrates ``setup`` (the builtin two-link robot, no departures), else why not."""
+    if getattr(setup.loop, "departures", None) is not None:
+        return "the compiled engines do not model [departures]"
+    if type(setup.loop.robot) is not TwoLink:
+        return "not the builtin two-link robot"
+    return None
+
+
+def pack(setups) -> Batch:
+    """Pack one set-up or a list of set-ups into a :class:`Batch`."""
+    setups = list(setups) if isinstance(setups, list | tuple) else [setups]
+    for s in setups:
+        why = supports(s)
+        if why is not None:
+            raise ValueError(f"the two-link kernel cannot integrate this set-up: {why}")
+    robots = [s.loop.robot for s in setups]
+    plant = np.zeros(len(robots), PLANT_DTYPE)
+    for i, rb in enumerate(robots):
+        plant[i] = (rb.l1, rb.l2, rb.theta_true, rb.g)
+    t_outs = [np.asarray(s.t_out, float) for s in setups]
+    stops = [np.asarray(s.loop.t_stops, float) for s in setups]
+    sims = [s.scenario.simulation for s in setups]
+    return Batch(
+        stack_packs([s.loop.pack for s in setups]), plant,
+        pack_signals([sig for s in setups for sig in (s.loop.trajectory, s.loop.force)], 2),
+        np.stack([np.asarray(s.y0, float) for s in setups]),
+        np.array([(m.rtol, m.atol, m.max_step) for m in sims], float), np.array([m.max_steps for m in sims], np.int64),
+        np.concatenate(t_outs), np.concatenate([[0], np.cumsum([len(t) for t in t_outs])]).astype(np.int64),
+        np.concatenate(stops), np.concatenate([[0], np.cumsum([len(s) for s in stops])]).astype(np.int64),
+    )  # fmt: skip
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _rhs_of(B, t, y, out):
+    """:func:`_rhs` of run 0 of a batch (the Python-callable entry point of :func:`rhs_function`)."""
+    return _rhs(t, y, _args(B, 0), out)
+
+
+def rhs_function(setup):
+    """The compiled right-hand side of ``setup`` as a Python callable ``f(t, y, args, out) -> code``.
+
+    Same calling convention as :meth:`blfrun.closedloop.ClosedLoop.rhs` (``args`` is ignored), so it can be
+    passed to :func:`blfrun.integrate.dopri5` or wrapped for :func:`scipy.integrate.solve_ivp`.
+    """
+    B = pack(setup)
+
+    def f(t, y, _args, out):
+        return _rhs_of(B, float(t), np.ascontiguousarray(y, dtype=float), out)
+
+    return f
+
+
+def _result(B: Batch, i: int, y_out, n_out, status, code, t_last, y_last, log, stats) -> RawResult:
+    t_i = B.t_out[B.o_off[i] : B.o_off[i + 1]]
+    return assemble_result(STATE_SIZE, t_i, y_out, int(n_out), int(status), int(code), float(t_last), y_last,
+                           [log], stats[:4], "compiled")  # fmt: skip
+
+
+def integrate(setup) -> RawResult:
+    """Integrate a two-link set-up with the compiled kernel."""
+    B = pack(setup)
+    step_log = np.empty((STEP_LOG_CAPACITY, STATE_SIZE + 1))  # only the rows written become resident
+    # _dopri5 is called from Python (not through _run) so that a first use compiles one function level less
+    y_out, n_out, status, code, t_last, y_last, stats, _h = _dopri5(
+        _args(B, 0), B.y0[0], B.t_out, B.stops, B.tol[0, 0], B.tol[0, 1], 0.0, B.tol[0, 2], B.max_steps[0], step_log
+    )
+    return _result(B, 0, y_out, n_out, status, code, t_last, y_last, step_log[: int(stats[4])].copy(), stats)
+
+
+def integrate_many(setups, workers: int | None = None, batch_log_rows: int = 65_536) -> list[RawResult]:
+    """Integrate many two-link set-ups in parallel with ``numba.prange`` over runs.
+
+    Parameters
+    ----------
+    setups : sequence of Setup
+    workers : int, optional
+        Threads to use (default: numba's default, the number of cores).
+    batch_log_rows : int
+        Step-log rows reserved per run inside the parallel loop; a run that logs more is integrated again
+        on its own with the full :data:`blfrun.engines.base.STEP_LOG_CAPACITY` (the integration is
+        deterministic, so the result is the same).
+
+    Returns
+    -------
+    list of RawResult
+        One per set-up, in order, each identical to ``integrate(setup)``.
+    """
+    setups = list(setups)
+    if not setups:
+        return []
+    rows = min(batch_log_rows, STEP_LOG_CAPACITY)
+    B = pack(setups)
+    R = len(setups)
+    y_all = np.zeros((len(B.t_out), STATE_SIZE))
+    n_out, status, code = (np.zeros(R, np.int64) for _ in range(3))
+    t_last, y_last, stats = np.zeros(R), np.zeros((R, STATE_SIZE)), np.zeros((R, 5), np.int64)
+    logs_buf = np.empty((R, rows, STATE_SIZE + 1))  # virtual until written
+    previous = numba.get_num_threads()
+    if workers is not None:
+        numba.set_num_threads(max(1, min(int(workers), numba.config.NUMBA_NUM_THREADS)))
+    try:
+        _run_many(B, logs_buf, y_all, n_out, status, code, t_last, y_last, stats)
+    finally:
+        numba.set_num_threads(previous)
+    res = []
+    for i in range(R):
+        if stats[i, 4] >= rows and rows < STEP_LOG_CAPACITY and stats[i, 1] > rows:
+            res.append(integrate(setups[i]))  # the log overflowed the batch buffer
+            continue
+        a = B.o_off[i]
+        res.append(_result(B, i, y_all[a : B.o_off[i + 1]], n_out[i], status[i], code[i], t_last[i], y_last[i],
+                           logs_buf[i, : int(stats[i, 4])].copy(), stats[i]))  # fmt: skip
+    return res
