@@ -32,8 +32,8 @@ sys.path.insert(0, str(HERE))
 import baseline  # noqa: E402
 
 import blfrun  # noqa: E402
-from blfrun import kernel  # noqa: E402
 from blfrun.build import build  # noqa: E402
+from blfrun.engines import compiled as kernel  # noqa: E402
 
 PAPER = ROOT / "scenarios" / "paper.toml"
 ROWS: list[tuple[str, str, str, str, str, bool]] = []  # target, baseline, blfrun, ratio, deviation, met
@@ -86,10 +86,10 @@ def target1():
     t_base = min(t_base, baseline.run_baseline(s)[1])  # best of two, like blfrun's best of 15
     ref = kernel.solve_ivp_reference(s, "DOP853", 1e-10, 1e-12)
     xr = x_of(s, ref)
-    dev_ours = np.abs(x_of(s, out[1]) - xr).max()
+    dev_ours = np.abs(x_of(s, out.y) - xr).max()
     dev_base = np.abs(x_of(s, sol.y.T) - xr).max()
     ratio = t_base / t_ours
-    st = out[8]
+    st = list(out.stats.to_dict().values())  # rhs evaluations, accepted, rejected (error, domain)
     print(f"    rhs evaluations {st[0]}, accepted {st[1]}, rejected (error) {st[2]}, rejected (domain) {st[3]}; "
           f"baseline nfev {sol.nfev}; baseline rhs check vs ClosedLoop {baseline.check_against_reference(s):.1e}")
     t_sim = best_of(lambda: blfrun.simulate(blfrun.load_scenario(PAPER)), 3)
@@ -108,11 +108,11 @@ def target2(t_base_single=None):
     t0 = time.perf_counter()
     res = kernel.integrate_many(setups, workers=2)
     t_ours = time.perf_counter() - t0
-    from blfrun.closedloop import describe_code
+    from blfrun.domain import describe_code
 
     counts: dict[str, int] = {}
     for r in res:
-        key = "ok" if r[3] == 0 else (describe_code(r[4])[0] if r[3] == 1 else f"solver-status-{r[3]}")
+        key = "ok" if r.status == 0 else (describe_code(r.code)[0] if r.status == 1 else f"solver-status-{r.status}")
         counts[key] = counts.get(key, 0) + 1
     # baseline: a few runs, extrapolated to 256
     probe = [0, 128, 255]
@@ -123,12 +123,13 @@ def target2(t_base_single=None):
     for i in (32, 64, 128, 170, 255):
         s, r = setups[i], res[i]
         ref = kernel.solve_ivp_reference(s, "DOP853", 1e-10, 1e-12)
-        n = r[2]
+        n = len(r.t)
         ok = np.all(np.isfinite(ref[:n]), axis=1)
-        d = np.abs(x_of(s, r[1][:n][ok]) - x_of(s, ref[:n][ok])).max(axis=1)
+        d = np.abs(x_of(s, r.y[:n][ok]) - x_of(s, ref[:n][ok])).max(axis=1)
         devs.append(d.max())
-        print(f"    scale {scales[i]:.2f}: status {r[3]}, t_end {r[5]:.3f} s, max |Δx| vs DOP853 {d.max():.1e} m at "
-              f"t = {s.t_out[:n][ok][np.argmax(d)]:.2f} s (DOP853 finite up to {s.t_out[:n][ok][-1]:.2f} s)")
+        print(f"    scale {scales[i]:.2f}: status {r.status}, t_end {r.t_last:.3f} s, "
+              f"max |Δx| vs DOP853 {d.max():.1e} m at t = {s.t_out[:n][ok][np.argmax(d)]:.2f} s "
+              f"(DOP853 finite up to {s.t_out[:n][ok][-1]:.2f} s)")
     ratio = t_base / t_ours
     print(f"    statuses: {counts}; building the 256 set-ups took {t_build:.2f} s (not in the time); "
           f"baseline per run {', '.join(f'{t:.2f}' for t in t_probe)} s at scales {scales[probe].round(2).tolist()}")
@@ -160,10 +161,10 @@ def target4():
     t_first = time.perf_counter() - t0
     t_ours = best_of(lambda: kernel.integrate(s), 5)
     out = kernel.integrate(s)
-    st = out[8]
-    rtf = out[5] / t_ours
+    st = list(out.stats.to_dict().values())  # rhs evaluations, accepted, rejected (error, domain)
+    rtf = out.t_last / t_ours
     ref = kernel.solve_ivp_reference(s, "DOP853", 1e-10, 1e-12)
-    dev = np.abs(s.robot.fk(out[1][:, :3]) - s.robot.fk(ref[:, :3])).max()
+    dev = np.abs(s.robot.fk(out.y[:, :3]) - s.robot.fk(ref[:, :3])).max()
     # the reference engine (Python + Pinocchio) over the first 4 s, extrapolated per evaluation to the 40 s run
     s4 = build(sc.model_copy(update={"simulation": sc.simulation.model_copy(update={"duration": 4.0})}))
     t0 = time.perf_counter()
@@ -175,8 +176,9 @@ def target4():
         env = {**os.environ, "NUMBA_CACHE_DIR": str(Path(tmp) / "numba-cache")}
         t_cold = cli("simulate", str(arm3), "--out", str(Path(tmp) / "cold"), "--no-report", env=env)
         t_warm = cli("simulate", str(arm3), "--out", str(Path(tmp) / "warm"), "--no-report", env=env, n=3)
-    print(f"    arm3: status {out[3]}, t_end {out[5]}, rhs evaluations {st[0]}, accepted {st[1]}, rejected (error) "
-          f"{st[2]}, (domain) {st[3]}; {t_ours / st[0] * 1e6:.2f} µs per evaluation compiled, {us_ref * 1e6:.0f} µs "
+    print(f"    arm3: status {out.status}, t_end {out.t_last}, rhs evaluations {st[0]}, accepted {st[1]}, rejected "
+          f"(error) {st[2]}, (domain) {st[3]}; {t_ours / st[0] * 1e6:.2f} µs per evaluation compiled, "
+          f"{us_ref * 1e6:.0f} µs "
           f"reference engine; first kernel.integrate in this process {t_first:.2f} s; CLI simulate --no-report "
           f"{t_cold:.2f} s with an empty numba cache, {t_warm:.2f} s warm")  # fmt: skip
     row("4 URDF arm3 40 s, compiled chain kernel", f"{t_ref:.1f} s reference engine (extrapolated from 4 s)",
@@ -220,7 +222,7 @@ def memory_child(n_runs=1000, batch=64):
         setups = [build(scaled(x)) for x in scales[a : a + batch]]
         res = kernel.integrate_many(setups, workers=2)
         # stand-in for streaming to disk: keep only a summary of each run
-        _ = [(r[3], r[5], float(np.abs(r[1][: r[2], :2]).max())) for r in res]
+        _ = [(r.status, r.t_last, float(np.abs(r.y[:, :2]).max())) for r in res]
         del res, setups
         rss.append(_rss_mb())
     import json

@@ -271,19 +271,24 @@ def test_paper_run_passes_every_applicable_check():
 
 def test_lyapunov_34_is_judged_on_the_simulated_run_not_the_closed_form(monkeypatch):
     """With (30)'s printed sign the closed form of dV_2/dt still satisfies (34) by algebra; the run does not."""
-    import numpy as np
 
     import blfrun
     import blfrun.closedloop as cl
     from blfrun.checks import check_run
 
-    def printed(psi, v, th, G, s):
-        return np.einsum("ij,...j->...i", G, np.einsum("...ki,...k->...i", psi, v) - s * th)
+    original = cl.ClosedLoop.evaluate
+
+    def printed(self, t, y):  # (30) as printed: +Γ(ψᵀv − σθ̂) = −(the corrected rate) − 2σΓθ̂
+        sig = original(self, t, y)
+        dy = sig["dy"].copy()
+        n = self.n
+        dy[..., 4 * n :] = -dy[..., 4 * n :] - 2 * self.params.sigma * sig["theta_hat"] @ self.params.Gamma.T
+        return {**sig, "dy": dy}
 
     s = make_scenario(simulation={"duration": 4.0, "engine": "reference", "output_dt": 0.01},
                       controller={"theta_hat_0": [3.0, 3.0]})  # fmt: skip
     _, good = check_run(blfrun.simulate(s))
-    monkeypatch.setattr(cl, "adaptation_rate", printed)
+    monkeypatch.setattr(cl.ClosedLoop, "evaluate", printed)
     _, bad = check_run(blfrun.simulate(s))
     status = {c.name: c.status for c in bad}
     assert {c.name: c.status for c in good}["lyapunov-34"] == "passed"

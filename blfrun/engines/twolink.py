@@ -250,16 +250,20 @@ def _run(B, i, step_log, y_all, n_out, status, code, t_last, y_last, stats):
 
 
 @njit(cache=True, fastmath=False, parallel=True)
-def _run_many(B, step_logs, y_all, n_out, status, code, t_last, y_last, stats):
-    """:func:`_run` for every run of a batch, in parallel (one adaptive integration per run)."""
-    for i in prange(B.y0.shape[0]):
+def _run_many(params, plant, ptr, off, edges, origin, poly, sin, y0, tol, max_steps, t_out, o_off, stops, s_off,
+              step_logs, y_all, n_out, status, code, t_last, y_last, stats):  # fmt: skip
+    """:func:`_run` for every run of a batch, in parallel (one adaptive integration per run). The batch comes
+    as its arrays (a parallel loop takes no tuples of arrays)."""
+    for i in prange(y0.shape[0]):
+        B = Batch(params, plant, SignalPack(ptr, off, edges, origin, poly, sin), y0, tol, max_steps, t_out, o_off,
+                  stops, s_off)  # fmt: skip
         _run(B, i, step_logs[i], y_all, n_out, status, code, t_last, y_last, stats)
 
 
 def supports(setup) -> str | None:
     """None when this kernel integrates ``setup`` (the builtin two-link robot, no departures), else why not."""
     if getattr(setup.loop, "departures", None) is not None:
-        return "the compiled engines do not model [departures]"
+        return "the compiled engine does not model [departures]"
     if type(setup.loop.robot) is not TwoLink:
         return "not the builtin two-link robot"
     return None
@@ -358,7 +362,7 @@ def integrate_many(setups, workers: int | None = None, batch_log_rows: int = 65_
     if workers is not None:
         numba.set_num_threads(max(1, min(int(workers), numba.config.NUMBA_NUM_THREADS)))
     try:
-        _run_many(B, logs_buf, y_all, n_out, status, code, t_last, y_last, stats)
+        _run_many(B.params, B.plant, *B.signals, *B[3:], logs_buf, y_all, n_out, status, code, t_last, y_last, stats)
     finally:
         numba.set_num_threads(previous)
     res = []

@@ -1,4 +1,4 @@
-"""The compiled URDF chain engine (blfrun.chain_dynamics, blfrun.kernel_chain) against Pinocchio and the reference.
+"""The compiled URDF chain engine (blfrun.chain_dynamics, blfrun.engines.chain) against Pinocchio and the reference.
 
 * the chain's kinematics and dynamics (frame position, J, J̇, the joint-torque regressor Y, the Slotine–Li
   regressor, M, the bias C q̇ + G and the forward dynamics) equal UrdfRobot's (Pinocchio) on random states,
@@ -21,9 +21,8 @@ import pytest
 from helpers import ROOT
 
 import blfrun
-from blfrun import kernel, kernel_chain
 from blfrun.build import build
-from blfrun.engines import integrate_reference, integrate_setup
+from blfrun.engines import chain, compiled, integrate_reference, integrate_setup
 from blfrun.scenario import scenario_from_dict
 
 pin = pytest.importorskip("pinocchio")
@@ -115,7 +114,7 @@ def _arm3(robot=None, controller=None, reference=None, simulation=None):
 
 def _compare(s, n_in=150, n_out=100, seed=0):
     """Assert kernel == ClosedLoop.rhs on random states; return (number in the domain, set of codes)."""
-    f = kernel.rhs_function(s)
+    f = compiled.rhs_function(s)
     n, N = s.robot.n, len(s.y0)
     p = N - 4 * n
     rng = np.random.default_rng(seed)
@@ -155,7 +154,7 @@ LOOP_CASES = {
 @pytest.mark.parametrize("case", LOOP_CASES)
 def test_rhs_equals_reference_arm3(case):
     s = _arm3(LOOP_CASES[case], {"K_v": [[5.0, 0.5, 0.0], [0.5, 4.0, 0.2], [0.0, 0.2, 6.0]], "sigma": 0.05})
-    assert kernel.supports(s)
+    assert chain.supports(s) is None
     inside, codes = _compare(s, seed=zlib.crc32(f"{case}/{SEED}".encode()))
     assert inside >= 50
     assert codes & {1, 2, 3} and codes & {200, 201, 202}, codes  # barrier and resolution codes exercised
@@ -175,14 +174,14 @@ def test_rhs_equals_reference_arm3_other_options(barrier, saturation, lam):
 
 def test_rhs_equals_reference_urdf_twolink():
     s = build(blfrun.load_scenario(ROOT / "scenarios" / "paper-urdf.toml"))
-    assert kernel.supports(s)
+    assert chain.supports(s) is None
     inside, codes = _compare(s, seed=SEED)
     assert inside >= 50 and codes & {1, 2}, codes
 
 
 def test_rhs_nonfinite_codes():
     s = _arm3()
-    f = kernel.rhs_function(s)
+    f = compiled.rhs_function(s)
     out = np.zeros(len(s.y0))
     for k in (0, 4, 12):  # q, q̇, θ̂
         y = s.y0.copy()
@@ -196,15 +195,15 @@ def test_rhs_nonfinite_codes():
 def test_short_arm3_run_equals_reference_engine():
     s = _arm3(simulation={"duration": 2.0, "rtol": 1e-10, "atol": 1e-12})
     ref = integrate_reference(s)
-    out = kernel.integrate(s)
-    t_out, y_out, n_out, status, code, t_last, y_last, logs, stats = out
-    assert status == ref.status == 0 and n_out == len(s.t_out) and t_last == s.t_out[-1]
+    out = compiled.integrate(s)
+    y_out = out.y
+    assert out.status == ref.status == 0 and len(out.t) == len(s.t_out) and out.t_last == s.t_out[-1]
     np.testing.assert_allclose(s.robot.fk(y_out[:, :3]), s.robot.fk(ref.y[:, :3]), rtol=0, atol=1e-8)
     np.testing.assert_allclose(y_out[:, :3], ref.y[:, :3], rtol=0, atol=1e-8)
     for lo, hi in ((3, 6), (6, 9), (9, 12), (12, 15)):
         np.testing.assert_allclose(y_out[:, lo:hi], ref.y[:, lo:hi], rtol=0, atol=1e-6 * np.abs(ref.y[:, lo:hi]).max())
-    assert abs(stats[0] - ref.stats.rhs_evaluations) < 0.05 * stats[0]
-    assert logs[0].shape == (stats[1], len(s.y0) + 1)
+    assert abs(out.stats.rhs_evaluations - ref.stats.rhs_evaluations) < 0.05 * out.stats.rhs_evaluations
+    assert out.step_y.shape == (out.stats.steps_accepted, len(s.y0))
 
 
 def test_engines_pick_the_chain_kernel():
@@ -213,9 +212,10 @@ def test_engines_pick_the_chain_kernel():
     assert raw.engine == "compiled" and raw.status == 0 and raw.stats.steps_accepted > 0
     assert integrate_setup(s, "reference").engine == "reference"
     paper = build(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml"))
-    assert kernel.supports(paper) and not kernel_chain.supports(paper)  # the builtin robot has its own kernel
+    assert compiled.kernel_of(paper).__name__ == "blfrun.engines.twolink"  # the builtin robot has its own kernel
+    assert chain.supports(paper) is not None and compiled.kernel_of(s) is chain
     # integrate_many on threads gives, run by run, what integrate gives
     setups = [s, _arm3(simulation={"duration": 0.3})]
-    for got, s_i in zip(kernel.integrate_many(setups, workers=2), setups, strict=True):
-        one = kernel.integrate(s_i)
-        assert np.array_equal(got[1], one[1]) and np.array_equal(got[8], one[8])
+    for got, s_i in zip(compiled.integrate_many(setups, workers=2), setups, strict=True):
+        one = compiled.integrate(s_i)
+        assert np.array_equal(got.y, one.y) and got.stats == one.stats

@@ -1,9 +1,9 @@
-"""The compiled engine (blfrun.kernel) against the numpy reference closed loop and an independent integrator.
+"""The compiled two-link engine (blfrun.engines.twolink) against the numpy closed loop and an independent integrator.
 
 * the compiled right-hand side equals ``ClosedLoop.rhs`` (derivative and domain code) on random states, in and
   out of the domain, for every saturation × barrier × λ placement (with full K_v and Γ, gravity, σ, θ̂(0)),
   and for every trajectory and force kind;
-* ``kernel.integrate`` follows the reference engine's trajectory (same algorithm, other implementation);
+* ``compiled.integrate`` follows the reference engine's trajectory (same algorithm, other implementation);
 * issue 2's acceptance test: over the whole 40 s paper run the compiled engine stays within 1e-6 m (in x) of
   ``solve_ivp(method="DOP853", rtol=1e-10, atol=1e-12)``;
 * ``integrate_many`` gives, run by run, exactly what ``integrate`` gives.
@@ -20,9 +20,8 @@ import numpy as np
 import pytest
 from helpers import make_scenario
 
-from blfrun import kernel
 from blfrun.build import build
-from blfrun.engines import integrate_reference
+from blfrun.engines import compiled, integrate_reference
 
 SEED = int(os.environ.get("BLFRUN_TEST_SEED", "0"))
 FULL_KV = [[1.2, 0.3], [0.3, 0.9]]
@@ -38,7 +37,7 @@ def _random_states(setup, n, rng, spread=1.0):
 
 def _compare(setup, states):
     """Assert kernel == reference on every state; return (number in the domain, set of codes seen)."""
-    f = kernel.rhs_function(setup)
+    f = compiled.rhs_function(setup)
     inside, codes = 0, set()
     a, b = np.zeros(10), np.zeros(10)
     for t, y in states:
@@ -158,12 +157,11 @@ def _x(setup, Y):
 
 def _engines_agree(s, atol_x):
     ref = integrate_reference(s)
-    out = kernel.integrate(s)
-    t_out, y_out, n_out, status, code, t_last, y_last, logs, stats = out
-    assert status == ref.status == 0 and n_out == len(s.t_out) and t_last == s.t_out[-1]
-    np.testing.assert_allclose(_x(s, y_out), _x(s, ref.y), rtol=0, atol=atol_x)
-    assert logs[0].shape == (stats[1], 11)
-    np.testing.assert_allclose(logs[0][-1, 1:], y_last)
+    out = compiled.integrate(s)
+    assert out.status == ref.status == 0 and len(out.t) == len(s.t_out) and out.t_last == s.t_out[-1]
+    np.testing.assert_allclose(_x(s, out.y), _x(s, ref.y), rtol=0, atol=atol_x)
+    assert out.step_y.shape == (out.stats.steps_accepted, 10) and out.stats.step_log_complete
+    np.testing.assert_allclose(out.step_y[-1], out.y[-1])
 
 
 # The two engines run the same algorithm on right-hand sides equal to ~1e-15; the step sequences coincide
@@ -185,33 +183,33 @@ def test_integrate_follows_reference_engine_paper_12s():
 def test_issue2_acceptance_compiled_paper_run_within_1e6_m_of_dop853():
     """Issue 2 acceptance: the 40 s paper run, compiled engine vs DOP853 rtol 1e-10 / atol 1e-12 (1e-6 m in x)."""
     s = build(make_scenario())
-    out = kernel.integrate(s)
-    assert out[3] == 0 and out[2] == len(s.t_out)
-    Y = kernel.solve_ivp_reference(s, "DOP853", rtol=1e-10, atol=1e-12)
+    out = compiled.integrate(s)
+    assert out.status == 0 and len(out.t) == len(s.t_out)
+    Y = compiled.solve_ivp_reference(s, "DOP853", rtol=1e-10, atol=1e-12)
     assert np.all(np.isfinite(Y))
-    dev = np.abs(_x(s, out[1]) - _x(s, Y)).max()
+    dev = np.abs(_x(s, out.y) - _x(s, Y)).max()
     assert dev < 1e-6, f"max deviation in x {dev:.3g} m"
 
 
 def test_integrate_many_equals_sequential_integrate():
     setups = [build(make_scenario(force={"kind": "pulse", "amplitude": [a, 2 * a]}, simulation={"duration": d}))
               for a, d in ((0.0, 6.0), (1.0, 12.0), (2.5, 4.0), (1.7, 8.0))]  # fmt: skip
-    many = kernel.integrate_many(setups, workers=2)
+    many = compiled.integrate_many(setups, workers=2)
     # a run whose log overflows the per-run batch buffer is redone alone: same result
-    few_rows = kernel.integrate_many(setups[:2], batch_log_rows=50)
+    few_rows = compiled.integrate_many(setups[:2], batch_log_rows=50)
     for i, s in enumerate(setups):
-        one = kernel.integrate(s)
+        one = compiled.integrate(s)
         for got in (many[i], few_rows[i]) if i < 2 else (many[i],):
-            assert np.array_equal(got[0], one[0]) and np.array_equal(got[1], one[1])
-            assert got[2:7:1][:4] == one[2:7:1][:4] and np.array_equal(got[6], one[6])
-            assert np.array_equal(got[7][0], one[7][0]) and np.array_equal(got[8], one[8])
+            for field in ("t", "y", "step_t", "step_y"):
+                assert np.array_equal(getattr(got, field), getattr(one, field)), field
+            assert (got.status, got.code, got.t_last, got.stats) == (one.status, one.code, one.t_last, one.stats)
 
 
 def test_engines_use_the_kernel_for_twolink():
     from blfrun.engines import integrate_setup
 
     s = build(make_scenario(simulation={"duration": 2.0}))
-    assert kernel.supports(s)
+    assert compiled.COMPILED.supports(s) is None
     raw = integrate_setup(s, "compiled")
     assert raw.engine == "compiled" and raw.status == 0 and raw.stats.steps_accepted > 0
 
@@ -234,7 +232,7 @@ def test_closedloop_single_state_fast_path_equals_batch(scenario):
             one = loop.evaluate(float(T[k]), Y[k])
             assert one.keys() == batch.keys()
             for key, val in one.items():
-                ref = np.asarray(batch[key][k])
+                ref = np.asarray(batch[key][k], dtype=float)
                 assert np.shape(val) == ref.shape, key
                 scale = max(float(np.max(np.abs(ref))), 1e-300) if ref.size else 1.0
-                assert np.max(np.abs(np.asarray(val) - ref), initial=0.0) <= 1e-13 * scale, key
+                assert np.max(np.abs(np.asarray(val, dtype=float) - ref), initial=0.0) <= 1e-13 * scale, key

@@ -1,0 +1,400 @@
+"""The compiled closed loop of URDF robots: a serial chain of revolute joints (plant block) with the controller.
+
+:func:`_rhs` is :meth:`blfrun.closedloop.ClosedLoop.rhs` (derivative and domain code) for a
+:class:`~blfrun.robots.urdf.UrdfRobot` whose reduced model is a chain of revolute joints
+(:meth:`UrdfRobot.chain_arrays`), with a task of n = 2 or 3 axes and p uncertain parameters. The plant block is
+:mod:`blfrun.chain_dynamics` (kinematics (3), J⁻¹ by Gauss–Jordan, the Slotine–Li regressor Y = Y_SL Φ plus the
+friction columns, the true dynamics (1) M q̈ = τ + Jᵀf_e − (C q̇ + G + F)); the controller is the compiled block
+of :mod:`blfrun.controller` — each axis :func:`~blfrun.controller.axis_block`, the task space
+:func:`~blfrun.controller.control_force` (31), :func:`~blfrun.controller.joint_torque` (32),
+:func:`~blfrun.controller.adaptation_rate` (30) — the very functions of the two-link kernel and of the numpy
+path; the domain order is :func:`blfrun.domain.first_violation`. The domain tests that need no dynamics return
+before the dynamics are evaluated; the finiteness of the derivative and of V₂ is tested last.
+
+The integrator is :func:`blfrun.integrate.dopri5`, compiled with this right-hand side (``nogil``, so that
+:func:`integrate_many` runs set-ups on threads). Every array the right-hand side writes is allocated once per
+run (:func:`workspace`).
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+from numba import njit
+
+from blfrun import chain_dynamics as cd
+from blfrun import integrate as integrate_module
+from blfrun.controller import adaptation_rate, axis_block, control_force, joint_torque
+from blfrun.domain import CODE_NONFINITE, first_violation
+from blfrun.engines.base import STEP_LOG_CAPACITY, RawResult, assemble_result
+from blfrun.engines.compiled_loop import KERNEL_SOURCES, axpy, bind_rhs, copy, pack_signals, run_signal
+from blfrun.jitcache import BLOCK_JIT, invalidate_stale_cache
+
+__all__ = ["supports", "pack", "workspace", "rhs_function", "integrate", "integrate_many", "chain_plant_dtype"]
+
+invalidate_stale_cache(
+    "blfrun-chain.sources", [__file__, cd.__file__, *KERNEL_SOURCES], ("chain.", "integrate.dopri5_chain")
+)
+
+FRIC_NONE, FRIC_KNOWN, FRIC_ESTIMATED = 0, 1, 2
+
+
+def chain_plant_dtype(n: int) -> np.dtype:
+    """The plant block's scalar parameters (one record): friction, gravity, the frame and regressor layout."""
+    return np.dtype([("friction_viscous", np.float64, (n,)), ("friction_coulomb", np.float64, (n,)),
+                     ("friction_eps", np.float64), ("g0", np.float64, (3,)), ("frame_joint", np.int64),
+                     ("friction", np.int64), ("estimate_viscous", np.bool_), ("estimate_coulomb", np.bool_),
+                     ("p_dynamic", np.int64)], align=True)  # fmt: skip
+
+
+# rows of the n-vector bank `vn`
+(_Q, _DQ, _X, _DX, _FE, _DDZE, _Z, _WT, _AL, _DAL, _V, _VR, _AR, _TMP, _Y0, _PSI0, _PTH, _F, _TAU, _BIAS, _DDQ,
+ _JV, _ZERO, _UP, _UM, _UNIT, _COL, _CROSSED, _OUTSIDE, _UNRESOLVED) = range(30)  # fmt: skip
+_N_VN = 30  # the last three: the domain flags, 1.0 = True
+# rows of the p-vector bank `vp`
+_PU, _DTH, _TT = range(3)
+_N_VP = 3
+
+
+def workspace(n: int, p: int) -> tuple:
+    """Every array the right-hand side writes, for a chain of n joints with p uncertain parameters."""
+    return (
+        np.zeros((n, 3, 3)),  # R
+        np.zeros((n, 3)),  # P
+        np.zeros((n, 3)),  # A
+        np.zeros((n, 3)),  # W
+        np.zeros((n, 3)),  # V
+        np.zeros((n, n, 3)),  # AJ
+        np.zeros((n, n, 3)),  # UJ
+        np.zeros((n, 3)),  # WL
+        np.zeros((n, 3)),  # AL
+        np.zeros((n, 3)),  # CL
+        np.zeros(3),  # frame position
+        np.zeros((n, n)),  # J
+        np.zeros((n, n)),  # J̇
+        np.zeros((n, n)),  # J⁻¹
+        np.zeros((n, n)),  # Gauss–Jordan scratch
+        np.zeros((n, 10 * n)),  # Y(q̇ + v_r)
+        np.zeros((n, 10 * n)),  # Y(q̇ − v_r)
+        np.zeros((n, 10 * n)),  # Y_SL
+        np.zeros((n, p)),  # Y
+        np.zeros((n, p)),  # ψ
+        np.zeros((n, n)),  # M
+        np.zeros((n, n)),  # Cholesky factor
+        np.zeros((_N_VN, n)),
+        np.zeros((_N_VP, p)),
+    )
+
+
+# --- small dense algebra ---------------------------------------------------------------------------------------
+@njit(**BLOCK_JIT)
+def _invert(A, G, Ai):
+    """Ai = A⁻¹ by Gauss–Jordan elimination with partial pivoting (G: scratch copy of A)."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            G[i, j] = A[i, j]
+            Ai[i, j] = 1.0 if i == j else 0.0
+    for c in range(n):
+        piv = c
+        for r in range(c + 1, n):
+            if abs(G[r, c]) > abs(G[piv, c]):
+                piv = r
+        if piv != c:
+            for j in range(n):
+                G[c, j], G[piv, j] = G[piv, j], G[c, j]
+                Ai[c, j], Ai[piv, j] = Ai[piv, j], Ai[c, j]
+        d = G[c, c]
+        for j in range(n):
+            G[c, j] /= d
+            Ai[c, j] /= d
+        for r in range(n):
+            if r != c:
+                f = G[r, c]
+                if f != 0.0:
+                    for j in range(n):
+                        G[r, j] -= f * G[c, j]
+                        Ai[r, j] -= f * Ai[c, j]
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _mv(A, x, out):
+    """out = A x."""
+    for i in range(A.shape[0]):
+        s = 0.0
+        for j in range(A.shape[1]):
+            s += A[i, j] * x[j]
+        out[i] = s
+
+
+@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _mtv(A, x, out):
+    """out = Aᵀ x."""
+    for j in range(A.shape[1]):
+        s = 0.0
+        for i in range(A.shape[0]):
+            s += A[i, j] * x[i]
+        out[j] = s
+
+
+# --- the closed loop ---------------------------------------------------------------------------------------------
+@njit(**BLOCK_JIT)
+def _rhs(t, y, args, out):
+    """dy/dt of the chain's closed loop into ``out``; returns the domain code (0 inside the domain).
+
+    ``args`` = (params, plant, rob, sig, ws): the (1,) parameter records (:func:`blfrun.controller.loop_dtype`),
+    the (1,) :func:`chain_plant_dtype` records, rob = (Rp, tp, axis, tf, rows, body_true, Φ, θ_known), the packed
+    trajectory (signal 0) and force (signal 1), ws = :func:`workspace`.
+    """
+    params, plants, rob, sig, ws = args
+    Pc = params[0]
+    pl = plants[0]
+    Rp, tp, axis, tf, rows, body, Phi, thk = rob
+    R, P, A, W, V, AJ, UJ, WL, AL, CL, pf, J, Jd, Ji, G, Yp, Ym, Ysl, Y, psi, M, L, vn, vp = ws
+    n = rows.shape[0]
+    p = Pc.theta_true.shape[0]
+    q = vn[_Q]
+    dq = vn[_DQ]
+    for i in range(n):
+        q[i] = y[i]
+        dq[i] = y[n + i]
+    # kinematics (3)
+    cd.placements(q, Rp, tp, axis, R, P, A)
+    cd.frame_kinematics(dq, R, P, A, pl.frame_joint, tf, rows, pf, J, Jd, W, V)
+    x = vn[_X]
+    dx = vn[_DX]
+    for i in range(n):
+        x[i] = pf[rows[i]] - Pc.origin[i]
+    _mv(J, dq, dx)
+    # desired trajectory and force
+    s0, s1, s2, d0, d1, d2, a0, a1, a2 = run_signal(sig, 0, t, n, True)
+    f0, f1, f2, _u0, _u1, _u2, _u3, _u4, _u5 = run_signal(sig, 1, t, n, False)
+    xd = (s0, s1, s2)
+    dxd = (d0, d1, d2)
+    ddxd = (a0, a1, a2)
+    fe = vn[_FE]
+    fe[0] = f0
+    fe[1] = f1
+    if n > 2:
+        fe[2] = f2
+    # controller, per axis: (12), (13), (16)–(17), (20)–(22), (24)
+    finite = True
+    for i in range(n):
+        a = axis_block(Pc, i, x[i], dx[i], xd[i], dxd[i], ddxd[i], fe[i], y[2 * n + i], y[3 * n + i])
+        vn[_DDZE, i] = a.ddzeta
+        vn[_Z, i] = a.z
+        vn[_WT, i] = a.weight
+        vn[_AL, i] = a.alpha
+        vn[_DAL, i] = a.dalpha
+        vn[_CROSSED, i] = a.crossed
+        vn[_OUTSIDE, i] = not abs(x[i]) < Pc.k_c[i]
+        vn[_UNRESOLVED, i] = a.unresolved
+        finite = finite and np.isfinite(x[i]) and np.isfinite(a.z) and np.isfinite(dq[i])
+    # domain tests 1–4 (blfrun.domain)
+    code = first_violation(finite, vn[_CROSSED], vn[_OUTSIDE], vn[_UNRESOLVED])
+    if code != 0:
+        return code
+    # regressor (5) through joint space: v_r = J⁻¹α, a_r = J⁻¹(α̇ − J̇ v_r)
+    v = vn[_V]
+    for i in range(n):
+        v[i] = dx[i] - vn[_AL, i]
+    _invert(J, G, Ji)
+    vr = vn[_VR]
+    ar = vn[_AR]
+    tmp = vn[_TMP]
+    _mv(Ji, vn[_AL], vr)
+    _mv(Jd, vr, tmp)
+    for i in range(n):
+        tmp[i] = vn[_DAL, i] - tmp[i]
+    _mv(Ji, tmp, ar)
+    g0 = pl.g0
+    zero = vn[_ZERO]
+    cd.pair_frames(R, P, A, AJ, UJ)
+    cd.slotine_li(dq, vr, ar, g0, R, P, A, AJ, UJ, vn[_UP], vn[_UM], zero, WL, AL, CL, Yp, Ym, Ysl)
+    # Y = [Y_SL Φ, friction columns], y0 = Y_SL θ_known (+ known friction)
+    pd = pl.p_dynamic
+    y0 = vn[_Y0]
+    nfull = Ysl.shape[1]
+    for j in range(n):
+        for c in range(pd):
+            s = 0.0
+            for k in range(nfull):
+                s += Ysl[j, k] * Phi[k, c]
+            Y[j, c] = s
+        for c in range(pd, p):
+            Y[j, c] = 0.0
+        s = 0.0
+        for k in range(nfull):
+            s += Ysl[j, k] * thk[k]
+        y0[j] = s
+    fric = pl.friction
+    eps = pl.friction_eps
+    if fric == FRIC_KNOWN:
+        for j in range(n):
+            y0[j] = y0[j] + (pl.friction_viscous[j] * dq[j] + pl.friction_coulomb[j] * np.tanh(dq[j] / eps))
+    elif fric == FRIC_ESTIMATED:
+        c = pd
+        if pl.estimate_viscous:
+            for j in range(n):
+                Y[j, c + j] = dq[j]
+            c += n
+        if pl.estimate_coulomb:
+            for j in range(n):
+                Y[j, c + j] = np.tanh(dq[j] / eps)
+    # ψ = J⁻ᵀ Y, ψ0 = J⁻ᵀ y0, ψθ̂ + ψ0
+    th = y[4 * n : 4 * n + p]
+    psi0 = vn[_PSI0]
+    pth = vn[_PTH]
+    for a in range(n):
+        for c in range(p):
+            s = 0.0
+            for k in range(n):
+                s += Ji[k, a] * Y[k, c]
+            psi[a, c] = s
+    _mtv(Ji, y0, psi0)
+    for a in range(n):
+        s = 0.0
+        for c in range(p):
+            s += psi[a, c] * th[c]
+        pth[a] = s + psi0[a]
+    # controller, task space: (31), (32), (30)
+    f = vn[_F]
+    tau = vn[_TAU]
+    dth = vp[_DTH]
+    control_force(Pc.K_v, v, pth, vn[_WT], fe, f)
+    joint_torque(J, f, tau)
+    adaptation_rate(Pc.Gamma, psi, v, th, Pc.sigma, vp[_PU], dth)
+    # plant (1): M q̈ = τ + Jᵀ f_e − (C q̇ + G + F) with the true parameters
+    bias = vn[_BIAS]
+    cd.mass_matrix(body, R, P, A, AJ, UJ, zero, vn[_UNIT], WL, AL, CL, vn[_COL], M)
+    cd.rnea(dq, zero, g0, body, R, P, A, AJ, UJ, WL, AL, CL, bias)
+    _mtv(J, fe, tmp)  # τ_e = Jᵀ f_e
+    for j in range(n):
+        fr = 0.0
+        if fric != FRIC_NONE:
+            fr = pl.friction_viscous[j] * dq[j] + pl.friction_coulomb[j] * np.tanh(dq[j] / eps)
+        tmp[j] = (tau[j] + tmp[j]) - fr - bias[j]
+    ddq = vn[_DDQ]
+    cd.solve_spd(M, tmp, L, ddq)
+    # V_2 (28): only its finiteness enters the domain test (test 5); with tests 1–4 passed the terms of V_1 are
+    # finite, so they are left out here
+    jv = vn[_JV]
+    _mv(Ji, v, jv)
+    qm = 0.0
+    for a in range(n):
+        s = 0.0
+        for b in range(n):
+            s += M[a, b] * jv[b]
+        qm += jv[a] * s
+    tt = vp[_TT]
+    for c in range(p):
+        tt[c] = th[c] - Pc.theta_true[c]
+    qg = 0.0
+    for c in range(p):
+        s = 0.0
+        for k in range(p):
+            s += Pc.Gamma_inv[c, k] * tt[k]
+        qg += tt[c] * s
+    V2 = 0.5 * qm + 0.5 * qg
+    ok = np.isfinite(V2)
+    for i in range(n):
+        ok = ok and np.isfinite(ddq[i]) and np.isfinite(y[3 * n + i]) and np.isfinite(vn[_DDZE, i])
+    for c in range(p):
+        ok = ok and np.isfinite(dth[c])
+    if not ok:
+        return CODE_NONFINITE
+    for i in range(n):
+        out[i] = dq[i]
+        out[n + i] = ddq[i]
+        out[2 * n + i] = y[3 * n + i]
+        out[3 * n + i] = vn[_DDZE, i]
+    for c in range(p):
+        out[4 * n + c] = dth[c]
+    return 0
+
+
+_dopri5 = njit(cache=True, fastmath=False, nogil=True)(
+    bind_rhs(integrate_module.dopri5, "dopri5_chain", _rhs, _axpy=axpy, _copy=copy)
+)
+
+
+# --- packing ---------------------------------------------------------------------------------------------------------
+def supports(setup) -> str | None:
+    """None when this kernel integrates ``setup`` (a plain closed loop of a :class:`~blfrun.robots.urdf.UrdfRobot`
+    whose model is a chain of revolute joints with a task of 2 or 3 axes), else why not."""
+    from blfrun.closedloop import ClosedLoop
+    from blfrun.robots.urdf import UrdfRobot
+
+    loop = setup.loop
+    if type(loop) is not ClosedLoop or getattr(loop, "departures", None) is not None:
+        return "the compiled engine does not model [departures]"
+    robot = loop.robot
+    if type(robot) is not UrdfRobot:
+        return "not a URDF robot"
+    if robot.n not in (2, 3):
+        return f"a task of {robot.n} axes (the chain kernel takes 2 or 3)"
+    if robot.chain_arrays() is None:
+        return "the URDF model is not a serial chain of revolute joints"
+    return None
+
+
+def pack(setup) -> tuple:
+    """The right-hand side's ``args`` for ``setup`` (see :func:`_rhs`), with a fresh :func:`workspace`."""
+    why = supports(setup)
+    if why is not None:
+        raise ValueError(f"the chain kernel cannot integrate this set-up: {why}")
+    loop, robot = setup.loop, setup.loop.robot
+    c = robot.chain_arrays()
+    n, p = robot.n, robot.n_params
+    plant = np.zeros(1, chain_plant_dtype(n))
+    plant[0] = (c["friction_viscous"], c["friction_coulomb"], c["friction_eps"], -c["gravity"], c["frame_joint"],
+                {"none": FRIC_NONE, "known": FRIC_KNOWN, "estimated": FRIC_ESTIMATED}[c["friction"]],
+                "viscous" in c["friction_estimated"], "coulomb" in c["friction_estimated"], c["Phi"].shape[1])
+
+    def f64(a, shape=None):
+        a = np.ascontiguousarray(a, dtype=float)
+        return a.reshape(shape) if shape is not None else a
+
+    rob = (f64(c["placement_rotation"]), f64(c["placement_translation"]), f64(c["axis"]), f64(c["frame_translation"]),
+           np.ascontiguousarray(c["task_axes"], dtype=np.int64), f64(c["body_true"]), f64(c["Phi"]),
+           f64(c["theta_known"]))  # fmt: skip
+    return (loop.pack, plant, rob, pack_signals([loop.trajectory, loop.force], n), workspace(n, p))
+
+
+def rhs_function(setup):
+    """The compiled right-hand side of ``setup`` as a Python callable ``f(t, y, args, out) -> code``
+    (the calling convention of :meth:`blfrun.closedloop.ClosedLoop.rhs`; ``args`` is ignored)."""
+    args = pack(setup)
+
+    def f(t, y, _args, out):
+        return _rhs(float(t), np.ascontiguousarray(y, dtype=float), args, out)  # the overload dopri5 uses
+
+    return f
+
+
+# --- integration ------------------------------------------------------------------------------------------------------
+def integrate(setup) -> RawResult:
+    """Integrate a chain set-up with the compiled kernel."""
+    args = pack(setup)
+    sim = setup.scenario.simulation
+    N = setup.loop.n_states
+    t_out = np.asarray(setup.t_out, float)
+    stops = np.asarray(setup.loop.t_stops, float)
+    step_log = np.empty((STEP_LOG_CAPACITY, N + 1))  # only the rows written become resident
+    y_out, n_out, status, code, t_last, y_last, stats, _h = _dopri5(
+        args, np.asarray(setup.y0, float).copy(), t_out, stops, sim.rtol, sim.atol, 0.0, sim.max_step,
+        sim.max_steps, step_log,
+    )  # fmt: skip
+    return assemble_result(N, t_out, y_out, int(n_out), int(status), int(code), float(t_last), y_last,
+                           [step_log[: int(stats[4])].copy()], stats[:4], "compiled")  # fmt: skip
+
+
+def integrate_many(setups, workers: int | None = None) -> list[RawResult]:
+    """:func:`integrate` for each set-up, on ``workers`` threads (the compiled integrator releases the GIL)."""
+    setups = list(setups)
+    if len(setups) <= 1 or workers == 1:
+        return [integrate(s) for s in setups]
+    with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
+        return list(pool.map(integrate, setups))
