@@ -30,6 +30,7 @@ from blfrun.domain import (
     describe_code,
     first_violation,
 )
+from blfrun.packed_signals import SignalPack, pack_signals, signals_batch
 from blfrun.robots.base import Robot
 from blfrun.signals import ScalarSignal, Signal
 
@@ -103,6 +104,14 @@ class ClosedLoop:
         self.pack = pack_params(params, robot.theta_true)  # the controller's parameters as the compiled code takes them
         self.t_stops = np.union1d(trajectory.breakpoints(), force.breakpoints())
         self._traj1, self._force1 = ScalarSignal(trajectory), ScalarSignal(force)
+        self._packed: tuple[object, object, SignalPack] | None = None
+
+    def _signal_pack(self) -> SignalPack:
+        """The trajectory (signal 0) and force (signal 1) packed for compiled evaluation, packed again if either
+        was replaced."""
+        if self._packed is None or self._packed[0] is not self.trajectory or self._packed[1] is not self.force:
+            self._packed = (self.trajectory, self.force, pack_signals([self.trajectory, self.force], self.n))
+        return self._packed[2]
 
     # --- state layout ------------------------------------------------------------------------------
     @property
@@ -141,9 +150,10 @@ class ClosedLoop:
             tf = float(t)
             xd, dxd, ddxd = self._traj1.evaluate(tf)
             f_e = self._force1.evaluate(tf)[0]
-        else:
-            xd, dxd, ddxd = self.trajectory.evaluate(t)
-            f_e = self.force.value(t)
+        else:  # the compiled evaluation of the packed signals, over the flattened times
+            sg = np.empty((4, t.size, self.n))
+            signals_batch(self._signal_pack(), np.ascontiguousarray(t.reshape(-1)), self.n, sg)
+            xd, dxd, ddxd, f_e = (a.reshape(*t.shape, self.n) for a in sg)
         # the controller block, per axis: (12), (13), (16)–(17), (20)–(22), (24), (33)
         batch, n, p = np.shape(x)[:-1], self.n, self.p
         m = int(np.prod(batch, dtype=int))

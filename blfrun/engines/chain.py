@@ -29,8 +29,9 @@ from blfrun import integrate as integrate_module
 from blfrun.controller import adaptation_rate, axis_block, control_force, joint_torque
 from blfrun.domain import CODE_NONFINITE, first_violation
 from blfrun.engines.base import STEP_LOG_CAPACITY, RawResult, assemble_result
-from blfrun.engines.compiled_loop import KERNEL_SOURCES, axpy, bind_rhs, copy, pack_signals, run_signal
+from blfrun.engines.compiled_loop import KERNEL_SOURCES, axpy, bind_rhs, copy
 from blfrun.jitcache import BLOCK_JIT, invalidate_stale_cache
+from blfrun.packed_signals import pack_signals, run_signal
 
 __all__ = ["supports", "pack", "workspace", "rhs_function", "integrate", "integrate_many", "chain_plant_dtype"]
 
