@@ -1,4 +1,4 @@
-"""Compiled kinematics and dynamics of a serial chain of revolute joints (numba), for :mod:`blfrun.kernel_chain`.
+"""Compiled kinematics and dynamics of a serial chain of revolute joints (numba), for :mod:`blfrun.engines.chain`.
 
 The chain is what :meth:`blfrun.robots.urdf.UrdfRobot.chain_arrays` exports from a (reduced) Pinocchio model:
 joint i (0-based) sits at a fixed placement (``Rp[i]``, ``tp[i]``) in the frame of joint i − 1 (of the base
@@ -27,7 +27,7 @@ Everything is computed in world coordinates from the placements (R_i, p_i) of th
   accelerations) and :func:`solve_spd` (Cholesky), for the true plant.
 
 No function allocates: the caller passes every output and scratch array (see
-:func:`blfrun.kernel_chain.workspace`). :func:`evaluate` runs them all on one state, for the tests.
+:func:`blfrun.engines.chain.workspace`). :func:`evaluate` runs them all on one state, for the tests.
 """
 
 from __future__ import annotations

@@ -103,12 +103,19 @@ class ClosedLoop:
         self.Gamma_inv = np.linalg.inv(params.Gamma)
         self.pack = pack_params(params, robot.theta_true)  # the controller's parameters as the compiled code takes them
         self.t_stops = np.union1d(trajectory.breakpoints(), force.breakpoints())
-        self._traj1, self._force1 = ScalarSignal(trajectory), ScalarSignal(force)
+        self._scalar: tuple[object, object, ScalarSignal, ScalarSignal] | None = None
         self._packed: tuple[object, object, SignalPack] | None = None
 
+    # The evaluators of the trajectory and the force are rebuilt when either signal object was replaced (a copy
+    # of the loop with a shifted force, as the sampled controller's measured force).
+    def _scalar_signals(self) -> tuple[ScalarSignal, ScalarSignal]:
+        """The trajectory and the force for the single-state fast path."""
+        if self._scalar is None or self._scalar[0] is not self.trajectory or self._scalar[1] is not self.force:
+            self._scalar = (self.trajectory, self.force, ScalarSignal(self.trajectory), ScalarSignal(self.force))
+        return self._scalar[2], self._scalar[3]
+
     def _signal_pack(self) -> SignalPack:
-        """The trajectory (signal 0) and force (signal 1) packed for compiled evaluation, packed again if either
-        was replaced."""
+        """The trajectory (signal 0) and force (signal 1) packed for compiled evaluation."""
         if self._packed is None or self._packed[0] is not self.trajectory or self._packed[1] is not self.force:
             self._packed = (self.trajectory, self.force, pack_signals([self.trajectory, self.force], self.n))
         return self._packed[2]
@@ -148,8 +155,9 @@ class ClosedLoop:
         dx = mv(J, dq)  # (3)
         if single:
             tf = float(t)
-            xd, dxd, ddxd = self._traj1.evaluate(tf)
-            f_e = self._force1.evaluate(tf)[0]
+            traj1, force1 = self._scalar_signals()
+            xd, dxd, ddxd = traj1.evaluate(tf)
+            f_e = force1.evaluate(tf)[0]
         else:  # the compiled evaluation of the packed signals, over the flattened times
             sg = np.empty((4, t.size, self.n))
             signals_batch(self._signal_pack(), np.ascontiguousarray(t.reshape(-1)), self.n, sg)

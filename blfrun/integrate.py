@@ -12,9 +12,9 @@ between them is not seen: under the time-varying BLF the exact solution cannot l
 this concerns the barrier-free ablations, where a graze shorter than a step (a few ms at rtol 1e-8) can be
 missed, and the reported margins, which are minima over samples and steps.
 
-The function is written in the subset of Python that numba compiles: the compiled engine
-(:mod:`blfrun.kernel`) jit-compiles this very function with a compiled right-hand side, and the
-reference engine calls it as plain Python with a numpy right-hand side.
+The function is written in the subset of Python that numba compiles: the compiled kernels
+(:mod:`blfrun.engines.twolink`, :mod:`blfrun.engines.chain`) jit-compile this very function with a compiled
+right-hand side, and the reference engine calls it as plain Python with a numpy right-hand side.
 """
 
 from __future__ import annotations
