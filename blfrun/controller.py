@@ -1,50 +1,137 @@
-"""The adaptive BLF backstepping controller: α (24) with its exact derivative, g (33), f (31), τ (32)
-and the adaptation law (30) with the sign corrected (DESIGN.md §3).
+"""The task-space controller block: α (24) with its exact derivative, g (33), f (31), τ (32) and the adaptation
+law (30) with σ-leakage and the sign corrected (docs/mathematics.md).
 
-Everything here is a pure function of arrays with a leading batch shape; the robot enters only through the
-regressor, which the caller evaluates.
+Contract: this module (with :mod:`blfrun.reference` for (12)–(13) and :mod:`blfrun.barriers` for (15)–(22)) is
+the only definition of the controller. Everything is a numba-compiled function of scalars (one task axis:
+:func:`axis_block`) or of small arrays written with loops (the task space: :func:`control_force`,
+:func:`joint_torque`, :func:`adaptation_rate`), so that the compiled kernels of every robot call it inside their
+right-hand side and the numpy path (:class:`blfrun.closedloop.ClosedLoop`) calls it through compiled loops over a
+batch (:func:`axes_batch`, :func:`task_space_batch`). The robot enters only through the regressor, which the
+caller evaluates.
+
+The parameters travel in one packed layout with named fields, a record of :func:`loop_dtype` (a structured
+array numba compiles), shared by the numpy path and both compiled kernels.
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
-from blfrun.barriers import BarrierLimits
+from blfrun import barriers, reference
+from blfrun.barriers import BARRIER_CODES, limits, lyapunov_term, terms
+from blfrun.jitcache import BLOCK_JIT, invalidate_stale_cache
+from blfrun.modes import LambdaPlacement
+from blfrun.reference import SATURATION_CODES, admittance, saturate
 
-__all__ = ["Stabilizer", "stabilizing_function", "control_force", "adaptation_rate", "LAMBDA_PLACEMENTS"]
+__all__ = [
+    "LOOP_FIELDS", "loop_dtype", "pack_params", "stack_packs", "AxisTerms", "stabilizing_function", "axis_block",
+    "control_force", "joint_torque", "adaptation_rate", "axes_batch", "task_space_batch", "BATCH_FIELDS",
+    "LAMBDA_PLACEMENTS",
+]  # fmt: skip
 
-LAMBDA_PLACEMENTS = ("inside", "outside")
+LAMBDA_PLACEMENTS = tuple(LambdaPlacement)
+
+# this module's compiled loops call the functions of blfrun.reference and blfrun.barriers
+invalidate_stale_cache("blfrun-controller.sources", [__file__, reference.__file__, barriers.__file__], ("controller.",))
 
 
-class Stabilizer(NamedTuple):
-    """α of (24), its exact time derivative α̇, and the gain S multiplying z in α."""
+#: The closed loop's parameters as the compiled code takes them: one record of a structured array with named
+#: fields (n task axes, p uncertain parameters), shared by the numpy path and both compiled kernels. A record is
+#: one pointer in compiled code (no reference counting, unlike a tuple of arrays), and a batch of runs is an
+#: array of records.
+LOOP_FIELDS = (
+    ("origin", "n"),  # task-space origin in the base frame
+    ("k_c", "n"),  # box half-widths
+    ("k_m", "n"),  # admittance (12)
+    ("k_v", "n"),
+    ("k_k", "n"),
+    ("k_const", "n"),  # the fixed limit of the constant barrier
+    ("kappa_z", "n"),  # κ_z of (24)
+    ("beta", ""),  # saturation onset (13)
+    ("sigma", ""),  # σ-leakage of (30)
+    ("lam", ""),  # λ of (24)
+    ("k_resolution", ""),  # smallest barrier limit double precision resolves here
+    ("saturation", "int"),  # blfrun.reference.SATURATION_CODES
+    ("barrier", "int"),  # blfrun.barriers.BARRIER_CODES
+    ("lam_inside", "bool"),  # λ inside the root of S (24)
+    ("K_v", "nn"),  # (31)
+    ("Gamma", "pp"),  # (30)
+    ("Gamma_inv", "pp"),  # for V₂ (28)
+    ("theta_true", "p"),  # for θ̃ in V₂ (28)
+)
 
-    alpha: np.ndarray
-    dalpha: np.ndarray
-    S: np.ndarray
+
+@functools.cache
+def loop_dtype(n: int, p: int) -> np.dtype:
+    """The structured dtype of :data:`LOOP_FIELDS` for n task axes and p uncertain parameters."""
+    kinds = {"n": (np.float64, (n,)), "": (np.float64, ()), "int": (np.int64, ()), "bool": (np.bool_, ()),
+             "nn": (np.float64, (n, n)), "pp": (np.float64, (p, p)), "p": (np.float64, (p,))}  # fmt: skip
+    return np.dtype([(name, *kinds[kind]) for name, kind in LOOP_FIELDS], align=True)
 
 
-def stabilizing_function(
-    z: np.ndarray,
-    dz: np.ndarray,
-    dx_r: np.ndarray,
-    ddx_r: np.ndarray,
-    lim: BarrierLimits,
-    kappa_z: np.ndarray,
-    lam: float,
-    lam_inside: bool,
-) -> Stabilizer:
-    """The stabilizing function α (24) and α̇ in closed form.
+def pack_params(params, theta_true: np.ndarray) -> np.ndarray:
+    """The packed parameters (a (1,) array of :func:`loop_dtype`) of a :class:`~blfrun.closedloop.LoopParams`
+    and the plant's true θ (for V₂)."""
+    n, p = len(params.k_c), len(theta_true)
+    rec = np.zeros(1, loop_dtype(n, p))
+    Gamma = np.asarray(params.Gamma, dtype=float)
+    values = {
+        "origin": params.origin, "k_c": params.k_c, "k_m": params.k_m, "k_v": params.k_v, "k_k": params.k_k,
+        "k_const": params.k_const, "kappa_z": params.kappa_z, "beta": params.beta, "sigma": params.sigma,
+        "lam": params.lam, "k_resolution": params.k_resolution, "saturation": SATURATION_CODES[params.saturation],
+        "barrier": BARRIER_CODES[params.barrier], "lam_inside": bool(params.lam_inside), "K_v": params.K_v,
+        "Gamma": Gamma, "Gamma_inv": np.linalg.inv(Gamma), "theta_true": theta_true,
+    }  # fmt: skip
+    for name, _kind in LOOP_FIELDS:
+        rec[name][0] = values[name]
+    return rec
+
+
+def stack_packs(packs: list[np.ndarray]) -> np.ndarray:
+    """One array of records from the runs' packed parameters (same n and p): run r's is record r."""
+    return np.concatenate(packs)
+
+
+class AxisTerms(NamedTuple):
+    """Everything the controller computes on one task axis (:func:`axis_block`)."""
+
+    ddzeta: float  # ζ̈ (12)
+    x_r: float  # shaped reference (13) and its derivatives
+    dx_r: float
+    ddx_r: float
+    z: float  # z = x − x_r
+    k_a: float  # barrier limits (16)–(17)
+    k_b: float
+    xi: float  # ξ (20)–(21)
+    weight: float  # ∂V₁/∂z; g = −weight (33)
+    rate: float  # the active k̇/k of (23)
+    alpha: float  # α (24) and α̇
+    dalpha: float
+    S: float  # the gain of z in α
+    crossed: bool  # the barrier is violated on this axis
+    unresolved: bool  # a moving limit fell below k_resolution
+
+
+#: the rows of :func:`axes_batch`'s output: the fields of :class:`AxisTerms`, then V₁'s term (22)
+BATCH_FIELDS = (*AxisTerms._fields, "V1")
+
+
+@njit(**BLOCK_JIT)
+def stabilizing_function(z, dz, dx_r, ddx_r, k_a, k_b, dk_a, dk_b, ddk_a, ddk_b, kappa_z, lam, lam_inside):
+    """The stabilizing function α (24) and α̇ in closed form, on one axis: (α, α̇, S).
 
     α = −κ_z z + ẋ_r − z·S with S = sqrt((k̇_a/k_a)² + (k̇_b/k_b)² + λ) ("inside", the default, smooth when
     k̇ = 0) or S = sqrt((k̇_a/k_a)² + (k̇_b/k_b)²) + λ ("outside"). Both satisfy (25). With ż = ẋ − ẋ_r,
     α̇ = −κ_z ż + ẍ_r − ż S − z Ṡ, and d/dt(k̇/k) = k̈/k − (k̇/k)².
     """
-    ra, rb = lim.dk_a / lim.k_a, lim.dk_b / lim.k_b
-    dra = lim.ddk_a / lim.k_a - ra * ra
-    drb = lim.ddk_b / lim.k_b - rb * rb
+    ra = dk_a / k_a
+    rb = dk_b / k_b
+    dra = ddk_a / k_a - ra * ra
+    drb = ddk_b / k_b - rb * rb
     num = ra * dra + rb * drb
     if lam_inside:
         S = np.sqrt(ra * ra + rb * rb + lam)
@@ -52,19 +139,109 @@ def stabilizing_function(
     else:
         R = np.sqrt(ra * ra + rb * rb)
         S = R + lam
-        dS = np.where(R > 0.0, num / np.where(R > 0.0, R, 1.0), 0.0)
+        dS = num / R if R > 0.0 else 0.0
     alpha = -kappa_z * z + dx_r - z * S  # (24)
     dalpha = -kappa_z * dz + ddx_r - dz * S - z * dS
-    return Stabilizer(alpha, dalpha, S)
+    return alpha, dalpha, S
 
 
-def control_force(
-    v: np.ndarray, psi_theta_hat: np.ndarray, g: np.ndarray, f_e: np.ndarray, K_v: np.ndarray
-) -> np.ndarray:
-    """Task-space control (31): f = −K_v v + ψθ̂ + g − f_e (ψθ̂ includes the known part of the model)."""
-    return -np.einsum("ij,...j->...i", K_v, v) + psi_theta_hat + g - f_e
+@njit(**BLOCK_JIT)
+def axis_block(P, i, x, dx, x_d, dx_d, ddx_d, f_e, zeta, dzeta):
+    """The controller on task axis ``i``: (12), (13), (16)–(17), (20)–(22), (24), from the position x (relative
+    to the task origin), its rate, the desired trajectory, the force and the admittance state; P a
+    record of :func:`loop_dtype`. Returns :class:`AxisTerms`."""
+    ddzeta = admittance(zeta, dzeta, f_e, P.k_m[i], P.k_v[i], P.k_k[i])  # (12)
+    x_r, dx_r, ddx_r, gap_lo, gap_up = saturate(x_d + zeta, dx_d + dzeta, ddx_d + ddzeta, P.k_c[i], P.beta,
+                                                P.saturation)  # (13)  # fmt: skip
+    k_a, k_b, dk_a, dk_b, ddk_a, ddk_b, bounded, moving = limits(P.barrier, dx_r, ddx_r, gap_lo, gap_up,
+                                                                 P.k_const[i])  # (16)–(17)  # fmt: skip
+    z = x - x_r
+    dz = dx - dx_r
+    xi, weight, rate, crossed, unresolved = terms(bounded, moving, z, k_a, k_b, dk_a, dk_b,
+                                                  P.k_resolution)  # (20)–(22)  # fmt: skip
+    alpha, dalpha, S = stabilizing_function(z, dz, dx_r, ddx_r, k_a, k_b, dk_a, dk_b, ddk_a, ddk_b, P.kappa_z[i],
+                                            P.lam, P.lam_inside)  # (24)  # fmt: skip
+    return AxisTerms(ddzeta, x_r, dx_r, ddx_r, z, k_a, k_b, xi, weight, rate, alpha, dalpha, S, crossed,
+                     unresolved)  # fmt: skip
 
 
-def adaptation_rate(psi: np.ndarray, v: np.ndarray, theta_hat: np.ndarray, Gamma: np.ndarray, sigma: float):
-    """dθ̂/dt = −Γ(ψᵀ v + σ θ̂): (30) with the sign that makes the cross terms of (29) cancel."""
-    return -np.einsum("ij,...j->...i", Gamma, np.einsum("...ki,...k->...i", psi, v) + sigma * theta_hat)
+@njit(**BLOCK_JIT, inline="always")
+def control_force(K_v, v, psi_theta_hat, weight, f_e, out):
+    """Task-space control (31) into ``out``: f = −K_v v + ψθ̂ + g − f_e with g = −∂V₁/∂z (33)
+    (ψθ̂ includes the known part of the model)."""
+    n = v.shape[0]
+    for a in range(n):
+        s = 0.0
+        for b in range(n):
+            s += K_v[a, b] * v[b]
+        out[a] = -s + psi_theta_hat[a] - weight[a] - f_e[a]  # (31), (33)
+
+
+@njit(**BLOCK_JIT, inline="always")
+def joint_torque(J, f, out):
+    """The joint torque (32) into ``out``: τ = Jᵀ f."""
+    n = J.shape[0]
+    for j in range(J.shape[1]):
+        s = 0.0
+        for a in range(n):
+            s += J[a, j] * f[a]
+        out[j] = s  # (32)
+
+
+@njit(**BLOCK_JIT, inline="always")
+def adaptation_rate(Gamma, psi, v, theta_hat, sigma, scratch, out):
+    """dθ̂/dt = −Γ(ψᵀ v + σ θ̂) into ``out``: (30) with the sign that makes the cross terms of (29) cancel, and
+    σ-leakage. ``scratch`` is a (p,) work array."""
+    n, p = psi.shape
+    for c in range(p):
+        s = 0.0
+        for a in range(n):
+            s += psi[a, c] * v[a]
+        scratch[c] = s + sigma * theta_hat[c]
+    for c in range(p):
+        s = 0.0
+        for k in range(p):
+            s += Gamma[c, k] * scratch[k]
+        out[c] = -s  # (30), corrected sign
+
+
+# --- the numpy path: the same functions over a batch ---------------------------------------------------------------
+@njit(**BLOCK_JIT)
+def axes_batch(packed, x, dx, x_d, dx_d, ddx_d, f_e, zeta, dzeta, out):
+    """:func:`axis_block` on every row (m, n) of the inputs into ``out`` (len(BATCH_FIELDS), m, n): the fields of
+    :class:`AxisTerms`, then the axis' term of V₁ (22); ``packed`` is a (1,) array of :func:`loop_dtype`."""
+    P = packed[0]
+    bounded = limits(P.barrier, 0.0, 0.0, 1.0, 1.0, 1.0)[6]
+    m, n = x.shape
+    for r in range(m):
+        for i in range(n):
+            a = axis_block(P, i, x[r, i], dx[r, i], x_d[r, i], dx_d[r, i], ddx_d[r, i], f_e[r, i], zeta[r, i],
+                           dzeta[r, i])  # fmt: skip
+            out[0, r, i] = a.ddzeta
+            out[1, r, i] = a.x_r
+            out[2, r, i] = a.dx_r
+            out[3, r, i] = a.ddx_r
+            out[4, r, i] = a.z
+            out[5, r, i] = a.k_a
+            out[6, r, i] = a.k_b
+            out[7, r, i] = a.xi
+            out[8, r, i] = a.weight
+            out[9, r, i] = a.rate
+            out[10, r, i] = a.alpha
+            out[11, r, i] = a.dalpha
+            out[12, r, i] = a.S
+            out[13, r, i] = a.crossed
+            out[14, r, i] = a.unresolved
+            out[15, r, i] = lyapunov_term(bounded, a.z, a.xi)
+
+
+@njit(**BLOCK_JIT)
+def task_space_batch(packed, psi, psi_theta_hat, v, weight, f_e, J, theta_hat, scratch, f, tau, dtheta_hat):
+    """(31), (32), (30) on every row of a batch: ψ (m, n, p), J (m, n, n), vectors (m, n) or (m, p); ``scratch``
+    a (p,) work array."""
+    P = packed[0]
+    m = v.shape[0]
+    for r in range(m):
+        control_force(P.K_v, v[r], psi_theta_hat[r], weight[r], f_e[r], f[r])  # (31)
+        joint_torque(J[r], f[r], tau[r])  # (32)
+        adaptation_rate(P.Gamma, psi[r], v[r], theta_hat[r], P.sigma, scratch, dtheta_hat[r])  # (30)

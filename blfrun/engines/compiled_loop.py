@@ -1,0 +1,60 @@
+"""What both compiled kernels share besides the controller block and the packed signals
+(:mod:`blfrun.packed_signals`): the binding of :func:`blfrun.integrate.dopri5` to a compiled right-hand side,
+and the list of source files their machine code is compiled from.
+
+The controller block itself — (12), (13), (16)–(17), (20)–(22), (24), (30)–(33) — is :mod:`blfrun.controller`
+(with :mod:`blfrun.reference` and :mod:`blfrun.barriers`); the domain order is :mod:`blfrun.domain`. A kernel
+is a plant block (the two-link's closed form in :mod:`blfrun.engines.twolink`, the serial chain of
+:mod:`blfrun.chain_dynamics` in :mod:`blfrun.engines.chain`) composed with those functions.
+"""
+
+from __future__ import annotations
+
+import inspect
+from pathlib import Path
+
+from numba import njit
+
+from blfrun import barriers, controller, domain, integrate, packed_signals, reference
+
+__all__ = ["bind_rhs", "axpy", "copy", "KERNEL_SOURCES"]
+
+#: the source files compiled into every kernel (numba's cache sees only the kernel's own file)
+KERNEL_SOURCES = [Path(__file__), *(Path(m.__file__) for m in (reference, barriers, controller, domain, integrate,
+                                                                packed_signals))]
+
+
+def bind_rhs(func, name: str, rhs, **overrides):
+    """``func`` (a function whose first parameter is ``rhs``) with that parameter bound to a global ``rhs``.
+
+    Numba cannot cache a function that receives a jitted function as a value (the dispatcher becomes a
+    "dynamic global"), but it caches one that calls a jitted global. So the very source of ``func`` is
+    compiled again with its first parameter removed and ``rhs`` resolved in its globals; the code keeps
+    ``func``'s file name and line numbers, so numba's cache of it is keyed on (and invalidated with) that file.
+    ``overrides`` replace further globals of ``func`` (compiled equivalents of its helpers).
+    """
+    lines, first = inspect.getsourcelines(func)
+    src = "".join(lines)
+    head = f"def {func.__name__}(rhs, "
+    if not src.startswith(head):
+        raise RuntimeError(f"cannot specialise {func.__name__}: its first parameter must be `rhs`")
+    src = src.replace(head, f"def {name}(", 1)
+    ns = dict(func.__globals__)
+    ns["rhs"] = rhs
+    ns.update(overrides)
+    exec(compile("\n" * (first - 1) + src, func.__code__.co_filename, "exec"), ns)
+    return ns[name]
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def axpy(y, a, x):
+    """y += a·x as a loop (blfrun.integrate._axpy without numba's temporary for a·x)."""
+    for i in range(y.shape[0]):
+        y[i] += a * x[i]
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def copy(y, x):
+    """y[:] = x as a loop (blfrun.integrate._copy without numba's shape-check error path)."""
+    for i in range(y.shape[0]):
+        y[i] = x[i]
