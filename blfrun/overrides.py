@@ -20,6 +20,7 @@ DEFAULT_KINDS = {"robot": "twolink", "trajectory": "circle", "force": "pulse"}
 
 __all__ = [
     "parse_path",
+    "child_item",
     "get_path",
     "set_path",
     "parse_value",
@@ -72,7 +73,8 @@ def get_path(data: Any, path: str) -> Any:
     return cur
 
 
-def _child(obj: Any, tok: str | int) -> Any:
+def child_item(obj: Any, tok: str | int) -> Any:
+    """``obj[tok]`` of a nested table or list, or None when it has no such key or index."""
     try:
         return obj[tok]
     except (KeyError, IndexError, TypeError):
@@ -95,7 +97,7 @@ def set_path(data: dict, path: str, value: Any, defaults: dict | None = None) ->
     dcur: Any = defaults
     for i, tok in enumerate(tokens[:-1]):
         nxt = tokens[i + 1]
-        dnext = _child(dcur, tok)
+        dnext = child_item(dcur, tok)
         if isinstance(tok, int):
             if not isinstance(cur, list) or not -len(cur) <= tok < len(cur):
                 raise ValueError(f"index [{tok}] is out of range in {path!r}")
@@ -156,7 +158,7 @@ def apply_overrides(data: dict, overrides: dict[str, Any], defaults: dict | None
         if tokens[-1] == "kind" and len(tokens) > 1:
             parent: Any = out
             for tok in tokens[:-1]:
-                parent = _child(parent, tok)
+                parent = child_item(parent, tok)
             default = DEFAULT_KINDS.get(tokens[0]) if len(tokens) == 2 else None
             if isinstance(parent, dict) and parent.get("kind", default) not in (None, value):
                 parent.clear()  # a new kind: the old kind's keys do not apply to it

@@ -324,7 +324,7 @@ def fig_errors(cmp: Comparison) -> Figure:
     """z_i of each run against its barriers k_b,i and −k_a,i (symmetric-log scale, so small z can be read)."""
     from matplotlib.ticker import FixedLocator, LogFormatterSciNotation, NullLocator
 
-    from blfrun.report.figures import _symlog_ticks
+    from blfrun.report.figures import symlog_ticks
 
     n = _n(cmp)
     fig, axs = _grid(n, 2.3 * n + 0.5, left=0.8, gap=0.2)
@@ -351,7 +351,7 @@ def fig_errors(cmp: Comparison) -> Figure:
         top = 10.0 ** np.ceil(np.log10(k_top * 1.05))
         ax.set_yscale("symlog", linthresh=linthresh, linscale=1.0)
         ax.set_ylim(-top, top)
-        ax.yaxis.set_major_locator(FixedLocator(_symlog_ticks(linthresh, top)))
+        ax.yaxis.set_major_locator(FixedLocator(symlog_ticks(linthresh, top)))
         ax.yaxis.set_major_formatter(LogFormatterSciNotation(labelOnlyBase=False, linthresh=linthresh))
         ax.yaxis.set_minor_locator(NullLocator())
         ax.set_ylabel(f"$z_{{{a + 1}}}$ (m), sym. log")

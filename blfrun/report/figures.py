@@ -403,7 +403,7 @@ def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     )
 
 
-def _symlog_ticks(linthresh: float, top: float, most: int = 4) -> list[float]:
+def symlog_ticks(linthresh: float, top: float, most: int = 4) -> list[float]:
     """Decade ticks ±10^k from a decade above the linear threshold to ``top``, at most ``most`` a side, and 0."""
     lo, hi = int(np.round(np.log10(linthresh))) + 1, int(np.floor(np.log10(top)))  # none on the linear band
     step = max(1, int(np.ceil((hi - lo + 1) / most)))
@@ -448,7 +448,7 @@ def fig_errors(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
         log.set_yscale("symlog", linthresh=linthresh, linscale=1.0)
         top = 10.0 ** np.ceil(np.log10(k_top * 1.05))
         log.set_ylim(-top, top)
-        log.yaxis.set_major_locator(FixedLocator(_symlog_ticks(linthresh, top)))
+        log.yaxis.set_major_locator(FixedLocator(symlog_ticks(linthresh, top)))
         log.yaxis.set_major_formatter(LogFormatterSciNotation(labelOnlyBase=False, linthresh=linthresh))
         log.yaxis.set_minor_locator(NullLocator())
         log.set_ylabel(f"$z_{{{i + 1}}}$ (m), sym. log")

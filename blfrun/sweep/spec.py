@@ -52,7 +52,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from blfrun.config import check_number, read_input_text
 from blfrun.errors import ScenarioError
-from blfrun.overrides import _child, apply_overrides, get_path, parse_path, set_path
+from blfrun.overrides import apply_overrides, child_item, get_path, parse_path, set_path
 from blfrun.scenario import Scenario, scenario_from_dict
 
 __all__ = [
@@ -120,7 +120,7 @@ def _unset(data: dict, path: str) -> None:
     tokens = parse_path(path)
     cur: Any = data
     for tok in tokens[:-1]:
-        cur = _child(cur, tok)
+        cur = child_item(cur, tok)
     if isinstance(cur, dict):
         cur.pop(tokens[-1], None)
 

@@ -1,0 +1,51 @@
+"""The architecture contract of pyproject.toml ([tool.importlinter]): one-way stages, no import cycle.
+
+The contract is run on the package as it is, and on a copy with one upward import added, which it must refuse
+(so the contract is known to bite).
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from helpers import ROOT
+
+LINT = [sys.executable, "-c",
+        "import sys; from importlinter.cli import lint_imports_command; sys.exit(lint_imports_command())"]
+
+
+def _lint(root: Path) -> subprocess.CompletedProcess:
+    env = {"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"}
+    return subprocess.run([*LINT, "--no-cache"], cwd=root, env=env, capture_output=True, text=True, timeout=120)
+
+
+def test_the_package_keeps_its_architecture_contract():
+    out = _lint(ROOT)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-2000:]
+    assert "2 kept, 0 broken" in out.stdout
+
+
+def _copy(tmp_path: Path) -> Path:
+    root = tmp_path / "repo"
+    shutil.copytree(ROOT / "blfrun", root / "blfrun", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(ROOT / "pyproject.toml", root / "pyproject.toml")
+    return root
+
+
+def test_an_upward_import_breaks_the_layers(tmp_path):
+    root = _copy(tmp_path)
+    modes = root / "blfrun" / "modes.py"
+    modes.write_text(modes.read_text() + "\n\ndef _late():\n    from blfrun.report import render_report  # noqa\n")
+    out = _lint(root)
+    assert out.returncode != 0 and "blfrun.modes -> blfrun.report" in out.stdout, out.stdout[-2000:]
+
+
+def test_a_cycle_inside_a_package_breaks_the_contract(tmp_path):
+    root = _copy(tmp_path)
+    base = root / "blfrun" / "checks" / "base.py"
+    base.write_text(base.read_text() + "\n\ndef _late():\n    from blfrun.checks import verdict  # noqa\n")
+    out = _lint(root)
+    assert out.returncode != 0 and "no import cycle" in out.stdout and "BROKEN" in out.stdout, out.stdout[-2000:]
