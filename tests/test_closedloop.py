@@ -106,7 +106,7 @@ def test_regressor_reproduces_task_space_dynamics_property_3():
 
 
 def test_V1_derivative_matches_23_with_the_xr_correction():
-    """V̇_1 = Σ ξ/(k(1−ξ²)) (ż − z k̇/k): the bracket holds ẋ_r (DESIGN.md: (23) prints ẋ_d)."""
+    """V̇_1 = Σ ξ/(k(1−ξ²)) (ż − z k̇/k): the bracket holds ẋ_r (docs/mathematics.md: (23) prints ẋ_d)."""
     setup = build(make_scenario())
     loop = setup.loop
     for t, y in states_along_run(setup, [10.5, 15.0, 20.4]):
@@ -136,7 +136,7 @@ def test_domain_codes():
 
 
 def test_error_dynamics_40_need_the_coriolis_term():
-    """M_x v̇ = ψθ̃ − K_v v + g − C_x v: (40) as printed omits −C_x v (DESIGN.md §3)."""
+    """M_x v̇ = ψθ̃ − K_v v + g − C_x v: (40) as printed omits −C_x v (docs/mathematics.md)."""
     setup = build(make_scenario(robot={"kind": "twolink", "gravity": [0.0, -9.81]}))
     loop, robot = setup.loop, setup.robot
     worst_printed = 0.0

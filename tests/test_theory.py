@@ -56,7 +56,7 @@ def test_paper_constants(paper_theory):
     V2 = -0.5 * np.log1p(-xi * xi).sum() + 0.5 * v @ Mx @ v + 0.5 * (1.5**2 + 1.0**2)
     assert th.V2_0 == pytest.approx(V2, rel=1e-12)
     assert th.bound_factor == pytest.approx(math.sqrt(1 - math.exp(-2 * (th.V2_0 + 1.625))))
-    assert 0.9998 < th.bound_factor < 0.99985  # DESIGN.md §3: ≈ 0.9998
+    assert 0.9998 < th.bound_factor < 0.99985  # docs/mathematics.md, (38)–(39): ≈ 0.9998
 
 
 def test_lambda_max_Mx_is_the_maximum_over_the_box(paper_theory):

@@ -1,4 +1,4 @@
-"""Robots loaded from a URDF through Pinocchio (DESIGN.md §4).
+"""Robots loaded from a URDF through Pinocchio (docs/robots.md).
 
 The model is reduced to the non-locked joints, and the task variable is the world position of a named
 frame restricted to the chosen axes (``task_axes``), so that the task dimension equals the number of joints.
