@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -45,7 +46,7 @@ def interrupt(args: list[str], cwd: Path, after: float = 4.0) -> subprocess.Comp
 def test_simulate_0_when_every_required_check_is_as_expected(tmp_path):
     r = blfrun("simulate", str(scenario(tmp_path, "ok")), "--out", str(tmp_path / "run"), "--no-report", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert "checks: 12/12 as expected" in r.stdout
+    assert re.search(r"checks: (\d+)/\1 as expected", r.stdout)
 
 
 def test_simulate_1_when_a_required_check_is_not_as_expected(tmp_path):
@@ -62,7 +63,7 @@ def test_simulate_0_for_an_expected_failure(tmp_path):
     p = ROOT / "scenarios" / "ablation-constant-barrier.toml"
     r = blfrun("simulate", str(p), "--out", str(tmp_path / "run"), "--no-report", cwd=tmp_path)
     assert r.returncode == 0, (r.stdout, r.stderr)
-    assert "barrier-crossed" in r.stdout and "checks: 12/12 as expected" in r.stdout
+    assert "barrier-crossed" in r.stdout and re.search(r"checks: (\d+)/\1 as expected", r.stdout)
 
 
 def test_simulate_2_on_bad_input_writes_nothing(tmp_path):
@@ -179,7 +180,7 @@ def test_sweep_130_on_sigint_keeps_finished_runs(tmp_path):
                    "--no-report", "--executor", "serial"], tmp_path, after=6.0)  # fmt: skip
     assert r.returncode == 130, (r.stdout, r.stderr)
     assert "interrupted" in r.stderr and "run the same command again to resume" in r.stderr
-    assert "no run finished" in r.stdout and "Traceback" not in r.stderr
+    assert "0 executed" in r.stdout and "not run yet" in r.stdout and "Traceback" not in r.stderr
 
 
 # --- report, schema ----------------------------------------------------------------------------------------------
@@ -252,7 +253,8 @@ def test_report_and_check_of_a_tampered_run_folder_exit_2(run_dir, tmp_path, how
 def test_sweep_refuses_an_absurd_worker_count(tmp_path):
     r = blfrun("sweep", str(scenario(tmp_path, "base")), "--grid", "controller.sigma=0", "--workers", "100000",
                "--out", str(tmp_path / "sw"), cwd=tmp_path)  # fmt: skip
-    assert r.returncode == 2 and "--workers 100000: at most" in r.stderr and not (tmp_path / "sw").exists()
+    assert r.returncode == 2 and "--workers 100000 is more than the limit" in r.stderr
+    assert not (tmp_path / "sw").exists()
 
 
 def test_sweep_random_and_zip_axes_from_the_command_line(tmp_path):

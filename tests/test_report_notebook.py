@@ -24,7 +24,7 @@ def test_run_repr_html_shows_status_verdict_checks_and_metrics(tmp_path):
 
 def test_run_without_checks_says_so():
     run = short_run(2.0)
-    run.extra = {}
+    run.checks = run.verdict = run.theory = None  # a run nobody judged yet
     html = run._repr_html_()
     ET.fromstring(html)
     assert "not evaluated" in html

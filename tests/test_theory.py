@@ -242,14 +242,15 @@ def test_admittance_response_is_the_exact_solution_of_12():
 
 
 def test_reference_envelope_is_bounded_for_a_fast_force_and_says_when_approximate():
-    """A sinusoid at ω = 1e15 rad/s costs no more than any force (its response shrinks as 1/(k_m ω²)); a grid that
-    would exceed the bound is coarsened, and the envelope and the theory say so."""
+    """A sinusoid at ω = 1e12 rad/s (the largest number a scenario accepts) costs no more than any force (its
+    response shrinks as 1/ω); a grid that would exceed the bound is coarsened, and the envelope and the theory say
+    so."""
     from blfrun.theory import ENVELOPE_MAX_SAMPLES, _reference_envelope
 
-    st = build(make_scenario(force={"kind": "sinusoid", "amplitude": [5.0, 10.0], "omega": 1e15}))
+    st = build(make_scenario(force={"kind": "sinusoid", "amplitude": [5.0, 10.0], "omega": 1e12}))
     env = reference_envelope(st)
     assert env.samples <= ENVELOPE_MAX_SAMPLES and env.resolved
-    assert max(env.zeta_max) < 1e-15  # |ζ| ≤ A/(k_m ω²) = 10/(20·1e30): rounding of x_d + ζ only
+    assert max(env.zeta_max) < 1e-12  # the start transient, |ζ| ~ A/(k_m ω ω_n) ≈ 1e-13 m: the force moves nothing
     assert min(env.min_k_b) == pytest.approx(0.01, rel=1e-9)  # k_c − k_d: the force moves nothing
     fine = _reference_envelope(build(make_scenario()), dt=1e-6)  # 4e7 points asked
     assert fine.samples <= ENVELOPE_MAX_SAMPLES + 10 and not fine.resolved
