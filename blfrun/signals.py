@@ -6,7 +6,7 @@ A :class:`Signal` is a sum of *channels*. Each channel is piecewise in time; on 
     f_i(t) = Σ_d poly[k, i, d] τ^d + A sin(ω τ + φ),   (A, ω, φ) = sin[k, i]
 
 Circles, Lissajous curves, minimum-jerk segments, splines, raised-cosine pulses, steps and sampled data all
-reduce to this form, so one evaluator (numpy here, compiled in :mod:`blfrun.kernel`) serves every profile,
+reduce to this form, so one evaluator (numpy here, compiled in :mod:`blfrun.packed_signals`) serves every profile,
 and its first and second time derivatives are exact.
 """
 

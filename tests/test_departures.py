@@ -54,10 +54,10 @@ def test_the_compiled_engine_refuses_departures():
         build(make_scenario(departures={"force_bias": 0.1}, simulation={"engine": "compiled"}))
     assert e.value.key == "simulation.engine"
     setup = build(make_scenario(departures={"force_bias": 0.1}))
-    from blfrun import kernel
     from blfrun.engines import integrate_setup
+    from blfrun.engines.compiled import COMPILED
 
-    assert not kernel.supports(setup)
+    assert "does not model [departures]" in COMPILED.supports(setup)
     with pytest.raises(ValueError, match="compiled engine does not model"):
         integrate_setup(setup, "compiled")
 
