@@ -22,6 +22,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 __all__ = [
+    "closest_name",
     "model_members",
     "model_paths",
     "Section",
@@ -240,3 +241,26 @@ def model_paths(model: type[BaseModel]) -> list[str]:
 
     visit(model, "")
     return sorted(out)
+
+
+# Words a scenario key abbreviates: ``start_time`` means ``t_start``, ``velocity`` means ``v``.
+_KEY_SYNONYMS = {"time": "t", "velocity": "v", "position": "x", "force": "f", "mass": "m"}
+
+
+def _key_tokens(name: str) -> tuple[str, ...]:
+    return tuple(sorted(_KEY_SYNONYMS.get(w, w) for w in name.lower().replace("-", "_").split("_") if w))
+
+
+def closest_name(name: str, names: list[str]) -> str | None:
+    """The valid name a misspelt ``name`` most likely meant, or None.
+
+    Names with the same words in another order or spelt out (``start_time`` for ``t_start``) come first; then the
+    closest spelling (difflib, ratio ≥ 0.5).
+    """
+    import difflib
+
+    same = [n for n in names if _key_tokens(n) == _key_tokens(name)]
+    if same:
+        return same[0]
+    hint = difflib.get_close_matches(name, names, n=1, cutoff=0.5)
+    return hint[0] if hint else None

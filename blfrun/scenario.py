@@ -19,7 +19,15 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
-from blfrun.config import FieldValueError, PositiveAxisValues, Section, model_paths, per_axis, read_input_text
+from blfrun.config import (
+    FieldValueError,
+    PositiveAxisValues,
+    Section,
+    closest_name,
+    model_paths,
+    per_axis,
+    read_input_text,
+)
 from blfrun.departures_format import DeparturesConfig
 from blfrun.errors import ScenarioError
 from blfrun.forces import ForceConfig, PulseForce
@@ -270,14 +278,15 @@ class ChecksConfig(Section):
         1e-6,
         gt=0,
         lt=1,
-        description="Relative tolerance of V_2(t) ≤ (V_2(0) − c/μ)e^{−μt} + c/μ for the integration error; "
-        "also the allowed relative rise of V_2 in Corollary 1.",
+        description="Relative tolerance for the integration error of the simulated V_2: of (34) judged on its "
+        "increments (`lyapunov-34`), of V_2(t) ≤ (V_2(0) − c/μ)e^{−μt} + c/μ (`lyapunov-certificate`), and the "
+        "allowed relative rise of V_2 in Corollary 1.",
     )
     lyapunov_tol: float = Field(
         1e-9,
         gt=0,
-        description="Tolerance of the pointwise inequalities (34) and Corollary 1 on the closed-form dV_2/dt, "
-        "relative to max(1, |dV_2/dt|) (only rounding can break them).",
+        description="Tolerance of Corollary 1's pointwise inequality dV_2/dt ≤ 0 on the closed-form dV_2/dt, "
+        "relative to max(1, |dV_2/dt|) (only rounding can break it).",
     )
     jacobian_min_sv: float = Field(
         1e-3, gt=0, description="Smallest singular value of J over the box accepted as non-singular (m/rad)."
@@ -443,8 +452,8 @@ def format_validation_error(err: ValidationError, model: type) -> tuple[str, str
         key = f"{key}.{cause.field}" if key else cause.field
     if e["type"] == "extra_forbidden":
         names = [f.alias or k for k, f in getattr(owner, "model_fields", {}).items()]
-        hint = difflib.get_close_matches(str(loc[-1]), names, n=1, cutoff=0.5) if loc else []
-        msg = "unknown key" + (f" (did you mean '{hint[0]}'?)" if hint else "")
+        hint = closest_name(str(loc[-1]), names) if loc else None
+        msg = "unknown key" + (f" (did you mean '{hint}'?)" if hint else "")
         if names:
             msg += f"; valid keys here: {', '.join(names)}"
     elif e["type"] == "union_tag_invalid":

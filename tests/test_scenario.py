@@ -183,3 +183,14 @@ def test_strings_booleans_and_zero_stay_valid_where_they_belong():
     s = make_scenario(controller={"sigma": 0, "barrier": "constant"}, departures={
         "spike": {"amplitude": [0.0, 1.0], "measured": False}, "sample_rate": 1000.0})  # fmt: skip
     assert s.controller.sigma == 0.0 and s.departures.spike.measured is False
+
+
+def test_a_spelt_out_key_suggests_the_abbreviated_one():
+    """``start_time`` means ``t_start`` (same words, ``time`` written ``t``), not the closer spelling ``start``."""
+    from blfrun.config import closest_name
+
+    assert closest_name("start_time", ["kind", "start", "goal", "t_start", "duration"]) == "t_start"
+    assert closest_name("duraton", ["kind", "start", "goal", "t_start", "duration"]) == "duration"
+    assert closest_name("zzz", ["kind", "start"]) is None
+    with pytest.raises(ScenarioError, match=r"trajectory.start_time: unknown key \(did you mean 't_start'\?\)"):
+        blfrun.scenario_from_dict({"trajectory": {"kind": "min-jerk", "start_time": 1.0}})
