@@ -767,7 +767,15 @@ def main(argv: list[str] | None = None) -> None:
             raise
         typer.echo(f"error: {e}", err=True)
         sys.exit(2)
-    except (typer.Abort, KeyboardInterrupt):
+    except (typer.Abort, KeyboardInterrupt) as e:
+        if isinstance(e.__cause__, EOFError) and not isinstance(e.__cause__, KeyboardInterrupt):
+            # click turns an EOFError into Abort: a file ended early (never a Ctrl-C)
+            if _state["debug"]:
+                raise e.__cause__ from None
+            typer.echo(f"error: a file ended unexpectedly ({e.__cause__ or 'EOFError'}); if it is numba's cache, "
+                       "delete the __pycache__ folders of the blfrun package (run with --debug for the traceback)",
+                       err=True)  # fmt: skip
+            sys.exit(3)
         typer.echo("interrupted", err=True)
         sys.exit(130)
     except _CLICK_EXCEPTION as e:

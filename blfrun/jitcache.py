@@ -4,16 +4,23 @@ Numba keys a cached function on the source file of that function only. A kernel 
 controller block's functions of other modules (or compiles :func:`blfrun.integrate.dopri5`) would keep a stale
 machine code after those modules change. :func:`invalidate_stale_cache` drops the cache files of the given
 functions when the digest of the given sources changed since the last import.
+
+A cache file that is empty or truncated (a full disk, a killed compile, a copy gone wrong) would make numba fail
+while loading it, with an ``EOFError`` from deep inside its cache. :func:`scrub_corrupt_cache` runs once per
+process, when this module is first imported (before any cached function is called): it removes every index
+(``.nbi``) that does not unpickle and every data file (``.nbc``) that is not a whole pickle, with the other files
+of the same function, so numba compiles that function again and rewrites them.
 """
 
 from __future__ import annotations
 
 import hashlib
+import pickle
 from pathlib import Path
 
 import numba
 
-__all__ = ["invalidate_stale_cache", "BLOCK_JIT"]
+__all__ = ["invalidate_stale_cache", "scrub_corrupt_cache", "BLOCK_JIT"]
 
 #: numba options of the allocation-free functions of the controller and plant blocks. ``_nrt=False`` (numba's own
 #: flag for its allocation-free helpers): without it numba increments and decrements the reference count of every
@@ -59,3 +66,48 @@ def invalidate_stale_cache(stamp: str, sources: list[str | Path], prefixes: tupl
         stamp_file.write_text(digest)
     except OSError:  # read-only installation: numba falls back to its own cache location
         pass
+
+
+def _whole(path: Path) -> bool:
+    """Whether a numba cache file reads back: an index unpickles, a data file is a complete pickle."""
+    try:
+        raw = path.read_bytes()
+    except OSError:
+        return True  # unreadable is numba's own business (it falls back to compiling)
+    if path.suffix == ".nbi":
+        try:
+            with path.open("rb") as f:
+                pickle.load(f)  # numba's version stamp
+                pickle.loads(f.read())  # the index of overloads
+        except Exception:  # noqa: BLE001 - any failure to unpickle means the file is damaged
+            return False
+        return True
+    return len(raw) > 2 and raw.endswith(b".")  # a pickle ends with its STOP opcode; a truncated one does not
+
+
+def scrub_corrupt_cache() -> list[Path]:
+    """Remove damaged numba cache files of blfrun's compiled functions (see the module docstring).
+
+    Returns
+    -------
+    list of Path
+        The files removed (every file of each function that had a damaged one).
+    """
+    removed: list[Path] = []
+    for d in _cache_dirs():
+        try:
+            files = sorted(d.glob("*.nb[ic]"))
+        except OSError:
+            continue
+        bad = {p.name.split(".py3")[0] for p in files if not _whole(p)}
+        for p in files:
+            if p.name.split(".py3")[0] in bad:
+                try:
+                    p.unlink()
+                    removed.append(p)
+                except OSError:
+                    pass
+    return removed
+
+
+scrub_corrupt_cache()
