@@ -3,51 +3,68 @@
 The library API mirrors the command line::
 
     import blfrun
-    scenario = blfrun.load_scenario("scenarios/paper.toml")
-    run = blfrun.simulate(scenario)
-    theory, checks = blfrun.check(run)       # Theorem 1, check by check
-    blfrun.write_run(run, "reports/paper")
+    scenario = blfrun.load_scenario("scenarios/paper.toml", overrides={"simulation.duration": 5.0})
+    run = blfrun.simulate(scenario, progress=True)   # a tqdm bar in Jupyter, when tqdm is installed
+    theory, checks = blfrun.check(run)                # Theorem 1, check by check
+    run.plot("errors")                                # a report figure (matplotlib Figure)
+    blfrun.write_run(run, "reports/paper")            # series_format="parquet" with pyarrow installed
 
-Heavy modules are imported on first use so that ``blfrun --help`` stays fast.
+Every public name is listed in ``__all__`` (and by ``dir(blfrun)``, so tab completion finds the API), but the
+modules behind them are imported on first attribute access (PEP 562), so that ``import blfrun`` and
+``blfrun --help`` stay fast.
 """
 
-from __future__ import annotations
-
-from importlib import import_module
-from typing import Any
+from importlib import import_module as _import_module
 
 __version__ = "0.1.0"
 
-_API = {
-    "load_scenario": "blfrun.scenario",
-    "scenario_from_dict": "blfrun.scenario",
-    "scenario_hash": "blfrun.scenario",
-    "Scenario": "blfrun.scenario",
-    "simulate": "blfrun.simulation",
-    "simulate_setup": "blfrun.simulation",
-    "Run": "blfrun.run",
-    "write_run": "blfrun.run",
-    "read_run": "blfrun.run",
-    "ScenarioError": "blfrun.errors",
-    "check_run": "blfrun.checks",
-    "check_folder": "blfrun.checks",
-    "compute_theory": "blfrun.theory",
-    "render_report": "blfrun.report",
-    "BlfrunError": "blfrun.errors",
+# public name -> (module, attribute in it)
+_API: dict[str, tuple[str, str]] = {
+    # scenarios
+    "load_scenario": ("blfrun.scenario", "load_scenario"),
+    "scenario_from_dict": ("blfrun.scenario", "scenario_from_dict"),
+    "scenario_hash": ("blfrun.scenario", "scenario_hash"),
+    "Scenario": ("blfrun.scenario", "Scenario"),
+    "write_starter": ("blfrun.starters", "write_starter"),
+    # running and the result
+    "simulate": ("blfrun.simulation", "simulate"),
+    "simulate_setup": ("blfrun.simulation", "simulate_setup"),
+    "Run": ("blfrun.run", "Run"),
+    "RunStatus": ("blfrun.statuses", "RunStatus"),
+    "write_run": ("blfrun.run", "write_run"),
+    "read_run": ("blfrun.run", "read_run"),
+    "publish_run": ("blfrun.publish", "publish_run"),
+    # Theorem 1 and the checks
+    "check": ("blfrun.checks", "check_run"),
+    "check_run": ("blfrun.checks", "check_run"),
+    "check_folder": ("blfrun.checks", "check_folder"),
+    "compute_theory": ("blfrun.theory", "compute_theory"),
+    # figures, reports, comparisons
+    "plot": ("blfrun.report.figures", "plot"),
+    "render_report": ("blfrun.report", "render_report"),
+    "compare": ("blfrun.report.compare", "compare"),
+    # sweeps
+    "load_sweep": ("blfrun.sweep", "load_sweep"),
+    "sweep_from_dict": ("blfrun.sweep", "sweep_from_dict"),
+    "run_sweep": ("blfrun.sweep", "run_sweep"),
+    "Sweep": ("blfrun.sweep", "Sweep"),
+    "SweepResult": ("blfrun.sweep", "SweepResult"),
+    # errors
+    "BlfrunError": ("blfrun.errors", "BlfrunError"),
+    "ScenarioError": ("blfrun.errors", "ScenarioError"),
 }
 
 __all__ = ["__version__", *_API]
 
 
-_ALIASES = {"check": ("blfrun.checks", "check_run")}
-
-__all__ += list(_ALIASES)
-
-
-def __getattr__(name: str) -> Any:
+def __getattr__(name: str) -> object:
     if name in _API:
-        return getattr(import_module(_API[name]), name)
-    if name in _ALIASES:
-        module, attr = _ALIASES[name]
-        return getattr(import_module(module), attr)
+        module, attr = _API[name]
+        value = getattr(_import_module(module), attr)
+        globals()[name] = value  # resolved once: later look-ups are plain module attributes
+        return value
     raise AttributeError(f"module 'blfrun' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return list(__all__)
