@@ -74,6 +74,7 @@ _CLICK_EXCEPTION: type[Exception] = next(c for c in typer.BadParameter.__mro__ i
 
 ENGINES = ("auto", "compiled", "reference")
 EXECUTORS = ("local", "dask", "serial")
+SERIES_FORMATS = ("csv", "parquet")  # = blfrun.run.SERIES_FORMATS (not imported here: --help stays fast)
 
 
 def fail(message: str, code: int = 2) -> None:
@@ -235,6 +236,11 @@ def simulate(
     report: Annotated[bool, typer.Option("--report/--no-report", help="Write figures and report.html.")] = True,
     animation: Annotated[bool, typer.Option("--animation", help="Also write the arm animation (GIF).")] = False,
     figure_format: Annotated[str, typer.Option("--figure-format", metavar="FORMATS", help=_FORMAT_HELP)] = "png",
+    series_format: Annotated[
+        str,
+        typer.Option("--series-format", metavar="[csv|parquet]", callback=_one_of("--series-format", SERIES_FORMATS),
+                     help="Format of the timeseries and steps files (parquet needs pyarrow)."),
+    ] = "csv",
 ) -> None:
     """Simulate one scenario and write its run folder (time series, summary, scenario.toml, figures, report).
 
@@ -245,10 +251,15 @@ def simulate(
     from blfrun.build import build
     from blfrun.checks import validate_check_names
     from blfrun.publish import default_run_dir, guard_run_dir, publish_run
+    from blfrun.run import check_series_format
     from blfrun.scenario import load_scenario
     from blfrun.simulation import simulate_setup
 
     formats = _figure_formats(figure_format)
+    try:
+        check_series_format(series_format)
+    except ValueError as e:
+        fail(f"--series-format: {e}")
     files, overrides = _split_args(args, sets, "scenario")
     if len(files) > 1:
         raise typer.BadParameter(f"one scenario at a time (got {len(files)}); use `blfrun check` or "
@@ -263,7 +274,8 @@ def simulate(
         run = simulate_setup(setup, engine=engine, progress=progress)
     finally:
         progress.close()
-    publish_run(run, out_dir, report=report, animation=animation, force=force, figure_formats=formats)
+    publish_run(run, out_dir, report=report, animation=animation, force=force, figure_formats=formats,
+                series_format=series_format)
     m = run.metrics
     typer.echo(f"{s.name}: {run.status} — {run.message}")
     typer.echo(
@@ -689,9 +701,11 @@ def _check_run_folder(run_dir: Path) -> None:
         raise ScenarioError(summary_path, f"scenario.{e.key}" if e.key else "scenario", e.message) from None
     import pandas as pd
 
-    series = run_dir / "timeseries.csv"
+    from blfrun.run import read_series, series_file
+
+    series = series_file(run_dir, "timeseries")
     try:
-        head = pd.read_csv(series)
+        head = read_series(series)
     except (OSError, ValueError) as e:
         raise BlfrunError(f"{series}: cannot read: {e}") from None
     bad = [c for c in head.columns if not pd.api.types.is_numeric_dtype(head[c])]

@@ -38,8 +38,9 @@ __all__ = ["default_run_dir", "guard_run_dir", "publish_run", "MANIFEST", "RUN_E
 REPORTS_DIR = Path("reports")
 MANIFEST = ".blfrun-run.json"  # the entries a published run folder holds (what a rerun may replace)
 # what a run folder may hold without a manifest (folders written before it) or beside it: blfrun's own files
-RUN_ENTRIES = frozenset({"summary.json", "timeseries.csv", "steps.csv", "scenario.json", "scenario.toml",
-                         "report.html", "figures", "animation.gif", "error.txt", MANIFEST})  # fmt: skip
+RUN_ENTRIES = frozenset({"summary.json", "timeseries.csv", "steps.csv", "timeseries.parquet", "steps.parquet",
+                         "scenario.json", "scenario.toml", "report.html", "figures", "animation.gif", "error.txt",
+                         MANIFEST})  # fmt: skip
 _REPORT_LEFTOVERS = (".report.", ".figures.")  # temporaries of blfrun.report.render_report
 _DISK_ERRORS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM)
 MARKERS = ("sweep.json", "summary.json")  # a folder holding one of these inside is a sweep or a run
@@ -139,6 +140,7 @@ def publish_run(
     *,
     force: bool = False,
     figure_formats: tuple[str, ...] = ("png",),
+    series_format: str = "csv",
 ) -> Path:
     """Evaluate the checks, write the run files and (optionally) the report, then swap the folder into place.
 
@@ -157,6 +159,8 @@ def publish_run(
         Replace a run folder of a different scenario.
     figure_formats : tuple of str
         Formats of the report's figures (png, svg, pdf).
+    series_format : {"csv", "parquet"}
+        Format of the time series files (:func:`blfrun.run.write_run`).
 
     Returns
     -------
@@ -179,7 +183,7 @@ def publish_run(
         tmp = make_sibling_dir(target)
         try:
             _attach_checks(run)
-            write_run(run, tmp)
+            write_run(run, tmp, series_format)
             if report:
                 from blfrun.report import render_report
 

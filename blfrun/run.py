@@ -4,6 +4,10 @@ The time series are read as arrays through :meth:`Run.signal` (:class:`TimeSerie
 (N, n) array of z at the output samples, ``run.signal("z", steps=True)`` the samples and the accepted integration
 steps merged in time order, computed once); the DataFrames ``run.data`` / ``run.steps`` are the export format
 (timeseries.csv, steps.csv, :meth:`Run.to_pandas`).
+
+A run folder holds its two series as CSV (the default: readable anywhere) or as parquet (``series_format =
+"parquet"``, with pyarrow installed: smaller and faster to read, bit-exact floats like the CSV). The name says
+the format; :func:`series_file` finds whichever a folder holds, and :func:`read_run` reads either.
 """
 
 from __future__ import annotations
@@ -19,7 +23,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from blfrun.io import atomic_write_json, atomic_write_text
+from blfrun.errors import BlfrunError
+from blfrun.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 from blfrun.statuses import RunStatus
 
 if TYPE_CHECKING:
@@ -30,7 +35,8 @@ if TYPE_CHECKING:
     from blfrun.scenario import Scenario
     from blfrun.theory import Theory
 
-__all__ = ["Run", "TimeSeries", "signals_frame", "write_run", "read_run", "SERIES", "STATUSES", "provenance"]
+__all__ = ["Run", "TimeSeries", "signals_frame", "write_run", "read_run", "SERIES", "STATUSES", "provenance",
+           "SERIES_FORMATS", "SERIES_STEMS", "check_series_format", "series_file", "read_series"]  # fmt: skip
 
 _FIGURES, _NOTEBOOK = "blfrun.report.figures", "blfrun.report.notebook"  # see Run.plot
 
@@ -309,20 +315,98 @@ class Run:
         return import_module(_NOTEBOOK).run_html(self)
 
 
-def write_run(run: Run, out_dir: Path) -> Path:
+SERIES_FORMATS: tuple[str, ...] = ("csv", "parquet")  # the first is the default
+SERIES_STEMS: tuple[str, ...] = ("timeseries", "steps")  # the two series files of a run folder, without suffix
+
+
+def check_series_format(series_format: str) -> str:
+    """``series_format`` if this installation can write it.
+
+    Raises
+    ------
+    ValueError
+        For a format not in :data:`SERIES_FORMATS`, or parquet without pyarrow.
+    """
+    if series_format not in SERIES_FORMATS:
+        raise ValueError(f"unknown series format {series_format!r}; formats: {', '.join(SERIES_FORMATS)}")
+    if series_format == "parquet":
+        from importlib.util import find_spec
+
+        if find_spec("pyarrow") is None:
+            raise ValueError("parquet needs pyarrow, which is not installed (pip install 'blfrun[parquet]')")
+    return series_format
+
+
+def series_file(run_dir: Path, stem: str) -> Path:
+    """The file of series ``stem`` (``"timeseries"`` or ``"steps"``) in a run folder: the parquet file when the
+    folder holds one, else the CSV file (which may not exist)."""
+    parquet = Path(run_dir) / f"{stem}.parquet"
+    return parquet if parquet.is_file() else Path(run_dir) / f"{stem}.csv"
+
+
+def read_series(path: Path) -> pd.DataFrame:
+    """A series file as a DataFrame, by its suffix (``.parquet``, else CSV).
+
+    Raises
+    ------
+    BlfrunError
+        A parquet file without pyarrow installed.
+    OSError, ValueError
+        The file cannot be read, or is not a table.
+    """
+    import pandas as pd
+
+    path = Path(path)
+    if path.suffix != ".parquet":
+        return pd.read_csv(path)
+    try:
+        check_series_format("parquet")
+    except ValueError as e:
+        raise BlfrunError(f"{path}: {e}") from None
+    return pd.read_parquet(path)
+
+
+def _series_bytes(df: pd.DataFrame, series_format: str) -> bytes:
+    if series_format == "parquet":
+        import io
+
+        buf = io.BytesIO()
+        df.to_parquet(buf, index=False)  # float64 columns: bit-exact
+        return buf.getvalue()
+    # pandas writes floats with repr(): the shortest text that reads back bit for bit
+    return df.to_csv(index=False).encode()
+
+
+def write_run(run: Run, out_dir: Path, series_format: str = "csv") -> Path:
     """Write ``timeseries.csv``, ``steps.csv``, ``scenario.json``, ``scenario.toml`` and ``summary.json``.
 
     ``scenario.toml`` is the resolved scenario (:func:`blfrun.scenario.scenario_to_toml`): ``blfrun simulate
     <run folder>/scenario.toml`` re-runs it. Every file is written atomically; ``summary.json`` is written last,
     so a folder with a summary is complete.
+
+    Parameters
+    ----------
+    run : Run
+    out_dir : Path
+    series_format : {"csv", "parquet"}
+        The format of the two series (``timeseries.parquet`` and ``steps.parquet`` with parquet, which needs
+        pyarrow); the files of the other format, if the folder held them, are removed.
+
+    Raises
+    ------
+    ValueError
+        For an unknown format, or parquet without pyarrow (nothing is written then).
     """
     from blfrun.scenario import scenario_to_toml
 
+    check_series_format(series_format)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    # pandas writes floats with repr(): the shortest text that reads back bit for bit
-    atomic_write_text(out_dir / "timeseries.csv", run.data.to_csv(index=False))
-    atomic_write_text(out_dir / "steps.csv", run.steps.to_csv(index=False))
+    for stem, df in zip(SERIES_STEMS, (run.data, run.steps), strict=True):
+        atomic_write_bytes(out_dir / f"{stem}.{series_format}", _series_bytes(df, series_format))
+        for other in SERIES_FORMATS:  # a stale series of the other format would be read instead
+            if other != series_format:
+                (out_dir / f"{stem}.{other}").unlink(missing_ok=True)
     atomic_write_json(out_dir / "scenario.json", run.scenario.resolved_dict())
     atomic_write_text(out_dir / "scenario.toml", scenario_to_toml(run.scenario, out_dir))
     atomic_write_json(out_dir / "summary.json", run.summary())
@@ -330,21 +414,21 @@ def write_run(run: Run, out_dir: Path) -> Path:
 
 
 def read_run(run_dir: Path) -> tuple[dict, pd.DataFrame, pd.DataFrame]:
-    """Read a run folder: (summary, time series, steps).
+    """Read a run folder: (summary, time series, steps), the series as CSV or parquet (:func:`series_file`).
 
     Raises
     ------
     FileNotFoundError
         If the folder holds no complete run.
+    BlfrunError
+        Parquet series without pyarrow installed.
     """
-    import pandas as pd
-
     run_dir = Path(run_dir)
     summary_path = run_dir / "summary.json"
     if not summary_path.is_file():
         raise FileNotFoundError(f"{run_dir} holds no summary.json (not a run folder, or an unfinished run)")
     summary = json.loads(summary_path.read_text())
-    data = pd.read_csv(run_dir / "timeseries.csv")
-    steps_path = run_dir / "steps.csv"
-    steps = pd.read_csv(steps_path) if steps_path.is_file() else data.iloc[:0]
+    data = read_series(series_file(run_dir, "timeseries"))
+    steps_path = series_file(run_dir, "steps")
+    steps = read_series(steps_path) if steps_path.is_file() else data.iloc[:0]
     return summary, data, steps

@@ -1,9 +1,16 @@
-"""Run one scenario: build, integrate, evaluate every signal, and classify how the run ended."""
+"""Run one scenario: build, integrate, evaluate every signal, and classify how the run ended.
+
+Progress: ``progress`` is a callable receiving the fraction of simulated time done, or ``True`` for a
+``tqdm.auto`` bar (a widget in Jupyter, a text bar in a terminal; nothing when tqdm is not installed: the run is
+the same either way). The fraction is reported by the numpy engines while they integrate and, for every engine,
+once at the end (the time reached over the horizon: below 1 when the run stopped early).
+"""
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -18,7 +25,38 @@ from blfrun.run import Run, provenance, signals_frame
 from blfrun.scenario import Scenario
 from blfrun.statuses import RunStatus
 
-__all__ = ["simulate", "simulate_setup", "classify"]
+__all__ = ["simulate", "simulate_setup", "classify", "ProgressLike"]
+
+ProgressLike = bool | Callable[[float], None] | None
+"""What ``simulate(progress=...)`` accepts: a callable of the fraction done, True (a tqdm bar), or None/False."""
+
+
+@contextmanager
+def _progress_callback(
+    progress: ProgressLike, label: str, duration: float
+) -> Iterator[Callable[[float], None] | None]:
+    """The callable behind ``progress``; with ``True``, a ``tqdm.auto`` bar in simulated seconds, closed on exit."""
+    if progress is None or progress is False:
+        yield None
+        return
+    if progress is not True:
+        yield progress
+        return
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:  # tqdm is optional (the `notebook` extra): no bar, same run
+        yield None
+        return
+    bar = tqdm(total=duration, desc=label, bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.4g}/{total:.4g} s "
+               "[{elapsed}<{remaining}]", leave=True)  # fmt: skip
+
+    def update(fraction: float) -> None:
+        bar.update(min(max(fraction, 0.0), 1.0) * duration - bar.n)
+
+    try:
+        yield update
+    finally:
+        bar.close()
 
 
 def _closing_barrier(setup: Setup, raw: RawResult) -> tuple[int, float] | None:
@@ -87,9 +125,7 @@ def classify(setup: Setup, raw: RawResult) -> tuple[RunStatus, str, dict | None]
     return status, msg, {"time": t, "coordinate": coord, "kind": kind}
 
 
-def simulate_setup(
-    setup: Setup, engine: str | None = None, progress: Callable[[float], None] | None = None
-) -> Run:
+def simulate_setup(setup: Setup, engine: str | None = None, progress: ProgressLike = None) -> Run:
     """Simulate an already built set-up (see :func:`simulate`)."""
     s = setup.scenario
     loop = setup.loop
@@ -97,11 +133,15 @@ def simulate_setup(
     with np.errstate(all="ignore"):
         sig0 = loop.evaluate(0.0, setup.y0)
     code0 = loop.domain_code(sig0)
-    if code0 != DOMAIN_OK:
-        raw = RawResult(setup.t_out[:1], setup.y0[None, :], np.zeros(0), np.zeros((0, len(setup.y0))),
-                        STATUS_STOPPED, code0, 0.0, "none", SolverStats(rhs_evaluations=1))  # fmt: skip
-    else:
-        raw = integrate_setup(setup, engine or s.simulation.engine, progress)
+    t_end = float(setup.t_out[-1])
+    with _progress_callback(progress, f"simulating {s.name}", t_end) as report:
+        if code0 != DOMAIN_OK:
+            raw = RawResult(setup.t_out[:1], setup.y0[None, :], np.zeros(0), np.zeros((0, len(setup.y0))),
+                            STATUS_STOPPED, code0, 0.0, "none", SolverStats(rhs_evaluations=1))  # fmt: skip
+        else:
+            raw = integrate_setup(setup, engine or s.simulation.engine, report)
+        if report is not None:  # the compiled engine reports nothing while it runs
+            report(raw.t_last / t_end if t_end > 0 else 1.0)
     t_int = time.perf_counter() - t0
     status, message, event = classify(setup, raw)
     with np.errstate(all="ignore"):  # a sampled run's tau, f, f_e are the held inputs of raw.held
@@ -124,9 +164,7 @@ def simulate_setup(
     return run
 
 
-def simulate(
-    scenario: Scenario, engine: str | None = None, progress: Callable[[float], None] | None = None
-) -> Run:
+def simulate(scenario: Scenario, engine: str | None = None, progress: ProgressLike = None) -> Run:
     """Simulate a scenario.
 
     Parameters
@@ -135,8 +173,10 @@ def simulate(
         A validated scenario (:func:`blfrun.load_scenario`).
     engine : {"auto", "compiled", "reference"}, optional
         Overrides ``simulation.engine``.
-    progress : callable, optional
-        Receives the fraction of simulated time done.
+    progress : callable or bool, optional
+        A callable receives the fraction of simulated time done (during the run with the numpy engines, and
+        once at the end with every engine); ``True`` shows a ``tqdm.auto`` bar (a widget in Jupyter), or
+        nothing when tqdm is not installed (``pip install 'blfrun[notebook]'``).
 
     Returns
     -------

@@ -3,7 +3,7 @@
 Contract
 --------
 * :func:`load_compared` reads a run folder (``blfrun simulate``'s, ``blfrun check --out``'s, or a sweep's
-  ``worst/run-NNNN``) — anything holding ``summary.json`` and ``timeseries.csv``; anything else is a
+  ``worst/run-NNNN``) — anything holding ``summary.json`` and ``timeseries.csv`` (or ``.parquet``); anything else is a
   :class:`~blfrun.errors.BlfrunError` naming the folder.
 * :func:`compare` returns a :class:`Comparison`: the resolved scenario keys whose values differ (dotted paths into
   summary.json's ``scenario``), every metric with its unit and its change against the first run, every check's status
@@ -118,8 +118,10 @@ def load_compared(folder: str | Path) -> tuple[Path, RunData]:
     BlfrunError
         If the folder holds no run (no summary.json or no timeseries.csv) or cannot be read.
     """
+    from blfrun.run import series_file
+
     folder = Path(folder)
-    if not (folder / "summary.json").is_file() or not (folder / "timeseries.csv").is_file():
+    if not (folder / "summary.json").is_file() or not series_file(folder, "timeseries").is_file():
         hint = " (a sweep folder: compare its worst/run-NNNN folders)" if (folder / "sweep.json").is_file() else ""
         raise BlfrunError(f"{folder}: not a run folder (no summary.json and timeseries.csv){hint}")
     try:
