@@ -22,6 +22,7 @@ Contract
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -716,7 +717,24 @@ def plot(run: Any, name: str | None = None, ax: Axes | None = None) -> Figure:
     out = _draw(FIGURES[name], run_data(run), ax)
     if out is None:
         raise ValueError(f"figure {name!r} has no data for this run (fewer than three integration steps logged)")
+    _show_in_notebooks()
     return out[0]
+
+
+@functools.cache
+def _show_in_notebooks() -> None:
+    """Let IPython display the Figures (drawn without pyplot, so no backend registered a PNG formatter)."""
+    import sys
+
+    if "IPython" not in sys.modules:
+        return
+    from IPython import get_ipython
+
+    shell = get_ipython()
+    if shell is not None and hasattr(shell, "display_formatter"):
+        from IPython.core.pylabtools import select_figure_formats
+
+        select_figure_formats(shell, {"png"})
 
 
 def save_figure(fig: Figure, stem: Path, formats: Sequence[str] = ("png",)) -> list[Path]:
