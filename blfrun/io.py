@@ -112,7 +112,7 @@ def _finite(obj: Any) -> Any:
 
 def safe_name(name: str) -> str:
     """A single, harmless path component derived from a scenario name (no separators, no '..')."""
-    cleaned = re.sub(r"[^A-Za-z0-9._+-]+", "_", name).strip("._")
+    cleaned = re.sub(r"[^A-Za-z0-9._+=,-]+", "_", name).strip("._")
     return cleaned[:120] or "scenario"
 
 

@@ -16,6 +16,7 @@ The contract (docs/outputs.md lists each guarantee with the test that backs it):
 from __future__ import annotations
 
 import errno
+import hashlib
 import json
 from pathlib import Path
 
@@ -30,6 +31,7 @@ from blfrun.io import (
     resolve_link,
     safe_name,
 )
+from blfrun.overrides import toml_value
 from blfrun.run import Run, write_run
 from blfrun.scenario import Scenario, scenario_hash
 
@@ -47,8 +49,18 @@ MARKERS = ("sweep.json", "summary.json")  # a folder holding one of these inside
 
 
 def default_run_dir(s: Scenario, root: Path = REPORTS_DIR) -> Path:
-    """``reports/<name>``, with the name reduced to one harmless path component."""
-    return Path(root) / safe_name(s.name)
+    """``reports/<name>``, with the name reduced to one harmless path component.
+
+    A scenario with overrides gets its own folder, ``reports/<name>+<path>=<value>,...`` (Hydra names its multirun
+    folders by the overrides too), so ``--set`` never collides with the run of the file itself; a long list of
+    overrides becomes ``<name>+<8 hex digits>`` of it.
+    """
+    name = s.name
+    if s.overrides:
+        text = ",".join(f"{k}={v if isinstance(v, str) else toml_value(v)}" for k, v in s.overrides.items())
+        tag = text if len(text) <= 60 else hashlib.sha256(text.encode()).hexdigest()[:8]
+        name = f"{name}+{tag}"
+    return Path(root) / safe_name(name)
 
 
 def _written_by_blfrun(run_dir: Path) -> set[str]:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 from fault_helpers import cli, snapshot, start, wait_for
-from helpers import make_scenario
+from helpers import ROOT, make_scenario
 
 import blfrun
 from blfrun import io
@@ -283,3 +283,17 @@ def test_a_full_disk_keeps_the_old_run_and_leaves_nothing(tmp_path):
     assert "No space left on device" in res["b_err"] and "previous contents are kept" in res["b_err"]
     assert "Traceback" not in res["b_err"] and len(res["b_err"].strip().splitlines()) == 1
     assert res["kept"] and res["left"] == []
+
+
+def test_a_scenario_with_overrides_gets_its_own_default_folder():
+    """``--set`` never collides with the run of the file itself (Hydra names multirun folders by overrides too)."""
+    import blfrun
+    from blfrun.publish import default_run_dir
+
+    plain = blfrun.load_scenario(ROOT / "scenarios" / "paper.toml")
+    over = blfrun.load_scenario(ROOT / "scenarios" / "paper.toml", {"controller.sigma": 0, "force.kind": "none"})
+    assert default_run_dir(plain).name == "paper"
+    assert default_run_dir(over).name == "paper+controller.sigma=0,force.kind=none"
+    many = blfrun.load_scenario(ROOT / "scenarios" / "paper.toml", {
+        "simulation.duration": 10.0, "controller.sigma": 0.02, "force.amplitude": [1.5, 2.5], "reference.beta": 0.8})
+    assert len(default_run_dir(many).name) == len("paper+") + 8

@@ -581,7 +581,17 @@ def fig_tau(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     peak = float(np.nanmax(np.abs(tau))) if tau.size else 0.0
     if typical > 0 and peak > 10 * typical:
         # microsecond spikes would flatten the rest: linear up to the 99th percentile, logarithmic beyond
-        ax.set_yscale("symlog", linthresh=typical, linscale=2.0)
+        from matplotlib.ticker import FixedLocator, LogFormatterSciNotation, NullLocator
+
+        linthresh = 10.0 ** np.floor(np.log10(typical))
+        ax.set_yscale("symlog", linthresh=linthresh, linscale=1.0)
+        top = max(float(np.nanmax(tau)), linthresh) * 1.4  # room above the highest spike: none runs off the axis
+        lo = min(float(np.nanmin(tau)), -linthresh) * 1.4
+        ax.set_ylim(lo, top)
+        ticks = [v for v in symlog_ticks(linthresh, max(top, -lo), most=3) if lo <= v <= top]
+        ax.yaxis.set_major_locator(FixedLocator(ticks))  # none inside the linear band: no crowded labels at 0
+        ax.yaxis.set_major_formatter(LogFormatterSciNotation(labelOnlyBase=False, linthresh=linthresh))
+        ax.yaxis.set_minor_locator(NullLocator())
     _time_label(ax, t)
     ax.set_ylabel("torque (N·m)")
     _legend_top(ax, tau.shape[1])
