@@ -77,9 +77,9 @@ def not_applicable(reason: str) -> Finding:
     return Finding(CheckStatus.NOT_APPLICABLE, reason=reason)
 
 
-@dataclass
-class Check:
-    """The outcome of one check: its identity (from the registry), its :class:`Finding`, and the expectation.
+@dataclass(kw_only=True)
+class Check(Finding):
+    """The outcome of one check: a :class:`Finding` with its identity (from the registry) and the expectation.
 
     ``expected``, ``required`` and ``as_expected`` are filled in by :func:`blfrun.checks.apply_expectations`.
     :meth:`to_dict` is an entry of summary.json's ``checks``.
@@ -88,17 +88,6 @@ class Check:
     name: str
     title: str
     stage: CheckStage
-    status: CheckStatus
-    value: float | str | None = None
-    limit: float | str | None = None
-    relation: str = "≤"
-    unit: str = ""
-    where: str | None = None
-    t: float | None = None
-    axis: int | None = None
-    reason: str | None = None
-    detail: str = ""
-    data: dict[str, Any] = field(default_factory=dict)
     expected: CheckStatus | None = None
     required: bool = True
     as_expected: bool | None = None
@@ -106,11 +95,14 @@ class Check:
     @classmethod
     def of(cls, spec: CheckSpec, finding: Finding) -> Check:
         """The check ``spec`` with the outcome ``finding``."""
-        return cls(spec.name, spec.title, spec.stage, **{f.name: getattr(finding, f.name) for f in fields(finding)})
+        return cls(name=spec.name, title=spec.title, stage=spec.stage,
+                   **{f.name: getattr(finding, f.name) for f in fields(finding)})  # fmt: skip
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-able form (an entry of summary.json's ``checks``)."""
-        return json.loads(json.dumps(asdict(self), default=json_default))
+        """JSON-able form (an entry of summary.json's ``checks``): the identity first, then the finding."""
+        d = asdict(self)
+        ordered = {k: d.pop(k) for k in ("name", "title", "stage")} | d
+        return json.loads(json.dumps(ordered, default=json_default))
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Check:

@@ -88,12 +88,12 @@ def _evaluate(spec: CheckSpec, view: RunView, th: Theory, cfg: ChecksConfig) -> 
     if view.status == RunStatus.INFEASIBLE_START and spec.stage == CheckStage.RUN and spec.name != "run-status":
         # nothing was integrated: the run checks have no trajectory to judge
         reason = "the run never started: its initial state is outside the barrier's domain (|ξ_i(0)| ≥ 1)"
-        return Check(spec.name, spec.title, spec.stage, NA, reason=reason)
+        return Check(NA, name=spec.name, title=spec.title, stage=spec.stage, reason=reason)
     with np.errstate(all="ignore"):
         try:
             chk = spec.evaluate(view, th, cfg)
         except (KeyError, ValueError, IndexError) as e:  # a run too short or a column missing
-            return Check(spec.name, spec.title, spec.stage, FAILED,
+            return Check(FAILED, name=spec.name, title=spec.title, stage=spec.stage,
                          reason=f"could not be evaluated: {type(e).__name__}: {e}")  # fmt: skip
     if chk.status == PASSED and spec.for_all_t and _stopped_early(view):
         # held on the part that ran, but Theorem 1 claims all t: not evaluated beyond the stop
