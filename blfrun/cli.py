@@ -704,15 +704,16 @@ def _check_run_folder(run_dir: Path) -> None:
 def schema(
     markdown: Annotated[bool, typer.Option("--markdown", help="The scenario reference as Markdown.")] = False,
 ) -> None:
-    """Print the JSON Schema of the scenario format (for editor completion)."""
+    """Print the JSON Schema of the scenario format (for editor completion); installed plugins' kinds included
+    (BLFRUN_NO_PLUGINS=1 for the builtin format only)."""
     if markdown:
         from blfrun.docgen import scenario_reference
 
         typer.echo(scenario_reference(), nl=False)
         return
-    from blfrun.scenario import Scenario
+    from blfrun.docgen import scenario_schema
 
-    typer.echo(json.dumps(Scenario.model_json_schema(by_alias=True), indent=2))
+    typer.echo(json.dumps(scenario_schema(), indent=2))
 
 
 @app.command(cls=_Command)

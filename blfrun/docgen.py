@@ -1,4 +1,9 @@
-"""Generate the scenario reference (docs/scenario-reference.md) from the pydantic models."""
+"""Generate the scenario reference (docs/scenario-reference.md) and the JSON Schema from the pydantic models.
+
+Both include the models of the installed plugins (:mod:`blfrun.plugins`) unless asked not to: the committed
+reference is generated without them (``scenario_reference(plugins=False)``, or ``BLFRUN_NO_PLUGINS=1 blfrun schema
+--markdown``), so that it does not depend on what is installed.
+"""
 
 from __future__ import annotations
 
@@ -8,22 +13,32 @@ from typing import Any
 
 from pydantic import BaseModel
 
-from blfrun.config import model_members as _members
-from blfrun.config import model_paths
+from blfrun import plugins as _plugins
+from blfrun.config import model_members, model_paths
 
-__all__ = ["scenario_reference", "scenario_paths"]
+__all__ = ["scenario_reference", "scenario_paths", "scenario_schema"]
+
+def _members(ann: Any, show: bool = True) -> list[type[BaseModel]]:
+    """The model classes of an annotation, without the plugins' unless ``show``."""
+    if hasattr(ann, "union_group"):  # a lazily resolved union (blfrun.forces.AnyForce)
+        found = list(ann.members())
+    else:
+        found = model_members(ann)
+    return [m for m in found if show or not _plugins.is_plugin(m)]
 
 
-def _type_name(ann: Any) -> str:
+def _type_name(ann: Any, show: bool = True) -> str:
     origin = typing.get_origin(ann)
     if origin is typing.Annotated:
-        return _type_name(typing.get_args(ann)[0])
+        return _type_name(typing.get_args(ann)[0], show)
     if origin is typing.Literal:
         return " \\| ".join(f"`{a!r}`".replace("'", '"') for a in typing.get_args(ann))
+    if hasattr(ann, "union_group"):
+        return " or ".join(_type_name(m, show) for m in _members(ann, show))
     if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
-        return " or ".join(_type_name(a) for a in typing.get_args(ann))
+        return " or ".join(_type_name(a, show) for a in typing.get_args(ann) if show or not _plugins.is_plugin(a))
     if origin is not None:
-        args = ", ".join(_type_name(a) for a in typing.get_args(ann))
+        args = ", ".join(_type_name(a, show) for a in typing.get_args(ann))
         return f"{getattr(origin, '__name__', str(origin))}[{args}]"
     if isinstance(ann, type) and issubclass(ann, BaseModel):
         return f"table `{_kind(ann) or ann.__name__}`"
@@ -59,20 +74,60 @@ def _plain(text: str) -> str:
     return re.sub(r":(?:mod|func|class|meth|data):`~?([^`]+)`", r"`\1`", text)
 
 
-def _table(model: type[BaseModel]) -> list[str]:
+def _table(model: type[BaseModel], show: bool = True) -> list[str]:
     lines = ["| key | type | default | description |", "|---|---|---|---|"]
     for name, f in model.model_fields.items():
         key = f.alias or name
         desc = _plain((f.description or "").replace("|", "\\|").replace("\n", " "))
         default = "the file's stem" if (model.__name__ == "Scenario" and key == "name") else _default(f)
-        lines.append(f"| `{key}` | {_type_name(f.annotation)} | {default} | {desc} |")
+        lines.append(f"| `{key}` | {_type_name(f.annotation, show)} | {default} | {desc} |")
     return lines
 
 
-def scenario_reference() -> str:
-    """Markdown reference of every scenario section, generated from the models so the two never drift."""
+def _origin(model: type[BaseModel]) -> str:
+    """`` (plugin: dist version)`` for a plugin model, else empty."""
+    for group in _plugins.MODEL_GROUPS:
+        for p in _plugins.plugins_of(group):
+            if p.obj is model:
+                return f" (plugin: {p.dist})"
+    return ""
+
+
+def scenario_reference(plugins: bool = True) -> str:
+    """Markdown reference of every scenario section, generated from the models so the two never drift.
+
+    Parameters
+    ----------
+    plugins : bool
+        Include the kinds of the installed plugins (the committed docs/scenario-reference.md has none).
+
+    Raises
+    ------
+    blfrun.plugins.PluginError
+        If an installed plugin is broken.
+    """
     from blfrun.scenario import Scenario
 
+    if plugins:
+        _plugins.raise_broken()
+    return _reference(Scenario, plugins)
+
+
+def scenario_schema() -> dict[str, Any]:
+    """The JSON Schema of the scenario format, the installed plugins' kinds included (``blfrun schema``).
+
+    Raises
+    ------
+    blfrun.plugins.PluginError
+        If an installed plugin is broken.
+    """
+    from blfrun.scenario import Scenario
+
+    _plugins.raise_broken()
+    return Scenario.model_json_schema(by_alias=True)
+
+
+def _reference(Scenario: type[BaseModel], show: bool) -> str:
     out = [
         "# Scenario reference",
         "",
@@ -81,25 +136,25 @@ def scenario_reference() -> str:
         "",
         "## Top level",
         "",
-        *_table(Scenario),
+        *_table(Scenario, show),
         "",
     ]
     seen: set[type] = set()
     for name, f in Scenario.model_fields.items():
-        for m in _members(f.annotation):
+        for m in _members(f.annotation, show):
             if m in seen:
                 continue
             seen.add(m)
             kind = _kind(m)
-            title = f"## `[{name}]`" + (f" with `kind = \"{kind}\"`" if kind else "")
-            out += [title, "", _plain((m.__doc__ or "").strip().split("\n\n")[0]), "", *_table(m), ""]
+            title = f"## `[{name}]`" + (f" with `kind = \"{kind}\"`" if kind else "") + _origin(m)
+            out += [title, "", _plain((m.__doc__ or "").strip().split("\n\n")[0]), "", *_table(m, show), ""]
             for sub in m.model_fields.values():
-                for sm in _members(sub.annotation):
+                for sm in _members(sub.annotation, show):
                     if sm not in seen and sm is not m:
                         seen.add(sm)
                         k = _kind(sm)
                         out += [f"### `{name}` term" + (f" `kind = \"{k}\"`" if k else f" `{sm.__name__}`"), "",
-                                *_table(sm), ""]  # fmt: skip
+                                *_table(sm, show), ""]  # fmt: skip
     return "\n".join(out)
 
 

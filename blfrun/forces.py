@@ -16,13 +16,15 @@ force section.
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import math
+import typing
 from pathlib import Path
-from typing import Annotated, Literal, Union
+from typing import Annotated, Any, Literal, Union
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, GetCoreSchemaHandler, model_validator
 
 from blfrun.config import MAX_MAGNITUDE, AxisValues, Section, check_number, read_input_text
 from blfrun.config import finite_per_axis as _axis
@@ -32,6 +34,7 @@ MAX_CSV_ROWS = 200_000  # force samples (one signal piece each): 200 s at 1 kHz
 MAX_CSV_BYTES = 32 * 2**20
 
 __all__ = [
+    "Force",
     "PulseForce",
     "StepForce",
     "ConstantForce",
@@ -40,6 +43,7 @@ __all__ = [
     "CsvForce",
     "NoForce",
     "ForceConfig",
+    "force_union",
     "DEFAULT_FORCE",
 ]
 
@@ -49,8 +53,8 @@ def _norm(v: np.ndarray) -> float:
     return float(np.linalg.norm(v))
 
 
-class _Force(Section):
-    """Common interface of the force models."""
+class Force(Section):
+    """Base of the force models (builtin and plugin): a ``kind`` literal, :meth:`build` and :meth:`bound`."""
 
     def build(self, n: int, base_dir: Path | None = None) -> Signal:  # pragma: no cover - abstract
         """Interaction force as a piecewise signal over ``n`` task axes.
@@ -88,7 +92,7 @@ class _Force(Section):
         raise NotImplementedError
 
 
-class PulseForce(_Force):
+class PulseForce(Force):
     """Raised-cosine pulse, the generalisation of the paper's (47).
 
     With t_1 = onset + rise, t_2 = t_1 + hold, t_3 = t_2 + fall, per axis::
@@ -113,7 +117,7 @@ class PulseForce(_Force):
     fall: float = Field(1.0, gt=0, description="Fall time in s; paper: 1 (the force is removed at 21 s).")
 
     def build(self, n: int, base_dir: Path | None = None) -> Signal:
-        """Zero, rise, hold, fall, zero; see :meth:`_Force.build`."""
+        """Zero, rise, hold, fall, zero; see :meth:`Force.build`."""
         a = _axis(self.amplitude, n, "pulse.amplitude")
         t1 = self.onset + self.rise
         t2 = t1 + self.hold
@@ -140,11 +144,11 @@ class PulseForce(_Force):
         return Signal(n, (Channel(edges, origin, poly, sin),))
 
     def bound(self, n: int, base_dir: Path | None = None) -> float:
-        """Exact: the plateau norm 2‖a‖; see :meth:`_Force.bound`."""
+        """Exact: the plateau norm 2‖a‖; see :meth:`Force.bound`."""
         return 2.0 * _norm(_axis(self.amplitude, n, "pulse.amplitude"))
 
 
-class StepForce(_Force):
+class StepForce(Force):
     """Step: 0 before ``time``, ``amplitude`` from then on (or for ``duration`` seconds, then 0 again)."""
 
     kind: Literal["step"] = Field("step", description="Force type: step.")
@@ -155,7 +159,7 @@ class StepForce(_Force):
     )
 
     def build(self, n: int, base_dir: Path | None = None) -> Signal:
-        """Two or three constant pieces; see :meth:`_Force.build`."""
+        """Two or three constant pieces; see :meth:`Force.build`."""
         a = _axis(self.amplitude, n, "step.amplitude")
         if self.duration is None:
             edges = np.array([self.time])
@@ -166,28 +170,28 @@ class StepForce(_Force):
         return Signal(n, (Channel(edges, np.zeros(edges.size + 1), poly, sin),))
 
     def bound(self, n: int, base_dir: Path | None = None) -> float:
-        """Exact: ‖amplitude‖; see :meth:`_Force.bound`."""
+        """Exact: ‖amplitude‖; see :meth:`Force.bound`."""
         return _norm(_axis(self.amplitude, n, "step.amplitude"))
 
 
-class ConstantForce(_Force):
+class ConstantForce(Force):
     """Constant force f_e = amplitude for all t."""
 
     kind: Literal["constant"] = Field("constant", description="Force type: constant.")
     amplitude: AxisValues = Field(1.0, description="Force in N, per task axis.")
 
     def build(self, n: int, base_dir: Path | None = None) -> Signal:
-        """One constant piece; see :meth:`_Force.build`."""
+        """One constant piece; see :meth:`Force.build`."""
         poly, sin = Channel.empty_pieces(1, n)
         poly[0, :, 0] = _axis(self.amplitude, n, "constant.amplitude")
         return Signal(n, (Channel(np.zeros(0), np.zeros(1), poly, sin),))
 
     def bound(self, n: int, base_dir: Path | None = None) -> float:
-        """Exact: ‖amplitude‖; see :meth:`_Force.bound`."""
+        """Exact: ‖amplitude‖; see :meth:`Force.bound`."""
         return _norm(_axis(self.amplitude, n, "constant.amplitude"))
 
 
-class SinusoidForce(_Force):
+class SinusoidForce(Force):
     """Sinusoid f_i = offset_i + A_i sin(ω_i t + φ_i) on start ≤ t < stop, 0 outside.
 
     The sine is written in absolute time t (not t − start), so the phase does not depend on ``start``.
@@ -221,7 +225,7 @@ class SinusoidForce(_Force):
         )
 
     def build(self, n: int, base_dir: Path | None = None) -> Signal:
-        """Active piece between optional zero pieces; see :meth:`_Force.build`."""
+        """Active piece between optional zero pieces; see :meth:`Force.build`."""
         offset, amp, omega, phase = self._arrays(n)
         edges = [t for t in (self.start, self.stop) if t is not None]
         P = len(edges) + 1
@@ -234,33 +238,54 @@ class SinusoidForce(_Force):
         return Signal(n, (Channel(np.asarray(edges, dtype=float), np.zeros(P), poly, sin),))
 
     def bound(self, n: int, base_dir: Path | None = None) -> float:
-        """‖|offset| + |A|‖ (per axis, then the norm); see :meth:`_Force.bound`."""
+        """‖|offset| + |A|‖ (per axis, then the norm); see :meth:`Force.bound`."""
         offset, amp, _, _ = self._arrays(n)
         return _norm(np.abs(offset) + np.abs(amp))
 
 
-class SumForce(_Force):
+class AnyForce:
+    """A force model of any kind, installed plugins included (a term of ``sum``).
+
+    Resolved when :class:`SumForce`'s schema is first built (it defers its build), so that importing this module
+    loads no plugin: a plugin's model module imports this one.
+    """
+
+    union_group = "blfrun.forces"  # what the model walkers (docs, error keys) expand it to
+
+    @classmethod
+    def members(cls) -> tuple[type, ...]:
+        """The force model classes, builtin then plugins."""
+        return typing.get_args(typing.get_args(force_union())[0])
+
+    @classmethod
+    def __get_pydantic_core_schema__(cls, source: Any, handler: GetCoreSchemaHandler) -> Any:
+        return handler.generate_schema(force_union())
+
+
+class SumForce(Force):
     """Sum of other force profiles (any kinds, including nested sums); no terms = zero force."""
 
+    model_config = {**Force.model_config, "defer_build": True}
+
     kind: Literal["sum"] = Field("sum", description="Force type: sum of the listed force profiles.")
-    terms: list[ForceConfig] = Field(
+    terms: list[AnyForce] = Field(
         default_factory=list,
         description="Force profiles (each with its own kind) whose values are added, in N.",
     )
 
     def build(self, n: int, base_dir: Path | None = None) -> Signal:
-        """Concatenation of the terms' channels (``Signal.__add__``); see :meth:`_Force.build`."""
+        """Concatenation of the terms' channels (``Signal.__add__``); see :meth:`Force.build`."""
         total = Signal(n)
         for term in self.terms:
             total = total + term.build(n, base_dir)
         return total
 
     def bound(self, n: int, base_dir: Path | None = None) -> float:
-        """Triangle inequality: the sum of the terms' bounds; see :meth:`_Force.bound`."""
+        """Triangle inequality: the sum of the terms' bounds; see :meth:`Force.bound`."""
         return float(sum(term.bound(n, base_dir) for term in self.terms))
 
 
-class CsvForce(_Force):
+class CsvForce(Force):
     """Sampled force read from a CSV file, linearly interpolated, held at the first/last sample outside.
 
     The file has a header row; blank rows and rows whose first cell starts with ``#`` are skipped. Times must
@@ -367,7 +392,7 @@ class CsvForce(_Force):
         return t, data[:, 1:] * self.scale
 
     def build(self, n: int, base_dir: Path | None = None) -> Signal:
-        """Hold, one linear piece per sample interval, hold; see :meth:`_Force.build`."""
+        """Hold, one linear piece per sample interval, hold; see :meth:`Force.build`."""
         t, f = self.read(n, base_dir)
         m = t.size
         poly, sin = Channel.empty_pieces(m + 1, n)
@@ -384,17 +409,17 @@ class CsvForce(_Force):
         return float(np.max(np.linalg.norm(f, axis=1)))
 
 
-class NoForce(_Force):
+class NoForce(Force):
     """No interaction force, f_e ≡ 0 (the setting of Corollary 1)."""
 
     kind: Literal["none"] = Field("none", description="Force type: no external force.")
 
     def build(self, n: int, base_dir: Path | None = None) -> Signal:
-        """The zero signal (no channels); see :meth:`_Force.build`."""
+        """The zero signal (no channels); see :meth:`Force.build`."""
         return Signal(n)
 
     def bound(self, n: int, base_dir: Path | None = None) -> float:
-        """Zero; see :meth:`_Force.bound`."""
+        """Zero; see :meth:`Force.bound`."""
         return 0.0
 
 
@@ -410,9 +435,16 @@ ForceConfig = Annotated[
     ],
     Field(discriminator="kind"),
 ]
-"""Any force model, selected by its ``kind`` field (``sum`` nests further force models)."""
+"""Any builtin force model, selected by its ``kind`` field (``sum`` nests further force models)."""
 
-SumForce.model_rebuild()
+
+@functools.cache
+def force_union() -> Any:
+    """:data:`ForceConfig` with the force models of the installed plugins (:func:`blfrun.plugins.union`)."""
+    from blfrun import plugins
+
+    return plugins.union("blfrun.forces", ForceConfig, Force, ("build", "bound"))
+
 
 DEFAULT_FORCE = PulseForce()
 """The paper's interaction force (47), used when a scenario has no force section."""

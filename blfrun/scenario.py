@@ -13,20 +13,23 @@ import json
 import os
 import re
 import tomllib
+import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
+from blfrun import plugins
 from blfrun.config import FieldValueError, PositiveAxisValues, Section, model_paths, per_axis, read_input_text
 from blfrun.departures_format import DeparturesConfig
 from blfrun.errors import ScenarioError
-from blfrun.forces import ForceConfig, PulseForce
+from blfrun.forces import ForceConfig, PulseForce, force_union
 from blfrun.overrides import DEFAULT_KINDS, apply_overrides, dumps_toml, parse_path, toml_value
+from blfrun.robots.base import RobotSection
 from blfrun.robots.urdf import UrdfRobotConfig
 from blfrun.statuses import RunStatus
-from blfrun.trajectories import CircleTrajectory, TrajectoryConfig
+from blfrun.trajectories import CircleTrajectory, Trajectory, TrajectoryConfig
 
 __all__ = [
     "Scenario",
@@ -55,7 +58,7 @@ MAX_STEPS = 10**9
 PAPER_Q0 = (0.5236, 2.0944)  # q(0) of Section IV as printed (rounded; x(0) ≈ −1e-6 m)
 
 
-class TwoLinkConfig(Section):
+class TwoLinkConfig(RobotSection):
     """The builtin planar two-link arm of (45): point masses at the link ends, frictionless."""
 
     kind: Literal["twolink"] = "twolink"
@@ -80,6 +83,15 @@ class TwoLinkConfig(Section):
 
 
 RobotConfig = Annotated[TwoLinkConfig | UrdfRobotConfig, Field(discriminator="kind")]
+"""Any builtin robot section, selected by its ``kind``."""
+
+# The unions of the scenario's sections with the models of the installed plugins (blfrun.plugins): built here,
+# when the scenario models are built, so that importing the model modules (as a plugin does) loads no plugin.
+AnyRobot = plugins.union("blfrun.robots", RobotConfig, RobotSection)
+AnyTrajectory = plugins.union("blfrun.trajectories", TrajectoryConfig, Trajectory)
+AnyForce = force_union()
+#: the builtin union of each section whose ``kind`` a plugin may add to (for the unknown-kind message)
+BUILTIN_UNIONS = {"robot": RobotConfig, "trajectory": TrajectoryConfig, "force": ForceConfig}
 
 
 class TaskConfig(Section):
@@ -308,13 +320,13 @@ class Scenario(Section):
 
     name: str = Field("scenario", min_length=1, description="Name of the scenario (the run folder's name).")
     description: str = Field("", description="Free text shown in the report.")
-    robot: RobotConfig = Field(default_factory=TwoLinkConfig, description="The manipulator.")
+    robot: AnyRobot = Field(default_factory=TwoLinkConfig, description="The manipulator.")
     task: TaskConfig = Field(default_factory=TaskConfig, description="Task origin and constraint box.")
     initial: InitialConfig = Field(default_factory=InitialConfig, description="Initial state.")
-    trajectory: TrajectoryConfig = Field(
+    trajectory: AnyTrajectory = Field(
         default_factory=CircleTrajectory, description="Desired trajectory x_d(t)."
     )
-    force: ForceConfig = Field(default_factory=PulseForce, description="Interaction force f_e(t).")
+    force: AnyForce = Field(default_factory=PulseForce, description="Interaction force f_e(t).")
     admittance: AdmittanceConfig = Field(
         default_factory=AdmittanceConfig, description="Admittance model (12)."
     )
@@ -388,6 +400,8 @@ def _models_in(ann: Any) -> list[type]:
     """Pydantic model classes inside an annotation (through unions, lists and Annotated)."""
     if isinstance(ann, type) and hasattr(ann, "model_fields"):
         return [ann]
+    if hasattr(ann, "union_group"):  # a union resolved when first built (blfrun.forces.AnyForce)
+        return list(ann.members())
     out: list[type] = []
     for a in getattr(ann, "__args__", ()) or ():
         out += _models_in(a)
@@ -448,7 +462,13 @@ def format_validation_error(err: ValidationError, model: type) -> tuple[str, str
         if names:
             msg += f"; valid keys here: {', '.join(names)}"
     elif e["type"] == "union_tag_invalid":
-        msg = f"unknown kind {e.get('ctx', {}).get('tag', e.get('input', ''))!r}: {msg}"
+        tag = e.get("ctx", {}).get("tag", e.get("input", ""))
+        section = str(e["loc"][0]) if e["loc"] else ""
+        if section in BUILTIN_UNIONS:
+            builtin = [plugins.kind_of(m) for m in typing.get_args(typing.get_args(BUILTIN_UNIONS[section])[0])]
+            msg = plugins.unknown_kind_message(plugins.GROUPS[section], tag, [k for k in builtin if k])
+        else:
+            msg = f"unknown kind {tag!r}: {msg}"
     elif "input" in e and not isinstance(e["input"], dict):
         msg += f" (got {e['input']!r})"
         if isinstance(e["input"], str) and re.fullmatch(r"\s*[-+]?[\d.]+(e[-+]?\d+)?\s*[^\d\s.].*", e["input"]):
@@ -468,7 +488,10 @@ def scenario_from_dict(
     ------
     ScenarioError
         Naming the key at fault.
+    blfrun.plugins.PluginError
+        If an installed plugin is broken (naming its entry point).
     """
+    plugins.raise_broken()
     try:
         scenario = Scenario.model_validate(data)
     except ValidationError as err:

@@ -116,6 +116,10 @@ def simulate_setup(
     metrics.update(rhs_evaluations=raw.stats.rhs_evaluations, wall_time_s=wall)
     solver = {"engine": raw.engine, **raw.stats.to_dict(), "integration_time_s": t_int, "wall_time_s": wall,
               "t_end": raw.t_last}  # fmt: skip
+    if raw.engine == "reference" and (engine or s.simulation.engine) == "auto":
+        from blfrun.engines.compiled import COMPILED
+
+        solver["engine_note"] = f"auto fell back to the reference engine: {COMPILED.supports(setup)}"
     run = Run(s, status, message, event, data, steps, metrics, solver, provenance(s), setup=setup)
     if s.departures.active:
         from blfrun.departures_report import run_report

@@ -28,6 +28,7 @@ from blfrun.config import finite_per_axis as _axis
 from blfrun.signals import MAX_DEGREE, Channel, Signal
 
 __all__ = [
+    "Trajectory",
     "CircleTrajectory",
     "LissajousTrajectory",
     "ConstantTrajectory",
@@ -137,8 +138,8 @@ def _bound_window(duration: float | None) -> tuple[float, float]:
 # --- models -----------------------------------------------------------------------------------------
 
 
-class _Trajectory(Section):
-    """Common interface of the trajectory models."""
+class Trajectory(Section):
+    """Base of the trajectory models (builtin and plugin): a ``kind`` literal, :meth:`build` and :meth:`bound`."""
 
     def build(self, n: int, base_dir: Path | None = None) -> Signal:  # pragma: no cover - abstract
         """Desired trajectory as a piecewise signal over ``n`` task axes.
@@ -177,7 +178,7 @@ class _Trajectory(Section):
         return _abs_max(self.build(n), t0, t1)
 
 
-class CircleTrajectory(_Trajectory):
+class CircleTrajectory(Trajectory):
     """Circle in a coordinate plane: x_p = c_p + r cos(ω t + φ), x_q = c_q + r sin(ω t + φ).
 
     The defaults are the paper's (46): x_d1 = 0.14 cos(0.5 t), x_d2 = 0.14 sin(0.5 t). Axes outside the
@@ -205,7 +206,7 @@ class CircleTrajectory(_Trajectory):
         return v
 
     def build(self, n: int, base_dir: Path | None = None) -> Signal:
-        """Circle (46) as a single-piece signal; see :meth:`_Trajectory.build`."""
+        """Circle (46) as a single-piece signal; see :meth:`Trajectory.build`."""
         c = _axis(self.center, n, "circle.center")
         p, q = self.plane
         if max(p, q) >= n:
@@ -218,7 +219,7 @@ class CircleTrajectory(_Trajectory):
         return _signal(Channel(np.zeros(0), np.zeros(1), poly, sin))
 
 
-class LissajousTrajectory(_Trajectory):
+class LissajousTrajectory(Trajectory):
     """Lissajous curve: x_i = c_i + A_i sin(ω_i t + φ_i) on every axis i."""
 
     kind: Literal["lissajous"] = Field("lissajous", description="Trajectory type: a Lissajous curve.")
@@ -228,7 +229,7 @@ class LissajousTrajectory(_Trajectory):
     phase: AxisValues = Field(0.0, description="Phase φ in rad at t = 0 s, per task axis.")
 
     def build(self, n: int, base_dir: Path | None = None) -> Signal:
-        """Single-piece signal; see :meth:`_Trajectory.build`."""
+        """Single-piece signal; see :meth:`Trajectory.build`."""
         poly, sin = _single_piece(n)
         poly[0, :, 0] = _axis(self.center, n, "lissajous.center")
         sin[0, :, 0] = _axis(self.amplitude, n, "lissajous.amplitude")
@@ -237,20 +238,20 @@ class LissajousTrajectory(_Trajectory):
         return _signal(Channel(np.zeros(0), np.zeros(1), poly, sin))
 
 
-class ConstantTrajectory(_Trajectory):
+class ConstantTrajectory(Trajectory):
     """A fixed set point x_d = p (regulation)."""
 
     kind: Literal["constant"] = Field("constant", description="Trajectory type: a constant set point.")
     point: AxisValues = Field(0.0, description="Set point p in m, per task axis.")
 
     def build(self, n: int, base_dir: Path | None = None) -> Signal:
-        """Single constant piece; see :meth:`_Trajectory.build`."""
+        """Single constant piece; see :meth:`Trajectory.build`."""
         poly, sin = _single_piece(n)
         poly[0, :, 0] = _axis(self.point, n, "constant.point")
         return _signal(Channel(np.zeros(0), np.zeros(1), poly, sin))
 
 
-class MinJerkTrajectory(_Trajectory):
+class MinJerkTrajectory(Trajectory):
     """Minimum-jerk point-to-point move, held constant before and after.
 
     With s = (t − t_start)/T ∈ [0, 1]: x = x_0 + (x_1 − x_0)(10 s³ − 15 s⁴ + 6 s⁵); velocity and
@@ -264,7 +265,7 @@ class MinJerkTrajectory(_Trajectory):
     duration: float = Field(2.0, gt=0, description="Duration T of the move in s.")
 
     def build(self, n: int, base_dir: Path | None = None) -> Signal:
-        """Three pieces: hold x_0, quintic blend, hold x_1; see :meth:`_Trajectory.build`."""
+        """Three pieces: hold x_0, quintic blend, hold x_1; see :meth:`Trajectory.build`."""
         x0 = _axis(self.start, n, "min-jerk.start")
         x1 = _axis(self.goal, n, "min-jerk.goal")
         T, ts = self.duration, self.t_start
@@ -279,7 +280,7 @@ class MinJerkTrajectory(_Trajectory):
         return _signal(Channel(np.array([ts, ts + T]), np.array([ts, ts, ts + T]), poly, sin))
 
 
-class WaypointsTrajectory(_Trajectory):
+class WaypointsTrajectory(Trajectory):
     """C² cubic spline through timed waypoints, at rest at both ends and held outside [t_0, t_last].
 
     Uses scipy's ``CubicSpline(bc_type="clamped")`` (zero end velocities). ẍ_d is continuous at the
@@ -317,7 +318,7 @@ class WaypointsTrajectory(_Trajectory):
         return self
 
     def build(self, n: int, base_dir: Path | None = None) -> Signal:
-        """Hold, one cubic piece per interval, hold; see :meth:`_Trajectory.build`."""
+        """Hold, one cubic piece per interval, hold; see :meth:`Trajectory.build`."""
         t = np.asarray(self.times, dtype=float)
         P = np.stack([_axis(p, n, f"waypoints.points[{j}]") for j, p in enumerate(self.points)])
         from scipy.interpolate import CubicSpline  # lazily: scipy.interpolate costs 0.2 s to import

@@ -16,6 +16,7 @@ from blfrun.checks import (
     RunView,
     apply_expectations,
     check_folder,
+    check_names,
     evaluate_checks,
 )
 from blfrun.errors import ScenarioError
@@ -39,8 +40,9 @@ def good():
 def test_good_run_passes_everything_applicable(good):
     run, th = good
     checks = by_name(evaluate_checks(view_of(run), th))
-    assert tuple(checks) == CHECK_NAMES
-    for name, c in checks.items():
+    assert tuple(checks) == check_names()  # the builtin checks (CHECK_NAMES), then the installed plugins'
+    for name in CHECK_NAMES:
+        c = checks[name]
         expected = "not-applicable" if name == "corollary-1" else "passed"
         assert c.status == expected, (name, c.status, c.reason, c.where)
         assert c.as_expected and c.required
@@ -302,8 +304,9 @@ def test_one_registry_in_order_and_no_name_twice():
     from blfrun.checks import CHECKS, check_names, register, registered
     from blfrun.statuses import CheckStage
 
-    specs = registered()
-    assert CHECK_NAMES == check_names() == tuple(s.name for s in specs) == tuple(n for n, _ in CHECKS)
+    specs = registered(plugins=False)
+    assert CHECK_NAMES == check_names(plugins=False) == tuple(s.name for s in specs) == tuple(n for n, _ in CHECKS)
+    assert check_names()[: len(CHECK_NAMES)] == CHECK_NAMES  # installed plugins' checks come after the builtins
     assert CHECK_NAMES.index("theorem-1-iii") + 1 == CHECK_NAMES.index("actuation-sanity")
     assert {s.stage for s in specs} == {CheckStage.PRE, CheckStage.RUN}
     assert [s.name for s in specs if s.stage == CheckStage.PRE] == list(CHECK_NAMES[:5])

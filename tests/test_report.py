@@ -13,7 +13,7 @@ from PIL import Image
 from run_helpers import run_folder, short_run
 
 import blfrun
-from blfrun.checks import CHECK_NAMES, check_run
+from blfrun.checks import check_names, check_run
 from blfrun.publish import publish_run
 from blfrun.report import render_report
 from blfrun.report.animation import arm_points, make_animation
@@ -91,7 +91,7 @@ def test_simulate_writes_a_well_formed_report(published):
     summary, _, _ = read_run(published)
     for key in ("mu", "c", "V2_0", "lambda_max_Mx", "bound_factor"):
         assert key in summary["theory"]
-    assert len(summary["checks"]) == len(CHECK_NAMES) and summary["verdict"]["as_expected"]
+    assert len(summary["checks"]) == len(check_names()) and summary["verdict"]["as_expected"]  # plugins included
 
 
 def test_report_command_rerenders_identically(published, tmp_path):

@@ -98,7 +98,8 @@ def test_scenario_reference_doc_is_in_sync():
     from blfrun.docgen import scenario_reference
 
     committed = (ROOT / "docs" / "scenario-reference.md").read_text()
-    assert committed == scenario_reference(), "regenerate: blfrun schema --markdown > docs/scenario-reference.md"
+    regenerate = "regenerate: BLFRUN_NO_PLUGINS=1 blfrun schema --markdown > docs/scenario-reference.md"
+    assert committed == scenario_reference(plugins=False), regenerate
 
 
 # --- resolved TOML, run folders, overrides, strict numbers ----------------------------------------------------

@@ -60,8 +60,8 @@ __all__ = [
     "format_limit",
 ]
 
-CHECK_NAMES: tuple[str, ...] = check_names()
+CHECK_NAMES: tuple[str, ...] = check_names(plugins=False)
 """The names of the built-in checks, in order (a view of the registry)."""
 
-CHECKS: tuple[tuple[str, CheckFn], ...] = tuple((s.name, s.fn) for s in registered())
+CHECKS: tuple[tuple[str, CheckFn], ...] = tuple((s.name, s.fn) for s in registered(plugins=False))
 """(name, function) of every built-in check, in order (a view of the registry)."""

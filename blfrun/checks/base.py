@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
+from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -179,19 +180,41 @@ def register(
     return deco
 
 
-def registered() -> tuple[CheckSpec, ...]:
-    """Every registered check, in registration order."""
-    return tuple(_REGISTRY.values())
+def _validate_plugin(p: Any) -> None:
+    """A ``blfrun.checks`` entry point names a registered check function (or a module that registered some)."""
+    if any(s.fn is p.obj for s in _REGISTRY.values()):
+        return
+    if isinstance(p.obj, ModuleType) and any(s.fn.__module__ == p.obj.__name__ for s in _REGISTRY.values()):
+        return
+    raise TypeError(f"{p.obj!r} is not a check registered with @blfrun.checks.register(name, title, stage)")
+
+
+def _load_plugins() -> None:
+    """Register the checks of the installed plugins (once; a broken one raises its PluginError every time)."""
+    from blfrun import plugins
+
+    plugins.load("blfrun.checks", _validate_plugin)
+    plugins.raise_broken(("blfrun.checks",))
+
+
+def registered(plugins: bool = True) -> tuple[CheckSpec, ...]:
+    """Every registered check, in registration order: the builtin ones, then (``plugins``) the installed
+    plugins' (:mod:`blfrun.plugins`, group ``blfrun.checks``)."""
+    if plugins:
+        _load_plugins()
+        return tuple(_REGISTRY.values())
+    return tuple(s for s in _REGISTRY.values() if s.fn.__module__.startswith("blfrun."))
 
 
 def spec(name: str) -> CheckSpec:
-    """The registered check ``name`` (KeyError if unknown)."""
+    """The registered check ``name``, plugins included (KeyError if unknown)."""
+    _load_plugins()
     return _REGISTRY[name]
 
 
-def check_names() -> tuple[str, ...]:
-    """The names of every registered check, in order."""
-    return tuple(_REGISTRY)
+def check_names(plugins: bool = True) -> tuple[str, ...]:
+    """The names of every registered check, in order (see :func:`registered`)."""
+    return tuple(s.name for s in registered(plugins))
 
 
 # --- the run as the checks see it -------------------------------------------------------------------------

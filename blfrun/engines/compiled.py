@@ -43,6 +43,9 @@ class CompiledEngine:
         reasons = [k.supports(setup) for k in _KERNELS]
         if any(r is None for r in reasons):
             return None
+        plugin = _plugin_robot(setup)
+        if plugin is not None:
+            return plugin
         if getattr(setup.loop, "departures", None) is not None:
             return reasons[0]
         return "the compiled engine supports the builtin two-link arm and serial revolute URDF chains with 2 or 3 " \
@@ -54,6 +57,18 @@ class CompiledEngine:
 
 
 COMPILED = CompiledEngine()
+
+
+def _plugin_robot(setup: Setup) -> str | None:
+    """Why a robot from a plugin cannot be compiled (the kernels hold only the builtin plants), or None."""
+    from blfrun import plugins
+
+    section = type(setup.scenario.robot)
+    owner = next((p for p in plugins.plugins_of("blfrun.robots") if p.obj is section), None)
+    if owner is None:
+        return None
+    return f"the robot kind {plugins.kind_of(section)!r} comes from a plugin ({owner.dist}): the compiled kernels " \
+           "run only the builtin two-link arm and URDF chains, so it runs on the reference engine"
 
 
 def _kernel(setup: Setup):

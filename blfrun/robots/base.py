@@ -9,10 +9,13 @@ The *plant* methods use the true parameters; the *controller* sees the robot onl
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Robot"]
+from blfrun.config import Section
+
+__all__ = ["Robot", "RobotSection"]
 
 
 class Robot(ABC):
@@ -100,3 +103,17 @@ class Robot(ABC):
     def describe(self) -> dict:
         """A JSON-able description of the model for provenance."""
         return {"class": type(self).__name__, "n": self.n, "param_names": list(self.param_names)}
+
+
+class RobotSection(Section):
+    """Base of the ``[robot]`` scenario sections (builtin and plugin): a ``kind`` literal and :meth:`build`."""
+
+    def build(self, base_dir: Path) -> Robot:  # pragma: no cover - abstract
+        """The :class:`Robot` this section describes; relative paths are resolved against ``base_dir``.
+
+        Raises
+        ------
+        ValueError
+            Saying what is wrong with the section (reported under the key ``robot``).
+        """
+        raise NotImplementedError

@@ -38,8 +38,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from blfrun.config import Section
-from blfrun.robots.base import Robot
+from blfrun.robots.base import Robot, RobotSection
 
 if TYPE_CHECKING:  # pragma: no cover
     import pinocchio as pin
@@ -656,7 +655,7 @@ class UrdfRobot(Robot):
         }
 
 
-class UrdfRobotConfig(Section):
+class UrdfRobotConfig(RobotSection):
     """Scenario section for a URDF robot (``kind: urdf``)."""
 
     kind: Literal["urdf"] = Field(description="Robot implementation: a URDF loaded through Pinocchio.")

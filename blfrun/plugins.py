@@ -1,0 +1,191 @@
+"""Plugins by entry points: trajectories, forces, robots and checks from other installed packages.
+
+A plugin package declares entry points in one of the :data:`GROUPS` (``pyproject.toml``)::
+
+    [project.entry-points."blfrun.trajectories"]
+    figure-eight = "blfrun_example_plugin.trajectory:FigureEightTrajectory"
+    [project.entry-points."blfrun.checks"]
+    peak-speed = "blfrun_example_plugin.checks:peak_speed"
+
+* ``blfrun.trajectories`` / ``blfrun.forces``: a :class:`blfrun.trajectories.Trajectory` /
+  :class:`blfrun.forces.Force` subclass (a strict pydantic section with ``kind: Literal["..."]`` and a
+  ``build(n, base_dir) -> Signal``; a force also gives ``bound``);
+* ``blfrun.robots``: a :class:`blfrun.robots.base.RobotSection` subclass whose ``build(base_dir)`` returns a
+  :class:`blfrun.robots.Robot`;
+* ``blfrun.checks``: a function registered with :func:`blfrun.checks.register` (or a module registering some).
+
+Contract: entry points are read once per process (``importlib.metadata``), lazily — when the scenario models are
+built (``blfrun.scenario`` is imported) or the check registry is first listed — never by ``blfrun --help``. A
+plugin that cannot be loaded or is not what its group expects is a :class:`PluginError` naming the entry point:
+:func:`union` leaves it out and records it, :func:`raise_broken` raises it where the scenario is used (exit 2 on
+the command line). ``BLFRUN_NO_PLUGINS=1`` disables discovery (the committed reference docs are generated
+without plugins). This module sits at the bottom of the layers: it imports nothing of blfrun but the errors.
+"""
+
+from __future__ import annotations
+
+import difflib
+import functools
+import importlib.metadata as metadata
+import os
+import typing
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import BaseModel, Field
+
+from blfrun.errors import BlfrunError
+
+__all__ = ["GROUPS", "MODEL_GROUPS", "Plugin", "PluginError", "entry_points", "load", "union", "plugins_of",
+           "is_plugin", "raise_broken", "unknown_kind_message", "kind_of", "enabled"]  # fmt: skip
+
+#: the entry-point group of every extensible component
+GROUPS = {
+    "trajectory": "blfrun.trajectories",
+    "force": "blfrun.forces",
+    "robot": "blfrun.robots",
+    "barrier": "blfrun.barriers",
+    "check": "blfrun.checks",
+}
+#: the groups whose plugins are scenario models (a ``kind`` of a scenario section)
+MODEL_GROUPS = ("blfrun.trajectories", "blfrun.forces", "blfrun.robots")
+
+DOC = "docs/plugins.md"
+
+
+class PluginError(BlfrunError):
+    """A plugin that cannot be loaded, or does not provide what its entry-point group expects."""
+
+
+@dataclass(frozen=True)
+class Plugin:
+    """One loaded entry point: where it comes from and the object it names."""
+
+    group: str
+    name: str  # the entry point's name
+    value: str  # "module:attribute"
+    dist: str  # "distribution version"
+    obj: Any
+
+    @property
+    def label(self) -> str:
+        """``'figure-eight = pkg.mod:Cls' (group blfrun.trajectories, from pkg-dist 0.1.0)``."""
+        return f"entry point '{self.name} = {self.value}' (group {self.group}, from {self.dist})"
+
+
+def enabled() -> bool:
+    """False when ``BLFRUN_NO_PLUGINS`` is set (to anything but ``0`` or empty)."""
+    return os.environ.get("BLFRUN_NO_PLUGINS", "") in ("", "0")
+
+
+@functools.cache
+def entry_points() -> dict[str, tuple[metadata.EntryPoint, ...]]:
+    """The installed entry points of every group in :data:`GROUPS`, sorted by name (read once per process)."""
+    if not enabled():
+        return {}
+    eps = metadata.entry_points()
+    return {g: tuple(sorted(eps.select(group=g), key=lambda e: e.name)) for g in GROUPS.values()}
+
+
+def _dist(ep: metadata.EntryPoint) -> str:
+    d = getattr(ep, "dist", None)
+    return f"{d.name} {d.version}" if d is not None else "an unknown distribution"
+
+
+_LOADED: dict[str, tuple[tuple[Plugin, ...], tuple[PluginError, ...]]] = {}
+
+
+def load(
+    group: str, validate: Callable[[Plugin], None] | None = None
+) -> tuple[tuple[Plugin, ...], tuple[PluginError, ...]]:
+    """Load the entry points of ``group`` once: (the plugins that load and pass ``validate``, the errors of the
+    others). ``validate(plugin)`` raises ValueError or TypeError saying what is wrong."""
+    if group not in _LOADED:
+        good: list[Plugin] = []
+        bad: list[PluginError] = []
+        for ep in entry_points().get(group, ()):
+            p = Plugin(group, ep.name, ep.value, _dist(ep), None)
+            try:
+                p = Plugin(group, ep.name, ep.value, p.dist, ep.load())
+            except Exception as e:  # noqa: BLE001 - any import-time failure of third-party code
+                bad.append(PluginError(f"{p.label} cannot be loaded: {type(e).__name__}: {e}"))
+                continue
+            try:
+                if validate is not None:
+                    validate(p)
+            except (TypeError, ValueError) as e:
+                bad.append(PluginError(f"{p.label}: {e}"))
+                continue
+            good.append(p)
+        _LOADED[group] = (tuple(good), tuple(bad))
+    return _LOADED[group]
+
+
+def raise_broken(groups: tuple[str, ...] = MODEL_GROUPS) -> None:
+    """Raise the first :class:`PluginError` recorded for ``groups`` (a broken plugin), if any."""
+    for g in groups:
+        errors = _LOADED.get(g, ((), ()))[1]
+        if errors:
+            raise errors[0]
+
+
+def plugins_of(group: str) -> tuple[Plugin, ...]:
+    """The plugins of ``group`` loaded so far (for messages and docs)."""
+    return _LOADED.get(group, ((), ()))[0]
+
+
+def is_plugin(obj: Any) -> bool:
+    """Whether ``obj`` (a model class, a check function) came from a plugin."""
+    return any(p.obj is obj for plugins, _ in _LOADED.values() for p in plugins)
+
+
+def kind_of(model: type[BaseModel]) -> str | None:
+    """The one value of a model's ``kind: Literal["..."]`` field, or None if it has none."""
+    f = model.model_fields.get("kind")
+    if f is None or typing.get_origin(f.annotation) is not Literal:
+        return None
+    args = typing.get_args(f.annotation)
+    return args[0] if len(args) == 1 and isinstance(args[0], str) else None
+
+
+def union(group: str, builtin: Any, base: type[BaseModel], required: tuple[str, ...] = ("build",)) -> Any:
+    """The discriminated union ``builtin`` (an ``Annotated[Union[...], Field(discriminator="kind")]``) extended
+    by the models of the installed plugins of ``group``.
+
+    A plugin model must subclass ``base``, have a single-valued ``kind`` literal not taken by a builtin or an
+    earlier plugin, and override the methods ``required``; a plugin that does not is recorded as broken (see
+    :func:`raise_broken`) and left out.
+    """
+    members = list(typing.get_args(typing.get_args(builtin)[0]))
+    taken = {kind_of(m): m for m in members}
+
+    def validate(p: Plugin) -> None:
+        m = p.obj
+        if not (isinstance(m, type) and issubclass(m, base)):
+            raise TypeError(f"expected a subclass of {base.__module__}.{base.__qualname__}, got {m!r}")
+        kind = kind_of(m)
+        if kind is None:
+            raise TypeError(f"{m.__qualname__} needs a field `kind: Literal[\"...\"]` with one value")
+        if kind in taken:
+            owner = "builtin" if not is_plugin(taken[kind]) else "another plugin's"
+            raise ValueError(f"kind {kind!r} is already a {owner} kind ({taken[kind].__qualname__})")
+        missing = [r for r in required if getattr(m, r, None) is getattr(base, r, None)]
+        if missing:
+            raise TypeError(f"{m.__qualname__} does not implement {', '.join(missing)}")
+        taken[kind] = m
+
+    plugins, _ = load(group, validate)
+    if not plugins:
+        return builtin
+    return Annotated[Union[tuple(members + [p.obj for p in plugins])], Field(discriminator="kind")]  # noqa: UP007
+
+
+def unknown_kind_message(group: str, tag: Any, builtin_kinds: list[str]) -> str:
+    """The error of an unknown ``kind``: the builtin kinds, the installed plugins, and how to add one."""
+    plugins = plugins_of(group)
+    listed = ", ".join(f"{kind_of(p.obj)} ({p.dist})" for p in plugins) or "none installed"
+    hint = difflib.get_close_matches(str(tag), [*builtin_kinds, *(str(kind_of(p.obj)) for p in plugins)], 1, 0.6)
+    mean = f" (did you mean '{hint[0]}'?)" if hint else ""
+    return (f"unknown kind {tag!r}{mean}; builtin kinds: {', '.join(builtin_kinds)}; plugin kinds: {listed}. "
+            f"A plugin adds kinds by an entry point in group {group} (`pip install` the package; see {DOC})")
