@@ -1,0 +1,204 @@
+"""Plugins by entry points (blfrun/plugins.py): the example plugin package used from a TOML scenario, and
+throw-away plugin distributions (a dist-info folder on PYTHONPATH) for robots, broken plugins and kind clashes."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+from helpers import ROOT
+
+from blfrun import plugins
+
+EXAMPLE = ROOT / "examples" / "plugin"
+FIGURE_EIGHT = EXAMPLE / "scenarios" / "figure-eight.toml"
+example_installed = pytest.mark.skipif(
+    importlib.util.find_spec("blfrun_example_plugin") is None
+    or not any(e.name == "figure-eight" for e in plugins.entry_points().get("blfrun.trajectories", ())),
+    reason="the example plugin is not installed: pip install -e examples/plugin",
+)
+
+
+def blfrun(*args: str, env: dict | None = None, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """``blfrun ARGS`` in a fresh process (entry points are read once per process)."""
+    return subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True, timeout=600,
+                          env={**os.environ, **(env or {})}, cwd=cwd)  # fmt: skip
+
+
+def fake_dist(tmp: Path, entry_points: dict[str, dict[str, str]], modules: dict[str, str]) -> dict[str, str]:
+    """A distribution ``fakeplug 0.1`` with ``entry_points`` and the ``modules`` (name → source) in a folder put
+    first on PYTHONPATH; returns the environment that sees it."""
+    site = tmp / "site"
+    info = site / "fakeplug-0.1.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: fakeplug\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("".join(
+        f"[{g}]\n" + "".join(f"{k} = {v}\n" for k, v in eps.items()) for g, eps in entry_points.items()))  # fmt: skip
+    for name, src in modules.items():
+        (site / f"{name}.py").write_text(textwrap.dedent(src))
+    return {"PYTHONPATH": os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")])}
+
+
+def one_error_line(p: subprocess.CompletedProcess) -> str:
+    assert p.returncode == 2, (p.stdout, p.stderr)
+    assert "Traceback" not in p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1, p.stderr
+    return lines[0]
+
+
+# --- the example plugin -------------------------------------------------------------------------------------
+
+
+@example_installed
+def test_example_plugin_kinds_are_in_the_schema_and_the_reference():
+    from blfrun.docgen import scenario_reference
+
+    schema = json.loads(blfrun("schema").stdout)
+    mapping = schema["$defs"]["Scenario"]["properties"]["trajectory"] if "Scenario" in schema["$defs"] else \
+        schema["properties"]["trajectory"]  # fmt: skip
+    assert "figure-eight" in mapping["discriminator"]["mapping"]
+    assert "speed_limit" in schema["$defs"]["FigureEightTrajectory"]["properties"]
+    with_plugins = scenario_reference()
+    assert '`kind = "figure-eight"` (plugin: blfrun-example-plugin' in with_plugins
+    assert "figure-eight" not in scenario_reference(plugins=False)
+    committed = (ROOT / "docs" / "scenario-reference.md").read_text()
+    assert blfrun("schema", "--markdown", env={"BLFRUN_NO_PLUGINS": "1"}).stdout == committed
+
+
+@example_installed
+def test_example_plugin_trajectory_and_check_run_from_a_toml_scenario(tmp_path):
+    out = tmp_path / "run"
+    p = blfrun("simulate", str(FIGURE_EIGHT), "simulation.duration=3", "--no-report", "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["scenario"]["trajectory"]["kind"] == "figure-eight"
+    assert summary["solver"]["engine"] == "compiled"  # a plugin signal is packed like a builtin one
+    peak = next(c for c in summary["checks"] if c["name"] == "peak-speed")
+    assert peak["status"] == "passed" and 0 < peak["value"] <= peak["limit"] == 0.5
+    # the same check, judged by `blfrun check` on the folder, fails when the limit is below the peak speed
+    p = blfrun("check", str(FIGURE_EIGHT), "simulation.duration=3", f"trajectory.speed_limit={peak['value'] / 2}")
+    assert p.returncode == 1 and "peak-speed" in p.stdout, p.stdout + p.stderr
+
+
+@example_installed
+def test_example_plugin_check_is_not_applicable_to_other_trajectories():
+    from run_helpers import short_run
+
+    run = short_run(1.0)
+    peak = next(c for c in run.checks if c.name == "peak-speed")
+    assert peak.status == "not-applicable" and "figure-eight" in peak.reason
+
+
+@example_installed
+def test_figure_eight_signal_has_exact_derivatives():
+    import numpy as np
+
+    from blfrun.scenario import load_scenario
+
+    traj = load_scenario(FIGURE_EIGHT).trajectory
+    sig = traj.build(2)
+    t = np.linspace(0.0, 12.0, 7)
+    v, d1, d2 = sig.evaluate(t)
+    w = traj.omega
+    np.testing.assert_allclose(v[:, 0], traj.width * np.sin(w * t), atol=1e-15)
+    np.testing.assert_allclose(d2[:, 1], -traj.height * (2 * w) ** 2 * np.sin(2 * w * t), atol=1e-15)
+    assert np.max(np.linalg.norm(sig.evaluate(np.linspace(0, 4 * np.pi / w, 20001))[1], axis=1)) == \
+        pytest.approx(traj.peak_speed(), rel=1e-6)  # fmt: skip
+
+
+def test_unknown_kind_lists_builtin_and_plugin_kinds(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text('[trajectory]\nkind = "cirle"\n')
+    line = one_error_line(blfrun("validate", str(f)))
+    assert f"{f}: trajectory: unknown kind 'cirle' (did you mean 'circle'?)" in line
+    assert "builtin kinds: circle, lissajous, constant, min-jerk, waypoints" in line
+    assert "entry point in group blfrun.trajectories" in line and "docs/plugins.md" in line
+    if any(e.name == "figure-eight" for e in plugins.entry_points().get("blfrun.trajectories", ())):
+        assert "plugin kinds: figure-eight (blfrun-example-plugin" in line
+
+
+# --- plugin distributions made on the fly -------------------------------------------------------------------
+
+ROBOT_PLUGIN = """
+    from pathlib import Path
+    from typing import Literal
+
+    from pydantic import Field
+
+    from blfrun.robots.base import RobotSection
+    from blfrun.robots.twolink import TwoLink
+
+
+    class MyArm(TwoLink):
+        '''The paper's arm as a class of its own (so no compiled kernel knows it).'''
+
+
+    class MyArmConfig(RobotSection):
+        '''A plugin robot.'''
+
+        kind: Literal["my-arm"] = "my-arm"
+        scale: float = Field(1.0, gt=0, description="Mass scale.")
+
+        def build(self, base_dir: Path) -> MyArm:
+            return MyArm((0.3, 0.3), (1.5 * self.scale, 1.0 * self.scale), (0.0, 0.0))
+"""
+
+
+def test_a_plugin_robot_runs_on_the_reference_engine_with_a_note(tmp_path):
+    env = fake_dist(tmp_path, {"blfrun.robots": {"my-arm": "fake_robot:MyArmConfig"}}, {"fake_robot": ROBOT_PLUGIN})
+    f = tmp_path / "arm.toml"
+    f.write_text('[robot]\nkind = "my-arm"\nscale = 1.0\n[initial]\nq = [0.5236, 2.0944]\n'
+                 '[simulation]\nduration = 0.3\n')  # fmt: skip
+    out = tmp_path / "run"
+    p = blfrun("simulate", str(f), "--no-report", "--out", str(out), env=env)
+    assert p.returncode == 0, p.stderr
+    solver = json.loads((out / "summary.json").read_text())["solver"]
+    assert solver["engine"] == "reference"
+    assert "robot kind 'my-arm' comes from a plugin (fakeplug 0.1)" in solver["engine_note"]
+    p = blfrun("simulate", str(f), "--engine", "compiled", "--no-report", "--out", str(tmp_path / "c"), env=env)
+    assert "comes from a plugin" in one_error_line(p)
+
+
+@pytest.mark.parametrize(
+    "eps, modules, needle",
+    [
+        ({"blfrun.trajectories": {"gone": "fake_missing:Nope"}}, {},
+         "entry point 'gone = fake_missing:Nope' (group blfrun.trajectories, from fakeplug 0.1) cannot be loaded: "
+         "ModuleNotFoundError"),
+        ({"blfrun.forces": {"oops": "fake_bad:NotAModel"}}, {"fake_bad": "class NotAModel:\n    pass\n"},
+         "entry point 'oops = fake_bad:NotAModel' (group blfrun.forces, from fakeplug 0.1): expected a subclass of "
+         "blfrun.forces.Force"),
+        ({"blfrun.trajectories": {"circle": "fake_clash:Circle"}},
+         {"fake_clash": "from typing import Literal\nfrom blfrun.trajectories import CircleTrajectory\n"
+                        "class Circle(CircleTrajectory):\n    kind: Literal['circle'] = 'circle'\n"},
+         "kind 'circle' is already a builtin kind (CircleTrajectory)"),
+        ({"blfrun.checks": {"nothing": "fake_check:not_a_check"}},
+         {"fake_check": "def not_a_check(v, t, c):\n    pass\n"},
+         "is not a check registered with @blfrun.checks.register"),
+    ],
+    ids=["import-error", "not-a-model", "kind-clash", "unregistered-check"],
+)
+def test_a_broken_plugin_is_one_clear_line_naming_the_entry_point(tmp_path, eps, modules, needle):
+    env = fake_dist(tmp_path, eps, modules)
+    line = one_error_line(blfrun("validate", str(ROOT / "scenarios" / "paper.toml"), env=env))
+    assert line.startswith("error: ") and needle in line, line
+
+
+def test_no_plugins_env_var_disables_discovery(tmp_path):
+    env = fake_dist(tmp_path, {"blfrun.trajectories": {"gone": "fake_missing:Nope"}}, {})
+    p = blfrun("validate", str(ROOT / "scenarios" / "paper.toml"), env={**env, "BLFRUN_NO_PLUGINS": "1"})
+    assert p.returncode == 0, p.stderr
+
+
+def test_help_loads_no_plugin(tmp_path):
+    """``blfrun --help`` reads no entry point (a broken plugin does not break it) and stays fast."""
+    env = fake_dist(tmp_path, {"blfrun.trajectories": {"gone": "fake_missing:Nope"}}, {})
+    p = blfrun("--help", env=env)
+    assert p.returncode == 0 and "Usage" in p.stdout
