@@ -556,12 +556,12 @@ def check(
     Exit 2 if any input is invalid (one line each on stderr; the valid ones still run), else 1 if any required
     check is not as expected, else 0. 130 when interrupted.
     """
-    from blfrun.checks import CHECKS, format_limit, format_value
+    from blfrun.checks import format_limit, format_value, registered
     from blfrun.junit import SuiteResult, write_junit
 
-    if list_checks:
-        for name, fn in CHECKS:
-            typer.echo(f"{name:22s} {(fn.__doc__ or '').strip().splitlines()[0]}")
+    if list_checks:  # the builtin checks, then the installed plugins'
+        for spec in registered():
+            typer.echo(f"{spec.name:22s} {spec.summary}")
         return
     if not args:
         raise typer.BadParameter("give at least one scenario file or run folder (or --list)",

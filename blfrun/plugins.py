@@ -118,7 +118,8 @@ def load(
                 bad.append(PluginError(f"{p.label}: {e}"))
                 continue
             good.append(p)
-        _LOADED[group] = (tuple(good), tuple(bad))
+        fix = " [fix or uninstall the plugin; BLFRUN_NO_PLUGINS=1 runs without plugins]"
+        _LOADED[group] = (tuple(good), tuple(PluginError(f"{e}{fix}") for e in bad))
     return _LOADED[group]
 
 

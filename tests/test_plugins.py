@@ -82,6 +82,7 @@ def test_example_plugin_trajectory_and_check_run_from_a_toml_scenario(tmp_path):
     assert summary["solver"]["engine"] == "compiled"  # a plugin signal is packed like a builtin one
     peak = next(c for c in summary["checks"] if c["name"] == "peak-speed")
     assert peak["status"] == "passed" and 0 < peak["value"] <= peak["limit"] == 0.5
+    assert "peak-speed" in blfrun("check", "--list").stdout.splitlines()[-1]
     # the same check, judged by `blfrun check` on the folder, fails when the limit is below the peak speed
     p = blfrun("check", str(FIGURE_EIGHT), "simulation.duration=3", f"trajectory.speed_limit={peak['value'] / 2}")
     assert p.returncode == 1 and "peak-speed" in p.stdout, p.stdout + p.stderr
