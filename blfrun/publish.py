@@ -16,6 +16,7 @@ The contract (docs/outputs.md lists each guarantee with the test that backs it):
 from __future__ import annotations
 
 import errno
+import hashlib
 import json
 from pathlib import Path
 
@@ -30,6 +31,7 @@ from blfrun.io import (
     resolve_link,
     safe_name,
 )
+from blfrun.overrides import toml_value
 from blfrun.run import Run, write_run
 from blfrun.scenario import Scenario, scenario_hash
 
@@ -38,16 +40,27 @@ __all__ = ["default_run_dir", "guard_run_dir", "publish_run", "MANIFEST", "RUN_E
 REPORTS_DIR = Path("reports")
 MANIFEST = ".blfrun-run.json"  # the entries a published run folder holds (what a rerun may replace)
 # what a run folder may hold without a manifest (folders written before it) or beside it: blfrun's own files
-RUN_ENTRIES = frozenset({"summary.json", "timeseries.csv", "steps.csv", "scenario.json", "scenario.toml",
-                         "report.html", "figures", "animation.gif", "error.txt", MANIFEST})  # fmt: skip
+RUN_ENTRIES = frozenset({"summary.json", "timeseries.csv", "steps.csv", "timeseries.parquet", "steps.parquet",
+                         "scenario.json", "scenario.toml", "report.html", "figures", "animation.gif", "error.txt",
+                         MANIFEST})  # fmt: skip
 _REPORT_LEFTOVERS = (".report.", ".figures.")  # temporaries of blfrun.report.render_report
 _DISK_ERRORS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM)
 MARKERS = ("sweep.json", "summary.json")  # a folder holding one of these inside is a sweep or a run
 
 
 def default_run_dir(s: Scenario, root: Path = REPORTS_DIR) -> Path:
-    """``reports/<name>``, with the name reduced to one harmless path component."""
-    return Path(root) / safe_name(s.name)
+    """``reports/<name>``, with the name reduced to one harmless path component.
+
+    A scenario with overrides gets its own folder, ``reports/<name>+<path>=<value>,...`` (Hydra names its multirun
+    folders by the overrides too), so ``--set`` never collides with the run of the file itself; a long list of
+    overrides becomes ``<name>+<8 hex digits>`` of it.
+    """
+    name = s.name
+    if s.overrides:
+        text = ",".join(f"{k}={v if isinstance(v, str) else toml_value(v)}" for k, v in s.overrides.items())
+        tag = text if len(text) <= 60 else hashlib.sha256(text.encode()).hexdigest()[:8]
+        name = f"{name}+{tag}"
+    return Path(root) / safe_name(name)
 
 
 def _written_by_blfrun(run_dir: Path) -> set[str]:
@@ -139,6 +152,7 @@ def publish_run(
     *,
     force: bool = False,
     figure_formats: tuple[str, ...] = ("png",),
+    series_format: str = "csv",
 ) -> Path:
     """Evaluate the checks, write the run files and (optionally) the report, then swap the folder into place.
 
@@ -157,6 +171,8 @@ def publish_run(
         Replace a run folder of a different scenario.
     figure_formats : tuple of str
         Formats of the report's figures (png, svg, pdf).
+    series_format : {"csv", "parquet"}
+        Format of the time series files (:func:`blfrun.run.write_run`).
 
     Returns
     -------
@@ -179,7 +195,7 @@ def publish_run(
         tmp = make_sibling_dir(target)
         try:
             _attach_checks(run)
-            write_run(run, tmp)
+            write_run(run, tmp, series_format)
             if report:
                 from blfrun.report import render_report
 

@@ -22,6 +22,7 @@ Contract
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -403,7 +404,7 @@ def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     )
 
 
-def _symlog_ticks(linthresh: float, top: float, most: int = 4) -> list[float]:
+def symlog_ticks(linthresh: float, top: float, most: int = 4) -> list[float]:
     """Decade ticks ±10^k from a decade above the linear threshold to ``top``, at most ``most`` a side, and 0."""
     lo, hi = int(np.round(np.log10(linthresh))) + 1, int(np.floor(np.log10(top)))  # none on the linear band
     step = max(1, int(np.ceil((hi - lo + 1) / most)))
@@ -448,7 +449,7 @@ def fig_errors(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
         log.set_yscale("symlog", linthresh=linthresh, linscale=1.0)
         top = 10.0 ** np.ceil(np.log10(k_top * 1.05))
         log.set_ylim(-top, top)
-        log.yaxis.set_major_locator(FixedLocator(_symlog_ticks(linthresh, top)))
+        log.yaxis.set_major_locator(FixedLocator(symlog_ticks(linthresh, top)))
         log.yaxis.set_major_formatter(LogFormatterSciNotation(labelOnlyBase=False, linthresh=linthresh))
         log.yaxis.set_minor_locator(NullLocator())
         log.set_ylabel(f"$z_{{{i + 1}}}$ (m), sym. log")
@@ -580,7 +581,17 @@ def fig_tau(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     peak = float(np.nanmax(np.abs(tau))) if tau.size else 0.0
     if typical > 0 and peak > 10 * typical:
         # microsecond spikes would flatten the rest: linear up to the 99th percentile, logarithmic beyond
-        ax.set_yscale("symlog", linthresh=typical, linscale=2.0)
+        from matplotlib.ticker import FixedLocator, LogFormatterSciNotation, NullLocator
+
+        linthresh = 10.0 ** np.floor(np.log10(typical))
+        ax.set_yscale("symlog", linthresh=linthresh, linscale=1.0)
+        top = max(float(np.nanmax(tau)), linthresh) * 1.4  # room above the highest spike: none runs off the axis
+        lo = min(float(np.nanmin(tau)), -linthresh) * 1.4
+        ax.set_ylim(lo, top)
+        ticks = [v for v in symlog_ticks(linthresh, max(top, -lo), most=3) if lo <= v <= top]
+        ax.yaxis.set_major_locator(FixedLocator(ticks))  # none inside the linear band: no crowded labels at 0
+        ax.yaxis.set_major_formatter(LogFormatterSciNotation(labelOnlyBase=False, linthresh=linthresh))
+        ax.yaxis.set_minor_locator(NullLocator())
     _time_label(ax, t)
     ax.set_ylabel("torque (N·m)")
     _legend_top(ax, tau.shape[1])
@@ -716,7 +727,24 @@ def plot(run: Any, name: str | None = None, ax: Axes | None = None) -> Figure:
     out = _draw(FIGURES[name], run_data(run), ax)
     if out is None:
         raise ValueError(f"figure {name!r} has no data for this run (fewer than three integration steps logged)")
+    _show_in_notebooks()
     return out[0]
+
+
+@functools.cache
+def _show_in_notebooks() -> None:
+    """Let IPython display the Figures (drawn without pyplot, so no backend registered a PNG formatter)."""
+    import sys
+
+    if "IPython" not in sys.modules:
+        return
+    from IPython import get_ipython
+
+    shell = get_ipython()
+    if shell is not None and hasattr(shell, "display_formatter"):
+        from IPython.core.pylabtools import select_figure_formats
+
+        select_figure_formats(shell, {"png"})
 
 
 def save_figure(fig: Figure, stem: Path, formats: Sequence[str] = ("png",)) -> list[Path]:
