@@ -1,6 +1,7 @@
 """The example run the README shows (docs/example/paper/) is what the code computes today.
 
-Regenerate it with ``blfrun simulate scenarios/paper.toml --out docs/example/paper --force``.
+Regenerate it with ``BLFRUN_NO_PLUGINS=1 blfrun simulate scenarios/paper.toml --out docs/example/paper --force``
+(without the checks of installed plugins).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import re
 from helpers import ROOT
 
 import blfrun
-from blfrun.checks import check_run
+from blfrun.checks import CHECK_NAMES, check_run
 
 EXAMPLE = ROOT / "docs" / "example" / "paper"
 REGENERATE = "blfrun simulate scenarios/paper.toml --out docs/example/paper --force"
@@ -21,7 +22,7 @@ def test_committed_example_checks_equal_a_fresh_run():
     committed = json.loads((EXAMPLE / "summary.json").read_text())
     run = blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml"))
     check_run(run)
-    fresh = {c.name: str(c.status) for c in run.checks}
+    fresh = {c.name: str(c.status) for c in run.checks if c.name in CHECK_NAMES}  # builtin: no plugin's
     stale = {c["name"]: c["status"] for c in committed["checks"]}
     assert stale == fresh, f"docs/example/paper is stale: regenerate it with `{REGENERATE}`"
     assert committed["status"] == run.status and committed["verdict"]["as_expected"]
