@@ -45,7 +45,6 @@ GROUPS = {
     "trajectory": "blfrun.trajectories",
     "force": "blfrun.forces",
     "robot": "blfrun.robots",
-    "barrier": "blfrun.barriers",
     "check": "blfrun.checks",
 }
 #: the groups whose plugins are scenario models (a ``kind`` of a scenario section)

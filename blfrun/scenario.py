@@ -95,9 +95,9 @@ RobotConfig = Annotated[TwoLinkConfig | UrdfRobotConfig, Field(discriminator="ki
 
 # The unions of the scenario's sections with the models of the installed plugins (blfrun.plugins): built here,
 # when the scenario models are built, so that importing the model modules (as a plugin does) loads no plugin.
-AnyRobot = plugins.union("blfrun.robots", RobotConfig, RobotSection)
-AnyTrajectory = plugins.union("blfrun.trajectories", TrajectoryConfig, Trajectory)
-AnyForce = force_union()
+RobotKinds = plugins.union("blfrun.robots", RobotConfig, RobotSection)
+TrajectoryKinds = plugins.union("blfrun.trajectories", TrajectoryConfig, Trajectory)
+ForceKinds = force_union()
 #: the builtin union of each section whose ``kind`` a plugin may add to (for the unknown-kind message)
 BUILTIN_UNIONS = {"robot": RobotConfig, "trajectory": TrajectoryConfig, "force": ForceConfig}
 
@@ -329,13 +329,13 @@ class Scenario(Section):
 
     name: str = Field("scenario", min_length=1, description="Name of the scenario (the run folder's name).")
     description: str = Field("", description="Free text shown in the report.")
-    robot: AnyRobot = Field(default_factory=TwoLinkConfig, description="The manipulator.")
+    robot: RobotKinds = Field(default_factory=TwoLinkConfig, description="The manipulator.")
     task: TaskConfig = Field(default_factory=TaskConfig, description="Task origin and constraint box.")
     initial: InitialConfig = Field(default_factory=InitialConfig, description="Initial state.")
-    trajectory: AnyTrajectory = Field(
+    trajectory: TrajectoryKinds = Field(
         default_factory=CircleTrajectory, description="Desired trajectory x_d(t)."
     )
-    force: AnyForce = Field(default_factory=PulseForce, description="Interaction force f_e(t).")
+    force: ForceKinds = Field(default_factory=PulseForce, description="Interaction force f_e(t).")
     admittance: AdmittanceConfig = Field(
         default_factory=AdmittanceConfig, description="Admittance model (12)."
     )
@@ -608,9 +608,17 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
         if culprit is None:
             raise
         raise ScenarioError(path, e.key, f"{e.message} (from the override {culprit}="
-                            f"{toml_value(overrides[culprit])})") from None  # fmt: skip
+                            f"{_shown(overrides[culprit])})") from None  # fmt: skip
     s._overrides = overrides
     return s
+
+
+def _shown(value: Any) -> str:
+    """An override's value as written in TOML, or its repr where TOML has no literal for it (inf, nan)."""
+    try:
+        return toml_value(value)
+    except ValueError:
+        return repr(value)
 
 
 def _base_dir_of(path: Path) -> Path:

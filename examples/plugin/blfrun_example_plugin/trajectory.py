@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field
 
 from blfrun.config import AxisValues, finite_per_axis
 from blfrun.signals import Channel, Signal
@@ -31,18 +31,11 @@ class FigureEightTrajectory(Trajectory):
         1.0, gt=0, description="Largest end-effector speed ‖ẋ(t)‖ accepted by the `peak-speed` check (m/s)."
     )
 
-    @field_validator("plane")
-    @classmethod
-    def _check_plane(cls, v: tuple[int, int]) -> tuple[int, int]:
-        if v[0] == v[1] or min(v) < 0:
-            raise ValueError(f"plane must name two different non-negative axis indices, got {list(v)}")
-        return v
-
     def build(self, n: int, base_dir: Path | None = None) -> Signal:
         """One sinusoid per plane axis on a single piece (exact ẋ_d, ẍ_d)."""
         p, q = self.plane
-        if max(p, q) >= n:
-            raise ValueError(f"figure-eight.plane {list(self.plane)} names an axis ≥ n = {n}")
+        if p == q or not (0 <= p < n and 0 <= q < n):
+            raise ValueError(f"figure-eight.plane {list(self.plane)} must name two different axes of 0..{n - 1}")
         poly, sin = Channel.empty_pieces(1, n)
         poly[0, :, 0] = finite_per_axis(self.center, n, "figure-eight.center")
         sin[0, p] = (self.width, self.omega, self.phase)
