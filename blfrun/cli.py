@@ -568,12 +568,12 @@ def check(
     Exit 2 if any input is invalid (one line each on stderr; the valid ones still run), else 1 if any required
     check is not as expected, else 0. 130 when interrupted.
     """
-    from blfrun.checks import CHECKS, format_limit, format_value
+    from blfrun.checks import format_limit, format_value, registered
     from blfrun.junit import SuiteResult, write_junit
 
-    if list_checks:
-        for name, fn in CHECKS:
-            typer.echo(f"{name:22s} {(fn.__doc__ or '').strip().splitlines()[0]}")
+    if list_checks:  # the builtin checks, then the installed plugins'
+        for spec in registered():
+            typer.echo(f"{spec.name:22s} {spec.summary}")
         return
     if not args:
         raise typer.BadParameter("give at least one scenario file or run folder (or --list)",
@@ -718,15 +718,16 @@ def _check_run_folder(run_dir: Path) -> None:
 def schema(
     markdown: Annotated[bool, typer.Option("--markdown", help="The scenario reference as Markdown.")] = False,
 ) -> None:
-    """Print the JSON Schema of the scenario format (for editor completion)."""
+    """Print the JSON Schema of the scenario format (for editor completion); installed plugins' kinds included
+    (BLFRUN_NO_PLUGINS=1 for the builtin format only)."""
     if markdown:
         from blfrun.docgen import scenario_reference
 
         typer.echo(scenario_reference(), nl=False)
         return
-    from blfrun.scenario import Scenario
+    from blfrun.docgen import scenario_schema
 
-    typer.echo(json.dumps(Scenario.model_json_schema(by_alias=True), indent=2))
+    typer.echo(json.dumps(scenario_schema(), indent=2))
 
 
 @app.command(cls=_Command)
