@@ -6,6 +6,7 @@ outside the box (36), an unreachable initial position) are :class:`ScenarioError
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 from collections.abc import Iterator
@@ -156,6 +157,23 @@ def _initial_joints(s: Scenario, robot: Robot, origin: np.ndarray, shift: np.nda
     raise ScenarioError(s.source, "initial", "give the initial joint angles `q` or task position `x`")
 
 
+@functools.lru_cache(maxsize=64)
+def _bound_of(kind: type, content: str, n: int, duration: float) -> np.ndarray:
+    traj = kind.model_validate_json(content)
+    out = np.asarray(traj.bound(n, duration), dtype=float)
+    out.setflags(write=False)
+    return out
+
+
+def _trajectory_bound(s: Scenario, n: int, duration: float) -> np.ndarray:
+    """k_d of Assumption 1 (:meth:`bound` samples the horizon finely, ~5 ms), shared by the scenarios of a
+    sweep with the same trajectory (memoised by content; a trajectory read from a file is not memoised)."""
+    traj = s.trajectory
+    if "path" in type(traj).model_fields:
+        return np.asarray(traj.bound(n, duration), dtype=float)
+    return _bound_of(type(traj), traj.model_dump_json(), n, float(duration)).copy()
+
+
 def build(s: Scenario) -> Setup:
     """Assemble the closed loop of a scenario and check the hypotheses that must hold before simulating.
 
@@ -188,7 +206,7 @@ def build(s: Scenario) -> Setup:
     except ValueError as e:
         raise ScenarioError(src, "force", str(e)) from None
     duration = s.simulation.duration
-    k_d = np.asarray(s.trajectory.bound(n, duration), dtype=float)
+    k_d = _trajectory_bound(s, n, duration)
     # bound() is relative to the given origin; after a shift use the sampled bound of the shifted signal
     if np.any(shift != 0):
         tt = np.linspace(0.0, duration, 20001)

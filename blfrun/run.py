@@ -125,8 +125,10 @@ def signals_frame(t: np.ndarray, sig: dict[str, np.ndarray]) -> pd.DataFrame:
 _VERSIONED = ("numpy", "scipy", "pandas", "pydantic", "numba", "pinocchio")
 
 
+@functools.cache
 def _version_of(module: str) -> str | None:
-    """The installed version of a module, without importing it (None if not installed)."""
+    """The installed version of a module, without importing it (None if not installed; cached per process:
+    reading the package metadata costs ~1.5 ms)."""
     from importlib import metadata
 
     for dist in {"pinocchio": ("pin", "pinocchio")}.get(module, (module,)):

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from blfrun.build import Setup, build
-from blfrun.closedloop import DOMAIN_OK, describe_code
+from blfrun.closedloop import DOMAIN_OK, ClosedLoop, describe_code
 from blfrun.departures import departed_signals
 from blfrun.engines import RawResult, SolverStats, integrate_setup
 from blfrun.integrate import STATUS_MAX_STEPS, STATUS_OK, STATUS_STEP_UNDERFLOW, STATUS_STOPPED
@@ -18,7 +18,7 @@ from blfrun.run import Run, provenance, signals_frame
 from blfrun.scenario import Scenario
 from blfrun.statuses import RunStatus
 
-__all__ = ["simulate", "simulate_setup", "classify"]
+__all__ = ["simulate", "simulate_setup", "simulate_many", "run_from_raw", "start_result", "classify"]
 
 
 def _closing_barrier(setup: Setup, raw: RawResult) -> tuple[int, float] | None:
@@ -87,41 +87,117 @@ def classify(setup: Setup, raw: RawResult) -> tuple[RunStatus, str, dict | None]
     return status, msg, {"time": t, "coordinate": coord, "kind": kind}
 
 
-def simulate_setup(
-    setup: Setup, engine: str | None = None, progress: Callable[[float], None] | None = None
-) -> Run:
-    """Simulate an already built set-up (see :func:`simulate`)."""
-    s = setup.scenario
-    loop = setup.loop
-    t0 = time.perf_counter()
+def start_result(setup: Setup) -> RawResult | None:
+    """The result of a run that cannot start (its initial state is outside the domain), else None."""
     with np.errstate(all="ignore"):
-        sig0 = loop.evaluate(0.0, setup.y0)
-    code0 = loop.domain_code(sig0)
-    if code0 != DOMAIN_OK:
-        raw = RawResult(setup.t_out[:1], setup.y0[None, :], np.zeros(0), np.zeros((0, len(setup.y0))),
-                        STATUS_STOPPED, code0, 0.0, "none", SolverStats(rhs_evaluations=1))  # fmt: skip
-    else:
-        raw = integrate_setup(setup, engine or s.simulation.engine, progress)
-    t_int = time.perf_counter() - t0
+        sig0 = setup.loop.evaluate(0.0, setup.y0)
+    code0 = setup.loop.domain_code(sig0)
+    if code0 == DOMAIN_OK:
+        return None
+    return RawResult(setup.t_out[:1], setup.y0[None, :], np.zeros(0), np.zeros((0, len(setup.y0))),
+                     STATUS_STOPPED, code0, 0.0, "none", SolverStats(rhs_evaluations=1))  # fmt: skip
+
+
+def _signals(setup: Setup, raw: RawResult) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Every signal at the output samples and at the logged steps.
+
+    A plain closed loop is evaluated once over the samples and the steps together (the evaluation is row by
+    row, so the values are those of two separate calls); a sampled run's tau, f, f_e are the held inputs of
+    ``raw.held``, per call.
+    """
+    with np.errstate(all="ignore"):
+        if type(setup.loop) is not ClosedLoop:
+            return departed_signals(setup, raw), departed_signals(setup, raw, steps=True)
+        m = len(raw.t)
+        both = setup.loop.evaluate(np.concatenate([raw.t, raw.step_t]), np.concatenate([raw.y, raw.step_y]))
+    return {k: v[:m] for k, v in both.items()}, {k: v[m:] for k, v in both.items()}
+
+
+def run_from_raw(setup: Setup, raw: RawResult, integration_time_s: float, wall_start: float) -> Run:
+    """The :class:`Run` of an integration result: classification, signals, metrics, solver facts, provenance.
+
+    The one post-processing path of :func:`simulate_setup` and of the batch path :func:`simulate_many`.
+
+    Parameters
+    ----------
+    setup : Setup
+    raw : RawResult
+        From any engine (or :func:`start_result`).
+    integration_time_s : float
+        Time spent integrating (reported in ``solver``).
+    wall_start : float
+        ``time.perf_counter()`` when this run started (``wall_time_s`` is measured from there).
+    """
+    s = setup.scenario
     status, message, event = classify(setup, raw)
-    with np.errstate(all="ignore"):  # a sampled run's tau, f, f_e are the held inputs of raw.held
-        sig = departed_signals(setup, raw)
-        step_sig = departed_signals(setup, raw, steps=True)
+    sig, step_sig = _signals(setup, raw)
     data = signals_frame(raw.t, sig)
     steps = signals_frame(raw.step_t, step_sig)
     both = {k: np.concatenate([sig[k], step_sig[k]]) for k in sig}
     final = {k: v[-1] for k, v in sig.items()}
-    metrics = compute_metrics(both, loop.params.k_c, final)
-    wall = time.perf_counter() - t0
+    metrics = compute_metrics(both, setup.loop.params.k_c, final)
+    wall = time.perf_counter() - wall_start
     metrics.update(rhs_evaluations=raw.stats.rhs_evaluations, wall_time_s=wall)
-    solver = {"engine": raw.engine, **raw.stats.to_dict(), "integration_time_s": t_int, "wall_time_s": wall,
-              "t_end": raw.t_last}  # fmt: skip
+    solver = {"engine": raw.engine, **raw.stats.to_dict(), "integration_time_s": integration_time_s,
+              "wall_time_s": wall, "t_end": raw.t_last}  # fmt: skip
     run = Run(s, status, message, event, data, steps, metrics, solver, provenance(s), setup=setup)
     if s.departures.active:
         from blfrun.departures_report import run_report
 
         run.departures = run_report(setup, run, raw.held)
     return run
+
+
+def simulate_setup(
+    setup: Setup, engine: str | None = None, progress: Callable[[float], None] | None = None
+) -> Run:
+    """Simulate an already built set-up (see :func:`simulate`)."""
+    t0 = time.perf_counter()
+    raw = start_result(setup)
+    if raw is None:
+        raw = integrate_setup(setup, engine or setup.scenario.simulation.engine, progress)
+    return run_from_raw(setup, raw, time.perf_counter() - t0, t0)
+
+
+def simulate_many(setups: Sequence[Setup], workers: int | None = 1) -> list[Run]:
+    """Simulate many built set-ups: the compiled ones in one :func:`blfrun.engines.compiled.integrate_many` call.
+
+    A set-up the compiled engine cannot run (departures, ``engine = "reference"``, another robot) is simulated
+    on its own by :func:`simulate_setup`; a start outside the domain is not integrated. Every run is what
+    :func:`simulate_setup` gives for its set-up (the integration is deterministic, the post-processing is
+    :func:`run_from_raw`); only the timings differ (a batch's integration time is shared evenly).
+
+    Parameters
+    ----------
+    setups : sequence of Setup
+    workers : int, optional
+        Threads of the batch integration (default 1: a sweep's worker processes already use every core).
+    """
+    from blfrun.engines import select_engine
+    from blfrun.engines.compiled import COMPILED, integrate_many
+
+    t0 = time.perf_counter()
+    starts = [start_result(s) for s in setups]
+
+    def compiled(setup: Setup) -> bool:
+        try:
+            return select_engine(setup, setup.scenario.simulation.engine) is COMPILED
+        except ValueError:  # simulate_setup raises it for this run alone
+            return False
+
+    batch = [i for i, (s, r) in enumerate(zip(setups, starts, strict=True)) if r is None and compiled(s)]
+    raws: dict[int, RawResult] = {}
+    if batch:
+        for i, r in zip(batch, integrate_many([setups[i] for i in batch], workers), strict=True):
+            raws[i] = r
+    share = (time.perf_counter() - t0) / max(1, len(setups))
+    runs = []
+    for i, setup in enumerate(setups):
+        if i in raws or starts[i] is not None:
+            runs.append(run_from_raw(setup, raws.get(i) or starts[i], share, time.perf_counter() - share))
+        else:
+            runs.append(simulate_setup(setup))
+    return runs
 
 
 def simulate(

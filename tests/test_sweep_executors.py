@@ -28,21 +28,22 @@ controller.sigma = [0.01, 0.01, 0.5, 0.01]
 
 
 def raising_runner(task: Task):
-    """:func:`execute` with a ``simulate`` that raises inside the worker for σ = 0.5 (a bug in a run)."""
+    """:func:`execute` with a post-processing (``run_from_raw``, the simulation's last stage on every path) that
+    raises inside the worker for σ = 0.5 (a bug in a run)."""
     import blfrun.simulation as simulation
 
-    real = simulation.simulate
+    real = simulation.run_from_raw
 
-    def simulate(scenario, *a, **k):
-        if scenario.controller.sigma == 0.5:
+    def run_from_raw(setup, *a, **k):
+        if setup.scenario.controller.sigma == 0.5:
             raise RuntimeError("boom inside simulate")
-        return real(scenario, *a, **k)
+        return real(setup, *a, **k)
 
-    simulation.simulate = simulate
+    simulation.run_from_raw = run_from_raw
     try:
         return execute(task)
     finally:
-        simulation.simulate = real
+        simulation.run_from_raw = real
 
 
 def _mixed(tmp_path):

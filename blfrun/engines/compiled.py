@@ -76,11 +76,15 @@ def integrate_many(setups, workers: int | None = None, batch_log_rows: int = 65_
     ----------
     setups : sequence of Setup
     workers : int, optional
-        Threads to use (default: numba's default, the number of cores).
+        Threads to use (default: numba's default, the number of cores). With 1 the runs are integrated one
+        after the other in this thread, outside the parallel loop: a process that never starts numba's
+        thread pool (OpenMP) can still fork — a sweep's worker processes, or a process that starts a pool.
     batch_log_rows : int
         Step-log rows reserved per two-link run in the parallel loop (:func:`blfrun.engines.twolink.integrate_many`).
     """
     setups = list(setups)
+    if workers == 1:
+        return [_kernel(s).integrate(s) for s in setups]
     res: list[RawResult | None] = [None] * len(setups)
     groups: dict[object, list[int]] = {}
     for i, s in enumerate(setups):

@@ -42,6 +42,7 @@ from blfrun.scenario import Scenario
 __all__ = [
     "Task",
     "execute",
+    "execute_batch",
     "run_batch",
     "SerialExecutor",
     "LocalExecutor",
@@ -105,37 +106,77 @@ def execute(task: Task) -> tuple[dict, bytes | None]:
     (dict, bytes or None)
         The record for the store and the compact series (see :func:`blfrun.sweep.store.series_bytes`).
     """
-    from blfrun.simulation import simulate
+    return execute_batch([task])[0]
+
+
+def execute_batch(tasks: list[Task]) -> list[tuple[dict, bytes | None]]:
+    """Simulate a batch of tasks and evaluate their checks; never raises.
+
+    Every task is built first (a task that fails to build is an ``error`` record); the built ones are
+    integrated by :func:`blfrun.simulation.simulate_many` (the compiled ones in one
+    :func:`~blfrun.engines.compiled.integrate_many` call, the others one by one) and post-processed like
+    :func:`blfrun.simulate`. Should the batch call itself raise, each task is run again on its own, so only
+    the task that raises is an ``error``.
+    """
+    from blfrun.build import build
+    from blfrun.simulation import simulate_many
+
+    out: list[tuple[dict, bytes | None] | None] = [None] * len(tasks)
+    built: list[tuple[int, Any, float]] = []
+    for i, task in enumerate(tasks):
+        t0 = time.perf_counter()
+        fault_point("sweep.run")
+        try:
+            built.append((i, build(task.scenario), time.perf_counter() - t0))
+        except (Exception, SystemExit) as e:  # isolation: the sweep goes on, the row says what happened
+            out[i] = _failed(task, e, t0)
+    try:
+        runs = simulate_many([b[1] for b in built])
+    except (Exception, SystemExit):  # find the task that raises: each one alone
+        runs = None
+    for j, (i, setup, build_s) in enumerate(built):
+        t0 = time.perf_counter()
+        try:
+            run = runs[j] if runs is not None else simulate_many([setup])[0]
+            out[i] = _finish(tasks[i], run, build_s)
+        except (Exception, SystemExit) as e:
+            out[i] = _failed(tasks[i], e, t0)
+    return out  # type: ignore[return-value]
+
+
+def _failed(task: Task, e: BaseException, t0: float) -> tuple[dict, None]:
+    record, series = _error_record(task, type(e).__name__, f"{type(e).__name__}: {e}", traceback.format_exc())
+    record["wall_time_s"] = time.perf_counter() - t0
+    return record, series
+
+
+def _finish(task: Task, run: Any, build_s: float) -> tuple[dict, bytes | None]:
+    """The record (and compact series) of a simulated task, its checks evaluated; its wall time is its build,
+    its simulation (:func:`blfrun.simulation.run_from_raw`'s ``wall_time_s``), its checks and its series."""
     from blfrun.sweep.store import series_bytes
 
-    t0 = time.perf_counter()
-    fault_point("sweep.run")
+    t1 = time.perf_counter()
+    checks, checks_error = [], None
     try:
-        run = simulate(task.scenario)
-        t1 = time.perf_counter()
-        checks, checks_error = [], None
-        try:
-            checks = evaluate_checks(run) if task.checks else []
-        except Exception as e:  # a run the checks cannot judge keeps its result; the row says why
-            checks_error = f"{type(e).__name__}: {e}"
-        checks_time = time.perf_counter() - t1
-        record = {
-            **_base(task),
-            "status": run.status,
-            "message": run.message,
-            "event": run.event,
-            "metrics": {k: v for k, v in run.metrics.items() if k != "wall_time_s"},
-            "checks": checks,
-            "solver": {k: run.solver.get(k) for k in _SOLVER_KEYS},
-            "scenario_hash": run.provenance.get("scenario_hash"),
-            "checks_time_s": checks_time,
-            "checks_evaluated": task.checks,
-            "checks_error": checks_error,
-        }
-        series = series_bytes(run.data) if task.series else None
-    except (Exception, SystemExit) as e:  # isolation: the sweep goes on, the row says what happened
-        record, series = _error_record(task, type(e).__name__, f"{type(e).__name__}: {e}", traceback.format_exc())
-    record["wall_time_s"] = time.perf_counter() - t0
+        checks = evaluate_checks(run) if task.checks else []
+    except Exception as e:  # a run the checks cannot judge keeps its result; the row says why
+        checks_error = f"{type(e).__name__}: {e}"
+    checks_time = time.perf_counter() - t1
+    record = {
+        **_base(task),
+        "status": run.status,
+        "message": run.message,
+        "event": run.event,
+        "metrics": {k: v for k, v in run.metrics.items() if k != "wall_time_s"},
+        "checks": checks,
+        "solver": {k: run.solver.get(k) for k in _SOLVER_KEYS},
+        "scenario_hash": run.provenance.get("scenario_hash"),
+        "checks_time_s": checks_time,
+        "checks_evaluated": task.checks,
+        "checks_error": checks_error,
+    }
+    series = series_bytes(run.data) if task.series else None
+    record["wall_time_s"] = build_s + float(run.metrics.get("wall_time_s") or 0.0) + time.perf_counter() - t1
     return record, series
 
 
@@ -154,7 +195,8 @@ def _error_record(task: Task, kind: str, message: str, tb: str) -> tuple[dict, N
 
 def run_batch(tasks: list[Task], runner: Callable[[Task], tuple[dict, bytes | None]] | None = None) -> list:
     """Execute a batch of tasks in order (the unit of work sent to a worker)."""
-    runner = runner or execute
+    if runner is None:
+        return execute_batch(tasks)
     return [runner(t) for t in tasks]
 
 

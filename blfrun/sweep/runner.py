@@ -201,7 +201,7 @@ def run_sweep(
     *,
     report: bool = True,
     worst: int | None = None,
-    batch_size: int = 1,
+    batch_size: int | None = None,
     progress: bool = True,
     stream: IO[str] | None = None,
     runner: Any = None,
@@ -225,8 +225,9 @@ def run_sweep(
         Write ``report.html`` and its figures (and the run reports of the worst runs).
     worst : int, optional
         How many worst runs get a full run report (default: the sweep file's ``worst``).
-    batch_size : int
-        Runs per unit of work.
+    batch_size : int, optional
+        Runs per unit of work (integrated together, :func:`blfrun.sweep.executors.execute_batch`); default
+        :func:`auto_batch_size`.
     progress : bool
         Show the progress bar on ``stream`` (default stderr).
     runner : callable, optional
@@ -276,8 +277,16 @@ def run_sweep(
     return result
 
 
+MAX_BATCH = 16  # runs per unit of work: enough to share the batch call, few enough to keep progress and Ctrl-C prompt
+
+
+def auto_batch_size(tasks: int, workers: int) -> int:
+    """Runs per unit of work: ``tasks / (4 workers)`` (every worker gets several units), within [1, 16]."""
+    return max(1, min(MAX_BATCH, -(-tasks // (4 * max(1, workers)))))
+
+
 def _execute(
-    sweep: Sweep, store: ResultStore, ex: Executor, runs: list[RunSpec], keys: list[str], batch_size: int,
+    sweep: Sweep, store: ResultStore, ex: Executor, runs: list[RunSpec], keys: list[str], batch_size: int | None,
     runner: Any, progress: bool, stream: IO[str] | None,
 ) -> SweepResult:  # fmt: skip
     store.write_manifest(sweep, runs, keys)
@@ -291,7 +300,8 @@ def _execute(
         else:
             todo[k] = Task(k, r.scenario, sweep.file.series == "compact", sweep.file.checks)
     bar = Progress(len(todo) + len(done), f"sweep {sweep.name}", len(done), stream, enabled=progress)
-    outcome = run_tasks(list(todo.values()), ex, store.save, bar, batch_size, runner)
+    size = auto_batch_size(len(todo), ex.workers) if batch_size is None else batch_size
+    outcome = run_tasks(list(todo.values()), ex, store.save, bar, size, runner)
     try:
         before = (store.root / "results.csv").read_bytes()
     except OSError:
