@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-__all__ = ["SignalPack", "pack_signals", "run_signal", "signal", "signals_batch"]
+__all__ = ["SignalPack", "pack_signals", "run_signal", "signal", "signals_batch", "signal_batch"]
 
 
 class SignalPack(NamedTuple):
@@ -159,3 +159,15 @@ def signals_batch(S, t, n, out):
             out[1, k, i] = r[3 + i]
             out[2, k, i] = r[6 + i]
             out[3, k, i] = f[i]
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def signal_batch(S, t, n, out):
+    """Signal 0 of ``S`` with its two derivatives at the times ``t`` (m,) into ``out`` (3, m, n) (the compiled
+    path of :meth:`blfrun.signals.Signal.evaluate` on many times)."""
+    for k in range(t.shape[0]):
+        r = run_signal(S, 0, t[k], n, True)
+        for i in range(n):
+            out[0, k, i] = r[i]
+            out[1, k, i] = r[3 + i]
+            out[2, k, i] = r[6 + i]

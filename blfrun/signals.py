@@ -12,6 +12,7 @@ and its first and second time derivatives are exact.
 
 from __future__ import annotations
 
+import functools
 import math
 from bisect import bisect_right
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ import numpy as np
 __all__ = ["Channel", "Signal", "ScalarSignal", "MAX_DEGREE"]
 
 MAX_DEGREE = 5  # quintic pieces (minimum-jerk) are the highest order needed
+COMPILED_MIN_TIMES = 32  # from this many times on, Signal.evaluate calls the compiled evaluator
 
 
 @dataclass(frozen=True)
@@ -109,12 +111,29 @@ class Signal:
         return self + Signal(self.n, (Channel(np.zeros(0), np.zeros(1), poly, sin),))
 
     def evaluate(self, t: np.ndarray | float) -> np.ndarray:
-        """Value, first and second derivative at ``t``: shape (3, *t.shape, n)."""
+        """Value, first and second derivative at ``t``: shape (3, *t.shape, n).
+
+        Many times over 2 or 3 axes are evaluated by the compiled evaluator of the kernels
+        (:func:`blfrun.packed_signals.signal_batch`, Horner's scheme; the same values to rounding), a few
+        here in numpy.
+        """
         t = np.asarray(t, dtype=float)
+        if t.size >= COMPILED_MIN_TIMES and 2 <= self.n <= 3 and self.channels:
+            from blfrun.packed_signals import signal_batch
+
+            out = np.empty((3, t.size, self.n))
+            signal_batch(self._packed, np.ascontiguousarray(t.reshape(-1)), self.n, out)
+            return out.reshape(3, *t.shape, self.n)
         out = np.zeros((3, *t.shape, self.n))
         for c in self.channels:
             out += c.evaluate(t)
         return out
+
+    @functools.cached_property
+    def _packed(self):  # the SignalPack of this signal alone (cached: a signal is immutable)
+        from blfrun.packed_signals import pack_signals
+
+        return pack_signals([self], self.n)
 
     def value(self, t: np.ndarray | float) -> np.ndarray:
         """Value only, shape (*t.shape, n)."""
