@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -18,7 +19,8 @@ from blfrun.run import Run, provenance, signals_frame
 from blfrun.scenario import Scenario
 from blfrun.statuses import RunStatus
 
-__all__ = ["simulate", "simulate_setup", "simulate_many", "run_from_raw", "start_result", "classify"]
+__all__ = ["simulate", "simulate_setup", "simulate_many", "run_from_raw", "start_result", "classify",
+           "jit_timer", "JitClock"]
 
 
 def _closing_barrier(setup: Setup, raw: RawResult) -> tuple[int, float] | None:
@@ -87,6 +89,31 @@ def classify(setup: Setup, raw: RawResult) -> tuple[RunStatus, str, dict | None]
     return status, msg, {"time": t, "coordinate": coord, "kind": kind}
 
 
+class JitClock:
+    """Seconds spent in numba's compiler (compiling, or loading compiled code from its cache) inside
+    :func:`jit_timer`."""
+
+    seconds: float = 0.0
+
+
+@contextmanager
+def jit_timer() -> Iterator[JitClock]:
+    """Measure the time numba spends compiling in the block (its compiler lock held; read the clock after it).
+
+    Every compilation takes numba's global compiler lock, and numba announces each acquisition as the event
+    ``numba:compiler_lock``: the time the lock was held is the JIT time, which ``wall_time_s`` leaves out.
+    """
+    from numba.core import event
+
+    clock = JitClock()
+
+    def add(seconds: float) -> None:
+        clock.seconds += seconds
+
+    with event.install_timer("numba:compiler_lock", add):
+        yield clock
+
+
 def start_result(setup: Setup) -> RawResult | None:
     """The result of a run that cannot start (its initial state is outside the domain), else None."""
     with np.errstate(all="ignore"):
@@ -113,7 +140,9 @@ def _signals(setup: Setup, raw: RawResult) -> tuple[dict[str, np.ndarray], dict[
     return {k: v[:m] for k, v in both.items()}, {k: v[m:] for k, v in both.items()}
 
 
-def run_from_raw(setup: Setup, raw: RawResult, integration_time_s: float, wall_start: float) -> Run:
+def run_from_raw(
+    setup: Setup, raw: RawResult, integration_time_s: float, wall_start: float, compile_time_s: float = 0.0
+) -> Run:
     """The :class:`Run` of an integration result: classification, signals, metrics, solver facts, provenance.
 
     The one post-processing path of :func:`simulate_setup` and of the batch path :func:`simulate_many`.
@@ -126,20 +155,27 @@ def run_from_raw(setup: Setup, raw: RawResult, integration_time_s: float, wall_s
     integration_time_s : float
         Time spent integrating (reported in ``solver``).
     wall_start : float
-        ``time.perf_counter()`` when this run started (``wall_time_s`` is measured from there).
+        ``time.perf_counter()`` when this run started (``wall_time_s`` is measured from there, without the JIT
+        compilation).
+    compile_time_s : float
+        JIT compilation already spent on this run (:func:`jit_timer`); the post-processing's is added. When
+        the total is not zero it is reported as ``compile_time_s`` beside ``wall_time_s``.
     """
     s = setup.scenario
-    status, message, event = classify(setup, raw)
-    sig, step_sig = _signals(setup, raw)
-    data = signals_frame(raw.t, sig)
-    steps = signals_frame(raw.step_t, step_sig)
-    both = {k: np.concatenate([sig[k], step_sig[k]]) for k in sig}
-    final = {k: v[-1] for k, v in sig.items()}
-    metrics = compute_metrics(both, setup.loop.params.k_c, final)
-    wall = time.perf_counter() - wall_start
-    metrics.update(rhs_evaluations=raw.stats.rhs_evaluations, wall_time_s=wall)
-    solver = {"engine": raw.engine, **raw.stats.to_dict(), "integration_time_s": integration_time_s,
-              "wall_time_s": wall, "t_end": raw.t_last}  # fmt: skip
+    with jit_timer() as jit:
+        status, message, event = classify(setup, raw)
+        sig, step_sig = _signals(setup, raw)
+        data = signals_frame(raw.t, sig)
+        steps = signals_frame(raw.step_t, step_sig)
+        both = {k: np.concatenate([sig[k], step_sig[k]]) for k in sig}
+        final = {k: v[-1] for k, v in sig.items()}
+        metrics = compute_metrics(both, setup.loop.params.k_c, final)
+    compiled = compile_time_s + jit.seconds
+    wall = time.perf_counter() - wall_start - compiled
+    timing = {"wall_time_s": wall, **({"compile_time_s": compiled} if compiled > 0 else {})}
+    metrics.update(rhs_evaluations=raw.stats.rhs_evaluations, **timing)
+    solver = {"engine": raw.engine, **raw.stats.to_dict(), "integration_time_s": integration_time_s, **timing,
+              "t_end": raw.t_last}  # fmt: skip
     run = Run(s, status, message, event, data, steps, metrics, solver, provenance(s), setup=setup)
     if s.departures.active:
         from blfrun.departures_report import run_report
@@ -153,10 +189,11 @@ def simulate_setup(
 ) -> Run:
     """Simulate an already built set-up (see :func:`simulate`)."""
     t0 = time.perf_counter()
-    raw = start_result(setup)
-    if raw is None:
-        raw = integrate_setup(setup, engine or setup.scenario.simulation.engine, progress)
-    return run_from_raw(setup, raw, time.perf_counter() - t0, t0)
+    with jit_timer() as jit:
+        raw = start_result(setup)
+        if raw is None:
+            raw = integrate_setup(setup, engine or setup.scenario.simulation.engine, progress)
+    return run_from_raw(setup, raw, time.perf_counter() - t0 - jit.seconds, t0, jit.seconds)
 
 
 def simulate_many(setups: Sequence[Setup], workers: int | None = 1) -> list[Run]:
@@ -176,8 +213,6 @@ def simulate_many(setups: Sequence[Setup], workers: int | None = 1) -> list[Run]
     from blfrun.engines import select_engine
     from blfrun.engines.compiled import COMPILED, integrate_many
 
-    t0 = time.perf_counter()
-    starts = [start_result(s) for s in setups]
 
     def compiled(setup: Setup) -> bool:
         try:
@@ -185,16 +220,22 @@ def simulate_many(setups: Sequence[Setup], workers: int | None = 1) -> list[Run]
         except ValueError:  # simulate_setup raises it for this run alone
             return False
 
-    batch = [i for i, (s, r) in enumerate(zip(setups, starts, strict=True)) if r is None and compiled(s)]
+    t0 = time.perf_counter()
     raws: dict[int, RawResult] = {}
-    if batch:
-        for i, r in zip(batch, integrate_many([setups[i] for i in batch], workers), strict=True):
-            raws[i] = r
-    share = (time.perf_counter() - t0) / max(1, len(setups))
+    with jit_timer() as jit:  # charged to the first run
+        starts = [start_result(s) for s in setups]
+        batch = [i for i, (s, r) in enumerate(zip(setups, starts, strict=True)) if r is None and compiled(s)]
+        if batch:
+            for i, r in zip(batch, integrate_many([setups[i] for i in batch], workers), strict=True):
+                raws[i] = r
+    share = (time.perf_counter() - t0 - jit.seconds) / max(1, len(setups))
     runs = []
     for i, setup in enumerate(setups):
+        jit_s = jit.seconds if i == 0 else 0.0
         if i in raws or starts[i] is not None:
-            runs.append(run_from_raw(setup, raws.get(i) or starts[i], share, time.perf_counter() - share))
+            raw = raws[i] if i in raws else starts[i]
+            assert raw is not None
+            runs.append(run_from_raw(setup, raw, share, time.perf_counter() - share - jit_s, jit_s))
         else:
             runs.append(simulate_setup(setup))
     return runs

@@ -88,3 +88,37 @@ def test_summary_keys_are_unchanged():
     keys = list(run.summary())
     assert keys[-4:] == ["theory", "checks", "verdict", "scenario"] and run.summary()["status"] == "ok"
     assert isinstance(run.summary()["verdict"]["as_expected"], bool)
+
+
+def test_jit_timer_measures_a_compilation():
+    from numba import njit
+
+    from blfrun.simulation import jit_timer
+
+    @njit
+    def fresh(x):  # a new dispatcher: its first call compiles
+        return x + 1.5
+
+    with jit_timer() as jit:
+        assert fresh(1.0) == 2.5
+    assert jit.seconds > 0
+    with jit_timer() as again:
+        fresh(2.0)
+    assert again.seconds == 0.0
+
+
+def test_compile_time_is_stated_and_left_out_of_the_wall_time():
+    import time
+
+    from blfrun.build import build
+    from blfrun.engines import integrate_setup
+    from blfrun.simulation import run_from_raw, simulate_setup
+
+    setup = build(make_scenario(simulation={"duration": 0.5, "output_dt": 0.05}))
+    warm = simulate_setup(setup)
+    assert "compile_time_s" not in simulate_setup(setup).solver  # warm: nothing compiled
+    raw = integrate_setup(setup)
+    t0 = time.perf_counter() - 1.0  # as if this run had started 1 s ago, 0.75 s of it compiling
+    run = run_from_raw(setup, raw, 0.25, t0, compile_time_s=0.75)
+    assert run.solver["compile_time_s"] == run.metrics["compile_time_s"] >= 0.75
+    assert 0.25 <= run.solver["wall_time_s"] == run.metrics["wall_time_s"] < 0.25 + warm.solver["wall_time_s"] + 1.0

@@ -32,6 +32,9 @@ force.amplitude = {{ low = 0.25, high = 1.5, multiply = true, name = "force_scal
 """
 
 
+TIMES = ("wall_time_s", "compile_time_s")
+
+
 def _sweep(tmp_path):
     header = HEADER.replace("checks = false", "checks = true").replace("duration = 1.0", "duration = 2.0")
     path = write_sweep(tmp_path, RANDOM, name="batch", header=header)
@@ -51,7 +54,7 @@ def test_every_row_of_a_batched_sweep_equals_the_single_run(tmp_path):
         single = blfrun.simulate(r.scenario)
         check_run(single)
         assert (rec["status"], rec["message"], rec["event"]) == (single.status, single.message, single.event)
-        want = {k: v for k, v in single.metrics.items() if k != "wall_time_s"}
+        want = {k: v for k, v in single.metrics.items() if k not in TIMES}
         assert rec["metrics"] == json.loads(json.dumps(want, default=float))  # bit for bit (JSON keeps every digit)
         assert [(c["name"], c["status"], c["value"]) for c in rec["checks"]] == [
             (c.name, str(c.status), _scalar(c.value)) for c in single.checks
@@ -74,7 +77,7 @@ def test_a_row_equals_blfrun_simulate_on_the_command_line(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     rec = _record(res, 2)
     assert summary["provenance"]["scenario_hash"] == rec["scenario_hash"]  # the same scenario
-    assert {k: v for k, v in summary["metrics"].items() if k != "wall_time_s"} == rec["metrics"]
+    assert {k: v for k, v in summary["metrics"].items() if k not in TIMES} == rec["metrics"]
     assert [(c["name"], c["status"]) for c in summary["checks"]] == [(c["name"], c["status"]) for c in rec["checks"]]
 
 
@@ -100,7 +103,7 @@ def test_simulate_many_equals_simulate_setup_for_every_kind_of_run():
 
 
 def _metrics_text(run) -> str:
-    return json.dumps({k: v for k, v in run.metrics.items() if k != "wall_time_s"}, sort_keys=True, default=float)
+    return json.dumps({k: v for k, v in run.metrics.items() if k not in TIMES}, sort_keys=True, default=float)
 
 
 def test_auto_batch_size_gives_every_worker_several_units():

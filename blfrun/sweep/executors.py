@@ -167,7 +167,7 @@ def _finish(task: Task, run: Any, build_s: float) -> tuple[dict, bytes | None]:
         "status": run.status,
         "message": run.message,
         "event": run.event,
-        "metrics": {k: v for k, v in run.metrics.items() if k != "wall_time_s"},
+        "metrics": {k: v for k, v in run.metrics.items() if k not in ("wall_time_s", "compile_time_s")},
         "checks": checks,
         "solver": {k: run.solver.get(k) for k in _SOLVER_KEYS},
         "scenario_hash": run.provenance.get("scenario_hash"),
@@ -177,6 +177,8 @@ def _finish(task: Task, run: Any, build_s: float) -> tuple[dict, bytes | None]:
     }
     series = series_bytes(run.data) if task.series else None
     record["wall_time_s"] = build_s + float(run.metrics.get("wall_time_s") or 0.0) + time.perf_counter() - t1
+    if "compile_time_s" in run.metrics:  # the first runs of a worker: its JIT compilation, left out of wall_time_s
+        record["compile_time_s"] = run.metrics["compile_time_s"]
     return record, series
 
 
