@@ -1,10 +1,23 @@
 """Speed benchmarks of issue 6: prints a table (target, baseline, blfrun, ratio, max deviation) and exits 1
 when a target is missed.
 
-    python benchmarks/run.py            # every target (a few minutes)
-    python benchmarks/run.py 1 2 5      # selected targets
+    python benchmarks/run.py            # every target (several minutes)
+    python benchmarks/run.py 7 9        # selected targets
 
-Targets (all ratios measured in this process, against benchmarks/baseline.py on the same machine):
+Targets (all ratios measured in this process, against benchmarks/baseline.py on the same machine).
+
+The user paths (issue 11), end to end, each as a ratio to the baseline's time for the same simulated work:
+
+7. ``blfrun.simulate(scenario)`` (the library call, warm: load, build, integrate, signals, metrics) ≥ 800×;
+8. ``blfrun simulate scenarios/paper.toml`` on the command line (subprocess, warm cache), with and without the
+   report (≤ 1 s with it);
+9. ``blfrun sweep benchmarks/sweeps/random256.toml --no-report``: 256 paper runs with random θ̂(0) and force
+   amplitude, checks included, ≥ 100 runs/s on 2 cores (≥ 700×);
+10. the Remark 1 sweep (scenarios/sweeps/remark1.toml, 1922 runs of 12 s) with its report, ≤ 15 s;
+11. peak RSS over ``benchmarks/sweeps/memory2000.toml`` (2000 runs, results on disk): flat, ≤ 50 MB growth.
+
+The kernel alone (secondary rows):
+
 1. single warm paper run ≥ 300× the baseline (stretch 800×), within 1e-6 m of DOP853 (rtol 1e-10) in x;
 2. 256 paper runs, force scale in [0, 3], in ≤ 3 s wall on 2 cores and ≥ 1000× the baseline's sequential
    throughput (baseline timed on a few runs and extrapolated);
@@ -232,14 +245,132 @@ def memory_child(n_runs=1000, batch=64):
                       "peak": [r[1] for r in rss]}))  # fmt: skip
 
 
+# --- the user paths (issue 11) --------------------------------------------------------------------------------
+RANDOM256 = HERE / "sweeps" / "random256.toml"
+MEMORY2000 = HERE / "sweeps" / "memory2000.toml"
+REMARK1 = ROOT / "scenarios" / "sweeps" / "remark1.toml"
+_BASE: dict[str, float] = {}
+
+
+def paper_baseline() -> float:
+    """The baseline's time for the paper run (best of two), measured once in this process."""
+    if "paper" not in _BASE:
+        s = build(blfrun.load_scenario(PAPER))
+        _BASE["paper"] = min(baseline.run_baseline(s)[1] for _ in range(2))
+    return _BASE["paper"]
+
+
+def sweep_baseline(sweep_file: Path, probes: int = 3) -> float:
+    """The baseline's time for every run of a sweep, extrapolated from ``probes`` runs spread over it."""
+    from blfrun.sweep.spec import load_sweep
+
+    runs = load_sweep(sweep_file).expand()
+    idx = np.linspace(0, len(runs) - 1, probes).astype(int)
+    times = [baseline.run_baseline(build(runs[i].scenario))[1] for i in idx]
+    return float(np.mean(times)) * len(runs)
+
+
+def target7():
+    sc = blfrun.load_scenario(PAPER)
+    blfrun.simulate(sc)  # warm
+    t_ours = best_of(lambda: blfrun.simulate(blfrun.load_scenario(PAPER)), 5)
+    t_kernel = best_of(lambda: kernel.integrate(build(sc)), 5)
+    t_base = paper_baseline()
+    ratio = t_base / t_ours
+    row("7 blfrun.simulate(paper), library, warm", f"{t_base:.2f} s", f"{t_ours * 1e3:.1f} ms",
+        f"{ratio:.0f}× (≥800)", f"{t_ours / t_kernel:.1f}× the kernel ({t_kernel * 1e3:.1f} ms with build)",
+        ratio >= 800)  # fmt: skip
+
+
+def target8():
+    t_base = paper_baseline()
+    with tempfile.TemporaryDirectory() as tmp:
+        cli("simulate", str(PAPER), "--out", str(Path(tmp) / "warmup"), "--no-report")  # the numba cache warm
+        t_plain = cli("simulate", str(PAPER), "--out", str(Path(tmp) / "plain"), "--no-report", n=2)
+        t_report = cli("simulate", str(PAPER), "--out", str(Path(tmp) / "report"), n=1)
+    row("8 blfrun simulate paper.toml --no-report (CLI)", f"{t_base:.2f} s", f"{t_plain:.2f} s",
+        f"{t_base / t_plain:.1f}×", "-", True)  # fmt: skip
+    row("8 blfrun simulate paper.toml with the report (CLI)", f"{t_base:.2f} s", f"{t_report:.2f} s",
+        f"{t_base / t_report:.1f}×", "≤1 s", t_report <= 1.0)  # fmt: skip
+
+
+def target9():
+    t_base = sweep_baseline(RANDOM256)
+    with tempfile.TemporaryDirectory() as tmp:
+        t = cli("sweep", str(RANDOM256), "--out", str(Path(tmp) / "s"), "--no-report")
+        import pandas as pd
+
+        df = pd.read_csv(Path(tmp) / "s" / "results.csv")
+    counts = df["status"].value_counts().to_dict()
+    checks = [c for c in df.columns if c.startswith("check:")]
+    rate = len(df) / t
+    print(f"    statuses {counts}; {len(checks)} checks per run; baseline extrapolated from 3 runs")
+    row("9 blfrun sweep random256 --no-report (CLI)", f"{t_base:.0f} s", f"{t:.1f} s ({rate:.0f} runs/s)",
+        f"{t_base / t:.0f}× (≥700)", "checks included", rate >= 100)  # fmt: skip
+
+
+def target10():
+    t_base = sweep_baseline(REMARK1)
+    with tempfile.TemporaryDirectory() as tmp:
+        t = cli("sweep", str(REMARK1), "--out", str(Path(tmp) / "r1"))
+    row("10 Remark 1 sweep (1922 runs) with its report (CLI)", f"{t_base:.0f} s", f"{t:.1f} s",
+        f"{t_base / t:.0f}×", "≤15 s", t <= 15.0)  # fmt: skip
+
+
+def _tree_rss_mb(pid: int) -> float:
+    """VmRSS of a process and of all its descendants, in MB (Linux /proc)."""
+    total, todo = 0.0, [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            with open(f"/proc/{p}/status") as f:
+                rss = next((ln for ln in f if ln.startswith("VmRSS:")), "VmRSS: 0 kB")
+            total += int(rss.split()[1]) / 1024
+            for task in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{task}/children") as f:
+                    todo.extend(int(c) for c in f.read().split())
+        except (OSError, ValueError):
+            continue
+    return total
+
+
+def target11():
+    """``blfrun sweep`` of 2000 runs in a subprocess; the RSS of it and its workers sampled every 0.25 s."""
+    with tempfile.TemporaryDirectory() as tmp:
+        exe = Path(sys.executable).with_name("blfrun")
+        cmd = [str(exe) if exe.exists() else sys.executable, *([] if exe.exists() else ["-m", "blfrun.cli"]),
+               "sweep", str(MEMORY2000), "--out", str(Path(tmp) / "m"), "--no-report"]  # fmt: skip
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        samples = []
+        while proc.poll() is None:
+            samples.append((time.perf_counter() - t0, _tree_rss_mb(proc.pid)))
+            time.sleep(0.25)
+        err = proc.stderr.read() if proc.stderr else ""
+        wall = time.perf_counter() - t0
+        if proc.returncode != 0:
+            raise RuntimeError(f"memory sweep failed ({proc.returncode}): {err[-2000:]}")
+    # growth: the peak of the last quarter over the peak of the first quarter after start-up (workers started)
+    rss = np.array([m for _, m in samples])
+    q = max(1, len(rss) // 4)
+    early, late = rss[q : 2 * q].max(), rss[-q:].max()
+    print(f"    RSS (sweep process + workers) over {wall:.0f} s: start {rss[0]:.0f}, after start-up {early:.0f}, "
+          f"last quarter peak {late:.0f}, overall peak {rss.max():.0f} MB")
+    row("11 memory, 2000-run sweep (CLI)", "-", f"peak RSS {early:.0f} → {late:.0f} MB", "-",
+        "flat (≤ 50 MB growth)", late - early <= 50)  # fmt: skip
+
+
 def main(argv):
     import numba
 
-    sel = set(argv) or {"1", "2", "3", "4", "5", "6"}
+    sel = set(argv) or {"7", "8", "9", "10", "11", "1", "2", "3", "4", "5", "6"}
     info = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
     model = next((ln.split(":", 1)[1].strip() for ln in info.splitlines() if ln.startswith("Model name")), "?")
     print(f"machine: {model}, {os.cpu_count()} cores; numba {numba.__version__}, numpy {np.__version__}; "
           f"load average at start {os.getloadavg()[0]:.2f}")
+    for k, fn in (("7", target7), ("8", target8), ("9", target9), ("10", target10), ("11", target11)):
+        if k in sel:  # the user paths first
+            fn()
     t_base = target1() if "1" in sel else None
     if "2" in sel:
         target2(t_base)
