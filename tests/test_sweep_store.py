@@ -11,7 +11,7 @@ from sweep_helpers import HEADER, comparable, write_sweep
 import blfrun.simulation
 from blfrun.errors import BlfrunError
 from blfrun.sweep import run_sweep
-from blfrun.sweep.store import load_series
+from blfrun.sweep.store import ResultStore, series_arrays, series_bytes
 
 GRID = """
 [grid]
@@ -22,15 +22,16 @@ force.amplitude = { values = [0.5, 2.0], multiply = true, name = "force_scale" }
 
 @pytest.fixture
 def count_simulations(monkeypatch):
-    """Count the simulations run in this process (the serial executor runs them here)."""
+    """Count the simulations run in this process (the serial executor runs them here; every path ends in
+    ``run_from_raw``)."""
     calls = []
-    real = blfrun.simulation.simulate
+    real = blfrun.simulation.run_from_raw
 
-    def counting(scenario, *a, **k):
-        calls.append(scenario.name)
-        return real(scenario, *a, **k)
+    def counting(setup, *a, **k):
+        calls.append(setup.scenario.name)
+        return real(setup, *a, **k)
 
-    monkeypatch.setattr(blfrun.simulation, "simulate", counting)
+    monkeypatch.setattr(blfrun.simulation, "run_from_raw", counting)
     return calls
 
 
@@ -79,8 +80,9 @@ def test_results_csv_has_one_row_per_run_with_values_status_metrics_checks(tmp_p
     assert df.loc[df["status"] == "ok", "check:theorem-1-ii"].eq("passed").all()
     if (res.out_dir / "results.parquet").is_file():
         pd.testing.assert_frame_equal(pd.read_parquet(res.out_dir / "results.parquet"), res.table)
-    series = load_series(res.out_dir / "series" / f"{df['key'][0]}.npz")
+    series = ResultStore(res.out_dir).load_series(df["key"][0])
     assert series["t"][-1] == pytest.approx(1.0) and series["x_1"].dtype.name == "float32"
+    assert list((res.out_dir / "series").glob("part-*.parquet")) and not list((res.out_dir / "series").glob("*.npz"))
 
 
 def test_a_record_on_disk_is_complete_and_keyed_by_content(tmp_path):
@@ -178,3 +180,18 @@ def test_a_no_report_run_marks_the_earlier_report_stale(tmp_path):
     again = run_sweep(write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0, 0.01]\n", "s"), out, "serial", worst=0,
                       progress=False)  # fmt: skip
     assert again.report is not None and STALE_MARK not in (out / "report.html").read_text()
+
+
+def test_series_of_a_store_written_per_run_before_the_columnar_files_are_still_read(tmp_path):
+    """A store from before the part files (one series/<key>.npz per run) resumes: its series are found."""
+    import numpy as np
+
+    data = pd.DataFrame({"t": np.linspace(0.0, 1.0, 1001), "x_1": np.linspace(0.0, 0.1, 1001), "V_2": np.ones(1001)})
+    store = ResultStore(tmp_path / "old")
+    (store.series).mkdir(parents=True)
+    store.series_path("k0").write_bytes(series_bytes(series_arrays(data)))
+    old = store.load_series("k0")
+    assert len(old["t"]) == 500 and old["t"][-1] == 1.0 and old["x_1"].dtype.name == "float32"
+    store.save_batch([({"key": "k1", "status": "ok"}, series_arrays(data)), ({"key": "k2", "status": "ok"}, None)])
+    assert np.array_equal(store.load_series("k1")["x_1"], old["x_1"]) and store.load_series("k2") is None
+    assert store.load("k1")["status"] == "ok" and store.load("k2") is not None

@@ -33,11 +33,14 @@ import traceback
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 from blfrun.errors import BlfrunError
 from blfrun.io import fault_point
 from blfrun.scenario import Scenario
+
+if TYPE_CHECKING:
+    from blfrun.sweep.store import Series
 
 __all__ = [
     "Task",
@@ -98,18 +101,18 @@ def _scalar(value: Any) -> float | str | None:
         return str(value)
 
 
-def execute(task: Task) -> tuple[dict, bytes | None]:
+def execute(task: Task) -> tuple[dict, Series | None]:
     """Simulate one task and evaluate its checks; never raises.
 
     Returns
     -------
     (dict, bytes or None)
-        The record for the store and the compact series (see :func:`blfrun.sweep.store.series_bytes`).
+        The record for the store and the compact series (see :func:`blfrun.sweep.store.series_arrays`).
     """
     return execute_batch([task])[0]
 
 
-def execute_batch(tasks: list[Task]) -> list[tuple[dict, bytes | None]]:
+def execute_batch(tasks: list[Task]) -> list[tuple[dict, Series | None]]:
     """Simulate a batch of tasks and evaluate their checks; never raises.
 
     Every task is built first (a task that fails to build is an ``error`` record); the built ones are
@@ -121,7 +124,7 @@ def execute_batch(tasks: list[Task]) -> list[tuple[dict, bytes | None]]:
     from blfrun.build import build
     from blfrun.simulation import simulate_many
 
-    out: list[tuple[dict, bytes | None] | None] = [None] * len(tasks)
+    out: list[tuple[dict, Series | None] | None] = [None] * len(tasks)
     built: list[tuple[int, Any, float]] = []
     for i, task in enumerate(tasks):
         t0 = time.perf_counter()
@@ -150,10 +153,10 @@ def _failed(task: Task, e: BaseException, t0: float) -> tuple[dict, None]:
     return record, series
 
 
-def _finish(task: Task, run: Any, build_s: float) -> tuple[dict, bytes | None]:
+def _finish(task: Task, run: Any, build_s: float) -> tuple[dict, Series | None]:
     """The record (and compact series) of a simulated task, its checks evaluated; its wall time is its build,
     its simulation (:func:`blfrun.simulation.run_from_raw`'s ``wall_time_s``), its checks and its series."""
-    from blfrun.sweep.store import series_bytes
+    from blfrun.sweep.store import series_arrays
 
     t1 = time.perf_counter()
     checks, checks_error = [], None
@@ -175,7 +178,7 @@ def _finish(task: Task, run: Any, build_s: float) -> tuple[dict, bytes | None]:
         "checks_evaluated": task.checks,
         "checks_error": checks_error,
     }
-    series = series_bytes(run.data) if task.series else None
+    series = series_arrays(run.data) if task.series else None
     record["wall_time_s"] = build_s + float(run.metrics.get("wall_time_s") or 0.0) + time.perf_counter() - t1
     if "compile_time_s" in run.metrics:  # the first runs of a worker: its JIT compilation, left out of wall_time_s
         record["compile_time_s"] = run.metrics["compile_time_s"]
@@ -195,7 +198,7 @@ def _error_record(task: Task, kind: str, message: str, tb: str) -> tuple[dict, N
     return record, None
 
 
-def run_batch(tasks: list[Task], runner: Callable[[Task], tuple[dict, bytes | None]] | None = None) -> list:
+def run_batch(tasks: list[Task], runner: Callable[[Task], tuple[dict, Series | None]] | None = None) -> list:
     """Execute a batch of tasks in order (the unit of work sent to a worker)."""
     if runner is None:
         return execute_batch(tasks)
@@ -720,10 +723,11 @@ def _batches(tasks: list[Task], size: int) -> Iterable[_Batch]:
 def run_tasks(
     tasks: list[Task],
     executor: Executor,
-    save: Callable[[dict, bytes | None], None],
+    save: Callable[[dict, Any], None],
     progress: Progress | None = None,
     batch_size: int = 1,
-    runner: Callable[[Task], tuple[dict, bytes | None]] | None = None,
+    runner: Callable[[Task], tuple[dict, Any]] | None = None,
+    save_batch: Callable[[list[tuple[dict, Any]]], None] | None = None,
 ) -> Outcome:
     """Execute tasks on an executor, saving each record as it arrives.
 
@@ -733,12 +737,15 @@ def run_tasks(
     executor : executor
         Entered and left here.
     save : callable
-        ``save(record, series)``, called in this process for every finished run.
+        ``save(record, series)``, called in this process for every finished run (unless ``save_batch``).
     progress : Progress, optional
     batch_size : int
         Runs per unit of work sent to a worker.
     runner : callable, optional
         Replaces :func:`execute` (must be picklable for a pool: a module-level function).
+    save_batch : callable, optional
+        ``save_batch([(record, series), …])``, called instead of ``save`` once per finished unit of work (the
+        store writes a batch's series as one columnar file).
 
     Returns
     -------
@@ -750,8 +757,11 @@ def run_tasks(
     pending: deque[_Batch] = deque(_batches(tasks, max(1, batch_size)))
 
     def finish(results: list) -> None:
+        if save_batch is not None:
+            save_batch(results)
         for record, series in results:
-            save(record, series)
+            if save_batch is None:
+                save(record, series)
             out.executed += 1
             out.statuses[record["status"]] = out.statuses.get(record["status"], 0) + 1
             if progress is not None:

@@ -301,7 +301,7 @@ def _execute(
             todo[k] = Task(k, r.scenario, sweep.file.series == "compact", sweep.file.checks)
     bar = Progress(len(todo) + len(done), f"sweep {sweep.name}", len(done), stream, enabled=progress)
     size = auto_batch_size(len(todo), ex.workers) if batch_size is None else batch_size
-    outcome = run_tasks(list(todo.values()), ex, store.save, bar, size, runner)
+    outcome = run_tasks(list(todo.values()), ex, store.save, bar, size, runner, save_batch=store.save_batch)
     try:
         before = (store.root / "results.csv").read_bytes()
     except OSError:

@@ -5,14 +5,18 @@ Layout of a sweep folder::
     sweep.json                  the expanded plan: axes, and per run its index, key, label and swept values
     validated.json              keys whose scenarios passed the build-time checks (skipped on resume)
     records/<key>.json          one finished run: status, message, event, metrics, checks, solver facts
-    series/<key>.npz            its key signals, compact (≤ 500 float32 samples), when the sweep keeps them
+    series/part-<id>.parquet    the key signals of a batch of runs, compact (≤ 500 float32 samples each), one row
+                                per sample with the run's ``key``, when the sweep keeps them (one columnar file
+                                per unit of work; without pyarrow, and in stores written before, one
+                                series/<key>.npz per run — both are read)
     results.csv, results.parquet  one row per run of the plan (written at the end, and on Ctrl-C)
 
 The key of a run is a hash of its resolved scenario's content hash and the blfrun version, so the same
 scenario in another sweep, or in an edited version of this one, is found again: a rerun skips every run
 whose record exists (resume) and a changed axis only runs the new points. A record is written after its
-series, each by an atomic rename, so a record on disk always describes a complete run. Runs that raised an
-exception (status ``error``) are recorded on their row but retried by the next invocation.
+series (the batch's part file), each by an atomic rename, so a record on disk always describes a complete
+run. Runs that raised an exception (status ``error``) are recorded on their row but retried by the next
+invocation.
 """
 
 from __future__ import annotations
@@ -35,7 +39,8 @@ if TYPE_CHECKING:
     from blfrun.scenario import Scenario
     from blfrun.sweep.spec import RunSpec, Sweep
 
-__all__ = ["ResultStore", "run_key", "results_frame", "series_bytes", "load_series", "SERIES_COLUMNS"]
+__all__ = ["ResultStore", "run_key", "results_frame", "series_arrays", "series_bytes", "load_series",
+           "SERIES_COLUMNS", "Series"]
 
 RECORD_FORMAT = 1
 RETRIED = ("error",)  # statuses a rerun does not count as finished
@@ -53,16 +58,32 @@ def run_key(scenario: Scenario) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
-def series_bytes(data: pd.DataFrame) -> bytes:
-    """The key signals of a run's time series as a compressed ``.npz`` (float32, ≤ 500 samples + the last)."""
+Series = dict[str, np.ndarray]  # a run's compact series: column name → float32 samples
+
+
+def series_arrays(data: pd.DataFrame) -> Series:
+    """The key signals of a run's time series, compact: float32, ≤ 500 samples + the last."""
     cols = ["t"] + [c for c in data.columns if c.rsplit("_", 1)[0] in SERIES_COLUMNS] + ["V_2"]
     cols = [c for c in cols if c in data.columns]
     n = len(data)
     idx = np.unique(np.append(np.linspace(0, n - 1, min(n, SERIES_SAMPLES)).astype(int), n - 1)) if n else []
+    return {c: data[c].to_numpy()[idx].astype(np.float32) for c in cols}
+
+
+def series_bytes(series: Series) -> bytes:
+    """A compact series as a compressed ``.npz`` (the per-run format without pyarrow)."""
     buf = io.BytesIO()
-    arrays = {c: data[c].to_numpy()[idx].astype(np.float32) for c in cols}
-    np.savez_compressed(buf, **arrays)
+    np.savez_compressed(buf, **series)
     return buf.getvalue()
+
+
+def _parquet() -> Any:
+    try:
+        import pyarrow
+        import pyarrow.parquet
+    except ImportError:
+        return None
+    return pyarrow
 
 
 def load_series(path: Path) -> dict[str, np.ndarray]:
@@ -90,8 +111,22 @@ class ResultStore:
         return self.records / f"{key}.json"
 
     def series_path(self, key: str) -> Path:
-        """Where the compact series of ``key`` lives."""
+        """Where the compact series of ``key`` lives in the per-run format (``.npz``)."""
         return self.series / f"{key}.npz"
+
+    def load_series(self, key: str) -> Series | None:
+        """The compact series of ``key`` (from the batch's columnar part file, or a per-run ``.npz``), or None."""
+        path = self.series_path(key)
+        if path.is_file():
+            return load_series(path)
+        pa = _parquet()
+        parts = sorted(self.series.glob("part-*.parquet")) if pa is not None and self.series.is_dir() else []
+        for part in parts:
+            table = pa.parquet.read_table(part, filters=[("key", "=", key)])
+            if table.num_rows:
+                return {c: table[c].to_numpy().astype(np.float32) for c in table.column_names
+                        if c != "key" and table[c].null_count < table.num_rows}  # fmt: skip
+        return None
 
     def load(self, key: str) -> dict | None:
         """The record of ``key``, or None when there is none (or it is unreadable: it is then rerun)."""
@@ -121,12 +156,28 @@ class ResultStore:
         if new:
             atomic_write_json(self.root / "validated.json", sorted(self.validated() | new))
 
-    def save(self, record: dict, series: bytes | None = None) -> None:
+    def save(self, record: dict, series: Series | None = None) -> None:
         """Write a run's series (if any), then its record; both atomically."""
-        key = record["key"]
-        if series is not None:
-            atomic_write_bytes(self.series_path(key), series)
-        atomic_write_json(self.record_path(key), {"record_format": RECORD_FORMAT, **record})
+        self.save_batch([(record, series)])
+
+    def save_batch(self, results: list[tuple[dict, Series | None]]) -> None:
+        """Write a batch of runs: their series in one columnar part file (one ``.npz`` each without pyarrow),
+        then their records; every file atomically."""
+        with_series = [(rec["key"], ser) for rec, ser in results if ser is not None]
+        pa = _parquet()
+        if with_series and pa is not None:
+            keys = sorted(k for k, _ in with_series)
+            part = hashlib.sha256("|".join(keys).encode()).hexdigest()[:16]
+            tables = [pa.table({"key": pa.array([k] * len(next(iter(ser.values()), ())), pa.string()), **ser})
+                      for k, ser in with_series]  # fmt: skip
+            buf = pa.BufferOutputStream()
+            pa.parquet.write_table(pa.concat_tables(tables, promote_options="default"), buf)
+            atomic_write_bytes(self.series / f"part-{part}.parquet", buf.getvalue().to_pybytes())
+        elif with_series:
+            for key, ser in with_series:
+                atomic_write_bytes(self.series_path(key), series_bytes(ser))
+        for record, _ in results:
+            atomic_write_json(self.record_path(record["key"]), {"record_format": RECORD_FORMAT, **record})
 
     def write_manifest(self, sweep: Sweep, runs: list[RunSpec], keys: list[str]) -> None:
         """``sweep.json``: the axes and the expanded plan."""
