@@ -7,6 +7,7 @@ outside the box (36), an unreachable initial position) are :class:`ScenarioError
 from __future__ import annotations
 
 import functools
+import json
 import os
 import sys
 from collections.abc import Iterator
@@ -135,6 +136,24 @@ def check_box_regular(s: Scenario, robot: Robot, origin: np.ndarray, k_c: np.nda
             + f") near base-frame point {np.round(x, 6).tolist()} m, q = {np.round(qs[j], 6).tolist()} rad; {where}"))
 
 
+_REGULAR_BOXES: dict[str, None] = {}  # content keys of boxes found regular in this process (oldest out first)
+
+
+def _check_box_regular_once(s: Scenario, robot: Robot, origin: np.ndarray, k_c: np.ndarray, q0: np.ndarray) -> None:
+    """:func:`check_box_regular`, skipped for a box already found regular with the same robot, origin, k_c and
+    q(0) (the scenarios of a sweep over gains, forces or estimates share it; ~1 ms of SVDs per build)."""
+    from blfrun.scenario import file_digests
+
+    key = "|".join([s.robot.model_dump_json(), str(s.base_dir), json.dumps(file_digests(s), sort_keys=True),
+                    *(np.asarray(a, dtype=float).tobytes().hex() for a in (origin, k_c, q0))])  # fmt: skip
+    if key in _REGULAR_BOXES:
+        return
+    check_box_regular(s, robot, origin, k_c, q0)
+    if len(_REGULAR_BOXES) >= 256:
+        _REGULAR_BOXES.pop(next(iter(_REGULAR_BOXES)))
+    _REGULAR_BOXES[key] = None
+
+
 def _initial_joints(s: Scenario, robot: Robot, origin: np.ndarray, shift: np.ndarray) -> np.ndarray:
     init = s.initial
     if init.x is not None:
@@ -238,7 +257,7 @@ def build(s: Scenario) -> Setup:
             f"x(0) = {np.round(x0 + shift, 9).tolist()} m is outside the box: |x_{i + 1}(0)| = {abs(x0[i]):.6g} "
             f"≥ k_c = {k_c[i]:.6g} (condition (36))",
         )
-    check_box_regular(s, robot, origin, k_c, q0)
+    _check_box_regular_once(s, robot, origin, k_c, q0)
     dq0 = np.zeros(n) if s.initial.dq is None else np.asarray(s.initial.dq, dtype=float)
     p = robot.n_params
     c = s.controller
