@@ -125,8 +125,10 @@ def start_result(setup: Setup) -> RawResult | None:
                      STATUS_STOPPED, code0, 0.0, "none", SolverStats(rhs_evaluations=1))  # fmt: skip
 
 
-def _signals(setup: Setup, raw: RawResult) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Every signal at the output samples and at the logged steps.
+def _signals(
+    setup: Setup, raw: RawResult
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Every signal at the output samples, at the logged steps, and at both (samples first).
 
     A plain closed loop is evaluated once over the samples and the steps together (the evaluation is row by
     row, so the values are those of two separate calls); a sampled run's tau, f, f_e are the held inputs of
@@ -134,10 +136,11 @@ def _signals(setup: Setup, raw: RawResult) -> tuple[dict[str, np.ndarray], dict[
     """
     with np.errstate(all="ignore"):
         if type(setup.loop) is not ClosedLoop:
-            return departed_signals(setup, raw), departed_signals(setup, raw, steps=True)
+            sig, step_sig = departed_signals(setup, raw), departed_signals(setup, raw, steps=True)
+            return sig, step_sig, {k: np.concatenate([sig[k], step_sig[k]]) for k in sig}
         m = len(raw.t)
         both = setup.loop.evaluate(np.concatenate([raw.t, raw.step_t]), np.concatenate([raw.y, raw.step_y]))
-    return {k: v[:m] for k, v in both.items()}, {k: v[m:] for k, v in both.items()}
+    return {k: v[:m] for k, v in both.items()}, {k: v[m:] for k, v in both.items()}, both
 
 
 def run_from_raw(
@@ -164,10 +167,9 @@ def run_from_raw(
     s = setup.scenario
     with jit_timer() as jit:
         status, message, event = classify(setup, raw)
-        sig, step_sig = _signals(setup, raw)
+        sig, step_sig, both = _signals(setup, raw)
         data = signals_frame(raw.t, sig)
         steps = signals_frame(raw.step_t, step_sig)
-        both = {k: np.concatenate([sig[k], step_sig[k]]) for k in sig}
         final = {k: v[-1] for k, v in sig.items()}
         metrics = compute_metrics(both, setup.loop.params.k_c, final)
     compiled = compile_time_s + jit.seconds
