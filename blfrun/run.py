@@ -64,6 +64,7 @@ class TimeSeries:
         self._index = {c: j for j, c in enumerate(self.columns)}
         self._samples = data.to_numpy(float)
         self._merged: np.ndarray | None = None
+        self._steps: np.ndarray | None = None
         self._order: np.ndarray | None = None
         self._cache: dict[tuple[str, bool], np.ndarray] = {}
 
@@ -86,11 +87,32 @@ class TimeSeries:
             self._order = np.argsort(np.concatenate([t, ts]), kind="stable")
         return self._order
 
+    def _step_array(self) -> np.ndarray:
+        """The steps' columns (in :attr:`columns` order) as one array, (N_steps, C)."""
+        if self._steps is None:
+            if not len(self.steps):
+                self._steps = np.zeros((0, len(self.columns)))
+            elif list(self.steps.columns) == self.columns:
+                self._steps = self.steps.to_numpy(float)
+            else:
+                self._steps = self.steps[self.columns].to_numpy(float)
+        return self._steps
+
+    def unordered(self) -> np.ndarray:
+        """Every column over the samples, then the steps, (N, C): for what does not depend on the time order
+        (row r is row ``rank()[r]`` of :meth:`matrix`)."""
+        return np.concatenate([self._samples, self._step_array()])
+
+    def rank(self) -> np.ndarray:
+        """For each row of :meth:`unordered`, its row in the time-ordered :meth:`matrix`."""
+        inv = np.empty_like(self.order)
+        inv[self.order] = np.arange(len(self.order))
+        return inv
+
     def matrix(self) -> np.ndarray:
         """Every column (in :attr:`columns` order) over the samples and steps in time order, (N, C)."""
         if self._merged is None:
-            steps = self.steps[self.columns].to_numpy(float) if len(self.steps) else np.zeros((0, len(self.columns)))
-            self._merged = np.concatenate([self._samples, steps])[self.order]
+            self._merged = np.concatenate([self._samples, self._step_array()])[self.order]
         return self._merged
 
     def signal(self, name: str, steps: bool = False) -> np.ndarray:
@@ -98,7 +120,12 @@ class TimeSeries:
         key = (name, steps)
         if key not in self._cache:
             cols = self._columns(name)
-            a = (self.matrix() if steps else self._samples)[:, cols]
+            if not steps:
+                a = self._samples[:, cols]
+            elif self._merged is not None:
+                a = self._merged[:, cols]
+            else:  # only these columns merged (the checks read a few of the ~60)
+                a = np.concatenate([self._samples[:, cols], self._step_array()[:, cols]])[self.order]
             self._cache[key] = a[:, 0] if self.columns[cols[0]] == name else a
         return self._cache[key]
 

@@ -102,18 +102,28 @@ def theorem_ii(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
 def theorem_iii(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
     """Theorem 1 (iii): every closed-loop signal finite over samples and integration steps."""
     assert view.series is not None
-    cols, num = view.series.columns, view.series.matrix()
+    # finiteness and magnitudes do not depend on the time order: the samples, then the steps, unsorted
+    cols, num = view.series.columns, view.series.unordered()
     # a column undefined over the whole run (e.g. dV_2 under sampled control) is not a signal of this run
     keep = [j for j, c in enumerate(cols) if not (c.startswith("dV_2") and np.isnan(num[:, j]).all())]
     undefined = [c for j, c in enumerate(cols) if j not in keep]
-    num, cols = num[:, keep], [cols[j] for j in keep]
+    num = num if len(keep) == num.shape[1] else num[:, keep]
     bad = ~np.isfinite(num)
-    largest = {c: float(np.nanmax(np.abs(num[:, j]))) if len(num) else 0.0 for j, c in enumerate(cols) if c != "t"}
+    cols = [cols[j] for j in keep]
+    if len(num):  # max |·| per column as max(max, −min), without the NaN-aware copies when all is finite
+        hi, lo = (np.nanmax, np.nanmin) if bad.any() else (np.max, np.min)
+        peaks = np.maximum(hi(num, axis=0), -lo(num, axis=0)).tolist()
+    else:
+        peaks = [0.0] * len(cols)
+    largest = {c: float(v) for c, v in zip(cols, peaks, strict=True) if c != "t"}
     skipped = f" ({', '.join(undefined)} undefined in this run: not checked)" if undefined else ""
     if bad.any() or view.status == RunStatus.NON_FINITE:
-        if bad.any():
-            r, c = np.argwhere(bad)[0]
-            where, t = view.where(int(r))
+        if bad.any():  # the first bad row in time order, its first bad column
+            rows = np.nonzero(bad.any(axis=1))[0]
+            rank = view.series.rank()[rows]
+            r = int(rows[np.argmin(rank)])
+            c = int(np.argmax(bad[r]))
+            where, t = view.where(int(rank.min()))
             where = f"{cols[c]} {where}"
         else:
             where, t = event_where(view.event or {}), (view.event or {}).get("time")
