@@ -261,12 +261,14 @@ def paper_baseline() -> float:
 
 
 def sweep_baseline(sweep_file: Path, probes: int = 3) -> float:
-    """The baseline's time for every run of a sweep, extrapolated from ``probes`` runs spread over it."""
+    """The baseline's time for every run of a sweep, extrapolated from ``probes`` runs spread over the runs it
+    implements (the paper's controller: the time-varying barrier; a run of the constant barrier costs as much)."""
     from blfrun.sweep.spec import load_sweep
 
     runs = load_sweep(sweep_file).expand()
-    idx = np.linspace(0, len(runs) - 1, probes).astype(int)
-    times = [baseline.run_baseline(build(runs[i].scenario))[1] for i in idx]
+    usable = [r for r in runs if r.scenario.controller.barrier == "time-varying"]
+    idx = np.linspace(0, len(usable) - 1, probes).astype(int)
+    times = [baseline.run_baseline(build(usable[i].scenario))[1] for i in idx]
     return float(np.mean(times)) * len(runs)
 
 
