@@ -109,7 +109,9 @@ def test_ctrl_c_stops_the_pool_and_keeps_the_finished_runs(tmp_path):
     ex = LocalExecutor(2)
     save = _StopAfter(2)
     out = run_tasks(tasks, ex, save)
-    assert out.interrupted and out.executed == 1 and len(save.saved) == 2  # the 2nd save was interrupted
+    # the 2nd save was interrupted; runs that had finished by then are still offered to save (each raises again
+    # here), so how many were offered depends on the timing
+    assert out.interrupted and out.executed == 1 and len(save.saved) >= 2
     assert ex._pool is None  # the workers are gone
 
 
