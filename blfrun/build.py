@@ -6,6 +6,8 @@ outside the box (36), an unreachable initial position) are :class:`ScenarioError
 
 from __future__ import annotations
 
+import functools
+import json
 import os
 import sys
 from collections.abc import Iterator
@@ -134,6 +136,24 @@ def check_box_regular(s: Scenario, robot: Robot, origin: np.ndarray, k_c: np.nda
             + f") near base-frame point {np.round(x, 6).tolist()} m, q = {np.round(qs[j], 6).tolist()} rad; {where}"))
 
 
+_REGULAR_BOXES: dict[str, None] = {}  # content keys of boxes found regular in this process (oldest out first)
+
+
+def _check_box_regular_once(s: Scenario, robot: Robot, origin: np.ndarray, k_c: np.ndarray, q0: np.ndarray) -> None:
+    """:func:`check_box_regular`, skipped for a box already found regular with the same robot, origin, k_c and
+    q(0) (the scenarios of a sweep over gains, forces or estimates share it; ~1 ms of SVDs per build)."""
+    from blfrun.scenario import file_digests
+
+    key = "|".join([s.robot.model_dump_json(), str(s.base_dir), json.dumps(file_digests(s), sort_keys=True),
+                    *(np.asarray(a, dtype=float).tobytes().hex() for a in (origin, k_c, q0))])  # fmt: skip
+    if key in _REGULAR_BOXES:
+        return
+    check_box_regular(s, robot, origin, k_c, q0)
+    if len(_REGULAR_BOXES) >= 256:
+        _REGULAR_BOXES.pop(next(iter(_REGULAR_BOXES)))
+    _REGULAR_BOXES[key] = None
+
+
 def _initial_joints(s: Scenario, robot: Robot, origin: np.ndarray, shift: np.ndarray) -> np.ndarray:
     init = s.initial
     if init.x is not None:
@@ -154,6 +174,23 @@ def _initial_joints(s: Scenario, robot: Robot, origin: np.ndarray, shift: np.nda
     if s.robot.kind == "twolink":
         return np.asarray(PAPER_Q0, dtype=float)
     raise ScenarioError(s.source, "initial", "give the initial joint angles `q` or task position `x`")
+
+
+@functools.lru_cache(maxsize=64)
+def _bound_of(kind: type, content: str, n: int, duration: float) -> np.ndarray:
+    traj = kind.model_validate_json(content)
+    out = np.asarray(traj.bound(n, duration), dtype=float)
+    out.setflags(write=False)
+    return out
+
+
+def _trajectory_bound(s: Scenario, n: int, duration: float) -> np.ndarray:
+    """k_d of Assumption 1 (:meth:`bound` samples the horizon finely, ~5 ms), shared by the scenarios of a
+    sweep with the same trajectory (memoised by content; a trajectory read from a file is not memoised)."""
+    traj = s.trajectory
+    if "path" in type(traj).model_fields:
+        return np.asarray(traj.bound(n, duration), dtype=float)
+    return _bound_of(type(traj), traj.model_dump_json(), n, float(duration)).copy()
 
 
 def build(s: Scenario) -> Setup:
@@ -188,7 +225,7 @@ def build(s: Scenario) -> Setup:
     except ValueError as e:
         raise ScenarioError(src, "force", str(e)) from None
     duration = s.simulation.duration
-    k_d = np.asarray(s.trajectory.bound(n, duration), dtype=float)
+    k_d = _trajectory_bound(s, n, duration)
     # bound() is relative to the given origin; after a shift use the sampled bound of the shifted signal
     if np.any(shift != 0):
         tt = np.linspace(0.0, duration, 20001)
@@ -220,7 +257,7 @@ def build(s: Scenario) -> Setup:
             f"x(0) = {np.round(x0 + shift, 9).tolist()} m is outside the box: |x_{i + 1}(0)| = {abs(x0[i]):.6g} "
             f"≥ k_c = {k_c[i]:.6g} (condition (36))",
         )
-    check_box_regular(s, robot, origin, k_c, q0)
+    _check_box_regular_once(s, robot, origin, k_c, q0)
     dq0 = np.zeros(n) if s.initial.dq is None else np.asarray(s.initial.dq, dtype=float)
     p = robot.n_params
     c = s.controller

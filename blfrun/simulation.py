@@ -9,13 +9,13 @@ once at the end (the time reached over the horizon: below 1 when the run stopped
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 
 import numpy as np
 
 from blfrun.build import Setup, build
-from blfrun.closedloop import DOMAIN_OK, describe_code
+from blfrun.closedloop import DOMAIN_OK, ClosedLoop, describe_code
 from blfrun.departures import departed_signals
 from blfrun.engines import RawResult, SolverStats, integrate_setup
 from blfrun.integrate import STATUS_MAX_STEPS, STATUS_OK, STATUS_STEP_UNDERFLOW, STATUS_STOPPED
@@ -25,7 +25,8 @@ from blfrun.run import Run, provenance, signals_frame
 from blfrun.scenario import Scenario
 from blfrun.statuses import RunStatus
 
-__all__ = ["simulate", "simulate_setup", "classify", "ProgressLike"]
+__all__ = ["simulate", "simulate_setup", "simulate_many", "run_from_raw", "start_result", "classify",
+           "jit_timer", "JitClock", "ProgressLike"]
 
 ProgressLike = bool | Callable[[float], None] | None
 """What ``simulate(progress=...)`` accepts: a callable of the fraction done, True (a tqdm bar), or None/False."""
@@ -125,36 +126,102 @@ def classify(setup: Setup, raw: RawResult) -> tuple[RunStatus, str, dict | None]
     return status, msg, {"time": t, "coordinate": coord, "kind": kind}
 
 
-def simulate_setup(setup: Setup, engine: str | None = None, progress: ProgressLike = None) -> Run:
-    """Simulate an already built set-up (see :func:`simulate`)."""
-    s = setup.scenario
-    loop = setup.loop
-    t0 = time.perf_counter()
+class JitClock:
+    """Seconds spent in numba's compiler (compiling, or loading compiled code from its cache) inside
+    :func:`jit_timer`."""
+
+    seconds: float = 0.0
+
+
+@contextmanager
+def jit_timer() -> Iterator[JitClock]:
+    """Measure the time numba spends compiling in the block (its compiler lock held; read the clock after it).
+
+    Every compilation takes numba's global compiler lock, and numba announces each acquisition as the event
+    ``numba:compiler_lock``: the time the lock was held is the JIT time, which ``wall_time_s`` leaves out.
+    """
+    from numba.core import event
+
+    clock = JitClock()
+
+    def add(seconds: float) -> None:
+        clock.seconds += seconds
+
+    with event.install_timer("numba:compiler_lock", add):
+        yield clock
+
+
+def start_result(setup: Setup) -> RawResult | None:
+    """The result of a run that cannot start (its initial state is outside the domain), else None."""
     with np.errstate(all="ignore"):
-        sig0 = loop.evaluate(0.0, setup.y0)
-    code0 = loop.domain_code(sig0)
-    t_end = float(setup.t_out[-1])
-    with _progress_callback(progress, f"simulating {s.name}", t_end) as report:
-        if code0 != DOMAIN_OK:
-            raw = RawResult(setup.t_out[:1], setup.y0[None, :], np.zeros(0), np.zeros((0, len(setup.y0))),
-                            STATUS_STOPPED, code0, 0.0, "none", SolverStats(rhs_evaluations=1))  # fmt: skip
-        else:
-            raw = integrate_setup(setup, engine or s.simulation.engine, report)
-        if report is not None:  # the compiled engine reports nothing while it runs
-            report(raw.t_last / t_end if t_end > 0 else 1.0)
-    t_int = time.perf_counter() - t0
-    status, message, event = classify(setup, raw)
-    with np.errstate(all="ignore"):  # a sampled run's tau, f, f_e are the held inputs of raw.held
-        sig = departed_signals(setup, raw)
-        step_sig = departed_signals(setup, raw, steps=True)
-    data = signals_frame(raw.t, sig)
-    steps = signals_frame(raw.step_t, step_sig)
-    both = {k: np.concatenate([sig[k], step_sig[k]]) for k in sig}
-    final = {k: v[-1] for k, v in sig.items()}
-    metrics = compute_metrics(both, loop.params.k_c, final)
-    wall = time.perf_counter() - t0
-    metrics.update(rhs_evaluations=raw.stats.rhs_evaluations, wall_time_s=wall)
-    solver = {"engine": raw.engine, **raw.stats.to_dict(), "integration_time_s": t_int, "wall_time_s": wall,
+        sig0 = setup.loop.evaluate(0.0, setup.y0)
+    code0 = setup.loop.domain_code(sig0)
+    if code0 == DOMAIN_OK:
+        return None
+    return RawResult(setup.t_out[:1], setup.y0[None, :], np.zeros(0), np.zeros((0, len(setup.y0))),
+                     STATUS_STOPPED, code0, 0.0, "none", SolverStats(rhs_evaluations=1))  # fmt: skip
+
+
+def _signals(
+    setup: Setup, raw: RawResult
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Every signal at the output samples, at the logged steps, and at both (samples first).
+
+    A plain closed loop is evaluated once over the samples and the steps together (the evaluation is row by
+    row, so the values are those of two separate calls); a sampled run's tau, f, f_e are the held inputs of
+    ``raw.held``, per call.
+    """
+    with np.errstate(all="ignore"):
+        if type(setup.loop) is not ClosedLoop:
+            sig, step_sig = departed_signals(setup, raw), departed_signals(setup, raw, steps=True)
+            return sig, step_sig, {k: np.concatenate([sig[k], step_sig[k]]) for k in sig}
+        m = len(raw.t)
+        both = setup.loop.evaluate(np.concatenate([raw.t, raw.step_t]), np.concatenate([raw.y, raw.step_y]))
+    return {k: v[:m] for k, v in both.items()}, {k: v[m:] for k, v in both.items()}, both
+
+
+def run_from_raw(
+    setup: Setup,
+    raw: RawResult,
+    integration_time_s: float,
+    wall_start: float,
+    compile_time_s: float = 0.0,
+    engine: str | None = None,
+) -> Run:
+    """The :class:`Run` of an integration result: classification, signals, metrics, solver facts, provenance.
+
+    The one post-processing path of :func:`simulate_setup` and of the batch path :func:`simulate_many`.
+
+    Parameters
+    ----------
+    setup : Setup
+    raw : RawResult
+        From any engine (or :func:`start_result`).
+    integration_time_s : float
+        Time spent integrating (reported in ``solver``).
+    wall_start : float
+        ``time.perf_counter()`` when this run started (``wall_time_s`` is measured from there, without the JIT
+        compilation).
+    compile_time_s : float
+        JIT compilation already spent on this run (:func:`jit_timer`); the post-processing's is added. When
+        the total is not zero it is reported as ``compile_time_s`` beside ``wall_time_s``.
+    engine : str, optional
+        The engine asked for (default ``simulation.engine``): an ``auto`` that fell back to the reference engine
+        says why in ``solver.engine_note``.
+    """
+    s = setup.scenario
+    with jit_timer() as jit:
+        status, message, event = classify(setup, raw)
+        sig, step_sig, both = _signals(setup, raw)
+        data = signals_frame(raw.t, sig)
+        steps = signals_frame(raw.step_t, step_sig)
+        final = {k: v[-1] for k, v in sig.items()}
+        metrics = compute_metrics(both, setup.loop.params.k_c, final)
+    compiled = compile_time_s + jit.seconds
+    wall = time.perf_counter() - wall_start - compiled
+    timing = {"wall_time_s": wall, **({"compile_time_s": compiled} if compiled > 0 else {})}
+    metrics.update(rhs_evaluations=raw.stats.rhs_evaluations, **timing)
+    solver = {"engine": raw.engine, **raw.stats.to_dict(), "integration_time_s": integration_time_s, **timing,
               "t_end": raw.t_last}  # fmt: skip
     if raw.engine == "reference" and (engine or s.simulation.engine) == "auto":
         from blfrun.engines.compiled import COMPILED
@@ -166,6 +233,64 @@ def simulate_setup(setup: Setup, engine: str | None = None, progress: ProgressLi
 
         run.departures = run_report(setup, run, raw.held)
     return run
+
+
+def simulate_setup(setup: Setup, engine: str | None = None, progress: ProgressLike = None) -> Run:
+    """Simulate an already built set-up (see :func:`simulate`)."""
+    t0 = time.perf_counter()
+    t_end = float(setup.t_out[-1])
+    with jit_timer() as jit, _progress_callback(progress, f"simulating {setup.scenario.name}", t_end) as report:
+        raw = start_result(setup)
+        if raw is None:
+            raw = integrate_setup(setup, engine or setup.scenario.simulation.engine, report)
+        if report is not None:  # the compiled engine reports nothing while it runs
+            report(raw.t_last / t_end if t_end > 0 else 1.0)
+    return run_from_raw(setup, raw, time.perf_counter() - t0 - jit.seconds, t0, jit.seconds, engine)
+
+
+def simulate_many(setups: Sequence[Setup], workers: int | None = 1) -> list[Run]:
+    """Simulate many built set-ups: the compiled ones in one :func:`blfrun.engines.compiled.integrate_many` call.
+
+    A set-up the compiled engine cannot run (departures, ``engine = "reference"``, another robot) is simulated
+    on its own by :func:`simulate_setup`; a start outside the domain is not integrated. Every run is what
+    :func:`simulate_setup` gives for its set-up (the integration is deterministic, the post-processing is
+    :func:`run_from_raw`); only the timings differ (a batch's integration time is shared evenly).
+
+    Parameters
+    ----------
+    setups : sequence of Setup
+    workers : int, optional
+        Threads of the batch integration (default 1: a sweep's worker processes already use every core).
+    """
+    from blfrun.engines import select_engine
+    from blfrun.engines.compiled import COMPILED, integrate_many
+
+
+    def compiled(setup: Setup) -> bool:
+        try:
+            return select_engine(setup, setup.scenario.simulation.engine) is COMPILED
+        except ValueError:  # simulate_setup raises it for this run alone
+            return False
+
+    t0 = time.perf_counter()
+    raws: dict[int, RawResult] = {}
+    with jit_timer() as jit:  # charged to the first run
+        starts = [start_result(s) for s in setups]
+        batch = [i for i, (s, r) in enumerate(zip(setups, starts, strict=True)) if r is None and compiled(s)]
+        if batch:
+            for i, r in zip(batch, integrate_many([setups[i] for i in batch], workers), strict=True):
+                raws[i] = r
+    share = (time.perf_counter() - t0 - jit.seconds) / max(1, len(setups))
+    runs = []
+    for i, setup in enumerate(setups):
+        jit_s = jit.seconds if i == 0 else 0.0
+        if i in raws or starts[i] is not None:
+            raw = raws[i] if i in raws else starts[i]
+            assert raw is not None
+            runs.append(run_from_raw(setup, raw, share, time.perf_counter() - share - jit_s, jit_s))
+        else:
+            runs.append(simulate_setup(setup))
+    return runs
 
 
 def simulate(scenario: Scenario, engine: str | None = None, progress: ProgressLike = None) -> Run:

@@ -28,21 +28,22 @@ controller.sigma = [0.01, 0.01, 0.5, 0.01]
 
 
 def raising_runner(task: Task):
-    """:func:`execute` with a ``simulate`` that raises inside the worker for σ = 0.5 (a bug in a run)."""
+    """:func:`execute` with a post-processing (``run_from_raw``, the simulation's last stage on every path) that
+    raises inside the worker for σ = 0.5 (a bug in a run)."""
     import blfrun.simulation as simulation
 
-    real = simulation.simulate
+    real = simulation.run_from_raw
 
-    def simulate(scenario, *a, **k):
-        if scenario.controller.sigma == 0.5:
+    def run_from_raw(setup, *a, **k):
+        if setup.scenario.controller.sigma == 0.5:
             raise RuntimeError("boom inside simulate")
-        return real(scenario, *a, **k)
+        return real(setup, *a, **k)
 
-    simulation.simulate = simulate
+    simulation.run_from_raw = run_from_raw
     try:
         return execute(task)
     finally:
-        simulation.simulate = real
+        simulation.run_from_raw = real
 
 
 def _mixed(tmp_path):
@@ -108,7 +109,9 @@ def test_ctrl_c_stops_the_pool_and_keeps_the_finished_runs(tmp_path):
     ex = LocalExecutor(2)
     save = _StopAfter(2)
     out = run_tasks(tasks, ex, save)
-    assert out.interrupted and out.executed == 1 and len(save.saved) == 2  # the 2nd save was interrupted
+    # the 2nd save was interrupted; runs that had finished by then are still offered to save (each raises again
+    # here), so how many were offered depends on the timing
+    assert out.interrupted and out.executed == 1 and len(save.saved) >= 2
     assert ex._pool is None  # the workers are gone
 
 
