@@ -472,9 +472,13 @@ def sweep(
             spec = sweep_from_dict(generated, Path.cwd(), path)
     try:
         res = run_sweep(spec, out, executor, workers, address, report=report, worst=worst, force=force)
-    finally:
+    except KeyboardInterrupt:  # the sweep ran in its folder (or was stopped before starting: nothing to save)
         if generated is not None:
             _save_generated(spec, out, generated)
+        raise
+    # saved only when the sweep ran: a refused or invalid sweep must not rewrite another sweep's sweep.toml
+    if generated is not None:
+        _save_generated(spec, out, generated)
     typer.echo(res.summary())
     typer.echo(f"  wrote {res.out_dir / 'results.csv'}" + (f" and {res.report}" if res.report else ""))
     if res.outcome.interrupted:

@@ -273,3 +273,14 @@ def test_set_on_a_sweep_file_adds_to_its_set_table(tmp_path):
     assert r.returncode == 0 and "(sweep " in r.stdout, r.stderr
     r = blfrun("validate", str(sweep), "--set", "simulation.duraton=2.0", cwd=tmp_path)
     assert r.returncode == 2 and "did you mean 'duration'" in r.stderr
+
+
+def test_a_refused_or_invalid_ad_hoc_sweep_leaves_the_folder_s_sweep_toml_alone(tmp_path):
+    base = scenario(tmp_path, "base")
+    common = ("--out", str(tmp_path / "sw"), "--no-report", "--executor", "serial")
+    assert blfrun("sweep", str(base), "--grid", "controller.sigma=0,0.01", *common, cwd=tmp_path).returncode == 0
+    before = (tmp_path / "sw" / "sweep.toml").read_bytes()
+    for grid in ("controller.sigma=0,0.04", "controller.sigma=0,-1"):  # another sweep (refused); an invalid one
+        r = blfrun("sweep", str(base), "--grid", grid, *common, cwd=tmp_path)
+        assert r.returncode == 2 and "Traceback" not in r.stderr, (grid, r.stderr)
+        assert (tmp_path / "sw" / "sweep.toml").read_bytes() == before, grid
