@@ -4,7 +4,8 @@ Files are written through a temporary file beside them and a rename. A folder (a
 ``figures/``) is assembled under a temporary sibling (:func:`make_sibling_dir`) and put into place by
 :func:`replace_folder`: on Linux one ``renameat2(RENAME_EXCHANGE)``, so the destination always holds either
 the old or the new folder; elsewhere two renames. A process killed in between leaves leftovers beside the
-destination (``.<name>.<hex8>.tmp``, ``.<name>.old-<hex8>``) that :func:`recover_folder` restores or removes.
+destination (``.<name>.<hex8>.tmp``, ``.<name>.old-<hex8>``, each holding a run) that :func:`recover_folder`
+restores or removes.
 :class:`FolderLock` (``fcntl.flock`` on ``.<name>.lock`` beside the destination, removed on release) keeps
 two processes from writing the same destination at once: the second is refused with :class:`FolderBusy`.
 A lock left by a killed process is released by the kernel, so it is never stale.
@@ -290,26 +291,43 @@ def replace_folder(new: Path, target: Path) -> None:
     shutil.rmtree(backup, ignore_errors=True)
 
 
+_OWN_MARKERS = (".blfrun-run.json", "summary.json")  # a folder holding neither is not blfrun's leftover
+
+
+def _is_own_leftover(p: Path) -> bool:
+    """A real folder (no link, no plain file) holding blfrun's run manifest or ``summary.json``."""
+    try:
+        return p.is_dir() and not p.is_symlink() and any(os.path.isfile(p / m) for m in _OWN_MARKERS)
+    except OSError:
+        return False
+
+
 def _leftovers(target: Path) -> tuple[list[Path], list[Path]]:
-    """(backups ``.<name>.old-*`` newest first, temporaries ``.<name>.<8>.tmp``) beside ``target``."""
+    """(backups ``.<name>.old-<hex8>`` newest first, temporaries ``.<name>.<hex8>.tmp``) beside ``target``.
+
+    Only the exact names :func:`make_sibling_dir` and :func:`replace_folder` create, and only folders that
+    hold a run (:func:`_is_own_leftover`): a user's ``.run.notes`` or ``.run.old-keep/`` is never touched.
+    """
     name = re.escape(target.name)
-    old_re = re.compile(rf"\.{name}\.old[-.][A-Za-z0-9_]+")  # also the report's ``.figures.old.<pid>``
-    tmp_re = re.compile(rf"\.{name}\.[A-Za-z0-9_]{{8}}\.tmp")
+    old_re = re.compile(rf"\.{name}\.old-[0-9a-f]{{8}}")
+    tmp_re = re.compile(rf"\.{name}\.[0-9a-f]{{8}}\.tmp")
     try:
         entries = list(target.parent.iterdir())
     except OSError:
         return [], []
-    olds = [p for p in entries if old_re.fullmatch(p.name)]
+    olds = [p for p in entries if old_re.fullmatch(p.name) and _is_own_leftover(p)]
     olds.sort(key=lambda p: p.lstat().st_mtime, reverse=True)
-    return olds, [p for p in entries if tmp_re.fullmatch(p.name)]
+    return olds, [p for p in entries if tmp_re.fullmatch(p.name) and _is_own_leftover(p)]
 
 
 def recover_folder(target: Path) -> list[str]:
     """Recover what a killed :func:`replace_folder` left beside ``target``; call with the lock held.
 
-    When ``target`` is missing, the newest backup ``.<name>.old-*`` (the previous complete folder) is renamed
-    back; every other backup and every temporary ``.<name>.<hex8>.tmp`` (an unfinished folder, or an old one
-    already replaced) is removed.
+    When ``target`` is missing, the newest backup ``.<name>.old-<hex8>`` (the previous complete folder) is
+    renamed back; every other backup and every temporary ``.<name>.<hex8>.tmp`` (an unfinished folder, or an
+    old one already replaced) is removed. Only folders of exactly these names that hold a run (its manifest
+    ``.blfrun-run.json`` or ``summary.json``) count: files and folders of anyone else are never touched.
+    Call it after the destination was accepted, and check the destination again when something was done.
 
     Returns
     -------
@@ -324,9 +342,6 @@ def recover_folder(target: Path) -> list[str]:
         done.append(f"restored {target} from {olds[0].name} (left by an interrupted run)")
         olds = olds[1:]
     for p in olds + tmps:
-        if p.is_dir() and not p.is_symlink():
-            shutil.rmtree(p, ignore_errors=True)
-        else:
-            p.unlink(missing_ok=True)
+        shutil.rmtree(p, ignore_errors=True)
         done.append(f"removed {p.name} (left by an interrupted run)")
     return done

@@ -6,7 +6,8 @@ The contract (docs/outputs.md lists each guarantee with the test that backs it):
   (:func:`blfrun.io.replace_folder`), so ``--out`` always holds either the previous run or the new one.
 * A lock beside the destination (:class:`blfrun.io.FolderLock`) is held from the guard to the swap: a second
   process publishing to the same folder meanwhile is refused (:class:`blfrun.io.FolderBusy`, exit 2).
-* Leftovers of a killed publish are recovered under the lock first (:func:`blfrun.io.recover_folder`).
+* Leftovers of a killed publish are recovered under the lock once the destination is accepted
+  (:func:`blfrun.io.recover_folder`).
 * :func:`guard_run_dir` runs inside :func:`publish_run` (whoever calls it): a folder is only ever replaced when
   it holds a blfrun run and nothing else; a run of a *different* scenario (by content hash) only with
   ``force``; a folder that holds anything else (a sweep, a folder of sweeps, files blfrun did not write) never.
@@ -128,7 +129,16 @@ def guard_run_dir(s: Scenario, out_dir: Path, force: bool) -> None:
     if not out_dir.parent.is_dir():
         return
     with FolderLock(out_dir, required=False):
-        recover_folder(out_dir)
+        _recover_checked(s, out_dir, force)
+
+
+def _recover_checked(s: Scenario, out_dir: Path, force: bool) -> None:
+    """Check the destination, then recover a killed run's leftovers, then check what recovery restored.
+
+    The guard runs first so that a refused destination's neighbours are never touched (exit 2 loses nothing).
+    """
+    _check_run_dir(s, out_dir, force)
+    if recover_folder(out_dir):
         _check_run_dir(s, out_dir, force)
 
 
@@ -189,8 +199,7 @@ def publish_run(
     target = resolve_link(out_dir)
     target.parent.mkdir(parents=True, exist_ok=True)
     with FolderLock(target):
-        recover_folder(target)
-        _check_run_dir(run.scenario, target, force)
+        _recover_checked(run.scenario, target, force)
         fault_point("publish.locked")
         tmp = make_sibling_dir(target)
         try:

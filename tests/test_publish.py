@@ -197,6 +197,8 @@ def test_sigkill_during_the_swap_loses_nothing_and_the_next_run_recovers(tmp_pat
     r = cli("simulate", str(a), "--out", str(out), "--no-report")
     if point == "swap.exchanged":  # b's run is in place: a needs --force, and is refused without
         assert r.returncode == 2 and "different scenario" in r.stderr, r.stderr
+        assert hidden(tmp_path) == left  # a refused command touches nothing, its leftovers neither
+        assert cli("simulate", str(a), "--out", str(out), "--no-report", "--force").returncode == 0
     else:  # a's run is (back) in place: the same scenario reruns
         assert r.returncode == 0, r.stderr
         assert snapshot(out)["timeseries.csv"] == old["timeseries.csv"]
@@ -206,14 +208,40 @@ def test_sigkill_during_the_swap_loses_nothing_and_the_next_run_recovers(tmp_pat
 def test_recover_folder_restores_a_missing_target_and_removes_the_rest(tmp_path):
     target = tmp_path / "run"
     for name, content in ((".run.old-aaaaaaaa", "older"), (".run.old-bbbbbbbb", "newer"),
-                          (".run.0123abcd.tmp", "half"), (".run.x.tmp", "not ours"), (".runx.old-cc", "other")):
+                          (".run.0123abcd.tmp", "half"), (".run.x.tmp", "not ours"), (".runx.old-cc", "other"),
+                          (".run.mydraft1.tmp", "no hex"), (".run.old-keepkeep", "no hex")):
         (tmp_path / name).mkdir()
-        (tmp_path / name / "f").write_text(content)
+        (tmp_path / name / "summary.json").write_text(content)
         time.sleep(0.01)  # mtimes in order  # fmt: skip
+    (tmp_path / ".run.cafebabe.tmp").mkdir()  # blfrun's name, but no run inside: not blfrun's leftover
+    (tmp_path / ".run.cafebabe.tmp" / "notes").write_text("mine")
+    (tmp_path / ".run.old-deadbeef").write_text("a plain file is never a leftover")
     done = io.recover_folder(target)
-    assert (target / "f").read_text() == "newer" and len(done) == 3
-    assert hidden(tmp_path) == [".run.x.tmp", ".runx.old-cc"]  # other folders' names are left alone
+    assert (target / "summary.json").read_text() == "newer" and len(done) == 3
+    assert hidden(tmp_path) == [".run.cafebabe.tmp", ".run.mydraft1.tmp", ".run.old-deadbeef",
+                                ".run.old-keepkeep", ".run.x.tmp", ".runx.old-cc"]  # fmt: skip
     assert io.recover_folder(target) == []
+
+
+def test_a_refused_or_fresh_simulate_leaves_hidden_neighbours_of_out_alone(tmp_path):
+    """Hidden files and folders beside --out that are not blfrun's leftovers survive, whatever the exit code."""
+    hid = tmp_path / "hid"
+    hid.mkdir()
+    (hid / ".run.old.notes").write_text("n")
+    (hid / ".run.mydraft1.tmp").write_text("d")
+    (hid / ".run.old-keep").mkdir()
+    (hid / ".run.old-keep" / "f").write_text("")
+    (hid / ".run.0123abcd.tmp").mkdir()  # blfrun's name but a user's folder (no run inside)
+    (hid / ".run.0123abcd.tmp" / "draft").write_text("mine")
+    before = snapshot(hid)
+    (hid / "other").mkdir()
+    (hid / "other" / "x").write_text("not a run")
+    r = cli("simulate", str(scenario(tmp_path)), "--no-report", "--out", str(hid / "other"), cwd=tmp_path)
+    assert r.returncode == 2, r.stderr  # refused: nothing beside it is touched
+    r = cli("simulate", str(scenario(tmp_path)), "--no-report", "--out", str(hid / "run"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    after = snapshot(hid)
+    assert {k: v for k, v in after.items() if not k.startswith(("run", "other"))} == before
 
 
 def test_the_exchange_is_atomic_on_linux(tmp_path):
