@@ -627,9 +627,13 @@ def check(
 
 def _check_writable(path: Path) -> None:
     """Refuse an output file that cannot be written, before anything runs (bad input, exit 2)."""
+    from blfrun.io import not_a_regular_file
+
     parent = path.parent if str(path.parent) else Path(".")
     if path.is_dir():
         fail(f"--junit {path}: is a folder; give a file name")
+    if (what := not_a_regular_file(path)) is not None:  # never replace a device, a FIFO or a link
+        fail(f"--junit {path}: is {what}, not a regular file; give the name of a new or ordinary file")
     if not parent.is_dir():
         fail(f"--junit {path}: the folder {parent} does not exist")
     if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):

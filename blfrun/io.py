@@ -20,6 +20,7 @@ import os
 import re
 import secrets
 import shutil
+import stat
 import sys
 import tempfile
 import time
@@ -43,6 +44,7 @@ __all__ = [
     "replace_folder",
     "recover_folder",
     "resolve_link",
+    "not_a_regular_file",
     "fault_point",
 ]
 
@@ -212,6 +214,27 @@ class FolderLock:
 
     def __exit__(self, t: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None) -> None:
         self.release()
+
+
+_KINDS = ((stat.S_ISLNK, "a symbolic link"), (stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO"),
+          (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+
+
+def not_a_regular_file(path: Path) -> str | None:
+    """What ``path`` is when it exists and is not a regular file (``os.lstat``: a link is not followed), else None.
+
+    A single-file output chosen by the user is refused when this is not None: an atomic write would replace a
+    device, a FIFO or a link (``--junit /dev/null`` as root would destroy ``/dev/null``).
+    """
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        return None
+    except OSError as e:
+        return f"not readable ({e.strerror})"
+    if stat.S_ISREG(mode):
+        return None
+    return next((what for test, what in _KINDS if test(mode)), "not a regular file")
 
 
 def resolve_link(target: Path) -> Path:

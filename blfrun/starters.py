@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from blfrun.errors import BlfrunError
+from blfrun.io import not_a_regular_file
 
 __all__ = [
     "Starter",
@@ -249,6 +250,9 @@ def write_starter(name: str, directory: str | Path = ".", *, force: bool = False
     folders = [str(p) for p, _ in targets if p.is_dir()]
     if folders:
         raise StarterError(f"{', '.join(folders)}: a folder where the starter writes a file; nothing written")
+    odd = [f"{p} is {what}" for p, _ in targets if (what := not_a_regular_file(p)) is not None]
+    if odd:  # never written through, even with force: a link, a FIFO or a device is not a starter file
+        raise StarterError(f"{', '.join(odd)}, not a regular file; nothing written")
     existing = [str(p) for p, _ in targets if p.exists() or p.is_symlink()]
     if existing and not force:
         raise StarterError(f"{', '.join(existing)} already exist{'s' if len(existing) == 1 else ''}; "

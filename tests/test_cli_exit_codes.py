@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import signal
 import subprocess
@@ -284,3 +285,25 @@ def test_a_refused_or_invalid_ad_hoc_sweep_leaves_the_folder_s_sweep_toml_alone(
         r = blfrun("sweep", str(base), "--grid", grid, *common, cwd=tmp_path)
         assert r.returncode == 2 and "Traceback" not in r.stderr, (grid, r.stderr)
         assert (tmp_path / "sw" / "sweep.toml").read_bytes() == before, grid
+
+
+@pytest.mark.parametrize("kind", ["fifo", "symlink"])
+def test_check_junit_and_init_refuse_a_path_that_is_not_a_regular_file(tmp_path, kind):
+    """Never replaced nor written through (as root, ``--junit /dev/null`` used to replace the device)."""
+    target = tmp_path / "keep.txt"
+    target.write_text("mine")
+    for path in (tmp_path / "j.xml", tmp_path / "init" / "paper.toml"):
+        path.parent.mkdir(exist_ok=True)
+        if kind == "fifo":
+            os.mkfifo(path)
+        else:
+            path.symlink_to(target)
+    r = blfrun("check", str(scenario(tmp_path, "good")), "--junit", str(tmp_path / "j.xml"), cwd=tmp_path)
+    assert r.returncode == 2 and "--junit" in r.stderr and "not a regular file" in r.stderr, r.stderr
+    assert "good (" not in r.stdout  # refused before anything runs
+    r = subprocess.run([sys.executable, "-m", "blfrun.cli", "init", "paper", str(tmp_path / "init"), "--force"],
+                       capture_output=True, text=True, cwd=tmp_path, timeout=60)  # a FIFO used to hang here
+    assert r.returncode == 2 and "paper.toml" in r.stderr and "not a regular file" in r.stderr, r.stderr
+    for path in (tmp_path / "j.xml", tmp_path / "init" / "paper.toml"):
+        assert (path.is_fifo() if kind == "fifo" else path.is_symlink())
+    assert target.read_text() == "mine"
