@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import platform
+import stat
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from importlib import import_module
@@ -373,19 +375,34 @@ def series_file(run_dir: Path, stem: str) -> Path:
     return parquet if parquet.is_file() else Path(run_dir) / f"{stem}.csv"
 
 
+MAX_SERIES_BYTES = 2**30  # 1 GiB: far beyond any run blfrun writes (the paper's run is ~1 MB)
+
+
+def _check_series_file(path: Path) -> None:
+    """Refuse a series file that is not a regular file (a FIFO would block ``open`` forever) or is too large."""
+    st = os.stat(path)  # stat never blocks, unlike open() on a FIFO; FileNotFoundError when missing
+    if not stat.S_ISREG(st.st_mode):
+        raise BlfrunError(f"{path}: not a regular file (a folder, FIFO, socket or device); not a run's series")
+    if st.st_size > MAX_SERIES_BYTES:
+        raise BlfrunError(f"{path}: {st.st_size / 2**30:.1f} GiB, larger than the {MAX_SERIES_BYTES / 2**30:.0f} "
+                          "GiB accepted for a run's series")  # fmt: skip
+
+
 def read_series(path: Path) -> pd.DataFrame:
     """A series file as a DataFrame, by its suffix (``.parquet``, else CSV).
 
     Raises
     ------
     BlfrunError
-        A parquet file without pyarrow installed.
+        A parquet file without pyarrow installed; a file that is not a regular file (a FIFO, a device) or is
+        larger than :data:`MAX_SERIES_BYTES` (1 GiB) — it is never opened then.
     OSError, ValueError
         The file cannot be read, or is not a table.
     """
     import pandas as pd
 
     path = Path(path)
+    _check_series_file(path)
     if path.suffix != ".parquet":
         return pd.read_csv(path)
     try:

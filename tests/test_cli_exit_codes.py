@@ -307,3 +307,29 @@ def test_check_junit_and_init_refuse_a_path_that_is_not_a_regular_file(tmp_path,
     for path in (tmp_path / "j.xml", tmp_path / "init" / "paper.toml"):
         assert (path.is_fifo() if kind == "fifo" else path.is_symlink())
     assert target.read_text() == "mine"
+
+
+@pytest.mark.parametrize("how", ["fifo", "huge"])
+def test_report_check_and_compare_refuse_a_series_that_is_a_fifo_or_huge(run_dir, tmp_path, how):
+    import shutil
+
+    folder = tmp_path / how
+    shutil.copytree(run_dir, folder)
+    series = folder / "timeseries.csv"
+    if how == "fifo":
+        series.unlink()
+        os.mkfifo(series)
+    else:  # sparse: 1 GiB + 1 byte costs no disk
+        with open(series, "r+b") as fh:
+            fh.truncate(2**30 + 1)
+    for args in (["report", str(folder)], ["check", str(folder)], ["compare", str(run_dir), str(folder),
+                                                                     "--out", str(tmp_path / "cmp")]):
+        try:
+            r = subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True,
+                               cwd=tmp_path, timeout=90)  # fmt: skip
+        except subprocess.TimeoutExpired:
+            if how == "fifo":
+                os.close(os.open(series, os.O_WRONLY | os.O_NONBLOCK))
+            pytest.fail(f"blfrun {args[0]} hung on a FIFO")
+        assert r.returncode == 2 and "timeseries.csv" in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import threading
 
 import pandas as pd
 import pytest
@@ -104,6 +106,24 @@ def test_a_corrupt_record_is_run_again(tmp_path):
     (res.out_dir / "records" / f"{res.keys[2]}.json").write_text("{ truncated")
     again = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
     assert again.outcome.executed == 1
+
+
+def test_a_fifo_among_the_records_is_never_opened_and_its_run_is_run_again(tmp_path):
+    path = write_sweep(tmp_path, GRID)
+    res = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
+    fifo = res.out_dir / "records" / f"{res.keys[2]}.json"
+    fifo.unlink()
+    os.mkfifo(fifo)
+    store = ResultStore(res.out_dir)
+    worker = threading.Thread(target=store.load, args=(res.keys[2],), daemon=True)
+    worker.start()
+    worker.join(10)
+    if worker.is_alive():  # blocked in open(): unblock it (a writer appears), then fail
+        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+        pytest.fail("ResultStore.load opened a FIFO and hung")
+    assert store.load(res.keys[2]) is None
+    again = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
+    assert again.outcome.executed == 1 and fifo.is_file()  # rerun; its record replaces the FIFO
 
 
 def test_a_folder_that_is_not_a_sweep_is_refused(tmp_path):

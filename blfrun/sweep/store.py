@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from blfrun.config import read_input_text
 from blfrun.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 
 if TYPE_CHECKING:
@@ -120,7 +121,8 @@ class ResultStore:
         if path.is_file():
             return load_series(path)
         pa = _parquet()
-        parts = sorted(self.series.glob("part-*.parquet")) if pa is not None and self.series.is_dir() else []
+        parts = sorted(p for p in self.series.glob("part-*.parquet") if p.is_file()) if pa is not None and \
+            self.series.is_dir() else []  # fmt: skip
         for part in parts:
             table = pa.parquet.read_table(part, filters=[("key", "=", key)])
             if table.num_rows:
@@ -131,7 +133,8 @@ class ResultStore:
     def load(self, key: str) -> dict | None:
         """The record of ``key``, or None when there is none (or it is unreadable: it is then rerun)."""
         try:
-            rec = json.loads(self.record_path(key).read_text())
+            # a regular file of bounded size only (a FIFO would block open() forever): else it is rerun
+            rec = json.loads(read_input_text(self.record_path(key), "sweep record"))
         except (OSError, ValueError):
             return None
         return rec if isinstance(rec, dict) and rec.get("key") == key else None
@@ -146,7 +149,7 @@ class ResultStore:
     def validated(self) -> set[str]:
         """Keys whose scenarios passed the build-time checks before (so a resumed sweep skips them)."""
         try:
-            return set(json.loads((self.root / "validated.json").read_text()))
+            return set(json.loads(read_input_text(self.root / "validated.json", "sweep file")))
         except (OSError, ValueError, TypeError):
             return set()
 
