@@ -720,6 +720,13 @@ def _check_run_folder(run_dir: Path) -> None:
     if bad or "t" not in head.columns:
         raise BlfrunError(f"{series}: column {bad[0] if bad else 't'!r}: " + (
             "not numbers throughout" if bad else "missing"))  # fmt: skip
+    t_end = (summary.get("solver") or {}).get("t_end")
+    if isinstance(t_end, int | float) and not isinstance(t_end, bool):
+        # the series always ends at the time reached (engines append t_last), so a shorter one was truncated
+        reached = float(head["t"].max()) if len(head) else float("-inf")
+        if not reached >= t_end - 1e-6 * max(1.0, abs(t_end)):
+            raise BlfrunError(f"{series}: column 't': ends at {reached:g} s, before the end time {t_end:g} s that "
+                              "summary.json records (solver.t_end): a truncated time series")  # fmt: skip
 
 
 @app.command(cls=_Command)

@@ -225,6 +225,9 @@ def _tamper(run_dir: Path, dest: Path, how: str) -> Path:
     elif how == "bad-scenario":
         summary["scenario"]["controller"]["sigma"] = -1
         (dest / "summary.json").write_text(json.dumps(summary))
+    elif how == "truncated":
+        lines = (dest / "timeseries.csv").read_text().splitlines()
+        (dest / "timeseries.csv").write_text("\n".join(lines[:3]) + "\n")
     else:  # text in the time series
         lines = (dest / "timeseries.csv").read_text().splitlines()
         lines[3] = "abc," + lines[3].split(",", 1)[1]
@@ -240,6 +243,7 @@ def _tamper(run_dir: Path, dest: Path, how: str) -> Path:
         ("check-without-status", "summary.json: checks.0: each check needs a name and a status"),
         ("bad-scenario", "summary.json: scenario.controller.sigma: Input should be greater than or equal to 0"),
         ("abc", "timeseries.csv: column 't': not numbers throughout"),
+        ("truncated", "timeseries.csv: column 't': ends at 0.05 s, before the end time 0.5 s"),
     ],
 )
 def test_report_and_check_of_a_tampered_run_folder_exit_2(run_dir, tmp_path, how, needle):
