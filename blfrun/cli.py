@@ -541,6 +541,9 @@ def compare_runs(
     from blfrun.report.compare import compare, default_compare_dir, text_table, write_compare
 
     formats = _figure_formats(figure_format)
+    for run_dir in run_dirs:  # a tampered run folder is refused as report and check refuse it (exit 2)
+        if (run_dir / "summary.json").is_file():  # else compare's own message (with the sweep-folder hint)
+            _check_run_folder(run_dir)
     cmp = compare(run_dirs)
     typer.echo(text_table(cmp), nl=False)
     typer.echo(f"wrote {write_compare(cmp, default_compare_dir(cmp) if out is None else out, formats)}")

@@ -314,11 +314,11 @@ def replace_folder(new: Path, target: Path) -> None:
     shutil.rmtree(backup, ignore_errors=True)
 
 
-_OWN_MARKERS = (".blfrun-run.json", "summary.json")  # a folder holding neither is not blfrun's leftover
+_OWN_MARKERS = (".blfrun-run.json", "summary.json", ".blfrun-compare.json")  # else not blfrun's leftover
 
 
 def _is_own_leftover(p: Path) -> bool:
-    """A real folder (no link, no plain file) holding blfrun's run manifest or ``summary.json``."""
+    """A real folder (no link, no plain file) holding one of :data:`_OWN_MARKERS` (a run or a comparison)."""
     try:
         return p.is_dir() and not p.is_symlink() and any(os.path.isfile(p / m) for m in _OWN_MARKERS)
     except OSError:
@@ -349,7 +349,8 @@ def recover_folder(target: Path) -> list[str]:
     When ``target`` is missing, the newest backup ``.<name>.old-<hex8>`` (the previous complete folder) is
     renamed back; every other backup and every temporary ``.<name>.<hex8>.tmp`` (an unfinished folder, or an
     old one already replaced) is removed. Only folders of exactly these names that hold a run (its manifest
-    ``.blfrun-run.json`` or ``summary.json``) count: files and folders of anyone else are never touched.
+    ``.blfrun-run.json`` or ``summary.json``) or a comparison (``.blfrun-compare.json``) count: files and
+    folders of anyone else are never touched.
     Call it after the destination was accepted, and check the destination again when something was done.
 
     Returns

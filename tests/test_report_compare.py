@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -74,3 +76,59 @@ def test_command_line(folders, tmp_path):
     assert bad.returncode == 2 and "not a run folder" in bad.stderr and "Traceback" not in bad.stderr
     fmt = subprocess.run([*cmd, "--figure-format", "png,gif"], capture_output=True, text=True)
     assert fmt.returncode == 2 and "gif" in fmt.stderr
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "blfrun.cli", "compare", *args], capture_output=True, text=True,
+                          timeout=300)  # fmt: skip
+
+
+def _files(folder):
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_compare_out_writes_only_a_new_folder_or_an_earlier_comparison(folders, tmp_path):
+    runs = list(map(str, folders))
+    out = tmp_path / "page"
+    assert _cli(*runs, "--out", str(out)).returncode == 0
+    first = _files(out)
+    r = _cli(*runs, "--out", str(out))  # an earlier comparison: replaced whole
+    assert r.returncode == 0 and set(_files(out)) == set(first), r.stderr
+    (out / "notes.txt").write_text("mine")  # a file blfrun did not write: refused, kept
+    r = _cli(*runs, "--out", str(out))
+    assert r.returncode == 2 and "notes.txt" in r.stderr and (out / "notes.txt").read_text() == "mine"
+    before = _files(folders[0])  # a run folder: refused, nothing added
+    r = _cli(*runs, "--out", str(folders[0]))
+    assert r.returncode == 2 and "holds no blfrun comparison" in r.stderr, r.stderr
+    assert _files(folders[0]) == before
+    (tmp_path / "afile").write_text("x")
+    for dest, needle in ((tmp_path / "afile", "is not a folder"), (tmp_path / "afile" / "sub", "cannot write")):
+        r = _cli(*runs, "--out", str(dest))
+        assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        if not os.access(ro, os.W_OK):  # root writes anywhere
+            r = _cli(*runs, "--out", str(ro / "page"))
+            assert r.returncode == 2 and "cannot write" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    finally:
+        ro.chmod(0o755)
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no lock or temporary left
+
+
+@pytest.mark.parametrize("how", ["list", "abc"])
+def test_compare_of_a_tampered_run_folder_exits_2(folders, tmp_path, how):
+    bad = tmp_path / "bad"
+    shutil.copytree(folders[1], bad)
+    if how == "list":
+        (bad / "summary.json").write_text("[]")
+    else:
+        lines = (bad / "timeseries.csv").read_text().splitlines()
+        lines[1] = "abc," + lines[1].split(",", 1)[1]
+        (bad / "timeseries.csv").write_text("\n".join(lines) + "\n")
+    r = _cli(str(folders[0]), str(bad), "--out", str(tmp_path / "page"))
+    assert r.returncode == 2 and r.stderr.startswith("error: ") and "Traceback" not in r.stderr, r.stderr
+    assert ("summary.json" if how == "list" else "timeseries.csv") in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "page").exists()

@@ -11,11 +11,15 @@ Contract
 * :func:`text_table` is the terminal view; :func:`write_compare` writes ``compare.html`` and its overlaid figures
   (x against the box, z against the barriers, the margins to the box, θ̂, τ; one colour per run) into a folder,
   with the same figure style as the run report. Everything is read from the saved folders, never re-simulated.
+* :func:`write_compare` writes only into a new or empty folder or an earlier comparison (``.blfrun-compare.json``
+  lists its entries), assembled in a sibling and swapped in whole under the folder's lock; anything else is a
+  :class:`~blfrun.errors.BlfrunError` and nothing is written.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from html import escape
@@ -24,8 +28,17 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from blfrun.config import read_input_text
 from blfrun.errors import BlfrunError
-from blfrun.io import atomic_write_text
+from blfrun.io import (
+    FolderLock,
+    atomic_write_json,
+    atomic_write_text,
+    make_sibling_dir,
+    recover_folder,
+    replace_folder,
+    resolve_link,
+)
 from blfrun.report.figures import (
     WIDTH,
     RunData,
@@ -551,28 +564,79 @@ def default_compare_dir(cmp: Comparison, root: Path = Path("reports") / "compare
     return Path(root) / "-vs-".join(safe_name(lab) for lab in cmp.labels)
 
 
+COMPARE_MARKER = ".blfrun-compare.json"  # what a comparison folder holds: its entries (what a rewrite replaces)
+
+
+def _guard_compare_dir(out_dir: Path) -> None:
+    """Refuse a destination that is not a new or empty folder or an earlier comparison holding only its files."""
+    import json
+
+    if not os.path.lexists(out_dir):
+        return
+    if not out_dir.is_dir():
+        raise BlfrunError(f"{out_dir} exists and is not a folder; choose another --out")
+    present = {p.name for p in out_dir.iterdir()}
+    if not present:
+        return
+    marker = out_dir / COMPARE_MARKER
+    if not marker.is_file():
+        raise BlfrunError(f"{out_dir} is not empty and holds no blfrun comparison ({COMPARE_MARKER}); choose "
+                          "another folder with --out")  # fmt: skip
+    try:
+        entries = set(json.loads(read_input_text(marker, "comparison manifest"))["entries"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise BlfrunError(f"{marker}: not a comparison manifest ({e}); choose another folder with --out") from None
+    foreign = sorted(present - entries - {COMPARE_MARKER})
+    if foreign:
+        raise BlfrunError(f"{out_dir} holds files blfrun did not write ({', '.join(foreign[:3])}); move them away "
+                          "or choose another folder with --out")  # fmt: skip
+
+
 def write_compare(cmp: Comparison, out_dir: str | Path, figure_formats: Sequence[str] = ("png",)) -> Path:
     """Write ``compare.html`` and ``figures/compare_*`` into ``out_dir``; return the page.
+
+    The folder is assembled under a temporary sibling and swapped into place whole under a
+    :class:`~blfrun.io.FolderLock` (as a run folder is), with a manifest ``.blfrun-compare.json``. Only a new or
+    empty folder, or an earlier comparison holding nothing but its own files, is written (a run folder never).
 
     Parameters
     ----------
     cmp : Comparison
     out_dir : path
-        Folder of the page (created; its ``figures/compare_*`` files are replaced).
+        Folder of the page (a symbolic link: the folder it points to).
     figure_formats : sequence of str
         Any of png, svg, pdf (the page shows PNG, else SVG).
+
+    Raises
+    ------
+    BlfrunError
+        The destination is refused (nothing written), or cannot be written (the previous contents are kept).
     """
+    import shutil
+
     formats = check_formats(figure_formats)
-    out_dir = Path(out_dir)
-    fig_dir = out_dir / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    for old in fig_dir.glob("compare_*"):
-        old.unlink()
-    shown = []
-    for name, stem, _, caption in FIGURES:
-        paths = save_figure(plot_compare(cmp, name), fig_dir / stem, formats)
-        main = next((p for p in paths if p.suffix in (".png", ".svg")), paths[0])
-        shown.append((f"figures/{main.name}", caption))
-    page = out_dir / COMPARE_FILE
-    atomic_write_text(page, _html(cmp, shown, out_dir))
-    return page
+    target = resolve_link(Path(out_dir))
+    try:
+        _guard_compare_dir(target)  # before anything is created
+        target.parent.mkdir(parents=True, exist_ok=True)
+        with FolderLock(target):
+            _guard_compare_dir(target)  # again under the lock: nobody changed it meanwhile
+            recover_folder(target)
+            tmp = make_sibling_dir(target)
+            try:
+                fig_dir = tmp / "figures"
+                fig_dir.mkdir()
+                shown = []
+                for name, stem, _, caption in FIGURES:
+                    paths = save_figure(plot_compare(cmp, name), fig_dir / stem, formats)
+                    main = next((p for p in paths if p.suffix in (".png", ".svg")), paths[0])
+                    shown.append((f"figures/{main.name}", caption))
+                atomic_write_text(tmp / COMPARE_FILE, _html(cmp, shown, target))
+                atomic_write_json(tmp / COMPARE_MARKER, {"format": 1, "entries": sorted(p.name for p in tmp.iterdir())})
+                replace_folder(tmp, target)
+            except BaseException:
+                shutil.rmtree(tmp, ignore_errors=True)
+                raise
+    except OSError as e:  # an unwritable or full place, a file where a folder is needed: bad input, one line
+        raise BlfrunError(f"cannot write the comparison {out_dir}: {e.strerror or e}; nothing was changed") from None
+    return Path(out_dir) / COMPARE_FILE
