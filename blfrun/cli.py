@@ -515,14 +515,15 @@ def report(
 
     Exit 0 on success, 2 when the folder holds no run, 130 when interrupted.
     """
-    from blfrun.report import render_report
+    from blfrun.report import rerender_report
 
     formats = _figure_formats(figure_format)
     try:
         _check_run_folder(run_dir)
     except BlfrunError as e:
         fail(str(e))
-    typer.echo(f"wrote {render_report(run_dir, animation=animation, figure_formats=formats)}")
+    # under the folder's lock, rendered in a sibling and swapped: never mixed with a concurrent simulate --out
+    typer.echo(f"wrote {rerender_report(run_dir, animation=animation, figure_formats=formats)}")
 
 
 @app.command("compare", cls=_Command, no_args_is_help=True)

@@ -138,6 +138,40 @@ def test_a_second_simulate_into_the_same_folder_is_refused_while_the_first_publi
     assert not out.exists() and hidden(tmp_path) == []  # the interrupted first left nothing behind
 
 
+def test_report_and_simulate_force_into_the_same_folder_exclude_each_other(tmp_path):
+    out = tmp_path / "run"
+    a = scenario(tmp_path)
+    assert cli("simulate", str(a), "--out", str(out), "--no-report").returncode == 0
+    old = snapshot(out)
+    other = tmp_path / "b"
+    other.mkdir()
+    b = scenario(other, text="[controller]\nsigma = 0.05\n")
+    first = start("simulate", str(b), "--out", str(out), "--no-report", "--force",
+                  env={io.FAULT_ENV: "publish.locked:60"})  # fmt: skip
+    try:
+        wait_for(first, "fault point publish.locked")
+        r = cli("report", str(out))  # refused while simulate holds the folder, nothing written into it
+        assert r.returncode == 2 and "being written by another blfrun process" in r.stderr, r.stderr
+        assert snapshot(out) == old
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.communicate(timeout=60)
+    rep = start("report", str(out), env={io.FAULT_ENV: "report.locked:60"})
+    try:
+        wait_for(rep, "fault point report.locked")
+        r = cli("simulate", str(b), "--out", str(out), "--no-report", "--force")
+        assert r.returncode == 2 and "being written by another blfrun process" in r.stderr, r.stderr
+    finally:
+        rep.send_signal(signal.SIGINT)
+        rep.communicate(timeout=60)
+    assert snapshot(out) == old and hidden(tmp_path) == []
+    r = cli("report", str(out))  # unhindered: rendered in a sibling and swapped in, the run's files unchanged
+    assert r.returncode == 0 and (out / "report.html").is_file(), r.stderr
+    assert {k: v for k, v in snapshot(out).items() if k in old and k != MANIFEST} == \
+        {k: v for k, v in old.items() if k != MANIFEST}  # fmt: skip
+    assert hidden(tmp_path) == []
+
+
 def test_a_folder_lock_is_exclusive_and_leaves_no_file(tmp_path):
     target = tmp_path / "run"
     with io.FolderLock(target):

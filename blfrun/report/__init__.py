@@ -4,6 +4,10 @@
 ``blfrun simulate`` (which calls it on the folder it is assembling) and ``blfrun report RUN_DIR`` (which re-renders
 an existing folder) produce the same report. The checks shown are summary.json's; a folder written before checks
 existed gets them evaluated from its saved data (without modifying summary.json).
+
+:func:`rerender_report` (``blfrun report``) re-renders a published folder as publishing writes one: under the
+folder's :class:`~blfrun.io.FolderLock` (a concurrent ``blfrun simulate --out`` is refused, or refuses it), in a
+sibling copy (hard links of the run's files) swapped in whole, so the folder never mixes two runs.
 """
 
 from __future__ import annotations
@@ -14,9 +18,16 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from blfrun.io import atomic_write_text
+from blfrun.io import (
+    FolderLock,
+    atomic_write_text,
+    fault_point,
+    make_sibling_dir,
+    replace_folder,
+    resolve_link,
+)
 
-__all__ = ["render_report", "REPORT_FILE", "FIGURES_DIR", "ANIMATION_FILE"]
+__all__ = ["render_report", "rerender_report", "REPORT_FILE", "FIGURES_DIR", "ANIMATION_FILE"]
 
 REPORT_FILE = "report.html"
 FIGURES_DIR = "figures"
@@ -102,4 +113,48 @@ def render_report(run_dir: Path, animation: bool | None = None, *, figure_format
             shutil.rmtree(old, ignore_errors=True)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+    return run_dir / REPORT_FILE
+
+
+def rerender_report(run_dir: Path, animation: bool | None = None, *,
+                    figure_formats: Sequence[str] = ("png",)) -> Path:  # fmt: skip
+    """Re-render the report of a published run folder: under its lock, in a sibling copy, swapped in whole.
+
+    Parameters are those of :func:`render_report`.
+
+    Raises
+    ------
+    blfrun.io.FolderBusy
+        Another blfrun process is writing the folder (nothing was changed).
+
+    Returns
+    -------
+    Path
+        The report.html written.
+    """
+    run_dir = Path(run_dir)
+    try:
+        return _rerender(run_dir, resolve_link(run_dir), animation, figure_formats)
+    except PermissionError as e:  # a read-only place: one line, the folder as it was
+        from blfrun.errors import BlfrunError
+
+        raise BlfrunError(f"cannot write the report of {run_dir}: {e.strerror}; the folder is unchanged") from None
+
+
+def _rerender(run_dir: Path, target: Path, animation: bool | None, figure_formats: Sequence[str]) -> Path:
+    with FolderLock(target):
+        fault_point("report.locked")
+        tmp = make_sibling_dir(target)
+        try:
+            tmp.rmdir()  # copytree creates it; the run's files are hard links (never rewritten in place)
+            try:
+                shutil.copytree(target, tmp, symlinks=True, copy_function=os.link)
+            except OSError:  # a file system without hard links
+                shutil.rmtree(tmp, ignore_errors=True)
+                shutil.copytree(target, tmp, symlinks=True)
+            render_report(tmp, animation, figure_formats=figure_formats)
+            replace_folder(tmp, target)
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
     return run_dir / REPORT_FILE
