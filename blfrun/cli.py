@@ -367,7 +367,7 @@ def _is_sweep_file(path: Path) -> bool:
 
     try:
         return "base" in tomllib.loads(read_input_text(path, "TOML file"))
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):  # the loaders name the problem
         return False
 
 
@@ -799,6 +799,14 @@ def main(argv: list[str] | None = None) -> None:
         else:
             _show_usage_error(e)
         sys.exit(getattr(e, "exit_code", 2))
+    except (RecursionError, MemoryError) as e:
+        # a last line of defence: the loaders refuse the inputs known to cause these, before anything runs
+        if _state["debug"]:
+            raise
+        what = "nested too deeply" if isinstance(e, RecursionError) else "too large for the memory available"
+        typer.echo(f"error: the input is {what} ({type(e).__name__}); simplify it (run with --debug for the "
+                   "traceback)", err=True)  # fmt: skip
+        sys.exit(2)
     except Exception as e:
         if _state["debug"]:
             raise

@@ -10,7 +10,9 @@ belonged to the old kind); keys set after it apply on top — overrides apply in
 from __future__ import annotations
 
 import copy
+import datetime
 import json
+import math
 import re
 import tomllib
 from typing import Any
@@ -23,6 +25,11 @@ __all__ = [
     "child_item",
     "get_path",
     "set_path",
+    "MAX_DEPTH",
+    "too_deep",
+    "deep_line",
+    "value_problem",
+    "check_value",
     "parse_value",
     "parse_override",
     "apply_overrides",
@@ -120,12 +127,85 @@ def set_path(data: dict, path: str, value: Any, defaults: dict | None = None) ->
     cur[last] = value
 
 
-def parse_value(text: str) -> Any:
-    """A TOML value (``0.05``, ``[1, 3]``, ``true``, ``"a"``, ``{kind = "none"}``), else the text as a string."""
+# No scenario value nests deeper than a gain matrix inside a table; deeper input is refused before anything
+# recursive (deepcopy, validation) sees it, so 500 nested brackets cannot end in a RecursionError.
+MAX_DEPTH = 32
+
+
+def too_deep(value: Any, key: str = "") -> str | None:
+    """The dotted key of the first list/table nested deeper than :data:`MAX_DEPTH` in ``value``, else None.
+
+    Iterative, so it is safe on input of any depth.
+    """
+    stack: list[tuple[Any, str, int]] = [(value, key, 0)]
+    while stack:
+        obj, where, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            return where or "(top level)"
+        if isinstance(obj, dict):
+            stack.extend((v, f"{where}.{k}" if where else str(k), depth + 1) for k, v in obj.items())
+        elif isinstance(obj, list):  # the key of the list names it: no ".0.0.0…"
+            stack.extend((v, where, depth + 1) for v in obj if isinstance(v, dict | list))
+    return None
+
+
+def deep_line(text: str) -> str:
+    """Where a TOML text nests too deeply to parse at all: ``"line N (key)"``, for the error message."""
+    for n, line in enumerate(text.splitlines(), 1):
+        if line.count("[") + line.count("{") > MAX_DEPTH:
+            return f"line {n} ({line.partition('=')[0].strip()[:60]})"
+    return "nesting"
+
+
+def value_problem(value: Any, key: str) -> tuple[str, str] | None:
+    """What makes ``value`` one no scenario can hold, as ``(dotted key, what is wrong)``, else None: nested deeper
+    than :data:`MAX_DEPTH`, a TOML date or time, or a non-finite float (``nan``, ``inf``, ``1e400``)."""
+    deep = too_deep(value, key)
+    if deep is not None:
+        return deep, f"lists or tables nested more than {MAX_DEPTH} deep"
+    stack: list[tuple[Any, str]] = [(value, key)]
+    while stack:
+        obj, where = stack.pop()
+        if isinstance(obj, datetime.date | datetime.time):  # datetime is a date
+            return where, f"a TOML date or time ({obj.isoformat()}) is not a scenario value; give a number"
+        if isinstance(obj, float) and not math.isfinite(obj):
+            return where, f"not a finite number (got {obj!r})"
+        if isinstance(obj, dict):
+            stack.extend((v, f"{where}.{k}") for k, v in obj.items())
+        elif isinstance(obj, list):
+            stack.extend((v, f"{where}.{i}") for i, v in enumerate(obj))
+    return None
+
+
+def check_value(value: Any, key: str) -> None:
+    """Refuse a value :func:`value_problem` finds wrong.
+
+    Raises
+    ------
+    ValueError
+        ``"<key>: <what is wrong>"``.
+    """
+    problem = value_problem(value, key)
+    if problem is not None:
+        raise ValueError(f"{problem[0]}: {problem[1]}")
+
+
+def parse_value(text: str, key: str = "value") -> Any:
+    """A TOML value (``0.05``, ``[1, 3]``, ``true``, ``"a"``, ``{kind = "none"}``), else the text as a string.
+
+    The value is not checked here (:func:`value_problem` does that where the error can name the file).
+
+    Raises
+    ------
+    ValueError
+        Naming ``key``, for a value nested too deeply to parse at all.
+    """
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         return text
+    except RecursionError:
+        raise ValueError(f"{key}: lists or tables nested more than {MAX_DEPTH} deep") from None
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -141,7 +221,7 @@ def parse_override(text: str) -> tuple[str, Any]:
     if not sep or not path:
         raise ValueError(f"{text!r}: an override is PATH=VALUE, e.g. controller.sigma=0.05")
     parse_path(path)
-    return path, parse_value(value.strip())
+    return path, parse_value(value.strip(), path)
 
 
 def apply_overrides(data: dict, overrides: dict[str, Any], defaults: dict | None = None) -> dict:

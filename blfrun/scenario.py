@@ -33,7 +33,17 @@ from blfrun.config import (
 from blfrun.departures_format import DeparturesConfig
 from blfrun.errors import ScenarioError
 from blfrun.forces import ForceConfig, PulseForce, force_union
-from blfrun.overrides import DEFAULT_KINDS, apply_overrides, dumps_toml, parse_path, toml_value
+from blfrun.overrides import (
+    DEFAULT_KINDS,
+    MAX_DEPTH,
+    apply_overrides,
+    deep_line,
+    dumps_toml,
+    parse_path,
+    toml_value,
+    too_deep,
+    value_problem,
+)
 from blfrun.robots.base import RobotSection
 from blfrun.robots.urdf import UrdfRobotConfig
 from blfrun.statuses import RunStatus
@@ -585,6 +595,8 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
     if path.suffix == ".json":
         try:
             data = json.loads(text)
+        except RecursionError:
+            raise ScenarioError(path, None, f"lists or objects nested more than {MAX_DEPTH} deep") from None
         except ValueError as e:
             raise ScenarioError(path, None, f"JSON syntax error: {e}") from None
         if not isinstance(data, dict):
@@ -594,6 +606,11 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
             raise ScenarioError(path, None, f"TOML syntax error: {e}") from None
+        except RecursionError:
+            raise ScenarioError(path, deep_line(text), f"lists or tables nested more than {MAX_DEPTH} deep") from None
+    deep = too_deep(data)
+    if deep is not None:
+        raise ScenarioError(path, deep, f"lists or tables nested more than {MAX_DEPTH} deep")
     if _is_sweep(data):
         raise ScenarioError(path, "base", "this is a sweep file (it has `base`), not a scenario: run it with "
                             "`blfrun sweep`")  # fmt: skip
@@ -603,6 +620,8 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
         data = _overridden(data, overrides, path)
     try:
         s = scenario_from_dict(data, _base_dir_of(path), path)
+    except RecursionError:  # a last line of defence: too_deep refuses the inputs known to recurse
+        raise ScenarioError(path, None, "the scenario is nested too deeply to validate") from None
     except ScenarioError as e:
         culprit = _override_of(e.key, overrides)
         if culprit is None:
@@ -644,6 +663,9 @@ def _overridden(data: dict[str, Any], overrides: dict[str, Any], path: Path) -> 
         above = next((".".join(names[:i]) for i in range(1, len(names)) if ".".join(names[:i]) in leaves), None)
         if above is not None:
             raise ScenarioError(path, key, f"override: {above} is a value, not a table")
+        problem = value_problem(overrides[key], key)
+        if problem is not None:  # like the file's own values: no date, nan, inf or deep nesting
+            raise ScenarioError(path, problem[0], f"{problem[1]} (from the override {key})")
     try:
         defaults = Scenario.model_validate({}).resolved_dict()
         return apply_overrides(data, overrides, defaults)

@@ -153,6 +153,16 @@ CATALOGUE = [
         ("force: force CSV file", "rows.csv: more than 200,000 data rows; resample it"),
         {"rows.csv": "t,f_e_1,f_e_2\n" + "".join(f"{i},0,0\n" for i in range(200_001))},
     ),
+    Row(  # was exit 3, RecursionError (tomllib itself recurses)
+        "deep-nesting",
+        "[controller]\nsigma = " + "[" * 500 + "1" + "]" * 500 + "\n",
+        ("line 3 (sigma): lists or tables nested more than 32 deep",),
+    ),
+    Row(
+        "nesting-beyond-32",
+        "[controller]\nsigma = " + "[" * 40 + "1" + "]" * 40 + "\n",
+        ("controller.sigma: lists or tables nested more than 32 deep",),
+    ),
 ]
 
 
@@ -309,6 +319,11 @@ def test_a_scenario_that_is_not_utf8_names_the_file(tmp_path):
         ("controller.sigma.x=1", ("controller.sigma.x: override: controller.sigma is a value, not a table",)),
         ("initial.x[5]=0", ("initial.x[5]: override:", "indexes a list that neither the base nor its defaults hold")),
         ("force.kind=spiral", ("force: unknown kind 'spiral'",)),
+        # were "ValueError: TOML cannot hold inf here" (exit 2 without the file) and TypeError (exit 3)
+        ("controller.sigma=1e400", ("controller.sigma: not a finite number (got inf) (from the override",)),
+        ("controller.sigma=nan", ("controller.sigma: not a finite number (got nan)",)),
+        ("controller.sigma=1979-05-27", ("controller.sigma: a TOML date or time (1979-05-27) is not a scenario",)),
+        ("controller.sigma=" + "[" * 40 + "1" + "]" * 40, ("controller.sigma: lists or tables nested more than 32",)),
     ],
 )
 def test_a_bad_override_names_the_path_and_the_closest_key(tmp_path, override, needles):
@@ -317,3 +332,50 @@ def test_a_bad_override_names_the_path_and_the_closest_key(tmp_path, override, n
     for args in (["validate", str(p), "--set", override], ["simulate", str(p), override, "--out", str(tmp_path / "o")]):
         _assert_clean_error(p, _cli(*args, cwd=tmp_path), needles)
     assert not (tmp_path / "o").exists()
+
+
+def test_an_override_nested_too_deeply_to_parse_is_a_usage_error(tmp_path):
+    """500 nested brackets in --set: was exit 3, RecursionError."""
+    p = tmp_path / "s.toml"
+    p.write_text('name = "s"\n' + SHORT)
+    r = _cli("validate", str(p), "--set", "controller.sigma=" + "[" * 2000 + "1" + "]" * 2000, cwd=tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "controller.sigma: lists or tables nested more than 32 deep" in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("option", ["--grid", "--set"])
+def test_a_date_in_a_command_line_sweep_is_refused(tmp_path, option):
+    """Was exit 3, ``TypeError: Object of type date is not JSON serializable``."""
+    p = tmp_path / "s.toml"
+    p.write_text('name = "s"\n' + SHORT)
+    axes = ["--grid", "controller.sigma=0,1979-05-27"] if option == "--grid" else [
+        "--grid", "controller.sigma=0,0.01", "--set", "controller.kappa_z=1979-05-27"]  # fmt: skip
+    r = _cli("sweep", str(p), *axes, "--out", str(tmp_path / "out"), "--no-report", cwd=tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert "a TOML date or time (1979-05-27) is not a scenario value" in r.stderr, r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_sweep_nested_too_deeply_is_refused(tmp_path):
+    """Was exit 3, RecursionError."""
+    (tmp_path / "good.toml").write_text('name = "good"\n' + SHORT)
+    sweep = tmp_path / "sw.toml"
+    sweep.write_text('name = "sw"\nbase = "good.toml"\n[grid]\n"controller.sigma" = ' + "[" * 500 + "1" + "]" * 500)
+    r = _cli("sweep", str(sweep), "--out", str(tmp_path / "out"), "--no-report", cwd=tmp_path)
+    _assert_clean_error(sweep, r, ('line 4 ("controller.sigma"): lists or tables nested more than 32 deep',))
+
+
+@pytest.mark.parametrize("exc", [RecursionError, MemoryError])
+def test_main_turns_recursion_and_memory_errors_into_exit_2(monkeypatch, capsys, exc):
+    """The last line of defence of ``blfrun.cli.main``: input that exhausts the stack or memory is bad input."""
+    from blfrun import cli
+
+    def boom(**_kw):
+        raise exc("boom")
+
+    monkeypatch.setattr(cli, "app", boom)
+    with pytest.raises(SystemExit) as e:
+        cli.main(["validate", "x.toml"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: the input is ") and exc.__name__ in err and len(err.strip().splitlines()) == 1

@@ -52,7 +52,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from blfrun.config import check_number, read_input_text
 from blfrun.errors import ScenarioError
-from blfrun.overrides import apply_overrides, child_item, get_path, parse_path, set_path
+from blfrun.overrides import MAX_DEPTH, apply_overrides, child_item, deep_line, get_path, parse_path, set_path, too_deep
 from blfrun.scenario import Scenario, scenario_from_dict
 
 __all__ = [
@@ -547,20 +547,29 @@ def load_sweep(path: str | Path) -> Sweep:
     """
     path = Path(path)
     try:
-        data = tomllib.loads(read_input_text(path, "sweep file"))
+        text = read_input_text(path, "sweep file")
+        data = tomllib.loads(text)
     except FileNotFoundError:
         raise ScenarioError(path, None, "file not found") from None
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(path, None, f"TOML syntax error: {e}") from None
+    except RecursionError:
+        raise ScenarioError(path, deep_line(text), f"lists or tables nested more than {MAX_DEPTH} deep") from None
     except ValueError as e:
         raise ScenarioError(path, None, str(e)) from None
     except OSError as e:
         raise ScenarioError(path, None, f"cannot read: {e.strerror or e}") from None
+    deep = too_deep(data)
+    if deep is not None:
+        raise ScenarioError(path, deep, f"lists or tables nested more than {MAX_DEPTH} deep")
     if "base" not in data and set(data) & set(Scenario.model_fields) - {"name", "description"}:
         raise ScenarioError(path, None, "this is a scenario file, not a sweep file: give its axes on the command "
                             "line (blfrun sweep SCENARIO --grid PATH=V1,V2 ...) or write a sweep file with `base`")
     data.setdefault("name", path.stem)
-    return sweep_from_dict(data, path.parent, path)
+    try:
+        return sweep_from_dict(data, path.parent, path)
+    except RecursionError:  # a last line of defence: too_deep refuses the inputs known to recurse
+        raise ScenarioError(path, None, "the sweep is nested too deeply to validate") from None
 
 
 # --- ad-hoc sweeps from the command line ----------------------------------------------------------------------
@@ -588,16 +597,18 @@ def split_values(text: str) -> list[str]:
 
 def _axis_arg(text: str, option: str) -> tuple[str, Any]:
     """``PATH=V1,V2,…`` → (path, [values]); ``PATH={linspace = [a, b, n]}`` → (path, that table)."""
-    from blfrun.overrides import parse_value
+    from blfrun.overrides import check_value, parse_value
 
     path, sep, rest = text.partition("=")
     path, rest = path.strip(), rest.strip()
     if not sep or not path or not rest:
         raise ValueError(f"{option} {text!r}: write {option} PATH=V1,V2,... (e.g. {option} controller.sigma=0,0.01)")
     parse_path(path)
-    if rest.startswith("{"):
-        return path, parse_value(rest)
-    return path, [parse_value(v.strip()) for v in split_values(rest)]
+    values = [parse_value(rest, path)] if rest.startswith("{") else [parse_value(v.strip(), path) for v in
+                                                                       split_values(rest)]  # fmt: skip
+    for v in values:
+        check_value(v, path)  # a date would reach json.dumps in sweep_from_args; nan, deep nesting the loaders
+    return path, values[0] if rest.startswith("{") else values
 
 
 def sweep_from_args(
@@ -640,7 +651,11 @@ def sweep_from_args(
     import hashlib
     import json
 
+    from blfrun.overrides import check_value
+
     data: dict[str, Any] = {"base": str(Path(scenario).resolve())}
+    for key, value in (overrides or {}).items():
+        check_value(value, key)
     if overrides:
         data["set"] = dict(overrides)
     if grid:
