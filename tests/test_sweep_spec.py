@@ -249,6 +249,23 @@ def test_sweep_size_is_refused_before_allocating(tmp_path, body, key, needle):
     assert time.perf_counter() - t0 < 5  # nothing of the 1e9 values was allocated
 
 
+def test_max_runs_has_a_hard_ceiling(tmp_path):
+    """``max_runs = 1e12`` let a 1e9-value linspace through to a MemoryError (exit 3) in validate and sweep."""
+    import resource
+    import subprocess
+    import sys
+
+    def cap_memory() -> None:  # without the ceiling the child fails with a MemoryError, not the machine
+        resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))
+
+    p = write_sweep(tmp_path, "[grid]\ncontroller.sigma = { linspace = [0.0, 1.0, 1000000000] }\n",
+                    top="max_runs = 1000000000000")  # fmt: skip
+    for cmd in (["validate", str(p)], ["sweep", str(p), "--out", str(tmp_path / "out"), "--no-report"]):
+        r = subprocess.run([sys.executable, "-m", "blfrun.cli", *cmd], capture_output=True, text=True, timeout=120,
+                           preexec_fn=cap_memory)  # fmt: skip
+        assert r.returncode == 2 and "max_runs: Input should be less than or equal to 10000000" in r.stderr, r.stderr
+
+
 def test_max_runs_admits_a_sweep_of_exactly_that_size(tmp_path):
     sw = load_sweep(write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0, 0.01, 0.1]\n"
                                 "reference.saturation = ['soft', 'hard']\n", top="max_runs = 6"))  # fmt: skip

@@ -72,6 +72,9 @@ __all__ = [
 ]
 
 MAX_RUNS = 100_000  # default of SweepFile.max_runs
+# Hard ceiling of max_runs: an axis is expanded into a list (≈ 32 bytes a value) and every run into a row, so a
+# larger max_runs (1e12) would only move the MemoryError from the guard into the expansion.
+MAX_RUNS_CEILING = 10_000_000
 
 # Keys of an axis table (anything else makes a table a nested path instead).
 _VALUE_KEYS = {"values", "linspace", "geomspace", "low", "high", "choice"}
@@ -103,8 +106,9 @@ class SweepFile(BaseModel):
     max_runs: int = Field(
         MAX_RUNS,
         ge=1,
+        le=MAX_RUNS_CEILING,
         description="Largest number of runs accepted (a guard against a typo such as a linspace count of 1e9); "
-        "checked before anything is expanded.",
+        f"checked before anything is expanded. At most {MAX_RUNS_CEILING:,}.",
     )
     on_invalid: Literal["stop", "record"] = Field(
         "stop",
