@@ -518,7 +518,17 @@ def scenario_from_dict(
         raise ScenarioError(source, key, msg) from None
     scenario = scenario.with_base(base_dir or (source.parent if source else Path.cwd()), source)
     _check_dimensions(scenario)
+    _check_sample_rate(scenario)
     return scenario
+
+
+def _check_sample_rate(s: Scenario) -> None:
+    """A controller sample rate must put at least one sample period inside the run (1e-10 Hz held τ(0) for the
+    whole run and ended in a singular matrix)."""
+    rate, T = s.departures.sample_rate, s.simulation.duration
+    if rate is not None and rate * T < 1:
+        raise ScenarioError(s.source, "departures.sample_rate", f"{rate:g} Hz takes less than one controller "
+                            f"sample in the duration {T:g} s; give at least 1 / duration = {1 / T:g} Hz")  # fmt: skip
 
 
 def _check_dimensions(s: Scenario) -> None:

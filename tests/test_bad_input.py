@@ -153,6 +153,11 @@ CATALOGUE = [
         ("force: force CSV file", "rows.csv: more than 200,000 data rows; resample it"),
         {"rows.csv": "t,f_e_1,f_e_2\n" + "".join(f"{i},0,0\n" for i in range(200_001))},
     ),
+    Row(  # was accepted by validate, then simulate's "LinAlgError: Singular matrix"
+        "sample-rate-below-horizon",
+        "[departures]\nsample_rate = 1e-10\n",
+        ("departures.sample_rate: 1e-10 Hz takes less than one controller sample in the duration 0.3 s",),
+    ),
     Row(  # was exit 3, RecursionError (tomllib itself recurses)
         "deep-nesting",
         "[controller]\nsigma = " + "[" * 500 + "1" + "]" * 500 + "\n",
