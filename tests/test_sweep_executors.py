@@ -183,3 +183,17 @@ def test_an_interrupt_inside_the_executor_does_not_wait_for_running_work():
         time.sleep(1.0)  # the worker is asleep in its task
         raise KeyboardInterrupt
     assert time.monotonic() - t0 < 15 and ex._pool is None
+
+
+@pytest.mark.parametrize("address", ["tls://127.0.0.1:47111", "ucx://127.0.0.1:1"])
+def test_a_dask_address_of_another_scheme_is_bad_input(tmp_path, address):
+    """tls:// and ucx:// were exit 3, TypeError (TLS needs an ssl_context): refused before connecting."""
+    import subprocess
+
+    pytest.importorskip("distributed")
+    sweep = write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0, 0.01]\n")
+    r = subprocess.run([sys.executable, "-m", "blfrun.cli", "sweep", str(sweep), "--out", str(tmp_path / "out"),
+                        "--executor", "dask", "--address", address], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert f"--address '{address}': only tcp://host:port scheduler addresses are supported" in r.stderr, r.stderr
+    assert not (tmp_path / "out").exists()

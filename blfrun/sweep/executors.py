@@ -494,7 +494,7 @@ class DaskExecutor(_Executor):
                 f"accepts connections there but does not speak Dask's protocol?); ${DASK_TIMEOUT_ENV} sets the "
                 "timeout"
             )
-        if isinstance(err, (OSError, TimeoutError, ValueError)):
+        if isinstance(err, (OSError, TimeoutError, ValueError, TypeError)):  # TypeError: a comm's missing setup
             raise BlfrunError(f"cannot connect to the Dask scheduler at {self.address}: {err}") from None
         raise err
 
@@ -569,6 +569,9 @@ def _check_address(address: str) -> str:
             get_address_host_port(address)
     except (ValueError, TypeError) as e:
         raise BlfrunError(f"--address {address!r} is not a Dask scheduler address (tcp://host:port): {e}") from None
+    if scheme != "tcp":  # tls:// needs an ssl_context, ucx:// its own stack: both failed as a TypeError in Client
+        raise BlfrunError(f"--address {address!r}: only tcp://host:port scheduler addresses are supported, not "
+                          f"{scheme}:// (blfrun configures no TLS or UCX security)")  # fmt: skip
     return address
 
 
