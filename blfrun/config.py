@@ -32,6 +32,7 @@ __all__ = [
     "finite_per_axis",
     "check_number",
     "FieldValueError",
+    "check_input_file",
     "read_input_text",
     "MAX_MAGNITUDE",
     "MIN_MAGNITUDE",
@@ -155,6 +156,28 @@ class FieldValueError(ValueError):
         self.field = field
 
 
+def check_input_file(path: Path, what: str = "file", max_bytes: int | None = None) -> None:
+    """Refuse an input path that is not a regular file of bounded size, by ``stat`` alone (never blocks).
+
+    Raises
+    ------
+    FileNotFoundError
+        If nothing exists at ``path``.
+    ValueError
+        Saying what is wrong: a folder, a FIFO or device, or larger than ``max_bytes`` (default
+        ``BLFRUN_MAX_INPUT_BYTES``, 64 MiB).
+    """
+    limit = MAX_INPUT_BYTES if max_bytes is None else max_bytes
+    st = os.stat(path)  # stat never blocks, unlike open() on a FIFO
+    if stat.S_ISDIR(st.st_mode):
+        raise ValueError(f"is a folder, not a {what}")
+    if not stat.S_ISREG(st.st_mode):
+        raise ValueError(f"is not a regular file (a FIFO, socket or device?); give a {what}")
+    if st.st_size > limit:
+        raise ValueError(f"is {st.st_size / 2**20:.1f} MiB, larger than the {limit / 2**20:.0f} MiB accepted "
+                         f"for a {what} (BLFRUN_MAX_INPUT_BYTES)")  # fmt: skip
+
+
 def read_input_text(path: Path, what: str = "file", max_bytes: int | None = None) -> str:
     """The text of an input file: a regular file of bounded size, UTF-8 (a byte-order mark is accepted).
 
@@ -166,14 +189,7 @@ def read_input_text(path: Path, what: str = "file", max_bytes: int | None = None
         Saying what is wrong: a folder, a FIFO or device, too large, or not UTF-8 text.
     """
     limit = MAX_INPUT_BYTES if max_bytes is None else max_bytes
-    st = os.stat(path)  # stat never blocks, unlike open() on a FIFO
-    if stat.S_ISDIR(st.st_mode):
-        raise ValueError(f"is a folder, not a {what}")
-    if not stat.S_ISREG(st.st_mode):
-        raise ValueError(f"is not a regular file (a FIFO, socket or device?); give a {what}")
-    if st.st_size > limit:
-        raise ValueError(f"is {st.st_size / 2**20:.1f} MiB, larger than the {limit / 2**20:.0f} MiB accepted "
-                         f"for a {what} (BLFRUN_MAX_INPUT_BYTES)")  # fmt: skip
+    check_input_file(path, what, limit)
     with open(path, "rb") as fh:
         raw = fh.read(limit + 1)
     if len(raw) > limit:

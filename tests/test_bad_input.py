@@ -7,6 +7,7 @@ afterwards. The subprocesses of all rows run concurrently (module fixture) to ke
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -79,6 +80,29 @@ CATALOGUE = [
         "urdf-missing",
         '[robot]\nkind = "urdf"\nurdf = "missing.urdf"\nframe = "ee"\ntask_axes = [0, 1]\n',
         ("robot: URDF file '", "missing.urdf' does not exist"),
+    ),
+    # was "does not exist" for a device, a FIFO and a folder; a huge or subnormal mass ended in "All-NaN slice"
+    Row(
+        "urdf-is-a-device",
+        '[robot]\nkind = "urdf"\nurdf = "/dev/zero"\nframe = "ee"\ntask_axes = [0, 1]\n',
+        ("robot: URDF file '/dev/zero' is not a regular file (a FIFO, socket or device?)",),
+    ),
+    Row(
+        "urdf-is-a-folder",
+        '[robot]\nkind = "urdf"\nurdf = "."\nframe = "ee"\ntask_axes = [0, 1]\n',
+        ("robot: URDF file '", "is a folder, not a URDF file"),
+    ),
+    Row(
+        "urdf-huge-mass",
+        '[robot]\nkind = "urdf"\nurdf = "heavy.urdf"\nframe = "ee"\ntask_axes = [0, 1]\n',
+        ("heavy.urdf': link 'link1': <mass value>: 1e+300 is outside the range blfrun computes with",),
+        {"heavy.urdf": re.sub(r'<mass value="[^"]*"', '<mass value="1e300"', Path(URDF).read_text(), count=1)},
+    ),
+    Row(
+        "urdf-subnormal-mass",
+        '[robot]\nkind = "urdf"\nurdf = "light.urdf"\nframe = "ee"\ntask_axes = [0, 1]\n',
+        ("light.urdf': link 'link1': <mass value>: 1e-310 is outside the range blfrun computes with",),
+        {"light.urdf": re.sub(r'<mass value="[^"]*"', '<mass value="1e-310"', Path(URDF).read_text(), count=1)},
     ),
     Row(
         "urdf-malformed",
@@ -384,3 +408,21 @@ def test_main_turns_recursion_and_memory_errors_into_exit_2(monkeypatch, capsys,
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert err.startswith("error: the input is ") and exc.__name__ in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("kind", ["fifo", "too-large"])
+def test_a_urdf_that_is_a_fifo_or_too_large_is_refused_unread(tmp_path, kind):
+    """Was "does not exist" (FIFO) or a parse of hundreds of MB; refused by stat before parsing."""
+    import os
+
+    u = tmp_path / "r.urdf"
+    if kind == "fifo":
+        os.mkfifo(u)
+        needle = "r.urdf' is not a regular file (a FIFO, socket or device?)"
+    else:
+        with open(u, "wb") as fh:
+            fh.truncate(300 * 2**20)  # sparse: nothing is written
+        needle = "r.urdf' is 300.0 MiB, larger than the 64 MiB accepted for a URDF file"
+    p = tmp_path / "s.toml"
+    p.write_text('name = "s"\n[robot]\nkind = "urdf"\nurdf = "r.urdf"\nframe = "ee"\ntask_axes = [0, 1]\n' + SHORT)
+    _assert_clean_error(p, _cli("validate", str(p), cwd=tmp_path), (needle,))

@@ -64,6 +64,26 @@ def _point_mass_params(c: np.ndarray) -> np.ndarray:
     )
 
 
+def check_urdf_file(path: Path, hint: str = "") -> None:
+    """Refuse a URDF path that is missing, a folder, a FIFO or device, or larger than 64 MiB, before parsing.
+
+    Raises
+    ------
+    ValueError
+        ``"URDF file '<path>' <what is wrong>"`` (``hint`` appended when it does not exist).
+    """
+    from blfrun.config import check_input_file
+
+    try:
+        check_input_file(path, "URDF file")
+    except FileNotFoundError:
+        raise ValueError(f"URDF file {str(path)!r} does not exist{hint}") from None
+    except ValueError as e:
+        raise ValueError(f"URDF file {str(path)!r} {e}") from None
+    except OSError as e:
+        raise ValueError(f"URDF file {str(path)!r}: cannot read: {e.strerror or e}") from None
+
+
 def check_urdf_inertials(path: Path) -> None:
     """Reject a URDF whose ``<inertial>`` numbers are not finite, or whose masses are negative.
 
@@ -82,6 +102,8 @@ def check_urdf_inertials(path: Path) -> None:
         or a mass is negative.
     """
     import xml.etree.ElementTree as ET
+
+    from blfrun.config import check_number
 
     try:
         root = ET.parse(path).getroot()
@@ -105,6 +127,10 @@ def check_urdf_inertials(path: Path) -> None:
                     raise ValueError(f'{where}: <{what}="{text}"> is not a finite number')
                 if what == "mass value" and value < 0:
                     raise ValueError(f'{where}: <mass value="{text}"> is negative (a mass in kg must be >= 0)')
+                try:  # the scenario number range: 1e300 or a subnormal ended in "All-NaN slice" in the checks
+                    check_number(value)
+                except ValueError as e:
+                    raise ValueError(f"{where}: <{what}>: {e}") from None
 
 
 def _check_model_masses(model: pin.Model, source: str) -> None:
@@ -194,8 +220,7 @@ class UrdfRobot(Robot):
         else:
             path = Path(urdf)
             self.urdf = str(source or path)
-            if not path.is_file():
-                raise ValueError(f"URDF file {str(path)!r} does not exist")
+            check_urdf_file(path)
             check_urdf_inertials(path)
             try:
                 full = pin.buildModelFromUrdf(str(path))
@@ -725,11 +750,8 @@ class UrdfRobotConfig(RobotSection):
             path = Path(self.urdf)
             if not path.is_absolute():
                 path = Path(base_dir) / path
-            if not path.is_file():
-                raise ValueError(
-                    f"URDF file {self.urdf!r} does not exist (relative paths are resolved against the scenario "
-                    f"file's folder: looked for {path.resolve()})"
-                )
+            check_urdf_file(path, f" (relative paths are resolved against the scenario file's folder: looked for "
+                            f"{path.resolve()})")  # fmt: skip
             return UrdfRobot(path, self.frame, self.task_axes, **kwargs)
         try:
             import example_robot_data
