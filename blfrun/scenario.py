@@ -33,7 +33,17 @@ from blfrun.config import (
 from blfrun.departures_format import DeparturesConfig
 from blfrun.errors import ScenarioError
 from blfrun.forces import ForceConfig, PulseForce, force_union
-from blfrun.overrides import DEFAULT_KINDS, apply_overrides, dumps_toml, parse_path, toml_value
+from blfrun.overrides import (
+    DEFAULT_KINDS,
+    MAX_DEPTH,
+    apply_overrides,
+    deep_line,
+    dumps_toml,
+    parse_path,
+    toml_value,
+    too_deep,
+    value_problem,
+)
 from blfrun.robots.base import RobotSection
 from blfrun.robots.urdf import UrdfRobotConfig
 from blfrun.statuses import RunStatus
@@ -508,7 +518,17 @@ def scenario_from_dict(
         raise ScenarioError(source, key, msg) from None
     scenario = scenario.with_base(base_dir or (source.parent if source else Path.cwd()), source)
     _check_dimensions(scenario)
+    _check_sample_rate(scenario)
     return scenario
+
+
+def _check_sample_rate(s: Scenario) -> None:
+    """A controller sample rate must put at least one sample period inside the run (1e-10 Hz held τ(0) for the
+    whole run and ended in a singular matrix)."""
+    rate, T = s.departures.sample_rate, s.simulation.duration
+    if rate is not None and rate * T < 1:
+        raise ScenarioError(s.source, "departures.sample_rate", f"{rate:g} Hz takes less than one controller "
+                            f"sample in the duration {T:g} s; give at least 1 / duration = {1 / T:g} Hz")  # fmt: skip
 
 
 def _check_dimensions(s: Scenario) -> None:
@@ -585,6 +605,8 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
     if path.suffix == ".json":
         try:
             data = json.loads(text)
+        except RecursionError:
+            raise ScenarioError(path, None, f"lists or objects nested more than {MAX_DEPTH} deep") from None
         except ValueError as e:
             raise ScenarioError(path, None, f"JSON syntax error: {e}") from None
         if not isinstance(data, dict):
@@ -594,6 +616,11 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
             raise ScenarioError(path, None, f"TOML syntax error: {e}") from None
+        except RecursionError:
+            raise ScenarioError(path, deep_line(text), f"lists or tables nested more than {MAX_DEPTH} deep") from None
+    deep = too_deep(data)
+    if deep is not None:
+        raise ScenarioError(path, deep, f"lists or tables nested more than {MAX_DEPTH} deep")
     if _is_sweep(data):
         raise ScenarioError(path, "base", "this is a sweep file (it has `base`), not a scenario: run it with "
                             "`blfrun sweep`")  # fmt: skip
@@ -603,6 +630,8 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
         data = _overridden(data, overrides, path)
     try:
         s = scenario_from_dict(data, _base_dir_of(path), path)
+    except RecursionError:  # a last line of defence: too_deep refuses the inputs known to recurse
+        raise ScenarioError(path, None, "the scenario is nested too deeply to validate") from None
     except ScenarioError as e:
         culprit = _override_of(e.key, overrides)
         if culprit is None:
@@ -644,6 +673,9 @@ def _overridden(data: dict[str, Any], overrides: dict[str, Any], path: Path) -> 
         above = next((".".join(names[:i]) for i in range(1, len(names)) if ".".join(names[:i]) in leaves), None)
         if above is not None:
             raise ScenarioError(path, key, f"override: {above} is a value, not a table")
+        problem = value_problem(overrides[key], key)
+        if problem is not None:  # like the file's own values: no date, nan, inf or deep nesting
+            raise ScenarioError(path, problem[0], f"{problem[1]} (from the override {key})")
     try:
         defaults = Scenario.model_validate({}).resolved_dict()
         return apply_overrides(data, overrides, defaults)
