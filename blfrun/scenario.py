@@ -70,7 +70,11 @@ __all__ = [
 
 # Resource limits checked at validation (before anything is allocated): output samples of a run (≈ 100 float64
 # columns each), and the step budget (every accepted step is also kept, in steps.csv).
-MAX_OUTPUT_SAMPLES = int(float(os.environ.get("BLFRUN_MAX_SAMPLES", 2e6)))
+# Peak memory per output sample of a real run (time series plus the post-processing arrays): measured as
+# ≈ 3.2 KB (peak RSS of `simulate scenarios/paper.toml` with duration 2 s, output_dt 2e-5 — 1e5 samples — minus
+# that of 200 samples; 2.7 KB at 2e5). The limit keeps the largest accepted run within ≈ 2 GiB.
+BYTES_PER_OUTPUT_SAMPLE = 3_200
+MAX_OUTPUT_SAMPLES = int(float(os.environ.get("BLFRUN_MAX_SAMPLES", 6.5e5)))
 MAX_STEPS = 10**9
 
 PAPER_Q0 = (0.5236, 2.0944)  # q(0) of Section IV as printed (rounded; x(0) ≈ −1e-6 m)
@@ -260,9 +264,10 @@ class SimulationConfig(Section):
         samples = self.duration / self.output_dt + 1
         if samples > MAX_OUTPUT_SAMPLES:
             raise FieldValueError("output_dt", (
-                f"duration / output_dt = {samples:.3g} output samples (≈ {samples * 800 / 2**30:.3g} GiB of time "
-                f"series), more than the {MAX_OUTPUT_SAMPLES:.3g} accepted (BLFRUN_MAX_SAMPLES): raise output_dt "
-                "or shorten simulation.duration"))  # fmt: skip
+                f"duration / output_dt = {samples:.3g} output samples (≈ "
+                f"{samples * BYTES_PER_OUTPUT_SAMPLE / 2**30:.3g} GiB of memory), more than the "
+                f"{MAX_OUTPUT_SAMPLES:.3g} accepted (BLFRUN_MAX_SAMPLES): raise output_dt or shorten "
+                "simulation.duration"))  # fmt: skip
         return self
 
 

@@ -144,6 +144,9 @@ CATALOGUE = [
         ("simulation.max_steps: an integer of 20 digits is outside the range",), raw=True),
     Row("too-many-samples", "[simulation]\nduration = 1.0\noutput_dt = 1e-9\n",
         ("simulation.output_dt: duration / output_dt = 1e+09 output samples", "raise output_dt"), raw=True),
+    Row("samples-beyond-memory", "[simulation]\nduration = 19.99\noutput_dt = 1e-5\n",  # was accepted, then 5.5 GB
+        ("simulation.output_dt: duration / output_dt = 2e+06 output samples (≈ 5.96 GiB of memory), more than the "
+         "6.5e+05 accepted",), raw=True),  # fmt: skip
     Row("output-dt-beyond-duration", "[simulation]\nduration = 1.0\noutput_dt = 2.0\n",
         ("simulation.output_dt: the output spacing 2 s exceeds the duration 1 s",), raw=True),
     Row("sweep-file-as-scenario", 'base = "paper.toml"\n[grid]\n"controller.sigma" = [0.0, 0.01]\n',
