@@ -634,13 +634,18 @@ def _check_writable(path: Path) -> None:
     from blfrun.io import not_a_regular_file
 
     parent = path.parent if str(path.parent) else Path(".")
+    # missing folders are created when the file is written (as pytest's --junitxml does): the nearest existing
+    # ancestor must be a folder we may write into
+    ancestor = parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        fail(f"--junit {path}: {ancestor} is not a folder")
     if path.is_dir():
         fail(f"--junit {path}: is a folder; give a file name")
     if (what := not_a_regular_file(path)) is not None:  # never replace a device, a FIFO or a link
         fail(f"--junit {path}: is {what}, not a regular file; give the name of a new or ordinary file")
-    if not parent.is_dir():
-        fail(f"--junit {path}: the folder {parent} does not exist")
-    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+    if not os.access(ancestor, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
         fail(f"--junit {path}: not writable")
 
 

@@ -101,7 +101,8 @@ def junit_xml(suites: list[SuiteResult]) -> bytes:
 
 
 def write_junit(path: Path, suites: list[SuiteResult]) -> Path:
-    """Write :func:`junit_xml` atomically to ``path``."""
+    """Write :func:`junit_xml` atomically to ``path`` (missing parent folders are created)."""
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(path, junit_xml(suites))
     return path

@@ -150,9 +150,18 @@ def test_check_out_does_not_overwrite_a_run_of_another_scenario(tmp_path):
 
 
 def test_check_an_unwritable_junit_path_is_bad_input_before_anything_runs(tmp_path):
-    r = blfrun("check", str(scenario(tmp_path, "good")), "--junit", str(tmp_path / "no" / "j.xml"), cwd=tmp_path)
-    assert r.returncode == 2 and "--junit" in r.stderr and "does not exist" in r.stderr
+    (tmp_path / "afile").write_text("x")
+    r = blfrun("check", str(scenario(tmp_path, "good")), "--junit", str(tmp_path / "afile" / "j.xml"), cwd=tmp_path)
+    assert r.returncode == 2 and "--junit" in r.stderr and "is not a folder" in r.stderr
     assert "good (" not in r.stdout
+
+
+def test_check_creates_the_folders_of_the_junit_file(tmp_path):
+    """As pytest's --junitxml: ``--junit reports/junit.xml`` works in a fresh clone, where reports/ is missing."""
+    r = blfrun("check", str(scenario(tmp_path, "good")), "--junit", str(tmp_path / "new" / "sub" / "j.xml"),
+               cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "new" / "sub" / "j.xml").read_text().startswith("<?xml")
 
 
 def test_check_130_on_sigint(tmp_path):
