@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from blfrun.columns import OPTIONAL_SERIES, SERIES, series_columns
 from blfrun.errors import BlfrunError
 from blfrun.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 from blfrun.statuses import RunStatus
@@ -38,20 +39,10 @@ if TYPE_CHECKING:
     from blfrun.theory import Theory
 
 __all__ = ["Run", "TimeSeries", "signals_frame", "write_run", "read_run", "SERIES", "STATUSES", "provenance",
-           "SERIES_FORMATS", "SERIES_STEMS", "check_series_format", "series_file", "read_series"]  # fmt: skip
+           "SERIES_FORMATS", "SERIES_STEMS", "signals_matrix", "matrix_frame", "check_series_format", "series_file",
+           "read_series"]  # fmt: skip
 
 _FIGURES, _NOTEBOOK = "blfrun.report.figures", "blfrun.report.notebook"  # see Run.plot
-
-# Time-series columns: (stem, per-axis kind) with kind "n" (task/joint axes), "p" (parameters), or None.
-SERIES: list[tuple[str, str | None]] = [
-    ("q", "n"), ("dq", "n"), ("x", "n"), ("dx", "n"), ("x_d", "n"), ("x_bar_r", "n"), ("x_r", "n"),
-    ("dx_r", "n"), ("z", "n"), ("k_a", "n"), ("k_b", "n"), ("xi", "n"), ("alpha", "n"), ("dalpha", "n"),
-    ("v", "n"), ("f_e", "n"), ("f", "n"), ("tau", "n"), ("theta_hat", "p"), ("V_1", None), ("V_2", None),
-    ("dV_2", None),
-]  # fmt: skip
-
-# Columns written only when the loop provides them (runs with departures: blfrun.departures).
-OPTIONAL_SERIES: list[tuple[str, str | None]] = [("f_e_true", "n"), ("tau_applied", "n"), ("dV_2_departure", None)]
 
 STATUSES: tuple[str, ...] = tuple(RunStatus)  # kept for callers that list the statuses
 
@@ -142,19 +133,34 @@ class TimeSeries:
         return self.order >= len(self._samples)
 
 
+def signals_matrix(t: np.ndarray, sig: dict[str, np.ndarray]) -> tuple[np.ndarray, tuple[str, ...]]:
+    """The (N, C) matrix of :func:`blfrun.columns.series_columns` of evaluated signals (a dict of stem → array,
+    :meth:`blfrun.closedloop.ClosedLoop.evaluate`), and its column names."""
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(sig["x"])
+    n, p = x.shape[-1], np.shape(sig["theta_hat"])[-1]
+    columns = series_columns(n, p, tuple(c for c, _ in OPTIONAL_SERIES if c in sig))
+    out = np.empty((len(columns), len(t))).T  # column-major: the readers take columns
+    out[:, 0] = t
+    c = 1
+    for stem, kind in SERIES + [o for o in OPTIONAL_SERIES if o[0] in sig]:
+        a = np.asarray(sig[stem], dtype=float)
+        w = 1 if kind is None else a.shape[-1]
+        out[:, c : c + w] = a.reshape(len(t), w)
+        c += w
+    return out, columns
+
+
 def signals_frame(t: np.ndarray, sig: dict[str, np.ndarray]) -> pd.DataFrame:
     """A DataFrame with one row per time and the columns of :data:`SERIES` (1-based per coordinate)."""
+    return matrix_frame(*signals_matrix(t, sig))
+
+
+def matrix_frame(matrix: np.ndarray, columns: tuple[str, ...]) -> pd.DataFrame:
+    """A DataFrame over a (N, C) matrix of :func:`blfrun.columns.series_columns` (one block, not copied)."""
     import pandas as pd
 
-    cols: dict[str, np.ndarray] = {"t": np.asarray(t, dtype=float)}
-    for stem, kind in SERIES + [c for c in OPTIONAL_SERIES if c[0] in sig]:
-        a = np.asarray(sig[stem])
-        if kind is None:
-            cols[stem] = a
-        else:
-            for i in range(a.shape[-1]):
-                cols[f"{stem}_{i + 1}"] = a[..., i]
-    return pd.DataFrame(cols)
+    return pd.DataFrame(matrix, columns=list(columns), copy=False)
 
 
 _VERSIONED = ("numpy", "scipy", "pandas", "pydantic", "numba", "pinocchio")

@@ -16,12 +16,13 @@ import numpy as np
 
 from blfrun.build import Setup, build
 from blfrun.closedloop import DOMAIN_OK, ClosedLoop, describe_code
+from blfrun.columns import series_columns, stem_views
 from blfrun.departures import departed_signals
 from blfrun.engines import RawResult, SolverStats, integrate_setup
 from blfrun.integrate import STATUS_MAX_STEPS, STATUS_OK, STATUS_STEP_UNDERFLOW, STATUS_STOPPED
 from blfrun.metrics import compute_metrics
 from blfrun.modes import BarrierMode
-from blfrun.run import Run, provenance, signals_frame
+from blfrun.run import Run, matrix_frame, provenance, signals_matrix
 from blfrun.scenario import Scenario
 from blfrun.statuses import RunStatus
 
@@ -162,22 +163,28 @@ def start_result(setup: Setup) -> RawResult | None:
                      STATUS_STOPPED, code0, 0.0, "none", SolverStats(rhs_evaluations=1))  # fmt: skip
 
 
-def _signals(
-    setup: Setup, raw: RawResult
-) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Every signal at the output samples, at the logged steps, and at both (samples first).
+def _series(setup: Setup, raw: RawResult) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Every written signal at the output samples, then at the logged steps: the (N, C) matrix of
+    :func:`blfrun.columns.series_columns` and its columns.
 
-    A plain closed loop is evaluated once over the samples and the steps together (the evaluation is row by
-    row, so the values are those of two separate calls); a sampled run's tau, f, f_e are the held inputs of
-    ``raw.held``, per call.
+    A run of the compiled engine is evaluated by its kernel's right-hand side where the kernel has an output
+    evaluation (:func:`blfrun.engines.compiled.outputs`); otherwise the closed loop is evaluated once over the
+    samples and the steps together (row by row, so the values are those of two separate calls); a sampled run's
+    tau, f, f_e are the held inputs of ``raw.held``, per call.
     """
+    t, y = np.concatenate([raw.t, raw.step_t]), np.concatenate([raw.y, raw.step_y])
+    if raw.engine == "compiled" and type(setup.loop) is ClosedLoop:
+        from blfrun.engines.compiled import outputs
+
+        matrix = outputs(setup, t, y)
+        if matrix is not None:
+            n, p = setup.loop.n, setup.loop.p
+            return matrix, series_columns(n, p)
     with np.errstate(all="ignore"):
         if type(setup.loop) is not ClosedLoop:
             sig, step_sig = departed_signals(setup, raw), departed_signals(setup, raw, steps=True)
-            return sig, step_sig, {k: np.concatenate([sig[k], step_sig[k]]) for k in sig}
-        m = len(raw.t)
-        both = setup.loop.evaluate(np.concatenate([raw.t, raw.step_t]), np.concatenate([raw.y, raw.step_y]))
-    return {k: v[:m] for k, v in both.items()}, {k: v[m:] for k, v in both.items()}, both
+            return signals_matrix(t, {k: np.concatenate([sig[k], step_sig[k]]) for k in sig})
+        return signals_matrix(t, setup.loop.evaluate(t, y))
 
 
 def run_from_raw(
@@ -212,11 +219,11 @@ def run_from_raw(
     s = setup.scenario
     with jit_timer() as jit:
         status, message, event = classify(setup, raw)
-        sig, step_sig, both = _signals(setup, raw)
-        data = signals_frame(raw.t, sig)
-        steps = signals_frame(raw.step_t, step_sig)
-        final = {k: v[-1] for k, v in sig.items()}
-        metrics = compute_metrics(both, setup.loop.params.k_c, final)
+        matrix, columns = _series(setup, raw)
+        m = len(raw.t)
+        data, steps = matrix_frame(matrix[:m], columns), matrix_frame(matrix[m:], columns)
+        metrics = compute_metrics(stem_views(matrix, columns), setup.loop.params.k_c,
+                                  stem_views(matrix[m - 1], columns))  # fmt: skip
     compiled = compile_time_s + jit.seconds
     wall = time.perf_counter() - wall_start - compiled
     timing = {"wall_time_s": wall, **({"compile_time_s": compiled} if compiled > 0 else {})}

@@ -21,7 +21,8 @@ import pytest
 from helpers import make_scenario
 
 from blfrun.build import build
-from blfrun.engines import compiled, integrate_reference
+from blfrun.engines import compiled, integrate_reference, twolink
+from blfrun.run import signals_matrix
 
 SEED = int(os.environ.get("BLFRUN_TEST_SEED", "0"))
 FULL_KV = [[1.2, 0.3], [0.3, 0.9]]
@@ -59,6 +60,27 @@ def _compare(setup, states):
     return inside, codes
 
 
+def _compare_outputs(setup, states):
+    """The kernel's output evaluation (``twolink.outputs``) equals ``ClosedLoop.evaluate`` column by column on the
+    states inside the domain, to the tolerance of :func:`_compare`."""
+    t = np.array([a for a, _ in states])
+    y = np.array([b for _, b in states])
+    got = twolink.outputs(setup, t, y)
+    with np.errstate(all="ignore"):
+        sig = setup.loop.evaluate(t, y)
+    want, columns = signals_matrix(t, sig)
+    assert got.shape == want.shape
+    codes = np.array([setup.loop.rhs(a, b, None, np.zeros(10)) for a, b in states])
+    inside = codes == 0
+    xi = np.max(np.abs(sig["xi"]), axis=1)
+    tol = 1e-12 / (1.0 - xi[inside] ** 2)
+    for j, c in enumerate(columns):
+        a, b = got[inside, j], want[inside, j]
+        scale = max(np.max(np.abs(b)), 1e-300)
+        bad = np.abs(a - b) > tol * scale
+        assert not bad.any(), (c, a[bad][:3], b[bad][:3])
+
+
 OPTIONS = [
     (sat, bar, lam)
     for sat in ("soft", "hard", "none")
@@ -90,6 +112,7 @@ def test_rhs_matches_reference_for_every_option(saturation, barrier, lam):
         y[4:6] = rng.uniform(-0.06, 0.06, 2)  # ζ
         states.append((t, y))
     inside, codes = _compare(s, states)
+    _compare_outputs(s, states)
     assert inside >= 50
     if barrier != "none":
         assert codes & {1, 2}, codes  # barrier violations were exercised
@@ -236,3 +259,20 @@ def test_closedloop_single_state_fast_path_equals_batch(scenario):
                 assert np.shape(val) == ref.shape, key
                 scale = max(float(np.max(np.abs(ref))), 1e-300) if ref.size else 1.0
                 assert np.max(np.abs(np.asarray(val, dtype=float) - ref), initial=0.0) <= 1e-13 * scale, key
+
+
+def test_paper_run_written_signals_equal_the_numpy_evaluation():
+    """A run's time series come from the kernel's output evaluation; over the whole paper run they equal the numpy
+    closed loop's: the state and what depends on it smoothly to 1e-12 of each column's scale, everything within
+    1e-8 (the BLF terms amplify rounding by 1/(1 − ξ²) where k_b ≈ 2e-6 m at 14–17 s)."""
+    s = build(make_scenario())
+    raw = compiled.integrate(s)
+    t, y = np.concatenate([raw.t, raw.step_t]), np.concatenate([raw.y, raw.step_y])
+    got = compiled.outputs(s, t, y)
+    with np.errstate(all="ignore"):
+        want, columns = signals_matrix(t, s.loop.evaluate(t, y))
+    smooth = {"t", "q", "dq", "x", "dx", "x_d", "x_bar_r", "x_r", "dx_r", "k_a", "k_b", "theta_hat", "V_2"}
+    for j, c in enumerate(columns):
+        stem = c.rsplit("_", 1)[0] if c[-1].isdigit() and not c.startswith("V_") else c
+        rel = np.max(np.abs(got[:, j] - want[:, j])) / max(np.max(np.abs(want[:, j])), 1e-300)
+        assert rel <= (1e-12 if stem in smooth else 1e-8), (c, rel)

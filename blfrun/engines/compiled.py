@@ -18,7 +18,7 @@ from blfrun.build import Setup
 from blfrun.engines import chain, twolink
 from blfrun.engines.base import RawResult
 
-__all__ = ["COMPILED", "CompiledEngine", "kernel_of", "integrate", "integrate_many", "rhs_function",
+__all__ = ["COMPILED", "CompiledEngine", "kernel_of", "integrate", "integrate_many", "outputs", "rhs_function",
            "solve_ivp_reference"]  # fmt: skip
 
 _KERNELS = (twolink, chain)
@@ -110,6 +110,15 @@ def integrate_many(setups, workers: int | None = None, batch_log_rows: int = 65_
         for i, r in zip(idx, out, strict=True):
             res[i] = r
     return res  # type: ignore[return-value]
+
+
+def outputs(setup: Setup, t: np.ndarray, y: np.ndarray) -> np.ndarray | None:
+    """Every written signal at times ``t`` and states ``y`` by the compiled kernel's right-hand side: the matrix
+    of :func:`blfrun.columns.series_columns` (see :func:`blfrun.engines.twolink.outputs`), or None when the
+    set-up's kernel has no compiled output evaluation (URDF chains: their runs are evaluated by the numpy
+    closed loop)."""
+    k = _kernel(setup)
+    return k.outputs(setup, t, y) if k is twolink else None
 
 
 def rhs_function(setup: Setup):

@@ -22,7 +22,10 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from blfrun import columns as columns_module
 from blfrun import integrate as integrate_module
+from blfrun.barriers import limits, lyapunov_term
+from blfrun.columns import SERIES, STEM_ID, stem_offsets
 from blfrun.controller import adaptation_rate, axis_block, control_force, joint_torque, stack_packs
 from blfrun.domain import CODE_NONFINITE, first_violation
 from blfrun.engines.base import STEP_LOG_CAPACITY, RawResult, assemble_result
@@ -31,11 +34,13 @@ from blfrun.jitcache import BLOCK_JIT, invalidate_stale_cache
 from blfrun.packed_signals import SignalPack, pack_signals, run_signal
 from blfrun.robots.twolink import TwoLink
 
-__all__ = ["PLANT_DTYPE", "Batch", "pack", "supports", "rhs_function", "integrate", "integrate_many", "STATE_SIZE"]
+__all__ = ["PLANT_DTYPE", "Batch", "pack", "supports", "rhs_function", "integrate", "integrate_many", "outputs",
+           "STATE_SIZE"]  # fmt: skip
 
 STATE_SIZE = 10  # [q (2), q̇ (2), ζ (2), ζ̇ (2), θ̂ (2)]
 
-invalidate_stale_cache("blfrun-twolink.sources", [__file__, *KERNEL_SOURCES], ("twolink.", "integrate.dopri5_twolink"))
+invalidate_stale_cache("blfrun-twolink.sources", [__file__, columns_module.__file__, *KERNEL_SOURCES],
+                       ("twolink.", "integrate.dopri5_twolink"))
 
 
 #: The plant block's parameters (one record per run): link lengths, true point masses, gravity.
@@ -43,6 +48,11 @@ PLANT_DTYPE = np.dtype([("l1", np.float64), ("l2", np.float64), ("m", np.float64
                        align=True)  # fmt: skip
 # rows of the workspace: the arrays the controller's task-space functions read and write
 _J, _PSI, _V, _PTH, _WT, _F, _TAU, _FE, _SCRATCH, _FLAGS = 0, 2, 4, 5, 6, 7, 8, 9, 10, 11
+# :func:`_store` writes the stems of SERIES in this order (checked here, so a change of the layout fails loudly)
+_STORED = ("q", "dq", "x", "dx", "x_d", "x_bar_r", "x_r", "dx_r", "z", "k_a", "k_b", "xi", "alpha", "dalpha", "v",
+           "f_e", "f", "tau", "theta_hat", "V_1", "V_2", "dV_2")  # fmt: skip
+assert tuple(stem for stem, _kind in SERIES) == _STORED, "blfrun.columns.SERIES changed: update twolink._store"
+_V_1, _V_2, _DV_2 = STEM_ID["V_1"], STEM_ID["V_2"], STEM_ID["dV_2"]
 _WS_ROWS = 14  # the last three: the domain flags (barrier crossed, outside the box, unresolved), 1.0 = True
 
 
@@ -57,12 +67,17 @@ def workspace():
 
 # --- the closed loop -------------------------------------------------------------------------------------------------
 @njit(**BLOCK_JIT)
-def _rhs(t, y, args, out):
+def _rhs(t, y, args, out, row=None, cols=None):
     """dy/dt of the two-link closed loop into ``out``; returns the domain code (0 inside the domain).
 
     ``args`` = (params, plants, signals, r, ws): the batch's parameter records
     (:func:`blfrun.controller.loop_dtype`) and :data:`PLANT_DTYPE` records, its packed signals (run r's
     trajectory is signal 2r, its force signal 2r + 1), this run's index, the :func:`workspace`.
+
+    With ``row`` (a row of the output matrix, :func:`blfrun.columns.series_columns`) and ``cols``
+    (:func:`blfrun.columns.stem_offsets`), every written signal of the state is stored there too, also outside
+    the domain (as :meth:`blfrun.closedloop.ClosedLoop.evaluate` does). Without them (the integrator's call)
+    numba prunes those branches at compile time, so the kernel is the plain right-hand side.
     """
     params, plants, sg, r, ws = args
     P = params[r]
@@ -108,8 +123,9 @@ def _rhs(t, y, args, out):
     finite = (np.isfinite(x0) and np.isfinite(x1) and np.isfinite(a0.z) and np.isfinite(a1.z)
               and np.isfinite(w0) and np.isfinite(w1))  # fmt: skip
     code = first_violation(finite, fl[0], fl[1], fl[2])
-    if code != 0:
-        return code
+    if row is None:
+        if code != 0:
+            return code
     v0 = dx0 - a0.alpha
     v1 = dx1 - a1.alpha
     # plant: regressor (5) through joint space, v_r = J⁻¹α, a_r = J⁻¹(α̇ − J̇ v_r)
@@ -190,6 +206,10 @@ def _rhs(t, y, args, out):
         0.5 * (jv0 * (M00 * jv0 + M01 * jv1) + jv1 * (M01 * jv0 + M11 * jv1))
         + 0.5 * (tt0 * (Gi[0, 0] * tt0 + Gi[0, 1] * tt1) + tt1 * (Gi[1, 0] * tt0 + Gi[1, 1] * tt1))
     )
+    if row is not None:
+        _store(row, cols, P, t, y, x0, x1, dx0, dx1, xd0, xd1, a0, a1, v0, v1, fe0, fe1, f, tau, V2)
+        if code != 0:
+            return code
     if not (np.isfinite(ddq0) and np.isfinite(ddq1) and np.isfinite(y[6]) and np.isfinite(y[7])
             and np.isfinite(a0.ddzeta) and np.isfinite(a1.ddzeta) and np.isfinite(out[8]) and np.isfinite(out[9])
             and np.isfinite(V2)):  # fmt: skip
@@ -203,6 +223,42 @@ def _rhs(t, y, args, out):
     out[6] = a0.ddzeta
     out[7] = a1.ddzeta
     return 0
+
+
+@njit(**BLOCK_JIT)
+def _store(row, cols, P, t, y, x0, x1, dx0, dx1, xd0, xd1, a0, a1, v0, v1, fe0, fe1, f, tau, V2_kinetic):
+    """The written signals of one state into ``row`` (``V2_kinetic``: V₂ (28) without V₁)."""
+    bounded = limits(P.barrier, 0.0, 0.0, 1.0, 1.0, 1.0)[6]
+    row[0] = t
+    for k, (u0, u1) in enumerate(((y[0], y[1]), (y[2], y[3]), (x0, x1), (dx0, dx1), (xd0, xd1),
+                                  (xd0 + y[4], xd1 + y[5]), (a0.x_r, a1.x_r), (a0.dx_r, a1.dx_r), (a0.z, a1.z),
+                                  (a0.k_a, a1.k_a), (a0.k_b, a1.k_b), (a0.xi, a1.xi), (a0.alpha, a1.alpha),
+                                  (a0.dalpha, a1.dalpha), (v0, v1), (fe0, fe1), (f[0], f[1]), (tau[0], tau[1]),
+                                  (y[8], y[9]))):  # fmt: skip
+        row[cols[k]] = u0  # the stems of SERIES in order, q … theta_hat
+        row[cols[k] + 1] = u1
+    V1 = lyapunov_term(bounded, a0.z, a0.xi) + lyapunov_term(bounded, a1.z, a1.xi)  # (22)
+    tt0 = y[8] - P.theta_true[0]
+    tt1 = y[9] - P.theta_true[1]
+    K = P.K_v
+    # dV₂/dt of (29) after the cancellations: Σ w(−κz − zS − z k̇/k) − vᵀK_v v − σ θ̃ᵀθ̂
+    dV2 = (a0.weight * (-P.kappa_z[0] * a0.z - a0.z * a0.S - a0.z * a0.rate)
+           + a1.weight * (-P.kappa_z[1] * a1.z - a1.z * a1.S - a1.z * a1.rate)
+           - (v0 * (K[0, 0] * v0 + K[0, 1] * v1) + v1 * (K[1, 0] * v0 + K[1, 1] * v1))
+           - P.sigma * (tt0 * y[8] + tt1 * y[9]))  # fmt: skip
+    row[cols[_V_1]] = V1
+    row[cols[_V_2]] = V1 + V2_kinetic  # (28)
+    row[cols[_DV_2]] = dV2
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _outputs(B, t, y, cols, out):
+    """Every written signal of run 0 of a batch at the states ``y`` (m, STATE_SIZE) at times ``t`` into ``out``
+    (m, C)."""
+    a = _args(B, 0)
+    dy = np.empty(STATE_SIZE)
+    for k in range(t.shape[0]):
+        _rhs(t[k], y[k], a, dy, out[k], cols)
 
 
 _dopri5 = njit(cache=True, fastmath=False, error_model="numpy")(
@@ -312,6 +368,18 @@ def rhs_function(setup):
         return _rhs_of(B, float(t), np.ascontiguousarray(y, dtype=float), out)
 
     return f
+
+
+def outputs(setup, t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Every written signal at times ``t`` (m,) and states ``y`` (m, STATE_SIZE): the (m, C) matrix of
+    :func:`blfrun.columns.series_columns` ``(2, 2)``, computed by the kernel's own right-hand side (the values of
+    :meth:`blfrun.closedloop.ClosedLoop.evaluate`, to rounding)."""
+    B = pack(setup)
+    cols = stem_offsets(2, 2)
+    out = np.empty((int(cols[-1]), len(t))).T  # column-major: the readers take columns
+    with np.errstate(all="ignore"):
+        _outputs(B, np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(y, dtype=float), cols, out)
+    return out
 
 
 def _result(B: Batch, i: int, y_out, n_out, status, code, t_last, y_last, log, stats) -> RawResult:
