@@ -141,11 +141,17 @@ _REGULAR_BOXES: dict[str, None] = {}  # content keys of boxes found regular in t
 
 def _check_box_regular_once(s: Scenario, robot: Robot, origin: np.ndarray, k_c: np.ndarray, q0: np.ndarray) -> None:
     """:func:`check_box_regular`, skipped for a box already found regular with the same robot, origin, k_c and
-    q(0) (the scenarios of a sweep over gains, forces or estimates share it; ~1 ms of SVDs per build)."""
+    branch of q(0) (the scenarios of a sweep over gains, forces, estimates or starts share it; ~1 ms of SVDs per
+    build). The builtin arm's test depends on q(0) only through its elbow (the IK branch, the sign of q₂, and
+    the sign of det J(q(0))); another robot's grid is continued from q(0) itself."""
     from blfrun.scenario import file_digests
 
+    if s.robot.kind == "twolink":
+        branch = [float(np.sign(q0[1])), float(np.sign(np.linalg.det(robot.jacobian(q0))))]
+    else:
+        branch = np.asarray(q0, dtype=float).tolist()
     key = "|".join([s.robot.model_dump_json(), str(s.base_dir), json.dumps(file_digests(s), sort_keys=True),
-                    *(np.asarray(a, dtype=float).tobytes().hex() for a in (origin, k_c, q0))])  # fmt: skip
+                    *(np.asarray(a, dtype=float).tobytes().hex() for a in (origin, k_c, branch))])  # fmt: skip
     if key in _REGULAR_BOXES:
         return
     check_box_regular(s, robot, origin, k_c, q0)

@@ -105,6 +105,7 @@ class ClosedLoop:
         self.t_stops = np.union1d(trajectory.breakpoints(), force.breakpoints())
         self._scalar: tuple[object, object, ScalarSignal, ScalarSignal] | None = None
         self._packed: tuple[object, object, SignalPack] | None = None
+        self._last: tuple[float, bytes, object, object, dict[str, np.ndarray]] | None = None  # see evaluate
 
     # The evaluators of the trajectory and the force are rebuilt when either signal object was replaced (a copy
     # of the loop with a shifted force, as the sampled controller's measured force).
@@ -141,12 +142,25 @@ class ClosedLoop:
         """Every signal of the loop at times ``t`` (shape (...)) and states ``y`` (shape (..., n_states)).
 
         Returns a dict of arrays keyed by the time-series column stems (``x``, ``z``, ``tau``, ``V_2`` …);
-        ``dy`` is the right-hand side.
+        ``dy`` is the right-hand side. Treat it as read-only: the last single-state evaluation is kept and
+        returned again for the same time and state (the start test and the theory both evaluate the initial
+        state).
         """
-        P, robot = self.params, self.robot
         t = np.asarray(t, dtype=float)
         y = np.asarray(y, dtype=float)
         single = t.ndim == 0 and y.ndim == 1  # one state: matmul instead of einsum, scalar signals
+        if single:
+            key = (float(t), y.tobytes(), self.trajectory, self.force)
+            last = self._last
+            if last is not None and last[0] == key[0] and last[1] == key[1] and last[2] is key[2] and last[3] is key[3]:
+                return last[4]
+            sig = self._evaluate(t, y, single)
+            self._last = (*key, sig)
+            return sig
+        return self._evaluate(t, y, single)
+
+    def _evaluate(self, t: np.ndarray, y: np.ndarray, single: bool) -> dict[str, np.ndarray]:
+        P, robot = self.params, self.robot
         mv = _matvec if single else _batch_matvec
         q, dq, zeta, dzeta, theta_hat = self.split(y)
         x = robot.fk(q) - P.origin

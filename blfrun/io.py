@@ -34,6 +34,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "atomic_write_json",
+    "json_text",
     "safe_name",
     "json_default",
     "current_umask",
@@ -91,10 +92,14 @@ def json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
+def json_text(data: Any, indent: int | None = 2) -> str:
+    """``data`` as JSON; non-finite floats are written as null (JSON has no NaN). ``indent=None``: one line."""
+    return json.dumps(_finite(data), indent=indent, default=json_default, allow_nan=False)
+
+
 def atomic_write_json(path: Path, data: Any) -> None:
-    """Atomic JSON write; non-finite floats are written as null (JSON has no NaN)."""
-    text = json.dumps(_finite(data), indent=2, default=json_default, allow_nan=False)
-    atomic_write_text(path, text + "\n")
+    """Atomic JSON write (:func:`json_text`)."""
+    atomic_write_text(path, json_text(data) + "\n")
 
 
 def _finite(obj: Any) -> Any:

@@ -57,25 +57,31 @@ class TimeSeries:
     read-only.
     """
 
-    def __init__(self, data: pd.DataFrame, steps: pd.DataFrame) -> None:
+    def __init__(self, data: pd.DataFrame, steps: pd.DataFrame, merged: np.ndarray | None = None,
+                 order: np.ndarray | None = None) -> None:  # fmt: skip
+        """``merged`` and ``order``, when the caller has them (a run just simulated): the samples and steps in time
+        order and the permutation :attr:`order` that gives it."""
         self.data, self.steps = data, steps
         self.columns: list[str] = list(data.columns)
         self._index = {c: j for j, c in enumerate(self.columns)}
+        stems: dict[str, list[tuple[int, int]]] = {}  # stem → its columns stem_1 … stem_n, in axis order
+        for c, j in self._index.items():
+            stem, _, axis = c.rpartition("_")
+            if stem and axis.isdigit():
+                stems.setdefault(stem, []).append((int(axis), j))
+        self._stems = {k: [j for _, j in sorted(v)] for k, v in stems.items()}
         self._samples = data.to_numpy(float)
-        self._merged: np.ndarray | None = None
+        self._merged: np.ndarray | None = merged
         self._steps: np.ndarray | None = None
-        self._order: np.ndarray | None = None
+        self._order: np.ndarray | None = order
         self._cache: dict[tuple[str, bool], np.ndarray] = {}
 
     def _columns(self, name: str) -> list[int]:
         if name in self._index:
             return [self._index[name]]
-        stem = name + "_"
-        found = [(int(c[len(stem) :]), j) for c, j in self._index.items()
-                 if c.startswith(stem) and c[len(stem) :].isdigit()]  # fmt: skip
-        if not found:
+        if name not in self._stems:
             raise KeyError(f"no signal {name!r} in this run (columns: {', '.join(self.columns)})")
-        return [j for _, j in sorted(found)]
+        return self._stems[name]
 
     @property
     def order(self) -> np.ndarray:
@@ -98,15 +104,13 @@ class TimeSeries:
         return self._steps
 
     def unordered(self) -> np.ndarray:
-        """Every column over the samples, then the steps, (N, C): for what does not depend on the time order
-        (row r is row ``rank()[r]`` of :meth:`matrix`)."""
-        return np.concatenate([self._samples, self._step_array()])
+        """Every column over the samples and steps, (N, C), for what does not depend on the time order: row r is
+        row ``rank()[r]`` of :meth:`matrix` (it is :meth:`matrix` itself, which a run just simulated has at hand)."""
+        return self.matrix()
 
     def rank(self) -> np.ndarray:
         """For each row of :meth:`unordered`, its row in the time-ordered :meth:`matrix`."""
-        inv = np.empty_like(self.order)
-        inv[self.order] = np.arange(len(self.order))
-        return inv
+        return np.arange(len(self.matrix()))
 
     def matrix(self) -> np.ndarray:
         """Every column (in :attr:`columns` order) over the samples and steps in time order, (N, C)."""

@@ -750,8 +750,8 @@ def file_digests(s: Scenario) -> dict[str, str]:
                         out[value] = hashlib.sha256(p.read_bytes()).hexdigest()
                 else:
                     visit(value)
-        elif isinstance(obj, list | tuple):
-            for v in obj:
+        elif isinstance(obj, list | tuple) and obj and not isinstance(obj[0], int | float):
+            for v in obj:  # sections (force terms) or nested lists; numbers hold no files
                 visit(v)
 
     visit(s)

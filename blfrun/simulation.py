@@ -22,7 +22,7 @@ from blfrun.engines import RawResult, SolverStats, integrate_setup
 from blfrun.integrate import STATUS_MAX_STEPS, STATUS_OK, STATUS_STEP_UNDERFLOW, STATUS_STOPPED
 from blfrun.metrics import compute_metrics
 from blfrun.modes import BarrierMode
-from blfrun.run import Run, matrix_frame, provenance, signals_matrix
+from blfrun.run import Run, TimeSeries, matrix_frame, provenance, signals_matrix
 from blfrun.scenario import Scenario
 from blfrun.statuses import RunStatus
 
@@ -163,28 +163,38 @@ def start_result(setup: Setup) -> RawResult | None:
                      STATUS_STOPPED, code0, 0.0, "none", SolverStats(rhs_evaluations=1))  # fmt: skip
 
 
-def _series(setup: Setup, raw: RawResult) -> tuple[np.ndarray, tuple[str, ...]]:
-    """Every written signal at the output samples, then at the logged steps: the (N, C) matrix of
-    :func:`blfrun.columns.series_columns` and its columns.
+def _series(setup: Setup, raw: RawResult) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+    """Every written signal at the output samples and the logged steps merged in time order (samples first at
+    equal times): the (N, C) matrix of :func:`blfrun.columns.series_columns`, the permutation of the samples
+    followed by the steps that gives its rows (:attr:`blfrun.run.TimeSeries.order`), and the columns.
 
     A run of the compiled engine is evaluated by its kernel's right-hand side where the kernel has an output
-    evaluation (:func:`blfrun.engines.compiled.outputs`); otherwise the closed loop is evaluated once over the
-    samples and the steps together (row by row, so the values are those of two separate calls); a sampled run's
+    evaluation (:func:`blfrun.engines.compiled.outputs`); otherwise the closed loop is evaluated over the
+    samples and the steps together (row by row, so the values are those of separate calls); a sampled run's
     tau, f, f_e are the held inputs of ``raw.held``, per call.
     """
     t, y = np.concatenate([raw.t, raw.step_t]), np.concatenate([raw.y, raw.step_y])
-    if raw.engine == "compiled" and type(setup.loop) is ClosedLoop:
+    order = np.argsort(t, kind="stable")
+    if type(setup.loop) is not ClosedLoop:
+        with np.errstate(all="ignore"):
+            sig, step_sig = departed_signals(setup, raw), departed_signals(setup, raw, steps=True)
+        matrix, columns = signals_matrix(t, {k: np.concatenate([sig[k], step_sig[k]]) for k in sig})
+        return _rows(matrix, order), order, columns
+    t, y = t[order], y[order]
+    if raw.engine == "compiled":
         from blfrun.engines.compiled import outputs
 
         matrix = outputs(setup, t, y)
         if matrix is not None:
-            n, p = setup.loop.n, setup.loop.p
-            return matrix, series_columns(n, p)
+            return matrix, order, series_columns(setup.loop.n, setup.loop.p)
     with np.errstate(all="ignore"):
-        if type(setup.loop) is not ClosedLoop:
-            sig, step_sig = departed_signals(setup, raw), departed_signals(setup, raw, steps=True)
-            return signals_matrix(t, {k: np.concatenate([sig[k], step_sig[k]]) for k in sig})
-        return signals_matrix(t, setup.loop.evaluate(t, y))
+        matrix, columns = signals_matrix(t, setup.loop.evaluate(t, y))
+    return matrix, order, columns
+
+
+def _rows(matrix: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``matrix[rows]``, column-major like ``matrix`` (the readers take columns)."""
+    return matrix.T.take(rows, axis=1).T
 
 
 def run_from_raw(
@@ -219,11 +229,14 @@ def run_from_raw(
     s = setup.scenario
     with jit_timer() as jit:
         status, message, event = classify(setup, raw)
-        matrix, columns = _series(setup, raw)
+        merged, order, columns = _series(setup, raw)
+        rank = np.empty_like(order)
+        rank[order] = np.arange(len(order))
         m = len(raw.t)
-        data, steps = matrix_frame(matrix[:m], columns), matrix_frame(matrix[m:], columns)
-        metrics = compute_metrics(stem_views(matrix, columns), setup.loop.params.k_c,
-                                  stem_views(matrix[m - 1], columns))  # fmt: skip
+        samples = _rows(merged, rank[:m])
+        data, steps = matrix_frame(samples, columns), matrix_frame(_rows(merged, rank[m:]), columns)
+        metrics = compute_metrics(stem_views(merged, columns), setup.loop.params.k_c,
+                                  stem_views(samples[m - 1], columns))  # fmt: skip
     compiled = compile_time_s + jit.seconds
     wall = time.perf_counter() - wall_start - compiled
     timing = {"wall_time_s": wall, **({"compile_time_s": compiled} if compiled > 0 else {})}
@@ -235,6 +248,7 @@ def run_from_raw(
 
         solver["engine_note"] = f"auto fell back to the reference engine: {COMPILED.supports(setup)}"
     run = Run(s, status, message, event, data, steps, metrics, solver, provenance(s), setup=setup)
+    run._series = TimeSeries(data, steps, merged, order)  # the merged series is already at hand
     if s.departures.active:
         from blfrun.departures_report import run_report
 

@@ -470,8 +470,8 @@ def reference_envelope(setup: Setup, dt: float | None = None) -> ReferenceEnvelo
     ζ of (12) is the exact response :class:`AdmittanceResponse` (no integration). Its smallest gaps are searched
     on a grid of spacing ``dt`` (default :func:`search_spacing`: 1/20 of the fastest time scale of x̄_r) plus the
     force's breakpoints — at most :data:`ENVELOPE_MAX_SAMPLES` points; a longer horizon is searched on a coarser
-    grid and ``resolved`` says so — then the four smallest samples of each gap are refined by three vectorised
-    zooms (each 64× finer, to ~1e-6 of the spacing). Shared by every run with the same trajectory, force,
+    grid and ``resolved`` says so — then the four smallest samples of each gap are refined by five vectorised
+    zooms (each 16× finer, to ~1e-6 of the spacing). Shared by every run with the same trajectory, force,
     admittance, shaping, box and horizon (memoised on those inputs).
     """
     key = _memo_key(setup, ("trajectory", "force", "admittance", "reference", "task", "departures"), dt)
@@ -573,13 +573,17 @@ def _reference_envelope(setup: Setup, dt: float | None) -> ReferenceEnvelope:
     )
 
 
+_ZOOM = np.linspace(0.0, 1.0, 33)
+
+
 def _refine_minima(
-    arr: np.ndarray, tt: np.ndarray, fun: Callable[[np.ndarray], np.ndarray], candidates: int = 4, zooms: int = 3
+    arr: np.ndarray, tt: np.ndarray, fun: Callable[[np.ndarray], np.ndarray], candidates: int = 4, zooms: int = 5
 ) -> tuple[np.ndarray, np.ndarray]:
     """The minimum of each column of ``arr`` (sampled at ``tt``), refined around its smallest local minima.
 
     ``fun(w)`` evaluates every column at times ``w`` of shape (C, M) and returns (C, M, columns). All windows
-    (``candidates`` per column) are zoomed at once, 129 points each (64× finer per zoom), ``zooms`` times.
+    (``candidates`` per column) are zoomed at once, 33 points each (16× finer per zoom: five zooms resolve 1e-6 of
+    the spacing with 2.3× fewer evaluations than three zooms of 129 points), ``zooms`` times.
     """
     N, C = arr.shape
     cols = np.arange(C)
@@ -592,9 +596,9 @@ def _refine_minima(
     t_best = tt[np.argmin(arr, axis=0)]
     rows = np.arange(len(jj))
     for _ in range(zooms):
-        w = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, 129)  # (W, 129)
+        w = lo[:, None] + (hi - lo)[:, None] * _ZOOM  # (W, 33)
         with np.errstate(all="ignore"):
-            g = fun(w)[rows, :, win_col]  # (W, 129)
+            g = fun(w)[rows, :, win_col]  # (W, 33)
         i = np.nanargmin(np.where(np.isnan(g), np.inf, g), axis=1)
         val, at = g[rows, i], w[rows, i]
         for c in cols:  # fold the windows of each column into its best value
@@ -602,7 +606,7 @@ def _refine_minima(
             r = int(np.argmin(np.where(mine, val, np.inf)))
             if val[r] < best[c]:
                 best[c], t_best[c] = val[r], at[r]
-        step = (hi - lo) / 128.0
+        step = (hi - lo) / (len(_ZOOM) - 1)
         lo, hi = np.maximum(at - step, lo), np.minimum(at + step, hi)
     return best, t_best
 
@@ -851,7 +855,11 @@ def compute_theory(setup: Setup, grid: int | None = None) -> Theory:
     n = loop.n
     grid = grid or getattr(s.checks, "box_grid", None)
     missing = theorem_hypotheses(s, robot, P.K_v)
-    box = _memoised(_BOXES, _memo_key(setup, ("robot", "task", "initial"), grid), lambda: box_survey(setup, grid))
+    # the survey depends on the start only through the IK branch: the builtin arm's elbow (the sign of q₂), the
+    # start itself for another robot (Newton continues from it), so the starts of a Remark 1 sweep share it
+    branch = ("elbow", float(np.sign(setup.y0[1]))) if s.robot.kind == "twolink" else ()
+    sections = ("robot", "task") if branch else ("robot", "task", "initial")
+    box = _memoised(_BOXES, _memo_key(setup, sections, grid, *branch), lambda: box_survey(setup, grid))
     lam_Mx = float(box.lambda_max_Mx)
     lam_K = float(np.linalg.eigvalsh(0.5 * (P.K_v + P.K_v.T)).min()) - 0.5
     lam_Gi = float(np.linalg.eigvalsh(0.5 * (loop.Gamma_inv + loop.Gamma_inv.T)).max())

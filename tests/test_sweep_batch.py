@@ -19,6 +19,7 @@ from blfrun.sweep import run_sweep
 from blfrun.sweep.executors import _scalar
 from blfrun.sweep.runner import auto_batch_size
 from blfrun.sweep.spec import load_sweep
+from blfrun.sweep.store import ResultStore
 
 # random θ̂(0) and force amplitude, as the benchmark sweep (benchmarks/sweeps/random256.toml), on a 2 s horizon
 STEP = 'force = { kind = "step", time = 0.5, amplitude = [0.5, 1.0] }'
@@ -44,7 +45,7 @@ def _sweep(tmp_path):
 
 
 def _record(res, i: int) -> dict:
-    return json.loads((res.out_dir / "records" / f"{res.keys[i]}.json").read_text())
+    return ResultStore(res.out_dir).load(res.keys[i])
 
 
 def test_every_row_of_a_batched_sweep_equals_the_single_run(tmp_path):

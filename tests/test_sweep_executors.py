@@ -15,7 +15,7 @@ from blfrun.errors import BlfrunError
 from blfrun.sweep import run_sweep
 from blfrun.sweep.executors import LocalExecutor, Progress, SerialExecutor, Task, execute, make_executor, run_tasks
 from blfrun.sweep.spec import load_sweep
-from blfrun.sweep.store import run_key
+from blfrun.sweep.store import ResultStore, run_key
 
 # run 0: ok; run 1: crosses the barrier (no saturation under a 12 N step); run 2: raises inside simulate (see
 # `raising_runner`); run 3: ok again — the sweep goes on after both
@@ -59,8 +59,8 @@ def test_a_failing_run_does_not_stop_the_others_and_is_recorded_on_its_row(tmp_p
     assert df["status"].iat[3] != "error"
     assert df["event_coordinate"].iat[1] == 2 and 0.2 < df["event_time"].iat[1] < 3.0
     assert df["message"].iat[2] == "RuntimeError: boom inside simulate"
-    rec = res.out_dir / "records" / f"{df['key'].iat[2]}.json"
-    assert "Traceback" in rec.read_text() and "boom inside simulate" in rec.read_text()
+    rec = ResultStore(res.out_dir).load(df["key"].iat[2])
+    assert "Traceback" in rec["error"]["traceback"] and "boom inside simulate" in rec["error"]["traceback"]
     assert res.outcome.statuses["error"] == 1 and res.outcome.executed == 4
 
 

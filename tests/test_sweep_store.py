@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import threading
 
 import pandas as pd
@@ -90,9 +91,11 @@ def test_results_csv_has_one_row_per_run_with_values_status_metrics_checks(tmp_p
 def test_a_record_on_disk_is_complete_and_keyed_by_content(tmp_path):
     path = write_sweep(tmp_path, GRID)
     res = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
-    files = sorted((res.out_dir / "records").glob("*.json"))
-    assert len(files) == 4 and not list(res.out_dir.rglob("*.tmp"))
-    rec = json.loads(files[0].read_text())
+    parts = sorted((res.out_dir / "records").glob("part-*.jsonl"))
+    lines = [json.loads(line) for p in parts for line in p.read_text().splitlines()]
+    assert len(lines) == 4 and not list(res.out_dir.rglob("*.tmp"))
+    assert sorted(r["key"] for r in lines) == sorted(res.keys)
+    rec = lines[0]
     assert {"key", "status", "metrics", "scenario_hash", "blfrun_version"} <= set(rec)
     # renaming the sweep (and so every scenario) changes no key (another sweep's folder needs force)
     renamed = run_sweep(write_sweep(tmp_path, GRID, "other"), tmp_path / "out", "serial", report=False,
@@ -100,18 +103,44 @@ def test_a_record_on_disk_is_complete_and_keyed_by_content(tmp_path):
     assert renamed.outcome.executed == 0 and renamed.keys == res.keys
 
 
+def _records_of(res, key: str):
+    """The part file holding ``key``'s record, and that part's lines."""
+    for part in sorted((res.out_dir / "records").glob("part-*.jsonl")):
+        lines = part.read_text().splitlines()
+        if any(json.loads(line)["key"] == key for line in lines):
+            return part, lines
+    raise AssertionError(f"no record of {key}")
+
+
 def test_a_corrupt_record_is_run_again(tmp_path):
     path = write_sweep(tmp_path, GRID)
     res = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
-    (res.out_dir / "records" / f"{res.keys[2]}.json").write_text("{ truncated")
+    part, lines = _records_of(res, res.keys[2])
+    part.write_text("\n".join("{ truncated" if json.loads(line)["key"] == res.keys[2] else line for line in lines))
     again = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
     assert again.outcome.executed == 1
+    assert ResultStore(res.out_dir).load(res.keys[2])["key"] == res.keys[2]  # read from the new part
+
+
+def test_a_store_of_per_run_record_files_is_resumed(tmp_path):
+    """Stores written before record parts hold records/<key>.json: they are read (nothing reruns)."""
+    path = write_sweep(tmp_path, GRID)
+    res = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
+    for part in (res.out_dir / "records").glob("part-*.jsonl"):
+        for line in part.read_text().splitlines():
+            (res.out_dir / "records" / f"{json.loads(line)['key']}.json").write_text(line)
+        part.unlink()
+    again = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
+    assert again.outcome.executed == 0
+    pd.testing.assert_frame_equal(again.table.drop(columns=["wall_time_s", "checks_time_s"]),
+                                  res.table.drop(columns=["wall_time_s", "checks_time_s"]))  # fmt: skip
 
 
 def test_a_fifo_among_the_records_is_never_opened_and_its_run_is_run_again(tmp_path):
     path = write_sweep(tmp_path, GRID)
     res = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
-    fifo = res.out_dir / "records" / f"{res.keys[2]}.json"
+    part, lines = _records_of(res, res.keys[2])
+    fifo = part  # the part holding the record becomes a FIFO: its runs are run again, nothing hangs
     fifo.unlink()
     os.mkfifo(fifo)
     store = ResultStore(res.out_dir)
@@ -123,7 +152,9 @@ def test_a_fifo_among_the_records_is_never_opened_and_its_run_is_run_again(tmp_p
         pytest.fail("ResultStore.load opened a FIFO and hung")
     assert store.load(res.keys[2]) is None
     again = run_sweep(path, tmp_path / "out", "serial", report=False, progress=False)
-    assert again.outcome.executed == 1 and fifo.is_file()  # rerun; its record replaces the FIFO
+    # its runs are run again into a new part; the FIFO is left alone, never opened
+    assert again.outcome.executed == len(lines) and stat.S_ISFIFO(fifo.lstat().st_mode)
+    assert again.table["status"].eq("ok").sum() == res.table["status"].eq("ok").sum()
 
 
 def test_a_folder_that_is_not_a_sweep_is_refused(tmp_path):

@@ -147,6 +147,27 @@ def execute_batch(tasks: list[Task]) -> list[tuple[dict, Series | None]]:
     return out  # type: ignore[return-value]
 
 
+def warm_up(task: Task) -> None:
+    """Load (or compile) the compiled code a task runs, in this process, keeping no result: a local pool forks
+    its workers afterwards and they inherit it, instead of each loading it from numba's cache (~1 s a worker,
+    or compiling it when the cache is cold). The task's scenario is run for two output samples, with its checks;
+    a failure here is left to the real run to report."""
+    from blfrun.build import build
+    from blfrun.simulation import simulate_many
+    from blfrun.sweep.store import series_arrays
+
+    sim = task.scenario.simulation
+    short = task.scenario.model_copy(update={"simulation": sim.model_copy(update={"duration": 2 * sim.output_dt})})
+    try:
+        run = simulate_many([build(short)])[0]
+        if task.checks:
+            evaluate_checks(run)
+        if task.series:
+            series_arrays(run.data)
+    except Exception:  # the real run reports it
+        pass
+
+
 def _failed(task: Task, e: BaseException, t0: float) -> tuple[dict, None]:
     record, series = _error_record(task, type(e).__name__, f"{type(e).__name__}: {e}", traceback.format_exc())
     record["wall_time_s"] = time.perf_counter() - t0
@@ -365,6 +386,10 @@ class LocalExecutor(_Executor):
 
     def _open(self) -> None:
         self._start()
+
+    def forked(self) -> bool:
+        """Whether the pool's worker processes exist (they are forked at the first submission)."""
+        return bool(getattr(self._pool, "_processes", None))
 
     def _close(self) -> None:
         if self._pool is not None:
@@ -771,6 +796,8 @@ def run_tasks(
                 progress.update(record["status"])
 
     with executor:
+        if tasks and runner is None and isinstance(executor, LocalExecutor) and not executor.forked():
+            warm_up(tasks[0])  # the workers fork after this and inherit the loaded kernels
         window = 1 if isinstance(executor, SerialExecutor) else 2 * executor.workers + 1
         inflight: dict[Any, _Batch] = {}
         try:

@@ -83,23 +83,18 @@ def worst_runs(df: pd.DataFrame, k: int, diversify: list[str] | None = None) -> 
     """
     if k <= 0 or df.empty:
         return []
-    margin = summary_metrics(df)["min_constraint_margin"].fillna(np.inf)
+    margin = summary_metrics(df)["min_constraint_margin"].fillna(np.inf).to_numpy()
     expected = df.get("checks_as_expected")
-    order = sorted(
-        range(len(df)),
-        key=lambda i: (
-            SEVERITY.get(str(df["status"].iat[i]), 7),
-            0 if expected is not None and str(expected.iat[i]) == "False" else 1,
-            margin.iat[i],
-            i,
-        ),
-    )
+    status = [str(v) for v in df["status"]]
+    unexpected = [str(v) == "False" for v in expected] if expected is not None else [False] * len(df)
+    order = sorted(range(len(df)), key=lambda i: (SEVERITY.get(status[i], 7), 0 if unexpected[i] else 1, margin[i], i))
     cols = [c for c in ["status", "event_kind", *(diversify or [])] if c in df.columns]
+    text = {c: [str(v) for v in df[c]] for c in cols}  # columns read once, not a pandas lookup per run
     picked: list[int] = []
     for depth in (1, len(cols)):  # one per status, then one per finer signature
-        seen = {tuple(str(df[c].iat[i]) for c in cols[:depth]) for i in picked}
+        seen = {tuple(text[c][i] for c in cols[:depth]) for i in picked}
         for i in order:
-            sig = tuple(str(df[c].iat[i]) for c in cols[:depth])
+            sig = tuple(text[c][i] for c in cols[:depth])
             if len(picked) < k and sig not in seen and i not in picked:
                 picked.append(i)
                 seen.add(sig)
@@ -316,7 +311,8 @@ def _status_color(s: Any) -> str:
 
 def _grid_rows(df: pd.DataFrame, params: list[tuple[str, Axis]], limit: int = 64) -> tuple[list[str], list[Any]]:
     """Row labels and row members (a row position, or a list of positions for an aggregated row)."""
-    labels = [f"{r}: " + ", ".join(f"{_short(c)}={_fmt(df[c].iat[i])}" for c, _ in params) for i, r in
+    values = {c: df[c].tolist() for c, _ in params}
+    labels = [f"{r}: " + ", ".join(f"{_short(c)}={_fmt(values[c][i])}" for c, _ in params) for i, r in
               enumerate(df["run"])]  # fmt: skip
     if len(df) <= limit:
         return labels, list(range(len(df)))
@@ -349,10 +345,11 @@ def _plot_checks_grid(df: pd.DataFrame, params: list[tuple[str, Axis]], path: Pa
     aggregated = any(isinstance(m, list) for m in members)
     img = np.ones((len(members), len(cols), 3))
     text: dict[tuple[int, int], str] = {}
+    columns = {col: df[col].tolist() for col in cols}  # read once, not a pandas lookup per cell and run
     for r, m in enumerate(members):
         rows = m if isinstance(m, list) else [m]
         for c, col in enumerate(cols):
-            vals = [df[col].iat[i] for i in rows]
+            vals = [columns[col][i] for i in rows]
             if col == "status":
                 passed = [v == "ok" for v in vals]
                 colors = [_status_color(v) for v in vals]

@@ -42,7 +42,9 @@ if TYPE_CHECKING:
 __all__ = ["run_sweep", "SweepResult", "default_sweep_dir", "plan"]
 
 SWEEPS_DIR = Path("reports") / "sweeps"
-PARALLEL_VALIDATION = 64  # more runs to validate than this: on the workers
+# more runs to validate than this: on the workers. Fewer are built here (~0.45 ms a run, < 2 s), before the local pool
+# forks, so that its workers inherit the loaded build code (executors.warm_up)
+PARALLEL_VALIDATION = 4096
 
 
 @dataclass

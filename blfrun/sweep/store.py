@@ -4,7 +4,10 @@ Layout of a sweep folder::
 
     sweep.json                  the expanded plan: axes, and per run its index, key, label and swept values
     validated.json              keys whose scenarios passed the build-time checks (skipped on resume)
-    records/<key>.json          one finished run: status, message, event, metrics, checks, solver facts
+    records/part-<seq>-<id>.jsonl  the finished runs of a unit of work, one JSON record a line: status, message,
+                                event, metrics, checks, solver facts (a later part supersedes an earlier record of
+                                the same key: a retried error; stores written before hold records/<key>.json, read
+                                too)
     series/part-<id>.parquet    the key signals of a batch of runs, compact (≤ 500 float32 samples each), one row
                                 per sample with the run's ``key``, when the sweep keeps them (one columnar file
                                 per unit of work; without pyarrow, and in stores written before, one
@@ -16,7 +19,8 @@ scenario in another sweep, or in an edited version of this one, is found again: 
 whose record exists (resume) and a changed axis only runs the new points. A record is written after its
 series (the batch's part file), each by an atomic rename, so a record on disk always describes a complete
 run. Runs that raised an exception (status ``error``) are recorded on their row but retried by the next
-invocation.
+invocation. A unit of work costs two durable writes (its series part, then its records part), not two a run:
+fsync is most of the cost of storing a run.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ import hashlib
 import io
 import json
 import math
+import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -32,7 +37,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from blfrun.config import read_input_text
-from blfrun.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+from blfrun.io import atomic_write_bytes, atomic_write_json, atomic_write_text, json_text
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -68,7 +73,8 @@ def series_arrays(data: pd.DataFrame) -> Series:
     cols = [c for c in cols if c in data.columns]
     n = len(data)
     idx = np.unique(np.append(np.linspace(0, n - 1, min(n, SERIES_SAMPLES)).astype(int), n - 1)) if n else []
-    return {c: data[c].to_numpy()[idx].astype(np.float32) for c in cols}
+    rows = data.to_numpy(float)[idx]  # one block: a view, then the kept rows only
+    return {c: rows[:, data.columns.get_loc(c)].astype(np.float32) for c in cols}
 
 
 def series_bytes(series: Series) -> bytes:
@@ -106,9 +112,10 @@ class ResultStore:
         self.root = Path(root)
         self.records = self.root / "records"
         self.series = self.root / "series"
+        self._index: dict[str, dict] | None = None  # key → record, read once (see _records)
 
     def record_path(self, key: str) -> Path:
-        """Where the record of ``key`` lives."""
+        """Where the record of ``key`` lived in stores written before record parts (read, never written)."""
         return self.records / f"{key}.json"
 
     def series_path(self, key: str) -> Path:
@@ -130,14 +137,33 @@ class ResultStore:
                         if c != "key" and table[c].null_count < table.num_rows}  # fmt: skip
         return None
 
+    def _records(self) -> dict[str, dict]:
+        """Every readable record on disk, by key: the per-run files first, then the parts in the order written
+        (a later record of a key supersedes an earlier one). An unreadable file or line is left out: its runs
+        are run again. Only regular files of bounded size are opened (a FIFO would block open() forever)."""
+        if self._index is None:
+            index: dict[str, dict] = {}
+            files = sorted(p for p in self.records.glob("*.json")) if self.records.is_dir() else []
+            parts = sorted(p for p in self.records.glob("part-*.jsonl")) if self.records.is_dir() else []
+            for path in files + parts:
+                try:
+                    text = read_input_text(path, "sweep record")
+                except (OSError, ValueError):
+                    continue
+                for line in text.splitlines() if path.suffix == ".jsonl" else [text]:
+                    try:
+                        rec = json.loads(line)
+                    except ValueError:
+                        continue
+                    key = rec.get("key") if isinstance(rec, dict) else None
+                    if isinstance(key, str) and (path.suffix == ".jsonl" or path.stem == key):
+                        index[key] = rec
+            self._index = index
+        return self._index
+
     def load(self, key: str) -> dict | None:
         """The record of ``key``, or None when there is none (or it is unreadable: it is then rerun)."""
-        try:
-            # a regular file of bounded size only (a FIFO would block open() forever): else it is rerun
-            rec = json.loads(read_input_text(self.record_path(key), "sweep record"))
-        except (OSError, ValueError):
-            return None
-        return rec if isinstance(rec, dict) and rec.get("key") == key else None
+        return self._records().get(key)
 
     def finished(self, key: str, checks: bool = False) -> bool:
         """True when ``key`` has a record that a rerun keeps (not an exception; with its checks if ``checks``)."""
@@ -171,16 +197,22 @@ class ResultStore:
         if with_series and pa is not None:
             keys = sorted(k for k, _ in with_series)
             part = hashlib.sha256("|".join(keys).encode()).hexdigest()[:16]
-            tables = [pa.table({"key": pa.array([k] * len(next(iter(ser.values()), ())), pa.string()), **ser})
-                      for k, ser in with_series]  # fmt: skip
             buf = pa.BufferOutputStream()
-            pa.parquet.write_table(pa.concat_tables(tables, promote_options="default"), buf)
+            pa.parquet.write_table(_series_table(pa, with_series), buf)
             atomic_write_bytes(self.series / f"part-{part}.parquet", buf.getvalue().to_pybytes())
         elif with_series:
             for key, ser in with_series:
                 atomic_write_bytes(self.series_path(key), series_bytes(ser))
-        for record, _ in results:
-            atomic_write_json(self.record_path(record["key"]), {"record_format": RECORD_FORMAT, **record})
+        if not results:
+            return
+        records = [{"record_format": RECORD_FORMAT, **record} for record, _ in results]
+        text = "".join(json_text(r, indent=None) + "\n" for r in records)
+        ident = hashlib.sha256(text.encode()).hexdigest()[:12]
+        # the name orders the parts as written (nanoseconds), so a retried run's record supersedes the error's
+        atomic_write_text(self.records / f"part-{time.time_ns():020d}-{ident}.jsonl", text)
+        index = self._records()
+        for r in records:
+            index[r["key"]] = r
 
     def write_manifest(self, sweep: Sweep, runs: list[RunSpec], keys: list[str]) -> None:
         """``sweep.json``: the axes and the expanded plan."""
@@ -224,6 +256,22 @@ class ResultStore:
         except (ImportError, ValueError, TypeError):  # no pyarrow, or a column of mixed types
             (self.root / "results.parquet").unlink(missing_ok=True)
         return df
+
+
+def _series_table(pa: Any, with_series: list[tuple[str, Series]]) -> Any:
+    """One table of the runs' compact series, a row per sample with its run's ``key``; a column a run lacks
+    (another task dimension) is null on its rows."""
+    lengths = [len(next(iter(ser.values()), ())) for _, ser in with_series]
+    keys = np.repeat(np.array([k for k, _ in with_series], dtype=object), lengths)
+    columns = {"key": pa.array(keys, pa.string())}
+    for c in dict.fromkeys(c for _, ser in with_series for c in ser):
+        values, missing = [], []
+        for (_, ser), m in zip(with_series, lengths, strict=True):
+            values.append(ser[c] if c in ser else np.zeros(m, np.float32))
+            missing.append(np.full(m, c not in ser))
+        mask = np.concatenate(missing)
+        columns[c] = pa.array(np.concatenate(values).astype(np.float32), mask=mask if mask.any() else None)
+    return pa.table(columns)
 
 
 def _invalid_record(r: RunSpec, key: str) -> dict:
