@@ -252,10 +252,11 @@ def _store(row, cols, P, t, y, x0, x1, dx0, dx1, xd0, xd1, a0, a1, v0, v1, fe0, 
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def _outputs(B, t, y, cols, out):
-    """Every written signal of run 0 of a batch at the states ``y`` (m, STATE_SIZE) at times ``t`` into ``out``
-    (m, C)."""
-    a = _args(B, 0)
+def _outputs(params, plant, sg, t, y, cols, out):
+    """Every written signal of run 0 of a batch (its parameter and plant records, its signals) at the states ``y``
+    (m, STATE_SIZE) at times ``t`` into ``out`` (m, C). (The batch comes as its arrays: a :class:`Batch` passed
+    from Python misses numba's cache in every new process.)"""
+    a = (params, plant, sg, 0, workspace())
     dy = np.empty(STATE_SIZE)
     for k in range(t.shape[0]):
         _rhs(t[k], y[k], a, dy, out[k], cols)
@@ -351,9 +352,10 @@ def pack(setups) -> Batch:
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def _rhs_of(B, t, y, out):
-    """:func:`_rhs` of run 0 of a batch (the Python-callable entry point of :func:`rhs_function`)."""
-    return _rhs(t, y, _args(B, 0), out)
+def _rhs_of(a, t, y, out):
+    """:func:`_rhs` with the arguments ``a`` of :func:`_python_args` (the Python-callable entry point of
+    :func:`rhs_function`)."""
+    return _rhs(t, y, a, out)
 
 
 def rhs_function(setup):
@@ -362,10 +364,10 @@ def rhs_function(setup):
     Same calling convention as :meth:`blfrun.closedloop.ClosedLoop.rhs` (``args`` is ignored), so it can be
     passed to :func:`blfrun.integrate.dopri5` or wrapped for :func:`scipy.integrate.solve_ivp`.
     """
-    B = pack(setup)
+    a = _python_args(pack(setup))
 
     def f(t, y, _args, out):
-        return _rhs_of(B, float(t), np.ascontiguousarray(y, dtype=float), out)
+        return _rhs_of(a, float(t), np.ascontiguousarray(y, dtype=float), out)
 
     return f
 
@@ -378,8 +380,15 @@ def outputs(setup, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     cols = stem_offsets(2, 2)
     out = np.empty((int(cols[-1]), len(t))).T  # column-major: the readers take columns
     with np.errstate(all="ignore"):
-        _outputs(B, np.ascontiguousarray(t, dtype=float), np.ascontiguousarray(y, dtype=float), cols, out)
+        _outputs(B.params, B.plant, B.signals, np.ascontiguousarray(t, dtype=float),
+                 np.ascontiguousarray(y, dtype=float), cols, out)  # fmt: skip
     return out
+
+
+def _python_args(B: Batch) -> tuple:
+    """The right-hand side's arguments of run 0, built here: :func:`_args` called from Python (a :class:`Batch`
+    argument) misses numba's cache in every new process and compiles again."""
+    return (B.params, B.plant, B.signals, 0, np.zeros((_WS_ROWS, 2)))
 
 
 def _result(B: Batch, i: int, y_out, n_out, status, code, t_last, y_last, log, stats) -> RawResult:
@@ -394,7 +403,8 @@ def integrate(setup) -> RawResult:
     step_log = np.empty((STEP_LOG_CAPACITY, STATE_SIZE + 1))  # only the rows written become resident
     # _dopri5 is called from Python (not through _run) so that a first use compiles one function level less
     y_out, n_out, status, code, t_last, y_last, stats, _h = _dopri5(
-        _args(B, 0), B.y0[0], B.t_out, B.stops, B.tol[0, 0], B.tol[0, 1], 0.0, B.tol[0, 2], B.max_steps[0], step_log
+        _python_args(B), B.y0[0], B.t_out, B.stops, B.tol[0, 0], B.tol[0, 1], 0.0, B.tol[0, 2], B.max_steps[0],
+        step_log,
     )
     return _result(B, 0, y_out, n_out, status, code, t_last, y_last, step_log[: int(stats[4])].copy(), stats)
 
