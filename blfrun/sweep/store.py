@@ -32,11 +32,11 @@ import math
 import time
 from collections.abc import Iterable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from blfrun.config import read_input_text
+from blfrun.config import MAX_INPUT_BYTES, check_input_file, read_input_text
 from blfrun.io import atomic_write_bytes, atomic_write_json, atomic_write_text, json_text
 
 if TYPE_CHECKING:
@@ -99,6 +99,24 @@ def load_series(path: Path) -> dict[str, np.ndarray]:
         return {k: z[k] for k in z.files}
 
 
+def _read_bytes(path: Path, start: int = 0, end: int | None = None) -> bytes:
+    """Bytes ``start:end`` of a record file: a regular file of bounded size only (:func:`check_input_file`)."""
+    check_input_file(path, "sweep record", MAX_INPUT_BYTES)
+    with open(path, "rb") as fh:
+        fh.seek(start)
+        return fh.read((MAX_INPUT_BYTES + 1 if end is None else end) - start)
+
+
+class _Entry(NamedTuple):
+    """Where a record is (its file and byte range) and what a resume asks of it without reading it."""
+
+    path: Path
+    start: int
+    end: int
+    status: str | None
+    checks_evaluated: bool
+
+
 class ResultStore:
     """Records of finished runs in ``root/records``, series in ``root/series``.
 
@@ -112,7 +130,7 @@ class ResultStore:
         self.root = Path(root)
         self.records = self.root / "records"
         self.series = self.root / "series"
-        self._index: dict[str, dict] | None = None  # key → record, read once (see _records)
+        self._index: dict[str, _Entry] | None = None  # key → where its record is, read once (see _records)
 
     def record_path(self, key: str) -> Path:
         """Where the record of ``key`` lived in stores written before record parts (read, never written)."""
@@ -137,40 +155,56 @@ class ResultStore:
                         if c != "key" and table[c].null_count < table.num_rows}  # fmt: skip
         return None
 
-    def _records(self) -> dict[str, dict]:
-        """Every readable record on disk, by key: the per-run files first, then the parts in the order written
-        (a later record of a key supersedes an earlier one). An unreadable file or line is left out: its runs
-        are run again. Only regular files of bounded size are opened (a FIFO would block open() forever)."""
+    def _records(self) -> dict[str, _Entry]:
+        """Where every readable record on disk is, by key: the per-run files first, then the parts in the order
+        written (a later record of a key supersedes an earlier one). An unreadable file or line is left out: its
+        runs are run again. Only regular files of bounded size are opened (a FIFO would block open() forever).
+        The index keeps a record's place and status, not the record: a 10,000-run store costs ~2 MB here."""
         if self._index is None:
-            index: dict[str, dict] = {}
+            index: dict[str, _Entry] = {}
             files = sorted(p for p in self.records.glob("*.json")) if self.records.is_dir() else []
             parts = sorted(p for p in self.records.glob("part-*.jsonl")) if self.records.is_dir() else []
             for path in files + parts:
                 try:
-                    text = read_input_text(path, "sweep record")
+                    raw = _read_bytes(path)
                 except (OSError, ValueError):
                     continue
-                for line in text.splitlines() if path.suffix == ".jsonl" else [text]:
-                    try:
-                        rec = json.loads(line)
-                    except ValueError:
-                        continue
-                    key = rec.get("key") if isinstance(rec, dict) else None
-                    if isinstance(key, str) and (path.suffix == ".jsonl" or path.stem == key):
-                        index[key] = rec
+                self._add(index, path, raw, whole=path.suffix != ".jsonl")
             self._index = index
         return self._index
 
+    @staticmethod
+    def _add(index: dict[str, _Entry], path: Path, raw: bytes, whole: bool) -> None:
+        """Index the records of one file's bytes (one record, or one a line)."""
+        start = 0
+        for line in [raw] if whole else raw.splitlines(keepends=True):
+            end = start + len(line)
+            try:
+                rec = json.loads(line)
+            except ValueError:
+                rec = None
+            key = rec.get("key") if isinstance(rec, dict) else None
+            if isinstance(key, str) and (not whole or path.stem == key):
+                index[key] = _Entry(path, start, end, rec.get("status"), bool(rec.get("checks_evaluated", True)))
+            start = end
+
     def load(self, key: str) -> dict | None:
         """The record of ``key``, or None when there is none (or it is unreadable: it is then rerun)."""
-        return self._records().get(key)
+        entry = self._records().get(key)
+        if entry is None:
+            return None
+        try:
+            rec = json.loads(_read_bytes(entry.path, entry.start, entry.end))
+        except (OSError, ValueError):
+            return None
+        return rec if isinstance(rec, dict) and rec.get("key") == key else None
 
     def finished(self, key: str, checks: bool = False) -> bool:
         """True when ``key`` has a record that a rerun keeps (not an exception; with its checks if ``checks``)."""
-        rec = self.load(key)
-        if rec is None or rec.get("status") in RETRIED:
+        entry = self._records().get(key)
+        if entry is None or entry.status in RETRIED:
             return False
-        return not checks or rec.get("checks_evaluated", True)
+        return not checks or entry.checks_evaluated
 
     def validated(self) -> set[str]:
         """Keys whose scenarios passed the build-time checks before (so a resumed sweep skips them)."""
@@ -207,12 +241,11 @@ class ResultStore:
             return
         records = [{"record_format": RECORD_FORMAT, **record} for record, _ in results]
         text = "".join(json_text(r, indent=None) + "\n" for r in records)
-        ident = hashlib.sha256(text.encode()).hexdigest()[:12]
+        raw = text.encode()
         # the name orders the parts as written (nanoseconds), so a retried run's record supersedes the error's
-        atomic_write_text(self.records / f"part-{time.time_ns():020d}-{ident}.jsonl", text)
-        index = self._records()
-        for r in records:
-            index[r["key"]] = r
+        path = self.records / f"part-{time.time_ns():020d}-{hashlib.sha256(raw).hexdigest()[:12]}.jsonl"
+        atomic_write_bytes(path, raw)
+        self._add(self._records(), path, raw, whole=False)
 
     def write_manifest(self, sweep: Sweep, runs: list[RunSpec], keys: list[str]) -> None:
         """``sweep.json``: the axes and the expanded plan."""
