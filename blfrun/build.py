@@ -150,7 +150,7 @@ def _check_box_regular_once(s: Scenario, robot: Robot, origin: np.ndarray, k_c: 
         branch = [float(np.sign(q0[1])), float(np.sign(np.linalg.det(robot.jacobian(q0))))]
     else:
         branch = np.asarray(q0, dtype=float).tolist()
-    key = "|".join([s.robot.model_dump_json(), str(s.base_dir), json.dumps(file_digests(s), sort_keys=True),
+    key = "|".join([s.robot.model_dump_json(), str(s.base_dir), json.dumps(file_digests(s, ("robot",)), sort_keys=True),
                     *(np.asarray(a, dtype=float).tobytes().hex() for a in (origin, k_c, branch))])  # fmt: skip
     if key in _REGULAR_BOXES:
         return

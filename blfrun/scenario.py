@@ -736,8 +736,9 @@ def _absolute_paths(obj: Any, base: Path) -> None:
             _absolute_paths(v, base)
 
 
-def file_digests(s: Scenario) -> dict[str, str]:
-    """Content hashes of the files a scenario refers to (URDF, CSV samples)."""
+def file_digests(s: Scenario, sections: tuple[str, ...] | None = None) -> dict[str, str]:
+    """Content hashes of the files a scenario (or only its ``sections``, e.g. ``("robot",)``) refers to (URDF,
+    CSV samples)."""
     out: dict[str, str] = {}
 
     def visit(obj: Any) -> None:
@@ -754,7 +755,11 @@ def file_digests(s: Scenario) -> dict[str, str]:
             for v in obj:  # sections (force terms) or nested lists; numbers hold no files
                 visit(v)
 
-    visit(s)
+    if sections is None:
+        visit(s)
+    else:
+        for name in sections:
+            visit(getattr(s, name, None))
     return out
 
 

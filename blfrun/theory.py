@@ -487,7 +487,7 @@ def _memo_key(setup: Setup, sections: tuple[str, ...], *extra: Any) -> str:
     """The scenario sections (and referenced files' digests) an a-priori result depends on, with the horizon."""
     d = setup.scenario.resolved_dict()
     parts = {k: d.get(k) for k in sections}
-    parts.update(duration=setup.scenario.simulation.duration, extra=extra, files=file_digests(setup.scenario))
+    parts.update(duration=setup.scenario.simulation.duration, extra=extra, files=file_digests(setup.scenario, sections))
     return json.dumps(parts, sort_keys=True, default=str)
 
 

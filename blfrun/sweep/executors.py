@@ -627,13 +627,22 @@ def map_batches(executor: Executor, fn: Callable[[list], list], items: list, bat
 
     For work that cannot fail but by a bug (validation): a lost worker or an exception is raised here.
     """
-    batches = [items[i : i + batch_size] for i in range(0, len(items), max(1, batch_size))]
     with executor:
-        handles = [executor.submit(fn, b) for b in batches]
-        pending = set(handles)
-        while pending:
-            pending -= set(executor.wait(list(pending), timeout=0.25))
-        return [x for h in handles for x in executor.result(h)]
+        return collect(executor, submit_batches(executor, fn, items, batch_size))
+
+
+def submit_batches(executor: Executor, fn: Callable[[list], list], items: list, batch_size: int) -> list:
+    """Submit ``fn`` over ``items`` in batches; the handles, for :func:`collect` (the caller works meanwhile)."""
+    batches = [items[i : i + batch_size] for i in range(0, len(items), max(1, batch_size))]
+    return [executor.submit(fn, b) for b in batches]
+
+
+def collect(executor: Executor, handles: list) -> list:
+    """The concatenated results of :func:`submit_batches`' handles, in order (waits for all)."""
+    pending = set(handles)
+    while pending:
+        pending -= set(executor.wait(list(pending), timeout=0.25))
+    return [x for h in handles for x in executor.result(h)]
 
 
 # --- progress -------------------------------------------------------------------------------------------------

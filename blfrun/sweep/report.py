@@ -29,6 +29,8 @@ import numpy as np
 from blfrun.io import atomic_write_text
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     import pandas as pd
 
     from blfrun.scenario import Scenario
@@ -525,14 +527,16 @@ def publish_batch(items: list[tuple[Scenario, str]]) -> list[None]:
     return [None] * len(items)
 
 
-def _publish_worst(result: SweepResult, df: pd.DataFrame, picks: list[int], executor: Any) -> dict[int, Path]:
-    """Simulate the picked runs again and publish them as full run folders under ``worst/``.
+def _publish_worst(result: SweepResult, df: pd.DataFrame, picks: list[int], executor: Any) -> Callable[[], dict]:
+    """Simulate the picked runs again and publish them as full run folders under ``worst/``; returns the
+    function that waits for them and gives each pick's folder.
 
-    On a local executor the folders are written by the workers (they share this file system); otherwise here.
+    On a local executor the folders are written by the workers (they share this file system), while the caller
+    draws the sweep's own figures; otherwise here, when the returned function is called.
     """
 
     from blfrun.scenario import scenario_hash
-    from blfrun.sweep.executors import LocalExecutor, map_batches
+    from blfrun.sweep.executors import LocalExecutor, collect, submit_batches
 
     root = result.out_dir / "worst"
     out: dict[int, Path] = {}
@@ -551,16 +555,21 @@ def _publish_worst(result: SweepResult, df: pd.DataFrame, picks: list[int], exec
             same = False
         if not same:
             todo.append((spec.scenario, str(folder)))
-    if todo and isinstance(executor, LocalExecutor):
-        map_batches(executor, publish_batch, todo, 1)
-    elif todo:
-        publish_batch(todo)
-    wanted = {f.name for f in out.values()}
-    if root.is_dir():
-        for old in root.iterdir():
-            if old.is_dir() and old.name not in wanted and old.name.startswith("run-"):
-                shutil.rmtree(old, ignore_errors=True)
-    return out
+    handles = submit_batches(executor, publish_batch, todo, 1) if todo and isinstance(executor, LocalExecutor) else []
+
+    def finish() -> dict[int, Path]:
+        if handles:
+            collect(executor, handles)
+        elif todo:
+            publish_batch(todo)
+        wanted = {f.name for f in out.values()}
+        if root.is_dir():
+            for old in root.iterdir():
+                if old.is_dir() and old.name not in wanted and old.name.startswith("run-"):
+                    shutil.rmtree(old, ignore_errors=True)
+        return out
+
+    return finish
 
 
 def _link(folder: Path, base: Path) -> str:
@@ -625,6 +634,9 @@ def write_report(result: SweepResult, worst: int = 6, executor: Any = None) -> P
     sweep = result.sweep
     params = _params(sweep.axes, df) if not df.empty else []
     sm = summary_metrics(df) if not df.empty else pd.DataFrame()
+    # the worst runs are published on the workers while the sweep's figures are drawn here
+    picks = worst_runs(df, worst, [c for c, a in params if not a.random][:1])
+    finish_worst = _publish_worst(result, df, picks, executor) if picks else dict
     figures: list[tuple[str, str]] = []
     if not df.empty and _plot_x0_map(result, df, fig_dir / "x0_map.png"):
         figures.append(("x0_map.png", "Remark 1: outcome of every start x(0) inside the box, per variant."))
@@ -639,8 +651,7 @@ def write_report(result: SweepResult, worst: int = 6, executor: Any = None) -> P
         figures.append((name, f"Summary metrics against {col}{what}"))
     if not df.empty:
         _plot_checks_grid(df, params, fig_dir / "checks_grid.png")
-    picks = worst_runs(df, worst, [c for c, a in params if not a.random][:1])
-    links = _publish_worst(result, df, picks, executor) if picks else {}
+    links = finish_worst()
 
     counts = df["status"].value_counts() if not df.empty else pd.Series(dtype=int)
     parts = [
