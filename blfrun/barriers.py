@@ -13,22 +13,32 @@ V₁ (:func:`lyapunov_term`), α (24), the domain tests of every engine — foll
 returns. All are numba-compiled scalar functions; the compiled kernels call them per axis, the numpy path
 through :func:`barrier_limits` / :func:`barrier_terms` (compiled loops over a batch) or
 :func:`blfrun.controller.axes_batch`. See docs/architecture.md, "Add a barrier variant".
+
+A plugin barrier (entry-point group ``blfrun.barriers``, :class:`blfrun.barrier_models.BarrierSection`) has its
+own compiled ``limits`` with the same contract plus its float parameters; the packed record carries
+:data:`PLUGIN_CODE` and the parameters, and :func:`blfrun.controller.axes_batch_of` compiles the controller block
+around the plugin's function for the numpy path (the compiled kernels hold only the builtin barriers:
+:func:`compiled_reason`). A ``barrier`` argument below is a :class:`BarrierMode` string or such a section.
 """
 
 from __future__ import annotations
 
+import json
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
+from blfrun import plugins
+from blfrun.barrier_models import MAX_BARRIER_PARAMS, BarrierSection
 from blfrun.jitcache import BLOCK_JIT
 from blfrun.modes import BarrierMode
 from blfrun.reference import ShapedReference
 
 __all__ = [
     "BARRIER_MODES", "BARRIER_CODES", "BarrierLimits", "BarrierTerms", "limits", "terms", "lyapunov_term",
-    "barrier_flags", "barrier_limits", "barrier_terms",
+    "barrier_flags", "barrier_limits", "barrier_terms", "PLUGIN_CODE", "is_plugin_barrier", "barrier_code",
+    "barrier_parameters", "barrier_key", "theorem_1_reason", "compiled_reason",
 ]  # fmt: skip
 
 BARRIER_MODES = tuple(BarrierMode)
@@ -37,6 +47,9 @@ BARRIER_CODES = {m: i for i, m in enumerate(BarrierMode)}
 _TIME_VARYING = BARRIER_CODES[BarrierMode.TIME_VARYING]
 _CONSTANT = BARRIER_CODES[BarrierMode.CONSTANT]
 _NONE = BARRIER_CODES[BarrierMode.NONE]
+#: the code of a plugin barrier in the packed record (its limits are compiled in by
+#: :func:`blfrun.controller.axes_batch_of`; the builtin :func:`limits` does not know it)
+PLUGIN_CODE = -1
 
 
 class BarrierLimits(NamedTuple):
@@ -127,12 +140,76 @@ def lyapunov_term(bounded, z, xi):
     return -0.5 * np.log1p(-xi * xi)  # (22)
 
 
-def barrier_flags(mode: str) -> tuple[bool, bool]:
-    """(bounded, moving) of a barrier variant (see :func:`limits`)."""
-    if mode not in BARRIER_CODES:
-        raise ValueError(f"unknown barrier {mode!r}; expected one of {BARRIER_MODES}")
-    out = limits(BARRIER_CODES[mode], 0.0, 0.0, 1.0, 1.0, 1.0)
+def is_plugin_barrier(barrier: str | BarrierSection) -> bool:
+    """Whether ``barrier`` is a plugin barrier's section (not a builtin mode string)."""
+    return isinstance(barrier, BarrierSection)
+
+
+def barrier_code(barrier: str | BarrierSection) -> int:
+    """The integer of ``barrier`` in the packed record: :data:`BARRIER_CODES`, or :data:`PLUGIN_CODE`."""
+    if is_plugin_barrier(barrier):
+        return PLUGIN_CODE
+    if barrier not in BARRIER_CODES:
+        raise ValueError(f"unknown barrier {barrier!r}; expected one of {BARRIER_MODES} or a plugin barrier")
+    return BARRIER_CODES[barrier]
+
+
+def barrier_parameters(barrier: str | BarrierSection) -> np.ndarray:
+    """The ``params`` array (:data:`~blfrun.barrier_models.MAX_BARRIER_PARAMS`,) passed to a plugin's limits
+    (zeros for a builtin barrier)."""
+    out = np.zeros(MAX_BARRIER_PARAMS)
+    if is_plugin_barrier(barrier):
+        values = [float(v) for v in barrier.parameters()]
+        if len(values) > MAX_BARRIER_PARAMS:
+            raise ValueError(f"the barrier {barrier.kind!r} has {len(values)} parameters; at most "
+                             f"{MAX_BARRIER_PARAMS} are passed to its limits")  # fmt: skip
+        out[: len(values)] = values
+    return out
+
+
+def barrier_key(barrier: str | BarrierSection) -> str:
+    """A text that differs between any two barriers (the kind and a plugin's parameters), for memo keys."""
+    if is_plugin_barrier(barrier):
+        return json.dumps([barrier.kind, barrier.model_dump(mode="json")], sort_keys=True)
+    return str(barrier)
+
+
+def _plugin_limits(barrier: BarrierSection, dx_r, ddx_r, gap_lower, gap_upper, k_const) -> tuple:
+    """The plugin's limits at one point (called from Python)."""
+    return type(barrier).limits(float(dx_r), float(ddx_r), float(gap_lower), float(gap_upper), float(k_const),
+                                barrier_parameters(barrier))  # fmt: skip
+
+
+def barrier_flags(barrier: str | BarrierSection) -> tuple[bool, bool]:
+    """(bounded, moving) of a barrier variant (see :func:`limits`; a plugin's from its own limits)."""
+    out = (_plugin_limits(barrier, 0.0, 0.0, 1.0, 1.0, 1.0) if is_plugin_barrier(barrier) else
+           limits(barrier_code(barrier), 0.0, 0.0, 1.0, 1.0, 1.0))  # fmt: skip
     return bool(out[6]), bool(out[7])
+
+
+def theorem_1_reason(barrier: str | BarrierSection) -> str | None:
+    """Why Theorem 1 does not cover ``barrier``, or None: it is proved for the time-varying BLF (16)–(17), and its
+    proof holds for any barrier whose limits lie within the box gaps as (16)–(17) do and satisfy (19) (a plugin
+    declares it: :attr:`~blfrun.barrier_models.BarrierSection.within_box_gaps`)."""
+    if not is_plugin_barrier(barrier):
+        if barrier == BarrierMode.TIME_VARYING:
+            return None
+        return f"the barrier is '{barrier}': Theorem 1 is proved for the time-varying asymmetric BLF (16)–(17)"
+    if not barrier_flags(barrier)[0]:
+        return f"the plugin barrier '{barrier}' bounds nothing (V₁ = ½z²): Theorem 1 needs a barrier (22)"
+    if not type(barrier).within_box_gaps:
+        return (f"the plugin barrier '{barrier}' does not declare within_box_gaps (k_a ≤ k_c + x_r, k_b ≤ k_c − x_r, "
+                "(19)): Theorem 1's proof needs limits within the box gaps")  # fmt: skip
+    return None
+
+
+def compiled_reason(barrier: str | BarrierSection) -> str | None:
+    """Why the compiled kernels cannot run ``barrier`` (a plugin barrier), or None."""
+    if not is_plugin_barrier(barrier):
+        return None
+    owner = next((p.dist for p in plugins.plugins_of("blfrun.barriers") if p.obj is type(barrier)), "a plugin")
+    return (f"the barrier kind {barrier.kind!r} comes from a plugin ({owner}): the compiled kernels hold only the "
+            "builtin barriers, so it runs on the reference engine")  # fmt: skip
 
 
 @njit(**BLOCK_JIT)
@@ -167,28 +244,30 @@ def _rows(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), shape).reshape(-1, shape[-1]))
 
 
-def barrier_limits(ref: ShapedReference, mode: str, k_const: np.ndarray) -> BarrierLimits:
-    """:func:`limits` over a batch.
+def barrier_limits(ref: ShapedReference, barrier: str | BarrierSection, k_const: np.ndarray) -> BarrierLimits:
+    """:func:`limits` over a batch (a plugin's limits in a Python loop: for the few points of the analysis).
 
     Parameters
     ----------
     ref : ShapedReference
         The shaped reference, (..., n) arrays.
-    mode : {"time-varying", "constant", "none"}
+    barrier : {"time-varying", "constant", "none"} or BarrierSection
     k_const : ndarray (n,)
         The fixed limit of the ``constant`` barrier.
     """
-    if mode not in BARRIER_CODES:
-        raise ValueError(f"unknown barrier {mode!r}; expected one of {BARRIER_MODES}")
     shape = np.shape(ref.x_r)
     out = np.empty((6, int(np.prod(shape[:-1], dtype=int)), shape[-1]))
     k = np.ascontiguousarray(np.broadcast_to(np.asarray(k_const, dtype=float), shape[-1:]))
-    _limits_batch(BARRIER_CODES[mode], *(_rows(a, shape) for a in (ref.dx_r, ref.ddx_r, ref.gap_lower,
-                                                                      ref.gap_upper)), k, out)  # fmt: skip
+    rows = [_rows(a, shape) for a in (ref.dx_r, ref.ddx_r, ref.gap_lower, ref.gap_upper)]
+    if is_plugin_barrier(barrier):
+        for r, i in np.ndindex(*out.shape[1:]):
+            out[:, r, i] = _plugin_limits(barrier, *(a[r, i] for a in rows), k[i])[:6]
+    else:
+        _limits_batch(barrier_code(barrier), *rows, k, out)
     return BarrierLimits(*(o.reshape(shape) for o in out))
 
 
-def barrier_terms(z: np.ndarray, lim: BarrierLimits, mode: str) -> BarrierTerms:
+def barrier_terms(z: np.ndarray, lim: BarrierLimits, mode: str | BarrierSection) -> BarrierTerms:
     """:func:`terms` over a batch: ξ, V_1 terms, ∂V_1/∂z and the active k̇/k at the error ``z`` (..., n).
 
     Outside the barrier's domain (|ξ| ≥ 1 or a non-positive limit) the values are not meaningful;

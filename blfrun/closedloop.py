@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from blfrun.controller import BATCH_FIELDS, axes_batch, pack_params, task_space_batch
+from blfrun.controller import BATCH_FIELDS, axes_batch_of, pack_params, task_space_batch
 from blfrun.domain import (
     CODE_BARRIER,
     CODE_BOX,
@@ -72,7 +72,7 @@ class LoopParams:
     k_k: np.ndarray  # admittance (12)
     beta: float
     saturation: str
-    barrier: str
+    barrier: str  # a BarrierMode, or a plugin barrier's section (blfrun.barrier_models.BarrierSection)
     k_const: np.ndarray  # fixed limit of the constant barrier
     kappa_z: np.ndarray
     K_v: np.ndarray  # (n, n)
@@ -102,6 +102,7 @@ class ClosedLoop:
         self.n, self.p = robot.n, robot.n_params
         self.Gamma_inv = np.linalg.inv(params.Gamma)
         self.pack = pack_params(params, robot.theta_true)  # the controller's parameters as the compiled code takes them
+        self._axes_batch = axes_batch_of(params.barrier)  # the controller block with the barrier's limits
         self.t_stops = np.union1d(trajectory.breakpoints(), force.breakpoints())
         self._scalar: tuple[object, object, ScalarSignal, ScalarSignal] | None = None
         self._packed: tuple[object, object, SignalPack] | None = None
@@ -170,7 +171,7 @@ class ClosedLoop:
             return _rows(a, (*batch, *tail)).reshape(m, *tail)
 
         ax_out = np.empty((len(BATCH_FIELDS), m, n))
-        axes_batch(self.pack, *(flat(a, n) for a in (x, dx, xd, dxd, ddxd, f_e, zeta, dzeta)), ax_out)
+        self._axes_batch(self.pack, *(flat(a, n) for a in (x, dx, xd, dxd, ddxd, f_e, zeta, dzeta)), ax_out)
         ax = {k: ax_out[i].reshape(*batch, n) for i, k in enumerate(BATCH_FIELDS)}
         z, alpha, dalpha = ax["z"], ax["alpha"], ax["dalpha"]
         v = dx - alpha

@@ -22,15 +22,16 @@ import numpy as np
 from numba import njit
 
 from blfrun import barriers, reference
-from blfrun.barriers import BARRIER_CODES, limits, lyapunov_term, terms
-from blfrun.jitcache import BLOCK_JIT, invalidate_stale_cache
+from blfrun.barrier_models import MAX_BARRIER_PARAMS, BarrierSection
+from blfrun.barriers import barrier_code, barrier_parameters, is_plugin_barrier, limits, lyapunov_term, terms
+from blfrun.jitcache import BLOCK_JIT, UNCACHED_BLOCK_JIT, invalidate_stale_cache, recompile
 from blfrun.modes import LambdaPlacement
 from blfrun.reference import SATURATION_CODES, admittance, saturate
 
 __all__ = [
     "LOOP_FIELDS", "loop_dtype", "pack_params", "stack_packs", "AxisTerms", "stabilizing_function", "axis_block",
     "control_force", "joint_torque", "adaptation_rate", "axes_batch", "task_space_batch", "BATCH_FIELDS",
-    "LAMBDA_PLACEMENTS",
+    "LAMBDA_PLACEMENTS", "axis_limits", "axes_batch_of",
 ]  # fmt: skip
 
 LAMBDA_PLACEMENTS = tuple(LambdaPlacement)
@@ -56,7 +57,8 @@ LOOP_FIELDS = (
     ("lam", ""),  # λ of (24)
     ("k_resolution", ""),  # smallest barrier limit double precision resolves here
     ("saturation", "int"),  # blfrun.reference.SATURATION_CODES
-    ("barrier", "int"),  # blfrun.barriers.BARRIER_CODES
+    ("barrier", "int"),  # blfrun.barriers.BARRIER_CODES, or PLUGIN_CODE
+    ("barrier_params", "b"),  # a plugin barrier's parameters (blfrun.barriers.barrier_parameters)
     ("lam_inside", "bool"),  # λ inside the root of S (24)
     ("K_v", "nn"),  # (31)
     ("Gamma", "pp"),  # (30)
@@ -69,7 +71,8 @@ LOOP_FIELDS = (
 def loop_dtype(n: int, p: int) -> np.dtype:
     """The structured dtype of :data:`LOOP_FIELDS` for n task axes and p uncertain parameters."""
     kinds = {"n": (np.float64, (n,)), "": (np.float64, ()), "int": (np.int64, ()), "bool": (np.bool_, ()),
-             "nn": (np.float64, (n, n)), "pp": (np.float64, (p, p)), "p": (np.float64, (p,))}  # fmt: skip
+             "nn": (np.float64, (n, n)), "pp": (np.float64, (p, p)), "p": (np.float64, (p,)),
+             "b": (np.float64, (MAX_BARRIER_PARAMS,))}  # fmt: skip
     return np.dtype([(name, *kinds[kind]) for name, kind in LOOP_FIELDS], align=True)
 
 
@@ -83,7 +86,8 @@ def pack_params(params, theta_true: np.ndarray) -> np.ndarray:
         "origin": params.origin, "k_c": params.k_c, "k_m": params.k_m, "k_v": params.k_v, "k_k": params.k_k,
         "k_const": params.k_const, "kappa_z": params.kappa_z, "beta": params.beta, "sigma": params.sigma,
         "lam": params.lam, "k_resolution": params.k_resolution, "saturation": SATURATION_CODES[params.saturation],
-        "barrier": BARRIER_CODES[params.barrier], "lam_inside": bool(params.lam_inside), "K_v": params.K_v,
+        "barrier": barrier_code(params.barrier), "barrier_params": barrier_parameters(params.barrier),
+        "lam_inside": bool(params.lam_inside), "K_v": params.K_v,
         "Gamma": Gamma, "Gamma_inv": np.linalg.inv(Gamma), "theta_true": theta_true,
     }  # fmt: skip
     for name, _kind in LOOP_FIELDS:
@@ -146,6 +150,13 @@ def stabilizing_function(z, dz, dx_r, ddx_r, k_a, k_b, dk_a, dk_b, ddk_a, ddk_b,
 
 
 @njit(**BLOCK_JIT)
+def axis_limits(P, i, dx_r, ddx_r, gap_lo, gap_up):
+    """The barrier of the record P on axis i, (16)–(17): the builtin :func:`~blfrun.barriers.limits` (a plugin
+    barrier's controller block, :func:`axes_batch_of`, is compiled with its own function in place of this one)."""
+    return limits(P.barrier, dx_r, ddx_r, gap_lo, gap_up, P.k_const[i])
+
+
+@njit(**BLOCK_JIT)
 def axis_block(P, i, x, dx, x_d, dx_d, ddx_d, f_e, zeta, dzeta):
     """The controller on task axis ``i``: (12), (13), (16)–(17), (20)–(22), (24), from the position x (relative
     to the task origin), its rate, the desired trajectory, the force and the admittance state; P a
@@ -153,8 +164,8 @@ def axis_block(P, i, x, dx, x_d, dx_d, ddx_d, f_e, zeta, dzeta):
     ddzeta = admittance(zeta, dzeta, f_e, P.k_m[i], P.k_v[i], P.k_k[i])  # (12)
     x_r, dx_r, ddx_r, gap_lo, gap_up = saturate(x_d + zeta, dx_d + dzeta, ddx_d + ddzeta, P.k_c[i], P.beta,
                                                 P.saturation)  # (13)  # fmt: skip
-    k_a, k_b, dk_a, dk_b, ddk_a, ddk_b, bounded, moving = limits(P.barrier, dx_r, ddx_r, gap_lo, gap_up,
-                                                                 P.k_const[i])  # (16)–(17)  # fmt: skip
+    k_a, k_b, dk_a, dk_b, ddk_a, ddk_b, bounded, moving = axis_limits(P, i, dx_r, ddx_r, gap_lo,
+                                                                      gap_up)  # (16)–(17)  # fmt: skip
     z = x - x_r
     dz = dx - dx_r
     xi, weight, rate, crossed, unresolved = terms(bounded, moving, z, k_a, k_b, dk_a, dk_b,
@@ -211,7 +222,7 @@ def axes_batch(packed, x, dx, x_d, dx_d, ddx_d, f_e, zeta, dzeta, out):
     """:func:`axis_block` on every row (m, n) of the inputs into ``out`` (len(BATCH_FIELDS), m, n): the fields of
     :class:`AxisTerms`, then the axis' term of V₁ (22); ``packed`` is a (1,) array of :func:`loop_dtype`."""
     P = packed[0]
-    bounded = limits(P.barrier, 0.0, 0.0, 1.0, 1.0, 1.0)[6]
+    bounded = axis_limits(P, 0, 0.0, 0.0, 1.0, 1.0)[6]
     m, n = x.shape
     for r in range(m):
         for i in range(n):
@@ -245,3 +256,26 @@ def task_space_batch(packed, psi, psi_theta_hat, v, weight, f_e, J, theta_hat, s
         control_force(P.K_v, v[r], psi_theta_hat[r], weight[r], f_e[r], f[r])  # (31)
         joint_torque(J[r], f[r], tau[r])  # (32)
         adaptation_rate(P.Gamma, psi[r], v[r], theta_hat[r], P.sigma, scratch, dtheta_hat[r])  # (30)
+
+
+def axes_batch_of(barrier: str | BarrierSection):
+    """:func:`axes_batch` for ``barrier``: the cached compiled one for a builtin barrier; for a plugin barrier the
+    same source compiled with the plugin's ``limits`` in place of :func:`axis_limits` (through
+    :func:`axis_block`), once per plugin class and process. Not cached on disk: numba's cache would not see a
+    change of the plugin's function."""
+    if not is_plugin_barrier(barrier):
+        return axes_batch
+    return _plugin_axes_batch(type(barrier))
+
+
+@functools.cache
+def _plugin_axes_batch(model: type[BarrierSection]):
+    plugin_limits = model.limits
+
+    @njit(**UNCACHED_BLOCK_JIT)
+    def plugin_axis_limits(P, i, dx_r, ddx_r, gap_lo, gap_up):
+        return plugin_limits(dx_r, ddx_r, gap_lo, gap_up, P.k_const[i], P.barrier_params)
+
+    block = recompile(axis_block, "axis_block", axis_limits=plugin_axis_limits, BLOCK_JIT=UNCACHED_BLOCK_JIT)
+    return recompile(axes_batch, "axes_batch", axis_block=block, axis_limits=plugin_axis_limits,
+                     BLOCK_JIT=UNCACHED_BLOCK_JIT)  # fmt: skip

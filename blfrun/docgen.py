@@ -36,13 +36,19 @@ def _type_name(ann: Any, show: bool = True) -> str:
     if hasattr(ann, "union_group"):
         return " or ".join(_type_name(m, show) for m in _members(ann, show))
     if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
-        return " or ".join(_type_name(a, show) for a in typing.get_args(ann) if show or not _plugins.is_plugin(a))
+        members = [a for a in typing.get_args(ann) if show or not _plugins.is_plugin(_bare(a))]
+        return " or ".join(_type_name(a, show) for a in members)
     if origin is not None:
         args = ", ".join(_type_name(a, show) for a in typing.get_args(ann))
         return f"{getattr(origin, '__name__', str(origin))}[{args}]"
     if isinstance(ann, type) and issubclass(ann, BaseModel):
         return f"table `{_kind(ann) or ann.__name__}`"
     return getattr(ann, "__name__", str(ann)).replace("NoneType", "none")
+
+
+def _bare(ann: Any) -> Any:
+    """The type of an ``Annotated`` member (a tagged member of a union: ``controller.barrier``)."""
+    return typing.get_args(ann)[0] if typing.get_origin(ann) is typing.Annotated else ann
 
 
 def _kind(model: type[BaseModel]) -> str | None:
@@ -153,7 +159,8 @@ def _reference(Scenario: type[BaseModel], show: bool) -> str:
                     if sm not in seen and sm is not m:
                         seen.add(sm)
                         k = _kind(sm)
-                        out += [f"### `{name}` term" + (f" `kind = \"{k}\"`" if k else f" `{sm.__name__}`"), "",
+                        head = f"### `{name}` term" + (f" `kind = \"{k}\"`" if k else f" `{sm.__name__}`")
+                        out += [head + _origin(sm), "",
                                 *_table(sm, show), ""]  # fmt: skip
     return "\n".join(out)
 

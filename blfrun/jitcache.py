@@ -15,17 +15,21 @@ of the same function, so numba compiles that function again and rewrites them.
 from __future__ import annotations
 
 import hashlib
+import inspect
 import pickle
 from pathlib import Path
+from typing import Any
 
 import numba
 
-__all__ = ["invalidate_stale_cache", "scrub_corrupt_cache", "BLOCK_JIT"]
+__all__ = ["invalidate_stale_cache", "scrub_corrupt_cache", "recompile", "BLOCK_JIT", "UNCACHED_BLOCK_JIT"]
 
 #: numba options of the allocation-free functions of the controller and plant blocks. ``_nrt=False`` (numba's own
 #: flag for its allocation-free helpers): without it numba increments and decrements the reference count of every
 #: array a function touches (atomic operations, which cost more than the arithmetic of a right-hand side).
 BLOCK_JIT = dict(cache=True, fastmath=False, error_model="numpy", _nrt=False)
+#: the same, not cached: for code compiled around a function numba's cache cannot see (:func:`recompile`)
+UNCACHED_BLOCK_JIT = {**BLOCK_JIT, "cache": False}
 
 _PACKAGE = Path(__file__).resolve().parent
 
@@ -66,6 +70,19 @@ def invalidate_stale_cache(stamp: str, sources: list[str | Path], prefixes: tupl
         stamp_file.write_text(digest)
     except OSError:  # read-only installation: numba falls back to its own cache location
         pass
+
+
+def recompile(func: Any, name: str, source: str | None = None, **overrides: Any) -> Any:
+    """The function ``name`` defined by ``func``'s source (or ``source``, a rewrite of it) executed again in a copy
+    of ``func``'s globals (a numba dispatcher's: its Python function's) with ``overrides`` replacing some (the
+    jitted functions it calls, the options of its decorator). The code keeps ``func``'s file name and line
+    numbers (numba's cache of it is keyed on that file)."""
+    func = getattr(func, "py_func", func)  # a numba dispatcher: its Python function
+    lines, first = inspect.getsourcelines(func)
+    ns = dict(func.__globals__)
+    ns.update(overrides)
+    exec(compile("\n" * (first - 1) + (source or "".join(lines)), func.__code__.co_filename, "exec"), ns)
+    return ns[name]
 
 
 def _whole(path: Path) -> bool:

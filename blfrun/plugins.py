@@ -1,4 +1,4 @@
-"""Plugins by entry points: trajectories, forces, robots and checks from other installed packages.
+"""Plugins by entry points: trajectories, forces, robots, barriers and checks from other installed packages.
 
 A plugin package declares entry points in one of the :data:`GROUPS` (``pyproject.toml``)::
 
@@ -12,6 +12,9 @@ A plugin package declares entry points in one of the :data:`GROUPS` (``pyproject
   ``build(n, base_dir) -> Signal``; a force also gives ``bound``);
 * ``blfrun.robots``: a :class:`blfrun.robots.base.RobotSection` subclass whose ``build(base_dir)`` returns a
   :class:`blfrun.robots.Robot`;
+* ``blfrun.barriers``: a :class:`blfrun.barrier_models.BarrierSection` subclass with a numba-compiled ``limits``
+  (the contract of :func:`blfrun.barriers.limits` plus its float parameters), selected by
+  ``controller.barrier``;
 * ``blfrun.checks``: a function registered with :func:`blfrun.checks.register` (or a module registering some).
 
 Contract: entry points are read once per process (``importlib.metadata``), lazily — when the scenario models are
@@ -37,8 +40,8 @@ from pydantic import BaseModel, Field
 
 from blfrun.errors import BlfrunError
 
-__all__ = ["GROUPS", "MODEL_GROUPS", "Plugin", "PluginError", "entry_points", "load", "union", "plugins_of",
-           "is_plugin", "raise_broken", "unknown_kind_message", "kind_of", "enabled"]  # fmt: skip
+__all__ = ["GROUPS", "MODEL_GROUPS", "Plugin", "PluginError", "entry_points", "load", "union", "plugin_models",
+           "plugins_of", "is_plugin", "raise_broken", "unknown_kind_message", "kind_of", "enabled"]  # fmt: skip
 
 #: the entry-point group of every extensible component
 GROUPS = {
@@ -46,9 +49,10 @@ GROUPS = {
     "force": "blfrun.forces",
     "robot": "blfrun.robots",
     "check": "blfrun.checks",
+    "barrier": "blfrun.barriers",
 }
 #: the groups whose plugins are scenario models (a ``kind`` of a scenario section)
-MODEL_GROUPS = ("blfrun.trajectories", "blfrun.forces", "blfrun.robots")
+MODEL_GROUPS = ("blfrun.trajectories", "blfrun.forces", "blfrun.robots", "blfrun.barriers")
 
 DOC = "docs/plugins.md"
 
@@ -149,16 +153,18 @@ def kind_of(model: type[BaseModel]) -> str | None:
     return args[0] if len(args) == 1 and isinstance(args[0], str) else None
 
 
-def union(group: str, builtin: Any, base: type[BaseModel], required: tuple[str, ...] = ("build",)) -> Any:
-    """The discriminated union ``builtin`` (an ``Annotated[Union[...], Field(discriminator="kind")]``) extended
-    by the models of the installed plugins of ``group``.
-
-    A plugin model must subclass ``base``, have a single-valued ``kind`` literal not taken by a builtin or an
-    earlier plugin, and override the methods ``required``; a plugin that does not is recorded as broken (see
-    :func:`raise_broken`) and left out.
-    """
-    members = list(typing.get_args(typing.get_args(builtin)[0]))
-    taken = {kind_of(m): m for m in members}
+def plugin_models(
+    group: str,
+    base: type[BaseModel],
+    taken: dict[Any, Any],
+    required: tuple[str, ...] = ("build",),
+    check: Callable[[type], None] | None = None,
+) -> list[type[BaseModel]]:
+    """The models of the installed plugins of ``group`` that are valid: each must subclass ``base``, have a
+    single-valued ``kind`` literal not in ``taken`` (kind → the builtin model or name owning it) nor an earlier
+    plugin's, override the attributes ``required`` and pass ``check(model)`` (which raises TypeError or
+    ValueError). The others are recorded as broken (see :func:`raise_broken`) and left out."""
+    taken = dict(taken)
 
     def validate(p: Plugin) -> None:
         m = p.obj
@@ -169,16 +175,26 @@ def union(group: str, builtin: Any, base: type[BaseModel], required: tuple[str, 
             raise TypeError(f"{m.__qualname__} needs a field `kind: Literal[\"...\"]` with one value")
         if kind in taken:
             owner = "builtin" if not is_plugin(taken[kind]) else "another plugin's"
-            raise ValueError(f"kind {kind!r} is already a {owner} kind ({taken[kind].__qualname__})")
+            name = getattr(taken[kind], "__qualname__", str(taken[kind]))
+            raise ValueError(f"kind {kind!r} is already a {owner} kind ({name})")
         missing = [r for r in required if getattr(m, r, None) is getattr(base, r, None)]
         if missing:
             raise TypeError(f"{m.__qualname__} does not implement {', '.join(missing)}")
+        if check is not None:
+            check(m)
         taken[kind] = m
 
-    plugins, _ = load(group, validate)
-    if not plugins:
+    return [p.obj for p in load(group, validate)[0]]
+
+
+def union(group: str, builtin: Any, base: type[BaseModel], required: tuple[str, ...] = ("build",)) -> Any:
+    """The discriminated union ``builtin`` (an ``Annotated[Union[...], Field(discriminator="kind")]``) extended
+    by the models of the installed plugins of ``group`` (:func:`plugin_models`)."""
+    members = list(typing.get_args(typing.get_args(builtin)[0]))
+    found = plugin_models(group, base, {kind_of(m): m for m in members}, required)
+    if not found:
         return builtin
-    return Annotated[Union[tuple(members + [p.obj for p in plugins])], Field(discriminator="kind")]  # noqa: UP007
+    return Annotated[Union[tuple(members + found)], Field(discriminator="kind")]  # noqa: UP007
 
 
 def unknown_kind_message(group: str, tag: Any, builtin_kinds: list[str]) -> str:

@@ -18,9 +18,10 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
+from pydantic import Discriminator, Field, PrivateAttr, Tag, ValidationError, field_validator, model_validator
 
 from blfrun import plugins
+from blfrun.barrier_models import BarrierSection, validate_barrier_model
 from blfrun.config import (
     FieldValueError,
     PositiveAxisValues,
@@ -33,6 +34,7 @@ from blfrun.config import (
 from blfrun.departures_format import DeparturesConfig
 from blfrun.errors import ScenarioError
 from blfrun.forces import ForceConfig, PulseForce, force_union
+from blfrun.modes import BarrierMode
 from blfrun.overrides import (
     DEFAULT_KINDS,
     MAX_DEPTH,
@@ -112,6 +114,33 @@ RobotConfig = Annotated[TwoLinkConfig | UrdfRobotConfig, Field(discriminator="ki
 RobotKinds = plugins.union("blfrun.robots", RobotConfig, RobotSection)
 TrajectoryKinds = plugins.union("blfrun.trajectories", TrajectoryConfig, Trajectory)
 ForceKinds = force_union()
+BuiltinBarrier = Literal["time-varying", "constant", "none"]
+BUILTIN_BARRIERS: tuple[str, ...] = typing.get_args(BuiltinBarrier)
+assert set(BUILTIN_BARRIERS) == set(BarrierMode)  # the schema's barriers are the modes blfrun.barriers defines
+#: the plugin barriers (blfrun.barriers entry points), kind → model
+BARRIER_PLUGINS: dict[str, type[BarrierSection]] = {
+    str(plugins.kind_of(m)): m
+    for m in plugins.plugin_models("blfrun.barriers", BarrierSection, {b: b for b in BUILTIN_BARRIERS}, ("limits",),
+                                   validate_barrier_model)  # fmt: skip
+}
+
+
+def _barrier_tag(value: Any) -> str | None:
+    """The member of ``controller.barrier`` a value is: ``builtin`` (a mode string), or a plugin's kind."""
+    if isinstance(value, str):
+        return "builtin" if value in BUILTIN_BARRIERS else value
+    if isinstance(value, dict):
+        return value.get("kind")
+    return getattr(value, "kind", None)
+
+
+# A builtin barrier is its mode string; a plugin barrier its table (or its kind as a string, for the defaults).
+BarrierKinds = BuiltinBarrier if not BARRIER_PLUGINS else Annotated[
+    typing.Union[(Annotated[BuiltinBarrier, Tag("builtin")],  # noqa: UP007
+                  *(Annotated[m, Tag(k)] for k, m in BARRIER_PLUGINS.items()))],
+    Discriminator(_barrier_tag),
+]  # fmt: skip
+
 #: the builtin union of each section whose ``kind`` a plugin may add to (for the unknown-kind message)
 BUILTIN_UNIONS = {"robot": RobotConfig, "trajectory": TrajectoryConfig, "force": ForceConfig}
 
@@ -215,10 +244,12 @@ class ControllerConfig(Section):
     theta_hat_0: list[float] | None = Field(
         None, description="Initial parameter estimate θ̂(0) (kg for masses). Default: zero."
     )
-    barrier: Literal["time-varying", "constant", "none"] = Field(
+    barrier: BarrierKinds = Field(
         "time-varying",
         description="time-varying: the paper's asymmetric BLF (16)–(17); constant: symmetric fixed limit "
-        "(refs [11],[12]); none: quadratic Lyapunov function (plain adaptive backstepping).",
+        "(refs [11],[12]); none: quadratic Lyapunov function (plain adaptive backstepping). A plugin barrier "
+        "(docs/plugins.md) is a table `[controller.barrier]` with its `kind` and parameters, or its kind as a "
+        "string for its defaults.",
     )
     k_barrier: PositiveAxisValues | None = Field(
         None,
@@ -228,6 +259,28 @@ class ControllerConfig(Section):
     )
 
     model_config = {**Section.model_config, "populate_by_name": True}
+
+    @field_validator("barrier", mode="before")
+    @classmethod
+    def _barrier_kind(cls, value: Any) -> Any:
+        """A builtin mode string, or a plugin barrier's table (its kind alone as a string: its defaults); an
+        unknown kind lists the builtin and the plugin barriers."""
+        if isinstance(value, BarrierSection) or (isinstance(value, str) and value in BUILTIN_BARRIERS):
+            return value
+        if isinstance(value, dict) and "kind" not in value:
+            listed = ", ".join(BARRIER_PLUGINS) or "none installed"
+            raise ValueError(f"a barrier table needs its `kind` (plugin barriers: {listed})")
+        kind = _barrier_tag(value)
+        if not isinstance(kind, str):
+            raise ValueError(f"expected a barrier name or a table with its kind, got {value!r}")
+        if kind in BUILTIN_BARRIERS:
+            if isinstance(value, dict) and len(value) > 1:
+                raise ValueError(f"the builtin barrier {kind!r} is a string and takes no parameters (the constant "
+                                 "barrier's limit is controller.k_barrier)")  # fmt: skip
+            return kind
+        if kind not in BARRIER_PLUGINS:
+            raise ValueError(plugins.unknown_kind_message("blfrun.barriers", kind, list(BUILTIN_BARRIERS)))
+        return {"kind": kind} if isinstance(value, str) else value
 
 
 class SimulationConfig(Section):

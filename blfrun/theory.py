@@ -47,9 +47,9 @@ from typing import TYPE_CHECKING, Any, get_type_hints
 
 import numpy as np
 
-from blfrun.barriers import barrier_limits, barrier_terms
+from blfrun.barriers import barrier_flags, barrier_key, barrier_limits, barrier_terms, theorem_1_reason
 from blfrun.departures_report import theorem_rule as departures_rule
-from blfrun.modes import BarrierMode, SaturationMode
+from blfrun.modes import SaturationMode
 from blfrun.reference import shape_reference
 from blfrun.scenario import file_digests
 from blfrun.signals import Channel, Signal
@@ -117,8 +117,9 @@ def theorem_hypotheses(s: Scenario, robot: Robot, K_v: np.ndarray) -> list[str]:
     """
     out: list[str] = []
     c = s.controller
-    if c.barrier != BarrierMode.TIME_VARYING:
-        out.append(f"the barrier is '{c.barrier}': Theorem 1 is proved for the time-varying asymmetric BLF (16)–(17)")
+    why = theorem_1_reason(c.barrier)  # the time-varying BLF, or a plugin barrier within the box gaps
+    if why:
+        out.append(why)
     if s.reference.saturation == SaturationMode.HARD:
         out.append(
             "hard saturation of the reference: x_r is not differentiable where x̄_r enters ±βk_c, which voids "
@@ -141,7 +142,7 @@ def corollary_hypotheses(s: Scenario, robot: Robot, F_e: float) -> list[str]:
         out.append(f"σ = {s.controller.sigma:g} > 0: Corollary 1 is for the adaptation law without leakage")
     if F_e > 0:
         out.append(f"f_e is not identically zero (F_e = {F_e:.4g} N): Corollary 1 needs f_e ≡ 0")
-    if s.controller.barrier != BarrierMode.TIME_VARYING:
+    if theorem_1_reason(s.controller.barrier):
         out.append(f"the barrier is '{s.controller.barrier}', not the time-varying BLF (16)–(17)")
     return out + _common_rules(s, robot)
 
@@ -509,7 +510,7 @@ def _feasible_key(setup: Setup) -> str:
     """What Remark 1's fraction depends on: x_d(0) and its derivatives, the box, the shaping and the barrier."""
     P = setup.loop.params
     x0 = setup.loop.trajectory.evaluate(np.zeros(1))
-    return json.dumps([x0.tolist(), P.k_c.tolist(), P.beta, str(P.saturation), str(P.barrier),
+    return json.dumps([x0.tolist(), P.k_c.tolist(), P.beta, str(P.saturation), barrier_key(P.barrier),
                        np.asarray(P.k_const).tolist(), setup.loop.n])  # fmt: skip
 
 
@@ -741,7 +742,7 @@ def feasible_fraction(setup: Setup, per_axis_points: int | None = None) -> Feasi
     X = np.stack(np.meshgrid(*centres, indexing="ij"), axis=-1).reshape(-1, n)
     z = X - ref.x_r
     limb = type(lim)(*(np.broadcast_to(a, X.shape) for a in lim))
-    if P.barrier == BarrierMode.NONE:
+    if not barrier_flags(P.barrier)[0]:  # no barrier (none, or a plugin's that bounds nothing)
         feas = np.ones(len(X), dtype=bool)
         exact = 1.0
     else:

@@ -338,7 +338,9 @@ def supports(setup) -> str | None:
         return f"a task of {robot.n} axes (the chain kernel takes 2 or 3)"
     if robot.chain_arrays() is None:
         return "the URDF model is not a serial chain of revolute joints"
-    return None
+    from blfrun.barriers import compiled_reason
+
+    return compiled_reason(loop.params.barrier)  # a plugin barrier: the kernel holds the builtin ones
 
 
 def pack(setup) -> tuple:

@@ -14,6 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from blfrun.barriers import compiled_reason
 from blfrun.build import Setup
 from blfrun.engines import chain, twolink
 from blfrun.engines.base import RawResult
@@ -43,7 +44,7 @@ class CompiledEngine:
         reasons = [k.supports(setup) for k in _KERNELS]
         if any(r is None for r in reasons):
             return None
-        plugin = _plugin_robot(setup)
+        plugin = _plugin_robot(setup) or compiled_reason(setup.loop.params.barrier)
         if plugin is not None:
             return plugin
         if getattr(setup.loop, "departures", None) is not None:

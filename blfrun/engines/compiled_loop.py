@@ -16,6 +16,7 @@ from pathlib import Path
 from numba import njit
 
 from blfrun import barriers, controller, domain, integrate, packed_signals, reference
+from blfrun.jitcache import recompile
 
 __all__ = ["bind_rhs", "axpy", "copy", "KERNEL_SOURCES"]
 
@@ -33,17 +34,11 @@ def bind_rhs(func, name: str, rhs, **overrides):
     ``func``'s file name and line numbers, so numba's cache of it is keyed on (and invalidated with) that file.
     ``overrides`` replace further globals of ``func`` (compiled equivalents of its helpers).
     """
-    lines, first = inspect.getsourcelines(func)
-    src = "".join(lines)
+    src = inspect.getsource(func)
     head = f"def {func.__name__}(rhs, "
     if not src.startswith(head):
         raise RuntimeError(f"cannot specialise {func.__name__}: its first parameter must be `rhs`")
-    src = src.replace(head, f"def {name}(", 1)
-    ns = dict(func.__globals__)
-    ns["rhs"] = rhs
-    ns.update(overrides)
-    exec(compile("\n" * (first - 1) + src, func.__code__.co_filename, "exec"), ns)
-    return ns[name]
+    return recompile(func, name, src.replace(head, f"def {name}(", 1), rhs=rhs, **overrides)
 
 
 @njit(cache=True, fastmath=False, inline="always")

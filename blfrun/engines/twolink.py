@@ -267,7 +267,9 @@ def supports(setup) -> str | None:
         return "the compiled engine does not model [departures]"
     if type(setup.loop.robot) is not TwoLink:
         return "not the builtin two-link robot"
-    return None
+    from blfrun.barriers import compiled_reason
+
+    return compiled_reason(setup.loop.params.barrier)  # a plugin barrier: the kernel holds the builtin ones
 
 
 def pack(setups) -> Batch:
