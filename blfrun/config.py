@@ -241,6 +241,11 @@ def model_members(ann: Any) -> list[type[BaseModel]]:
     return out
 
 
+def _has_literal(ann: Any) -> bool:
+    """Whether a ``Literal`` is among an annotation's members (through unions and ``Annotated``)."""
+    return typing.get_origin(ann) is Literal or any(_has_literal(a) for a in typing.get_args(ann))
+
+
 def model_paths(model: type[BaseModel]) -> list[str]:
     """Every dotted key of a model (``controller.sigma``), sorted; every member of a union section is visited."""
     out: set[str] = set()
@@ -252,6 +257,8 @@ def model_paths(model: type[BaseModel]) -> list[str]:
             if members and typing.get_origin(f.annotation) is not list:
                 for x in members:
                     visit(x, key + ".")
+                if _has_literal(f.annotation):  # a value or a table (controller.barrier with a plugin barrier)
+                    out.add(key)
             else:
                 out.add(key)
 

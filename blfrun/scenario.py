@@ -722,7 +722,9 @@ def _base_dir_of(path: Path) -> Path:
 
 
 def _overridden(data: dict[str, Any], overrides: dict[str, Any], path: Path) -> dict[str, Any]:
-    leaves = set(model_paths(Scenario))
+    paths = set(model_paths(Scenario))
+    # a value that is never a table (controller.barrier is a string or a plugin barrier's table)
+    leaves = paths - {p.rsplit(".", 1)[0] for p in paths}
     for key in overrides:
         try:
             names = [t for t in parse_path(key) if isinstance(t, str)]
