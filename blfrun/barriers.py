@@ -23,8 +23,9 @@ around the plugin's function for the numpy path (the compiled kernels hold only 
 
 from __future__ import annotations
 
+import functools
 import json
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -38,7 +39,7 @@ from blfrun.reference import ShapedReference
 __all__ = [
     "BARRIER_MODES", "BARRIER_CODES", "BarrierLimits", "BarrierTerms", "limits", "terms", "lyapunov_term",
     "barrier_flags", "barrier_limits", "barrier_terms", "PLUGIN_CODE", "is_plugin_barrier", "barrier_code",
-    "barrier_parameters", "barrier_key", "theorem_1_reason", "compiled_reason",
+    "barrier_parameters", "barrier_key", "theorem_1_reason", "compiled_reason", "plugin_limits",
 ]  # fmt: skip
 
 BARRIER_MODES = tuple(BarrierMode)
@@ -174,9 +175,26 @@ def barrier_key(barrier: str | BarrierSection) -> str:
     return str(barrier)
 
 
+@functools.cache
+def plugin_limits(model: type[BarrierSection]) -> Any:
+    """A plugin barrier's compiled ``limits``, once tried on a point: a function that does not compile or does not
+    return the eight values of :func:`limits` is a :class:`~blfrun.plugins.PluginError` naming the plugin (one
+    line, exit 2), before any engine compiles it into the controller block."""
+    try:
+        out = model.limits(0.0, 0.0, 1.0, 1.0, 1.0, np.zeros(MAX_BARRIER_PARAMS))
+        if not isinstance(out, tuple) or len(out) != 8:
+            raise TypeError(f"returned {out!r}, expected (k_a, k_b, dk_a, dk_b, ddk_a, ddk_b, bounded, moving)")
+    except Exception as e:  # noqa: BLE001 - numba's typing errors, or anything the plugin's code raises
+        owner = next((p.label for p in plugins.plugins_of("blfrun.barriers") if p.obj is model), model.__qualname__)
+        text = " ".join(line.strip() for line in str(e).splitlines() if line.strip())[:300]
+        raise plugins.PluginError(f"{owner}: {model.__qualname__}.limits(dx_r, ddx_r, gap_lower, gap_upper, "
+                                  f"k_const, params) fails: {type(e).__name__}: {text}") from None  # fmt: skip
+    return model.limits
+
+
 def _plugin_limits(barrier: BarrierSection, dx_r, ddx_r, gap_lower, gap_upper, k_const) -> tuple:
     """The plugin's limits at one point (called from Python)."""
-    return type(barrier).limits(float(dx_r), float(ddx_r), float(gap_lower), float(gap_upper), float(k_const),
+    return plugin_limits(type(barrier))(float(dx_r), float(ddx_r), float(gap_lower), float(gap_upper), float(k_const),
                                 barrier_parameters(barrier))  # fmt: skip
 
 

@@ -270,7 +270,7 @@ def axes_batch_of(barrier: str | BarrierSection):
 
 @functools.cache
 def _plugin_axes_batch(model: type[BarrierSection]):
-    plugin_limits = model.limits
+    plugin_limits = barriers.plugin_limits(model)
 
     @njit(**UNCACHED_BLOCK_JIT)
     def plugin_axis_limits(P, i, dx_r, ddx_r, gap_lo, gap_up):

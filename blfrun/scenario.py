@@ -114,9 +114,9 @@ RobotConfig = Annotated[TwoLinkConfig | UrdfRobotConfig, Field(discriminator="ki
 RobotKinds = plugins.union("blfrun.robots", RobotConfig, RobotSection)
 TrajectoryKinds = plugins.union("blfrun.trajectories", TrajectoryConfig, Trajectory)
 ForceKinds = force_union()
-BuiltinBarrier = Literal["time-varying", "constant", "none"]
-BUILTIN_BARRIERS: tuple[str, ...] = typing.get_args(BuiltinBarrier)
-assert set(BUILTIN_BARRIERS) == set(BarrierMode)  # the schema's barriers are the modes blfrun.barriers defines
+#: the builtin barriers: the modes blfrun.barriers defines (a new BarrierMode member is a new barrier string)
+BUILTIN_BARRIERS: tuple[str, ...] = tuple(m.value for m in BarrierMode)
+BuiltinBarrier = Literal[BUILTIN_BARRIERS]  # type: ignore[valid-type]
 #: the plugin barriers (blfrun.barriers entry points), kind → model
 BARRIER_PLUGINS: dict[str, type[BarrierSection]] = {
     str(plugins.kind_of(m)): m

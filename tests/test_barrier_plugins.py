@@ -206,6 +206,16 @@ BARRIER_PLUGIN = """
 
     class Clash(Fine):
         kind: Literal["constant"] = "constant"
+
+
+    @njit
+    def seven(dx_r, ddx_r, gap_lower, gap_upper, k_const, params):
+        return gap_lower, gap_upper, 0.0, 0.0, 0.0, 0.0, True
+
+
+    class Seven(BarrierSection):
+        kind: Literal["seven"] = "seven"
+        limits = seven
 """
 
 
@@ -228,3 +238,12 @@ def test_a_barrier_plugin_from_a_distribution_is_selected_by_its_kind_string(tmp
     assert p.returncode == 0, p.stderr
     schema = json.loads(blfrun("schema", env=env).stdout)
     assert "Fine" in schema["$defs"] and "rho" in schema["$defs"]["Fine"]["properties"]
+
+
+def test_a_barrier_plugin_whose_limits_break_is_one_clear_line_before_anything_runs(tmp_path):
+    env = fake_dist(tmp_path, {"blfrun.barriers": {"seven": "fake_barrier:Seven"}}, {"fake_barrier": BARRIER_PLUGIN})
+    f = tmp_path / "s.toml"
+    f.write_text('[controller]\nbarrier = "seven"\n[simulation]\nduration = 0.1\n')
+    line = one_error_line(blfrun("simulate", str(f), "--no-report", "--out", str(tmp_path / "run"), env=env))
+    assert "entry point 'seven = fake_barrier:Seven' (group blfrun.barriers, from fakeplug 0.1)" in line
+    assert "Seven.limits(dx_r, ddx_r, gap_lower, gap_upper, k_const, params) fails: TypeError: returned" in line
