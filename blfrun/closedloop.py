@@ -17,6 +17,7 @@ State vector: y = [q (n), q̇ (n), ζ (n), ζ̇ (n), θ̂ (p)].
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -33,6 +34,9 @@ from blfrun.domain import (
 from blfrun.packed_signals import SignalPack, pack_signals, signals_batch
 from blfrun.robots.base import Robot
 from blfrun.signals import ScalarSignal, Signal
+
+if TYPE_CHECKING:
+    from blfrun.barrier_models import BarrierSection
 
 # the domain codes are blfrun.domain's; re-exported for the modules that import them from here
 __all__ = ["LoopParams", "ClosedLoop", "DOMAIN_OK", "CODE_BARRIER", "CODE_BOX", "CODE_RESOLUTION",
@@ -72,7 +76,7 @@ class LoopParams:
     k_k: np.ndarray  # admittance (12)
     beta: float
     saturation: str
-    barrier: str  # a BarrierMode, or a plugin barrier's section (blfrun.barrier_models.BarrierSection)
+    barrier: str | BarrierSection  # a BarrierMode string, or a plugin barrier's section
     k_const: np.ndarray  # fixed limit of the constant barrier
     kappa_z: np.ndarray
     K_v: np.ndarray  # (n, n)
