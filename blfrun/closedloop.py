@@ -17,10 +17,11 @@ State vector: y = [q (n), q̇ (n), ζ (n), ζ̇ (n), θ̂ (p)].
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from blfrun.controller import BATCH_FIELDS, axes_batch, pack_params, task_space_batch
+from blfrun.controller import BATCH_FIELDS, axes_batch_of, pack_params, task_space_batch
 from blfrun.domain import (
     CODE_BARRIER,
     CODE_BOX,
@@ -33,6 +34,9 @@ from blfrun.domain import (
 from blfrun.packed_signals import SignalPack, pack_signals, signals_batch
 from blfrun.robots.base import Robot
 from blfrun.signals import ScalarSignal, Signal
+
+if TYPE_CHECKING:
+    from blfrun.barrier_models import BarrierSection
 
 # the domain codes are blfrun.domain's; re-exported for the modules that import them from here
 __all__ = ["LoopParams", "ClosedLoop", "DOMAIN_OK", "CODE_BARRIER", "CODE_BOX", "CODE_RESOLUTION",
@@ -72,7 +76,7 @@ class LoopParams:
     k_k: np.ndarray  # admittance (12)
     beta: float
     saturation: str
-    barrier: str
+    barrier: str | BarrierSection  # a BarrierMode string, or a plugin barrier's section
     k_const: np.ndarray  # fixed limit of the constant barrier
     kappa_z: np.ndarray
     K_v: np.ndarray  # (n, n)
@@ -102,6 +106,7 @@ class ClosedLoop:
         self.n, self.p = robot.n, robot.n_params
         self.Gamma_inv = np.linalg.inv(params.Gamma)
         self.pack = pack_params(params, robot.theta_true)  # the controller's parameters as the compiled code takes them
+        self._axes_batch = axes_batch_of(params.barrier)  # the controller block with the barrier's limits
         self.t_stops = np.union1d(trajectory.breakpoints(), force.breakpoints())
         self._scalar: tuple[object, object, ScalarSignal, ScalarSignal] | None = None
         self._packed: tuple[object, object, SignalPack] | None = None
@@ -184,7 +189,7 @@ class ClosedLoop:
             return _rows(a, (*batch, *tail)).reshape(m, *tail)
 
         ax_out = np.empty((len(BATCH_FIELDS), m, n))
-        axes_batch(self.pack, *(flat(a, n) for a in (x, dx, xd, dxd, ddxd, f_e, zeta, dzeta)), ax_out)
+        self._axes_batch(self.pack, *(flat(a, n) for a in (x, dx, xd, dxd, ddxd, f_e, zeta, dzeta)), ax_out)
         ax = {k: ax_out[i].reshape(*batch, n) for i, k in enumerate(BATCH_FIELDS)}
         z, alpha, dalpha = ax["z"], ax["alpha"], ax["dalpha"]
         v = dx - alpha
