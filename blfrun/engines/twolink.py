@@ -24,9 +24,9 @@ from numba import njit, prange
 
 from blfrun import columns as columns_module
 from blfrun import integrate as integrate_module
-from blfrun.barriers import limits, lyapunov_term
+from blfrun.barriers import lyapunov_term
 from blfrun.columns import SERIES, STEM_ID, stem_offsets
-from blfrun.controller import adaptation_rate, axis_block, control_force, joint_torque, stack_packs
+from blfrun.controller import adaptation_rate, axis_block, axis_limits, control_force, joint_torque, stack_packs
 from blfrun.domain import CODE_NONFINITE, first_violation
 from blfrun.engines.base import STEP_LOG_CAPACITY, RawResult, assemble_result
 from blfrun.engines.compiled_loop import KERNEL_SOURCES, axpy, bind_rhs, copy
@@ -228,7 +228,7 @@ def _rhs(t, y, args, out, row=None, cols=None):
 @njit(**BLOCK_JIT)
 def _store(row, cols, P, t, y, x0, x1, dx0, dx1, xd0, xd1, a0, a1, v0, v1, fe0, fe1, f, tau, V2_kinetic):
     """The written signals of one state into ``row`` (``V2_kinetic``: V₂ (28) without V₁)."""
-    bounded = limits(P.barrier, 0.0, 0.0, 1.0, 1.0, 1.0)[6]
+    bounded = axis_limits(P, 0, 0.0, 0.0, 1.0, 1.0)[6]
     row[0] = t
     for k, (u0, u1) in enumerate(((y[0], y[1]), (y[2], y[3]), (x0, x1), (dx0, dx1), (xd0, xd1),
                                   (xd0 + y[4], xd1 + y[5]), (a0.x_r, a1.x_r), (a0.dx_r, a1.dx_r), (a0.z, a1.z),
