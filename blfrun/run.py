@@ -164,7 +164,15 @@ def matrix_frame(matrix: np.ndarray, columns: tuple[str, ...]) -> pd.DataFrame:
     """A DataFrame over a (N, C) matrix of :func:`blfrun.columns.series_columns` (one block, not copied)."""
     import pandas as pd
 
-    return pd.DataFrame(matrix, columns=list(columns), copy=False)
+    return pd.DataFrame(matrix, columns=_column_index(columns), copy=False)
+
+
+@functools.lru_cache(maxsize=16)
+def _column_index(columns: tuple[str, ...]) -> pd.Index:
+    """The (immutable) column index of a layout, built once: a run's two frames and a sweep's runs share it."""
+    import pandas as pd
+
+    return pd.Index(columns)
 
 
 _VERSIONED = ("numpy", "scipy", "pandas", "pydantic", "numba", "pinocchio")

@@ -188,7 +188,9 @@ def _series(setup: Setup, raw: RawResult) -> tuple[np.ndarray, np.ndarray, tuple
         if matrix is not None:
             return matrix, order, series_columns(setup.loop.n, setup.loop.p)
     with np.errstate(all="ignore"):
-        matrix, columns = signals_matrix(t, setup.loop.evaluate(t, y))
+        # one state (a start outside the domain): the single-state evaluation, which start_result just made
+        sig = setup.loop.evaluate(float(t[0]), y[0]) if len(t) == 1 else setup.loop.evaluate(t, y)
+        matrix, columns = signals_matrix(t, sig)
     return matrix, order, columns
 
 

@@ -329,6 +329,22 @@ def supports(setup) -> str | None:
     return compiled_reason(setup.loop.params.barrier)  # a plugin barrier: the kernel holds the builtin ones
 
 
+_PACKS: dict[int, tuple[object, Batch]] = {}  # the packs of the last set-ups seen alone, by identity (see _pack_of)
+
+
+def _pack_of(setup) -> Batch:
+    """:func:`pack` of one set-up, kept for its next use (a run is integrated, then its signals evaluated: one
+    pack, ~0.3 ms, serves both). Keyed by identity and checked by ``is``; set-ups are frozen."""
+    hit = _PACKS.get(id(setup))
+    if hit is not None and hit[0] is setup:
+        return hit[1]
+    B = pack(setup)
+    if len(_PACKS) >= 32:
+        _PACKS.pop(next(iter(_PACKS)))
+    _PACKS[id(setup)] = (setup, B)
+    return B
+
+
 def pack(setups) -> Batch:
     """Pack one set-up or a list of set-ups into a :class:`Batch`."""
     setups = list(setups) if isinstance(setups, list | tuple) else [setups]
@@ -378,7 +394,7 @@ def outputs(setup, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Every written signal at times ``t`` (m,) and states ``y`` (m, STATE_SIZE): the (m, C) matrix of
     :func:`blfrun.columns.series_columns` ``(2, 2)``, computed by the kernel's own right-hand side (the values of
     :meth:`blfrun.closedloop.ClosedLoop.evaluate`, to rounding)."""
-    B = pack(setup)
+    B = _pack_of(setup)
     cols = stem_offsets(2, 2)
     out = np.empty((int(cols[-1]), len(t))).T  # column-major: the readers take columns
     with np.errstate(all="ignore"):
@@ -401,7 +417,7 @@ def _result(B: Batch, i: int, y_out, n_out, status, code, t_last, y_last, log, s
 
 def integrate(setup) -> RawResult:
     """Integrate a two-link set-up with the compiled kernel."""
-    B = pack(setup)
+    B = _pack_of(setup)
     step_log = np.empty((STEP_LOG_CAPACITY, STATE_SIZE + 1))  # only the rows written become resident
     # _dopri5 is called from Python (not through _run) so that a first use compiles one function level less
     y_out, n_out, status, code, t_last, y_last, stats, _h = _dopri5(
