@@ -340,7 +340,7 @@ def _pack_of(setup) -> Batch:
         return hit[1]
     B = pack(setup)
     if len(_PACKS) >= 32:
-        _PACKS.pop(next(iter(_PACKS)))
+        _PACKS.clear()  # (not popping the oldest: safe when threads share the module, a Dask thread pool)
     _PACKS[id(setup)] = (setup, B)
     return B
 

@@ -805,11 +805,11 @@ def run_tasks(
                 progress.update(record["status"])
 
     with executor:
-        if tasks and runner is None and isinstance(executor, LocalExecutor) and not executor.forked():
-            warm_up(tasks[0])  # the workers fork after this and inherit the loaded kernels
         window = 1 if isinstance(executor, SerialExecutor) else 2 * executor.workers + 1
         inflight: dict[Any, _Batch] = {}
         try:
+            if tasks and runner is None and isinstance(executor, LocalExecutor) and not executor.forked():
+                warm_up(tasks[0])  # the workers fork after this and inherit the loaded kernels
             while pending or inflight:
                 while pending and len(inflight) < window:
                     if pending[0].suspect and inflight:
