@@ -52,7 +52,17 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from blfrun.config import check_number, read_input_text
 from blfrun.errors import ScenarioError
-from blfrun.overrides import MAX_DEPTH, apply_overrides, child_item, deep_line, get_path, parse_path, set_path, too_deep
+from blfrun.overrides import (
+    MAX_DEPTH,
+    apply_overrides,
+    child_item,
+    copy_data,
+    deep_line,
+    get_path,
+    parse_path,
+    set_path,
+    too_deep,
+)
 from blfrun.scenario import Scenario, scenario_from_dict
 
 __all__ = [
@@ -329,12 +339,12 @@ class Sweep:
 
     def scenario_dict(self, point: dict[str, Any]) -> dict[str, Any]:
         """The raw scenario dict of one point (the base with the axes applied)."""
-        data = copy.deepcopy(self.base_raw)
+        data = copy_data(self.base_raw)
         for a in self.axes:
             value = point[a.name]
             if a.multiply:
                 value = _scaled(self.base_value(a.path), value, a.path)
-            set_path(data, a.path, copy.deepcopy(value), self.base_resolved)
+            set_path(data, a.path, copy_data(value), self.base_resolved)
         return data
 
     def base_value(self, path: str) -> Any:
