@@ -10,11 +10,13 @@ most ``MAX_INPUT_BYTES`` (a FIFO, a device or a folder is refused before it is o
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import os
 import stat
 import typing
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -23,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 __all__ = [
     "closest_name",
+    "input_file_errors",
     "model_members",
     "model_paths",
     "Section",
@@ -176,6 +179,21 @@ def check_input_file(path: Path, what: str = "file", max_bytes: int | None = Non
     if st.st_size > limit:
         raise ValueError(f"is {st.st_size / 2**20:.1f} MiB, larger than the {limit / 2**20:.0f} MiB accepted "
                          f"for a {what} (BLFRUN_MAX_INPUT_BYTES)")  # fmt: skip
+
+
+@contextlib.contextmanager
+def input_file_errors(name: str, missing: str = "") -> Iterator[None]:
+    """Turn what reading an input file raises into one ValueError that starts with ``name`` (e.g.
+    ``"URDF file 'arm.urdf'"``): it does not exist (then ``missing`` is appended), it cannot be read, or what
+    :func:`check_input_file` / :func:`read_input_text` refuse."""
+    try:
+        yield
+    except FileNotFoundError:
+        raise ValueError(f"{name} does not exist{missing}") from None
+    except ValueError as e:
+        raise ValueError(f"{name} {e}") from None
+    except OSError as e:
+        raise ValueError(f"{name}: cannot read: {e.strerror or e}") from None
 
 
 def read_input_text(path: Path, what: str = "file", max_bytes: int | None = None) -> str:

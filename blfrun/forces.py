@@ -26,7 +26,7 @@ from typing import Annotated, Any, Literal, Union
 import numpy as np
 from pydantic import Field, GetCoreSchemaHandler, model_validator
 
-from blfrun.config import MAX_MAGNITUDE, AxisValues, Section, check_number, read_input_text
+from blfrun.config import MAX_MAGNITUDE, AxisValues, Section, check_number, input_file_errors, read_input_text
 from blfrun.config import finite_per_axis as _axis
 from blfrun.signals import Channel, Signal
 
@@ -334,14 +334,8 @@ class CsvForce(Force):
         names = list(self.columns) if self.columns is not None else [f"f_e_{i + 1}" for i in range(n)]
         if len(names) != n:
             raise ValueError(f"csv.columns has {len(names)} names but the task has {n} axes (file {path})")
-        try:
+        with input_file_errors(f"force CSV file {path}", f" (csv.path = {self.path!r})"):
             text = read_input_text(path, "force CSV file", MAX_CSV_BYTES)
-        except FileNotFoundError:
-            raise ValueError(f"force CSV file {path} does not exist (csv.path = {self.path!r})") from None
-        except OSError as e:
-            raise ValueError(f"force CSV file {path}: cannot read: {e.strerror or e}") from None
-        except ValueError as e:
-            raise ValueError(f"force CSV file {path} {e}") from None
         reader = csv.reader(io.StringIO(text, newline=""), skipinitialspace=True)
         try:
             header = next(reader, None)

@@ -13,3 +13,17 @@ def make_scenario(**sections) -> Scenario:
     """A scenario from the paper's defaults with whole sections (or top-level keys) replaced."""
     data: dict = {"name": "test", **sections}
     return scenario_from_dict(data, base_dir=ROOT / "scenarios")
+
+
+def example_plugin_marker(group: str, name: str):
+    """Skip a test unless the example plugin (``examples/plugin``) is installed with ``name`` in ``group``."""
+    import importlib.util
+
+    import pytest
+
+    from blfrun import plugins
+
+    missing = importlib.util.find_spec("blfrun_example_plugin") is None or not any(
+        e.name == name for e in plugins.entry_points().get(group, ()))  # fmt: skip
+    return pytest.mark.skipif(missing, reason=f"the example plugin (with {group} {name!r}) is not installed: "
+                              "pip install -e examples/plugin")  # fmt: skip

@@ -5,13 +5,12 @@ checks make of a barrier that does or does not declare its limits within the box
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from typing import Literal
 
 import numpy as np
 import pytest
-from helpers import ROOT
+from helpers import ROOT, example_plugin_marker
 from numba import njit
 from test_plugins import blfrun, fake_dist, one_error_line
 
@@ -26,11 +25,7 @@ from blfrun.scenario import load_scenario
 
 EXAMPLE = ROOT / "examples" / "plugin"
 SCALED = EXAMPLE / "scenarios" / "scaled-barrier.toml"
-scaled_installed = pytest.mark.skipif(
-    importlib.util.find_spec("blfrun_example_plugin") is None
-    or not any(e.name == "scaled" for e in plugins.entry_points().get("blfrun.barriers", ())),
-    reason="the example plugin (with its barrier) is not installed: pip install -e examples/plugin",
-)
+scaled_installed = example_plugin_marker("blfrun.barriers", "scaled")
 
 
 def _with_barrier(scenario, barrier, **simulation):

@@ -3,7 +3,6 @@ throw-away plugin distributions (a dist-info folder on PYTHONPATH) for robots, b
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -12,17 +11,13 @@ import textwrap
 from pathlib import Path
 
 import pytest
-from helpers import ROOT
+from helpers import ROOT, example_plugin_marker
 
 from blfrun import plugins
 
 EXAMPLE = ROOT / "examples" / "plugin"
 FIGURE_EIGHT = EXAMPLE / "scenarios" / "figure-eight.toml"
-example_installed = pytest.mark.skipif(
-    importlib.util.find_spec("blfrun_example_plugin") is None
-    or not any(e.name == "figure-eight" for e in plugins.entry_points().get("blfrun.trajectories", ())),
-    reason="the example plugin is not installed: pip install -e examples/plugin",
-)
+example_installed = example_plugin_marker("blfrun.trajectories", "figure-eight")
 
 
 def blfrun(*args: str, env: dict | None = None, cwd: Path | None = None) -> subprocess.CompletedProcess:

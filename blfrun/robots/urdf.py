@@ -72,16 +72,10 @@ def check_urdf_file(path: Path, hint: str = "") -> None:
     ValueError
         ``"URDF file '<path>' <what is wrong>"`` (``hint`` appended when it does not exist).
     """
-    from blfrun.config import check_input_file
+    from blfrun.config import check_input_file, input_file_errors
 
-    try:
+    with input_file_errors(f"URDF file {str(path)!r}", hint):
         check_input_file(path, "URDF file")
-    except FileNotFoundError:
-        raise ValueError(f"URDF file {str(path)!r} does not exist{hint}") from None
-    except ValueError as e:
-        raise ValueError(f"URDF file {str(path)!r} {e}") from None
-    except OSError as e:
-        raise ValueError(f"URDF file {str(path)!r}: cannot read: {e.strerror or e}") from None
 
 
 def check_urdf_inertials(path: Path) -> None:
