@@ -22,7 +22,7 @@ from blfrun.departures import make_loop
 from blfrun.errors import ScenarioError
 from blfrun.robots.base import Robot
 from blfrun.scenario import PAPER_Q0, Scenario
-from blfrun.workspace import box_grid, default_grid
+from blfrun.workspace import box_grid, default_grid, ik_branch
 
 __all__ = ["Setup", "build", "gain_matrix", "output_times", "check_box_regular", "quiet_stderr"]
 
@@ -142,14 +142,10 @@ _REGULAR_BOXES: dict[str, None] = {}  # content keys of boxes found regular in t
 def _check_box_regular_once(s: Scenario, robot: Robot, origin: np.ndarray, k_c: np.ndarray, q0: np.ndarray) -> None:
     """:func:`check_box_regular`, skipped for a box already found regular with the same robot, origin, k_c and
     branch of q(0) (the scenarios of a sweep over gains, forces, estimates or starts share it; ~1 ms of SVDs per
-    build). The builtin arm's test depends on q(0) only through its elbow (the IK branch, the sign of q₂, and
-    the sign of det J(q(0))); another robot's grid is continued from q(0) itself."""
+    build): q(0) enters through :func:`blfrun.workspace.ik_branch` and the sign of det J(q(0))."""
     from blfrun.scenario import file_digests
 
-    if s.robot.kind == "twolink":
-        branch = [float(np.sign(q0[1])), float(np.sign(np.linalg.det(robot.jacobian(q0))))]
-    else:
-        branch = np.asarray(q0, dtype=float).tolist()
+    branch = [*ik_branch(s.robot.kind, q0), float(np.sign(np.linalg.det(robot.jacobian(q0))))]
     key = "|".join([s.robot.model_dump_json(), str(s.base_dir), json.dumps(file_digests(s, ("robot",)), sort_keys=True),
                     *(np.asarray(a, dtype=float).tobytes().hex() for a in (origin, k_c, branch))])  # fmt: skip
     if key in _REGULAR_BOXES:

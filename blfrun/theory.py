@@ -53,7 +53,7 @@ from blfrun.modes import SaturationMode
 from blfrun.reference import shape_reference
 from blfrun.scenario import file_digests
 from blfrun.signals import Channel, Signal
-from blfrun.workspace import box_grid, default_grid
+from blfrun.workspace import box_grid, default_grid, ik_branch
 
 if TYPE_CHECKING:
     from blfrun.build import Setup
@@ -621,7 +621,7 @@ def _ik_solver(setup: Setup) -> tuple[Callable[[np.ndarray, np.ndarray], np.ndar
     origin = setup.loop.params.origin
     q0 = setup.y0[: robot.n]
     if setup.scenario.robot.kind == "twolink":
-        elbow = "negative" if q0[1] < 0 else "positive"
+        elbow = "negative" if ik_branch("twolink", q0)[0] < 0 else "positive"
 
         def ik(x: np.ndarray, q_near: np.ndarray) -> np.ndarray:
             return robot.ik(origin + x, elbow=elbow)
@@ -856,11 +856,9 @@ def compute_theory(setup: Setup, grid: int | None = None) -> Theory:
     n = loop.n
     grid = grid or getattr(s.checks, "box_grid", None)
     missing = theorem_hypotheses(s, robot, P.K_v)
-    # the survey depends on the start only through the IK branch: the builtin arm's elbow (the sign of q₂), the
-    # start itself for another robot (Newton continues from it), so the starts of a Remark 1 sweep share it
-    branch = ("elbow", float(np.sign(setup.y0[1]))) if s.robot.kind == "twolink" else ()
-    sections = ("robot", "task") if branch else ("robot", "task", "initial")
-    box = _memoised(_BOXES, _memo_key(setup, sections, grid, *branch), lambda: box_survey(setup, grid))
+    # the survey depends on the start only through its IK branch: the starts of a Remark 1 sweep share it
+    branch = ik_branch(s.robot.kind, setup.y0[:n])
+    box = _memoised(_BOXES, _memo_key(setup, ("robot", "task"), grid, branch), lambda: box_survey(setup, grid))
     lam_Mx = float(box.lambda_max_Mx)
     lam_K = float(np.linalg.eigvalsh(0.5 * (P.K_v + P.K_v.T)).min()) - 0.5
     lam_Gi = float(np.linalg.eigvalsh(0.5 * (loop.Gamma_inv + loop.Gamma_inv.T)).max())

@@ -62,6 +62,16 @@ def _twolink_grid(robot, origin: np.ndarray, X: np.ndarray, elbow_sign: float) -
     return Q
 
 
+def ik_branch(kind: str, q0: np.ndarray) -> tuple[float, ...]:
+    """What of q(0) the box's joint solutions depend on: the builtin arm's elbow (−1 for q₂ < 0, else +1: the
+    closed-form IK branch), another robot's q(0) itself (Newton is continued from it). The key of every result
+    computed over the box (this grid, the regularity test, the Theorem 1 survey), so that the starts of a
+    Remark 1 sweep share them."""
+    if kind == "twolink":
+        return (-1.0 if q0[1] < 0 else 1.0,)
+    return tuple(float(v) for v in np.round(np.asarray(q0, dtype=float), 12))
+
+
 def box_grid(robot: Robot, kind: str, origin: np.ndarray, k_c: np.ndarray, q0: np.ndarray, m: int) -> BoxGrid:
     """Joint solutions over an m-per-axis grid of the closed box [−k_c, k_c]ⁿ around ``origin``.
 
@@ -73,7 +83,7 @@ def box_grid(robot: Robot, kind: str, origin: np.ndarray, k_c: np.ndarray, q0: n
         kind,
         tuple(np.round(origin, 15)),
         tuple(np.round(k_c, 15)),
-        float(np.sign(q0[1])) if kind == "twolink" else tuple(np.round(q0, 12)),
+        ik_branch(kind, q0),
         int(m),
     )
     if key not in _CACHE:
@@ -92,7 +102,7 @@ def _solve(robot: Robot, kind: str, origin: np.ndarray, k_c: np.ndarray, q0: np.
     order = snake_order(m, n)
     X = np.array([[axes[d][idx[d]] for d in range(n)] for idx in order])
     if kind == "twolink":
-        sign = -1.0 if q0[1] < 0 else 1.0
+        sign = ik_branch(kind, q0)[0]
         Q = _twolink_grid(robot, origin, X, sign)
         how = f"closed-form two-link IK, {'negative' if sign < 0 else 'positive'} elbow (the branch of q(0))"
         return BoxGrid(X, Q, m, how)

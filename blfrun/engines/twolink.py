@@ -406,7 +406,7 @@ def outputs(setup, t: np.ndarray, y: np.ndarray) -> np.ndarray:
 def _python_args(B: Batch) -> tuple:
     """The right-hand side's arguments of run 0, built here: :func:`_args` called from Python (a :class:`Batch`
     argument) misses numba's cache in every new process and compiles again."""
-    return (B.params, B.plant, B.signals, 0, np.zeros((_WS_ROWS, 2)))
+    return (B.params, B.plant, B.signals, 0, workspace())
 
 
 def _result(B: Batch, i: int, y_out, n_out, status, code, t_last, y_last, log, stats) -> RawResult:
