@@ -26,6 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 __all__ = [
     "closest_name",
     "input_file_errors",
+    "read_input_bytes",
     "model_members",
     "model_paths",
     "Section",
@@ -196,6 +197,32 @@ def input_file_errors(name: str, missing: str = "") -> Iterator[None]:
         raise ValueError(f"{name}: cannot read: {e.strerror or e}") from None
 
 
+def read_input_bytes(path: Path, what: str = "file", max_bytes: int | None = None) -> bytes:
+    """The bytes of an input file: a regular file of bounded size (:func:`check_input_file`), read in 1 MiB
+    chunks (``read(limit + 1)`` would allocate the whole limit, 64 MiB, for every small file).
+
+    Raises
+    ------
+    FileNotFoundError
+        If nothing exists at ``path``.
+    ValueError
+        A folder, a FIFO or device, too large, or grown beyond the limit while being read.
+    """
+    limit = MAX_INPUT_BYTES if max_bytes is None else max_bytes
+    check_input_file(path, what, limit)
+    chunks, total = [], 0
+    with open(path, "rb") as fh:
+        while total <= limit:
+            chunk = fh.read(min(2**20, limit + 1 - total))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            total += len(chunk)
+    if total > limit:
+        raise ValueError(f"grew beyond {limit / 2**20:.0f} MiB while being read")
+    return b"".join(chunks)
+
+
 def read_input_text(path: Path, what: str = "file", max_bytes: int | None = None) -> str:
     """The text of an input file: a regular file of bounded size, UTF-8 (a byte-order mark is accepted).
 
@@ -206,12 +233,7 @@ def read_input_text(path: Path, what: str = "file", max_bytes: int | None = None
     ValueError
         Saying what is wrong: a folder, a FIFO or device, too large, or not UTF-8 text.
     """
-    limit = MAX_INPUT_BYTES if max_bytes is None else max_bytes
-    check_input_file(path, what, limit)
-    with open(path, "rb") as fh:
-        raw = fh.read(limit + 1)
-    if len(raw) > limit:
-        raise ValueError(f"grew beyond {limit / 2**20:.0f} MiB while being read")
+    raw = read_input_bytes(path, what, max_bytes)
     try:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:

@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from blfrun.config import MAX_INPUT_BYTES, check_input_file, read_input_text
+from blfrun.config import MAX_INPUT_BYTES, check_input_file, read_input_bytes, read_input_text
 from blfrun.io import atomic_write_bytes, atomic_write_json, atomic_write_text, json_text
 
 if TYPE_CHECKING:
@@ -100,11 +100,13 @@ def load_series(path: Path) -> dict[str, np.ndarray]:
 
 
 def _read_bytes(path: Path, start: int = 0, end: int | None = None) -> bytes:
-    """Bytes ``start:end`` of a record file: a regular file of bounded size only (:func:`check_input_file`)."""
+    """Bytes ``start:end`` of a record file (all of it without ``end``): a regular file of bounded size only."""
+    if end is None:
+        return read_input_bytes(path, "sweep record")
     check_input_file(path, "sweep record", MAX_INPUT_BYTES)
     with open(path, "rb") as fh:
         fh.seek(start)
-        return fh.read((MAX_INPUT_BYTES + 1 if end is None else end) - start)
+        return fh.read(end - start)
 
 
 class _Entry(NamedTuple):
