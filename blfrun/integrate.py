@@ -67,6 +67,15 @@ def _copy(y, x):
     y[:] = x
 
 
+def _rms_scaled(v, y, rtol, atol):
+    """The RMS of v / (atol + rtol·|y|), as a loop (numba compiles an array expression into a kernel of its own)."""
+    acc = 0.0
+    for i in range(v.shape[0]):
+        r = v[i] / (atol + rtol * abs(y[i]))
+        acc += r * r
+    return np.sqrt(acc / v.shape[0])
+
+
 def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step_log):
     """Integrate ``dy/dt = rhs(t, y)`` from ``t_out[0]`` to ``t_out[-1]``, sampling at ``t_out``.
 
@@ -136,8 +145,8 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
     h_min_abs = 1e-13
     # Initial step from the derivative scale (Hairer's first guess, without the second evaluation).
     if h0 <= 0.0:
-        d0 = np.sqrt(np.mean((y / (atol + rtol * np.abs(y))) ** 2))
-        d1 = np.sqrt(np.mean((f / (atol + rtol * np.abs(y))) ** 2))
+        d0 = _rms_scaled(y, y, rtol, atol)
+        d1 = _rms_scaled(f, y, rtol, atol)
         h = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
     else:
         h = h0

@@ -19,6 +19,7 @@ from blfrun.closedloop import DOMAIN_OK, ClosedLoop, describe_code
 from blfrun.columns import series_columns, stem_views
 from blfrun.departures import departed_signals
 from blfrun.engines import RawResult, SolverStats, integrate_setup
+from blfrun.engines.compiled import evaluates, outputs, start_code
 from blfrun.integrate import STATUS_MAX_STEPS, STATUS_OK, STATUS_STEP_UNDERFLOW, STATUS_STOPPED
 from blfrun.metrics import compute_metrics
 from blfrun.modes import BarrierMode
@@ -127,6 +128,10 @@ def classify(setup: Setup, raw: RawResult) -> tuple[RunStatus, str, dict | None]
     return status, msg, {"time": t, "coordinate": coord, "kind": kind}
 
 
+#: ``solver.engine`` of a run whose initial state is outside the domain (nothing was integrated)
+NOT_INTEGRATED = "none"
+
+
 class JitClock:
     """Seconds spent in numba's compiler (compiling, or loading compiled code from its cache) inside
     :func:`jit_timer`."""
@@ -153,14 +158,20 @@ def jit_timer() -> Iterator[JitClock]:
 
 
 def start_result(setup: Setup) -> RawResult | None:
-    """The result of a run that cannot start (its initial state is outside the domain), else None."""
-    with np.errstate(all="ignore"):
-        sig0 = setup.loop.evaluate(0.0, setup.y0)
-    code0 = setup.loop.domain_code(sig0)
+    """The result of a run that cannot start (its initial state is outside the domain), else None.
+
+    The start is tested by the compiled kernel's right-hand side where it evaluates the set-up (microseconds,
+    and no numpy closed loop to compile on a first use), else by :meth:`ClosedLoop.domain_code`: the two agree
+    (``tests/test_simulation.py``)."""
+    code0 = start_code(setup) if type(setup.loop) is ClosedLoop else None
+    if code0 is None:
+        with np.errstate(all="ignore"):
+            sig0 = setup.loop.evaluate(0.0, setup.y0)
+        code0 = setup.loop.domain_code(sig0)
     if code0 == DOMAIN_OK:
         return None
     return RawResult(setup.t_out[:1], setup.y0[None, :], np.zeros(0), np.zeros((0, len(setup.y0))),
-                     STATUS_STOPPED, code0, 0.0, "none", SolverStats(rhs_evaluations=1))  # fmt: skip
+                     STATUS_STOPPED, code0, 0.0, NOT_INTEGRATED, SolverStats(rhs_evaluations=1))  # fmt: skip
 
 
 def _series(setup: Setup, raw: RawResult) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
@@ -181,9 +192,7 @@ def _series(setup: Setup, raw: RawResult) -> tuple[np.ndarray, np.ndarray, tuple
         matrix, columns = signals_matrix(t, {k: np.concatenate([sig[k], step_sig[k]]) for k in sig})
         return _rows(matrix, order), order, columns
     t, y = t[order], y[order]
-    if raw.engine == "compiled":
-        from blfrun.engines.compiled import outputs
-
+    if raw.engine == "compiled" or (raw.engine == NOT_INTEGRATED and evaluates(setup)):
         matrix = outputs(setup, t, y)
         if matrix is not None:
             return matrix, order, series_columns(setup.loop.n, setup.loop.p)

@@ -48,7 +48,9 @@ from typing import TYPE_CHECKING, Any, get_type_hints
 import numpy as np
 
 from blfrun.barriers import barrier_flags, barrier_key, barrier_limits, barrier_terms, theorem_1_reason
+from blfrun.columns import series_columns
 from blfrun.departures_report import theorem_rule as departures_rule
+from blfrun.engines.compiled import evaluates, outputs
 from blfrun.modes import SaturationMode
 from blfrun.reference import shape_reference
 from blfrun.scenario import file_digests
@@ -841,6 +843,18 @@ def _plain(obj: Any) -> Any:
     return json.loads(json.dumps(obj, default=json_default))
 
 
+def initial_V2(setup: Setup) -> float:
+    """V₂(0) of (28), the start of the bound (35): by the compiled kernel's right-hand side where it evaluates the
+    set-up (no numpy closed loop to compile on a first use), else by :meth:`ClosedLoop.evaluate` — the same
+    value to rounding (``tests/test_engines_twolink.py``)."""
+    loop = setup.loop
+    if evaluates(setup):
+        row = outputs(setup, np.zeros(1), setup.y0[None, :])
+        return float(row[0, series_columns(loop.n, loop.p).index("V_2")])
+    with np.errstate(all="ignore"):
+        return float(loop.evaluate(0.0, setup.y0)["V_2"])
+
+
 def compute_theory(setup: Setup, grid: int | None = None) -> Theory:
     """Everything Theorem 1 and the pre-simulation checks need, for one built scenario.
 
@@ -871,9 +885,7 @@ def compute_theory(setup: Setup, grid: int | None = None) -> Theory:
     active = names[int(np.nanargmin(flat))] if np.isfinite(flat).any() else "undefined"
     theta = np.asarray(robot.theta_true, dtype=float)
     c = 0.5 * P.sigma * float(theta @ theta)  # (35) with the true θ
-    with np.errstate(all="ignore"):
-        sig0 = loop.evaluate(0.0, setup.y0)
-    V2_0 = float(sig0["V_2"])
+    V2_0 = initial_V2(setup)
     if not np.isfinite(mu) and not missing:
         missing = [*missing, "μ of (35) is undefined (λ_max(M_x) over the box could not be computed)"]
     applicable = not missing and mu > 0 and np.isfinite(V2_0)

@@ -122,3 +122,37 @@ def test_compile_time_is_stated_and_left_out_of_the_wall_time():
     run = run_from_raw(setup, raw, 0.25, t0, compile_time_s=0.75)
     assert run.solver["compile_time_s"] == run.metrics["compile_time_s"] >= 0.75
     assert 0.25 <= run.solver["wall_time_s"] == run.metrics["wall_time_s"] < 0.25 + warm.solver["wall_time_s"] + 1.0
+
+
+@pytest.mark.parametrize(
+    "sections",
+    [
+        {},  # inside the domain
+        {"controller": {"barrier": "constant"}},  # |ξ(0)| ≥ 1 under the constant barrier
+        {"controller": {"barrier": "constant"}, "initial": {"x": [-0.1, -0.1]}},
+        {"initial": {"x": [-0.145, -0.145]}},  # next to a corner: inside
+        {"initial": {"x": [0.01, -0.149], "dq": [40.0, -40.0]}},
+        {"controller": {"barrier": "none"}, "reference": {"saturation": "none"}},
+        {"controller": {"theta_hat_0": [3.0, 0.0], "sigma": 0.5}, "initial": {"dq": [1.0, 2.0]}},
+    ],
+)
+def test_the_kernel_tests_the_start_and_gives_V2_0_as_the_numpy_loop(sections):
+    """start_result and the theory's V₂(0) use the compiled kernel's right-hand side: the same domain code and
+    V₂(0) as :meth:`ClosedLoop.domain_code` / :meth:`ClosedLoop.evaluate` of the initial state."""
+    from blfrun.build import build
+    from blfrun.engines.compiled import start_code
+    from blfrun.simulation import start_result
+    from blfrun.theory import initial_V2
+
+    setup = build(make_scenario(simulation=SHORT, **sections))
+    with np.errstate(all="ignore"):
+        sig0 = setup.loop.evaluate(0.0, setup.y0)
+    assert start_code(setup) == setup.loop.domain_code(sig0)
+    raw = start_result(setup)
+    assert (raw is None) == (setup.loop.domain_code(sig0) == 0)
+    V2 = float(sig0["V_2"])
+    assert initial_V2(setup) == pytest.approx(V2, rel=1e-12, abs=1e-14) or not np.isfinite(V2)
+    if raw is not None:  # its one row: the kernel's evaluation, the numpy loop's values
+        run = blfrun.simulation.run_from_raw(setup, raw, 0.0, 0.0)
+        assert run.status == "infeasible-start" and run.solver["engine"] == "none"
+        assert run.signal("z")[0] == pytest.approx(sig0["z"], rel=1e-12)

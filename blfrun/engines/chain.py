@@ -29,7 +29,7 @@ from blfrun import integrate as integrate_module
 from blfrun.controller import adaptation_rate, axis_block, control_force, joint_torque
 from blfrun.domain import CODE_NONFINITE, first_violation
 from blfrun.engines.base import STEP_LOG_CAPACITY, RawResult, assemble_result
-from blfrun.engines.compiled_loop import KERNEL_SOURCES, axpy, bind_rhs, copy
+from blfrun.engines.compiled_loop import KERNEL_SOURCES, axpy, bind_rhs, copy, rms_scaled
 from blfrun.jitcache import BLOCK_JIT, invalidate_stale_cache
 from blfrun.packed_signals import pack_signals, run_signal
 
@@ -317,7 +317,7 @@ def _rhs(t, y, args, out):
 
 
 _dopri5 = njit(cache=True, fastmath=False, nogil=True)(
-    bind_rhs(integrate_module.dopri5, "dopri5_chain", _rhs, _axpy=axpy, _copy=copy)
+    bind_rhs(integrate_module.dopri5, "dopri5_chain", _rhs, _axpy=axpy, _copy=copy, _rms_scaled=rms_scaled)
 )
 
 

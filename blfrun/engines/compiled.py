@@ -19,8 +19,8 @@ from blfrun.build import Setup
 from blfrun.engines import chain, twolink
 from blfrun.engines.base import RawResult
 
-__all__ = ["COMPILED", "CompiledEngine", "kernel_of", "integrate", "integrate_many", "outputs", "rhs_function",
-           "solve_ivp_reference"]  # fmt: skip
+__all__ = ["COMPILED", "CompiledEngine", "kernel_of", "integrate", "integrate_many", "outputs", "evaluates",
+           "start_code", "rhs_function", "solve_ivp_reference"]  # fmt: skip
 
 _KERNELS = (twolink, chain)
 
@@ -120,6 +120,18 @@ def outputs(setup: Setup, t: np.ndarray, y: np.ndarray) -> np.ndarray | None:
     closed loop)."""
     k = _kernel(setup)
     return k.outputs(setup, t, y) if k is twolink else None
+
+
+def start_code(setup: Setup) -> int | None:
+    """The domain code of the initial state (0 inside the domain) by the compiled kernel's right-hand side — the
+    evaluation an integration starts with — or None when the compiled engine cannot run ``setup`` or its kernel
+    has no compiled output evaluation (then the numpy closed loop tests the start)."""
+    return twolink.start_code(setup) if evaluates(setup) else None
+
+
+def evaluates(setup: Setup) -> bool:
+    """Whether the compiled engine runs ``setup`` with a kernel that has a compiled output evaluation."""
+    return kernel_of(setup) is twolink and COMPILED.supports(setup) is None
 
 
 def rhs_function(setup: Setup):

@@ -18,7 +18,7 @@ from numba import njit
 from blfrun import barriers, controller, domain, integrate, packed_signals, reference
 from blfrun.jitcache import recompile
 
-__all__ = ["bind_rhs", "axpy", "copy", "KERNEL_SOURCES"]
+__all__ = ["bind_rhs", "axpy", "copy", "rms_scaled", "KERNEL_SOURCES"]
 
 #: the source files compiled into every kernel (numba's cache sees only the kernel's own file)
 KERNEL_SOURCES = [Path(__file__), *(Path(m.__file__) for m in (reference, barriers, controller, domain, integrate,
@@ -41,15 +41,21 @@ def bind_rhs(func, name: str, rhs, **overrides):
     return recompile(func, name, src.replace(head, f"def {name}(", 1), rhs=rhs, **overrides)
 
 
-@njit(cache=True, fastmath=False, inline="always")
+# axpy and copy are left to LLVM's inliner: numba's own inlining (inline="always") of their ~12 uses in dopri5
+# cost 0.75 s of every first compile, for no measurable speed
+@njit(cache=True, fastmath=False)
 def axpy(y, a, x):
     """y += a·x as a loop (blfrun.integrate._axpy without numba's temporary for a·x)."""
     for i in range(y.shape[0]):
         y[i] += a * x[i]
 
 
-@njit(cache=True, fastmath=False, inline="always")
+@njit(cache=True, fastmath=False)
 def copy(y, x):
     """y[:] = x as a loop (blfrun.integrate._copy without numba's shape-check error path)."""
     for i in range(y.shape[0]):
         y[i] = x[i]
+
+
+#: :func:`blfrun.integrate._rms_scaled` compiled (the initial step's scale)
+rms_scaled = njit(cache=True, fastmath=False)(integrate._rms_scaled)

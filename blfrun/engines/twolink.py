@@ -29,13 +29,13 @@ from blfrun.columns import SERIES, STEM_ID, stem_offsets
 from blfrun.controller import adaptation_rate, axis_block, axis_limits, control_force, joint_torque, stack_packs
 from blfrun.domain import CODE_NONFINITE, first_violation
 from blfrun.engines.base import STEP_LOG_CAPACITY, RawResult, assemble_result
-from blfrun.engines.compiled_loop import KERNEL_SOURCES, axpy, bind_rhs, copy
+from blfrun.engines.compiled_loop import KERNEL_SOURCES, axpy, bind_rhs, copy, rms_scaled
 from blfrun.jitcache import BLOCK_JIT, invalidate_stale_cache
 from blfrun.packed_signals import SignalPack, pack_signals, run_signal
 from blfrun.robots.twolink import TwoLink
 
 __all__ = ["PLANT_DTYPE", "Batch", "pack", "supports", "rhs_function", "integrate", "integrate_many", "outputs",
-           "STATE_SIZE"]  # fmt: skip
+           "start_code", "STATE_SIZE"]  # fmt: skip
 
 STATE_SIZE = 10  # [q (2), q̇ (2), ζ (2), ζ̇ (2), θ̂ (2)]
 
@@ -53,6 +53,7 @@ _STORED = ("q", "dq", "x", "dx", "x_d", "x_bar_r", "x_r", "dx_r", "z", "k_a", "k
            "f_e", "f", "tau", "theta_hat", "V_1", "V_2", "dV_2")  # fmt: skip
 assert tuple(stem for stem, _kind in SERIES) == _STORED, "blfrun.columns.SERIES changed: update twolink._store"
 _V_1, _V_2, _DV_2 = STEM_ID["V_1"], STEM_ID["V_2"], STEM_ID["dV_2"]
+_COLS = stem_offsets(2, 2)  # the first column of each stem in the output matrix (a constant of the machine code)
 _WS_ROWS = 14  # the last three: the domain flags (barrier crossed, outside the box, unresolved), 1.0 = True
 
 
@@ -67,19 +68,21 @@ def workspace():
 
 # --- the closed loop -------------------------------------------------------------------------------------------------
 @njit(**BLOCK_JIT)
-def _rhs(t, y, args, out, row=None, cols=None):
+def _rhs(t, y, args, out):
     """dy/dt of the two-link closed loop into ``out``; returns the domain code (0 inside the domain).
 
-    ``args`` = (params, plants, signals, r, ws): the batch's parameter records
+    ``args`` = (params, plants, signals, r, ws, row): the batch's parameter records
     (:func:`blfrun.controller.loop_dtype`) and :data:`PLANT_DTYPE` records, its packed signals (run r's
-    trajectory is signal 2r, its force signal 2r + 1), this run's index, the :func:`workspace`.
+    trajectory is signal 2r, its force signal 2r + 1), this run's index, the :func:`workspace`, and the output
+    row: empty for the integrator, else every written signal of the state is also stored there (a row of
+    :func:`blfrun.columns.series_columns` ``(2, 2)``), also outside the domain (as
+    :meth:`blfrun.closedloop.ClosedLoop.evaluate` does).
 
-    With ``row`` (a row of the output matrix, :func:`blfrun.columns.series_columns`) and ``cols``
-    (:func:`blfrun.columns.stem_offsets`), every written signal of the state is stored there too, also outside
-    the domain (as :meth:`blfrun.closedloop.ClosedLoop.evaluate` does). Without them (the integrator's call)
-    numba prunes those branches at compile time, so the kernel is the plain right-hand side.
+    Whether to store is decided at run time from the row's length, not at compile time: one compiled function
+    serves the integrator and the output evaluation (a second specialisation cost ~3.5 s of every first use).
     """
-    params, plants, sg, r, ws = args
+    params, plants, sg, r, ws, row = args
+    store = row.shape[0] > 0
     P = params[r]
     pl = plants[r]
     l1 = pl.l1
@@ -123,9 +126,8 @@ def _rhs(t, y, args, out, row=None, cols=None):
     finite = (np.isfinite(x0) and np.isfinite(x1) and np.isfinite(a0.z) and np.isfinite(a1.z)
               and np.isfinite(w0) and np.isfinite(w1))  # fmt: skip
     code = first_violation(finite, fl[0], fl[1], fl[2])
-    if row is None:
-        if code != 0:
-            return code
+    if code != 0 and not store:
+        return code
     v0 = dx0 - a0.alpha
     v1 = dx1 - a1.alpha
     # plant: regressor (5) through joint space, v_r = J⁻¹α, a_r = J⁻¹(α̇ − J̇ v_r)
@@ -206,8 +208,8 @@ def _rhs(t, y, args, out, row=None, cols=None):
         0.5 * (jv0 * (M00 * jv0 + M01 * jv1) + jv1 * (M01 * jv0 + M11 * jv1))
         + 0.5 * (tt0 * (Gi[0, 0] * tt0 + Gi[0, 1] * tt1) + tt1 * (Gi[1, 0] * tt0 + Gi[1, 1] * tt1))
     )
-    if row is not None:
-        _store(row, cols, P, t, y, x0, x1, dx0, dx1, xd0, xd1, a0, a1, v0, v1, fe0, fe1, f, tau, V2)
+    if store:
+        _store(row, _COLS, P, t, y, x0, x1, dx0, dx1, xd0, xd1, a0, a1, v0, v1, fe0, fe1, f, tau, V2)
         if code != 0:
             return code
     if not (np.isfinite(ddq0) and np.isfinite(ddq1) and np.isfinite(y[6]) and np.isfinite(y[7])
@@ -252,18 +254,22 @@ def _store(row, cols, P, t, y, x0, x1, dx0, dx1, xd0, xd1, a0, a1, v0, v1, fe0, 
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def _outputs(params, plant, sg, t, y, cols, out):
-    """Every written signal of run 0 of a batch (its parameter and plant records, its signals) at the states ``y``
-    (m, STATE_SIZE) at times ``t`` into ``out`` (m, C). (The batch comes as its arrays: a :class:`Batch` passed
-    from Python misses numba's cache in every new process.)"""
-    a = (params, plant, sg, 0, workspace())
+def _outputs(params, plant, sg, r, t, y, out):
+    """Every written signal of run ``r`` of a batch (its parameter and plant records, its signals) at the states
+    ``y`` (m, STATE_SIZE) at times ``t`` into ``out`` (C, m): one column per state, so that the matrix the
+    readers get, ``out.T``, is column-major. (The batch comes as its arrays: a :class:`Batch` passed from Python
+    misses numba's cache in every new process.)"""
+    row = np.empty(out.shape[0])
+    a = (params, plant, sg, r, workspace(), row)  # r from Python: not a literal (the integrator's type of args)
     dy = np.empty(STATE_SIZE)
     for k in range(t.shape[0]):
-        _rhs(t[k], y[k], a, dy, out[k], cols)
+        _rhs(t[k], y[k], a, dy)
+        for j in range(row.shape[0]):
+            out[j, k] = row[j]
 
 
 _dopri5 = njit(cache=True, fastmath=False, error_model="numpy")(
-    bind_rhs(integrate_module.dopri5, "dopri5_twolink", _rhs, _axpy=axpy, _copy=copy)
+    bind_rhs(integrate_module.dopri5, "dopri5_twolink", _rhs, _axpy=axpy, _copy=copy, _rms_scaled=rms_scaled)
 )
 
 
@@ -286,7 +292,7 @@ class Batch(NamedTuple):
 @njit(cache=True, fastmath=False, error_model="numpy")
 def _args(B, i):
     """The right-hand side's arguments for run ``i`` of a batch."""
-    return (B.params, B.plant, B.signals, i, workspace())
+    return (B.params, B.plant, B.signals, i, workspace(), np.empty(0))
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -390,23 +396,30 @@ def rhs_function(setup):
     return f
 
 
+def start_code(setup) -> int:
+    """The domain code of ``setup``'s initial state (0 inside the domain): the integration's first evaluation."""
+    B = _pack_of(setup)
+    return int(_rhs_of(_python_args(B), float(B.t_out[0]), B.y0[0], np.empty(STATE_SIZE)))
+
+
 def outputs(setup, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Every written signal at times ``t`` (m,) and states ``y`` (m, STATE_SIZE): the (m, C) matrix of
     :func:`blfrun.columns.series_columns` ``(2, 2)``, computed by the kernel's own right-hand side (the values of
     :meth:`blfrun.closedloop.ClosedLoop.evaluate`, to rounding)."""
     B = _pack_of(setup)
-    cols = stem_offsets(2, 2)
-    out = np.empty((int(cols[-1]), len(t))).T  # column-major: the readers take columns
+    # (C, m), C-contiguous whatever m (a (1, C) matrix would be typed C-contiguous, (m, C) F-contiguous: two
+    # compilations); its transpose is column-major: the readers take columns
+    out = np.empty((int(_COLS[-1]), len(t)))
     with np.errstate(all="ignore"):
-        _outputs(B.params, B.plant, B.signals, np.ascontiguousarray(t, dtype=float),
-                 np.ascontiguousarray(y, dtype=float), cols, out)  # fmt: skip
-    return out
+        _outputs(B.params, B.plant, B.signals, 0, np.ascontiguousarray(t, dtype=float),
+                 np.ascontiguousarray(y, dtype=float), out)  # fmt: skip
+    return out.T
 
 
 def _python_args(B: Batch) -> tuple:
     """The right-hand side's arguments of run 0, built here: :func:`_args` called from Python (a :class:`Batch`
     argument) misses numba's cache in every new process and compiles again."""
-    return (B.params, B.plant, B.signals, 0, workspace())
+    return (B.params, B.plant, B.signals, 0, workspace(), np.empty(0))
 
 
 def _result(B: Batch, i: int, y_out, n_out, status, code, t_last, y_last, log, stats) -> RawResult:

@@ -1,0 +1,40 @@
+"""blfrun/run.py: the CSV writer of a run's series writes what pandas' ``to_csv`` writes, byte for byte."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pandas as pd
+import pytest
+from run_helpers import short_run
+
+from blfrun.run import _csv_bytes
+
+TRICKY = [0.0, -0.0, 1.0, 0.1, 1e-4, 1e-5, 1.5e-5, 1e15, 1e16, 1.2345678901234567e16, 123456789012345.6, np.inf,
+          -np.inf, np.nan, 5e-324, 1.7976931348623157e308, 0.3, 2 / 3, -1e-300, 100.0, 1e22, 12345678.9]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "df",
+    [
+        pd.DataFrame({"t": TRICKY, "x_1": TRICKY[::-1]}),
+        pd.DataFrame({"t": [np.nan], "x_1": [0.0]}),  # one row, a NaN first
+        pd.DataFrame({"t": np.zeros(0), "x_1": np.zeros(0)}),  # no rows: the header alone
+        pd.DataFrame({"a,b": [1.0], 'say "x"': [2.0]}),  # header fields pandas quotes
+        pd.DataFrame({"t": [0.0, 1.0], "n": [1, 2]}),  # an integer column: pandas' writer
+        pd.DataFrame(np.random.default_rng(3).standard_normal((50, 4)) * 10.0 ** np.arange(-6, 6, 3),
+                     columns=["a", "b", "c", "d"]),  # fmt: skip
+    ],
+)
+def test_csv_bytes_equal_pandas_to_csv(df):
+    assert _csv_bytes(df) == df.to_csv(index=False).encode()
+
+
+def test_a_run_series_reads_back_bit_for_bit():
+    run = short_run()
+    df = run.to_pandas()
+    back = pd.read_csv(io.BytesIO(_csv_bytes(df)))
+    assert _csv_bytes(df) == df.to_csv(index=False).encode()
+    assert list(back.columns) == list(df.columns)
+    np.testing.assert_array_equal(back.to_numpy(), df.to_numpy())
