@@ -15,11 +15,13 @@ after the files), VALUE a TOML value with a fallback to a bare string; see :mod:
 
 from __future__ import annotations
 
+import atexit
 import difflib
 import functools
 import json
 import os
 import sys
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -838,5 +840,33 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(2 if isinstance(e, (ValueError, OSError)) else 3)
 
 
+def entry() -> None:
+    """The ``blfrun`` console script: :func:`main`, then the process ends without the interpreter's teardown.
+
+    Tearing down the ~1600 modules a run imports (numba's and LLVM's objects among them) took 0.4–0.7 s after
+    every command had finished. Everything is written by then (atomically, files closed); the ``atexit``
+    handlers still run and the standard streams are flushed. With other threads alive (a Dask client) the
+    process exits the normal way, which joins them.
+    """
+    try:
+        main()
+        code = 0
+    except SystemExit as e:
+        if e.code is None or isinstance(e.code, int):
+            code = e.code or 0
+        else:  # sys.exit("message"): printed, exit status 1, as Python does
+            print(e.code, file=sys.stderr)
+            code = 1
+    if threading.active_count() > 1:
+        sys.exit(code)
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (`blfrun … | head`) or stream
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    main()
+    entry()

@@ -222,7 +222,7 @@ def axes_batch(packed, x, dx, x_d, dx_d, ddx_d, f_e, zeta, dzeta, out):
     """:func:`axis_block` on every row (m, n) of the inputs into ``out`` (len(BATCH_FIELDS), m, n): the fields of
     :class:`AxisTerms`, then the axis' term of V₁ (22); ``packed`` is a (1,) array of :func:`loop_dtype`."""
     P = packed[0]
-    bounded = axis_limits(P, 0, 0.0, 0.0, 1.0, 1.0)[6]
+    bounded = axis_limits(P, np.int64(0), 0.0, 0.0, 1.0, 1.0)[6]  # int64: a literal 0 compiles a specialisation
     m, n = x.shape
     for r in range(m):
         for i in range(n):

@@ -108,16 +108,19 @@ def test_invalid_input_exit_2(tmp_path, make):
 
 
 def test_console_script_exit_codes(good_folder, bad_folder, tmp_path):
-    """The real entry point (not CliRunner) propagates the exit codes."""
+    """The console script's entry point (not CliRunner; it ends the process with ``os._exit``) propagates the
+    exit codes and flushes what the command printed."""
 
-    def rc(*args: str) -> int:
-        return subprocess.run([sys.executable, "-c", "from blfrun.cli import main; main()", *args],
-                              capture_output=True, text=True).returncode  # fmt: skip
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-c", "from blfrun.cli import entry; entry()", *args],
+                              capture_output=True, text=True)  # fmt: skip
 
-    assert rc("check", str(good_folder)) == 0
-    assert rc("check", str(bad_folder)) == 1
-    assert rc("check", str(tmp_path / "nope.toml")) == 2
-    assert rc("check") == 2
+    good = run("check", str(good_folder))
+    assert good.returncode == 0 and "as expected" in good.stdout, good
+    assert run("check", str(bad_folder)).returncode == 1
+    missing = run("check", str(tmp_path / "nope.toml"))
+    assert missing.returncode == 2 and "nope.toml" in missing.stderr, missing
+    assert run("check").returncode == 2
 
 
 def test_check_list():

@@ -53,6 +53,7 @@ _STORED = ("q", "dq", "x", "dx", "x_d", "x_bar_r", "x_r", "dx_r", "z", "k_a", "k
            "f_e", "f", "tau", "theta_hat", "V_1", "V_2", "dV_2")  # fmt: skip
 assert tuple(stem for stem, _kind in SERIES) == _STORED, "blfrun.columns.SERIES changed: update twolink._store"
 _V_1, _V_2, _DV_2 = STEM_ID["V_1"], STEM_ID["V_2"], STEM_ID["dV_2"]
+_AXIS_1 = np.int64(0)  # the first axis' index, typed int64 (a literal 0 is typed Literal[int](0): see _rhs)
 _COLS = stem_offsets(2, 2)  # the first column of each stem in the output matrix (a constant of the machine code)
 _WS_ROWS = 14  # the last three: the domain flags (barrier crossed, outside the box, unresolved), 1.0 = True
 
@@ -113,8 +114,9 @@ def _rhs(t, y, args, out):
     xd0, xd1, _x2, dxd0, dxd1, _d2, ddxd0, ddxd1, _a2 = run_signal(sg, 2 * r, t, 2, True)
     fe0, fe1, _u0, _u1, _u2, _u3, _u4, _u5, _u6 = run_signal(sg, 2 * r + 1, t, 2, False)
     # controller, per axis: (12), (13), (16)–(17), (20)–(22), (24)
-    a0 = axis_block(P, 0, x0, dx0, xd0, dxd0, ddxd0, fe0, y[4], y[6])
-    a1 = axis_block(P, 1, x1, dx1, xd1, dxd1, ddxd1, fe1, y[5], y[7])
+    # the axis as np.int64, not a literal: numba would compile axis_block once per literal value (0.3 s each)
+    a0 = axis_block(P, _AXIS_1, x0, dx0, xd0, dxd0, ddxd0, fe0, y[4], y[6])
+    a1 = axis_block(P, _AXIS_1 + 1, x1, dx1, xd1, dxd1, ddxd1, fe1, y[5], y[7])
     # domain tests 1–4 (blfrun.domain)
     fl = ws[_FLAGS : _FLAGS + 3]
     fl[0, 0] = a0.crossed
@@ -230,7 +232,7 @@ def _rhs(t, y, args, out):
 @njit(**BLOCK_JIT)
 def _store(row, cols, P, t, y, x0, x1, dx0, dx1, xd0, xd1, a0, a1, v0, v1, fe0, fe1, f, tau, V2_kinetic):
     """The written signals of one state into ``row`` (``V2_kinetic``: V₂ (28) without V₁)."""
-    bounded = axis_limits(P, 0, 0.0, 0.0, 1.0, 1.0)[6]
+    bounded = axis_limits(P, _AXIS_1, 0.0, 0.0, 1.0, 1.0)[6]
     row[0] = t
     for k, (u0, u1) in enumerate(((y[0], y[1]), (y[2], y[3]), (x0, x1), (dx0, dx1), (xd0, xd1),
                                   (xd0 + y[4], xd1 + y[5]), (a0.x_r, a1.x_r), (a0.dx_r, a1.dx_r), (a0.z, a1.z),
