@@ -61,8 +61,10 @@ def _quad(x: np.ndarray, A: np.ndarray, single: bool) -> np.ndarray:
 
 
 def _rows(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
-    """``a`` broadcast to ``shape`` as a C-contiguous float array."""
-    return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), shape), dtype=float)
+    """``a`` broadcast to ``shape`` as a C-contiguous, writeable float array. (Writeable: numba types a read-only
+    array — a broadcast view — apart, and the compiled loops would be compiled twice, 0.7 s on a first use.)"""
+    r = np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), shape), dtype=float)
+    return r if r.flags.writeable else r.copy()
 
 
 @dataclass(frozen=True)
