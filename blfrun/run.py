@@ -57,10 +57,11 @@ class TimeSeries:
     read-only.
     """
 
-    def __init__(self, data: pd.DataFrame, steps: pd.DataFrame, merged: np.ndarray | None = None,
+    def __init__(self, data: pd.DataFrame, steps: pd.DataFrame, unordered: np.ndarray | None = None,
                  order: np.ndarray | None = None) -> None:  # fmt: skip
-        """``merged`` and ``order``, when the caller has them (a run just simulated): the samples and steps in time
-        order and the permutation :attr:`order` that gives it."""
+        """``unordered`` and ``order``, when the caller has them (a run just simulated): the samples then the steps,
+        every column (the matrix the two frames are blocks of), and the permutation :attr:`order` that puts its
+        rows in time order."""
         self.data, self.steps = data, steps
         self.columns: list[str] = list(data.columns)
         self._index = {c: j for j, c in enumerate(self.columns)}
@@ -71,7 +72,9 @@ class TimeSeries:
                 stems.setdefault(stem, []).append((int(axis), j))
         self._stems = {k: [j for _, j in sorted(v)] for k, v in stems.items()}
         self._samples = data.to_numpy(float)
-        self._merged: np.ndarray | None = merged
+        self._merged: np.ndarray | None = None
+        self._unordered: np.ndarray | None = unordered
+        self._rank: np.ndarray | None = None
         self._steps: np.ndarray | None = None
         self._order: np.ndarray | None = order
         self._cache: dict[tuple[str, bool], np.ndarray] = {}
@@ -105,17 +108,27 @@ class TimeSeries:
 
     def unordered(self) -> np.ndarray:
         """Every column over the samples and steps, (N, C), for what does not depend on the time order: row r is
-        row ``rank()[r]`` of :meth:`matrix` (it is :meth:`matrix` itself, which a run just simulated has at hand)."""
-        return self.matrix()
+        row ``rank()[r]`` of :meth:`matrix` (the samples then the steps, which a run just simulated has at hand;
+        else :meth:`matrix` itself)."""
+        return self._unordered if self._unordered is not None else self.matrix()
 
     def rank(self) -> np.ndarray:
         """For each row of :meth:`unordered`, its row in the time-ordered :meth:`matrix`."""
-        return np.arange(len(self.matrix()))
+        if self._rank is None:
+            if self._unordered is None:
+                self._rank = np.arange(len(self.matrix()))
+            else:
+                self._rank = np.empty_like(self.order)
+                self._rank[self.order] = np.arange(len(self.order))
+        return self._rank
 
     def matrix(self) -> np.ndarray:
         """Every column (in :attr:`columns` order) over the samples and steps in time order, (N, C)."""
         if self._merged is None:
-            self._merged = np.concatenate([self._samples, self._step_array()])[self.order]
+            if self._unordered is not None:  # column-major like the matrix (the readers take columns)
+                self._merged = self._unordered.T.take(self.order, axis=1).T
+            else:
+                self._merged = np.concatenate([self._samples, self._step_array()])[self.order]
         return self._merged
 
     def signal(self, name: str, steps: bool = False) -> np.ndarray:
@@ -127,7 +140,9 @@ class TimeSeries:
                 a = self._samples[:, cols]
             elif self._merged is not None:
                 a = self._merged[:, cols]
-            else:  # only these columns merged (the checks read a few of the ~60)
+            elif self._unordered is not None:  # only these columns merged (the checks read a few of the ~60)
+                a = self._unordered[:, cols][self.order]
+            else:
                 a = np.concatenate([self._samples[:, cols], self._step_array()[:, cols]])[self.order]
             self._cache[key] = a[:, 0] if self.columns[cols[0]] == name else a
         return self._cache[key]

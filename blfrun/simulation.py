@@ -175,14 +175,16 @@ def start_result(setup: Setup) -> RawResult | None:
 
 
 def _series(setup: Setup, raw: RawResult) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
-    """Every written signal at the output samples and the logged steps merged in time order (samples first at
-    equal times): the (N, C) matrix of :func:`blfrun.columns.series_columns`, the permutation of the samples
-    followed by the steps that gives its rows (:attr:`blfrun.run.TimeSeries.order`), and the columns.
+    """Every written signal at the output samples, then at the logged steps: the (N, C) column-major matrix of
+    :func:`blfrun.columns.series_columns` (its first ``len(raw.t)`` rows are the samples), the permutation that
+    puts its rows in time order (samples first at equal times: :attr:`blfrun.run.TimeSeries.order`), and the
+    columns.
 
     A run of the compiled engine is evaluated by its kernel's right-hand side where the kernel has an output
     evaluation (:func:`blfrun.engines.compiled.outputs`); otherwise the closed loop is evaluated over the
     samples and the steps together (row by row, so the values are those of separate calls); a sampled run's
-    tau, f, f_e are the held inputs of ``raw.held``, per call.
+    tau, f, f_e are the held inputs of ``raw.held``, per call. Nothing here depends on the time order: the
+    readers that need it merge lazily (:class:`blfrun.run.TimeSeries`).
     """
     t, y = np.concatenate([raw.t, raw.step_t]), np.concatenate([raw.y, raw.step_y])
     order = np.argsort(t, kind="stable")
@@ -190,8 +192,7 @@ def _series(setup: Setup, raw: RawResult) -> tuple[np.ndarray, np.ndarray, tuple
         with np.errstate(all="ignore"):
             sig, step_sig = departed_signals(setup, raw), departed_signals(setup, raw, steps=True)
         matrix, columns = signals_matrix(t, {k: np.concatenate([sig[k], step_sig[k]]) for k in sig})
-        return _rows(matrix, order), order, columns
-    t, y = t[order], y[order]
+        return matrix, order, columns
     if raw.engine == "compiled" or (raw.engine == NOT_INTEGRATED and evaluates(setup)):
         matrix = outputs(setup, t, y)
         if matrix is not None:
@@ -201,11 +202,6 @@ def _series(setup: Setup, raw: RawResult) -> tuple[np.ndarray, np.ndarray, tuple
         sig = setup.loop.evaluate(float(t[0]), y[0]) if len(t) == 1 else setup.loop.evaluate(t, y)
         matrix, columns = signals_matrix(t, sig)
     return matrix, order, columns
-
-
-def _rows(matrix: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """``matrix[rows]``, column-major like ``matrix`` (the readers take columns)."""
-    return matrix.T.take(rows, axis=1).T
 
 
 def run_from_raw(
@@ -240,13 +236,11 @@ def run_from_raw(
     s = setup.scenario
     with jit_timer() as jit:
         status, message, event = classify(setup, raw)
-        merged, order, columns = _series(setup, raw)
-        rank = np.empty_like(order)
-        rank[order] = np.arange(len(order))
+        unordered, order, columns = _series(setup, raw)
         m = len(raw.t)
-        samples = _rows(merged, rank[:m])
-        data, steps = matrix_frame(samples, columns), matrix_frame(_rows(merged, rank[m:]), columns)
-        metrics = compute_metrics(stem_views(merged, columns), setup.loop.params.k_c,
+        samples = unordered[:m]  # views: the frames are blocks of the one matrix
+        data, steps = matrix_frame(samples, columns), matrix_frame(unordered[m:], columns)
+        metrics = compute_metrics(stem_views(unordered, columns), setup.loop.params.k_c,
                                   stem_views(samples[m - 1], columns))  # fmt: skip
     compiled = compile_time_s + jit.seconds
     wall = time.perf_counter() - wall_start - compiled
@@ -259,7 +253,7 @@ def run_from_raw(
 
         solver["engine_note"] = f"auto fell back to the reference engine: {COMPILED.supports(setup)}"
     run = Run(s, status, message, event, data, steps, metrics, solver, provenance(s), setup=setup)
-    run._series = TimeSeries(data, steps, merged, order)  # the merged series is already at hand
+    run._series = TimeSeries(data, steps, unordered, order)  # the matrix and the order are already at hand
     if s.departures.active:
         from blfrun.departures_report import run_report
 

@@ -7,6 +7,7 @@ import io
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import make_scenario
 from run_helpers import short_run
 
 from blfrun.run import _csv_bytes
@@ -38,3 +39,23 @@ def test_a_run_series_reads_back_bit_for_bit():
     assert _csv_bytes(df) == df.to_csv(index=False).encode()
     assert list(back.columns) == list(df.columns)
     np.testing.assert_array_equal(back.to_numpy(), df.to_numpy())
+
+
+def test_a_simulated_runs_series_merge_lazily_as_a_read_runs_do():
+    """A run just simulated hands TimeSeries its matrix (samples, then steps) and the order; every accessor gives
+    what a TimeSeries built from the two frames alone (a run read back) gives."""
+    import blfrun
+    from blfrun.run import TimeSeries
+
+    run = blfrun.simulate(make_scenario(simulation={"duration": 2.0}))
+    fresh = run.series
+    assert fresh._unordered is not None  # the matrix simulate handed over, not a rebuilt TimeSeries
+    plain = TimeSeries(run.data, run.steps)
+    np.testing.assert_array_equal(fresh.order, plain.order)
+    np.testing.assert_array_equal(fresh.matrix(), plain.matrix())
+    for name in ("x", "z", "V_2", "t"):
+        np.testing.assert_array_equal(fresh.signal(name, steps=True), plain.signal(name, steps=True))
+    u, rank = fresh.unordered(), fresh.rank()
+    np.testing.assert_array_equal(u, np.concatenate([run.data.to_numpy(), run.steps.to_numpy()]))
+    np.testing.assert_array_equal(fresh.matrix()[rank], u)  # row r of unordered is row rank[r] of matrix
+    assert np.all(np.diff(fresh.signal("t", steps=True)) >= 0)
