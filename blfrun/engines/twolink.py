@@ -256,13 +256,13 @@ def _store(row, cols, P, t, y, x0, x1, dx0, dx1, xd0, xd1, a0, a1, v0, v1, fe0, 
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
-def _outputs(params, plant, sg, r, t, y, out):
+def _outputs(params, plant, sg, r, ws, t, y, out):
     """Every written signal of run ``r`` of a batch (its parameter and plant records, its signals) at the states
     ``y`` (m, STATE_SIZE) at times ``t`` into ``out`` (C, m): one column per state, so that the matrix the
     readers get, ``out.T``, is column-major. (The batch comes as its arrays: a :class:`Batch` passed from Python
     misses numba's cache in every new process.)"""
     row = np.empty(out.shape[0])
-    a = (params, plant, sg, r, workspace(), row)  # r from Python: not a literal (the integrator's type of args)
+    a = (params, plant, sg, r, ws, row)  # r from Python: not a literal (the integrator's type of args)
     dy = np.empty(STATE_SIZE)
     for k in range(t.shape[0]):
         _rhs(t[k], y[k], a, dy)
@@ -413,15 +413,16 @@ def outputs(setup, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     # compilations); its transpose is column-major: the readers take columns
     out = np.empty((int(_COLS[-1]), len(t)))
     with np.errstate(all="ignore"):
-        _outputs(B.params, B.plant, B.signals, 0, np.ascontiguousarray(t, dtype=float),
+        _outputs(B.params, B.plant, B.signals, 0, workspace.py_func(), np.ascontiguousarray(t, dtype=float),
                  np.ascontiguousarray(y, dtype=float), out)  # fmt: skip
     return out.T
 
 
 def _python_args(B: Batch) -> tuple:
     """The right-hand side's arguments of run 0, built here: :func:`_args` called from Python (a :class:`Batch`
-    argument) misses numba's cache in every new process and compiles again."""
-    return (B.params, B.plant, B.signals, 0, workspace(), np.empty(0))
+    argument) misses numba's cache in every new process and compiles again. (The workspace by the Python
+    function of :func:`workspace`: the same array, without compiling it on a first use.)"""
+    return (B.params, B.plant, B.signals, 0, workspace.py_func(), np.empty(0))
 
 
 def _result(B: Batch, i: int, y_out, n_out, status, code, t_last, y_last, log, stats) -> RawResult:
