@@ -862,7 +862,8 @@ def entry() -> None:
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
         try:
-            stream.flush()
+            if stream is not None:  # None: the descriptor was closed when Python started (`blfrun … >&-`)
+                stream.flush()
         except (OSError, ValueError):  # a closed pipe (`blfrun … | head`) or stream
             pass
     os._exit(code)

@@ -68,12 +68,10 @@ def _copy(y, x):
 
 
 def _rms_scaled(v, y, rtol, atol):
-    """The RMS of v / (atol + rtol·|y|), as a loop (numba compiles an array expression into a kernel of its own)."""
-    acc = 0.0
-    for i in range(v.shape[0]):
-        r = v[i] / (atol + rtol * abs(y[i]))
-        acc += r * r
-    return np.sqrt(acc / v.shape[0])
+    """The RMS of v / (atol + rtol·|y|). A function of its own so that the compiled engine binds a loop here
+    (:func:`blfrun.engines.compiled_loop.rms_scaled`: numba compiles an array expression into a kernel of its own,
+    ~0.3 s; numba's mean sums in order, as the loop does, so the compiled result is the same)."""
+    return np.sqrt(np.mean((v / (atol + rtol * np.abs(y))) ** 2))
 
 
 def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step_log):

@@ -458,10 +458,17 @@ def _series_bytes(df: pd.DataFrame, series_format: str) -> bytes:
 def _csv_bytes(df: pd.DataFrame) -> bytes:
     """``df.to_csv(index=False)``, byte for byte, in half its time when every column is float64 (a run's series).
 
-    pandas writes a float as ``repr`` does (the shortest text that reads back bit for bit) and NaN as an empty
-    field; so does this. Other columns go to pandas' writer.
+    pandas writes a float as ``repr`` does (the shortest text that reads back bit for bit), NaN as an empty
+    field and ends lines with ``os.linesep``; so does this. Other frames go to pandas' writer: other dtypes, and
+    headers that are not two or more distinct non-empty strings (one column writes an empty field as ``""``;
+    pandas has its own rules for other labels).
     """
-    if df.columns.empty or not df.columns.is_unique or not all(dt == np.float64 for dt in df.dtypes):
+    import pandas as pd
+
+    labels = list(df.columns)
+    plain = (type(df.columns) is pd.Index and len(labels) >= 2 and df.columns.is_unique
+             and all(type(c) is str and c and "\r" not in c for c in labels))  # fmt: skip
+    if not plain or not all(dt == np.float64 for dt in df.dtypes):
         return df.to_csv(index=False).encode()
     cols = []
     for name in df.columns:
@@ -472,14 +479,15 @@ def _csv_bytes(df: pd.DataFrame) -> bytes:
             for i in np.flatnonzero(nan).tolist():
                 text[i] = ""
         cols.append(text)
-    header = ",".join(_csv_field(str(c)) for c in df.columns)
-    body = "\n".join(map(",".join, zip(*cols, strict=True)))
-    return (header + "\n" + (body + "\n" if len(df) else "")).encode()
+    eol = os.linesep
+    header = ",".join(_csv_field(c) for c in labels)
+    body = eol.join(map(",".join, zip(*cols, strict=True)))
+    return (header + eol + (body + eol if len(df) else "")).encode()
 
 
 def _csv_field(text: str) -> str:
     """A header field as pandas quotes it (minimal quoting)."""
-    if any(ch in text for ch in ',"\n\r'):
+    if any(ch in text for ch in ',"\n'):
         return '"' + text.replace('"', '""') + '"'
     return text
 

@@ -157,13 +157,14 @@ def jit_timer() -> Iterator[JitClock]:
         yield clock
 
 
-def start_result(setup: Setup) -> RawResult | None:
+def start_result(setup: Setup, engine: str | None = None) -> RawResult | None:
     """The result of a run that cannot start (its initial state is outside the domain), else None.
 
-    The start is tested by the compiled kernel's right-hand side where it evaluates the set-up (microseconds,
-    and no numpy closed loop to compile on a first use), else by :meth:`ClosedLoop.domain_code`: the two agree
+    A run on the compiled engine (the request ``engine``, default ``simulation.engine``) is tested by the
+    kernel's right-hand side where the kernel has an output evaluation (microseconds, and no numpy closed loop to
+    compile on a first use), any other by :meth:`ClosedLoop.domain_code`: the two agree
     (``tests/test_simulation.py``)."""
-    code0 = start_code(setup) if type(setup.loop) is ClosedLoop else None
+    code0 = start_code(setup, engine) if type(setup.loop) is ClosedLoop else None
     if code0 is None:
         with np.errstate(all="ignore"):
             sig0 = setup.loop.evaluate(0.0, setup.y0)
@@ -174,7 +175,7 @@ def start_result(setup: Setup) -> RawResult | None:
                      STATUS_STOPPED, code0, 0.0, NOT_INTEGRATED, SolverStats(rhs_evaluations=1))  # fmt: skip
 
 
-def _series(setup: Setup, raw: RawResult) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+def _series(setup: Setup, raw: RawResult, engine: str | None = None) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
     """Every written signal at the output samples, then at the logged steps: the (N, C) column-major matrix of
     :func:`blfrun.columns.series_columns` (its first ``len(raw.t)`` rows are the samples), the permutation that
     puts its rows in time order (samples first at equal times: :attr:`blfrun.run.TimeSeries.order`), and the
@@ -193,7 +194,7 @@ def _series(setup: Setup, raw: RawResult) -> tuple[np.ndarray, np.ndarray, tuple
             sig, step_sig = departed_signals(setup, raw), departed_signals(setup, raw, steps=True)
         matrix, columns = signals_matrix(t, {k: np.concatenate([sig[k], step_sig[k]]) for k in sig})
         return matrix, order, columns
-    if raw.engine == "compiled" or (raw.engine == NOT_INTEGRATED and evaluates(setup)):
+    if raw.engine == "compiled" or (raw.engine == NOT_INTEGRATED and evaluates(setup, engine)):
         matrix = outputs(setup, t, y)
         if matrix is not None:
             return matrix, order, series_columns(setup.loop.n, setup.loop.p)
@@ -236,7 +237,7 @@ def run_from_raw(
     s = setup.scenario
     with jit_timer() as jit:
         status, message, event = classify(setup, raw)
-        unordered, order, columns = _series(setup, raw)
+        unordered, order, columns = _series(setup, raw, engine)
         m = len(raw.t)
         samples = unordered[:m]  # views: the frames are blocks of the one matrix
         data, steps = matrix_frame(samples, columns), matrix_frame(unordered[m:], columns)
@@ -248,6 +249,8 @@ def run_from_raw(
     metrics.update(rhs_evaluations=raw.stats.rhs_evaluations, **timing)
     solver = {"engine": raw.engine, **raw.stats.to_dict(), "integration_time_s": integration_time_s, **timing,
               "t_end": raw.t_last}  # fmt: skip
+    if raw.engine == NOT_INTEGRATED:  # which engine the run was for (its start row was evaluated as that one's)
+        solver["engine_request"] = engine or s.simulation.engine
     if raw.engine == "reference" and (engine or s.simulation.engine) == "auto":
         from blfrun.engines.compiled import COMPILED
 
@@ -266,7 +269,7 @@ def simulate_setup(setup: Setup, engine: str | None = None, progress: ProgressLi
     t0 = time.perf_counter()
     t_end = float(setup.t_out[-1])
     with jit_timer() as jit, _progress_callback(progress, f"simulating {setup.scenario.name}", t_end) as report:
-        raw = start_result(setup)
+        raw = start_result(setup, engine)
         if raw is None:
             raw = integrate_setup(setup, engine or setup.scenario.simulation.engine, report)
         if report is not None:  # the compiled engine reports nothing while it runs

@@ -843,19 +843,20 @@ def _plain(obj: Any) -> Any:
     return json.loads(json.dumps(obj, default=json_default))
 
 
-def initial_V2(setup: Setup) -> float:
-    """V₂(0) of (28), the start of the bound (35): by the compiled kernel's right-hand side where it evaluates the
-    set-up (no numpy closed loop to compile on a first use), else by :meth:`ClosedLoop.evaluate` — the same
-    value to rounding (``tests/test_engines_twolink.py``)."""
+def initial_V2(setup: Setup, engine: str | None = None) -> float:
+    """V₂(0) of (28), the start of the bound (35), as the run's series has it: by the compiled kernel's
+    right-hand side for a run on the compiled engine (the request ``engine``, default ``simulation.engine``; no
+    numpy closed loop to compile on a first use), else by :meth:`ClosedLoop.evaluate` — the same value to
+    rounding (``tests/test_simulation.py``)."""
     loop = setup.loop
-    if evaluates(setup):
+    if evaluates(setup, engine):
         row = outputs(setup, np.zeros(1), setup.y0[None, :])
         return float(row[0, series_columns(loop.n, loop.p).index("V_2")])
     with np.errstate(all="ignore"):
         return float(loop.evaluate(0.0, setup.y0)["V_2"])
 
 
-def compute_theory(setup: Setup, grid: int | None = None) -> Theory:
+def compute_theory(setup: Setup, grid: int | None = None, engine: str | None = None) -> Theory:
     """Everything Theorem 1 and the pre-simulation checks need, for one built scenario.
 
     Parameters
@@ -864,6 +865,9 @@ def compute_theory(setup: Setup, grid: int | None = None) -> Theory:
         From :func:`blfrun.build.build`.
     grid : int, optional
         Grid points per axis of the box survey (default :func:`default_grid`, or ``checks.box_grid``).
+    engine : str, optional
+        The engine the run used or will use (default ``simulation.engine``): V₂(0) is evaluated as that run's
+        series evaluates it (:func:`initial_V2`).
     """
     s, loop = setup.scenario, setup.loop
     P, robot = loop.params, loop.robot
@@ -885,7 +889,7 @@ def compute_theory(setup: Setup, grid: int | None = None) -> Theory:
     active = names[int(np.nanargmin(flat))] if np.isfinite(flat).any() else "undefined"
     theta = np.asarray(robot.theta_true, dtype=float)
     c = 0.5 * P.sigma * float(theta @ theta)  # (35) with the true θ
-    V2_0 = initial_V2(setup)
+    V2_0 = initial_V2(setup, engine)
     if not np.isfinite(mu) and not missing:
         missing = [*missing, "μ of (35) is undefined (λ_max(M_x) over the box could not be computed)"]
     applicable = not missing and mu > 0 and np.isfinite(V2_0)

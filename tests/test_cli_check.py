@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -121,6 +122,10 @@ def test_console_script_exit_codes(good_folder, bad_folder, tmp_path):
     missing = run("check", str(tmp_path / "nope.toml"))
     assert missing.returncode == 2 and "nope.toml" in missing.stderr, missing
     assert run("check").returncode == 2
+    closed = subprocess.run([sys.executable, "-c", "from blfrun.cli import entry; entry()", "check",
+                             str(good_folder)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            close_fds=True, preexec_fn=lambda: os.close(1))  # fmt: skip
+    assert closed.returncode == 0 and "Traceback" not in closed.stderr, closed.stderr  # stdout closed: no flush
 
 
 def test_check_list():

@@ -24,6 +24,14 @@ TRICKY = [0.0, -0.0, 1.0, 0.1, 1e-4, 1e-5, 1.5e-5, 1e15, 1e16, 1.234567890123456
         pd.DataFrame({"t": np.zeros(0), "x_1": np.zeros(0)}),  # no rows: the header alone
         pd.DataFrame({"a,b": [1.0], 'say "x"': [2.0]}),  # header fields pandas quotes
         pd.DataFrame({"t": [0.0, 1.0], "n": [1, 2]}),  # an integer column: pandas' writer
+        # headers pandas has its own rules for (its writer): one column (an empty field is written ""),
+        # an empty, NaN, non-string or multi-level label, a carriage return
+        pd.DataFrame({"t": [1.0, np.nan, 2.0]}),
+        pd.DataFrame({"": [1.0, 2.0], "x": [np.nan, 1.0]}),
+        pd.DataFrame([[1.0, 2.0]], columns=[np.nan, "x"]),
+        pd.DataFrame([[1.0, 2.0]], columns=[0, 1]),
+        pd.DataFrame([[1.0, 2.0]], columns=pd.MultiIndex.from_tuples([("a", "1"), ("a", "2")])),
+        pd.DataFrame({"a\rb": [1.0], "c": [2.0]}),
         pd.DataFrame(np.random.default_rng(3).standard_normal((50, 4)) * 10.0 ** np.arange(-6, 6, 3),
                      columns=["a", "b", "c", "d"]),  # fmt: skip
     ],

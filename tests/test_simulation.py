@@ -156,3 +156,24 @@ def test_the_kernel_tests_the_start_and_gives_V2_0_as_the_numpy_loop(sections):
         run = blfrun.simulation.run_from_raw(setup, raw, 0.0, 0.0)
         assert run.status == "infeasible-start" and run.solver["engine"] == "none"
         assert run.signal("z")[0] == pytest.approx(sig0["z"], rel=1e-12)
+
+
+@pytest.mark.parametrize("sections", [{}, {"controller": {"barrier": "constant"}}])  # a run, an infeasible start
+def test_a_reference_engine_run_never_calls_the_compiled_kernel(monkeypatch, sections):
+    """The start test, an infeasible start's row and the theory's V₂(0) of a run on the reference engine come from
+    the numpy closed loop (the compiled kernel is the compiled engine's alone): V₂(0) is then the series' first
+    V_2 exactly."""
+    from blfrun.checks import check_run
+    from blfrun.engines import twolink
+
+    def refuse(*_a, **_k):
+        raise AssertionError("the compiled kernel was called for a reference-engine run")
+
+    for name in ("start_code", "outputs", "integrate"):
+        monkeypatch.setattr(twolink, name, refuse)
+    for engine_in in ("file", "argument"):
+        sim = {**SHORT, "engine": "reference"} if engine_in == "file" else SHORT
+        s = make_scenario(simulation=sim, **sections)
+        run = blfrun.simulate(s, engine="reference" if engine_in == "argument" else None)
+        th, _checks = check_run(run)
+        assert th.V2_0 == run.signal("V_2")[0] or not np.isfinite(th.V2_0)

@@ -162,10 +162,14 @@ def check_run(run: Run) -> tuple[Theory, list[Check]]:
     summary.json.
     """
     from blfrun.build import build
+    from blfrun.engines import ENGINE_CHOICES
     from blfrun.theory import compute_theory
 
     setup = run.setup if run.setup is not None else build(run.scenario)
-    th = compute_theory(setup)
+    solver = run.solver or {}
+    used = solver.get("engine")  # V₂(0) as this run's series has it: the engine that ran it, or was asked for
+    used = used if used in ENGINE_CHOICES else solver.get("engine_request")
+    th = compute_theory(setup, engine=used if used in ENGINE_CHOICES else None)
     checks = evaluate_checks(RunView.from_run(run), th)
     run.theory, run.checks, run.verdict, run.checks_error = th, checks, verdict(checks), None
     return th, checks

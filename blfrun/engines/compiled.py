@@ -122,16 +122,25 @@ def outputs(setup: Setup, t: np.ndarray, y: np.ndarray) -> np.ndarray | None:
     return k.outputs(setup, t, y) if k is twolink else None
 
 
-def start_code(setup: Setup) -> int | None:
+def start_code(setup: Setup, engine: str | None = None) -> int | None:
     """The domain code of the initial state (0 inside the domain) by the compiled kernel's right-hand side — the
-    evaluation an integration starts with — or None when the compiled engine cannot run ``setup`` or its kernel
-    has no compiled output evaluation (then the numpy closed loop tests the start)."""
-    return twolink.start_code(setup) if evaluates(setup) else None
+    evaluation an integration starts with — or None unless :func:`evaluates` (then the numpy closed loop tests
+    the start)."""
+    return twolink.start_code(setup) if evaluates(setup, engine) else None
 
 
-def evaluates(setup: Setup) -> bool:
-    """Whether the compiled engine runs ``setup`` with a kernel that has a compiled output evaluation."""
-    return kernel_of(setup) is twolink and COMPILED.supports(setup) is None
+def evaluates(setup: Setup, engine: str | None = None) -> bool:
+    """Whether ``setup`` runs on the compiled engine for the request ``engine`` (default ``simulation.engine``)
+    with a kernel that has a compiled output evaluation: then its single states (the start, V₂(0)) are evaluated
+    by that kernel too; a run on another engine never needs the compiled kernel."""
+    if kernel_of(setup) is not twolink:
+        return False
+    from blfrun.engines import select_engine  # the package imports this module
+
+    try:
+        return select_engine(setup, engine or setup.scenario.simulation.engine) is COMPILED
+    except ValueError:  # no engine of the request runs it: simulate_setup says so
+        return False
 
 
 def rhs_function(setup: Setup):

@@ -13,6 +13,7 @@ from __future__ import annotations
 import inspect
 from pathlib import Path
 
+import numpy as np
 from numba import njit
 
 from blfrun import barriers, controller, domain, integrate, packed_signals, reference
@@ -57,5 +58,11 @@ def copy(y, x):
         y[i] = x[i]
 
 
-#: :func:`blfrun.integrate._rms_scaled` compiled (the initial step's scale)
-rms_scaled = njit(cache=True, fastmath=False)(integrate._rms_scaled)
+@njit(cache=True, fastmath=False)
+def rms_scaled(v, y, rtol, atol):
+    """blfrun.integrate._rms_scaled as a loop (the initial step's scale; in order, as numba's mean sums)."""
+    acc = 0.0
+    for i in range(v.shape[0]):
+        r = v[i] / (atol + rtol * abs(y[i]))
+        acc += r * r
+    return np.sqrt(acc / v.shape[0])

@@ -294,7 +294,8 @@ class Batch(NamedTuple):
 @njit(cache=True, fastmath=False, error_model="numpy")
 def _args(B, i):
     """The right-hand side's arguments for run ``i`` of a batch."""
-    return (B.params, B.plant, B.signals, i, workspace(), np.empty(0))
+    # the run index as int64: prange's uint64 would compile a second _rhs for the parallel loop
+    return (B.params, B.plant, B.signals, np.int64(i), workspace(), np.empty(0))
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
