@@ -857,9 +857,10 @@ def entry() -> None:
         else:  # sys.exit("message"): printed, exit status 1, as Python does
             print(e.code, file=sys.stderr)
             code = 1
-    if threading.active_count() > 1:
+    run_exitfuncs = getattr(atexit, "_run_exitfuncs", None)  # CPython's; elsewhere the normal exit
+    if threading.active_count() > 1 or run_exitfuncs is None:
         sys.exit(code)
-    atexit._run_exitfuncs()
+    run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
         try:
             if stream is not None:  # None: the descriptor was closed when Python started (`blfrun … >&-`)
