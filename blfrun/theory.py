@@ -82,6 +82,7 @@ __all__ = [
 
 HypothesisRule = Callable[["Scenario", "Robot"], "str | None"]
 
+
 def _parametrisation_rule(s: Scenario, robot: Robot) -> str | None:
     if getattr(robot, "parametrisation_exact", True) is False:
         return (
@@ -648,6 +649,52 @@ def _task_inertia(robot: Robot, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lam, sv
 
 
+def compass_search(
+    fun: Callable[[np.ndarray, np.ndarray], tuple[float, np.ndarray]],
+    x0: np.ndarray,
+    q0: np.ndarray,
+    half: np.ndarray,
+    step: np.ndarray,
+    tol: float = 1e-9,
+    max_evals: int = 2000,
+) -> tuple[float, np.ndarray]:
+    """The largest value of ``fun`` found by a compass search from ``x0`` inside the box ``|x_i| <= half_i``.
+
+    Derivative-free and bounded: from the best point, try ±step along each axis (clipped to the box) and move to
+    the first improvement (by more than rounding); halve the steps when none improves; stop when they are below
+    ``tol`` times the box.
+    ``fun(x, q_near)`` returns the value at x (−inf where it is undefined) and the joint configuration it used,
+    which seeds the inverse kinematics of the next point (the continuation of the branch).
+
+    Returns
+    -------
+    (float, ndarray)
+        The best value found (``fun(x0)`` or better) and where.
+    """
+    x = np.asarray(x0, dtype=float).copy()
+    v, q = fun(x, q0)
+    if not np.isfinite(v):
+        return v, x
+    step = np.asarray(step, dtype=float).copy()
+    evals = 1
+    while np.all(step > tol * half) and evals < max_evals:
+        moved = False
+        for i in range(len(x)):
+            for s in (step[i], -step[i]):
+                y = x.copy()
+                y[i] = min(max(y[i] + s, -half[i]), half[i])
+                if y[i] == x[i]:
+                    continue
+                w, qq = fun(y, q)
+                evals += 1
+                if w > v + 1e-12 * abs(v):  # a real improvement, not rounding on a flat ridge
+                    x, q, v, moved = y, qq, w, True
+                    break
+        if not moved:
+            step *= 0.5
+    return v, x
+
+
 def box_survey(setup: Setup, grid: int | None = None, refine: bool = True) -> BoxSurvey:
     """λ_max(M_x) (true parameters) and the singular values of J over the closed constraint box.
 
@@ -655,10 +702,8 @@ def box_survey(setup: Setup, grid: int | None = None, refine: bool = True) -> Bo
     sampled on ``grid`` points per axis visited in boustrophedon order, each point solved by inverse
     kinematics on the branch of q(0) (generic robots start Newton from the neighbouring point's solution; the
     first point is reached from x(0) by continuation). The extrema are then refined by a bounded local search
-    (L-BFGS-B from the best grid point); the reported values are the extremes of both.
+    (:func:`compass_search` from the best grid point); the reported values are the extremes of both.
     """
-    from scipy.optimize import minimize
-
     robot = setup.robot
     P = setup.loop.params
     n = robot.n
@@ -671,7 +716,7 @@ def box_survey(setup: Setup, grid: int | None = None, refine: bool = True) -> Bo
     ok = ~np.isnan(Q[:, 0])
     out: dict[str, Any] = {
         "method": f"grid of {m} points per axis ({len(X)} points, box faces included), {bg.method}"
-        + (", refined by L-BFGS-B" if refine else ""),
+        + (", refined by a compass search" if refine else ""),
         "grid_per_axis": m,
         "points": int(len(X)),
         "unreachable": len(failed),
@@ -691,33 +736,26 @@ def box_survey(setup: Setup, grid: int | None = None, refine: bool = True) -> Bo
         condition_max=float(np.max(sv[:, 0] / sv[:, -1])),
     )
     if refine:
-        bounds = [(-k, k) for k in k_c]
+        step = 2.0 * np.asarray(k_c, dtype=float) / max(m - 1, 1)  # one grid cell
 
-        def local(fun_sign: float, which: str, x_start: np.ndarray, q_start: np.ndarray) -> tuple[float, np.ndarray]:
-            state = {"q": q_start.copy()}
-
-            def obj(x: np.ndarray) -> float:
+        def value(which: str, sign: float) -> Callable[[np.ndarray, np.ndarray], tuple[float, np.ndarray]]:
+            def f(x: np.ndarray, q_near: np.ndarray) -> tuple[float, np.ndarray]:
                 try:
-                    qq = ik(np.asarray(x), state["q"])
+                    qq = ik(x, q_near)
                 except ValueError:
-                    return math.inf
-                state["q"] = qq
+                    return -math.inf, q_near
                 lam_, sv_ = _task_inertia(robot, qq[None, :])
                 v = float(lam_[0]) if which == "lam" else float(sv_[0, -1])
-                return -fun_sign * v if np.isfinite(v) else math.inf
+                return (sign * v, qq) if np.isfinite(v) else (-math.inf, q_near)
 
-            try:
-                r = minimize(obj, x_start, method="L-BFGS-B", bounds=bounds, options={"maxiter": 100})
-            except (ValueError, FloatingPointError):
-                return math.nan, x_start
-            return -fun_sign * float(r.fun), np.asarray(r.x)
+            return f
 
-        v, xv = local(1.0, "lam", x_lam, Qok[j_lam])
+        v, xv = compass_search(value("lam", 1.0), x_lam, Qok[j_lam], np.asarray(k_c, dtype=float), step)
         if np.isfinite(v) and v > best_lam:
             best_lam, x_lam = v, xv
-        v, xv = local(-1.0, "sv", x_sv, Qok[j_sv])
-        if np.isfinite(v) and v < best_sv:
-            best_sv, x_sv = v, xv
+        v, xv = compass_search(value("sv", -1.0), x_sv, Qok[j_sv], np.asarray(k_c, dtype=float), step)
+        if np.isfinite(v) and -v < best_sv:
+            best_sv, x_sv = -v, xv
     out.update(
         lambda_max_Mx=best_lam,
         argmax_Mx_x=np.asarray(x_lam).tolist(),

@@ -18,6 +18,7 @@ from blfrun.theory import (
     bound_factor,
     box_survey,
     certificate,
+    compass_search,
     compute_theory,
     feasible_fraction,
     reference_envelope,
@@ -79,6 +80,28 @@ def test_snake_visits_neighbours():
         assert len(set(order)) == 4**n
         steps = [sum(abs(a - b) for a, b in zip(p, q, strict=True)) for p, q in zip(order, order[1:], strict=False)]
         assert set(steps) == {1}
+
+
+def test_compass_search_finds_interior_and_boundary_maxima():
+    """The bounded refinement of the box survey: a smooth interior maximum to ~1e-9, a maximum on a face exactly,
+    and never a value below the start's; the configuration returned with each value seeds the next call."""
+    half, step = np.array([1.0, 2.0]), np.array([0.25, 0.5])
+    seen = []
+
+    def bump(x, q):
+        seen.append(q)
+        return -float((x[0] - 0.3) ** 2 + 2.0 * (x[1] + 1.1) ** 2), x * 0 + len(seen)
+
+    v, x = compass_search(bump, np.array([-0.5, 0.5]), np.zeros(2), half, step)
+    assert x == pytest.approx([0.3, -1.1], abs=1e-8) and v == pytest.approx(0.0, abs=1e-15)
+    assert seen[0] is not None and seen[-1][0] > 1  # continued from the last accepted point, not the start
+
+    v, x = compass_search(lambda x, q: (float(x[0] + 0.1 * x[1]), q), np.array([0.0, 0.0]), np.zeros(2), half, step)
+    assert x.tolist() == [1.0, 2.0] and v == pytest.approx(1.2)  # on the corner: clipped steps, never outside
+
+    undefined = lambda x, q: (-math.inf, q) if x[0] > 0.2 else (float(x[0]), q)  # noqa: E731 - IK fails beyond
+    v, x = compass_search(undefined, np.array([0.0, 0.0]), np.zeros(2), half, step)
+    assert 0.2 - 1e-8 < v <= 0.2 and x[0] == v
 
 
 def test_box_survey_3d_arm():
