@@ -378,13 +378,6 @@ def pack(setups) -> Batch:
     )  # fmt: skip
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
-def _rhs_of(a, t, y, out):
-    """:func:`_rhs` with the arguments ``a`` of :func:`_python_args` (the Python-callable entry point of
-    :func:`rhs_function`)."""
-    return _rhs(t, y, a, out)
-
-
 def rhs_function(setup):
     """The compiled right-hand side of ``setup`` as a Python callable ``f(t, y, args, out) -> code``.
 
@@ -394,7 +387,7 @@ def rhs_function(setup):
     a = _python_args(pack(setup))
 
     def f(t, y, _args, out):
-        return _rhs_of(a, float(t), np.ascontiguousarray(y, dtype=float), out)
+        return _rhs(float(t), np.ascontiguousarray(y, dtype=float), a, out)
 
     return f
 
@@ -402,7 +395,9 @@ def rhs_function(setup):
 def start_code(setup) -> int:
     """The domain code of ``setup``'s initial state (0 inside the domain): the integration's first evaluation."""
     B = _pack_of(setup)
-    return int(_rhs_of(_python_args(B), float(B.t_out[0]), B.y0[0], np.empty(STATE_SIZE)))
+    # _rhs itself, called from Python: the overload the integrator links (a wrapper would compile, and have LLVM
+    # optimise, the right-hand side's code once more: 0.4 s of a first use)
+    return int(_rhs(float(B.t_out[0]), B.y0[0], _python_args(B), np.empty(STATE_SIZE)))
 
 
 def outputs(setup, t: np.ndarray, y: np.ndarray) -> np.ndarray:
