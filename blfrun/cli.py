@@ -253,6 +253,7 @@ def simulate(
     from blfrun.build import build
     from blfrun.checks import validate_check_names
     from blfrun.publish import default_run_dir, guard_run_dir, publish_run
+    from blfrun.report.figures import start_workers, stop_workers
     from blfrun.run import check_series_format
     from blfrun.scenario import load_scenario
     from blfrun.simulation import simulate_setup
@@ -269,15 +270,20 @@ def simulate(
     s = load_scenario(files[0], overrides)
     validate_check_names(s)
     out_dir = default_run_dir(s) if out is None else out
-    setup = build(s)  # an invalid scenario is reported as such, before any question about the output folder
-    guard_run_dir(s, out_dir, force)
-    progress = _Progress(f"simulating {s.name}")
+    if report:  # the figure workers load matplotlib on the other core while this one builds and runs
+        start_workers()
     try:
-        run = simulate_setup(setup, engine=engine, progress=progress)
+        setup = build(s)  # an invalid scenario is reported as such, before any question about the output folder
+        guard_run_dir(s, out_dir, force)
+        progress = _Progress(f"simulating {s.name}")
+        try:
+            run = simulate_setup(setup, engine=engine, progress=progress)
+        finally:
+            progress.close()
+        publish_run(run, out_dir, report=report, animation=animation, force=force, figure_formats=formats,
+                    series_format=series_format)
     finally:
-        progress.close()
-    publish_run(run, out_dir, report=report, animation=animation, force=force, figure_formats=formats,
-                series_format=series_format)
+        stop_workers()
     m = run.metrics
     typer.echo(f"{s.name}: {run.status} — {run.message}")
     typer.echo(

@@ -38,9 +38,11 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
+    from blfrun.report.workers import Drawing
+
 __all__ = [
     "FigureInfo", "FigureSpec", "FIGURES", "FORMATS", "RunData", "run_data", "plot", "make_figures",
-    "save_figure", "thin", "force_window", "STYLE", "DPI",
+    "save_figure", "thin", "force_window", "STYLE", "DPI", "start_workers", "stop_workers", "warm",
 ]  # fmt: skip
 
 DPI = 200
@@ -805,7 +807,8 @@ def make_figures(
     formats : sequence of str
         Any of ``png``, ``svg``, ``pdf``.
     workers : int, optional
-        Processes drawing the figures (forked, so the data is not copied); default :func:`default_workers`.
+        Processes drawing the figures (:mod:`blfrun.report.workers`: the ones ``blfrun simulate`` started
+        while the run was computed, else forked here); default :func:`default_workers`.
     """
     formats = check_formats(formats)
     fig_dir = Path(fig_dir)
@@ -813,18 +816,13 @@ def make_figures(
     rd = RunData(summary, data, steps)
     workers = default_workers() if workers is None else max(1, int(workers))
     if workers > 1:
-        rd.merged  # noqa: B018 - computed once, before the fork, for every worker
-        _warm()
-        import multiprocessing as mp
+        from blfrun.report import workers as figure_workers
 
-        _JOB.update(rd=rd, fig_dir=fig_dir, formats=formats)
-        try:
-            with mp.get_context("fork").Pool(min(workers, len(FIGURES))) as pool:
-                # costliest first, one at a time: the two workers finish together
-                names = sorted(FIGURES, key=lambda n: -_COST.get(n, 1))
-                done = dict(zip(names, pool.map(_render_job, names, chunksize=1), strict=True))
-        finally:
-            _JOB.clear()
+        done = figure_workers.draw_all(
+            _drawing(), list(FIGURES), (summary, data, steps), fig_dir, formats,
+            draw_here=lambda name: render_one(rd, name, fig_dir, formats), workers=workers,
+            cost=lambda name: _COST.get(name, 1),
+        )  # fmt: skip
         out = [done[name] for name in FIGURES]
     else:
         out = [render_one(rd, name, fig_dir, formats) for name in FIGURES]
@@ -833,21 +831,50 @@ def make_figures(
 
 # relative drawing cost of the figures (measured on the paper run), for scheduling them on the workers
 _COST = {"errors": 5, "margins": 4, "lyapunov": 3, "path": 3, "reference": 2}
-_JOB: dict[str, Any] = {}  # what a forked worker inherits: the run data, the folder and the formats
 
 
-def _warm() -> None:
-    """Load what every figure needs (matplotlib, the fonts, the mathtext grammar) once, before forking."""
+def _drawing() -> Drawing:
+    """What the figure workers do: warm up, read a run's data, draw a figure by name."""
+    from blfrun.report.workers import Drawing
+
+    return Drawing(warm=warm, prepare=lambda data: RunData(*data), draw=render_one)
+
+
+def start_workers(n: int | None = None) -> int:
+    """Start the report's figure workers now, before the run they will draw exists (``blfrun simulate`` does,
+    so that they load matplotlib while the run is computed); the next :func:`make_figures` uses them.
+
+    ``n`` defaults to :func:`default_workers` (and is never more); returns the number started (0: the figures will
+    be drawn in this process). :func:`stop_workers` ends them if they are not used.
+    """
+    from blfrun.report import workers as figure_workers
+
+    return figure_workers.start(min(n or default_workers(), default_workers()), _drawing())
+
+
+def stop_workers() -> None:
+    """End the figure workers started by :func:`start_workers` and not used."""
+    from blfrun.report import workers as figure_workers
+
+    figure_workers.stop()
+
+
+def warm() -> None:
+    """Load what drawing a figure needs by drawing a throw-away one: matplotlib, pandas (a run's series), the
+    fonts, the mathtext grammar, the legend, the symmetric-log scale and the PNG writer."""
+    import io
+
     import matplotlib
+    import pandas  # noqa: F401 - the figures' data arrives as DataFrames
 
-    fig = _new_figure(1.0, 1.0)
     with matplotlib.rc_context(STYLE):
-        fig.text(0.5, 0.5, "$t$ (s)")
-        fig.canvas.draw()
-
-
-def _render_job(name: str) -> FigureInfo | None:
-    return render_one(_JOB["rd"], name, _JOB["fig_dir"], _JOB["formats"])
+        fig, axs = _grid(2, 2.0)
+        axs[0, 0].plot([0.0, 1.0], [0.0, 1.0], label="$x_1$")
+        _legend_top(axs[0, 0], 1)
+        axs[1, 0].set_yscale("symlog", linthresh=1e-3)
+        axs[1, 0].plot([0.0, 1.0], [-1e-2, 1.0])
+        axs[1, 0].set_xlabel(r"$\hat\theta_{1}$ (s)")
+        fig.savefig(io.BytesIO(), format="png", dpi=DPI, metadata=_METADATA["png"])
 
 
 def default_workers() -> int:
