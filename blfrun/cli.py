@@ -250,13 +250,8 @@ def simulate(
     checks.expect_status, "ok" by default), 1 when one is not (or the checks could not be evaluated), 2 on bad
     input (nothing is written), 130 when interrupted (the run folder is left as it was).
     """
-    from blfrun.build import build
-    from blfrun.checks import validate_check_names
-    from blfrun.publish import default_run_dir, guard_run_dir, publish_run
     from blfrun.report.figures import start_workers, stop_workers
     from blfrun.run import check_series_format
-    from blfrun.scenario import load_scenario
-    from blfrun.simulation import simulate_setup
 
     formats = _figure_formats(figure_format)
     try:
@@ -267,12 +262,18 @@ def simulate(
     if len(files) > 1:
         raise typer.BadParameter(f"one scenario at a time (got {len(files)}); use `blfrun check` or "
                                  "`blfrun sweep` for several", param_hint="'SCENARIO'")  # fmt: skip
-    s = load_scenario(files[0], overrides)
-    validate_check_names(s)
-    out_dir = default_run_dir(s) if out is None else out
-    if report:  # the figure workers load matplotlib on the other core while this one builds and runs
+    if report:  # forked while this process is small: the workers load matplotlib while this one runs
         start_workers()
     try:
+        from blfrun.build import build
+        from blfrun.checks import validate_check_names
+        from blfrun.publish import default_run_dir, guard_run_dir, publish_run
+        from blfrun.scenario import load_scenario
+        from blfrun.simulation import simulate_setup
+
+        s = load_scenario(files[0], overrides)
+        validate_check_names(s)
+        out_dir = default_run_dir(s) if out is None else out
         setup = build(s)  # an invalid scenario is reported as such, before any question about the output folder
         guard_run_dir(s, out_dir, force)
         progress = _Progress(f"simulating {s.name}")
