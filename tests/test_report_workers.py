@@ -10,6 +10,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import pytest
 from run_helpers import run_folder, short_run
@@ -103,9 +104,56 @@ def test_stopped_workers_end(two):
     start_workers()
     pids = _pids()
     assert pids and workers.started() == 2
-    workers.stop()
+    workers.stop()  # still warming up: terminated, not left to finish its warm-up
     assert workers.started() == 0
-    assert all(_gone(p) for p in pids)
+    assert all(_gone(p, 2.0) for p in pids)
+
+
+def _copies(seed: int) -> list[int]:
+    return [int(p) for p in subprocess.run(["pgrep", "-P", str(seed)], capture_output=True, text=True).stdout.split()]
+
+
+@pytest.mark.parametrize("stuck", ["seed", "both"])
+def test_a_stuck_worker_is_given_up_on(run, tmp_path, two, monkeypatch, stuck):
+    """Workers that stop answering (SIGSTOP) cost the reply timeout, not a hang: the caller draws their figures,
+    kills the seed, and exits normally."""
+    serial, ahead = run_folder(tmp_path, run, "serial"), run_folder(tmp_path, run, "ahead")
+    monkeypatch.setenv("BLFRUN_REPORT_WORKERS", "1")
+    render_report(serial)
+    monkeypatch.setenv("BLFRUN_REPORT_WORKERS", "2")
+    monkeypatch.setattr(workers, "REPLY_TIMEOUT_S", 3.0)
+    start_workers()
+    (seed,) = _pids()
+    end = time.monotonic() + 60
+    while not _copies(seed) and time.monotonic() < end:  # warm: the copy is forked
+        time.sleep(0.05)
+    stopped = [seed] + (_copies(seed) if stuck == "both" else [])
+    for p in stopped:
+        os.kill(p, signal.SIGSTOP)
+    try:
+        t0 = time.monotonic()
+        render_report(ahead)
+        assert time.monotonic() - t0 < 60
+        assert _figures(ahead) == _figures(serial)
+        assert _gone(seed, 5.0)  # killed (SIGKILL ends a stopped process)
+    finally:
+        for p in stopped:
+            try:
+                os.kill(p, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+def test_figures_go_to_the_folder_named_before_a_change_of_directory(run, tmp_path, two, monkeypatch):
+    here, there = tmp_path / "a", tmp_path / "b"
+    here.mkdir(), there.mkdir()
+    run_folder(there, run, "run")
+    monkeypatch.chdir(here)
+    start_workers()  # forked in a/
+    monkeypatch.chdir(there)
+    render_report(Path("run"))
+    assert len(list((there / "run" / "figures").glob("*.png"))) == len(FIGURES)
+    assert not list(here.rglob("*.png"))
 
 
 def test_workers_end_when_their_parent_dies(tmp_path):
@@ -158,3 +206,26 @@ def test_cli_simulate_leaves_no_worker_behind(tmp_path, taken):
         assert (out / "notes.txt").read_text() == "mine" and len(list(out.iterdir())) == 1
     else:
         assert (out / "report.html").is_file() and len(list((out / "figures").iterdir())) == len(FIGURES)
+
+
+def _ignores_sigint(pid: int) -> bool:
+    status = Path(f"/proc/{pid}/status").read_text()
+    mask = int(next(line.split()[1] for line in status.splitlines() if line.startswith("SigIgn:")), 16)
+    return bool(mask & (1 << (signal.SIGINT - 1)))
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads /proc")
+@pytest.mark.parametrize("ignored", [False, True])
+def test_workers_keep_an_ignored_sigint(two, ignored):
+    """Ctrl-C ends a worker silently, except where the caller ignores it (a background job): then it ignores it too."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN if ignored else signal.default_int_handler)
+    try:
+        start_workers()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    (seed,) = _pids()
+    end = time.monotonic() + 60
+    while not _copies(seed) and time.monotonic() < end:  # the seed has set its handlers and warmed up
+        time.sleep(0.05)
+    assert _ignores_sigint(seed) is ignored
+    assert all(_ignores_sigint(c) is ignored for c in _copies(seed))

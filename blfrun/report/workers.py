@@ -6,15 +6,19 @@ Contract
   through :func:`~blfrun.report.figures.start_workers`; this module imports nothing of the figures).
 * :func:`start` forks ``n`` workers (the fork start method): the first runs ``warm`` (for the report: matplotlib,
   the fonts, the mathtext grammar, the legend, the symmetric-log scale, the PNG writer), then forks the others
-  from itself, warm; each then waits on its pipe. ``blfrun simulate`` starts them before building the scenario,
-  so that this costs nothing on the way: the run is computed on the other core meanwhile.
-* :func:`draw_all` draws a run's figures on the started workers (or on workers forked there and then): each
-  worker receives the run's data once, then one figure name at a time, costliest first, whenever it is free.
-  The workers are used once and end; :func:`stop` ends workers that were started and never used (a failed run,
-  a refused output folder).
-* A worker ends when its pipe closes (the parent died or stopped it) and on SIGINT or SIGTERM, silently. A figure
-  that a worker did not return (it raised, or the worker died) is drawn by the calling process, so an error is
-  raised there, as in a serial report; the figures are the same bytes whichever process drew them.
+  from itself, warm; each then waits on its pipe. ``blfrun simulate`` starts them before loading the scenario:
+  the warm-up runs on the other core while the run is computed.
+* :func:`draw_all` draws a run's figures on the started workers (or on workers forked there and then): the run's
+  data is pickled once into a temporary file each worker reads; then each is sent one figure name at a time,
+  costliest first, whenever it is free. Every message is small, so the caller never blocks on a worker that does
+  not read. The workers are used once and end; :func:`stop` ends workers that were started and never used (a
+  failed run, a refused output folder), terminating one still warming up.
+* A figure that a worker did not return — it raised, the worker died, or did not answer within
+  :data:`REPLY_TIMEOUT_S` (then it is killed) — is drawn by the calling process, so an error is raised there, as in
+  a serial report; the figures are the same bytes whichever process drew them. Figures are written to the
+  absolute path of the folder (a caller that changes directory meanwhile changes nothing).
+* A worker ends when its pipe closes (the caller died, stopped or gave up on it); SIGINT and SIGTERM end it
+  silently (unless the caller ignores them: then it ignores them too).
 * The workers are forked before the caller takes any lock or opens its output, and inherit nothing they could
   hold on to: each closes the parent's ends of every pipe.
 """
@@ -22,10 +26,14 @@ Contract
 from __future__ import annotations
 
 import os
+import pickle
 import signal
+import tempfile
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
+from pathlib import Path
 from typing import Any
 
 __all__ = ["Drawing", "start", "stop", "draw_all", "started"]
@@ -79,34 +87,48 @@ def start(n: int, drawing: Drawing) -> int:
 
 
 def stop() -> None:
-    """End the started workers that were not used (closing their pipes ends them)."""
+    """End the started workers that were not used: closing their pipes ends a waiting worker; one still warming up
+    is terminated (its copy, if forked, sees its pipe close)."""
     while _STARTED:
-        _end(_STARTED.pop())
+        _end(_STARTED.pop(), terminate=True)
 
 
-def _end(w: _Worker) -> None:
+def _end(w: _Worker, terminate: bool = False, kill: bool = False) -> None:
     w.conn.close()
-    if w.process is not None:
-        w.process.join(timeout=0)  # reaps it when it is gone; a daemon still warming up is ended at exit
+    if w.process is None:  # a copy the seed forked: not our child; its closed pipe ends it
+        return
+    if kill:
+        w.process.kill()  # SIGKILL: also a stopped process
+    elif terminate:
+        w.process.terminate()
+    w.process.join(timeout=1.0 if (kill or terminate) else 0.0)  # reaped when gone; a daemon left is ended at exit
+
+
+def _default_signals() -> None:
+    """Ctrl-C and SIGTERM end a worker silently (the caller handles them), unless the caller ignores them."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, signal.SIG_DFL)
 
 
 def _seed(drawing: Drawing, conns: list[Connection], inherited: list[Connection]) -> None:
     """The first worker: warm up, fork the other workers from this warm process, then serve the first pipe."""
     for c in inherited:
         c.close()
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _default_signals()
     try:
         drawing.warm()
     except Exception:  # noqa: BLE001 - the figures themselves will raise it, in the parent
         pass
     for i, conn in enumerate(conns[1:], 1):
-        if os.fork() == 0:  # a copy of this warm process serves pipe i
-            for j, other in enumerate(conns):
-                if j != i:
-                    other.close()
-            _serve(drawing, conn)
-            os._exit(0)
+        if os.fork() == 0:  # a copy of this warm process serves pipe i, and only that
+            try:
+                for j, other in enumerate(conns):
+                    if j != i:
+                        other.close()
+                _serve(drawing, conn)
+            finally:
+                os._exit(0)
         conn.close()
     _serve(drawing, conns[0])
     for _ in conns[1:]:  # reap the copies (they end when their pipe closes)
@@ -117,12 +139,14 @@ def _seed(drawing: Drawing, conns: list[Connection], inherited: list[Connection]
 
 
 def _serve(drawing: Drawing, conn: Connection) -> None:
-    """Receive a run's data, then draw figures by name until told to stop (None) or the pipe closes."""
+    """Load a run's data (from the file named in the first message), then draw figures by name until told to stop
+    (None). Anything that goes wrong ends the worker quietly: the caller draws what it did not get back."""
     try:
         job = conn.recv()
         if job is None:
             return
-        prepared = drawing.prepare(job["data"])
+        with open(job["data"], "rb") as f:
+            prepared = drawing.prepare(pickle.load(f))
         fig_dir, formats = job["fig_dir"], job["formats"]
         while (name := conn.recv()) is not None:
             try:
@@ -131,68 +155,89 @@ def _serve(drawing: Drawing, conn: Connection) -> None:
                 conn.send((name, False, None))
             else:
                 conn.send((name, True, info))
-    except (EOFError, OSError):  # the parent is gone or stopped us
+    except Exception:  # noqa: BLE001 - the pipe closed (the caller is gone or gave up), or the data is unreadable
         return
     finally:
         conn.close()
+
+
+#: How long a worker may take to answer (its warm-up included: matplotlib's first use builds its font cache)
+#: before the caller gives up on it and draws its figures itself.
+REPLY_TIMEOUT_S = 60.0
 
 
 def draw_all(
     drawing: Drawing,
     names: Sequence[str],
     data: Any,
-    fig_dir: Any,
+    fig_dir: Path,
     formats: Sequence[str],
     draw_here: Callable[[str], Any],
     workers: int,
     cost: Callable[[str], float],
+    timeout: float | None = None,
 ) -> dict[str, Any]:
     """Each figure of ``names`` drawn by the workers (started ones, else ``workers`` forked now with ``drawing``).
 
-    ``data`` is what ``drawing.prepare`` takes (sent to each worker once); ``draw_here(name)`` draws a figure in
-    this process, for what the workers did not return. Returns ``{name: the figure's result}`` for every name.
+    ``data`` is what ``drawing.prepare`` takes: pickled once into a temporary file that each worker reads (every
+    message on a pipe is then small, so no send blocks on a worker that does not read). ``draw_here(name)`` draws
+    a figure in this process, for what the workers did not return: a figure that raised in a worker, or that of a
+    worker that died or did not answer within ``timeout`` seconds (default :data:`REPLY_TIMEOUT_S`; the worker is
+    then killed). Returns ``{name: the figure's result}`` for every name.
     """
+    timeout = REPLY_TIMEOUT_S if timeout is None else timeout
     pool = [_STARTED.pop() for _ in range(len(_STARTED))] or _fork(min(workers, len(names)), drawing)
     todo = sorted(names, key=lambda n: -cost(n))  # costliest first: the workers finish together
     done: dict[str, Any] = {}
-    busy: dict[Connection, str | None] = {}
+    of = {w.conn: w for w in pool}
+    busy: dict[Connection, float] = {}  # a worker drawing a figure → when it was asked
+    free: list[Connection] = []
+    fd, path = tempfile.mkstemp(prefix="blfrun-figures-", suffix=".pickle")
     try:
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump(data, f, protocol=pickle.HIGHEST_PROTOCOL)
+        job = {"data": path, "fig_dir": Path(fig_dir).resolve(), "formats": tuple(formats)}
         for w in pool:
             try:
-                w.conn.send({"data": data, "fig_dir": fig_dir, "formats": tuple(formats)})
+                w.conn.send(job)
+                free.append(w.conn)
             except OSError:
-                continue
-            busy[w.conn] = None
-        free = list(busy)
-        while busy:
+                _end(w)
+        while free or busy:
             while free and todo:
                 c = free.pop()
-                name = todo.pop(0)
                 try:
-                    c.send(name)
-                    busy[c] = name
+                    c.send(todo[0])
                 except OSError:
-                    todo.insert(0, name)
-                    busy.pop(c, None)
-            if not any(v is not None for v in busy.values()):
+                    _end(of[c])
+                    continue
+                todo.pop(0)
+                busy[c] = time.monotonic()
+            if not busy:
                 break
-            for c in wait([c for c, v in busy.items() if v is not None]):
+            left = min(busy.values()) + timeout - time.monotonic()
+            for c in wait(list(busy), timeout=max(0.0, left)):
+                del busy[c]
                 try:
                     name, ok, info = c.recv()
                 except (EOFError, OSError):  # the worker died: its figure is drawn here
-                    busy.pop(c)
+                    _end(of[c])
                     continue
-                busy[c] = None
                 if ok:
                     done[name] = info
                 free.append(c)
+            for c in [c for c, t in busy.items() if time.monotonic() - t > timeout]:  # stuck: given up
+                del busy[c]
+                _end(of[c], kill=True)
     finally:
         for w in pool:
-            try:
-                w.conn.send(None)
-            except OSError:
-                pass
-            _end(w)
+            if not w.conn.closed:
+                try:
+                    w.conn.send(None)
+                except OSError:
+                    pass
+                _end(w)
+        os.unlink(path)
     for name in names:
         if name not in done:
             done[name] = draw_here(name)
