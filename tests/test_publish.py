@@ -199,6 +199,36 @@ def test_the_lock_of_a_killed_process_is_not_stale(tmp_path, short_run):
     assert (out / "summary.json").is_file() and hidden(tmp_path) == []
 
 
+@pytest.mark.parametrize("point", ["publish.locked", "publish.assembled"])
+def test_sigterm_is_handled_like_ctrl_c_the_old_run_kept_nothing_left(tmp_path, point):
+    """SIGTERM (a job scheduler, `kill`) of `blfrun simulate` while it publishes, with its report's figure workers
+    running: exit 130 with one line, the previous run as it was, no temporary folder and no worker left."""
+    out = tmp_path / "run"
+    a = scenario(tmp_path)
+    b_dir = tmp_path / "b"
+    b_dir.mkdir()
+    b = scenario(b_dir, text="[controller]\nsigma = 0.05\n")
+    assert cli("simulate", str(a), "--out", str(out), "--no-report").returncode == 0
+    old = snapshot(out)
+    proc = start("simulate", str(b), "--out", str(out), "--force",
+                 env={io.FAULT_ENV: f"{point}:60", "BLFRUN_REPORT_WORKERS": "2"})  # fmt: skip
+    wait_for(proc, f"fault point {point}")
+    os.kill(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.strip().splitlines()[-1].startswith("interrupted:") and "Traceback" not in err
+    assert snapshot(out) == old
+    assert hidden(tmp_path) == []
+    def left() -> list[str]:  # figure workers carry the command line
+        found = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True).stdout.split()
+        return [p for p in found if int(p) != os.getpid()]
+
+    end = time.monotonic() + 10
+    while left() and time.monotonic() < end:
+        time.sleep(0.05)
+    assert left() == []
+
+
 # --- item 4 and 21: SIGKILL at the swap, recovery on the next run -----------------------------------------------
 
 
