@@ -199,17 +199,23 @@ def test_the_lock_of_a_killed_process_is_not_stale(tmp_path, short_run):
     assert (out / "summary.json").is_file() and hidden(tmp_path) == []
 
 
-@pytest.mark.parametrize("point", ["publish.locked", "publish.assembled"])
-def test_sigterm_is_handled_like_ctrl_c_the_old_run_kept_nothing_left(tmp_path, point):
-    """SIGTERM (a job scheduler, `kill`) of `blfrun simulate` while it publishes, with its report's figure workers
-    running: exit 130 with one line, the previous run as it was, no temporary folder and no worker left."""
+def published_a_then_b(tmp_path: Path) -> tuple[Path, Path, Path, dict[str, bytes]]:
+    """A run of scenario a published in ``tmp_path/run``, and a scenario b (another σ) to publish over it: the run
+    folder, a, b and the snapshot of a's folder."""
     out = tmp_path / "run"
     a = scenario(tmp_path)
     b_dir = tmp_path / "b"
     b_dir.mkdir()
     b = scenario(b_dir, text="[controller]\nsigma = 0.05\n")
     assert cli("simulate", str(a), "--out", str(out), "--no-report").returncode == 0
-    old = snapshot(out)
+    return out, a, b, snapshot(out)
+
+
+@pytest.mark.parametrize("point", ["publish.locked", "publish.assembled"])
+def test_sigterm_is_handled_like_ctrl_c_the_old_run_kept_nothing_left(tmp_path, point):
+    """SIGTERM (a job scheduler, `kill`) of `blfrun simulate` while it publishes, with its report's figure workers
+    running: exit 130 with one line, the previous run as it was, no temporary folder and no worker left."""
+    out, a, b, old = published_a_then_b(tmp_path)
     proc = start("simulate", str(b), "--out", str(out), "--force",
                  env={io.FAULT_ENV: f"{point}:60", "BLFRUN_REPORT_WORKERS": "2"})  # fmt: skip
     wait_for(proc, f"fault point {point}")
@@ -237,13 +243,7 @@ def test_sigterm_is_handled_like_ctrl_c_the_old_run_kept_nothing_left(tmp_path, 
     [("swap.exchanged", {}), ("swap.moved-aside", {io.NO_EXCHANGE_ENV: "1"}), ("publish.assembled", {})],
 )
 def test_sigkill_during_the_swap_loses_nothing_and_the_next_run_recovers(tmp_path, point, env):
-    out = tmp_path / "run"
-    a = scenario(tmp_path)
-    b_dir = tmp_path / "b"
-    b_dir.mkdir()
-    b = scenario(b_dir, text="[controller]\nsigma = 0.05\n")
-    assert cli("simulate", str(a), "--out", str(out), "--no-report").returncode == 0
-    old = snapshot(out)
+    out, a, b, old = published_a_then_b(tmp_path)
     proc = start("simulate", str(b), "--out", str(out), "--no-report", "--force",
                  env={io.FAULT_ENV: f"{point}:60", **env})  # fmt: skip
     wait_for(proc, f"fault point {point}")
