@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shlex
 import subprocess
 import sys
 import time
@@ -110,8 +111,11 @@ def test_help_is_fast():
 
 
 def test_shell_completion_script_and_completions(tmp_path):
-    r = blfrun("--show-completion", "bash")
-    assert r.returncode == 0 and "_blfrun_completion" in r.stdout and "complete " in r.stdout
+    # typer detects the shell from the process's ancestors (the argument is not used): run it from a bash, as a user
+    # does, so the test does not depend on what started pytest (a detached job has no shell above it)
+    r = subprocess.run(["bash", "-c", f"{shlex.quote(sys.executable)} -m blfrun.cli --show-completion bash; exit $?"],
+                       capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 0 and "_blfrun_completion" in r.stdout and "complete " in r.stdout, r.stderr
     assert "--install-completion" in blfrun("--help").stdout
 
     def complete(line: str, cwd: Path) -> list[str]:

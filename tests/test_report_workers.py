@@ -121,7 +121,7 @@ def test_a_stuck_worker_is_given_up_on(run, tmp_path, two, monkeypatch, stuck):
     monkeypatch.setenv("BLFRUN_REPORT_WORKERS", "1")
     render_report(serial)
     monkeypatch.setenv("BLFRUN_REPORT_WORKERS", "2")
-    monkeypatch.setattr(workers, "REPLY_TIMEOUT_S", 3.0)
+    monkeypatch.setattr(workers, "REPLY_TIMEOUT_S", 1.5)
     start_workers()
     (seed,) = _pids()
     end = time.monotonic() + 60
@@ -166,8 +166,11 @@ def test_workers_end_when_their_parent_dies(tmp_path):
         from blfrun.report.figures import start_workers
         start_workers()
         (seed,) = [w.process.pid for w in workers._STARTED if w.process is not None]
-        time.sleep(4.0)  # warm by now: the seed has forked its copy
-        copies = subprocess.run(["pgrep", "-P", str(seed)], capture_output=True, text=True).stdout.split()
+        end = time.monotonic() + 60
+        copies = []
+        while not copies and time.monotonic() < end:  # warm: the seed forks its copy
+            time.sleep(0.05)
+            copies = subprocess.run(["pgrep", "-P", str(seed)], capture_output=True, text=True).stdout.split()
         print(seed, *copies, flush=True)
         os.kill(os.getpid(), 9)
         """
