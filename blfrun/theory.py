@@ -736,7 +736,8 @@ def box_survey(setup: Setup, grid: int | None = None, refine: bool = True) -> Bo
         condition_max=float(np.max(sv[:, 0] / sv[:, -1])),
     )
     if refine:
-        step = 2.0 * np.asarray(k_c, dtype=float) / max(m - 1, 1)  # one grid cell
+        half = np.asarray(k_c, dtype=float)
+        step = 2.0 * half / max(m - 1, 1)  # one grid cell
 
         def value(which: str, sign: float) -> Callable[[np.ndarray, np.ndarray], tuple[float, np.ndarray]]:
             def f(x: np.ndarray, q_near: np.ndarray) -> tuple[float, np.ndarray]:
@@ -750,10 +751,10 @@ def box_survey(setup: Setup, grid: int | None = None, refine: bool = True) -> Bo
 
             return f
 
-        v, xv = compass_search(value("lam", 1.0), x_lam, Qok[j_lam], np.asarray(k_c, dtype=float), step)
+        v, xv = compass_search(value("lam", 1.0), x_lam, Qok[j_lam], half, step)
         if np.isfinite(v) and v > best_lam:
             best_lam, x_lam = v, xv
-        v, xv = compass_search(value("sv", -1.0), x_sv, Qok[j_sv], np.asarray(k_c, dtype=float), step)
+        v, xv = compass_search(value("sv", -1.0), x_sv, Qok[j_sv], half, step)
         if np.isfinite(v) and -v < best_sv:
             best_sv, x_sv = -v, xv
     out.update(

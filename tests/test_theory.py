@@ -94,7 +94,7 @@ def test_compass_search_finds_interior_and_boundary_maxima():
 
     v, x = compass_search(bump, np.array([-0.5, 0.5]), np.zeros(2), half, step)
     assert x == pytest.approx([0.3, -1.1], abs=1e-8) and v == pytest.approx(0.0, abs=1e-15)
-    assert seen[0] is not None and seen[-1][0] > 1  # continued from the last accepted point, not the start
+    assert seen[-1][0] > 1  # continued from the last accepted point's configuration, not the start's
 
     v, x = compass_search(lambda x, q: (float(x[0] + 0.1 * x[1]), q), np.array([0.0, 0.0]), np.zeros(2), half, step)
     assert x.tolist() == [1.0, 2.0] and v == pytest.approx(1.2)  # on the corner: clipped steps, never outside

@@ -849,7 +849,8 @@ def start_workers(n: int | None = None) -> int:
     """
     from blfrun.report import workers as figure_workers
 
-    return figure_workers.start(min(n or default_workers(), default_workers()), _drawing())
+    most = default_workers()
+    return figure_workers.start(min(n or most, most), _drawing())
 
 
 def stop_workers() -> None:
