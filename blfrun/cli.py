@@ -20,7 +20,6 @@ import difflib
 import functools
 import json
 import os
-import signal
 import sys
 import threading
 from collections.abc import Callable
@@ -107,27 +106,28 @@ def _main(
 def _interruptible(fn: Callable[..., Any], message: str = "nothing was written for the unfinished work"):
     """Ctrl-C inside a command: say so on stderr and exit 130 (typer would exit 130 silently). SIGTERM is handled
     the same way (what a job scheduler or ``kill`` sends): the unfinished work is cleaned up, not left to the next
-    run's recovery (`blfrun sweep` did so already; docs/outputs.md)."""
+    run's recovery (docs/outputs.md). An interrupt that something swallowed still ends the command with 130
+    (:mod:`blfrun.interrupts`)."""
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        previous = None
-        if threading.current_thread() is threading.main_thread():
-            previous = signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
-        try:
-            return fn(*args, **kwargs)
-        except KeyboardInterrupt:
-            typer.echo(f"interrupted: {message}", err=True)
-            raise typer.Exit(130) from None
-        finally:
-            if previous is not None:
-                signal.signal(signal.SIGTERM, previous)
+        from blfrun import interrupts
+
+        with interrupts.handling():
+            try:
+                try:
+                    result = fn(*args, **kwargs)
+                except typer.Exit as e:
+                    if e.exit_code != 130:  # (130: the command said it was interrupted)
+                        interrupts.raise_if_pending()
+                    raise
+                interrupts.raise_if_pending()
+                return result
+            except KeyboardInterrupt:
+                typer.echo(f"interrupted: {message}", err=True)
+                raise typer.Exit(130) from None
 
     return wrapper
-
-
-def _sigterm_as_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt(f"signal {signum}")
 
 
 # --- parameters shared by the commands ---------------------------------------------------------------------------

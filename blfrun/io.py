@@ -28,6 +28,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+from blfrun import interrupts
 from blfrun.errors import BlfrunError
 
 __all__ = [
@@ -299,6 +300,7 @@ def replace_folder(new: Path, target: Path) -> None:
     renamed to ``.<name>.old-<hex8>`` first and renamed back if the second rename fails. Leftovers of a process
     killed in between are handled by :func:`recover_folder`. Call with the :class:`FolderLock` held.
     """
+    interrupts.raise_if_pending()  # an interrupted command publishes nothing (blfrun.interrupts)
     new, target = Path(new), Path(target)
     if not os.path.lexists(target):
         os.rename(new, target)

@@ -35,6 +35,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import IO, TYPE_CHECKING, Any
 
+from blfrun import interrupts
 from blfrun.errors import BlfrunError
 from blfrun.io import fault_point
 from blfrun.scenario import Scenario
@@ -836,6 +837,7 @@ def run_tasks(
                         )
                 if progress is not None:
                     progress.tick()
+                interrupts.raise_if_pending()  # a Ctrl-C that something swallowed still stops the loop
         except KeyboardInterrupt:
             out.interrupted = True
             executor.stop()

@@ -10,17 +10,14 @@ handled like Ctrl-C (finished runs kept, ``interrupted`` set); a report not rewr
 
 from __future__ import annotations
 
-import contextlib
 import json
-import signal
 import sys
-import threading
-from collections.abc import Iterator
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
+from blfrun import interrupts
 from blfrun.errors import BlfrunError
 from blfrun.io import FolderLock, atomic_write_text, fault_point, resolve_link, safe_name
 from blfrun.sweep.executors import (
@@ -157,23 +154,6 @@ def plan(
     return runs, keys
 
 
-@contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM raises KeyboardInterrupt in the main thread while the sweep runs (it is handled like Ctrl-C)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt(f"signal {signum}")
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
 def _mark_stale_report(out: Path) -> bool:
     """Put a banner at the top of an earlier ``report.html`` that no longer describes ``results.csv``."""
     report = out / "report.html"
@@ -257,7 +237,7 @@ def run_sweep(
     _guard(out, sweep, force)
     ex = make_executor(executor, workers, address, dask_processes)  # fails early on a missing Dask, bad workers
     store = ResultStore(out)
-    with _sigterm_as_interrupt(), ex:
+    with interrupts.handling(), ex:
         runs, keys, valid = _validate(sweep, store, ex, (stream or sys.stderr) if progress else None)
         out.parent.mkdir(parents=True, exist_ok=True)
         with FolderLock(out, "used by a sweep"):

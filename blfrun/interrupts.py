@@ -1,0 +1,66 @@
+"""Ctrl-C and SIGTERM that cannot be lost: while :func:`handling` is active, either signal raises
+``KeyboardInterrupt`` in the main thread *and* is remembered.
+
+The memory is what makes an interruption stick. Code blfrun calls may swallow a ``KeyboardInterrupt``:
+pydantic-core turns one raised inside a serializer callback (the barrier discriminator of ``model_dump``) into a
+warning and carries on. :func:`raise_if_pending` raises it again; the points that make work visible call it (the
+folder swap of :func:`blfrun.io.replace_folder`, the sweep's loop, the end of every command), so an interrupted
+command neither publishes nor reports success. Outside :func:`handling` (library use) nothing is remembered and
+:func:`raise_if_pending` does nothing.
+
+A SIGINT that the process inherited as ignored (``nohup``, a background job of a non-interactive shell) stays
+ignored, and so does an ignored SIGTERM.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+from collections.abc import Iterator
+from typing import Any
+
+__all__ = ["handling", "pending", "raise_if_pending"]
+
+_pending: list[int] = []  # the signals received while handling (a list: no `global` rebinding in the handler)
+
+
+def _handler(signum: int, frame: Any) -> None:
+    _pending.append(signum)
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def pending() -> int | None:
+    """The first signal received under :func:`handling` and not yet cleared, or None."""
+    return _pending[0] if _pending else None
+
+
+def raise_if_pending() -> None:
+    """Raise ``KeyboardInterrupt`` when a signal was received under :func:`handling` (swallowed or not)."""
+    if _pending:
+        raise KeyboardInterrupt(f"signal {_pending[0]} (received earlier)")
+
+
+@contextlib.contextmanager
+def handling() -> Iterator[None]:
+    """SIGINT and SIGTERM raise ``KeyboardInterrupt`` and are remembered for the block (main thread only: a
+    signal handler can only be set there; elsewhere the block runs unchanged). The previous handlers and the
+    memory are restored on exit, so blocks nest and a command started again starts clean."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    saved = list(_pending)
+    _pending.clear()
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        current = signal.getsignal(sig)
+        # SIGINT: only Python's own handler is replaced (SIG_IGN or an embedding application's stays)
+        if current is _handler or (current is signal.default_int_handler if sig == signal.SIGINT
+                                   else current is not signal.SIG_IGN):  # fmt: skip
+            previous[sig] = signal.signal(sig, _handler)
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        _pending[:] = saved

@@ -1,0 +1,130 @@
+"""blfrun.interrupts and blfrun.console: a Ctrl-C or SIGTERM is never lost, whoever swallows the exception and
+whenever it lands, with real signals sent to real processes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pytest
+from helpers import ROOT
+
+from blfrun import interrupts
+
+
+def _python(code: str, cwd, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code), *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+
+
+def test_a_signal_under_handling_raises_and_is_remembered_after_being_swallowed():
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with interrupts.handling():
+            try:
+                os.kill(os.getpid(), sig)  # (the handler runs at the next bytecode)
+                for _ in range(1000):
+                    pass
+            except KeyboardInterrupt:
+                pass  # swallowed, as pydantic-core does
+            assert interrupts.pending() == sig
+            with pytest.raises(KeyboardInterrupt):
+                interrupts.raise_if_pending()
+        assert interrupts.pending() is None  # a new block starts clean
+        interrupts.raise_if_pending()  # outside handling: nothing
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
+def test_an_ignored_sigint_stays_ignored():
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with interrupts.handling():
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            os.kill(os.getpid(), signal.SIGINT)  # ignored: no exception, nothing remembered
+            assert interrupts.pending() is None
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+# A real SIGINT sent to the process from inside pydantic's serializer callback (the barrier discriminator, called
+# by every model_dump of a scenario when a barrier plugin is installed): pydantic-core turns the KeyboardInterrupt
+# into a warning and returns, and before blfrun.interrupts the command went on and published the run (exit 0).
+_SWALLOWED = """
+import os, signal, sys
+import blfrun.scenario as S
+CALLER, ARGS = sys.argv[1], sys.argv[2:]
+if not S.BARRIER_PLUGINS:
+    sys.exit(77)
+class Arming(tuple):  # BUILTIN_BARRIERS, read by the discriminator; sends SIGINT in the chosen caller's dump
+    done = False
+    def __contains__(self, item):
+        f = sys._getframe(1)
+        if (not Arming.done and f.f_back.f_code.co_name == "model_dump"
+                and f.f_back.f_back.f_back.f_code.co_name == CALLER):
+            Arming.done = True
+            os.kill(os.getpid(), signal.SIGINT)
+        return tuple.__contains__(self, item)
+S.BUILTIN_BARRIERS = Arming(S.BUILTIN_BARRIERS)
+from blfrun.cli import main
+sys.argv = ["blfrun", *ARGS]
+main()
+"""
+
+
+@pytest.mark.parametrize("caller", ["scenario_hash", "write_run"])
+def test_a_ctrl_c_swallowed_by_pydantic_still_exits_130_and_publishes_nothing(tmp_path, caller):
+    out = tmp_path / "run"
+    p = _python(_SWALLOWED, ROOT, caller, "simulate", "scenarios/paper.toml", "--out", str(out), "--no-report")
+    if p.returncode == 77:
+        pytest.skip("no barrier plugin installed (examples/plugin): no callable discriminator")
+    assert p.returncode == 130, p.stderr
+    assert "interrupted" in p.stderr and "Traceback" not in p.stderr
+    assert not out.exists()
+    assert [q.name for q in tmp_path.iterdir()] == []  # no temporary folder or lock left
+
+
+def test_a_ctrl_c_swallowed_while_a_sweep_validates_stops_the_sweep_with_130(tmp_path):
+    out = tmp_path / "sweep"
+    p = _python(_SWALLOWED, ROOT, "scenario_hash", "sweep", "scenarios/paper.toml", "--grid",
+                "controller.sigma=0.0,0.01,0.02,0.03,0.04,0.05,0.06,0.07", "--set", "simulation.duration=30",
+                "--out", str(out), "--no-report", "--executor", "serial")  # fmt: skip
+    if p.returncode == 77:
+        pytest.skip("no barrier plugin installed (examples/plugin): no callable discriminator")
+    assert p.returncode == 130, p.stderr
+    assert "interrupted: the finished runs are kept" in p.stderr and "Traceback" not in p.stderr
+    assert "8 executed" not in p.stdout  # stopped, not run to the end
+
+
+# A signal while the command line is still importing typer: the console script's own handling.
+_EARLY = """
+import importlib.abc, os, signal, sys
+SIG = getattr(signal, sys.argv[1])
+class Signalling(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name == "typer":
+            sys.meta_path.remove(self)
+            os.kill(os.getpid(), SIG)
+        return None
+sys.meta_path.insert(0, Signalling())
+sys.argv = ["blfrun", "--help"]
+from blfrun.console import entry
+entry()
+"""
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_signal_while_the_command_line_loads_is_exit_130_without_a_traceback(tmp_path, sig):
+    p = _python(_EARLY, tmp_path, sig)
+    assert p.returncode == 130, (p.returncode, p.stderr)
+    assert p.stderr.strip() == "interrupted"
+    assert "Usage" not in p.stdout  # stopped before the help was printed
+
+
+def test_the_console_script_is_blfrun_console_entry():
+    from importlib.metadata import entry_points
+
+    (ep,) = [e for e in entry_points(group="console_scripts") if e.name == "blfrun"]
+    assert ep.value == "blfrun.console:entry"
