@@ -208,7 +208,7 @@ def publish_run(
             if report:
                 from blfrun.report import render_report
 
-                render_report(tmp, animation=animation, figure_formats=figure_formats)
+                render_report(tmp, animation=animation, figure_formats=figure_formats, series=run.series)
             entries = sorted(p.name for p in tmp.iterdir()) + [MANIFEST]
             atomic_write_json(tmp / MANIFEST, {"format": 1, "entries": entries,
                                                "scenario_hash": scenario_hash(run.scenario)})  # fmt: skip

@@ -3,7 +3,9 @@
 The time series are read as arrays through :meth:`Run.signal` (:class:`TimeSeries`: ``run.signal("z")`` is the
 (N, n) array of z at the output samples, ``run.signal("z", steps=True)`` the samples and the accepted integration
 steps merged in time order, computed once); the DataFrames ``run.data`` / ``run.steps`` are the export format
-(timeseries.csv, steps.csv, :meth:`Run.to_pandas`).
+(timeseries.csv, steps.csv, :meth:`Run.to_pandas`). A run just simulated holds its series as one matrix and makes
+the DataFrames only when they are read; its CSVs are written from the arrays (so ``blfrun simulate`` never
+imports pandas, ~0.3 s).
 
 A run folder holds its two series as CSV (the default: readable anywhere) or as parquet (``series_format =
 "parquet"``, with pyarrow installed: smaller and faster to read, bit-exact floats like the CSV). The name says
@@ -40,7 +42,7 @@ if TYPE_CHECKING:
 
 __all__ = ["Run", "TimeSeries", "signals_frame", "write_run", "read_run", "SERIES", "STATUSES", "provenance",
            "SERIES_FORMATS", "SERIES_STEMS", "signals_matrix", "matrix_frame", "check_series_format", "series_file",
-           "read_series"]  # fmt: skip
+           "read_series", "read_summary", "series_frames"]  # fmt: skip
 
 _FIGURES, _NOTEBOOK = "blfrun.report.figures", "blfrun.report.notebook"  # see Run.plot
 
@@ -62,8 +64,24 @@ class TimeSeries:
         """``unordered`` and ``order``, when the caller has them (a run just simulated): the samples then the steps,
         every column (the matrix the two frames are blocks of), and the permutation :attr:`order` that puts its
         rows in time order."""
-        self.data, self.steps = data, steps
-        self.columns: list[str] = list(data.columns)
+        self._frames: list[pd.DataFrame | None] = [data, steps]
+        self._setup(list(data.columns), data.to_numpy(float), unordered, order)
+
+    @classmethod
+    def of_matrix(cls, unordered: np.ndarray, m: int, columns: tuple[str, ...], order: np.ndarray) -> TimeSeries:
+        """The series of a run just simulated: ``unordered`` holds the ``m`` samples then the steps (every column
+        of ``columns``), ``order`` puts its rows in time order. The frames :attr:`data` and :attr:`steps` are
+        made when first read (blocks of the matrix, not copies), so a command that only writes and checks a run
+        never imports pandas."""
+        self = cls.__new__(cls)
+        self._frames = [None, None]
+        self._setup(list(columns), unordered[:m], unordered, order)
+        self._steps = unordered[m:]
+        return self
+
+    def _setup(self, columns: list[str], samples: np.ndarray, unordered: np.ndarray | None,
+               order: np.ndarray | None) -> None:  # fmt: skip
+        self.columns: list[str] = columns
         self._index = {c: j for j, c in enumerate(self.columns)}
         stems: dict[str, list[tuple[int, int]]] = {}  # stem → its columns stem_1 … stem_n, in axis order
         for c, j in self._index.items():
@@ -71,13 +89,36 @@ class TimeSeries:
             if stem and axis.isdigit():
                 stems.setdefault(stem, []).append((int(axis), j))
         self._stems = {k: [j for _, j in sorted(v)] for k, v in stems.items()}
-        self._samples = data.to_numpy(float)
+        self._samples = samples
         self._merged: np.ndarray | None = None
         self._unordered: np.ndarray | None = unordered
         self._rank: np.ndarray | None = None
         self._steps: np.ndarray | None = None
         self._order: np.ndarray | None = order
         self._cache: dict[tuple[str, bool], np.ndarray] = {}
+
+    @property
+    def data(self) -> pd.DataFrame:
+        """The output samples as a DataFrame (the export format)."""
+        if self._frames[0] is None:
+            self._frames[0] = matrix_frame(self._samples, tuple(self.columns))
+        return self._frames[0]
+
+    @property
+    def steps(self) -> pd.DataFrame:
+        """The accepted integration steps as a DataFrame."""
+        if self._frames[1] is None:
+            self._frames[1] = matrix_frame(self._step_array(), tuple(self.columns))
+        return self._frames[1]
+
+    @property
+    def n_samples(self) -> int:
+        """Number of output samples (rows of :attr:`data`)."""
+        return len(self._samples)
+
+    def blocks(self) -> tuple[np.ndarray, np.ndarray]:
+        """The samples and the steps as arrays, (N, C) and (N_steps, C), columns as :attr:`columns`."""
+        return self._samples, self._step_array()
 
     def _columns(self, name: str) -> list[int]:
         if name in self._index:
@@ -262,6 +303,30 @@ def provenance(scenario: Scenario) -> dict[str, Any]:
     }
 
 
+def series_frames(cls: type, series: str) -> type:
+    """Make the fields ``data`` and ``steps`` of the dataclass ``cls`` the frames of its :class:`TimeSeries`
+    attribute ``series``: read from it when it is set (a run just simulated makes its frames only when they are
+    first read, :meth:`TimeSeries.of_matrix`), else the frames given; assigning a frame keeps it and drops the
+    series, which is then rebuilt from the frames."""
+
+    def frame(i: int, name: str) -> property:
+        def get(self: Any) -> pd.DataFrame:
+            ts = self.__dict__.get(series)
+            return (ts.data, ts.steps)[i] if ts is not None else self.__dict__["_frames"][i]
+
+        def put(self: Any, value: pd.DataFrame | None) -> None:
+            ts = self.__dict__.get(series)
+            frames = [ts.data, ts.steps] if ts is not None else self.__dict__.get("_frames", [None, None])
+            frames[i] = value
+            self.__dict__["_frames"] = frames
+            self.__dict__[series] = None
+
+        return property(get, put, doc=f"The {name} as a DataFrame (the export format).")
+
+    cls.data, cls.steps = frame(0, "output samples"), frame(1, "accepted integration steps")
+    return cls
+
+
 @dataclass
 class Run:
     """Result of one simulation.
@@ -317,11 +382,10 @@ class Run:
 
     @property
     def series(self) -> TimeSeries:
-        """The time series as arrays (rebuilt if ``data`` or ``steps`` was replaced)."""
-        s = self._series
-        if s is None or s.data is not self.data or s.steps is not self.steps:
-            s = self._series = TimeSeries(self.data, self.steps)
-        return s
+        """The time series as arrays (rebuilt when ``data`` or ``steps`` is assigned)."""
+        if self._series is None:
+            self._series = TimeSeries(*self.__dict__["_frames"])
+        return self._series
 
     def signal(self, name: str, steps: bool = False) -> np.ndarray:
         """A signal as an array: (N, n) per axis (``"z"``, ``"tau"``), (N,) scalar (``"t"``, ``"V_2"``).
@@ -383,6 +447,9 @@ class Run:
 
 SERIES_FORMATS: tuple[str, ...] = ("csv", "parquet")  # the first is the default
 SERIES_STEMS: tuple[str, ...] = ("timeseries", "steps")  # the two series files of a run folder, without suffix
+
+
+series_frames(Run, "_series")
 
 
 def check_series_format(series_format: str) -> str:
@@ -468,13 +535,21 @@ def _csv_bytes(df: pd.DataFrame) -> bytes:
     import pandas as pd
 
     labels = list(df.columns)
-    plain = (type(df.columns) is pd.Index and len(labels) >= 2 and df.columns.is_unique
-             and all(type(c) is str and c and "\r" not in c for c in labels))  # fmt: skip
-    if not plain or not all(dt == np.float64 for dt in df.dtypes):
+    if type(df.columns) is not pd.Index or not _plain_labels(labels) or not all(dt == np.float64 for dt in df.dtypes):
         return df.to_csv(index=False).encode()
+    return _matrix_csv_bytes(labels, [df[name].to_numpy() for name in df.columns], len(df))
+
+
+def _plain_labels(labels: list) -> bool:
+    """Two or more distinct non-empty strings: the headers :func:`_matrix_csv_bytes` writes as pandas does."""
+    return (len(labels) >= 2 and len(set(labels)) == len(labels)
+            and all(type(c) is str and c and "\r" not in c for c in labels))  # fmt: skip
+
+
+def _matrix_csv_bytes(labels: list[str], columns: list[np.ndarray], rows: int) -> bytes:
+    """The CSV of float64 ``columns`` under plain ``labels`` as ``DataFrame.to_csv(index=False)`` writes it."""
     cols = []
-    for name in df.columns:
-        a = df[name].to_numpy()
+    for a in columns:
         text = list(map(float.__repr__, a.tolist()))
         nan = np.isnan(a)
         if nan.any():
@@ -484,7 +559,16 @@ def _csv_bytes(df: pd.DataFrame) -> bytes:
     eol = os.linesep
     header = ",".join(_csv_field(c) for c in labels)
     body = eol.join(map(",".join, zip(*cols, strict=True)))
-    return (header + eol + (body + eol if len(df) else "")).encode()
+    return (header + eol + (body + eol if rows else "")).encode()
+
+
+def _series_files(run: Run, series_format: str) -> list[bytes]:
+    """The bytes of the two series files: a just-simulated run's CSVs from its arrays (no frames made)."""
+    ts = run.__dict__.get("_series")
+    if (series_format == "csv" and ts is not None and not any(f is not None for f in ts._frames)
+            and _plain_labels(ts.columns)):
+        return [_matrix_csv_bytes(ts.columns, list(block.T), len(block)) for block in ts.blocks()]
+    return [_series_bytes(df, series_format) for df in (run.data, run.steps)]
 
 
 def _csv_field(text: str) -> str:
@@ -519,8 +603,8 @@ def write_run(run: Run, out_dir: Path, series_format: str = "csv") -> Path:
     check_series_format(series_format)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    for stem, df in zip(SERIES_STEMS, (run.data, run.steps), strict=True):
-        atomic_write_bytes(out_dir / f"{stem}.{series_format}", _series_bytes(df, series_format))
+    for stem, raw in zip(SERIES_STEMS, _series_files(run, series_format), strict=True):
+        atomic_write_bytes(out_dir / f"{stem}.{series_format}", raw)
         for other in SERIES_FORMATS:  # a stale series of the other format would be read instead
             if other != series_format:
                 (out_dir / f"{stem}.{other}").unlink(missing_ok=True)
@@ -528,6 +612,20 @@ def write_run(run: Run, out_dir: Path, series_format: str = "csv") -> Path:
     atomic_write_text(out_dir / "scenario.toml", scenario_to_toml(run.scenario, out_dir))
     atomic_write_json(out_dir / "summary.json", run.summary())
     return out_dir
+
+
+def read_summary(run_dir: Path) -> dict:
+    """The content of a run folder's ``summary.json``.
+
+    Raises
+    ------
+    FileNotFoundError
+        If the folder holds no complete run.
+    """
+    summary_path = Path(run_dir) / "summary.json"
+    if not summary_path.is_file():
+        raise FileNotFoundError(f"{run_dir} holds no summary.json (not a run folder, or an unfinished run)")
+    return json.loads(summary_path.read_text())
 
 
 def read_run(run_dir: Path) -> tuple[dict, pd.DataFrame, pd.DataFrame]:
@@ -541,10 +639,7 @@ def read_run(run_dir: Path) -> tuple[dict, pd.DataFrame, pd.DataFrame]:
         Parquet series without pyarrow installed.
     """
     run_dir = Path(run_dir)
-    summary_path = run_dir / "summary.json"
-    if not summary_path.is_file():
-        raise FileNotFoundError(f"{run_dir} holds no summary.json (not a run folder, or an unfinished run)")
-    summary = json.loads(summary_path.read_text())
+    summary = read_summary(run_dir)
     data = read_series(series_file(run_dir, "timeseries"))
     steps_path = series_file(run_dir, "steps")
     steps = read_series(steps_path) if steps_path.is_file() else data.iloc[:0]

@@ -23,7 +23,7 @@ from blfrun.engines.compiled import evaluates, outputs, start_code
 from blfrun.integrate import STATUS_MAX_STEPS, STATUS_OK, STATUS_STEP_UNDERFLOW, STATUS_STOPPED
 from blfrun.metrics import compute_metrics
 from blfrun.modes import BarrierMode
-from blfrun.run import Run, TimeSeries, matrix_frame, provenance, signals_matrix
+from blfrun.run import Run, TimeSeries, provenance, signals_matrix
 from blfrun.scenario import Scenario
 from blfrun.statuses import RunStatus
 
@@ -239,8 +239,7 @@ def run_from_raw(
         status, message, event = classify(setup, raw)
         unordered, order, columns = _series(setup, raw, engine)
         m = len(raw.t)
-        samples = unordered[:m]  # views: the frames are blocks of the one matrix
-        data, steps = matrix_frame(samples, columns), matrix_frame(unordered[m:], columns)
+        samples = unordered[:m]  # views: the samples and the steps are blocks of the one matrix
         metrics = compute_metrics(stem_views(unordered, columns), setup.loop.params.k_c,
                                   stem_views(samples[m - 1], columns))  # fmt: skip
     compiled = compile_time_s + jit.seconds
@@ -255,8 +254,8 @@ def run_from_raw(
         from blfrun.engines.compiled import COMPILED
 
         solver["engine_note"] = f"auto fell back to the reference engine: {COMPILED.supports(setup)}"
-    run = Run(s, status, message, event, data, steps, metrics, solver, provenance(s), setup=setup)
-    run._series = TimeSeries(data, steps, unordered, order)  # the matrix and the order are already at hand
+    run = Run(s, status, message, event, None, None, metrics, solver, provenance(s), setup=setup)
+    run._series = TimeSeries.of_matrix(unordered, m, columns, order)  # the frames are made when first read
     if s.departures.active:
         from blfrun.departures_report import run_report
 

@@ -1,4 +1,5 @@
-"""blfrun/run.py: the CSV writer of a run's series writes what pandas' ``to_csv`` writes, byte for byte."""
+"""blfrun/run.py: the CSV writer of a run's series writes what pandas' ``to_csv`` writes, byte for byte; a simulated
+run's series are one matrix, its DataFrames made when read."""
 
 from __future__ import annotations
 
@@ -67,3 +68,59 @@ def test_a_simulated_runs_series_merge_lazily_as_a_read_runs_do():
     np.testing.assert_array_equal(u, np.concatenate([run.data.to_numpy(), run.steps.to_numpy()]))
     np.testing.assert_array_equal(fresh.matrix()[rank], u)  # row r of unordered is row rank[r] of matrix
     assert np.all(np.diff(fresh.signal("t", steps=True)) >= 0)
+
+
+def test_a_simulated_runs_frames_are_made_when_read_and_its_files_equal_pandas_to_csv(tmp_path):
+    """A run just simulated keeps its series as one matrix: the DataFrames are made on first read (blocks of the
+    matrix), and write_run writes the CSVs from the arrays, the bytes pandas' to_csv writes for the frames."""
+    import blfrun
+    from blfrun.run import write_run
+
+    run = blfrun.simulate(make_scenario(simulation={"duration": 2.0}))
+    assert run.series._frames == [None, None]
+    write_run(run, tmp_path)
+    assert run.series._frames == [None, None]  # written from the arrays
+    assert (tmp_path / "timeseries.csv").read_bytes() == run.data.to_csv(index=False).encode()
+    assert (tmp_path / "steps.csv").read_bytes() == run.steps.to_csv(index=False).encode()
+    assert run.data is run.data and run.data.shape == (run.series.n_samples, len(run.series.columns))
+    np.testing.assert_array_equal(run.data.to_numpy(), run.series.blocks()[0])
+
+
+def test_assigning_a_frame_rebuilds_the_series_from_the_frames():
+    import blfrun
+
+    run = blfrun.simulate(make_scenario(simulation={"duration": 2.0}))
+    steps = run.steps
+    data = run.data.copy()
+    data["V_2"] = 7.0
+    run.data = data
+    assert run.data is data and run.steps is steps  # the other frame is kept
+    assert np.all(run.signal("V_2") == 7.0)  # the series reads the new frame
+    assert run.series._unordered is None
+
+
+def test_simulate_without_the_report_never_imports_pandas(tmp_path):
+    """The command line's parent process writes and checks a run from its arrays (pandas costs ~0.3 s to
+    import): an import of pandas there fails this test."""
+    import subprocess
+    import sys
+
+    from helpers import ROOT
+
+    code = """
+import importlib.abc, sys
+class NoPandas(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name == "pandas" or name.startswith("pandas."):
+            raise ImportError("pandas imported by the command")
+        return None
+sys.meta_path.insert(0, NoPandas())
+from blfrun.cli import main
+sys.argv = ["blfrun", "simulate", "scenarios/paper.toml", "--out", sys.argv[1], "--no-report",
+            "--set", "simulation.duration=3"]
+main()
+"""
+    p = subprocess.run([sys.executable, "-c", code, str(tmp_path / "run")], cwd=ROOT, capture_output=True,
+                       text=True, timeout=300)  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "run" / "timeseries.csv").is_file()

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from blfrun.io import json_default
-from blfrun.run import TimeSeries
+from blfrun.run import TimeSeries, series_frames
 from blfrun.statuses import CheckStage, CheckStatus, RunStatus
 
 if TYPE_CHECKING:
@@ -231,12 +231,12 @@ class RunView:
     def __post_init__(self) -> None:
         self.status = RunStatus(self.status)
         if self.series is None:
-            self.series = TimeSeries(self.data, self.steps)
+            self.series = TimeSeries(*self.__dict__["_frames"])
 
     @classmethod
     def from_run(cls, run: Run) -> RunView:
         """The view of a finished :class:`~blfrun.run.Run` (sharing its cached arrays)."""
-        return cls(run.scenario, run.status, run.message, run.event, run.data, run.steps, run.series)
+        return cls(run.scenario, run.status, run.message, run.event, None, None, run.series)
 
     @property
     def n(self) -> int:
@@ -246,7 +246,8 @@ class RunView:
     @property
     def t_end(self) -> float:
         """Last simulated time."""
-        return float(self.data["t"].iloc[-1]) if len(self.data) else 0.0
+        assert self.series is not None
+        return float(self.series.signal("t")[-1]) if self.series.n_samples else 0.0
 
     def signal(self, name: str) -> np.ndarray:
         """A signal over the samples and steps in time order: (N, n) per axis, (N,) scalar."""
@@ -270,6 +271,9 @@ class RunView:
             axis = ev.get("coordinate")
             return True, kind, ev.get("time"), None if axis is None else int(axis) - 1
         return False, None, None, None
+
+
+series_frames(RunView, "series")
 
 
 def argworst(a: np.ndarray, largest: bool = True) -> tuple[int, int | None]:

@@ -2,8 +2,9 @@
 
 :func:`render_report` draws everything from the *saved* folder (summary.json, timeseries.csv, steps.csv), so that
 ``blfrun simulate`` (which calls it on the folder it is assembling) and ``blfrun report RUN_DIR`` (which re-renders
-an existing folder) produce the same report. The checks shown are summary.json's; a folder written before checks
-existed gets them evaluated from its saved data (without modifying summary.json).
+an existing folder) produce the same report. (``blfrun simulate`` hands over the series it has just written
+instead of reading them back: the same values, bit for bit.) The checks shown are summary.json's; a folder
+written before checks existed gets them evaluated from its saved data (without modifying summary.json).
 
 :func:`rerender_report` (``blfrun report``) re-renders a published folder as publishing writes one: under the
 folder's :class:`~blfrun.io.FolderLock` (a concurrent ``blfrun simulate --out`` is refused, or refuses it), in a
@@ -17,6 +18,7 @@ import shutil
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from blfrun.io import (
     FolderLock,
@@ -26,6 +28,9 @@ from blfrun.io import (
     replace_folder,
     resolve_link,
 )
+
+if TYPE_CHECKING:
+    from blfrun.run import TimeSeries
 
 __all__ = ["render_report", "rerender_report", "REPORT_FILE", "FIGURES_DIR", "ANIMATION_FILE"]
 
@@ -47,7 +52,8 @@ def _robot_for(summary: dict, run_dir: Path):
         return None
 
 
-def render_report(run_dir: Path, animation: bool | None = None, *, figure_formats: Sequence[str] = ("png",)) -> Path:
+def render_report(run_dir: Path, animation: bool | None = None, *, figure_formats: Sequence[str] = ("png",),
+                  series: TimeSeries | None = None) -> Path:  # fmt: skip
     """Render the report of a run folder in place.
 
     Parameters
@@ -59,6 +65,10 @@ def render_report(run_dir: Path, animation: bool | None = None, *, figure_format
     figure_formats : sequence of str
         Formats of ``figures/*``: any of ``png``, ``svg``, ``pdf`` (the page shows PNG, else SVG, and links the
         others).
+    series : TimeSeries, optional
+        The folder's series already in memory (:func:`blfrun.publish.publish_run` passes the run it has just
+        written, whose files hold the same values, bit for bit): the figures are drawn from them instead of
+        reading the files back.
 
     Raises
     ------
@@ -70,13 +80,18 @@ def render_report(run_dir: Path, animation: bool | None = None, *, figure_format
     Path
         The report.html written.
     """
-    from blfrun.report.figures import check_formats, make_figures
+    from blfrun.report.figures import SeriesArrays, check_formats, draw_figures
     from blfrun.report.html import render_html
-    from blfrun.run import read_run
+    from blfrun.run import read_run, read_summary
 
     formats = check_formats(figure_formats)
     run_dir = Path(run_dir)
-    summary, data, steps = read_run(run_dir)
+    if series is None or animation or (run_dir / ANIMATION_FILE).is_file():
+        summary, data, steps = read_run(run_dir)
+        frames: tuple | SeriesArrays = (data, steps)
+    else:
+        summary = read_summary(run_dir)
+        frames = SeriesArrays(tuple(series.columns), *series.blocks())
     checks = summary.get("checks")
     if checks is None and "checks_error" in summary:
         checks = []
@@ -90,7 +105,7 @@ def render_report(run_dir: Path, animation: bool | None = None, *, figure_format
         animation = (run_dir / ANIMATION_FILE).is_file()
     tmp = Path(tempfile.mkdtemp(prefix=".report.", dir=run_dir))
     try:
-        figures = make_figures(summary, data, steps, tmp / FIGURES_DIR, formats)
+        figures = draw_figures(summary, frames, tmp / FIGURES_DIR, formats)
         anim = None
         if animation:
             from blfrun.report.animation import make_animation

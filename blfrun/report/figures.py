@@ -41,8 +41,8 @@ if TYPE_CHECKING:
     from blfrun.report.workers import Drawing
 
 __all__ = [
-    "FigureInfo", "FigureSpec", "FIGURES", "FORMATS", "RunData", "run_data", "plot", "make_figures",
-    "save_figure", "thin", "force_window", "STYLE", "DPI", "start_workers", "stop_workers", "warm",
+    "FigureInfo", "FigureSpec", "FIGURES", "FORMATS", "RunData", "run_data", "plot", "make_figures", "draw_figures",
+    "SeriesArrays", "save_figure", "thin", "force_window", "STYLE", "DPI", "start_workers", "stop_workers", "warm",
 ]  # fmt: skip
 
 DPI = 200
@@ -810,22 +810,53 @@ def make_figures(
         Processes drawing the figures (:mod:`blfrun.report.workers`: the ones ``blfrun simulate`` started
         while the run was computed, else forked here); default :func:`default_workers`.
     """
+    return draw_figures(summary, (data, steps), fig_dir, formats, workers)
+
+
+@dataclass(frozen=True)
+class SeriesArrays:
+    """A run's two series as arrays under their column names: what a run in memory hands the figure workers,
+    which make the DataFrames (the process that simulated the run then never imports pandas)."""
+
+    columns: tuple[str, ...]
+    samples: np.ndarray
+    steps: np.ndarray
+
+    def frames(self) -> tuple[pd.DataFrame, pd.DataFrame]:
+        """The samples and the steps as DataFrames (the frames a read of the run's folder gives)."""
+        from blfrun.run import matrix_frame
+
+        return matrix_frame(self.samples, self.columns), matrix_frame(self.steps, self.columns)
+
+
+def _frames(series: tuple[pd.DataFrame, pd.DataFrame] | SeriesArrays) -> tuple[pd.DataFrame, pd.DataFrame]:
+    return series.frames() if isinstance(series, SeriesArrays) else series
+
+
+def draw_figures(
+    summary: dict,
+    series: tuple[pd.DataFrame, pd.DataFrame] | SeriesArrays,
+    fig_dir: Path,
+    formats: Sequence[str] = ("png",),
+    workers: int | None = None,
+) -> list[FigureInfo]:
+    """:func:`make_figures` of a run's series given as its two frames or as :class:`SeriesArrays`."""
     formats = check_formats(formats)
     fig_dir = Path(fig_dir)
     fig_dir.mkdir(parents=True, exist_ok=True)
-    rd = RunData(summary, data, steps)
+    here = functools.cache(lambda: RunData(summary, *_frames(series)))  # for the figures drawn in this process
     workers = default_workers() if workers is None else max(1, int(workers))
     if workers > 1:
         from blfrun.report import workers as figure_workers
 
         done = figure_workers.draw_all(
-            _drawing(), list(FIGURES), (summary, data, steps), fig_dir, formats,
-            draw_here=lambda name: render_one(rd, name, fig_dir, formats), workers=workers,
+            _drawing(), list(FIGURES), (summary, series), fig_dir, formats,
+            draw_here=lambda name: render_one(here(), name, fig_dir, formats), workers=workers,
             cost=lambda name: _COST.get(name, 1),
         )  # fmt: skip
         out = [done[name] for name in FIGURES]
     else:
-        out = [render_one(rd, name, fig_dir, formats) for name in FIGURES]
+        out = [render_one(here(), name, fig_dir, formats) for name in FIGURES]
     return [f for f in out if f is not None]
 
 
@@ -837,7 +868,7 @@ def _drawing() -> Drawing:
     """What the figure workers do: warm up, read a run's data, draw a figure by name."""
     from blfrun.report.workers import Drawing
 
-    return Drawing(warm=warm, prepare=lambda data: RunData(*data), draw=render_one)
+    return Drawing(warm=warm, prepare=lambda job: RunData(job[0], *_frames(job[1])), draw=render_one)
 
 
 def start_workers(n: int | None = None) -> int:
