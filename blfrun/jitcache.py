@@ -5,6 +5,13 @@ controller block's functions of other modules (or compiles :func:`blfrun.integra
 machine code after those modules change. :func:`invalidate_stale_cache` drops the cache files of the given
 functions when the digest of the given sources changed since the last import.
 
+Numba's first compile or cache load in a process imports ``scipy.linalg`` only to find the BLAS of its
+``cython_blas`` module; that package's own import costs 0.15–0.3 s (scipy's array-API layer imports
+``numpy.f2py``). :func:`load_blas` loads the one extension module numba needs, under its own name, when this
+module is imported and ``scipy.linalg`` is not imported yet: numba then has the same BLAS, and the package is
+imported as usual by whoever asks for it (without the ``cython_blas`` attribute: reach it by import, as numba
+and Cython do).
+
 A cache file that is empty or truncated (a full disk, a killed compile, a copy gone wrong) would make numba fail
 while loading it, with an ``EOFError`` from deep inside its cache. :func:`scrub_corrupt_cache` runs once per
 process, when this module is first imported (before any cached function is called): it removes every index
@@ -15,14 +22,18 @@ of the same function, so numba compiles that function again and rewrites them.
 from __future__ import annotations
 
 import hashlib
+import importlib.machinery
+import importlib.util
 import inspect
 import pickle
+import sys
 from pathlib import Path
 from typing import Any
 
 import numba
 
-__all__ = ["invalidate_stale_cache", "scrub_corrupt_cache", "recompile", "BLOCK_JIT", "UNCACHED_BLOCK_JIT"]
+__all__ = ["invalidate_stale_cache", "scrub_corrupt_cache", "recompile", "load_blas", "BLOCK_JIT",
+           "UNCACHED_BLOCK_JIT"]
 
 #: numba options of the allocation-free functions of the controller and plant blocks. ``_nrt=False`` (numba's own
 #: flag for its allocation-free helpers): without it numba increments and decrements the reference count of every
@@ -128,3 +139,30 @@ def scrub_corrupt_cache() -> list[Path]:
 
 
 scrub_corrupt_cache()
+
+_BLAS = "scipy.linalg.cython_blas"
+
+
+def load_blas() -> bool:
+    """Load scipy's ``cython_blas`` extension module without importing ``scipy.linalg`` (see the module's
+    docstring); True when it is loaded now. Does nothing when either is imported already or numba has looked
+    for BLAS; on any failure numba imports ``scipy.linalg`` itself, as it would have."""
+    if _BLAS in sys.modules or "scipy.linalg" in sys.modules or "numba.np.arraymath" in sys.modules:
+        return False
+    try:
+        import scipy
+
+        folder = Path(scipy.__file__).parent / "linalg"
+        path = next(p for p in folder.glob("cython_blas.*") if p.suffix in (".so", ".pyd"))
+        loader = importlib.machinery.ExtensionFileLoader(_BLAS, str(path))
+        spec = importlib.util.spec_from_file_location(_BLAS, path, loader=loader)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[_BLAS] = module
+        loader.exec_module(module)
+    except Exception:  # noqa: BLE001 - numba's own import of scipy.linalg does it the usual way
+        sys.modules.pop(_BLAS, None)
+        return False
+    return True
+
+
+load_blas()

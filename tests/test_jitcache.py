@@ -55,3 +55,29 @@ def test_a_run_recovers_from_a_truncated_cache(tmp_path):
                            timeout=600)
     assert again.returncode == 0, again.stderr
     assert "interrupted" not in again.stderr
+
+
+def test_numba_finds_blas_without_importing_scipy_linalg():
+    """jitcache loads scipy's cython_blas alone (scipy.linalg's package costs 0.15-0.3 s to import): numba then
+    has BLAS, jitted linear algebra works, and scipy.linalg still imports and works when asked for."""
+    import subprocess
+    import sys
+
+    code = """
+import sys
+import numpy as np
+import blfrun.jitcache
+from numba import njit
+assert "scipy.linalg.cython_blas" in sys.modules and "scipy.linalg" not in sys.modules
+@njit(cache=False)
+def f(a, b):
+    return np.dot(a, b)
+assert (f(np.eye(3) * 2.0, np.ones(3)) == 2.0).all()
+import numba.np.arraymath
+assert numba.np.arraymath._HAVE_BLAS and "scipy.linalg" not in sys.modules
+import scipy.linalg
+assert (scipy.linalg.solve(2.0 * np.eye(2), np.ones(2)) == 0.5).all()
+print("ok")
+"""
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0 and p.stdout.strip() == "ok", p.stderr
