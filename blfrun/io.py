@@ -95,7 +95,10 @@ def json_default(obj: Any) -> Any:
 
 def json_text(data: Any, indent: int | None = 2) -> str:
     """``data`` as JSON; non-finite floats are written as null (JSON has no NaN). ``indent=None``: one line."""
-    return json.dumps(_finite(data), indent=indent, default=json_default, allow_nan=False)
+    try:  # the common case, without copying the data to replace what is not there
+        return json.dumps(data, indent=indent, default=json_default, allow_nan=False)
+    except ValueError:  # a NaN or an infinity somewhere
+        return json.dumps(_finite(data), indent=indent, default=json_default, allow_nan=False)
 
 
 def atomic_write_json(path: Path, data: Any) -> None:

@@ -164,7 +164,7 @@ def warm_up(task: Task) -> None:
         if task.checks:
             evaluate_checks(run)
         if task.series:
-            series_arrays(run.data)
+            series_arrays(run.series)
     except Exception:  # the real run reports it
         pass
 
@@ -200,7 +200,7 @@ def _finish(task: Task, run: Any, build_s: float) -> tuple[dict, Series | None]:
         "checks_evaluated": task.checks,
         "checks_error": checks_error,
     }
-    series = series_arrays(run.data) if task.series else None
+    series = series_arrays(run.series) if task.series else None
     record["wall_time_s"] = build_s + float(run.metrics.get("wall_time_s") or 0.0) + time.perf_counter() - t1
     if "compile_time_s" in run.metrics:  # the first runs of a worker: its JIT compilation, left out of wall_time_s
         record["compile_time_s"] = run.metrics["compile_time_s"]

@@ -38,6 +38,7 @@ import numpy as np
 
 from blfrun.config import MAX_INPUT_BYTES, check_input_file, read_input_bytes, read_input_text
 from blfrun.io import atomic_write_bytes, atomic_write_json, atomic_write_text, json_text
+from blfrun.run import TimeSeries
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -67,14 +68,20 @@ def run_key(scenario: Scenario) -> str:
 Series = dict[str, np.ndarray]  # a run's compact series: column name → float32 samples
 
 
-def series_arrays(data: pd.DataFrame) -> Series:
-    """The key signals of a run's time series, compact: float32, ≤ 500 samples + the last."""
-    cols = ["t"] + [c for c in data.columns if c.rsplit("_", 1)[0] in SERIES_COLUMNS] + ["V_2"]
-    cols = [c for c in cols if c in data.columns]
-    n = len(data)
+def series_arrays(data: pd.DataFrame | TimeSeries) -> Series:
+    """The key signals of a run's time series (its samples: a DataFrame, or the run's :class:`TimeSeries`, read
+    without making a frame), compact: float32, ≤ 500 samples + the last."""
+    if isinstance(data, TimeSeries):
+        columns, samples = list(data.columns), data.blocks()[0]
+    else:
+        columns, samples = list(data.columns), data.to_numpy(float)  # one block: a view
+    where = {c: j for j, c in enumerate(columns)}
+    cols = ["t"] + [c for c in columns if c.rsplit("_", 1)[0] in SERIES_COLUMNS] + ["V_2"]
+    cols = [c for c in cols if c in where]
+    n = len(samples)
     idx = np.unique(np.append(np.linspace(0, n - 1, min(n, SERIES_SAMPLES)).astype(int), n - 1)) if n else []
-    rows = data.to_numpy(float)[idx]  # one block: a view, then the kept rows only
-    return {c: rows[:, data.columns.get_loc(c)].astype(np.float32) for c in cols}
+    rows = samples[idx]  # the kept rows only
+    return {c: rows[:, where[c]].astype(np.float32) for c in cols}
 
 
 def series_bytes(series: Series) -> bytes:
