@@ -1,7 +1,8 @@
 """The sweep report: ``report.html`` with PNG figures, the checks grid, a map of x(0), and the worst runs.
 
 * ``figures/metrics_vs_<axis>.png`` — each summary metric against each swept parameter, one line per variant
-  of the other axes (a scatter for random axes); runs that stopped early are drawn with a cross.
+  of the other axes (a scatter for random axes, coloured by status); runs that stopped early are drawn with
+  a cross on the lines.
 * ``figures/checks_grid.png`` — pass/fail of the run status and of every check, per run (or, for large sweeps,
   the fraction passed per variant of the axes with few values).
 * ``figures/x0_map.png`` — when x(0) is swept (``initial.x[0]`` and ``initial.x[1]``): the box with every
@@ -286,8 +287,10 @@ def _plot_metrics_vs(
         fig.legend(list(handles.values()), list(handles.keys()), loc="lower center", ncols=3, fontsize=8,
                    frameon=False, title=", ".join(_short(c) for c in group_cols), title_fontsize=8,
                    borderaxespad=0.2)  # fmt: skip
-    fig.suptitle(f"{title}   (● run reached its horizon, × run stopped early: metrics up to the stop)", fontsize=11,
-                 y=1 - 0.12 / h)  # fmt: skip
+    # the scatter colours each run by its status (below): no crosses there
+    key = ("colour: the run's status; a run that stopped early has its metrics up to the stop" if scatter
+           else "● run reached its horizon, × run stopped early: metrics up to the stop")  # fmt: skip
+    fig.suptitle(f"{title}   ({key})", fontsize=11, y=1 - 0.12 / h)
     fig.savefig(path)
 
 
