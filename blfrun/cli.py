@@ -68,7 +68,7 @@ app = typer.Typer(
     rich_markup_mode=None,  # plain click-style help: flags without a type, metavars as declared
 )
 
-_state = {"debug": False}
+_state = {"debug": False, "interrupt_said": False}
 
 # typer 0.29 bundles its own click: its usage errors are not click.ClickException. The public typer.BadParameter
 # derives from whichever ClickException typer raises, so take it from there (works with both kinds of typer).
@@ -125,6 +125,7 @@ def _interruptible(fn: Callable[..., Any], message: str = "nothing was written f
                 return result
             except KeyboardInterrupt:
                 typer.echo(f"interrupted: {message}", err=True)
+                _state["interrupt_said"] = True
                 raise typer.Exit(130) from None
 
     return wrapper
@@ -505,6 +506,7 @@ def sweep(
     typer.echo(f"  wrote {res.out_dir / 'results.csv'}" + (f" and {res.report}" if res.report else ""))
     if res.outcome.interrupted:
         typer.echo("interrupted: the finished runs are kept; run the same command again to resume", err=True)
+        _state["interrupt_said"] = True
         raise typer.Exit(130)
     if res.outcome.statuses.get("error"):
         typer.echo(f"  {res.outcome.statuses['error']} run(s) raised an exception (see their rows)", err=True)
@@ -817,9 +819,12 @@ def _show_usage_error(e: Exception) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point: run the app, turning user errors into exit code 2 (130 when interrupted)."""
+    _state["interrupt_said"] = False
     try:
         rv = app(args=argv, prog_name="blfrun", standalone_mode=False)  # typer returns typer.Exit's code here
         if isinstance(rv, int) and not isinstance(rv, bool):
+            if rv == 130 and not _state["interrupt_said"]:  # typer's own exit for a Ctrl-C outside a command
+                typer.echo("interrupted", err=True)
             sys.exit(rv)
     except typer.Exit as e:
         sys.exit(e.exit_code)

@@ -41,16 +41,22 @@ def raise_if_pending() -> None:
         raise KeyboardInterrupt(f"signal {_pending[0]} (received earlier)")
 
 
+_depth: list[int] = [0]  # how many handling() blocks are open
+
+
 @contextlib.contextmanager
 def handling() -> Iterator[None]:
     """SIGINT and SIGTERM raise ``KeyboardInterrupt`` and are remembered for the block (main thread only: a
-    signal handler can only be set there; elsewhere the block runs unchanged). The previous handlers and the
-    memory are restored on exit, so blocks nest and a command started again starts clean."""
+    signal handler can only be set there; elsewhere the block runs unchanged). Blocks nest: the memory is the
+    outermost block's (a signal received in an inner block is still remembered after it, one received before
+    it is seen inside), cleared when the outermost block is entered and left, so a command started again starts
+    clean; the previous handlers are restored on exit."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    saved = list(_pending)
-    _pending.clear()
+    if _depth[0] == 0:
+        _pending.clear()
+    _depth[0] += 1
     previous = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
         current = signal.getsignal(sig)
@@ -63,4 +69,6 @@ def handling() -> Iterator[None]:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        _pending[:] = saved
+        _depth[0] -= 1
+        if _depth[0] == 0:
+            _pending.clear()

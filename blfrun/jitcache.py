@@ -7,10 +7,11 @@ functions when the digest of the given sources changed since the last import.
 
 Numba's first compile or cache load in a process imports ``scipy.linalg`` only to find the BLAS of its
 ``cython_blas`` module; that package's own import costs 0.15–0.3 s (scipy's array-API layer imports
-``numpy.f2py``). :func:`load_blas` loads the one extension module numba needs, under its own name, when this
-module is imported and ``scipy.linalg`` is not imported yet: numba then has the same BLAS, and the package is
-imported as usual by whoever asks for it (without the ``cython_blas`` attribute: reach it by import, as numba
-and Cython do).
+``numpy.f2py``). In the ``blfrun`` command's process (and the sweep workers it forks), :func:`load_blas` loads the
+one extension module numba needs, under its own name, when this module is imported and ``scipy.linalg`` is not
+imported yet: numba then has the same BLAS, and the package is imported as usual by whoever asks for it, but
+without its ``cython_blas`` attribute (reached by import, as numba and Cython do). A library process (a notebook,
+a Dask worker) is left as it is.
 
 A cache file that is empty or truncated (a full disk, a killed compile, a copy gone wrong) would make numba fail
 while loading it, with an ``EOFError`` from deep inside its cache. :func:`scrub_corrupt_cache` runs once per
@@ -165,4 +166,5 @@ def load_blas() -> bool:
     return True
 
 
-load_blas()
+if "blfrun.console" in sys.modules:  # the command line's process: nothing else of the user's runs here
+    load_blas()

@@ -305,21 +305,26 @@ def provenance(scenario: Scenario) -> dict[str, Any]:
 
 def series_frames(cls: type, series: str) -> type:
     """Make the fields ``data`` and ``steps`` of the dataclass ``cls`` the frames of its :class:`TimeSeries`
-    attribute ``series``: read from it when it is set (a run just simulated makes its frames only when they are
-    first read, :meth:`TimeSeries.of_matrix`), else the frames given; assigning a frame keeps it and drops the
-    series, which is then rebuilt from the frames."""
+    attribute ``series``: the frame given (or assigned) when there is one, else the series' (a run just
+    simulated makes its frames only when they are first read, :meth:`TimeSeries.of_matrix`). Assigning a frame
+    rebuilds the series from the two frames."""
 
     def frame(i: int, name: str) -> property:
         def get(self: Any) -> pd.DataFrame:
+            given = self.__dict__.get("_frames", (None, None))[i]
             ts = self.__dict__.get(series)
-            return (ts.data, ts.steps)[i] if ts is not None else self.__dict__["_frames"][i]
+            return given if given is not None or ts is None else (ts.data, ts.steps)[i]
 
         def put(self: Any, value: pd.DataFrame | None) -> None:
+            frames = list(self.__dict__.get("_frames", (None, None)))  # a new list: a copy of the object shares it
             ts = self.__dict__.get(series)
-            frames = [ts.data, ts.steps] if ts is not None else self.__dict__.get("_frames", [None, None])
+            if ts is not None and frames[1 - i] is None:
+                frames[1 - i] = (ts.data, ts.steps)[1 - i]  # the other frame, before its series is replaced
             frames[i] = value
             self.__dict__["_frames"] = frames
-            self.__dict__[series] = None
+            if series in self.__dict__:  # (not while the dataclass's __init__ sets the fields)
+                both = frames[0] is not None and frames[1] is not None
+                self.__dict__[series] = TimeSeries(*frames) if both else None
 
         return property(get, put, doc=f"The {name} as a DataFrame (the export format).")
 

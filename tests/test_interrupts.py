@@ -20,22 +20,40 @@ def _python(code: str, cwd, *args: str) -> subprocess.CompletedProcess:
                           text=True, timeout=120)  # fmt: skip
 
 
+def _swallowed(sig: int) -> None:
+    """Send ``sig`` to this process and swallow the KeyboardInterrupt, as pydantic-core does."""
+    try:
+        os.kill(os.getpid(), sig)  # (the handler runs at the next bytecode)
+        for _ in range(1000):
+            pass
+    except KeyboardInterrupt:
+        pass
+
+
 def test_a_signal_under_handling_raises_and_is_remembered_after_being_swallowed():
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     for sig in (signal.SIGINT, signal.SIGTERM):
         with interrupts.handling():
-            try:
-                os.kill(os.getpid(), sig)  # (the handler runs at the next bytecode)
-                for _ in range(1000):
-                    pass
-            except KeyboardInterrupt:
-                pass  # swallowed, as pydantic-core does
+            _swallowed(sig)
             assert interrupts.pending() == sig
             with pytest.raises(KeyboardInterrupt):
                 interrupts.raise_if_pending()
         assert interrupts.pending() is None  # a new block starts clean
         interrupts.raise_if_pending()  # outside handling: nothing
     assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
+def test_nested_blocks_share_the_outermost_memory():
+    with interrupts.handling():
+        _swallowed(signal.SIGINT)  # before the inner block: seen inside it
+        with interrupts.handling():
+            assert interrupts.pending() == signal.SIGINT
+        assert interrupts.pending() == signal.SIGINT
+    with interrupts.handling():
+        with interrupts.handling():
+            _swallowed(signal.SIGTERM)  # inside the inner block: still remembered after it
+        assert interrupts.pending() == signal.SIGTERM
+    assert interrupts.pending() is None
 
 
 def test_an_ignored_sigint_stays_ignored():
@@ -98,29 +116,33 @@ def test_a_ctrl_c_swallowed_while_a_sweep_validates_stops_the_sweep_with_130(tmp
     assert "8 executed" not in p.stdout  # stopped, not run to the end
 
 
-# A signal while the command line is still importing typer: the console script's own handling.
+# A signal while the command line is still importing: typer (before any blfrun code runs: the console script's
+# own handling) or pydantic (imported as the command is set up, before the command's own handlers)
 _EARLY = """
 import importlib.abc, os, signal, sys
-SIG = getattr(signal, sys.argv[1])
+SIG, MODULE, OUT = getattr(signal, sys.argv[1]), sys.argv[2], sys.argv[3]
 class Signalling(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
-        if name == "typer":
+        if name == MODULE:
             sys.meta_path.remove(self)
             os.kill(os.getpid(), SIG)
         return None
 sys.meta_path.insert(0, Signalling())
-sys.argv = ["blfrun", "--help"]
+sys.argv = ["blfrun", "simulate", "scenarios/paper.toml", "--out", OUT, "--no-report", "--set",
+            "simulation.duration=1"]
 from blfrun.console import entry
 entry()
 """
 
 
+@pytest.mark.parametrize("module", ["typer", "pydantic"])
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
-def test_a_signal_while_the_command_line_loads_is_exit_130_without_a_traceback(tmp_path, sig):
-    p = _python(_EARLY, tmp_path, sig)
+def test_a_signal_while_the_command_line_loads_is_exit_130_without_a_traceback(tmp_path, sig, module):
+    out = tmp_path / "run"
+    p = _python(_EARLY, ROOT, sig, module, str(out))
     assert p.returncode == 130, (p.returncode, p.stderr)
-    assert p.stderr.strip() == "interrupted"
-    assert "Usage" not in p.stdout  # stopped before the help was printed
+    assert p.stderr.startswith("interrupted") and "Traceback" not in p.stderr, p.stderr
+    assert not out.exists()
 
 
 def test_the_console_script_is_blfrun_console_entry():

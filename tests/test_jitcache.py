@@ -58,14 +58,16 @@ def test_a_run_recovers_from_a_truncated_cache(tmp_path):
 
 
 def test_numba_finds_blas_without_importing_scipy_linalg():
-    """jitcache loads scipy's cython_blas alone (scipy.linalg's package costs 0.15-0.3 s to import): numba then
-    has BLAS, jitted linear algebra works, and scipy.linalg still imports and works when asked for."""
+    """In the command line's process jitcache loads scipy's cython_blas alone (scipy.linalg's package costs
+    0.15-0.3 s to import): numba then has BLAS, jitted linear algebra works, and scipy.linalg still imports and
+    works when asked for. A library process is left alone."""
     import subprocess
     import sys
 
     code = """
 import sys
 import numpy as np
+import blfrun.console  # the command line's process
 import blfrun.jitcache
 from numba import njit
 assert "scipy.linalg.cython_blas" in sys.modules and "scipy.linalg" not in sys.modules
@@ -77,6 +79,22 @@ import numba.np.arraymath
 assert numba.np.arraymath._HAVE_BLAS and "scipy.linalg" not in sys.modules
 import scipy.linalg
 assert (scipy.linalg.solve(2.0 * np.eye(2), np.ones(2)) == 0.5).all()
+print("ok")
+"""
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0 and p.stdout.strip() == "ok", p.stderr
+
+
+def test_a_library_process_keeps_scipy_as_it_is():
+    import subprocess
+    import sys
+
+    code = """
+import sys
+import blfrun.jitcache
+assert "scipy.linalg.cython_blas" not in sys.modules
+import scipy.linalg.cython_blas
+assert scipy.linalg.cython_blas is sys.modules["scipy.linalg.cython_blas"]
 print("ok")
 """
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)

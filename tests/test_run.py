@@ -124,3 +124,24 @@ main()
                        text=True, timeout=300)  # fmt: skip
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "run" / "timeseries.csv").is_file()
+
+
+def test_a_copy_of_a_run_or_a_view_assigned_a_frame_leaves_the_original_alone():
+    import copy
+
+    import blfrun
+    from blfrun.checks import RunView
+
+    run = blfrun.simulate(make_scenario(simulation={"duration": 2.0}))
+    run.data = run.data.copy()
+    n_steps = len(run.steps)
+    twin = copy.copy(run)
+    twin.steps = run.steps.iloc[:0]
+    assert len(run.steps) == n_steps and len(run.signal("t", steps=True)) == len(run.data) + n_steps
+    assert len(twin.signal("t", steps=True)) == len(run.data)
+    view = RunView.from_run(run)
+    t_end = view.t_end
+    view.data = view.data.copy()  # the view's series is rebuilt from its frames
+    assert view.t_end == t_end and view.signal("V_2").shape == (len(run.data) + n_steps,)
+    given = run.data.iloc[:5]
+    assert RunView(run.scenario, run.status, run.message, run.event, given, run.steps, run.series).data is given

@@ -245,6 +245,8 @@ def run_sweep(
             fault_point("sweep.locked")
             store.mark_validated(valid)
             result = _execute(sweep, store, ex, runs, keys, batch_size, runner, progress, stream)
+            if interrupts.pending() is not None:  # swallowed where no loop turned (a resumed sweep's validation)
+                result.outcome.interrupted = True
             if report and not result.outcome.interrupted:
                 from blfrun.sweep.report import write_report
 
