@@ -1,0 +1,54 @@
+"""Time ``blfrun simulate scenarios/paper.toml`` (with and without the report, warm numba cache) for two source
+trees alternately, so that both see the same machine at the same moments; print the medians.
+
+    python benchmarks/alternate.py /path/to/other/tree 8    # this tree vs another checkout, 8 pairs
+
+The other tree is run through the same console script with ``PYTHONPATH`` set to it (a ``git worktree`` of an
+earlier commit). Each tree writes into its own folders under the system's temporary directory.
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent.parent
+
+
+def main() -> None:
+    other, pairs = Path(sys.argv[1]).resolve(), int(sys.argv[2]) if len(sys.argv) > 2 else 8
+    exe = Path(sys.executable).with_name("blfrun")
+    trees = {"this": HERE, "other": other}
+    times: dict[tuple[str, str], list[float]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(pairs):
+            for name, root in trees.items():
+                env = {**os.environ, "PYTHONPATH": str(root)}
+                for mode in ("report", "no-report"):
+                    args = [str(exe), "simulate", "scenarios/paper.toml", "--out", f"{tmp}/{name}-{mode}", "--force"]
+                    args += ["--no-report"] if mode == "no-report" else []
+                    t0 = time.perf_counter()
+                    p = subprocess.run(args, cwd=root, env=env, capture_output=True, text=True)
+                    times.setdefault((name, mode), []).append(time.perf_counter() - t0)
+                    if p.returncode != 0:
+                        raise SystemExit(f"{name} {mode} failed ({p.returncode}): {p.stderr[-2000:]}")
+    for (name, mode), v in times.items():
+        print(f"{name:5s} {mode:9s} median {statistics.median(v):.2f} s  range {min(v):.2f}–{max(v):.2f} s  "
+              f"({len(v)} runs, {root_of(trees[name])})")
+
+
+def root_of(path: Path) -> str:
+    try:
+        return subprocess.run(["git", "-C", str(path), "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True).stdout.strip() or str(path)
+    except OSError:
+        return str(path)
+
+
+if __name__ == "__main__":
+    main()
