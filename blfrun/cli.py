@@ -290,6 +290,9 @@ def simulate(
         out_dir = default_run_dir(s) if out is None else out
         setup = build(s)  # an invalid scenario is reported as such, before any question about the output folder
         guard_run_dir(s, out_dir, force)
+        from blfrun.theory import compile_ahead
+
+        compile_ahead()  # a first use: the theory's batch functions compiled on the other core meanwhile
         progress = _Progress(f"simulating {s.name}")
         try:
             run = simulate_setup(setup, engine=engine, progress=progress)
