@@ -1039,17 +1039,32 @@ def compile_ahead() -> bool:
     deadlock) or cannot fork.
     """
     import os
+    import signal
     import threading
 
     try:
         index = [f._cache._cache_file._index_path for f in _batch_functions()]
     except AttributeError:  # not cached functions, or another numba's layout: nothing to gain
         return False
-    if all(os.path.exists(p) for p in index) or threading.active_count() > 1 or not hasattr(os, "fork"):
+    # (Python threads only: native ones, OpenBLAS's, handle a fork themselves, as the sweep's pool relies on)
+    if (all(os.path.exists(p) for p in index) or threading.active_count() > 1 or not hasattr(os, "fork")
+            or not hasattr(signal, "pthread_sigmask")):  # fmt: skip
         return False
-    pid = os.fork()
+    # Ctrl-C and SIGTERM are blocked across the fork: one handled in an after-fork hook (logging's) would be
+    # printed and dropped there, and the command would run on to its end before exiting 130
+    signals = {signal.SIGINT, signal.SIGTERM}
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, signals)
+    try:
+        pid = os.fork()
+    except BaseException:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        raise
     if pid == 0:
         try:
+            for sig in signals:  # the command's handlers are not this process's (an ignored signal stays so)
+                if signal.getsignal(sig) is not signal.SIG_IGN:
+                    signal.signal(sig, signal.SIG_DFL)
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             if os.fork() == 0:  # the grandchild, adopted by init: compiles, then ends without cleanup
                 try:
                     os.setsid()  # out of the terminal's process group: a Ctrl-C is the command's to handle
@@ -1064,5 +1079,8 @@ def compile_ahead() -> bool:
                     os._exit(0)
         finally:
             os._exit(0)
-    os.waitpid(pid, 0)
+    try:
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a signal held meanwhile is raised here
+    finally:
+        os.waitpid(pid, 0)
     return True

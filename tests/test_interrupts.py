@@ -150,3 +150,32 @@ def test_the_console_script_is_blfrun_console_entry():
 
     (ep,) = [e for e in entry_points(group="console_scripts") if e.name == "blfrun"]
     assert ep.value == "blfrun.console:entry"
+
+
+def test_a_ctrl_c_while_the_first_use_forks_its_compiler_stops_the_command_at_once(tmp_path):
+    """A first use (an empty numba cache) forks the process that compiles the theory's batch functions ahead
+    (blfrun.theory.compile_ahead). A Ctrl-C landing while it forks was handled in an after-fork hook, printed and
+    dropped: the command compiled and ran its kernels (~8 s) before exiting 130. It now stops at once."""
+    import time
+    from pathlib import Path
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    cmd = [sys.executable, "-c", "from blfrun.console import entry; entry()", "simulate", "scenarios/paper.toml",
+           "--out", str(tmp_path / "run"), "--no-report"]  # fmt: skip
+    p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         start_new_session=True)  # fmt: skip
+    children = Path(f"/proc/{p.pid}/task/{p.pid}/children")
+    deadline = time.monotonic() + 120
+    while p.poll() is None and time.monotonic() < deadline:  # --no-report: its only child is compile_ahead's
+        try:
+            if children.read_text().split():
+                break
+        except OSError:
+            break
+    sent = time.monotonic()
+    os.killpg(p.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole group
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 130, err
+    assert time.monotonic() - sent < 5.0, "the command ran on after the Ctrl-C"
+    assert "Exception ignored" not in err and "Traceback" not in err, err
+    assert not (tmp_path / "run").exists()
