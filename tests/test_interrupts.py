@@ -152,28 +152,38 @@ def test_the_console_script_is_blfrun_console_entry():
     assert ep.value == "blfrun.console:entry"
 
 
-def test_a_ctrl_c_while_the_first_use_forks_its_compiler_stops_the_command_at_once(tmp_path):
-    """A first use (an empty numba cache) forks the process that compiles the theory's batch functions ahead
-    (blfrun.theory.compile_ahead). A Ctrl-C landing while it forks was handled in an after-fork hook, printed and
-    dropped: the command compiled and ran its kernels (~8 s) before exiting 130. It now stops at once."""
+@pytest.mark.parametrize("fork", ["figure-workers", "compile-ahead"])
+def test_a_ctrl_c_while_the_command_forks_stops_it_at_once(tmp_path, fork):
+    """blfrun simulate forks its figure workers (with the report) and, on a first use (an empty numba cache), the
+    process that compiles the theory's batch functions ahead (blfrun.theory.compile_ahead). A Ctrl-C landing
+    while either forked was handled in an after-fork hook (logging's), printed and dropped: the command ran on to
+    its end (up to ~8 s on a first use) before exiting 130. It now stops at once. The signal is sent to the
+    command's group, as a terminal's Ctrl-C, the moment its first child appears: that hit the window of
+    compile_ahead's fork every time before the fix, the figure workers' (multiprocessing's) only now and then."""
     import time
     from pathlib import Path
 
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    env = dict(os.environ)
+    args = ["--out", str(tmp_path / "run")]
+    if fork == "compile-ahead":  # --no-report: its only child is compile_ahead's
+        env["NUMBA_CACHE_DIR"] = str(tmp_path / "cache")
+        args.append("--no-report")
+    else:
+        env["BLFRUN_REPORT_WORKERS"] = "2"
     cmd = [sys.executable, "-c", "from blfrun.console import entry; entry()", "simulate", "scenarios/paper.toml",
-           "--out", str(tmp_path / "run"), "--no-report"]  # fmt: skip
+           *args]  # fmt: skip
     p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          start_new_session=True)  # fmt: skip
     children = Path(f"/proc/{p.pid}/task/{p.pid}/children")
     deadline = time.monotonic() + 120
-    while p.poll() is None and time.monotonic() < deadline:  # --no-report: its only child is compile_ahead's
+    while p.poll() is None and time.monotonic() < deadline:
         try:
             if children.read_text().split():
                 break
         except OSError:
             break
     sent = time.monotonic()
-    os.killpg(p.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole group
+    os.killpg(p.pid, signal.SIGINT)
     out, err = p.communicate(timeout=120)
     assert p.returncode == 130, err
     assert time.monotonic() - sent < 5.0, "the command ran on after the Ctrl-C"
