@@ -20,7 +20,9 @@ import threading
 from collections.abc import Iterator
 from typing import Any
 
-__all__ = ["handling", "pending", "raise_if_pending"]
+__all__ = ["handling", "pending", "raise_if_pending", "held", "defaults_in_child"]
+
+_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 _pending: list[int] = []  # the signals received while handling (a list: no `global` rebinding in the handler)
 
@@ -58,11 +60,13 @@ def handling() -> Iterator[None]:
         _pending.clear()
     _depth[0] += 1
     previous = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in _SIGNALS:
         current = signal.getsignal(sig)
-        # SIGINT: only Python's own handler is replaced (SIG_IGN or an embedding application's stays)
-        if current is _handler or (current is signal.default_int_handler if sig == signal.SIGINT
-                                   else current is not signal.SIG_IGN):  # fmt: skip
+        if sig == signal.SIGINT:  # only Python's own handler is replaced (SIG_IGN or an embedding application's stays)
+            replace = current is signal.default_int_handler or current is _handler
+        else:
+            replace = current is not signal.SIG_IGN
+        if replace:
             previous[sig] = signal.signal(sig, _handler)
     try:
         yield
@@ -72,3 +76,28 @@ def handling() -> Iterator[None]:
         _depth[0] -= 1
         if _depth[0] == 0:
             _pending.clear()
+
+
+@contextlib.contextmanager
+def held() -> Iterator[set]:
+    """Ctrl-C and SIGTERM held back (blocked) for the block: put around a fork. A signal landing in a fork is
+    otherwise handled in an after-fork hook (logging's), where Python prints the ``KeyboardInterrupt`` and drops
+    it, and the command runs on. Yields the mask before the block, for the forked process to restore with
+    :func:`defaults_in_child`; a signal held meanwhile is raised when the block ends."""
+    can = hasattr(signal, "pthread_sigmask")
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS) if can else set()
+    try:
+        yield mask
+    finally:
+        if can:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+
+def defaults_in_child(mask: set) -> None:
+    """In a process forked under :func:`held`: SIGINT and SIGTERM to their default action (the caller's handlers
+    are not this process's; an ignored one stays ignored), then the caller's mask back."""
+    for sig in _SIGNALS:
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            signal.signal(sig, signal.SIG_DFL)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)

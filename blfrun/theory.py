@@ -1039,48 +1039,35 @@ def compile_ahead() -> bool:
     deadlock) or cannot fork.
     """
     import os
-    import signal
     import threading
+
+    from blfrun import interrupts
 
     try:
         index = [f._cache._cache_file._index_path for f in _batch_functions()]
     except AttributeError:  # not cached functions, or another numba's layout: nothing to gain
         return False
     # (Python threads only: native ones, OpenBLAS's, handle a fork themselves, as the sweep's pool relies on)
-    if (all(os.path.exists(p) for p in index) or threading.active_count() > 1 or not hasattr(os, "fork")
-            or not hasattr(signal, "pthread_sigmask")):  # fmt: skip
+    if all(os.path.exists(p) for p in index) or threading.active_count() > 1 or not hasattr(os, "fork"):
         return False
-    # Ctrl-C and SIGTERM are blocked across the fork: one handled in an after-fork hook (logging's) would be
-    # printed and dropped there, and the command would run on to its end before exiting 130
-    signals = {signal.SIGINT, signal.SIGTERM}
-    mask = signal.pthread_sigmask(signal.SIG_BLOCK, signals)
-    try:
+    with interrupts.held() as mask:
         pid = os.fork()
-    except BaseException:
-        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
-        raise
-    if pid == 0:
-        try:
-            for sig in signals:  # the command's handlers are not this process's (an ignored signal stays so)
-                if signal.getsignal(sig) is not signal.SIG_IGN:
-                    signal.signal(sig, signal.SIG_DFL)
-            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
-            if os.fork() == 0:  # the grandchild, adopted by init: compiles, then ends without cleanup
-                try:
-                    os.setsid()  # out of the terminal's process group: a Ctrl-C is the command's to handle
-                    # hold none of the command's files or pipes (its output, its figure workers' pipes): whoever
-                    # waits for their end must not wait for this process
-                    null = os.open(os.devnull, os.O_RDWR)
-                    for fd in (0, 1, 2):
-                        os.dup2(null, fd)
-                    os.closerange(3, os.sysconf("SC_OPEN_MAX") if hasattr(os, "sysconf") else 1024)
-                    _compile_batch_functions()
-                finally:
-                    os._exit(0)
-        finally:
-            os._exit(0)
-    try:
-        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a signal held meanwhile is raised here
-    finally:
-        os.waitpid(pid, 0)
+        if pid == 0:  # (the child leaves by os._exit: the block's end is the parent's)
+            try:
+                interrupts.defaults_in_child(mask)
+                if os.fork() == 0:  # the grandchild, adopted by init: compiles, then ends without cleanup
+                    try:
+                        os.setsid()  # out of the terminal's process group: a Ctrl-C is the command's to handle
+                        # hold none of the command's files or pipes (its output, its figure workers' pipes):
+                        # whoever waits for their end must not wait for this process
+                        null = os.open(os.devnull, os.O_RDWR)
+                        for fd in (0, 1, 2):
+                            os.dup2(null, fd)
+                        os.closerange(3, os.sysconf("SC_OPEN_MAX") if hasattr(os, "sysconf") else 1024)
+                        _compile_batch_functions()
+                    finally:
+                        os._exit(0)
+            finally:
+                os._exit(0)
+        os.waitpid(pid, 0)  # the child ends at once (its child compiles); reaped before a held signal is raised
     return True

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import os
 import pickle
-import signal
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -35,6 +34,8 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Any
+
+from blfrun import interrupts
 
 __all__ = ["Drawing", "start", "stop", "draw_all", "started"]
 
@@ -72,17 +73,10 @@ def _fork(n: int, drawing: Drawing) -> list[_Worker]:
     pipes = [ctx.Pipe(duplex=True) for _ in range(n)]
     here = [a for a, _ in pipes]
     inherited = [w.conn for w in _STARTED] + here
-    # Ctrl-C and SIGTERM are blocked across the fork: one handled in an after-fork hook (logging's) would be
-    # printed and dropped there, and the command would run on; the seed unblocks them once its handlers are set
-    blocked = hasattr(signal, "pthread_sigmask")
-    mask = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS) if blocked else set()
-    p = ctx.Process(target=_seed, args=(drawing, [b for _, b in pipes], inherited, mask), daemon=True,
-                    name="blfrun-figures")  # fmt: skip
-    try:
+    with interrupts.held() as mask:  # the seed sets its own handlers, then restores the mask
+        p = ctx.Process(target=_seed, args=(drawing, [b for _, b in pipes], inherited, mask), daemon=True,
+                        name="blfrun-figures")  # fmt: skip
         p.start()
-    finally:
-        if blocked:
-            signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a signal held meanwhile is raised here
     for _, b in pipes:
         b.close()
     return [_Worker(p if i == 0 else None, c) for i, c in enumerate(here)]
@@ -113,24 +107,12 @@ def _end(w: _Worker, terminate: bool = False, kill: bool = False) -> None:
     w.process.join(timeout=1.0 if (kill or terminate) else 0.0)  # reaped when gone; a daemon left is ended at exit
 
 
-_SIGNALS = {signal.SIGINT, signal.SIGTERM}
-
-
-def _default_signals() -> None:
-    """Ctrl-C and SIGTERM end a worker silently (the caller handles them), unless the caller ignores them."""
-    for sig in _SIGNALS:
-        if signal.getsignal(sig) is not signal.SIG_IGN:
-            signal.signal(sig, signal.SIG_DFL)
-
-
 def _seed(drawing: Drawing, conns: list[Connection], inherited: list[Connection], mask: set) -> None:
     """The first worker: warm up, fork the other workers from this warm process, then serve the first pipe.
     ``mask``: the caller's signal mask, restored once the default handlers are set."""
     for c in inherited:
         c.close()
-    _default_signals()
-    if hasattr(signal, "pthread_sigmask"):
-        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+    interrupts.defaults_in_child(mask)  # Ctrl-C and SIGTERM end a worker silently (the caller handles them)
     try:
         drawing.warm()
     except Exception:  # noqa: BLE001 - the figures themselves will raise it, in the parent
