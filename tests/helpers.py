@@ -27,3 +27,20 @@ def example_plugin_marker(group: str, name: str):
         e.name == name for e in plugins.entry_points().get(group, ()))  # fmt: skip
     return pytest.mark.skipif(missing, reason=f"the example plugin (with {group} {name!r}) is not installed: "
                               "pip install -e examples/plugin")  # fmt: skip
+
+
+def processes_naming(text: str, within: float = 10.0) -> list[str]:
+    """The pids of the processes whose command line holds ``text`` (figure workers carry their command's), other
+    than this one, after waiting up to ``within`` seconds for them to end."""
+    import os
+    import subprocess
+    import time
+
+    def found() -> list[str]:
+        pids = subprocess.run(["pgrep", "-f", text], capture_output=True, text=True).stdout.split()
+        return [p for p in pids if int(p) != os.getpid()]
+
+    end = time.monotonic() + within
+    while found() and time.monotonic() < end:
+        time.sleep(0.05)
+    return found()

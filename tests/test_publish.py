@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 from fault_helpers import cli, snapshot, start, wait_for
-from helpers import ROOT, make_scenario
+from helpers import ROOT, make_scenario, processes_naming
 
 import blfrun
 from blfrun import io
@@ -225,14 +225,7 @@ def test_sigterm_is_handled_like_ctrl_c_the_old_run_kept_nothing_left(tmp_path, 
     assert err.strip().splitlines()[-1].startswith("interrupted:") and "Traceback" not in err
     assert snapshot(out) == old
     assert hidden(tmp_path) == []
-    def left() -> list[str]:  # figure workers carry the command line
-        found = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True).stdout.split()
-        return [p for p in found if int(p) != os.getpid()]
-
-    end = time.monotonic() + 10
-    while left() and time.monotonic() < end:
-        time.sleep(0.05)
-    assert left() == []
+    assert processes_naming(str(out)) == []  # no figure worker left
 
 
 # --- item 4 and 21: SIGKILL at the swap, recovery on the next run -----------------------------------------------

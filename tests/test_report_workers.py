@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import processes_naming
 from run_helpers import run_folder, short_run
 
 from blfrun.report import render_report, workers
@@ -181,11 +182,6 @@ def test_workers_end_when_their_parent_dies(tmp_path):
     assert all(_gone(p, 30.0) for p in pids)
 
 
-def _processes_naming(text: str) -> list[str]:
-    found = subprocess.run(["pgrep", "-f", text], capture_output=True, text=True).stdout.split()
-    return [p for p in found if int(p) != os.getpid()]
-
-
 @pytest.mark.parametrize("taken", [False, True], ids=["published", "refused"])
 def test_cli_simulate_leaves_no_worker_behind(tmp_path, taken):
     """`blfrun simulate` with its report, or refused its output folder (exit 2, workers still warming): no figure
@@ -201,10 +197,7 @@ def test_cli_simulate_leaves_no_worker_behind(tmp_path, taken):
                         "simulation.duration=0.5", "--out", str(out)], capture_output=True, text=True, env=env,
                        timeout=300)  # fmt: skip
     assert r.returncode == (2 if taken else 0), r.stderr
-    end = time.monotonic() + 10.0
-    while _processes_naming(str(out)) and time.monotonic() < end:
-        time.sleep(0.05)
-    assert _processes_naming(str(out)) == []
+    assert processes_naming(str(out)) == []
     if taken:
         assert (out / "notes.txt").read_text() == "mine" and len(list(out.iterdir())) == 1
     else:
