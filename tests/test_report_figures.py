@@ -45,6 +45,24 @@ def test_run_plot_and_folder_draw_the_same(run, tmp_path):
     assert run.plot().axes[1].get_yscale() == "symlog"  # the default figure is Fig. 6
 
 
+def test_series_tables_read_as_the_frames_do(run):
+    """The figure workers read a run just simulated as SeriesTables: every read the figures make (a column, the
+    columns of a stem, the samples and steps merged in time order) gives the frames' values."""
+    from blfrun.report.figures import RunData, SeriesArrays, _axes
+
+    arrays = SeriesArrays(tuple(run.series.columns), *run.series.blocks())
+    by_frames, by_tables = RunData({}, *arrays.frames()), RunData({}, *arrays.tables())
+    for a, b in ((by_frames.data, by_tables.data), (by_frames.steps, by_tables.steps),
+                 (by_frames.merged, by_tables.merged)):  # fmt: skip
+        assert len(a) == len(b) and tuple(a.columns) == b.columns
+        assert np.array_equal(a["t"].to_numpy(), b["t"].to_numpy())
+        for stem in ("x", "z", "tau", "theta_hat"):
+            assert np.array_equal(_axes(a, stem), _axes(b, stem), equal_nan=True)
+    assert len(by_tables.merged) == len(run.data) + len(run.steps)
+    assert np.all(np.diff(by_tables.merged["t"].to_numpy()) >= 0)
+    assert by_frames.window == by_tables.window
+
+
 def test_unknown_figure_lists_the_names(run):
     with pytest.raises(KeyError, match="errors"):
         plot(run, "nope")

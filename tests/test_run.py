@@ -99,9 +99,12 @@ def test_assigning_a_frame_rebuilds_the_series_from_the_frames():
     assert run.series._unordered is None
 
 
-def test_simulate_without_the_report_never_imports_pandas(tmp_path):
-    """The command line's parent process writes and checks a run from its arrays (pandas costs ~0.3 s to
-    import): an import of pandas there fails this test."""
+@pytest.mark.parametrize("report", [False, True], ids=["no-report", "report"])
+def test_simulate_never_imports_pandas(tmp_path, report):
+    """The command line's parent process writes and checks a run from its arrays, and its figure workers draw
+    from them (pandas costs ~0.3 s to import): an import of pandas in either fails this test (the workers are
+    forked from the process that refuses it, and each attempt is recorded: a worker's warm-up tolerates an
+    import error)."""
     import subprocess
     import sys
 
@@ -112,18 +115,28 @@ import importlib.abc, sys
 class NoPandas(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
         if name == "pandas" or name.startswith("pandas."):
+            with open(LOG, "a") as f:
+                f.write(f"{os.getpid()} {name}\\n")
             raise ImportError("pandas imported by the command")
         return None
+import os
+LOG = sys.argv[3]
 sys.meta_path.insert(0, NoPandas())
 from blfrun.cli import main
-sys.argv = ["blfrun", "simulate", "scenarios/paper.toml", "--out", sys.argv[1], "--no-report",
+sys.argv = ["blfrun", "simulate", "scenarios/paper.toml", "--out", sys.argv[1], sys.argv[2],
             "--set", "simulation.duration=3"]
 main()
 """
-    p = subprocess.run([sys.executable, "-c", code, str(tmp_path / "run")], cwd=ROOT, capture_output=True,
-                       text=True, timeout=300)  # fmt: skip
+    flag = "--report" if report else "--no-report"
+    log = tmp_path / "pandas-imports.log"
+    p = subprocess.run([sys.executable, "-c", code, str(tmp_path / "run"), flag, str(log)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
     assert p.returncode == 0, p.stderr
+    assert not log.exists(), log.read_text()
     assert (tmp_path / "run" / "timeseries.csv").is_file()
+    assert (tmp_path / "run" / "report.html").is_file() == report
+    if report:
+        assert len(list((tmp_path / "run" / "figures").glob("*.png"))) == 10
 
 
 def test_a_copy_of_a_run_or_a_view_assigned_a_frame_leaves_the_original_alone():

@@ -42,7 +42,8 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FigureInfo", "FigureSpec", "FIGURES", "FORMATS", "RunData", "run_data", "plot", "make_figures", "draw_figures",
-    "SeriesArrays", "save_figure", "thin", "force_window", "STYLE", "DPI", "start_workers", "stop_workers", "warm",
+    "SeriesArrays", "SeriesTable", "save_figure", "thin", "force_window", "STYLE", "DPI", "start_workers",
+    "stop_workers", "warm",
 ]  # fmt: skip
 
 DPI = 200
@@ -92,21 +93,62 @@ class FigureInfo:
 # --- the data a figure reads ---------------------------------------------------------------------------------
 
 
+class SeriesTable:
+    """A run's series as one (N, C) array under its column names: the reads the figures make of a DataFrame
+    (``table["t"].to_numpy()``, ``table[columns].to_numpy(dtype=float)``, ``table.columns``, ``len(table)``),
+    without pandas. The figure workers draw a run just simulated from these (:class:`SeriesArrays`): importing
+    pandas was a third of their start-up."""
+
+    def __init__(self, values: np.ndarray, columns: Sequence[str]) -> None:
+        self.values = values
+        self.columns = tuple(columns)
+        self._index = {c: i for i, c in enumerate(self.columns)}
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+    def __getitem__(self, key: str | list[str]) -> _Selection:
+        if isinstance(key, str):
+            return _Selection(self.values[:, self._index[key]])
+        return _Selection(self.values[:, [self._index[k] for k in key]])
+
+    def merged_with(self, steps: SeriesTable) -> SeriesTable:
+        """This table's rows and ``steps``' in time order (stable: this table's first at equal times), as
+        ``pandas.concat`` then ``sort_values("t", kind="stable")`` orders them."""
+        rows = steps.values if steps.columns == self.columns else steps[list(self.columns)].to_numpy()
+        both = np.concatenate([self.values, rows])
+        order = np.argsort(both[:, self._index["t"]], kind="stable")
+        return SeriesTable(both[order], self.columns)
+
+
+@dataclass(frozen=True)
+class _Selection:
+    """A column (or columns) of a :class:`SeriesTable`."""
+
+    array: np.ndarray
+
+    def to_numpy(self, dtype: Any = None) -> np.ndarray:
+        return self.array if dtype is None else self.array.astype(dtype, copy=False)
+
+
 @dataclass
 class RunData:
-    """What the figures read from a run: its summary (summary.json's content) and its two time series."""
+    """What the figures read from a run: its summary (summary.json's content) and its two time series, as
+    DataFrames (a run folder, a run in memory) or as :class:`SeriesTable` s (a run handed to the figure workers)."""
 
     summary: dict
-    data: pd.DataFrame
-    steps: pd.DataFrame
+    data: pd.DataFrame | SeriesTable
+    steps: pd.DataFrame | SeriesTable
 
     @cached_property
-    def merged(self) -> pd.DataFrame:
+    def merged(self) -> pd.DataFrame | SeriesTable:
         """Samples and steps in time order (the closest approaches between samples included)."""
-        import pandas as pd
-
         if len(self.steps) == 0:
             return self.data
+        if isinstance(self.data, SeriesTable) and isinstance(self.steps, SeriesTable):
+            return self.data.merged_with(self.steps)
+        import pandas as pd
+
         both = pd.concat([self.data, self.steps], ignore_index=True)
         return both.sort_values("t", kind="stable").reset_index(drop=True)
 
@@ -143,13 +185,13 @@ def run_data(obj: Any) -> RunData:
     raise TypeError(f"expected a Run, a run folder or RunData, not {type(obj).__name__}")
 
 
-def _axes(df: pd.DataFrame, stem: str) -> np.ndarray:
+def _axes(df: pd.DataFrame | SeriesTable, stem: str) -> np.ndarray:
     cols = [c for c in df.columns if c.startswith(stem + "_") and c[len(stem) + 1 :].isdigit()]
     cols.sort(key=lambda c: int(c[len(stem) + 1 :]))
     return df[cols].to_numpy(dtype=float)
 
 
-def force_window(data: pd.DataFrame) -> tuple[float | None, float | None]:
+def force_window(data: pd.DataFrame | SeriesTable) -> tuple[float | None, float | None]:
     """Onset and offset of the external force: the last zero sample before it acts, the first zero after."""
     f = _axes(data, "f_e")
     t = data["t"].to_numpy(dtype=float)
@@ -816,7 +858,7 @@ def make_figures(
 @dataclass(frozen=True)
 class SeriesArrays:
     """A run's two series as arrays under their column names: what a run in memory hands the figure workers,
-    which make the DataFrames (the process that simulated the run then never imports pandas)."""
+    which draw from them as they are (:class:`SeriesTable`; neither process imports pandas)."""
 
     columns: tuple[str, ...]
     samples: np.ndarray
@@ -828,9 +870,15 @@ class SeriesArrays:
 
         return matrix_frame(self.samples, self.columns), matrix_frame(self.steps, self.columns)
 
+    def tables(self) -> tuple[SeriesTable, SeriesTable]:
+        """The samples and the steps as :class:`SeriesTable` s (what the figures read, without pandas)."""
+        return SeriesTable(self.samples, self.columns), SeriesTable(self.steps, self.columns)
 
-def _frames(series: tuple[pd.DataFrame, pd.DataFrame] | SeriesArrays) -> tuple[pd.DataFrame, pd.DataFrame]:
-    return series.frames() if isinstance(series, SeriesArrays) else series
+
+def _frames(
+    series: tuple[pd.DataFrame, pd.DataFrame] | SeriesArrays,
+) -> tuple[pd.DataFrame | SeriesTable, pd.DataFrame | SeriesTable]:
+    return series.tables() if isinstance(series, SeriesArrays) else series
 
 
 def draw_figures(
@@ -892,12 +940,12 @@ def stop_workers() -> None:
 
 
 def warm() -> None:
-    """Load what drawing a figure needs by drawing a throw-away one: matplotlib, pandas (a run's series), the
-    fonts, the mathtext grammar, the legend, the symmetric-log scale and the PNG writer."""
+    """Load what drawing a figure needs by drawing a throw-away one: matplotlib, the fonts, the mathtext grammar,
+    the legend, the symmetric-log scale and the PNG writer. (Not pandas: a run read from a folder brings it with
+    its frames, a run just simulated arrives as arrays, :class:`SeriesArrays`.)"""
     import io
 
     import matplotlib
-    import pandas  # noqa: F401 - the figures' data arrives as DataFrames
 
     with matplotlib.rc_context(STYLE):
         fig, axs = _grid(2, 2.0)
