@@ -352,3 +352,30 @@ def test_certificate_value_on_a_good_run_is_not_the_initial_instant(good):
     c = by_name(evaluate_checks(view_of(run), th))["lyapunov-certificate"]
     assert c.status == "passed" and c.relation == "≥" and c.limit == pytest.approx(-1e-6)
     assert c.value > 1e-3 and c.t > 0.1 and c.data["max_ratio"] < 1.0
+
+
+def test_argworst_finds_what_nanargmax_finds():
+    """argworst searches column by column when there is no NaN: the same entry as np.nanargmax / nanargmin of the
+    whole array (the first in row-major order at ties), in C or Fortran order, with NaN and infinities."""
+    from blfrun.checks.base import argworst
+
+    def reference(a, largest):
+        flat = np.nanargmax(a) if largest else np.nanargmin(a)
+        if a.ndim == 1:
+            return int(flat), None
+        r, c = np.unravel_index(int(flat), a.shape)
+        return int(r), int(c)
+
+    rng = np.random.default_rng(7)
+    for trial in range(4000):
+        shape = (int(rng.integers(1, 7)),) if trial % 2 else (int(rng.integers(1, 7)), int(rng.integers(1, 4)))
+        a = rng.integers(-3, 4, size=shape).astype(float)  # small integers: many ties
+        a[rng.random(shape) < (0.2 if trial % 3 == 0 else 0.0)] = np.nan
+        a[rng.random(shape) < (0.2 if trial % 5 == 0 else 0.0)] = np.inf
+        a = np.asfortranarray(a) if trial % 7 == 0 else a
+        for largest in (True, False):
+            if np.isnan(a).all():
+                with pytest.raises(ValueError):
+                    argworst(a, largest)
+            else:
+                assert argworst(a, largest) == reference(a, largest), (a, largest)

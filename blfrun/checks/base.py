@@ -277,10 +277,27 @@ series_frames(RunView, "series")
 
 
 def argworst(a: np.ndarray, largest: bool = True) -> tuple[int, int | None]:
-    """(row, column) of the largest (or smallest) entry of a 1-D or 2-D array, NaN-safe."""
+    """(row, column) of the largest (or smallest) entry of a 1-D or 2-D array, NaN-safe: the first in row-major
+    order, as ``np.nanargmax`` (``nanargmin``) of the array finds it.
+
+    Without a NaN the entry is found column by column, without numpy's NaN-free copy of the whole array (and,
+    for the column-major signals of a run, without its row-major copy): the per-column winners, then among the
+    columns holding the extreme the one whose winner comes first in row-major order.
+    """
     a = np.asarray(a, dtype=float)
+    pick = np.argmax if largest else np.argmin
     if a.ndim == 1:
-        return int(np.nanargmax(a) if largest else np.nanargmin(a)), None
+        i = int(pick(a))
+        if a[i] != a[i]:  # a NaN is somewhere (argmax and argmin stop at the first)
+            i = int(np.nanargmax(a) if largest else np.nanargmin(a))
+        return i, None
+    if a.size:
+        rows = pick(a, axis=0)
+        vals = a[rows, np.arange(a.shape[1])]
+        if not np.isnan(vals).any():
+            extreme = vals.max() if largest else vals.min()
+            c = min(np.flatnonzero(vals == extreme).tolist(), key=lambda j: (int(rows[j]), j))
+            return int(rows[c]), int(c)
     flat = np.nanargmax(a) if largest else np.nanargmin(a)
     r, c = np.unravel_index(int(flat), a.shape)
     return int(r), int(c)
