@@ -379,3 +379,24 @@ def test_argworst_finds_what_nanargmax_finds():
                     argworst(a, largest)
             else:
                 assert argworst(a, largest) == reference(a, largest), (a, largest)
+
+
+def test_theorem_iii_leaves_out_an_undefined_dv2_and_reads_an_empty_series():
+    """theorem-1-iii drops a dV_2 column that is NaN over the whole run (sampled control) — also on an empty series,
+    where every column is vacuously NaN — and takes each column's peak as max(max, −min) of the rest."""
+    from blfrun.checks.theorem import theorem_iii
+
+    run = short_run(3.0)
+    th = compute_theory(run.setup)
+    empty = RunView(run.scenario, run.status, run.message, run.event, run.data.iloc[:0], run.steps.iloc[:0])
+    f = theorem_iii(empty, th, run.scenario.checks)
+    assert "dV_2 undefined in this run" in f.detail and "dV_2" not in f.data["max_abs"]
+    data, steps = run.data.copy(), run.steps.copy()
+    data["dV_2"], steps["dV_2"] = np.nan, np.nan
+    f = theorem_iii(RunView(run.scenario, run.status, run.message, run.event, data, steps), th, run.scenario.checks)
+    assert f.status == "passed" and "dV_2 undefined in this run" in f.detail and "dV_2" not in f.data["max_abs"]
+    both = np.concatenate([data["tau_1"].to_numpy(), steps["tau_1"].to_numpy()])
+    assert f.data["max_abs"]["tau_1"] == max(both.max(), -both.min())
+    data.loc[3, "x_1"] = np.inf
+    f = theorem_iii(RunView(run.scenario, run.status, run.message, run.event, data, steps), th, run.scenario.checks)
+    assert f.status == "failed" and f.where.startswith("x_1 ")

@@ -291,7 +291,7 @@ def argworst(a: np.ndarray, largest: bool = True) -> tuple[int, int | None]:
         if a[i] != a[i]:  # a NaN is somewhere (argmax and argmin stop at the first)
             i = int(np.nanargmax(a) if largest else np.nanargmin(a))
         return i, None
-    if a.size:
+    if a.ndim == 2 and a.size:
         rows = pick(a, axis=0)
         vals = a[rows, np.arange(a.shape[1])]
         if not np.isnan(vals).any():

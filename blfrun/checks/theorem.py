@@ -104,23 +104,22 @@ def theorem_iii(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
     assert view.series is not None
     # finiteness and magnitudes do not depend on the time order: the samples, then the steps, unsorted
     cols, num = view.series.columns, view.series.unordered()
-    # max |·| per column as max(max, −min): NaN-propagating, so finite peaks mean every entry is finite, and the
-    # NaN-aware passes and the mask of non-finite entries are made only when a peak is not
-    peaks_all = np.maximum(num.max(axis=0), -num.min(axis=0)) if len(num) else np.zeros(len(cols))
-    finite = bool(np.isfinite(peaks_all).all())
+    # max |·| per column as max(max, −min), NaN-propagating: where every peak is finite every entry is, and the
+    # mask of non-finite entries and the NaN-aware passes are made only when one is not
+    peaks_all = np.maximum(num.max(axis=0), -num.min(axis=0)) if len(num) else None
+    finite = peaks_all is not None and bool(np.isfinite(peaks_all).all())
     # a column undefined over the whole run (e.g. dV_2 under sampled control) is not a signal of this run
     keep = [j for j, c in enumerate(cols)
             if finite or not (c.startswith("dV_2") and np.isnan(num[:, j]).all())]  # fmt: skip
     undefined = [c for j, c in enumerate(cols) if j not in keep]
     num = num if len(keep) == num.shape[1] else num[:, keep]
     cols = [cols[j] for j in keep]
-    bad = np.zeros((0, 0), bool) if finite else ~np.isfinite(num)
-    if finite:
-        peaks = peaks_all.tolist()
-    elif len(num):
-        peaks = np.maximum(np.nanmax(num, axis=0), -np.nanmin(num, axis=0)).tolist()
+    kept = None if peaks_all is None else peaks_all[keep]
+    if kept is not None and bool(np.isfinite(kept).all()):  # nothing non-finite left once the undefined are out
+        bad, peaks = np.zeros((0, 0), bool), kept.tolist()
     else:
-        peaks = [0.0] * len(cols)
+        bad = ~np.isfinite(num)
+        peaks = np.maximum(np.nanmax(num, axis=0), -np.nanmin(num, axis=0)).tolist() if len(num) else [0.0] * len(cols)
     largest = {c: float(v) for c, v in zip(cols, peaks, strict=True) if c != "t"}
     skipped = f" ({', '.join(undefined)} undefined in this run: not checked)" if undefined else ""
     if bad.any() or view.status == RunStatus.NON_FINITE:

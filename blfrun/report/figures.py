@@ -128,7 +128,11 @@ class _Selection:
     array: np.ndarray
 
     def to_numpy(self, dtype: Any = None) -> np.ndarray:
-        return self.array if dtype is None else self.array.astype(dtype, copy=False)
+        """The values, read-only (a view into the run's series, as pandas' copy-on-write frames give them)."""
+        out = self.array if dtype is None else self.array.astype(dtype, copy=False)
+        out = out.view()
+        out.flags.writeable = False
+        return out
 
 
 @dataclass
