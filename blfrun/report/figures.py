@@ -113,10 +113,11 @@ class SeriesTable:
         return _Selection(self.values[:, [self._index[k] for k in key]])
 
     def merged_with(self, steps: SeriesTable) -> SeriesTable:
-        """This table's rows and ``steps``' in time order (stable: this table's first at equal times), as
-        ``pandas.concat`` then ``sort_values("t", kind="stable")`` orders them."""
-        rows = steps.values if steps.columns == self.columns else steps[list(self.columns)].to_numpy()
-        both = np.concatenate([self.values, rows])
+        """This table's rows and ``steps``' (the same columns) in time order (stable: this table's first at equal
+        times), as ``pandas.concat`` then ``sort_values("t", kind="stable")`` orders them."""
+        if steps.columns != self.columns:
+            raise ValueError("the samples and the steps of a run have the same columns")
+        both = np.concatenate([self.values, steps.values])
         order = np.argsort(both[:, self._index["t"]], kind="stable")
         return SeriesTable(both[order], self.columns)
 
@@ -879,9 +880,10 @@ class SeriesArrays:
         return SeriesTable(self.samples, self.columns), SeriesTable(self.steps, self.columns)
 
 
-def _frames(
+def _readable(
     series: tuple[pd.DataFrame, pd.DataFrame] | SeriesArrays,
 ) -> tuple[pd.DataFrame | SeriesTable, pd.DataFrame | SeriesTable]:
+    """What the figures read of a run's series: tables for arrays (no pandas), the frames as they are."""
     return series.tables() if isinstance(series, SeriesArrays) else series
 
 
@@ -896,7 +898,7 @@ def draw_figures(
     formats = check_formats(formats)
     fig_dir = Path(fig_dir)
     fig_dir.mkdir(parents=True, exist_ok=True)
-    here = functools.cache(lambda: RunData(summary, *_frames(series)))  # for the figures drawn in this process
+    here = functools.cache(lambda: RunData(summary, *_readable(series)))  # for the figures drawn in this process
     workers = default_workers() if workers is None else max(1, int(workers))
     if workers > 1:
         from blfrun.report import workers as figure_workers
@@ -920,7 +922,7 @@ def _drawing() -> Drawing:
     """What the figure workers do: warm up, read a run's data, draw a figure by name."""
     from blfrun.report.workers import Drawing
 
-    return Drawing(warm=warm, prepare=lambda job: RunData(job[0], *_frames(job[1])), draw=render_one)
+    return Drawing(warm=warm, prepare=lambda job: RunData(job[0], *_readable(job[1])), draw=render_one)
 
 
 def start_workers(n: int | None = None) -> int:

@@ -237,7 +237,8 @@ def _worker_init(parent: int | None = None) -> None:
     On Linux ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` has the kernel kill the worker when its parent dies (even by
     SIGKILL); everywhere a daemon thread polls the parent's pid and exits the worker when it changes. A forked
     worker freezes the objects it inherited (``gc.freeze``): the parent's modules and loaded kernels, ~140,000
-    objects, are then never traversed by its garbage collector (~0.15 ms a run) nor their pages copied by it.
+    objects, are then never traversed by its garbage collector (~0.15 ms a run measured; nor, by the reason
+    Python's documentation gives for ``gc.freeze``, are their pages copied by it).
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's SIGTERM-as-Ctrl-C handler (inherited by fork)
