@@ -312,9 +312,12 @@ def simulate(
     if run.checks_error:
         typer.echo(f"  checks could not be evaluated: {run.checks_error}", err=True)
     if checks:
+        from blfrun.checks import format_counts
+
         bad = [c.name for c in checks if c.required and c.as_expected is False]
-        typer.echo(f"  checks: {len(checks) - len(bad)}/{len(checks)} as expected" + (f" (not: {', '.join(bad)})"
-                                                                                        if bad else ""))
+        n_req = sum(c.required for c in checks)
+        typer.echo(f"  checks: {format_counts(checks)} — "
+                   + (f"NOT as expected: {', '.join(bad)}" if bad else f"the {n_req} required as expected"))
     typer.echo(f"  wrote {out_dir}")
     raise typer.Exit(_exit_code_of(checks, run.checks_error, run.status))
 
@@ -603,7 +606,7 @@ def check(
     Exit 2 if any input is invalid (one line each on stderr; the valid ones still run), else 1 if any required
     check is not as expected, else 0. 130 when interrupted.
     """
-    from blfrun.checks import format_limit, format_value, registered
+    from blfrun.checks import format_counts, format_limit, format_value, registered
     from blfrun.junit import SuiteResult, write_junit
 
     if list_checks:  # the builtin checks, then the installed plugins'
@@ -637,9 +640,7 @@ def check(
         req = [c for c in res.checks if c.get("required", True)]
         bad = [c for c in req if not c.get("as_expected")]
         all_ok &= not bad
-        counts = {k: sum(c["status"] == k for c in res.checks) for k in ("passed", "failed", "not-applicable")}
-        typer.echo(f"{res.name} ({res.source}): run {res.status}; {counts['passed']} passed, {counts['failed']} "
-                   f"failed, {counts['not-applicable']} not applicable — "
+        typer.echo(f"{res.name} ({res.source}): run {res.status}; {format_counts(res.checks)} — "
                    + ("as expected" if not bad else f"NOT as expected ({len(bad)})") + f" [{res.seconds:.1f} s]")
         for c in res.checks:
             mark = "ok  " if c.get("as_expected") else ("FAIL" if c.get("required", True) else "--  ")

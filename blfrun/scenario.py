@@ -344,12 +344,16 @@ class ChecksConfig(Section):
     """
 
     required: list[str] | None = Field(
-        None, description="Names of the checks that decide the verdict. Default: every check."
+        None,
+        description="Names of the checks that decide the verdict, besides `run-status` and `theorem-1-ii`, which "
+        "always decide (give them an expectation in `expect` / `expect_status` for an ablation). Default: every "
+        "check. An empty list is refused: it would make every run as expected.",
     )
-    expect: dict[str, Literal["passed", "failed", "not-applicable"]] = Field(
+    expect: dict[str, Literal["passed", "failed", "not-applicable", "not-evaluated"]] = Field(
         {},
-        description="Expected status per check name (default: passed, or not-applicable where a "
-        "hypothesis is missing).",
+        description="Expected status per check name (default: passed, or not-applicable where a hypothesis is "
+        "missing). A check that could not be evaluated (the run stopped early, or nothing was integrated) is "
+        "`not-evaluated`, as expected only when declared here.",
     )
     expect_status: str = Field(
         "ok", description="Expected run status (e.g. `barrier-crossed` for an ablation)."
@@ -380,6 +384,15 @@ class ChecksConfig(Section):
     limits: SanityLimits = Field(
         default_factory=SanityLimits, description="Physical sanity limits of `actuation-sanity` (not Theorem 1)."
     )
+
+    @field_validator("required")
+    @classmethod
+    def _not_empty(cls, v: list[str] | None) -> list[str] | None:
+        # an empty list would make `blfrun check` green whatever the run did
+        if v is not None and not v:
+            raise ValueError("an empty list would make every run as expected, whatever it did; list the checks "
+                             "that decide the verdict, or remove the key to require every check")
+        return v
 
     @field_validator("expect_status")
     @classmethod

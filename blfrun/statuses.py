@@ -23,7 +23,8 @@ class CheckStatus(StrEnum):
 
     PASSED = "passed"
     FAILED = "failed"
-    NOT_APPLICABLE = "not-applicable"
+    NOT_APPLICABLE = "not-applicable"  # a hypothesis of the check is missing: a fact about the scenario
+    NOT_EVALUATED = "not-evaluated"  # the check could not be judged (the run stopped early, data missing)
 
 
 class CheckStage(StrEnum):

@@ -400,3 +400,67 @@ def test_theorem_iii_leaves_out_an_undefined_dv2_and_reads_an_empty_series():
     data.loc[3, "x_1"] = np.inf
     f = theorem_iii(RunView(run.scenario, run.status, run.message, run.event, data, steps), th, run.scenario.checks)
     assert f.status == "failed" and f.where.startswith("x_1 ")
+
+
+# --- not evaluated is never as expected (issue: false greens in CI) -------------------------------------------
+
+FOR_ALL_T = ("theorem-1-i", "theorem-1-ii", "lyapunov-34", "lyapunov-certificate")
+
+
+def test_a_run_that_stopped_early_is_not_evaluated_and_not_as_expected():
+    """The README's required list on a run that did not finish: not "as expected" (it was, when a for-all-t claim
+    judged on the part that ran became not-applicable, and not-applicable was expected)."""
+    run = short_run(2.0, simulation={"max_steps": 20})
+    assert run.status == "solver-failed"
+    s = make_scenario(simulation={"max_steps": 20, "duration": 2.0},
+                      checks={"required": ["theorem-1-ii", "lyapunov-certificate"]})  # fmt: skip
+    checks = by_name(evaluate_checks(view_of(run, s), run.theory))
+    for name in FOR_ALL_T:
+        c = checks[name]
+        assert c.status == "not-evaluated" and c.expected == "passed" and not c.as_expected, c.to_dict()
+        assert "stopped early" in c.reason
+    v = apply_expectations(list(checks.values()), s.checks, run.status)
+    assert not v.as_expected and set(v.not_as_expected) == {"run-status", "theorem-1-ii", "lyapunov-certificate"}
+    assert v.counts["not-evaluated"] == len(FOR_ALL_T)
+    # declared exactly: as expected
+    declared = make_scenario(checks={"required": ["theorem-1-ii"], "expect_status": "solver-failed",
+                                     "expect": {"theorem-1-ii": "not-evaluated"}})  # fmt: skip
+    assert apply_expectations(list(checks.values()), declared.checks, run.status).as_expected
+
+
+def test_the_run_status_and_the_box_decide_whatever_required_lists(good):
+    run, th = good
+    s = make_scenario(checks={"required": ["lyapunov-certificate"], "expect_status": "barrier-crossed"})
+    checks = by_name(evaluate_checks(view_of(run, s), th))
+    assert checks["run-status"].required and checks["theorem-1-ii"].required and not checks["theorem-1-i"].required
+    assert apply_expectations(list(checks.values()), s.checks, "ok").not_as_expected == ["run-status"]
+
+
+def test_an_empty_required_list_is_refused():
+    with pytest.raises(ScenarioError, match=r"checks\.required.*empty list"):
+        make_scenario(checks={"required": []})
+
+
+def test_an_infeasible_start_is_not_evaluated_where_the_hypotheses_hold():
+    """Nothing was integrated: the box check is not evaluated (not as expected), while a check whose hypothesis
+    is missing stays not applicable."""
+    run = short_run(1.0, controller={"barrier": "constant"}, initial={"x": [0.0, 0.0]})
+    assert run.status == "infeasible-start"
+    checks = by_name(run.checks)
+    assert checks["theorem-1-ii"].status == "not-evaluated" and not checks["theorem-1-ii"].as_expected
+    assert "never started" in checks["theorem-1-ii"].reason
+    assert checks["theorem-1-i"].status == "not-applicable" and checks["theorem-1-i"].as_expected
+    assert not run.verdict.as_expected
+
+
+def test_a_check_that_cannot_be_computed_is_not_evaluated(good, monkeypatch):
+    run, th = good
+    from blfrun.checks import base
+
+    def broken(view, th, cfg):
+        raise KeyError("x_9")
+
+    spec = base._REGISTRY["theorem-1-iii"]
+    monkeypatch.setitem(base._REGISTRY, "theorem-1-iii", base.CheckSpec(spec.name, spec.title, spec.stage, broken))
+    c = by_name(evaluate_checks(view_of(run), th))["theorem-1-iii"]
+    assert c.status == "not-evaluated" and "KeyError" in c.reason and not c.as_expected

@@ -142,3 +142,34 @@ def test_report_command(good_folder, tmp_path):
     assert res.exit_code == 0, res.output
     assert (folder / "report.html").is_file() and (folder / "figures" / "fig6_errors.png").is_file()
     assert runner.invoke(app, ["report", str(tmp_path)]).exit_code == 2
+
+
+@pytest.mark.slow
+def test_ci_is_not_green_when_the_theorem_could_not_be_judged(tmp_path):
+    """The false greens of CI: a run that did not finish (solver-failed with the README's required list,
+    precision-lost without declaring it) or never started, and an empty required list; real processes."""
+    required = '[checks]\nrequired = ["theorem-1-ii", "lyapunov-certificate"]\n'
+    cases = {
+        "stopped": "[simulation]\nmax_steps = 20\nduration = 2.0\n" + required,
+        "precision": '[force]\nkind = "pulse"\namplitude = [3.0, 6.0]\n' + required,
+        "infeasible": '[controller]\nbarrier = "constant"\n[initial]\nx = [0.0, 0.0]\n[simulation]\nduration = 1.0\n'
+        + required,
+    }
+    files = []
+    for name, body in cases.items():
+        (f := tmp_path / f"{name}.toml").write_text(f'name = "{name}"\n{body}')
+        files.append(str(f))
+    cli = [sys.executable, "-m", "blfrun.cli"]
+    r = subprocess.run([*cli, "check", *files, "--junit", str(tmp_path / "j.xml")], capture_output=True, text=True,
+                       timeout=300)  # fmt: skip
+    assert r.returncode == 1, r.stdout + r.stderr
+    heads = [line for line in r.stdout.splitlines() if line.startswith(tuple(cases))]
+    assert len(heads) == 3 and all("NOT as expected" in h and "not evaluated" in h for h in heads), heads
+    failures = {c.get("name") for c in junit(tmp_path / "j.xml").iter("testcase") if c.find("failure") is not None}
+    assert {"run-status", "theorem-1-ii"} <= failures
+    r = subprocess.run([*cli, "simulate", files[0], "--no-report", "--out", str(tmp_path / "out")],
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 1 and "NOT as expected" in r.stdout, r.stdout + r.stderr
+    (empty := tmp_path / "empty.toml").write_text('name = "empty"\n[checks]\nrequired = []\n')
+    r = subprocess.run([*cli, "check", str(empty)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and "checks.required" in r.stderr and str(empty) in r.stderr, r.stderr

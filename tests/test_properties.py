@@ -16,7 +16,7 @@ import tomllib
 
 import pytest
 from helpers import ROOT, make_scenario
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 import blfrun
@@ -208,3 +208,85 @@ def test_out_of_range_values_are_exit_2_naming_the_key(tmp_path, monkeypatch, ca
     code, err = cli(["validate", str(p)], monkeypatch, capsys)
     assert code == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert section in err.split(str(p), 1)[1], err
+
+
+# --- the CI invariant ---------------------------------------------------------------------------------------------
+
+STATUSES = ("ok", "barrier-crossed", "precision-lost", "solver-failed", "infeasible-start")
+CHECK_STATUSES = ("passed", "failed", "not-applicable", "not-evaluated")
+
+
+@st.composite
+def ci_scenarios(draw) -> dict:
+    """Scenarios (as TOML sections) that reach every run status quickly, with random [checks] declarations."""
+    from blfrun.checks import CHECK_NAMES
+
+    sections = {
+        "initial": {"x": [draw(floats(-0.9, 0.9)) * K_C, draw(floats(-0.9, 0.9)) * K_C]},
+        "controller": {"barrier": draw(st.sampled_from(["time-varying", "constant", "none"])),
+                       "sigma": draw(st.sampled_from([0.0, 0.01]))},
+        "force": {"kind": "step", "time": 0.2, "amplitude": [draw(floats(-40.0, 40.0)), draw(floats(-40.0, 40.0))]},
+        "simulation": {"duration": 1.5, "output_dt": 0.05,
+                       **({"max_steps": draw(st.integers(5, 300))} if draw(st.booleans()) else {})},
+    }  # fmt: skip
+    checks: dict = {}
+    if draw(st.booleans()):
+        checks["required"] = draw(st.lists(st.sampled_from(CHECK_NAMES), min_size=1, max_size=4, unique=True))
+    if draw(st.booleans()):
+        checks["expect_status"] = draw(st.sampled_from(STATUSES))
+    expect = draw(st.dictionaries(st.sampled_from(CHECK_NAMES), st.sampled_from(CHECK_STATUSES), max_size=4))
+    if expect:
+        checks["expect"] = expect
+    if checks:
+        sections["checks"] = checks
+    return sections
+
+
+def assert_ci_invariant(sections: dict, tmp_path, monkeypatch, capsys) -> None:
+    import re
+    import xml.etree.ElementTree as ET
+
+    body = 'name = "ci-invariant"\n' + "".join(
+        f"[{sec}]\n" + "".join(f"{k} = {toml_value(v)}\n" for k, v in vals.items() if not isinstance(v, dict))
+        for sec, vals in sections.items()
+    )
+    if expect := sections.get("checks", {}).get("expect"):
+        body += "[checks.expect]\n" + "".join(f'"{k}" = "{v}"\n' for k, v in expect.items())
+    (p := tmp_path / "ci.toml").write_text(body)
+    junit = tmp_path / "ci.xml"
+    junit.unlink(missing_ok=True)
+    code, err = cli(["check", str(p), "--junit", str(junit)], monkeypatch, capsys)
+    event(f"exit {code}")
+    if code != 0:
+        assert code in (1, 2), err
+        return
+    # exit 0: every bad outcome was declared exactly
+    suite = ET.parse(junit).getroot().find("testsuite")
+    run_status = {q.get("name"): q.get("value") for q in suite.iter("property")}["run_status"]
+    status = {c.get("name"): re.search(r"status (\S+)", c.find("system-out").text).group(1)
+              for c in suite.iter("testcase")}  # fmt: skip
+    cfg = sections.get("checks", {})
+    declared_status, declared = cfg.get("expect_status", "ok"), cfg.get("expect", {})
+    required = cfg.get("required") or list(status)
+    if run_status != "ok":  # did not finish, or left the box
+        assert declared_status == run_status, (run_status, body)
+    if status["theorem-1-ii"] != "passed":
+        assert declared.get("theorem-1-ii") == status["theorem-1-ii"], (status, body)
+    for name in required:
+        if status[name] in ("failed", "not-evaluated"):
+            assert declared.get(name) == status[name], (name, status, body)
+
+
+@settings(max_examples=6, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])  # fmt: skip
+@given(ci_scenarios())
+def test_ci_is_never_green_on_an_undeclared_bad_outcome(tmp_path, monkeypatch, capsys, sections):
+    assert_ci_invariant(sections, tmp_path, monkeypatch, capsys)
+
+
+@pytest.mark.slow
+@settings(max_examples=60, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])  # fmt: skip
+@given(ci_scenarios())
+def test_ci_is_never_green_on_an_undeclared_bad_outcome_many(tmp_path, monkeypatch, capsys, sections):
+    assert_ci_invariant(sections, tmp_path, monkeypatch, capsys)

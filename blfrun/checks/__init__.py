@@ -3,8 +3,9 @@
 Each check is a function of the run (:class:`RunView`: the time series at the output samples *and* at every
 accepted integration step, so that barrier approaches lasting microseconds between samples are seen), the
 scenario's :class:`~blfrun.theory.Theory` and the scenario's ``[checks]`` section, registered once with
-:func:`register` (name, title, stage, applicability). A check is ``passed``, ``failed`` or ``not-applicable`` (with
-the missing hypothesis as the reason); it gives the measured value, the limit, and where and when the worst case
+:func:`register` (name, title, stage, applicability). A check is ``passed``, ``failed``, ``not-applicable`` (with
+the missing hypothesis as the reason) or ``not-evaluated`` (the run could not be judged: it stopped early); it
+gives the measured value, the limit, and where and when the worst case
 occurred.
 
 Modules by family: :mod:`~blfrun.checks.base` (the contract and the registry), :mod:`~blfrun.checks.assumptions`
@@ -25,7 +26,7 @@ from blfrun.checks import lyapunov  # noqa: F401
 
 # isort: on
 from blfrun.checks.base import Check, CheckFn, CheckSpec, Finding, RunView, check_names, register, registered, spec
-from blfrun.checks.formatting import format_limit, format_value
+from blfrun.checks.formatting import format_counts, format_limit, format_value
 from blfrun.checks.verdict import (
     Verdict,
     apply_expectations,
@@ -57,6 +58,7 @@ __all__ = [
     "check_folder",
     "scenario_of_summary",
     "format_value",
+    "format_counts",
     "format_limit",
 ]
 

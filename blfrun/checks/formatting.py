@@ -6,10 +6,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from blfrun.statuses import CheckStatus
+
 if TYPE_CHECKING:
     from blfrun.checks.base import Check
 
-__all__ = ["format_value", "format_limit", "vec"]
+__all__ = ["format_value", "format_limit", "vec", "format_counts"]
 
 
 def vec(v: Any) -> str:
@@ -40,3 +42,11 @@ def format_limit(c: Check | dict) -> str:
     unit = _get(c, "unit") or ""
     text = lim if isinstance(lim, str) else f"{lim:.6g}" + (f" {unit}" if unit else "")
     return f"{_get(c, 'relation')} {text}"
+
+
+def format_counts(checks: list[Check] | list[dict]) -> str:
+    """How many checks have each status: "7 passed, 1 failed, 4 not applicable, 2 not evaluated" (a status none
+    has is left out, except passed and failed)."""
+    counts = {s: sum(str(_get(c, "status")) == s for c in checks) for s in CheckStatus}
+    return ", ".join(f"{n} {str(s).replace('-', ' ')}" for s, n in counts.items()
+                     if n or s in (CheckStatus.PASSED, CheckStatus.FAILED))  # fmt: skip

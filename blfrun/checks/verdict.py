@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from blfrun.checks.base import Check, CheckSpec, RunView, check_names, registered
+from blfrun.checks.base import Check, CheckSpec, RunView, check_names, not_applicable, registered
 from blfrun.errors import ScenarioError
 from blfrun.statuses import CheckStage, CheckStatus, RunStatus
 
@@ -25,6 +25,7 @@ if TYPE_CHECKING:
     from blfrun.theory import Theory
 
 __all__ = [
+    "ALWAYS_REQUIRED",
     "Verdict",
     "evaluate_checks",
     "apply_expectations",
@@ -36,6 +37,11 @@ __all__ = [
 ]
 
 PASSED, FAILED, NA = CheckStatus.PASSED, CheckStatus.FAILED, CheckStatus.NOT_APPLICABLE
+NOT_EVALUATED = CheckStatus.NOT_EVALUATED
+
+# The checks that decide every verdict, whatever ``required`` lists: how the run ended and the box itself
+# (Theorem 1 (ii)). An ablation declares their outcome (``expect_status``, ``expect``) instead of dropping them.
+ALWAYS_REQUIRED = ("run-status", "theorem-1-ii")
 
 
 @dataclass
@@ -84,21 +90,28 @@ def _stopped_early(view: RunView) -> bool:
     return view.status not in (RunStatus.OK, RunStatus.BARRIER_CROSSED, RunStatus.INFEASIBLE_START)
 
 
+def _not_evaluated(spec: CheckSpec, reason: str) -> Check:
+    return Check(NOT_EVALUATED, name=spec.name, title=spec.title, stage=spec.stage, reason=reason)
+
+
 def _evaluate(spec: CheckSpec, view: RunView, th: Theory, cfg: ChecksConfig) -> Check:
+    # Not applicable (a hypothesis is missing) is a fact about the scenario; not evaluated (nothing, or not all of
+    # the claim, could be judged) is a fact about the run, and is never as expected unless declared so.
     if view.status == RunStatus.INFEASIBLE_START and spec.stage == CheckStage.RUN and spec.name != "run-status":
-        # nothing was integrated: the run checks have no trajectory to judge
-        reason = "the run never started: its initial state is outside the barrier's domain (|ξ_i(0)| ≥ 1)"
-        return Check(NA, name=spec.name, title=spec.title, stage=spec.stage, reason=reason)
+        missing = None if spec.applies is None else spec.applies(view, th)
+        if missing:
+            return Check.of(spec, not_applicable(missing))
+        return _not_evaluated(spec, "the run never started: its initial state is outside the barrier's domain "
+                                    "(|ξ_i(0)| ≥ 1), so there is no trajectory to judge")  # fmt: skip
     with np.errstate(all="ignore"):
         try:
             chk = spec.evaluate(view, th, cfg)
         except (KeyError, ValueError, IndexError) as e:  # a run too short or a column missing
-            return Check(FAILED, name=spec.name, title=spec.title, stage=spec.stage,
-                         reason=f"could not be evaluated: {type(e).__name__}: {e}")  # fmt: skip
+            return _not_evaluated(spec, f"could not be evaluated: {type(e).__name__}: {e}")
     if chk.status == PASSED and spec.for_all_t and _stopped_early(view):
         # held on the part that ran, but Theorem 1 claims all t: not evaluated beyond the stop
         t_end = float(view.signal("t")[-1])
-        chk.status = NA
+        chk.status = NOT_EVALUATED
         chk.reason = (f"held on [0, {t_end:.6g}] s, but the run stopped early ({view.status}) before the horizon "
                       f"{view.scenario.simulation.duration:g} s: not evaluated beyond the stop")  # fmt: skip
     return chk
@@ -123,11 +136,13 @@ def apply_expectations(checks: list[Check], cfg: ChecksConfig, run_status: str) 
     """Fill in ``expected``, ``required`` and ``as_expected`` of every check; return the verdict.
 
     The expected status of a check is ``cfg.expect[name]`` if given, else ``not-applicable`` when the check is
-    not applicable (a hypothesis is missing) and ``passed`` otherwise. ``run-status`` is as expected when the run
-    status equals ``cfg.expect_status`` (unless ``expect`` names it). Only required checks decide the verdict.
+    not applicable (a hypothesis is missing) and ``passed`` otherwise: a ``not-evaluated`` check is as expected
+    only when ``expect`` declares exactly that. ``run-status`` is as expected when the run status equals
+    ``cfg.expect_status`` (unless ``expect`` names it). The required checks decide the verdict: those of
+    ``cfg.required`` (all by default) and, always, :data:`ALWAYS_REQUIRED`.
     """
     for c in checks:
-        c.required = cfg.required is None or c.name in cfg.required
+        c.required = cfg.required is None or c.name in cfg.required or c.name in ALWAYS_REQUIRED
         if c.name in cfg.expect:
             c.expected = CheckStatus(cfg.expect[c.name])
             c.as_expected = c.status == c.expected

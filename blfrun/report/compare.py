@@ -474,7 +474,8 @@ tr.changed td:first-child { background: #fff6d6; font-weight: bold; }
 td.val { font-family: 'DejaVu Sans Mono', Menlo, monospace; font-size: 0.85em; max-width: 28em;
   overflow-wrap: anywhere; }
 .passed { background: #dff2e1; } .failed { background: #f9d9d6; }
-.not-applicable { background: #ececec; } .small { font-size: 0.85em; color: #444; }
+.not-applicable { background: #ececec; } .not-evaluated { background: #fbe9c6; }
+.small { font-size: 0.85em; color: #444; }
 figure { margin: 1em 0; } figure img { max-width: 100%; border: 1px solid #e2e2dd; }
 figcaption { font-size: 0.92em; color: #333; }
 """

@@ -14,6 +14,7 @@ from collections.abc import Iterable, Sequence
 from html import escape
 from typing import Any
 
+from blfrun.checks.formatting import format_counts
 from blfrun.report.figures import FigureInfo
 
 __all__ = ["render_html", "to_toml", "metrics_table"]
@@ -27,7 +28,8 @@ pre { background: #f6f6f4; padding: 0.8em; overflow-x: auto; border: 1px solid #
 table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.92em; }
 th, td { border: 1px solid #d4d4d0; padding: 0.25em 0.5em; vertical-align: top; text-align: left; }
 th { background: #efefeb; } td.num { text-align: right; white-space: nowrap; }
-.passed { background: #dff2e1; } .failed { background: #f9d9d6; } .not-applicable { background: #ececec; }
+.passed { background: #dff2e1; } .failed { background: #f9d9d6; }
+.not-applicable { background: #ececec; } .not-evaluated { background: #fbe9c6; }
 .badge { display: inline-block; padding: 0.1em 0.6em; border-radius: 0.6em; font-weight: bold; }
 .ok { background: #dff2e1; } .bad { background: #f9d9d6; }
 tr.unexpected td { border: 2px solid #b00020; } td.small, span.small { font-size: 0.85em; color: #444; }
@@ -213,7 +215,6 @@ def render_html(summary: dict, checks: list[dict], figures: list[FigureInfo], an
     status = summary.get("status", "?")
     required = [c for c in checks if c.get("required", True)]
     bad = [c["name"] for c in required if not c.get("as_expected")]
-    counts = {s: sum(c["status"] == s for c in checks) for s in ("passed", "failed", "not-applicable")}
     verdict = "as expected" if not bad else "NOT as expected: " + ", ".join(bad)
     prov = summary.get("provenance") or {}
     solver = summary.get("solver") or {}
@@ -226,7 +227,7 @@ def render_html(summary: dict, checks: list[dict], figures: list[FigureInfo], an
         f"<p>{_e(sc.get('description', ''))}</p>" if sc.get("description") else "",
         f'<p>Run status: <span class="badge {"ok" if status == exp_status else "bad"}">{_e(status)}</span> '
         f"(expected: {_e(exp_status)}) — {_e(summary.get('message', ''))}</p>",
-        f"<p>Checks: {counts['passed']} passed, {counts['failed']} failed, {counts['not-applicable']} not applicable; "
+        f"<p>Checks: {_e(format_counts(checks))}; "
         f'{len(required)} required — <span class="badge {"ok" if not bad else "bad"}">{_e(verdict)}</span></p>',
         '<nav><a href="#checks">checks</a><a href="#theory">Theorem 1 constants</a><a href="#figures">figures</a>'
         + ('<a href="#animation">animation</a>' if animation else "")
@@ -237,7 +238,8 @@ def render_html(summary: dict, checks: list[dict], figures: list[FigureInfo], an
     if ev:
         body.append(f"<p>Stopped early: {_e(ev.get('kind'))} on axis {_e(ev.get('coordinate'))} at "
                     f"t = {_e(_num(ev.get('time')))} s.</p>")  # fmt: skip
-    legend = ("Green: passed, red: failed, grey: not applicable (the reason names the missing hypothesis). "
+    legend = ("Green: passed, red: failed, grey: not applicable (the reason names the missing hypothesis), amber: "
+              "not evaluated (the run could not be judged: the reason says why). "
               "A red-bordered row is a required check whose outcome is not the expected one.")  # fmt: skip
     body += ['<h2 id="checks">Checks</h2>', _checks_table(checks), f'<p class="small">{legend}</p>']
     body += ['<h2 id="theory">Theorem 1 constants</h2>', _theory_section(summary.get("theory") or {})]

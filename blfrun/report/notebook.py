@@ -18,7 +18,7 @@ __all__ = ["run_html", "summary_html", "folder_html", "sweep_html", "KEY_METRICS
 
 KEY_METRICS = ("min_constraint_margin", "max_abs_xi", "max_abs_z", "tracking_error_final", "V2_max", "max_abs_tau",
                "wall_time_s")  # fmt: skip
-_GOOD, _BAD, _NA = "#dff2e1", "#f9d9d6", "#ececec"
+_GOOD, _BAD, _NA, _NE = "#dff2e1", "#f9d9d6", "#ececec", "#fbe9c6"
 _CELL = "border:1px solid #d4d4d0;padding:1px 6px;text-align:left"
 
 
@@ -70,7 +70,7 @@ def summary_html(summary: dict) -> str:
         bad = [c["name"] for c in checks if c.get("required", True) and not c.get("as_expected")]
         verdict = "as expected" if not bad else "NOT as expected: " + ", ".join(bad)
         parts.append(f"<br/>checks: {_badge(verdict, not bad)}")
-        colour = {"passed": _GOOD, "failed": _BAD, "not-applicable": _NA}
+        colour = {"passed": _GOOD, "failed": _BAD, "not-applicable": _NA, "not-evaluated": _NE}
         rows = [[(c["name"], ""), (c["status"], colour.get(c["status"], "")), (format_value(c), ""),
                  (format_limit(c), ""), (("✓ " if c.get("as_expected") else "✗ ") + str(c.get("expected", "")),
                                          _GOOD if c.get("as_expected") else _BAD)] for c in checks]  # fmt: skip

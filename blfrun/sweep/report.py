@@ -60,7 +60,7 @@ SEVERITY = {"error": 0, "non-finite": 1, "solver-failed": 2, "barrier-crossed": 
 STATUS_COLORS = {"ok": "#2e9d48", "barrier-crossed": "#d62728", "barrier-collapsed": "#d62728",
                  "precision-lost": "#ff9f1c", "infeasible-start": "#9e9e9e", "solver-failed": "#8c564b",
                  "non-finite": "#7b1fa2", "error": "#111111", "invalid": "#cfcfcf"}  # fmt: skip
-CHECK_COLORS = {"passed": "#2e9d48", "failed": "#d62728", "not-applicable": "#d9d9d9"}
+CHECK_COLORS = {"passed": "#2e9d48", "failed": "#d62728", "not-applicable": "#d9d9d9", "not-evaluated": "#f0a30a"}
 
 
 def summary_metrics(df: pd.DataFrame) -> pd.DataFrame:
@@ -388,7 +388,8 @@ def _plot_checks_grid(df: pd.DataFrame, params: list[tuple[str, Axis]], path: Pa
                 ax.annotate("✗", (len(cols) - 0.5, r), xytext=(4, 0), textcoords="offset points", va="center",
                             fontsize=8, color="#d62728", annotation_clip=False)  # fmt: skip
     what = ("fraction passed per variant of the axes with few values" if aggregated
-            else "green passed · red failed · grey not applicable; ✗ = not as expected")  # fmt: skip
+            else "green passed · red failed · grey not applicable · amber not evaluated;"
+            " ✗ = not as expected")  # fmt: skip
     fig.suptitle(f"checks per run ({what})", fontsize=10)
     fig.savefig(path)
 
