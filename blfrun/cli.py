@@ -312,12 +312,10 @@ def simulate(
     if run.checks_error:
         typer.echo(f"  checks could not be evaluated: {run.checks_error}", err=True)
     if checks:
-        from blfrun.checks import format_counts
+        from blfrun.checks import format_counts, headline
 
-        bad = [c.name for c in checks if c.required and c.as_expected is False]
-        n_req = sum(c.required for c in checks)
-        typer.echo(f"  checks: {format_counts(checks)} — "
-                   + (f"NOT as expected: {', '.join(bad)}" if bad else f"the {n_req} required as expected"))
+        typer.echo(f"  {headline(checks)}")
+        typer.echo(f"  checks: {format_counts(checks)}; {sum(c.required for c in checks)} required")
     typer.echo(f"  wrote {out_dir}")
     raise typer.Exit(_exit_code_of(checks, run.checks_error, run.status))
 
@@ -606,7 +604,7 @@ def check(
     Exit 2 if any input is invalid (one line each on stderr; the valid ones still run), else 1 if any required
     check is not as expected, else 0. 130 when interrupted.
     """
-    from blfrun.checks import format_counts, format_limit, format_value, registered
+    from blfrun.checks import format_counts, format_limit, format_value, headline, registered
     from blfrun.junit import SuiteResult, write_junit
 
     if list_checks:  # the builtin checks, then the installed plugins'
@@ -641,7 +639,7 @@ def check(
         bad = [c for c in req if not c.get("as_expected")]
         all_ok &= not bad
         typer.echo(f"{res.name} ({res.source}): run {res.status}; {format_counts(res.checks)} — "
-                   + ("as expected" if not bad else f"NOT as expected ({len(bad)})") + f" [{res.seconds:.1f} s]")
+                   f"{headline(res.checks)} [{res.seconds:.1f} s]")  # fmt: skip
         for c in res.checks:
             mark = "ok  " if c.get("as_expected") else ("FAIL" if c.get("required", True) else "--  ")
             line = f"  {mark} {c['name']:21s} {c['status']:15s} {format_value(c):>16s} {format_limit(c):<18s}"

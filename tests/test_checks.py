@@ -18,6 +18,7 @@ from blfrun.checks import (
     check_folder,
     check_names,
     evaluate_checks,
+    headline,
 )
 from blfrun.errors import ScenarioError
 from blfrun.theory import Theory, compute_theory
@@ -464,3 +465,20 @@ def test_a_check_that_cannot_be_computed_is_not_evaluated(good, monkeypatch):
     monkeypatch.setitem(base._REGISTRY, "theorem-1-iii", base.CheckSpec(spec.name, spec.title, spec.stage, broken))
     c = by_name(evaluate_checks(view_of(run), th))["theorem-1-iii"]
     assert c.status == "not-evaluated" and "KeyError" in c.reason and not c.as_expected
+
+
+def test_the_headline_separates_what_a_green_means(good):
+    """Theorem 1 verified / not applicable (why) / an ablation failing what it declared / NOT as expected."""
+    run, th = good
+    assert headline(evaluate_checks(view_of(run), th)).startswith("as expected: Theorem 1 verified")
+    ablation = make_scenario(checks={"expect": {"remark-1": "failed"}})
+    crafted = evaluate_checks(view_of(run, ablation), th)
+    assert headline(crafted) == "NOT as expected: remark-1"
+    for c in crafted:
+        if c.name == "remark-1":
+            c.status = "failed"
+    apply_expectations(crafted, ablation.checks, "ok")
+    assert headline(crafted) == "as expected: the run failed what it was declared to fail (remark-1 failed)"
+    sigma0 = short_run(2.0, controller={"sigma": 0.0}, force={"kind": "none"})
+    line = headline([c.to_dict() for c in sigma0.checks])  # summary.json's form reads the same
+    assert line.startswith("as expected: Theorem 1 not applicable (σ = 0") and line.endswith("Corollary 1 verified")

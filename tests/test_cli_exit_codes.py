@@ -47,7 +47,7 @@ def interrupt(args: list[str], cwd: Path, after: float = 4.0) -> subprocess.Comp
 def test_simulate_0_when_every_required_check_is_as_expected(tmp_path):
     r = blfrun("simulate", str(scenario(tmp_path, "ok")), "--out", str(tmp_path / "run"), "--no-report", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert re.search(r"checks: \d+ passed, 0 failed, \d+ not applicable — the \d+ required as expected", r.stdout)
+    assert "Theorem 1 verified" in r.stdout and re.search(r"checks: \d+ passed, 0 failed, \d+ not applicable", r.stdout)
 
 
 def test_simulate_1_when_a_required_check_is_not_as_expected(tmp_path):
@@ -64,7 +64,7 @@ def test_simulate_0_for_an_expected_failure(tmp_path):
     p = ROOT / "scenarios" / "ablation-constant-barrier.toml"
     r = blfrun("simulate", str(p), "--out", str(tmp_path / "run"), "--no-report", cwd=tmp_path)
     assert r.returncode == 0, (r.stdout, r.stderr)
-    assert "barrier-crossed" in r.stdout and re.search(r"checks: .* failed, .* — the \d+ required as expected", r.stdout)
+    assert "barrier-crossed" in r.stdout and "as expected: the run failed what it was declared to fail" in r.stdout
 
 
 def test_simulate_2_on_bad_input_writes_nothing(tmp_path):

@@ -30,6 +30,7 @@ __all__ = [
     "evaluate_checks",
     "apply_expectations",
     "verdict",
+    "headline",
     "check_run",
     "check_folder",
     "scenario_of_summary",
@@ -165,6 +166,43 @@ def verdict(checks: list[Check]) -> Verdict:
         counts={str(s): sum(c.status == s for c in checks) for s in CheckStatus},
         required=sum(c.required for c in checks),
     )
+
+
+THEOREM_CHECKS = ("theorem-1-i", "theorem-1-ii", "theorem-1-iii", "lyapunov-34", "lyapunov-certificate")
+
+
+def headline(checks: list[Check] | list[dict]) -> str:
+    """The verdict in one line, separating what a green can mean.
+
+    *NOT as expected: …* (a required check is not as expected), else *as expected:* and one of *the run failed what
+    it was declared to fail (…)* (an ablation: a required check expected to fail or not to be evaluated, or a run
+    status other than ok), *Theorem 1 verified* (its hypotheses hold and its checks passed over the whole horizon),
+    *Theorem 1 not applicable (the missing hypotheses)*. The counts of each status go beside it
+    (:func:`format_counts`).
+    """
+
+    def get(c, key):
+        return c.get(key) if isinstance(c, dict) else getattr(c, key)
+
+    required = [c for c in checks if get(c, "required") is not False]
+    bad = [get(c, "name") for c in required if not get(c, "as_expected")]
+    if bad:
+        return "NOT as expected: " + ", ".join(bad)
+    declared = [c for c in required if str(get(c, "expected")) in (FAILED, NOT_EVALUATED)]
+    if declared:
+        what = [f"run {get(c, 'value')}" if get(c, "name") == "run-status" else f"{get(c, 'name')} {get(c, 'status')}"
+                for c in declared]  # fmt: skip
+        return "as expected: the run failed what it was declared to fail (" + ", ".join(what) + ")"
+    by_name = {get(c, "name"): c for c in checks}
+    t1 = by_name.get("theorem-1-i")
+    if t1 is not None and str(get(t1, "status")) == NA:
+        cor = by_name.get("corollary-1")
+        rest = ("Corollary 1 verified" if cor is not None and str(get(cor, "status")) == PASSED
+                else "the required checks as expected")  # fmt: skip
+        return f"as expected: Theorem 1 not applicable ({get(t1, 'reason')}); {rest}"
+    if all(str(get(by_name[n], "status")) == PASSED for n in THEOREM_CHECKS if n in by_name):
+        return "as expected: Theorem 1 verified (its hypotheses hold and its checks passed over the whole horizon)"
+    return "as expected"
 
 
 # --- entry points -----------------------------------------------------------------------------------------

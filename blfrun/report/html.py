@@ -15,6 +15,7 @@ from html import escape
 from typing import Any
 
 from blfrun.checks.formatting import format_counts
+from blfrun.checks.verdict import headline
 from blfrun.report.figures import FigureInfo
 
 __all__ = ["render_html", "to_toml", "metrics_table"]
@@ -215,7 +216,7 @@ def render_html(summary: dict, checks: list[dict], figures: list[FigureInfo], an
     status = summary.get("status", "?")
     required = [c for c in checks if c.get("required", True)]
     bad = [c["name"] for c in required if not c.get("as_expected")]
-    verdict = "as expected" if not bad else "NOT as expected: " + ", ".join(bad)
+    verdict = headline(checks)
     prov = summary.get("provenance") or {}
     solver = summary.get("solver") or {}
     metrics = summary.get("metrics") or {}
@@ -225,10 +226,10 @@ def render_html(summary: dict, checks: list[dict], figures: list[FigureInfo], an
     body: list[str] = [
         f"<h1>{_e(name)}</h1>",
         f"<p>{_e(sc.get('description', ''))}</p>" if sc.get("description") else "",
+        f'<p><span class="badge {"ok" if not bad else "bad"}">{_e(verdict)}</span> — checks: '
+        f"{_e(format_counts(checks))}; {len(required)} required</p>",
         f'<p>Run status: <span class="badge {"ok" if status == exp_status else "bad"}">{_e(status)}</span> '
         f"(expected: {_e(exp_status)}) — {_e(summary.get('message', ''))}</p>",
-        f"<p>Checks: {_e(format_counts(checks))}; "
-        f'{len(required)} required — <span class="badge {"ok" if not bad else "bad"}">{_e(verdict)}</span></p>',
         '<nav><a href="#checks">checks</a><a href="#theory">Theorem 1 constants</a><a href="#figures">figures</a>'
         + ('<a href="#animation">animation</a>' if animation else "")
         + '<a href="#metrics">metrics</a><a href="#provenance">provenance</a><a href="#scenario">scenario</a></nav>',

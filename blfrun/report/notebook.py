@@ -55,7 +55,7 @@ def _table(head: tuple[str, ...], rows: list[list[tuple[str, str]]]) -> str:
 
 def summary_html(summary: dict) -> str:
     """The compact HTML summary of a run from its summary (summary.json's content)."""
-    from blfrun.checks import format_limit, format_value
+    from blfrun.checks import format_limit, format_value, headline
 
     name = summary.get("name", "run")
     status = summary.get("status", "?")
@@ -68,7 +68,7 @@ def summary_html(summary: dict) -> str:
         parts.append(f"<br/>checks: {_e(why)}")
     else:
         bad = [c["name"] for c in checks if c.get("required", True) and not c.get("as_expected")]
-        verdict = "as expected" if not bad else "NOT as expected: " + ", ".join(bad)
+        verdict = headline(checks)
         parts.append(f"<br/>checks: {_badge(verdict, not bad)}")
         colour = {"passed": _GOOD, "failed": _BAD, "not-applicable": _NA, "not-evaluated": _NE}
         rows = [[(c["name"], ""), (c["status"], colour.get(c["status"], "")), (format_value(c), ""),
