@@ -707,8 +707,9 @@ def _load_target(path: Path, overrides: dict[str, Any], out: Path | None):
 
 
 def _check_run_folder(run_dir: Path) -> None:
-    """Refuse a folder that is not an intact run (missing or tampered summary.json / timeseries.csv), naming the
-    file and the key, before ``report`` or ``check`` reads it.
+    """Refuse a folder that is not an intact run (missing or tampered summary.json, series files that are not
+    those summary.json records), naming the file and the key, before ``report``, ``check`` or ``compare`` reads
+    it; say so on stderr when the series cannot be verified (a folder written before the records).
 
     Raises
     ------
@@ -743,6 +744,9 @@ def _check_run_folder(run_dir: Path) -> None:
         scenario_from_dict(dict(summary["scenario"]), run_dir, None)
     except ScenarioError as e:
         raise ScenarioError(summary_path, f"scenario.{e.key}" if e.key else "scenario", e.message) from None
+    from blfrun.run import run_integrity
+
+    note = run_integrity(run_dir, summary)  # the series against what summary.json records of them
     import pandas as pd
 
     from blfrun.run import read_series, series_file
@@ -763,6 +767,8 @@ def _check_run_folder(run_dir: Path) -> None:
         if not reached >= t_end - 1e-6 * max(1.0, abs(t_end)):
             raise BlfrunError(f"{series}: column 't': ends at {reached:g} s, before the end time {t_end:g} s that "
                               "summary.json records (solver.t_end): a truncated time series")  # fmt: skip
+    if note is not None:  # readable, but never silently taken for a verified run
+        typer.echo(f"note: {run_dir}: {note}", err=True)
 
 
 @app.command(cls=_Command)

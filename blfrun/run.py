@@ -18,7 +18,6 @@ import functools
 import json
 import os
 import platform
-import stat
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from importlib import import_module
@@ -29,6 +28,16 @@ import numpy as np
 
 from blfrun.columns import OPTIONAL_SERIES, SERIES, series_columns
 from blfrun.errors import BlfrunError
+from blfrun.integrity import (
+    FILES_KEY,
+    MAX_SERIES_BYTES,
+    SERIES_FORMATS,
+    SERIES_STEMS,
+    check_series_file,
+    file_record,
+    read_verified,
+    series_file,
+)
 from blfrun.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 from blfrun.statuses import RunStatus
 
@@ -42,7 +51,7 @@ if TYPE_CHECKING:
 
 __all__ = ["Run", "TimeSeries", "signals_frame", "write_run", "read_run", "SERIES", "STATUSES", "provenance",
            "SERIES_FORMATS", "SERIES_STEMS", "signals_matrix", "matrix_frame", "check_series_format", "series_file",
-           "read_series", "read_summary", "series_frames"]  # fmt: skip
+           "read_series", "read_summary", "series_frames", "run_integrity", "MAX_SERIES_BYTES"]  # fmt: skip
 
 _FIGURES, _NOTEBOOK = "blfrun.report.figures", "blfrun.report.notebook"  # see Run.plot
 
@@ -450,10 +459,6 @@ class Run:
         return import_module(_NOTEBOOK).run_html(self)
 
 
-SERIES_FORMATS: tuple[str, ...] = ("csv", "parquet")  # the first is the default
-SERIES_STEMS: tuple[str, ...] = ("timeseries", "steps")  # the two series files of a run folder, without suffix
-
-
 series_frames(Run, "_series")
 
 
@@ -475,26 +480,6 @@ def check_series_format(series_format: str) -> str:
     return series_format
 
 
-def series_file(run_dir: Path, stem: str) -> Path:
-    """The file of series ``stem`` (``"timeseries"`` or ``"steps"``) in a run folder: the parquet file when the
-    folder holds one, else the CSV file (which may not exist)."""
-    parquet = Path(run_dir) / f"{stem}.parquet"
-    return parquet if parquet.is_file() else Path(run_dir) / f"{stem}.csv"
-
-
-MAX_SERIES_BYTES = 2**30  # 1 GiB: far beyond any run blfrun writes (the paper's run is ~1 MB)
-
-
-def _check_series_file(path: Path) -> None:
-    """Refuse a series file that is not a regular file (a FIFO would block ``open`` forever) or is too large."""
-    st = os.stat(path)  # stat never blocks, unlike open() on a FIFO; FileNotFoundError when missing
-    if not stat.S_ISREG(st.st_mode):
-        raise BlfrunError(f"{path}: not a regular file (a folder, FIFO, socket or device); not a run's series")
-    if st.st_size > MAX_SERIES_BYTES:
-        raise BlfrunError(f"{path}: {st.st_size / 2**30:.1f} GiB, larger than the {MAX_SERIES_BYTES / 2**30:.0f} "
-                          "GiB accepted for a run's series")  # fmt: skip
-
-
 def read_series(path: Path) -> pd.DataFrame:
     """A series file as a DataFrame, by its suffix (``.parquet``, else CSV).
 
@@ -506,17 +491,24 @@ def read_series(path: Path) -> pd.DataFrame:
     OSError, ValueError
         The file cannot be read, or is not a table.
     """
+    path = Path(path)
+    check_series_file(path)
+    return _parse_series(path, path if path.suffix != ".parquet" else None)
+
+
+def _parse_series(path: Path, source: Path | bytes | None) -> pd.DataFrame:
+    """The series file ``path`` as a DataFrame, parsed from ``source`` (its bytes, or a path to read)."""
+    import io
+
     import pandas as pd
 
-    path = Path(path)
-    _check_series_file(path)
-    if path.suffix != ".parquet":
-        return pd.read_csv(path)
-    try:
-        check_series_format("parquet")
-    except ValueError as e:
-        raise BlfrunError(f"{path}: {e}") from None
-    return pd.read_parquet(path)
+    if path.suffix == ".parquet":
+        try:
+            check_series_format("parquet")
+        except ValueError as e:
+            raise BlfrunError(f"{path}: {e}") from None
+    src = io.BytesIO(source) if isinstance(source, bytes) else (source or path)
+    return pd.read_parquet(src) if path.suffix == ".parquet" else pd.read_csv(src)
 
 
 def _series_bytes(df: pd.DataFrame, series_format: str) -> bytes:
@@ -567,13 +559,15 @@ def _matrix_csv_bytes(labels: list[str], columns: list[np.ndarray], rows: int) -
     return (header + eol + (body + eol if rows else "")).encode()
 
 
-def _series_files(run: Run, series_format: str) -> list[bytes]:
-    """The bytes of the two series files: a just-simulated run's CSVs from its arrays (no frames made)."""
+def _series_files(run: Run, series_format: str) -> list[tuple[bytes, list[str], int]]:
+    """The bytes, columns and number of rows of the two series files: a just-simulated run's CSVs from its
+    arrays (no frames made)."""
     ts = run.__dict__.get("_series")
     if (series_format == "csv" and ts is not None and not any(f is not None for f in ts._frames)
-            and _plain_labels(ts.columns)):
-        return [_matrix_csv_bytes(ts.columns, list(block.T), len(block)) for block in ts.blocks()]
-    return [_series_bytes(df, series_format) for df in (run.data, run.steps)]
+            and _plain_labels(ts.columns)):  # fmt: skip
+        return [(_matrix_csv_bytes(ts.columns, list(block.T), len(block)), list(ts.columns), len(block))
+                for block in ts.blocks()]  # fmt: skip
+    return [(_series_bytes(df, series_format), [str(c) for c in df.columns], len(df)) for df in (run.data, run.steps)]
 
 
 def _csv_field(text: str) -> str:
@@ -588,7 +582,9 @@ def write_run(run: Run, out_dir: Path, series_format: str = "csv") -> Path:
 
     ``scenario.toml`` is the resolved scenario (:func:`blfrun.scenario.scenario_to_toml`): ``blfrun simulate
     <run folder>/scenario.toml`` re-runs it. Every file is written atomically; ``summary.json`` is written last,
-    so a folder with a summary is complete.
+    so a folder with a summary is complete. ``summary.json`` records under ``files`` each series file's columns,
+    rows, size and sha256 (:func:`blfrun.integrity.file_record`, from the bytes written), which every reader
+    verifies (:func:`read_run`).
 
     Parameters
     ----------
@@ -608,14 +604,18 @@ def write_run(run: Run, out_dir: Path, series_format: str = "csv") -> Path:
     check_series_format(series_format)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    for stem, raw in zip(SERIES_STEMS, _series_files(run, series_format), strict=True):
+    files = {}
+    for stem, (raw, columns, rows) in zip(SERIES_STEMS, _series_files(run, series_format), strict=True):
         atomic_write_bytes(out_dir / f"{stem}.{series_format}", raw)
+        files[f"{stem}.{series_format}"] = file_record(raw, columns, rows)
         for other in SERIES_FORMATS:  # a stale series of the other format would be read instead
             if other != series_format:
                 (out_dir / f"{stem}.{other}").unlink(missing_ok=True)
     atomic_write_json(out_dir / "scenario.json", run.scenario.resolved_dict())
     atomic_write_text(out_dir / "scenario.toml", scenario_to_toml(run.scenario, out_dir))
-    atomic_write_json(out_dir / "summary.json", run.summary())
+    summary = run.summary()
+    scenario = summary.pop("scenario")  # the files before the scenario, which stays last
+    atomic_write_json(out_dir / "summary.json", {**summary, FILES_KEY: files, "scenario": scenario})
     return out_dir
 
 
@@ -634,18 +634,40 @@ def read_summary(run_dir: Path) -> dict:
 
 
 def read_run(run_dir: Path) -> tuple[dict, pd.DataFrame, pd.DataFrame]:
-    """Read a run folder: (summary, time series, steps), the series as CSV or parquet (:func:`series_file`).
+    """Read a run folder: (summary, time series, steps), the series as CSV or parquet.
+
+    Each series file is read once and verified against what summary.json records of it before it is parsed
+    (:func:`blfrun.integrity.read_verified`): every reader of a run folder comes through here. A folder written
+    before the records is read after the checks its summary allows (:func:`run_integrity` says so).
 
     Raises
     ------
     FileNotFoundError
         If the folder holds no complete run.
     BlfrunError
-        Parquet series without pyarrow installed.
+        A series file missing, truncated, extended or modified after the run was written (the message names
+        the file and what differs); parquet series without pyarrow installed.
     """
     run_dir = Path(run_dir)
     summary = read_summary(run_dir)
-    data = read_series(series_file(run_dir, "timeseries"))
-    steps_path = series_file(run_dir, "steps")
-    steps = read_series(steps_path) if steps_path.is_file() else data.iloc[:0]
+    files = read_verified(run_dir, summary).files
+    data, steps = (_parse_series(*files[stem]) for stem in SERIES_STEMS)
     return summary, data, steps
+
+
+def run_integrity(run_dir: Path, summary: dict | None = None) -> str | None:
+    """Verify a run folder's series files as :func:`read_run` does, without parsing them.
+
+    Returns
+    -------
+    str or None
+        None when every file is as summary.json records it; else why that could not be verified (a folder
+        written before the records, whose columns and rows were checked).
+
+    Raises
+    ------
+    BlfrunError
+        As :func:`read_run`.
+    """
+    run_dir = Path(run_dir)
+    return read_verified(run_dir, read_summary(run_dir) if summary is None else summary).note

@@ -158,8 +158,9 @@ def test_a_run_folders_scenario_toml_reproduces_the_run_bit_for_bit(tmp_path):
     r = blfrun("simulate", str(a / "scenario.toml"), "--out", str(b), "--no-report")
     assert r.returncode == 0, r.stderr
     assert (a / "timeseries.csv").read_bytes() == (b / "timeseries.csv").read_bytes()
-    hashes = [json.loads((d / "summary.json").read_text())["provenance"]["scenario_hash"] for d in (a, b)]
-    assert hashes[0] == hashes[1]
+    summaries = [json.loads((d / "summary.json").read_text()) for d in (a, b)]
+    assert summaries[0]["provenance"]["scenario_hash"] == summaries[1]["provenance"]["scenario_hash"]
+    assert summaries[0]["files"] == summaries[1]["files"]  # both series, bit for bit: the same digests
     # the run folder itself (its scenario.json) is a scenario too
     assert blfrun("validate", str(a)).returncode == 0
 

@@ -223,6 +223,10 @@ def _tamper(run_dir: Path, dest: Path, how: str) -> Path:
 
     shutil.copytree(run_dir, dest)
     summary = json.loads((dest / "summary.json").read_text())
+    if how.startswith("legacy-"):  # a folder written before summary.json recorded its files
+        how = how.removeprefix("legacy-")
+        summary.pop("files")
+        (dest / "summary.json").write_text(json.dumps(summary))
     if how == "list":
         (dest / "summary.json").write_text("[]")
     elif how == "no-scenario":
@@ -251,8 +255,10 @@ def _tamper(run_dir: Path, dest: Path, how: str) -> Path:
         ("no-scenario", "summary.json: scenario: missing"),
         ("check-without-status", "summary.json: checks.0: each check needs a name and a status"),
         ("bad-scenario", "summary.json: scenario.controller.sigma: Input should be greater than or equal to 0"),
-        ("abc", "timeseries.csv: column 't': not numbers throughout"),
-        ("truncated", "timeseries.csv: column 't': ends at 0.05 s, before the end time 0.5 s"),
+        ("abc", "timeseries.csv: digest differs: the file was modified after the run was written"),
+        ("truncated", "timeseries.csv: 11 rows expected, 2 found: the file was truncated or extended"),
+        ("legacy-abc", "timeseries.csv: column 't': not numbers throughout"),
+        ("legacy-truncated", "timeseries.csv: column 't': ends at 0.05 s, before the end time 0.5 s"),
     ],
 )
 def test_report_and_check_of_a_tampered_run_folder_exit_2(run_dir, tmp_path, how, needle):

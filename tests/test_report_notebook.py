@@ -22,6 +22,22 @@ def test_run_repr_html_shows_status_verdict_checks_and_metrics(tmp_path):
     assert folder_html(run_folder(tmp_path, run)) == html
 
 
+def test_folder_html_says_when_the_folder_s_files_are_not_those_its_summary_records(tmp_path):
+    import json
+
+    run = short_run(2.0)
+    folder = run_folder(tmp_path, run)
+    (folder / "steps.csv").unlink()
+    html = folder_html(folder)
+    ET.fromstring(f"<div>{html}</div>")
+    assert "files: " in html and "steps.csv: missing" in html and "the checks below are those summary.json" in html
+    old = run_folder(tmp_path, run, "old")
+    summary = json.loads((old / "summary.json").read_text())
+    del summary["files"]  # written before the records
+    (old / "summary.json").write_text(json.dumps(summary))
+    assert "integrity not verifiable (written by blfrun" in folder_html(old)
+
+
 def test_run_without_checks_says_so():
     run = short_run(2.0)
     run.checks = run.verdict = run.theory = None  # a run nobody judged yet

@@ -108,16 +108,22 @@ def test_cli_simulate_writes_parquet_and_report_check_compare_read_it(cli_folder
     assert (tmp_path / "cmp" / "compare.html").is_file()
 
 
-def test_check_of_a_parquet_folder_with_text_in_a_column_exit_2(cli_folders, tmp_path):
+@pytest.mark.parametrize("legacy", [False, True], ids=["recorded", "legacy"])
+def test_check_of_a_parquet_folder_with_text_in_a_column_exit_2(cli_folders, tmp_path, legacy):
     import shutil
 
     folder = Path(shutil.copytree(cli_folders[0], tmp_path / "bad"))
+    if legacy:  # written before summary.json recorded its files: the content checks still refuse it
+        summary = json.loads((folder / "summary.json").read_text())
+        del summary["files"]
+        (folder / "summary.json").write_text(json.dumps(summary))
     df = pd.read_parquet(folder / "timeseries.parquet")
     df["x_1"] = df["x_1"].astype(str)
     df.to_parquet(folder / "timeseries.parquet", index=False)
     res = runner.invoke(cli.app, ["check", str(folder)])
     assert res.exit_code == 2
-    assert "timeseries.parquet: column 'x_1': not numbers throughout" in res.output
+    needle = "column 'x_1': not numbers throughout" if legacy else "digest differs: the file was modified"
+    assert f"timeseries.parquet: {needle}" in res.output
 
 
 def test_cli_series_format_bad_values_exit_2(tmp_path, monkeypatch):

@@ -13,6 +13,7 @@ import pytest
 from sweep_helpers import HEADER, write_sweep
 
 from blfrun.errors import ScenarioError
+from blfrun.run import run_integrity
 from blfrun.sweep import run_sweep
 from blfrun.sweep.executors import LocalExecutor
 from blfrun.sweep.report import worst_runs
@@ -64,6 +65,10 @@ def test_report_is_well_formed_links_exist_and_draws_the_map(tmp_path):
     worst = [p for p in (res.out_dir / "worst").iterdir() if p.is_dir()]
     assert len(worst) == 2 and all((p / "summary.json").is_file() for p in worst)
     assert any(link.startswith("worst/") for link in parser.links)
+    # a worst run whose files are not those its summary records is published again, not kept
+    (worst[0] / "steps.csv").unlink()
+    run_sweep(path, tmp_path / "out", "serial", progress=False)
+    assert run_integrity(worst[0]) is None and (worst[0] / "steps.csv").is_file()
     # the constant barrier admits only starts near x_d(0) = (0.14, 0): (0.135, 0) here
     df = pd.read_csv(res.out_dir / "results.csv")
     const = df[df["controller.barrier"] == "constant"].set_index(["x0_1", "x0_2"])["status"]

@@ -188,11 +188,17 @@ def check_folder(run_dir: Path, recompute_theory: bool = False) -> tuple[dict, T
     """Re-evaluate the checks of a saved run folder from its time series.
 
     The theory is read from summary.json (or recomputed from the saved scenario when absent, unreadable or asked
-    for).
+    for). The series are read by :func:`blfrun.run.read_run`, which verifies them against what summary.json
+    records of them first.
 
     Returns
     -------
     (summary, theory, checks)
+
+    Raises
+    ------
+    BlfrunError
+        A series file missing, truncated, extended or modified after the run was written (named in the message).
     """
     from blfrun.run import read_run
     from blfrun.theory import Theory, compute_theory

@@ -129,7 +129,8 @@ def load_compared(folder: str | Path) -> tuple[Path, RunData]:
     Raises
     ------
     BlfrunError
-        If the folder holds no run (no summary.json or no timeseries.csv) or cannot be read.
+        If the folder holds no run (no summary.json or no timeseries.csv), cannot be read, or its series are not
+        those its summary.json records (:func:`blfrun.run.read_run`).
     """
     from blfrun.run import series_file
 

@@ -90,10 +90,19 @@ def run_html(run: Any) -> str:
 
 
 def folder_html(run_dir: str | Path) -> str:
-    """The compact HTML summary of a run folder (reads only its summary.json)."""
-    import json
+    """The compact HTML summary of a run folder: its summary.json, below a warning when its series files are not
+    those summary.json records or cannot be verified (:func:`blfrun.run.run_integrity`), since the checks shown
+    are the recorded ones."""
+    from blfrun.errors import BlfrunError
+    from blfrun.run import read_summary, run_integrity
 
-    return summary_html(json.loads((Path(run_dir) / "summary.json").read_text()))
+    summary = read_summary(Path(run_dir))
+    try:
+        note = run_integrity(Path(run_dir), summary)
+    except BlfrunError as e:
+        note = f"refused: {e} (the checks below are those summary.json records)"
+    warning = "" if note is None else f"<div>files: {_badge(note, False)}</div>"
+    return warning + summary_html(summary)
 
 
 def sweep_html(result: Any) -> str:

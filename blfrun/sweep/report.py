@@ -538,6 +538,8 @@ def _publish_worst(result: SweepResult, df: pd.DataFrame, picks: list[int], exec
     draws the sweep's own figures; otherwise here, when the returned function is called.
     """
 
+    from blfrun.errors import BlfrunError
+    from blfrun.run import run_integrity
     from blfrun.scenario import scenario_hash
     from blfrun.sweep.executors import LocalExecutor, collect, submit_batches
 
@@ -552,9 +554,11 @@ def _publish_worst(result: SweepResult, df: pd.DataFrame, picks: list[int], exec
         folder = root / f"run-{idx:04d}"
         out[pos] = folder
         try:
-            same = json.loads((folder / "summary.json").read_text())["provenance"]["scenario_hash"]
-            same = same == scenario_hash(spec.scenario)
-        except (OSError, ValueError, KeyError, TypeError):
+            summary = json.loads((folder / "summary.json").read_text())
+            # an altered folder, or one whose files cannot be verified, is simulated and published again
+            same = summary["provenance"]["scenario_hash"] == scenario_hash(spec.scenario)
+            same = same and run_integrity(folder, summary) is None
+        except (OSError, ValueError, KeyError, TypeError, BlfrunError):
             same = False
         if not same:
             todo.append((spec.scenario, str(folder)))
