@@ -10,18 +10,20 @@ import functools
 import json
 import os
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
 
+from blfrun import plugins
 from blfrun.closedloop import ClosedLoop, LoopParams
 from blfrun.config import per_axis
 from blfrun.departures import make_loop
 from blfrun.errors import ScenarioError
 from blfrun.robots.base import Robot
 from blfrun.scenario import PAPER_Q0, Scenario
+from blfrun.signals import Signal
 from blfrun.workspace import box_grid, default_grid, ik_branch
 
 __all__ = ["Setup", "build", "gain_matrix", "output_times", "check_box_regular", "quiet_stderr"]
@@ -190,9 +192,22 @@ def _trajectory_bound(s: Scenario, n: int, duration: float) -> np.ndarray:
     """k_d of Assumption 1 (:meth:`bound` samples the horizon finely, ~5 ms), shared by the scenarios of a
     sweep with the same trajectory (memoised by content; a trajectory read from a file is not memoised)."""
     traj = s.trajectory
-    if "path" in type(traj).model_fields:
-        return np.asarray(traj.bound(n, duration), dtype=float)
+    if "path" in type(traj).model_fields or plugins.owner(traj) is not None:  # a plugin's bound: checked
+        raw = traj.bound(n, duration)
+        plugins.returned(traj, "bound(n, duration)", raw, _is_bound(n), f"{n} finite bounds ≥ 0 (k_d)", s.source)
+        return np.asarray(raw, dtype=float)
     return _bound_of(type(traj), traj.model_dump_json(), n, float(duration)).copy()
+
+
+def _is_bound(n: int | None) -> Callable[[object], bool]:
+    """A predicate: a finite bound ≥ 0, one number (``n`` None) or one per axis."""
+
+    def valid(value: object) -> bool:
+        a = np.asarray(value)
+        return a.dtype.kind in "iuf" and a.shape == (() if n is None else (n,)) and bool(
+            np.all(np.isfinite(a)) and np.all(a >= 0))  # fmt: skip
+
+    return valid
 
 
 def build(s: Scenario) -> Setup:
@@ -202,7 +217,15 @@ def build(s: Scenario) -> Setup:
     ------
     ScenarioError
         If a section cannot be built or Assumption 1, (14) or (36) fails.
+    blfrun.plugins.PluginError
+        If a plugin's code raises or returns what its contract does not allow (naming the file, the section and
+        the entry point).
     """
+    with plugins.boundary(s.source, using=plugins.sections(s)):
+        return _build(s)
+
+
+def _build(s: Scenario) -> Setup:
     src = s.source
     n = s.n
     origin, k_c, shift = s.task.resolved()
@@ -211,19 +234,24 @@ def build(s: Scenario) -> Setup:
             robot = s.robot.build(s.base_dir)
     except ValueError as e:
         raise ScenarioError(src, "robot", str(e)) from None
+    plugins.returned(s.robot, "build(base_dir)", robot, Robot, "a blfrun.robots.Robot", src)
     if robot.n != n:
         raise ScenarioError(
             src,
             "task.origin",
             f"the robot has {robot.n} joints but the task has {n} axes (m = n is required)",
         )
+    signal = "a blfrun.signals.Signal"
     try:
-        trajectory = s.trajectory.build(n, s.base_dir).shifted(-shift)
+        trajectory = s.trajectory.build(n, s.base_dir)
+        plugins.returned(s.trajectory, "build(n, base_dir)", trajectory, Signal, signal, src)
+        trajectory = trajectory.shifted(-shift)
     except ValueError as e:
         raise ScenarioError(src, "trajectory", str(e)) from None
     try:
-        force = s.force.build(n, s.base_dir)
-        F_e = float(s.force.bound(n, s.base_dir))
+        force = plugins.returned(s.force, "build(n, base_dir)", s.force.build(n, s.base_dir), Signal, signal, src)
+        F_e = float(plugins.returned(s.force, "bound(n, base_dir)", s.force.bound(n, s.base_dir), _is_bound(None),
+                                     "a finite number ≥ 0 (F_e of Assumption 2)", src))  # fmt: skip
     except ValueError as e:
         raise ScenarioError(src, "force", str(e)) from None
     duration = s.simulation.duration

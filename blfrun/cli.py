@@ -623,7 +623,7 @@ def check(
         except BlfrunError as e:
             if _state["debug"]:
                 raise
-            items.append((None, SuiteResult(path.stem, str(path), error=str(e))))
+            items.append((None, SuiteResult.of_error(path.stem, str(path), e)))
             typer.echo(f"error: {e}", err=True)
     from blfrun.ci import run_target
 
@@ -631,8 +631,17 @@ def check(
     for target, error in items:
         if error is not None:
             results.append(error)
+            typer.echo(f"{error.name} ({error.source}): ERROR, not evaluated (see the error above)")
             continue
-        res = run_target(target, engine, out)
+        try:
+            res = run_target(target, engine, out)
+        except BlfrunError as e:  # a plugin failed on this input (or its run could not be published): the next
+            if _state["debug"]:
+                raise
+            results.append(SuiteResult.of_error(target.name, str(target.path), e))
+            typer.echo(f"error: {e}", err=True)
+            typer.echo(f"{target.name} ({target.path}): ERROR, not evaluated (see the error above)")
+            continue
         results.append(res)
         req = [c for c in res.checks if c.get("required", True)]
         bad = [c for c in req if not c.get("as_expected")]
@@ -650,7 +659,7 @@ def check(
     if junit is not None:
         write_junit(junit, results)
         typer.echo(f"wrote {junit}")
-    invalid = sum(error is not None for _, error in items)
+    invalid = sum(r.error is not None for r in results)
     if invalid:
         raise typer.Exit(2)
     raise typer.Exit(0 if all_ok else 1)

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from blfrun.checks.formatting import format_limit, format_value
 from blfrun.io import atomic_write_bytes
+from blfrun.plugins import PluginError
 
 __all__ = ["SuiteResult", "junit_xml", "write_junit"]
 
@@ -38,6 +39,8 @@ class SuiteResult:
         Time spent simulating and checking.
     error : str, optional
         Why the input could not be checked (then ``checks`` is empty).
+    error_type : str
+        The JUnit type of that error: ``invalid-input``, or ``plugin-error`` (a plugin failed on the input).
     """
 
     name: str
@@ -46,6 +49,13 @@ class SuiteResult:
     status: str = ""
     seconds: float = 0.0
     error: str | None = None
+    error_type: str = "invalid-input"
+
+    @classmethod
+    def of_error(cls, name: str, source: str, error: Exception) -> SuiteResult:
+        """The suite of an input that could not be checked because of ``error``."""
+        kind = "plugin-error" if isinstance(error, PluginError) else "invalid-input"
+        return cls(name, source, error=str(error), error_type=kind)
 
 
 def _text(c: dict) -> str:
@@ -73,7 +83,7 @@ def junit_xml(suites: list[SuiteResult]) -> bytes:
         classname = f"blfrun.{s.name}"
         if s.error is not None:
             case = ET.SubElement(suite, "testcase", classname=classname, name="input", time="0")
-            ET.SubElement(case, "error", message=s.error, type="invalid-input").text = s.error
+            ET.SubElement(case, "error", message=s.error, type=s.error_type).text = s.error
             counts["tests"] += 1
             counts["errors"] += 1
         per_case = s.seconds / max(1, len(s.checks))

@@ -21,19 +21,30 @@ Contract: entry points are read once per process (``importlib.metadata``), lazil
 built (``blfrun.scenario`` is imported) or the check registry is first listed — never by ``blfrun --help``. A
 plugin that cannot be loaded or is not what its group expects is a :class:`PluginError` naming the entry point:
 :func:`union` leaves it out and records it, :func:`raise_broken` raises it where the scenario is used (exit 2 on
-the command line). ``BLFRUN_NO_PLUGINS=1`` disables discovery (the committed reference docs are generated
-without plugins). This module sits at the bottom of the layers: it imports nothing of blfrun but the errors.
+the command line).
+
+Plugin code that fails while blfrun uses it is a :class:`PluginError` too, one line naming the entry point and
+the scenario file and section: :func:`boundary` wraps the stages that run plugin code (validating, building,
+simulating a scenario, evaluating its checks) and blames an exception on the plugin whose code is on its
+traceback (nothing is blamed on a plugin whose code is not); :func:`returned` checks what a plugin's ``build``,
+``bound`` or check function hands back. ``BLFRUN_NO_PLUGINS=1`` disables discovery (the committed reference
+docs are generated without plugins). This module sits at the bottom of the layers: it imports nothing of blfrun
+but the errors.
 """
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import functools
 import importlib.metadata as metadata
 import os
+import sys
 import typing
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType, TracebackType
 from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, Field
@@ -41,7 +52,8 @@ from pydantic import BaseModel, Field
 from blfrun.errors import BlfrunError
 
 __all__ = ["GROUPS", "MODEL_GROUPS", "Plugin", "PluginError", "entry_points", "load", "union", "plugin_models",
-           "plugins_of", "is_plugin", "raise_broken", "unknown_kind_message", "kind_of", "enabled"]  # fmt: skip
+           "plugins_of", "is_plugin", "raise_broken", "unknown_kind_message", "kind_of", "enabled", "owner", "boundary",
+           "returned", "sections"]  # fmt: skip
 
 #: the entry-point group of every extensible component
 GROUPS = {
@@ -55,6 +67,10 @@ GROUPS = {
 MODEL_GROUPS = ("blfrun.trajectories", "blfrun.forces", "blfrun.robots", "blfrun.barriers")
 
 DOC = "docs/plugins.md"
+#: the scenario key a plugin of each group is used under (in messages)
+SECTION_OF = {"blfrun.trajectories": "trajectory", "blfrun.forces": "force", "blfrun.robots": "robot",
+              "blfrun.barriers": "controller.barrier", "blfrun.checks": "checks"}  # fmt: skip
+_FIX = " [fix or uninstall the plugin; BLFRUN_NO_PLUGINS=1 runs without plugins]"
 
 
 class PluginError(BlfrunError):
@@ -111,8 +127,10 @@ def load(
             p = Plugin(group, ep.name, ep.value, _dist(ep), None)
             try:
                 p = Plugin(group, ep.name, ep.value, p.dist, ep.load())
-            except Exception as e:  # noqa: BLE001 - any import-time failure of third-party code
-                bad.append(PluginError(f"{p.label} cannot be loaded: {type(e).__name__}: {e}"))
+            except KeyboardInterrupt:
+                raise
+            except BaseException as e:  # noqa: BLE001 - any import-time failure of third-party code, SystemExit too
+                bad.append(PluginError(f"{p.label} cannot be loaded: {_one_line(e)}"))
                 continue
             try:
                 if validate is not None:
@@ -121,9 +139,144 @@ def load(
                 bad.append(PluginError(f"{p.label}: {e}"))
                 continue
             good.append(p)
-        fix = " [fix or uninstall the plugin; BLFRUN_NO_PLUGINS=1 runs without plugins]"
-        _LOADED[group] = (tuple(good), tuple(PluginError(f"{e}{fix}") for e in bad))
+        _LOADED[group] = (tuple(good), tuple(PluginError(f"{e}{_FIX}") for e in bad))
     return _LOADED[group]
+
+
+def _one_line(e: BaseException, limit: int = 300) -> str:
+    """``Type: text`` of an exception on one line (a plugin's text may hold anything)."""
+    text = " ".join(str(e).split())
+    text = text if len(text) <= limit else text[: limit - 1] + "…"
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
+
+
+def owner(obj: Any) -> Plugin | None:
+    """The loaded plugin that provides ``obj``: the entry point's object itself, the class of ``obj`` (or one of
+    its bases: a model instance), or the module defining ``obj`` (a check function of a module entry point)."""
+    plugins = [p for loaded, _ in _LOADED.values() for p in loaded]
+    mro = type(obj).__mro__ if not isinstance(obj, type) else obj.__mro__
+    for candidate in (obj, *mro):
+        for p in plugins:
+            if p.obj is candidate:
+                return p
+    module = getattr(obj, "__module__", None)
+    for p in plugins:
+        name = getattr(p.obj, "__name__", None)
+        if isinstance(p.obj, ModuleType) and module is not None and (module == name or module.startswith(f"{name}.")):
+            return p
+    return None
+
+
+def _roots(p: Plugin) -> tuple[str, ...]:
+    """The files and folders holding a plugin's code: its top-level package (or module), never blfrun's own."""
+    module = p.value.partition(":")[0].strip()
+    for name in (module.partition(".")[0], module):
+        mod = sys.modules.get(name)
+        if name == "blfrun" or mod is None or getattr(mod, "__file__", None) is None:
+            continue  # blfrun's code is not plugin code; a namespace package has no file: take the module
+        if hasattr(mod, "__path__"):
+            return tuple(os.path.join(os.path.abspath(d), "") for d in mod.__path__)
+        return (os.path.abspath(mod.__file__),)
+    return ()
+
+
+def sections(scenario: Any) -> tuple[Any, ...]:
+    """The sections of a scenario that a plugin may provide (robot, trajectory, force, barrier), for
+    :func:`boundary`'s ``using``."""
+    controller = getattr(scenario, "controller", None)
+    return tuple(getattr(scenario, k, None) for k in ("robot", "trajectory", "force")) + (
+        getattr(controller, "barrier", None),)  # fmt: skip
+
+
+def _culprit(tb: TracebackType | None, using: tuple[Any, ...] = ()) -> tuple[Plugin, str] | None:
+    """The plugin whose code is innermost on a traceback, and where (``file:line in function``), or None.
+
+    numba's compiled functions add a frame of their own source file, so a plugin barrier's ``limits`` is found
+    too. A frame in the files of several plugins (one package) goes to the plugin whose object the frame's
+    function belongs to (its qualified name), else to one of the plugins of ``using`` (the objects in use),
+    else to the first."""
+    plugins = [p for loaded, _ in _LOADED.values() for p in loaded]
+    roots = [(p, r) for p in plugins for r in _roots(p)]
+    in_use = [p for p in (owner(o) for o in using if o is not None) if p is not None]
+    found = None
+    while tb is not None and roots:
+        code = tb.tb_frame.f_code
+        path = os.path.abspath(code.co_filename)
+        hits = [(p, r) for p, r in roots if path == r or (r.endswith(os.sep) and path.startswith(r))]
+        if hits:
+            qualname = getattr(code, "co_qualname", code.co_name)
+            own = [h for h in hits if qualname == getattr(h[0].obj, "__qualname__", None)
+                   or qualname.startswith(f"{getattr(h[0].obj, '__qualname__', None)}.")]  # fmt: skip
+            p, r = (own or [h for h in hits if h[0] in in_use] or hits)[0]
+            base = os.path.dirname(r.rstrip(os.sep))
+            found = p, f"{os.path.relpath(path, base)}:{tb.tb_lineno} in {code.co_name}"
+        tb = tb.tb_next
+    return found
+
+
+def _where(source: str | Path | None, key: str | None) -> str:
+    """The ``file: key: `` prefix of a message (as :class:`blfrun.errors.ScenarioError` has it)."""
+    where = "<scenario>" if source is None else str(source)
+    return f"{where}: {key}: " if key else f"{where}: "
+
+
+@contextlib.contextmanager
+def boundary(
+    source: str | Path | None, keys: dict[str, str] | None = None, using: tuple[Any, ...] = ()
+) -> Iterator[None]:
+    """Run blfrun code that calls plugin code: an exception raised in a plugin's code (its traceback passes
+    through the plugin's files) becomes a :class:`PluginError` naming the scenario file, the key the plugin is
+    used under (``keys[group]`` if given, else its group's section: ``trajectory``, ``robot`` …), the entry point
+    and where it raised. ``using``: the objects in use (:func:`sections` of the scenario, a check function),
+    which decide between the plugins of one package.
+
+    Everything else passes unchanged: blfrun's own errors (one of them raised by plugin code already names what
+    is wrong), an exception without plugin code on its traceback, and ``KeyboardInterrupt`` (Ctrl-C, SIGTERM).
+    ``SystemExit`` and other ``BaseException`` raised by a plugin are plugin errors: a plugin does not end the
+    command.
+    """
+    try:
+        yield
+    except (KeyboardInterrupt, BlfrunError):
+        raise
+    except BaseException as e:
+        found = _culprit(e.__traceback__, using)
+        if found is None:
+            raise
+        p, at = found
+        key = (keys or {}).get(p.group) or SECTION_OF.get(p.group)
+        raise PluginError(f"{_where(source, key)}{p.label} failed: {_one_line(e)} "
+                          f"(at {at}){_FIX}") from e  # fmt: skip
+
+
+def returned(
+    obj: Any,
+    call: str,
+    value: Any,
+    valid: type | tuple[type, ...] | Callable[[Any], bool],
+    expected: str,
+    source: str | Path | None = None,
+    key: str | None = None,
+) -> Any:
+    """``value``, what the plugin providing ``obj`` returned from ``call``, if it is ``valid`` (a type, or a
+    predicate); else a :class:`PluginError` naming the scenario file, the section, the entry point, the call
+    and what was ``expected``. Values of blfrun's own objects pass unchecked."""
+    p = owner(obj)
+    if p is None:
+        return value
+    try:
+        ok = isinstance(value, valid) if isinstance(valid, (type, tuple)) else bool(valid(value))
+    except Exception:  # noqa: BLE001 - a value the predicate cannot even inspect is not valid
+        ok = False
+    if not ok:
+        try:
+            shown = " ".join(repr(value).split())
+        except Exception:  # noqa: BLE001 - a plugin's object whose repr fails
+            shown = f"a {type(value).__name__}"
+        shown = shown if len(shown) <= 80 else shown[:79] + "…"
+        raise PluginError(f"{_where(source, key or SECTION_OF.get(p.group))}{p.label}: {call} returned {shown}, "
+                          f"expected {expected}{_FIX}")  # fmt: skip
+    return value
 
 
 def raise_broken(groups: tuple[str, ...] = MODEL_GROUPS) -> None:

@@ -33,6 +33,7 @@ from blfrun.io import (
     safe_name,
 )
 from blfrun.overrides import toml_value
+from blfrun.plugins import PluginError
 from blfrun.run import Run, write_run
 from blfrun.scenario import Scenario, scenario_hash
 
@@ -150,6 +151,8 @@ def _attach_checks(run: Run) -> None:
 
     try:
         check_run(run)
+    except PluginError:  # a broken plugin is a one-line error (exit 2), not a run whose checks failed
+        raise
     except Exception as e:  # noqa: BLE001 - the run's results are still written; the error is reported
         run.checks_error = f"{type(e).__name__}: {e}"
 

@@ -570,7 +570,8 @@ def scenario_from_dict(
     """
     plugins.raise_broken()
     try:
-        scenario = Scenario.model_validate(data)
+        with plugins.boundary(source):  # a plugin's validator that raises something else than a ValueError
+            scenario = Scenario.model_validate(data)
     except ValidationError as err:
         key, msg = format_validation_error(err, Scenario)
         raise ScenarioError(source, key, msg) from None

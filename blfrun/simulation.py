@@ -14,6 +14,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from blfrun import plugins
 from blfrun.build import Setup, build
 from blfrun.closedloop import DOMAIN_OK, ClosedLoop, describe_code
 from blfrun.columns import series_columns, stem_views
@@ -264,7 +265,13 @@ def run_from_raw(
 
 
 def simulate_setup(setup: Setup, engine: str | None = None, progress: ProgressLike = None) -> Run:
-    """Simulate an already built set-up (see :func:`simulate`)."""
+    """Simulate an already built set-up (see :func:`simulate`); a plugin's code that fails meanwhile is a
+    :class:`blfrun.plugins.PluginError` naming it (:func:`blfrun.plugins.boundary`)."""
+    with plugins.boundary(setup.scenario.source, using=plugins.sections(setup.scenario)):
+        return _simulate_setup(setup, engine, progress)
+
+
+def _simulate_setup(setup: Setup, engine: str | None, progress: ProgressLike) -> Run:
     t0 = time.perf_counter()
     t_end = float(setup.t_out[-1])
     with jit_timer() as jit, _progress_callback(progress, f"simulating {setup.scenario.name}", t_end) as report:

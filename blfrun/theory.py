@@ -47,6 +47,7 @@ from typing import TYPE_CHECKING, Any, get_type_hints
 
 import numpy as np
 
+from blfrun import plugins
 from blfrun.barriers import barrier_flags, barrier_key, barrier_limits, barrier_terms, theorem_1_reason
 from blfrun.columns import series_columns
 from blfrun.departures_report import theorem_rule as departures_rule
@@ -908,7 +909,17 @@ def compute_theory(setup: Setup, grid: int | None = None, engine: str | None = N
     engine : str, optional
         The engine the run used or will use (default ``simulation.engine``): V₂(0) is evaluated as that run's
         series evaluates it (:func:`initial_V2`).
+
+    Raises
+    ------
+    blfrun.plugins.PluginError
+        If a plugin's code (a robot's dynamics, a barrier's limits) fails (:func:`blfrun.plugins.boundary`).
     """
+    with plugins.boundary(setup.scenario.source, using=plugins.sections(setup.scenario)):
+        return _compute_theory(setup, grid, engine)
+
+
+def _compute_theory(setup: Setup, grid: int | None, engine: str | None) -> Theory:
     s, loop = setup.scenario, setup.loop
     P, robot = loop.params, loop.robot
     n = loop.n

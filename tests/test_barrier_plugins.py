@@ -242,3 +242,41 @@ def test_a_barrier_plugin_whose_limits_break_is_one_clear_line_before_anything_r
     line = one_error_line(blfrun("simulate", str(f), "--no-report", "--out", str(tmp_path / "run"), env=env))
     assert "entry point 'seven = fake_barrier:Seven' (group blfrun.barriers, from fakeplug 0.1)" in line
     assert "Seven.limits(dx_r, ddx_r, gap_lower, gap_upper, k_const, params) fails: TypeError: returned" in line
+
+
+CRACKING_BARRIER = """
+    from typing import Literal
+
+    from numba import njit
+
+    from blfrun.barrier_models import BarrierSection
+
+
+    @njit(cache=False)
+    def cracking_limits(dx_r, ddx_r, gap_lower, gap_upper, k_const, params):
+        if dx_r > params[0]:
+            raise ValueError("the barrier cracked")
+        return gap_lower, gap_upper, dx_r, -dx_r, ddx_r, -ddx_r, True, True
+
+
+    class Cracking(BarrierSection):
+        '''The paper's limits until the reference moves faster than `at`; then its compiled limits raise.'''
+
+        kind: Literal["cracking"] = "cracking"
+        at: float = 0.01
+        limits = cracking_limits
+        within_box_gaps = True
+"""
+
+
+@pytest.mark.slow
+def test_a_plugin_barrier_raising_in_its_compiled_limits_is_one_line_naming_it(tmp_path):
+    """numba's frame of the plugin's own file puts the blame on the plugin (it was exit 3, the bare ValueError)."""
+    env = fake_dist(tmp_path, {"blfrun.barriers": {"cracking": "fake_cracking:Cracking"}},
+                    {"fake_cracking": CRACKING_BARRIER})  # fmt: skip
+    f = tmp_path / "cracking.toml"
+    f.write_text('name = "cracking"\n[controller.barrier]\nkind = "cracking"\n[simulation]\nduration = 1.0\n')
+    line = one_error_line(blfrun("check", str(f), env=env))
+    assert line.startswith(f"error: {f}: controller.barrier: entry point 'cracking = fake_cracking:Cracking' (group "
+                           "blfrun.barriers, from fakeplug 0.1) failed: ValueError: the barrier cracked (at "
+                           "fake_cracking.py:"), line  # fmt: skip

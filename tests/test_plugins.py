@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
@@ -198,3 +199,166 @@ def test_help_loads_no_plugin(tmp_path):
     env = fake_dist(tmp_path, {"blfrun.trajectories": {"gone": "fake_missing:Nope"}}, {})
     p = blfrun("--help", env=env)
     assert p.returncode == 0 and "Usage" in p.stdout
+
+
+# --- plugin code that fails while blfrun uses it --------------------------------------------------------------
+
+FAILING_PLUGIN = """
+    from pathlib import Path
+    from typing import Literal
+
+    from blfrun.robots.base import RobotSection
+    from blfrun.robots.twolink import TwoLink
+    from blfrun.trajectories import CircleTrajectory
+
+
+    class Boom(CircleTrajectory):
+        kind: Literal["boom"] = "boom"
+
+        def build(self, n, base_dir=None):
+            raise RuntimeError("kaboom from the plugin")
+
+
+    class Nothing(CircleTrajectory):
+        kind: Literal["nothing"] = "nothing"
+
+        def build(self, n, base_dir=None):
+            return None
+
+
+    class Exits(CircleTrajectory):
+        kind: Literal["exits"] = "exits"
+
+        def build(self, n, base_dir=None):
+            raise SystemExit(7)
+
+
+    class Brittle(TwoLink):
+        '''Its dynamics fail once the simulation is under way (after the build's own calls).'''
+
+        calls = 0
+
+        def mass_matrix(self, q):
+            Brittle.calls += 1
+            if Brittle.calls > 50:
+                raise ZeroDivisionError("the arm's dynamics broke")
+            return super().mass_matrix(q)
+
+
+    class BrittleArm(RobotSection):
+        kind: Literal["brittle-arm"] = "brittle-arm"
+
+        def build(self, base_dir: Path):
+            return Brittle((0.3, 0.3), (1.5, 1.0), (0.0, 0.0))
+"""
+
+FAILING_CHECK = """
+    from blfrun.checks import Finding, register
+    from blfrun.statuses import CheckStatus, CheckStage
+
+
+    @register("picky", "Fails as the scenario's name says", CheckStage.RUN)
+    def picky(view, th, cfg):
+        '''Raises, returns nothing or an unknown status on the scenarios named so; passes elsewhere.'''
+        name = view.scenario.name
+        if name == "check-raises":
+            raise KeyError("no such column in my head")
+        if name == "check-none":
+            return None
+        if name == "check-banana":
+            return Finding("banana", 1.0, 2.0)
+        return Finding(CheckStatus.PASSED, 1.0, 2.0)
+"""
+
+FAILING_EPS = {
+    "blfrun.trajectories": {"boom": "fake_failing:Boom", "nothing": "fake_failing:Nothing",
+                            "exits": "fake_failing:Exits"},
+    "blfrun.robots": {"brittle-arm": "fake_failing:BrittleArm"},
+    "blfrun.checks": {"picky": "fake_picky:picky"},
+}  # fmt: skip
+BOOM = "entry point 'boom = fake_failing:Boom' (group blfrun.trajectories, from fakeplug 0.1)"
+PICKY = "entry point 'picky = fake_picky:picky' (group blfrun.checks, from fakeplug 0.1)"
+
+
+def _failing(tmp_path: Path) -> dict[str, str]:
+    return fake_dist(tmp_path, FAILING_EPS, {"fake_failing": FAILING_PLUGIN, "fake_picky": FAILING_CHECK})
+
+
+def _scenario(tmp_path: Path, name: str, body: str = "") -> Path:
+    f = tmp_path / f"{name}.toml"
+    f.write_text(f'name = "{name}"\n{body}[simulation]\nduration = 0.3\n')
+    return f
+
+
+def test_plugins_failing_on_some_inputs_are_errors_there_and_check_goes_on(tmp_path):
+    """A plugin's trajectory, robot (during the simulation) or check that raises, returns None or an unknown
+    status is one line naming the file, the key and the entry point for that input (exit 2, an error in the
+    JUnit and in the table); the other inputs are still evaluated, the plugin's passing check with them."""
+    env = _failing(tmp_path)
+    inputs = {
+        "boom": ('[trajectory]\nkind = "boom"\n',
+                 f"boom.toml: trajectory: {BOOM} failed: RuntimeError: kaboom from the plugin (at fake_failing.py:"),
+        "nothing": ('[trajectory]\nkind = "nothing"\n', "nothing.toml: trajectory: entry point 'nothing = "
+                    "fake_failing:Nothing' (group blfrun.trajectories, from fakeplug 0.1): build(n, base_dir) "
+                    "returned None, expected a blfrun.signals.Signal"),
+        "exits": ('[trajectory]\nkind = "exits"\n', "exits.toml: trajectory: entry point 'exits = "
+                  "fake_failing:Exits' (group blfrun.trajectories, from fakeplug 0.1) failed: SystemExit: 7"),
+        "brittle": ('[robot]\nkind = "brittle-arm"\n[initial]\nq = [0.5236, 2.0944]\n',
+                    "brittle.toml: robot: entry point 'brittle-arm = fake_failing:BrittleArm' (group blfrun.robots, "
+                    "from fakeplug 0.1) failed: ZeroDivisionError: the arm's dynamics broke (at fake_failing.py:"),
+        "check-raises": ("", f"check-raises.toml: check 'picky': {PICKY} failed: KeyError: 'no such column in my "
+                         "head' (at fake_picky.py:"),
+        "check-none": ("", f"check-none.toml: check 'picky': {PICKY}: picky(view, theory, config) returned None, "
+                       "expected a blfrun.checks.Finding with a status of blfrun.statuses.CheckStatus ("),
+        "check-banana": ("", f"check-banana.toml: check 'picky': {PICKY}: picky(view, theory, config) returned "
+                         "Finding(status='banana', value=1.0"),
+    }  # fmt: skip
+    files = [_scenario(tmp_path, name, body) for name, (body, _) in inputs.items()]
+    good = _scenario(tmp_path, "good")
+    xml = tmp_path / "j.xml"
+    p = blfrun("check", *map(str, files), str(good), "--junit", str(xml), env=env)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "Traceback" not in p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == len(inputs), p.stderr
+    for line, (name, (_, needle)) in zip(lines, inputs.items(), strict=True):
+        assert line.startswith(f"error: {tmp_path / name}") and needle.split(".toml: ", 1)[1] in line, line
+        assert line.endswith("[fix or uninstall the plugin; BLFRUN_NO_PLUGINS=1 runs without plugins]"), line
+    for name in inputs:
+        assert f"{name} ({tmp_path / name}.toml): ERROR, not evaluated" in p.stdout, p.stdout
+    assert "good (" in p.stdout and "— as expected" in p.stdout and "ok   picky" in p.stdout, p.stdout
+    root = ET.parse(xml).getroot()
+    suites = {s.get("name"): s for s in root.iter("testsuite")}
+    assert list(suites) == [*inputs, "good"]
+    for name in inputs:
+        (error,) = suites[name].iter("error")
+        assert error.get("type") == "plugin-error" and "fakeplug 0.1" in error.get("message")
+    assert suites["good"].get("errors") == "0" and suites["good"].get("failures") == "0"
+    picky = next(c for c in suites["good"].iter("testcase") if c.get("name") == "picky")
+    assert "status passed" in picky.find("system-out").text
+    assert root.get("errors") == str(len(inputs))
+
+
+@pytest.mark.slow
+def test_a_failing_plugin_check_in_simulate_is_one_line_and_writes_nothing(tmp_path):
+    env = _failing(tmp_path)
+    out = tmp_path / "run"
+    p = blfrun("simulate", str(_scenario(tmp_path, "check-banana")), "--no-report", "--out", str(out), env=env)
+    line = one_error_line(p)
+    assert f"check-banana.toml: check 'picky': {PICKY}: picky(view, theory, config) returned Finding(status=" \
+           "'banana'" in line, line  # fmt: skip
+    assert not out.exists()
+
+
+def test_a_plugin_raising_a_base_exception_at_import_is_one_line(tmp_path):
+    """Neither SystemExit nor another BaseException of a plugin's import ends blfrun (it was exit 7 in silence,
+    or a traceback)."""
+    odd = "class Odd(BaseException):\n    pass\n\n\nraise Odd('odd')\n"
+    env = fake_dist(tmp_path, {"blfrun.trajectories": {"exits": "fake_exit:X"}, "blfrun.checks": {"odd": "fake_odd"}},
+                    {"fake_exit": "raise SystemExit(7)\n", "fake_odd": odd})  # fmt: skip
+    line = one_error_line(blfrun("validate", str(ROOT / "scenarios" / "paper.toml"), env=env))
+    assert "entry point 'exits = fake_exit:X' (group blfrun.trajectories, from fakeplug 0.1) cannot be loaded: " \
+           "SystemExit: 7 [fix or uninstall the plugin" in line, line  # fmt: skip
+    line = one_error_line(blfrun("check", "--list", env=env))
+    assert "entry point 'odd = fake_odd' (group blfrun.checks, from fakeplug 0.1) cannot be loaded: Odd: odd [" \
+           in line, line  # fmt: skip

@@ -136,9 +136,40 @@ class CheckSpec:
         return (self.fn.__doc__ or self.title).strip().splitlines()[0]
 
     def evaluate(self, view: RunView, th: Theory, cfg: ChecksConfig) -> Check:
-        """Run the check on one run (not applicable when ``applies`` names a missing hypothesis)."""
-        reason = None if self.applies is None else self.applies(view, th)
-        return Check.of(self, not_applicable(reason) if reason else self.fn(view, th, cfg))
+        """Run the check on one run (not applicable when ``applies`` names a missing hypothesis).
+
+        Raises
+        ------
+        blfrun.plugins.PluginError
+            A plugin's check (or the plugin code a check calls) raises, or it returns something other than a
+            :class:`Finding` with a status of :class:`~blfrun.statuses.CheckStatus`.
+        """
+        from blfrun import plugins
+
+        src, key = view.scenario.source, f"check {self.name!r}"
+        with plugins.boundary(src, {"blfrun.checks": key}, (self.fn, *plugins.sections(view.scenario))):
+            reason = None if self.applies is None else self.applies(view, th)
+            plugins.returned(self.fn, "applies(view, theory)", reason, lambda r: r is None or isinstance(r, str),
+                             "the reason it is not applicable (text) or None", src, key)  # fmt: skip
+            finding = not_applicable(reason) if reason else self.fn(view, th, cfg)
+        statuses = ", ".join(CheckStatus)
+        plugins.returned(self.fn, f"{self.fn.__name__}(view, theory, config)", finding, self._valid,
+                         f"a blfrun.checks.Finding with a status of blfrun.statuses.CheckStatus ({statuses}), "
+                         "numbers or text for value and limit, text for the rest", src, key)  # fmt: skip
+        check = Check.of(self, finding)
+        check.status = CheckStatus(check.status)
+        return check
+
+    def _valid(self, finding: Any) -> bool:
+        """Whether a plugin's finding keeps the contract (summary.json and JUnit can hold it)."""
+        if not isinstance(finding, Finding) or finding.status not in set(CheckStatus):
+            return False
+        number_or_text = (int, float, np.number, str, type(None))
+        text = (str, type(None))
+        return (isinstance(finding.value, number_or_text) and isinstance(finding.limit, number_or_text)
+                and all(isinstance(getattr(finding, k), text) for k in ("relation", "unit", "where", "reason",
+                                                                        "detail"))
+                and isinstance(finding.data, dict) and bool(Check.of(self, finding).to_dict()))  # fmt: skip
 
 
 _REGISTRY: dict[str, CheckSpec] = {}
