@@ -5,18 +5,19 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 from blfrun.checks import check_folder, check_run, validate_check_names
-from blfrun.errors import BlfrunError
+from blfrun.errors import BlfrunError, ScenarioError
 from blfrun.junit import SuiteResult
 
 if TYPE_CHECKING:
     from blfrun.build import Setup
 
-__all__ = ["Target", "load_target", "run_target"]
+__all__ = ["Target", "load_target", "run_target", "refuse_shared_run_dirs"]
 
 
 @dataclass
@@ -54,6 +55,30 @@ def load_target(path: Path) -> Target:
     s = load_scenario(path)
     validate_check_names(s)
     return Target(path, "scenario", s.name, build(s))
+
+
+def refuse_shared_run_dirs(targets: Iterable[Target], out_root: Path) -> None:
+    """Refuse two scenario inputs that ``--out`` would publish to the same run folder (the same ``name``),
+    before anything is simulated or written: the second would be refused part-way (or replace the first).
+
+    Raises
+    ------
+    ScenarioError
+        Naming the second file, the key ``name``, the first file and the folder.
+    """
+    from blfrun.publish import default_run_dir
+
+    seen: dict[Path, Target] = {}
+    for t in targets:
+        if t.kind != "scenario" or t.setup is None:
+            continue  # a saved run folder is read, not published
+        folder = default_run_dir(t.setup.scenario, Path(out_root))
+        first = seen.setdefault(folder, t)
+        if first is not t:
+            also = "is given twice" if first.path == t.path else f"has the name of {first.path}"
+            raise ScenarioError(t.path, "name", f"{t.name!r}: this scenario {also}, so --out {out_root} would "
+                                f"publish both to {folder}; give each scenario its own name (or check them "
+                                "without --out)")  # fmt: skip
 
 
 def run_target(target: Target, engine: str | None = None, out_root: Path | None = None) -> SuiteResult:

@@ -625,8 +625,10 @@ def check(
                 raise
             items.append((None, SuiteResult.of_error(path.stem, str(path), e)))
             typer.echo(f"error: {e}", err=True)
-    from blfrun.ci import run_target
+    from blfrun.ci import refuse_shared_run_dirs, run_target
 
+    if out is not None:  # before anything runs: two inputs published to one folder
+        refuse_shared_run_dirs((t for t, _ in items if t is not None), out)
     results, all_ok = [], True
     for target, error in items:
         if error is not None:

@@ -14,7 +14,7 @@ from run_helpers import run_folder, short_run
 from typer.testing import CliRunner
 
 from blfrun.checks import check_names
-from blfrun.cli import app
+from blfrun.cli import app, main
 
 runner = CliRunner()
 
@@ -142,3 +142,20 @@ def test_report_command(good_folder, tmp_path):
     assert res.exit_code == 0, res.output
     assert (folder / "report.html").is_file() and (folder / "figures" / "fig6_errors.png").is_file()
     assert runner.invoke(app, ["report", str(tmp_path)]).exit_code == 2
+
+
+def test_two_scenarios_of_one_name_under_out_are_refused_before_anything_runs(tmp_path, capsys):
+    """`check a.toml b.toml --out D` with one `name`: refused up front (it simulated and published the first, then
+    refused the second part-way, without JUnit), one line naming both files, `name` and the folder."""
+    a, b = tmp_path / "a.toml", tmp_path / "b.toml"
+    a.write_text('name = "same"\n[simulation]\nduration = 0.2\n')
+    b.write_text('name = "same"\n[simulation]\nduration = 0.3\n')
+    out, xml = tmp_path / "D", tmp_path / "j.xml"
+    with pytest.raises(SystemExit) as exit_:
+        main(["check", str(a), str(b), "--out", str(out), "--junit", str(xml)])
+    assert exit_.value.code == 2
+    stdout, stderr = capsys.readouterr()
+    (line,) = stderr.strip().splitlines()
+    assert line == (f"error: {b}: name: 'same': this scenario has the name of {a}, so --out {out} would publish both "
+                    f"to {out / 'same'}; give each scenario its own name (or check them without --out)")  # fmt: skip
+    assert not out.exists() and not xml.exists() and stdout == ""
