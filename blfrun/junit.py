@@ -5,10 +5,15 @@ required, or not required at all, is ``<skipped>``; an input that could not be r
 case carries the check's value, limit, worst case and explanation in ``<system-out>``, so CI systems (GitLab,
 Jenkins, GitHub test reporters) show why. The format is the common subset those tools read (the Ant/Surefire
 schema: ``testsuites`` > ``testsuite`` > ``testcase``).
+
+Every text and attribute is well-formed XML 1.0 whatever it holds (a run folder's name, an error message, a
+plugin's texts): the characters XML 1.0 does not allow (C0 controls but tab and newlines, lone surrogates,
+U+FFFE, U+FFFF) are written as ``\\xNN`` / ``\\uNNNN`` escapes (:func:`xml_safe`).
 """
 
 from __future__ import annotations
 
+import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -18,7 +23,16 @@ from blfrun.checks.formatting import format_limit, format_value
 from blfrun.io import atomic_write_bytes
 from blfrun.plugins import PluginError
 
-__all__ = ["SuiteResult", "junit_xml", "write_junit"]
+__all__ = ["SuiteResult", "junit_xml", "write_junit", "xml_safe"]
+
+# what XML 1.0 does not allow (its Char production): controls but tab and newlines, surrogates, U+FFFE and U+FFFF
+_NOT_XML = re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
+
+
+def xml_safe(text: str) -> str:
+    """``text`` with every character XML 1.0 cannot hold written as a ``\\xNN`` (``\\uNNNN``) escape."""
+    return _NOT_XML.sub(lambda m: f"\\x{ord(m[0]):02x}" if ord(m[0]) < 0x100 else f"\\u{ord(m[0]):04x}", text)
+
 
 
 @dataclass
@@ -106,6 +120,10 @@ def junit_xml(suites: list[SuiteResult]) -> bytes:
     for k, v in totals.items():
         root.set(k, str(v))
     root.set("time", f"{sum(s.seconds for s in suites):.3f}")
+    for el in root.iter():  # one place for every text written, whatever a name, a message or a plugin holds
+        el.text = None if el.text is None else xml_safe(str(el.text))
+        for k, v in el.attrib.items():
+            el.set(k, xml_safe(str(v)))
     ET.indent(root)
     return ET.tostring(root, encoding="utf-8", xml_declaration=True) + b"\n"
 

@@ -14,6 +14,7 @@ import os
 import re
 import tomllib
 import typing
+import unicodedata
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -424,6 +425,10 @@ class Scenario(Section):
     def _plain_name(cls, v: str) -> str:
         if v.strip() != v or any(c in v for c in "\0\n\r"):
             raise ValueError("name must be a single line without leading or trailing spaces")
+        bad = next((i for i, c in enumerate(v) if unicodedata.category(c) in ("Cc", "Cs")), None)
+        if bad is not None:  # it names the run folder, JUnit's test suite and the report: printable text only
+            raise ValueError(f"name must be printable text: it holds the control character U+{ord(v[bad]):04X} at "
+                             f"position {bad}")  # fmt: skip
         return v
 
     @property

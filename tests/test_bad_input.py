@@ -127,6 +127,9 @@ CATALOGUE = [
         ("departures: noise is drawn at each controller sample: set departures.sample_rate too",),
     ),
     Row("empty-name", "", ("name: String should have at least 1 character",), raw=True),
+    # a control character in the name (it made a JUnit file that was not XML, and names the run folder)
+    Row("control-in-name", 'name = "run\\u0001one"\n',
+        ("name: name must be printable text: it holds the control character U+0001 at position 3",)),
     # strict types and the representable range (issue 12.10, 14.15, 14.20, 14.23)
     Row("bool-for-number", "[controller]\nsigma = true\n",
         ("controller.sigma: expected a number, got the boolean true",)),
@@ -225,7 +228,8 @@ def catalogue(tmp_path_factory):
         for name, text in row.files.items():
             (d / name).write_bytes(text if isinstance(text, bytes) else text.encode())
         p = d / "s.toml"
-        name = 'name = ""\n' if row.id == "empty-name" else f'name = "{row.id}"\n'
+        name = 'name = ""\n' if row.id == "empty-name" else "" if row.text.startswith("name") else \
+            f'name = "{row.id}"\n'  # fmt: skip
         p.write_text(name + row.text + ("" if row.raw else SHORT))
         jobs[row.id] = (p, ["simulate", str(p), "--out", str(run_dir), "--no-report"])
     jobs["missing-file"] = (base / "nope.toml", ["simulate", str(base / "nope.toml"), "--out", str(run_dir)])
