@@ -145,7 +145,10 @@ def load(
 
 def _one_line(e: BaseException, limit: int = 300) -> str:
     """``Type: text`` of an exception on one line (a plugin's text may hold anything)."""
-    text = " ".join(str(e).split())
+    try:
+        text = " ".join(str(e).split())
+    except Exception:  # noqa: BLE001 - a plugin's exception whose text cannot be made
+        text = "(its text cannot be shown)"
     text = text if len(text) <= limit else text[: limit - 1] + "…"
     return f"{type(e).__name__}: {text}" if text else type(e).__name__
 
