@@ -14,6 +14,7 @@ import os
 import re
 import tomllib
 import typing
+import unicodedata
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -437,6 +438,10 @@ class Scenario(Section):
     def _plain_name(cls, v: str) -> str:
         if v.strip() != v or any(c in v for c in "\0\n\r"):
             raise ValueError("name must be a single line without leading or trailing spaces")
+        bad = next((i for i, c in enumerate(v) if unicodedata.category(c) in ("Cc", "Cs")), None)
+        if bad is not None:  # it names the run folder, JUnit's test suite and the report: printable text only
+            raise ValueError(f"name must be printable text: it holds the control character U+{ord(v[bad]):04X} at "
+                             f"position {bad}")  # fmt: skip
         return v
 
     @property
@@ -583,7 +588,8 @@ def scenario_from_dict(
     """
     plugins.raise_broken()
     try:
-        scenario = Scenario.model_validate(data)
+        with plugins.boundary(source):  # a plugin's validator that raises something else than a ValueError
+            scenario = Scenario.model_validate(data)
     except ValidationError as err:
         key, msg = format_validation_error(err, Scenario)
         raise ScenarioError(source, key, msg) from None

@@ -14,7 +14,7 @@ from run_helpers import run_folder, short_run
 from typer.testing import CliRunner
 
 from blfrun.checks import check_names
-from blfrun.cli import app
+from blfrun.cli import app, main
 
 runner = CliRunner()
 
@@ -173,3 +173,20 @@ def test_ci_is_not_green_when_the_theorem_could_not_be_judged(tmp_path):
     (empty := tmp_path / "empty.toml").write_text('name = "empty"\n[checks]\nrequired = []\n')
     r = subprocess.run([*cli, "check", str(empty)], capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "checks.required" in r.stderr and str(empty) in r.stderr, r.stderr
+
+
+def test_two_scenarios_of_one_name_under_out_are_refused_before_anything_runs(tmp_path, capsys):
+    """`check a.toml b.toml --out D` with one `name`: refused up front (it simulated and published the first, then
+    refused the second part-way, without JUnit), one line naming both files, `name` and the folder."""
+    a, b = tmp_path / "a.toml", tmp_path / "b.toml"
+    a.write_text('name = "same"\n[simulation]\nduration = 0.2\n')
+    b.write_text('name = "same"\n[simulation]\nduration = 0.3\n')
+    out, xml = tmp_path / "D", tmp_path / "j.xml"
+    with pytest.raises(SystemExit) as exit_:
+        main(["check", str(a), str(b), "--out", str(out), "--junit", str(xml)])
+    assert exit_.value.code == 2
+    stdout, stderr = capsys.readouterr()
+    (line,) = stderr.strip().splitlines()
+    assert line == (f"error: {b}: name: 'same': this scenario has the name of {a}, so --out {out} would publish both "
+                    f"to {out / 'same'}; give each scenario its own name (or check them without --out)")  # fmt: skip
+    assert not out.exists() and not xml.exists() and stdout == ""
