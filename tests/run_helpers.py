@@ -35,3 +35,22 @@ def short_run(duration: float = 2.0, **sections) -> Run:
 def run_folder(tmp: Path, run: Run, name: str = "run") -> Path:
     """Write a run (with its checks) into ``tmp/name`` and return the folder."""
     return write_run(run, Path(tmp) / name)
+
+
+def edit_series(folder: Path, stem: str, edit) -> None:
+    """Edit a saved run's ``stem`` CSV with ``edit(df)`` and record the edited file in ``summary.json`` as blfrun
+    would have written it: a folder that *holds* a different run (not a tampered one, which readers refuse)."""
+    import json
+
+    import pandas as pd
+
+    from blfrun.integrity import FILES_KEY, file_record
+
+    path = Path(folder) / f"{stem}.csv"
+    df = pd.read_csv(path)
+    edit(df)
+    df.to_csv(path, index=False, float_format="%.17g")
+    raw = path.read_bytes()
+    summary = json.loads((Path(folder) / "summary.json").read_text())
+    summary[FILES_KEY][path.name] = file_record(raw, list(df.columns), len(df))
+    (Path(folder) / "summary.json").write_text(json.dumps(summary, indent=2))

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 from helpers import ROOT, make_scenario
-from run_helpers import run_folder, short_run
+from run_helpers import edit_series, run_folder, short_run
 
 import blfrun
 from blfrun.build import build
@@ -225,12 +225,8 @@ def test_checks_from_a_saved_folder_equal_the_live_ones(tmp_path, good):
     live = [c.to_dict() for c in run.checks]
     assert [c.to_dict() for c in checks] == json.loads(json.dumps(live))
     assert summary["verdict"]["as_expected"]
-    # an edited CSV is seen by the re-evaluation
-    import pandas as pd
-
-    df = pd.read_csv(folder / "timeseries.csv")
-    df.loc[30, "x_2"] = -0.2
-    df.to_csv(folder / "timeseries.csv", index=False, float_format="%.17g")
+    # a folder holding a different run (its records rewritten) is judged on what it holds
+    edit_series(folder, "timeseries", lambda df: df.__setitem__("x_2", df["x_2"].where(df.index != 30, -0.2)))
     assert by_name(check_folder(folder)[2])["theorem-1-ii"].status == "failed"
 
 

@@ -8,9 +8,8 @@ import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-import pandas as pd
 import pytest
-from run_helpers import run_folder, short_run
+from run_helpers import edit_series, run_folder, short_run
 from typer.testing import CliRunner
 
 from blfrun.checks import check_names
@@ -28,9 +27,7 @@ def good_folder(tmp_path_factory) -> Path:
 def bad_folder(tmp_path) -> Path:
     """A run folder whose saved time series leaves the box at one sample."""
     folder = run_folder(tmp_path, short_run(2.0), "bad")
-    df = pd.read_csv(folder / "timeseries.csv")
-    df.loc[100, "x_1"] = 0.151
-    df.to_csv(folder / "timeseries.csv", index=False, float_format="%.17g")
+    edit_series(folder, "timeseries", lambda df: df.__setitem__("x_1", df["x_1"].where(df.index != 100, 0.151)))
     return folder
 
 
