@@ -809,7 +809,7 @@ def init(
     list_: Annotated[bool, typer.Option("--list", help="List the starters and exit.")] = False,
 ) -> None:
     """Write a commented starter scenario (and sweep file) into a folder; existing files are kept (exit 2)."""
-    from blfrun.starters import STARTERS, write_starter
+    from blfrun.starters import STARTERS, study_name, write_starter
 
     if list_:
         for s in STARTERS.values():
@@ -819,7 +819,7 @@ def init(
     for path in written:
         typer.echo(f"wrote {path}")
     typer.echo("next" + ("" if directory == Path(".") else f", in {directory}") + ":")
-    for step in STARTERS[template].next_steps:
+    for step in STARTERS[template].steps(study_name(directory)):
         typer.echo(f"  {step}")
 
 

@@ -14,6 +14,8 @@ Contract
 from __future__ import annotations
 
 import difflib
+import json
+import unicodedata
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -71,16 +73,27 @@ class StarterFile:
         whole content.
     header : str
         Comment lines put before the shipped file's content (or the whole content when ``source`` is empty).
+    study : str
+        The ``name`` this file gives its results (``reports/<name>``) when written as shipped; empty for a file
+        that names no study (a URDF, a sweep's base). Written into a named folder, the file takes the folder's
+        name instead (:func:`write_starter`).
     """
 
     path: str
     source: str = ""
     header: str = ""
+    study: str = ""
 
-    def text(self) -> str:
-        """The content to write."""
+    def text(self, study: str | None = None) -> str:
+        """The content to write; with ``study``, the file's ``name`` (and the paths it mentions) become it."""
         body = (shipped_scenarios() / self.source).read_text(encoding="utf-8") if self.source else ""
-        return self.header + body
+        text = self.header + body
+        if study is None or not self.study or study == self.study:
+            return text
+        line = f'name = "{self.study}"'
+        assert text.count(f"\n{line}") == 1, (self.path, line)  # the shipped file's own name line, once
+        text = text.replace(f"\n{line}", f"\nname = {json.dumps(study, ensure_ascii=False)}")
+        return _renamed_reports(text, self.study, study)
 
 
 @dataclass(frozen=True)
@@ -103,6 +116,20 @@ class Starter:
     summary: str
     files: tuple[StarterFile, ...]
     next_steps: tuple[str, ...]
+
+    def steps(self, study: str | None = None) -> tuple[str, ...]:
+        """The next steps of a starter whose study is named ``study`` (see :func:`study_name`)."""
+        old = next((f.study for f in self.files if f.study), "")
+        if study is None or not old:
+            return self.next_steps
+        return tuple(_renamed_reports(s, old, study) for s in self.next_steps)
+
+
+def _renamed_reports(text: str, old: str, new: str) -> str:
+    """``text`` with the results folders of study ``old`` (a run's or a sweep's) named after study ``new``."""
+    for folder in ("reports/", "reports/sweeps/"):
+        text = text.replace(f"{folder}{old}/", f"{folder}{new}/")
+    return text
 
 
 def _header(title: str, commands: tuple[str, ...], extra: str = "") -> str:
@@ -168,7 +195,7 @@ STARTERS: dict[str, Starter] = {
         Starter(
             "paper",
             "Section IV of the paper: two-link arm, 0.3 m box, circle (46), force pulse (47)",
-            (StarterFile("paper.toml", "paper.toml", _header("The paper's simulation study.", _PAPER_STEPS)),),
+            (StarterFile("paper.toml", "paper.toml", _header("The paper's simulation study.", _PAPER_STEPS), "paper"),),
             _PAPER_STEPS,
         ),
         Starter(
@@ -186,6 +213,7 @@ STARTERS: dict[str, Starter] = {
                         "joints are left as robot.task_axes has entries, and move task.origin / initial.q into\n"
                         "its workspace.",
                     ),
+                    "arm3",
                 ),
                 StarterFile("robots/arm3.urdf", "robots/arm3.urdf"),
             ),
@@ -196,7 +224,7 @@ STARTERS: dict[str, Starter] = {
             "the paper's scenario and a 4-run sweep over the barrier and the leakage sigma",
             (
                 StarterFile("paper.toml", "paper.toml", _header("The base scenario of ablation.toml.", _PAPER_STEPS)),
-                StarterFile("ablation.toml", header=_ABLATION_SWEEP),
+                StarterFile("ablation.toml", header=_ABLATION_SWEEP, study="ablation"),
             ),
             _ABLATION_STEPS,
         ),
@@ -220,8 +248,24 @@ def starter_files(name: str) -> Starter:
     raise StarterError(f"unknown starter {name!r}{hint}; the starters are {', '.join(STARTERS)}")
 
 
+def study_name(directory: str | Path) -> str | None:
+    """The name a starter written into ``directory`` gives its study: the folder's own name (``blfrun init paper
+    my-study`` writes to ``reports/my-study``), or None (the shipped names) for the current folder or a folder name
+    that is not a plain scenario name (one line of printable text)."""
+    if Path(directory) == Path("."):
+        return None
+    name = Path(directory).absolute().name
+    if not name or name.strip() != name or any(unicodedata.category(c) in ("Cc", "Cs", "Zl", "Zp") for c in name):
+        return None
+    return name
+
+
 def write_starter(name: str, directory: str | Path = ".", *, force: bool = False) -> list[Path]:
     """Write the starter ``name`` into ``directory`` (created if missing).
+
+    The file that names the study (the scenario, or the sweep of ``ablation``) takes the folder's name
+    (:func:`study_name`), so its results go to ``reports/<folder>``; written into the current folder, the
+    shipped names stay.
 
     Parameters
     ----------
@@ -246,7 +290,8 @@ def write_starter(name: str, directory: str | Path = ".", *, force: bool = False
     root = Path(directory)
     if root.exists() and not root.is_dir():
         raise StarterError(f"{root}: not a folder")
-    targets = [(root / f.path, f.text()) for f in starter.files]
+    study = study_name(root)
+    targets = [(root / f.path, f.text(study)) for f in starter.files]
     folders = [str(p) for p, _ in targets if p.is_dir()]
     if folders:
         raise StarterError(f"{', '.join(folders)}: a folder where the starter writes a file; nothing written")

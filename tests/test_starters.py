@@ -38,8 +38,9 @@ def test_written_scenarios_validate(tmp_path, name):
     for f in STARTERS[name].files:
         text = (tmp_path / "x" / f.path).read_text()
         assert f"wrote {tmp_path / 'x' / f.path}" in r.stdout
-        if f.source:  # the shipped file, below a header of comments
-            assert text.endswith((shipped_scenarios() / f.source).read_text())
+        if f.source:  # the shipped file, below a header of comments, named after the folder (x)
+            shipped = (shipped_scenarios() / f.source).read_text()
+            assert text.endswith(shipped.replace(f'\nname = "{f.study}"\n', '\nname = "x"\n') if f.study else shipped)
     scenarios = [f.path for f in STARTERS[name].files if f.path.endswith(".toml") and f.path != "ablation.toml"]
     v = blfrun("validate", *scenarios, cwd=tmp_path / "x")
     assert v.returncode == 0, v.stderr
@@ -110,3 +111,28 @@ def test_starter_lookup():
     assert starter_files("urdf").name == "urdf"
     with pytest.raises(StarterError, match="the starters are paper, urdf, ablation"):
         starter_files("nope")
+
+
+@pytest.mark.parametrize(("template", "file", "results"), [
+    ("paper", "paper.toml", "reports/my-study/"), ("urdf", "arm3.toml", "reports/my-study/"),
+    ("ablation", "ablation.toml", "reports/sweeps/my-study/")])  # fmt: skip
+def test_a_starter_written_into_a_named_folder_takes_its_name(tmp_path, template, file, results):
+    """`blfrun init paper my-study` wrote name = "paper" (results in reports/paper, not my-study); the current
+    folder keeps the shipped names."""
+    r = blfrun("init", template, "my-study", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    text = (tmp_path / "my-study" / file).read_text()
+    assert '\nname = "my-study"\n' in text and results in text and results in r.stdout, r.stdout
+    assert f'name = "{Path(file).stem}"' not in text
+    if template == "ablation":  # the sweep's base keeps its own name
+        assert '\nname = "paper"\n' in (tmp_path / "my-study" / "paper.toml").read_text()
+        assert load_sweep(tmp_path / "my-study" / file).name == "my-study"
+    else:
+        v = blfrun("validate", file, cwd=tmp_path / "my-study")
+        assert v.returncode == 0 and "my-study" in v.stdout, v.stdout + v.stderr
+    write_starter(template, tmp_path / "here")
+    here = (tmp_path / "here" / file).read_text()
+    assert '\nname = "here"\n' in here
+    (cwd := tmp_path / "cwd-is-kept").mkdir()
+    assert blfrun("init", template, cwd=cwd).returncode == 0
+    assert f'\nname = "{Path(file).stem}"\n' in (cwd / file).read_text()
