@@ -141,3 +141,18 @@ def test_serial_and_parallel_rendering_agree(run, tmp_path, monkeypatch):
     assert [p.name for p in pa] == [p.name for p in pb]
     assert all(p.read_bytes() == q.read_bytes() for p, q in zip(pa, pb, strict=True))
     assert (a / "report.html").read_text() == (b / "report.html").read_text()
+
+
+def test_the_force_caption_and_markers_are_at_the_force_onset():
+    """A step at 0.5 s sampled every 0.01 s: "acts from t = 0.49 s" (the last zero sample) one sample early."""
+    step = short_run(1.0, force={"kind": "step", "time": 0.5, "amplitude": [2.0, 0.0]})
+    pulse = short_run(1.0, force={"kind": "pulse", "onset": 0.25, "rise": 0.1, "hold": 0.3, "fall": 0.1})
+    from blfrun.report.figures import fig_force
+
+    assert run_data(step).window == (0.5, None)
+    assert "acts from t = 0.5 s." in fig_force(run_data(step))[1]
+    assert run_data(pulse).window == pytest.approx((0.25, 0.75), abs=1e-12)  # smooth rise and fall: the zero samples
+    samples = run_data(step).data  # the samples alone (a folder written without steps): still the step's time
+    from blfrun.report.figures import force_window
+
+    assert force_window(samples) == (0.5, None)

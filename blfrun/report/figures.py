@@ -160,7 +160,7 @@ class RunData:
     @cached_property
     def window(self) -> tuple[float | None, float | None]:
         """Onset and offset of the external force."""
-        return force_window(self.data)
+        return force_window(self.merged)  # the integrator's steps place the onset closer than the samples
 
     @property
     def theory(self) -> dict:
@@ -197,15 +197,26 @@ def _axes(df: pd.DataFrame | SeriesTable, stem: str) -> np.ndarray:
 
 
 def force_window(data: pd.DataFrame | SeriesTable) -> tuple[float | None, float | None]:
-    """Onset and offset of the external force: the last zero sample before it acts, the first zero after."""
+    """Onset and offset of the external force, from the samples (with the integrator's steps, which stop at the
+    force's breakpoints).
+
+    The onset lies between the last zero sample before the force acts and the first non-zero one, the offset
+    between the last non-zero one and the first zero one after; of the two, the breakpoint is the one of fewer
+    decimals (a step at 8 s is at 8, not at the sample 7.99 before it), the zero sample on a tie.
+    """
     f = _axes(data, "f_e")
     t = data["t"].to_numpy(dtype=float)
     on = np.flatnonzero(np.any(np.abs(f) > 0, axis=1)) if f.size else np.zeros(0, int)
     if on.size == 0:
         return None, None
-    onset = float(t[on[0] - 1]) if on[0] > 0 else float(t[0])
-    offset = float(t[on[-1] + 1]) if on[-1] + 1 < len(t) else None
+    onset = _rounder(float(t[on[0] - 1]), float(t[on[0]])) if on[0] > 0 else float(t[0])
+    offset = _rounder(float(t[on[-1] + 1]), float(t[on[-1]])) if on[-1] + 1 < len(t) else None
     return onset, offset
+
+
+def _rounder(zero: float, other: float) -> float:
+    """The time of fewer decimals of two, ``zero`` on a tie."""
+    return other if len(f"{other:.15g}") < len(f"{zero:.15g}") else zero
 
 
 def thin(t: np.ndarray, y: np.ndarray, buckets: int = THIN_BUCKETS) -> tuple[np.ndarray, np.ndarray]:
