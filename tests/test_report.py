@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import tomllib
 import xml.etree.ElementTree as ET
 from html.parser import HTMLParser
@@ -92,6 +93,15 @@ def test_simulate_writes_a_well_formed_report(published):
     for key in ("mu", "c", "V2_0", "lambda_max_Mx", "bound_factor"):
         assert key in summary["theory"]
     assert len(summary["checks"]) == len(check_names()) and summary["verdict"]["as_expected"]  # plugins included
+
+
+def test_every_unit_in_the_report_is_one_a_reader_can_parse(published):
+    """The Theorem 1 table gave V₂(0) in "– (SI terms of (28))" and c in "1/s (V₂ per second)": a unit cell holds a
+    unit, and the footnote says what V₂'s is."""
+    text = (published / "report.html").read_text()
+    units = re.findall(r'<td class="num">[^<]*</td><td>([^<]*)</td>', text)
+    assert units and all("(" not in u and "SI" not in u for u in units), sorted(set(units))
+    assert "<td>V₂ ¹</td>" in text and "<td>V₂/s ¹</td>" in text and "¹ V₂ of (28) = V₁ + ½vᵀM_x v" in text
 
 
 def test_report_command_rerenders_identically(published, tmp_path):

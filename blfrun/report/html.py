@@ -129,9 +129,9 @@ def _theory_section(th: dict) -> str:
         ("  2λ_min(K_v − ½I)/λ_max(M_x)", (th.get("mu_terms") or {}).get("2*lambda_min(K_v-I/2)/lambda_max(M_x)"),
          "1/s"),
         ("  σ/λ_max(Γ⁻¹)", (th.get("mu_terms") or {}).get("sigma/lambda_max(Gamma^-1)"), "1/s"),
-        ("c = (σ/2)‖θ‖² (true θ)", th.get("c"), "1/s (V₂ per second)"),
-        ("c/μ", th.get("c_over_mu"), "– (as V₂)"),
-        ("V_2(0) of (28)", th.get("V2_0"), "– (SI terms of (28))"),
+        ("c = (σ/2)‖θ‖² (true θ)", th.get("c"), "V₂/s ¹"),
+        ("c/μ", th.get("c_over_mu"), "V₂ ¹"),
+        ("V_2(0) of (28)", th.get("V2_0"), "V₂ ¹"),
         ("λ_max(M_x) over the box", th.get("lambda_max_Mx"), "kg"),
         ("bound factor sqrt(1 − e^{−2(V_2(0)+c/μ)})", th.get("bound_factor"), "–"),
         ("smallest singular value of J over the box", box.get("sigma_min_J"), "m/rad"),
@@ -141,7 +141,7 @@ def _theory_section(th: dict) -> str:
         ("admittance ‖h‖₁ per axis", kl.get("l1_gain"), "m/N"),
         ("Remark 1: feasible fraction of the box", (th.get("remark_1") or {}).get("fraction"), "–"),
     ]  # fmt: skip
-    parts = [_unit_table(items)]
+    parts = [_unit_table(items), f'<p class="small">{_e(V2_UNIT_NOTE)}</p>']
     if th.get("missing"):
         parts.append("<p>Missing hypotheses of Theorem 1:</p><ul>" + "".join(f"<li>{_e(m)}</li>" for m in th["missing"])
                      + "</ul>")  # fmt: skip
@@ -149,6 +149,11 @@ def _theory_section(th: dict) -> str:
     parts.append(f'<p class="small">λ_max(M_x) and σ(J): {_e(box.get("method", ""))}; grid maximum of λ_max(M_x) '
                  f"{grid_max} kg; maximum at x = {where} m.</p>")  # fmt: skip
     return "\n".join(parts)
+
+
+V2_UNIT_NOTE = ("¹ V₂ of (28) = V₁ + ½vᵀM_x v + ½θ̃ᵀΓ⁻¹θ̃ adds the dimensionless barrier term V₁ to an energy "
+                "in J and a term in the units of θ̃ and Γ; its values, from SI inputs, are in that sum's unit, "
+                "written V₂ (c of (35) in V₂ per second).")
 
 
 def to_toml(data: dict, prefix: str = "") -> str:

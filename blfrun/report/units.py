@@ -1,7 +1,7 @@
 """Units of the quantities the reports show (metrics, solver statistics, Theorem 1's constants), in one place.
 
-Values are SI. V₁ and V₂ of (27)–(28) are sums of SI terms and are shown without a unit ("–"); μ and c of (35)
-are rates (1/s, c in units of V₂ per second).
+Values are SI. V₁ of (27) is dimensionless; V₂ of (28) adds an energy (J) and ½θ̃ᵀΓ⁻¹θ̃ to it, so its values
+are shown in "V₂" (the report's footnote says so), μ of (35) in 1/s and c in V₂/s.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ METRIC_UNITS: dict[str, str] = {
     "tracking_error_final": "m",
     "reference_error_final": "m",
     "max_abs_tau": "N·m",
-    "V2_final": "–",
-    "V2_max": "–",
+    "V2_final": "V₂",
+    "V2_max": "V₂",
     "rhs_evaluations": "count",
 }
 SOLVER_UNITS: dict[str, str] = {
