@@ -8,6 +8,7 @@ import xml.etree.ElementTree as ET
 from html.parser import HTMLParser
 from pathlib import Path
 
+import numpy as np
 import pytest
 from helpers import ROOT
 from PIL import Image
@@ -140,6 +141,19 @@ def test_animation_has_frames_and_draws_the_arm(tmp_path):
     gif = make_animation(summary, data, tmp_path / "a.gif", max_frames=20)
     with Image.open(gif) as im:
         assert im.n_frames == 20 or im.n_frames == 21
+
+
+def test_an_asymmetric_box_has_an_animation(tmp_path):
+    """`simulate scenarios/asymmetric-box.toml --animation` failed with "cannot convert float NaN to integer" (the
+    box read from task.k_c, which an asymmetric box leaves null), exit 2, and the run was lost."""
+    run = short_run(1.0, task={"box": [[-0.12, 0.18], [-0.15, 0.15]]})
+    out = tmp_path / "asym"
+    publish_run(run, out, report=True, animation=True)
+    with Image.open(out / "animation.gif") as im:
+        assert im.n_frames >= 10
+        im.seek(0)
+        frame = np.asarray(im.convert("RGB"))
+    assert (frame < 60).all(axis=2).any()  # the box outline and the arm are drawn
 
 
 def test_old_folder_without_checks_gets_them_in_the_report(tmp_path):

@@ -111,7 +111,9 @@ def make_animation(
     t = data["t"].to_numpy(dtype=float)
     x, xr, xd, fe = _axes(data, "x"), _axes(data, "x_r"), _axes(data, "x_d"), _axes(data, "f_e")
     n = x.shape[1]
-    k_c = np.asarray((summary.get("scenario") or {}).get("task", {}).get("k_c", 0.15), dtype=float) * np.ones(n)
+    from blfrun.report.figures import _half_widths
+
+    k_c = _half_widths(summary, n)  # an asymmetric box about its centre, as x (its k_c is null: NaN pixels)
     pts = arm_points(summary, data, robot)
     views = [(0, 1)] if n == 2 else [(0, 1), (0, 2)]
     dt = max(frame_dt, (t[-1] - t[0]) / max_frames) if len(t) > 1 else frame_dt
