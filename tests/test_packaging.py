@@ -60,3 +60,16 @@ def test_license_and_typing_metadata():
 @pytest.mark.parametrize("extra, needs", [("robots", "example-robot-data-loaders"), ("dev", "build")])
 def test_extras(extra, needs):
     assert any(r.startswith(needs) for r in PYPROJECT["project"]["optional-dependencies"][extra])
+
+
+def test_the_notebook_extra_installs_what_the_notebook_docs_run():
+    """docs/notebooks.md tells a user to run `jupyter lab` and `jupyter nbconvert`: the `notebook` extra installs
+    both (it held tqdm and ipywidgets only)."""
+    import re
+
+    extra = {re.split(r"[<>=!~ \[]", r)[0] for r in PYPROJECT["project"]["optional-dependencies"]["notebook"]}
+    commands = set(re.findall(r"`jupyter (\w+)", (ROOT / "docs" / "notebooks.md").read_text()))
+    assert commands >= {"lab", "nbconvert"}
+    assert {"lab": "jupyterlab", "nbconvert": "nbconvert"}.keys() >= commands
+    assert {{"lab": "jupyterlab", "nbconvert": "nbconvert"}[c] for c in commands} <= extra, (commands, extra)
+    assert {"tqdm", "ipywidgets"} <= extra
