@@ -17,7 +17,10 @@ from blfrun.checks import (
     apply_expectations,
     check_folder,
     check_names,
+    check_run,
     evaluate_checks,
+    format_limit,
+    format_value,
     headline,
 )
 from blfrun.errors import ScenarioError
@@ -211,6 +214,19 @@ def test_expectations_and_required(good):
     s2 = make_scenario(checks={"expect_status": "barrier-crossed"})
     c = by_name(evaluate_checks(view_of(run, s2), th))["run-status"]
     assert c.status == "passed" and not c.as_expected and c.limit == "barrier-crossed"
+    assert format_limit(c) == "expected barrier-crossed"  # was "= barrier-crossed", which an ok run does not meet
+
+
+def test_the_run_status_row_of_an_ablation_says_what_was_expected_and_what_happened():
+    """The constant-barrier ablation's row read "failed | barrier-crossed | = barrier-crossed": a value meeting the
+    limit shown, with the status failed."""
+    run = short_run(4.0, controller={"barrier": "constant"}, initial={"x": [0.14, 0.0]},
+                    force={"kind": "step", "time": 0.5, "amplitude": [8.0, 0.0]},
+                    checks={"expect_status": "barrier-crossed", "expect": {"theorem-1-ii": "failed"}})  # fmt: skip
+    _, checks = check_run(run)
+    c = by_name(checks)["run-status"]
+    assert (c.status, format_value(c), format_limit(c), c.as_expected) == (
+        "failed", "barrier-crossed", "expected barrier-crossed", True)  # fmt: skip
 
 
 def test_unknown_run_status_is_a_scenario_error():

@@ -46,7 +46,8 @@ class Finding:
     value, limit : float or str or None
         The measured worst case and the limit it is compared with (``relation`` says how it must compare).
     relation : str
-        "<", "≤", ">", "≥" or "=": passing means ``value relation limit``.
+        "<", "≤", ">", "≥" or "=": passing means ``value relation limit``; "expected" for ``run-status`` when the
+        scenario expects a run status other than ``ok`` (the limit is that status).
     unit : str
     where : str or None
         Where and when the worst case occurred (axis, time, sample or integration step).

@@ -150,8 +150,8 @@ def apply_expectations(checks: list[Check], cfg: ChecksConfig, run_status: str) 
         elif c.name == "run-status":
             c.expected = PASSED if cfg.expect_status == RunStatus.OK else FAILED
             c.as_expected = run_status == cfg.expect_status
-            if cfg.expect_status != RunStatus.OK:
-                c.limit = cfg.expect_status
+            if cfg.expect_status != RunStatus.OK:  # "failed  barrier-crossed  expected barrier-crossed"
+                c.relation, c.limit = "expected", cfg.expect_status
         else:
             c.expected = NA if c.status == NA else PASSED
             c.as_expected = c.status == c.expected
