@@ -18,6 +18,7 @@ from __future__ import annotations
 import atexit
 import difflib
 import functools
+import io
 import json
 import os
 import sys
@@ -289,6 +290,9 @@ def simulate(
         validate_check_names(s)
         out_dir = default_run_dir(s) if out is None else out
         setup = build(s)  # an invalid scenario is reported as such, before any question about the output folder
+        from blfrun.outputs import check_output_path
+
+        check_output_path("--out", out_dir, files, owned=[out_dir])
         guard_run_dir(s, out_dir, force)
         from blfrun.theory import compile_ahead
 
@@ -573,8 +577,12 @@ def compare_runs(
         if (run_dir / "summary.json").is_file():  # else compare's own message (with the sweep-folder hint)
             _check_run_folder(run_dir)
     cmp = compare(run_dirs)
+    from blfrun.outputs import check_output_path
+
+    out_dir = default_compare_dir(cmp) if out is None else out
+    check_output_path("--out", out_dir, run_dirs)  # (write_compare's own guard: a new folder or a comparison)
     typer.echo(text_table(cmp), nl=False)
-    typer.echo(f"wrote {write_compare(cmp, default_compare_dir(cmp) if out is None else out, formats)}")
+    typer.echo(f"wrote {write_compare(cmp, out_dir, formats)}")
 
 
 @app.command(cls=_Command)
@@ -614,8 +622,12 @@ def check(
         raise typer.BadParameter("give at least one scenario file or run folder (or --list)",
                                  param_hint="'SCENARIO_OR_RUN_DIR...'")  # fmt: skip
     files, overrides = _split_args(args, sets, "scenario_or_run_dir")
+    from blfrun.outputs import check_output_path
+
     if junit is not None:
         _check_writable(junit)
+    if out is not None:  # its run folders DIR/<name> are guarded one by one (_load_target)
+        check_output_path("--out", out, files)
     items: list[tuple[Any, Any]] = []  # (target, None) or (None, SuiteResult of the error), in input order
     for path in files:
         try:
@@ -625,6 +637,12 @@ def check(
                 raise
             items.append((None, SuiteResult(path.stem, str(path), error=str(e))))
             typer.echo(f"error: {e}", err=True)
+    if junit is not None:  # before anything runs: an input, a run or sweep folder, or inside a run --out publishes
+        from blfrun.publish import default_run_dir
+
+        published = [] if out is None else [default_run_dir(t.setup.scenario, Path(out)) for t, _ in items
+                                            if t is not None and t.setup is not None]  # fmt: skip
+        check_output_path("--junit", junit, files, publishes=published)
     from blfrun.ci import run_target
 
     results, all_ok = [], True
@@ -868,6 +886,52 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(2 if isinstance(e, (ValueError, OSError)) else 3)
 
 
+class _QuietPipe(io.RawIOBase):
+    """A standard stream's descriptor that goes quiet when its reader is gone (``blfrun check … | head -1``).
+
+    The first write that meets a closed pipe (EPIPE) points the descriptor at ``/dev/null`` instead of raising,
+    so the command goes on as if its terminal output had been read: its files (a JUnit report) are written and
+    its exit code is its verdict's, not a broken pipe's. (git also stops writing quietly; here the verdict of a
+    CI check must not depend on whoever reads its table.)
+    """
+
+    def __init__(self, fd: int) -> None:
+        super().__init__()
+        self.fd = fd
+
+    def writable(self) -> bool:
+        return True
+
+    def fileno(self) -> int:
+        return self.fd
+
+    def isatty(self) -> bool:
+        return os.isatty(self.fd)
+
+    def write(self, data: Any) -> int:
+        try:
+            return os.write(self.fd, data)
+        except BrokenPipeError:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, self.fd)
+            os.close(devnull)
+            return len(data)
+
+
+def _quiet_on_closed_pipes() -> None:
+    """Put :class:`_QuietPipe` under ``sys.stdout`` and ``sys.stderr`` (same encoding and buffering)."""
+    for name in ("stdout", "stderr"):
+        stream = getattr(sys, name)
+        try:
+            fd = stream.fileno()
+            stream.flush()
+        except (AttributeError, OSError, ValueError):  # None (closed at start-up), or not a real descriptor
+            continue
+        quiet = io.TextIOWrapper(io.BufferedWriter(_QuietPipe(fd)), encoding=stream.encoding, errors=stream.errors,
+                                 line_buffering=stream.line_buffering, write_through=stream.write_through)  # fmt: skip
+        setattr(sys, name, quiet)
+
+
 def entry() -> None:
     """The ``blfrun`` console script: :func:`main`, then the process ends without the interpreter's teardown.
 
@@ -876,6 +940,7 @@ def entry() -> None:
     handlers still run and the standard streams are flushed. With other threads alive (a Dask client) the
     process exits the normal way, which joins them.
     """
+    _quiet_on_closed_pipes()
     try:
         main()
         code = 0

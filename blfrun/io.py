@@ -42,6 +42,7 @@ __all__ = [
     "FolderBusy",
     "FolderLock",
     "make_sibling_dir",
+    "TMP_MARKER",
     "exchange_paths",
     "replace_folder",
     "recover_folder",
@@ -203,9 +204,15 @@ class FolderLock:
             if same:
                 break
             os.close(fd)
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         self._fd = fd
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        except OSError:  # a full disk: the flock is the lock, the pid only names the holder in a refusal
+            pass
+        except BaseException:  # (an interrupt) __exit__ will not run: the lock file must not stay behind
+            self.release()
+            raise
         return self
 
     def release(self) -> None:
@@ -247,22 +254,52 @@ def not_a_regular_file(path: Path) -> str | None:
 
 
 def resolve_link(target: Path) -> Path:
-    """The folder a destination really names: a symbolic link is followed (its target is what gets replaced)."""
+    """The folder a destination really names: a symbolic link is followed (its target is what gets replaced).
+
+    Raises
+    ------
+    BlfrunError
+        For a symbolic link loop (nothing can be written there; the link is left as it is).
+    """
     target = Path(target)
-    return Path(os.path.realpath(target)) if target.is_symlink() else target
+    if not target.is_symlink():
+        return target
+    try:
+        return Path(os.path.realpath(target, strict=True))
+    except FileNotFoundError:  # a dangling link: its target is what gets created
+        return Path(os.path.realpath(target))
+    except OSError as e:
+        if e.errno != errno.ELOOP:
+            raise
+        # never replaced by a folder (nor left as a ".<name>.<hex8>.tmp" link beside one)
+        raise BlfrunError(f"{target}: a symbolic link loop ({e.strerror}); it is left as it is: choose another "
+                          "folder") from None  # fmt: skip
+
+
+TMP_MARKER = ".blfrun-tmp"  # in every temporary sibling from its creation to the swap: it is blfrun's leftover
 
 
 def make_sibling_dir(target: Path) -> Path:
-    """A new empty folder ``.<name>.<hex8>.tmp`` beside ``target`` (same file system), with ordinary permissions."""
+    """A new folder ``.<name>.<hex8>.tmp`` beside ``target`` (same file system), with ordinary permissions.
+
+    It holds only :data:`TMP_MARKER`, so that a process killed while assembling it (before any file of a run or a
+    comparison is there) still leaves a folder :func:`recover_folder` knows as its own; :func:`replace_folder`
+    removes the marker before the swap.
+    """
     target = Path(target)
     target.parent.mkdir(parents=True, exist_ok=True)
     while True:
         tmp = target.with_name(f".{target.name}.{secrets.token_hex(4)}.tmp")
         try:
             tmp.mkdir(0o777 & ~current_umask())
-            return tmp
         except FileExistsError:
             continue
+        try:
+            (tmp / TMP_MARKER).touch()
+        except BaseException:
+            tmp.rmdir()
+            raise
+        return tmp
 
 
 _RENAME_EXCHANGE = 2
@@ -305,6 +342,9 @@ def replace_folder(new: Path, target: Path) -> None:
     """
     interrupts.raise_if_pending()  # an interrupted command publishes nothing (blfrun.interrupts)
     new, target = Path(new), Path(target)
+    if os.path.islink(target):  # callers resolve links (resolve_link): a link here would be swapped away
+        raise BlfrunError(f"{target} is a symbolic link; it is left as it is: choose another folder")
+    (new / TMP_MARKER).unlink(missing_ok=True)
     if not os.path.lexists(target):
         os.rename(new, target)
         return
@@ -324,13 +364,16 @@ def replace_folder(new: Path, target: Path) -> None:
     shutil.rmtree(backup, ignore_errors=True)
 
 
-_OWN_MARKERS = (".blfrun-run.json", "summary.json", ".blfrun-compare.json")  # else not blfrun's leftover
+_OWN_MARKERS = (TMP_MARKER, ".blfrun-run.json", "summary.json", ".blfrun-compare.json")  # else not blfrun's
 
 
-def _is_own_leftover(p: Path) -> bool:
-    """A real folder (no link, no plain file) holding one of :data:`_OWN_MARKERS` (a run or a comparison)."""
+def _is_own_leftover(p: Path, empty: bool = False) -> bool:
+    """A real folder (no link, no plain file) holding one of :data:`_OWN_MARKERS` (a temporary of ours, a run or a
+    comparison); with ``empty``, an empty one too (a temporary killed between its ``mkdir`` and its marker:
+    removing it loses nothing)."""
     try:
-        return p.is_dir() and not p.is_symlink() and any(os.path.isfile(p / m) for m in _OWN_MARKERS)
+        return p.is_dir() and not p.is_symlink() and (any(os.path.isfile(p / m) for m in _OWN_MARKERS)
+                                                      or (empty and not any(p.iterdir())))  # fmt: skip
     except OSError:
         return False
 
@@ -350,7 +393,7 @@ def _leftovers(target: Path) -> tuple[list[Path], list[Path]]:
         return [], []
     olds = [p for p in entries if old_re.fullmatch(p.name) and _is_own_leftover(p)]
     olds.sort(key=lambda p: p.lstat().st_mtime, reverse=True)
-    return olds, [p for p in entries if tmp_re.fullmatch(p.name) and _is_own_leftover(p)]
+    return olds, [p for p in entries if tmp_re.fullmatch(p.name) and _is_own_leftover(p, empty=True)]
 
 
 def recover_folder(target: Path) -> list[str]:

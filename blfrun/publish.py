@@ -11,7 +11,10 @@ The contract (docs/outputs.md lists each guarantee with the test that backs it):
 * :func:`guard_run_dir` runs inside :func:`publish_run` (whoever calls it): a folder is only ever replaced when
   it holds a blfrun run and nothing else; a run of a *different* scenario (by content hash) only with
   ``force``; a folder that holds anything else (a sweep, a folder of sweeps, files blfrun did not write) never.
-* ``--out`` a symbolic link: the folder it points to is replaced, the link is kept.
+* ``--out`` a symbolic link: the folder it points to is replaced, the link is kept; a link loop is refused and
+  left as it is (:func:`blfrun.io.resolve_link`).
+* Where a command may write at all (never over an input, never inside a run or sweep folder it does not own) is
+  :func:`blfrun.outputs.check_output_path`, which the commands call before anything is written.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from pathlib import Path
 
 from blfrun.errors import BlfrunError
 from blfrun.io import (
+    TMP_MARKER,
     FolderLock,
     atomic_write_json,
     fault_point,
@@ -36,7 +40,7 @@ from blfrun.overrides import toml_value
 from blfrun.run import Run, write_run
 from blfrun.scenario import Scenario, scenario_hash
 
-__all__ = ["default_run_dir", "guard_run_dir", "publish_run", "MANIFEST", "RUN_ENTRIES"]
+__all__ = ["default_run_dir", "guard_run_dir", "publish_run", "is_own_run_folder", "MANIFEST", "RUN_ENTRIES"]
 
 REPORTS_DIR = Path("reports")
 MANIFEST = ".blfrun-run.json"  # the entries a published run folder holds (what a rerun may replace)
@@ -73,6 +77,22 @@ def _written_by_blfrun(run_dir: Path) -> set[str]:
     except (OSError, ValueError, AttributeError):
         pass
     return allowed
+
+
+def is_own_run_folder(folder: Path) -> bool:
+    """True when ``folder`` is a real folder (not a link) holding a run blfrun wrote and nothing else: its
+    ``summary.json`` (or a failed run's ``error.txt``) and only the entries a rerun may replace. What may be
+    deleted as blfrun's own (a sweep's stale ``worst/run-NNNN``); never raises."""
+    try:
+        if folder.is_symlink() or not folder.is_dir():
+            return False
+        names = {p.name for p in folder.iterdir()}
+    except OSError:
+        return False
+    if "summary.json" not in names and names != {"error.txt"}:
+        return False
+    allowed = _written_by_blfrun(folder)
+    return all(n in allowed or n.startswith(_REPORT_LEFTOVERS) for n in names)
 
 
 def _check_run_dir(s: Scenario, out_dir: Path, force: bool) -> None:
@@ -209,7 +229,7 @@ def publish_run(
                 from blfrun.report import render_report
 
                 render_report(tmp, animation=animation, figure_formats=figure_formats, series=run.series)
-            entries = sorted(p.name for p in tmp.iterdir()) + [MANIFEST]
+            entries = sorted(p.name for p in tmp.iterdir() if p.name != TMP_MARKER) + [MANIFEST]
             atomic_write_json(tmp / MANIFEST, {"format": 1, "entries": entries,
                                                "scenario_hash": scenario_hash(run.scenario)})  # fmt: skip
             fault_point("publish.assembled")

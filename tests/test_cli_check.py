@@ -142,3 +142,67 @@ def test_report_command(good_folder, tmp_path):
     assert res.exit_code == 0, res.output
     assert (folder / "report.html").is_file() and (folder / "figures" / "fig6_errors.png").is_file()
     assert runner.invoke(app, ["report", str(tmp_path)]).exit_code == 2
+
+
+# --- outputs: never an input, never inside a run or sweep folder; a closed stdout changes nothing -----------------
+
+
+def _main(capsys, *args: str) -> tuple[int, str]:
+    """``blfrun ARGS`` in this process (main: the exit code and stderr as the console script gives them)."""
+    from blfrun import cli
+
+    with pytest.raises(SystemExit) as e:
+        cli.main(list(args))
+    return e.value.code, capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def a_sweep(tmp_path_factory) -> Path:
+    """A real sweep folder (one run)."""
+    from sweep_helpers import write_sweep
+
+    from blfrun.sweep import run_sweep
+
+    tmp = tmp_path_factory.mktemp("sweep")
+    return run_sweep(write_sweep(tmp, ""), tmp / "SWEEP", "serial", progress=False, report=False).out_dir
+
+
+def test_junit_and_out_never_overwrite_an_input_or_write_into_a_run_or_sweep_folder(tmp_path, capsys, good_folder,
+                                                                                    a_sweep):  # fmt: skip
+    (tmp_path / "s").mkdir()
+    scen = tmp_path / "s" / "p1.toml"
+    scen.write_text('name = "p1"\n[simulation]\nduration = 0.2\nengine = "reference"\n')
+    os.link(scen, tmp_path / "s" / "hard.toml")
+    guarded = [scen, good_folder / "summary.json", a_sweep / "sweep.json"]
+    before = [p.read_bytes() for p in guarded]
+    D = tmp_path / "D"
+    for inputs, option, path in (
+        ([scen], "--junit", scen),
+        ([scen], "--junit", tmp_path / "s" / "x" / ".." / "p1.toml"),
+        ([scen], "--junit", tmp_path / "s" / "hard.toml"),  # a hard link of the input
+        ([good_folder], "--junit", good_folder / "summary.json"),
+        ([scen], "--junit", good_folder / "summary.json"),
+        ([scen], "--junit", a_sweep / "sweep.json"),
+        ([scen], "--junit", a_sweep / "records" / "j.xml"),
+        ([scen, "--out", D], "--junit", D / "p1" / "j.xml"),  # inside the run folder check --out publishes
+        ([scen], "--out", a_sweep),
+        ([scen], "--out", good_folder),
+    ):
+        code, err = _main(capsys, "check", *map(str, inputs), option, str(path))
+        assert code == 2 and err.startswith(f"error: {option} {path}: ") and err.count("\n") == 1, (path, err)
+    assert [p.read_bytes() for p in guarded] == before and not D.exists() and not (tmp_path / "s" / "x").exists()
+
+
+def test_a_closed_stdout_loses_neither_the_junit_nor_the_verdict(good_folder, bad_folder, tmp_path):
+    """``blfrun check … --junit j.xml | head -1`` with the reader gone before the first line: the JUnit file is
+    written, the exit code is the verdict's (0 as expected, 1 not), nothing on stderr."""
+    procs = {}
+    for which, folder in (("0", good_folder), ("1", bad_folder)):  # both at once: the test waits for one
+        procs[which] = subprocess.Popen([sys.executable, "-m", "blfrun.cli", "check", str(folder), "--junit",
+                                         str(tmp_path / f"{which}.xml")], stdout=subprocess.PIPE,
+                                        stderr=subprocess.PIPE)  # fmt: skip
+        procs[which].stdout.close()  # a real pipe, closed early: every write to it meets EPIPE
+    for which, proc in procs.items():
+        err = proc.stderr.read().decode()
+        assert proc.wait(timeout=300) == int(which) and err == "", (which, err)
+        assert junit(tmp_path / f"{which}.xml").get("failures") == which

@@ -75,10 +75,11 @@ def test_a_sweep_never_writes_into_a_run_folder(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
     (run / "summary.json").write_text("{}")
-    for out in (run, run / "inside"):
+    (run / "timeseries.csv").write_text("t\n0\n")  # (a file called summary.json alone: blfrun.outputs)
+    for out in (run, run / "inside", run / "figures" / "deeper"):
         with pytest.raises(BlfrunError, match="run"):
             run_sweep(write_sweep(tmp_path, GRID), out, "serial", report=False, progress=False)
-    assert sorted(os.listdir(run)) == ["summary.json"]
+    assert sorted(os.listdir(run)) == ["summary.json", "timeseries.csv"]
 
 
 @pytest.mark.parametrize("existing", [False, True])

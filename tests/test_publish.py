@@ -273,8 +273,11 @@ def test_recover_folder_restores_a_missing_target_and_removes_the_rest(tmp_path)
     (tmp_path / ".run.cafebabe.tmp").mkdir()  # blfrun's name, but no run inside: not blfrun's leftover
     (tmp_path / ".run.cafebabe.tmp" / "notes").write_text("mine")
     (tmp_path / ".run.old-deadbeef").write_text("a plain file is never a leftover")
+    half = io.make_sibling_dir(target)  # killed while assembling, before any run file: ours by its marker
+    (half / "figures").mkdir()
+    (tmp_path / ".run.00000000.tmp").mkdir()  # killed between its mkdir and its marker: empty, nothing to lose
     done = io.recover_folder(target)
-    assert (target / "summary.json").read_text() == "newer" and len(done) == 3
+    assert (target / "summary.json").read_text() == "newer" and len(done) == 5 and not half.exists()
     assert hidden(tmp_path) == [".run.cafebabe.tmp", ".run.mydraft1.tmp", ".run.old-deadbeef",
                                 ".run.old-keepkeep", ".run.x.tmp", ".runx.old-cc"]  # fmt: skip
     assert io.recover_folder(target) == []
@@ -327,6 +330,52 @@ def test_out_a_symlink_replaces_what_it_points_to(tmp_path, short_run):
     dangling.symlink_to(tmp_path / "made")
     publish_run(short_run, dangling, report=False)
     assert dangling.is_symlink() and (tmp_path / "made" / "summary.json").is_file()
+
+
+def test_out_a_symlink_loop_is_refused_and_left_as_it_is(tmp_path, short_run, capsys):
+    """docs/outputs.md: the link stays. A loop cannot be followed, so nothing is written and nothing replaced —
+    by the library and by every command's --out (one line naming it, exit 2)."""
+    from blfrun import cli
+
+    (tmp_path / "loopA").symlink_to("loopB")
+    (tmp_path / "loopB").symlink_to("loopA")
+    loop = tmp_path / "loopA"
+    with pytest.raises(BlfrunError, match="a symbolic link loop"):
+        publish_run(short_run, loop, report=False)
+    runs = [publish_run(short_run, tmp_path / n, report=False) for n in ("r1", "r2")]
+    for args in (
+        ["simulate", str(scenario(tmp_path)), "--no-report"],
+        ["check", str(scenario(tmp_path))],
+        ["compare", *map(str, runs)],
+        ["sweep", str(scenario(tmp_path)), "--grid", "controller.sigma=0,1"],
+    ):
+        with pytest.raises(SystemExit) as e:
+            cli.main([*args, "--out", str(loop)])
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and err.startswith(f"error: --out {loop}: a symbolic link loop"), err
+        assert err.count("\n") == 1
+    assert os.readlink(tmp_path / "loopA") == "loopB" and os.readlink(tmp_path / "loopB") == "loopA"
+    assert hidden(tmp_path) == []  # no ".loopA.<hex8>.tmp" link left beside it
+
+
+@pytest.mark.slow
+def test_a_killed_report_leaves_a_temporary_that_the_next_report_removes(tmp_path):
+    out = tmp_path / "run"
+    assert cli("simulate", str(scenario(tmp_path)), "--out", str(out), "--no-report").returncode == 0
+    rep = start("report", str(out))
+    try:
+        t0 = time.monotonic()  # killed once its sibling copy holds the run: rendering the figures
+        while not [p for p in tmp_path.glob(".run.*.tmp") if (p / "summary.json").is_file()]:
+            assert rep.poll() is None and time.monotonic() - t0 < 120, rep.communicate()
+            time.sleep(0.005)
+        rep.send_signal(signal.SIGKILL)
+    finally:
+        rep.communicate(timeout=60)
+    left = [p.name for p in tmp_path.glob(".run.*.tmp")]
+    assert len(left) == 1
+    r = cli("report", str(out))
+    assert r.returncode == 0 and (out / "report.html").is_file(), r.stderr
+    assert hidden(tmp_path) == []
 
 
 # --- a real full disk: a 192 KB tmpfs in a private mount namespace ----------------------------------------------

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -97,9 +98,9 @@ def test_compare_out_writes_only_a_new_folder_or_an_earlier_comparison(folders, 
     (out / "notes.txt").write_text("mine")  # a file blfrun did not write: refused, kept
     r = _cli(*runs, "--out", str(out))
     assert r.returncode == 2 and "notes.txt" in r.stderr and (out / "notes.txt").read_text() == "mine"
-    before = _files(folders[0])  # a run folder: refused, nothing added
+    before = _files(folders[0])  # a run folder (here one of the inputs): refused, nothing added
     r = _cli(*runs, "--out", str(folders[0]))
-    assert r.returncode == 2 and "holds no blfrun comparison" in r.stderr, r.stderr
+    assert r.returncode == 2 and "--out" in r.stderr and "is an input of this command" in r.stderr, r.stderr
     assert _files(folders[0]) == before
     (tmp_path / "afile").write_text("x")
     for dest, needle in ((tmp_path / "afile", "is not a folder"), (tmp_path / "afile" / "sub", "cannot write")):
@@ -132,3 +133,52 @@ def test_compare_of_a_tampered_run_folder_exits_2(folders, tmp_path, how):
     assert r.returncode == 2 and r.stderr.startswith("error: ") and "Traceback" not in r.stderr, r.stderr
     assert ("summary.json" if how == "list" else "timeseries.csv") in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "page").exists()
+
+
+# --- a real full disk: a tmpfs in a private mount namespace (as tests/test_publish.py) --------------------------
+
+FULL_DISK = """
+import json, os, shutil, subprocess, sys
+from pathlib import Path
+fs = Path(sys.argv[1])
+subprocess.run(["mount", "-t", "tmpfs", "-o", "size=512k", "tmpfs", str(fs)], check=True)
+shutil.copytree(sys.argv[2], fs / "run")
+def snap(f):
+    return {p.relative_to(f).as_posix(): p.read_bytes().hex() for p in sorted(f.rglob("*")) if p.is_file()}
+before = snap(fs / "run")
+fill = os.open(fs / "fill", os.O_WRONLY | os.O_CREAT)  # the disk is full
+try:
+    while True:
+        os.write(fill, bytes(4096))
+except OSError:
+    os.close(fill)
+def cli(*a):
+    r = subprocess.run([sys.executable, "-m", "blfrun.cli", *a], capture_output=True, text=True)
+    return [r.returncode, r.stderr]
+res = {"compare": cli("compare", sys.argv[2], sys.argv[3], "--out", str(fs / "cmp")),
+       "report": cli("report", str(fs / "run"))}
+print(json.dumps({**res, "kept": snap(fs / "run") == before,
+                  "left": sorted(p.name for p in fs.iterdir() if p.name not in ("run", "fill"))}))
+"""
+
+
+@pytest.mark.slow
+def test_a_full_disk_leaves_no_lock_or_temporary_behind(folders, tmp_path):
+    """compare and report on a full disk: one line naming what could not be written, exit 2, no ``.cmp.lock``
+    (it was left empty), no temporary, the run folder unchanged."""
+    unshare = ["unshare", "-m"] if os.geteuid() == 0 else ["unshare", "-rm"]
+    if not shutil.which("unshare") or subprocess.run([*unshare, "true"], capture_output=True).returncode != 0:
+        pytest.skip("no private mount namespace here (unshare) for a tiny tmpfs")
+    fs = tmp_path / "fs"
+    fs.mkdir()
+    r = subprocess.run([*unshare, sys.executable, "-c", FULL_DISK, str(fs), *map(str, folders[:2])],
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    if r.returncode != 0 and "mount" in r.stderr:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip().splitlines()[-1]}")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    assert res["kept"] and res["left"] == [], res  # (an empty .cmp.lock was left)
+    for what, needle in (("compare", "cannot write the comparison"), ("report", "cannot write the report")):
+        code, err = res[what]
+        assert code == 2 and needle in err and "No space left on device" in err, (what, err)
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err

@@ -163,3 +163,35 @@ def test_metric_figures_lines_or_points_by_variant_count(tmp_path, monkeypatch, 
     sr._plot_metrics_vs(df, sr.summary_metrics(df), "b", axes[1], ["a"], False, tmp_path / "l.png")
     lines = [c for c in drawn["fig"].axes[0].collections if isinstance(c, LineCollection)]
     assert len(lines) == 1 and len(lines[0].get_segments()) == 2
+
+
+@pytest.mark.slow
+def test_the_report_removes_only_its_own_worst_runs_and_never_follows_a_linked_worst(tmp_path):
+    import shutil
+
+    from blfrun.errors import BlfrunError
+
+    path = write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0, 0.01]\n", "w", top="worst = 1")
+    out = tmp_path / "out"
+    run_sweep(path, out, "serial", progress=False)
+    worst = out / "worst"
+    [picked] = list(worst.iterdir())
+    shutil.copytree(picked, worst / "run-0042")  # a worst run of an earlier invocation: blfrun's, removed
+    (worst / "run-0099").mkdir()
+    (worst / "run-0099" / "data.txt").write_text("mine")  # a user's folder of the same pattern: kept
+    shutil.copytree(picked, worst / "run-0007")
+    (worst / "run-0007" / "notes.txt").write_text("mine too")  # a run holding a file blfrun did not write: kept
+    run_sweep(path, out, "serial", progress=False)
+    assert sorted(p.name for p in worst.iterdir()) == sorted([picked.name, "run-0007", "run-0099"])
+    assert (worst / "run-0099" / "data.txt").read_text() == "mine" and (worst / "run-0007" / "notes.txt").is_file()
+    assert (picked / "summary.json").is_file()
+    foreign = tmp_path / "foreign"  # worst/ a link to someone else's folder: refused before anything runs
+    (foreign / "run-0000").mkdir(parents=True)
+    (foreign / "run-0000" / "f.txt").write_text("theirs")
+    shutil.rmtree(worst)
+    worst.symlink_to(foreign)
+    table = (out / "results.csv").read_bytes()
+    with pytest.raises(BlfrunError, match="worst is a symbolic link"):
+        run_sweep(path, out, "serial", progress=False)
+    assert sorted(p.relative_to(foreign).as_posix() for p in foreign.rglob("*")) == ["run-0000", "run-0000/f.txt"]
+    assert (out / "results.csv").read_bytes() == table and worst.is_symlink()

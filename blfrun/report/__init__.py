@@ -25,6 +25,7 @@ from blfrun.io import (
     atomic_write_text,
     fault_point,
     make_sibling_dir,
+    recover_folder,
     replace_folder,
     resolve_link,
 )
@@ -150,23 +151,28 @@ def rerender_report(run_dir: Path, animation: bool | None = None, *,
     run_dir = Path(run_dir)
     try:
         return _rerender(run_dir, resolve_link(run_dir), animation, figure_formats)
-    except PermissionError as e:  # a read-only place: one line, the folder as it was
+    except OSError as e:  # a read-only or full place: one line, the folder as it was
+        import errno
+
         from blfrun.errors import BlfrunError
 
+        if not isinstance(e, PermissionError) and e.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EROFS):
+            raise
         raise BlfrunError(f"cannot write the report of {run_dir}: {e.strerror}; the folder is unchanged") from None
 
 
 def _rerender(run_dir: Path, target: Path, animation: bool | None, figure_formats: Sequence[str]) -> Path:
     with FolderLock(target):
         fault_point("report.locked")
+        recover_folder(target)  # the sibling of a killed report (or publish) is removed
         tmp = make_sibling_dir(target)
         try:
-            tmp.rmdir()  # copytree creates it; the run's files are hard links (never rewritten in place)
-            try:
-                shutil.copytree(target, tmp, symlinks=True, copy_function=os.link)
-            except OSError:  # a file system without hard links
+            try:  # the run's files as hard links (never rewritten in place), beside the temporary's marker
+                shutil.copytree(target, tmp, symlinks=True, copy_function=os.link, dirs_exist_ok=True)
+            except OSError:  # a file system without hard links: copies, into a fresh temporary
                 shutil.rmtree(tmp, ignore_errors=True)
-                shutil.copytree(target, tmp, symlinks=True)
+                tmp = make_sibling_dir(target)
+                shutil.copytree(target, tmp, symlinks=True, dirs_exist_ok=True)
             render_report(tmp, animation, figure_formats=figure_formats)
             replace_folder(tmp, target)
         except BaseException:

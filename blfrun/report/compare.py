@@ -31,6 +31,7 @@ import numpy as np
 from blfrun.config import read_input_text
 from blfrun.errors import BlfrunError
 from blfrun.io import (
+    TMP_MARKER,
     FolderLock,
     atomic_write_json,
     atomic_write_text,
@@ -632,7 +633,8 @@ def write_compare(cmp: Comparison, out_dir: str | Path, figure_formats: Sequence
                     main = next((p for p in paths if p.suffix in (".png", ".svg")), paths[0])
                     shown.append((f"figures/{main.name}", caption))
                 atomic_write_text(tmp / COMPARE_FILE, _html(cmp, shown, target))
-                atomic_write_json(tmp / COMPARE_MARKER, {"format": 1, "entries": sorted(p.name for p in tmp.iterdir())})
+                entries = sorted(p.name for p in tmp.iterdir() if p.name != TMP_MARKER)
+                atomic_write_json(tmp / COMPARE_MARKER, {"format": 1, "entries": entries})
                 replace_folder(tmp, target)
             except BaseException:
                 shutil.rmtree(tmp, ignore_errors=True)

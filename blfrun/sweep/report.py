@@ -19,6 +19,7 @@ from __future__ import annotations
 import html
 import json
 import math
+import os
 import re
 import shutil
 from datetime import UTC, datetime
@@ -27,7 +28,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from blfrun.errors import BlfrunError
 from blfrun.io import atomic_write_text
+from blfrun.publish import is_own_run_folder
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -514,19 +517,26 @@ def _barrier_geometry(result: SweepResult, run_index: int):
 # --- worst runs -----------------------------------------------------------------------------------------------
 
 
+_WORST_NAME = re.compile(r"run-[0-9]{4,}")  # the folders _publish_worst names
+
+
 def publish_batch(items: list[tuple[Scenario, str]]) -> list[None]:
     """Simulate each scenario and publish it, with its checks and run report, into its folder (on a worker)."""
     from blfrun.publish import publish_run
     from blfrun.simulation import simulate
     from blfrun.sweep.executors import evaluate_checks
 
-    for scenario, folder in items:
+    for scenario, name in items:
+        folder = Path(name)
+        if is_own_run_folder(folder) and not (folder / "summary.json").exists():
+            (folder / "error.txt").unlink()  # an earlier attempt's error: the folder is empty again, publishable
         try:
             run = simulate(scenario)
             evaluate_checks(run)
-            publish_run(run, Path(folder), report=True, force=True)  # a worst-run folder is regenerated
+            publish_run(run, folder, report=True, force=True)  # a worst-run folder is regenerated
         except Exception as e:  # the sweep report still links the row
-            atomic_write_text(Path(folder) / "error.txt", f"{type(e).__name__}: {e}\n")
+            if not os.path.lexists(folder) or is_own_run_folder(folder) or not any(folder.iterdir()):
+                atomic_write_text(folder / "error.txt", f"{type(e).__name__}: {e}\n")  # (never a user's folder)
     return [None] * len(items)
 
 
@@ -542,6 +552,9 @@ def _publish_worst(result: SweepResult, df: pd.DataFrame, picks: list[int], exec
     from blfrun.sweep.executors import LocalExecutor, collect, submit_batches
 
     root = result.out_dir / "worst"
+    if root.is_symlink() or (root.exists() and not root.is_dir()):  # made after the sweep's guard refused it
+        raise BlfrunError(f"{root} is not a folder of the sweep (a link or a file); the worst runs are not "
+                          "published: move it away")  # fmt: skip
     out: dict[int, Path] = {}
     todo: list[tuple[Scenario, str]] = []
     for pos in picks:
@@ -566,11 +579,11 @@ def _publish_worst(result: SweepResult, df: pd.DataFrame, picks: list[int], exec
         elif todo:
             publish_batch(todo)
         wanted = {f.name for f in out.values()}
-        if root.is_dir():
-            for old in root.iterdir():
-                if old.is_dir() and old.name not in wanted and old.name.startswith("run-"):
+        if root.is_dir() and not root.is_symlink():
+            for old in root.iterdir():  # the worst runs of an earlier invocation; anyone else's folder stays
+                if old.name not in wanted and _WORST_NAME.fullmatch(old.name) and is_own_run_folder(old):
                     shutil.rmtree(old, ignore_errors=True)
-        return out
+        return {pos: f for pos, f in out.items() if is_own_run_folder(f)}  # a refused folder is not linked
 
     return finish
 

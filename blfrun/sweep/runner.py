@@ -20,6 +20,7 @@ from typing import IO, TYPE_CHECKING, Any
 from blfrun import interrupts
 from blfrun.errors import BlfrunError
 from blfrun.io import FolderLock, atomic_write_text, fault_point, resolve_link, safe_name
+from blfrun.outputs import check_output_path
 from blfrun.sweep.executors import (
     Executor,
     Outcome,
@@ -84,22 +85,31 @@ def default_sweep_dir(sweep: Sweep, root: Path = SWEEPS_DIR) -> Path:
 # what a sweep folder holds (a folder holding only these is a sweep whose first invocation stopped early)
 SWEEP_ENTRIES = frozenset({"sweep.json", "validated.json", "records", "series", "results.csv", "results.parquet",
                            "report.html", "figures", "worst"})  # fmt: skip
+_SWEEP_FOLDERS = ("records", "series", "figures", "worst")  # the entries of SWEEP_ENTRIES that are folders
 STALE_MARK = "blfrun-stale-report"
+
+
+def _inputs(sweep: Sweep) -> list[Path]:
+    """The files a sweep reads: its sweep file, its base scenario file."""
+    base = sweep.file.base
+    return ([] if sweep.source is None else [Path(sweep.source)]) + ([sweep.base_dir / base]
+                                                                   if isinstance(base, str) else [])  # fmt: skip
 
 
 def _guard(out_dir: Path, sweep: Sweep, force: bool = False) -> None:
     """Refuse a sweep folder this sweep may not write into (see the module docstring)."""
-    for parent in out_dir.parents:
-        if (parent / "summary.json").is_file():
-            raise BlfrunError(f"{out_dir} would be inside the run folder {parent}; choose another --out")
-        if parent.exists():
-            break
+    check_output_path("--out", out_dir, _inputs(sweep), owned=[out_dir])
     if not out_dir.exists():
         return
     if not out_dir.is_dir():
         raise BlfrunError(f"{out_dir} exists and is not a folder")
     if (out_dir / "summary.json").is_file():
         raise BlfrunError(f"{out_dir} holds a blfrun run, not a sweep; choose another folder with --out")
+    for name in _SWEEP_FOLDERS:  # blfrun removes and rewrites what they hold: never through a link to elsewhere
+        entry = out_dir / name
+        if entry.is_symlink() or (entry.exists() and not entry.is_dir()):
+            raise BlfrunError(f"{entry} is {'a symbolic link' if entry.is_symlink() else 'not a folder'}; blfrun "
+                              "writes a sweep's folders only in the sweep folder itself: move it away")  # fmt: skip
     manifest = out_dir / "sweep.json"
     if manifest.is_file():
         try:
@@ -233,7 +243,9 @@ def run_sweep(
     """
     if not isinstance(sweep, Sweep):
         sweep = load_sweep(sweep)
-    out = resolve_link(Path(out_dir) if out_dir is not None else default_sweep_dir(sweep))
+    given = Path(out_dir) if out_dir is not None else default_sweep_dir(sweep)
+    check_output_path("--out", given, _inputs(sweep), owned=[given])  # (named as given: a link loop too)
+    out = resolve_link(given)
     _guard(out, sweep, force)
     ex = make_executor(executor, workers, address, dask_processes)  # fails early on a missing Dask, bad workers
     store = ResultStore(out)
