@@ -637,6 +637,8 @@ def check(
                 raise
             items.append((None, SuiteResult(path.stem, str(path), error=str(e))))
             typer.echo(f"error: {e}", err=True)
+    if out is not None:
+        items = _one_scenario_per_run_folder(items, Path(out))
     if junit is not None:  # before anything runs: an input, a run or sweep folder, or inside a run --out publishes
         from blfrun.publish import default_run_dir
 
@@ -650,7 +652,14 @@ def check(
         if error is not None:
             results.append(error)
             continue
-        res = run_target(target, engine, out)
+        try:
+            res = run_target(target, engine, out)
+        except BlfrunError as e:  # (its run folder taken meanwhile, …): this input's error, the others still run
+            if _state["debug"]:
+                raise
+            results.append(SuiteResult(target.name, str(target.path), error=str(e)))
+            typer.echo(f"error: {e}", err=True)
+            continue
         results.append(res)
         req = [c for c in res.checks if c.get("required", True)]
         bad = [c for c in req if not c.get("as_expected")]
@@ -668,10 +677,40 @@ def check(
     if junit is not None:
         write_junit(junit, results)
         typer.echo(f"wrote {junit}")
-    invalid = sum(error is not None for _, error in items)
+    invalid = sum(r.error is not None for r in results)
     if invalid:
         raise typer.Exit(2)
     raise typer.Exit(0 if all_ok else 1)
+
+
+def _one_scenario_per_run_folder(items: list[tuple[Any, Any]], out: Path) -> list[tuple[Any, Any]]:
+    """``check --out DIR``: an input whose run folder ``DIR/<name>`` is already that of an earlier input holding a
+    different scenario (the same ``name``) becomes that input's error, before anything runs.
+
+    The earlier input keeps the folder, so the same command always publishes the same folders; renaming the second
+    (``p1-2``) would publish a folder no other command finds. The same scenario given twice reruns in place.
+    """
+    from blfrun.junit import SuiteResult
+    from blfrun.publish import default_run_dir
+    from blfrun.scenario import scenario_hash
+
+    taken: dict[Path, tuple[Any, str]] = {}  # run folder -> (the input that has it, its scenario hash)
+    kept: list[tuple[Any, Any]] = []
+    for target, error in items:
+        if target is None or target.setup is None:
+            kept.append((target, error))
+            continue
+        s = target.setup.scenario
+        folder, digest = default_run_dir(s, out), scenario_hash(s)
+        first = taken.setdefault(folder, (target.path, digest))
+        if first[1] == digest:
+            kept.append((target, error))
+            continue
+        msg = (f"{target.path}: name: {s.name!r}: --out {out}: its run folder {folder} is that of {first[0]} (the "
+               "same name, another scenario); give the scenarios different names")  # fmt: skip
+        kept.append((None, SuiteResult(target.name, str(target.path), error=msg)))
+        typer.echo(f"error: {msg}", err=True)
+    return kept
 
 
 def _check_writable(path: Path) -> None:

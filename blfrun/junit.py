@@ -4,11 +4,13 @@ A required check whose status is not the expected one is a ``<failure>``; a chec
 required, or not required at all, is ``<skipped>``; an input that could not be read is an ``<error>``. Every test
 case carries the check's value, limit, worst case and explanation in ``<system-out>``, so CI systems (GitLab,
 Jenkins, GitHub test reporters) show why. The format is the common subset those tools read (the Ant/Surefire
-schema: ``testsuites`` > ``testsuite`` > ``testcase``).
+schema: ``testsuites`` > ``testsuite`` > ``testcase``). Every text is made XML-safe (:func:`_xml_safe`): a control
+character in a scenario name must not make the file unreadable to the CI that asked for it.
 """
 
 from __future__ import annotations
 
+import re
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -59,6 +61,27 @@ def _text(c: dict) -> str:
     return "\n".join(lines)
 
 
+# what XML 1.0 cannot hold, even as a character reference (control characters but tab, newline and return; lone
+# surrogates, as a file name read with surrogateescape gives; U+FFFE, U+FFFF)
+_NOT_XML = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\ud800-\udfff\ufffe\uffff]")
+
+
+def _xml_safe(text: str) -> str:
+    """``text`` with each character XML cannot hold written as its Python escape (``\\u0001``): still readable,
+    still telling two names apart, and the document well-formed."""
+    return _NOT_XML.sub(lambda m: f"\\u{ord(m.group()):04x}", text)
+
+
+def _make_xml_safe(root: ET.Element) -> None:
+    """Apply :func:`_xml_safe` to every text and attribute value of the tree (names, messages, check details: all
+    of them can come from a scenario or a plugin)."""
+    for el in root.iter():
+        if el.text:
+            el.text = _xml_safe(el.text)
+        for k, v in list(el.attrib.items()):
+            el.set(k, _xml_safe(v))
+
+
 def junit_xml(suites: list[SuiteResult]) -> bytes:
     """The JUnit XML document for a list of suites (UTF-8 bytes with an XML declaration)."""
     root = ET.Element("testsuites", name="blfrun check")
@@ -96,6 +119,7 @@ def junit_xml(suites: list[SuiteResult]) -> bytes:
     for k, v in totals.items():
         root.set(k, str(v))
     root.set("time", f"{sum(s.seconds for s in suites):.3f}")
+    _make_xml_safe(root)
     ET.indent(root)
     return ET.tostring(root, encoding="utf-8", xml_declaration=True) + b"\n"
 

@@ -206,3 +206,40 @@ def test_a_closed_stdout_loses_neither_the_junit_nor_the_verdict(good_folder, ba
         err = proc.stderr.read().decode()
         assert proc.wait(timeout=300) == int(which) and err == "", (which, err)
         assert junit(tmp_path / f"{which}.xml").get("failures") == which
+
+
+def _scenario(path: Path, name: str, duration: float = 0.2) -> Path:
+    path.write_text(f'name = "{name}"\n[simulation]\nduration = {duration}\nengine = "reference"\n')
+    return path
+
+
+def test_two_scenarios_of_the_same_name_under_one_out_the_second_is_its_error_the_rest_run(tmp_path, capsys):
+    """``check a.toml b.toml c.toml --out D --junit j.xml``, a and b both named p1: b is that input's error (exit
+    2, one line naming it, the name and the input that has the folder), a and c run and are published, the JUnit
+    file is written. (Before, b was refused part-way: exit 2, no JUnit file, c never evaluated.)"""
+    a, b = _scenario(tmp_path / "a.toml", "p1"), _scenario(tmp_path / "b.toml", "p1", 0.3)
+    c = _scenario(tmp_path / "c.toml", "p3")
+    D, xml = tmp_path / "D", tmp_path / "j.xml"
+    code, err = _main(capsys, "check", str(a), str(b), str(c), "--out", str(D), "--junit", str(xml))
+    assert code == 2 and err.count("\n") == 1 and err.startswith(f"error: {b}: name: 'p1'") and str(a) in err, err
+    suites = junit(xml).findall("testsuite")
+    assert [s.get("name") for s in suites] == ["p1", "p1", "p3"]
+    assert [s.get("errors") for s in suites] == ["0", "1", "0"] and suites[2].get("tests") != "0"
+    assert sorted(os.listdir(D)) == ["p1", "p3"] and "duration = 0.2" in (D / "p1" / "scenario.toml").read_text()
+    code, err = _main(capsys, "check", str(a), str(a), "--out", str(D))  # the same scenario twice: reruns in place
+    assert code in (0, 1) and err == "", err
+
+
+def test_a_control_character_in_a_name_still_makes_well_formed_junit(tmp_path, capsys):
+    from blfrun.junit import SuiteResult, junit_xml
+
+    scen = tmp_path / "s.toml"
+    scen.write_text('name = "p\\u0001q\\u001fr"\n[simulation]\nduration = 0.2\nengine = "reference"\n')
+    code, err = _main(capsys, "check", str(scen), "--junit", str(tmp_path / "j.xml"))
+    assert code in (0, 1), err
+    [suite] = junit(tmp_path / "j.xml").findall("testsuite")  # (ET.parse: not well-formed before)
+    assert suite.get("name") == "p\\u0001q\\u001fr"
+    # a lone surrogate (a file name read with surrogateescape) and U+FFFF in a message: also written escaped
+    doc = junit_xml([SuiteResult("x\ufffe", "d\udcff/s.toml", error="bad \x0b\udcff \ufffftab\tok")])
+    case = ET.fromstring(doc).find("testsuite/testcase/error")
+    assert case.get("message") == "bad \\u000b\\udcff \\uffff" + "tab\tok" and "\\ufffe" in doc.decode()
