@@ -185,6 +185,17 @@ def test_the_report_removes_only_its_own_worst_runs_and_never_follows_a_linked_w
     assert sorted(p.name for p in worst.iterdir()) == sorted([picked.name, "run-0007", "run-0099"])
     assert (worst / "run-0099" / "data.txt").read_text() == "mine" and (worst / "run-0007" / "notes.txt").is_file()
     assert (picked / "summary.json").is_file()
+    other = tmp_path / "other-run"  # worst/run-NNNN a link to a run of another scenario: never replaced through it
+    shutil.copytree(picked, other)
+    summary = json.loads((other / "summary.json").read_text())
+    summary["provenance"]["scenario_hash"] = "another"
+    (other / "summary.json").write_text(json.dumps(summary))
+    theirs = (other / "summary.json").read_bytes()
+    shutil.rmtree(picked)
+    picked.symlink_to(other)
+    run_sweep(path, out, "serial", progress=False)
+    assert (other / "summary.json").read_bytes() == theirs and picked.is_symlink()
+    assert f"worst/{picked.name}" not in (out / "report.html").read_text()  # (a folder it did not write: no link)
     foreign = tmp_path / "foreign"  # worst/ a link to someone else's folder: refused before anything runs
     (foreign / "run-0000").mkdir(parents=True)
     (foreign / "run-0000" / "f.txt").write_text("theirs")

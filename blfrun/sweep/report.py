@@ -528,6 +528,8 @@ def publish_batch(items: list[tuple[Scenario, str]]) -> list[None]:
 
     for scenario, name in items:
         folder = Path(name)
+        if folder.is_symlink():  # never written through: the run it points to is someone else's (it is not linked)
+            continue
         if is_own_run_folder(folder) and not (folder / "summary.json").exists():
             (folder / "error.txt").unlink()  # an earlier attempt's error: the folder is empty again, publishable
         try:
