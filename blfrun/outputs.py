@@ -35,7 +35,18 @@ _FOLDER_KINDS = (
 
 
 def blfrun_folder(folder: Path) -> str | None:
-    """``"run"`` or ``"sweep"`` when ``folder`` is a blfrun run or sweep folder, else None (never raises)."""
+    """What blfrun folder ``folder`` is, by its marker file and one of its entries (never raises).
+
+    Parameters
+    ----------
+    folder : Path
+        Any path (links followed).
+
+    Returns
+    -------
+    str or None
+        ``"run"`` or ``"sweep"``; None for anything else (a missing path, a file, a user's folder).
+    """
     try:
         for what, marker, signs in _FOLDER_KINDS:
             if os.path.isfile(folder / marker) and any(os.path.lexists(folder / s) for s in signs):

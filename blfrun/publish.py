@@ -80,9 +80,20 @@ def _written_by_blfrun(run_dir: Path) -> set[str]:
 
 
 def is_own_run_folder(folder: Path) -> bool:
-    """True when ``folder`` is a real folder (not a link) holding a run blfrun wrote and nothing else: its
-    ``summary.json`` (or a failed run's ``error.txt``) and only the entries a rerun may replace. What may be
-    deleted as blfrun's own (a sweep's stale ``worst/run-NNNN``); never raises."""
+    """Whether ``folder`` holds a run blfrun wrote and nothing else, so that it may be deleted as blfrun's own (a
+    sweep's stale ``worst/run-NNNN``); never raises.
+
+    Parameters
+    ----------
+    folder : Path
+        The folder to look at.
+
+    Returns
+    -------
+    bool
+        True for a real folder (not a link) holding a ``summary.json`` (or only a failed run's ``error.txt``) and
+        only the entries a rerun may replace.
+    """
     try:
         if folder.is_symlink() or not folder.is_dir():
             return False

@@ -30,7 +30,6 @@ import numpy as np
 
 from blfrun.errors import BlfrunError
 from blfrun.io import atomic_write_text
-from blfrun.publish import is_own_run_folder
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -522,7 +521,7 @@ _WORST_NAME = re.compile(r"run-[0-9]{4,}")  # the folders _publish_worst names
 
 def publish_batch(items: list[tuple[Scenario, str]]) -> list[None]:
     """Simulate each scenario and publish it, with its checks and run report, into its folder (on a worker)."""
-    from blfrun.publish import publish_run
+    from blfrun.publish import is_own_run_folder, publish_run
     from blfrun.simulation import simulate
     from blfrun.sweep.executors import evaluate_checks
 
@@ -550,6 +549,7 @@ def _publish_worst(result: SweepResult, df: pd.DataFrame, picks: list[int], exec
     draws the sweep's own figures; otherwise here, when the returned function is called.
     """
 
+    from blfrun.publish import is_own_run_folder
     from blfrun.scenario import scenario_hash
     from blfrun.sweep.executors import LocalExecutor, collect, submit_batches
 
