@@ -18,6 +18,7 @@ from __future__ import annotations
 import atexit
 import difflib
 import functools
+import io
 import json
 import os
 import sys
@@ -289,6 +290,9 @@ def simulate(
         validate_check_names(s)
         out_dir = default_run_dir(s) if out is None else out
         setup = build(s)  # an invalid scenario is reported as such, before any question about the output folder
+        from blfrun.outputs import check_output_path
+
+        check_output_path("--out", out_dir, files, owned=[out_dir])
         guard_run_dir(s, out_dir, force)
         from blfrun.theory import compile_ahead
 
@@ -574,8 +578,12 @@ def compare_runs(
         if (run_dir / "summary.json").is_file():  # else compare's own message (with the sweep-folder hint)
             _check_run_folder(run_dir)
     cmp = compare(run_dirs)
+    from blfrun.outputs import check_output_path
+
+    out_dir = default_compare_dir(cmp) if out is None else out
+    check_output_path("--out", out_dir, run_dirs)  # (write_compare's own guard: a new folder or a comparison)
     typer.echo(text_table(cmp), nl=False)
-    typer.echo(f"wrote {write_compare(cmp, default_compare_dir(cmp) if out is None else out, formats)}")
+    typer.echo(f"wrote {write_compare(cmp, out_dir, formats)}")
 
 
 @app.command(cls=_Command)
@@ -615,8 +623,12 @@ def check(
         raise typer.BadParameter("give at least one scenario file or run folder (or --list)",
                                  param_hint="'SCENARIO_OR_RUN_DIR...'")  # fmt: skip
     files, overrides = _split_args(args, sets, "scenario_or_run_dir")
+    from blfrun.outputs import check_output_path
+
     if junit is not None:
         _check_writable(junit)
+    if out is not None:  # its run folders DIR/<name> are guarded one by one (_load_target)
+        check_output_path("--out", out, files)
     items: list[tuple[Any, Any]] = []  # (target, None) or (None, SuiteResult of the error), in input order
     for path in files:
         try:
@@ -626,10 +638,16 @@ def check(
                 raise
             items.append((None, SuiteResult.of_error(path.stem, str(path), e)))
             typer.echo(f"error: {e}", err=True)
-    from blfrun.ci import refuse_shared_run_dirs, run_target
+    if out is not None:
+        items = _one_scenario_per_run_folder(items, Path(out))
+    if junit is not None:  # before anything runs: an input, a run or sweep folder, or inside a run --out publishes
+        from blfrun.publish import default_run_dir
 
-    if out is not None:  # before anything runs: two inputs published to one folder
-        refuse_shared_run_dirs((t for t, _ in items if t is not None), out)
+        published = [] if out is None else [default_run_dir(t.setup.scenario, Path(out)) for t, _ in items
+                                            if t is not None and t.setup is not None]  # fmt: skip
+        check_output_path("--junit", junit, files, publishes=published)
+    from blfrun.ci import run_target
+
     results, all_ok = [], True
     for target, error in items:
         if error is not None:
@@ -664,6 +682,36 @@ def check(
     if invalid:
         raise typer.Exit(2)
     raise typer.Exit(0 if all_ok else 1)
+
+
+def _one_scenario_per_run_folder(items: list[tuple[Any, Any]], out: Path) -> list[tuple[Any, Any]]:
+    """``check --out DIR``: an input whose run folder ``DIR/<name>`` is already that of an earlier input holding a
+    different scenario (the same ``name``) becomes that input's error, before anything runs.
+
+    The earlier input keeps the folder, so the same command always publishes the same folders; renaming the second
+    (``p1-2``) would publish a folder no other command finds. The same scenario given twice reruns in place.
+    """
+    from blfrun.junit import SuiteResult
+    from blfrun.publish import default_run_dir
+    from blfrun.scenario import scenario_hash
+
+    taken: dict[Path, tuple[Any, str]] = {}  # run folder -> (the input that has it, its scenario hash)
+    kept: list[tuple[Any, Any]] = []
+    for target, error in items:
+        if target is None or target.setup is None:
+            kept.append((target, error))
+            continue
+        s = target.setup.scenario
+        folder, digest = default_run_dir(s, out), scenario_hash(s)
+        first = taken.setdefault(folder, (target.path, digest))
+        if first[1] == digest:
+            kept.append((target, error))
+            continue
+        msg = (f"{target.path}: name: {s.name!r}: --out {out}: its run folder {folder} is that of {first[0]} (the "
+               "same name, another scenario); give the scenarios different names")  # fmt: skip
+        kept.append((None, SuiteResult(target.name, str(target.path), error=msg)))
+        typer.echo(f"error: {msg}", err=True)
+    return kept
 
 
 def _check_writable(path: Path) -> None:
@@ -884,6 +932,52 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(2 if isinstance(e, (ValueError, OSError)) else 3)
 
 
+class _QuietPipe(io.RawIOBase):
+    """A standard stream's descriptor that goes quiet when its reader is gone (``blfrun check … | head -1``).
+
+    The first write that meets a closed pipe (EPIPE) points the descriptor at ``/dev/null`` instead of raising,
+    so the command goes on as if its terminal output had been read: its files (a JUnit report) are written and
+    its exit code is its verdict's, not a broken pipe's. (git also stops writing quietly; here the verdict of a
+    CI check must not depend on whoever reads its table.)
+    """
+
+    def __init__(self, fd: int) -> None:
+        super().__init__()
+        self.fd = fd
+
+    def writable(self) -> bool:
+        return True
+
+    def fileno(self) -> int:
+        return self.fd
+
+    def isatty(self) -> bool:
+        return os.isatty(self.fd)
+
+    def write(self, data: Any) -> int:
+        try:
+            return os.write(self.fd, data)
+        except BrokenPipeError:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, self.fd)
+            os.close(devnull)
+            return len(data)
+
+
+def _quiet_on_closed_pipes() -> None:
+    """Put :class:`_QuietPipe` under ``sys.stdout`` and ``sys.stderr`` (same encoding and buffering)."""
+    for name in ("stdout", "stderr"):
+        stream = getattr(sys, name)
+        try:
+            fd = stream.fileno()
+            stream.flush()
+        except (AttributeError, OSError, ValueError):  # None (closed at start-up), or not a real descriptor
+            continue
+        quiet = io.TextIOWrapper(io.BufferedWriter(_QuietPipe(fd)), encoding=stream.encoding, errors=stream.errors,
+                                 line_buffering=stream.line_buffering, write_through=stream.write_through)  # fmt: skip
+        setattr(sys, name, quiet)
+
+
 def entry() -> None:
     """The ``blfrun`` console script: :func:`main`, then the process ends without the interpreter's teardown.
 
@@ -892,6 +986,7 @@ def entry() -> None:
     handlers still run and the standard streams are flushed. With other threads alive (a Dask client) the
     process exits the normal way, which joins them.
     """
+    _quiet_on_closed_pipes()
     try:
         main()
         code = 0

@@ -13,7 +13,7 @@ from run_helpers import edit_series, run_folder, short_run
 from typer.testing import CliRunner
 
 from blfrun.checks import check_names
-from blfrun.cli import app, main
+from blfrun.cli import app
 
 runner = CliRunner()
 
@@ -172,18 +172,102 @@ def test_ci_is_not_green_when_the_theorem_could_not_be_judged(tmp_path):
     assert r.returncode == 2 and "checks.required" in r.stderr and str(empty) in r.stderr, r.stderr
 
 
-def test_two_scenarios_of_one_name_under_out_are_refused_before_anything_runs(tmp_path, capsys):
-    """`check a.toml b.toml --out D` with one `name`: refused up front (it simulated and published the first, then
-    refused the second part-way, without JUnit), one line naming both files, `name` and the folder."""
-    a, b = tmp_path / "a.toml", tmp_path / "b.toml"
-    a.write_text('name = "same"\n[simulation]\nduration = 0.2\n')
-    b.write_text('name = "same"\n[simulation]\nduration = 0.3\n')
-    out, xml = tmp_path / "D", tmp_path / "j.xml"
-    with pytest.raises(SystemExit) as exit_:
-        main(["check", str(a), str(b), "--out", str(out), "--junit", str(xml)])
-    assert exit_.value.code == 2
-    stdout, stderr = capsys.readouterr()
-    (line,) = stderr.strip().splitlines()
-    assert line == (f"error: {b}: name: 'same': this scenario has the name of {a}, so --out {out} would publish both "
-                    f"to {out / 'same'}; give each scenario its own name (or check them without --out)")  # fmt: skip
-    assert not out.exists() and not xml.exists() and stdout == ""
+# --- outputs: never an input, never inside a run or sweep folder; a closed stdout changes nothing -----------------
+
+
+def _main(capsys, *args: str) -> tuple[int, str]:
+    """``blfrun ARGS`` in this process (main: the exit code and stderr as the console script gives them)."""
+    from blfrun import cli
+
+    with pytest.raises(SystemExit) as e:
+        cli.main(list(args))
+    return e.value.code, capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def a_sweep(tmp_path_factory) -> Path:
+    """A real sweep folder (one run)."""
+    from sweep_helpers import write_sweep
+
+    from blfrun.sweep import run_sweep
+
+    tmp = tmp_path_factory.mktemp("sweep")
+    return run_sweep(write_sweep(tmp, ""), tmp / "SWEEP", "serial", progress=False, report=False).out_dir
+
+
+def test_junit_and_out_never_overwrite_an_input_or_write_into_a_run_or_sweep_folder(tmp_path, capsys, good_folder,
+                                                                                    a_sweep):  # fmt: skip
+    (tmp_path / "s").mkdir()
+    scen = tmp_path / "s" / "p1.toml"
+    scen.write_text('name = "p1"\n[simulation]\nduration = 0.2\nengine = "reference"\n')
+    os.link(scen, tmp_path / "s" / "hard.toml")
+    guarded = [scen, good_folder / "summary.json", a_sweep / "sweep.json"]
+    before = [p.read_bytes() for p in guarded]
+    D = tmp_path / "D"
+    for inputs, option, path in (
+        ([scen], "--junit", scen),
+        ([scen], "--junit", tmp_path / "s" / "x" / ".." / "p1.toml"),
+        ([scen], "--junit", tmp_path / "s" / "hard.toml"),  # a hard link of the input
+        ([good_folder], "--junit", good_folder / "summary.json"),
+        ([scen], "--junit", good_folder / "summary.json"),
+        ([scen], "--junit", a_sweep / "sweep.json"),
+        ([scen], "--junit", a_sweep / "records" / "j.xml"),
+        ([scen, "--out", D], "--junit", D / "p1" / "j.xml"),  # inside the run folder check --out publishes
+        ([scen], "--out", a_sweep),
+        ([scen], "--out", good_folder),
+    ):
+        code, err = _main(capsys, "check", *map(str, inputs), option, str(path))
+        assert code == 2 and err.startswith(f"error: {option} {path}: ") and err.count("\n") == 1, (path, err)
+    assert [p.read_bytes() for p in guarded] == before and not D.exists() and not (tmp_path / "s" / "x").exists()
+
+
+def test_a_closed_stdout_loses_neither_the_junit_nor_the_verdict(good_folder, bad_folder, tmp_path):
+    """``blfrun check … --junit j.xml | head -1`` with the reader gone before the first line: the JUnit file is
+    written, the exit code is the verdict's (0 as expected, 1 not), nothing on stderr."""
+    procs = {}
+    for which, folder in (("0", good_folder), ("1", bad_folder)):  # both at once: the test waits for one
+        procs[which] = subprocess.Popen([sys.executable, "-m", "blfrun.cli", "check", str(folder), "--junit",
+                                         str(tmp_path / f"{which}.xml")], stdout=subprocess.PIPE,
+                                        stderr=subprocess.PIPE)  # fmt: skip
+        procs[which].stdout.close()  # a real pipe, closed early: every write to it meets EPIPE
+    for which, proc in procs.items():
+        err = proc.stderr.read().decode()
+        assert proc.wait(timeout=300) == int(which) and err == "", (which, err)
+        assert junit(tmp_path / f"{which}.xml").get("failures") == which
+
+
+def _scenario(path: Path, name: str, duration: float = 0.2) -> Path:
+    path.write_text(f'name = "{name}"\n[simulation]\nduration = {duration}\nengine = "reference"\n')
+    return path
+
+
+def test_two_scenarios_of_the_same_name_under_one_out_the_second_is_its_error_the_rest_run(tmp_path, capsys):
+    """``check a.toml b.toml c.toml --out D --junit j.xml``, a and b both named p1: b is that input's error (exit
+    2, one line naming it, the name and the input that has the folder), a and c run and are published, the JUnit
+    file is written. (Before, b was refused part-way: exit 2, no JUnit file, c never evaluated.)"""
+    a, b = _scenario(tmp_path / "a.toml", "p1"), _scenario(tmp_path / "b.toml", "p1", 0.3)
+    c = _scenario(tmp_path / "c.toml", "p3")
+    D, xml = tmp_path / "D", tmp_path / "j.xml"
+    code, err = _main(capsys, "check", str(a), str(b), str(c), "--out", str(D), "--junit", str(xml))
+    assert code == 2 and err.count("\n") == 1 and err.startswith(f"error: {b}: name: 'p1'") and str(a) in err, err
+    suites = junit(xml).findall("testsuite")
+    assert [s.get("name") for s in suites] == ["p1", "p1", "p3"]
+    assert [s.get("errors") for s in suites] == ["0", "1", "0"] and suites[2].get("tests") != "0"
+    assert sorted(os.listdir(D)) == ["p1", "p3"] and "duration = 0.2" in (D / "p1" / "scenario.toml").read_text()
+    code, err = _main(capsys, "check", str(a), str(a), "--out", str(D))  # the same scenario twice: reruns in place
+    assert code in (0, 1) and err == "", err
+
+
+def test_a_control_character_in_a_name_still_makes_well_formed_junit(tmp_path, capsys):
+    from blfrun.junit import SuiteResult, junit_xml
+
+    scen = tmp_path / "s.toml"
+    scen.write_text('name = "p\\u0001q\\u001fr"\n[simulation]\nduration = 0.2\nengine = "reference"\n')
+    code, err = _main(capsys, "check", str(scen), "--junit", str(tmp_path / "j.xml"))
+    assert code == 2 and "name must be printable text" in err, err  # such a name is refused, as an input error
+    [suite] = junit(tmp_path / "j.xml").findall("testsuite")  # (ET.parse: not well-formed before)
+    assert suite.get("name") == "s" and suite.find("testcase/error") is not None
+    # a lone surrogate (a file name read with surrogateescape) and U+FFFF in a message: also written escaped
+    doc = junit_xml([SuiteResult("x\ufffe", "d\udcff/s.toml", error="bad \x0b\udcff \ufffftab\tok")])
+    case = ET.fromstring(doc).find("testsuite/testcase/error")
+    assert case.get("message") == "bad \\x0b\\udcff \\uffff" + "tab\tok" and "\\ufffe" in doc.decode()
