@@ -22,6 +22,8 @@ from blfrun.departures import make_loop
 from blfrun.errors import ScenarioError
 from blfrun.robots.base import Robot
 from blfrun.scenario import PAPER_Q0, Scenario
+from blfrun.signal_bounds import AxisRange, signal_range
+from blfrun.signals import Signal
 from blfrun.workspace import box_grid, default_grid, ik_branch
 
 __all__ = ["Setup", "build", "gain_matrix", "output_times", "check_box_regular", "quiet_stderr"]
@@ -38,6 +40,7 @@ class Setup:
     k_d: np.ndarray  # Assumption 1 bound of |x_d| over the horizon
     F_e: float  # Assumption 2 bound of ‖f_e‖
     shift: np.ndarray  # task-origin shift applied for an asymmetric box
+    x_d_range: AxisRange | None = None  # the guaranteed bounds of x_d (shifted) that k_d is taken from
 
     @property
     def robot(self) -> Robot:
@@ -179,20 +182,42 @@ def _initial_joints(s: Scenario, robot: Robot, origin: np.ndarray, shift: np.nda
 
 
 @functools.lru_cache(maxsize=64)
-def _bound_of(kind: type, content: str, n: int, duration: float) -> np.ndarray:
-    traj = kind.model_validate_json(content)
-    out = np.asarray(traj.bound(n, duration), dtype=float)
-    out.setflags(write=False)
-    return out
+def _range_of(kind: type, content: str, n: int, duration: float, shift: tuple[float, ...]) -> AxisRange:
+    return kind.model_validate_json(content).extremes(n, duration, np.asarray(shift))
 
 
-def _trajectory_bound(s: Scenario, n: int, duration: float) -> np.ndarray:
-    """k_d of Assumption 1 (:meth:`bound` samples the horizon finely, ~5 ms), shared by the scenarios of a
-    sweep with the same trajectory (memoised by content; a trajectory read from a file is not memoised)."""
+def _trajectory_range(s: Scenario, n: int, duration: float, shift: np.ndarray) -> AxisRange:
+    """Guaranteed bounds of x_d − shift over the horizon (:meth:`Trajectory.extremes`: exact extrema, or a
+    certified bound; never a sample maximum), shared by the scenarios of a sweep with the same trajectory
+    (memoised by content; a trajectory read from a file is not memoised)."""
     traj = s.trajectory
     if "path" in type(traj).model_fields:
-        return np.asarray(traj.bound(n, duration), dtype=float)
-    return _bound_of(type(traj), traj.model_dump_json(), n, float(duration)).copy()
+        return traj.extremes(n, duration, shift)
+    return _range_of(type(traj), traj.model_dump_json(), n, float(duration), tuple(float(v) for v in shift))
+
+
+def _force_bound(s: Scenario, force: Signal, claimed: float, duration: float) -> float:
+    """F_e of Assumption 2 over the horizon: the model's ``bound()`` or, when smaller, the norm of the guaranteed
+    per-axis bounds of the built signal (:func:`blfrun.signal_bounds.signal_range`; tighter than the triangle
+    inequality of a ``sum``). A ``bound()`` below ‖f_e(t)‖ at a time of the horizon (a plugin's) is refused.
+
+    Raises
+    ------
+    ValueError
+        If ‖f_e(t)‖ exceeds ``claimed`` at the extremes of the axes or on 2001 points of [0, duration].
+    """
+    if not force.channels:
+        return claimed
+    rng = signal_range(force, 0.0, float(duration))
+    t = np.concatenate([np.linspace(0.0, float(duration), 2001), rng.t_lo, rng.t_hi])
+    norm = np.linalg.norm(force.value(t), axis=-1)
+    j = int(np.argmax(norm))
+    if not norm[j] <= claimed * (1.0 + 1e-12):
+        raise ValueError(
+            f"the force's bound F_e = {claimed:.9g} N (its kind {s.force.kind!r}'s bound()) is below "
+            f"‖f_e(t)‖ = {norm[j]:.9g} N at t = {t[j]:.6g} s: Assumption 2 needs an upper bound"
+        )
+    return min(claimed, float(np.linalg.norm(rng.abs_max())))
 
 
 def build(s: Scenario) -> Setup:
@@ -221,25 +246,23 @@ def build(s: Scenario) -> Setup:
         trajectory = s.trajectory.build(n, s.base_dir).shifted(-shift)
     except ValueError as e:
         raise ScenarioError(src, "trajectory", str(e)) from None
+    duration = s.simulation.duration
     try:
         force = s.force.build(n, s.base_dir)
-        F_e = float(s.force.bound(n, s.base_dir))
+        F_e = _force_bound(s, force, float(s.force.bound(n, s.base_dir)), duration)
     except ValueError as e:
         raise ScenarioError(src, "force", str(e)) from None
-    duration = s.simulation.duration
-    k_d = _trajectory_bound(s, n, duration)
-    # bound() is relative to the given origin; after a shift use the sampled bound of the shifted signal
-    if np.any(shift != 0):
-        tt = np.linspace(0.0, duration, 20001)
-        k_d = np.abs(trajectory.value(tt)).max(axis=0)
+    try:
+        x_d_range = _trajectory_range(s, n, duration, shift)
+    except ValueError as e:
+        raise ScenarioError(src, "trajectory", str(e)) from None
+    k_d = x_d_range.abs_max()
     beta = s.reference.beta
     # Assumption 1: |x_d| ≤ k_d < k_c; (14): β k_c > k_d when the reference is saturated.
     limit = k_c if s.reference.saturation == "none" else beta * k_c
     if np.any(k_d >= limit):
         i = int(np.argmax(k_d - limit))
-        tt = np.linspace(0.0, duration, 20001)
-        xd = trajectory.value(tt)[:, i]
-        when = float(tt[np.argmax(np.abs(xd))])
+        when = float(x_d_range.t_abs_max()[i])
         what = "k_c (Assumption 1)" if s.reference.saturation == "none" else "β·k_c (condition (14))"
         raise ScenarioError(
             src,
@@ -299,4 +322,5 @@ def build(s: Scenario) -> Setup:
     )
     loop, extra_F_e = make_loop(s, robot, trajectory, force, params)  # ClosedLoop, or DepartedLoop
     y0 = loop.initial_state(q0, dq0, th0)
-    return Setup(s, loop, y0, output_times(duration, s.simulation.output_dt), k_d, F_e + extra_F_e, shift)
+    t_out = output_times(duration, s.simulation.output_dt)
+    return Setup(s, loop, y0, t_out, k_d, F_e + extra_F_e, shift, x_d_range)

@@ -20,9 +20,10 @@ The smallest barrier limit
 x̄_r = x_d + ζ does not depend on the closed loop: ζ obeys the linear admittance (12) driven by the known f_e.
 So k_a = k_c + x_r and k_b = k_c − x_r are known *a priori*. (12) is linear and the force piecewise polynomial
 plus sinusoid, so ζ has a closed form (:class:`AdmittanceResponse`: a particular solution piece by piece plus
-the homogeneous response carried across the breakpoints); :func:`reference_envelope` searches it on a bounded grid
-and refines the minimum: milliseconds for any force, trajectory or gains, whatever the force's frequency. In the
-saturation band, k_b = γ exp(−(x̄_r − βk_c)/γ), γ = (1 − β)k_c (13).
+the homogeneous response carried across the breakpoints); :func:`reference_envelope` bounds the extremes of
+x̄_r by branch and bound with a bound on |x̄_r''| (guaranteed, within ~1e-12 of the true extremes) and, s of (13)
+being non-decreasing, the smallest gaps follow: a fraction of a second for any force, trajectory or gains,
+whatever the force's frequency. In the saturation band, k_b = γ exp(−(x̄_r − βk_c)/γ), γ = (1 − β)k_c (13).
 
 For any force with |f_e,i(t)| ≤ F (Assumption 2 gives F = F_e for every axis, since |f_e,i| ≤ ‖f_e‖),
 ζ_i = h_i * f_e,i with h_i the impulse response of 1/(k_m s² + k_v s + k_k), so |ζ_i(t)| ≤ F ‖h_i‖₁, and the
@@ -54,6 +55,7 @@ from blfrun.engines.compiled import evaluates, outputs
 from blfrun.modes import SaturationMode
 from blfrun.reference import shape_reference
 from blfrun.scenario import file_digests
+from blfrun.signal_bounds import Curvature, certified_range, derivative_bounds, signal_range
 from blfrun.signals import Channel, Signal
 from blfrun.workspace import box_grid, default_grid, ik_branch
 
@@ -192,12 +194,12 @@ class ReferenceEnvelope(_Section):
     min_k_b: list[float]
     t_min_k_a: list[float]
     t_min_k_b: list[float]
-    zeta_max: list[float]  # max |ζ_i| (m)
-    x_bar_max: list[float]  # max |x̄_r,i| (m)
-    f_peak: list[float]  # max |f_e,i| on the search grid (N)
-    samples: int  # search grid size
-    dt: float  # search grid spacing (s)
-    resolved: bool = True  # False: the horizon was searched on a grid coarser than asked (ENVELOPE_MAX_SAMPLES)
+    zeta_max: list[float]  # guaranteed bound of sup |ζ_i| (m)
+    x_bar_max: list[float]  # guaranteed bound of sup |x̄_r,i| (m)
+    f_peak: list[float]  # guaranteed bound of sup |f_e,i| over the horizon (N)
+    samples: int  # points the branch and bound evaluated
+    dt: float  # spacing of its first grid (s)
+    resolved: bool = True  # the bounds are certified (always, since the branch and bound; older summaries: a grid)
 
 
 @dataclass(frozen=True)
@@ -256,7 +258,10 @@ class Assumption1(_Section):
     limit_name: str
     margin: list[float]
     t_max: list[float]
-    sampled_max: list[float]
+    sampled_max: list[float]  # the largest |x_d,i| on 20001 samples: never above k_d (a cross-check)
+    x_d_min: list[float] | None = None  # guaranteed lower bound of x_d,i over the horizon (centred frame)
+    x_d_max: list[float] | None = None  # guaranteed upper bound
+    method: list[str] | None = None  # how each axis's bound was obtained (exact extremum, or certified)
 
 
 @dataclass(frozen=True)
@@ -345,7 +350,7 @@ def worst_case_gap(x_bar_max: np.ndarray, k_c: np.ndarray, beta: float, saturati
 # --- the reference envelope: the exact response of the admittance (12) ------------------------------------
 
 ENVELOPE_MAX_SAMPLES = 200_001
-"""Largest search grid of :func:`reference_envelope` (a longer horizon is searched on a coarser grid)."""
+"""Largest first grid of :func:`reference_envelope` (a longer horizon starts on a coarser one: more halvings)."""
 
 
 def _particular(force: Signal, k_m: np.ndarray, k_v: np.ndarray, k_k: np.ndarray) -> Signal:
@@ -447,6 +452,22 @@ class AdmittanceResponse:
             e0[j], e1[j] = a, b
         return cls(force, part, starts, e0, e1, k_m, k_v, k_k)
 
+    def homogeneous_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of |ζ_h| and |ζ̇_h| on each piece [b_j, b_j+1), (J, n), for the homogeneous part ζ_h = ζ − ζ_p.
+
+        On the piece from b_j, (ζ_h, ζ̇_h) = Φ(t − b_j)(e0_j, e1_j) with Φ = E1 I + E2 (A − sI) (:func:`_homogeneous`):
+        |E1| ≤ 1 and |E2| ≤ e2 = min(1/ω_d, 1/(e|s|)) underdamped (|sin x| ≤ min(1, x), t e^{st} ≤ 1/(e|s|)), else
+        1/(e|λ|) with λ the slower root ((e^{x} − 1)/x ≤ e^{x} for x ≥ 0 bounds it by t e^{λt}).
+        """
+        s = -self.k_v / (2.0 * self.k_m)
+        d = s * s - self.k_k / self.k_m
+        with np.errstate(divide="ignore", invalid="ignore"):
+            under = np.minimum(1.0 / np.sqrt(np.maximum(-d, 0.0)), 1.0 / (math.e * np.abs(s)))
+            e2 = np.where(d < 0.0, under, 1.0 / (math.e * np.abs(s + np.sqrt(np.maximum(d, 0.0)))))
+        diag = 1.0 + np.abs(s) * e2
+        a0, a1 = np.abs(self.e0), np.abs(self.e1)
+        return diag * a0 + e2 * a1, (self.k_k / self.k_m) * e2 * a0 + diag * a1
+
     def zeta(self, t: np.ndarray) -> np.ndarray:
         """ζ at times ``t`` ≥ 0, (*t.shape, n)."""
         t = np.asarray(t, dtype=float)
@@ -472,12 +493,12 @@ class AdmittanceResponse:
 def reference_envelope(setup: Setup, dt: float | None = None) -> ReferenceEnvelope:
     """The reference x_r(t) of a scenario computed without the closed loop, and its smallest gaps to the box.
 
-    ζ of (12) is the exact response :class:`AdmittanceResponse` (no integration). Its smallest gaps are searched
-    on a grid of spacing ``dt`` (default :func:`search_spacing`: 1/20 of the fastest time scale of x̄_r) plus the
-    force's breakpoints — at most :data:`ENVELOPE_MAX_SAMPLES` points; a longer horizon is searched on a coarser
-    grid and ``resolved`` says so — then the four smallest samples of each gap are refined by five vectorised
-    zooms (each 16× finer, to ~1e-6 of the spacing). Shared by every run with the same trajectory, force,
-    admittance, shaping, box and horizon (memoised on those inputs).
+    ζ of (12) is the exact response :class:`AdmittanceResponse` (no integration). The extremes of x̄_r = x_d + ζ
+    are bounded by a branch and bound (:func:`_reference_envelope`) started on a grid of spacing ``dt`` (default
+    :func:`search_spacing`: 1/20 of the fastest time scale of x̄_r; at most :data:`ENVELOPE_MAX_SAMPLES` points)
+    plus the breakpoints: guaranteed bounds, within ~1e-12 of the extremes, never a sample that may miss a peak;
+    the smallest gaps follow from them. Shared by every run with the same trajectory, force, admittance, shaping,
+    box and horizon (memoised on those inputs).
     """
     key = _memo_key(setup, ("trajectory", "force", "admittance", "reference", "task", "departures"), dt)
     if key not in _ENVELOPES:
@@ -541,79 +562,87 @@ def search_spacing(trajectory: Signal, force: Signal, k_m: np.ndarray, k_k: np.n
     return min(1e-2, min(scales) / 20.0)
 
 
+def admittance_rate_gain(k_m: np.ndarray, k_v: np.ndarray, k_k: np.ndarray) -> np.ndarray:
+    """An upper bound of ‖ḣ‖₁ (m/(N·s)) for the impulse response h of 1/(k_m s² + k_v s + k_k), per axis.
+
+    From rest ζ̇ = ḣ * f_e, so |ζ̇_i| ≤ sup|f_e,i| · ‖ḣ_i‖₁. With s = −k_v/(2k_m): underdamped,
+    |ḣ| = e^{st}|s sin ω_d t + ω_d cos ω_d t|/(k_m ω_d) ≤ e^{st}(|s| t + 1)/k_m, whose integral is 2/(k_m|s|);
+    otherwise h ≥ 0 rises once and decays, so ‖ḣ‖₁ = 2 max h, and h ≤ t e^{λt}/k_m (λ the slower root) gives
+    max h ≤ 1/(e k_m |λ|).
+    """
+    k_m, k_v, k_k = (np.asarray(a, dtype=float) for a in (k_m, k_v, k_k))
+    s = -k_v / (2.0 * k_m)
+    d = s * s - k_k / k_m
+    slow = s + np.sqrt(np.maximum(d, 0.0))  # the slower (larger, still negative) root when real
+    with np.errstate(divide="ignore"):
+        return np.where(d < 0.0, 2.0 / (k_m * np.abs(s)), 2.0 / (math.e * k_m * np.abs(slow)))
+
+
 def _reference_envelope(setup: Setup, dt: float | None) -> ReferenceEnvelope:
+    """Guaranteed extremes of x̄_r = x_d + ζ over [0, T] (:func:`blfrun.signal_bounds.certified_range`), and the
+    smallest gaps they give: s of (13) is non-decreasing, so min_t k_b = k_c − s(max_t x̄_r) and
+    min_t k_a = k_c + s(min_t x̄_r).
+
+    The branch and bound needs what linear interpolation may miss (:class:`~blfrun.signal_bounds.Curvature`): x_d's
+    and the particular solution ζ_p's pieces give theirs, and the homogeneous rest ζ_h = ζ − ζ_p obeys
+    k_m ζ_h'' = −k_v ζ_h' − k_k ζ_h with |ζ_h|, |ζ̇_h| bounded from its states at the breakpoints
+    (:meth:`AdmittanceResponse.homogeneous_bounds`). Across a breakpoint (the grid holds each one) |ζ̇| ≤ F‖ḣ‖₁
+    (:func:`admittance_rate_gain`), F ≥ sup|f_e,i| (:func:`blfrun.signal_bounds.signal_range`). Its first grid has
+    the spacing ``dt`` (default :func:`search_spacing`), at most :data:`ENVELOPE_MAX_SAMPLES` points: a coarser grid
+    only costs more halvings, the bound holds whatever it is.
+    """
     s, loop = setup.scenario, setup.loop
     P = loop.params
     n = loop.n
     T = float(s.simulation.duration)
     resp = AdmittanceResponse.of(loop.force, P.k_m, P.k_v, P.k_k, T)
     h = dt or search_spacing(loop.trajectory, loop.force, P.k_m, P.k_k)
-
-    def gaps(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        zeta = resp.zeta(t)
-        x_bar = loop.trajectory.value(t) + zeta
-        zero = np.zeros_like(x_bar)  # the gaps k_a = k_c + x_r, k_b = k_c − x_r need no derivatives
-        ref = shape_reference(x_bar, zero, zero, P.k_c, P.beta, P.saturation)
-        return ref.gap_lower, ref.gap_upper, x_bar, zeta
-
     m = int(min(max(2, math.ceil(T / h) + 1), ENVELOPE_MAX_SAMPLES))
-    stops = resp.starts[1:] if len(resp.starts) <= ENVELOPE_MAX_SAMPLES else np.zeros(0)
-    tt = np.unique(np.concatenate([np.linspace(0.0, T, m), stops, [T]]))
+    F = signal_range(loop.force, 0.0, T).abs_max()
+    dzeta_bound = F * admittance_rate_gain(P.k_m, P.k_v, P.k_k)
+    # ζ = ζ_p + ζ_h on each force piece: ζ_p a signal (its sinusoids may be fast but are tiny), ζ_h the homogeneous
+    # response, smooth: k_m ζ_h'' = −k_v ζ_h' − k_k ζ_h
+    Vp = np.zeros(n)
+    for c in resp.particular.channels:
+        Vp = Vp + derivative_bounds(c, 0.0, T)[0]
+    Vh, Lh = resp.homogeneous_bounds()  # (J, n): per piece of the force from its start b_j
+    zeta_curv = Curvature.of(resp.particular, 0.0, T) + Curvature.smooth((P.k_v * Lh + P.k_k * Vh) / P.k_m,
+                                                                          resp.starts[1:])  # fmt: skip
+    Vh = np.max(Vh, axis=0)
+    V_d, L_d = np.zeros(n), np.zeros(n)
+    for c in loop.trajectory.channels:
+        v, d1, _ = derivative_bounds(c, 0.0, T)
+        V_d, L_d = V_d + v, L_d + d1
+    # rounding, relative to each term's size: the pieces' sums and the arguments of exp, sin and cos grow with t
+    rounding = 256.0 * float(np.finfo(float).eps) * (1.0 + T)
+    breaks = np.union1d(loop.trajectory.breakpoints(), loop.force.breakpoints())
+
+    def x_bar_and_zeta(t: np.ndarray) -> np.ndarray:
+        zeta = resp.zeta(t)
+        return np.concatenate([loop.trajectory.value(t) + zeta, zeta], axis=-1)
+
     with np.errstate(all="ignore"):
-        ka, kb, xbar, zeta = gaps(tt)
-    arr = np.concatenate([ka, kb], axis=1)  # (N, 2n): the k_a axes, then the k_b axes
-    best, t_best = _refine_minima(arr, tt, lambda w: np.concatenate(gaps(w)[:2], axis=-1))
-    spacing = T / (m - 1)
+        # within 1e-12 of the box's size: a ζ of 1e-13 m (a very fast force) needs no relative precision
+        atol = 1e-12 * float(np.max(P.k_c))
+        curv = (Curvature.of(loop.trajectory, 0.0, T) + zeta_curv, zeta_curv)
+        both = certified_range(x_bar_and_zeta, 2 * n, 0.0, T, curv, np.concatenate([L_d + dzeta_bound, dzeta_bound]),
+                               breaks, 1e-12, rounding * np.concatenate([V_d + Vp + Vh, Vp + Vh]), m, atol)  # fmt: skip
+        xb_lo, xb_hi, zeta_max = both.lo[:n], both.hi[:n], both.abs_max()[n:]
+        zero = np.zeros(n)
+        upper = shape_reference(xb_hi, zero, zero, P.k_c, P.beta, P.saturation).gap_upper
+        lower = shape_reference(xb_lo, zero, zero, P.k_c, P.beta, P.saturation).gap_lower
     return ReferenceEnvelope(
-        min_k_a=best[:n].tolist(),
-        min_k_b=best[n:].tolist(),
-        t_min_k_a=t_best[:n].tolist(),
-        t_min_k_b=t_best[n:].tolist(),
-        zeta_max=np.abs(zeta).max(axis=0).tolist(),
-        x_bar_max=np.abs(xbar).max(axis=0).tolist(),
-        f_peak=np.abs(loop.force.value(tt)).max(axis=0).tolist(),
-        samples=int(tt.size),
-        dt=float(spacing),
-        resolved=bool(spacing <= h * (1 + 1e-9)),
+        min_k_a=lower.tolist(),
+        min_k_b=upper.tolist(),
+        t_min_k_a=both.t_lo[:n].tolist(),
+        t_min_k_b=both.t_hi[:n].tolist(),
+        zeta_max=zeta_max.tolist(),
+        x_bar_max=np.maximum(np.abs(xb_lo), np.abs(xb_hi)).tolist(),
+        f_peak=F.tolist(),
+        samples=int(both.evaluations),
+        dt=float(T / (m - 1)),
+        resolved=True,
     )
-
-
-_ZOOM = np.linspace(0.0, 1.0, 33)
-
-
-def _refine_minima(
-    arr: np.ndarray, tt: np.ndarray, fun: Callable[[np.ndarray], np.ndarray], candidates: int = 4, zooms: int = 5
-) -> tuple[np.ndarray, np.ndarray]:
-    """The minimum of each column of ``arr`` (sampled at ``tt``), refined around its smallest local minima.
-
-    ``fun(w)`` evaluates every column at times ``w`` of shape (C, M) and returns (C, M, columns). All windows
-    (``candidates`` per column) are zoomed at once, 33 points each (16× finer per zoom: five zooms resolve 1e-6 of
-    the spacing with 2.3× fewer evaluations than three zooms of 129 points), ``zooms`` times.
-    """
-    N, C = arr.shape
-    cols = np.arange(C)
-    k = min(candidates, N)
-    j = np.argpartition(arr, k - 1, axis=0)[:k].T  # (C, k) grid indices of the k smallest samples
-    win_col = np.repeat(cols, k)
-    jj = j.reshape(-1)
-    lo, hi = tt[np.maximum(jj - 1, 0)], tt[np.minimum(jj + 1, N - 1)]
-    best = np.min(arr, axis=0)
-    t_best = tt[np.argmin(arr, axis=0)]
-    rows = np.arange(len(jj))
-    for _ in range(zooms):
-        w = lo[:, None] + (hi - lo)[:, None] * _ZOOM  # (W, 33)
-        with np.errstate(all="ignore"):
-            g = fun(w)[rows, :, win_col]  # (W, 33)
-        i = np.nanargmin(np.where(np.isnan(g), np.inf, g), axis=1)
-        val, at = g[rows, i], w[rows, i]
-        for c in cols:  # fold the windows of each column into its best value
-            mine = win_col == c
-            r = int(np.argmin(np.where(mine, val, np.inf)))
-            if val[r] < best[c]:
-                best[c], t_best[c] = val[r], at[r]
-        step = (hi - lo) / (len(_ZOOM) - 1)
-        lo, hi = np.maximum(at - step, lo), np.minimum(at + step, hi)
-    return best, t_best
 
 
 # --- the box survey ------------------------------------------------------------------------------------------
@@ -937,16 +966,20 @@ def compute_theory(setup: Setup, grid: int | None = None, engine: str | None = N
         c_over_mu, bf = c / mu, bound_factor(V2_0, mu, c)
     else:
         c_over_mu, bf = math.nan, math.nan
-    # Assumption 1 / (14) on the trajectory
+    # Assumption 1 / (14) on the trajectory: k_d is a guaranteed bound (setup.x_d_range), the samples a cross-check
     t_max, sampled_max = trajectory_peaks(setup)
+    rng = setup.x_d_range
     limit = P.k_c if P.saturation == SaturationMode.NONE else P.beta * P.k_c
     a1 = Assumption1(
         k_d=np.asarray(setup.k_d, dtype=float).tolist(),
         limit=limit.tolist(),
         limit_name="k_c (Assumption 1)" if P.saturation == SaturationMode.NONE else "β·k_c (condition (14))",
         margin=(limit - setup.k_d).tolist(),
-        t_max=t_max,
+        t_max=t_max if rng is None else rng.t_abs_max().tolist(),
         sampled_max=sampled_max,
+        x_d_min=None if rng is None else rng.lo.tolist(),
+        x_d_max=None if rng is None else rng.hi.tolist(),
+        method=None if rng is None else [rng.method(i) for i in range(n)],
     )
     x0 = robot.fk(setup.y0[:n]) - P.origin
     initial = InitialState(x0=x0.tolist(), margin=(P.k_c - np.abs(x0)).tolist())
@@ -973,10 +1006,7 @@ def compute_theory(setup: Setup, grid: int | None = None, engine: str | None = N
         ),
     )
     cor = corollary_hypotheses(s, robot, setup.F_e)
-    notes = [] if env.resolved else [
-        f"the reference envelope was searched on a grid of {env.samples} points (spacing {env.dt:.3g} s, coarser "
-        "than 1 ms): ζ is exact, but a minimum of k_a, k_b narrower than the spacing may be missed"
-    ]  # fmt: skip
+    notes: list[str] = []
     return Theory(
         n=n,
         k_c=P.k_c.tolist(),

@@ -4,7 +4,7 @@ Every model is a strict, frozen pydantic section with a ``kind`` discriminator; 
 their discriminated union. ``build(n, base_dir)`` turns a model into a :class:`blfrun.signals.Signal` over
 ``n`` task axes whose :meth:`~blfrun.signals.Signal.evaluate` gives x_d, ẋ_d and ẍ_d in closed form (the
 controller needs all three, (13)–(24)). ``bound(n, duration)`` gives the per-axis constant k_d of
-Assumption 1, |x_d,i(t)| ≤ k_d,i on [0, duration].
+Assumption 1, |x_d,i(t)| ≤ k_d,i on [0, duration], a guaranteed bound (``extremes``: the signed ones).
 
 Units: positions in m (task coordinates, relative to the task-space origin), times in s, angular
 frequencies in rad/s, phases in rad.
@@ -20,12 +20,12 @@ from pathlib import Path
 from typing import Annotated, Literal, Union
 
 import numpy as np
-from numpy.polynomial import polynomial as npoly
 from pydantic import Field, field_validator, model_validator
 
 from blfrun.config import AxisValues, Section
 from blfrun.config import finite_per_axis as _axis
-from blfrun.signals import MAX_DEGREE, Channel, Signal
+from blfrun.signal_bounds import AxisRange, signal_range
+from blfrun.signals import Channel, Signal
 
 __all__ = [
     "Trajectory",
@@ -38,8 +38,6 @@ __all__ = [
     "DEFAULT_TRAJECTORY",
 ]
 
-_EPS = float(np.finfo(float).eps)
-_N_SAMPLES = 20001  # dense grid used by ``bound`` on top of the analytic extrema
 
 
 # --- helpers ----------------------------------------------------------------------------------------
@@ -52,79 +50,6 @@ def _single_piece(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _signal(channel: Channel) -> Signal:
     return Signal(channel.n, (channel,))
-
-
-def _sin_piece_abs_max(c: float, A: float, w: float, ph: float, tau0: float, tau1: float) -> float:
-    """Exact max of |c + A sin(w τ + ph)| over τ ∈ [tau0, tau1] (tau1 may be +inf)."""
-    peak = abs(c) + abs(A)
-    if not math.isfinite(tau1) or abs(w) * (tau1 - tau0) >= 2.0 * math.pi:
-        return peak
-    u0, u1 = sorted((w * tau0 + ph, w * tau1 + ph))
-    best = max(abs(c + A * math.sin(w * tau0 + ph)), abs(c + A * math.sin(w * tau1 + ph)))
-    # critical phases u = π/2 + kπ, where sin u = (−1)^k exactly
-    k_lo = math.ceil((u0 - math.pi / 2) / math.pi)
-    k_hi = math.floor((u1 - math.pi / 2) / math.pi)
-    for k in range(k_lo, k_hi + 1):
-        best = max(best, abs(c + A * (-1.0 if k % 2 else 1.0)))
-    if best < peak:
-        # the maximum sits at an interval end: allow for the rounding of sin near it
-        best = min(peak, best + 4.0 * _EPS * peak)
-    return best
-
-
-def _poly_piece_abs_max(coef: np.ndarray, tau0: float, tau1: float) -> float:
-    """Max of |Σ coef[d] τ^d| over [tau0, tau1] from its critical points, plus a rounding allowance."""
-    coef = np.trim_zeros(np.asarray(coef, dtype=float), "b")
-    if coef.size <= 1:
-        return abs(float(coef[0])) if coef.size else 0.0
-    if not (math.isfinite(tau0) and math.isfinite(tau1)):
-        return math.inf  # a non-constant polynomial on an unbounded piece
-    cand = [tau0, tau1]
-    deriv = np.trim_zeros(npoly.polyder(coef), "b")
-    if deriv.size > 1:
-        # complex or spurious roots only add evaluation points inside the piece, which cannot overstate the
-        # max; every real critical point is among them
-        cand.extend(float(np.clip(r.real, tau0, tau1)) for r in npoly.polyroots(deriv))
-    best = float(np.max(np.abs(npoly.polyval(np.asarray(cand), coef))))
-    tmax = max(abs(tau0), abs(tau1))
-    rounding = 8.0 * (MAX_DEGREE + 1) * _EPS * float(np.sum(np.abs(coef) * tmax ** np.arange(coef.size)))
-    return best + rounding
-
-
-def _abs_max(signal: Signal, t0: float, t1: float) -> np.ndarray:
-    """Upper bound of |x_i(t)| over [t0, t1] for a single-channel signal (t1 may be +inf).
-
-    Exact (up to a floating-point allowance of a few ulps) for pieces that are pure polynomials or a constant
-    plus a sinusoid; pieces mixing both are covered by the dense grid only. The dense grid of
-    ``_N_SAMPLES`` points evaluated with :meth:`Signal.value` is always included.
-    """
-    n = signal.n
-    bp = signal.breakpoints()
-    t_grid_end = t1 if math.isfinite(t1) else max(t0, float(np.max(bp, initial=t0))) + 1.0
-    grid = np.concatenate([np.linspace(t0, t_grid_end, _N_SAMPLES), bp[(bp >= t0) & (bp <= t1)]])
-    out = np.max(np.abs(signal.value(grid)), axis=0)
-    if len(signal.channels) != 1:
-        return out  # the analytic part is written for one channel (every trajectory builds one)
-    ch = signal.channels[0]
-    lo = np.concatenate([[-math.inf], ch.edges])
-    hi = np.concatenate([ch.edges, [math.inf]])
-    for k in range(len(ch.origin)):
-        a, b = max(lo[k], t0), min(hi[k], t1)
-        if a > b:
-            continue
-        tau0, tau1 = a - ch.origin[k], b - ch.origin[k]
-        for i in range(n):
-            coef = ch.poly[k, i].copy()
-            A, w, ph = ch.sin[k, i]
-            if A == 0.0 or w == 0.0:
-                coef[0] += A * math.sin(ph)
-                m = _poly_piece_abs_max(coef, tau0, tau1)
-            elif not np.any(coef[1:]):
-                m = _sin_piece_abs_max(float(coef[0]), float(A), float(w), float(ph), tau0, tau1)
-            else:
-                continue
-            out[i] = max(out[i], m)
-    return out
 
 
 def _bound_window(duration: float | None) -> tuple[float, float]:
@@ -159,7 +84,16 @@ class Trajectory(Section):
         raise NotImplementedError
 
     def bound(self, n: int, duration: float | None = None) -> np.ndarray:
-        """Per-axis upper bound k_d of |x_d,i(t)| over t ∈ [0, duration] (Assumption 1).
+        """Per-axis upper bound k_d (m, shape (n,)) of |x_d,i(t)| over t ∈ [0, duration] (Assumption 1): the bound
+        of |x_d,i| that :meth:`extremes` gives (same ``n`` and ``duration``), guaranteed ≥ sup |x_d,i|."""
+        return self.extremes(n, duration).abs_max()
+
+    def extremes(self, n: int, duration: float | None = None, shift: np.ndarray | None = None) -> AxisRange:
+        """Guaranteed per-axis bounds of x_d,i(t) − shift_i over t ∈ [0, duration] (:func:`signal_range`).
+
+        Exact extrema of the analytic pieces (ends and critical points of a polynomial, crests of a sinusoid)
+        plus a rounding allowance of a few ulps; a bound certified by branch and bound where no closed form
+        exists (a piece mixing a polynomial and a sinusoid, as a plugin may build). Never a sample maximum.
 
         Parameters
         ----------
@@ -167,15 +101,19 @@ class Trajectory(Section):
             Task dimension.
         duration : float, optional
             End of the time window in s; ``None`` means all t ≥ 0.
+        shift : ndarray, optional
+            Subtracted from x_d (the task-origin shift of an asymmetric box); default none.
 
         Returns
         -------
-        ndarray, shape (n,)
-            k_d in m: exact extrema (critical points of every piece) maximised with a dense grid of
-            20001 samples, plus a rounding allowance of a few ulps on polynomial pieces.
+        AxisRange
+            The signed bounds (an asymmetric box needs both sides), where they are reached and how.
         """
         t0, t1 = _bound_window(duration)
-        return _abs_max(self.build(n), t0, t1)
+        signal = self.build(n)
+        if shift is not None and np.any(shift != 0):
+            signal = signal.shifted(-np.asarray(shift, dtype=float))
+        return signal_range(signal, t0, t1)
 
 
 class CircleTrajectory(Trajectory):

@@ -69,3 +69,66 @@ def test_departures_wrap_a_plain_closed_loop_on_the_measured_force():
     np.testing.assert_array_equal(dep.loop.force.value(t), plain.loop.force.value(t) + [0.3, -0.4])
     assert dep.F_e == pytest.approx(plain.F_e + 0.5)  # the bias raises F_e; an unmeasured spike does not
     assert set(dep.loop.t_stops) >= set(plain.loop.t_stops) and len(dep.loop.t_stops) > len(plain.loop.t_stops)
+
+
+# --- Assumption 1 on an asymmetric box: a guaranteed bound of x_d − shift, never a sample maximum -------------
+
+ASYM_BOX = {"origin": [0.0, 0.3], "box": [[-0.10, 0.20], [-0.15, 0.15]]}  # shift [0.05, 0], k_c = 0.15, βk_c = 0.1455
+H = 40.0 / 20000  # the spacing of a 20001-point sample of the paper's 40 s
+
+
+def _asym(axis_1: dict) -> dict:
+    traj = {"kind": "lissajous", "center": [0.05, 0.0], "amplitude": [axis_1["A"], 0.05],
+            "omega": [axis_1["omega"], 0.5], "phase": [axis_1["phase"], 0.0]}  # fmt: skip
+    return {"task": ASYM_BOX, "trajectory": traj, "initial": {"x": [0.0, 0.0]}}
+
+
+def test_a_lissajous_peak_between_samples_breaks_14():
+    """A period of 400 sample spacings with its crests halfway between two samples: every sample misses the crest
+    by A(1 − cos(π/400)) ≈ 4.5e-6 m, so a sample maximum stays 3.5e-6 m below βk_c while the crest, 1e-6 m above
+    it, breaks (14)."""
+    w = 2 * np.pi / (400 * H)
+    s = make_scenario(**_asym({"A": 0.1455 + 1e-6, "omega": w, "phase": np.pi / 2 - w * 0.5 * H}))
+    with pytest.raises(ScenarioError) as e:
+        build(s)
+    assert e.value.key == "trajectory" and "0.145501 m" in e.value.message and "(14)" in e.value.message
+
+
+def test_an_aliased_lissajous_leaving_the_box_breaks_14():
+    """ω = 2π/h puts every sample at the same phase, where |x_d,1 − 0.05| = 0.1414 m; the curve reaches 0.2 m,
+    beyond k_c = 0.15 m: x_d leaves the box."""
+    s = make_scenario(**_asym({"A": 0.2, "omega": 2 * np.pi / H, "phase": float(np.arcsin(0.1414 / 0.2))}))
+    with pytest.raises(ScenarioError) as e:
+        build(s)
+    assert e.value.key == "trajectory" and "reaches 0.2 m" in e.value.message
+
+
+def test_k_d_on_an_asymmetric_box_is_the_exact_extremum():
+    """The shipped asymmetric box: k_d of the shifted min-jerk reach is exact (its ends), with both signed sides."""
+    s = make_scenario(task={"origin": [0.0, 0.3], "box": [[-0.10, 0.20], [-0.05, 0.15]]},
+                      trajectory={"kind": "min-jerk", "start": [0.0, 0.0], "goal": [0.15, 0.10]},
+                      initial={"x": [0.0, 0.0]})  # fmt: skip
+    st = build(s)
+    np.testing.assert_allclose(st.x_d_range.hi, [0.10, 0.05], rtol=2e-12)  # goal − shift (+ a rounding allowance)
+    np.testing.assert_allclose(st.x_d_range.lo, [-0.05, -0.05], rtol=2e-12)  # start − shift
+    np.testing.assert_allclose(st.k_d, [0.10, 0.05], rtol=2e-12)
+    assert st.x_d_range.exact.all()
+
+
+def test_a_force_bound_below_the_force_is_refused(monkeypatch):
+    """F_e of Assumption 2 is the model's bound(); one below ‖f_e(t)‖ (a plugin's, say) is refused."""
+    from blfrun.forces import SinusoidForce
+
+    monkeypatch.setattr(SinusoidForce, "bound", lambda self, n, base_dir=None: 1.0)
+    with pytest.raises(ScenarioError) as e:
+        build(make_scenario(force={"kind": "sinusoid", "amplitude": [3.0, 0.0], "omega": 1.2566}))
+    assert e.value.key == "force" and "F_e = 1 N" in e.value.message and "Assumption 2" in e.value.message
+
+
+def test_f_e_is_the_tighter_of_the_triangle_inequality_and_the_per_axis_bounds():
+    """A sum of a pulse (peak [2, 4] N at 10-20 s) and a sinusoid (0.3 N per axis): ‖·‖ of the per-axis bounds
+    sqrt(2.3² + 4.3²) is below the triangle inequality 2√5 + 0.3√2."""
+    force = {"kind": "sum", "terms": [{"kind": "pulse"}, {"kind": "sinusoid", "amplitude": 0.3, "omega": 3.0}]}
+    st = build(make_scenario(force=force))
+    assert st.F_e == pytest.approx(np.hypot(2.3, 4.3), rel=1e-9) and st.F_e >= np.hypot(2.3, 4.3)
+    assert st.F_e < 2 * np.sqrt(5) + 0.3 * np.sqrt(2)

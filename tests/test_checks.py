@@ -50,6 +50,17 @@ def test_good_run_passes_everything_applicable(good):
     assert run.verdict.as_expected
 
 
+def test_assumption_1_says_how_k_d_was_bounded(good):
+    """k_d is the exact extremum of the circle (46) over the 2 s horizon on both axes, and the check's detail says
+    so: x_d,1 = 0.14 cos(0.5t) peaks at t = 0, x_d,2 = 0.14 sin(0.5t) at the end, 0.14 sin(1)."""
+    run, th = good
+    c = by_name(evaluate_checks(view_of(run), th))["assumption-1"]
+    assert "axis 1: exact extremum of the analytic pieces; axis 2: exact extremum" in c.detail
+    a = th.assumption_1
+    assert a.t_max == [0.0, 2.0] and a.k_d == pytest.approx([0.14, 0.14 * np.sin(1.0)], rel=1e-14)
+    assert a.x_d_min == pytest.approx([0.14 * np.cos(1.0), 0.0], abs=1e-15) and a.x_d_max == pytest.approx(a.k_d)
+
+
 def _steps_and_samples(run, stem: str, axis: int, row_sample: int, value: float, in_steps: bool = False):
     df = run.steps if in_steps else run.data
     df.loc[row_sample, f"{stem}_{axis}"] = value

@@ -264,10 +264,10 @@ def test_admittance_response_is_the_exact_solution_of_12():
         assert np.allclose(resp.zeta(t), z, rtol=0, atol=1e-15)
 
 
-def test_reference_envelope_is_bounded_for_a_fast_force_and_says_when_approximate():
+def test_reference_envelope_is_bounded_for_a_fast_force_and_certified_on_any_grid():
     """A sinusoid at ω = 1e12 rad/s (the largest number a scenario accepts) costs no more than any force (its
-    response shrinks as 1/ω); a grid that would exceed the bound is coarsened, and the envelope and the theory say
-    so."""
+    response shrinks as 1/ω, and the branch and bound counts a sinusoid too fast for an interval as a bounded
+    wiggle); a first grid that would exceed the bound is coarsened, and the bounds stay the same."""
     from blfrun.theory import ENVELOPE_MAX_SAMPLES, _reference_envelope
 
     st = build(make_scenario(force={"kind": "sinusoid", "amplitude": [5.0, 10.0], "omega": 1e12}))
@@ -275,9 +275,9 @@ def test_reference_envelope_is_bounded_for_a_fast_force_and_says_when_approximat
     assert env.samples <= ENVELOPE_MAX_SAMPLES and env.resolved
     assert max(env.zeta_max) < 1e-12  # the start transient, |ζ| ~ A/(k_m ω ω_n) ≈ 1e-13 m: the force moves nothing
     assert min(env.min_k_b) == pytest.approx(0.01, rel=1e-9)  # k_c − k_d: the force moves nothing
-    fine = _reference_envelope(build(make_scenario()), dt=1e-6)  # 4e7 points asked
-    assert fine.samples <= ENVELOPE_MAX_SAMPLES + 10 and not fine.resolved
-    assert min(fine.min_k_b) == pytest.approx(1.9438e-6, rel=1e-3)  # still refined to the same minimum
+    fine = _reference_envelope(build(make_scenario()), dt=1e-6)  # 4e7 points asked: the first grid is capped
+    assert fine.samples <= 3 * ENVELOPE_MAX_SAMPLES and fine.dt > 1e-6
+    assert min(fine.min_k_b) == pytest.approx(1.9438284985e-6, rel=1e-9)  # the same bound
 
 
 def test_reference_envelope_is_shared_by_runs_that_share_its_inputs():
@@ -335,3 +335,31 @@ print(all(sum(f.stats.cache_hits.values()) >= 1 and not f.stats.cache_misses for
 """
     q = subprocess.run([sys.executable, "-c", use], env=env, capture_output=True, text=True, timeout=300)
     assert q.stdout.split() == ["True", "False"], q.stderr  # loaded, not compiled; warm: nothing started
+
+
+def test_reference_envelope_finds_a_crest_the_search_grid_straddles():
+    """x_d,1 = 0.13 sin(ωt) with a period of 314.5 grid spacings (10 ms): every other crest falls on a sample, the
+    others halfway between two, 6.5e-6 m below their top. A small pulse lifts one of those by 2e-6 m: that crest is
+    the true max of x̄_r, and a search refined around the best samples (the even crests) misses it. The envelope is
+    a bound: never above the smallest k_b of a dense sample, and within 1e-9 of it."""
+    from blfrun.theory import AdmittanceResponse
+
+    w = 2 * math.pi / 3.145
+    traj = {"kind": "lissajous", "amplitude": [0.13, 0.05], "omega": [w, 0.5], "phase": [math.pi / 2 - w, 0.0]}
+    force = {"kind": "pulse", "amplitude": [1.5e-4, 0.0], "onset": 14.8, "rise": 0.5, "hold": 0.5, "fall": 0.5}
+    st = build(make_scenario(trajectory=traj, force=force))
+    env = reference_envelope(st)
+    P = st.loop.params
+    resp = AdmittanceResponse.of(st.loop.force, P.k_m, P.k_v, P.k_k, 40.0)
+    t = np.linspace(0.0, 40.0, 1_000_001)
+    k_b = 0.15 - (st.loop.trajectory.value(t) + resp.zeta(t))[:, 0]  # x̄_r stays in the linear band (< βk_c)
+    assert env.min_k_b[0] <= k_b.min() <= env.min_k_b[0] + 1e-9 * 0.15
+    assert abs(env.t_min_k_b[0] - t[np.argmin(k_b)]) < 1e-3  # the lifted crest, at 16.725 s
+
+
+def test_force_peaks_are_bounds_not_samples():
+    """The shipped lissajous scenario's 3 N sinusoid peaks between the envelope's samples: its per-axis peak, which
+    the worst-case gap multiplies by ‖h‖₁, is the exact 3 N (a bound), not a sample below it."""
+    st = build(blfrun.load_scenario(ROOT / "scenarios" / "lissajous.toml"))
+    env = reference_envelope(st)
+    assert env.f_peak[0] >= 3.0 and env.f_peak[0] == pytest.approx(3.0, rel=1e-14) and env.f_peak[1] == 0.0

@@ -313,3 +313,28 @@ def test_public_api_documented():
             assert obj.__doc__ and obj.build.__doc__ and obj.bound.__doc__, name
             for field, info in obj.model_fields.items():
                 assert info.description, f"{name}.{field} has no description"
+
+
+def test_bound_of_a_piece_mixing_a_ramp_and_a_sinusoid_is_a_bound_not_a_sample():
+    """A plugin may build a piece with a polynomial and a sinusoid (no closed form for its extrema): its k_d is
+    certified by branch and bound, never the maximum of a grid that can miss the crest (here ω = 900 rad/s, ~6
+    samples a period on a 20001-point grid of 40 s)."""
+    from blfrun.signals import Channel, Signal
+
+    class Mixed(trajectories.Trajectory):
+        kind: str = "mixed"
+
+        def build(self, n, base_dir=None):
+            poly, sin = Channel.empty_pieces(1, n)
+            poly[0, :, 1] = 1e-3
+            sin[0, :, :] = (0.05, 900.0, 0.3)
+            return Signal(n, (Channel(np.zeros(0), np.zeros(1), poly, sin),))
+
+    cfg = Mixed()
+    kd = cfg.bound(2, 40.0)
+    t = np.linspace(39.0, 40.0, 2_000_001)  # the ramp puts the largest crest in the last second
+    dense = np.max(np.abs(cfg.build(2).value(t)), axis=0)
+    assert np.all(kd >= dense)
+    miss = 0.05 * 900.0**2 * (t[1] - t[0]) ** 2 / 8  # what the dense sample itself may miss, 1.3e-9 m
+    assert np.all(kd - dense <= miss + 1e-10 * kd)
+    assert "certified" in cfg.extremes(2, 40.0).method(0)

@@ -29,11 +29,12 @@ def assumption_1(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
     margin = np.asarray(a.margin, dtype=float)
     i = int(np.argmin(margin))
     over = np.asarray(a.sampled_max) - np.asarray(a.k_d)
+    how = "; ".join(f"axis {j + 1}: {m}" for j, m in enumerate(a.method)) if a.method else "bound of |x_d|"
     return Finding(
         PASSED if margin[i] > 0 and np.all(over <= 1e-12) else FAILED, float(margin[i]), 0.0, ">", "m",
         where=f"axis {i + 1}: |x_d| peaks at t = {a.t_max[i]:.6g} s", t=float(a.t_max[i]), axis=i + 1,
-        detail=f"smallest margin {a.limit_name} − k_d over the axes; k_d = {vec(a.k_d)} m is the exact bound "
-        f"of |x_d| over the horizon, limit {vec(a.limit)} m",
+        detail=f"smallest margin {a.limit_name} − k_d over the axes; k_d = {vec(a.k_d)} m bounds |x_d| over the "
+        f"horizon ({how}), limit {vec(a.limit)} m",
         data={"margin": a.margin, "k_d": a.k_d, "limit": a.limit},
     )  # fmt: skip
 
@@ -112,10 +113,11 @@ def barrier_resolution(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
             measured = float(np.nanmin(mk))
             data["measured_min"] = measured
     meas_txt = "" if measured is None else f"; measured in the run: {measured:.4g} m"
-    grid = "" if env.resolved else f" (approximate: searched on a {env.dt:.3g} s grid)"
     detail = (
-        f"x_r does not depend on the closed loop, so ζ of (12) was computed on its own, in closed form, and its "
-        f"smallest gaps searched on {env.samples} points{grid}{meas_txt}. "
+        f"x_r does not depend on the closed loop, so ζ of (12) was computed on its own, in closed form, and "
+        f"x̄_r = x_d + ζ bounded over the horizon by branch and bound ({env.samples} points, each interval by its "
+        f"ends plus M·w²/8 with M ≥ |x̄_r''|); the smallest gaps follow from its extremes, s of (13) being "
+        f"monotone{meas_txt}. "
         f"Worst case over every force with ‖f_e‖ ≤ F_e = {kl.worst_case_F_e.F_e:.4g} N (Assumption 2; "
         f"|ζ_i| ≤ F_e‖h_i‖₁, ‖h‖₁ = {vec(kl.l1_gain)} m/N): {vec(worst)} m"
         + (" — not resolvable" if worst.min() < res else " — resolvable")
