@@ -41,6 +41,7 @@ class Setup:
     F_e: float  # Assumption 2 bound of ‖f_e‖
     shift: np.ndarray  # task-origin shift applied for an asymmetric box
     x_d_range: AxisRange | None = None  # the guaranteed bounds of x_d (shifted) that k_d is taken from
+    force_range: AxisRange | None = None  # the guaranteed bounds of loop.force over the horizon, if computed
 
     @property
     def robot(self) -> Robot:
@@ -196,10 +197,17 @@ def _trajectory_range(s: Scenario, n: int, duration: float, shift: np.ndarray) -
     return _range_of(type(traj), traj.model_dump_json(), n, float(duration), tuple(float(v) for v in shift))
 
 
-def _force_bound(s: Scenario, force: Signal, claimed: float, duration: float) -> float:
+def _force_bound(s: Scenario, force: Signal, claimed: float, duration: float) -> tuple[float, AxisRange | None]:
     """F_e of Assumption 2 over the horizon: the model's ``bound()`` or, when smaller, the norm of the guaranteed
     per-axis bounds of the built signal (:func:`blfrun.signal_bounds.signal_range`; tighter than the triangle
     inequality of a ``sum``). A ``bound()`` below ‖f_e(t)‖ at a time of the horizon (a plugin's) is refused.
+
+    Returns
+    -------
+    F_e : float
+        The bound.
+    force_range : AxisRange or None
+        The per-axis bounds of the force over [0, duration] (None for no force), for the theory to reuse.
 
     Raises
     ------
@@ -207,9 +215,9 @@ def _force_bound(s: Scenario, force: Signal, claimed: float, duration: float) ->
         If ‖f_e(t)‖ exceeds ``claimed`` at the extremes of the axes or on 2001 points of [0, duration].
     """
     if not force.channels:
-        return claimed
-    rng = signal_range(force, 0.0, float(duration))
-    t = np.concatenate([np.linspace(0.0, float(duration), 2001), rng.t_lo, rng.t_hi])
+        return claimed, None
+    rng = signal_range(force, 0.0, duration)
+    t = np.concatenate([np.linspace(0.0, duration, 2001), rng.t_lo, rng.t_hi])
     norm = np.linalg.norm(force.value(t), axis=-1)
     j = int(np.argmax(norm))
     if not norm[j] <= claimed * (1.0 + 1e-12):
@@ -217,7 +225,7 @@ def _force_bound(s: Scenario, force: Signal, claimed: float, duration: float) ->
             f"the force's bound F_e = {claimed:.9g} N (its kind {s.force.kind!r}'s bound()) is below "
             f"‖f_e(t)‖ = {norm[j]:.9g} N at t = {t[j]:.6g} s: Assumption 2 needs an upper bound"
         )
-    return min(claimed, float(np.linalg.norm(rng.abs_max())))
+    return min(claimed, float(np.linalg.norm(rng.abs_max()))), rng
 
 
 def build(s: Scenario) -> Setup:
@@ -249,7 +257,7 @@ def build(s: Scenario) -> Setup:
     duration = s.simulation.duration
     try:
         force = s.force.build(n, s.base_dir)
-        F_e = _force_bound(s, force, float(s.force.bound(n, s.base_dir)), duration)
+        F_e, force_range = _force_bound(s, force, float(s.force.bound(n, s.base_dir)), float(duration))
     except ValueError as e:
         raise ScenarioError(src, "force", str(e)) from None
     try:
@@ -323,4 +331,6 @@ def build(s: Scenario) -> Setup:
     loop, extra_F_e = make_loop(s, robot, trajectory, force, params)  # ClosedLoop, or DepartedLoop
     y0 = loop.initial_state(q0, dq0, th0)
     t_out = output_times(duration, s.simulation.output_dt)
-    return Setup(s, loop, y0, t_out, k_d, F_e + extra_F_e, shift, x_d_range)
+    if loop.force is not force:  # a departure's measured force (bias, spike): the theory bounds that one
+        force_range = None
+    return Setup(s, loop, y0, t_out, k_d, F_e + extra_F_e, shift, x_d_range, force_range)

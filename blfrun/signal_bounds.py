@@ -18,6 +18,7 @@ derivative (the admittance response ζ of (12), which is no piecewise signal).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -25,9 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.polynomial import polynomial as npoly
 
-from blfrun.signals import MAX_DEGREE, Channel, Signal
+from blfrun.signals import COMPILED_MIN_TIMES, MAX_DEGREE, Channel, Signal
 
-__all__ = ["AxisRange", "Curvature", "signal_range", "certified_range", "derivative_bounds", "DEFAULT_RTOL"]
+__all__ = ["AxisRange", "Curvature", "signal_range", "certified_range", "signal_derivative_bounds", "DEFAULT_RTOL"]
 
 _EPS = float(np.finfo(float).eps)
 DEFAULT_RTOL = 1e-10  # the certified bounds are within this fraction of the signal's scale of the true extremum
@@ -154,45 +155,61 @@ def _poly_rounding(coef: np.ndarray, tau0: float, tau1: float) -> float:
     return 8.0 * (MAX_DEGREE + 1) * _EPS * float(np.sum(np.abs(coef) * tmax ** np.arange(coef.size)))
 
 
-def derivative_bounds(channel: Channel, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-axis bounds of |f|, |f'| and |f''| over the pieces of ``channel`` that meet [t0, t1] (t1 finite).
+def _stacked(channels: tuple[Channel, ...] | list[Channel], t0: float, t1: float) -> list[tuple[np.ndarray, ...]]:
+    """The channels that share their piece edges stacked, restricted to the pieces that meet [t0, t1] (t1 finite):
+    per group (edges (P − 1,), live (P,) bool, R (S, L), poly (S, L, n, D + 1), sin (S, L, n, 3)) with L the live
+    pieces and R = max(|τ0|, |τ1|) their largest local time — one array operation for a sum of many terms."""
+    by_edges: dict[bytes, list[Channel]] = {}
+    for c in channels:
+        by_edges.setdefault(c.edges.tobytes(), []).append(c)
+    out = []
+    for cs in by_edges.values():
+        edges = cs[0].edges
+        lo = np.concatenate([[-math.inf], edges])
+        hi = np.concatenate([edges, [math.inf]])
+        live = (hi > t0) & (lo <= t1)
+        origin = np.stack([c.origin[live] for c in cs])  # (S, L)
+        R = np.maximum(np.abs(np.maximum(lo[live], t0) - origin), np.abs(np.minimum(hi[live], t1) - origin))
+        out.append((edges, live, R, np.stack([c.poly[live] for c in cs]), np.stack([c.sin[live] for c in cs])))
+    return out
+
+
+def _stack_derivative_bounds(R: np.ndarray, poly: np.ndarray, sin: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Per source and live piece (arrays of :func:`_stacked`): bounds of |f|, |f'|, |f''| and |poly''|, |A|, |A ω²|,
+    each (S, L, n)."""
+    R = R[..., None, None]
+    d = np.arange(MAX_DEGREE + 1)
+    c = np.abs(poly)
+    A = np.abs(sin[..., 0])
+    w = np.abs(sin[..., 1])
+    with np.errstate(invalid="ignore", over="ignore"):
+        v = np.sum(c * R**d, axis=-1)
+        d1 = np.sum(c[..., 1:] * d[1:] * R ** (d[1:] - 1), axis=-1)
+        poly2 = np.sum(c[..., 2:] * d[2:] * (d[2:] - 1) * R ** (d[2:] - 2), axis=-1)
+        Aw2 = A * w * w
+    return v + A, d1 + A * w, poly2 + Aw2, poly2, A, Aw2
+
+
+def signal_derivative_bounds(signal: Signal, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-axis bounds of |f|, |f'| and |f''| over [t0, t1] (t1 finite), summed over the channels of ``signal``.
 
     A polynomial piece on local times [τ0, τ1]: Σ d(d−1)…|c_d| R^(d−k) with R = max(|τ0|, |τ1|); a sinusoid: |A|,
-    |A ω|, |A ω²|. Returns three arrays of shape (n,).
+    |A ω|, |A ω²|; per channel the largest over its pieces that meet the window. The channels sharing their piece
+    edges are bounded in one array operation (a sum of many terms).
+
+    Returns
+    -------
+    value, rate, curvature : ndarray, shape (n,)
+        The bounds of |f|, |f'| and |f''|.
     """
-    lo = np.concatenate([[-math.inf], channel.edges])
-    hi = np.concatenate([channel.edges, [math.inf]])
-    live = (hi > t0) & (lo <= t1)
-    a = np.maximum(lo[live], t0) - channel.origin[live]
-    b = np.minimum(hi[live], t1) - channel.origin[live]
-    R = np.maximum(np.abs(a), np.abs(b))[:, None, None]  # (P, 1, 1)
-    d = np.arange(MAX_DEGREE + 1)
-    c = np.abs(channel.poly[live])  # (P, n, D + 1)
-    A = np.abs(channel.sin[live][..., 0])
-    w = np.abs(channel.sin[live][..., 1])
-    with np.errstate(invalid="ignore", over="ignore"):
-        v = np.sum(c * R**d, axis=-1) + A
-        d1 = np.sum(c[..., 1:] * d[1:] * R ** (d[1:] - 1), axis=-1) + A * w
-        d2 = np.sum(c[..., 2:] * d[2:] * (d[2:] - 1) * R ** (d[2:] - 2), axis=-1) + A * w * w
-    return tuple(np.max(x, axis=0, initial=0.0) for x in (v, d1, d2))  # type: ignore[return-value]
+    out = [np.zeros(signal.n) for _ in range(3)]
+    for _, _, R, poly, sin in _stacked(signal.channels, t0, t1):
+        for acc, x in zip(out, _stack_derivative_bounds(R, poly, sin)[:3], strict=True):
+            acc += np.max(x, axis=1, initial=0.0).sum(axis=0)
+    return out[0], out[1], out[2]
 
 
-def _piece_curvature(c: Channel, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per piece of ``c`` (zero outside [t0, t1]): bounds of |poly''|, |A| and |A ω²|, each (P, n)."""
-    lo = np.concatenate([[-math.inf], c.edges])
-    hi = np.concatenate([c.edges, [math.inf]])
-    live = (hi > t0) & (lo <= t1)
-    P, n = c.poly.shape[:2]
-    poly2, A, Aw2 = np.zeros((P, n)), np.zeros((P, n)), np.zeros((P, n))
-    a = np.maximum(lo[live], t0) - c.origin[live]
-    b = np.minimum(hi[live], t1) - c.origin[live]
-    R = np.maximum(np.abs(a), np.abs(b))[:, None, None]
-    d = np.arange(MAX_DEGREE + 1)
-    with np.errstate(invalid="ignore", over="ignore"):
-        poly2[live] = np.sum(np.abs(c.poly[live][..., 2:]) * d[2:] * (d[2:] - 1) * R ** (d[2:] - 2), axis=-1)
-    A[live] = np.abs(c.sin[live][..., 0])
-    Aw2[live] = A[live] * c.sin[live][..., 1] ** 2
-    return poly2, A, Aw2
+_FEW_SOURCES = 8  # up to this many sources in a group, Curvature.slack sums them directly
 
 
 @dataclass(frozen=True)
@@ -210,14 +227,49 @@ class Curvature:
     n: int
     groups: tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], ...] = ()
 
+    @functools.cached_property
+    def _sorted(self) -> tuple[tuple[np.ndarray, ...] | None, ...]:
+        """Per group of many sources: (ΣM, thresholds, prefix Σ2A, suffix ΣAω²), the sources of each piece and
+        axis sorted by the threshold 2A/(Aω²) = 2/ω² of w²/8 past which a sinusoid counts as a wiggle (there
+        A ω² w²/8 ≥ 2A): the sum of the min() of :meth:`slack` is then a prefix of 2A plus a suffix of Aω² w²/8,
+        the split found by bisection (a sum of 1000 sinusoids costs ~log₂ 1000 lookups an interval, not 1000).
+        The other groups: None. Cached on this frozen object, made once per bound."""
+        out = []
+        for _, M, A, Aw2 in self.groups:
+            if M.shape[0] <= _FEW_SOURCES:
+                out.append(None)
+                continue
+            with np.errstate(divide="ignore", invalid="ignore"):
+                theta = np.where(Aw2 > 0.0, 2.0 * A / Aw2, math.inf)
+            order = np.argsort(theta, axis=0, kind="stable")
+            two_a = np.take_along_axis(2.0 * A, order, axis=0)
+            aw2 = np.take_along_axis(Aw2, order, axis=0)
+            z = np.zeros((1, *M.shape[1:]))
+            prefix = np.concatenate([z, np.cumsum(two_a, axis=0)])  # (S + 1, P, n): Σ of the first j
+            suffix = np.concatenate([np.cumsum(aw2[::-1], axis=0)[::-1], z])  # Σ from j on
+            out.append((M.sum(axis=0), np.take_along_axis(theta, order, axis=0), prefix, suffix))
+        return tuple(out)
+
     def slack(self, a: np.ndarray, w: np.ndarray, i: int) -> np.ndarray:
         """The bound of |f_i − interp f_i| on the intervals [a, a + w] (each inside one piece of every source)."""
         w2 = np.asarray(w, dtype=float) ** 2 / 8.0
         out = np.zeros_like(w2)
-        for edges, M, A, Aw2 in self.groups:
+        for (edges, M, A, Aw2), fast in zip(self.groups, self._sorted, strict=True):
             k = np.searchsorted(edges, a, side="right")
-            m, amp, aw2 = M[:, k, i], A[:, k, i], Aw2[:, k, i]  # (S, W)
-            out += np.sum(m * w2 + np.minimum(aw2 * w2, 2.0 * amp), axis=0)
+            if fast is None:
+                m, amp, aw2 = M[:, k, i], A[:, k, i], Aw2[:, k, i]  # (S, W)
+                out += np.sum(m * w2 + np.minimum(aw2 * w2, 2.0 * amp), axis=0)
+                continue
+            m_sum, theta, prefix, suffix = fast
+            S = theta.shape[0]
+            lo, hi = np.zeros(w2.shape, dtype=np.intp), np.full(w2.shape, S, dtype=np.intp)
+            while np.any(lo < hi):  # lo = the number of sources whose threshold is ≤ w²/8 (wiggles at this width)
+                mid = (lo + hi) // 2
+                go = lo < hi
+                below = theta[np.minimum(mid, S - 1), k, i] <= w2
+                lo = np.where(go & below, mid + 1, lo)
+                hi = np.where(go & ~below, mid, hi)
+            out += m_sum[k, i] * w2 + prefix[lo, k, i] + suffix[lo, k, i] * w2
         return out
 
     def __add__(self, other: Curvature) -> Curvature:
@@ -234,15 +286,16 @@ class Curvature:
     @classmethod
     def of(cls, signal: Signal, t0: float, t1: float) -> Curvature:
         """From the pieces of every channel of ``signal`` that meet [t0, t1] (t1 finite); channels with the same
-        piece edges form one group (a sum of many windowed terms costs one lookup)."""
-        by_edges: dict[bytes, list[tuple[np.ndarray, ...]]] = {}
-        edges_of: dict[bytes, np.ndarray] = {}
-        for c in signal.channels:
-            key = c.edges.tobytes()
-            edges_of[key] = c.edges
-            by_edges.setdefault(key, []).append(_piece_curvature(c, t0, t1))
-        groups = tuple((edges_of[k], *(np.stack(x) for x in zip(*v, strict=True))) for k, v in by_edges.items())
-        return cls(signal.n, groups)
+        piece edges form one group (a sum of many windowed terms costs one lookup). A piece outside the window
+        counts nothing."""
+        groups = []
+        for edges, live, R, poly, sin in _stacked(signal.channels, t0, t1):
+            S, n = poly.shape[0], signal.n
+            full = [np.zeros((S, live.size, n)) for _ in range(3)]
+            for arr, x in zip(full, _stack_derivative_bounds(R, poly, sin)[3:], strict=True):
+                arr[:, live] = x
+            groups.append((edges, *full))
+        return cls(signal.n, tuple(groups))
 
 
 # --- certified bounds ---------------------------------------------------------------------------------------
@@ -356,6 +409,19 @@ def _is_constant(c: Channel) -> bool:
     return len(c.origin) == 1 and not np.any(c.poly[0, :, 1:]) and not np.any(c.sin[0, :, 0] * c.sin[0, :, 1])
 
 
+def _batched(signal: Signal) -> Callable[[np.ndarray], np.ndarray]:
+    """``signal.value`` with the last rounds of a branch and bound (a few intervals left) padded to the compiled
+    evaluator's batch size: numpy's evaluation loops over the channels, 10× slower for a sum of many terms."""
+
+    def value(t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        if 0 < t.size < COMPILED_MIN_TIMES:
+            return signal.value(np.resize(t, COMPILED_MIN_TIMES))[: t.size]
+        return signal.value(t)
+
+    return value
+
+
 def signal_range(signal: Signal, t0: float, t1: float, rtol: float = DEFAULT_RTOL) -> AxisRange:
     """Per-axis guaranteed bounds lo ≤ inf f_i and hi ≥ sup f_i of ``signal`` over [t0, t1] (t1 may be +inf).
 
@@ -440,13 +506,10 @@ def signal_range(signal: Signal, t0: float, t1: float, rtol: float = DEFAULT_RTO
     if not exact.all():
         if not math.isfinite(t1):
             raise ValueError("a certified bound of a signal needs a finite time window")
-        L, V = np.zeros(n), np.zeros(n)
-        for c in signal.channels:
-            v, d1, _ = derivative_bounds(c, t0, t1)
-            V, L = V + v, L + d1
+        V, L, _ = signal_derivative_bounds(signal, t0, t1)
         rounding = (16.0 * (MAX_DEGREE + 1) + len(signal.channels)) * _EPS * V * (1.0 + abs(t1))
         curv = Curvature.of(signal, t0, t1)
-        cert = certified_range(signal.value, n, t0, t1, curv, L, signal.breakpoints(), rtol, rounding)
+        cert = certified_range(_batched(signal), n, t0, t1, curv, L, signal.breakpoints(), rtol, rounding)
         pick = ~exact
         for name, arr in (("lo", lo), ("hi", hi), ("t_lo", t_lo), ("t_hi", t_hi), ("best_lo", best_lo),
                           ("best_hi", best_hi)):  # fmt: skip

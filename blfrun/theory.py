@@ -55,7 +55,7 @@ from blfrun.engines.compiled import evaluates, outputs
 from blfrun.modes import SaturationMode
 from blfrun.reference import shape_reference
 from blfrun.scenario import file_digests
-from blfrun.signal_bounds import Curvature, certified_range, derivative_bounds, signal_range
+from blfrun.signal_bounds import Curvature, certified_range, signal_derivative_bounds, signal_range
 from blfrun.signals import Channel, Signal
 from blfrun.workspace import box_grid, default_grid, ik_branch
 
@@ -598,21 +598,17 @@ def _reference_envelope(setup: Setup, dt: float | None) -> ReferenceEnvelope:
     resp = AdmittanceResponse.of(loop.force, P.k_m, P.k_v, P.k_k, T)
     h = dt or search_spacing(loop.trajectory, loop.force, P.k_m, P.k_k)
     m = int(min(max(2, math.ceil(T / h) + 1), ENVELOPE_MAX_SAMPLES))
-    F = signal_range(loop.force, 0.0, T).abs_max()
+    # the build's bound of the same force, when it made one (a departure measures another force)
+    F = (setup.force_range or signal_range(loop.force, 0.0, T)).abs_max()
     dzeta_bound = F * admittance_rate_gain(P.k_m, P.k_v, P.k_k)
     # ζ = ζ_p + ζ_h on each force piece: ζ_p a signal (its sinusoids may be fast but are tiny), ζ_h the homogeneous
     # response, smooth: k_m ζ_h'' = −k_v ζ_h' − k_k ζ_h
-    Vp = np.zeros(n)
-    for c in resp.particular.channels:
-        Vp = Vp + derivative_bounds(c, 0.0, T)[0]
+    Vp = signal_derivative_bounds(resp.particular, 0.0, T)[0]
     Vh, Lh = resp.homogeneous_bounds()  # (J, n): per piece of the force from its start b_j
     zeta_curv = Curvature.of(resp.particular, 0.0, T) + Curvature.smooth((P.k_v * Lh + P.k_k * Vh) / P.k_m,
                                                                           resp.starts[1:])  # fmt: skip
     Vh = np.max(Vh, axis=0)
-    V_d, L_d = np.zeros(n), np.zeros(n)
-    for c in loop.trajectory.channels:
-        v, d1, _ = derivative_bounds(c, 0.0, T)
-        V_d, L_d = V_d + v, L_d + d1
+    V_d, L_d, _ = signal_derivative_bounds(loop.trajectory, 0.0, T)
     # rounding, relative to each term's size: the pieces' sums and the arguments of exp, sin and cos grow with t
     rounding = 256.0 * float(np.finfo(float).eps) * (1.0 + T)
     breaks = np.union1d(loop.trajectory.breakpoints(), loop.force.breakpoints())

@@ -192,3 +192,72 @@ def test_an_unbounded_window_of_a_moving_polynomial_is_infinite():
     ramp = MixedPiece().build(2)
     with pytest.raises(ValueError, match="finite time window"):
         signal_range(ramp, 0.0, math.inf)
+
+
+# --- negative controls: a signal whose crest falls between the samples of a 20,001-point grid ---------------
+
+H = 40.0 / 20000  # the spacing of the sample k_d was once taken from
+W = 2 * math.pi / (400 * H)  # a period of 400 spacings
+PH = math.pi / 2 - W * 0.5 * H  # every crest halfway between two samples
+
+
+def _sinusoid_channel(amplitude: float) -> Channel:
+    poly, sin = Channel.empty_pieces(1, 1)
+    sin[0, 0] = (amplitude, W, PH)
+    return Channel(np.zeros(0), np.zeros(1), poly, sin)
+
+
+@pytest.mark.parametrize(
+    "channels, exact",
+    [((0.1455,), True), ((0.1, 0.0455), False)],  # one sinusoid: its crests; two channels in phase: certified
+    ids=["exact", "certified"],
+)
+def test_a_sample_maximum_misses_the_crest_and_the_bound_does_not(channels, exact):
+    """The true sup is ΣA (the crests at t = (π/2 − φ)/ω + 2πk/ω). The 20,001-point sample's max is A cos(π/400),
+    4.5e-6 below it: a sample maximum would fail the first assertion. The bound is ≥ ΣA and within its tolerance
+    (rtol 1e-10 of the scale for a certified bound, a few ulps for an exact one)."""
+    sig = Signal(1, tuple(_sinusoid_channel(a) for a in channels))
+    true_sup = sum(channels)
+    sampled = float(sig.value(np.linspace(0.0, 40.0, 20001)).max())
+    assert sampled < true_sup - 4e-6  # the negative control: a sample is not a bound
+    r = signal_range(sig, 0.0, 40.0)
+    assert bool(r.exact[0]) is exact
+    assert r.hi[0] >= true_sup and r.abs_max()[0] >= true_sup
+    assert r.hi[0] - true_sup <= (1e-10 if not exact else 1e-15) * true_sup + 1e-15
+    assert r.lo[0] <= -true_sup and -true_sup - r.lo[0] <= (1e-10 if not exact else 1e-15) * true_sup + 1e-15
+
+
+def test_certified_range_is_a_bound_where_its_first_grid_misses_the_peak():
+    """A narrow bump f = exp(−((t − c)/s)²) with c between two points of the first grid (grid = 3, spacing 5):
+    the best first sample is ~0; the branch and bound halves until it finds the peak 1 (|f''| ≤ 2/s²), to the
+    absolute tolerance asked (the first grid gives no scale for a relative one; the flat tails, bounded by the
+    same global |f''|, take ~10⁵ halvings at 1e-6)."""
+    c, s_ = 2.6180339887, 0.05
+
+    def f(t):
+        return np.exp(-(((t - c) / s_) ** 2))[..., None]
+
+    r = certified_range(f, 1, 0.0, 10.0, Curvature.smooth(np.array([2.0 / s_**2])), np.array([1.0 / s_]), grid=3,
+                        atol=1e-6)
+    assert float(f(np.linspace(0.0, 10.0, 3)).max()) < 1e-100  # the first grid alone sees nothing
+    assert 1.0 <= r.hi[0] <= 1.0 + 1e-6 and abs(r.t_hi[0] - c) < 1e-3
+    assert r.evaluations < 1_000_000
+
+
+def test_the_fast_slack_of_many_sources_equals_the_direct_sum():
+    """:meth:`Curvature.slack` of a group of more than a few sources (a sum of many sinusoids) takes its
+    prefix/suffix sums: the same as Σ (M w²/8 + min(A ω² w²/8, 2A)) source by source, for every width."""
+    rng = np.random.default_rng(3)
+    terms = [SinusoidForce(amplitude=[float(a), float(b)], omega=float(w)) for a, b, w in
+             zip(rng.uniform(0, 1, 40), rng.uniform(0, 1, 40), 10.0 ** rng.uniform(-2, 4, 40), strict=True)]
+    sig = SumForce(terms=[*terms, PulseForce(onset=2.0)]).build(2)
+    curv = Curvature.of(sig, 0.0, T)
+    a = rng.uniform(0.0, T, 2000)
+    w = 10.0 ** rng.uniform(-8, 1, 2000)
+    for i in range(2):
+        direct = np.zeros_like(w)
+        for edges, M, A, Aw2 in curv.groups:
+            k = np.searchsorted(edges, a, side="right")
+            w2 = w**2 / 8
+            direct += np.sum(M[:, k, i] * w2 + np.minimum(Aw2[:, k, i] * w2, 2.0 * A[:, k, i]), axis=0)
+        np.testing.assert_allclose(curv.slack(a, w, i), direct, rtol=1e-13, atol=0.0)
