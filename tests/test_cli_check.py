@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -142,3 +143,51 @@ def test_report_command(good_folder, tmp_path):
     assert res.exit_code == 0, res.output
     assert (folder / "report.html").is_file() and (folder / "figures" / "fig6_errors.png").is_file()
     assert runner.invoke(app, ["report", str(tmp_path)]).exit_code == 2
+
+
+def _asymmetric_lissajous(path: Path, amplitude: float, omega: float, phase: float) -> Path:
+    """A paper scenario (40 s) on the asymmetric box [-0.10, 0.20] × [-0.15, 0.15] m (the task origin moves by
+    0.05 m on axis 1; k_c = 0.15 m, βk_c = 0.1455 m) following a lissajous centred in the box."""
+    path.write_text(f"""name = "{path.stem}"
+[task]
+origin = [0.0, 0.3]
+box = [[-0.10, 0.20], [-0.15, 0.15]]
+[initial]
+x = [0.0, 0.0]
+[trajectory]
+kind = "lissajous"
+center = [0.05, 0.0]
+amplitude = [{amplitude!r}, 0.05]
+omega = [{omega!r}, 0.5]
+phase = [{phase!r}, 0.0]
+""")
+    return path
+
+
+def test_assumption_1_on_an_asymmetric_box_is_a_bound_not_a_sample(tmp_path):
+    """Issue 27: k_d of the shifted x_d was the largest of 20,001 samples of the 40 s horizon (h = 2 ms).
+
+    * ``between``: a period of 400 h with every crest halfway between two samples; A = βk_c + 1e-6 m, so the
+      samples miss the crest by A(1 − cos(π/400)) ≈ 4.5e-6 m and `assumption-1` passed (margin 3.5e-6 m) while
+      the curve breaks (14);
+    * ``aliased``: ω = 2π/h puts every sample at the same phase, where |x_d,1 − 0.05| = 0.1414 m, while the curve
+      reaches 0.2 m > k_c: x_d leaves the box, and `assumption-1` passed with margin 0.0041 m.
+
+    Both are now refused before simulating (exit 2, one line each naming the file and the key), the exact crest
+    in the message. On 565e783 the command exited 1 (``between`` as expected, ``aliased`` failing only its
+    run status and actuation), with `assumption-1` passed on both."""
+    h = 40.0 / 20000
+    w = 2 * math.pi / (400 * h)
+    between = _asymmetric_lissajous(tmp_path / "between.toml", 0.1455 + 1e-6, w, math.pi / 2 - w * 0.5 * h)
+    aliased = _asymmetric_lissajous(tmp_path / "aliased.toml", 0.2, 2 * math.pi / h, math.asin(0.1414 / 0.2))
+    xml = tmp_path / "j.xml"
+    p = subprocess.run([sys.executable, "-c", "from blfrun.cli import entry; entry()", "check", str(between),
+                        str(aliased), "--junit", str(xml), "--out", str(tmp_path / "runs")],
+                       capture_output=True, text=True, timeout=600)  # fmt: skip
+    assert p.returncode == 2, (p.stdout, p.stderr)
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 2 and "Traceback" not in p.stderr, p.stderr
+    assert f"{between}: trajectory: |x_d,1| reaches 0.145501 m" in lines[0] and "(14)" in lines[0], lines
+    assert f"{aliased}: trajectory: |x_d,1| reaches 0.2 m" in lines[1], lines
+    errors = [c for c in junit(xml).iter("testcase") if c.find("error") is not None]
+    assert len(errors) == 2 and "assumption-1" not in p.stdout
