@@ -34,6 +34,8 @@ _EPS = float(np.finfo(float).eps)
 DEFAULT_RTOL = 1e-10  # the certified bounds are within this fraction of the signal's scale of the true extremum
 _GRID = 2049  # initial points of the branch and bound over a window
 _MAX_EVALS = 4_000_000  # per axis and side: past it the bound stays rigorous, only less tight
+_ROUND_POINTS = 1024  # a round of the branch and bound evaluates up to this many points at once ...
+_MAX_PARTS = 16  # ... cutting each interval left into up to this many
 
 
 @dataclass(frozen=True)
@@ -334,10 +336,11 @@ def certified_range(
     gives the columns' curvatures in turn, over n/len columns each); a break's left limit is taken at the float
     just below it (within L·ulp). A branch and bound, on every column and both sides at once (one evaluation of
     ``fun`` per round): each interval [a, b] of the first grid (``grid`` points, the breaks) is bounded by
-    max(f(a), f(b)) + slack, and halved while that exceeds the best sample by more than tol = ``atol`` + ``rtol``
-    · (the column's largest |f| on the first grid) — until none does, or :data:`_MAX_EVALS` points were evaluated
-    (the bounds stay rigorous, only less tight). So sup f_i ≤ hi_i ≤ sup f_i + tol + ``rounding``_i (the absolute
-    allowance for the rounding of ``fun``), and likewise for the infimum.
+    max(f(a), f(b)) + slack, and cut (in two, or in up to 16 once few are left) while that exceeds the best sample
+    by more than tol = ``atol`` + ``rtol`` · (the column's largest |f| on the first grid) — until none does, or
+    :data:`_MAX_EVALS` points were evaluated (the bounds stay rigorous, only less tight). So sup f_i ≤ hi_i ≤
+    sup f_i + tol + ``rounding``_i (the absolute allowance for the rounding of ``fun``), and likewise for the
+    infimum.
     """
     curvs = curvature if isinstance(curvature, tuple) else (curvature,)
     per = curvs[0].n
@@ -369,33 +372,46 @@ def certified_range(
     while a.size:
         w = b - a
         gap = np.empty_like(w)
-        for c in np.unique(cols):
-            k = cols == c
-            gap[k] = np.where(jump[k], L[axis[c]] * w[k], slack(a[k], w[k], int(axis[c])))
+        ax = axis[cols]
+        for i in np.unique(ax):  # the sup and inf of an axis share their slack: one call for both
+            k = ax == i
+            gap[k] = np.where(jump[k], L[i] * w[k], slack(a[k], w[k], int(i)))
         ub = np.maximum(fa, fb) + gap
         split = (ub > best[cols] + tol[cols]) & ~jump & (w > min_w)
         np.maximum.at(done, cols[~split], ub[~split])
         if not split.any():
             break
         a, b, fa, fb, cols, ub = a[split], b[split], fa[split], fb[split], cols[split], ub[split]
+        # few intervals left (near the extremes): cut each into up to 16, not 2 — a round costs the same for 14
+        # points or 1000, and each one cuts the slack (∝ w²) by K², not 4 (the paper's envelope: 14 rounds → 5)
+        K = int(np.clip(_ROUND_POINTS // a.size, 2, _MAX_PARTS))
+        if evals + a.size * (K - 1) > _MAX_EVALS:
+            K = 2
         if evals + a.size > _MAX_EVALS:
             np.maximum.at(done, cols, ub)
             break
-        m = 0.5 * (a + b)
-        fm = np.asarray(fun(m), dtype=float).reshape(m.size, n)[np.arange(m.size), axis[cols]] * sign[cols]
+        frac = np.arange(1, K) / K
+        m = np.clip(a[:, None] + (b - a)[:, None] * frac, a[:, None], b[:, None])  # (S, K − 1), inside [a, b]
+        mc = np.repeat(cols, K - 1)
+        fm = np.asarray(fun(m.reshape(-1)), dtype=float).reshape(m.size, n)[np.arange(m.size), axis[mc]] * sign[mc]
         evals += m.size
         bad = ~np.isfinite(fm)
         if bad.any():  # a column that turns non-finite has no bound
-            np.maximum.at(done, cols[bad], np.inf)
-            keep = ~np.isin(cols, cols[bad])
-            a, b, fa, fb, cols, m, fm = (x[keep] for x in (a, b, fa, fb, cols, m, fm))
-        order = np.lexsort((-fm, cols))  # per column, its largest new sample first
-        first = order[np.r_[True, cols[order][1:] != cols[order][:-1]]] if order.size else order
-        better = fm[first] > best[cols[first]]
-        best[cols[first][better]], t_best[cols[first][better]] = fm[first][better], m[first][better]
-        a, b = np.concatenate([a, m]), np.concatenate([m, b])
-        fa, fb = np.concatenate([fa, fm]), np.concatenate([fm, fb])
-        cols = np.concatenate([cols, cols])
+            np.maximum.at(done, mc[bad], np.inf)
+            keep = ~np.isin(cols, mc[bad])
+            a, b, fa, fb, cols, m = (x[keep] for x in (a, b, fa, fb, cols, m))
+            fm = fm.reshape(-1, K - 1)[keep].reshape(-1)
+            mc = np.repeat(cols, K - 1)
+        order = np.lexsort((-fm, mc))  # per column, its largest new sample first
+        first = order[np.r_[True, mc[order][1:] != mc[order][:-1]]] if order.size else order
+        mf = m.reshape(-1)
+        better = fm[first] > best[mc[first]]
+        best[mc[first][better]], t_best[mc[first][better]] = fm[first][better], mf[first][better]
+        pts = np.concatenate([a[:, None], m, b[:, None]], axis=1)  # (S, K + 1): each interval's K parts
+        val = np.concatenate([fa[:, None], fm.reshape(-1, K - 1), fb[:, None]], axis=1)
+        a, b = pts[:, :-1].reshape(-1), pts[:, 1:].reshape(-1)
+        fa, fb = val[:, :-1].reshape(-1), val[:, 1:].reshape(-1)
+        cols = np.repeat(cols, K)
         jump = np.zeros(a.size, dtype=bool)
     bound = np.maximum(done, best) + np.tile(rnd, 2)
     return AxisRange(lo=-bound[n:], hi=bound[:n], t_lo=t_best[n:], t_hi=t_best[:n], exact=np.zeros(n, dtype=bool),

@@ -350,7 +350,7 @@ def worst_case_gap(x_bar_max: np.ndarray, k_c: np.ndarray, beta: float, saturati
 # --- the reference envelope: the exact response of the admittance (12) ------------------------------------
 
 ENVELOPE_MAX_SAMPLES = 200_001
-"""Largest first grid of :func:`reference_envelope` (a longer horizon starts on a coarser one: more halvings)."""
+"""Largest first grid of :func:`reference_envelope` (a longer horizon starts on a coarser one: more rounds)."""
 
 
 def _particular(force: Signal, k_m: np.ndarray, k_v: np.ndarray, k_k: np.ndarray) -> Signal:
@@ -495,7 +495,7 @@ def reference_envelope(setup: Setup, dt: float | None = None) -> ReferenceEnvelo
 
     ζ of (12) is the exact response :class:`AdmittanceResponse` (no integration). The extremes of x̄_r = x_d + ζ
     are bounded by a branch and bound (:func:`_reference_envelope`) started on a grid of spacing ``dt`` (default
-    :func:`search_spacing`: 1/20 of the fastest time scale of x̄_r; at most :data:`ENVELOPE_MAX_SAMPLES` points)
+    :func:`search_spacing`: 1/5 of the fastest time scale of x̄_r; at most :data:`ENVELOPE_MAX_SAMPLES` points)
     plus the breakpoints: guaranteed bounds, within ~1e-12 of the extremes, never a sample that may miss a peak;
     the smallest gaps follow from them. Shared by every run with the same trajectory, force, admittance, shaping,
     box and horizon (memoised on those inputs).
@@ -544,7 +544,11 @@ _FEASIBLE: dict[str, FeasibleSet] = {}
 
 
 def search_spacing(trajectory: Signal, force: Signal, k_m: np.ndarray, k_k: np.ndarray) -> float:
-    """Grid spacing that resolves x̄_r = x_d + ζ: 1/20 of its fastest time scale, at most 10 ms.
+    """First grid spacing of the branch and bound over x̄_r = x_d + ζ: 1/5 of its fastest time scale, at most 40 ms.
+
+    The bound holds on any grid; this one only sets the cost: a finer one evaluates more points once, a coarser
+    one takes more rounds of cutting near the extremes (the paper's envelope: ~16 ms from a 10 ms grid, ~6 ms
+    from a 40 ms one).
 
     The time scales are the admittance's natural period 2π sqrt(k_m/k_k), the trajectory's sinusoid periods and
     piece lengths, and the force's piece lengths (ζ follows a force piece on the admittance's time scale, but a
@@ -559,7 +563,7 @@ def search_spacing(trajectory: Signal, force: Signal, k_m: np.ndarray, k_k: np.n
             w = np.abs(c.sin[..., 1])[c.sin[..., 0] != 0]
             if with_sin and w.size and w.max() > 0:
                 scales.append(2.0 * math.pi / float(w.max()))
-    return min(1e-2, min(scales) / 20.0)
+    return min(4e-2, min(scales) / 5.0)
 
 
 def admittance_rate_gain(k_m: np.ndarray, k_v: np.ndarray, k_k: np.ndarray) -> np.ndarray:
@@ -589,7 +593,7 @@ def _reference_envelope(setup: Setup, dt: float | None) -> ReferenceEnvelope:
     (:meth:`AdmittanceResponse.homogeneous_bounds`). Across a breakpoint (the grid holds each one) |ζ̇| ≤ F‖ḣ‖₁
     (:func:`admittance_rate_gain`), F ≥ sup|f_e,i| (:func:`blfrun.signal_bounds.signal_range`). Its first grid has
     the spacing ``dt`` (default :func:`search_spacing`), at most :data:`ENVELOPE_MAX_SAMPLES` points: a coarser grid
-    only costs more halvings, the bound holds whatever it is.
+    only costs more rounds, the bound holds whatever it is.
     """
     s, loop = setup.scenario, setup.loop
     P = loop.params
