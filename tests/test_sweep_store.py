@@ -246,3 +246,33 @@ def test_series_of_a_store_written_per_run_before_the_columnar_files_are_still_r
     store.save_batch([({"key": "k1", "status": "ok"}, series_arrays(data)), ({"key": "k2", "status": "ok"}, None)])
     assert np.array_equal(store.load_series("k1")["x_1"], old["x_1"]) and store.load_series("k2") is None
     assert store.load("k1")["status"] == "ok" and store.load("k2") is not None
+
+
+CHECKED = HEADER.replace("checks = false", "checks = true")
+
+
+def test_a_resume_judges_the_stored_runs_by_the_current_checks(tmp_path, count_simulations):
+    """Issue 27: a resume kept `actuation-sanity passed` and `checks_as_expected True` under tightened limits. A
+    limit changes what a check measures: the runs are simulated again. An expectation only judges the stored
+    statuses: the records are re-judged, and the table says so."""
+    out = tmp_path / "out"
+    grid = "[grid]\ncontroller.sigma = [0.0, 0.01, 0.02]\n"
+    first = run_sweep(write_sweep(tmp_path, grid, header=CHECKED), out, "serial", report=False, progress=False)
+    assert (first.table["check:actuation-sanity"] == "passed").all() and first.table["checks_as_expected"].all()
+
+    tight = CHECKED + "checks.limits.tau = 1e-3\n"  # |τ| is far above 1e-3 N·m
+    res = run_sweep(write_sweep(tmp_path, grid, header=tight), out, "serial", report=False, progress=False)
+    table = pd.read_csv(out / "results.csv")
+    assert res.outcome.executed == 3 and res.skipped == 0 and len(count_simulations) == 6
+    assert (table["check:actuation-sanity"] == "failed").all() and not table["checks_as_expected"].any()
+
+    expected = tight + 'checks.expect = { actuation-sanity = "failed" }\n'
+    again = run_sweep(write_sweep(tmp_path, grid, header=expected), out, "serial", report=False, progress=False)
+    table = pd.read_csv(out / "results.csv")
+    assert again.outcome.executed == 0 and again.skipped == 3 and len(count_simulations) == 6
+    assert table["checks_as_expected"].all() and table["checks_rejudged"].all()
+    assert "3 resumed, 3 re-judged under the current [checks]" in again.summary()
+
+    back = run_sweep(write_sweep(tmp_path, grid, header=tight), out, "serial", report=False, progress=False)
+    table = pd.read_csv(out / "results.csv")  # the records of the tight limits, judged as they were made
+    assert back.outcome.executed == 0 and not table["checks_as_expected"].any() and not table["checks_rejudged"].any()

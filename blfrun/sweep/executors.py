@@ -178,7 +178,7 @@ def _failed(task: Task, e: BaseException, t0: float) -> tuple[dict, None]:
 def _finish(task: Task, run: Any, build_s: float) -> tuple[dict, Series | None]:
     """The record (and compact series) of a simulated task, its checks evaluated; its wall time is its build,
     its simulation (:func:`blfrun.simulation.run_from_raw`'s ``wall_time_s``), its checks and its series."""
-    from blfrun.sweep.store import series_arrays
+    from blfrun.sweep.store import checks_digests, series_arrays
 
     t1 = time.perf_counter()
     checks, checks_error = [], None
@@ -198,6 +198,7 @@ def _finish(task: Task, run: Any, build_s: float) -> tuple[dict, Series | None]:
         "scenario_hash": run.provenance.get("scenario_hash"),
         "checks_time_s": checks_time,
         "checks_evaluated": task.checks,
+        "checks_config": checks_digests(task.scenario)[1] if task.checks else None,  # what judged them
         "checks_error": checks_error,
     }
     series = series_arrays(run.series) if task.series else None

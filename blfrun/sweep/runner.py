@@ -63,8 +63,10 @@ class SweepResult:
         """The one-line account: ``name: 12 runs (4 executed, 8 resumed) in 3.1 s — 10 ok, 2 barrier-crossed``."""
         n = len(self.runs)
         stopped = f", {n - len(self.table)} not run yet" if self.outcome.interrupted else ""
+        rejudged = int((self.table["checks_rejudged"] == True).sum()) if "checks_rejudged" in self.table else 0  # noqa: E712
+        again = f", {rejudged} re-judged under the current [checks]" if rejudged else ""
         line = (f"{self.sweep.name}: {n} run{'s' if n != 1 else ''} ({self.outcome.executed} executed, "
-                f"{self.skipped} resumed{stopped}) in {self.outcome.wall_time_s:.1f} s")  # fmt: skip
+                f"{self.skipped} resumed{again}{stopped}) in {self.outcome.wall_time_s:.1f} s")  # fmt: skip
         if not self.table.empty and "status" in self.table.columns:
             counts = self.table["status"].value_counts()
             line += " — " + ", ".join(f"{c} {s}" for s, c in counts.items())

@@ -14,7 +14,9 @@ Layout of a sweep folder::
                                 series/<key>.npz per run — both are read)
     results.csv, results.parquet  one row per run of the plan (written at the end, and on Ctrl-C)
 
-The key of a run is a hash of its resolved scenario's content hash and the blfrun version, so the same
+The key of a run is a hash of its resolved scenario's content hash, of the ``[checks]`` keys that measure
+(:func:`checks_digests`; the expectations are re-applied to a stored record instead, :func:`rejudge`) and the
+blfrun version, so the same
 scenario in another sweep, or in an edited version of this one, is found again: a rerun skips every run
 whose record exists (resume) and a changed axis only runs the new points. A record is written after its
 series (the batch's part file), each by an atomic rename, so a record on disk always describes a complete
@@ -43,11 +45,11 @@ from blfrun.run import TimeSeries
 if TYPE_CHECKING:
     import pandas as pd
 
-    from blfrun.scenario import Scenario
+    from blfrun.scenario import ChecksConfig, Scenario
     from blfrun.sweep.spec import RunSpec, Sweep
 
-__all__ = ["ResultStore", "run_key", "results_frame", "series_arrays", "series_bytes", "load_series",
-           "SERIES_COLUMNS", "Series"]
+__all__ = ["ResultStore", "run_key", "checks_digests", "rejudge", "results_frame", "series_arrays", "series_bytes",
+           "load_series", "SERIES_COLUMNS", "Series"]  # fmt: skip
 
 RECORD_FORMAT = 1
 RETRIED = ("error",)  # statuses a rerun does not count as finished
@@ -55,13 +57,32 @@ SERIES_COLUMNS = ("x", "x_r", "x_d", "z", "k_a", "k_b", "f_e", "theta_hat")  # p
 SERIES_SAMPLES = 500
 
 
+# the [checks] keys that only judge the statuses a run's checks measured: a change to them is applied to the stored
+# records (re-judged); a change to any other key (a tolerance, a sanity limit, the box grid) changes the statuses
+# themselves, so it is part of the run's key and the run is simulated again
+JUDGING_KEYS = ("required", "expect", "expect_status")
+
+
+def _digest(data: Any) -> str:
+    return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+
+
+def checks_digests(scenario: Scenario) -> tuple[str, str]:
+    """(measuring, whole): digests of the ``[checks]`` keys that decide a check's status (every key but
+    :data:`JUDGING_KEYS`), and of the whole ``[checks]`` section (what a record's expectations were judged by)."""
+    cfg = scenario.checks.model_dump(mode="json")
+    return _digest({k: v for k, v in cfg.items() if k not in JUDGING_KEYS}), _digest(cfg)
+
+
 def run_key(scenario: Scenario) -> str:
-    """Store key of a run: hash of the scenario's content hash, the blfrun version and the code fingerprint."""
+    """Store key of a run: hash of the scenario's content hash, of the ``[checks]`` keys that measure (not those
+    that only judge, :data:`JUDGING_KEYS`), the blfrun version and the code fingerprint."""
     from blfrun import __version__
     from blfrun.fingerprint import code_fingerprint
     from blfrun.scenario import scenario_hash
 
-    text = f"{scenario_hash(scenario)}|blfrun {__version__}|code {code_fingerprint()}"
+    measuring = checks_digests(scenario)[0]
+    text = f"{scenario_hash(scenario)}|checks {measuring}|blfrun {__version__}|code {code_fingerprint()}"
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
@@ -353,8 +374,13 @@ def result_row(sweep: Sweep, r: RunSpec, rec: dict) -> dict[str, Any]:
     for c in checks:
         row[f"check:{c['name']}"] = c.get("status")
         row[f"check.{c['name']}.value"] = c.get("value")  # the measured worst case (why it passed or failed)
+    rejudged = None
+    if checks and r.scenario is not None:  # judged by the run's [checks] now, not the one the record was made by
+        checks = rejudge(checks, r.scenario.checks, rec.get("status"))
+        rejudged = rec.get("checks_config") != checks_digests(r.scenario)[1]
     required = [c for c in checks if c.get("required", True)]
-    row["checks_as_expected"] = all(c.get("as_expected", True) for c in required) if checks else None
+    row["checks_as_expected"] = all(c.get("as_expected") is True for c in required) if checks else None
+    row["checks_rejudged"] = rejudged
     if rec.get("checks_error"):
         row["checks_error"] = rec["checks_error"]
     solver = rec.get("solver") or {}
@@ -367,6 +393,27 @@ def result_row(sweep: Sweep, r: RunSpec, rec: dict) -> dict[str, Any]:
         checks_time_s=rec.get("checks_time_s"),
     )
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}
+
+
+def rejudge(checks: list[dict], cfg: ChecksConfig, run_status: str | None) -> list[dict]:
+    """A record's checks with ``required`` and ``as_expected`` judged by ``cfg``
+    (:func:`blfrun.checks.apply_expectations` on the stored statuses; a status that is not a
+    :class:`~blfrun.statuses.CheckStatus` is never as expected)."""
+    from blfrun.checks import Check, apply_expectations
+    from blfrun.statuses import CheckStage, CheckStatus
+
+    out = [dict(c) for c in checks]
+    known = []
+    for c in out:
+        try:
+            known.append((c, Check(CheckStatus(c.get("status")), name=str(c.get("name")), title="",
+                                   stage=CheckStage.RUN)))  # fmt: skip
+        except ValueError:
+            c.update(required=cfg.required is None or c.get("name") in cfg.required, as_expected=False)
+    apply_expectations([chk for _, chk in known], cfg, str(run_status))
+    for c, chk in known:
+        c.update(required=chk.required, as_expected=chk.as_expected)
+    return out
 
 
 def results_frame(rows: list[dict[str, Any]], columns: list[str] | None = None) -> pd.DataFrame:
