@@ -467,7 +467,9 @@ def sweep(
     With a scenario file and --grid/--zip/--random axes the sweep is built from the command line (an ad-hoc
     multirun); its sweep file is saved as sweep.toml in the sweep folder, and the same command resumes it.
     Exit 0 when every run was executed (whatever its status), 1 when a run raised an exception, 2 on bad input
-    (nothing runs), 130 when interrupted (finished runs are kept: run the same command again to resume).
+    (nothing runs) or when the sweep cannot go on (a lost Dask scheduler, no Dask worker for
+    $BLFRUN_DASK_WORKER_TIMEOUT s, a full disk: one line, finished runs kept), 130 when interrupted (finished
+    runs are kept: run the same command again to resume).
     """
     from blfrun.sweep import run_sweep
 

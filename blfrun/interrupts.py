@@ -17,10 +17,10 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
-__all__ = ["handling", "pending", "raise_if_pending", "held", "defaults_in_child"]
+__all__ = ["handling", "pending", "raise_if_pending", "held", "deferred", "defaults_in_child"]
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -46,6 +46,20 @@ def raise_if_pending() -> None:
 _depth: list[int] = [0]  # how many handling() blocks are open
 
 
+def _install(handler: Callable[[int, Any], None], replace: Callable[[int, Any], bool]) -> dict[int, Any]:
+    """Set ``handler`` for the signals whose current handler ``replace(sig, current)`` accepts; the previous ones."""
+    previous = {}
+    for sig in _SIGNALS:
+        if replace(sig, signal.getsignal(sig)):
+            previous[sig] = signal.signal(sig, handler)
+    return previous
+
+
+def _restore(previous: dict[int, Any]) -> None:
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
+
+
 @contextlib.contextmanager
 def handling() -> Iterator[None]:
     """SIGINT and SIGTERM raise ``KeyboardInterrupt`` and are remembered for the block (main thread only: a
@@ -59,20 +73,13 @@ def handling() -> Iterator[None]:
     if _depth[0] == 0:
         _pending.clear()
     _depth[0] += 1
-    previous = {}
-    for sig in _SIGNALS:
-        current = signal.getsignal(sig)
-        if sig == signal.SIGINT:  # only Python's own handler is replaced (SIG_IGN or an embedding application's stays)
-            replace = current is signal.default_int_handler or current is _handler
-        else:
-            replace = current is not signal.SIG_IGN
-        if replace:
-            previous[sig] = signal.signal(sig, _handler)
+    # SIGINT: only Python's own handler is replaced (SIG_IGN or an embedding application's stays)
+    previous = _install(_handler, lambda sig, current: current is signal.default_int_handler or current is _handler
+                        if sig == signal.SIGINT else current is not signal.SIG_IGN)  # fmt: skip
     try:
         yield
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        _restore(previous)
         _depth[0] -= 1
         if _depth[0] == 0:
             _pending.clear()
@@ -101,3 +108,29 @@ def defaults_in_child(mask: set) -> None:
             signal.signal(sig, signal.SIG_DFL)
     if hasattr(signal, "pthread_sigmask"):
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+
+@contextlib.contextmanager
+def deferred() -> Iterator[None]:
+    """Ctrl-C and SIGTERM received in the block are acted on when it ends (``KeyboardInterrupt`` raised there),
+    not inside it: put around a short write that must complete (a results table). Unlike :func:`held` it needs
+    no signal mask, which another thread (a pool's, a Dask client's) would not share: the Python-level handler
+    always runs in the main thread. Main thread only (elsewhere the block runs unchanged); a handler that is not
+    Python's own or :func:`handling`'s (an ignored signal, an application's) is left alone."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+
+    def remember(signum: int, frame: Any) -> None:
+        got.append(signum)
+        if _depth[0]:
+            _pending.append(signum)
+
+    previous = _install(remember, lambda sig, current: current is _handler or current is signal.default_int_handler)
+    try:
+        yield
+    finally:
+        _restore(previous)
+    if got:
+        raise KeyboardInterrupt(f"signal {got[0]} (received while the block ran)")

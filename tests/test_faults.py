@@ -211,3 +211,36 @@ def test_ctrl_c_during_the_report_says_interrupted_and_marks_the_old_report_stal
     assert proc.returncode == 130 and "interrupted" in err, (stdout, err)
     assert "2 runs (1 executed, 1 resumed" in stdout and len(pd.read_csv(out / "results.csv")) == 2
     assert STALE_MARK in (out / "report.html").read_text()
+
+
+# --- issue 27: the table on every way out --------------------------------------------------------------------------
+
+
+def test_sigterm_while_the_table_is_written_leaves_the_whole_new_table(tmp_path):
+    """A SIGTERM at the end of a fresh sweep (while its table was written) left no results.csv: the table's writing
+    now completes first (the signal deferred), then exit 130."""
+    out = tmp_path / "out"
+    proc = start("sweep", str(write_sweep(tmp_path, GRID3, "s")), "--out", str(out), "--executor", "serial",
+                 "--no-report", env={io.FAULT_ENV: "sweep.table:4"})  # fmt: skip
+    wait_for(proc, "fault point sweep.table")
+    proc.send_signal(signal.SIGTERM)
+    stdout, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted: the finished runs are kept" in err, (stdout, err)
+    assert len(pd.read_csv(out / "results.csv")) == 3 and "3 runs (3 executed, 0 resumed)" in stdout
+
+
+def test_sigterm_during_a_resume_writes_the_table(tmp_path):
+    """A resume interrupted before its table was rewritten left none when the earlier invocation had none (it was
+    stopped while writing it, or killed): an interrupt anywhere under the folder's lock writes the table."""
+    out = tmp_path / "out"
+    sweep = write_sweep(tmp_path, GRID3, "s")
+    assert cli("sweep", str(sweep), "--out", str(out), "--executor", "serial", "--no-report").returncode == 0
+    for name in ("results.csv", "results.parquet"):
+        (out / name).unlink()
+    proc = start("sweep", str(sweep), "--out", str(out), "--executor", "serial", "--no-report",
+                 env={io.FAULT_ENV: "sweep.locked:60"})  # fmt: skip
+    wait_for(proc, "fault point sweep.locked")
+    proc.send_signal(signal.SIGTERM)
+    stdout, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "interrupted" in err, (stdout, err)
+    assert pd.read_csv(out / "results.csv")["status"].tolist() == ["ok"] * 3

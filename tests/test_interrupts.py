@@ -189,3 +189,18 @@ def test_a_ctrl_c_while_the_command_forks_stops_it_at_once(tmp_path, fork):
     assert time.monotonic() - sent < 5.0, "the command ran on after the Ctrl-C"
     assert "Exception ignored" not in err and "Traceback" not in err, err
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_in_a_deferred_block_is_acted_on_when_the_block_ends(sig):
+    """`deferred` (around the sweep's table): the block runs to its end, then KeyboardInterrupt, remembered."""
+    done = []
+    with interrupts.handling():
+        with pytest.raises(KeyboardInterrupt):
+            with interrupts.deferred():
+                os.kill(os.getpid(), sig)
+                for _ in range(1000):
+                    pass
+                done.append(True)
+        assert done == [True] and interrupts.pending() == sig
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

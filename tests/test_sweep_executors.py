@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import io
 import os
+import subprocess
 import sys
+import threading
 import time
 
 import pandas as pd
 import pytest
+from fault_helpers import cli, start
 from sweep_helpers import HEADER, comparable, write_sweep
 
 from blfrun.errors import BlfrunError
@@ -197,3 +200,89 @@ def test_a_dask_address_of_another_scheme_is_bad_input(tmp_path, address):
     assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert f"--address '{address}': only tcp://host:port scheduler addresses are supported" in r.stderr, r.stderr
     assert not (tmp_path / "out").exists()
+
+
+# --- a real Dask scheduler and workers, as processes (issue 27) ----------------------------------------------------
+
+
+def _dask_process(*args: str) -> tuple[subprocess.Popen, str]:
+    """``python -m distributed.cli.<args>`` in the background, and the scheduler address it logs."""
+    proc = subprocess.Popen([sys.executable, "-m", *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)  # fmt: skip
+    t0, seen = time.monotonic(), []
+    while time.monotonic() - t0 < 120:
+        line = proc.stderr.readline()
+        seen.append(line)
+        if "Scheduler at:" in line or "Registered to:" in line:
+            threading.Thread(target=proc.stderr.read, daemon=True).start()  # keep its pipe drained
+            return proc, line.split()[-1]
+        if not line and proc.poll() is not None:
+            break
+    proc.kill()
+    raise AssertionError(f"{args}: {''.join(seen)}")
+
+
+@pytest.fixture
+def scheduler():
+    """A Dask scheduler process on a free port (no worker): (process, address)."""
+    pytest.importorskip("distributed")
+    proc, address = _dask_process("distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
+                                  "--no-dashboard")  # fmt: skip
+    yield proc, address
+    if proc.poll() is None:
+        proc.kill()
+    proc.wait()
+
+
+def _error_lines(stderr: str) -> list[str]:
+    """stderr without the progress lines: what blfrun said."""
+    return [ln for ln in stderr.splitlines() if ln.strip() and not ln.startswith("sweep ")]
+
+
+@pytest.mark.slow
+def test_a_scheduler_without_workers_times_out_with_one_line(tmp_path, scheduler):
+    """Issue 27: a scheduler with no workers waited forever in silence. Now a line says it waits, and after
+    $BLFRUN_DASK_WORKER_TIMEOUT the sweep stops, exit 2, one error line, the (empty) table written."""
+    _, address = scheduler
+    t0 = time.monotonic()
+    r = cli("sweep", str(write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0, 0.01]\n")), "--out",
+            str(tmp_path / "out"), "--executor", "dask", "--address", address,
+            env={"BLFRUN_DASK_WORKER_TIMEOUT": "3"})  # fmt: skip
+    lines = _error_lines(r.stderr)
+    assert r.returncode == 2 and time.monotonic() - t0 < 90, r.stderr
+    assert "Traceback" not in r.stderr and len(lines) == 2, r.stderr
+    assert f"the Dask scheduler at {address} has no worker yet; waiting up to 3 s" in lines[0], lines
+    assert lines[1].startswith("error: sweep tiny stopped: ") and "has had no worker for 3 s" in lines[1], lines
+    assert "run the same command again to resume" in lines[1]
+    assert len(pd.read_csv(tmp_path / "out" / "results.csv")) == 0  # loads: the header
+
+
+@pytest.mark.slow
+def test_a_scheduler_killed_mid_sweep_stops_with_one_line_the_table_written_and_resumable(tmp_path, scheduler):
+    """Issue 27: the scheduler killed mid-sweep was exit 3, two distributed tracebacks, FuturesCancelledError and
+    no results.csv. Now: exit 2, one line, the table of the finished runs, and the same sweep resumes."""
+    sched, address = scheduler
+    worker, _ = _dask_process("distributed.cli.dask_worker", address, "--nthreads", "1", "--no-nanny",
+                              "--no-dashboard")  # fmt: skip
+    out = tmp_path / "out"
+    path = write_sweep(tmp_path, "[random]\nn = 400\nseed = 3\ncontroller.sigma = { low = 1e-4, high = 0.1 }\n")
+    try:
+        proc = start("sweep", str(path), "--out", str(out), "--executor", "dask", "--address", address, "--no-report")
+        t0 = time.monotonic()
+        while len(list((out / "records").glob("part-*.jsonl"))) < 3 and time.monotonic() - t0 < 180:
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.2)
+        sched.kill()
+        _, err = proc.communicate(timeout=180)
+    finally:
+        worker.kill()
+        worker.wait()
+    lines = _error_lines(err)
+    assert proc.returncode == 2 and "Traceback" not in err and len(lines) == 1, err
+    assert lines[0].startswith(f"error: sweep tiny stopped: the Dask scheduler at {address} was lost"), lines
+    table = pd.read_csv(out / "results.csv")
+    recorded = sum(len(p.read_text().splitlines()) for p in (out / "records").glob("part-*.jsonl"))
+    assert 3 <= len(table) == recorded < 400 and (table["status"] == "ok").all()
+    assert f"the {len(table)} finished runs are kept" in lines[0]
+    done = run_sweep(path, out, "local", workers=2, report=False, progress=False)
+    assert done.skipped == len(table) and done.outcome.executed == 400 - len(table) and len(done.table) == 400

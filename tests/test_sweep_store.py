@@ -5,10 +5,12 @@ from __future__ import annotations
 import json
 import os
 import stat
+import subprocess
 import threading
 
 import pandas as pd
 import pytest
+from fault_helpers import cli
 from sweep_helpers import HEADER, comparable, write_sweep
 
 import blfrun.simulation
@@ -276,3 +278,37 @@ def test_a_resume_judges_the_stored_runs_by_the_current_checks(tmp_path, count_s
     back = run_sweep(write_sweep(tmp_path, grid, header=tight), out, "serial", report=False, progress=False)
     table = pd.read_csv(out / "results.csv")  # the records of the tight limits, judged as they were made
     assert back.outcome.executed == 0 and not table["checks_as_expected"].any() and not table["checks_rejudged"].any()
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 4 MiB tmpfs (root only), unmounted after: a disk that fills up for real (ENOSPC from the kernel)."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(disk)], capture_output=True, text=True)
+    if r.returncode:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
+    yield disk
+    subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+@pytest.mark.slow
+def test_a_full_disk_stops_the_sweep_with_one_line_naming_the_file(tmp_path, small_disk):
+    """Issue 27: a full disk turned the store's write errors into `error` rows, `OSError [Errno 28]`, naming no
+    file. A store that cannot write is not a run's failure: exit 2, one line naming the file and the reason, no
+    error row, and the sweep resumes once there is room."""
+    filler = small_disk / "filler"
+    filler.write_bytes(b"\0" * (4 * 1024 * 1024 - 320 * 1024))  # ~320 KB left: the plan and a few parts
+    out = small_disk / "out"
+    sweep = write_sweep(tmp_path, "[random]\nn = 96\nseed = 5\ncontroller.sigma = { low = 1e-4, high = 0.1 }\n")
+    r = cli("sweep", str(sweep), "--out", str(out), "--workers", "2", "--no-report")
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith("sweep ")]
+    assert r.returncode == 2 and "Traceback" not in r.stderr and len(lines) == 1, r.stderr
+    assert lines[0].startswith("error: sweep tiny stopped: cannot write " + str(out)), lines
+    assert "No space left on device (errno 28)" in lines[0] and "run the same command again to resume" in lines[0]
+    if (out / "results.csv").exists():
+        assert "error" not in set(pd.read_csv(out / "results.csv")["status"])
+    filler.unlink()
+    again = cli("sweep", str(sweep), "--out", str(out), "--workers", "2", "--no-report")
+    table = pd.read_csv(out / "results.csv")
+    assert again.returncode == 0 and len(table) == 96 and set(table["status"]) == {"ok"}, again.stderr

@@ -45,6 +45,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "Task",
+    "ExecutorLost",
     "execute",
     "execute_batch",
     "run_batch",
@@ -321,6 +322,11 @@ class WorkerLost(Exception):
     """The worker running a batch died (the batch's runs are retried or recorded as errors)."""
 
 
+class ExecutorLost(BlfrunError):
+    """The executor cannot go on — the Dask scheduler is gone, or no worker is there to run anything: not a
+    failure of the runs, so the sweep stops (its finished runs kept, the table written; exit 2)."""
+
+
 class _Executor:
     """Common shape: a re-entrant context (opened by the first ``with``, closed by the last)."""
 
@@ -337,7 +343,7 @@ class _Executor:
     def __exit__(self, *exc: Any) -> None:
         self._depth -= 1
         if self._depth == 0:
-            if exc and isinstance(exc[1], KeyboardInterrupt):  # Ctrl-C or SIGTERM: do not wait for running work
+            if exc and exc[1] is not None:  # Ctrl-C, SIGTERM, a lost scheduler, a full disk: do not wait for work
                 self.stop()
             self._close()
 
@@ -460,13 +466,16 @@ class DaskExecutor(_Executor):
         Seconds to connect to the scheduler at ``address``, handshake included (something that accepts the
         connection but never answers would otherwise hang the command); ``$BLFRUN_DASK_TIMEOUT`` overrides
         the default.
+    worker_timeout : float
+        Seconds the scheduler may have no worker at all before the sweep stops with :class:`ExecutorLost`
+        (default 60 s, ``$BLFRUN_DASK_WORKER_TIMEOUT``); a line on stderr says so when it starts without one.
     """
 
     name = "dask"
 
     def __init__(
         self, address: str | None = None, workers: int | None = None, processes: bool = True,
-        timeout: float | None = None,
+        timeout: float | None = None, worker_timeout: float | None = None,
     ) -> None:  # fmt: skip
         try:
             import distributed
@@ -476,7 +485,12 @@ class DaskExecutor(_Executor):
             ) from None
         self._dist = distributed
         self.address = _check_address(address) if address else None
-        self.timeout = _dask_timeout(timeout)
+        self.timeout = _seconds(timeout, DASK_TIMEOUT_ENV, DASK_TIMEOUT_S, "the Dask connection timeout")
+        self.worker_timeout = _seconds(worker_timeout, DASK_WORKER_TIMEOUT_ENV, DASK_WORKER_TIMEOUT_S,
+                                       "the time to wait for a Dask worker")  # fmt: skip
+        self._no_worker_since: float | None = None
+        self._polled = 0.0
+        self._quiet: list[tuple[Any, int]] = []
         self.n_workers = check_workers(workers)
         self.processes = processes
         self.client: Any = None
@@ -499,7 +513,53 @@ class DaskExecutor(_Executor):
             self._close()
             where = self.address or "a LocalCluster"
             raise BlfrunError(f"cannot connect to the Dask scheduler at {where}: {e}") from None
-        self.workers = max(1, sum(self.client.nthreads().values()))
+        self._silence()
+        threads = sum(self.client.nthreads().values())
+        self.workers = max(1, threads)
+        if not threads:
+            sys.stderr.write(f"blfrun: {self._where()} has no worker yet; waiting up to {self.worker_timeout:g} s "
+                             f"for one (${DASK_WORKER_TIMEOUT_ENV})\n")  # fmt: skip
+            sys.stderr.flush()
+            self._no_worker_since = time.monotonic()
+
+    def _where(self) -> str:
+        return f"the Dask scheduler at {self.address}" if self.address else "the Dask LocalCluster"
+
+    def _silence(self) -> None:
+        """Quiet distributed's loggers while the executor is open: a lost scheduler is reported by blfrun in one
+        line (:class:`ExecutorLost`), not by the client's reconnection tracebacks."""
+        import logging
+
+        for name in ("distributed", "distributed.client", "distributed.comm", "distributed.core", "tornado"):
+            log = logging.getLogger(name)
+            self._quiet.append((log, log.level))
+            log.setLevel(logging.CRITICAL + 1)
+
+    def _lost(self, e: BaseException) -> ExecutorLost:
+        text = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        return ExecutorLost(f"{self._where()} was lost ({type(e).__name__}{': ' + text if text else ''})")
+
+    def _check_workers(self) -> None:
+        """Raise :class:`ExecutorLost` when the scheduler cannot be reached, or has had no worker for longer
+        than ``worker_timeout`` (polled once a second)."""
+        now = time.monotonic()
+        if now - self._polled < 1.0:
+            return
+        self._polled = now
+        try:
+            threads = sum(self.client.nthreads(callback_timeout=self.timeout).values())
+        except Exception as e:  # the scheduler is gone (CommClosedError, OSError, a time-out)
+            raise self._lost(e) from None
+        if threads:
+            self._no_worker_since = None
+        elif self._no_worker_since is None:
+            self._no_worker_since = now
+        elif now - self._no_worker_since > self.worker_timeout:
+            raise ExecutorLost(
+                f"{self._where()} has had no worker for {self.worker_timeout:g} s: nothing can run "
+                f"(start workers with `dask worker {self.address or 'ADDRESS'}`; ${DASK_WORKER_TIMEOUT_ENV} sets how "
+                "long to wait)"
+            )
 
     def _connect(self) -> Any:
         """A Client of the scheduler at ``address`` within ``timeout`` seconds, handshake included.
@@ -535,13 +595,19 @@ class DaskExecutor(_Executor):
         for obj in (self.client, self.cluster):
             if obj is not None:
                 try:
-                    obj.close()
+                    obj.close(timeout=self.timeout) if obj is self.client else obj.close()
                 except Exception:  # closing a cluster that is already gone
                     pass
         self.client = self.cluster = None
+        while self._quiet:
+            log, level = self._quiet.pop()
+            log.setLevel(level)
 
     def submit(self, fn: Callable, *args: Any) -> Any:
-        fut = self.client.submit(fn, *args, pure=False)
+        try:
+            fut = self.client.submit(fn, *args, pure=False)
+        except Exception as e:  # a closed client: the scheduler is gone
+            raise self._lost(e) from None
         self._futures.add(fut)
         return fut
 
@@ -549,7 +615,11 @@ class DaskExecutor(_Executor):
         try:
             done, _ = self._dist.wait(handles, timeout=timeout, return_when="FIRST_COMPLETED")
         except self._dist.TimeoutError:
-            return []
+            done = []
+        except Exception as e:
+            raise self._lost(e) from None
+        if not done:
+            self._check_workers()
         return list(done)
 
     def result(self, handle: Any) -> Any:
@@ -558,8 +628,13 @@ class DaskExecutor(_Executor):
             return handle.result()
         except self._dist.KilledWorker as e:
             raise WorkerLost(f"Dask gave up on the task after its workers died ({e})") from None
+        except (cf.CancelledError, self._dist.comm.CommClosedError) as e:  # the client lost its scheduler
+            raise self._lost(e) from None
         finally:
-            handle.release()
+            try:
+                handle.release()
+            except Exception:  # a client already closed
+                pass
 
     def stop(self) -> None:
         if self.client is not None and self._futures:
@@ -578,18 +653,21 @@ Executor = SerialExecutor | LocalExecutor | DaskExecutor
 
 DASK_TIMEOUT_S = 10.0
 DASK_TIMEOUT_ENV = "BLFRUN_DASK_TIMEOUT"
+DASK_WORKER_TIMEOUT_S = 60.0
+DASK_WORKER_TIMEOUT_ENV = "BLFRUN_DASK_WORKER_TIMEOUT"
 
 
-def _dask_timeout(timeout: float | None) -> float:
-    if timeout is None:
-        env = os.environ.get(DASK_TIMEOUT_ENV, "").strip()
+def _seconds(value: float | None, env_name: str, default: float, what: str) -> float:
+    """``value``, else ``$env_name``, else ``default``: a positive, finite number of seconds."""
+    if value is None:
+        env = os.environ.get(env_name, "").strip()
         try:
-            timeout = float(env) if env else DASK_TIMEOUT_S
+            value = float(env) if env else default
         except ValueError:
-            raise BlfrunError(f"${DASK_TIMEOUT_ENV} must be a number of seconds, not {env!r}") from None
-    if not timeout > 0 or timeout == float("inf"):
-        raise BlfrunError(f"the Dask connection timeout must be a positive number of seconds, not {timeout!r}")
-    return float(timeout)
+            raise BlfrunError(f"${env_name} must be a number of seconds, not {env!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise BlfrunError(f"{what} must be a positive number of seconds, not {value!r}")
+    return float(value)
 
 
 def _check_address(address: str) -> str:
@@ -745,6 +823,7 @@ class Outcome:
     interrupted: bool = False
     worker_restarts: int = 0
     wall_time_s: float = 0.0
+    stopped: str | None = None  # why the sweep stopped before its end: the executor lost, a store write failed
 
 
 @dataclass
@@ -829,22 +908,24 @@ def run_tasks(
                 for h in executor.wait(list(inflight), timeout=0.25):
                     b = inflight.pop(h)
                     try:
-                        finish(executor.result(h))
+                        results = executor.result(h)
                     except WorkerLost as e:
-                        if b.suspect or (len(b.tasks) == 1 and isinstance(executor, DaskExecutor)):
-                            finish([_error_record(t, "WorkerLost", f"worker lost: {e}", str(e)) for t in b.tasks])
-                        else:
+                        if not (b.suspect or (len(b.tasks) == 1 and isinstance(executor, DaskExecutor))):
                             pending.extendleft(_Batch([t], suspect=True) for t in reversed(b.tasks))
+                            continue
+                        results = [_error_record(t, "WorkerLost", f"worker lost: {e}", str(e)) for t in b.tasks]
+                    except ExecutorLost:
+                        raise
                     except Exception as e:  # an infrastructure failure of this unit of work only
-                        finish(
-                            [
-                                _error_record(t, type(e).__name__, f"{type(e).__name__}: {e}", traceback.format_exc())
-                                for t in b.tasks
-                            ]
-                        )
+                        tb = traceback.format_exc()
+                        results = [_error_record(t, type(e).__name__, f"{type(e).__name__}: {e}", tb) for t in b.tasks]
+                    finish(results)  # a store that cannot write stops the sweep (BlfrunError), not the runs
                 if progress is not None:
                     progress.tick()
                 interrupts.raise_if_pending()  # a Ctrl-C that something swallowed still stops the loop
+        except BlfrunError as e:  # the executor is lost, or the store cannot write: nothing more can finish
+            out.stopped = str(e)
+            executor.stop()
         except KeyboardInterrupt:
             out.interrupted = True
             executor.stop()

@@ -31,7 +31,7 @@ from blfrun.sweep.executors import (
     run_tasks,
 )
 from blfrun.sweep.spec import RunSpec, Sweep, build_errors, load_sweep
-from blfrun.sweep.store import ResultStore, run_key
+from blfrun.sweep.store import ResultStore, StoreWriteError, run_key
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -58,11 +58,13 @@ class SweepResult:
     report: Path | None = None
     table_changed: bool = True  # results.csv differs from what was there before this invocation
     stale_report: bool = False  # an earlier report.html was kept and marked stale
+    table_error: str | None = None  # why results.csv could not be written (a full disk)
 
     def summary(self) -> str:
         """The one-line account: ``name: 12 runs (4 executed, 8 resumed) in 3.1 s — 10 ok, 2 barrier-crossed``."""
         n = len(self.runs)
-        stopped = f", {n - len(self.table)} not run yet" if self.outcome.interrupted else ""
+        left = n - len(self.table)
+        stopped = f", {left} not run yet" if left and (self.outcome.interrupted or self.outcome.stopped) else ""
         rejudged = int((self.table["checks_rejudged"] == True).sum()) if "checks_rejudged" in self.table else 0  # noqa: E712
         again = f", {rejudged} re-judged under the current [checks]" if rejudged else ""
         line = (f"{self.sweep.name}: {n} run{'s' if n != 1 else ''} ({self.outcome.executed} executed, "
@@ -244,11 +246,11 @@ def run_sweep(
         out.parent.mkdir(parents=True, exist_ok=True)
         with FolderLock(out, "used by a sweep"):
             _guard(out, sweep, force)  # again under the lock: nobody changed it meanwhile
-            fault_point("sweep.locked")
-            store.mark_validated(valid)
-            result = _execute(sweep, store, ex, runs, keys, batch_size, runner, progress, stream)
+            result = _execute(sweep, store, ex, runs, keys, valid, batch_size, runner, progress, stream)
             if interrupts.pending() is not None:  # swallowed where no loop turned (a resumed sweep's validation)
                 result.outcome.interrupted = True
+            if result.outcome.stopped is not None:
+                _stopped(result)
             if report and not result.outcome.interrupted:
                 from blfrun.sweep.report import write_report
 
@@ -272,26 +274,81 @@ def auto_batch_size(tasks: int, workers: int) -> int:
 
 
 def _execute(
-    sweep: Sweep, store: ResultStore, ex: Executor, runs: list[RunSpec], keys: list[str], batch_size: int | None,
-    runner: Any, progress: bool, stream: IO[str] | None,
+    sweep: Sweep, store: ResultStore, ex: Executor, runs: list[RunSpec], keys: list[str], valid: list[str],
+    batch_size: int | None, runner: Any, progress: bool, stream: IO[str] | None,
 ) -> SweepResult:  # fmt: skip
-    store.write_manifest(sweep, runs, keys)
-    todo: dict[str, Task] = {}
-    done: set[str] = set()
-    for r, k in zip(runs, keys, strict=True):
-        if r.invalid is not None or k in todo or k in done:
-            continue
-        if store.finished(k, sweep.file.checks):
-            done.add(k)
-        else:
-            todo[k] = Task(k, r.scenario, sweep.file.series == "compact", sweep.file.checks)
-    bar = Progress(len(todo) + len(done), f"sweep {sweep.name}", len(done), stream, enabled=progress)
-    size = auto_batch_size(len(todo), ex.workers) if batch_size is None else batch_size
-    outcome = run_tasks(list(todo.values()), ex, store.save, bar, size, runner, save_batch=store.save_batch)
+    """Run what the store has not finished, then write the results table — on every way out: the end, Ctrl-C or
+    SIGTERM (at any point, the table's own writing included), a lost executor, a store that cannot write."""
+    outcome, done = Outcome(), set()
     try:
-        before = (store.root / "results.csv").read_bytes()
-    except OSError:
-        before = None
-    table = store.write_tables(sweep, runs, keys)
-    changed = (store.root / "results.csv").read_bytes() != before
-    return SweepResult(sweep, store.root, table, outcome, runs, keys, len(done), table_changed=changed)
+        fault_point("sweep.locked")
+        store.mark_validated(valid)
+        store.write_manifest(sweep, runs, keys)
+        todo: dict[str, Task] = {}
+        for r, k in zip(runs, keys, strict=True):
+            if r.invalid is not None or k in todo or k in done:
+                continue
+            if store.finished(k, sweep.file.checks):
+                done.add(k)
+            else:
+                todo[k] = Task(k, r.scenario, sweep.file.series == "compact", sweep.file.checks)
+        bar = Progress(len(todo) + len(done), f"sweep {sweep.name}", len(done), stream, enabled=progress)
+        size = auto_batch_size(len(todo), ex.workers) if batch_size is None else batch_size
+        outcome = run_tasks(list(todo.values()), ex, store.save, bar, size, runner, save_batch=store.save_batch)
+    except KeyboardInterrupt:
+        outcome.interrupted = True
+    except StoreWriteError as e:  # validated.json or sweep.json
+        outcome.stopped = str(e)
+    table, changed, error = _write_table(store, sweep, runs, keys, outcome)
+    if error is not None and outcome.stopped is None:
+        outcome.stopped = error
+    return SweepResult(sweep, store.root, table, outcome, runs, keys, len(done), table_changed=changed,
+                       table_error=error)  # fmt: skip
+
+
+def _write_table(
+    store: ResultStore, sweep: Sweep, runs: list[RunSpec], keys: list[str], outcome: Outcome
+) -> tuple[pd.DataFrame, bool, str | None]:
+    """(table, whether ``results.csv`` changed, why it could not be written): the table of the runs with a
+    record. Ctrl-C and SIGTERM are deferred while it is written (atomically, so an interrupt or a crash leaves
+    the previous table or the new one, never none or half of one) and acted on once it is
+    (``outcome.interrupted``)."""
+    import pandas as pd
+
+    path = store.root / "results.csv"
+    table, changed, error = pd.DataFrame(), False, None
+    try:
+        with interrupts.deferred():
+            try:
+                before = path.read_bytes()
+            except OSError:
+                before = None
+            try:
+                fault_point("sweep.table")
+                table = store.write_tables(sweep, runs, keys)
+                changed = path.read_bytes() != before
+            except StoreWriteError as e:
+                error, changed = str(e), True  # results.parquet is gone, results.csv may not describe the store
+    except KeyboardInterrupt:  # received while the table was written: it is written
+        outcome.interrupted = True
+    return table, changed, error
+
+
+def _stopped(result: SweepResult) -> None:
+    """Stop the command with one line (exit 2): why the sweep could not go on, what is kept, how to go on.
+
+    Raises
+    ------
+    BlfrunError
+        Always.
+    """
+    if result.table_changed and result.report is None:
+        _mark_stale_report(result.out_dir)
+    if result.table_error is None:
+        kept = f"the {len(result.table)} finished runs are kept, their rows in {result.out_dir / 'results.csv'}"
+    elif result.table_error != result.outcome.stopped:
+        kept = f"the finished runs' records are kept, but not their table ({result.table_error})"
+    else:
+        kept = "the finished runs' records are kept"
+    raise BlfrunError(f"sweep {result.sweep.name} stopped: {result.outcome.stopped}; {kept}; run the same command "
+                      "again to resume")  # fmt: skip

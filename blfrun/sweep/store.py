@@ -39,7 +39,8 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 import numpy as np
 
 from blfrun.config import MAX_INPUT_BYTES, check_input_file, read_input_bytes, read_input_text
-from blfrun.io import atomic_write_bytes, atomic_write_json, atomic_write_text, json_text
+from blfrun.errors import BlfrunError
+from blfrun.io import atomic_write_bytes, json_text
 from blfrun.run import TimeSeries
 
 if TYPE_CHECKING:
@@ -48,8 +49,8 @@ if TYPE_CHECKING:
     from blfrun.scenario import ChecksConfig, Scenario
     from blfrun.sweep.spec import RunSpec, Sweep
 
-__all__ = ["ResultStore", "run_key", "checks_digests", "rejudge", "results_frame", "series_arrays", "series_bytes",
-           "load_series", "SERIES_COLUMNS", "Series"]  # fmt: skip
+__all__ = ["ResultStore", "StoreWriteError", "run_key", "checks_digests", "rejudge", "results_frame",
+           "series_arrays", "series_bytes", "load_series", "SERIES_COLUMNS", "Series"]  # fmt: skip
 
 RECORD_FORMAT = 1
 RETRIED = ("error",)  # statuses a rerun does not count as finished
@@ -87,6 +88,25 @@ def run_key(scenario: Scenario) -> str:
 
 
 Series = dict[str, np.ndarray]  # a run's compact series: column name → float32 samples
+
+
+class StoreWriteError(BlfrunError):
+    """A file of the sweep folder could not be written (a full disk, a quota, a read-only folder): not a failure
+    of the runs, so the sweep stops, naming the file and the system's reason."""
+
+
+def _write(path: Path, data: bytes) -> None:
+    """:func:`blfrun.io.atomic_write_bytes`, its failure a :class:`StoreWriteError` naming the file (a write's
+    ``OSError`` names none: ``[Errno 28] No space left on device``)."""
+    try:
+        atomic_write_bytes(path, data)
+    except OSError as e:
+        reason = f"{e.strerror} (errno {e.errno})" if e.strerror else str(e)
+        raise StoreWriteError(f"cannot write {path}: {reason}") from None
+
+
+def _write_json(path: Path, data: Any) -> None:
+    _write(path, (json_text(data) + "\n").encode())
 
 
 def series_arrays(data: pd.DataFrame | TimeSeries) -> Series:
@@ -247,7 +267,7 @@ class ResultStore:
         """Add keys to ``validated.json``."""
         new = set(keys)
         if new:
-            atomic_write_json(self.root / "validated.json", sorted(self.validated() | new))
+            _write_json(self.root / "validated.json", sorted(self.validated() | new))
 
     def save(self, record: dict, series: Series | None = None) -> None:
         """Write a run's series (if any), then its record; both atomically."""
@@ -263,10 +283,10 @@ class ResultStore:
             part = hashlib.sha256("|".join(keys).encode()).hexdigest()[:16]
             buf = pa.BufferOutputStream()
             pa.parquet.write_table(_series_table(pa, with_series), buf)
-            atomic_write_bytes(self.series / f"part-{part}.parquet", buf.getvalue().to_pybytes())
+            _write(self.series / f"part-{part}.parquet", buf.getvalue().to_pybytes())
         elif with_series:
             for key, ser in with_series:
-                atomic_write_bytes(self.series_path(key), series_bytes(ser))
+                _write(self.series_path(key), series_bytes(ser))
         if not results:
             return
         records = [{"record_format": RECORD_FORMAT, **record} for record, _ in results]
@@ -274,12 +294,12 @@ class ResultStore:
         raw = text.encode()
         # the name orders the parts as written (nanoseconds), so a retried run's record supersedes the error's
         path = self.records / f"part-{time.time_ns():020d}-{hashlib.sha256(raw).hexdigest()[:12]}.jsonl"
-        atomic_write_bytes(path, raw)
+        _write(path, raw)
         self._add(self._records(), path, raw, whole=False)
 
     def write_manifest(self, sweep: Sweep, runs: list[RunSpec], keys: list[str]) -> None:
         """``sweep.json``: the axes and the expanded plan."""
-        atomic_write_json(
+        _write_json(
             self.root / "sweep.json",
             {
                 "name": sweep.name,
@@ -311,13 +331,16 @@ class ResultStore:
                 rows.append(result_row(sweep, r, rec))
         # no row yet (stopped before the first run finished): still a header, so the file always loads
         df = results_frame(rows, columns=None if rows or not runs else list(result_row(sweep, runs[0], {})))
-        atomic_write_text(self.root / "results.csv", df.to_csv(index=False))
+        _write(self.root / "results.csv", df.to_csv(index=False).encode())
         try:
             buf = io.BytesIO()
             df.to_parquet(buf, index=False)
-            atomic_write_bytes(self.root / "results.parquet", buf.getvalue())
+            _write(self.root / "results.parquet", buf.getvalue())
         except (ImportError, ValueError, TypeError):  # no pyarrow, or a column of mixed types
             (self.root / "results.parquet").unlink(missing_ok=True)
+        except StoreWriteError:  # results.csv is new: an older results.parquet must not stand beside it
+            (self.root / "results.parquet").unlink(missing_ok=True)
+            raise
         return df
 
 
