@@ -199,7 +199,7 @@ def _finish(task: Task, run: Any, build_s: float) -> tuple[dict, Series | None]:
         "scenario_hash": run.provenance.get("scenario_hash"),
         "checks_time_s": checks_time,
         "checks_evaluated": task.checks,
-        "checks_config": checks_digests(task.scenario)[1] if task.checks else None,  # what judged them
+        "checks_config": checks_digests(task.scenario.checks)[1] if task.checks else None,  # what judged them
         "checks_error": checks_error,
     }
     series = series_arrays(run.series) if task.series else None

@@ -121,15 +121,44 @@ def _guard(out_dir: Path, sweep: Sweep, force: bool = False) -> None:
         raise BlfrunError(f"{out_dir} is not empty and holds no blfrun sweep; choose another folder with --out")
 
 
+class _Finished:
+    """A run the store has finished, as the driver keeps it: what the table, the plan and the report need (its
+    index, values, label and ``[checks]``, shared by the runs that have the same), not its scenario (~10 KB),
+    which is expanded again when asked for (the report's worst runs). So a resumed sweep holds ~1 KB a run."""
+
+    __slots__ = ("_sweep", "index", "values", "label", "checks")
+    invalid = invalid_key = None
+
+    def __init__(self, sweep: Sweep, run: RunSpec, checks: Any) -> None:
+        self._sweep, self.index, self.values, self.label, self.checks = sweep, run.index, run.values, run.label, checks
+
+    @property
+    def scenario(self) -> Any:
+        """The run's scenario, expanded again."""
+        return self._sweep.run_spec(self.index, self.values).scenario
+
+
 def _validate(
     sweep: Sweep, store: ResultStore, executor: Executor | None, stream: IO[str] | None
 ) -> tuple[list[RunSpec], list[str], list[str]]:
-    """(runs, keys, keys newly validated): every run validated, nothing written (raises on an invalid run)."""
-    runs = sweep.expand()
-    keys = [run_key(r.scenario) for r in runs]
+    """(runs, keys, keys newly validated): every run validated, nothing written (raises on an invalid run). The
+    expansion is streamed: a run the store has finished keeps no scenario (:class:`_Finished`)."""
+    from blfrun.sweep.store import checks_digests
+
+    runs: list[Any] = []
+    keys: list[str] = []
+    todo: list[tuple[int, Any]] = []
     known = store.validated()
-    todo = [(r.index, r.scenario) for r, k in zip(runs, keys, strict=True)
-            if k not in known and not store.finished(k, sweep.file.checks)]  # fmt: skip
+    shared: dict[str, Any] = {}  # [checks] sections by digest
+    for r in sweep.iter_expand():
+        k = run_key(r.scenario)
+        keys.append(k)
+        if store.finished(k, sweep.file.checks):
+            runs.append(_Finished(sweep, r, shared.setdefault(checks_digests(r.scenario.checks)[1], r.scenario.checks)))
+            continue
+        runs.append(r)
+        if k not in known:
+            todo.append((r.index, r.scenario))
     if executor is None or isinstance(executor, SerialExecutor) or len(todo) <= PARALLEL_VALIDATION:
         found = build_errors(todo)
     else:

@@ -43,6 +43,7 @@ import itertools
 import math
 import tomllib
 import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -362,22 +363,30 @@ class Sweep:
         ScenarioError
             Naming the sweep file, the run and the key at fault.
         """
-        out: list[RunSpec] = []
+        return list(self.iter_expand())
+
+    def iter_expand(self) -> Iterator[RunSpec]:
+        """:meth:`expand` one run at a time, so that the caller keeps only what it needs of each (a resumed
+        sweep's driver drops the scenarios of the runs it has finished)."""
         width = len(str(max(len(self) - 1, 0)))
         for i, point in enumerate(self.points()):
-            label = ", ".join(f"{_short(a, self.axes)}={_fmt(point[a.name])}" for a in self.axes)
-            try:
-                data = self.scenario_dict(point)
-            except ValueError as e:
-                raise ScenarioError(self.source, None, f"{_what(i, label)}: {e}") from None
-            data["name"] = f"{self.name}-{i:0{width}d}"
-            data["description"] = label
-            try:
-                s = scenario_from_dict(data, self.base_dir, None)
-            except ScenarioError as e:
-                raise ScenarioError(self.source, e.key, f"{_what(i, label)}: {e.message}") from None
-            out.append(RunSpec(i, point, label, s.with_base(self.base_dir, self.source)))
-        return out
+            yield self.run_spec(i, point, width)
+
+    def run_spec(self, i: int, point: dict[str, Any], width: int | None = None) -> RunSpec:
+        """Run ``i`` of the expansion, at ``point`` (its axis values), validated by the scenario models."""
+        width = len(str(max(len(self) - 1, 0))) if width is None else width
+        label = ", ".join(f"{_short(a, self.axes)}={_fmt(point[a.name])}" for a in self.axes)
+        try:
+            data = self.scenario_dict(point)
+        except ValueError as e:
+            raise ScenarioError(self.source, None, f"{_what(i, label)}: {e}") from None
+        data["name"] = f"{self.name}-{i:0{width}d}"
+        data["description"] = label
+        try:
+            s = scenario_from_dict(data, self.base_dir, None)
+        except ScenarioError as e:
+            raise ScenarioError(self.source, e.key, f"{_what(i, label)}: {e.message}") from None
+        return RunSpec(i, point, label, s.with_base(self.base_dir, self.source))
 
     def apply_build_checks(self, runs: list[RunSpec], errors: dict[int, tuple[str | None, str]]) -> list[RunSpec]:
         """The runs with the build-time errors found (run index → (key, message)) applied per ``on_invalid``.

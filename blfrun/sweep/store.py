@@ -29,10 +29,11 @@ from __future__ import annotations
 
 import hashlib
 import io
+import itertools
 import json
 import math
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -56,6 +57,7 @@ RECORD_FORMAT = 1
 RETRIED = ("error",)  # statuses a rerun does not count as finished
 SERIES_COLUMNS = ("x", "x_r", "x_d", "z", "k_a", "k_b", "f_e", "theta_hat")  # per-axis stems kept, plus t, V_2
 SERIES_SAMPLES = 500
+TABLE_CHUNK = 4096  # rows of results.csv made into a DataFrame at once
 
 
 # the [checks] keys that only judge the statuses a run's checks measured: a change to them is applied to the stored
@@ -68,10 +70,10 @@ def _digest(data: Any) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
 
 
-def checks_digests(scenario: Scenario) -> tuple[str, str]:
+def checks_digests(checks: ChecksConfig) -> tuple[str, str]:
     """(measuring, whole): digests of the ``[checks]`` keys that decide a check's status (every key but
     :data:`JUDGING_KEYS`), and of the whole ``[checks]`` section (what a record's expectations were judged by)."""
-    cfg = scenario.checks.model_dump(mode="json")
+    cfg = checks.model_dump(mode="json")
     return _digest({k: v for k, v in cfg.items() if k not in JUDGING_KEYS}), _digest(cfg)
 
 
@@ -82,7 +84,7 @@ def run_key(scenario: Scenario) -> str:
     from blfrun.fingerprint import code_fingerprint
     from blfrun.scenario import scenario_hash
 
-    measuring = checks_digests(scenario)[0]
+    measuring = checks_digests(scenario.checks)[0]
     text = f"{scenario_hash(scenario)}|checks {measuring}|blfrun {__version__}|code {code_fingerprint()}"
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
@@ -95,7 +97,7 @@ class StoreWriteError(BlfrunError):
     of the runs, so the sweep stops, naming the file and the system's reason."""
 
 
-def _write(path: Path, data: bytes) -> None:
+def _write(path: Path, data: bytes | Iterable[bytes]) -> None:
     """:func:`blfrun.io.atomic_write_bytes`, its failure a :class:`StoreWriteError` naming the file (a write's
     ``OSError`` names none: ``[Errno 28] No space left on device``)."""
     try:
@@ -298,23 +300,24 @@ class ResultStore:
         self._add(self._records(), path, raw, whole=False)
 
     def write_manifest(self, sweep: Sweep, runs: list[RunSpec], keys: list[str]) -> None:
-        """``sweep.json``: the axes and the expanded plan."""
-        _write_json(
-            self.root / "sweep.json",
-            {
-                "name": sweep.name,
-                "description": sweep.file.description,
-                "source": None if sweep.source is None else str(sweep.source),
-                "axes": [
-                    {"path": a.path, "name": a.name, "block": a.block, "multiply": a.multiply, "values": list(a.values)}
-                    for a in sweep.axes
-                ],  # fmt: skip
-                "runs": [
-                    {"index": r.index, "key": k, "label": r.label, "values": r.values}
-                    for r, k in zip(runs, keys, strict=True)
-                ],
-            },
-        )
+        """``sweep.json``: the axes and the expanded plan (written a run a line, never whole in memory)."""
+        head = json_text({
+            "name": sweep.name,
+            "description": sweep.file.description,
+            "source": None if sweep.source is None else str(sweep.source),
+            "axes": [{"path": a.path, "name": a.name, "block": a.block, "multiply": a.multiply,
+                      "values": list(a.values)} for a in sweep.axes],
+            "runs": [],
+        }, indent=None)  # fmt: skip
+
+        def text() -> Iterator[bytes]:
+            yield (head[: -len("[]}")] + "[").encode()
+            for i, (r, k) in enumerate(zip(runs, keys, strict=True)):
+                run = {"index": r.index, "key": k, "label": r.label, "values": r.values}
+                yield (("," if i else "") + "\n" + json_text(run, indent=None)).encode()
+            yield b"\n]}\n"
+
+        _write(self.root / "sweep.json", text())
 
     def write_tables(self, sweep: Sweep, runs: list[RunSpec], keys: list[str]) -> pd.DataFrame:
         """Write ``results.csv`` (and ``results.parquet`` when pyarrow is installed) for the runs that have records.
@@ -324,14 +327,51 @@ class ResultStore:
         pandas.DataFrame
             The table written (runs without a record yet are left out).
         """
-        rows = []
-        for r, k in zip(runs, keys, strict=True):
-            rec = self.load(k) if r.invalid is None else _invalid_record(r, k)
-            if rec is not None:
-                rows.append(result_row(sweep, r, rec))
+        import pandas as pd
+
+        digests: dict[int, str] = {}  # [checks] sections are shared by the runs of a sweep: one digest each
+
+        def rows() -> Iterator[dict[str, Any]]:
+            for r, k in zip(runs, keys, strict=True):
+                rec = self.load(k) if r.invalid is None else _invalid_record(r, k)
+                if rec is not None:
+                    yield result_row(sweep, r, rec, digests)
+
+        # streamed, never whole in memory (~15 KB a run as rows): a first pass over the records finds the columns
+        # (their union, in the order met) and those whose integers need a float format (a gap in them, or a float,
+        # anywhere: so every chunk writes them as one table would); the second writes chunks of rows
+        columns: dict[str, None] = {}
+        ints, gaps, n = set(), set(), 0
+        for row in rows():
+            n += 1
+            for c, v in row.items():
+                columns.setdefault(c)
+                if type(v) is int:
+                    ints.add(c)
+                elif v is None or type(v) is float:
+                    gaps.add(c)
+            if len(row) < len(columns):
+                gaps.update(c for c in columns if c not in row)
         # no row yet (stopped before the first run finished): still a header, so the file always loads
-        df = results_frame(rows, columns=None if rows or not runs else list(result_row(sweep, runs[0], {})))
-        _write(self.root / "results.csv", df.to_csv(index=False).encode())
+        header = list(columns) if n or not runs else list(result_row(sweep, runs[0], {}))
+        floats = ints & gaps
+
+        def csv() -> Iterator[bytes]:
+            chunk: list[dict[str, Any]] = []
+            first = True
+            for row in itertools.chain(rows(), [None]):
+                if row is not None:
+                    chunk.append(row)
+                if (row is None and (chunk or first)) or len(chunk) == TABLE_CHUNK:
+                    df = pd.DataFrame(chunk, columns=header)
+                    for c in floats:
+                        if df[c].dtype.kind in "iu" or df[c].isna().all():
+                            df[c] = df[c].astype(float)
+                    yield df.to_csv(index=False, header=first).encode()
+                    chunk, first = [], False
+
+        _write(self.root / "results.csv", csv())
+        df = read_results(self.root / "results.csv")
         try:
             buf = io.BytesIO()
             df.to_parquet(buf, index=False)
@@ -376,8 +416,12 @@ def _flat(name: str, value: Any, out: dict[str, Any]) -> None:
         out[name] = value
 
 
-def result_row(sweep: Sweep, r: RunSpec, rec: dict) -> dict[str, Any]:
-    """One row of ``results.csv``: swept values, status, event, metrics, check statuses, wall time."""
+def result_row(sweep: Sweep, r: RunSpec, rec: dict, digests: dict[int, str] | None = None) -> dict[str, Any]:
+    """One row of ``results.csv``: swept values, status, event, metrics, check statuses, wall time.
+
+    The checks are judged by the run's current ``[checks]`` (``r.checks`` for a run the driver keeps without its
+    scenario, else its scenario's); ``digests`` caches the digest of each ``[checks]`` section by ``id``.
+    """
     row: dict[str, Any] = {"run": r.index}
     for a in sweep.axes:
         _flat(a.name, r.values[a.name], row)
@@ -398,9 +442,13 @@ def result_row(sweep: Sweep, r: RunSpec, rec: dict) -> dict[str, Any]:
         row[f"check:{c['name']}"] = c.get("status")
         row[f"check.{c['name']}.value"] = c.get("value")  # the measured worst case (why it passed or failed)
     rejudged = None
-    if checks and r.scenario is not None:  # judged by the run's [checks] now, not the one the record was made by
-        checks = rejudge(checks, r.scenario.checks, rec.get("status"))
-        rejudged = rec.get("checks_config") != checks_digests(r.scenario)[1]
+    cfg = getattr(r, "checks", None) or (r.scenario.checks if r.scenario is not None else None)
+    if checks and cfg is not None:  # judged by the run's [checks] now, not the one the record was made by
+        checks = rejudge(checks, cfg, rec.get("status"))
+        cache = {} if digests is None else digests
+        if id(cfg) not in cache:
+            cache[id(cfg)] = checks_digests(cfg)[1]
+        rejudged = rec.get("checks_config") != cache[id(cfg)]
     required = [c for c in checks if c.get("required", True)]
     row["checks_as_expected"] = all(c.get("as_expected") is True for c in required) if checks else None
     row["checks_rejudged"] = rejudged
@@ -437,6 +485,16 @@ def rejudge(checks: list[dict], cfg: ChecksConfig, run_status: str | None) -> li
     for c, chk in known:
         c.update(required=chk.required, as_expected=chk.as_expected)
     return out
+
+
+def read_results(path: Path) -> pd.DataFrame:
+    """``results.csv`` as :func:`pandas.read_csv` loads it (the table a sweep returns), ``message`` as text."""
+    import pandas as pd
+
+    df = pd.read_csv(path, low_memory=False)
+    if "message" in df.columns:
+        df["message"] = df["message"].fillna("").astype(str)
+    return df
 
 
 def results_frame(rows: list[dict[str, Any]], columns: list[str] | None = None) -> pd.DataFrame:
