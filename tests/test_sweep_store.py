@@ -312,3 +312,30 @@ def test_a_full_disk_stops_the_sweep_with_one_line_naming_the_file(tmp_path, sma
     again = cli("sweep", str(sweep), "--out", str(out), "--workers", "2", "--no-report")
     table = pd.read_csv(out / "results.csv")
     assert again.returncode == 0 and len(table) == 96 and set(table["status"]) == {"ok"}, again.stderr
+
+
+@pytest.mark.slow
+def test_a_resume_with_nothing_left_holds_about_a_kilobyte_a_run(tmp_path, monkeypatch):
+    """Issue 27: resuming a finished sweep held ~15 KB a run (every expanded scenario, then every row as a dict).
+    Now a finished run is kept without its scenario and the table is written in chunks (64 rows here, so that
+    the chunk does not hide the slope): the traced peak of a resume is under 6 KB a run (21 KB before)."""
+    import tracemalloc
+
+    import blfrun.sweep.store as store_module
+
+    # raising=False: the tree before had no TABLE_CHUNK, and the test must measure (and fail) there too
+    monkeypatch.setattr(store_module, "TABLE_CHUNK", 64, raising=False)
+    n, out = 400, tmp_path / "out"
+    path = write_sweep(tmp_path, f"[random]\nn = {n}\nseed = 1\ncontroller.sigma = {{ low = 1e-4, high = 0.1 }}\n",
+                       header=HEADER.replace("duration = 1.0", "duration = 0.2"))  # fmt: skip
+    run_sweep(path, out, "local", workers=2, report=False, progress=False)
+    run_sweep(path, out, "serial", report=False, progress=False)  # (what a resume imports, loaded once)
+    tracemalloc.start()
+    try:
+        res = run_sweep(path, out, "serial", report=False, progress=False)
+        base, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert res.skipped == n and res.outcome.executed == 0 and len(res.table) == n
+    print(f"traced peak of the resume: {peak / n:.0f} B a run")
+    assert peak / n < 6000, f"{peak / n:.0f} B a run"  # 21,082 B before, 3,514 B after (traced)

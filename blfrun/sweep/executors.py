@@ -14,7 +14,9 @@ Executors:
   ``error``; the sweep goes on.
 * ``dask`` — Dask distributed through its own :class:`distributed.Client`: an existing scheduler at
   ``address``, or a :class:`distributed.LocalCluster` (one thread per worker process). Dask is an optional
-  extra (``pip install 'blfrun[dask]'``), imported only here and only when asked for.
+  extra (``pip install 'blfrun[dask]'``), imported only here and only when asked for. A scheduler that is lost,
+  or that has no worker for ``$BLFRUN_DASK_WORKER_TIMEOUT`` seconds, is :class:`ExecutorLost`: the sweep stops
+  (finished runs kept), it does not wait forever nor turn the loss into error rows.
 * ``serial`` — in this process (for debugging and tests).
 
 Only a bounded number of tasks is in flight at once, so memory stays flat in the number of runs. Ctrl-C

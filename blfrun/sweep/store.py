@@ -12,7 +12,8 @@ Layout of a sweep folder::
                                 per sample with the run's ``key``, when the sweep keeps them (one columnar file
                                 per unit of work; without pyarrow, and in stores written before, one
                                 series/<key>.npz per run — both are read)
-    results.csv, results.parquet  one row per run of the plan (written at the end, and on Ctrl-C)
+    results.csv, results.parquet  one row per run of the plan that has a record (written on every way out of
+                                the sweep, streamed: never whole in memory)
 
 The key of a run is a hash of its resolved scenario's content hash, of the ``[checks]`` keys that measure
 (:func:`checks_digests`; the expectations are re-applied to a stored record instead, :func:`rejudge`) and the
