@@ -48,7 +48,6 @@ __all__ = [
 ]
 
 
-
 def _norm(v: np.ndarray) -> float:
     return float(np.linalg.norm(v))
 
@@ -202,17 +201,13 @@ class SinusoidForce(Force):
     omega: AxisValues = Field(1.0, description="Angular frequency ω in rad/s, per task axis.")
     phase: AxisValues = Field(0.0, description="Phase φ in rad at t = 0 s, per task axis.")
     offset: AxisValues = Field(0.0, description="Constant offset in N, per task axis (also windowed).")
-    start: float | None = Field(
-        None, description="Time in s at which the force switches on; None = always on."
-    )
+    start: float | None = Field(None, description="Time in s at which the force switches on; None = always on.")
     stop: float | None = Field(None, description="Time in s at which the force switches off; None = never.")
 
     @model_validator(mode="after")
     def _check_window(self) -> SinusoidForce:
         if self.start is not None and self.stop is not None and not self.stop > self.start:
-            raise ValueError(
-                f"sinusoid.stop ({self.stop}) must be greater than sinusoid.start ({self.start})"
-            )
+            raise ValueError(f"sinusoid.stop ({self.stop}) must be greater than sinusoid.start ({self.start})")
         return self
 
     def _arrays(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -274,11 +269,8 @@ class SumForce(Force):
     )
 
     def build(self, n: int, base_dir: Path | None = None) -> Signal:
-        """Concatenation of the terms' channels (``Signal.__add__``); see :meth:`Force.build`."""
-        total = Signal(n)
-        for term in self.terms:
-            total = total + term.build(n, base_dir)
-        return total
+        """The terms' channels, concatenated once (:meth:`Signal.total`); see :meth:`Force.build`."""
+        return Signal.total(n, (term.build(n, base_dir) for term in self.terms))
 
     def bound(self, n: int, base_dir: Path | None = None) -> float:
         """Triangle inequality: the sum of the terms' bounds; see :meth:`Force.bound`."""
@@ -293,9 +285,7 @@ class CsvForce(Force):
     """
 
     kind: Literal["csv"] = Field("csv", description="Force type: samples from a CSV file.")
-    path: str = Field(
-        description="CSV file; a relative path is resolved against the folder of the scenario file."
-    )
+    path: str = Field(description="CSV file; a relative path is resolved against the folder of the scenario file.")
     time_column: str = Field("t", description="Name of the time column (values in s).")
     columns: list[str] | None = Field(
         None, description="Names of the force columns (values in N), one per task axis; default f_e_1..f_e_n."
@@ -345,9 +335,7 @@ class CsvForce(Force):
             idx = []
             for name in [self.time_column, *names]:
                 if name not in header:
-                    raise ValueError(
-                        f"force CSV file {path}: no column {name!r} (columns: {', '.join(header)})"
-                    )
+                    raise ValueError(f"force CSV file {path}: no column {name!r} (columns: {', '.join(header)})")
                 idx.append(header.index(name))
             rows: list[list[float]] = []
             lines: list[int] = []

@@ -15,6 +15,7 @@ from __future__ import annotations
 import functools
 import math
 from bisect import bisect_right
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +24,9 @@ __all__ = ["Channel", "Signal", "ScalarSignal", "MAX_DEGREE"]
 
 MAX_DEGREE = 5  # quintic pieces (minimum-jerk) are the highest order needed
 COMPILED_MIN_TIMES = 32  # from this many times on, Signal.evaluate calls the compiled evaluator
+# from this many channels on (a long `sum` force), every evaluation is compiled: a Python loop over the channels
+# costs ~10 µs each; fewer channels keep the numpy path, so the results of small sums are unchanged bit for bit
+COMPILED_MIN_CHANNELS = 32
 
 
 @dataclass(frozen=True)
@@ -100,9 +104,26 @@ class Signal:
             raise ValueError("all channels of a signal must have the same number of axes")
 
     def __add__(self, other: Signal) -> Signal:
-        if other.n != self.n:
-            raise ValueError("cannot add signals over different numbers of axes")
-        return Signal(self.n, self.channels + other.channels)
+        return Signal.total(self.n, (self, other))
+
+    @staticmethod
+    def total(n: int, signals: Iterable[Signal]) -> Signal:
+        """The sum of ``signals`` over ``n`` axes, built once.
+
+        Linear in the number of channels; adding the terms one at a time (``a + b + …``) copies and checks
+        every channel at each step, which is quadratic in the number of terms.
+
+        Raises
+        ------
+        ValueError
+            If a signal has another number of axes.
+        """
+        channels: list[Channel] = []
+        for s in signals:
+            if s.n != n:
+                raise ValueError("cannot add signals over different numbers of axes")
+            channels.extend(s.channels)
+        return Signal(n, tuple(channels))
 
     def shifted(self, offset: np.ndarray) -> Signal:
         """The signal plus a constant vector (used to move the task origin)."""
@@ -113,12 +134,13 @@ class Signal:
     def evaluate(self, t: np.ndarray | float) -> np.ndarray:
         """Value, first and second derivative at ``t``: shape (3, *t.shape, n).
 
-        Many times over 2 or 3 axes are evaluated by the compiled evaluator of the kernels
-        (:func:`blfrun.packed_signals.signal_batch`, Horner's scheme; the same values to rounding), a few
-        here in numpy.
+        Many times, or a signal of many channels, over 2 or 3 axes are evaluated by the compiled evaluator of
+        the kernels (:func:`blfrun.packed_signals.signal_batch`, Horner's scheme; the same values to rounding),
+        a few times of a few channels here in numpy.
         """
         t = np.asarray(t, dtype=float)
-        if t.size >= COMPILED_MIN_TIMES and 2 <= self.n <= 3 and self.channels:
+        many = t.size >= COMPILED_MIN_TIMES or len(self.channels) >= COMPILED_MIN_CHANNELS
+        if many and 2 <= self.n <= 3 and self.channels:
             from blfrun.packed_signals import signal_batch
 
             out = np.empty((3, t.size, self.n))
@@ -167,10 +189,14 @@ class Signal:
             sin.append(c.sin)
         if not self.channels:
             D = MAX_DEGREE + 1
-            return (np.zeros(1, np.int64), np.zeros(0), np.zeros(0), np.zeros((0, self.n, D)),
-                    np.zeros((0, self.n, 3)))
-        return (np.asarray(ptr, np.int64), np.concatenate(edges), np.concatenate(origin),
-                np.concatenate(poly), np.concatenate(sin))
+            return (np.zeros(1, np.int64), np.zeros(0), np.zeros(0), np.zeros((0, self.n, D)), np.zeros((0, self.n, 3)))
+        return (
+            np.asarray(ptr, np.int64),
+            np.concatenate(edges),
+            np.concatenate(origin),
+            np.concatenate(poly),
+            np.concatenate(sin),
+        )
 
 
 class ScalarSignal:
@@ -183,6 +209,10 @@ class ScalarSignal:
     def __init__(self, signal: Signal) -> None:
         self.n = signal.n
         self.channels = []
+        # a signal of many channels is evaluated compiled (a Python loop over them would cost ~10 µs each)
+        self._compiled = signal if len(signal.channels) >= COMPILED_MIN_CHANNELS and 2 <= signal.n <= 3 else None
+        if self._compiled is not None:
+            return
         for c in signal.channels:
             pieces = []
             for k in range(len(c.origin)):
@@ -197,6 +227,9 @@ class ScalarSignal:
 
     def evaluate(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Value, first and second derivative at the time ``t``, each (n,)."""
+        if self._compiled is not None:
+            v, d1, d2 = self._compiled.evaluate(np.array([float(t)]))[:, 0]
+            return v, d1, d2
         n = self.n
         v, d1, d2 = [0.0] * n, [0.0] * n, [0.0] * n
         for edges, pieces in self.channels:

@@ -357,23 +357,31 @@ def _particular(force: Signal, k_m: np.ndarray, k_v: np.ndarray, k_k: np.ndarray
     sinusoid A/|H| sin(ωτ + φ − arg H), H = k_k − k_m ω² + i k_v ω. Exact for any ω: a fast sinusoid only
     shrinks (as 1/(k_m ω²)), it costs nothing more.
     """
-    channels = []
-    for c in force.channels:
-        p = c.poly  # (P, n, D + 1)
-        q = np.zeros_like(p)
-        D = p.shape[2] - 1
-        for d in range(D, -1, -1):
-            acc = p[:, :, d].copy()
-            if d + 1 <= D:
-                acc -= k_v * (d + 1) * q[:, :, d + 1]
-            if d + 2 <= D:
-                acc -= k_m * (d + 2) * (d + 1) * q[:, :, d + 2]
-            q[:, :, d] = acc / k_k
-        A, w, ph = c.sin[..., 0], c.sin[..., 1], c.sin[..., 2]
-        H = k_k - k_m * w * w + 1j * k_v * w
-        sin = np.stack([A / np.abs(H), w, ph - np.angle(H)], axis=-1)
-        channels.append(Channel(c.edges, c.origin, q, np.where(A[..., None] != 0, sin, 0.0)))
-    return Signal(force.n, tuple(channels))
+    if not force.channels:
+        return Signal(force.n)
+    # every piece of every channel at once (a `sum` force has one channel a term), split into channels after
+    p = np.concatenate([c.poly for c in force.channels])  # (pieces, n, D + 1)
+    q = np.zeros_like(p)
+    D = p.shape[2] - 1
+    for d in range(D, -1, -1):
+        acc = p[:, :, d].copy()
+        if d + 1 <= D:
+            acc -= k_v * (d + 1) * q[:, :, d + 1]
+        if d + 2 <= D:
+            acc -= k_m * (d + 2) * (d + 1) * q[:, :, d + 2]
+        q[:, :, d] = acc / k_k
+    sn = np.concatenate([c.sin for c in force.channels])
+    A, w, ph = sn[..., 0], sn[..., 1], sn[..., 2]
+    H = k_k - k_m * w * w + 1j * k_v * w
+    sin = np.where(A[..., None] != 0, np.stack([A / np.abs(H), w, ph - np.angle(H)], axis=-1), 0.0)
+    cuts = np.cumsum([len(c.origin) for c in force.channels])[:-1]
+    return Signal(
+        force.n,
+        tuple(
+            Channel(c.edges, c.origin, qc, sc)
+            for c, qc, sc in zip(force.channels, np.split(q, cuts), np.split(sin, cuts), strict=True)
+        ),
+    )
 
 
 def _homogeneous(h: np.ndarray, k_m: np.ndarray, k_v: np.ndarray, k_k: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -21,6 +21,7 @@ from blfrun.forces import (
     StepForce,
     SumForce,
 )
+from blfrun.signals import ScalarSignal
 
 ADAPTER = TypeAdapter(ForceConfig)
 
@@ -32,9 +33,7 @@ def paper_47(t: np.ndarray, a=(1.0, 2.0)) -> np.ndarray:
     return np.where(
         (t >= 10) & (t < 11),
         a * (1 - np.cos(np.pi * t)),
-        np.where(
-            (t >= 11) & (t < 20), 2 * a, np.where((t >= 20) & (t < 21), a * (1 + np.cos(np.pi * t)), 0.0)
-        ),
+        np.where((t >= 11) & (t < 20), 2 * a, np.where((t >= 20) & (t < 21), a * (1 + np.cos(np.pi * t)), 0.0)),
     )
 
 
@@ -126,8 +125,7 @@ def test_sinusoid_window():
     on = ((t >= 1.0) & (t < 4.0))[:, None]
     ref = np.where(
         on,
-        np.array([0.2, -0.1])
-        + np.array([1.0, 0.5]) * np.sin(np.array([2.0, 3.0]) * t[:, None] + [0.1, -0.2]),
+        np.array([0.2, -0.1]) + np.array([1.0, 0.5]) * np.sin(np.array([2.0, 3.0]) * t[:, None] + [0.1, -0.2]),
         0,
     )
     np.testing.assert_allclose(cfg.build(2).value(t), ref, rtol=0, atol=1e-14)
@@ -197,9 +195,7 @@ def test_csv_matches_numpy_interp(tmp_path):
 def test_csv_custom_columns_absolute_path_and_single_row(tmp_path):
     p = write_csv(tmp_path / "g.csv", "time,fx,fy,fz\n1.0,1,2,3\n")
     cfg = CsvForce(path=str(p), time_column="time", columns=["fz", "fx", "fy"])
-    np.testing.assert_array_equal(
-        cfg.build(3, Path("/nonexistent")).value(np.array([0.0, 5.0])), [[3, 1, 2]] * 2
-    )
+    np.testing.assert_array_equal(cfg.build(3, Path("/nonexistent")).value(np.array([0.0, 5.0])), [[3, 1, 2]] * 2)
 
 
 @pytest.mark.parametrize(
@@ -321,3 +317,52 @@ def test_public_api_documented():
             assert obj.__doc__ and obj.build.__doc__ and obj.bound.__doc__, name
             for field, info in obj.model_fields.items():
                 assert info.description, f"{name}.{field} has no description"
+
+
+# --- scale ---------------------------------------------------------------------------------------------
+
+
+def _python_calls(fn) -> int:
+    """How many Python function calls (generator resumptions included) ``fn()`` makes: an operation count."""
+    import sys
+
+    count = 0
+
+    def prof(frame, event, arg):
+        nonlocal count
+        count += event == "call"
+
+    sys.setprofile(prof)
+    try:
+        fn()
+    finally:
+        sys.setprofile(None)
+    return count
+
+
+def test_a_sum_is_built_in_time_linear_in_its_terms():
+    # was quadratic: each `+` copied and re-checked every channel so far (20,000 terms took 92 s to validate)
+    def cost(m: int) -> int:
+        f = SumForce(terms=[ConstantForce(amplitude=[0.1 * k, 0.0]) for k in range(m)])
+        return _python_calls(lambda: f.build(2))
+
+    small, large = cost(300), cost(1200)
+    assert large < 5 * small, (small, large)  # linear: ≈ 4×; the old build took ≈ 12× here
+
+
+def test_a_long_sum_is_evaluated_compiled_to_rounding_and_a_short_one_as_before():
+    rng = np.random.default_rng(3)
+    terms = [SinusoidForce(amplitude=[float(a), float(b)], omega=float(w), phase=float(p))
+             for a, b, w, p in rng.random((40, 4)) * [1.0, 1.0, 10.0, 3.0]]  # fmt: skip
+    t = np.array([0.0, 0.3, 1.7, 2.5, 9.0])
+    for m in (3, 40):  # 3 channels: the numpy path, bit for bit; 40: the compiled evaluator of the kernels
+        sig = SumForce(terms=terms[:m]).build(2)
+        assert len(sig.channels) == m
+        parts = sum(c.evaluate(t) for c in sig.channels)
+        got = sig.evaluate(t)
+        scalar = np.stack([np.stack(ScalarSignal(sig).evaluate(float(x))) for x in t], axis=1)
+        if m == 3:
+            assert np.array_equal(got, parts) and np.array_equal(sig.value(t), parts[0])
+        scale = np.max(np.abs(parts), axis=1, keepdims=True)
+        assert np.max(np.abs(got - parts) / scale) <= 1e-12
+        assert np.max(np.abs(scalar - parts) / scale) <= 1e-12

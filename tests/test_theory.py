@@ -335,3 +335,23 @@ print(all(sum(f.stats.cache_hits.values()) >= 1 and not f.stats.cache_misses for
 """
     q = subprocess.run([sys.executable, "-c", use], env=env, capture_output=True, text=True, timeout=300)
     assert q.stdout.split() == ["True", "False"], q.stderr  # loaded, not compiled; warm: nothing started
+
+
+def test_the_particular_solution_of_a_sum_is_that_of_its_terms_bit_for_bit():
+    # _particular solves every piece of every channel at once (a long sum has a channel a term)
+    from blfrun.forces import PulseForce, SinusoidForce, StepForce, SumForce
+    from blfrun.theory import _particular
+
+    terms = [
+        PulseForce(),
+        StepForce(time=2.0, amplitude=[0.5, -1.0], duration=3.0),
+        SinusoidForce(amplitude=[0.3, 0.1], omega=4.0, phase=0.5, offset=[0.1, 0.0], start=1.0, stop=6.0),
+    ]
+    k_m, k_v, k_k = np.array([20.0, 15.0]), np.array([20.0, 25.0]), np.array([100.0, 80.0])
+    whole = _particular(SumForce(terms=terms).build(2), k_m, k_v, k_k).channels
+    alone = [c for f in terms for c in _particular(f.build(2), k_m, k_v, k_k).channels]
+    assert len(whole) == len(alone) == 3
+    for a, b in zip(whole, alone, strict=True):
+        for name in ("edges", "origin", "poly", "sin"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert _particular(SumForce().build(2), k_m, k_v, k_k).channels == ()
