@@ -551,20 +551,29 @@ def _plain_labels(labels: list) -> bool:
             and all(type(c) is str and c and "\r" not in c for c in labels))  # fmt: skip
 
 
+CSV_BLOCK_ROWS = 1024  # rows turned into text at a time: a str per cell costs ~80 B, its CSV text ~20 B
+
+
 def _matrix_csv_bytes(labels: list[str], columns: list[np.ndarray], rows: int) -> bytes:
-    """The CSV of float64 ``columns`` under plain ``labels`` as ``DataFrame.to_csv(index=False)`` writes it."""
-    cols = []
-    for a in columns:
-        text = list(map(float.__repr__, a.tolist()))
-        nan = np.isnan(a)
-        if nan.any():
-            for i in np.flatnonzero(nan).tolist():
-                text[i] = ""
-        cols.append(text)
+    """The CSV of float64 ``columns`` under plain ``labels`` as ``DataFrame.to_csv(index=False)`` writes it.
+
+    Made a block of rows at a time, so that the transient memory is the file's bytes plus one block's cells
+    (all the cells at once cost ~12 KB a row of ~70 columns: 3 GB for 200,000 waypoints' steps).
+    """
     eol = os.linesep
-    header = ",".join(_csv_field(c) for c in labels)
-    body = eol.join(map(",".join, zip(*cols, strict=True)))
-    return (header + eol + (body + eol if rows else "")).encode()
+    out = bytearray((",".join(_csv_field(c) for c in labels) + eol).encode())
+    for r0 in range(0, rows, CSV_BLOCK_ROWS):
+        cols = []
+        for a in columns:
+            block = a[r0 : r0 + CSV_BLOCK_ROWS]
+            text = list(map(float.__repr__, block.tolist()))
+            nan = np.isnan(block)
+            if nan.any():
+                for i in np.flatnonzero(nan).tolist():
+                    text[i] = ""
+            cols.append(text)
+        out += (eol.join(map(",".join, zip(*cols, strict=True))) + eol).encode()
+    return bytes(out)
 
 
 def _series_files(run: Run, series_format: str) -> list[bytes]:

@@ -158,3 +158,23 @@ def test_a_copy_of_a_run_or_a_view_assigned_a_frame_leaves_the_original_alone():
     assert view.t_end == t_end and view.signal("V_2").shape == (len(run.data) + n_steps,)
     given = run.data.iloc[:5]
     assert RunView(run.scenario, run.status, run.message, run.event, given, run.steps, run.series).data is given
+
+
+def test_a_long_series_is_written_in_blocks_as_pandas_writes_it_in_bounded_memory():
+    # the cells of every row at once cost ~12 KB a step row: 200,000 waypoints (a step each) took 3.1 GB
+    import tracemalloc
+
+    from blfrun import run as run_module
+
+    rows = int(2.5 * getattr(run_module, "CSV_BLOCK_ROWS", 1024))  # rows over several blocks
+    a = np.random.default_rng(5).standard_normal((rows, 70))
+    a[::97, 3] = np.nan
+    df = pd.DataFrame(a, columns=[f"c{i}" for i in range(70)])
+    tracemalloc.start()
+    try:
+        got = _csv_bytes(df)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert got == df.to_csv(index=False).encode()
+    assert peak < 3.5 * len(got), peak / len(got)  # the file's bytes twice and one block of cells (was 6.9×)
