@@ -26,12 +26,23 @@ from typing import Annotated, Any, Literal, Union
 import numpy as np
 from pydantic import Field, GetCoreSchemaHandler, model_validator
 
-from blfrun.config import MAX_MAGNITUDE, AxisValues, Section, check_number, input_file_errors, read_input_text
+from blfrun.config import (
+    MAX_MAGNITUDE,
+    AxisValues,
+    FieldValueError,
+    Section,
+    check_number,
+    input_file_errors,
+    read_input_text,
+)
 from blfrun.config import finite_per_axis as _axis
 from blfrun.signals import Channel, Signal
 
 MAX_CSV_ROWS = 200_000  # force samples (one signal piece each): 200 s at 1 kHz
 MAX_CSV_BYTES = 32 * 2**20
+# Terms of a `sum` (nested sums' included): each is a channel of the force signal, evaluated at every step of the
+# integration and every point of the a-priori searches (≈ 3.4 ms a term for a 5 s run, measured; docs/bad-input.md)
+MAX_SUM_TERMS = 10_000
 
 __all__ = [
     "Force",
@@ -43,6 +54,7 @@ __all__ = [
     "CsvForce",
     "NoForce",
     "ForceConfig",
+    "MAX_SUM_TERMS",
     "force_union",
     "DEFAULT_FORCE",
 ]
@@ -257,6 +269,18 @@ class AnyForce:
         return handler.generate_schema(force_union())
 
 
+def _leaf_terms(data: Any) -> int:
+    """The terms of a sum (given as a table or a model), nested sums' counted by their own terms."""
+    terms = data.get("terms") if isinstance(data, dict) else getattr(data, "terms", None)
+    if not isinstance(terms, list):
+        return 0
+    count = 0
+    for t in terms:
+        kind = t.get("kind") if isinstance(t, dict) else getattr(t, "kind", None)
+        count += _leaf_terms(t) if kind == "sum" else 1
+    return count
+
+
 class SumForce(Force):
     """Sum of other force profiles (any kinds, including nested sums); no terms = zero force."""
 
@@ -267,6 +291,17 @@ class SumForce(Force):
         default_factory=list,
         description="Force profiles (each with its own kind) whose values are added, in N.",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _bounded_terms(cls, data: Any) -> Any:
+        """The resource limit, before any term is validated: at most :data:`MAX_SUM_TERMS` terms in all."""
+        count = _leaf_terms(data)
+        if count > MAX_SUM_TERMS:
+            raise FieldValueError("terms", f"{count:,} terms (nested sums' included), more than the "
+                                  f"{MAX_SUM_TERMS:,} accepted: each is evaluated at every integration step; "
+                                  "merge terms or give the force as samples (kind = \"csv\")")  # fmt: skip
+        return data
 
     def build(self, n: int, base_dir: Path | None = None) -> Signal:
         """The terms' channels, concatenated once (:meth:`Signal.total`); see :meth:`Force.build`."""

@@ -17,13 +17,13 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Literal, Union
+from typing import Annotated, Any, Literal, Union
 
 import numpy as np
 from numpy.polynomial import polynomial as npoly
 from pydantic import Field, field_validator, model_validator
 
-from blfrun.config import AxisValues, Section
+from blfrun.config import AxisValues, FieldValueError, Section
 from blfrun.config import finite_per_axis as _axis
 from blfrun.signals import MAX_DEGREE, Channel, Signal
 
@@ -35,10 +35,14 @@ __all__ = [
     "MinJerkTrajectory",
     "WaypointsTrajectory",
     "TrajectoryConfig",
+    "MAX_WAYPOINTS",
     "DEFAULT_TRAJECTORY",
 ]
 
 _EPS = float(np.finfo(float).eps)
+# Waypoints of a trajectory: each is a spline piece and a stop of the integration (a step and a row of steps.csv at
+# least); ≈ 2 ms a waypoint to validate and run, measured (docs/bad-input.md, "Costs at the limits")
+MAX_WAYPOINTS = 50_000
 _N_SAMPLES = 20001  # dense grid used by ``bound`` on top of the analytic extrema
 
 
@@ -298,6 +302,18 @@ class WaypointsTrajectory(Trajectory):
         min_length=2,
         description="Waypoint positions in m, one per time; each a per-axis list (or scalar for all axes).",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _bounded(cls, data: Any) -> Any:
+        """The resource limit, before the waypoints are validated one by one: at most :data:`MAX_WAYPOINTS`."""
+        for field in ("times", "points"):
+            value = data.get(field) if isinstance(data, dict) else None
+            if isinstance(value, list) and len(value) > MAX_WAYPOINTS:
+                raise FieldValueError(field, f"{len(value):,} waypoints, more than the {MAX_WAYPOINTS:,} accepted: "
+                                      "each is a spline piece and a stop of the integration; thin them out or "
+                                      "resample the path")  # fmt: skip
+        return data
 
     @model_validator(mode="after")
     def _check_shapes(self) -> WaypointsTrajectory:

@@ -180,6 +180,18 @@ CATALOGUE = [
         ("force: force CSV file", "rows.csv: more than 200,000 data rows; resample it"),
         {"rows.csv": "t,f_e_1,f_e_2\n" + "".join(f"{i},0,0\n" for i in range(200_001))},
     ),
+    Row(  # was accepted: 200,000 waypoints took 3.1 GB and 141 s, and the cost grew with every waypoint
+        "too-many-waypoints",
+        "[trajectory]\nkind = \"waypoints\"\ntimes = [" + ", ".join(map(str, range(50_001))) + "]\npoints = ["
+        + ", ".join(["0.0"] * 50_001) + "]\n",
+        ("trajectory.times: 50,001 waypoints, more than the 50,000 accepted", "thin them out"),
+    ),
+    Row(  # was accepted: a sum's cost was quadratic in its terms (20,000 terms: 92 s to validate, 235 s to run 5 s)
+        "too-many-sum-terms",
+        "[force]\nkind = \"sum\"\nterms = [" + ", ".join(['{kind = "constant", amplitude = 0.0}'] * 9_000)
+        + ', {kind = "sum", terms = [' + ", ".join(['{kind = "step"}'] * 1_001) + "]}]\n",
+        ("force.terms: 10,001 terms (nested sums' included), more than the 10,000 accepted",),
+    ),
     Row(  # was accepted by validate, then simulate's "LinAlgError: Singular matrix"
         "sample-rate-below-horizon",
         "[departures]\nsample_rate = 1e-10\n",

@@ -320,3 +320,65 @@ def test_a_malformed_command_line_axis_says_how_to_write_it(arg):
 
     with pytest.raises(ValueError, match="write --grid PATH=V1,V2"):
         sweep_from_args(PAPER, [arg])
+
+
+@pytest.mark.slow
+def test_a_sweep_beyond_the_memory_budget_is_refused_with_one_line_before_anything_is_drawn(tmp_path):
+    """``random n = 10M`` under ``max_runs = 10M`` passed 5.5 GB drawing and expanding, then exit 3 (SystemError)."""
+    import resource
+    import subprocess
+    import sys
+
+    def cap_memory() -> None:  # without the estimate the child fails for want of memory, not the machine
+        resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))
+
+    cases = [
+        ("[random]\nn = 10000000\ncontroller.theta_hat_0 = { low = [-2.0, -2.0], high = [6.0, 6.0] }\n", "random.n",
+         ["validate", "sweep"]),
+        ('[grid]\ncontroller.sigma = [0.0, 0.01]\n"initial.x[0]" = { linspace = [-0.1, 0.1, 5000000] }\n',
+         "grid.initial.x[0]", ["validate"]),
+    ]  # fmt: skip
+    for k, (body, key, commands) in enumerate(cases):
+        p = write_sweep(tmp_path, body, name=f"big{k}", top="max_runs = 10000000")
+        for command in commands:
+            cmd = [command, str(p)] + (["--out", str(tmp_path / "out"), "--no-report"] if command == "sweep" else [])
+            r = subprocess.run([sys.executable, "-m", "blfrun.cli", *cmd], capture_output=True, text=True,
+                               timeout=120, preexec_fn=cap_memory)  # fmt: skip
+            lines = r.stderr.strip().splitlines()
+            assert r.returncode == 2 and len(lines) == 1, r.stderr[-2000:]
+            assert lines[0].startswith(f"error: {p}: {key}: the sweep reaches 10,000,000 runs at this axis, ≈ ")
+            assert "GiB of memory" in lines[0] and "split the sweep" in lines[0], lines[0]
+        assert not (tmp_path / "out").exists()
+
+
+def test_the_expansion_streams_and_any_point_is_computed_directly(tmp_path):
+    from blfrun.sweep import spec
+
+    sw = load_sweep(write_sweep(tmp_path, """
+[grid]
+controller.sigma = [0.0, 0.01, 0.02]
+[[zip]]
+trajectory.radius = [0.10, 0.12]
+trajectory.omega = [0.6, 0.5]
+[random]
+n = 4
+controller.lambda = { low = 0.5, high = 2.0 }
+"""))  # fmt: skip
+    points = list(sw.points())
+    assert len(points) == len(sw) == 24
+    assert [sw.point(i) for i in range(24)] == points
+    runs = sw.iter_runs()
+    assert not isinstance(runs, list)
+    first = next(runs)
+    assert first.index == 0 and first.values == points[0] and first.label == sw.label(points[0])
+    assert [r.scenario.resolved_dict() for r in [first, *runs]] == [r.scenario.resolved_dict() for r in sw.expand()]
+    with pytest.raises(IndexError):
+        sw.point(24)
+    # at the budget: a sweep is taken up to it, refused one run beyond it (the estimate is linear in the runs)
+    fit = spec.MEMORY_BUDGET // spec.BYTES_PER_RUN
+    body = "[random]\nn = {n}\ncontroller.sigma = {{ low = 0.0, high = 0.1 }}\n"
+    with pytest.raises(ScenarioError, match="GiB of memory"):
+        load_sweep(write_sweep(tmp_path, body.format(n=fit + 1), name="over", top="max_runs = 10000000"))
+    big = load_sweep(write_sweep(tmp_path, f"[grid]\ncontroller.sigma = {{ linspace = [0.0, 0.1, {fit}] }}\n",
+                                 name="fit", top="max_runs = 10000000"))  # fmt: skip
+    assert len(big) == fit and next(big.iter_runs()).index == 0  # the first run without expanding the others

@@ -41,8 +41,10 @@ import copy
 import dataclasses
 import itertools
 import math
+import os
 import tomllib
 import zlib
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -85,6 +87,12 @@ MAX_RUNS = 100_000  # default of SweepFile.max_runs
 # Hard ceiling of max_runs: an axis is expanded into a list (≈ 32 bytes a value) and every run into a row, so a
 # larger max_runs (1e12) would only move the MemoryError from the guard into the expansion.
 MAX_RUNS_CEILING = 10_000_000
+# The resource estimate of a sweep, checked before any axis is drawn or any run expanded: the memory the command
+# holds per run (its validated scenario, key, task, manifest entry and row), measured as the growth of the peak
+# RSS of `blfrun sweep --executor serial` from 1,000 to 4,000 runs (docs/bad-input.md, "Costs at the limits"),
+# against the budget the docs state for any one command (≈ 2 GiB, as a run's output samples).
+BYTES_PER_RUN = 22_000
+MEMORY_BUDGET = int(float(os.environ.get("BLFRUN_MAX_SWEEP_BYTES", 2 * 2**30)))
 
 # Keys of an axis table (anything else makes a table a nested path instead).
 _VALUE_KEYS = {"values", "linspace", "geomspace", "low", "high", "choice"}
@@ -233,12 +241,29 @@ def _axis_name(path: str, name: Any, multiply: bool, where: str, src: Path | Non
     return name
 
 
-def _random_axes(block: dict, src: Path | None, max_runs: int) -> tuple[list[Axis], int]:
+def _check_size(total: int, max_runs: int, src: Path | None, where: str) -> None:
+    """Refuse a sweep of more than ``max_runs`` runs, or one whose runs would not fit in the memory budget (the
+    estimate :data:`BYTES_PER_RUN` a run), naming the axis that takes it there; before anything is expanded."""
+    if total > max_runs:
+        raise ScenarioError(src, where, f"the sweep reaches {total:,} runs at this axis, more than "
+                            f"max_runs = {max_runs:,}")  # fmt: skip
+    if total * BYTES_PER_RUN > MEMORY_BUDGET:
+        raise ScenarioError(src, where, f"the sweep reaches {total:,} runs at this axis, ≈ "
+                            f"{total * BYTES_PER_RUN / 2**30:.3g} GiB of memory (≈ {BYTES_PER_RUN / 1e3:.0f} KB a "
+                            f"run), more than the {MEMORY_BUDGET / 2**30:.3g} GiB accepted "
+                            f"({MEMORY_BUDGET // BYTES_PER_RUN:,} runs; BLFRUN_MAX_SWEEP_BYTES): split the sweep "
+                            "into several")  # fmt: skip
+
+
+def _random_axes(block: dict, src: Path | None, max_runs: int, prior: int = 1) -> tuple[list[Axis], int]:
+    """The axes of the random block and its ``n``; ``prior`` is the product of the factors before it (the sweep's
+    size is checked before anything is drawn)."""
     block = dict(block)
     n, seed = block.pop("n", None), block.pop("seed", 0)
     if not isinstance(n, int) or isinstance(n, bool) or n < 1:
         raise ScenarioError(src, "random.n", f"the number of samples must be a positive integer, got {n!r}")
     _check_count(n, max_runs, src, "random.n")
+    _check_size(prior * n, max_runs, src, "random.n")
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise ScenarioError(src, "random.seed", f"the seed must be a non-negative integer, got {seed!r}")
     axes = []
@@ -332,10 +357,24 @@ class Sweep:
     def __len__(self) -> int:
         return math.prod(len(f[0].values) for f in self.factors) if self.factors else 1
 
-    def points(self) -> list[dict[str, Any]]:
-        """Axis name → value for every run, in run order (first grid axis slowest)."""
+    def points(self) -> Iterator[dict[str, Any]]:
+        """Axis name → value for every run, in run order (first grid axis slowest), one at a time."""
         combos = itertools.product(*[range(len(f[0].values)) for f in self.factors])
-        return [{a.name: a.values[i] for f, i in zip(self.factors, combo, strict=True) for a in f} for combo in combos]
+        return ({a.name: a.values[i] for f, i in zip(self.factors, combo, strict=True) for a in f} for combo in combos)
+
+    def point(self, index: int) -> dict[str, Any]:
+        """Axis name → value of run ``index`` (the ``index``-th item of :meth:`points`, computed directly)."""
+        if not 0 <= index < len(self):
+            raise IndexError(f"run {index} of a sweep of {len(self)} runs")
+        out: dict[str, Any] = {}
+        for f in reversed(self.factors):  # the last factor varies fastest
+            index, i = divmod(index, len(f[0].values))
+            out.update({a.name: a.values[i] for a in f})
+        return {a.name: out[a.name] for a in self.axes}
+
+    def label(self, point: dict[str, Any]) -> str:
+        """The run's label: ``barrier=constant, sigma=0.01``."""
+        return ", ".join(f"{_short(a, self.axes)}={_fmt(point[a.name])}" for a in self.axes)
 
     def scenario_dict(self, point: dict[str, Any]) -> dict[str, Any]:
         """The raw scenario dict of one point (the base with the axes applied)."""
@@ -354,18 +393,18 @@ class Sweep:
         except KeyError:
             return get_path(self.base_resolved, path)
 
-    def expand(self) -> list[RunSpec]:
-        """Every run with its scenario validated by the scenario models (not yet by the build-time checks).
+    def iter_runs(self) -> Iterator[RunSpec]:
+        """Every run, one at a time, with its scenario validated by the scenario models (not yet by the
+        build-time checks): what :meth:`expand` lists, in flat memory.
 
         Raises
         ------
         ScenarioError
-            Naming the sweep file, the run and the key at fault.
+            Naming the sweep file, the run and the key at fault (when that run is reached).
         """
-        out: list[RunSpec] = []
         width = len(str(max(len(self) - 1, 0)))
         for i, point in enumerate(self.points()):
-            label = ", ".join(f"{_short(a, self.axes)}={_fmt(point[a.name])}" for a in self.axes)
+            label = self.label(point)
             try:
                 data = self.scenario_dict(point)
             except ValueError as e:
@@ -376,23 +415,42 @@ class Sweep:
                 s = scenario_from_dict(data, self.base_dir, None)
             except ScenarioError as e:
                 raise ScenarioError(self.source, e.key, f"{_what(i, label)}: {e.message}") from None
-            out.append(RunSpec(i, point, label, s.with_base(self.base_dir, self.source)))
-        return out
+            yield RunSpec(i, point, label, s.with_base(self.base_dir, self.source))
+
+    def expand(self) -> list[RunSpec]:
+        """Every run with its scenario validated by the scenario models (not yet by the build-time checks).
+
+        Raises
+        ------
+        ScenarioError
+            Naming the sweep file, the run and the key at fault.
+        """
+        return list(self.iter_runs())
+
+    def iter_checked(self, runs: Iterable[RunSpec], errors: dict[int, tuple[str | None, str]]) -> Iterator[RunSpec]:
+        """The runs with the build-time errors found (run index → (key, message)) applied per ``on_invalid``.
+
+        Raises
+        ------
+        ScenarioError
+            For the first run in error, when ``on_invalid = "stop"`` — at the call, before any run is yielded.
+        """
+        if errors and self.file.on_invalid == "stop":
+            i = min(errors)
+            key, msg = errors[i]
+            raise ScenarioError(self.source, key, f"{_what(i, self.label(self.point(i)))}: {msg}")
+        return (dataclasses.replace(r, invalid=errors[r.index][1], invalid_key=errors[r.index][0])
+                if r.index in errors else r for r in runs)  # fmt: skip
 
     def apply_build_checks(self, runs: list[RunSpec], errors: dict[int, tuple[str | None, str]]) -> list[RunSpec]:
-        """The runs with the build-time errors found (run index → (key, message)) applied per ``on_invalid``.
+        """:meth:`iter_checked` as a list.
 
         Raises
         ------
         ScenarioError
             For the first run in error, when ``on_invalid = "stop"``.
         """
-        if errors and self.file.on_invalid == "stop":
-            i = min(errors)
-            key, msg = errors[i]
-            raise ScenarioError(self.source, key, f"{_what(i, runs[i].label)}: {msg}")
-        return [dataclasses.replace(r, invalid=errors[r.index][1], invalid_key=errors[r.index][0])
-                if r.index in errors else r for r in runs]  # fmt: skip
+        return list(self.iter_checked(runs, errors))
 
     def runs(self, check: Any = None) -> list[RunSpec]:
         """Expand and fully validate every run (scenario models, then :func:`blfrun.build.build`), here.
@@ -517,16 +575,13 @@ def sweep_from_dict(data: dict[str, Any], base_dir: Path | None = None, source: 
         if len(set(lengths.values())) > 1:
             raise ScenarioError(source, where, f"the axes of a zip group need equal lengths, got {lengths}")
         factors.append(axes)
-    if f.random is not None:
-        axes, n = _random_axes(f.random, source, mx)
-        factors.append(axes)
     total = 1
     for fac in factors:  # the product, factor by factor: refused before any run is expanded
         total *= len(fac[0].values)
-        if total > mx:
-            where = f"grid.{fac[0].path}" if fac[0].block == "grid" else fac[0].block.split()[0]
-            raise ScenarioError(source, where, f"the sweep reaches {total:,} runs at this axis, more than "
-                                f"max_runs = {mx:,}")  # fmt: skip
+        _check_size(total, mx, source, f"grid.{fac[0].path}" if fac[0].block == "grid" else fac[0].block.split()[0])
+    if f.random is not None:
+        axes, n = _random_axes(f.random, source, mx, total)
+        factors.append(axes)
     all_axes = [a for fac in factors for a in fac]
     for what in ("path", "name"):
         seen: set[str] = set()
@@ -577,8 +632,12 @@ def load_sweep(path: str | Path) -> Sweep:
     if deep is not None:
         raise ScenarioError(path, deep, f"lists or tables nested more than {MAX_DEPTH} deep")
     if "base" not in data and set(data) & set(Scenario.model_fields) - {"name", "description"}:
-        raise ScenarioError(path, None, "this is a scenario file, not a sweep file: give its axes on the command "
-                            "line (blfrun sweep SCENARIO --grid PATH=V1,V2 ...) or write a sweep file with `base`")
+        raise ScenarioError(
+            path,
+            None,
+            "this is a scenario file, not a sweep file: give its axes on the command "
+            "line (blfrun sweep SCENARIO --grid PATH=V1,V2 ...) or write a sweep file with `base`",
+        )
     data.setdefault("name", path.stem)
     try:
         return sweep_from_dict(data, path.parent, path)
@@ -692,5 +751,7 @@ def sweep_to_toml(table: dict[str, Any]) -> str:
     """A sweep table as the text of a sweep file (``load_sweep`` of it gives the same sweep)."""
     from blfrun.overrides import dumps_toml
 
-    return "# Generated by `blfrun sweep` from command-line axes; run it again with `blfrun sweep <this file>`\n\n" + \
-        dumps_toml(table)
+    return (
+        "# Generated by `blfrun sweep` from command-line axes; run it again with `blfrun sweep <this file>`\n\n"
+        + dumps_toml(table)
+    )
