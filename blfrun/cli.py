@@ -367,7 +367,8 @@ def validate(
         try:
             if _is_sweep_file(path):
                 sw = _load_sweep(path, overrides)
-                sw.runs()
+                for _ in sw.iter_validated():  # streamed: memory flat in the runs
+                    pass
                 typer.echo(f"{path}: ok (sweep {sw.name}, {len(sw)} runs)")
                 continue
             s = load_scenario(path, overrides)

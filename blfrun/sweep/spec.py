@@ -465,7 +465,18 @@ class Sweep:
                 if r.index in errors else r for r in runs]  # fmt: skip
 
     def runs(self, check: Any = None) -> list[RunSpec]:
-        """Expand and fully validate every run (scenario models, then :func:`blfrun.build.build`), here.
+        """:meth:`iter_validated` as a list.
+
+        Raises
+        ------
+        ScenarioError
+            Naming the sweep file, the run and the key at fault.
+        """
+        return list(self.iter_validated(check))
+
+    def iter_validated(self, check: Any = None) -> Iterator[RunSpec]:
+        """Expand and fully validate every run (scenario models, then :func:`blfrun.build.build`), here, one at a
+        time (``blfrun validate`` of a sweep holds one run, not all).
 
         Parameters
         ----------
@@ -476,12 +487,11 @@ class Sweep:
         Raises
         ------
         ScenarioError
-            Naming the sweep file, the run and the key at fault.
+            Naming the sweep file, the run and the key at fault (the first run in error, as it is reached).
         """
-        runs = self.expand()
-        todo = [r for r in runs if check is None or not check(r.scenario)]
-        found = build_errors([(r.index, r.scenario) for r in todo])
-        return self.apply_build_checks(runs, {i: (k, m) for i, k, m in found})
+        for r in self.iter_expand():
+            found = [] if check is not None and check(r.scenario) else build_errors([(r.index, r.scenario)])
+            yield from self.apply_build_checks((r,), {i: (k, m) for i, k, m in found})
 
 
 def _what(i: int, label: str) -> str:
