@@ -41,7 +41,7 @@ __all__ = [
 
 _EPS = float(np.finfo(float).eps)
 # Waypoints of a trajectory: each is a spline piece and a stop of the integration (a step and a row of steps.csv at
-# least); ≈ 2 ms a waypoint to validate and run, measured (docs/bad-input.md, "Costs at the limits")
+# least); at the limit 28 s CPU to validate, 34 s to simulate 5 s (`python benchmarks/limits.py waypoints`)
 MAX_WAYPOINTS = 50_000
 _N_SAMPLES = 20001  # dense grid used by ``bound`` on top of the analytic extrema
 

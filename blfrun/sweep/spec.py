@@ -89,7 +89,7 @@ MAX_RUNS = 100_000  # default of SweepFile.max_runs
 MAX_RUNS_CEILING = 10_000_000
 # The resource estimate of a sweep, checked before any axis is drawn or any run expanded: the memory the command
 # holds per run (its validated scenario, key, task, manifest entry and row), measured as the growth of the peak
-# RSS of `blfrun sweep --executor serial` from 1,000 to 4,000 runs (docs/bad-input.md, "Costs at the limits"),
+# RSS of `blfrun sweep --executor serial` from 1,000 to 4,000 runs (21.2 KB; `python benchmarks/limits.py sweep`),
 # against the budget the docs state for any one command (≈ 2 GiB, as a run's output samples).
 BYTES_PER_RUN = 22_000
 MEMORY_BUDGET = int(float(os.environ.get("BLFRUN_MAX_SWEEP_BYTES", 2 * 2**30)))
