@@ -26,12 +26,24 @@ from typing import Annotated, Any, Literal, Union
 import numpy as np
 from pydantic import Field, GetCoreSchemaHandler, model_validator
 
-from blfrun.config import MAX_MAGNITUDE, AxisValues, Section, check_number, input_file_errors, read_input_text
+from blfrun.config import (
+    MAX_MAGNITUDE,
+    AxisValues,
+    FieldValueError,
+    Section,
+    check_number,
+    input_file_errors,
+    read_input_text,
+)
 from blfrun.config import finite_per_axis as _axis
 from blfrun.signals import Channel, Signal
 
 MAX_CSV_ROWS = 200_000  # force samples (one signal piece each): 200 s at 1 kHz
 MAX_CSV_BYTES = 32 * 2**20
+# Terms of a `sum` (nested sums' included): each is a channel of the force signal, evaluated at every step of the
+# integration and every point of the a-priori searches (at the limit: 4.4 s CPU to validate, 8.4 s to simulate 5 s;
+# `python benchmarks/limits.py sum`, docs/bad-input.md)
+MAX_SUM_TERMS = 10_000
 
 __all__ = [
     "Force",
@@ -43,10 +55,10 @@ __all__ = [
     "CsvForce",
     "NoForce",
     "ForceConfig",
+    "MAX_SUM_TERMS",
     "force_union",
     "DEFAULT_FORCE",
 ]
-
 
 
 def _norm(v: np.ndarray) -> float:
@@ -202,17 +214,13 @@ class SinusoidForce(Force):
     omega: AxisValues = Field(1.0, description="Angular frequency ω in rad/s, per task axis.")
     phase: AxisValues = Field(0.0, description="Phase φ in rad at t = 0 s, per task axis.")
     offset: AxisValues = Field(0.0, description="Constant offset in N, per task axis (also windowed).")
-    start: float | None = Field(
-        None, description="Time in s at which the force switches on; None = always on."
-    )
+    start: float | None = Field(None, description="Time in s at which the force switches on; None = always on.")
     stop: float | None = Field(None, description="Time in s at which the force switches off; None = never.")
 
     @model_validator(mode="after")
     def _check_window(self) -> SinusoidForce:
         if self.start is not None and self.stop is not None and not self.stop > self.start:
-            raise ValueError(
-                f"sinusoid.stop ({self.stop}) must be greater than sinusoid.start ({self.start})"
-            )
+            raise ValueError(f"sinusoid.stop ({self.stop}) must be greater than sinusoid.start ({self.start})")
         return self
 
     def _arrays(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -262,6 +270,18 @@ class AnyForce:
         return handler.generate_schema(force_union())
 
 
+def _leaf_terms(data: Any) -> int:
+    """The terms of a sum (given as a table or a model), nested sums' counted by their own terms."""
+    terms = data.get("terms") if isinstance(data, dict) else getattr(data, "terms", None)
+    if not isinstance(terms, list):
+        return 0
+    count = 0
+    for t in terms:
+        kind = t.get("kind") if isinstance(t, dict) else getattr(t, "kind", None)
+        count += _leaf_terms(t) if kind == "sum" else 1
+    return count
+
+
 class SumForce(Force):
     """Sum of other force profiles (any kinds, including nested sums); no terms = zero force."""
 
@@ -273,12 +293,20 @@ class SumForce(Force):
         description="Force profiles (each with its own kind) whose values are added, in N.",
     )
 
+    @model_validator(mode="before")
+    @classmethod
+    def _bounded_terms(cls, data: Any) -> Any:
+        """The resource limit, before any term is validated: at most :data:`MAX_SUM_TERMS` terms in all."""
+        count = _leaf_terms(data)
+        if count > MAX_SUM_TERMS:
+            raise FieldValueError("terms", f"{count:,} terms (nested sums' included), more than the "
+                                  f"{MAX_SUM_TERMS:,} accepted: each is evaluated at every integration step; "
+                                  "merge terms or give the force as samples (kind = \"csv\")")  # fmt: skip
+        return data
+
     def build(self, n: int, base_dir: Path | None = None) -> Signal:
-        """Concatenation of the terms' channels (``Signal.__add__``); see :meth:`Force.build`."""
-        total = Signal(n)
-        for term in self.terms:
-            total = total + term.build(n, base_dir)
-        return total
+        """The terms' channels, concatenated once (:meth:`Signal.total`); see :meth:`Force.build`."""
+        return Signal.total(n, (term.build(n, base_dir) for term in self.terms))
 
     def bound(self, n: int, base_dir: Path | None = None) -> float:
         """Triangle inequality: the sum of the terms' bounds; see :meth:`Force.bound`."""
@@ -293,9 +321,7 @@ class CsvForce(Force):
     """
 
     kind: Literal["csv"] = Field("csv", description="Force type: samples from a CSV file.")
-    path: str = Field(
-        description="CSV file; a relative path is resolved against the folder of the scenario file."
-    )
+    path: str = Field(description="CSV file; a relative path is resolved against the folder of the scenario file.")
     time_column: str = Field("t", description="Name of the time column (values in s).")
     columns: list[str] | None = Field(
         None, description="Names of the force columns (values in N), one per task axis; default f_e_1..f_e_n."
@@ -345,9 +371,7 @@ class CsvForce(Force):
             idx = []
             for name in [self.time_column, *names]:
                 if name not in header:
-                    raise ValueError(
-                        f"force CSV file {path}: no column {name!r} (columns: {', '.join(header)})"
-                    )
+                    raise ValueError(f"force CSV file {path}: no column {name!r} (columns: {', '.join(header)})")
                 idx.append(header.index(name))
             rows: list[list[float]] = []
             lines: list[int] = []

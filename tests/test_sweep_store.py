@@ -5,10 +5,12 @@ from __future__ import annotations
 import json
 import os
 import stat
+import subprocess
 import threading
 
 import pandas as pd
 import pytest
+from fault_helpers import cli
 from sweep_helpers import HEADER, comparable, write_sweep
 
 import blfrun.simulation
@@ -246,3 +248,94 @@ def test_series_of_a_store_written_per_run_before_the_columnar_files_are_still_r
     store.save_batch([({"key": "k1", "status": "ok"}, series_arrays(data)), ({"key": "k2", "status": "ok"}, None)])
     assert np.array_equal(store.load_series("k1")["x_1"], old["x_1"]) and store.load_series("k2") is None
     assert store.load("k1")["status"] == "ok" and store.load("k2") is not None
+
+
+CHECKED = HEADER.replace("checks = false", "checks = true")
+
+
+def test_a_resume_judges_the_stored_runs_by_the_current_checks(tmp_path, count_simulations):
+    """Issue 27: a resume kept `actuation-sanity passed` and `checks_as_expected True` under tightened limits. A
+    limit changes what a check measures: the runs are simulated again. An expectation only judges the stored
+    statuses: the records are re-judged, and the table says so."""
+    out = tmp_path / "out"
+    grid = "[grid]\ncontroller.sigma = [0.0, 0.01, 0.02]\n"
+    first = run_sweep(write_sweep(tmp_path, grid, header=CHECKED), out, "serial", report=False, progress=False)
+    assert (first.table["check:actuation-sanity"] == "passed").all() and first.table["checks_as_expected"].all()
+
+    tight = CHECKED + "checks.limits.tau = 1e-3\n"  # |τ| is far above 1e-3 N·m
+    res = run_sweep(write_sweep(tmp_path, grid, header=tight), out, "serial", report=False, progress=False)
+    table = pd.read_csv(out / "results.csv")
+    assert res.outcome.executed == 3 and res.skipped == 0 and len(count_simulations) == 6
+    assert (table["check:actuation-sanity"] == "failed").all() and not table["checks_as_expected"].any()
+
+    expected = tight + 'checks.expect = { actuation-sanity = "failed" }\n'
+    again = run_sweep(write_sweep(tmp_path, grid, header=expected), out, "serial", report=False, progress=False)
+    table = pd.read_csv(out / "results.csv")
+    assert again.outcome.executed == 0 and again.skipped == 3 and len(count_simulations) == 6
+    assert table["checks_as_expected"].all() and table["checks_rejudged"].all()
+    assert "3 resumed, 3 re-judged under the current [checks]" in again.summary()
+
+    back = run_sweep(write_sweep(tmp_path, grid, header=tight), out, "serial", report=False, progress=False)
+    table = pd.read_csv(out / "results.csv")  # the records of the tight limits, judged as they were made
+    assert back.outcome.executed == 0 and not table["checks_as_expected"].any() and not table["checks_rejudged"].any()
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 4 MiB tmpfs (root only), unmounted after: a disk that fills up for real (ENOSPC from the kernel)."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(disk)], capture_output=True, text=True)
+    if r.returncode:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
+    yield disk
+    subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+@pytest.mark.slow
+def test_a_full_disk_stops_the_sweep_with_one_line_naming_the_file(tmp_path, small_disk):
+    """Issue 27: a full disk turned the store's write errors into `error` rows, `OSError [Errno 28]`, naming no
+    file. A store that cannot write is not a run's failure: exit 2, one line naming the file and the reason, no
+    error row, and the sweep resumes once there is room."""
+    filler = small_disk / "filler"
+    filler.write_bytes(b"\0" * (4 * 1024 * 1024 - 320 * 1024))  # ~320 KB left: the plan and a few parts
+    out = small_disk / "out"
+    sweep = write_sweep(tmp_path, "[random]\nn = 96\nseed = 5\ncontroller.sigma = { low = 1e-4, high = 0.1 }\n")
+    r = cli("sweep", str(sweep), "--out", str(out), "--workers", "2", "--no-report")
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not ln.startswith("sweep ")]
+    assert r.returncode == 2 and "Traceback" not in r.stderr and len(lines) == 1, r.stderr
+    assert lines[0].startswith("error: sweep tiny stopped: cannot write " + str(out)), lines
+    assert "No space left on device (errno 28)" in lines[0] and "run the same command again to resume" in lines[0]
+    if (out / "results.csv").exists():
+        assert "error" not in set(pd.read_csv(out / "results.csv")["status"])
+    filler.unlink()
+    again = cli("sweep", str(sweep), "--out", str(out), "--workers", "2", "--no-report")
+    table = pd.read_csv(out / "results.csv")
+    assert again.returncode == 0 and len(table) == 96 and set(table["status"]) == {"ok"}, again.stderr
+
+
+@pytest.mark.slow
+def test_a_resume_with_nothing_left_holds_about_a_kilobyte_a_run(tmp_path, monkeypatch):
+    """Issue 27: resuming a finished sweep held ~15 KB a run (every expanded scenario, then every row as a dict).
+    Now a finished run is kept without its scenario and the table is written in chunks (64 rows here, so that
+    the chunk does not hide the slope): the traced peak of a resume is under 6 KB a run (21 KB before)."""
+    import tracemalloc
+
+    import blfrun.sweep.store as store_module
+
+    # raising=False: the tree before had no TABLE_CHUNK, and the test must measure (and fail) there too
+    monkeypatch.setattr(store_module, "TABLE_CHUNK", 64, raising=False)
+    n, out = 400, tmp_path / "out"
+    path = write_sweep(tmp_path, f"[random]\nn = {n}\nseed = 1\ncontroller.sigma = {{ low = 1e-4, high = 0.1 }}\n",
+                       header=HEADER.replace("duration = 1.0", "duration = 0.2"))  # fmt: skip
+    run_sweep(path, out, "local", workers=2, report=False, progress=False)
+    run_sweep(path, out, "serial", report=False, progress=False)  # (what a resume imports, loaded once)
+    tracemalloc.start()
+    try:
+        res = run_sweep(path, out, "serial", report=False, progress=False)
+        base, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert res.skipped == n and res.outcome.executed == 0 and len(res.table) == n
+    print(f"traced peak of the resume: {peak / n:.0f} B a run")
+    assert peak / n < 6000, f"{peak / n:.0f} B a run"  # 21,082 B before, 3,514 B after (traced)

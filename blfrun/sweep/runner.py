@@ -32,7 +32,7 @@ from blfrun.sweep.executors import (
     run_tasks,
 )
 from blfrun.sweep.spec import RunSpec, Sweep, build_errors, load_sweep
-from blfrun.sweep.store import ResultStore, run_key
+from blfrun.sweep.store import ResultStore, StoreWriteError, run_key
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -59,13 +59,17 @@ class SweepResult:
     report: Path | None = None
     table_changed: bool = True  # results.csv differs from what was there before this invocation
     stale_report: bool = False  # an earlier report.html was kept and marked stale
+    table_error: str | None = None  # why results.csv could not be written (a full disk)
 
     def summary(self) -> str:
         """The one-line account: ``name: 12 runs (4 executed, 8 resumed) in 3.1 s — 10 ok, 2 barrier-crossed``."""
         n = len(self.runs)
-        stopped = f", {n - len(self.table)} not run yet" if self.outcome.interrupted else ""
+        left = n - len(self.table)
+        stopped = f", {left} not run yet" if left and (self.outcome.interrupted or self.outcome.stopped) else ""
+        rejudged = int((self.table["checks_rejudged"] == True).sum()) if "checks_rejudged" in self.table else 0  # noqa: E712
+        again = f", {rejudged} re-judged under the current [checks]" if rejudged else ""
         line = (f"{self.sweep.name}: {n} run{'s' if n != 1 else ''} ({self.outcome.executed} executed, "
-                f"{self.skipped} resumed{stopped}) in {self.outcome.wall_time_s:.1f} s")  # fmt: skip
+                f"{self.skipped} resumed{again}{stopped}) in {self.outcome.wall_time_s:.1f} s")  # fmt: skip
         if not self.table.empty and "status" in self.table.columns:
             counts = self.table["status"].value_counts()
             line += " — " + ", ".join(f"{c} {s}" for s, c in counts.items())
@@ -127,15 +131,44 @@ def _guard(out_dir: Path, sweep: Sweep, force: bool = False) -> None:
         raise BlfrunError(f"{out_dir} is not empty and holds no blfrun sweep; choose another folder with --out")
 
 
+class _Finished:
+    """A run the store has finished, as the driver keeps it: what the table, the plan and the report need (its
+    index, values, label and ``[checks]``, shared by the runs that have the same), not its scenario (~10 KB),
+    which is expanded again when asked for (the report's worst runs). So a resumed sweep holds ~1 KB a run."""
+
+    __slots__ = ("_sweep", "index", "values", "label", "checks")
+    invalid = invalid_key = None
+
+    def __init__(self, sweep: Sweep, run: RunSpec, checks: Any) -> None:
+        self._sweep, self.index, self.values, self.label, self.checks = sweep, run.index, run.values, run.label, checks
+
+    @property
+    def scenario(self) -> Any:
+        """The run's scenario, expanded again."""
+        return self._sweep.run_spec(self.index, self.values).scenario
+
+
 def _validate(
     sweep: Sweep, store: ResultStore, executor: Executor | None, stream: IO[str] | None
 ) -> tuple[list[RunSpec], list[str], list[str]]:
-    """(runs, keys, keys newly validated): every run validated, nothing written (raises on an invalid run)."""
-    runs = sweep.expand()
-    keys = [run_key(r.scenario) for r in runs]
+    """(runs, keys, keys newly validated): every run validated, nothing written (raises on an invalid run). The
+    expansion is streamed: a run the store has finished keeps no scenario (:class:`_Finished`)."""
+    from blfrun.sweep.store import checks_digests
+
+    runs: list[Any] = []
+    keys: list[str] = []
+    todo: list[tuple[int, Any]] = []
     known = store.validated()
-    todo = [(r.index, r.scenario) for r, k in zip(runs, keys, strict=True)
-            if k not in known and not store.finished(k, sweep.file.checks)]  # fmt: skip
+    shared: dict[str, Any] = {}  # [checks] sections by digest
+    for r in sweep.iter_expand():
+        k = run_key(r.scenario)
+        keys.append(k)
+        if store.finished(k, sweep.file.checks):
+            runs.append(_Finished(sweep, r, shared.setdefault(checks_digests(r.scenario.checks)[1], r.scenario.checks)))
+            continue
+        runs.append(r)
+        if k not in known:
+            todo.append((r.index, r.scenario))
     if executor is None or isinstance(executor, SerialExecutor) or len(todo) <= PARALLEL_VALIDATION:
         found = build_errors(todo)
     else:
@@ -254,11 +287,11 @@ def run_sweep(
         out.parent.mkdir(parents=True, exist_ok=True)
         with FolderLock(out, "used by a sweep"):
             _guard(out, sweep, force)  # again under the lock: nobody changed it meanwhile
-            fault_point("sweep.locked")
-            store.mark_validated(valid)
-            result = _execute(sweep, store, ex, runs, keys, batch_size, runner, progress, stream)
+            result = _execute(sweep, store, ex, runs, keys, valid, batch_size, runner, progress, stream)
             if interrupts.pending() is not None:  # swallowed where no loop turned (a resumed sweep's validation)
                 result.outcome.interrupted = True
+            if result.outcome.stopped is not None:
+                _stopped(result)
             if report and not result.outcome.interrupted:
                 from blfrun.sweep.report import write_report
 
@@ -282,26 +315,81 @@ def auto_batch_size(tasks: int, workers: int) -> int:
 
 
 def _execute(
-    sweep: Sweep, store: ResultStore, ex: Executor, runs: list[RunSpec], keys: list[str], batch_size: int | None,
-    runner: Any, progress: bool, stream: IO[str] | None,
+    sweep: Sweep, store: ResultStore, ex: Executor, runs: list[RunSpec], keys: list[str], valid: list[str],
+    batch_size: int | None, runner: Any, progress: bool, stream: IO[str] | None,
 ) -> SweepResult:  # fmt: skip
-    store.write_manifest(sweep, runs, keys)
-    todo: dict[str, Task] = {}
-    done: set[str] = set()
-    for r, k in zip(runs, keys, strict=True):
-        if r.invalid is not None or k in todo or k in done:
-            continue
-        if store.finished(k, sweep.file.checks):
-            done.add(k)
-        else:
-            todo[k] = Task(k, r.scenario, sweep.file.series == "compact", sweep.file.checks)
-    bar = Progress(len(todo) + len(done), f"sweep {sweep.name}", len(done), stream, enabled=progress)
-    size = auto_batch_size(len(todo), ex.workers) if batch_size is None else batch_size
-    outcome = run_tasks(list(todo.values()), ex, store.save, bar, size, runner, save_batch=store.save_batch)
+    """Run what the store has not finished, then write the results table — on every way out: the end, Ctrl-C or
+    SIGTERM (at any point, the table's own writing included), a lost executor, a store that cannot write."""
+    outcome, done = Outcome(), set()
     try:
-        before = (store.root / "results.csv").read_bytes()
-    except OSError:
-        before = None
-    table = store.write_tables(sweep, runs, keys)
-    changed = (store.root / "results.csv").read_bytes() != before
-    return SweepResult(sweep, store.root, table, outcome, runs, keys, len(done), table_changed=changed)
+        fault_point("sweep.locked")
+        store.mark_validated(valid)
+        store.write_manifest(sweep, runs, keys)
+        todo: dict[str, Task] = {}
+        for r, k in zip(runs, keys, strict=True):
+            if r.invalid is not None or k in todo or k in done:
+                continue
+            if store.finished(k, sweep.file.checks):
+                done.add(k)
+            else:
+                todo[k] = Task(k, r.scenario, sweep.file.series == "compact", sweep.file.checks)
+        bar = Progress(len(todo) + len(done), f"sweep {sweep.name}", len(done), stream, enabled=progress)
+        size = auto_batch_size(len(todo), ex.workers) if batch_size is None else batch_size
+        outcome = run_tasks(list(todo.values()), ex, store.save, bar, size, runner, save_batch=store.save_batch)
+    except KeyboardInterrupt:
+        outcome.interrupted = True
+    except StoreWriteError as e:  # validated.json or sweep.json
+        outcome.stopped = str(e)
+    table, changed, error = _write_table(store, sweep, runs, keys, outcome)
+    if error is not None and outcome.stopped is None:
+        outcome.stopped = error
+    return SweepResult(sweep, store.root, table, outcome, runs, keys, len(done), table_changed=changed,
+                       table_error=error)  # fmt: skip
+
+
+def _write_table(
+    store: ResultStore, sweep: Sweep, runs: list[RunSpec], keys: list[str], outcome: Outcome
+) -> tuple[pd.DataFrame, bool, str | None]:
+    """(table, whether ``results.csv`` changed, why it could not be written): the table of the runs with a
+    record. Ctrl-C and SIGTERM are deferred while it is written (atomically, so an interrupt or a crash leaves
+    the previous table or the new one, never none or half of one) and acted on once it is
+    (``outcome.interrupted``)."""
+    import pandas as pd
+
+    path = store.root / "results.csv"
+    table, changed, error = pd.DataFrame(), False, None
+    try:
+        with interrupts.deferred():
+            try:
+                before = path.read_bytes()
+            except OSError:
+                before = None
+            try:
+                fault_point("sweep.table")
+                table = store.write_tables(sweep, runs, keys)
+                changed = path.read_bytes() != before
+            except StoreWriteError as e:
+                error, changed = str(e), True  # results.parquet is gone, results.csv may not describe the store
+    except KeyboardInterrupt:  # received while the table was written: it is written
+        outcome.interrupted = True
+    return table, changed, error
+
+
+def _stopped(result: SweepResult) -> None:
+    """Stop the command with one line (exit 2): why the sweep could not go on, what is kept, how to go on.
+
+    Raises
+    ------
+    BlfrunError
+        Always.
+    """
+    if result.table_changed and result.report is None:
+        _mark_stale_report(result.out_dir)
+    if result.table_error is None:
+        kept = f"the {len(result.table)} finished runs are kept, their rows in {result.out_dir / 'results.csv'}"
+    elif result.table_error != result.outcome.stopped:
+        kept = f"the finished runs' records are kept, but not their table ({result.table_error})"
+    else:
+        kept = "the finished runs' records are kept"
+    raise BlfrunError(f"sweep {result.sweep.name} stopped: {result.outcome.stopped}; {kept}; run the same command "
+                      "again to resume")  # fmt: skip

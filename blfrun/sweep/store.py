@@ -12,9 +12,12 @@ Layout of a sweep folder::
                                 per sample with the run's ``key``, when the sweep keeps them (one columnar file
                                 per unit of work; without pyarrow, and in stores written before, one
                                 series/<key>.npz per run — both are read)
-    results.csv, results.parquet  one row per run of the plan (written at the end, and on Ctrl-C)
+    results.csv, results.parquet  one row per run of the plan that has a record (written on every way out of
+                                the sweep, streamed: never whole in memory)
 
-The key of a run is a hash of its resolved scenario's content hash and the blfrun version, so the same
+The key of a run is a hash of its resolved scenario's content hash, of the ``[checks]`` keys that measure
+(:func:`checks_digests`; the expectations are re-applied to a stored record instead, :func:`rejudge`) and the
+blfrun version, so the same
 scenario in another sweep, or in an edited version of this one, is found again: a rerun skips every run
 whose record exists (resume) and a changed axis only runs the new points. A record is written after its
 series (the batch's part file), each by an atomic rename, so a record on disk always describes a complete
@@ -27,45 +30,86 @@ from __future__ import annotations
 
 import hashlib
 import io
+import itertools
 import json
 import math
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from blfrun.config import MAX_INPUT_BYTES, check_input_file, read_input_bytes, read_input_text
-from blfrun.io import atomic_write_bytes, atomic_write_json, atomic_write_text, json_text
+from blfrun.errors import BlfrunError
+from blfrun.io import atomic_write_bytes, json_text
 from blfrun.run import TimeSeries
 
 if TYPE_CHECKING:
     import pandas as pd
 
-    from blfrun.scenario import Scenario
+    from blfrun.scenario import ChecksConfig, Scenario
     from blfrun.sweep.spec import RunSpec, Sweep
 
-__all__ = ["ResultStore", "run_key", "results_frame", "series_arrays", "series_bytes", "load_series",
-           "SERIES_COLUMNS", "Series"]
+__all__ = ["ResultStore", "StoreWriteError", "run_key", "checks_digests", "rejudge", "results_frame",
+           "series_arrays", "series_bytes", "load_series", "SERIES_COLUMNS", "Series"]  # fmt: skip
 
 RECORD_FORMAT = 1
 RETRIED = ("error",)  # statuses a rerun does not count as finished
 SERIES_COLUMNS = ("x", "x_r", "x_d", "z", "k_a", "k_b", "f_e", "theta_hat")  # per-axis stems kept, plus t, V_2
 SERIES_SAMPLES = 500
+TABLE_CHUNK = 4096  # rows of results.csv made into a DataFrame at once
+
+
+# the [checks] keys that only judge the statuses a run's checks measured: a change to them is applied to the stored
+# records (re-judged); a change to any other key (a tolerance, a sanity limit, the box grid) changes the statuses
+# themselves, so it is part of the run's key and the run is simulated again
+JUDGING_KEYS = ("required", "expect", "expect_status")
+
+
+def _digest(data: Any) -> str:
+    return hashlib.sha256(json.dumps(data, sort_keys=True, separators=(",", ":")).encode()).hexdigest()[:16]
+
+
+def checks_digests(checks: ChecksConfig) -> tuple[str, str]:
+    """(measuring, whole): digests of the ``[checks]`` keys that decide a check's status (every key but
+    :data:`JUDGING_KEYS`), and of the whole ``[checks]`` section (what a record's expectations were judged by)."""
+    cfg = checks.model_dump(mode="json")
+    return _digest({k: v for k, v in cfg.items() if k not in JUDGING_KEYS}), _digest(cfg)
 
 
 def run_key(scenario: Scenario) -> str:
-    """Store key of a run: hash of the scenario's content hash, the blfrun version and the code fingerprint."""
+    """Store key of a run: hash of the scenario's content hash, of the ``[checks]`` keys that measure (not those
+    that only judge, :data:`JUDGING_KEYS`), the blfrun version and the code fingerprint."""
     from blfrun import __version__
     from blfrun.fingerprint import code_fingerprint
     from blfrun.scenario import scenario_hash
 
-    text = f"{scenario_hash(scenario)}|blfrun {__version__}|code {code_fingerprint()}"
+    measuring = checks_digests(scenario.checks)[0]
+    text = f"{scenario_hash(scenario)}|checks {measuring}|blfrun {__version__}|code {code_fingerprint()}"
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
 Series = dict[str, np.ndarray]  # a run's compact series: column name → float32 samples
+
+
+class StoreWriteError(BlfrunError):
+    """A file of the sweep folder could not be written (a full disk, a quota, a read-only folder): not a failure
+    of the runs, so the sweep stops, naming the file and the system's reason."""
+
+
+def _write(path: Path, data: bytes | Iterable[bytes]) -> None:
+    """:func:`blfrun.io.atomic_write_bytes`, its failure a :class:`StoreWriteError` naming the file (a write's
+    ``OSError`` names none: ``[Errno 28] No space left on device``)."""
+    try:
+        atomic_write_bytes(path, data)
+    except OSError as e:
+        reason = f"{e.strerror} (errno {e.errno})" if e.strerror else str(e)
+        raise StoreWriteError(f"cannot write {path}: {reason}") from None
+
+
+def _write_json(path: Path, data: Any) -> None:
+    _write(path, (json_text(data) + "\n").encode())
 
 
 def series_arrays(data: pd.DataFrame | TimeSeries) -> Series:
@@ -226,7 +270,7 @@ class ResultStore:
         """Add keys to ``validated.json``."""
         new = set(keys)
         if new:
-            atomic_write_json(self.root / "validated.json", sorted(self.validated() | new))
+            _write_json(self.root / "validated.json", sorted(self.validated() | new))
 
     def save(self, record: dict, series: Series | None = None) -> None:
         """Write a run's series (if any), then its record; both atomically."""
@@ -242,10 +286,10 @@ class ResultStore:
             part = hashlib.sha256("|".join(keys).encode()).hexdigest()[:16]
             buf = pa.BufferOutputStream()
             pa.parquet.write_table(_series_table(pa, with_series), buf)
-            atomic_write_bytes(self.series / f"part-{part}.parquet", buf.getvalue().to_pybytes())
+            _write(self.series / f"part-{part}.parquet", buf.getvalue().to_pybytes())
         elif with_series:
             for key, ser in with_series:
-                atomic_write_bytes(self.series_path(key), series_bytes(ser))
+                _write(self.series_path(key), series_bytes(ser))
         if not results:
             return
         records = [{"record_format": RECORD_FORMAT, **record} for record, _ in results]
@@ -253,27 +297,28 @@ class ResultStore:
         raw = text.encode()
         # the name orders the parts as written (nanoseconds), so a retried run's record supersedes the error's
         path = self.records / f"part-{time.time_ns():020d}-{hashlib.sha256(raw).hexdigest()[:12]}.jsonl"
-        atomic_write_bytes(path, raw)
+        _write(path, raw)
         self._add(self._records(), path, raw, whole=False)
 
     def write_manifest(self, sweep: Sweep, runs: list[RunSpec], keys: list[str]) -> None:
-        """``sweep.json``: the axes and the expanded plan."""
-        atomic_write_json(
-            self.root / "sweep.json",
-            {
-                "name": sweep.name,
-                "description": sweep.file.description,
-                "source": None if sweep.source is None else str(sweep.source),
-                "axes": [
-                    {"path": a.path, "name": a.name, "block": a.block, "multiply": a.multiply, "values": list(a.values)}
-                    for a in sweep.axes
-                ],  # fmt: skip
-                "runs": [
-                    {"index": r.index, "key": k, "label": r.label, "values": r.values}
-                    for r, k in zip(runs, keys, strict=True)
-                ],
-            },
-        )
+        """``sweep.json``: the axes and the expanded plan (written a run a line, never whole in memory)."""
+        head = json_text({
+            "name": sweep.name,
+            "description": sweep.file.description,
+            "source": None if sweep.source is None else str(sweep.source),
+            "axes": [{"path": a.path, "name": a.name, "block": a.block, "multiply": a.multiply,
+                      "values": list(a.values)} for a in sweep.axes],
+            "runs": [],
+        }, indent=None)  # fmt: skip
+
+        def text() -> Iterator[bytes]:
+            yield (head[: -len("[]}")] + "[").encode()
+            for i, (r, k) in enumerate(zip(runs, keys, strict=True)):
+                run = {"index": r.index, "key": k, "label": r.label, "values": r.values}
+                yield (("," if i else "") + "\n" + json_text(run, indent=None)).encode()
+            yield b"\n]}\n"
+
+        _write(self.root / "sweep.json", text())
 
     def write_tables(self, sweep: Sweep, runs: list[RunSpec], keys: list[str]) -> pd.DataFrame:
         """Write ``results.csv`` (and ``results.parquet`` when pyarrow is installed) for the runs that have records.
@@ -283,20 +328,60 @@ class ResultStore:
         pandas.DataFrame
             The table written (runs without a record yet are left out).
         """
-        rows = []
-        for r, k in zip(runs, keys, strict=True):
-            rec = self.load(k) if r.invalid is None else _invalid_record(r, k)
-            if rec is not None:
-                rows.append(result_row(sweep, r, rec))
+        import pandas as pd
+
+        digests: dict[int, str] = {}  # [checks] sections are shared by the runs of a sweep: one digest each
+
+        def rows() -> Iterator[dict[str, Any]]:
+            for r, k in zip(runs, keys, strict=True):
+                rec = self.load(k) if r.invalid is None else _invalid_record(r, k)
+                if rec is not None:
+                    yield result_row(sweep, r, rec, digests)
+
+        # streamed, never whole in memory (~15 KB a run as rows): a first pass over the records finds the columns
+        # (their union, in the order met) and those whose integers need a float format (a gap in them, or a float,
+        # anywhere: so every chunk writes them as one table would); the second writes chunks of rows
+        columns: dict[str, None] = {}
+        ints, gaps, n = set(), set(), 0
+        for row in rows():
+            n += 1
+            for c, v in row.items():
+                columns.setdefault(c)
+                if type(v) is int:
+                    ints.add(c)
+                elif v is None or type(v) is float:
+                    gaps.add(c)
+            if len(row) < len(columns):
+                gaps.update(c for c in columns if c not in row)
         # no row yet (stopped before the first run finished): still a header, so the file always loads
-        df = results_frame(rows, columns=None if rows or not runs else list(result_row(sweep, runs[0], {})))
-        atomic_write_text(self.root / "results.csv", df.to_csv(index=False))
+        header = list(columns) if n or not runs else list(result_row(sweep, runs[0], {}))
+        floats = ints & gaps
+
+        def csv() -> Iterator[bytes]:
+            chunk: list[dict[str, Any]] = []
+            first = True
+            for row in itertools.chain(rows(), [None]):
+                if row is not None:
+                    chunk.append(row)
+                if (row is None and (chunk or first)) or len(chunk) == TABLE_CHUNK:
+                    df = pd.DataFrame(chunk, columns=header)
+                    for c in floats:
+                        if df[c].dtype.kind in "iu" or df[c].isna().all():
+                            df[c] = df[c].astype(float)
+                    yield df.to_csv(index=False, header=first).encode()
+                    chunk, first = [], False
+
+        _write(self.root / "results.csv", csv())
+        df = read_results(self.root / "results.csv")
         try:
             buf = io.BytesIO()
             df.to_parquet(buf, index=False)
-            atomic_write_bytes(self.root / "results.parquet", buf.getvalue())
+            _write(self.root / "results.parquet", buf.getvalue())
         except (ImportError, ValueError, TypeError):  # no pyarrow, or a column of mixed types
             (self.root / "results.parquet").unlink(missing_ok=True)
+        except StoreWriteError:  # results.csv is new: an older results.parquet must not stand beside it
+            (self.root / "results.parquet").unlink(missing_ok=True)
+            raise
         return df
 
 
@@ -332,8 +417,12 @@ def _flat(name: str, value: Any, out: dict[str, Any]) -> None:
         out[name] = value
 
 
-def result_row(sweep: Sweep, r: RunSpec, rec: dict) -> dict[str, Any]:
-    """One row of ``results.csv``: swept values, status, event, metrics, check statuses, wall time."""
+def result_row(sweep: Sweep, r: RunSpec, rec: dict, digests: dict[int, str] | None = None) -> dict[str, Any]:
+    """One row of ``results.csv``: swept values, status, event, metrics, check statuses, wall time.
+
+    The checks are judged by the run's current ``[checks]`` (``r.checks`` for a run the driver keeps without its
+    scenario, else its scenario's); ``digests`` caches the digest of each ``[checks]`` section by ``id``.
+    """
     row: dict[str, Any] = {"run": r.index}
     for a in sweep.axes:
         _flat(a.name, r.values[a.name], row)
@@ -353,8 +442,17 @@ def result_row(sweep: Sweep, r: RunSpec, rec: dict) -> dict[str, Any]:
     for c in checks:
         row[f"check:{c['name']}"] = c.get("status")
         row[f"check.{c['name']}.value"] = c.get("value")  # the measured worst case (why it passed or failed)
+    rejudged = None
+    cfg = getattr(r, "checks", None) or (r.scenario.checks if r.scenario is not None else None)
+    if checks and cfg is not None:  # judged by the run's [checks] now, not the one the record was made by
+        checks = rejudge(checks, cfg, rec.get("status"))
+        cache = {} if digests is None else digests
+        if id(cfg) not in cache:
+            cache[id(cfg)] = checks_digests(cfg)[1]
+        rejudged = rec.get("checks_config") != cache[id(cfg)]
     required = [c for c in checks if c.get("required", True)]
-    row["checks_as_expected"] = all(c.get("as_expected", True) for c in required) if checks else None
+    row["checks_as_expected"] = all(c.get("as_expected") is True for c in required) if checks else None
+    row["checks_rejudged"] = rejudged
     if rec.get("checks_error"):
         row["checks_error"] = rec["checks_error"]
     solver = rec.get("solver") or {}
@@ -367,6 +465,37 @@ def result_row(sweep: Sweep, r: RunSpec, rec: dict) -> dict[str, Any]:
         checks_time_s=rec.get("checks_time_s"),
     )
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()}
+
+
+def rejudge(checks: list[dict], cfg: ChecksConfig, run_status: str | None) -> list[dict]:
+    """A record's checks with ``required`` and ``as_expected`` judged by ``cfg``
+    (:func:`blfrun.checks.apply_expectations` on the stored statuses; a status that is not a
+    :class:`~blfrun.statuses.CheckStatus` is never as expected)."""
+    from blfrun.checks import Check, apply_expectations
+    from blfrun.statuses import CheckStage, CheckStatus
+
+    out = [dict(c) for c in checks]
+    known = []
+    for c in out:
+        try:
+            known.append((c, Check(CheckStatus(c.get("status")), name=str(c.get("name")), title="",
+                                   stage=CheckStage.RUN)))  # fmt: skip
+        except ValueError:
+            c.update(required=cfg.required is None or c.get("name") in cfg.required, as_expected=False)
+    apply_expectations([chk for _, chk in known], cfg, str(run_status))
+    for c, chk in known:
+        c.update(required=chk.required, as_expected=chk.as_expected)
+    return out
+
+
+def read_results(path: Path) -> pd.DataFrame:
+    """``results.csv`` as :func:`pandas.read_csv` loads it (the table a sweep returns), ``message`` as text."""
+    import pandas as pd
+
+    df = pd.read_csv(path, low_memory=False)
+    if "message" in df.columns:
+        df["message"] = df["message"].fillna("").astype(str)
+    return df
 
 
 def results_frame(rows: list[dict[str, Any]], columns: list[str] | None = None) -> pd.DataFrame:
