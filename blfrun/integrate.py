@@ -12,21 +12,31 @@ between them is not seen: under the time-varying BLF the exact solution cannot l
 this concerns the barrier-free ablations, where a graze shorter than a step (a few ms at rtol 1e-8) can be
 missed, and the reported margins, which are minima over samples and steps.
 
-The function is written in the subset of Python that numba compiles: the compiled kernels
-(:mod:`blfrun.engines.twolink`, :mod:`blfrun.engines.chain`) jit-compile this very function with a compiled
-right-hand side, and the reference engine calls it as plain Python with a numpy right-hand side.
+:func:`dopri5` is a whole integration; :func:`dopri5_steps` is the same algorithm resumable: it advances a state
+(:func:`dopri5_state`) by a bounded number of steps, so that a compiled integration returns to Python now and then
+(where a Ctrl-C can be acted on) and gives the same result, bit for bit, however it is cut. They are written in the
+subset of Python that numba compiles: the compiled kernels (:mod:`blfrun.engines.twolink`,
+:mod:`blfrun.engines.chain`) jit-compile :func:`dopri5_steps` with a compiled right-hand side, and the reference
+engine calls :func:`dopri5` as plain Python with a numpy right-hand side.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["dopri5", "STATUS_OK", "STATUS_MAX_STEPS", "STATUS_STEP_UNDERFLOW", "STATUS_STOPPED"]
+__all__ = ["dopri5", "dopri5_state", "dopri5_steps", "dopri5_result", "STATUS_OK", "STATUS_MAX_STEPS",
+           "STATUS_STEP_UNDERFLOW", "STATUS_STOPPED", "STATUS_RUNNING"]
 
+STATUS_RUNNING = -1  # dopri5_steps: not finished yet
 STATUS_OK = 0
 STATUS_STOPPED = 1  # the right-hand side reported a domain violation that step refinement could not avoid
 STATUS_MAX_STEPS = 2
 STATUS_STEP_UNDERFLOW = 3
+
+# the state of dopri5_steps (dopri5_state): the floats th, the integers ic
+_TH_T, _TH_H = 0, 1
+_IC_STARTED, _IC_N_OUT, _IC_I_STOP, _IC_ATTEMPTS, _IC_REJECTED, _IC_CODE, _IC_STATUS = range(7)
+_IC_SIZE = 7
 
 # Dormand–Prince 5(4) tableau (the pair of scipy's RK45) and its quartic dense output.
 _C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0])
@@ -121,44 +131,97 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
     h : float
         The step size the integrator would try next (to resume a segmented integration).
     """
+    state = dopri5_state(y0, t_out.shape[0], h0)
+    dopri5_steps(rhs, args, t_out, t_stops, rtol, atol, h_max, max_steps, step_log, *state, 0)
+    return dopri5_result(*state)
+
+
+def dopri5_state(y0, K, h0):
+    """The state of an integration by :func:`dopri5_steps` before its first step, from ``y0`` with ``K`` output
+    times and the first trial step ``h0`` (0: picked from the initial derivative).
+
+    Returns the tuple ``(y_out, y, f, stats, th, ic)`` that :func:`dopri5_steps` advances in place: the outputs
+    (K, N), the last accepted state, its derivative (first same as last), the counts of :func:`dopri5`, the
+    floats ``th`` = [t, h] (the time of ``y``, the next trial step) and the integers ``ic`` (indexed by ``_IC_*``:
+    started, outputs filled, next stop, attempts, last rejected, last domain code, status).
+    """
     N = y0.shape[0]
+    th = np.zeros(2)
+    th[_TH_H] = h0
+    ic = np.zeros(_IC_SIZE, dtype=np.int64)
+    ic[_IC_N_OUT] = 1
+    ic[_IC_STATUS] = STATUS_RUNNING
+    return np.zeros((K, N)), y0.copy(), np.zeros(N), np.zeros(5, dtype=np.int64), th, ic
+
+
+def dopri5_result(y_out, y, f, stats, th, ic):
+    """What :func:`dopri5` returns, from a state of :func:`dopri5_state` that :func:`dopri5_steps` finished."""
+    return y_out, ic[_IC_N_OUT], ic[_IC_STATUS], ic[_IC_CODE], th[_TH_T], y, stats, th[_TH_H]
+
+
+def dopri5_steps(rhs, args, t_out, t_stops, rtol, atol, h_max, max_steps, step_log, y_out, y, f, stats, th, ic,
+                 budget):  # fmt: skip
+    """Advance the integration of :func:`dopri5` held in the state ``y_out … ic`` (:func:`dopri5_state`) by at
+    most ``budget`` attempted steps (0: to the end), in place.
+
+    The compiled kernels call this in chunks of a bounded duration, so that the Python side can act on a
+    signal between them (:func:`blfrun.engines.compiled_loop.integrate_in_chunks`). Everything an attempt
+    depends on is in the state, so the integration is the same, bit for bit, however it is cut into chunks.
+    Returns the status: STATUS_RUNNING while the integration is not finished, else that of :func:`dopri5`.
+    """
+    if ic[_IC_STATUS] != STATUS_RUNNING:
+        return ic[_IC_STATUS]
+    N = y.shape[0]
     K = t_out.shape[0]
-    y_out = np.zeros((K, N))
-    stats = np.zeros(5, dtype=np.int64)
     n_log_max = step_log.shape[0]
-    t = t_out[0]
     t_end = t_out[K - 1]
-    y = y0.copy()
-    _copy(y_out[0], y)
-    n_out = 1
+    h_min_abs = 1e-13
+    n_stops = t_stops.shape[0]
+    if ic[_IC_STARTED] == 0:
+        ic[_IC_STARTED] = 1
+        t = t_out[0]
+        th[_TH_T] = t
+        _copy(y_out[0], y)
+        code = rhs(t, y, args, f)
+        stats[0] += 1
+        if code != 0:
+            th[_TH_H] = 0.0
+            ic[_IC_CODE] = code
+            ic[_IC_STATUS] = STATUS_STOPPED
+            return STATUS_STOPPED
+        # Initial step from the derivative scale (Hairer's first guess, without the second evaluation).
+        h0 = th[_TH_H]
+        if h0 <= 0.0:
+            d0 = _rms_scaled(y, y, rtol, atol)
+            d1 = _rms_scaled(f, y, rtol, atol)
+            h = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+        else:
+            h = h0
+        th[_TH_H] = min(h, h_max)
+        i_stop = 0
+        while i_stop < n_stops and t_stops[i_stop] <= t:
+            i_stop += 1
+        ic[_IC_I_STOP] = i_stop
+    t = th[_TH_T]
+    h = th[_TH_H]
+    n_out = ic[_IC_N_OUT]
+    i_stop = ic[_IC_I_STOP]
+    attempts = ic[_IC_ATTEMPTS]
+    rejected = ic[_IC_REJECTED] != 0  # the last attempt was rejected: the next accepted step may not grow
+    last_code = ic[_IC_CODE]
     k = np.zeros((7, N))
     ynew = np.zeros(N)
     ystage = np.zeros(N)
-    f = np.zeros(N)
-    code = rhs(t, y, args, f)
-    stats[0] += 1
-    if code != 0:
-        return y_out, n_out, STATUS_STOPPED, code, t, y, stats, 0.0
-    last_code = 0
-    h_min_abs = 1e-13
-    # Initial step from the derivative scale (Hairer's first guess, without the second evaluation).
-    if h0 <= 0.0:
-        d0 = _rms_scaled(y, y, rtol, atol)
-        d1 = _rms_scaled(f, y, rtol, atol)
-        h = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
-    else:
-        h = h0
-    h = min(h, h_max)
-    i_stop = 0
-    n_stops = t_stops.shape[0]
-    while i_stop < n_stops and t_stops[i_stop] <= t:
-        i_stop += 1
-    attempts = 0
-    rejected = False  # the last attempt was rejected: the next accepted step may not grow (Hairer & Wanner)
+    status = STATUS_RUNNING
+    n_here = 0
     while t < t_end:
+        if budget > 0 and n_here >= budget:
+            break
         if attempts >= max_steps:
-            return y_out, n_out, STATUS_MAX_STEPS, last_code, t, y, stats, h
+            status = STATUS_MAX_STEPS
+            break
         attempts += 1
+        n_here += 1
         t_target = t_end
         if i_stop < n_stops and t_stops[i_stop] < t_target:
             t_target = t_stops[i_stop]
@@ -196,7 +259,8 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
             stats[3] += 1
             last_code = bad
             if h <= h_floor:
-                return y_out, n_out, STATUS_STOPPED, last_code, t, y, stats, h
+                status = STATUS_STOPPED
+                break
             h = max(0.5 * h, h_floor)
             rejected = True
             continue
@@ -215,22 +279,23 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
         if err > 1.0:
             stats[2] += 1
             if h <= h_floor:
-                return y_out, n_out, STATUS_STEP_UNDERFLOW, last_code, t, y, stats, h
+                status = STATUS_STEP_UNDERFLOW
+                break
             h = max(h * max(0.2, 0.9 * err**-0.2), h_floor)
             rejected = True
             continue
         # Accepted: dense output for the samples in (t, t + h].
         t_new = t_target if hit else t + h
         while n_out < K and t_out[n_out] <= t_new:
-            th = (t_out[n_out] - t) / h
+            u = (t_out[n_out] - t) / h
             for i in range(N):
                 acc = 0.0
                 for j in range(7):
                     q = 0.0
-                    p = th
+                    p = u
                     for m in range(4):
                         q += _P[j, m] * p
-                        p *= th
+                        p *= u
                     acc += k[j, i] * q
                 y_out[n_out, i] = y[i] + h * acc
             n_out += 1
@@ -246,7 +311,9 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
             c = rhs(t, y, args, f)
             stats[0] += 1
             if c != 0:
-                return y_out, n_out, STATUS_STOPPED, c, t, y, stats, h
+                last_code = c
+                status = STATUS_STOPPED
+                break
         if hit and i_stop < n_stops and t_target == t_stops[i_stop]:
             i_stop += 1
         factor = 10.0 if err == 0.0 else min(10.0, 0.9 * err**-0.2)
@@ -255,4 +322,14 @@ def dopri5(rhs, args, y0, t_out, t_stops, rtol, atol, h0, h_max, max_steps, step
             rejected = False
         # A step shortened to land on a stop says nothing about the scale: resume from the free step.
         h = min(max(h * factor, h_free) if hit else h * factor, h_max)
-    return y_out, n_out, STATUS_OK, last_code, t, y, stats, h
+    if status == STATUS_RUNNING and not t < t_end:
+        status = STATUS_OK
+    th[_TH_T] = t
+    th[_TH_H] = h
+    ic[_IC_N_OUT] = n_out
+    ic[_IC_I_STOP] = i_stop
+    ic[_IC_ATTEMPTS] = attempts
+    ic[_IC_REJECTED] = 1 if rejected else 0
+    ic[_IC_CODE] = last_code
+    ic[_IC_STATUS] = status
+    return status

@@ -8,6 +8,13 @@ folder swap of :func:`blfrun.io.replace_folder`, the sweep's loop, the end of ev
 command neither publishes nor reports success. Outside :func:`handling` (library use) nothing is remembered and
 :func:`raise_if_pending` does nothing.
 
+While compiled code runs, a Python signal handler must not raise: CPython runs it at the next Python instruction,
+and when that is inside numba's conversion of a compiled function's results (which calls
+``numba.core.serialize._numba_unpickle``, Python, for every array it returns), the exception is not checked for and
+the result tuple keeps a NULL item — a ``SystemError``, or a segmentation fault when the tuple is unpacked.
+:func:`deferred` makes the handlers record the signal for the duration of such code and hands it to them at the
+points where the caller says Python may raise (between the chunks of a compiled integration).
+
 A SIGINT that the process inherited as ignored (``nohup``, a background job of a non-interactive shell) stays
 ignored, and so does an ignored SIGTERM.
 """
@@ -17,10 +24,10 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
-__all__ = ["handling", "pending", "raise_if_pending", "held", "defaults_in_child"]
+__all__ = ["handling", "pending", "raise_if_pending", "held", "deferred", "defaults_in_child"]
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -91,6 +98,46 @@ def held() -> Iterator[set]:
     finally:
         if can:
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+
+@contextlib.contextmanager
+def deferred() -> Iterator[Callable[[], None]]:
+    """SIGINT and SIGTERM recorded, not handled, for the block: put around calls of compiled code (see the
+    module docstring). Yields ``deliver``, which calls the handler that was installed for each signal recorded
+    so far (``KeyboardInterrupt`` under :func:`handling`, and Python's default SIGINT handler, raise from it):
+    call it where an exception may be raised. Signals still recorded when the block ends are delivered then,
+    after the handlers are restored. A signal whose disposition is the default action (SIGTERM in a library
+    process: the process ends) or ignored is left alone, and so is every signal outside the main thread (no
+    handler can be set there, and the main thread's handlers do not run in this thread's compiled code).
+
+    Yields
+    ------
+    callable
+        ``deliver()``: hand the recorded signals to their handlers, in the order received.
+    """
+    received: list[tuple[int, Any]] = []
+    previous: dict[int, Callable[[int, Any], Any]] = {}
+
+    def record(signum: int, frame: Any) -> None:
+        received.append((signum, frame))
+
+    def deliver() -> None:
+        while received:
+            signum, frame = received.pop(0)
+            previous[signum](signum, frame)
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in _SIGNALS:
+            current = signal.getsignal(sig)
+            if callable(current):
+                previous[sig] = current
+                signal.signal(sig, record)
+    try:
+        yield deliver
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        deliver()
 
 
 def defaults_in_child(mask: set) -> None:

@@ -11,9 +11,10 @@ of :mod:`blfrun.controller` — each axis :func:`~blfrun.controller.axis_block`,
 path; the domain order is :func:`blfrun.domain.first_violation`. The domain tests that need no dynamics return
 before the dynamics are evaluated; the finiteness of the derivative and of V₂ is tested last.
 
-The integrator is :func:`blfrun.integrate.dopri5`, compiled with this right-hand side (``nogil``, so that
-:func:`integrate_many` runs set-ups on threads). Every array the right-hand side writes is allocated once per
-run (:func:`workspace`).
+The integrator is :func:`blfrun.integrate.dopri5` (its resumable form :func:`~blfrun.integrate.dopri5_steps`,
+run in chunks by :func:`blfrun.engines.compiled_loop.integrate_in_chunks`), compiled with this right-hand side
+(``nogil``, so that :func:`integrate_many` runs set-ups on threads). Every array the right-hand side writes is
+allocated once per run (:func:`workspace`).
 """
 
 from __future__ import annotations
@@ -29,14 +30,14 @@ from blfrun import integrate as integrate_module
 from blfrun.controller import adaptation_rate, axis_block, control_force, joint_torque
 from blfrun.domain import CODE_NONFINITE, first_violation
 from blfrun.engines.base import STEP_LOG_CAPACITY, RawResult, assemble_result
-from blfrun.engines.compiled_loop import KERNEL_SOURCES, axpy, bind_rhs, copy, rms_scaled
+from blfrun.engines.compiled_loop import KERNEL_SOURCES, axpy, bind_rhs, copy, integrate_in_chunks, rms_scaled
 from blfrun.jitcache import BLOCK_JIT, invalidate_stale_cache
 from blfrun.packed_signals import pack_signals, run_signal
 
 __all__ = ["supports", "pack", "workspace", "rhs_function", "integrate", "integrate_many", "chain_plant_dtype"]
 
 invalidate_stale_cache(
-    "blfrun-chain.sources", [__file__, cd.__file__, *KERNEL_SOURCES], ("chain.", "integrate.dopri5_chain")
+    "blfrun-chain.sources", [__file__, cd.__file__, *KERNEL_SOURCES], ("chain.", "integrate.dopri5_steps_chain")
 )
 
 FRIC_NONE, FRIC_KNOWN, FRIC_ESTIMATED = 0, 1, 2
@@ -316,8 +317,9 @@ def _rhs(t, y, args, out):
     return 0
 
 
-_dopri5 = njit(cache=True, fastmath=False, nogil=True)(
-    bind_rhs(integrate_module.dopri5, "dopri5_chain", _rhs, _axpy=axpy, _copy=copy, _rms_scaled=rms_scaled)
+_steps = njit(cache=True, fastmath=False, nogil=True)(
+    bind_rhs(integrate_module.dopri5_steps, "dopri5_steps_chain", _rhs, _axpy=axpy, _copy=copy,
+             _rms_scaled=rms_scaled)
 )
 
 
@@ -386,9 +388,9 @@ def integrate(setup) -> RawResult:
     t_out = np.asarray(setup.t_out, float)
     stops = np.asarray(setup.loop.t_stops, float)
     step_log = np.empty((STEP_LOG_CAPACITY, N + 1))  # only the rows written become resident
-    y_out, n_out, status, code, t_last, y_last, stats, _h = _dopri5(
-        args, np.asarray(setup.y0, float).copy(), t_out, stops, sim.rtol, sim.atol, 0.0, sim.max_step,
-        sim.max_steps, step_log,
+    y_out, n_out, status, code, t_last, y_last, stats, _h = integrate_in_chunks(
+        _steps, args, np.asarray(setup.y0, float), t_out, stops, sim.rtol, sim.atol, sim.max_step, sim.max_steps,
+        step_log,
     )  # fmt: skip
     return assemble_result(N, t_out, y_out, int(n_out), int(status), int(code), float(t_last), y_last,
                            [step_log[: int(stats[4])].copy()], stats[:4], "compiled")  # fmt: skip

@@ -1,5 +1,6 @@
 """What both compiled kernels share besides the controller block and the packed signals
-(:mod:`blfrun.packed_signals`): the binding of :func:`blfrun.integrate.dopri5` to a compiled right-hand side,
+(:mod:`blfrun.packed_signals`): the binding of :func:`blfrun.integrate.dopri5_steps` to a compiled right-hand side,
+the driver that runs it in chunks (:func:`integrate_in_chunks`: a Ctrl-C or SIGTERM is acted on between them),
 and the list of source files their machine code is compiled from.
 
 The controller block itself — (12), (13), (16)–(17), (20)–(22), (24), (30)–(33) — is :mod:`blfrun.controller`
@@ -11,15 +12,20 @@ is a plant block (the two-link's closed form in :mod:`blfrun.engines.twolink`, t
 from __future__ import annotations
 
 import inspect
+import time
 from pathlib import Path
 
 import numpy as np
 from numba import njit
 
-from blfrun import barriers, controller, domain, integrate, packed_signals, reference
+from blfrun import barriers, controller, domain, integrate, interrupts, packed_signals, reference
 from blfrun.jitcache import recompile
 
-__all__ = ["bind_rhs", "axpy", "copy", "rms_scaled", "KERNEL_SOURCES"]
+__all__ = ["bind_rhs", "axpy", "copy", "rms_scaled", "integrate_in_chunks", "CHUNK_SECONDS", "KERNEL_SOURCES"]
+
+#: the wall time one call of a compiled integration aims at (a signal waits for the call to return)
+CHUNK_SECONDS = 0.05
+_FIRST_CHUNK = 1000  # attempted steps of the first call: ~1 ms of the two-link kernel, ~10 ms of a 3-joint chain
 
 #: the source files compiled into every kernel (numba's cache sees only the kernel's own file)
 KERNEL_SOURCES = [Path(__file__), *(Path(m.__file__) for m in (reference, barriers, controller, domain, integrate,
@@ -66,3 +72,36 @@ def rms_scaled(v, y, rtol, atol):
         r = v[i] / (atol + rtol * abs(y[i]))
         acc += r * r
     return np.sqrt(acc / v.shape[0])
+
+
+def integrate_in_chunks(steps, args, y0, t_out, t_stops, rtol, atol, h_max, max_steps, step_log):
+    """:func:`blfrun.integrate.dopri5` by a compiled :func:`blfrun.integrate.dopri5_steps` (``steps``, bound to a
+    right-hand side by :func:`bind_rhs`: its parameters without ``rhs``), called in chunks of about
+    :data:`CHUNK_SECONDS` each, with SIGINT and SIGTERM deferred (:func:`blfrun.interrupts.deferred`) during the
+    calls and handled between them.
+
+    Why chunks: a signal handler cannot run inside compiled code, so an integration of a long scenario in one
+    call would not see a Ctrl-C for minutes. Why deferred: the Python handler runs at the first Python
+    instruction after the signal, which may be inside numba's boxing of the call's result (see
+    :mod:`blfrun.interrupts`); one that raises there crashes the process. The number of steps per chunk adapts to
+    the measured time of the last one; the result does not depend on it (the state carries everything).
+
+    Returns
+    -------
+    tuple
+        What :func:`blfrun.integrate.dopri5` returns.
+    """
+    state = integrate.dopri5_state(y0, t_out.shape[0], 0.0)
+    budget = _FIRST_CHUNK
+    with interrupts.deferred() as deliver:
+        while True:
+            t0 = time.perf_counter()
+            status = steps(args, t_out, t_stops, rtol, atol, h_max, max_steps, step_log, *state, budget)
+            elapsed = time.perf_counter() - t0
+            deliver()
+            if status != integrate.STATUS_RUNNING:
+                break
+            # at most ×8 a chunk: a first chunk timed short by a cold cache or a descheduled thread does not
+            # make the next one long
+            budget = int(min(8.0 * budget, max(64.0, budget * CHUNK_SECONDS / max(elapsed, 1e-6))))
+    return integrate.dopri5_result(*state)

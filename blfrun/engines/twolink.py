@@ -7,7 +7,9 @@ here: each task axis is :func:`blfrun.controller.axis_block`, the task space :fu
 (31), :func:`~blfrun.controller.joint_torque` (32) and :func:`~blfrun.controller.adaptation_rate` (30), the
 domain order :func:`blfrun.domain.first_violation` — the very functions the numpy path and the chain kernel run.
 
-The integration algorithm is :func:`blfrun.integrate.dopri5` itself, jit-compiled with this right-hand side.
+The integration algorithm is :func:`blfrun.integrate.dopri5` itself (its resumable form
+:func:`~blfrun.integrate.dopri5_steps`, called in chunks so that a Ctrl-C is acted on promptly), jit-compiled with
+this right-hand side.
 Many set-ups are packed into one :class:`Batch` (an array of the runs' parameter records,
 :func:`blfrun.controller.loop_dtype`, an array of :data:`PLANT_DTYPE` records, the runs' signals) so that
 :func:`integrate_many` integrates them in parallel with ``numba.prange``, each with its own adaptive step, and
@@ -24,12 +26,13 @@ from numba import njit, prange
 
 from blfrun import columns as columns_module
 from blfrun import integrate as integrate_module
+from blfrun import interrupts
 from blfrun.barriers import lyapunov_term
 from blfrun.columns import SERIES, STEM_ID, stem_offsets
 from blfrun.controller import adaptation_rate, axis_block, axis_limits, control_force, joint_torque, stack_packs
 from blfrun.domain import CODE_NONFINITE, first_violation
 from blfrun.engines.base import STEP_LOG_CAPACITY, RawResult, assemble_result
-from blfrun.engines.compiled_loop import KERNEL_SOURCES, axpy, bind_rhs, copy, rms_scaled
+from blfrun.engines.compiled_loop import KERNEL_SOURCES, axpy, bind_rhs, copy, integrate_in_chunks, rms_scaled
 from blfrun.jitcache import BLOCK_JIT, invalidate_stale_cache
 from blfrun.packed_signals import SignalPack, pack_signals, run_signal
 from blfrun.robots.twolink import TwoLink
@@ -40,7 +43,7 @@ __all__ = ["PLANT_DTYPE", "Batch", "pack", "supports", "rhs_function", "integrat
 STATE_SIZE = 10  # [q (2), q̇ (2), ζ (2), ζ̇ (2), θ̂ (2)]
 
 invalidate_stale_cache("blfrun-twolink.sources", [__file__, columns_module.__file__, *KERNEL_SOURCES],
-                       ("twolink.", "integrate.dopri5_twolink"))
+                       ("twolink.", "integrate.dopri5_steps_twolink", "integrate.dopri5_state"))
 
 
 #: The plant block's parameters (one record per run): link lengths, true point masses, gravity.
@@ -270,9 +273,11 @@ def _outputs(params, plant, sg, r, ws, t, y, out):
             out[j, k] = row[j]
 
 
-_dopri5 = njit(cache=True, fastmath=False, error_model="numpy")(
-    bind_rhs(integrate_module.dopri5, "dopri5_twolink", _rhs, _axpy=axpy, _copy=copy, _rms_scaled=rms_scaled)
+_steps = njit(cache=True, fastmath=False, error_model="numpy")(
+    bind_rhs(integrate_module.dopri5_steps, "dopri5_steps_twolink", _rhs, _axpy=axpy, _copy=copy,
+             _rms_scaled=rms_scaled)
 )
+_state = njit(cache=True, fastmath=False, error_model="numpy")(integrate_module.dopri5_state)
 
 
 # --- drivers ---------------------------------------------------------------------------------------------------------
@@ -303,15 +308,15 @@ def _run(B, i, step_log, y_all, n_out, status, code, t_last, y_last, stats):
     """Integrate run ``i`` of a batch and store its results in row/slice ``i`` of the outputs."""
     a = _args(B, i)
     t_i = B.t_out[B.o_off[i] : B.o_off[i + 1]]
-    y_i, n_i, st, cd, tl, yl, sts, _h = _dopri5(
-        a, B.y0[i], t_i, B.stops[B.s_off[i] : B.s_off[i + 1]], B.tol[i, 0], B.tol[i, 1], 0.0, B.tol[i, 2],
-        B.max_steps[i], step_log,
-    )  # fmt: skip
+    y_i, yl, f, sts, th, ic = _state(B.y0[i], t_i.shape[0], 0.0)
+    _steps(a, t_i, B.stops[B.s_off[i] : B.s_off[i + 1]], B.tol[i, 0], B.tol[i, 1], B.tol[i, 2], B.max_steps[i],
+           step_log, y_i, yl, f, sts, th, ic, np.int64(0))  # fmt: skip
+    n_i = ic[integrate_module._IC_N_OUT]
     y_all[B.o_off[i] : B.o_off[i] + n_i, :] = y_i[:n_i]
     n_out[i] = n_i
-    status[i] = st
-    code[i] = cd
-    t_last[i] = tl
+    status[i] = ic[integrate_module._IC_STATUS]
+    code[i] = ic[integrate_module._IC_CODE]
+    t_last[i] = th[integrate_module._TH_T]
     y_last[i, :] = yl
     stats[i, :] = sts
 
@@ -431,9 +436,9 @@ def integrate(setup) -> RawResult:
     """Integrate a two-link set-up with the compiled kernel."""
     B = _pack_of(setup)
     step_log = np.empty((STEP_LOG_CAPACITY, STATE_SIZE + 1))  # only the rows written become resident
-    # _dopri5 is called from Python (not through _run) so that a first use compiles one function level less
-    y_out, n_out, status, code, t_last, y_last, stats, _h = _dopri5(
-        _python_args(B), B.y0[0], B.t_out, B.stops, B.tol[0, 0], B.tol[0, 1], 0.0, B.tol[0, 2], B.max_steps[0],
+    # _steps is called from Python (not through _run) so that a first use compiles one function level less
+    y_out, n_out, status, code, t_last, y_last, stats, _h = integrate_in_chunks(
+        _steps, _python_args(B), B.y0[0], B.t_out, B.stops, B.tol[0, 0], B.tol[0, 1], B.tol[0, 2], B.max_steps[0],
         step_log,
     )
     return _result(B, 0, y_out, n_out, status, code, t_last, y_last, step_log[: int(stats[4])].copy(), stats)
@@ -471,7 +476,10 @@ def integrate_many(setups, workers: int | None = None, batch_log_rows: int = 65_
     if workers is not None:
         numba.set_num_threads(max(1, min(int(workers), numba.config.NUMBA_NUM_THREADS)))
     try:
-        _run_many(B.params, B.plant, *B.signals, *B[3:], logs_buf, y_all, n_out, status, code, t_last, y_last, stats)
+        # one call (no chunks: the runs are in parallel); a signal meanwhile is handled when it returns
+        with interrupts.deferred():
+            _run_many(B.params, B.plant, *B.signals, *B[3:], logs_buf, y_all, n_out, status, code, t_last, y_last,
+                      stats)  # fmt: skip
     finally:
         numba.set_num_threads(previous)
     res = []
