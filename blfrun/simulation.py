@@ -2,8 +2,8 @@
 
 Progress: ``progress`` is a callable receiving the fraction of simulated time done, or ``True`` for a
 ``tqdm.auto`` bar (a widget in Jupyter, a text bar in a terminal; nothing when tqdm is not installed: the run is
-the same either way). The fraction is reported by the numpy engines while they integrate and, for every engine,
-once at the end (the time reached over the horizon: below 1 when the run stopped early).
+the same either way). The fraction is reported while the engines integrate (the compiled one between its chunks
+of ~50 ms) and once at the end (the time reached over the horizon: below 1 when the run stopped early).
 """
 
 from __future__ import annotations
@@ -278,7 +278,7 @@ def _simulate_setup(setup: Setup, engine: str | None, progress: ProgressLike) ->
         raw = start_result(setup, engine)
         if raw is None:
             raw = integrate_setup(setup, engine or setup.scenario.simulation.engine, report)
-        if report is not None:  # the compiled engine reports nothing while it runs
+        if report is not None:  # the time reached, also when a run stopped early (or was not integrated)
             report(raw.t_last / t_end if t_end > 0 else 1.0)
     return run_from_raw(setup, raw, time.perf_counter() - t0 - jit.seconds, t0, jit.seconds, engine)
 
@@ -338,8 +338,8 @@ def simulate(scenario: Scenario, engine: str | None = None, progress: ProgressLi
     engine : {"auto", "compiled", "reference"}, optional
         Overrides ``simulation.engine``.
     progress : callable or bool, optional
-        A callable receives the fraction of simulated time done (during the run with the numpy engines, and
-        once at the end with every engine); ``True`` shows a ``tqdm.auto`` bar (a widget in Jupyter), or
+        A callable receives the fraction of simulated time done (during the run, and once at the end);
+        ``True`` shows a ``tqdm.auto`` bar (a widget in Jupyter), or
         nothing when tqdm is not installed (``pip install 'blfrun[notebook]'``).
 
     Returns

@@ -30,10 +30,14 @@ def scenario(folder: Path, name: str, text: str = "", sim: str = SHORT) -> Path:
     return p
 
 
-def interrupt(args: list[str], cwd: Path, after: float = 4.0) -> subprocess.CompletedProcess:
-    """Start ``blfrun *args``, send SIGINT once it has worked for ``after`` seconds, and wait."""
+def interrupt(args: list[str], cwd: Path, after: float = 4.0, ready: Path | None = None) -> subprocess.CompletedProcess:
+    """Start ``blfrun *args``, send SIGINT once it has worked for ``after`` seconds (counted from when ``ready``
+    exists, if given: a fixed delay from the start is no measure of progress on a loaded machine), and wait."""
     proc = subprocess.Popen([sys.executable, "-m", "blfrun.cli", *args], cwd=cwd, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)  # fmt: skip
+    deadline = time.monotonic() + 240
+    while ready is not None and not ready.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
     time.sleep(after)
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGINT)
@@ -185,9 +189,13 @@ def test_sweep_0_and_2(tmp_path):
 
 
 def test_sweep_130_on_sigint_keeps_finished_runs(tmp_path):
+    """SIGINT once the runs are validated (validated.json written), while the first one integrates (400 s on the
+    reference engine: minutes). It used to be sent 6 s after the start, which a loaded machine had not even
+    reached the sweep's folder by (11 s measured): no table, no "0 executed"."""
     base = scenario(tmp_path, "base", sim=LONG)
     r = interrupt(["sweep", str(base), "--grid", "controller.sigma=0,0.01", "--out", str(tmp_path / "sw"),
-                   "--no-report", "--executor", "serial"], tmp_path, after=6.0)  # fmt: skip
+                   "--no-report", "--executor", "serial"], tmp_path, after=1.0,
+                  ready=tmp_path / "sw" / "validated.json")  # fmt: skip
     assert r.returncode == 130, (r.stdout, r.stderr)
     assert "interrupted" in r.stderr and "run the same command again to resume" in r.stderr
     assert "0 executed" in r.stdout and "not run yet" in r.stdout and "Traceback" not in r.stderr

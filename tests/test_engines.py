@@ -36,3 +36,32 @@ def test_an_engine_that_cannot_run_the_setup_says_why():
         integrate_setup(setup, "compiled")
     with pytest.raises(ValueError, match="unknown engine 'fast'"):
         select_engine(setup, "fast")
+
+
+@pytest.mark.parametrize("name, overrides", [
+    ("paper", {}),  # through the force pulse's discontinuities
+    ("ablation-constant-barrier", {}),  # stops at the barrier after domain rejections
+    ("paper", {"simulation.max_steps": 500}),  # runs out of steps
+    ("arm3", {"simulation.duration": 4.0}),  # the chain kernel
+])  # fmt: skip
+def test_a_compiled_run_in_chunks_equals_one_call_bit_for_bit(monkeypatch, name, overrides):
+    """The compiled kernels integrate in chunks (blfrun.engines.compiled_loop.integrate_in_chunks) so that a
+    signal is acted on between them; the state carries everything, so the result does not depend on the cuts."""
+    import numpy as np
+    from helpers import ROOT
+
+    import blfrun
+    from blfrun.engines import compiled, compiled_loop
+
+    s = build(blfrun.load_scenario(ROOT / "scenarios" / f"{name}.toml", overrides=overrides))
+    monkeypatch.setattr(compiled_loop, "_FIRST_CHUNK", 0)  # a budget of 0: the whole integration in one call
+    calls: list[float] = []
+    one = compiled.integrate(s, calls.append)
+    assert calls == []  # progress is reported between chunks: there were none
+    monkeypatch.setattr(compiled_loop, "_FIRST_CHUNK", 7)
+    monkeypatch.setattr(compiled_loop, "CHUNK_SECONDS", 0.0)  # then the smallest chunks, 64 steps
+    many = compiled.integrate(s, calls.append)
+    assert len(calls) > 5 and calls == sorted(calls) and 0 < calls[0] and calls[-1] < 1
+    for field in ("t", "y", "step_t", "step_y"):
+        assert np.array_equal(getattr(many, field), getattr(one, field)), field
+    assert (many.status, many.code, many.t_last, many.stats) == (one.status, one.code, one.t_last, one.stats)

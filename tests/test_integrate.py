@@ -58,3 +58,35 @@ def test_domain_violation_stops_at_the_boundary_not_beyond():
 def test_step_budget():
     _, _, status, *_ = run(oscillator, [1.0, 0.0], [0.0, 100.0], max_steps=10)
     assert status == STATUS_MAX_STEPS
+
+
+@pytest.mark.parametrize("case", ["oscillator", "kink", "ramp", "budget"])
+def test_steps_in_chunks_equal_one_integration_bit_for_bit(case):
+    """dopri5_steps (what the compiled kernels run in chunks) cut every 3 attempted steps is dopri5 exactly."""
+    from blfrun.integrate import STATUS_RUNNING, dopri5_result, dopri5_state, dopri5_steps
+
+    def kink(t, y, args, out):
+        out[0] = 1.0 if t < 1.234567 else -1.0
+        out[1] = np.sin(10 * t)
+        return 0
+
+    def ramp(t, y, args, out):
+        out[0] = 1.0
+        out[1] = np.sin(10 * t)
+        return 7 if y[0] >= 2.0 else 0
+
+    rhs, stops, max_steps = {"oscillator": (oscillator, [], 100000), "kink": (kink, [1.234567], 100000),
+                             "ramp": (ramp, [], 100000), "budget": (oscillator, [], 10)}[case]  # fmt: skip
+    y0, t_out, stops = np.array([1.0, 0.5]), np.linspace(0, 3, 31), np.asarray(stops, float)
+    whole = dopri5(rhs, None, y0, t_out, stops, 1e-10, 1e-12, 0.0, 1.0, max_steps, np.zeros((1000, 3)))
+    log = np.zeros((1000, 3))
+    state = dopri5_state(y0, len(t_out), 0.0)
+    calls = 1
+    while dopri5_steps(rhs, None, t_out, stops, 1e-10, 1e-12, 1.0, max_steps, log, *state, 3) == STATUS_RUNNING:
+        calls += 1
+    cut = dopri5_result(*state)
+    assert calls > 3
+    for a, b in zip(whole, cut, strict=True):
+        assert np.array_equal(a, b)
+    assert whole[2] == {"oscillator": STATUS_OK, "kink": STATUS_OK, "ramp": STATUS_STOPPED,
+                        "budget": STATUS_MAX_STEPS}[case]  # fmt: skip

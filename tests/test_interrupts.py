@@ -189,3 +189,115 @@ def test_a_ctrl_c_while_the_command_forks_stops_it_at_once(tmp_path, fork):
     assert time.monotonic() - sent < 5.0, "the command ran on after the Ctrl-C"
     assert "Exception ignored" not in err and "Traceback" not in err, err
     assert not (tmp_path / "run").exists()
+
+
+# --- a signal during a long compiled integration ----------------------------------------------------------------------
+# 40,000 s of the paper: ~30 s in the compiled kernel on an idle core. Before the kernel ran in chunks, a signal
+# was acted on only when the kernel returned, and then the process crashed: the Python handler ran inside numba's
+# boxing of the kernel's result tuple (numba.core.serialize._numba_unpickle) and raised there, which numba does not
+# check: a NULL in the tuple, a segmentation fault (-11) when it was unpacked (a SystemError when less unlucky).
+_LONG_PAPER = ["simulation.duration=40000", "simulation.output_dt=1"]
+# The signal is sent when the run reports progress (between the kernel's chunks), or at the latest this many
+# seconds after the start: the old kernel reported none, and at this time it was integrating still.
+_FALLBACK_SECONDS = 20.0
+
+
+def _signal_when(proc: subprocess.Popen, stream, marker: str, sig: int) -> tuple[float, bool, str]:
+    """Read ``stream`` (a pipe or a pty of ``proc``) on a thread until ``marker`` appears (or the fallback time
+    passes), send ``sig`` to ``proc``, wait for it; (seconds from the signal to the exit, whether the marker was
+    seen before the signal, everything read)."""
+    import threading
+    import time
+
+    seen = threading.Event()
+    chunks: list[str] = []
+
+    def read() -> None:
+        while True:
+            try:
+                data = os.read(stream, 4096) if isinstance(stream, int) else stream.read1(4096)
+            except OSError:  # a pty whose other end closed
+                break
+            if not data:
+                break
+            chunks.append(data.decode(errors="replace"))
+            if marker in "".join(chunks):
+                seen.set()
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    seen.wait(_FALLBACK_SECONDS)
+    marked = seen.is_set()
+    if proc.poll() is not None:
+        reader.join(timeout=10)
+        raise AssertionError(f"the run ended (exit {proc.returncode}) before the signal: {''.join(chunks)[-2000:]}")
+    sent = time.monotonic()
+    proc.send_signal(sig)
+    proc.wait(timeout=300)
+    elapsed = time.monotonic() - sent
+    reader.join(timeout=10)
+    print(f"signal {sig} -> exit {proc.returncode} in {elapsed:.2f} s")  # (pytest -s: the measured time)
+    return elapsed, marked, "".join(chunks)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_signal_during_a_long_compiled_simulate_exits_130_promptly(tmp_path, sig):
+    """``blfrun simulate`` (stderr on a terminal, so that the progress line shows) gets the signal while the kernel
+    integrates: exit 130 within seconds, one line, nothing written (not a segfault ~30 s later)."""
+    import pty
+
+    out = tmp_path / "run"
+    master, slave = pty.openpty()
+    cmd = [sys.executable, "-c", "from blfrun.console import entry; entry()", "simulate", "scenarios/paper.toml",
+           "--out", str(out), "--no-report", *(a for kv in _LONG_PAPER for a in ("--set", kv))]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=slave)
+    os.close(slave)
+    try:
+        elapsed, marked, err = _signal_when(proc, master, "simulating paper [", getattr(signal, sig))
+    finally:
+        os.close(master)
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, (proc.returncode, err[-2000:])
+    assert marked, "the signal was sent before the integration reported progress"
+    assert elapsed < 10.0, f"{elapsed:.1f} s from the signal to the exit"
+    assert "interrupted" in err and "Traceback" not in err, err[-2000:]
+    assert not out.exists() and [p.name for p in tmp_path.iterdir()] == []  # nothing written, nothing left
+
+
+_LIBRARY = """
+import signal, sys, time
+import blfrun
+if sys.argv[1] == "SIGTERM":  # a library user's own handler that raises, as Python's SIGINT handler does
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+overrides = {k: float(v) for k, v in (kv.split("=") for kv in sys.argv[2:])}
+s = blfrun.load_scenario("scenarios/paper.toml", overrides=overrides)
+def progress(fraction):
+    sys.stderr.write(f"integrating {fraction:.6f}\\n")
+    sys.stderr.flush()
+try:
+    blfrun.simulate(s, progress=progress)
+except KeyboardInterrupt:
+    sys.stderr.write("KeyboardInterrupt\\n")
+    sys.exit(42)
+sys.exit(0)
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_signal_during_a_long_compiled_library_simulate_raises_keyboardinterrupt(sig):
+    """``blfrun.simulate`` in a child process: the signal (SIGINT; SIGTERM with a handler that raises, as Python's
+    SIGINT handler does) raises ``KeyboardInterrupt`` from the call within seconds, not a crash."""
+    proc = subprocess.Popen([sys.executable, "-c", _LIBRARY, sig, *_LONG_PAPER], cwd=ROOT, stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # fmt: skip
+    try:
+        elapsed, marked, err = _signal_when(proc, proc.stderr, "integrating", getattr(signal, sig))
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 42, (proc.returncode, err[-2000:])
+    assert marked, "the signal was sent before the integration reported progress"
+    assert elapsed < 10.0, f"{elapsed:.1f} s from the signal to the exit"
+    assert err.rstrip().endswith("KeyboardInterrupt") and "Traceback" not in err and "SystemError" not in err, err

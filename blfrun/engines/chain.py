@@ -380,8 +380,9 @@ def rhs_function(setup):
 
 
 # --- integration ------------------------------------------------------------------------------------------------------
-def integrate(setup) -> RawResult:
-    """Integrate a chain set-up with the compiled kernel."""
+def integrate(setup, progress=None) -> RawResult:
+    """Integrate a chain set-up with the compiled kernel (``progress``: a callable of the fraction of simulated
+    time done, called between the kernel's chunks)."""
     args = pack(setup)
     sim = setup.scenario.simulation
     N = setup.loop.n_states
@@ -390,7 +391,7 @@ def integrate(setup) -> RawResult:
     step_log = np.empty((STEP_LOG_CAPACITY, N + 1))  # only the rows written become resident
     y_out, n_out, status, code, t_last, y_last, stats, _h = integrate_in_chunks(
         _steps, args, np.asarray(setup.y0, float), t_out, stops, sim.rtol, sim.atol, sim.max_step, sim.max_steps,
-        step_log,
+        step_log, progress,
     )  # fmt: skip
     return assemble_result(N, t_out, y_out, int(n_out), int(status), int(code), float(t_last), y_last,
                            [step_log[: int(stats[4])].copy()], stats[:4], "compiled")  # fmt: skip

@@ -53,8 +53,9 @@ class CompiledEngine:
                f"task axes ({'; '.join(r for r in reasons if r)})"
 
     def integrate(self, setup: Setup, progress: Callable[[float], None] | None = None) -> RawResult:
-        """Integrate ``setup`` (``progress`` is not reported: the compiled engine is fast)."""
-        return integrate(setup)
+        """Integrate ``setup``; ``progress`` receives the fraction of simulated time done between the kernel's
+        chunks (:func:`blfrun.engines.compiled_loop.integrate_in_chunks`)."""
+        return integrate(setup, progress)
 
 
 COMPILED = CompiledEngine()
@@ -79,9 +80,9 @@ def _kernel(setup: Setup):
     return k
 
 
-def integrate(setup: Setup) -> RawResult:
-    """Integrate a set-up with its compiled kernel."""
-    return _kernel(setup).integrate(setup)
+def integrate(setup: Setup, progress: Callable[[float], None] | None = None) -> RawResult:
+    """Integrate a set-up with its compiled kernel (``progress``: see :meth:`CompiledEngine.integrate`)."""
+    return _kernel(setup).integrate(setup, progress)
 
 
 def integrate_many(setups, workers: int | None = None, batch_log_rows: int = 65_536) -> list[RawResult]:

@@ -74,11 +74,12 @@ def rms_scaled(v, y, rtol, atol):
     return np.sqrt(acc / v.shape[0])
 
 
-def integrate_in_chunks(steps, args, y0, t_out, t_stops, rtol, atol, h_max, max_steps, step_log):
+def integrate_in_chunks(steps, args, y0, t_out, t_stops, rtol, atol, h_max, max_steps, step_log, progress=None):
     """:func:`blfrun.integrate.dopri5` by a compiled :func:`blfrun.integrate.dopri5_steps` (``steps``, bound to a
     right-hand side by :func:`bind_rhs`: its parameters without ``rhs``), called in chunks of about
     :data:`CHUNK_SECONDS` each, with SIGINT and SIGTERM deferred (:func:`blfrun.interrupts.deferred`) during the
-    calls and handled between them.
+    calls and handled between them. ``progress``, when given, receives the fraction of ``t_out``'s span done
+    after every chunk but the last.
 
     Why chunks: a signal handler cannot run inside compiled code, so an integration of a long scenario in one
     call would not see a Ctrl-C for minutes. Why deferred: the Python handler runs at the first Python
@@ -101,6 +102,9 @@ def integrate_in_chunks(steps, args, y0, t_out, t_stops, rtol, atol, h_max, max_
             deliver()
             if status != integrate.STATUS_RUNNING:
                 break
+            if progress is not None:
+                t = state[4][integrate._TH_T]
+                progress(float((t - t_out[0]) / (t_out[-1] - t_out[0])))
             # at most ×8 a chunk: a first chunk timed short by a cold cache or a descheduled thread does not
             # make the next one long
             budget = int(min(8.0 * budget, max(64.0, budget * CHUNK_SECONDS / max(elapsed, 1e-6))))

@@ -432,14 +432,15 @@ def _result(B: Batch, i: int, y_out, n_out, status, code, t_last, y_last, log, s
                            [log], stats[:4], "compiled")  # fmt: skip
 
 
-def integrate(setup) -> RawResult:
-    """Integrate a two-link set-up with the compiled kernel."""
+def integrate(setup, progress=None) -> RawResult:
+    """Integrate a two-link set-up with the compiled kernel (``progress``: a callable of the fraction of simulated
+    time done, called between the kernel's chunks)."""
     B = _pack_of(setup)
     step_log = np.empty((STEP_LOG_CAPACITY, STATE_SIZE + 1))  # only the rows written become resident
     # _steps is called from Python (not through _run) so that a first use compiles one function level less
     y_out, n_out, status, code, t_last, y_last, stats, _h = integrate_in_chunks(
         _steps, _python_args(B), B.y0[0], B.t_out, B.stops, B.tol[0, 0], B.tol[0, 1], B.tol[0, 2], B.max_steps[0],
-        step_log,
+        step_log, progress,
     )
     return _result(B, 0, y_out, n_out, status, code, t_last, y_last, step_log[: int(stats[4])].copy(), stats)
 
