@@ -67,6 +67,29 @@ def test_an_ignored_sigint_stays_ignored():
         signal.signal(signal.SIGINT, previous)
 
 
+def test_deferred_records_signals_and_hands_them_to_the_installed_handlers_when_told():
+    """interrupts.deferred (around compiled calls): a signal inside the block runs no raising handler; deliver()
+    hands it to the handler installed before (KeyboardInterrupt, remembered under handling); the handlers are
+    restored after the block, and a signal still recorded then is delivered at its end."""
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    with interrupts.handling():
+        with interrupts.deferred() as deliver:
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(1000):  # (the handler runs at the next bytecode: here it must not raise)
+                pass
+            assert interrupts.pending() is None
+            with pytest.raises(KeyboardInterrupt):
+                deliver()
+            assert interrupts.pending() == signal.SIGTERM
+            deliver()  # nothing left
+        with pytest.raises(KeyboardInterrupt), interrupts.deferred():
+            os.kill(os.getpid(), signal.SIGINT)
+            for _ in range(1000):
+                pass
+        assert signal.getsignal(signal.SIGINT) is interrupts._handler
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
 # A real SIGINT sent to the process from inside pydantic's serializer callback (the barrier discriminator, called
 # by every model_dump of a scenario when a barrier plugin is installed): pydantic-core turns the KeyboardInterrupt
 # into a warning and returns, and before blfrun.interrupts the command went on and published the run (exit 0).
