@@ -8,6 +8,13 @@ folder swap of :func:`blfrun.io.replace_folder`, the sweep's loop, the end of ev
 command neither publishes nor reports success. Outside :func:`handling` (library use) nothing is remembered and
 :func:`raise_if_pending` does nothing.
 
+While compiled code runs, a Python signal handler must not raise: CPython runs it at the next Python instruction,
+and when that is inside numba's conversion of a compiled function's results (which calls
+``numba.core.serialize._numba_unpickle``, Python, for every array it returns), the exception is not checked for and
+the result tuple keeps a NULL item — a ``SystemError``, or a segmentation fault when the tuple is unpacked.
+:func:`deferred` makes the handlers record the signal for the duration of such code and hands it to them at the
+points where the caller says Python may raise (between the chunks of a compiled integration).
+
 A SIGINT that the process inherited as ignored (``nohup``, a background job of a non-interactive shell) stays
 ignored, and so does an ignored SIGTERM.
 """
@@ -100,6 +107,49 @@ def held() -> Iterator[set]:
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
+@contextlib.contextmanager
+def deferred() -> Iterator[Callable[[], None]]:
+    """SIGINT and SIGTERM recorded, not handled, for the block: put around calls of compiled code (see the
+    module docstring) and around a short write that must complete (a sweep's results table). Needs no signal
+    mask, which another thread (a pool's, a Dask client's) would not share.
+
+    Yields ``deliver``, which calls the handler that was installed for each signal recorded so far
+    (``KeyboardInterrupt`` under :func:`handling`, and Python's default SIGINT handler, raise from it): call it
+    where an exception may be raised. Signals still recorded when the block ends are delivered then, after the
+    handlers are restored. A signal whose disposition is the default action (SIGTERM in a library process: the
+    process ends) or ignored is left alone, and so is every signal outside the main thread (no handler can be set
+    there, and the main thread's handlers do not run in this thread's compiled code).
+
+    Yields
+    ------
+    callable
+        ``deliver()``: hand the recorded signals to their handlers, in the order received.
+    """
+    received: list[tuple[int, Any]] = []
+    previous: dict[int, Callable[[int, Any], Any]] = {}
+
+    def record(signum: int, frame: Any) -> None:
+        received.append((signum, frame))
+
+    def deliver() -> None:
+        while received:
+            signum, frame = received.pop(0)
+            previous[signum](signum, frame)
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in _SIGNALS:
+            current = signal.getsignal(sig)
+            if callable(current):
+                previous[sig] = current
+                signal.signal(sig, record)
+    try:
+        yield deliver
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        deliver()
+
+
 def defaults_in_child(mask: set) -> None:
     """In a process forked under :func:`held`: SIGINT and SIGTERM to their default action (the caller's handlers
     are not this process's; an ignored one stays ignored), then the caller's mask back."""
@@ -108,29 +158,3 @@ def defaults_in_child(mask: set) -> None:
             signal.signal(sig, signal.SIG_DFL)
     if hasattr(signal, "pthread_sigmask"):
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
-
-
-@contextlib.contextmanager
-def deferred() -> Iterator[None]:
-    """Ctrl-C and SIGTERM received in the block are acted on when it ends (``KeyboardInterrupt`` raised there),
-    not inside it: put around a short write that must complete (a results table). Unlike :func:`held` it needs
-    no signal mask, which another thread (a pool's, a Dask client's) would not share: the Python-level handler
-    always runs in the main thread. Main thread only (elsewhere the block runs unchanged); a handler that is not
-    Python's own or :func:`handling`'s (an ignored signal, an application's) is left alone."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    got: list[int] = []
-
-    def remember(signum: int, frame: Any) -> None:
-        got.append(signum)
-        if _depth[0]:
-            _pending.append(signum)
-
-    previous = _install(remember, lambda sig, current: current is _handler or current is signal.default_int_handler)
-    try:
-        yield
-    finally:
-        _restore(previous)
-    if got:
-        raise KeyboardInterrupt(f"signal {got[0]} (received while the block ran)")
