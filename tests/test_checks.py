@@ -505,3 +505,9 @@ def test_the_headline_separates_what_a_green_means(good):
     sigma0 = short_run(2.0, controller={"sigma": 0.0}, force={"kind": "none"})
     line = headline([c.to_dict() for c in sigma0.checks])  # summary.json's form reads the same
     assert line.startswith("as expected: Theorem 1 not applicable (σ = 0") and line.endswith("Corollary 1 verified")
+    # a hypothesis check failing, not required: green, but never "Theorem 1 verified (its hypotheses hold…)"
+    strict = make_scenario(checks={"jacobian_min_sv": 1.0, "required": ["theorem-1-ii"]})
+    checks = evaluate_checks(view_of(run, strict), th)
+    assert by_name(checks)["jacobian-nonsingular"].status == "failed"
+    assert headline(checks) == ("as expected: Theorem 1 not verified (a hypothesis does not hold: jacobian-nonsingular "
+                                "failed); the required checks as expected")  # fmt: skip

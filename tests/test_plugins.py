@@ -267,6 +267,8 @@ FAILING_CHECK = """
             return None
         if name == "check-banana":
             return Finding("banana", 1.0, 2.0)
+        if name == "check-surrogate":  # a lone surrogate: no terminal, JSON file or JUnit can take it as text
+            return Finding(CheckStatus.PASSED, "\\ud800", 2.0)
         return Finding(CheckStatus.PASSED, 1.0, 2.0)
 """
 
@@ -312,6 +314,8 @@ def test_plugins_failing_on_some_inputs_are_errors_there_and_check_goes_on(tmp_p
                        "expected a blfrun.checks.Finding with a status of blfrun.statuses.CheckStatus ("),
         "check-banana": ("", f"check-banana.toml: check 'picky': {PICKY}: picky(view, theory, config) returned "
                          "Finding(status='banana', value=1.0"),
+        "check-surrogate": ("", f"check-surrogate.toml: check 'picky': {PICKY}: picky(view, theory, config) "
+                            "returned Finding(status=<CheckStatus.PASSED: 'passed'>, value='\\ud800'"),
     }  # fmt: skip
     files = [_scenario(tmp_path, name, body) for name, (body, _) in inputs.items()]
     good = _scenario(tmp_path, "good")

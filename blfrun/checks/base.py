@@ -156,7 +156,7 @@ class CheckSpec:
         statuses = ", ".join(CheckStatus)
         plugins.returned(self.fn, f"{self.fn.__name__}(view, theory, config)", finding, self._valid,
                          f"a blfrun.checks.Finding with a status of blfrun.statuses.CheckStatus ({statuses}), "
-                         "numbers or text for value and limit, text for the rest", src, key)  # fmt: skip
+                         "numbers or text (UTF-8) for value and limit, text for the rest", src, key)  # fmt: skip
         check = Check.of(self, finding)
         check.status = CheckStatus(check.status)
         return check
@@ -167,10 +167,22 @@ class CheckSpec:
             return False
         number_or_text = (int, float, np.number, str, type(None))
         text = (str, type(None))
+        texts = [getattr(finding, k) for k in ("value", "limit", "relation", "unit", "where", "reason", "detail")]
+        if not all(_printable(v) for v in texts if isinstance(v, str)):
+            return False
         return (isinstance(finding.value, number_or_text) and isinstance(finding.limit, number_or_text)
                 and all(isinstance(getattr(finding, k), text) for k in ("relation", "unit", "where", "reason",
                                                                         "detail"))
                 and isinstance(finding.data, dict) and bool(Check.of(self, finding).to_dict()))  # fmt: skip
+
+
+def _printable(text: str) -> bool:
+    """Whether a terminal, summary.json and JUnit can all take ``text``: UTF-8 (a lone surrogate is not)."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
 
 
 _REGISTRY: dict[str, CheckSpec] = {}

@@ -169,6 +169,8 @@ def verdict(checks: list[Check]) -> Verdict:
 
 
 THEOREM_CHECKS = ("theorem-1-i", "theorem-1-ii", "theorem-1-iii", "lyapunov-34", "lyapunov-certificate")
+# the checks of Theorem 1's hypotheses (a priori): "verified" needs each to hold (or not to apply), required or not
+HYPOTHESIS_CHECKS = ("assumption-1", "initial-in-box", "jacobian-nonsingular", "barrier-resolution")
 
 
 def headline(checks: list[Check] | list[dict]) -> str:
@@ -177,8 +179,9 @@ def headline(checks: list[Check] | list[dict]) -> str:
     *NOT as expected: …* (a required check is not as expected), else *as expected:* and one of *the run failed what
     it was declared to fail (…)* (an ablation: a required check expected to fail or not to be evaluated, or a run
     status other than ok), *Theorem 1 verified* (its hypotheses hold and its checks passed over the whole horizon),
-    *Theorem 1 not applicable (the missing hypotheses)*. The counts of each status go beside it
-    (:func:`format_counts`).
+    *Theorem 1 not applicable (the missing hypotheses)*, *Theorem 1 not verified* (a hypothesis check of
+    :data:`HYPOTHESIS_CHECKS` failed or was not evaluated without being required). The counts of each status go
+    beside it (:func:`format_counts`).
     """
 
     def get(c, key):
@@ -200,6 +203,11 @@ def headline(checks: list[Check] | list[dict]) -> str:
         rest = ("Corollary 1 verified" if cor is not None and str(get(cor, "status")) == PASSED
                 else "the required checks as expected")  # fmt: skip
         return f"as expected: Theorem 1 not applicable ({get(t1, 'reason')}); {rest}"
+    unmet = [f"{n} {get(by_name[n], 'status')}" for n in HYPOTHESIS_CHECKS
+             if n in by_name and str(get(by_name[n], "status")) not in (PASSED, NA)]  # fmt: skip
+    if unmet:  # not required (else the verdict says NOT as expected): a green, but not the theorem's
+        return f"as expected: Theorem 1 not verified (a hypothesis does not hold: {', '.join(unmet)}); " \
+               "the required checks as expected"
     if all(str(get(by_name[n], "status")) == PASSED for n in THEOREM_CHECKS if n in by_name):
         return "as expected: Theorem 1 verified (its hypotheses hold and its checks passed over the whole horizon)"
     return "as expected"
