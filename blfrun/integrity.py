@@ -10,8 +10,13 @@ A folder written before the records (no ``files`` in its summary) is still read,
 columns are checked against the layout of :mod:`blfrun.columns`, its steps against ``solver.steps_logged`` and its
 time series against ``solver.t_end``, and :attr:`Verified.note` says that its values could not be verified.
 
-A digest is a check against accidents and edits, not a signature: whoever rewrites a series and its record in
-summary.json together is not detected.
+``summary.json`` itself carries the digest of the rest of its content (``summary_sha256``, :func:`seal`): its
+status, checks, verdict and Theorem 1's constants are what ``report`` and ``compare`` show and what ``check``
+judges a run folder with (a status edited to ``ok``, a check to ``passed`` or μ and c of the theory would
+otherwise turn a failed run green), so an edit there is refused as one of a series file is.
+
+A digest is a check against accidents and edits, not a signature: whoever rewrites a file and its record (or the
+summary and its digest) together is not detected.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import csv
 import hashlib
 import importlib.util
 import io
+import json
 import os
 import re
 import stat
@@ -31,10 +37,11 @@ from typing import Any
 from blfrun.columns import OPTIONAL_SERIES, series_columns
 from blfrun.errors import BlfrunError
 
-__all__ = ["FILES_KEY", "SERIES_FORMATS", "SERIES_STEMS", "MAX_SERIES_BYTES", "Verified", "file_record",
-           "check_series_file", "read_verified", "series_file"]  # fmt: skip
+__all__ = ["FILES_KEY", "SUMMARY_DIGEST_KEY", "SERIES_FORMATS", "SERIES_STEMS", "MAX_SERIES_BYTES", "Verified",
+           "file_record", "seal", "check_series_file", "read_verified", "series_file"]  # fmt: skip
 
 FILES_KEY = "files"  # summary.json's table of the folder's data files
+SUMMARY_DIGEST_KEY = "summary_sha256"  # summary.json's digest of the rest of its own content
 SERIES_FORMATS: tuple[str, ...] = ("csv", "parquet")  # the first is the default
 SERIES_STEMS: tuple[str, ...] = ("timeseries", "steps")  # the two series files of a run folder, without suffix
 MAX_SERIES_BYTES = 2**30  # 1 GiB: far beyond any run blfrun writes (the paper's run is ~8 MB)
@@ -44,6 +51,22 @@ _HEX64 = re.compile(r"[0-9a-f]{64}")
 def file_record(raw: bytes, columns: Sequence[str], rows: int) -> dict[str, Any]:
     """What summary.json records of a data file: ``columns``, ``rows``, ``bytes`` and ``sha256`` (of ``raw``)."""
     return {"columns": list(columns), "rows": int(rows), "bytes": len(raw), "sha256": hashlib.sha256(raw).hexdigest()}
+
+
+def _summary_digest(summary: dict) -> str:
+    """sha256 of a summary's content but its digest, in a canonical JSON form (sorted keys, no spaces)."""
+    body = {k: v for k, v in summary.items() if k != SUMMARY_DIGEST_KEY}
+    return hashlib.sha256(json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=True).encode()).hexdigest()
+
+
+def seal(summary: dict) -> dict:
+    """``summary`` (as JSON gives it back: plain lists, dicts, numbers) with its digest under
+    :data:`SUMMARY_DIGEST_KEY`, before the resolved scenario (which stays last)."""
+    out = {k: v for k, v in summary.items() if k not in (SUMMARY_DIGEST_KEY, "scenario")}
+    out[SUMMARY_DIGEST_KEY] = _summary_digest(summary)
+    if "scenario" in summary:
+        out["scenario"] = summary["scenario"]
+    return out
 
 
 def series_file(run_dir: Path, stem: str) -> Path:
@@ -102,6 +125,14 @@ def read_verified(run_dir: Path, summary: dict) -> Verified:
     records = summary.get(FILES_KEY)
     if records is None:
         return _read_unrecorded(run_dir, summary)
+    where = run_dir / "summary.json"
+    if not isinstance(summary.get(SUMMARY_DIGEST_KEY), str):
+        raise BlfrunError(f"{where}: {SUMMARY_DIGEST_KEY}: missing, though the summary records its files: the "
+                          "summary was modified after the run was written")  # fmt: skip
+    if _summary_digest(summary) != summary[SUMMARY_DIGEST_KEY]:
+        raise BlfrunError(f"{where}: its content differs from its digest ({SUMMARY_DIGEST_KEY}): the summary "
+                          "(status, checks, theory or another value) was modified after the run was "
+                          "written")  # fmt: skip
     names = _recorded_names(run_dir, records)
     files = {}
     for stem, name in names.items():

@@ -36,9 +36,10 @@ from blfrun.integrity import (
     check_series_file,
     file_record,
     read_verified,
+    seal,
     series_file,
 )
-from blfrun.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+from blfrun.io import atomic_write_bytes, atomic_write_json, atomic_write_text, json_text
 from blfrun.statuses import RunStatus
 
 if TYPE_CHECKING:
@@ -624,7 +625,8 @@ def write_run(run: Run, out_dir: Path, series_format: str = "csv") -> Path:
     atomic_write_text(out_dir / "scenario.toml", scenario_to_toml(run.scenario, out_dir))
     summary = run.summary()
     scenario = summary.pop("scenario")  # the files before the scenario, which stays last
-    atomic_write_json(out_dir / "summary.json", {**summary, FILES_KEY: files, "scenario": scenario})
+    written = json.loads(json_text({**summary, FILES_KEY: files, "scenario": scenario}))  # as a reader will see it
+    atomic_write_json(out_dir / "summary.json", seal(written))
     return out_dir
 
 

@@ -44,7 +44,7 @@ def edit_series(folder: Path, stem: str, edit) -> None:
 
     import pandas as pd
 
-    from blfrun.integrity import FILES_KEY, file_record
+    from blfrun.integrity import FILES_KEY, file_record, seal
 
     path = Path(folder) / f"{stem}.csv"
     df = pd.read_csv(path)
@@ -53,4 +53,4 @@ def edit_series(folder: Path, stem: str, edit) -> None:
     raw = path.read_bytes()
     summary = json.loads((Path(folder) / "summary.json").read_text())
     summary[FILES_KEY][path.name] = file_record(raw, list(df.columns), len(df))
-    (Path(folder) / "summary.json").write_text(json.dumps(summary, indent=2))
+    (Path(folder) / "summary.json").write_text(json.dumps(seal(summary), indent=2))

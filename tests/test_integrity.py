@@ -21,6 +21,7 @@ from typer.testing import CliRunner
 
 from blfrun import cli
 from blfrun.errors import BlfrunError
+from blfrun.integrity import seal
 from blfrun.run import read_run, run_integrity, write_run
 
 runner = CliRunner()
@@ -72,7 +73,7 @@ def _copy(src: Path, dest: Path, legacy: bool = False) -> Path:
     shutil.copytree(src, dest)
     if legacy:  # a folder written before summary.json recorded its files
         summary = json.loads((dest / "summary.json").read_text())
-        del summary["files"]
+        del summary["files"], summary["summary_sha256"]
         (dest / "summary.json").write_text(json.dumps(summary, indent=2))
     return dest
 
@@ -197,6 +198,40 @@ def test_the_records_are_those_of_the_bytes_written(written, library):
         assert list(summary)[-1] == "scenario"  # the resolved scenario stays last
 
 
+@pytest.mark.parametrize("edit", ["status", "check", "theory", "digest-removed"])
+def test_an_edited_summary_is_refused_as_an_edited_series_is(library, tmp_path, capsys, edit):
+    """A stopped run whose summary.json status was edited to "ok" was "Theorem 1 verified" in `check` (exit 0);
+    checks edited to passed turned `report` and `compare` green; μ and c of the theory flipped the certificate."""
+    folder = _copy(library["csv"], tmp_path / "run")
+    path = folder / "summary.json"
+    summary = json.loads(path.read_text())
+    if edit == "status":
+        summary.update(status="ok", message="", event=None)
+    elif edit == "check":
+        summary["checks"][0]["status"] = "passed" if summary["checks"][0]["status"] != "passed" else "failed"
+    elif edit == "theory":
+        summary["theory"]["c"] = 0.0
+    else:
+        del summary["summary_sha256"]
+    path.write_text(json.dumps(summary, indent=2))
+    for command in ("check", "report"):
+        code, err = _main(capsys, command, str(folder))
+        assert code == 2 and err.startswith(f"error: {path}: "), err
+        assert "modified after the run was written" in err, err
+    code, err = _main(capsys, "compare", str(library["csv"]), str(folder), "--out", str(tmp_path / "cmp"))
+    assert code == 2 and f"{path}: " in err, err
+    with pytest.raises(BlfrunError, match="modified after the run was written"):
+        read_run(folder)
+
+
+def test_the_summary_digest_is_of_what_a_reader_reads(library):
+    """Re-serialising summary.json (another indent, key order) keeps it verified: the digest is of the content."""
+    summary = json.loads((library["csv"] / "summary.json").read_text())
+    assert seal(summary) == summary and list(seal(summary))[-1] == "scenario"
+    shuffled = dict(reversed(list(summary.items())))
+    assert seal(shuffled)["summary_sha256"] == summary["summary_sha256"]
+
+
 def test_a_library_written_folder_is_verified_and_a_stale_series_of_the_other_format_refused(tmp_path):
     pytest.importorskip("pyarrow")
     run = short_run(2.0)
@@ -226,7 +261,7 @@ def test_a_malformed_files_table_is_refused_naming_summary_json(library, tmp_pat
         files = {"only-timeseries": {"timeseries.csv": recorded["timeseries.csv"]},
                  "a-third": {**recorded, "steps.parquet": recorded["steps.csv"]}}[files]  # fmt: skip
     summary["files"] = files
-    (folder / "summary.json").write_text(json.dumps(summary))
+    (folder / "summary.json").write_text(json.dumps(seal(summary)))  # as a faulty writer would: its digest matches
     res = runner.invoke(cli.app, ["check", str(folder)])
     assert res.exit_code == 2 and f"{folder / 'summary.json'}: {needle}" in res.output, res.output
 

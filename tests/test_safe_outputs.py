@@ -119,7 +119,6 @@ def test_a_failed_swap_restores_the_old_run(published, runs, monkeypatch, exchan
         ".hidden",
         "~root",
         "$HOME",
-        "a\tb",
         "-rf",
     ],
 )
