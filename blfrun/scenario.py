@@ -395,6 +395,15 @@ class ChecksConfig(Section):
                              "that decide the verdict, or remove the key to require every check")
         return v
 
+    @field_validator("expect")
+    @classmethod
+    def _run_status_by_its_status(cls, v: dict[str, str]) -> dict[str, str]:
+        # "run-status = failed" would accept any way of stopping early (and contradict expect_status)
+        if "run-status" in v:
+            raise ValueError("run-status: the run's expected outcome is a run status, given as checks.expect_status "
+                             "(e.g. expect_status = \"barrier-crossed\"), not as a check status here")
+        return v
+
     @field_validator("expect_status")
     @classmethod
     def _known_status(cls, v: str) -> str:

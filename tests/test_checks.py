@@ -511,3 +511,11 @@ def test_the_headline_separates_what_a_green_means(good):
     assert by_name(checks)["jacobian-nonsingular"].status == "failed"
     assert headline(checks) == ("as expected: Theorem 1 not verified (a hypothesis does not hold: jacobian-nonsingular "
                                 "failed); the required checks as expected")  # fmt: skip
+
+
+def test_the_run_status_is_expected_by_its_status_not_as_a_check():
+    """`expect = {run-status = "failed"}` accepted any early stop (solver-failed, infeasible-start …) as the declared
+    outcome, beside an `expect_status = "ok"` it contradicted."""
+    with pytest.raises(ScenarioError, match=r"checks.*run-status: the run's expected outcome is a run status"):
+        make_scenario(checks={"expect": {"run-status": "failed", "theorem-1-ii": "failed"}})
+    assert make_scenario(checks={"expect_status": "barrier-crossed"}).checks.expect_status == "barrier-crossed"
