@@ -587,10 +587,10 @@ def fig_lyapunov(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
         ax2.set_yscale("symlog", linthresh=1e-4)
         low = np.nanmin(np.concatenate([sim, closed])) if len(sim) else -1.0
         ax2.set_ylim(min(-1e-3, 2.0 * low), 1e-2)
-        ax2.set_ylabel(r"$\dot V_2+\mu V_2-c$ (1/s)")
+        ax2.set_ylabel(r"$\dot V_2+\mu V_2-c$ ($V_2$/s)")
         ax2.legend(loc="lower right", fontsize=8, frameon=False)
         _marks(ax2, rd.window)
-        cap = (f"V_2(t) of (28) (black) below its certificate (dashed; μ = {mu:.4g} 1/s, c = {c:.4g} 1/s, "
+        cap = (f"V_2(t) of (28) (black) below its certificate (dashed; μ = {mu:.4g} 1/s, c = {c:.4g} V₂/s, "
                f"c/μ = {c / mu:.4g}) and the paper's constant bound V_2(0) + c/μ (dotted). Below: dV_2/dt + μV_2 − c, "
                "which (34) keeps ≤ 0, from the simulated V_2 (mean over each interval between samples and steps: "
                "what the check judges) and from the closed form of (29) (grey; ≤ 0 by algebra); symmetric-log "
@@ -600,7 +600,7 @@ def fig_lyapunov(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     else:
         cap += " No Theorem 1 constants (checks not evaluated): no certificate."
     _decorate(ax, rd)
-    ax.set_ylabel("$V_2$ (–)")
+    ax.set_ylabel("$V_2$")
     _legend_top(ax, 4 if ok else 1)
     _time_label(axs[-1, 0], t)
     return fig, cap
