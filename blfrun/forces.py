@@ -41,7 +41,7 @@ from blfrun.signals import Channel, Signal
 MAX_CSV_ROWS = 200_000  # force samples (one signal piece each): 200 s at 1 kHz
 MAX_CSV_BYTES = 32 * 2**20
 # Terms of a `sum` (nested sums' included): each is a channel of the force signal, evaluated at every step of the
-# integration and every point of the a-priori searches (at the limit: 4.4 s CPU to validate, 8.4 s to simulate 5 s;
+# integration and every point of the a-priori searches (at the limit: 4.2 s CPU to validate, 7.1 s to simulate 5 s;
 # `python benchmarks/limits.py sum`, docs/bad-input.md)
 MAX_SUM_TERMS = 10_000
 

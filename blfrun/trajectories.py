@@ -40,7 +40,7 @@ __all__ = [
 ]
 
 # Waypoints of a trajectory: each is a spline piece and a stop of the integration (a step and a row of steps.csv at
-# least); at the limit 28 s CPU to validate, 34 s to simulate 5 s (`python benchmarks/limits.py waypoints`)
+# least); at the limit 4.4 s CPU to validate, 8.6 s to simulate 5 s (`python benchmarks/limits.py waypoints`)
 MAX_WAYPOINTS = 50_000
 
 
