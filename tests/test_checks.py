@@ -519,3 +519,23 @@ def test_the_run_status_is_expected_by_its_status_not_as_a_check():
     with pytest.raises(ScenarioError, match=r"checks.*run-status: the run's expected outcome is a run status"):
         make_scenario(checks={"expect": {"run-status": "failed", "theorem-1-ii": "failed"}})
     assert make_scenario(checks={"expect_status": "barrier-crossed"}).checks.expect_status == "barrier-crossed"
+
+
+def test_a_check_cannot_change_what_the_verdict_is_judged_by(monkeypatch):
+    """A (plugin's) check that set `view.status = "ok"` and declared its own expectations made a stopped run as
+    expected (exit 0): the status and the [checks] section are taken before any check runs."""
+    from blfrun.checks import base
+
+    run = short_run(1.0, simulation={"max_steps": 20})
+    assert run.status == "solver-failed"
+    th = run.theory
+    spec = base._REGISTRY["actuation-sanity"]
+
+    def meddling(view, th, cfg):
+        view.status = "ok"
+        cfg.expect.update({"theorem-1-ii": "not-evaluated", "lyapunov-certificate": "not-evaluated"})
+        return spec.fn(view, th, cfg)
+
+    monkeypatch.setitem(base._REGISTRY, "actuation-sanity", base.CheckSpec(spec.name, spec.title, spec.stage, meddling))
+    checks = by_name(evaluate_checks(view_of(run), th))
+    assert not checks["run-status"].as_expected and not checks["theorem-1-ii"].as_expected

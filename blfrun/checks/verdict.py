@@ -128,8 +128,11 @@ def evaluate_checks(view: RunView, th: Theory) -> list[Check]:
     """
     validate_check_names(view.scenario)
     cfg = view.scenario.checks
+    # what the verdict is judged by, taken before any check runs: a plugin's check gets the view and the
+    # configuration, and whatever it changes there cannot change the run status or an expectation
+    judged_by, status = cfg.model_copy(deep=True), str(view.status)
     out = [_evaluate(spec, view, th, cfg) for spec in registered()]
-    apply_expectations(out, cfg, view.status)
+    apply_expectations(out, judged_by, status)
     return out
 
 
