@@ -27,7 +27,7 @@ import threading
 from collections.abc import Callable, Iterator
 from typing import Any
 
-__all__ = ["handling", "pending", "raise_if_pending", "held", "deferred", "defaults_in_child"]
+__all__ = ["handling", "pending", "raise_if_pending", "raised_by_code", "held", "deferred", "defaults_in_child"]
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -51,6 +51,12 @@ def raise_if_pending() -> None:
 
 
 _depth: list[int] = [0]  # how many handling() blocks are open
+
+
+def raised_by_code() -> bool:
+    """Whether a ``KeyboardInterrupt`` being handled now was raised by code (a plugin's ``raise``), not by a
+    signal: known only under :func:`handling`, where every SIGINT and SIGTERM is remembered (False elsewhere)."""
+    return bool(_depth[0]) and not _pending
 
 
 def _install(handler: Callable[[int, Any], None], replace: Callable[[int, Any], bool]) -> dict[int, Any]:

@@ -49,6 +49,7 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, Field
 
+from blfrun import interrupts
 from blfrun.errors import BlfrunError
 
 __all__ = ["GROUPS", "MODEL_GROUPS", "Plugin", "PluginError", "entry_points", "load", "union", "plugin_models",
@@ -127,8 +128,11 @@ def load(
             p = Plugin(group, ep.name, ep.value, _dist(ep), None)
             try:
                 p = Plugin(group, ep.name, ep.value, p.dist, ep.load())
-            except KeyboardInterrupt:
-                raise
+            except KeyboardInterrupt as e:
+                if not interrupts.raised_by_code():  # Ctrl-C, SIGTERM
+                    raise
+                bad.append(PluginError(f"{p.label} cannot be loaded: {_one_line(e)}"))
+                continue
             except BaseException as e:  # noqa: BLE001 - any import-time failure of third-party code, SystemExit too
                 bad.append(PluginError(f"{p.label} cannot be loaded: {_one_line(e)}"))
                 continue
@@ -234,15 +238,18 @@ def boundary(
     which decide between the plugins of one package.
 
     Everything else passes unchanged: blfrun's own errors (one of them raised by plugin code already names what
-    is wrong), an exception without plugin code on its traceback, and ``KeyboardInterrupt`` (Ctrl-C, SIGTERM).
+    is wrong), an exception without plugin code on its traceback, and ``KeyboardInterrupt`` from Ctrl-C or SIGTERM
+    (one a plugin raises itself, under :func:`blfrun.interrupts.handling`, is its error).
     ``SystemExit`` and other ``BaseException`` raised by a plugin are plugin errors: a plugin does not end the
     command.
     """
     try:
         yield
-    except (KeyboardInterrupt, BlfrunError):
+    except BlfrunError:
         raise
     except BaseException as e:
+        if isinstance(e, KeyboardInterrupt) and not interrupts.raised_by_code():  # Ctrl-C, SIGTERM
+            raise
         found = _culprit(e.__traceback__, using)
         if found is None:
             raise

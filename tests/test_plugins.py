@@ -366,3 +366,26 @@ def test_a_plugin_raising_a_base_exception_at_import_is_one_line(tmp_path):
     line = one_error_line(blfrun("check", "--list", env=env))
     assert "entry point 'odd = fake_odd' (group blfrun.checks, from fakeplug 0.1) cannot be loaded: Odd: odd [" \
            in line, line  # fmt: skip
+
+
+def test_a_keyboardinterrupt_a_plugin_raises_itself_is_its_error_not_an_interrupt(tmp_path):
+    """A plugin raising KeyboardInterrupt with no signal (at import, or in a check) ended `check` with exit 130,
+    "interrupted", no JUnit and the other inputs skipped. Under the command's signal handling a real Ctrl-C is
+    remembered, so one raised by code is told apart: a plugin error, one line, the other inputs evaluated."""
+    check = ("from blfrun.checks import Finding, register\nfrom blfrun.statuses import CheckStage\n\n\n"
+             "@register('grumpy', 'raises Ctrl-C on the scenario named so', CheckStage.RUN)\n"
+             "def grumpy(view, th, cfg):\n    if view.scenario.name == 'grumpy':\n"
+             "        raise KeyboardInterrupt\n    return Finding('passed', 1.0, 2.0)\n")  # fmt: skip
+    env = fake_dist(tmp_path, {"blfrun.checks": {"grumpy": "fake_grumpy:grumpy"}}, {"fake_grumpy": check})
+    xml = tmp_path / "j.xml"
+    p = blfrun("check", str(_scenario(tmp_path, "grumpy")), str(_scenario(tmp_path, "good")), "--junit", str(xml),
+               env=env)  # fmt: skip
+    assert p.returncode == 2 and "interrupted" not in p.stderr, p.stdout + p.stderr
+    line = one_error_line(p)
+    assert "check 'grumpy': entry point 'grumpy = fake_grumpy:grumpy'" in line and "KeyboardInterrupt" in line, line
+    assert "good (" in p.stdout and xml.is_file(), p.stdout
+    env = fake_dist(tmp_path / "imp", {"blfrun.trajectories": {"halt": "fake_halt:X"}},
+                    {"fake_halt": "raise KeyboardInterrupt\n"})  # fmt: skip
+    line = one_error_line(blfrun("validate", str(ROOT / "scenarios" / "paper.toml"), env=env))
+    assert "entry point 'halt = fake_halt:X' (group blfrun.trajectories, from fakeplug 0.1) cannot be loaded: " \
+           "KeyboardInterrupt" in line, line  # fmt: skip
