@@ -23,6 +23,7 @@ import json
 import os
 import sys
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -265,6 +266,8 @@ def simulate(
     checks.expect_status, "ok" by default), 1 when one is not (or the checks could not be evaluated), 2 on bad
     input (nothing is written), 130 when interrupted (the run folder is left as it was).
     """
+    t0 = time.perf_counter()
+    started = t0 - _process_age()  # the command's own start: Python's start-up and blfrun's imports before t0
     from blfrun.report.figures import start_workers, stop_workers
     from blfrun.run import check_series_format
 
@@ -290,6 +293,7 @@ def simulate(
         validate_check_names(s)
         out_dir = default_run_dir(s) if out is None else out
         setup = build(s)  # an invalid scenario is reported as such, before any question about the output folder
+        t_built = time.perf_counter()
         from blfrun.outputs import check_output_path
 
         check_output_path("--out", out_dir, files, owned=[out_dir])
@@ -298,20 +302,30 @@ def simulate(
 
         compile_ahead()  # a first use: the theory's batch functions compiled on the other core meanwhile
         progress = _Progress(f"simulating {s.name}")
+        t_sim = time.perf_counter()
         try:
             run = simulate_setup(setup, engine=engine, progress=progress)
         finally:
             progress.close()
+        t_pub = time.perf_counter()
         publish_run(run, out_dir, report=report, animation=animation, force=force, figure_formats=formats,
                     series_format=series_format)
+        t_end = time.perf_counter()
     finally:
         stop_workers()
     m = run.metrics
     typer.echo(f"{s.name}: {run.status} — {run.message}")
     typer.echo(
         f"  min constraint margin {_fmt(m['min_constraint_margin'])} m, final tracking error "
-        f"{m['tracking_error_final']:.3g} m, {m['rhs_evaluations']} rhs evaluations, {m['wall_time_s']:.2f} s"
+        f"{m['tracking_error_final']:.3g} m, {m['rhs_evaluations']} rhs evaluations"
     )
+    compile_s, integrate_s = float(run.solver.get("compile_time_s", 0.0)), float(run.solver["integration_time_s"])
+    parts = [("start-up and imports", t0 - started), ("validation, set-up and a-priori bounds", t_built - t0),
+             ("compiling", compile_s), ("integrating", integrate_s),
+             ("outputs, theory and checks", max(0.0, t_pub - t_sim - compile_s - integrate_s)),
+             ("files and report" if report else "files", t_end - t_pub)]  # fmt: skip
+    typer.echo(f"  took {t_end - started:.1f} s: " + ", ".join(f"{what} {sec:.2f} s" for what, sec in parts
+                                                              if sec >= 0.005 or what == "integrating"))  # fmt: skip
     checks = run.checks
     if run.checks_error:
         typer.echo(f"  checks could not be evaluated: {run.checks_error}", err=True)
@@ -872,6 +886,18 @@ def init(
     typer.echo("next" + ("" if directory == Path(".") else f", in {directory}") + ":")
     for step in STARTERS[template].steps(study_name(directory)):
         typer.echo(f"  {step}")
+
+
+def _process_age() -> float:
+    """Seconds since this process started (Linux: /proc), or 0.0 where that cannot be read."""
+    try:
+        with open("/proc/self/stat", "rb") as f:
+            start_ticks = int(f.read().rsplit(b")", 1)[1].split()[19])  # field 22, after the command's name
+        with open("/proc/uptime", "rb") as f:
+            uptime = float(f.read().split()[0])
+        return max(0.0, uptime - start_ticks / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError):
+        return 0.0
 
 
 def _show_usage_error(e: Exception) -> None:

@@ -40,6 +40,22 @@ def test_simulate_writes_the_run_folder(tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary folders left
 
 
+def test_simulate_says_how_long_the_command_took_and_where_the_time_went(tmp_path):
+    """The console said "0.06 s" (the integration) for a command of 3-4 s: the command's wall time and its parts."""
+    import re
+    import time
+
+    t0 = time.perf_counter()
+    r = blfrun("simulate", str(scenario(tmp_path)), "--out", str(tmp_path / "run"), "--no-report")
+    wall = time.perf_counter() - t0
+    assert r.returncode == 0, r.stderr
+    (line,) = [ln for ln in r.stdout.splitlines() if ln.startswith("  took ")]
+    total = float(re.match(r"  took ([0-9.]+) s: ", line)[1])
+    parts = [float(x) for x in re.findall(r" ([0-9.]+) s(?:,|$)", line.split(": ", 1)[1])]
+    assert 0.5 * wall <= total <= wall + 0.05, (line, wall)  # Python's start-up included, the exit not
+    assert sum(parts) == pytest.approx(total, abs=0.06) and "start-up and imports" in line and "integrating" in line
+
+
 def test_validate_and_schema():
     assert blfrun("validate", str(ROOT / "scenarios" / "paper.toml")).returncode == 0
     r = blfrun("schema")
