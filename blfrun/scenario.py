@@ -655,6 +655,34 @@ def _is_sweep(data: dict[str, Any]) -> bool:
     return "base" in data and not set(data) & (set(Scenario.model_fields) - {"name", "description"})
 
 
+def _shipped_names() -> list[str]:
+    from blfrun.starters import StarterError, shipped_scenarios
+
+    try:
+        return sorted(p.stem for p in shipped_scenarios().glob("*.toml"))
+    except StarterError:
+        return []
+
+
+def _shipped_by_name(path: Path) -> Path:
+    """A bare name that is no file here (``paper``) is the shipped scenario of that name, if there is one."""
+    from blfrun.starters import shipped_scenarios
+
+    if path.suffix or len(path.parts) != 1 or os.path.lexists(path) or str(path) not in _shipped_names():
+        return path
+    return shipped_scenarios() / f"{path}.toml"
+
+
+def _shipped_hint(path: Path) -> str:
+    """For a missing file: the shipped scenarios, the closest first, when ``path`` looks like a bare name."""
+    names = _shipped_names()
+    if path.suffix or len(path.parts) != 1 or not names:
+        return ""
+    close = difflib.get_close_matches(path.stem, names, n=1)
+    return ((f" (did you mean the shipped scenario {close[0]!r}?)" if close else "")
+            + f"; the shipped scenarios, by name: {', '.join(names)}")  # fmt: skip
+
+
 def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> Scenario:
     """Read and validate a scenario: a TOML file, or a run folder's ``scenario.json`` (or the folder itself).
 
@@ -677,13 +705,13 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
         If the file is missing, not a regular file, not valid TOML/JSON (with line and column), a sweep file, or
         does not validate; an error caused by an override says so.
     """
-    path = Path(path)
+    path = _shipped_by_name(Path(path))
     if path.is_dir() and (path / "scenario.json").is_file():
         path = path / "scenario.json"
     try:
         text = read_input_text(path, "scenario file")
     except FileNotFoundError:
-        raise ScenarioError(path, None, "file not found") from None
+        raise ScenarioError(path, None, "file not found" + _shipped_hint(path)) from None
     except ValueError as e:
         raise ScenarioError(path, None, str(e)) from None
     except OSError as e:

@@ -56,6 +56,18 @@ def test_simulate_says_how_long_the_command_took_and_where_the_time_went(tmp_pat
     assert sum(parts) == pytest.approx(total, abs=0.06) and "start-up and imports" in line and "integrating" in line
 
 
+def test_a_shipped_scenario_is_addressed_by_its_name(tmp_path):
+    """`blfrun simulate paper` was "paper: file not found"; a file of that name here still wins."""
+    r = blfrun("validate", "paper", "corner-start", cwd=tmp_path)
+    assert r.returncode == 0 and r.stdout.startswith("paper: ok (paper,") and "corner-start: ok" in r.stdout, r.stderr
+    r = blfrun("validate", "papr", cwd=tmp_path)
+    hint = "error: papr: file not found (did you mean the shipped scenario 'paper'?); the shipped scenarios, by name: "
+    assert r.returncode == 2 and r.stderr.startswith(hint), r.stderr
+    (tmp_path / "paper").write_text('name = "mine"\n')
+    r = blfrun("validate", "paper", cwd=tmp_path)
+    assert r.returncode == 0 and "(mine," in r.stdout, r.stdout + r.stderr
+
+
 def test_validate_and_schema():
     assert blfrun("validate", str(ROOT / "scenarios" / "paper.toml")).returncode == 0
     r = blfrun("schema")
