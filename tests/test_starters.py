@@ -77,7 +77,7 @@ def test_ablation_sweep_runs(tmp_path):
     write_starter("ablation", tmp_path)
     r = blfrun("sweep", "ablation.toml", "--workers", "1", cwd=tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert (tmp_path / "reports" / "sweeps" / "ablation" / "results.csv").is_file()
+    assert (tmp_path / "reports" / "sweeps" / tmp_path.name / "results.csv").is_file()  # named after its folder
 
 
 def test_existing_files_are_kept_exit_2(tmp_path):
