@@ -293,7 +293,6 @@ def simulate(
         validate_check_names(s)
         out_dir = default_run_dir(s) if out is None else out
         setup = build(s)  # an invalid scenario is reported as such, before any question about the output folder
-        t_built = time.perf_counter()
         from blfrun.outputs import check_output_path
 
         check_output_path("--out", out_dir, files, owned=[out_dir])
@@ -320,7 +319,7 @@ def simulate(
         f"{m['tracking_error_final']:.3g} m, {m['rhs_evaluations']} rhs evaluations"
     )
     compile_s, integrate_s = float(run.solver.get("compile_time_s", 0.0)), float(run.solver["integration_time_s"])
-    parts = [("start-up and imports", t0 - started), ("validation, set-up and a-priori bounds", t_built - t0),
+    parts = [("start-up and imports", t0 - started), ("validation, set-up and a-priori bounds", t_sim - t0),
              ("compiling", compile_s), ("integrating", integrate_s),
              ("outputs, theory and checks", max(0.0, t_pub - t_sim - compile_s - integrate_s)),
              ("files and report" if report else "files", t_end - t_pub)]  # fmt: skip

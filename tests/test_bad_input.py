@@ -265,6 +265,7 @@ def _assert_clean_error(path: Path, r: subprocess.CompletedProcess, needles: tup
 
 
 @pytest.mark.parametrize("row", CATALOGUE, ids=lambda r: r.id)
+@pytest.mark.slow  # the catalogue runs every row as a process at once: ~40 s of one test worker
 def test_catalogue_row(catalogue, row):
     results, run_dir, before = catalogue
     path, r = results[row.id]
@@ -272,6 +273,7 @@ def test_catalogue_row(catalogue, row):
     assert snapshot(run_dir) == before
 
 
+@pytest.mark.slow  # the catalogue runs every row as a process at once: ~40 s of one test worker
 def test_missing_scenario_file(catalogue):
     results, run_dir, before = catalogue
     path, r = results["missing-file"]
@@ -279,6 +281,7 @@ def test_missing_scenario_file(catalogue):
     assert snapshot(run_dir) == before
 
 
+@pytest.mark.slow  # the catalogue runs every row as a process at once: ~40 s of one test worker
 def test_force_does_not_let_bad_input_touch_results(catalogue):
     results, run_dir, before = catalogue
     path, r = results["force-does-not-help"]
@@ -286,6 +289,7 @@ def test_force_does_not_let_bad_input_touch_results(catalogue):
     assert snapshot(run_dir) == before
 
 
+@pytest.mark.slow  # the catalogue runs every row as a process at once: ~40 s of one test worker
 def test_sweep_axis_naming_a_path_that_does_not_exist(catalogue):
     results, _, _ = catalogue
     path, r = results["sweep-unknown-path"]

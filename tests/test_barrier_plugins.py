@@ -115,6 +115,7 @@ def test_scaled_barrier_is_in_the_schema_and_the_reference():
     assert "scaled" not in scenario_reference(plugins=False).split("`barrier`")[1].split("\n")[0]
 
 
+@pytest.mark.slow
 @scaled_installed
 def test_scaled_barrier_runs_from_toml_on_the_reference_engine_with_a_note(tmp_path):
     out = tmp_path / "run"
@@ -130,6 +131,7 @@ def test_scaled_barrier_runs_from_toml_on_the_reference_engine_with_a_note(tmp_p
     assert "engine 'compiled'" in line and "the barrier kind 'scaled' comes from a plugin" in line
 
 
+@pytest.mark.slow
 @scaled_installed
 def test_scaled_barrier_at_rho_1_is_the_papers_barrier_and_below_1_scales_the_limits():
     sc = load_scenario(SCALED, {"simulation.duration": 2.0})
@@ -146,6 +148,7 @@ def test_scaled_barrier_at_rho_1_is_the_papers_barrier_and_below_1_scales_the_li
     assert np.max(np.abs(scaled.data["x_1"] - paper.data["x_1"])) > 1e-6  # the limits change the loop
 
 
+@pytest.mark.slow
 @scaled_installed
 def test_scaled_barrier_scenario_passes_blfrun_check():
     p = blfrun("check", str(SCALED), "simulation.duration=4")

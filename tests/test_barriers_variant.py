@@ -19,6 +19,7 @@ import shutil
 import subprocess
 import sys
 
+import pytest
 from helpers import ROOT
 
 TOY_BRANCH = '''    if mode == _TOY:
@@ -91,6 +92,7 @@ def _apply_recipe(pkg) -> None:
     barriers.write_text(text.replace(branch_anchor, TOY_BRANCH + branch_anchor))
 
 
+@pytest.mark.slow
 def test_a_toy_barrier_variant_runs_identically_on_the_numpy_and_compiled_engines(tmp_path):
     pkg = tmp_path / "blfrun"
     shutil.copytree(ROOT / "blfrun", pkg, ignore=shutil.ignore_patterns("__pycache__"))

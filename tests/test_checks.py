@@ -297,6 +297,7 @@ def test_paper_run_passes_every_applicable_check():
                                                                               rel=1e-3)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_lyapunov_34_is_judged_on_the_simulated_run_not_the_closed_form(monkeypatch):
     """With (30)'s printed sign the closed form of dV_2/dt still satisfies (34) by algebra; the run does not."""
 

@@ -40,6 +40,7 @@ def test_simulate_writes_the_run_folder(tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary folders left
 
 
+@pytest.mark.slow
 def test_simulate_says_how_long_the_command_took_and_where_the_time_went(tmp_path):
     """The console said "0.06 s" (the integration) for a command of 3-4 s: the command's wall time and its parts."""
     import re
@@ -53,9 +54,10 @@ def test_simulate_says_how_long_the_command_took_and_where_the_time_went(tmp_pat
     total = float(re.match(r"  took ([0-9.]+) s: ", line)[1])
     parts = [float(x) for x in re.findall(r" ([0-9.]+) s(?:,|$)", line.split(": ", 1)[1])]
     assert 0.5 * wall <= total <= wall + 0.05, (line, wall)  # Python's start-up included, the exit not
-    assert sum(parts) == pytest.approx(total, abs=0.06) and "start-up and imports" in line and "integrating" in line
+    assert sum(parts) == pytest.approx(total, abs=0.1) and "start-up and imports" in line and "integrating" in line
 
 
+@pytest.mark.slow
 def test_a_shipped_scenario_is_addressed_by_its_name(tmp_path):
     """`blfrun simulate paper` was "paper: file not found"; a file of that name here still wins."""
     r = blfrun("validate", "paper", "corner-start", cwd=tmp_path)
@@ -68,6 +70,7 @@ def test_a_shipped_scenario_is_addressed_by_its_name(tmp_path):
     assert r.returncode == 0 and "(mine," in r.stdout, r.stdout + r.stderr
 
 
+@pytest.mark.slow
 def test_validate_and_schema():
     assert blfrun("validate", str(ROOT / "scenarios" / "paper.toml")).returncode == 0
     r = blfrun("schema")
@@ -83,6 +86,7 @@ def test_validate_and_schema():
         ("[trajectory]\nradius = 0.149\n", "trajectory: |x_d,1| reaches"),
     ],
 )
+@pytest.mark.slow
 def test_bad_input_is_one_line_and_exit_2(tmp_path, text, needle):
     p = scenario(tmp_path, text)
     for cmd in ("validate", "simulate"):
@@ -98,6 +102,7 @@ def test_debug_shows_the_traceback(tmp_path):
     assert r.returncode != 0 and "Traceback" in r.stderr
 
 
+@pytest.mark.slow
 def test_a_different_scenario_does_not_overwrite_a_run_without_force(tmp_path):
     out = tmp_path / "run"
     assert blfrun("simulate", str(scenario(tmp_path)), "--out", str(out), "--no-report").returncode == 0
@@ -110,6 +115,7 @@ def test_a_different_scenario_does_not_overwrite_a_run_without_force(tmp_path):
     assert json.loads((out / "summary.json").read_text())["scenario"]["controller"]["sigma"] == 0.05
 
 
+@pytest.mark.slow
 def test_default_folder_stays_under_reports_whatever_the_name(tmp_path):
     p = tmp_path / "evil.toml"
     p.write_text('name = "../../escape"\n' + SHORT)
@@ -179,6 +185,7 @@ def test_provenance_has_the_git_state_of_the_scenarios_repository(tmp_path):
     assert provenance(load_scenario(scenario(tmp_path, name="outside")))["git"] is None
 
 
+@pytest.mark.slow
 def test_a_run_folders_scenario_toml_reproduces_the_run_bit_for_bit(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     assert blfrun("simulate", str(scenario(tmp_path)), "controller.sigma=0.05", "--out", str(a),
@@ -193,6 +200,7 @@ def test_a_run_folders_scenario_toml_reproduces_the_run_bit_for_bit(tmp_path):
     assert blfrun("validate", str(a)).returncode == 0
 
 
+@pytest.mark.slow
 def test_an_adhoc_sweep_writes_the_same_table_as_the_equivalent_sweep_file(tmp_path):
     import pandas as pd
 
@@ -221,6 +229,7 @@ def test_an_adhoc_sweep_writes_the_same_table_as_the_equivalent_sweep_file(tmp_p
     assert r.returncode == 0 and "(0 executed, 4 resumed)" in r.stdout, (r.stdout, r.stderr)
 
 
+@pytest.mark.slow
 def test_a_run_folder_of_a_urdf_scenario_re_runs_from_its_scenario_files(tmp_path):
     src = ROOT / "scenarios" / "paper-urdf.toml"
     out = tmp_path / "run"

@@ -106,6 +106,7 @@ def test_invalid_input_exit_2(tmp_path, make):
     assert len(errors) == 1
 
 
+@pytest.mark.slow
 def test_console_script_exit_codes(good_folder, bad_folder, tmp_path):
     """The console script's entry point (not CliRunner; it ends the process with ``os._exit``) propagates the
     exit codes and flushes what the command printed."""
@@ -242,6 +243,7 @@ def _scenario(path: Path, name: str, duration: float = 0.2) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_two_scenarios_of_the_same_name_under_one_out_the_second_is_its_error_the_rest_run(tmp_path, capsys):
     """``check a.toml b.toml c.toml --out D --junit j.xml``, a and b both named p1: b is that input's error (exit
     2, one line naming it, the name and the input that has the folder), a and c run and are published, the JUnit

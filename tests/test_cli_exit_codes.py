@@ -77,6 +77,7 @@ def test_simulate_2_on_bad_input_writes_nothing(tmp_path):
     assert r.returncode == 2 and r.stderr.startswith("error: ") and not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_simulate_130_on_sigint_leaves_the_run_folder_as_it_was(tmp_path):
     out = tmp_path / "run"
     assert blfrun("simulate", str(scenario(tmp_path, "long")), "--out", str(out), "--no-report",
@@ -116,6 +117,7 @@ def test_validate_applies_overrides(tmp_path):
 # --- check -------------------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_check_evaluates_every_input_and_2_wins_over_1(tmp_path):
     good = scenario(tmp_path, "good")
     failing = scenario(tmp_path, "failing", '[checks]\nexpect_status = "barrier-crossed"\n')
@@ -168,6 +170,7 @@ def test_check_creates_the_folders_of_the_junit_file(tmp_path):
     assert (tmp_path / "new" / "sub" / "j.xml").read_text().startswith("<?xml")
 
 
+@pytest.mark.slow
 def test_check_130_on_sigint(tmp_path):
     r = interrupt(["check", str(scenario(tmp_path, "long", sim=LONG))], tmp_path)
     assert r.returncode == 130, (r.stdout, r.stderr)
@@ -204,6 +207,7 @@ def test_sweep_130_on_sigint_keeps_finished_runs(tmp_path):
 # --- report, schema ----------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_report_0_and_2(tmp_path):
     assert blfrun("simulate", str(scenario(tmp_path, "ok")), "--out", str(tmp_path / "run"), "--no-report",
                   cwd=tmp_path).returncode == 0  # fmt: skip

@@ -151,6 +151,7 @@ LOOP_CASES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", LOOP_CASES)
 def test_rhs_equals_reference_arm3(case):
     s = _arm3(LOOP_CASES[case], {"K_v": [[5.0, 0.5, 0.0], [0.5, 4.0, 0.2], [0.0, 0.2, 6.0]], "sigma": 0.05})

@@ -191,6 +191,7 @@ def _engines_agree(s, atol_x):
 # until a rounding-level difference flips one accept/reject decision, after which the trajectories differ by
 # the integration error (~1e-7 m at the paper's rtol 1e-8). So "same trajectory to 1e-8 m" is tested at
 # tolerances whose integration error is below that.
+@pytest.mark.slow
 def test_integrate_follows_reference_engine_through_force_onset():
     s = build(make_scenario(force={"kind": "pulse", "onset": 1.5}, simulation={"duration": 3.0, "rtol": 1e-10,
                                                                               "atol": 1e-12}))  # fmt: skip
@@ -214,6 +215,7 @@ def test_issue2_acceptance_compiled_paper_run_within_1e6_m_of_dop853():
     assert dev < 1e-6, f"max deviation in x {dev:.3g} m"
 
 
+@pytest.mark.slow
 def test_integrate_many_equals_sequential_integrate():
     setups = [build(make_scenario(force={"kind": "pulse", "amplitude": [a, 2 * a]}, simulation={"duration": d}))
               for a, d in ((0.0, 6.0), (1.0, 12.0), (2.5, 4.0), (1.7, 8.0))]  # fmt: skip

@@ -56,6 +56,7 @@ def alive(pid: int) -> bool:
 # --- items 5, 6: another sweep's folder, an invalid sweep ---------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_another_sweep_is_refused_its_folder_unless_forced(tmp_path):
     out = tmp_path / "out"
     a = write_sweep(tmp_path, GRID3, "a")
@@ -177,6 +178,7 @@ def silent_server():
         c.close()
 
 
+@pytest.mark.slow
 def test_a_dask_address_that_never_answers_times_out_with_exit_2(tmp_path, silent_server):
     pytest.importorskip("distributed")
     t0 = time.monotonic()
@@ -197,6 +199,7 @@ def test_a_garbage_dask_address_is_a_clear_error(address):
 # --- issue 12 item 8 ----------------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_the_report_says_interrupted_and_marks_the_old_report_stale(tmp_path):
     from blfrun.sweep.runner import STALE_MARK
 
@@ -217,6 +220,7 @@ def test_ctrl_c_during_the_report_says_interrupted_and_marks_the_old_report_stal
 # --- issue 27: the table on every way out --------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_sigterm_while_the_table_is_written_leaves_the_whole_new_table(tmp_path):
     """A SIGTERM at the end of a fresh sweep (while its table was written) left no results.csv: the table's writing
     now completes first (the signal deferred), then exit 130."""

@@ -50,6 +50,7 @@ def kernel_env(tmp_path, monkeypatch) -> str:
     return KERNEL
 
 
+@pytest.mark.slow
 def test_example_notebook_executes(kernel_env):
     import nbclient
     import nbformat

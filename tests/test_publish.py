@@ -138,6 +138,7 @@ def test_a_second_simulate_into_the_same_folder_is_refused_while_the_first_publi
     assert not out.exists() and hidden(tmp_path) == []  # the interrupted first left nothing behind
 
 
+@pytest.mark.slow
 def test_report_and_simulate_force_into_the_same_folder_exclude_each_other(tmp_path):
     out = tmp_path / "run"
     a = scenario(tmp_path)
@@ -211,6 +212,7 @@ def published_a_then_b(tmp_path: Path) -> tuple[Path, Path, Path, dict[str, byte
     return out, a, b, snapshot(out)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("point", ["publish.locked", "publish.assembled"])
 def test_sigterm_is_handled_like_ctrl_c_the_old_run_kept_nothing_left(tmp_path, point):
     """SIGTERM (a job scheduler, `kill`) of `blfrun simulate` while it publishes, with its report's figure workers
@@ -235,6 +237,7 @@ def test_sigterm_is_handled_like_ctrl_c_the_old_run_kept_nothing_left(tmp_path, 
     ("point", "env"),
     [("swap.exchanged", {}), ("swap.moved-aside", {io.NO_EXCHANGE_ENV: "1"}), ("publish.assembled", {})],
 )
+@pytest.mark.slow
 def test_sigkill_during_the_swap_loses_nothing_and_the_next_run_recovers(tmp_path, point, env):
     out, a, b, old = published_a_then_b(tmp_path)
     proc = start("simulate", str(b), "--out", str(out), "--no-report", "--force",
@@ -397,6 +400,7 @@ print(json.dumps({"a": a.returncode, "b": b.returncode, "b_err": b.stderr, "kept
 """
 
 
+@pytest.mark.slow
 def test_a_full_disk_keeps_the_old_run_and_leaves_nothing(tmp_path):
     import shutil
 

@@ -88,6 +88,7 @@ def _files(folder):
     return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
+@pytest.mark.slow
 def test_compare_out_writes_only_a_new_folder_or_an_earlier_comparison(folders, tmp_path):
     runs = list(map(str, folders))
     out = tmp_path / "page"

@@ -107,6 +107,7 @@ def test_thin_keeps_every_extremum():
     assert thin(short, short)[0] is not None and len(thin(short, short)[0]) == 10
 
 
+@pytest.mark.slow
 def test_every_format_is_written_and_linked(run, tmp_path):
     folder = run_folder(tmp_path, run)
     render_report(folder, figure_formats=("png", "svg", "pdf"))
@@ -131,6 +132,7 @@ def test_bad_format_writes_nothing(run, tmp_path):
     assert (folder / "figures" / "fig6_errors.png").is_file()
 
 
+@pytest.mark.slow
 def test_serial_and_parallel_rendering_agree(run, tmp_path, monkeypatch):
     a, b = run_folder(tmp_path, run, "a"), run_folder(tmp_path, run, "b")
     monkeypatch.setenv("BLFRUN_REPORT_WORKERS", "1")

@@ -57,6 +57,7 @@ def _gone(pid: int, timeout: float = 10.0) -> bool:
     return False
 
 
+@pytest.mark.slow
 def test_started_workers_draw_what_the_caller_draws(run, tmp_path, two, monkeypatch):
     serial, ahead = run_folder(tmp_path, run, "serial"), run_folder(tmp_path, run, "ahead")
     monkeypatch.setenv("BLFRUN_REPORT_WORKERS", "1")
@@ -75,6 +76,7 @@ def test_started_workers_draw_what_the_caller_draws(run, tmp_path, two, monkeypa
     assert (ahead / "report.html").read_text() == (serial / "report.html").read_text()
 
 
+@pytest.mark.slow
 def test_a_killed_worker_leaves_its_figures_to_the_caller(run, tmp_path, two, monkeypatch):
     serial, ahead = run_folder(tmp_path, run, "serial"), run_folder(tmp_path, run, "ahead")
     monkeypatch.setenv("BLFRUN_REPORT_WORKERS", "1")
@@ -114,6 +116,7 @@ def _copies(seed: int) -> list[int]:
     return [int(p) for p in subprocess.run(["pgrep", "-P", str(seed)], capture_output=True, text=True).stdout.split()]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stuck", ["seed", "both"])
 def test_a_stuck_worker_is_given_up_on(run, tmp_path, two, monkeypatch, stuck):
     """Workers that stop answering (SIGSTOP) cost the reply timeout, not a hang: the caller draws their figures,

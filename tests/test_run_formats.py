@@ -94,6 +94,7 @@ def cli_folders(tmp_path_factory) -> tuple[Path, Path]:
     return out[0], out[1]
 
 
+@pytest.mark.slow
 def test_cli_simulate_writes_parquet_and_report_check_compare_read_it(cli_folders, tmp_path):
     pq, csv = cli_folders
     assert (pq / "timeseries.parquet").is_file() and (pq / "steps.parquet").is_file()

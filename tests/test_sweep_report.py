@@ -49,6 +49,7 @@ class _Links(HTMLParser):
             self.errors.append(f"unbalanced </{tag}>")
 
 
+@pytest.mark.slow
 def test_report_is_well_formed_links_exist_and_draws_the_map(tmp_path):
     header = HEADER.replace("checks = false", "checks = true")
     path = write_sweep(tmp_path, MAP, "map", top='unset = ["initial.q"]\nworst = 2', header=header)

@@ -301,6 +301,7 @@ def test_theory_sections_are_typed(paper_theory):
                                   "active"}  # fmt: skip
 
 
+@pytest.mark.slow
 def test_compile_ahead_fills_an_empty_cache_from_a_detached_process(tmp_path):
     """On a first use (an empty numba cache) compile_ahead starts a detached process that compiles the theory's
     batch functions into the cache after its caller has ended; the theory then loads them from the cache. A warm

@@ -40,6 +40,7 @@ def same_steps_deviation(duration: float) -> float:
     return float(np.abs(xa - xb).max())
 
 
+@pytest.mark.slow
 def test_urdf_two_link_reproduces_the_builtin_paper_run_through_the_force_onset():
     assert same_steps_deviation(11.5) < 1e-9
 
@@ -56,6 +57,7 @@ def test_arm3_short_run_stays_in_its_3d_box():
     assert run.data.filter(like="theta_hat_").shape[1] == 3
 
 
+@pytest.mark.slow
 def test_ur5_with_the_wrist_locked_passes_blfrun_check(tmp_path):
     """The shipped real-arm scenario (needs the robots extra: example-robot-data-loaders)."""
     pytest.importorskip("example_robot_data")
