@@ -941,7 +941,13 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(130)
     except _CLICK_EXCEPTION as e:
         if type(e).__name__ == "NoArgsIsHelpError":
-            e.show()  # the command's help
+            e.show()  # the command's help, then (a command's, not blfrun's alone) what was missing
+            ctx = getattr(e, "ctx", None)
+            missing = [p for p in (ctx.command.params if ctx is not None and ctx.parent is not None else ())
+                       if p.param_type_name == "argument" and p.required]  # fmt: skip
+            if missing:
+                typer.echo(f"\nerror: missing {(missing[0].metavar or missing[0].name.upper()).split()[0]}", err=True)
+                sys.exit(2)
         else:
             _show_usage_error(e)
         sys.exit(getattr(e, "exit_code", 2))

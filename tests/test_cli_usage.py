@@ -131,3 +131,13 @@ def test_shell_completion_script_and_completions(tmp_path):
     assert complete("blfrun simulate sc", tmp_path) == ["scen/"]
     assert complete("blfrun simulate scen/", tmp_path) == ["scen/a.toml"]
     assert "controller.sigma=" in complete("blfrun simulate a.toml --set controller.si", tmp_path)
+
+
+@pytest.mark.parametrize(("command", "missing"), [("simulate", "SCENARIO"), ("report", "RUN_DIR")])
+def test_a_command_without_its_argument_says_what_is_missing(command, missing):
+    """`blfrun simulate` printed the whole help without saying what was missing (exit 0 for an unusable call)."""
+    r = blfrun(command)
+    assert r.returncode == 2 and f"Usage: blfrun {command} [OPTIONS] {missing}" in r.stderr, r.stderr
+    assert r.stderr.rstrip().splitlines()[-1] == f"error: missing {missing}", r.stderr
+    top = blfrun()  # blfrun alone: its help, nothing missing
+    assert "Commands" in top.stdout + top.stderr and "error: missing" not in top.stdout + top.stderr
