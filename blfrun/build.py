@@ -10,7 +10,7 @@ import functools
 import json
 import os
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -230,15 +230,10 @@ def _force_bound(s: Scenario, force: Signal, claimed: float, duration: float) ->
     return min(claimed, float(np.linalg.norm(rng.abs_max()))), rng
 
 
-def _is_bound(n: int | None) -> Callable[[object], bool]:
-    """A predicate: a finite bound ≥ 0, one number (``n`` None) or one per axis."""
-
-    def valid(value: object) -> bool:
-        a = np.asarray(value)
-        return a.dtype.kind in "iuf" and a.shape == (() if n is None else (n,)) and bool(
-            np.all(np.isfinite(a)) and np.all(a >= 0))  # fmt: skip
-
-    return valid
+def _is_bound(value: object) -> bool:
+    """Whether a force model's ``bound()`` returned what F_e needs: one finite number ≥ 0."""
+    a = np.asarray(value)
+    return a.dtype.kind in "iuf" and a.shape == () and bool(np.isfinite(a) and a >= 0)
 
 
 def build(s: Scenario) -> Setup:
@@ -282,7 +277,7 @@ def _build(s: Scenario) -> Setup:
     duration = s.simulation.duration
     try:
         force = plugins.returned(s.force, "build(n, base_dir)", s.force.build(n, s.base_dir), Signal, signal, src)
-        claimed = float(plugins.returned(s.force, "bound(n, base_dir)", s.force.bound(n, s.base_dir), _is_bound(None),
+        claimed = float(plugins.returned(s.force, "bound(n, base_dir)", s.force.bound(n, s.base_dir), _is_bound,
                                          "a finite number ≥ 0 (F_e of Assumption 2)", src))  # fmt: skip
         F_e, force_range = _force_bound(s, force, claimed, float(duration))
     except ValueError as e:

@@ -510,8 +510,8 @@ def test_the_headline_separates_what_a_green_means(good):
     strict = make_scenario(checks={"jacobian_min_sv": 1.0, "required": ["theorem-1-ii"]})
     checks = evaluate_checks(view_of(run, strict), th)
     assert by_name(checks)["jacobian-nonsingular"].status == "failed"
-    assert headline(checks) == ("as expected: Theorem 1 not verified (a hypothesis does not hold: jacobian-nonsingular "
-                                "failed); the required checks as expected")  # fmt: skip
+    assert headline(checks) == ("as expected: Theorem 1 not verified (a hypothesis check did not pass: "
+                                "jacobian-nonsingular failed); the required checks as expected")  # fmt: skip
 
 
 def test_the_run_status_is_expected_by_its_status_not_as_a_check():

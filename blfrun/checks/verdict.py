@@ -209,7 +209,7 @@ def headline(checks: list[Check] | list[dict]) -> str:
     unmet = [f"{n} {get(by_name[n], 'status')}" for n in HYPOTHESIS_CHECKS
              if n in by_name and str(get(by_name[n], "status")) not in (PASSED, NA)]  # fmt: skip
     if unmet:  # not required (else the verdict says NOT as expected): a green, but not the theorem's
-        return f"as expected: Theorem 1 not verified (a hypothesis does not hold: {', '.join(unmet)}); " \
+        return f"as expected: Theorem 1 not verified (a hypothesis check did not pass: {', '.join(unmet)}); " \
                "the required checks as expected"
     if all(str(get(by_name[n], "status")) == PASSED for n in THEOREM_CHECKS if n in by_name):
         return "as expected: Theorem 1 verified (its hypotheses hold and its checks passed over the whole horizon)"
