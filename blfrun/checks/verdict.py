@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from blfrun.checks.base import Check, CheckSpec, RunView, check_names, not_applicable, registered
+from blfrun.checks.formatting import _get
 from blfrun.errors import ScenarioError
 from blfrun.statuses import CheckStage, CheckStatus, RunStatus
 
@@ -142,7 +143,7 @@ def apply_expectations(checks: list[Check], cfg: ChecksConfig, run_status: str) 
     The expected status of a check is ``cfg.expect[name]`` if given, else ``not-applicable`` when the check is
     not applicable (a hypothesis is missing) and ``passed`` otherwise: a ``not-evaluated`` check is as expected
     only when ``expect`` declares exactly that. ``run-status`` is as expected when the run status equals
-    ``cfg.expect_status`` (unless ``expect`` names it). The required checks decide the verdict: those of
+    ``cfg.expect_status`` (the scenario refuses it in ``expect``). The required checks decide the verdict: those of
     ``cfg.required`` (all by default) and, always, :data:`ALWAYS_REQUIRED`.
     """
     for c in checks:
@@ -186,32 +187,28 @@ def headline(checks: list[Check] | list[dict]) -> str:
     :data:`HYPOTHESIS_CHECKS` failed or was not evaluated without being required). The counts of each status go
     beside it (:func:`format_counts`).
     """
-
-    def get(c, key):
-        return c.get(key) if isinstance(c, dict) else getattr(c, key)
-
-    required = [c for c in checks if get(c, "required") is not False]
-    bad = [get(c, "name") for c in required if not get(c, "as_expected")]
+    required = [c for c in checks if _get(c, "required") is not False]
+    bad = [_get(c, "name") for c in required if not _get(c, "as_expected")]
     if bad:
         return "NOT as expected: " + ", ".join(bad)
-    declared = [c for c in required if str(get(c, "expected")) in (FAILED, NOT_EVALUATED)]
+    declared = [c for c in required if str(_get(c, "expected")) in (FAILED, NOT_EVALUATED)]
     if declared:
-        what = [f"run {get(c, 'value')}" if get(c, "name") == "run-status" else f"{get(c, 'name')} {get(c, 'status')}"
-                for c in declared]  # fmt: skip
+        what = [f"run {_get(c, 'value')}" if _get(c, "name") == "run-status"
+                else f"{_get(c, 'name')} {_get(c, 'status')}" for c in declared]  # fmt: skip
         return "as expected: the run failed what it was declared to fail (" + ", ".join(what) + ")"
-    by_name = {get(c, "name"): c for c in checks}
+    by_name = {_get(c, "name"): c for c in checks}
     t1 = by_name.get("theorem-1-i")
-    if t1 is not None and str(get(t1, "status")) == NA:
+    if t1 is not None and str(_get(t1, "status")) == NA:
         cor = by_name.get("corollary-1")
-        rest = ("Corollary 1 verified" if cor is not None and str(get(cor, "status")) == PASSED
+        rest = ("Corollary 1 verified" if cor is not None and str(_get(cor, "status")) == PASSED
                 else "the required checks as expected")  # fmt: skip
-        return f"as expected: Theorem 1 not applicable ({get(t1, 'reason')}); {rest}"
-    unmet = [f"{n} {get(by_name[n], 'status')}" for n in HYPOTHESIS_CHECKS
-             if n in by_name and str(get(by_name[n], "status")) not in (PASSED, NA)]  # fmt: skip
+        return f"as expected: Theorem 1 not applicable ({_get(t1, 'reason')}); {rest}"
+    unmet = [f"{n} {_get(by_name[n], 'status')}" for n in HYPOTHESIS_CHECKS
+             if n in by_name and str(_get(by_name[n], "status")) not in (PASSED, NA)]  # fmt: skip
     if unmet:  # not required (else the verdict says NOT as expected): a green, but not the theorem's
         return f"as expected: Theorem 1 not verified (a hypothesis check did not pass: {', '.join(unmet)}); " \
                "the required checks as expected"
-    if all(str(get(by_name[n], "status")) == PASSED for n in THEOREM_CHECKS if n in by_name):
+    if all(str(_get(by_name[n], "status")) == PASSED for n in THEOREM_CHECKS if n in by_name):
         return "as expected: Theorem 1 verified (its hypotheses hold and its checks passed over the whole horizon)"
     return "as expected"
 
