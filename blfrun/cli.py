@@ -899,9 +899,27 @@ def _process_age() -> float:
         return 0.0
 
 
-def _show_usage_error(e: Exception) -> None:
+def _command_context(argv: list[str]) -> Any:
+    """A context of the command that ``argv`` names (``blfrun``'s own when it names none), for its usage line: the
+    option parser raises some usage errors (an option without its value) before any context exists."""
+    group = typer.main.get_command(app)  # typer bundles its own click: its classes, not click's
+    root = group.context_class(group, info_name="blfrun")
+    for word in argv:
+        if word.startswith("-"):
+            continue
+        cmd = group.get_command(root, word) if hasattr(group, "get_command") else None
+        return cmd.context_class(cmd, info_name=word, parent=root) if cmd is not None else root
+    return root
+
+
+def _show_usage_error(e: Exception, argv: list[str]) -> None:
     """click's usage error display (usage line, help hint, message) with a "did you mean" for unknown options."""
     ctx = getattr(e, "ctx", None)
+    if ctx is None:
+        try:
+            ctx = _command_context(argv)
+        except Exception:  # the usage line is a courtesy: the error itself is still said below
+            ctx = None
     message = e.format_message() if hasattr(e, "format_message") else str(e)
     possibilities = getattr(e, "possibilities", None)
     if possibilities:
@@ -949,7 +967,7 @@ def main(argv: list[str] | None = None) -> None:
                 typer.echo(f"\nerror: missing {(missing[0].metavar or missing[0].name.upper()).split()[0]}", err=True)
                 sys.exit(2)
         else:
-            _show_usage_error(e)
+            _show_usage_error(e, sys.argv[1:] if argv is None else list(argv))
         sys.exit(getattr(e, "exit_code", 2))
     except (RecursionError, MemoryError) as e:
         # a last line of defence: the loaders refuse the inputs known to cause these, before anything runs

@@ -266,6 +266,7 @@ def _assert_clean_error(path: Path, r: subprocess.CompletedProcess, needles: tup
 
 @pytest.mark.parametrize("row", CATALOGUE, ids=lambda r: r.id)
 @pytest.mark.slow  # the catalogue runs every row as a process at once: ~40 s of one test worker
+@pytest.mark.xdist_group("bad-input-catalogue")  # one worker builds the module fixture, not every worker
 def test_catalogue_row(catalogue, row):
     results, run_dir, before = catalogue
     path, r = results[row.id]
@@ -274,6 +275,7 @@ def test_catalogue_row(catalogue, row):
 
 
 @pytest.mark.slow  # the catalogue runs every row as a process at once: ~40 s of one test worker
+@pytest.mark.xdist_group("bad-input-catalogue")  # one worker builds the module fixture, not every worker
 def test_missing_scenario_file(catalogue):
     results, run_dir, before = catalogue
     path, r = results["missing-file"]
@@ -282,6 +284,7 @@ def test_missing_scenario_file(catalogue):
 
 
 @pytest.mark.slow  # the catalogue runs every row as a process at once: ~40 s of one test worker
+@pytest.mark.xdist_group("bad-input-catalogue")  # one worker builds the module fixture, not every worker
 def test_force_does_not_let_bad_input_touch_results(catalogue):
     results, run_dir, before = catalogue
     path, r = results["force-does-not-help"]
@@ -290,6 +293,7 @@ def test_force_does_not_let_bad_input_touch_results(catalogue):
 
 
 @pytest.mark.slow  # the catalogue runs every row as a process at once: ~40 s of one test worker
+@pytest.mark.xdist_group("bad-input-catalogue")  # one worker builds the module fixture, not every worker
 def test_sweep_axis_naming_a_path_that_does_not_exist(catalogue):
     results, _, _ = catalogue
     path, r = results["sweep-unknown-path"]

@@ -79,6 +79,10 @@ def test_a_missing_argument_names_it(command, args, needle):
         ("sweep", [PAPER, "--grid", "controller.sigma"], "write --grid PATH=V1,V2,..."),
         ("sweep", [str(ROOT / "scenarios" / "sweeps" / "ablation.toml"), "--grid", "controller.sigma=0,1"],
          "is a sweep file: write its axes into the file"),
+        # an option without its value: the parser raises before the command's context exists
+        ("simulate", [PAPER, "--out"], "Option '--out' requires an argument"),
+        ("check", [PAPER, "--junit"], "Option '--junit' requires an argument"),
+        ("sweep", [PAPER, "--workers"], "Option '--workers' requires an argument"),
     ],
 )
 def test_a_bad_value_is_a_usage_error(command, args, needle):
