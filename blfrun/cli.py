@@ -307,6 +307,8 @@ def simulate(
         finally:
             progress.close()
         t_pub = time.perf_counter()
+        if not report:
+            _say_report_replaced(out_dir)
         publish_run(run, out_dir, report=report, animation=animation, force=force, figure_formats=formats,
                     series_format=series_format)
         t_end = time.perf_counter()
@@ -335,6 +337,15 @@ def simulate(
         typer.echo(f"  checks: {format_counts(checks)}; {sum(c.required for c in checks)} required")
     typer.echo(f"  wrote {out_dir}")
     raise typer.Exit(_exit_code_of(checks, run.checks_error, run.status))
+
+
+def _say_report_replaced(out_dir: Path) -> None:
+    """Say, before the folder is replaced, that ``--no-report`` leaves no report of the previous run behind: a
+    report of other data beside this run's series would be read as this run's."""
+    stale = [name for name in ("report.html", "figures", "animation.gif") if (out_dir / name).exists()]
+    if stale:
+        typer.echo(f"note: {out_dir} held a report of its previous run ({', '.join(stale)}); --no-report replaces "
+                   f"the folder without one (`blfrun report {out_dir}` draws this run's)", err=True)  # fmt: skip
 
 
 class _Progress:

@@ -41,6 +41,22 @@ def test_simulate_writes_the_run_folder(tmp_path):
 
 
 @pytest.mark.slow
+def test_no_report_says_before_replacing_a_folder_that_held_a_report(tmp_path):
+    """`simulate X` then `simulate X --no-report` silently deleted report.html and figures/: now it says so first
+    (the folder is replaced whole: a report of the previous run beside this run's series would be read as this
+    run's)."""
+    out, src = tmp_path / "run", str(scenario(tmp_path))
+    assert blfrun("simulate", src, "--out", str(out)).returncode == 0
+    assert (out / "report.html").is_file() and (out / "figures").is_dir()
+    r = blfrun("simulate", src, "--out", str(out), "--no-report")
+    assert r.returncode == 0, r.stderr
+    assert f"note: {out} held a report of its previous run (report.html, figures)" in r.stderr, r.stderr
+    assert f"blfrun report {out}" in r.stderr and not (out / "report.html").exists()
+    again = blfrun("simulate", src, "--out", str(out), "--no-report")  # nothing to say: no report was there
+    assert again.returncode == 0 and "note:" not in again.stderr, again.stderr
+
+
+@pytest.mark.slow
 def test_simulate_says_how_long_the_command_took_and_where_the_time_went(tmp_path):
     """The console said "0.06 s" (the integration) for a command of 3-4 s: the command's wall time and its parts."""
     import re
