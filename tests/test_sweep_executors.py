@@ -134,12 +134,15 @@ def test_an_interrupted_sweep_keeps_its_rows_and_resumes(tmp_path):
 
 
 def test_progress_shows_counts_rate_and_eta():
+    """The bar counted barrier-crossed and infeasible-start runs as "failed" where they were the study's expected
+    outcome: it counts statuses, and the runs whose required checks were not as expected."""
     buf = io.StringIO()
     p = Progress(10, "sweep x", skipped=2, stream=buf, interval=0.0)
-    for s in ("ok", "barrier-crossed", "error"):
-        p.update(s)
+    for s, expected in (("ok", True), ("barrier-crossed", True), ("error", False)):
+        p.update(s, expected)
     line = p.line()
-    assert "5/10 (2 resumed)" in line and "failed 1" in line and "errors 1" in line and "ETA" in line
+    assert "5/10 (2 resumed)" in line and "ok 1 · barrier-crossed 1 · error 1" in line and "ETA" in line
+    assert "not as expected 1" in line and "failed" not in line
     p.close()
     assert buf.getvalue().count("\n") >= 3
 

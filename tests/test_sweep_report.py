@@ -112,7 +112,7 @@ def test_the_sweep_command_runs_resumes_and_reports(tmp_path):
     assert r.returncode == 0, r.stderr
     out = tmp_path / "reports" / "sweeps" / "cli"
     assert "2 runs (2 executed, 0 resumed)" in r.stdout and (out / "results.csv").is_file()
-    assert "ETA" in r.stderr and "failed 0" in r.stderr
+    assert "ETA" in r.stderr and "| ok 2 |" in r.stderr and "failed" not in r.stderr
     assert json.loads((out / "sweep.json").read_text())["name"] == "cli"
     again = _cli("sweep", str(path), "--out", str(out), "--executor", "serial", "--no-report", cwd=tmp_path)
     assert again.returncode == 0 and "(0 executed, 2 resumed)" in again.stdout

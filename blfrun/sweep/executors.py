@@ -736,8 +736,17 @@ def collect(executor: Executor, handles: list) -> list:
 # --- progress -------------------------------------------------------------------------------------------------
 
 
+def _as_expected(record: dict) -> bool | None:
+    """Whether a run's required checks were all as expected; None when its checks were not evaluated."""
+    if not record.get("checks_evaluated"):
+        return None
+    if record.get("checks_error") or not record.get("checks"):
+        return False
+    return all(c["as_expected"] for c in record["checks"] if c["required"])
+
+
 class Progress:
-    """A progress bar with rate, ETA and live failure counts on stderr.
+    """A progress bar with rate, ETA, the runs per status and the runs not as expected, on stderr.
 
     On a terminal it redraws one line; elsewhere (CI logs) it prints a line every ``interval`` seconds.
     """
@@ -752,19 +761,22 @@ class Progress:
         self.interval = interval if not self.tty else 0.1
         self.enabled = enabled
         self.done = 0
-        self.failed = 0
-        self.errors = 0
+        self.statuses: dict[str, int] = {}  # run status -> runs, in the order first seen
+        self.unexpected = 0  # runs whose required checks were not all as expected (or could not be judged)
+        self.judged = 0
         self.t0 = time.monotonic()
         self._last = -1e9
         self._width = 0
 
-    def update(self, status: str) -> None:
-        """Count one finished run."""
+    def update(self, status: str, as_expected: bool | None = None) -> None:
+        """Count one finished run: its status, and whether its required checks were as expected (None: the
+        checks were not evaluated). A status is not a failure: an ablation's ``barrier-crossed`` and a feasibility
+        study's ``infeasible-start`` are what the study expects; the checks say what was not."""
         self.done += 1
-        if status == "error":
-            self.errors += 1
-        elif status != "ok":
-            self.failed += 1
+        self.statuses[status] = self.statuses.get(status, 0) + 1
+        if as_expected is not None:
+            self.judged += 1
+            self.unexpected += not as_expected
         self.tick()
 
     def line(self) -> str:
@@ -779,10 +791,10 @@ class Progress:
         bar = "#" * int(24 * frac)
         resumed = f" ({self.skipped} resumed)" if self.skipped else ""
         rate = f"{self.done / elapsed:.1f} runs/s" if elapsed > 0 and self.done else "…"
-        return (
-            f"{self.label} [{bar:<24}] {self.skipped + self.done}/{self.total}{resumed} | failed {self.failed} | "
-            f"errors {self.errors} | {rate} | elapsed {_hms(elapsed)} | ETA {eta}"
-        )
+        counts = " · ".join(f"{k} {v}" for k, v in self.statuses.items()) or "no run finished yet"
+        judged = f" | not as expected {self.unexpected}" if self.judged else ""
+        return (f"{self.label} [{bar:<24}] {self.skipped + self.done}/{self.total}{resumed} | {counts}{judged} | "
+                f"{rate} | elapsed {_hms(elapsed)} | ETA {eta}")
 
     def tick(self, force: bool = False) -> None:
         """Redraw (rate-limited)."""
@@ -891,7 +903,7 @@ def run_tasks(
             out.executed += 1
             out.statuses[record["status"]] = out.statuses.get(record["status"], 0) + 1
             if progress is not None:
-                progress.update(record["status"])
+                progress.update(record["status"], _as_expected(record))
 
     with executor:
         window = 1 if isinstance(executor, SerialExecutor) else 2 * executor.workers + 1
