@@ -27,6 +27,7 @@ class Target:
     kind: Literal["scenario", "run"]
     name: str
     setup: Setup | None = None
+    prepared_s: float = 0.0  # reading, validating and building it (part of the time its line reports)
 
 
 def load_target(path: Path) -> Target:
@@ -39,6 +40,7 @@ def load_target(path: Path) -> Target:
         check), or the folder holds no run.
     """
     path = Path(path)
+    t0 = time.perf_counter()
     if path.is_dir():
         summary = path / "summary.json"
         if not summary.is_file():
@@ -47,13 +49,14 @@ def load_target(path: Path) -> Target:
             name = json.loads(summary.read_text()).get("name", path.name)
         except (OSError, ValueError, AttributeError) as e:
             raise BlfrunError(f"{summary}: cannot read: {e}") from None
-        return Target(path, "run", str(name))
+        return Target(path, "run", str(name), prepared_s=time.perf_counter() - t0)
     from blfrun.build import build
     from blfrun.scenario import load_scenario
 
     s = load_scenario(path)
     validate_check_names(s)
-    return Target(path, "scenario", s.name, build(s))
+    setup = build(s)
+    return Target(path, "scenario", s.name, setup, time.perf_counter() - t0)
 
 
 def run_target(target: Target, engine: str | None = None, out_root: Path | None = None) -> SuiteResult:
@@ -87,4 +90,4 @@ def run_target(target: Target, engine: str | None = None, out_root: Path | None 
 
             publish_run(run, default_run_dir(run.scenario, Path(out_root)))
     return SuiteResult(target.name, str(target.path), [c.to_dict() for c in checks], str(status),
-                       time.perf_counter() - t0)  # fmt: skip
+                       target.prepared_s + time.perf_counter() - t0)  # fmt: skip

@@ -339,6 +339,11 @@ def simulate(
     raise typer.Exit(_exit_code_of(checks, run.checks_error, run.status))
 
 
+def _seconds(s: float) -> str:
+    """A duration with the digits that make it non-zero: a run folder read in 4 ms is not "0.0 s"."""
+    return f"{s:.1f} s" if s >= 0.1 else f"{s:.2g} s"
+
+
 def _say_report_replaced(out_dir: Path) -> None:
     """Say, before the folder is replaced, that ``--no-report`` leaves no report of the previous run behind: a
     report of other data beside this run's series would be read as this run's."""
@@ -501,6 +506,8 @@ def sweep(
     $BLFRUN_DASK_WORKER_TIMEOUT s, a full disk: one line, finished runs kept), 130 when interrupted (finished
     runs are kept: run the same command again to resume).
     """
+    t0 = time.perf_counter()
+    started = t0 - _process_age()
     from blfrun.sweep import run_sweep
 
     files, overrides = _split_args(args, sets, "sweep")
@@ -538,6 +545,12 @@ def sweep(
     if generated is not None:
         _save_generated(spec, out, generated)
     typer.echo(res.summary())
+    took = time.perf_counter() - started
+    runs_s, report_s = res.outcome.wall_time_s, res.report_time_s
+    parts = [("start-up, imports and validation", max(0.0, took - runs_s - report_s)), ("runs", runs_s)]
+    if report_s:
+        parts.append(("report (its figures and the worst runs re-simulated)", report_s))
+    typer.echo(f"  took {took:.1f} s: " + ", ".join(f"{what} {sec:.1f} s" for what, sec in parts))
     typer.echo(f"  wrote {res.out_dir / 'results.csv'}" + (f" and {res.report}" if res.report else ""))
     if res.outcome.interrupted:
         typer.echo("interrupted: the finished runs are kept; run the same command again to resume", err=True)
@@ -695,7 +708,7 @@ def check(
         bad = [c for c in req if not c.get("as_expected")]
         all_ok &= not bad
         typer.echo(f"{res.name} ({res.source}): run {res.status}; {format_counts(res.checks)} — "
-                   f"{headline(res.checks)} [{res.seconds:.1f} s]")  # fmt: skip
+                   f"{headline(res.checks)} [{_seconds(res.seconds)}]")  # fmt: skip
         for c in res.checks:
             mark = "ok  " if c.get("as_expected") else ("FAIL" if c.get("required", True) else "--  ")
             line = f"  {mark} {c['name']:21s} {c['status']:15s} {format_value(c):>16s} {format_limit(c):<18s}"

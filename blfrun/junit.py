@@ -50,7 +50,7 @@ class SuiteResult:
     status : str
         Run status.
     seconds : float
-        Time spent simulating and checking.
+        Time spent on the input: reading, validating and building it, simulating (compiling included) and checking.
     error : str, optional
         Why the input could not be checked (then ``checks`` is empty).
     error_type : str

@@ -75,6 +75,24 @@ def test_not_required_not_applicable_is_skipped(tmp_path):
     assert root.get("skipped") == str(len(check_names()) - 2)  # every check but the two required
 
 
+def test_the_time_of_each_input_includes_building_it_and_is_never_a_bare_zero(good_folder, tmp_path):
+    """`blfrun check` printed "[0.0 s]" for inputs whose validation and set-up took seconds (built before the clock
+    started) and for a run folder read in milliseconds."""
+    import re
+
+    from blfrun.ci import load_target, run_target
+
+    toml = tmp_path / "s.toml"
+    toml.write_text('name = "s"\n[simulation]\nduration = 0.5\n')
+    target = load_target(toml)
+    assert target.prepared_s > 0
+    assert run_target(target).seconds >= target.prepared_s
+    res = runner.invoke(app, ["check", str(good_folder)])
+    (line,) = [ln for ln in res.output.splitlines() if ln.startswith("test (")]
+    seconds = re.search(r"\[([0-9.e-]+) s\]$", line)
+    assert seconds and float(seconds[1]) > 0 and "[0.0 s]" not in line, line
+
+
 def test_scenario_expected_failure_is_as_expected(tmp_path):
     """A scenario declaring that the constraint breaks: exit 0 when it does."""
     toml = tmp_path / "abl.toml"

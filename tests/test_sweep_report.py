@@ -113,6 +113,9 @@ def test_the_sweep_command_runs_resumes_and_reports(tmp_path):
     out = tmp_path / "reports" / "sweeps" / "cli"
     assert "2 runs (2 executed, 0 resumed)" in r.stdout and (out / "results.csv").is_file()
     assert "ETA" in r.stderr and "| ok 2 |" in r.stderr and "failed" not in r.stderr
+    # the command's time and its parts (the summary said "in 4.5 s" for 60 s: the report was left out)
+    (took,) = [ln for ln in r.stdout.splitlines() if ln.startswith("  took ")]
+    assert "start-up, imports and validation" in took and ", runs " in took and "runs took" in r.stdout
     assert json.loads((out / "sweep.json").read_text())["name"] == "cli"
     again = _cli("sweep", str(path), "--out", str(out), "--executor", "serial", "--no-report", cwd=tmp_path)
     assert again.returncode == 0 and "(0 executed, 2 resumed)" in again.stdout

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -60,16 +61,18 @@ class SweepResult:
     table_changed: bool = True  # results.csv differs from what was there before this invocation
     stale_report: bool = False  # an earlier report.html was kept and marked stale
     table_error: str | None = None  # why results.csv could not be written (a full disk)
+    report_time_s: float = 0.0  # writing the report, its worst runs re-simulated included
 
     def summary(self) -> str:
-        """The one-line account: ``name: 12 runs (4 executed, 8 resumed) in 3.1 s — 10 ok, 2 barrier-crossed``."""
+        """The one-line account: ``name: 12 runs (4 executed, 8 resumed), runs took 3.1 s — 10 ok, 2 barrier-crossed``
+        (the runs' time: the report's is :attr:`report_time_s`)."""
         n = len(self.runs)
         left = n - len(self.table)
         stopped = f", {left} not run yet" if left and (self.outcome.interrupted or self.outcome.stopped) else ""
         rejudged = int((self.table["checks_rejudged"] == True).sum()) if "checks_rejudged" in self.table else 0  # noqa: E712
         again = f", {rejudged} re-judged under the current [checks]" if rejudged else ""
         line = (f"{self.sweep.name}: {n} run{'s' if n != 1 else ''} ({self.outcome.executed} executed, "
-                f"{self.skipped} resumed{again}{stopped}) in {self.outcome.wall_time_s:.1f} s")  # fmt: skip
+                f"{self.skipped} resumed{again}{stopped}), runs took {self.outcome.wall_time_s:.1f} s")  # fmt: skip
         if not self.table.empty and "status" in self.table.columns:
             counts = self.table["status"].value_counts()
             line += " — " + ", ".join(f"{c} {s}" for s, c in counts.items())
@@ -295,12 +298,14 @@ def run_sweep(
             if report and not result.outcome.interrupted:
                 from blfrun.sweep.report import write_report
 
+                t_report = time.perf_counter()
                 try:
                     fault_point("sweep.report")
                     result.report = write_report(result, sweep.file.worst if worst is None else worst, ex)
                 except KeyboardInterrupt:  # the figures may be half rewritten: the old report is stale now
                     result.outcome.interrupted = result.table_changed = True
                     result.report = None
+                result.report_time_s = time.perf_counter() - t_report
             if result.report is None and result.table_changed:
                 result.stale_report = _mark_stale_report(out)
     return result
