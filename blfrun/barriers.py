@@ -23,14 +23,13 @@ around the plugin's function for the numpy path (the compiled kernels hold only 
 
 from __future__ import annotations
 
-import functools
 import json
 from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
 
-from blfrun import plugins
+from blfrun import memo, plugins
 from blfrun.barrier_models import MAX_BARRIER_PARAMS, BarrierSection
 from blfrun.jitcache import BLOCK_JIT
 from blfrun.modes import BarrierMode
@@ -175,7 +174,7 @@ def barrier_key(barrier: str | BarrierSection) -> str:
     return str(barrier)
 
 
-@functools.cache
+@memo.function("barriers.plugin_limits", 64)
 def plugin_limits(model: type[BarrierSection]) -> Any:
     """A plugin barrier's compiled ``limits``, once tried on a point: a function that does not compile or does not
     return the eight values of :func:`limits` is a :class:`~blfrun.plugins.PluginError` naming the plugin (one

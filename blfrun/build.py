@@ -6,7 +6,6 @@ outside the box (36), an unreachable initial position) are :class:`ScenarioError
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 import sys
@@ -16,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from blfrun import plugins
+from blfrun import memo, plugins
 from blfrun.closedloop import ClosedLoop, LoopParams
 from blfrun.config import per_axis
 from blfrun.departures import make_loop
@@ -141,7 +140,7 @@ def check_box_regular(s: Scenario, robot: Robot, origin: np.ndarray, k_c: np.nda
             + f") near base-frame point {np.round(x, 6).tolist()} m, q = {np.round(qs[j], 6).tolist()} rad; {where}"))
 
 
-_REGULAR_BOXES: dict[str, None] = {}  # content keys of boxes found regular in this process (oldest out first)
+_REGULAR_BOXES = memo.Memo("build.regular_boxes", 256)  # content keys of boxes found regular in this process
 
 
 def _check_box_regular_once(s: Scenario, robot: Robot, origin: np.ndarray, k_c: np.ndarray, q0: np.ndarray) -> None:
@@ -153,12 +152,7 @@ def _check_box_regular_once(s: Scenario, robot: Robot, origin: np.ndarray, k_c: 
     branch = [*ik_branch(s.robot.kind, q0), float(np.sign(np.linalg.det(robot.jacobian(q0))))]
     key = "|".join([s.robot.model_dump_json(), str(s.base_dir), json.dumps(file_digests(s, ("robot",)), sort_keys=True),
                     *(np.asarray(a, dtype=float).tobytes().hex() for a in (origin, k_c, branch))])  # fmt: skip
-    if key in _REGULAR_BOXES:
-        return
-    check_box_regular(s, robot, origin, k_c, q0)
-    if len(_REGULAR_BOXES) >= 256:
-        _REGULAR_BOXES.pop(next(iter(_REGULAR_BOXES)))
-    _REGULAR_BOXES[key] = None
+    _REGULAR_BOXES.get(key, lambda: check_box_regular(s, robot, origin, k_c, q0))  # raises (stores nothing) if not
 
 
 def _initial_joints(s: Scenario, robot: Robot, origin: np.ndarray, shift: np.ndarray) -> np.ndarray:
@@ -183,7 +177,7 @@ def _initial_joints(s: Scenario, robot: Robot, origin: np.ndarray, shift: np.nda
     raise ScenarioError(s.source, "initial", "give the initial joint angles `q` or task position `x`")
 
 
-@functools.lru_cache(maxsize=64)
+@memo.function("build.trajectory_range", 64)
 def _range_of(kind: type, content: str, n: int, duration: float, shift: tuple[float, ...]) -> AxisRange:
     return kind.model_validate_json(content).extremes(n, duration, np.asarray(shift))
 

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from blfrun import memo
 from blfrun.controller import BATCH_FIELDS, axes_batch_of, pack_params, task_space_batch
 from blfrun.domain import (
     CODE_BARRIER,
@@ -112,7 +113,7 @@ class ClosedLoop:
         self.t_stops = np.union1d(trajectory.breakpoints(), force.breakpoints())
         self._scalar: tuple[object, object, ScalarSignal, ScalarSignal] | None = None
         self._packed: tuple[object, object, SignalPack] | None = None
-        self._last: tuple[float, bytes, object, object, dict[str, np.ndarray]] | None = None  # see evaluate
+        self._evaluated = memo.Memo("ClosedLoop.evaluate", 1)  # the last single-state evaluation (see evaluate)
 
     # The evaluators of the trajectory and the force are rebuilt when either signal object was replaced (a copy
     # of the loop with a shifted force, as the sampled controller's measured force).
@@ -157,13 +158,8 @@ class ClosedLoop:
         y = np.asarray(y, dtype=float)
         single = t.ndim == 0 and y.ndim == 1  # one state: matmul instead of einsum, scalar signals
         if single:
-            key = (float(t), y.tobytes(), self.trajectory, self.force)
-            last = self._last
-            if last is not None and last[0] == key[0] and last[1] == key[1] and last[2] is key[2] and last[3] is key[3]:
-                return last[4]
-            sig = self._evaluate(t, y, single)
-            self._last = (*key, sig)
-            return sig
+            key = (float(t), y.tobytes(), memo.Identity(self.trajectory), memo.Identity(self.force))
+            return self._evaluated.get(key, lambda: self._evaluate(t, y, single))
         return self._evaluate(t, y, single)
 
     def _evaluate(self, t: np.ndarray, y: np.ndarray, single: bool) -> dict[str, np.ndarray]:

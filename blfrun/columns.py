@@ -8,9 +8,9 @@ one column. Pure data, at the bottom of the layers: the engines, the run and the
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
+
+from blfrun import memo
 
 __all__ = ["SERIES", "OPTIONAL_SERIES", "STEM_ID", "series_columns", "stem_offsets", "stem_views"]
 
@@ -33,7 +33,7 @@ def _width(kind: str | None, n: int, p: int) -> int:
     return 1 if kind is None else (n if kind == "n" else p)
 
 
-@functools.cache
+@memo.function("columns.series_columns", 64)
 def series_columns(n: int, p: int, optional: tuple[str, ...] = ()) -> tuple[str, ...]:
     """The column names for n axes and p parameters: ``t``, :data:`SERIES`, then the ``optional`` stems given
     (in :data:`OPTIONAL_SERIES` order)."""
@@ -43,7 +43,7 @@ def series_columns(n: int, p: int, optional: tuple[str, ...] = ()) -> tuple[str,
     return tuple(cols)
 
 
-@functools.cache
+@memo.function("columns.stem_offsets", 64)
 def stem_offsets(n: int, p: int) -> np.ndarray:
     """The first column of each stem of :data:`SERIES` (in :data:`STEM_ID` order) for n axes and p parameters,
     then the total number of columns."""

@@ -11,7 +11,6 @@ most ``MAX_INPUT_BYTES`` (a FIFO, a device or a folder is refused before it is o
 from __future__ import annotations
 
 import contextlib
-import functools
 import math
 import os
 import stat
@@ -22,6 +21,8 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from blfrun import memo
 
 __all__ = [
     "closest_name",
@@ -78,7 +79,7 @@ def _constrained_positive(field: Any) -> bool:
     return any(has_gt(m) for m in field.metadata) or has_gt(field.annotation)
 
 
-@functools.cache
+@memo.function("config.accepts", 1024)
 def _accepts(annotation: Any) -> frozenset[str]:
     """Which of "bool" / "str" an annotation admits anywhere inside (through unions, lists, Literal)."""
     if annotation is bool:
@@ -139,7 +140,7 @@ class Section(BaseModel):
         return data
 
 
-@functools.cache
+@memo.function("config.field_rules", 256)
 def _field_rules(cls: type[BaseModel]) -> dict[str, tuple[frozenset[str], bool]]:
     """Per TOML key of a section (field name and alias): (the types it accepts besides numbers, positive?)."""
     out: dict[str, tuple[frozenset[str], bool]] = {}

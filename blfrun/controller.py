@@ -15,13 +15,12 @@ array numba compiles), shared by the numpy path and both compiled kernels.
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
-from blfrun import barriers, reference
+from blfrun import barriers, memo, reference
 from blfrun.barrier_models import MAX_BARRIER_PARAMS, BarrierSection
 from blfrun.barriers import barrier_code, barrier_parameters, is_plugin_barrier, limits, lyapunov_term, terms
 from blfrun.jitcache import BLOCK_JIT, UNCACHED_BLOCK_JIT, invalidate_stale_cache, recompile
@@ -67,7 +66,7 @@ LOOP_FIELDS = (
 )
 
 
-@functools.cache
+@memo.function("controller.loop_dtype", 64)
 def loop_dtype(n: int, p: int) -> np.dtype:
     """The structured dtype of :data:`LOOP_FIELDS` for n task axes and p uncertain parameters."""
     kinds = {"n": (np.float64, (n,)), "": (np.float64, ()), "int": (np.int64, ()), "bool": (np.bool_, ()),
@@ -268,7 +267,7 @@ def axes_batch_of(barrier: str | BarrierSection):
     return _plugin_axes_batch(type(barrier))
 
 
-@functools.cache
+@memo.function("controller.plugin_axes_batch", 64)
 def _plugin_axes_batch(model: type[BarrierSection]):
     plugin_limits = barriers.plugin_limits(model)
 

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import hashlib
-from functools import lru_cache
 from pathlib import Path
+
+from blfrun import memo
 
 __all__ = ["code_fingerprint"]
 
 
-@lru_cache(maxsize=1)
+@memo.function("fingerprint.code_fingerprint", 1)
 def code_fingerprint() -> str:
     """SHA-256 (16 hex digits) over the package's ``.py`` files, in path order.
 

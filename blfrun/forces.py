@@ -16,7 +16,6 @@ force section.
 from __future__ import annotations
 
 import csv
-import functools
 import io
 import math
 import typing
@@ -26,6 +25,7 @@ from typing import Annotated, Any, Literal, Union
 import numpy as np
 from pydantic import Field, GetCoreSchemaHandler, model_validator
 
+from blfrun import memo
 from blfrun.config import (
     MAX_MAGNITUDE,
     AxisValues,
@@ -456,7 +456,7 @@ ForceConfig = Annotated[
 """Any builtin force model, selected by its ``kind`` field (``sum`` nests further force models)."""
 
 
-@functools.cache
+@memo.function("forces.force_union", 1)
 def force_union() -> Any:
     """:data:`ForceConfig` with the force models of the installed plugins (:func:`blfrun.plugins.union`)."""
     from blfrun import plugins

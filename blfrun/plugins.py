@@ -36,7 +36,6 @@ from __future__ import annotations
 
 import contextlib
 import difflib
-import functools
 import importlib.metadata as metadata
 import os
 import sys
@@ -49,7 +48,7 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, Field
 
-from blfrun import interrupts
+from blfrun import interrupts, memo
 from blfrun.errors import BlfrunError
 
 __all__ = ["GROUPS", "MODEL_GROUPS", "Plugin", "PluginError", "entry_points", "load", "union", "plugin_models",
@@ -99,7 +98,7 @@ def enabled() -> bool:
     return os.environ.get("BLFRUN_NO_PLUGINS", "") in ("", "0")
 
 
-@functools.cache
+@memo.function("plugins.entry_points", 1)
 def entry_points() -> dict[str, tuple[metadata.EntryPoint, ...]]:
     """The installed entry points of every group in :data:`GROUPS`, sorted by name (read once per process)."""
     if not enabled():
@@ -113,7 +112,8 @@ def _dist(ep: metadata.EntryPoint) -> str:
     return f"{d.name} {d.version}" if d is not None else "an unknown distribution"
 
 
-_LOADED: dict[str, tuple[tuple[Plugin, ...], tuple[PluginError, ...]]] = {}
+# group -> (the plugins that load, the errors of the others); never evicted (a handful of groups)
+_LOADED = memo.Memo("plugins.loaded", 64)
 
 
 def load(
@@ -121,30 +121,33 @@ def load(
 ) -> tuple[tuple[Plugin, ...], tuple[PluginError, ...]]:
     """Load the entry points of ``group`` once: (the plugins that load and pass ``validate``, the errors of the
     others). ``validate(plugin)`` raises ValueError or TypeError saying what is wrong."""
-    if group not in _LOADED:
-        good: list[Plugin] = []
-        bad: list[PluginError] = []
-        for ep in entry_points().get(group, ()):
-            p = Plugin(group, ep.name, ep.value, _dist(ep), None)
-            try:
-                p = Plugin(group, ep.name, ep.value, p.dist, ep.load())
-            except KeyboardInterrupt as e:
-                if not interrupts.raised_by_code():  # Ctrl-C, SIGTERM
-                    raise
-                bad.append(PluginError(f"{p.label} cannot be loaded: {_one_line(e)}"))
-                continue
-            except BaseException as e:  # noqa: BLE001 - any import-time failure of third-party code, SystemExit too
-                bad.append(PluginError(f"{p.label} cannot be loaded: {_one_line(e)}"))
-                continue
-            try:
-                if validate is not None:
-                    validate(p)
-            except (TypeError, ValueError) as e:
-                bad.append(PluginError(f"{p.label}: {e}"))
-                continue
-            good.append(p)
-        _LOADED[group] = (tuple(good), tuple(PluginError(f"{e}{_FIX}") for e in bad))
-    return _LOADED[group]
+    return _LOADED.get(group, lambda: _load(group, validate))
+
+
+def _load(group: str, validate: Callable[[Plugin], None] | None) -> tuple[tuple[Plugin, ...], tuple[PluginError, ...]]:
+    """The plugins of ``group`` that load and pass ``validate``, and the errors of the others (:func:`load`)."""
+    good: list[Plugin] = []
+    bad: list[PluginError] = []
+    for ep in entry_points().get(group, ()):
+        p = Plugin(group, ep.name, ep.value, _dist(ep), None)
+        try:
+            p = Plugin(group, ep.name, ep.value, p.dist, ep.load())
+        except KeyboardInterrupt as e:
+            if not interrupts.raised_by_code():  # Ctrl-C, SIGTERM
+                raise
+            bad.append(PluginError(f"{p.label} cannot be loaded: {_one_line(e)}"))
+            continue
+        except BaseException as e:  # noqa: BLE001 - any import-time failure of third-party code, SystemExit too
+            bad.append(PluginError(f"{p.label} cannot be loaded: {_one_line(e)}"))
+            continue
+        try:
+            if validate is not None:
+                validate(p)
+        except (TypeError, ValueError) as e:
+            bad.append(PluginError(f"{p.label}: {e}"))
+            continue
+        good.append(p)
+    return tuple(good), tuple(PluginError(f"{e}{_FIX}") for e in bad)
 
 
 def _one_line(e: BaseException, limit: int = 300) -> str:
@@ -292,14 +295,14 @@ def returned(
 def raise_broken(groups: tuple[str, ...] = MODEL_GROUPS) -> None:
     """Raise the first :class:`PluginError` recorded for ``groups`` (a broken plugin), if any."""
     for g in groups:
-        errors = _LOADED.get(g, ((), ()))[1]
+        errors = _LOADED.peek(g, ((), ()))[1]
         if errors:
             raise errors[0]
 
 
 def plugins_of(group: str) -> tuple[Plugin, ...]:
     """The plugins of ``group`` loaded so far (for messages and docs)."""
-    return _LOADED.get(group, ((), ()))[0]
+    return _LOADED.peek(group, ((), ()))[0]
 
 
 def is_plugin(obj: Any) -> bool:

@@ -14,7 +14,6 @@ the format; :func:`series_file` finds whichever a folder holds, and :func:`read_
 
 from __future__ import annotations
 
-import functools
 import json
 import os
 import platform
@@ -26,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from blfrun import memo
 from blfrun.columns import OPTIONAL_SERIES, SERIES, series_columns
 from blfrun.errors import BlfrunError
 from blfrun.integrity import (
@@ -235,7 +235,7 @@ def matrix_frame(matrix: np.ndarray, columns: tuple[str, ...]) -> pd.DataFrame:
     return pd.DataFrame(matrix, columns=_column_index(columns), copy=False)
 
 
-@functools.lru_cache(maxsize=16)
+@memo.function("run.column_index", 16)
 def _column_index(columns: tuple[str, ...]) -> pd.Index:
     """The (immutable) column index of a layout, built once: a run's two frames and a sweep's runs share it."""
     import pandas as pd
@@ -246,7 +246,7 @@ def _column_index(columns: tuple[str, ...]) -> pd.Index:
 _VERSIONED = ("numpy", "scipy", "pandas", "pydantic", "numba", "pinocchio")
 
 
-@functools.cache
+@memo.function("run.version_of", 16)
 def _version_of(module: str) -> str | None:
     """The installed version of a module, without importing it (None if not installed; cached per process:
     reading the package metadata costs ~1.5 ms)."""
@@ -268,7 +268,7 @@ def _git_state(path: Path | None) -> dict[str, Any] | None:
     return None if state is None else dict(state)
 
 
-@functools.lru_cache(maxsize=16)
+@memo.function("run.git_state_of", 16)
 def _git_state_of(folder: str) -> dict[str, Any] | None:
     """(Cached per process: a sweep's workers ask once per folder.)"""
     import subprocess

@@ -48,7 +48,7 @@ from typing import TYPE_CHECKING, Any, get_type_hints
 
 import numpy as np
 
-from blfrun import plugins
+from blfrun import memo, plugins
 from blfrun.barriers import barrier_flags, barrier_key, barrier_limits, barrier_terms, theorem_1_reason
 from blfrun.columns import series_columns
 from blfrun.departures_report import theorem_rule as departures_rule
@@ -510,12 +510,11 @@ def reference_envelope(setup: Setup, dt: float | None = None) -> ReferenceEnvelo
     box and horizon (memoised on those inputs).
     """
     key = _memo_key(setup, ("trajectory", "force", "admittance", "reference", "task", "departures"), dt)
-    if key not in _ENVELOPES:
-        _remember(_ENVELOPES, key, _reference_envelope(setup, dt))
-    return _ENVELOPES[key]
+    return _ENVELOPES.get(key, lambda: _reference_envelope(setup, dt))
 
 
-_ENVELOPES: dict[str, ReferenceEnvelope] = {}
+# The a-priori results are frozen dataclasses (or tuples of plain lists): sharing them between runs is safe.
+_ENVELOPES = memo.Memo("theory.reference_envelope", 64)
 
 
 def _memo_key(setup: Setup, sections: tuple[str, ...], *extra: Any) -> str:
@@ -526,20 +525,6 @@ def _memo_key(setup: Setup, sections: tuple[str, ...], *extra: Any) -> str:
     return json.dumps(parts, sort_keys=True, default=str)
 
 
-def _remember(memo: dict[str, Any], key: str, value: Any, size: int = 64) -> None:
-    """Store ``value`` in a bounded memo (oldest entry out first)."""
-    if len(memo) >= size:
-        memo.pop(next(iter(memo)))
-    memo[key] = value
-
-
-def _memoised(memo: dict[str, Any], key: str, compute: Callable[[], Any]) -> Any:
-    """``memo[key]``, computed once. The a-priori results are frozen dataclasses: sharing them is safe."""
-    if key not in memo:
-        _remember(memo, key, compute())
-    return memo[key]
-
-
 def _feasible_key(setup: Setup) -> str:
     """What Remark 1's fraction depends on: x_d(0) and its derivatives, the box, the shaping and the barrier."""
     P = setup.loop.params
@@ -548,8 +533,8 @@ def _feasible_key(setup: Setup) -> str:
                        np.asarray(P.k_const).tolist(), setup.loop.n])  # fmt: skip
 
 
-_BOXES: dict[str, BoxSurvey] = {}
-_FEASIBLE: dict[str, FeasibleSet] = {}
+_BOXES = memo.Memo("theory.box_survey", 64)
+_FEASIBLE = memo.Memo("theory.feasible_fraction", 64)
 
 
 def search_spacing(trajectory: Signal, force: Signal, k_m: np.ndarray, k_k: np.ndarray) -> float:
@@ -902,16 +887,17 @@ class Theory(_Section):
 
 def trajectory_peaks(setup: Setup, samples: int = 20001) -> tuple[list[float], list[float]]:
     """(time, value) of the largest |x_d,i| on ``samples`` points of the horizon, per axis (memoised on x_d)."""
-    key = _memo_key(setup, ("trajectory", "task"), samples)
-    if key not in _PEAKS:
+
+    def peaks() -> tuple[list[float], list[float]]:
         tt = np.linspace(0.0, float(setup.scenario.simulation.duration), samples)
         xd = np.abs(setup.loop.trajectory.value(tt))
         jmax = np.argmax(xd, axis=0)
-        _remember(_PEAKS, key, ([float(tt[j]) for j in jmax], xd.max(axis=0).tolist()))
-    return _PEAKS[key]
+        return [float(tt[j]) for j in jmax], xd.max(axis=0).tolist()
+
+    return _PEAKS.get(_memo_key(setup, ("trajectory", "task"), samples), peaks)
 
 
-_PEAKS: dict[str, tuple[list[float], list[float]]] = {}
+_PEAKS = memo.Memo("theory.trajectory_peaks", 64)
 
 
 def _plain(obj: Any) -> Any:
@@ -964,7 +950,7 @@ def _compute_theory(setup: Setup, grid: int | None, engine: str | None) -> Theor
     missing = theorem_hypotheses(s, robot, P.K_v)
     # the survey depends on the start only through its IK branch: the starts of a Remark 1 sweep share it
     branch = ik_branch(s.robot.kind, setup.y0[:n])
-    box = _memoised(_BOXES, _memo_key(setup, ("robot", "task"), grid, branch), lambda: box_survey(setup, grid))
+    box = _BOXES.get(_memo_key(setup, ("robot", "task"), grid, branch), lambda: box_survey(setup, grid))
     lam_Mx = float(box.lambda_max_Mx)
     lam_K = float(np.linalg.eigvalsh(0.5 * (P.K_v + P.K_v.T)).min()) - 0.5
     lam_Gi = float(np.linalg.eigvalsh(0.5 * (loop.Gamma_inv + loop.Gamma_inv.T)).max())
@@ -1045,7 +1031,7 @@ def _compute_theory(setup: Setup, grid: int | None, engine: str | None) -> Theor
         assumption_1=a1,
         initial=initial,
         k_limits=k_limits,
-        remark_1=_memoised(_FEASIBLE, _feasible_key(setup), lambda: feasible_fraction(setup)),
+        remark_1=_FEASIBLE.get(_feasible_key(setup), lambda: feasible_fraction(setup)),
         corollary_1=CorollaryHypotheses(not cor, cor),
         k_resolution=float(P.k_resolution),
         F_e=float(setup.F_e),

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from blfrun import memo
 from blfrun.robots.base import Robot
 
 __all__ = ["BoxGrid", "box_grid", "default_grid", "snake_order"]
@@ -86,14 +87,11 @@ def box_grid(robot: Robot, kind: str, origin: np.ndarray, k_c: np.ndarray, q0: n
         ik_branch(kind, q0),
         int(m),
     )
-    if key not in _CACHE:
-        if len(_CACHE) >= 32:
-            _CACHE.pop(next(iter(_CACHE)))
-        _CACHE[key] = _solve(robot, kind, np.asarray(origin, float), np.asarray(k_c, float), np.asarray(q0, float), m)
-    return _CACHE[key]
+    return _GRIDS.get(key, lambda: _solve(robot, kind, np.asarray(origin, float), np.asarray(k_c, float),
+                                          np.asarray(q0, float), m))  # fmt: skip
 
 
-_CACHE: dict[tuple, BoxGrid] = {}
+_GRIDS = memo.Memo("workspace.box_grid", 32)
 
 
 def _solve(robot: Robot, kind: str, origin: np.ndarray, k_c: np.ndarray, q0: np.ndarray, m: int) -> BoxGrid:

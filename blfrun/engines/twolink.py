@@ -26,7 +26,7 @@ from numba import njit, prange
 
 from blfrun import columns as columns_module
 from blfrun import integrate as integrate_module
-from blfrun import interrupts
+from blfrun import interrupts, memo
 from blfrun.barriers import lyapunov_term
 from blfrun.columns import SERIES, STEM_ID, stem_offsets
 from blfrun.controller import adaptation_rate, axis_block, axis_limits, control_force, joint_torque, stack_packs
@@ -343,20 +343,13 @@ def supports(setup) -> str | None:
     return compiled_reason(setup.loop.params.barrier)  # a plugin barrier: the kernel holds the builtin ones
 
 
-_PACKS: dict[int, tuple[object, Batch]] = {}  # the packs of the last set-ups seen alone, by identity (see _pack_of)
+_PACKS = memo.Memo("twolink.packs", 32)  # the packs of the last set-ups seen alone (see _pack_of)
 
 
 def _pack_of(setup) -> Batch:
     """:func:`pack` of one set-up, kept for its next use (a run is integrated, then its signals evaluated: one
-    pack, ~0.3 ms, serves both). Keyed by identity and checked by ``is``; set-ups are frozen."""
-    hit = _PACKS.get(id(setup))
-    if hit is not None and hit[0] is setup:
-        return hit[1]
-    B = pack(setup)
-    if len(_PACKS) >= 32:
-        _PACKS.clear()  # (not popping the oldest: safe when threads share the module, a Dask thread pool)
-    _PACKS[id(setup)] = (setup, B)
-    return B
+    pack, ~0.3 ms, serves both). Keyed by the set-up's identity (set-ups are frozen)."""
+    return _PACKS.get(memo.Identity(setup), lambda: pack(setup))
 
 
 def pack(setups) -> Batch:

@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from blfrun import memo
 from blfrun.report.units import param_unit
 
 if TYPE_CHECKING:
@@ -791,7 +792,7 @@ def plot(run: Any, name: str | None = None, ax: Axes | None = None) -> Figure:
     return out[0]
 
 
-@functools.cache
+@memo.function("figures.notebook_formats", 1)
 def _show_in_notebooks() -> None:
     """Let IPython display the Figures (drawn without pyplot, so no backend registered a PNG formatter)."""
     import sys
