@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from blfrun import memo, plugins
+from blfrun import jitcache, memo, plugins
 from blfrun.closedloop import ClosedLoop, LoopParams
 from blfrun.config import per_axis
 from blfrun.departures import make_loop
@@ -241,6 +241,7 @@ def build(s: Scenario) -> Setup:
         If a plugin's code raises or returns what its contract does not allow (naming the file, the section and
         the entry point).
     """
+    jitcache.prepare()  # numba's cache checked before anything compiled runs (once per process; not at import)
     with plugins.boundary(s.source, using=plugins.sections(s)):
         return _build(s)
 

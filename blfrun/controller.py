@@ -23,7 +23,7 @@ from numba import njit
 from blfrun import barriers, memo, reference
 from blfrun.barrier_models import MAX_BARRIER_PARAMS, BarrierSection
 from blfrun.barriers import barrier_code, barrier_parameters, is_plugin_barrier, limits, lyapunov_term, terms
-from blfrun.jitcache import BLOCK_JIT, UNCACHED_BLOCK_JIT, invalidate_stale_cache, recompile
+from blfrun.jitcache import BLOCK_JIT, UNCACHED_BLOCK_JIT, recompile, register_cache_sources
 from blfrun.modes import LambdaPlacement
 from blfrun.reference import SATURATION_CODES, admittance, saturate
 
@@ -36,7 +36,7 @@ __all__ = [
 LAMBDA_PLACEMENTS = tuple(LambdaPlacement)
 
 # this module's compiled loops call the functions of blfrun.reference and blfrun.barriers
-invalidate_stale_cache("blfrun-controller.sources", [__file__, reference.__file__, barriers.__file__], ("controller.",))
+register_cache_sources("blfrun-controller.sources", [__file__, reference.__file__, barriers.__file__], ("controller.",))
 
 
 #: The closed loop's parameters as the compiled code takes them: one record of a structured array with named

@@ -2,22 +2,28 @@
 
 Numba keys a cached function on the source file of that function only. A kernel in one module that calls the
 controller block's functions of other modules (or compiles :func:`blfrun.integrate.dopri5`) would keep a stale
-machine code after those modules change. :func:`invalidate_stale_cache` drops the cache files of the given
-functions when the digest of the given sources changed since the last import.
+machine code after those modules change. Such a module declares its sources at import
+(:func:`register_cache_sources`, no I/O); :func:`invalidate_stale_cache` drops the cache files of the given
+functions when the digest of those sources changed since it last ran, and :func:`prepare` runs it for every
+declared module before the first compiled use.
 
 Numba's first compile or cache load in a process imports ``scipy.linalg`` only to find the BLAS of its
 ``cython_blas`` module; that package's own import costs 0.15–0.3 s (scipy's array-API layer imports
-``numpy.f2py``). In the ``blfrun`` command's process (and the sweep workers it forks), :func:`load_blas` loads the
-one extension module numba needs, under its own name, when this module is imported and ``scipy.linalg`` is not
+``numpy.f2py``). In the ``blfrun`` command's process (and the sweep workers it forks), :func:`prepare` has
+:func:`load_blas` load the one extension module numba needs, under its own name, when ``scipy.linalg`` is not
 imported yet: numba then has the same BLAS, and the package is imported as usual by whoever asks for it, but
 without its ``cython_blas`` attribute (reached by import, as numba and Cython do). A library process (a notebook,
 a Dask worker) is left as it is.
 
 A cache file that is empty or truncated (a full disk, a killed compile, a copy gone wrong) would make numba fail
 while loading it, with an ``EOFError`` from deep inside its cache. :func:`scrub_corrupt_cache` runs once per
-process, when this module is first imported (before any cached function is called): it removes every index
+process, in :func:`prepare` (before any cached function is called): it removes every index
 (``.nbi``) that does not unpickle and every data file (``.nbc``) that is not a whole pickle, with the other files
 of the same function, so numba compiles that function again and rewrites them.
+
+None of this runs at import (importing a blfrun module does no I/O): :func:`prepare` is called by
+:func:`blfrun.build.build`, the way into every compiled use (a run, its theory, a sweep's runs), and by the sweep's
+workers when they start; it does its work once per process.
 """
 
 from __future__ import annotations
@@ -31,10 +37,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import numba
+from blfrun import memo
 
-__all__ = ["invalidate_stale_cache", "scrub_corrupt_cache", "recompile", "load_blas", "BLOCK_JIT",
-           "UNCACHED_BLOCK_JIT"]
+__all__ = ["invalidate_stale_cache", "register_cache_sources", "prepare", "scrub_corrupt_cache", "recompile",
+           "load_blas", "BLOCK_JIT", "UNCACHED_BLOCK_JIT"]
 
 #: numba options of the allocation-free functions of the controller and plant blocks. ``_nrt=False`` (numba's own
 #: flag for its allocation-free helpers): without it numba increments and decrements the reference count of every
@@ -47,10 +53,49 @@ _PACKAGE = Path(__file__).resolve().parent
 
 
 def _cache_dirs() -> list[Path]:
+    import numba
+
     if numba.config.CACHE_DIR:  # numba mirrors the source tree below it
         root = Path(numba.config.CACHE_DIR)
         return [p for p in root.rglob("*") if p.is_dir()] + [root] if root.is_dir() else []
     return [p / "__pycache__" for p in (_PACKAGE, *(d for d in _PACKAGE.iterdir() if d.is_dir()))]
+
+
+# stamp -> (sources, prefixes) of the modules whose compiled functions read other files: a registry filled when
+# those modules import (declarations only), checked by prepare
+_DECLARED: dict[str, tuple[list[str | Path], tuple[str, ...]]] = {}
+_PREPARED = memo.Memo("jitcache.prepared", 1)  # holds True once prepare ran in this process
+_CHECKED = memo.Memo("jitcache.checked_sources", 64)  # the stamps invalidate_stale_cache ran for in this process
+
+
+def register_cache_sources(stamp: str, sources: list[str | Path], prefixes: tuple[str, ...]) -> None:
+    """Declare that the cached functions named ``prefixes`` compile ``sources`` (the arguments of
+    :func:`invalidate_stale_cache`, which :func:`prepare` runs). No I/O, unless this process already prepared (the
+    module is imported late, by code about to compile it): then its check runs now."""
+    _DECLARED[stamp] = (list(sources), tuple(prefixes))
+    if _PREPARED.peek("process"):
+        _check(stamp)
+
+
+def _check(stamp: str) -> None:
+    sources, prefixes = _DECLARED[stamp]
+    _CHECKED.get(stamp, lambda: invalidate_stale_cache(stamp, sources, prefixes))
+
+
+def prepare() -> None:
+    """Make numba's on-disk cache safe to load, once per process, before the first compiled function runs: in the
+    command line's process load numba's BLAS alone (:func:`load_blas`), drop the cache files of any declared module
+    whose sources changed (:func:`register_cache_sources`), and remove damaged files (:func:`scrub_corrupt_cache`)."""
+    _PREPARED.get("process", _prepare)
+
+
+def _prepare() -> bool:
+    if "blfrun.console" in sys.modules:  # the command line's process: nothing else of the user's runs here
+        load_blas()
+    for stamp in list(_DECLARED):
+        _check(stamp)
+    scrub_corrupt_cache()
+    return True
 
 
 def invalidate_stale_cache(stamp: str, sources: list[str | Path], prefixes: tuple[str, ...]) -> None:
@@ -139,8 +184,6 @@ def scrub_corrupt_cache() -> list[Path]:
     return removed
 
 
-scrub_corrupt_cache()
-
 _BLAS = "scipy.linalg.cython_blas"
 
 
@@ -165,6 +208,3 @@ def load_blas() -> bool:
         return False
     return True
 
-
-if "blfrun.console" in sys.modules:  # the command line's process: nothing else of the user's runs here
-    load_blas()

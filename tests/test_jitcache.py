@@ -69,6 +69,8 @@ import sys
 import numpy as np
 import blfrun.console  # the command line's process
 import blfrun.jitcache
+assert "scipy.linalg.cython_blas" not in sys.modules  # not at import: at the first compiled use
+blfrun.jitcache.prepare()
 from numba import njit
 assert "scipy.linalg.cython_blas" in sys.modules and "scipy.linalg" not in sys.modules
 @njit(cache=False)
@@ -92,6 +94,7 @@ def test_a_library_process_keeps_scipy_as_it_is():
     code = """
 import sys
 import blfrun.jitcache
+blfrun.jitcache.prepare()
 assert "scipy.linalg.cython_blas" not in sys.modules
 import scipy.linalg.cython_blas
 assert scipy.linalg.cython_blas is sys.modules["scipy.linalg.cython_blas"]

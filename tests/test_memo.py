@@ -17,6 +17,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "blfrun"
 NOT_CACHES = {
     ("checks/base.py", "_REGISTRY"): "the registry of checks, filled by @register when the check modules import",
     ("report/workers.py", "_STARTED"): "the figure workers this process started (to stop them), not a cache",
+    ("jitcache.py", "_DECLARED"): "the kernels' source lists, declared when their modules import (checked on use)",
     ("interrupts.py", "_pending"): "the signals received while a handler is installed (process state by nature)",
 }
 

@@ -31,12 +31,12 @@ from blfrun.controller import adaptation_rate, axis_block, control_force, joint_
 from blfrun.domain import CODE_NONFINITE, first_violation
 from blfrun.engines.base import STEP_LOG_CAPACITY, RawResult, assemble_result
 from blfrun.engines.compiled_loop import KERNEL_SOURCES, axpy, bind_rhs, copy, integrate_in_chunks, rms_scaled
-from blfrun.jitcache import BLOCK_JIT, invalidate_stale_cache
+from blfrun.jitcache import BLOCK_JIT, register_cache_sources
 from blfrun.packed_signals import pack_signals, run_signal
 
 __all__ = ["supports", "pack", "workspace", "rhs_function", "integrate", "integrate_many", "chain_plant_dtype"]
 
-invalidate_stale_cache(
+register_cache_sources(
     "blfrun-chain.sources", [__file__, cd.__file__, *KERNEL_SOURCES], ("chain.", "integrate.dopri5_steps_chain")
 )
 

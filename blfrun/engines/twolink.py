@@ -33,7 +33,7 @@ from blfrun.controller import adaptation_rate, axis_block, axis_limits, control_
 from blfrun.domain import CODE_NONFINITE, first_violation
 from blfrun.engines.base import STEP_LOG_CAPACITY, RawResult, assemble_result
 from blfrun.engines.compiled_loop import KERNEL_SOURCES, axpy, bind_rhs, copy, integrate_in_chunks, rms_scaled
-from blfrun.jitcache import BLOCK_JIT, invalidate_stale_cache
+from blfrun.jitcache import BLOCK_JIT, register_cache_sources
 from blfrun.packed_signals import SignalPack, pack_signals, run_signal
 from blfrun.robots.twolink import TwoLink
 
@@ -42,7 +42,7 @@ __all__ = ["PLANT_DTYPE", "Batch", "pack", "supports", "rhs_function", "integrat
 
 STATE_SIZE = 10  # [q (2), q̇ (2), ζ (2), ζ̇ (2), θ̂ (2)]
 
-invalidate_stale_cache("blfrun-twolink.sources", [__file__, columns_module.__file__, *KERNEL_SOURCES],
+register_cache_sources("blfrun-twolink.sources", [__file__, columns_module.__file__, *KERNEL_SOURCES],
                        ("twolink.", "integrate.dopri5_steps_twolink", "integrate.dopri5_state"))
 
 

@@ -37,7 +37,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import IO, TYPE_CHECKING, Any
 
-from blfrun import interrupts
+from blfrun import interrupts, jitcache
 from blfrun.errors import BlfrunError
 from blfrun.io import fault_point
 from blfrun.scenario import Scenario
@@ -246,6 +246,7 @@ def _worker_init(parent: int | None = None) -> None:
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's SIGTERM-as-Ctrl-C handler (inherited by fork)
+    jitcache.prepare()  # numba's cache made safe to load (done already in a parent that forked this worker)
     if parent is None:
         return
     import gc
