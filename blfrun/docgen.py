@@ -33,6 +33,8 @@ def _type_name(ann: Any, show: bool = True) -> str:
         return _type_name(typing.get_args(ann)[0], show)
     if origin is typing.Literal:
         return " \\| ".join(f"`{a!r}`".replace("'", '"') for a in typing.get_args(ann))
+    if hasattr(ann, "union_group") and hasattr(ann, "resolved"):  # a lazy union: as the union it stands for
+        return _type_name(ann.resolved(), show)
     if hasattr(ann, "union_group"):
         return " or ".join(_type_name(m, show) for m in _members(ann, show))
     if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
@@ -112,9 +114,10 @@ def scenario_reference(plugins: bool = True) -> str:
     blfrun.plugins.PluginError
         If an installed plugin is broken.
     """
-    from blfrun.scenario import Scenario
+    from blfrun.scenario import Scenario, load_plugin_kinds
 
     if plugins:
+        load_plugin_kinds()
         _plugins.raise_broken()
     return _reference(Scenario, plugins)
 
@@ -127,8 +130,9 @@ def scenario_schema() -> dict[str, Any]:
     blfrun.plugins.PluginError
         If an installed plugin is broken.
     """
-    from blfrun.scenario import Scenario
+    from blfrun.scenario import Scenario, load_plugin_kinds
 
+    load_plugin_kinds()
     _plugins.raise_broken()
     return Scenario.model_json_schema(by_alias=True)
 

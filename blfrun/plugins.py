@@ -363,6 +363,27 @@ def union(group: str, builtin: Any, base: type[BaseModel], required: tuple[str, 
     return Annotated[Union[tuple(members + found)], Field(discriminator="kind")]  # noqa: UP007
 
 
+def lazy_union(
+    name: str, group: str, builtin: Any, base: type[BaseModel], required: tuple[str, ...] = ("build",)
+) -> type:
+    """An annotation standing for :func:`union` of these arguments, resolved (once per process) when the schema of
+    a model using it is first built: with ``defer_build`` that model's module loads no plugin at import.
+
+    Like :class:`blfrun.forces.AnyForce`, it has ``union_group`` and ``members()`` (the model classes) for the
+    model walkers, and ``resolved()`` (the union itself).
+    """
+    resolved = memo.function(f"plugins.union[{group}]", 1)(lambda: union(group, builtin, base, required))
+
+    def members(cls: type) -> tuple[type, ...]:
+        return typing.get_args(typing.get_args(resolved())[0])
+
+    def schema(cls: type, source: Any, handler: Any) -> Any:
+        return handler.generate_schema(resolved())
+
+    return type(name, (), {"union_group": group, "members": classmethod(members),
+                           "resolved": staticmethod(resolved), "__get_pydantic_core_schema__": classmethod(schema)})
+
+
 def unknown_kind_message(group: str, tag: Any, builtin_kinds: list[str]) -> str:
     """The error of an unknown ``kind``: the builtin kinds, the installed plugins, and how to add one."""
     plugins = plugins_of(group)

@@ -21,7 +21,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import Discriminator, Field, PrivateAttr, Tag, ValidationError, field_validator, model_validator
 
-from blfrun import plugins
+from blfrun import memo, plugins
 from blfrun.barrier_models import BarrierSection, validate_barrier_model
 from blfrun.config import (
     FieldValueError,
@@ -34,7 +34,7 @@ from blfrun.config import (
 )
 from blfrun.departures_format import DeparturesConfig
 from blfrun.errors import ScenarioError
-from blfrun.forces import ForceConfig, PulseForce, force_union
+from blfrun.forces import AnyForce, ForceConfig, PulseForce
 from blfrun.modes import BarrierMode
 from blfrun.overrides import (
     DEFAULT_KINDS,
@@ -77,7 +77,13 @@ __all__ = [
 # ≈ 3.2 KB (peak RSS of `simulate scenarios/paper.toml` with duration 2 s, output_dt 2e-5 — 1e5 samples — minus
 # that of 200 samples; 2.7 KB at 2e5). The limit keeps the largest accepted run within ≈ 2 GiB.
 BYTES_PER_OUTPUT_SAMPLE = 3_200
-MAX_OUTPUT_SAMPLES = int(float(os.environ.get("BLFRUN_MAX_SAMPLES", 6.5e5)))
+
+
+def max_output_samples() -> int:
+    """The output samples a run may have: ``BLFRUN_MAX_SAMPLES``, default 6.5e5 (read when validating)."""
+    return int(float(os.environ.get("BLFRUN_MAX_SAMPLES", 6.5e5)))
+
+
 MAX_STEPS = 10**9
 
 PAPER_Q0 = (0.5236, 2.0944)  # q(0) of Section IV as printed (rounded; x(0) ≈ −1e-6 m)
@@ -110,20 +116,25 @@ class TwoLinkConfig(RobotSection):
 RobotConfig = Annotated[TwoLinkConfig | UrdfRobotConfig, Field(discriminator="kind")]
 """Any builtin robot section, selected by its ``kind``."""
 
-# The unions of the scenario's sections with the models of the installed plugins (blfrun.plugins): built here,
-# when the scenario models are built, so that importing the model modules (as a plugin does) loads no plugin.
-RobotKinds = plugins.union("blfrun.robots", RobotConfig, RobotSection)
-TrajectoryKinds = plugins.union("blfrun.trajectories", TrajectoryConfig, Trajectory)
-ForceKinds = force_union()
+# The unions of the scenario's sections with the models of the installed plugins (blfrun.plugins): resolved when
+# the schema of the models using them is first built (they defer their build), so that importing this module (or
+# the model modules, as a plugin does) loads no plugin.
+RobotKinds = plugins.lazy_union("AnyRobot", "blfrun.robots", RobotConfig, RobotSection)
+TrajectoryKinds = plugins.lazy_union("AnyTrajectory", "blfrun.trajectories", TrajectoryConfig, Trajectory)
+ForceKinds = AnyForce
 #: the builtin barriers: the modes blfrun.barriers defines (a new BarrierMode member is a new barrier string)
 BUILTIN_BARRIERS: tuple[str, ...] = tuple(m.value for m in BarrierMode)
 BuiltinBarrier = Literal[BUILTIN_BARRIERS]  # type: ignore[valid-type]
-#: the plugin barriers (blfrun.barriers entry points), kind → model
-BARRIER_PLUGINS: dict[str, type[BarrierSection]] = {
-    str(plugins.kind_of(m)): m
-    for m in plugins.plugin_models("blfrun.barriers", BarrierSection, {b: b for b in BUILTIN_BARRIERS}, ("limits",),
-                                   validate_barrier_model)  # fmt: skip
-}
+
+
+@memo.function("scenario.barrier_plugins", 1)
+def barrier_plugins() -> dict[str, type[BarrierSection]]:
+    """The plugin barriers (blfrun.barriers entry points), kind → model (loaded on first use)."""
+    return {
+        str(plugins.kind_of(m)): m
+        for m in plugins.plugin_models("blfrun.barriers", BarrierSection, {b: b for b in BUILTIN_BARRIERS},
+                                       ("limits",), validate_barrier_model)  # fmt: skip
+    }
 
 
 def _barrier_tag(value: Any) -> str | None:
@@ -135,12 +146,43 @@ def _barrier_tag(value: Any) -> str | None:
     return getattr(value, "kind", None)
 
 
-# A builtin barrier is its mode string; a plugin barrier its table (or its kind as a string, for the defaults).
-BarrierKinds = BuiltinBarrier if not BARRIER_PLUGINS else Annotated[
-    typing.Union[(Annotated[BuiltinBarrier, Tag("builtin")],  # noqa: UP007
-                  *(Annotated[m, Tag(k)] for k, m in BARRIER_PLUGINS.items()))],
-    Discriminator(_barrier_tag),
-]  # fmt: skip
+@memo.function("scenario.barrier_union", 1)
+def _barrier_union() -> Any:
+    """A builtin barrier is its mode string; a plugin barrier its table (or its kind as a string, for the
+    defaults)."""
+    found = barrier_plugins()
+    return BuiltinBarrier if not found else Annotated[
+        typing.Union[(Annotated[BuiltinBarrier, Tag("builtin")],  # noqa: UP007
+                      *(Annotated[m, Tag(k)] for k, m in found.items()))],
+        Discriminator(_barrier_tag),
+    ]  # fmt: skip
+
+
+class BarrierKinds:
+    """The annotation of ``controller.barrier``: :func:`_barrier_union`, resolved when :class:`ControllerConfig`'s
+    schema is first built (as :func:`blfrun.plugins.lazy_union`; ``members()`` are the plugin models)."""
+
+    union_group = "blfrun.barriers"
+    resolved = staticmethod(_barrier_union)
+
+    @classmethod
+    def members(cls) -> tuple[type, ...]:
+        return tuple(barrier_plugins().values())
+
+    @classmethod
+    def __get_pydantic_core_schema__(cls, source: Any, handler: Any) -> Any:
+        return handler.generate_schema(_barrier_union())
+
+
+
+def load_plugin_kinds() -> None:
+    """Load the installed plugins' models into the sections' unions (once per process; not at import), so that a
+    broken plugin is recorded (:func:`blfrun.plugins.raise_broken`) before anything is validated."""
+    RobotKinds.resolved()
+    TrajectoryKinds.resolved()
+    AnyForce.members()
+    _barrier_union()
+
 
 #: the builtin union of each section whose ``kind`` a plugin may add to (for the unknown-kind message)
 BUILTIN_UNIONS = {"robot": RobotConfig, "trajectory": TrajectoryConfig, "force": ForceConfig}
@@ -259,7 +301,7 @@ class ControllerConfig(Section):
         "— which is what the constant-barrier ablation shows.",
     )
 
-    model_config = {**Section.model_config, "populate_by_name": True}
+    model_config = {**Section.model_config, "populate_by_name": True, "defer_build": True}  # see BarrierKinds
 
     @field_validator("barrier", mode="before")
     @classmethod
@@ -269,7 +311,7 @@ class ControllerConfig(Section):
         if isinstance(value, BarrierSection) or (isinstance(value, str) and value in BUILTIN_BARRIERS):
             return value
         if isinstance(value, dict) and "kind" not in value:
-            listed = ", ".join(BARRIER_PLUGINS) or "none installed"
+            listed = ", ".join(barrier_plugins()) or "none installed"
             raise ValueError(f"a barrier table needs its `kind` (plugin barriers: {listed})")
         kind = _barrier_tag(value)
         if not isinstance(kind, str):
@@ -279,7 +321,7 @@ class ControllerConfig(Section):
                 raise ValueError(f"the builtin barrier {kind!r} is a string and takes no parameters (the constant "
                                  "barrier's limit is controller.k_barrier)")  # fmt: skip
             return kind
-        if kind not in BARRIER_PLUGINS:
+        if kind not in barrier_plugins():
             raise ValueError(plugins.unknown_kind_message("blfrun.barriers", kind, list(BUILTIN_BARRIERS)))
         return {"kind": kind} if isinstance(value, str) else value
 
@@ -316,11 +358,12 @@ class SimulationConfig(Section):
             raise FieldValueError("output_dt", f"the output spacing {self.output_dt:g} s exceeds the duration "
                                   f"{self.duration:g} s")  # fmt: skip
         samples = self.duration / self.output_dt + 1
-        if samples > MAX_OUTPUT_SAMPLES:
+        limit = max_output_samples()
+        if samples > limit:
             raise FieldValueError("output_dt", (
                 f"duration / output_dt = {samples:.3g} output samples (≈ "
                 f"{samples * BYTES_PER_OUTPUT_SAMPLE / 2**30:.3g} GiB of memory), more than the "
-                f"{MAX_OUTPUT_SAMPLES:.3g} accepted (BLFRUN_MAX_SAMPLES): raise output_dt or shorten "
+                f"{limit:.3g} accepted (BLFRUN_MAX_SAMPLES): raise output_dt or shorten "
                 "simulation.duration"))  # fmt: skip
         return self
 
@@ -418,6 +461,7 @@ class ChecksConfig(Section):
 class Scenario(Section):
     """A complete, validated blfrun scenario."""
 
+    model_config = {**Section.model_config, "defer_build": True}  # the plugins' kinds: see RobotKinds
     name: str = Field("scenario", min_length=1, description="Name of the scenario (the run folder's name).")
     description: str = Field("", description="Free text shown in the report.")
     robot: RobotKinds = Field(default_factory=TwoLinkConfig, description="The manipulator.")
@@ -595,6 +639,7 @@ def scenario_from_dict(
     blfrun.plugins.PluginError
         If an installed plugin is broken (naming its entry point).
     """
+    load_plugin_kinds()
     plugins.raise_broken()
     try:
         with plugins.boundary(source):  # a plugin's validator that raises something else than a ValueError

@@ -97,7 +97,7 @@ _SWALLOWED = """
 import os, signal, sys
 import blfrun.scenario as S
 CALLER, ARGS = sys.argv[1], sys.argv[2:]
-if not S.BARRIER_PLUGINS:
+if not S.barrier_plugins():
     sys.exit(77)
 class Arming(tuple):  # BUILTIN_BARRIERS, read by the discriminator; sends SIGINT in the chosen caller's dump
     done = False
