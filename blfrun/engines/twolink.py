@@ -26,14 +26,14 @@ from numba import njit, prange
 
 from blfrun import columns as columns_module
 from blfrun import integrate as integrate_module
-from blfrun import interrupts
+from blfrun import interrupts, memo
 from blfrun.barriers import lyapunov_term
 from blfrun.columns import SERIES, STEM_ID, stem_offsets
 from blfrun.controller import adaptation_rate, axis_block, axis_limits, control_force, joint_torque, stack_packs
 from blfrun.domain import CODE_NONFINITE, first_violation
 from blfrun.engines.base import STEP_LOG_CAPACITY, RawResult, assemble_result
 from blfrun.engines.compiled_loop import KERNEL_SOURCES, axpy, bind_rhs, copy, integrate_in_chunks, rms_scaled
-from blfrun.jitcache import BLOCK_JIT, invalidate_stale_cache
+from blfrun.jitcache import BLOCK_JIT, register_cache_sources
 from blfrun.packed_signals import SignalPack, pack_signals, run_signal
 from blfrun.robots.twolink import TwoLink
 
@@ -42,7 +42,7 @@ __all__ = ["PLANT_DTYPE", "Batch", "pack", "supports", "rhs_function", "integrat
 
 STATE_SIZE = 10  # [q (2), q̇ (2), ζ (2), ζ̇ (2), θ̂ (2)]
 
-invalidate_stale_cache("blfrun-twolink.sources", [__file__, columns_module.__file__, *KERNEL_SOURCES],
+register_cache_sources("blfrun-twolink.sources", [__file__, columns_module.__file__, *KERNEL_SOURCES],
                        ("twolink.", "integrate.dopri5_steps_twolink", "integrate.dopri5_state"))
 
 
@@ -343,20 +343,13 @@ def supports(setup) -> str | None:
     return compiled_reason(setup.loop.params.barrier)  # a plugin barrier: the kernel holds the builtin ones
 
 
-_PACKS: dict[int, tuple[object, Batch]] = {}  # the packs of the last set-ups seen alone, by identity (see _pack_of)
+_PACKS = memo.Memo("twolink.packs", 32)  # the packs of the last set-ups seen alone (see _pack_of)
 
 
 def _pack_of(setup) -> Batch:
     """:func:`pack` of one set-up, kept for its next use (a run is integrated, then its signals evaluated: one
-    pack, ~0.3 ms, serves both). Keyed by identity and checked by ``is``; set-ups are frozen."""
-    hit = _PACKS.get(id(setup))
-    if hit is not None and hit[0] is setup:
-        return hit[1]
-    B = pack(setup)
-    if len(_PACKS) >= 32:
-        _PACKS.clear()  # (not popping the oldest: safe when threads share the module, a Dask thread pool)
-    _PACKS[id(setup)] = (setup, B)
-    return B
+    pack, ~0.3 ms, serves both). Keyed by the set-up's identity (set-ups are frozen)."""
+    return _PACKS.get(memo.Identity(setup), lambda: pack(setup))
 
 
 def pack(setups) -> Batch:
