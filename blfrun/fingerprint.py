@@ -17,7 +17,7 @@ def code_fingerprint() -> str:
     A change to the dynamics or the checks changes it even when the version number does not, so a sweep
     never resumes from results computed by different code.
     """
-    root = Path(__file__).resolve().parent
+    root = Path(__file__).resolve().parents[__name__.count(".") - 1]  # blfrun/, wherever this module sits in it
     h = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
         h.update(path.relative_to(root).as_posix().encode())

@@ -49,7 +49,7 @@ BLOCK_JIT = dict(cache=True, fastmath=False, error_model="numpy", _nrt=False)
 #: the same, not cached: for code compiled around a function numba's cache cannot see (:func:`recompile`)
 UNCACHED_BLOCK_JIT = {**BLOCK_JIT, "cache": False}
 
-_PACKAGE = Path(__file__).resolve().parent
+_PACKAGE = Path(__file__).resolve().parents[__name__.count(".") - 1]  # blfrun/, wherever this module sits in it
 
 
 def _cache_dirs() -> list[Path]:
@@ -58,7 +58,8 @@ def _cache_dirs() -> list[Path]:
     if numba.config.CACHE_DIR:  # numba mirrors the source tree below it
         root = Path(numba.config.CACHE_DIR)
         return [p for p in root.rglob("*") if p.is_dir()] + [root] if root.is_dir() else []
-    return [p / "__pycache__" for p in (_PACKAGE, *(d for d in _PACKAGE.iterdir() if d.is_dir()))]
+    folders = (_PACKAGE, *(d for d in _PACKAGE.rglob("*") if d.is_dir() and "__pycache__" not in d.parts))
+    return [p / "__pycache__" for p in folders]
 
 
 # stamp -> (sources, prefixes) of the modules whose compiled functions read other files: a registry filled when

@@ -51,12 +51,12 @@ def shipped_scenarios() -> Path:
     StarterError
         If neither exists (a broken installation).
     """
-    here = Path(__file__).resolve().parent
-    for folder in (here / "scenarios", here.parent / "scenarios"):
+    package = Path(__file__).resolve().parents[__name__.count(".") - 1]  # blfrun/, wherever this module sits in it
+    for folder in (package / "scenarios", package.parent / "scenarios"):
         if (folder / "paper.toml").is_file():
             return folder
     raise StarterError(
-        f"the shipped scenarios are missing: neither {here / 'scenarios'} nor {here.parent / 'scenarios'}"
+        f"the shipped scenarios are missing: neither {package / 'scenarios'} nor {package.parent / 'scenarios'}"
     )
 
 
