@@ -18,13 +18,14 @@ A plugin barrier (entry-point group ``blfrun.barriers``, :class:`blfrun.barrier_
 own compiled ``limits`` with the same contract plus its float parameters; the packed record carries
 :data:`PLUGIN_CODE` and the parameters, and :func:`blfrun.controller.axes_batch_of` compiles the controller block
 around the plugin's function for the numpy path (the compiled kernels hold only the builtin barriers:
-:func:`compiled_reason`). A ``barrier`` argument below is a :class:`BarrierMode` string or such a section.
+:meth:`Barrier.compiled_reason`). Either is one :class:`Barrier` from the build on.
 """
 
 from __future__ import annotations
 
 import functools
 import json
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -38,8 +39,7 @@ from blfrun.reference import ShapedReference
 
 __all__ = [
     "BARRIER_MODES", "BARRIER_CODES", "BarrierLimits", "BarrierTerms", "limits", "terms", "lyapunov_term",
-    "barrier_flags", "barrier_limits", "barrier_terms", "PLUGIN_CODE", "is_plugin_barrier", "barrier_code",
-    "barrier_parameters", "barrier_key", "theorem_1_reason", "compiled_reason", "plugin_limits",
+    "Barrier", "barrier_limits", "barrier_terms", "PLUGIN_CODE", "plugin_limits",
 ]  # fmt: skip
 
 BARRIER_MODES = tuple(BarrierMode)
@@ -141,38 +141,116 @@ def lyapunov_term(bounded, z, xi):
     return -0.5 * np.log1p(-xi * xi)  # (22)
 
 
-def is_plugin_barrier(barrier: str | BarrierSection) -> bool:
-    """Whether ``barrier`` is a plugin barrier's section (not a builtin mode string)."""
-    return isinstance(barrier, BarrierSection)
+_OWN_FLAGS = (0.0, 0.0, 1.0, 1.0, 1.0)  # (dx_r, ddx_r, gap_lower, gap_upper, k_const) the flags are read at
 
 
-def barrier_code(barrier: str | BarrierSection) -> int:
-    """The integer of ``barrier`` in the packed record: :data:`BARRIER_CODES`, or :data:`PLUGIN_CODE`."""
-    if is_plugin_barrier(barrier):
-        return PLUGIN_CODE
-    if barrier not in BARRIER_CODES:
-        raise ValueError(f"unknown barrier {barrier!r}; expected one of {BARRIER_MODES} or a plugin barrier")
-    return BARRIER_CODES[barrier]
+@dataclass(frozen=True)
+class Barrier:
+    """One barrier, resolved once by :func:`blfrun.build.build` from ``controller.barrier`` and used everywhere.
 
+    What the scenario gives as a mode string or a plugin's table (:class:`~blfrun.barrier_models.BarrierSection`)
+    is, from the build on, this value: its name, its code and parameters in the packed record
+    (:func:`blfrun.controller.pack_params`), its flags (from :func:`limits`, or the plugin's own limits) and why it
+    does or does not support Theorem 1 and the compiled kernels (:meth:`theorem_reason`, :meth:`compiled_reason`:
+    None when it does, as an engine's ``supports``).
 
-def barrier_parameters(barrier: str | BarrierSection) -> np.ndarray:
-    """The ``params`` array (:data:`~blfrun.barrier_models.MAX_BARRIER_PARAMS`,) passed to a plugin's limits
-    (zeros for a builtin barrier)."""
-    out = np.zeros(MAX_BARRIER_PARAMS)
-    if is_plugin_barrier(barrier):
-        values = [float(v) for v in barrier.parameters()]
-        if len(values) > MAX_BARRIER_PARAMS:
-            raise ValueError(f"the barrier {barrier.kind!r} has {len(values)} parameters; at most "
-                             f"{MAX_BARRIER_PARAMS} are passed to its limits")  # fmt: skip
-        out[: len(values)] = values
-    return out
+    Attributes
+    ----------
+    name : str
+        The builtin mode (:class:`BarrierMode`) or the plugin's kind (messages, the theory's ``barrier``).
+    code : int
+        :data:`BARRIER_CODES`, or :data:`PLUGIN_CODE`.
+    params : tuple of float
+        A plugin's :meth:`~blfrun.barrier_models.BarrierSection.parameters` (empty for a builtin barrier).
+    model : type or None
+        A plugin's section class (its compiled ``limits``, :attr:`~BarrierSection.within_box_gaps`).
+    key : str
+        A text that differs between any two barriers (the kind and a plugin's fields), for memo keys.
+    """
 
+    name: str
+    code: int
+    params: tuple[float, ...] = ()
+    model: type[BarrierSection] | None = field(default=None, compare=False)
+    key: str = ""
 
-def barrier_key(barrier: str | BarrierSection) -> str:
-    """A text that differs between any two barriers (the kind and a plugin's parameters), for memo keys."""
-    if is_plugin_barrier(barrier):
-        return json.dumps([barrier.kind, barrier.model_dump(mode="json")], sort_keys=True)
-    return str(barrier)
+    @classmethod
+    def of(cls, barrier: str | BarrierSection) -> Barrier:
+        """The barrier of a ``controller.barrier`` value: a :class:`BarrierMode` string or a plugin's section.
+
+        Raises
+        ------
+        ValueError
+            An unknown mode, or a plugin barrier with more than
+            :data:`~blfrun.barrier_models.MAX_BARRIER_PARAMS` parameters.
+        """
+        if isinstance(barrier, BarrierSection):  # the one place that asks "is it a plugin's?"
+            values = tuple(float(v) for v in barrier.parameters())
+            if len(values) > MAX_BARRIER_PARAMS:
+                raise ValueError(f"the barrier {barrier.kind!r} has {len(values)} parameters; at most "
+                                 f"{MAX_BARRIER_PARAMS} are passed to its limits")  # fmt: skip
+            key = json.dumps([barrier.kind, barrier.model_dump(mode="json")], sort_keys=True)
+            return cls(barrier.kind, PLUGIN_CODE, values, type(barrier), key)
+        if barrier not in BARRIER_CODES:
+            raise ValueError(f"unknown barrier {barrier!r}; expected one of {BARRIER_MODES} or a plugin barrier")
+        return cls(str(BarrierMode(barrier)), BARRIER_CODES[barrier], (), None, str(BarrierMode(barrier)))
+
+    def __str__(self) -> str:
+        return self.name
+
+    @property
+    def plugin(self) -> bool:
+        """Whether the barrier comes from a plugin (its limits are the plugin's compiled function)."""
+        return self.model is not None
+
+    def packed_params(self) -> np.ndarray:
+        """The ``params`` array (:data:`~blfrun.barrier_models.MAX_BARRIER_PARAMS`,) of the packed record and of
+        a plugin's limits (zeros beyond the plugin's parameters; all zeros for a builtin barrier)."""
+        out = np.zeros(MAX_BARRIER_PARAMS)
+        out[: len(self.params)] = self.params
+        return out
+
+    def limits_at(self, dx_r, ddx_r, gap_lower, gap_upper, k_const) -> tuple:
+        """:func:`limits` of this barrier at one point, from Python (a plugin's through its own function)."""
+        point = (float(dx_r), float(ddx_r), float(gap_lower), float(gap_upper), float(k_const))
+        if self.model is not None:
+            return plugin_limits(self.model)(*point, self.packed_params())
+        return limits.py_func(self.code, *point)  # the source itself: no compilation for two flags
+
+    @functools.cached_property
+    def flags(self) -> tuple[bool, bool]:
+        """(bounded, moving) of :func:`limits`: whether it is a barrier at all, and whether its limits follow the
+        reference (read once, when first asked: a plugin's limits are compiled then)."""
+        out = self.limits_at(*_OWN_FLAGS)
+        return bool(out[6]), bool(out[7])
+
+    @property
+    def bounded(self) -> bool:
+        """True for a barrier (V₁ of (22)), False for none (V₁ = ½z²)."""
+        return self.flags[0]
+
+    def theorem_reason(self) -> str | None:
+        """Why Theorem 1 does not cover this barrier, or None: it is proved for the time-varying BLF (16)–(17), and
+        its proof holds for any barrier whose limits lie within the box gaps as (16)–(17) do and satisfy (19) (a
+        plugin declares it: :attr:`~blfrun.barrier_models.BarrierSection.within_box_gaps`)."""
+        if self.model is None:
+            if self.name == BarrierMode.TIME_VARYING:
+                return None
+            return f"the barrier is '{self}': Theorem 1 is proved for the time-varying asymmetric BLF (16)–(17)"
+        if not self.bounded:
+            return f"the plugin barrier '{self}' bounds nothing (V₁ = ½z²): Theorem 1 needs a barrier (22)"
+        if not self.model.within_box_gaps:
+            return (f"the plugin barrier '{self}' does not declare within_box_gaps (k_a ≤ k_c + x_r, k_b ≤ k_c − x_r, "
+                    "(19)): Theorem 1's proof needs limits within the box gaps")  # fmt: skip
+        return None
+
+    def compiled_reason(self) -> str | None:
+        """Why the compiled kernels cannot run this barrier (a plugin's), or None."""
+        if self.model is None:
+            return None
+        owner = next((p.dist for p in plugins.plugins_of("blfrun.barriers") if p.obj is self.model), "a plugin")
+        return (f"the barrier kind {self.name!r} comes from a plugin ({owner}): the compiled kernels hold only the "
+                "builtin barriers, so it runs on the reference engine")  # fmt: skip
 
 
 @functools.cache
@@ -190,44 +268,6 @@ def plugin_limits(model: type[BarrierSection]) -> Any:
         raise plugins.PluginError(f"{owner}: {model.__qualname__}.limits(dx_r, ddx_r, gap_lower, gap_upper, "
                                   f"k_const, params) fails: {type(e).__name__}: {text}") from None  # fmt: skip
     return model.limits
-
-
-def _plugin_limits(barrier: BarrierSection, dx_r, ddx_r, gap_lower, gap_upper, k_const) -> tuple:
-    """The plugin's limits at one point (called from Python)."""
-    return plugin_limits(type(barrier))(float(dx_r), float(ddx_r), float(gap_lower), float(gap_upper), float(k_const),
-                                barrier_parameters(barrier))  # fmt: skip
-
-
-def barrier_flags(barrier: str | BarrierSection) -> tuple[bool, bool]:
-    """(bounded, moving) of a barrier variant (see :func:`limits`; a plugin's from its own limits)."""
-    out = (_plugin_limits(barrier, 0.0, 0.0, 1.0, 1.0, 1.0) if is_plugin_barrier(barrier) else
-           limits(barrier_code(barrier), 0.0, 0.0, 1.0, 1.0, 1.0))  # fmt: skip
-    return bool(out[6]), bool(out[7])
-
-
-def theorem_1_reason(barrier: str | BarrierSection) -> str | None:
-    """Why Theorem 1 does not cover ``barrier``, or None: it is proved for the time-varying BLF (16)–(17), and its
-    proof holds for any barrier whose limits lie within the box gaps as (16)–(17) do and satisfy (19) (a plugin
-    declares it: :attr:`~blfrun.barrier_models.BarrierSection.within_box_gaps`)."""
-    if not is_plugin_barrier(barrier):
-        if barrier == BarrierMode.TIME_VARYING:
-            return None
-        return f"the barrier is '{barrier}': Theorem 1 is proved for the time-varying asymmetric BLF (16)–(17)"
-    if not barrier_flags(barrier)[0]:
-        return f"the plugin barrier '{barrier}' bounds nothing (V₁ = ½z²): Theorem 1 needs a barrier (22)"
-    if not type(barrier).within_box_gaps:
-        return (f"the plugin barrier '{barrier}' does not declare within_box_gaps (k_a ≤ k_c + x_r, k_b ≤ k_c − x_r, "
-                "(19)): Theorem 1's proof needs limits within the box gaps")  # fmt: skip
-    return None
-
-
-def compiled_reason(barrier: str | BarrierSection) -> str | None:
-    """Why the compiled kernels cannot run ``barrier`` (a plugin barrier), or None."""
-    if not is_plugin_barrier(barrier):
-        return None
-    owner = next((p.dist for p in plugins.plugins_of("blfrun.barriers") if p.obj is type(barrier)), "a plugin")
-    return (f"the barrier kind {barrier.kind!r} comes from a plugin ({owner}): the compiled kernels hold only the "
-            "builtin barriers, so it runs on the reference engine")  # fmt: skip
 
 
 @njit(**BLOCK_JIT)
@@ -262,14 +302,14 @@ def _rows(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), shape).reshape(-1, shape[-1]))
 
 
-def barrier_limits(ref: ShapedReference, barrier: str | BarrierSection, k_const: np.ndarray) -> BarrierLimits:
+def barrier_limits(ref: ShapedReference, barrier: Barrier, k_const: np.ndarray) -> BarrierLimits:
     """:func:`limits` over a batch (a plugin's limits in a Python loop: for the few points of the analysis).
 
     Parameters
     ----------
     ref : ShapedReference
         The shaped reference, (..., n) arrays.
-    barrier : {"time-varying", "constant", "none"} or BarrierSection
+    barrier : Barrier
     k_const : ndarray (n,)
         The fixed limit of the ``constant`` barrier.
     """
@@ -277,21 +317,21 @@ def barrier_limits(ref: ShapedReference, barrier: str | BarrierSection, k_const:
     out = np.empty((6, int(np.prod(shape[:-1], dtype=int)), shape[-1]))
     k = np.ascontiguousarray(np.broadcast_to(np.asarray(k_const, dtype=float), shape[-1:]))
     rows = [_rows(a, shape) for a in (ref.dx_r, ref.ddx_r, ref.gap_lower, ref.gap_upper)]
-    if is_plugin_barrier(barrier):
+    if barrier.plugin:
         for r, i in np.ndindex(*out.shape[1:]):
-            out[:, r, i] = _plugin_limits(barrier, *(a[r, i] for a in rows), k[i])[:6]
+            out[:, r, i] = barrier.limits_at(*(a[r, i] for a in rows), k[i])[:6]
     else:
-        _limits_batch(barrier_code(barrier), *rows, k, out)
+        _limits_batch(barrier.code, *rows, k, out)
     return BarrierLimits(*(o.reshape(shape) for o in out))
 
 
-def barrier_terms(z: np.ndarray, lim: BarrierLimits, mode: str | BarrierSection) -> BarrierTerms:
+def barrier_terms(z: np.ndarray, lim: BarrierLimits, barrier: Barrier) -> BarrierTerms:
     """:func:`terms` over a batch: ξ, V_1 terms, ∂V_1/∂z and the active k̇/k at the error ``z`` (..., n).
 
     Outside the barrier's domain (|ξ| ≥ 1 or a non-positive limit) the values are not meaningful;
     callers test :meth:`blfrun.closedloop.ClosedLoop.domain_code` first.
     """
-    bounded, moving = barrier_flags(mode)
+    bounded, moving = barrier.flags
     shape = np.shape(z)
     out = np.empty((4, int(np.prod(shape[:-1], dtype=int)), shape[-1]))
     _terms_batch(bounded, moving, *(_rows(a, shape) for a in (z, lim.k_a, lim.k_b, lim.dk_a, lim.dk_b)), out)

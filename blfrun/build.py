@@ -12,42 +12,143 @@ import os
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from blfrun import plugins
+from blfrun.barriers import Barrier
 from blfrun.closedloop import ClosedLoop, LoopParams
 from blfrun.config import per_axis
 from blfrun.departures import make_loop
+from blfrun.departures_format import DeparturesConfig
 from blfrun.errors import ScenarioError
 from blfrun.robots.base import Robot
-from blfrun.scenario import PAPER_Q0, Scenario
+from blfrun.scenario import PAPER_Q0, ChecksConfig, Scenario, SimulationConfig
 from blfrun.signal_bounds import AxisRange, signal_range
 from blfrun.signals import Signal
 from blfrun.workspace import box_grid, default_grid, ik_branch
 
-__all__ = ["Setup", "build", "gain_matrix", "output_times", "check_box_regular", "quiet_stderr"]
+__all__ = ["Setup", "build", "barrier_of", "MEMO_SECTIONS", "gain_matrix", "output_times", "check_box_regular",
+           "quiet_stderr"]
+
+
+#: the sections whose content (and files) the a-priori results are keyed by (:attr:`Setup.sections`)
+MEMO_SECTIONS = ("robot", "trajectory", "force", "admittance", "reference", "task", "departures")
 
 
 @dataclass(frozen=True)
 class Setup:
-    """Everything a simulation needs, resolved from a scenario."""
+    """The frozen model of one scenario: everything the simulation, the theory and the checks read.
 
-    scenario: Scenario
+    It does not carry the :class:`~blfrun.scenario.Scenario`: the values its consumers need are resolved here
+    once (the barrier as one :class:`~blfrun.barriers.Barrier`, σ and the gains in ``loop.params``). What needs the
+    scenario itself (writing ``scenario.toml`` into a run folder) is handed it beside the model.
+
+    Attributes
+    ----------
+    name : str
+        The scenario's name (messages, the progress bar).
+    source : Path or None
+        The scenario file, for messages naming it and for :func:`blfrun.plugins.boundary`.
+    loop : ClosedLoop
+        The closed loop (or a :class:`~blfrun.departures.DepartedLoop`): plant, signals and parameters.
+    y0, t_out : ndarray
+        The initial state and the output times.
+    k_d, F_e : ndarray, float
+        The a-priori bounds of Assumption 1 (|x_d| ≤ k_d over the horizon) and Assumption 2 (‖f_e‖ ≤ F_e).
+    shift : ndarray
+        The task-origin shift applied for an asymmetric box.
+    simulation : SimulationConfig
+        The integration settings (engine, tolerances, step limits, horizon, output spacing, k_resolution).
+    checks : ChecksConfig
+        The checks to run and what is expected of them.
+    robot_kind : str
+        The robot section's kind (``twolink`` has the closed-form IK branch).
+    departures : DeparturesConfig
+        The ``[departures]`` section as given (:func:`blfrun.departures_report.describe` reads it; the resolved
+        blocks are ``loop.departures``).
+    scenario_hash : str
+        :func:`blfrun.scenario.scenario_hash` (provenance).
+    overrides : dict
+        The ``--set`` values applied on top of the file (provenance).
+    plugin_sections : tuple
+        The sections a plugin may provide (:func:`blfrun.plugins.sections`), for :func:`blfrun.plugins.boundary`.
+    sections : dict of str to str
+        Per section of :data:`MEMO_SECTIONS`, its resolved content and its files' digests as text: what the
+        a-priori results are keyed by.
+    x_d_range, force_range : AxisRange or None
+        The guaranteed bounds of x_d (shifted) that k_d is taken from; of ``loop.force`` over the horizon, if
+        computed.
+    """
+
+    name: str
+    source: Path | None
     loop: ClosedLoop
     y0: np.ndarray
     t_out: np.ndarray
-    k_d: np.ndarray  # Assumption 1 bound of |x_d| over the horizon
-    F_e: float  # Assumption 2 bound of ‖f_e‖
-    shift: np.ndarray  # task-origin shift applied for an asymmetric box
-    x_d_range: AxisRange | None = None  # the guaranteed bounds of x_d (shifted) that k_d is taken from
-    force_range: AxisRange | None = None  # the guaranteed bounds of loop.force over the horizon, if computed
+    k_d: np.ndarray
+    F_e: float
+    shift: np.ndarray
+    simulation: SimulationConfig
+    checks: ChecksConfig
+    robot_kind: str
+    departures: DeparturesConfig = field(default_factory=DeparturesConfig)
+    scenario_hash: str = ""
+    overrides: dict[str, Any] = field(default_factory=dict)
+    plugin_sections: tuple[Any, ...] = ()
+    sections: dict[str, str] = field(default_factory=dict, repr=False)
+    x_d_range: AxisRange | None = None
+    force_range: AxisRange | None = None
 
     @property
     def robot(self) -> Robot:
         """The plant."""
         return self.loop.robot
+
+    @property
+    def barrier(self) -> Barrier:
+        """The barrier (``loop.params.barrier``)."""
+        return self.loop.params.barrier
+
+    @property
+    def robot_model(self) -> type:
+        """The robot section's class (a plugin's, or a builtin one): the first of :attr:`plugin_sections`."""
+        return type(self.plugin_sections[0])
+
+    @property
+    def duration(self) -> float:
+        """The horizon (s)."""
+        return float(self.simulation.duration)
+
+    def boundary(self) -> Any:
+        """:func:`blfrun.plugins.boundary` for this model's plugin code (naming its scenario file)."""
+        return plugins.boundary(self.source, using=self.plugin_sections)
+
+
+def barrier_of(s: Scenario) -> Barrier:
+    """The :class:`~blfrun.barriers.Barrier` of ``controller.barrier`` (the build's; also what a check of a saved
+    run folder reads, which has its scenario but no model).
+
+    Raises
+    ------
+    ScenarioError
+        Naming ``controller.barrier`` (a plugin barrier with too many parameters).
+    """
+    try:
+        return Barrier.of(s.controller.barrier)
+    except ValueError as e:
+        raise ScenarioError(s.source, "controller.barrier", str(e)) from None
+
+
+def _sections(s: Scenario) -> dict[str, str]:
+    """Each section of :data:`MEMO_SECTIONS` with its files' digests, as text (see :attr:`Setup.sections`)."""
+    from blfrun.scenario import file_digests
+
+    d = s.resolved_dict()
+    return {k: json.dumps([d.get(k), file_digests(s, (k,))], sort_keys=True, default=str) for k in MEMO_SECTIONS}
 
 
 def gain_matrix(value: float | list, size: int, key: str) -> np.ndarray:
@@ -340,7 +441,7 @@ def _build(s: Scenario) -> Setup:
         k_k=per_axis(s.admittance.k_k, n),
         beta=beta,
         saturation=s.reference.saturation,
-        barrier=c.barrier,
+        barrier=barrier_of(s),
         k_const=k_const,
         kappa_z=per_axis(c.kappa_z, n),
         K_v=K_v,
@@ -355,4 +456,12 @@ def _build(s: Scenario) -> Setup:
     t_out = output_times(duration, s.simulation.output_dt)
     if loop.force is not force:  # a departure's measured force (bias, spike): the theory bounds that one
         force_range = None
-    return Setup(s, loop, y0, t_out, k_d, F_e + extra_F_e, shift, x_d_range, force_range)
+    from blfrun.scenario import scenario_hash
+
+    return Setup(
+        name=s.name, source=s.source, loop=loop, y0=y0, t_out=t_out, k_d=k_d, F_e=F_e + extra_F_e, shift=shift,
+        simulation=s.simulation, checks=s.checks, robot_kind=s.robot.kind,
+        departures=s.departures, scenario_hash=scenario_hash(s),
+        overrides=dict(s.overrides or {}), plugin_sections=plugins.sections(s), sections=_sections(s),
+        x_d_range=x_d_range, force_range=force_range,
+    )  # fmt: skip

@@ -15,18 +15,20 @@ from blfrun.junit import SuiteResult
 
 if TYPE_CHECKING:
     from blfrun.build import Setup
+    from blfrun.scenario import Scenario
 
 __all__ = ["Target", "load_target", "run_target"]
 
 
-@dataclass
+@dataclass(frozen=True)
 class Target:
-    """A validated input of ``blfrun check``: a scenario (built) or a run folder (read)."""
+    """A validated input of ``blfrun check``: a scenario (with its model, built) or a run folder (read)."""
 
     path: Path
     kind: Literal["scenario", "run"]
     name: str
     setup: Setup | None = None
+    scenario: Scenario | None = None  # beside the model: the run records it, its run folder is named after it
 
 
 def load_target(path: Path) -> Target:
@@ -53,7 +55,7 @@ def load_target(path: Path) -> Target:
 
     s = load_scenario(path)
     validate_check_names(s)
-    return Target(path, "scenario", s.name, build(s))
+    return Target(path, "scenario", s.name, build(s), s)
 
 
 def run_target(target: Target, engine: str | None = None, out_root: Path | None = None) -> SuiteResult:
@@ -78,8 +80,8 @@ def run_target(target: Target, engine: str | None = None, out_root: Path | None 
     else:
         from blfrun.simulation import simulate_setup
 
-        assert target.setup is not None
-        run = simulate_setup(target.setup, engine)
+        assert target.setup is not None and target.scenario is not None
+        run = simulate_setup(target.setup, engine, scenario=target.scenario)
         _, checks = check_run(run)
         status = run.status
         if out_root is not None:

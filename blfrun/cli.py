@@ -303,7 +303,7 @@ def simulate(
         progress = _Progress(f"simulating {s.name}")
         t_sim = time.perf_counter()
         try:
-            run = simulate_setup(setup, engine=engine, progress=progress)
+            run = simulate_setup(setup, engine=engine, progress=progress, scenario=s)
         finally:
             progress.close()
         t_pub = time.perf_counter()
@@ -398,7 +398,7 @@ def validate(
             typer.echo(f"error: {e}", err=True)
             bad += 1
             continue
-        typer.echo(f"{path}: ok ({setup.scenario.name}, n = {setup.scenario.n}, "
+        typer.echo(f"{path}: ok ({setup.name}, n = {setup.loop.n}, "
                    f"{setup.robot.n_params} uncertain parameters)")  # fmt: skip
     if bad:
         raise typer.Exit(2)
@@ -659,8 +659,8 @@ def check(
     if junit is not None:  # before anything runs: an input, a run or sweep folder, or inside a run --out publishes
         from blfrun.publish import default_run_dir
 
-        published = [] if out is None else [default_run_dir(t.setup.scenario, Path(out)) for t, _ in items
-                                            if t is not None and t.setup is not None]  # fmt: skip
+        published = [] if out is None else [default_run_dir(t.scenario, Path(out)) for t, _ in items
+                                            if t is not None and t.scenario is not None]  # fmt: skip
         check_output_path("--junit", junit, files, publishes=published)
     from blfrun.ci import run_target
 
@@ -714,10 +714,10 @@ def _one_scenario_per_run_folder(items: list[tuple[Any, Any]], out: Path) -> lis
     taken: dict[Path, tuple[Any, str]] = {}  # run folder -> (the input that has it, its scenario hash)
     kept: list[tuple[Any, Any]] = []
     for target, error in items:
-        if target is None or target.setup is None:
+        if target is None or target.scenario is None:
             kept.append((target, error))
             continue
-        s = target.setup.scenario
+        s = target.scenario
         folder, digest = default_run_dir(s, out), scenario_hash(s)
         first = taken.setdefault(folder, (target.path, digest))
         if first[1] == digest:
@@ -770,13 +770,13 @@ def _load_target(path: Path, overrides: dict[str, Any], out: Path | None):
 
         s = load_scenario(path, overrides)
         validate_check_names(s)
-        target = Target(path, "scenario", s.name, build(s))
+        target = Target(path, "scenario", s.name, build(s), s)
     else:
         target = load_target(path)
     if out is not None:
         from blfrun.publish import default_run_dir, guard_run_dir
 
-        guard_run_dir(target.setup.scenario, default_run_dir(target.setup.scenario, Path(out)), False)
+        guard_run_dir(target.scenario, default_run_dir(target.scenario, Path(out)), False)
     return target
 
 

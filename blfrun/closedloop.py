@@ -36,7 +36,7 @@ from blfrun.robots.base import Robot
 from blfrun.signals import ScalarSignal, Signal
 
 if TYPE_CHECKING:
-    from blfrun.barrier_models import BarrierSection
+    from blfrun.barriers import Barrier
 
 # the domain codes are blfrun.domain's; re-exported for the modules that import them from here
 __all__ = ["LoopParams", "ClosedLoop", "DOMAIN_OK", "CODE_BARRIER", "CODE_BOX", "CODE_RESOLUTION",
@@ -78,7 +78,7 @@ class LoopParams:
     k_k: np.ndarray  # admittance (12)
     beta: float
     saturation: str
-    barrier: str | BarrierSection  # a BarrierMode string, or a plugin barrier's section
+    barrier: Barrier  # a builtin mode or a plugin's, resolved once by the build
     k_const: np.ndarray  # fixed limit of the constant barrier
     kappa_z: np.ndarray
     K_v: np.ndarray  # (n, n)

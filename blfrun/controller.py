@@ -23,7 +23,7 @@ from numba import njit
 
 from blfrun import barriers, reference
 from blfrun.barrier_models import MAX_BARRIER_PARAMS, BarrierSection
-from blfrun.barriers import barrier_code, barrier_parameters, is_plugin_barrier, limits, lyapunov_term, terms
+from blfrun.barriers import Barrier, limits, lyapunov_term, terms
 from blfrun.jitcache import BLOCK_JIT, UNCACHED_BLOCK_JIT, invalidate_stale_cache, recompile
 from blfrun.modes import LambdaPlacement
 from blfrun.reference import SATURATION_CODES, admittance, saturate
@@ -58,7 +58,7 @@ LOOP_FIELDS = (
     ("k_resolution", ""),  # smallest barrier limit double precision resolves here
     ("saturation", "int"),  # blfrun.reference.SATURATION_CODES
     ("barrier", "int"),  # blfrun.barriers.BARRIER_CODES, or PLUGIN_CODE
-    ("barrier_params", "b"),  # a plugin barrier's parameters (blfrun.barriers.barrier_parameters)
+    ("barrier_params", "b"),  # a plugin barrier's parameters (blfrun.barriers.Barrier.packed_params)
     ("lam_inside", "bool"),  # λ inside the root of S (24)
     ("K_v", "nn"),  # (31)
     ("Gamma", "pp"),  # (30)
@@ -86,7 +86,7 @@ def pack_params(params, theta_true: np.ndarray) -> np.ndarray:
         "origin": params.origin, "k_c": params.k_c, "k_m": params.k_m, "k_v": params.k_v, "k_k": params.k_k,
         "k_const": params.k_const, "kappa_z": params.kappa_z, "beta": params.beta, "sigma": params.sigma,
         "lam": params.lam, "k_resolution": params.k_resolution, "saturation": SATURATION_CODES[params.saturation],
-        "barrier": barrier_code(params.barrier), "barrier_params": barrier_parameters(params.barrier),
+        "barrier": params.barrier.code, "barrier_params": params.barrier.packed_params(),
         "lam_inside": bool(params.lam_inside), "K_v": params.K_v,
         "Gamma": Gamma, "Gamma_inv": np.linalg.inv(Gamma), "theta_true": theta_true,
     }  # fmt: skip
@@ -258,14 +258,14 @@ def task_space_batch(packed, psi, psi_theta_hat, v, weight, f_e, J, theta_hat, s
         adaptation_rate(P.Gamma, psi[r], v[r], theta_hat[r], P.sigma, scratch, dtheta_hat[r])  # (30)
 
 
-def axes_batch_of(barrier: str | BarrierSection):
+def axes_batch_of(barrier: Barrier):
     """:func:`axes_batch` for ``barrier``: the cached compiled one for a builtin barrier; for a plugin barrier the
     same source compiled with the plugin's ``limits`` in place of :func:`axis_limits` (through
     :func:`axis_block`), once per plugin class and process. Not cached on disk: numba's cache would not see a
     change of the plugin's function."""
-    if not is_plugin_barrier(barrier):
+    if barrier.model is None:
         return axes_batch
-    return _plugin_axes_batch(type(barrier))
+    return _plugin_axes_batch(barrier.model)
 
 
 @functools.cache

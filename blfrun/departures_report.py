@@ -18,10 +18,9 @@ from blfrun.departures import measured_extra
 
 if TYPE_CHECKING:
     from blfrun.build import Setup
+    from blfrun.departures_format import DeparturesConfig
     from blfrun.engines.base import HeldInputs
-    from blfrun.robots.base import Robot
-    from blfrun.run import Run
-    from blfrun.scenario import Scenario
+    from blfrun.run import TimeSeries
 
 __all__ = ["describe", "run_report", "theorem_rule"]
 
@@ -31,8 +30,8 @@ def _fmt(a: Any) -> str:
     return f"{a[0]:g}" if np.all(a == a[0]) else "[" + ", ".join(f"{v:g}" for v in a) + "]"
 
 
-def describe(s: Scenario) -> list[dict[str, Any]]:
-    """The active departures of a scenario, a priori (before any run).
+def describe(d: DeparturesConfig) -> list[dict[str, Any]]:
+    """The active departures of a scenario's ``[departures]`` section, a priori (before any run).
 
     Returns
     -------
@@ -42,7 +41,6 @@ def describe(s: Scenario) -> list[dict[str, Any]]:
         as JSON), ``summary`` (one line), ``voids_theorem1`` (bool; for ``torque_limit`` true a priori, settled by
         :func:`run_report`) and ``reason`` (why it voids Theorem 1, or why it does not).
     """
-    d = s.departures
     if not d.active:
         return []
     out: list[dict[str, Any]] = []
@@ -111,8 +109,10 @@ def describe(s: Scenario) -> list[dict[str, Any]]:
     return out
 
 
-def run_report(setup: Setup, run: Run, held: HeldInputs | None = None) -> list[dict[str, Any]]:
-    """:func:`describe` completed with what the run showed (for ``run.departures``).
+def run_report(setup: Setup, series: TimeSeries, event: dict | None, held: HeldInputs | None = None
+               ) -> list[dict[str, Any]]:  # fmt: skip
+    """:func:`describe` completed with what the run showed (for ``run.departures``): its ``series`` and the
+    ``event`` it stopped at (made before the :class:`~blfrun.run.Run`, which is frozen).
 
     Adds to ``torque_limit``: ``engaged`` (did the commanded τ exceed a limit at any output sample or step),
     ``max_abs_tau_commanded`` (per joint) and ``voids_theorem1 = engaged``; to ``spike``: ``peak`` (N) and
@@ -122,18 +122,18 @@ def run_report(setup: Setup, run: Run, held: HeldInputs | None = None) -> list[d
     ``held`` is the sampled engine's ``RawResult.held`` (its rows are the samples taken; None: none or
     continuous control).
     """
-    out = describe(setup.scenario)
+    out = describe(setup.departures)
     loop = setup.loop
     for entry in out:
         if entry["name"] == "torque_limit":
-            tau = np.atleast_2d(run.signal("tau", steps=True)).reshape(-1, loop.n)
+            tau = np.atleast_2d(series.signal("tau", steps=True)).reshape(-1, loop.n)
             top = np.max(np.abs(tau), axis=0) if len(tau) else np.zeros(loop.n)
             engaged = bool(np.any(top > loop.departures.actuator.torque_limit))
             entry.update(engaged=engaged, max_abs_tau_commanded=top.tolist(), voids_theorem1=engaged)
         elif entry["name"] == "spike":
             entry.update(peak=loop.departures.spike_peak, F_e=setup.F_e - measured_extra(loop.departures))
         elif entry["name"] == "sample_rate":
-            rate, ev = loop.departures.sample_rate, run.event or {}
+            rate, ev = loop.departures.sample_rate, event or {}
             at_sample = ev.get("kind") in ("barrier", "resolution", "non-finite") and abs(
                 ev["time"] * rate - round(ev["time"] * rate)
             ) < 1e-6 * max(1.0, ev["time"] * rate)
@@ -141,7 +141,7 @@ def run_report(setup: Setup, run: Run, held: HeldInputs | None = None) -> list[d
     return out
 
 
-def theorem_rule(s: Scenario, robot: Robot) -> str | None:
-    """Why the scenario's departures void Theorem 1 (asked for by :mod:`blfrun.theory`), or None."""
-    reasons = [f"{d['summary']}: {d['reason']}" for d in describe(s) if d["voids_theorem1"]]
+def theorem_rule(setup: Setup) -> str | None:
+    """Why the model's departures void Theorem 1 (asked for by :mod:`blfrun.theory`), or None."""
+    reasons = [f"{d['summary']}: {d['reason']}" for d in describe(setup.departures) if d["voids_theorem1"]]
     return "; ".join(reasons) or None

@@ -390,6 +390,15 @@ class Run:
     setup: Setup | None = field(default=None, repr=False)
     _series: TimeSeries | None = field(default=None, init=False, repr=False, compare=False)
 
+    @classmethod
+    def of_series(cls, scenario: Scenario, status: RunStatus, message: str, event: dict | None, series: TimeSeries,
+                  metrics: dict, solver: dict, provenance: dict, departures: list[dict] | None = None,
+                  setup: Setup | None = None) -> Run:  # fmt: skip
+        """A run over the series of a run just simulated (its frames are made when first read)."""
+        run = cls(scenario, status, message, event, None, None, metrics, solver, provenance, departures, setup=setup)
+        object.__setattr__(run, "_series", series)
+        return run
+
     @property
     def ok(self) -> bool:
         """True when the run reached the end of its horizon."""

@@ -14,7 +14,6 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from blfrun import plugins
 from blfrun.build import Setup, build
 from blfrun.closedloop import DOMAIN_OK, ClosedLoop, describe_code
 from blfrun.columns import series_columns, stem_views
@@ -23,7 +22,6 @@ from blfrun.engines import RawResult, SolverStats, integrate_setup
 from blfrun.engines.compiled import evaluates, outputs, start_code
 from blfrun.integrate import STATUS_MAX_STEPS, STATUS_OK, STATUS_STEP_UNDERFLOW, STATUS_STOPPED
 from blfrun.metrics import compute_metrics
-from blfrun.modes import BarrierMode
 from blfrun.run import Run, TimeSeries, provenance, signals_matrix
 from blfrun.scenario import Scenario
 from blfrun.statuses import RunStatus
@@ -65,7 +63,7 @@ def _progress_callback(
 
 def _closing_barrier(setup: Setup, raw: RawResult) -> tuple[int, float] | None:
     """(axis, limit) when the last state sits on a collapsing barrier (limit ≪ k_c or |ξ| ≈ 1)."""
-    if setup.scenario.controller.barrier == BarrierMode.NONE:
+    if not setup.barrier.bounded:
         return None
     with np.errstate(all="ignore"):
         sig = setup.loop.evaluate(raw.t_last, raw.y[-1])
@@ -79,7 +77,7 @@ def _closing_barrier(setup: Setup, raw: RawResult) -> tuple[int, float] | None:
 
 def classify(setup: Setup, raw: RawResult) -> tuple[RunStatus, str, dict | None]:
     """(status, message, event) of an integration result."""
-    sim = setup.scenario.simulation
+    sim = setup.simulation
     t = raw.t_last
     if raw.status == STATUS_OK:
         return RunStatus.OK, f"reached t = {t:g} s", None
@@ -123,7 +121,7 @@ def classify(setup: Setup, raw: RawResult) -> tuple[RunStatus, str, dict | None]
     if t == 0.0 and raw.stats.steps_accepted == 0 and status == RunStatus.BARRIER_CROSSED:
         status = RunStatus.INFEASIBLE_START
         msg = (
-            f"the initial error violates the {setup.scenario.controller.barrier} barrier on axis {coord} "
+            f"the initial error violates the {setup.barrier} barrier on axis {coord} "
             "(|ξ_i(0)| ≥ 1): this start is outside the barrier's set of feasible initial positions"
         )
     return status, msg, {"time": t, "coordinate": coord, "kind": kind}
@@ -213,6 +211,8 @@ def run_from_raw(
     wall_start: float,
     compile_time_s: float = 0.0,
     engine: str | None = None,
+    *,
+    scenario: Scenario,
 ) -> Run:
     """The :class:`Run` of an integration result: classification, signals, metrics, solver facts, provenance.
 
@@ -234,8 +234,10 @@ def run_from_raw(
     engine : str, optional
         The engine asked for (default ``simulation.engine``): an ``auto`` that fell back to the reference engine
         says why in ``solver.engine_note``.
+    scenario : Scenario
+        The scenario ``setup`` was built from, handed beside it: the run records it (``scenario.toml``,
+        provenance).
     """
-    s = setup.scenario
     with jit_timer() as jit:
         status, message, event = classify(setup, raw)
         unordered, order, columns = _series(setup, raw, engine)
@@ -250,40 +252,43 @@ def run_from_raw(
     solver = {"engine": raw.engine, **raw.stats.to_dict(), "integration_time_s": integration_time_s, **timing,
               "t_end": raw.t_last}  # fmt: skip
     if raw.engine == NOT_INTEGRATED:  # which engine the run was for (its start row was evaluated as that one's)
-        solver["engine_request"] = engine or s.simulation.engine
-    if raw.engine == "reference" and (engine or s.simulation.engine) == "auto":
+        solver["engine_request"] = engine or setup.simulation.engine
+    if raw.engine == "reference" and (engine or setup.simulation.engine) == "auto":
         from blfrun.engines.compiled import COMPILED
 
         solver["engine_note"] = f"auto fell back to the reference engine: {COMPILED.supports(setup)}"
-    run = Run(s, status, message, event, None, None, metrics, solver, provenance(s), setup=setup)
-    run._series = TimeSeries.of_matrix(unordered, m, columns, order)  # the frames are made when first read
-    if s.departures.active:
+    series = TimeSeries.of_matrix(unordered, m, columns, order)  # the frames are made when first read
+    departures = None
+    if setup.departures.active:
         from blfrun.departures_report import run_report
 
-        run.departures = run_report(setup, run, raw.held)
-    return run
+        departures = run_report(setup, series, event, raw.held)
+    return Run.of_series(scenario, status, message, event, series, metrics, solver, provenance(scenario),
+                         departures, setup)  # fmt: skip
 
 
-def simulate_setup(setup: Setup, engine: str | None = None, progress: ProgressLike = None) -> Run:
-    """Simulate an already built set-up (see :func:`simulate`); a plugin's code that fails meanwhile is a
-    :class:`blfrun.plugins.PluginError` naming it (:func:`blfrun.plugins.boundary`)."""
-    with plugins.boundary(setup.scenario.source, using=plugins.sections(setup.scenario)):
-        return _simulate_setup(setup, engine, progress)
+def simulate_setup(setup: Setup, engine: str | None = None, progress: ProgressLike = None, *,
+                   scenario: Scenario) -> Run:  # fmt: skip
+    """Simulate an already built model (see :func:`simulate`) of ``scenario``, which the run records; a plugin's
+    code that fails meanwhile is a :class:`blfrun.plugins.PluginError` naming it (:func:`blfrun.plugins.boundary`)."""
+    with setup.boundary():
+        return _simulate_setup(setup, engine, progress, scenario)
 
 
-def _simulate_setup(setup: Setup, engine: str | None, progress: ProgressLike) -> Run:
+def _simulate_setup(setup: Setup, engine: str | None, progress: ProgressLike, scenario: Scenario) -> Run:
     t0 = time.perf_counter()
     t_end = float(setup.t_out[-1])
-    with jit_timer() as jit, _progress_callback(progress, f"simulating {setup.scenario.name}", t_end) as report:
+    with jit_timer() as jit, _progress_callback(progress, f"simulating {setup.name}", t_end) as report:
         raw = start_result(setup, engine)
         if raw is None:
-            raw = integrate_setup(setup, engine or setup.scenario.simulation.engine, report)
+            raw = integrate_setup(setup, engine or setup.simulation.engine, report)
         if report is not None:  # the time reached, also when a run stopped early (or was not integrated)
             report(raw.t_last / t_end if t_end > 0 else 1.0)
-    return run_from_raw(setup, raw, time.perf_counter() - t0 - jit.seconds, t0, jit.seconds, engine)
+    return run_from_raw(setup, raw, time.perf_counter() - t0 - jit.seconds, t0, jit.seconds, engine,
+                        scenario=scenario)  # fmt: skip
 
 
-def simulate_many(setups: Sequence[Setup], workers: int | None = 1) -> list[Run]:
+def simulate_many(setups: Sequence[Setup], workers: int | None = 1, *, scenarios: Sequence[Scenario]) -> list[Run]:
     """Simulate many built set-ups: the compiled ones in one :func:`blfrun.engines.compiled.integrate_many` call.
 
     A set-up the compiled engine cannot run (departures, ``engine = "reference"``, another robot) is simulated
@@ -296,6 +301,8 @@ def simulate_many(setups: Sequence[Setup], workers: int | None = 1) -> list[Run]
     setups : sequence of Setup
     workers : int, optional
         Threads of the batch integration (default 1: a sweep's worker processes already use every core).
+    scenarios : sequence of Scenario
+        The scenario each model was built from (the runs record them).
     """
     from blfrun.engines import select_engine
     from blfrun.engines.compiled import COMPILED, integrate_many
@@ -303,7 +310,7 @@ def simulate_many(setups: Sequence[Setup], workers: int | None = 1) -> list[Run]
 
     def compiled(setup: Setup) -> bool:
         try:
-            return select_engine(setup, setup.scenario.simulation.engine) is COMPILED
+            return select_engine(setup, setup.simulation.engine) is COMPILED
         except ValueError:  # simulate_setup raises it for this run alone
             return False
 
@@ -322,9 +329,10 @@ def simulate_many(setups: Sequence[Setup], workers: int | None = 1) -> list[Run]
         if i in raws or starts[i] is not None:
             raw = raws[i] if i in raws else starts[i]
             assert raw is not None
-            runs.append(run_from_raw(setup, raw, share, time.perf_counter() - share - jit_s, jit_s))
+            runs.append(run_from_raw(setup, raw, share, time.perf_counter() - share - jit_s, jit_s,
+                                     scenario=scenarios[i]))  # fmt: skip
         else:
-            runs.append(simulate_setup(setup))
+            runs.append(simulate_setup(setup, scenario=scenarios[i]))
     return runs
 
 
@@ -353,4 +361,4 @@ def simulate(scenario: Scenario, engine: str | None = None, progress: ProgressLi
     ScenarioError
         If the scenario's hypotheses fail before simulating (see :func:`blfrun.build.build`).
     """
-    return simulate_setup(build(scenario), engine, progress)
+    return simulate_setup(build(scenario), engine, progress, scenario=scenario)

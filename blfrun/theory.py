@@ -48,14 +48,12 @@ from typing import TYPE_CHECKING, Any, get_type_hints
 
 import numpy as np
 
-from blfrun import plugins
-from blfrun.barriers import barrier_flags, barrier_key, barrier_limits, barrier_terms, theorem_1_reason
+from blfrun.barriers import Barrier, barrier_limits, barrier_terms
 from blfrun.columns import series_columns
 from blfrun.departures_report import theorem_rule as departures_rule
 from blfrun.engines.compiled import evaluates, outputs
-from blfrun.modes import SaturationMode
+from blfrun.modes import BarrierMode, SaturationMode
 from blfrun.reference import shape_reference
-from blfrun.scenario import file_digests
 from blfrun.signal_bounds import Curvature, certified_range, signal_derivative_bounds, signal_range
 from blfrun.signals import Channel, Signal
 from blfrun.workspace import box_grid, default_grid, ik_branch
@@ -63,7 +61,6 @@ from blfrun.workspace import box_grid, default_grid, ik_branch
 if TYPE_CHECKING:
     from blfrun.build import Setup
     from blfrun.robots.base import Robot
-    from blfrun.scenario import Scenario
 
 __all__ = [
     "Theory",
@@ -84,11 +81,11 @@ __all__ = [
 
 # --- hypotheses ----------------------------------------------------------------------------------------
 
-HypothesisRule = Callable[["Scenario", "Robot"], "str | None"]
+HypothesisRule = Callable[["Setup"], "str | None"]
 
 
-def _parametrisation_rule(s: Scenario, robot: Robot) -> str | None:
-    if getattr(robot, "parametrisation_exact", True) is False:
+def _parametrisation_rule(setup: Setup) -> str | None:
+    if getattr(setup.robot, "parametrisation_exact", True) is False:
         return (
             "the true plant is outside the span of the controller's regressor (unmodelled dynamics), "
             "so Property 3 (5) does not hold"
@@ -97,61 +94,58 @@ def _parametrisation_rule(s: Scenario, robot: Robot) -> str | None:
 
 
 HYPOTHESIS_RULES: tuple[HypothesisRule, ...] = (_parametrisation_rule, departures_rule)
-"""Hypotheses of Theorem 1 and Corollary 1 beyond the controller's own, each ``rule(scenario, robot) -> reason
-or None``: the regressor spans the plant (Property 3), and no departure from the paper's setting (sampled control,
-sensor noise, torque limits …: :func:`blfrun.departures_report.theorem_rule`) voids the theorem. Listed here,
+"""Hypotheses of Theorem 1 and Corollary 1 beyond the controller's own, each ``rule(setup) -> reason or None``:
+the regressor spans the plant (Property 3), and no departure from the paper's setting (sampled control, sensor
+noise, torque limits …: :func:`blfrun.departures_report.theorem_rule`) voids the theorem. Listed here,
 explicitly: a new rule is one entry of this tuple."""
 
 
-def _common_rules(s: Scenario, robot: Robot) -> list[str]:
+def _common_rules(setup: Setup) -> list[str]:
     out = []
     for rule in HYPOTHESIS_RULES:
-        reason = rule(s, robot)
+        reason = rule(setup)
         if reason:
             out.append(reason)
     return out
 
 
-def theorem_hypotheses(s: Scenario, robot: Robot, K_v: np.ndarray) -> list[str]:
-    """The hypotheses of Theorem 1 that a scenario misses, each as a reason (empty: the theorem applies).
+def theorem_hypotheses(setup: Setup) -> list[str]:
+    """The hypotheses of Theorem 1 that a built scenario misses, each as a reason (empty: the theorem applies).
 
-    Parameters
-    ----------
-    s : Scenario
-    robot : Robot
-    K_v : ndarray (n, n)
-        The resolved K_v of (31).
+    Read from the model alone: the barrier (:meth:`blfrun.barriers.Barrier.theorem_reason`), the shaping, σ and
+    K_v of ``loop.params``, and :data:`HYPOTHESIS_RULES`.
     """
     out: list[str] = []
-    c = s.controller
-    why = theorem_1_reason(c.barrier)  # the time-varying BLF, or a plugin barrier within the box gaps
+    P = setup.loop.params
+    why = P.barrier.theorem_reason()  # the time-varying BLF, or a plugin barrier within the box gaps
     if why:
         out.append(why)
-    if s.reference.saturation == SaturationMode.HARD:
+    if P.saturation == SaturationMode.HARD:
         out.append(
             "hard saturation of the reference: x_r is not differentiable where x̄_r enters ±βk_c, which voids "
             "Property 4 (bounded ẋ_r, ẍ_r; α̇ needs ẍ_r)"
         )
-    elif s.reference.saturation == SaturationMode.NONE:
+    elif P.saturation == SaturationMode.NONE:
         out.append("no saturation of the reference: x_r = x̄_r may leave the box, so (19) (k_a, k_b ≥ k̲ > 0) fails")
-    if c.sigma <= 0:
+    if P.sigma <= 0:
         out.append("σ = 0: μ = 0 in (35) and (34) bounds nothing (Corollary 1 covers σ = 0 with f_e ≡ 0)")
-    lam = float(np.linalg.eigvalsh(0.5 * (K_v + K_v.T)).min()) - 0.5
+    lam = float(np.linalg.eigvalsh(0.5 * (P.K_v + P.K_v.T)).min()) - 0.5
     if lam <= 0:
         out.append(f"K_v ≤ ½I: λ_min(K_v − ½I) = {lam:.3g} ≤ 0, so μ ≤ 0 in (35)")
-    return out + _common_rules(s, robot)
+    return out + _common_rules(setup)
 
 
-def corollary_hypotheses(s: Scenario, robot: Robot, F_e: float) -> list[str]:
-    """The hypotheses of Corollary 1 (σ = 0, f_e ≡ 0, the time-varying BLF) that a scenario misses."""
+def corollary_hypotheses(setup: Setup) -> list[str]:
+    """The hypotheses of Corollary 1 (σ = 0, f_e ≡ 0, the time-varying BLF) that a built scenario misses."""
     out: list[str] = []
-    if s.controller.sigma > 0:
-        out.append(f"σ = {s.controller.sigma:g} > 0: Corollary 1 is for the adaptation law without leakage")
-    if F_e > 0:
-        out.append(f"f_e is not identically zero (F_e = {F_e:.4g} N): Corollary 1 needs f_e ≡ 0")
-    if theorem_1_reason(s.controller.barrier):
-        out.append(f"the barrier is '{s.controller.barrier}', not the time-varying BLF (16)–(17)")
-    return out + _common_rules(s, robot)
+    P = setup.loop.params
+    if P.sigma > 0:
+        out.append(f"σ = {P.sigma:g} > 0: Corollary 1 is for the adaptation law without leakage")
+    if setup.F_e > 0:
+        out.append(f"f_e is not identically zero (F_e = {setup.F_e:.4g} N): Corollary 1 needs f_e ≡ 0")
+    if P.barrier.theorem_reason():
+        out.append(f"the barrier is '{P.barrier}', not the time-varying BLF (16)–(17)")
+    return out + _common_rules(setup)
 
 
 # --- typed results (each ``to_dict`` is the JSON of summary.json's ``theory`` section) -----------------------
@@ -520,9 +514,8 @@ _ENVELOPES: dict[str, ReferenceEnvelope] = {}
 
 def _memo_key(setup: Setup, sections: tuple[str, ...], *extra: Any) -> str:
     """The scenario sections (and referenced files' digests) an a-priori result depends on, with the horizon."""
-    d = setup.scenario.resolved_dict()
-    parts = {k: d.get(k) for k in sections}
-    parts.update(duration=setup.scenario.simulation.duration, extra=extra, files=file_digests(setup.scenario, sections))
+    parts = {k: setup.sections[k] for k in sections}
+    parts.update(duration=setup.duration, extra=extra)
     return json.dumps(parts, sort_keys=True, default=str)
 
 
@@ -544,7 +537,7 @@ def _feasible_key(setup: Setup) -> str:
     """What Remark 1's fraction depends on: x_d(0) and its derivatives, the box, the shaping and the barrier."""
     P = setup.loop.params
     x0 = setup.loop.trajectory.evaluate(np.zeros(1))
-    return json.dumps([x0.tolist(), P.k_c.tolist(), P.beta, str(P.saturation), barrier_key(P.barrier),
+    return json.dumps([x0.tolist(), P.k_c.tolist(), P.beta, str(P.saturation), P.barrier.key,
                        np.asarray(P.k_const).tolist(), setup.loop.n])  # fmt: skip
 
 
@@ -604,10 +597,10 @@ def _reference_envelope(setup: Setup, dt: float | None) -> ReferenceEnvelope:
     the spacing ``dt`` (default :func:`search_spacing`), at most :data:`ENVELOPE_MAX_SAMPLES` points: a coarser grid
     only costs more rounds, the bound holds whatever it is.
     """
-    s, loop = setup.scenario, setup.loop
+    loop = setup.loop
     P = loop.params
     n = loop.n
-    T = float(s.simulation.duration)
+    T = setup.duration
     resp = AdmittanceResponse.of(loop.force, P.k_m, P.k_v, P.k_k, T)
     h = dt or search_spacing(loop.trajectory, loop.force, P.k_m, P.k_k)
     m = int(min(max(2, math.ceil(T / h) + 1), ENVELOPE_MAX_SAMPLES))
@@ -662,7 +655,7 @@ def _ik_solver(setup: Setup) -> tuple[Callable[[np.ndarray, np.ndarray], np.ndar
     robot = setup.robot
     origin = setup.loop.params.origin
     q0 = setup.y0[: robot.n]
-    if setup.scenario.robot.kind == "twolink":
+    if setup.robot_kind == "twolink":
         elbow = "negative" if ik_branch("twolink", q0)[0] < 0 else "positive"
 
         def ik(x: np.ndarray, q_near: np.ndarray) -> np.ndarray:
@@ -749,7 +742,7 @@ def box_survey(setup: Setup, grid: int | None = None, refine: bool = True) -> Bo
     k_c = P.k_c
     m = grid or default_grid(n)
     ik, _ = _ik_solver(setup)  # for the local refinement
-    bg = box_grid(robot, setup.scenario.robot.kind, P.origin, k_c, setup.y0[:n], m)
+    bg = box_grid(robot, setup.robot_kind, P.origin, k_c, setup.y0[:n], m)
     X, Q = bg.X, bg.Q
     failed = X[~bg.reachable].tolist()
     ok = ~np.isnan(Q[:, 0])
@@ -826,7 +819,7 @@ def feasible_fraction(setup: Setup, per_axis_points: int | None = None) -> Feasi
     X = np.stack(np.meshgrid(*centres, indexing="ij"), axis=-1).reshape(-1, n)
     z = X - ref.x_r
     limb = type(lim)(*(np.broadcast_to(a, X.shape) for a in lim))
-    if not barrier_flags(P.barrier)[0]:  # no barrier (none, or a plugin's that bounds nothing)
+    if not P.barrier.bounded:  # no barrier (none, or a plugin's that bounds nothing)
         feas = np.ones(len(X), dtype=bool)
         exact = 1.0
     else:
@@ -904,7 +897,7 @@ def trajectory_peaks(setup: Setup, samples: int = 20001) -> tuple[list[float], l
     """(time, value) of the largest |x_d,i| on ``samples`` points of the horizon, per axis (memoised on x_d)."""
     key = _memo_key(setup, ("trajectory", "task"), samples)
     if key not in _PEAKS:
-        tt = np.linspace(0.0, float(setup.scenario.simulation.duration), samples)
+        tt = np.linspace(0.0, setup.duration, samples)
         xd = np.abs(setup.loop.trajectory.value(tt))
         jmax = np.argmax(xd, axis=0)
         _remember(_PEAKS, key, ([float(tt[j]) for j in jmax], xd.max(axis=0).tolist()))
@@ -952,18 +945,18 @@ def compute_theory(setup: Setup, grid: int | None = None, engine: str | None = N
     blfrun.plugins.PluginError
         If a plugin's code (a robot's dynamics, a barrier's limits) fails (:func:`blfrun.plugins.boundary`).
     """
-    with plugins.boundary(setup.scenario.source, using=plugins.sections(setup.scenario)):
+    with setup.boundary():
         return _compute_theory(setup, grid, engine)
 
 
 def _compute_theory(setup: Setup, grid: int | None, engine: str | None) -> Theory:
-    s, loop = setup.scenario, setup.loop
+    loop = setup.loop
     P, robot = loop.params, loop.robot
     n = loop.n
-    grid = grid or getattr(s.checks, "box_grid", None)
-    missing = theorem_hypotheses(s, robot, P.K_v)
+    grid = grid or getattr(setup.checks, "box_grid", None)
+    missing = theorem_hypotheses(setup)
     # the survey depends on the start only through its IK branch: the starts of a Remark 1 sweep share it
-    branch = ik_branch(s.robot.kind, setup.y0[:n])
+    branch = ik_branch(setup.robot_kind, setup.y0[:n])
     box = _memoised(_BOXES, _memo_key(setup, ("robot", "task"), grid, branch), lambda: box_survey(setup, grid))
     lam_Mx = float(box.lambda_max_Mx)
     lam_K = float(np.linalg.eigvalsh(0.5 * (P.K_v + P.K_v.T)).min()) - 0.5
@@ -1024,7 +1017,7 @@ def _compute_theory(setup: Setup, grid: int | None, engine: str | None) -> Theor
             f_peak=env.f_peak,
         ),
     )
-    cor = corollary_hypotheses(s, robot, setup.F_e)
+    cor = corollary_hypotheses(setup)
     notes: list[str] = []
     return Theory(
         n=n,
@@ -1070,9 +1063,10 @@ def _compile_batch_functions() -> None:
     x = np.zeros((1, 2))
     k = np.full(2, 0.2)
     ref = shape_reference(x, x, x, k, 0.9, str(SaturationMode.SOFT))
-    lim = barrier_limits(ref, "time-varying", k)
+    barrier = Barrier.of(BarrierMode.TIME_VARYING)
+    lim = barrier_limits(ref, barrier, k)
     z = np.zeros((2, 2))
-    barrier_terms(z, type(lim)(*(np.broadcast_to(a, z.shape) for a in lim)), "time-varying")
+    barrier_terms(z, type(lim)(*(np.broadcast_to(a, z.shape) for a in lim)), barrier)
 
 
 def compile_ahead() -> bool:

@@ -54,19 +54,19 @@ class HalfConstant(BarrierSection):
 
 
 def test_a_plugin_barrier_limits_and_flags_come_from_its_own_function():
-    b = HalfConstant(offset=0.01)
-    assert str(b) == "half-constant" and barriers.is_plugin_barrier(b) and not barriers.is_plugin_barrier("none")
-    assert barriers.barrier_code(b) == barriers.PLUGIN_CODE
-    assert barriers.barrier_parameters(b)[:2].tolist() == [0.01, 0.0]
-    assert barriers.barrier_flags(b) == (True, False)
-    assert barriers.barrier_key(b) != barriers.barrier_key(HalfConstant(offset=0.02))
+    b = barriers.Barrier.of(HalfConstant(offset=0.01))
+    assert str(b) == "half-constant" and b.plugin and not barriers.Barrier.of("none").plugin
+    assert b.code == barriers.PLUGIN_CODE
+    assert b.packed_params()[:2].tolist() == [0.01, 0.0]
+    assert b.flags == (True, False)
+    assert b.key != barriers.Barrier.of(HalfConstant(offset=0.02)).key
     ref = shape_reference(np.array([[0.1, 0.0]]), np.zeros((1, 2)), np.zeros((1, 2)), np.array([0.15, 0.15]),
                           0.97, "soft")  # fmt: skip
     lim = barriers.barrier_limits(ref, b, np.array([0.1, 0.2]))
     np.testing.assert_allclose(lim.k_a, [[0.06, 0.11]], rtol=1e-15)
     np.testing.assert_allclose(lim.k_b, lim.k_a, rtol=0)
-    assert "comes from a plugin" in barriers.compiled_reason(b) and barriers.compiled_reason("constant") is None
-    assert "does not declare within_box_gaps" in barriers.theorem_1_reason(b)
+    assert "comes from a plugin" in b.compiled_reason() and barriers.Barrier.of("constant").compiled_reason() is None
+    assert "does not declare within_box_gaps" in b.theorem_reason()
 
 
 # the section is not installed, so the scenario's union does not know it when the summary is dumped

@@ -42,7 +42,8 @@ sc = sc.model_copy(update={"simulation": sc.simulation.model_copy(update={"durat
                                                                          "atol": 1e-12})})
 base = build(sc)
 old = base.loop
-loop = ClosedLoop(old.robot, old.trajectory, old.force, dataclasses.replace(old.params, barrier="toy"))
+toy = blfrun.barriers.Barrier.of("toy")
+loop = ClosedLoop(old.robot, old.trajectory, old.force, dataclasses.replace(old.params, barrier=toy))
 setup = dataclasses.replace(base, loop=loop)
 f = compiled.rhs_function(setup)
 run = compiled.integrate(setup)

@@ -115,7 +115,7 @@ def test_V1_derivative_matches_23_with_the_xr_correction():
         from blfrun.reference import ShapedReference
 
         ref = ShapedReference(sig["x_r"], sig["dx_r"], sig["ddx_r"], sig["k_a"], sig["k_b"])
-        bt = barrier_terms(sig["z"], barrier_limits(ref, "time-varying", loop.params.k_const), "time-varying")
+        bt = barrier_terms(sig["z"], barrier_limits(ref, loop.params.barrier, loop.params.k_const), loop.params.barrier)
         dz = sig["dx"] - sig["dx_r"]
         closed = np.sum(bt.weight * (dz - sig["z"] * bt.rate))
         assert closed == pytest.approx(directional(loop, "V_1", t, y), rel=1e-6, abs=1e-8)

@@ -66,7 +66,7 @@ def test_no_departures_is_the_paper_loop_with_the_same_hash():
     plain, empty = make_scenario(), make_scenario(departures={})
     assert type(build(empty).loop) is ClosedLoop
     assert scenario_hash(plain) == scenario_hash(empty) and "departures" not in empty.resolved_dict()
-    assert describe(empty) == [] and theorem_rule(empty, None) is None
+    assert describe(empty.departures) == [] and theorem_rule(build(empty)) is None
     on = make_scenario(departures={"sample_rate": 100.0})
     assert scenario_hash(on) != scenario_hash(plain) and on.resolved_dict()["departures"]["sample_rate"] == 100.0
 
@@ -256,10 +256,11 @@ def test_summary_lists_the_departures_and_theorem1(tmp_path):
 
     # listed explicitly in theory.HYPOTHESIS_RULES (an immutable tuple), not registered by an import side effect
     assert isinstance(HYPOTHESIS_RULES, tuple) and theorem_rule in HYPOTHESIS_RULES
-    reasons = theorem_hypotheses(s, r.setup.robot, r.setup.loop.params.K_v)
+    reasons = theorem_hypotheses(r.setup)
     assert any("zero-order hold" in x and "friction" in x for x in reasons)
     measured_spike = make_scenario(departures={"spike": {"amplitude": 5.0}})
-    assert theorem_rule(measured_spike, None) is None and describe(measured_spike)[0]["voids_theorem1"] is False
+    assert theorem_rule(build(measured_spike)) is None
+    assert describe(measured_spike.departures)[0]["voids_theorem1"] is False
 
 
 def test_a_noisy_measurement_outside_the_barrier_stops_at_a_sample():

@@ -114,12 +114,13 @@ def test_compile_time_is_stated_and_left_out_of_the_wall_time():
     from blfrun.engines import integrate_setup
     from blfrun.simulation import run_from_raw, simulate_setup
 
-    setup = build(make_scenario(simulation={"duration": 0.5, "output_dt": 0.05}))
-    warm = simulate_setup(setup)
-    assert "compile_time_s" not in simulate_setup(setup).solver  # warm: nothing compiled
+    s = make_scenario(simulation={"duration": 0.5, "output_dt": 0.05})
+    setup = build(s)
+    warm = simulate_setup(setup, scenario=s)
+    assert "compile_time_s" not in simulate_setup(setup, scenario=s).solver  # warm: nothing compiled
     raw = integrate_setup(setup)
     t0 = time.perf_counter() - 1.0  # as if this run had started 1 s ago, 0.75 s of it compiling
-    run = run_from_raw(setup, raw, 0.25, t0, compile_time_s=0.75)
+    run = run_from_raw(setup, raw, 0.25, t0, compile_time_s=0.75, scenario=s)
     assert run.solver["compile_time_s"] == run.metrics["compile_time_s"] >= 0.75
     assert 0.25 <= run.solver["wall_time_s"] == run.metrics["wall_time_s"] < 0.25 + warm.solver["wall_time_s"] + 1.0
 
@@ -144,7 +145,8 @@ def test_the_kernel_tests_the_start_and_gives_V2_0_as_the_numpy_loop(sections):
     from blfrun.simulation import start_result
     from blfrun.theory import initial_V2
 
-    setup = build(make_scenario(simulation=SHORT, **sections))
+    s = make_scenario(simulation=SHORT, **sections)
+    setup = build(s)
     with np.errstate(all="ignore"):
         sig0 = setup.loop.evaluate(0.0, setup.y0)
     assert start_code(setup) == setup.loop.domain_code(sig0)
@@ -153,7 +155,7 @@ def test_the_kernel_tests_the_start_and_gives_V2_0_as_the_numpy_loop(sections):
     V2 = float(sig0["V_2"])
     assert initial_V2(setup) == pytest.approx(V2, rel=1e-12, abs=1e-14) or not np.isfinite(V2)
     if raw is not None:  # its one row: the kernel's evaluation, the numpy loop's values
-        run = blfrun.simulation.run_from_raw(setup, raw, 0.0, 0.0)
+        run = blfrun.simulation.run_from_raw(setup, raw, 0.0, 0.0, scenario=s)
         assert run.status == "infeasible-start" and run.solver["engine"] == "none"
         assert run.signal("z")[0] == pytest.approx(sig0["z"], rel=1e-12)
 

@@ -93,10 +93,10 @@ def test_simulate_many_equals_simulate_setup_for_every_kind_of_run():
         make_scenario(simulation=sim, controller={"barrier": "constant"}),
     ]
     setups = [build(s) for s in scenarios]
-    many = simulate_many(setups)
+    many = simulate_many(setups, scenarios=scenarios)
     assert [r.solver["engine"] for r in many] == ["compiled", "compiled", "reference", "none"]
-    for setup, r in zip(setups, many, strict=True):
-        one = simulate_setup(setup)
+    for s, setup, r in zip(scenarios, setups, many, strict=True):
+        one = simulate_setup(setup, scenario=s)
         assert (r.status, r.message, r.event) == (one.status, one.message, one.event)
         assert r.data.equals(one.data) and r.steps.equals(one.steps)
         assert _metrics_text(r) == _metrics_text(one)  # NaN (V_2 of a start outside the domain) included

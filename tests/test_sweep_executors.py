@@ -38,7 +38,7 @@ def raising_runner(task: Task):
     real = simulation.run_from_raw
 
     def run_from_raw(setup, *a, **k):
-        if setup.scenario.controller.sigma == 0.5:
+        if setup.loop.params.sigma == 0.5:
             raise RuntimeError("boom inside simulate")
         return real(setup, *a, **k)
 

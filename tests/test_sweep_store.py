@@ -33,7 +33,7 @@ def count_simulations(monkeypatch):
     real = blfrun.simulation.run_from_raw
 
     def counting(setup, *a, **k):
-        calls.append(setup.scenario.name)
+        calls.append(setup.name)
         return real(setup, *a, **k)
 
     monkeypatch.setattr(blfrun.simulation, "run_from_raw", counting)

@@ -169,7 +169,7 @@ def test_worst_case_gap_under_assumption_2(paper_theory):
 
 def test_hypotheses_name_what_is_missing():
     base = build(make_scenario())
-    assert theorem_hypotheses(base.scenario, base.robot, base.loop.params.K_v) == []
+    assert theorem_hypotheses(base) == []
     cases = {
         "σ = 0": {"controller": {"sigma": 0.0}},
         "K_v ≤ ½I": {"controller": {"K_v": 0.5}},

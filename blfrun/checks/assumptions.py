@@ -8,7 +8,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from blfrun.barriers import barrier_flags, is_plugin_barrier
 from blfrun.checks.base import Finding, RunView, register
 from blfrun.checks.formatting import vec
 from blfrun.modes import BarrierMode
@@ -75,7 +74,7 @@ def jacobian(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
 
 def _time_varying(view: RunView, th: Theory) -> str | None:
     barrier = th.k_limits.barrier
-    if is_plugin_barrier(view.scenario.controller.barrier):
+    if view.barrier.plugin:
         return f"the plugin barrier '{barrier}' defines its own limits: the a-priori envelope is of the box gaps " \
                "(the time-varying barrier's); its run still stops with precision-lost below k_resolution"
     if barrier != BarrierMode.TIME_VARYING:
@@ -132,7 +131,7 @@ def barrier_resolution(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
 
 
 def _some_barrier(view: RunView, th: Theory) -> str | None:
-    if not barrier_flags(view.scenario.controller.barrier)[0]:  # none, or a plugin barrier bounding nothing
+    if not view.barrier.bounded:  # none, or a plugin barrier bounding nothing
         return "no barrier: every start is admitted, and nothing keeps the state in the box"
     return None
 

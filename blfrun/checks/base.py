@@ -29,6 +29,7 @@ from blfrun.statuses import CheckStage, CheckStatus, RunStatus
 if TYPE_CHECKING:
     import pandas as pd
 
+    from blfrun.barriers import Barrier
     from blfrun.run import Run
     from blfrun.scenario import ChecksConfig, Scenario
     from blfrun.theory import Theory
@@ -258,10 +259,12 @@ def check_names(plugins: bool = True) -> tuple[str, ...]:
 
 @dataclass
 class RunView:
-    """What the checks read from a run: its scenario, how it ended, and its time series.
+    """What the checks read from a run: its scenario (the record of what ran: a plugin's check reads its own
+    section there), its barrier, how it ended, and its time series.
 
     :meth:`signal` reads the samples and the accepted integration steps merged in time order
-    (:class:`blfrun.run.TimeSeries`).
+    (:class:`blfrun.run.TimeSeries`). ``barrier`` is the model's (:attr:`blfrun.build.Setup.barrier`), or, for a
+    run folder read back, the build's :func:`~blfrun.build.barrier_of` its scenario.
     """
 
     scenario: Scenario
@@ -271,16 +274,22 @@ class RunView:
     data: pd.DataFrame
     steps: pd.DataFrame
     series: TimeSeries | None = field(default=None, repr=False)
+    barrier: Barrier | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.status = RunStatus(self.status)
         if self.series is None:
             self.series = TimeSeries(*self.__dict__["_frames"])
+        if self.barrier is None:
+            from blfrun.build import barrier_of
+
+            self.barrier = barrier_of(self.scenario)
 
     @classmethod
     def from_run(cls, run: Run) -> RunView:
-        """The view of a finished :class:`~blfrun.run.Run` (sharing its cached arrays)."""
-        return cls(run.scenario, run.status, run.message, run.event, None, None, run.series)
+        """The view of a finished :class:`~blfrun.run.Run` (sharing its cached arrays and its model's barrier)."""
+        barrier = None if run.setup is None else run.setup.barrier
+        return cls(run.scenario, run.status, run.message, run.event, None, None, run.series, barrier)
 
     @property
     def n(self) -> int:

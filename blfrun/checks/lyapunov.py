@@ -8,7 +8,6 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from blfrun.checks.base import Finding, RunView, argworst, not_applicable, register, theorem_applies
-from blfrun.config import per_axis
 from blfrun.statuses import CheckStage, CheckStatus
 
 if TYPE_CHECKING:
@@ -111,7 +110,7 @@ def _corollary_applies(view: RunView, th: Theory) -> str | None:
           applies=_corollary_applies, for_all_t=True)  # fmt: skip
 def corollary_1(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
     """Corollary 1 (σ = 0, f_e ≡ 0): dV_2/dt ≤ ρ ≤ 0, V_2 non-increasing, ∫ρ finite; |z| reported."""
-    kappa = per_axis(view.scenario.controller.kappa_z, view.n)
+    kappa = 0.5 * np.asarray(th.mu_terms.kappa, dtype=float)  # κ_z of the model (the theory's 2κ_z, exactly)
     xi = view.signal("xi")
     t_all, V, dV = view.signal("t"), view.signal("V_2"), view.signal("dV_2")
     with np.errstate(all="ignore"):

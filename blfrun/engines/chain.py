@@ -340,9 +340,7 @@ def supports(setup) -> str | None:
         return f"a task of {robot.n} axes (the chain kernel takes 2 or 3)"
     if robot.chain_arrays() is None:
         return "the URDF model is not a serial chain of revolute joints"
-    from blfrun.barriers import compiled_reason
-
-    return compiled_reason(loop.params.barrier)  # a plugin barrier: the kernel holds the builtin ones
+    return loop.params.barrier.compiled_reason()  # a plugin barrier: the kernel holds the builtin ones
 
 
 def pack(setup) -> tuple:
@@ -384,7 +382,7 @@ def integrate(setup, progress=None) -> RawResult:
     """Integrate a chain set-up with the compiled kernel (``progress``: a callable of the fraction of simulated
     time done, called between the kernel's chunks)."""
     args = pack(setup)
-    sim = setup.scenario.simulation
+    sim = setup.simulation
     N = setup.loop.n_states
     t_out = np.asarray(setup.t_out, float)
     stops = np.asarray(setup.loop.t_stops, float)

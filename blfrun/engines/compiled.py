@@ -14,7 +14,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from blfrun.barriers import compiled_reason
 from blfrun.build import Setup
 from blfrun.engines import chain, twolink
 from blfrun.engines.base import RawResult
@@ -44,7 +43,7 @@ class CompiledEngine:
         reasons = [k.supports(setup) for k in _KERNELS]
         if any(r is None for r in reasons):
             return None
-        plugin = _plugin_robot(setup) or compiled_reason(setup.loop.params.barrier)
+        plugin = _plugin_robot(setup) or setup.loop.params.barrier.compiled_reason()
         if plugin is not None:
             return plugin
         if getattr(setup.loop, "departures", None) is not None:
@@ -65,7 +64,7 @@ def _plugin_robot(setup: Setup) -> str | None:
     """Why a robot from a plugin cannot be compiled (the kernels hold only the builtin plants), or None."""
     from blfrun import plugins
 
-    section = type(setup.scenario.robot)
+    section = setup.robot_model
     owner = next((p for p in plugins.plugins_of("blfrun.robots") if p.obj is section), None)
     if owner is None:
         return None
@@ -139,7 +138,7 @@ def evaluates(setup: Setup, engine: str | None = None) -> bool:
     from blfrun.engines import select_engine  # the package imports this module
 
     try:
-        return select_engine(setup, engine or setup.scenario.simulation.engine) is COMPILED
+        return select_engine(setup, engine or setup.simulation.engine) is COMPILED
     except ValueError:  # no engine of the request runs it: simulate_setup says so
         return False
 

@@ -20,7 +20,7 @@ __all__ = ["REFERENCE", "ReferenceEngine", "integrate_reference"]
 
 def integrate_reference(setup: Setup, progress: Callable[[float], None] | None = None) -> RawResult:
     """Integrate with the numpy closed loop, in segments so that progress can be reported."""
-    sim = setup.scenario.simulation
+    sim = setup.simulation
     loop = setup.loop
     t_out = setup.t_out
     N = loop.n_states

@@ -79,7 +79,7 @@ class SampledEngine:
             raise ValueError(reason)
         loop: DepartedLoop = setup.loop
         dep, plant, sensor, robot = loop.departures, loop.plant, loop.departures.sensor, loop.robot
-        sim = setup.scenario.simulation
+        sim = setup.simulation
         n, N = loop.n, loop.n_states
         t_out = setup.t_out
         t_end = float(t_out[-1])

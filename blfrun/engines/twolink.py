@@ -338,9 +338,7 @@ def supports(setup) -> str | None:
         return "the compiled engine does not model [departures]"
     if type(setup.loop.robot) is not TwoLink:
         return "not the builtin two-link robot"
-    from blfrun.barriers import compiled_reason
-
-    return compiled_reason(setup.loop.params.barrier)  # a plugin barrier: the kernel holds the builtin ones
+    return setup.loop.params.barrier.compiled_reason()  # a plugin barrier: the kernel holds the builtin ones
 
 
 _PACKS: dict[int, tuple[object, Batch]] = {}  # the packs of the last set-ups seen alone, by identity (see _pack_of)
@@ -372,7 +370,7 @@ def pack(setups) -> Batch:
         plant[i] = (rb.l1, rb.l2, rb.theta_true, rb.g)
     t_outs = [np.asarray(s.t_out, float) for s in setups]
     stops = [np.asarray(s.loop.t_stops, float) for s in setups]
-    sims = [s.scenario.simulation for s in setups]
+    sims = [s.simulation for s in setups]
     return Batch(
         stack_packs([s.loop.pack for s in setups]), plant,
         pack_signals([sig for s in setups for sig in (s.loop.trajectory, s.loop.force)], 2),

@@ -138,13 +138,13 @@ def execute_batch(tasks: list[Task]) -> list[tuple[dict, Series | None]]:
         except (Exception, SystemExit) as e:  # isolation: the sweep goes on, the row says what happened
             out[i] = _failed(task, e, t0)
     try:
-        runs = simulate_many([b[1] for b in built])
+        runs = simulate_many([b[1] for b in built], scenarios=[tasks[b[0]].scenario for b in built])
     except (Exception, SystemExit):  # find the task that raises: each one alone
         runs = None
     for j, (i, setup, build_s) in enumerate(built):
         t0 = time.perf_counter()
         try:
-            run = runs[j] if runs is not None else simulate_many([setup])[0]
+            run = runs[j] if runs is not None else simulate_many([setup], scenarios=[tasks[i].scenario])[0]
             out[i] = _finish(tasks[i], run, build_s)
         except (Exception, SystemExit) as e:
             out[i] = _failed(tasks[i], e, t0)
@@ -163,7 +163,7 @@ def warm_up(task: Task) -> None:
     sim = task.scenario.simulation
     short = task.scenario.model_copy(update={"simulation": sim.model_copy(update={"duration": 2 * sim.output_dt})})
     try:
-        run = simulate_many([build(short)])[0]
+        run = simulate_many([build(short)], scenarios=[short])[0]
         if task.checks:
             evaluate_checks(run)
         if task.series:

@@ -505,8 +505,7 @@ def _barrier_geometry(result: SweepResult, run_index: int):
         return None
     k_c = setup.loop.params.k_c
     x_r0 = np.asarray(sig["x_r"], dtype=float)
-    barrier = setup.scenario.controller.barrier
-    if barrier == "none":
+    if not setup.barrier.bounded:
         lo = hi = None
     else:
         lo = x_r0 - np.asarray(sig["k_a"], dtype=float)
