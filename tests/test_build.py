@@ -132,3 +132,46 @@ def test_f_e_is_the_tighter_of_the_triangle_inequality_and_the_per_axis_bounds()
     st = build(make_scenario(force=force))
     assert st.F_e == pytest.approx(np.hypot(2.3, 4.3), rel=1e-9) and st.F_e >= np.hypot(2.3, 4.3)
     assert st.F_e < 2 * np.sqrt(5) + 0.3 * np.sqrt(2)
+
+
+def test_the_model_does_not_carry_the_scenario_and_nothing_reads_it_back():
+    """The frozen model holds what its consumers need, not the Scenario; no module outside build reads
+    ``setup.scenario`` (issue 22: hand-offs that do not reach back)."""
+    import dataclasses
+    import re
+    from pathlib import Path
+
+    import blfrun
+    from blfrun.scenario import Scenario
+
+    s = make_scenario()
+    setup = build(s)
+    assert not hasattr(setup, "scenario")
+    assert not any(isinstance(getattr(setup, f.name), Scenario) for f in dataclasses.fields(setup))
+    assert (setup.name, setup.duration, setup.simulation, setup.checks) == (s.name, s.simulation.duration,
+                                                                          s.simulation, s.checks)  # fmt: skip
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setup.name = "other"  # type: ignore[misc]
+    root = Path(blfrun.__file__).parent
+    readers = [str(p.relative_to(root)) for p in root.rglob("*.py")
+               if p.name != "build.py" and re.search(r"setup\.scenario\b", p.read_text())]  # fmt: skip
+    assert readers == []
+
+
+def test_the_barrier_is_one_frozen_value_made_by_build():
+    """``controller.barrier`` (a mode string or a plugin's table) becomes one :class:`Barrier` in the build:
+    the loop's parameters hold it, with its code, flags and reasons."""
+    import dataclasses
+
+    from blfrun.barriers import BARRIER_CODES, Barrier
+
+    for mode, flags, theorem in (("time-varying", (True, True), False), ("constant", (True, False), True),
+                                 ("none", (False, False), True)):  # fmt: skip
+        setup = build(make_scenario(controller={"barrier": mode}, initial={"x": [0.01, 0.0]}))
+        b = setup.loop.params.barrier
+        assert isinstance(b, Barrier) and b is setup.barrier and str(b) == mode
+        assert b.code == BARRIER_CODES[mode] and b.flags == flags and not b.plugin
+        assert (b.theorem_reason() is not None) == theorem and b.compiled_reason() is None
+        assert int(setup.loop.pack["barrier"][0]) == b.code  # the packed record: the same code as before
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            b.code = 0  # type: ignore[misc]
