@@ -7,7 +7,7 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from blfrun.checks import check_folder, check_run, validate_check_names
 from blfrun.errors import BlfrunError
@@ -32,8 +32,8 @@ class Target:
     scenario: Scenario | None = None  # beside the model: the run records it, its run folder is named after it
 
 
-def load_target(path: Path) -> Target:
-    """Validate one input of ``blfrun check`` without simulating.
+def load_target(path: Path, overrides: dict[str, Any] | None = None) -> Target:
+    """Validate one input of ``blfrun check`` (a scenario with its ``--set`` overrides) without simulating.
 
     Raises
     ------
@@ -55,7 +55,7 @@ def load_target(path: Path) -> Target:
     from blfrun.build import build
     from blfrun.scenario import load_scenario
 
-    s = load_scenario(path)
+    s = load_scenario(path, overrides or None)
     validate_check_names(s)
     setup = build(s)
     return Target(path, "scenario", s.name, setup, time.perf_counter() - t0, s)

@@ -775,28 +775,19 @@ def _check_writable(path: Path) -> None:
 
 
 def _load_target(path: Path, overrides: dict[str, Any], out: Path | None):
-    """One input of ``check``: blfrun.ci.load_target, or the scenario with the overrides applied.
+    """One input of ``check``: :func:`blfrun.ci.load_target` (a scenario with the overrides applied).
 
     With ``--out``, a scenario's run folder is guarded as ``simulate`` guards it (a folder of a different
     scenario is refused, before anything runs).
     """
-    from blfrun.ci import Target, load_target
+    from blfrun.ci import load_target
 
     if path.is_dir():  # a saved run
         if overrides:
             raise BlfrunError(f"{path}: --set applies to scenario files, not to a saved run folder")
         _check_run_folder(path)
         return load_target(path)
-    if overrides:
-        from blfrun.build import build
-        from blfrun.checks import validate_check_names
-        from blfrun.scenario import load_scenario
-
-        s = load_scenario(path, overrides)
-        validate_check_names(s)
-        target = Target(path, "scenario", s.name, build(s), s)
-    else:
-        target = load_target(path)
+    target = load_target(path, overrides)
     if out is not None:
         from blfrun.publish import default_run_dir, guard_run_dir
 
