@@ -63,6 +63,7 @@ __all__ = [
     "SimulationConfig",
     "ChecksConfig",
     "SanityLimits",
+    "GENERIC_LIMITS",
     "load_scenario",
     "scenario_from_dict",
     "scenario_to_toml",
@@ -368,17 +369,32 @@ class SimulationConfig(Section):
         return self
 
 
-class SanityLimits(Section):
-    """Physical sanity limits of the ``actuation-sanity`` check (not part of Theorem 1, whose (iii) is finiteness)."""
+GENERIC_LIMITS = {"dq": 100.0, "dx": 10.0, "v": 100.0, "alpha": 100.0, "f": 1e4, "tau": 1e4, "theta_hat": 1e4,
+                  "V_2": 1e6}  # fmt: skip
+"""The limits of ``actuation-sanity`` where neither the scenario nor the robot gives one (only catching the absurd)."""
 
-    dq: float = Field(100.0, gt=0, description="Largest |q̇_i| (rad/s).")
-    dx: float = Field(10.0, gt=0, description="Largest |ẋ_i| (m/s).")
-    v: float = Field(100.0, gt=0, description="Largest |v_i| = |ẋ_i − α_i| (m/s).")
-    alpha: float = Field(100.0, gt=0, description="Largest |α_i| of (24) (m/s).")
-    f: float = Field(1e4, gt=0, description="Largest |f_i| of (31) (N).")
-    tau: float = Field(1e4, gt=0, description="Largest |τ_i| of (32) (N·m).")
-    theta_hat: float = Field(1e4, gt=0, description="Largest |θ̂_j| (units of the parameters).")
-    V_2: float = Field(1e6, gt=0, description="Largest V_2 of (28).")
+
+def _limit(what: str, stem: str, robot: bool = False) -> Any:
+    own = " Default: the robot's own limit per joint where it gives one (URDF, builtin two-link arm), else" if robot \
+        else " Default:"
+    return Field(None, gt=0, description=f"Largest {what}.{own} {GENERIC_LIMITS[stem]:g}.")
+
+
+class SanityLimits(Section):
+    """Physical sanity limits of the ``actuation-sanity`` check (not part of Theorem 1, whose (iii) is finiteness).
+
+    A value given here holds for every joint or axis and wins over the robot's own limits; a key left out is the
+    robot's limit where it has one (``Robot.actuation_limits``), else :data:`GENERIC_LIMITS`.
+    """
+
+    dq: float | None = _limit("|q̇_i| (rad/s)", "dq", robot=True)
+    dx: float | None = _limit("|ẋ_i| (m/s)", "dx")
+    v: float | None = _limit("|v_i| = |ẋ_i − α_i| (m/s)", "v")
+    alpha: float | None = _limit("|α_i| of (24) (m/s)", "alpha")
+    f: float | None = _limit("|f_i| of (31) (N)", "f")
+    tau: float | None = _limit("|τ_i| of (32) (N·m; N for a prismatic joint)", "tau", robot=True)
+    theta_hat: float | None = _limit("|θ̂_j| (units of the parameters)", "theta_hat")
+    V_2: float | None = _limit("V_2 of (28)", "V_2")
 
 
 class ChecksConfig(Section):

@@ -877,6 +877,9 @@ class Theory(_Section):
     k_resolution: float
     F_e: float
     notes: list[str] = field(default_factory=list)
+    #: the robot's own limits for ``actuation-sanity`` (:meth:`blfrun.robots.base.Robot.actuation_limits`): per
+    #: signal stem, per joint ``[limit, unit, where it comes from]`` or None
+    actuation_limits: dict[str, list] = field(default_factory=dict)
 
     def certificate(self, t: np.ndarray) -> np.ndarray:
         """V_2's certificate at times ``t`` (NaN when the theorem does not apply)."""
@@ -1036,6 +1039,7 @@ def _compute_theory(setup: Setup, grid: int | None, engine: str | None) -> Theor
         k_resolution=float(P.k_resolution),
         F_e=float(setup.F_e),
         notes=notes,
+        actuation_limits=_plain(robot.actuation_limits()),
     )
 
 

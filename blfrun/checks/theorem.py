@@ -148,35 +148,59 @@ _LIMIT_UNITS = {"dq": "rad/s", "dx": "m/s", "v": "m/s", "alpha": "m/s", "f": "N"
                 "V_2": ""}  # fmt: skip
 
 
-@register("actuation-sanity", "Physical sanity: |signal| below checks.limits (not part of Theorem 1)", RUN)
+def sanity_limits(stem: str, columns: int, th: Theory, cfg: ChecksConfig) -> list[tuple[float, str, str]]:
+    """The limit of each column of a signal for ``actuation-sanity``, with its unit and where it comes from.
+
+    A value the scenario gives (``checks.limits.<stem>``) wins for every column; else the robot's own limit of
+    that joint (``th.actuation_limits``: URDF effort / velocity, the builtin arm's documented limits); else the
+    generic default of :data:`blfrun.scenario.GENERIC_LIMITS`.
+    """
+    from blfrun.scenario import GENERIC_LIMITS
+
+    unit = _LIMIT_UNITS.get(stem, "")
+    given = getattr(cfg.limits, stem, None)
+    if given is not None:
+        return [(float(given), unit, f"checks.limits.{stem}")] * columns
+    robot = (getattr(th, "actuation_limits", None) or {}).get(stem) or []
+    robot = robot if len(robot) == columns else []  # limits of another joint count are not this signal's
+    generic = (GENERIC_LIMITS[stem], unit, f"generic default of checks.limits.{stem}")
+    return [tuple(robot[j]) if j < len(robot) and robot[j] else generic for j in range(columns)]  # type: ignore[misc]
+
+
+@register("actuation-sanity", "Physical sanity: |signal| below its physical limit (not part of Theorem 1)", RUN)
 def actuation_sanity(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
-    """Physical sanity of the run: forces, torques, velocities below ``[checks.limits]`` (not Theorem 1)."""
-    worst = (-math.inf, "", 0, 0)
+    """Physical sanity of the run: forces, torques, velocities below the robot's limits or ``[checks.limits]``."""
+    worst = (-math.inf, "", 0, 0, 0.0)
     per: dict[str, float] = {}
-    limits = cfg.limits.model_dump()
-    for stem in limits:
+    limits: dict[str, list[tuple[float, str, str]]] = {}
+    for stem in type(cfg.limits).model_fields:
         a = np.abs(view.signal(stem))
         a = a[:, None] if a.ndim == 1 else a
         if a.size == 0:
             continue
-        r, c = argworst(a)
+        limits[stem] = lim = sanity_limits(stem, a.shape[1], th, cfg)
+        r, c = argworst(a / np.array([v for v, _, _ in lim]))
         c = c or 0
-        per[stem] = float(a[r, c])
-        if a[r, c] / limits[stem] > worst[0]:
-            worst = (float(a[r, c] / limits[stem]), stem, r, c)
-    ratio, stem, r, c = worst
+        per[stem] = float(np.nanmax(a))
+        if a[r, c] / lim[c][0] > worst[0]:
+            worst = (float(a[r, c] / lim[c][0]), stem, r, c, float(a[r, c]))
+    ratio, stem, r, c, value = worst
     if not per:
         return Finding(PASSED, 0.0, 1.0, "≤", "", detail="no samples")
     where, t = view.where(r)
     sym = f"{stem}_{c + 1}" if stem != "V_2" else "V_2"
-    unit = _LIMIT_UNITS.get(stem, "")
+    bound, unit, source = limits[stem][c]
+    u = f" {unit}" if unit else ""
+    rel = "≤" if ratio <= 1.0 else ">"
+    sources = sorted({src for lim in limits.values() for _, _, src in lim})
     return Finding(
         PASSED if ratio <= 1.0 else FAILED, ratio, 1.0, "≤", "",
-        where=f"{sym} = {per[stem]:.4g}{' ' + unit if unit else ''} (limit {limits[stem]:g}) {where}",
+        where=f"|{sym}| = {value:.4g}{u} {rel} {bound:g}{u} ({source}) {where}",
         t=t, axis=None if stem == "V_2" else c + 1,
-        reason=None if ratio <= 1.0 else f"{sym} exceeds its physical limit checks.limits.{stem} = {limits[stem]:g}"
+        reason=None if ratio <= 1.0 else f"|{sym}| = {value:.4g}{u} exceeds its physical limit {bound:g}{u} ({source})"
         " (Theorem 1 bounds the signals, not their size: this is the actuation, not the theorem)",
-        detail=f"largest |signal|/limit over {', '.join(per)} (checks.limits) over samples and steps; "
-        "a sanity check of the actuation, not a claim of Theorem 1",
-        data={"max_abs": per, "limits": limits},
+        detail=f"largest |signal|/limit over {', '.join(per)} over samples and steps, each joint or axis against "
+        f"its own limit (from: {'; '.join(sources)}); a sanity check of the actuation, not a claim of Theorem 1",
+        data={"max_abs": per, "limits": {k: [v for v, _, _ in lim] for k, lim in limits.items()},
+              "limit_sources": {k: [src for _, _, src in lim] for k, lim in limits.items()}},
     )  # fmt: skip

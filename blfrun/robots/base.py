@@ -100,6 +100,18 @@ class Robot(ABC):
         y0 : ndarray, shape (..., n)
         """
 
+    def actuation_limits(self) -> dict[str, list[tuple[float, str, str] | None]]:
+        """The robot's own physical limits, per joint, for the ``actuation-sanity`` check.
+
+        Returns
+        -------
+        dict
+            ``{"tau": [...], "dq": [...]}`` (either may be absent): one entry per joint in the controller's joint
+            order, ``(limit, unit, where it comes from)`` or None where the robot gives no limit for that joint.
+            The default is ``{}``: no limits (the check falls back to ``checks.limits`` and its generic defaults).
+        """
+        return {}
+
     def describe(self) -> dict:
         """A JSON-able description of the model for provenance."""
         return {"class": type(self).__name__, "n": self.n, "param_names": list(self.param_names)}

@@ -11,7 +11,19 @@ import numpy as np
 
 from blfrun.robots.base import Robot
 
-__all__ = ["TwoLink"]
+__all__ = ["TwoLink", "TORQUE_LIMIT", "SPEED_LIMIT", "ACTUATOR"]
+
+ACTUATOR = "Harmonic Drive FHA-14C-100"
+"""The actuator class the builtin arm's documented limits are taken from (docs/robots.md): a compact
+hollow-shaft servo actuator with a 1:100 strain-wave gear, of a size that suits 0.3 m links and 1.5 kg / 1.0 kg
+point masses (the static torque of the outstretched arm under gravity, 9.81·(1.5·0.3 + 1.0·0.6) = 10.3 N·m,
+is 37 % of its peak torque)."""
+
+TORQUE_LIMIT = 28.0
+"""Peak output torque of :data:`ACTUATOR`, N·m (the maker's "maximum torque"), per joint."""
+
+SPEED_LIMIT = 6.283
+"""Maximum output speed of :data:`ACTUATOR`, 60 rpm = 6.283 rad/s, per joint."""
 
 
 class TwoLink(Robot):
@@ -137,6 +149,12 @@ class TwoLink(Robot):
         y2 = np.einsum("...ij,...j->...i", M2, a_r) + np.einsum("...ij,...j->...i", C2, v_r) + G2
         Y = np.stack([y1, y2], axis=-1)
         return Y, np.zeros_like(y1)
+
+    def actuation_limits(self) -> dict[str, list[tuple[float, str, str] | None]]:
+        """The builtin arm's documented limits: each joint driven by a :data:`ACTUATOR` (whatever the lengths
+        and masses: a scenario with a larger arm gives its own in ``checks.limits``)."""
+        where = f"builtin two-link arm's documented limit: {ACTUATOR}"
+        return {"tau": [(TORQUE_LIMIT, "N·m", where)] * self.n, "dq": [(SPEED_LIMIT, "rad/s", where)] * self.n}
 
     def describe(self) -> dict:
         return {

@@ -31,6 +31,7 @@ Pinocchio is imported lazily so that importing this module stays cheap.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -133,6 +134,24 @@ def _check_model_masses(model: pin.Model, source: str) -> None:
         m = float(model.inertias[j].mass)
         if not (np.isfinite(m) and m >= 0):
             raise ValueError(f"URDF {source!r}: the body of joint {model.names[j]!r} has mass {m} (must be >= 0)")
+
+
+def _joint_limits(model: pin.Model) -> dict[str, list[tuple[float, str, str] | None]]:
+    """Per joint of ``model``: its URDF effort limit (as a ``tau`` limit) and velocity limit (as a ``dq`` one).
+
+    A joint without ``<limit>``, or with 0, a negative, an infinite or Pinocchio's "no limit" value (the largest
+    double) gives None: no limit rather than a limit of 0 that every run would break.
+    """
+    out: dict[str, list[tuple[float, str, str] | None]] = {"tau": [], "dq": []}
+    for j in range(1, model.njoints):
+        name, iv = model.names[j], model.idx_vs[j]
+        prismatic = model.joints[j].shortname().startswith("JointModelP")  # PX/PY/PZ, PrismaticUnaligned
+        for stem, arr, what, unit in (("tau", model.effortLimit, "effort", "N" if prismatic else "N·m"),
+                                      ("dq", model.velocityLimit, "velocity", "m/s" if prismatic else "rad/s")):
+            v = float(arr[iv]) if model.nvs[j] == 1 else math.nan
+            ok = math.isfinite(v) and 0.0 < v < np.finfo(float).max
+            out[stem].append((v, unit, f"URDF {what} of joint {name}") if ok else None)  # fmt: skip
+    return out
 
 
 class UrdfRobot(Robot):
@@ -380,6 +399,11 @@ class UrdfRobot(Robot):
         self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         self.lower = np.array(model.lowerPositionLimit, dtype=float)
         self.upper = np.array(model.upperPositionLimit, dtype=float)
+        self._limits = _joint_limits(model)
+
+    def actuation_limits(self) -> dict[str, list[tuple[float, str, str] | None]]:
+        """The URDF's ``<limit effort=… velocity=…>`` of each unlocked joint (None where it gives none)."""
+        return {k: list(v) for k, v in self._limits.items()}
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
