@@ -540,3 +540,44 @@ def test_a_check_cannot_change_what_the_verdict_is_judged_by(monkeypatch):
     monkeypatch.setitem(base._REGISTRY, "actuation-sanity", base.CheckSpec(spec.name, spec.title, spec.stage, meddling))
     checks = by_name(evaluate_checks(view_of(run), th))
     assert not checks["run-status"].as_expected and not checks["theorem-1-ii"].as_expected
+
+
+def test_actuation_sanity_limits_come_from_the_robot_and_the_row_names_them(good):
+    """Issue 25: a 117 N·m spike on the builtin 0.3 m arm counted as sane under a blanket 1e4 N·m. The builtin
+    arm's documented limit (28 N·m per joint) now fails it, naming the source; a robot's per-joint limits (URDF
+    effort) are used per joint; an explicit `checks.limits` key wins over both."""
+    run, th = good
+    run.data.loc[10, "tau_2"] = 117.0
+    c = by_name(evaluate_checks(view_of(run), th))["actuation-sanity"]
+    assert c.status == "failed" and c.value == pytest.approx(117.0 / 28.0) and c.axis == 2
+    assert "|tau_2| = 117 N·m > 28 N·m (builtin two-link arm's documented limit" in c.where
+    assert "builtin two-link arm's documented limit" in c.reason
+    assert c.data["limits"]["tau"] == [28.0, 28.0] and c.data["limits"]["f"] == [1e4, 1e4]
+    assert c.data["limit_sources"]["f"] == ["generic default of checks.limits.f"] * 2
+    # per joint: a URDF robot whose elbow is limited to 20 N·m and shoulder to 200 N·m (τ_1 is within both)
+    urdf = th.to_dict() | {"actuation_limits": {"tau": [[200.0, "N·m", "URDF effort of joint shoulder"],
+                                                          [20.0, "N·m", "URDF effort of joint elbow"]]}}  # fmt: skip
+    run.data.loc[10, "tau_2"] = 25.0
+    run.data.loc[11, "tau_1"] = 100.0
+    c = by_name(evaluate_checks(view_of(run), Theory.from_dict(urdf)))["actuation-sanity"]
+    assert c.status == "failed" and c.value == pytest.approx(25.0 / 20.0)
+    assert "|tau_2| = 25 N·m > 20 N·m (URDF effort of joint elbow)" in c.where
+    # the scenario's own value wins, for every joint
+    s = make_scenario(simulation={"duration": 2.0}, checks={"limits": {"tau": 150.0}})
+    c = by_name(evaluate_checks(view_of(run, s), Theory.from_dict(urdf)))["actuation-sanity"]
+    assert c.status == "passed" and "|tau_1| = 100 N·m ≤ 150 N·m (checks.limits.tau)" in c.where
+
+
+@pytest.mark.parametrize("value", ["0", "-5"])
+def test_a_limit_that_is_not_positive_is_refused_naming_the_key(tmp_path, value):
+    """A zero or negative `checks.limits` value: one line naming the file and the key, exit 2."""
+    import subprocess
+    import sys
+
+    path = tmp_path / "s.toml"
+    path.write_text(f'name = "s"\n[checks.limits]\ntau = {value}\n')
+    p = subprocess.run([sys.executable, "-m", "blfrun.cli", "check", str(path)], capture_output=True,
+                       text=True, cwd=tmp_path)  # fmt: skip
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(lines) == 1 and "checks.limits.tau" in lines[0] and "s.toml" in lines[0], p.stderr
+    assert "Traceback" not in p.stderr

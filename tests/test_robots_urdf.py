@@ -410,3 +410,22 @@ def test_a_description_urdf_copied_away_from_its_meshes_gives_the_same_dynamics(
     np.testing.assert_allclose(from_file.fk(q), from_example.fk(q), atol=1e-14)
     np.testing.assert_allclose(from_file.mass_matrix(q), from_example.mass_matrix(q), atol=1e-12)
     np.testing.assert_allclose(from_file.gravity(q), from_example.gravity(q), atol=1e-12)
+
+
+def test_actuation_limits_are_the_urdf_effort_and_velocity_per_joint(arm3, tmp_path):
+    """Issue 25: `actuation-sanity` takes the URDF's own `<limit effort velocity>` per unlocked joint; a joint with
+    effort 0 (or none) gives no limit rather than one every run breaks."""
+    lim = arm3.actuation_limits()
+    assert [e[0] for e in lim["tau"]] == [40.0, 40.0, 20.0] and [e[0] for e in lim["dq"]] == [3.0, 3.0, 3.0]
+    assert lim["tau"][2] == (20.0, "N·m", "URDF effort of joint elbow")
+    assert lim["dq"][0] == (3.0, "rad/s", "URDF velocity of joint yaw")
+    locked = UrdfRobot(ARM3, "ee", [0, 2], locked_joints={"yaw": 0.0})  # the unlocked joints, in their order
+    assert [e[2] for e in locked.actuation_limits()["tau"]] == ["URDF effort of joint shoulder",
+                                                                  "URDF effort of joint elbow"]  # fmt: skip
+    text = TWOLINK.read_text()
+    assert text.count('effort="100"') == 2
+    path = tmp_path / "nolimit.urdf"
+    path.write_text(text.replace('effort="100"', 'effort="0"', 1))
+    lim = UrdfRobot(path, "ee", [0, 1]).actuation_limits()
+    assert lim["tau"][0] is None and lim["tau"][1] == (100.0, "N·m", "URDF effort of joint joint2")
+    assert TwoLink().actuation_limits()["tau"][0][0] == 28.0  # the builtin arm's documented limit
