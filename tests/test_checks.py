@@ -143,12 +143,12 @@ def test_boundedness_fails_on_nan_and_actuation_sanity_on_a_limit(good):
     r1.data.loc[10, "tau_2"] = np.nan
     c = by_name(evaluate_checks(view_of(r1), th))["theorem-1-iii"]
     assert c.status == "failed" and c.value == "non-finite" and "tau_2" in c.where
-    run.data.loc[10, "tau_1"] = 2e4  # default limit 1e4 N·m
+    run.data.loc[10, "tau_1"] = 56.0  # the builtin arm's documented limit: 28 N·m
     checks = by_name(evaluate_checks(view_of(run), th))
     assert checks["theorem-1-iii"].status == "passed" and "guaranteed by Theorem 1" in checks["theorem-1-iii"].detail
     c = checks["actuation-sanity"]
     assert c.status == "failed" and c.value == pytest.approx(2.0) and "tau_1" in c.where
-    assert "checks.limits.tau" in c.reason and "not a claim of Theorem 1" in c.detail
+    assert "builtin two-link arm's documented limit" in c.reason and "not a claim of Theorem 1" in c.detail
     # a configurable limit
     s = make_scenario(simulation={"duration": 2.0}, checks={"limits": {"tau": 1e5}})
     assert by_name(evaluate_checks(view_of(run, s), th))["actuation-sanity"].status == "passed"
