@@ -409,6 +409,12 @@ class ChecksConfig(Section):
         "always decide (give them an expectation in `expect` / `expect_status` for an ablation). Default: every "
         "check. An empty list is refused: it would make every run as expected.",
     )
+    advisory: list[str] = Field(
+        [],
+        description="Names of checks that are reported but do not decide the verdict (e.g. `actuation-sanity` "
+        "where the actuators are not what the scenario studies): the rest of `required`. `run-status` and "
+        "`theorem-1-ii` always decide.",
+    )
     expect: dict[str, Literal["passed", "failed", "not-applicable", "not-evaluated"]] = Field(
         {},
         description="Expected status per check name (default: passed, or not-applicable where a hypothesis is "
@@ -453,6 +459,23 @@ class ChecksConfig(Section):
             raise ValueError("an empty list would make every run as expected, whatever it did; list the checks "
                              "that decide the verdict, or remove the key to require every check")
         return v
+
+    @field_validator("advisory")
+    @classmethod
+    def _advisory_not_always_required(cls, v: list[str]) -> list[str]:
+        decisive = [n for n in v if n in ("run-status", "theorem-1-ii")]
+        if decisive:
+            raise ValueError(f"{decisive[0]} always decides the verdict: give it an expectation in expect / "
+                             "expect_status instead")
+        return v
+
+    @model_validator(mode="after")
+    def _advisory_or_required(self) -> ChecksConfig:
+        both = [n for n in self.advisory if self.required is not None and n in self.required]
+        if both:
+            raise ValueError(f"checks.advisory: {both[0]!r} is also in checks.required; a check either decides "
+                             "the verdict or not")
+        return self
 
     @field_validator("expect")
     @classmethod

@@ -214,6 +214,27 @@ def test_corollary_1_passes_without_leakage_and_force_and_fails_on_a_rise():
     assert c.status == "failed" and "V_2 rises" in c.reason
 
 
+def test_an_advisory_check_is_reported_but_does_not_decide(good, tmp_path):
+    """checks.advisory: the rest of `required` (the shipped paper run fails actuation-sanity for microseconds; listing
+    every other check in `required` kept it from deciding but also dropped every plugin check)."""
+    run, th = good
+    s = make_scenario(checks={"advisory": ["actuation-sanity"], "limits": {"tau": 1e-3}})
+    checks = by_name(evaluate_checks(view_of(run, s), th))
+    assert checks["actuation-sanity"].status == "failed" and checks["actuation-sanity"].required is False
+    assert checks["theorem-1-i"].required and checks["lyapunov-34"].required
+    assert apply_expectations(list(checks.values()), s.checks, "ok").as_expected
+    for bad, needle in (({"advisory": ["theorem-1-ii"]}, "always decides the verdict"),
+                        ({"advisory": ["remark-1"], "required": ["remark-1"]}, "also in checks.required")):
+        with pytest.raises(ScenarioError, match=needle):
+            make_scenario(checks=bad)
+    from blfrun.checks import validate_check_names
+
+    f = tmp_path / "s.toml"
+    f.write_text('[checks]\nadvisory = ["actuation-sanit"]\n')
+    with pytest.raises(ScenarioError, match=r"checks.advisory.*did you mean 'actuation-sanity'"):
+        validate_check_names(blfrun.load_scenario(f))
+
+
 def test_expectations_and_required(good):
     run, th = good
     s = make_scenario(checks={"expect": {"theorem-1-ii": "failed"}, "required": ["theorem-1-ii", "run-status"]})

@@ -34,6 +34,7 @@ from blfrun.checks.verdict import (
     check_run,
     evaluate_checks,
     headline,
+    is_required,
     scenario_of_summary,
     validate_check_names,
     verdict,
@@ -62,6 +63,7 @@ __all__ = [
     "format_value",
     "format_counts",
     "format_limit",
+    "is_required",
 ]
 
 CHECK_NAMES: tuple[str, ...] = check_names(plugins=False)

@@ -66,8 +66,16 @@ class Verdict:
         return cls(**{k: v for k, v in d.items() if k in names})
 
 
+def is_required(cfg: ChecksConfig, name: str) -> bool:
+    """Whether the check ``name`` decides the verdict: :data:`ALWAYS_REQUIRED`, else those of ``cfg.required``
+    (every check by default) that ``cfg.advisory`` does not name."""
+    if name in ALWAYS_REQUIRED:
+        return True
+    return (cfg.required is None or name in cfg.required) and name not in cfg.advisory
+
+
 def validate_check_names(scenario: Scenario) -> None:
-    """Every name in ``[checks] required`` and ``expect`` is a registered check.
+    """Every name in ``[checks] required``, ``advisory`` and ``expect`` is a registered check.
 
     Raises
     ------
@@ -76,7 +84,8 @@ def validate_check_names(scenario: Scenario) -> None:
     """
     cfg = scenario.checks
     names = check_names()
-    entries = [("checks.required", n) for n in cfg.required or []] + [(f"checks.expect.{n}", n) for n in cfg.expect]
+    entries = ([("checks.required", n) for n in cfg.required or []] + [("checks.advisory", n) for n in cfg.advisory]
+               + [(f"checks.expect.{n}", n) for n in cfg.expect])  # fmt: skip
     for key, name in entries:
         if name not in names:
             hint = difflib.get_close_matches(name, names, n=1, cutoff=0.5)
@@ -143,11 +152,11 @@ def apply_expectations(checks: list[Check], cfg: ChecksConfig, run_status: str) 
     The expected status of a check is ``cfg.expect[name]`` if given, else ``not-applicable`` when the check is
     not applicable (a hypothesis is missing) and ``passed`` otherwise: a ``not-evaluated`` check is as expected
     only when ``expect`` declares exactly that. ``run-status`` is as expected when the run status equals
-    ``cfg.expect_status`` (the scenario refuses it in ``expect``). The required checks decide the verdict: those of
-    ``cfg.required`` (all by default) and, always, :data:`ALWAYS_REQUIRED`.
+    ``cfg.expect_status`` (the scenario refuses it in ``expect``). The required checks decide the verdict
+    (:func:`is_required`).
     """
     for c in checks:
-        c.required = cfg.required is None or c.name in cfg.required or c.name in ALWAYS_REQUIRED
+        c.required = is_required(cfg, c.name)
         if c.name in cfg.expect:
             c.expected = CheckStatus(cfg.expect[c.name])
             c.as_expected = c.status == c.expected

@@ -471,7 +471,7 @@ def rejudge(checks: list[dict], cfg: ChecksConfig, run_status: str | None) -> li
     """A record's checks with ``required`` and ``as_expected`` judged by ``cfg``
     (:func:`blfrun.checks.apply_expectations` on the stored statuses; a status that is not a
     :class:`~blfrun.statuses.CheckStatus` is never as expected)."""
-    from blfrun.checks import Check, apply_expectations
+    from blfrun.checks import Check, apply_expectations, is_required
     from blfrun.statuses import CheckStage, CheckStatus
 
     out = [dict(c) for c in checks]
@@ -481,7 +481,7 @@ def rejudge(checks: list[dict], cfg: ChecksConfig, run_status: str | None) -> li
             known.append((c, Check(CheckStatus(c.get("status")), name=str(c.get("name")), title="",
                                    stage=CheckStage.RUN)))  # fmt: skip
         except ValueError:
-            c.update(required=cfg.required is None or c.get("name") in cfg.required, as_expected=False)
+            c.update(required=is_required(cfg, str(c.get("name"))), as_expected=False)
     apply_expectations([chk for _, chk in known], cfg, str(run_status))
     for c, chk in known:
         c.update(required=chk.required, as_expected=chk.as_expected)
