@@ -297,7 +297,7 @@ def simulate(
 
         check_output_path("--out", out_dir, files, owned=[out_dir])
         guard_run_dir(s, out_dir, force)
-        from blfrun.theory import compile_ahead
+        from blfrun.warmup import compile_ahead
 
         compile_ahead()  # a first use: the theory's batch functions compiled on the other core meanwhile
         progress = _Progress(f"simulating {s.name}")

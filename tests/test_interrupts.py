@@ -178,7 +178,7 @@ def test_the_console_script_is_blfrun_console_entry():
 @pytest.mark.parametrize("fork", ["figure-workers", "compile-ahead"])
 def test_a_ctrl_c_while_the_command_forks_stops_it_at_once(tmp_path, fork):
     """blfrun simulate forks its figure workers (with the report) and, on a first use (an empty numba cache), the
-    process that compiles the theory's batch functions ahead (blfrun.theory.compile_ahead). A Ctrl-C landing
+    process that compiles the theory's batch functions ahead (blfrun.warmup.compile_ahead). A Ctrl-C landing
     while either forked was handled in an after-fork hook (logging's), printed and dropped: the command ran on to
     its end (up to ~8 s on a first use) before exiting 130. It now stops at once. The signal is sent to the
     command's group, as a terminal's Ctrl-C, the moment its first child appears: that hit the window of

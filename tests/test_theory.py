@@ -301,43 +301,6 @@ def test_theory_sections_are_typed(paper_theory):
                                   "active"}  # fmt: skip
 
 
-@pytest.mark.slow
-def test_compile_ahead_fills_an_empty_cache_from_a_detached_process(tmp_path):
-    """On a first use (an empty numba cache) compile_ahead starts a detached process that compiles the theory's
-    batch functions into the cache after its caller has ended; the theory then loads them from the cache. A warm
-    cache starts nothing."""
-    import os
-    import subprocess
-    import sys
-    import time
-
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
-    start = "import os, blfrun.theory as T; print(T.compile_ahead(), flush=True); os._exit(0)"
-    p = subprocess.run([sys.executable, "-c", start], env=env, capture_output=True, text=True, timeout=300)
-    assert p.returncode == 0 and p.stdout.strip() == "True", p.stderr
-    index = """
-import os, blfrun.theory as T
-print(sum(os.path.exists(f._cache._cache_file._index_path) for f in T._batch_functions()))
-"""
-
-    def cached() -> int:
-        q = subprocess.run([sys.executable, "-c", index], env=env, capture_output=True, text=True, timeout=300)
-        return int(q.stdout.strip())
-
-    deadline = time.monotonic() + 120
-    while cached() < 3 and time.monotonic() < deadline:
-        time.sleep(0.5)
-    assert cached() == 3
-    use = """
-import blfrun.theory as T
-T._compile_batch_functions()
-print(all(sum(f.stats.cache_hits.values()) >= 1 and not f.stats.cache_misses for f in T._batch_functions()),
-      T.compile_ahead())
-"""
-    q = subprocess.run([sys.executable, "-c", use], env=env, capture_output=True, text=True, timeout=300)
-    assert q.stdout.split() == ["True", "False"], q.stderr  # loaded, not compiled; warm: nothing started
-
-
 def test_reference_envelope_finds_a_crest_the_search_grid_straddles():
     """x_d,1 = 0.13 sin(ωt) with a period of 314.5 grid spacings (10 ms): every other crest falls on a sample, the
     others halfway between two, 6.5e-6 m below their top. A small pulse lifts one of those by 2e-6 m: that crest is
