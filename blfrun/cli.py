@@ -268,7 +268,7 @@ def simulate(
     """
     t0 = time.perf_counter()
     started = t0 - _process_age()  # the command's own start: Python's start-up and blfrun's imports before t0
-    from blfrun.report.figures import start_workers, stop_workers
+    from blfrun.report.workers import start_workers, stop_workers
     from blfrun.run import check_series_format
 
     formats = _figure_formats(figure_format)

@@ -17,7 +17,8 @@ from helpers import processes_naming
 from run_helpers import run_folder, short_run
 
 from blfrun.report import render_report, workers
-from blfrun.report.figures import FIGURES, start_workers
+from blfrun.report.figures import FIGURES
+from blfrun.report.workers import start_workers
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="the workers are forked")
 
@@ -167,7 +168,7 @@ def test_workers_end_when_their_parent_dies(tmp_path):
         import os, subprocess, time
         os.environ["BLFRUN_REPORT_WORKERS"] = "2"
         from blfrun.report import workers
-        from blfrun.report.figures import start_workers
+        from blfrun.report.workers import start_workers
         start_workers()
         (seed,) = [w.process.pid for w in workers._STARTED if w.process is not None]
         end = time.monotonic() + 60

@@ -81,8 +81,9 @@ def render_report(run_dir: Path, animation: bool | None = None, *, figure_format
     Path
         The report.html written.
     """
-    from blfrun.report.figures import SeriesArrays, check_formats, draw_figures
+    from blfrun.report.figures import SeriesArrays, check_formats
     from blfrun.report.html import render_html
+    from blfrun.report.workers import draw_figures
     from blfrun.run import read_run, read_summary
 
     formats = check_formats(figure_formats)

@@ -7,8 +7,9 @@ Contract
   ``"margins"``, ``"steps"``). Each spec's ``draw(rd, ax)`` draws into a new :class:`~matplotlib.figure.Figure`
   (or into the given Axes, for one-panel figures) and returns the figure and its caption.
 * :func:`plot` is the notebook entry point (a :class:`~blfrun.run.Run`, a run folder or a :class:`RunData`);
-  :func:`make_figures` is what the report calls: the same drawing functions, then :func:`save_figure` in every
-  requested format (png, svg, pdf). There is one drawing code path; saving is separate.
+  :func:`render_one` is what the report draws each figure with (in this process or in a figure worker, scheduled
+  by :mod:`blfrun.report.workers`): the same drawing functions, then :func:`save_figure` in every requested format
+  (png, svg, pdf). There is one drawing code path; saving is separate. This module draws; it starts no process.
 * Figures are drawn with matplotlib's object API on a fixed layout (margins in inches, no constrained or tight
   layout, no pyplot state), in a serif face close to the paper's, saved at 200 dpi. The fixed layout is what makes
   the report fast: a figure is drawn exactly once, when it is saved.
@@ -22,7 +23,6 @@ Contract
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -39,12 +39,9 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-    from blfrun.report.workers import Drawing
-
 __all__ = [
-    "FigureInfo", "FigureSpec", "FIGURES", "FORMATS", "RunData", "run_data", "plot", "make_figures", "draw_figures",
-    "SeriesArrays", "SeriesTable", "save_figure", "thin", "force_window", "STYLE", "DPI", "start_workers",
-    "stop_workers", "warm",
+    "FigureInfo", "FigureSpec", "FIGURES", "FORMATS", "RunData", "run_data", "plot", "render_one", "SeriesArrays",
+    "SeriesTable", "save_figure", "check_formats", "thin", "force_window", "STYLE", "DPI", "warm",
 ]  # fmt: skip
 
 DPI = 200
@@ -162,6 +159,12 @@ class RunData:
     def window(self) -> tuple[float | None, float | None]:
         """Onset and offset of the external force."""
         return force_window(self.merged)  # the integrator's steps place the onset closer than the samples
+
+    @classmethod
+    def from_series(cls, summary: dict, series: tuple[pd.DataFrame, pd.DataFrame] | SeriesArrays) -> RunData:
+        """A run's summary and its series, given as its two frames (read as they are) or as :class:`SeriesArrays`
+        (read as :class:`SeriesTable` s: no pandas)."""
+        return cls(summary, *(series.tables() if isinstance(series, SeriesArrays) else series))
 
     @property
     def theory(self) -> dict:
@@ -845,33 +848,6 @@ def render_one(rd: RunData, name: str, fig_dir: Path, formats: Sequence[str]) ->
     return FigureInfo(shown, spec.title, caption, files)
 
 
-def make_figures(
-    summary: dict,
-    data: pd.DataFrame,
-    steps: pd.DataFrame,
-    fig_dir: Path,
-    formats: Sequence[str] = ("png",),
-    workers: int | None = None,
-) -> list[FigureInfo]:
-    """Draw every figure of a run into ``fig_dir``; return them in report order.
-
-    Parameters
-    ----------
-    summary : dict
-        The run's summary.json (with ``theory`` for the bounds and the certificate).
-    data, steps : DataFrame
-        Time series at the output samples and at the accepted integration steps.
-    fig_dir : Path
-        Folder to write the figures into (created).
-    formats : sequence of str
-        Any of ``png``, ``svg``, ``pdf``.
-    workers : int, optional
-        Processes drawing the figures (:mod:`blfrun.report.workers`: the ones ``blfrun simulate`` started
-        while the run was computed, else forked here); default :func:`default_workers`.
-    """
-    return draw_figures(summary, (data, steps), fig_dir, formats, workers)
-
-
 @dataclass(frozen=True)
 class SeriesArrays:
     """A run's two series as arrays under their column names: what a run in memory hands the figure workers,
@@ -892,71 +868,6 @@ class SeriesArrays:
         return SeriesTable(self.samples, self.columns), SeriesTable(self.steps, self.columns)
 
 
-def _readable(
-    series: tuple[pd.DataFrame, pd.DataFrame] | SeriesArrays,
-) -> tuple[pd.DataFrame | SeriesTable, pd.DataFrame | SeriesTable]:
-    """What the figures read of a run's series: tables for arrays (no pandas), the frames as they are."""
-    return series.tables() if isinstance(series, SeriesArrays) else series
-
-
-def draw_figures(
-    summary: dict,
-    series: tuple[pd.DataFrame, pd.DataFrame] | SeriesArrays,
-    fig_dir: Path,
-    formats: Sequence[str] = ("png",),
-    workers: int | None = None,
-) -> list[FigureInfo]:
-    """:func:`make_figures` of a run's series given as its two frames or as :class:`SeriesArrays`."""
-    formats = check_formats(formats)
-    fig_dir = Path(fig_dir)
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    here = functools.cache(lambda: RunData(summary, *_readable(series)))  # for the figures drawn in this process
-    workers = default_workers() if workers is None else max(1, int(workers))
-    if workers > 1:
-        from blfrun.report import workers as figure_workers
-
-        done = figure_workers.draw_all(
-            _drawing(), list(FIGURES), (summary, series), fig_dir, formats,
-            draw_here=lambda name: render_one(here(), name, fig_dir, formats), workers=workers,
-            cost=lambda name: _COST.get(name, 1),
-        )  # fmt: skip
-        out = [done[name] for name in FIGURES]
-    else:
-        out = [render_one(here(), name, fig_dir, formats) for name in FIGURES]
-    return [f for f in out if f is not None]
-
-
-# relative drawing cost of the figures (measured on the paper run), for scheduling them on the workers
-_COST = {"errors": 5, "margins": 4, "lyapunov": 3, "path": 3, "reference": 2}
-
-
-def _drawing() -> Drawing:
-    """What the figure workers do: warm up, read a run's data, draw a figure by name."""
-    from blfrun.report.workers import Drawing
-
-    return Drawing(warm=warm, prepare=lambda job: RunData(job[0], *_readable(job[1])), draw=render_one)
-
-
-def start_workers(n: int | None = None) -> int:
-    """Start the report's figure workers now, before the run they will draw exists (``blfrun simulate`` does,
-    so that they load matplotlib while the run is computed); the next :func:`make_figures` uses them.
-
-    ``n`` defaults to :func:`default_workers` (and is never more); returns the number started (0: the figures will
-    be drawn in this process). :func:`stop_workers` ends them if they are not used.
-    """
-    from blfrun.report import workers as figure_workers
-
-    most = default_workers()
-    return figure_workers.start(min(n or most, most), _drawing())
-
-
-def stop_workers() -> None:
-    """End the figure workers started by :func:`start_workers` and not used."""
-    from blfrun.report import workers as figure_workers
-
-    figure_workers.stop()
-
-
 def warm() -> None:
     """Load what drawing a figure needs by drawing a throw-away one: matplotlib, the fonts, the mathtext grammar,
     the legend, the symmetric-log scale and the PNG writer. (Not pandas: a run read from a folder brings it with
@@ -973,27 +884,3 @@ def warm() -> None:
         axs[1, 0].plot([0.0, 1.0], [-1e-2, 1.0])
         axs[1, 0].set_xlabel(r"$\hat\theta_{1}$ (s)")
         fig.savefig(io.BytesIO(), format="png", dpi=DPI, metadata=_METADATA["png"])
-
-
-def default_workers() -> int:
-    """Processes to draw a report's figures with: 2 when the machine has two cores and this process may fork
-    (the main process of a POSIX system, without other threads; not a pool worker, which renders reports in
-    parallel already), else 1.
-
-    ``BLFRUN_REPORT_WORKERS`` overrides it (1 draws in this process).
-    """
-    import multiprocessing as mp
-    import os
-    import threading
-
-    env = os.environ.get("BLFRUN_REPORT_WORKERS")
-    if env is not None:
-        try:
-            return max(1, int(env))
-        except ValueError:
-            return 1
-    if "fork" not in mp.get_all_start_methods() or mp.parent_process() is not None:
-        return 1
-    if threading.active_count() > 1:  # forking beside other threads (a Dask client, a GUI) can deadlock
-        return 1
-    return 2 if (os.cpu_count() or 1) >= 2 else 1

@@ -1,9 +1,13 @@
-"""The processes that draw a report's figures, startable before the run they will draw exists.
+"""The processes that draw a report's figures, startable before the run they will draw exists, and the scheduling
+of a run's figures onto them.
 
 Contract
 --------
-* What the workers do is a :class:`Drawing` (:mod:`blfrun.report.figures` defines the report's, and starts them
-  through :func:`~blfrun.report.figures.start_workers`; this module imports nothing of the figures).
+* What the workers do is a :class:`Drawing`; the server (:func:`start`, :func:`stop`, :func:`draw_all`) knows
+  nothing of the figures. The report's drawing is :mod:`blfrun.report.figures`' (warm up, read a run's data,
+  :func:`~blfrun.report.figures.render_one`): :func:`start_workers` starts workers for it (``blfrun simulate``),
+  :func:`draw_figures` draws a run's figures on them, or in this process with one worker
+  (:func:`default_workers`). :mod:`blfrun.report.figures` only draws and starts no process.
 * :func:`start` forks ``n`` workers (the fork start method): the first runs ``warm`` (for the report: matplotlib,
   the fonts, the mathtext grammar, the legend, the symmetric-log scale, the PNG writer), then forks the others
   from itself, warm; each then waits on its pipe. ``blfrun simulate`` starts them before loading the scenario:
@@ -25,6 +29,7 @@ Contract
 
 from __future__ import annotations
 
+import functools
 import os
 import pickle
 import tempfile
@@ -33,11 +38,20 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from blfrun import interrupts
+from blfrun.report.figures import FIGURES, RunData, check_formats, render_one, warm
 
-__all__ = ["Drawing", "start", "stop", "draw_all", "started"]
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from blfrun.report.figures import FigureInfo, SeriesArrays
+
+__all__ = [
+    "Drawing", "start", "stop", "draw_all", "started", "start_workers", "stop_workers", "draw_figures", "make_figures",
+    "default_workers",
+]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -239,3 +253,106 @@ def draw_all(
         if name not in done:
             done[name] = draw_here(name)
     return done
+
+
+# --- the report's figures on the workers ---------------------------------------------------------------------
+
+# relative drawing cost of the figures (measured on the paper run), for scheduling them on the workers
+_COST = {"errors": 5, "margins": 4, "lyapunov": 3, "path": 3, "reference": 2}
+
+
+def _drawing() -> Drawing:
+    """What the figure workers do: warm up, read a run's data, draw a figure by name."""
+    return Drawing(warm=warm, prepare=lambda job: RunData.from_series(*job), draw=render_one)
+
+
+def default_workers() -> int:
+    """Processes to draw a report's figures with: 2 when the machine has two cores and this process may fork
+    (the main process of a POSIX system, without other threads; not a pool worker, which renders reports in
+    parallel already), else 1.
+
+    ``BLFRUN_REPORT_WORKERS`` overrides it (1 draws in this process).
+    """
+    import multiprocessing as mp
+    import threading
+
+    env = os.environ.get("BLFRUN_REPORT_WORKERS")
+    if env is not None:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            return 1
+    if "fork" not in mp.get_all_start_methods() or mp.parent_process() is not None:
+        return 1
+    if threading.active_count() > 1:  # forking beside other threads (a Dask client, a GUI) can deadlock
+        return 1
+    return 2 if (os.cpu_count() or 1) >= 2 else 1
+
+
+def start_workers(n: int | None = None) -> int:
+    """Start the report's figure workers now, before the run they will draw exists (``blfrun simulate`` does,
+    so that they load matplotlib while the run is computed); the next :func:`draw_figures` uses them.
+
+    ``n`` defaults to :func:`default_workers` (and is never more); returns the number started (0: the figures will
+    be drawn in this process). :func:`stop_workers` ends them if they are not used.
+    """
+    most = default_workers()
+    return start(min(n or most, most), _drawing())
+
+
+def stop_workers() -> None:
+    """End the figure workers started by :func:`start_workers` and not used."""
+    stop()
+
+
+def draw_figures(
+    summary: dict,
+    series: tuple[pd.DataFrame, pd.DataFrame] | SeriesArrays,
+    fig_dir: Path,
+    formats: Sequence[str] = ("png",),
+    workers: int | None = None,
+) -> list[FigureInfo]:
+    """Draw every figure of a run into ``fig_dir``; return them in report order.
+
+    Parameters
+    ----------
+    summary : dict
+        The run's summary.json (with ``theory`` for the bounds and the certificate).
+    series : (DataFrame, DataFrame) or SeriesArrays
+        Time series at the output samples and at the accepted integration steps, as frames or as arrays.
+    fig_dir : Path
+        Folder to write the figures into (created).
+    formats : sequence of str
+        Any of ``png``, ``svg``, ``pdf``.
+    workers : int, optional
+        Processes drawing the figures (the ones ``blfrun simulate`` started while the run was computed, else
+        forked here); default :func:`default_workers`.
+    """
+    formats = check_formats(formats)
+    fig_dir = Path(fig_dir)
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    here = functools.cache(lambda: RunData.from_series(summary, series))  # for the figures drawn in this process
+    workers = default_workers() if workers is None else max(1, int(workers))
+    if workers > 1:
+        done = draw_all(
+            _drawing(), list(FIGURES), (summary, series), fig_dir, formats,
+            draw_here=lambda name: render_one(here(), name, fig_dir, formats), workers=workers,
+            cost=lambda name: _COST.get(name, 1),
+        )  # fmt: skip
+        out = [done[name] for name in FIGURES]
+    else:
+        out = [render_one(here(), name, fig_dir, formats) for name in FIGURES]
+    return [f for f in out if f is not None]
+
+
+def make_figures(
+    summary: dict,
+    data: pd.DataFrame,
+    steps: pd.DataFrame,
+    fig_dir: Path,
+    formats: Sequence[str] = ("png",),
+    workers: int | None = None,
+) -> list[FigureInfo]:
+    """:func:`draw_figures` of a run's two frames (``data``: the output samples, ``steps``: the accepted
+    integration steps)."""
+    return draw_figures(summary, (data, steps), fig_dir, formats, workers)
