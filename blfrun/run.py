@@ -52,7 +52,8 @@ if TYPE_CHECKING:
 
 __all__ = ["Run", "TimeSeries", "signals_frame", "write_run", "read_run", "SERIES", "STATUSES", "provenance",
            "SERIES_FORMATS", "SERIES_STEMS", "signals_matrix", "matrix_frame", "check_series_format", "series_file",
-           "read_series", "read_summary", "series_frames", "run_integrity", "MAX_SERIES_BYTES"]  # fmt: skip
+           "read_series", "read_summary", "series_frames", "run_integrity", "validate_run_folder",
+           "MAX_SERIES_BYTES"]  # fmt: skip
 
 _FIGURES, _NOTEBOOK = "blfrun.report.figures", "blfrun.report.notebook"  # see Run.plot
 
@@ -682,3 +683,75 @@ def run_integrity(run_dir: Path, summary: dict | None = None) -> str | None:
     """
     run_dir = Path(run_dir)
     return read_verified(run_dir, read_summary(run_dir) if summary is None else summary).note
+
+
+def validate_run_folder(run_dir: Path) -> str | None:
+    """Refuse a folder that is not an intact run (missing or tampered summary.json, series files that are not
+    those summary.json records), naming the file and the key, before ``blfrun report``, ``check`` or ``compare``
+    reads it.
+
+    Parameters
+    ----------
+    run_dir : Path
+        The run folder.
+
+    Returns
+    -------
+    str or None
+        None when the series are as summary.json records them; else why they could not be verified (a folder
+        written before the records), for the caller to say: readable, but never silently taken for verified.
+
+    Raises
+    ------
+    BlfrunError
+        What is wrong, naming the file and the key (a :class:`~blfrun.errors.ScenarioError` for the scenario).
+    """
+    from blfrun.config import read_input_text
+    from blfrun.errors import ScenarioError
+
+    run_dir = Path(run_dir)
+    summary_path = run_dir / "summary.json"
+    if not summary_path.is_file():
+        raise BlfrunError(f"{run_dir}: not a run folder (no summary.json)")
+    try:
+        summary = json.loads(read_input_text(summary_path, "run summary"))
+    except (OSError, ValueError) as e:
+        raise BlfrunError(f"{summary_path}: cannot read: {e}") from None
+    if not isinstance(summary, dict):
+        raise BlfrunError(f"{summary_path}: not a run summary (a JSON object is expected)")
+    if summary.get("status") not in STATUSES:
+        raise BlfrunError(f"{summary_path}: status: {summary.get('status')!r} is not a run status")
+    if not isinstance(summary.get("scenario"), dict):
+        raise BlfrunError(f"{summary_path}: scenario: missing (the resolved scenario of the run)")
+    checks = summary.get("checks", [])
+    if not isinstance(checks, list):
+        raise BlfrunError(f"{summary_path}: checks: a list is expected")
+    for i, c in enumerate(checks):
+        if not (isinstance(c, dict) and isinstance(c.get("name"), str) and isinstance(c.get("status"), str)):
+            raise BlfrunError(f"{summary_path}: checks.{i}: each check needs a name and a status")
+    from blfrun.scenario import scenario_from_dict
+
+    try:
+        scenario_from_dict(dict(summary["scenario"]), run_dir, None)
+    except ScenarioError as e:
+        raise ScenarioError(summary_path, f"scenario.{e.key}" if e.key else "scenario", e.message) from None
+    note = run_integrity(run_dir, summary)  # the series against what summary.json records of them
+    import pandas as pd
+
+    series = series_file(run_dir, "timeseries")
+    try:
+        head = read_series(series)
+    except (OSError, ValueError) as e:
+        raise BlfrunError(f"{series}: cannot read: {e}") from None
+    bad = [c for c in head.columns if not pd.api.types.is_numeric_dtype(head[c])]
+    if bad or "t" not in head.columns:
+        raise BlfrunError(f"{series}: column {bad[0] if bad else 't'!r}: " + (
+            "not numbers throughout" if bad else "missing"))  # fmt: skip
+    t_end = (summary.get("solver") or {}).get("t_end")
+    if isinstance(t_end, int | float) and not isinstance(t_end, bool):
+        # the series always ends at the time reached (engines append t_last), so a shorter one was truncated
+        reached = float(head["t"].max()) if len(head) else float("-inf")
+        if not reached >= t_end - 1e-6 * max(1.0, abs(t_end)):
+            raise BlfrunError(f"{series}: column 't': ends at {reached:g} s, before the end time {t_end:g} s that "
+                              "summary.json records (solver.t_end): a truncated time series")  # fmt: skip
+    return note

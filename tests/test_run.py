@@ -178,3 +178,28 @@ def test_a_long_series_is_written_in_blocks_as_pandas_writes_it_in_bounded_memor
         tracemalloc.stop()
     assert got == df.to_csv(index=False).encode()
     assert peak < 3.5 * len(got), peak / len(got)  # the file's bytes twice and one block of cells (was 6.9×)
+
+
+def test_a_run_folder_is_validated_beside_the_code_that_reads_it(tmp_path):
+    """blfrun.run.validate_run_folder (what `blfrun report`, `check` and `compare` call before reading a folder, in
+    the CLI before): an intact folder passes with no note; a summary.json with a status that is no run status, or a
+    truncated series, is refused naming the file and the key."""
+    import json
+
+    from run_helpers import run_folder
+
+    from blfrun.errors import BlfrunError
+    from blfrun.run import validate_run_folder
+
+    folder = run_folder(tmp_path, short_run(2.0))
+    assert validate_run_folder(folder) is None
+    with pytest.raises(BlfrunError, match="no summary.json"):
+        validate_run_folder(tmp_path)
+    series = folder / "timeseries.csv"
+    series.write_bytes(series.read_bytes()[: len(series.read_bytes()) // 2])
+    with pytest.raises(BlfrunError, match="timeseries.csv"):
+        validate_run_folder(folder)
+    summary = folder / "summary.json"
+    summary.write_text(json.dumps({**json.loads(summary.read_text()), "status": "fine"}))
+    with pytest.raises(BlfrunError, match=r"summary.json: status: 'fine' is not a run status"):
+        validate_run_folder(folder)
