@@ -85,11 +85,11 @@ def run_target(target: Target, engine: str | None = None, out_root: Path | None 
 
         assert target.setup is not None and target.scenario is not None
         run = simulate_setup(target.setup, engine, scenario=target.scenario)
-        _, checks = check_run(run)
-        status = run.status
+        judgement = check_run(run)
+        checks, status = judgement.checks, run.status
         if out_root is not None:
             from blfrun.publish import default_run_dir, publish_run
 
-            publish_run(run, default_run_dir(run.scenario, Path(out_root)))
+            publish_run(run, default_run_dir(run.scenario, Path(out_root)), judgement=judgement)
     return SuiteResult(target.name, str(target.path), [c.to_dict() for c in checks], str(status),
                        target.prepared_s + time.perf_counter() - t0)  # fmt: skip

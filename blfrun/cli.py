@@ -24,7 +24,7 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -213,7 +213,7 @@ def _split_args(items: list[str], sets: list[str] | None, what: str) -> tuple[li
     return files, overrides
 
 
-def _exit_code_of(checks: list[Check] | None, checks_error: str | None, status: str) -> int:
+def _exit_code_of(checks: Sequence[Check] | None, checks_error: str | None, status: str) -> int:
     """0 when every required check is as expected, else 1 (also when the checks could not be evaluated)."""
     if checks_error or checks is None:
         return 0 if status == "ok" and not checks_error else 1
@@ -306,11 +306,14 @@ def simulate(
             run = simulate_setup(setup, engine=engine, progress=progress, scenario=s)
         finally:
             progress.close()
+        from blfrun.checks import judge
+
+        judgement = judge(run)  # handed beside the (frozen) run: written into summary.json, and told below
         t_pub = time.perf_counter()
         if not report:
             _say_report_replaced(out_dir)
         publish_run(run, out_dir, report=report, animation=animation, force=force, figure_formats=formats,
-                    series_format=series_format)
+                    series_format=series_format, judgement=judgement)
         t_end = time.perf_counter()
     finally:
         stop_workers()
@@ -327,16 +330,16 @@ def simulate(
              ("files and report" if report else "files", t_end - t_pub)]  # fmt: skip
     typer.echo(f"  took {t_end - started:.1f} s: " + ", ".join(f"{what} {sec:.2f} s" for what, sec in parts
                                                               if sec >= 0.005 or what == "integrating"))  # fmt: skip
-    checks = run.checks
-    if run.checks_error:
-        typer.echo(f"  checks could not be evaluated: {run.checks_error}", err=True)
+    checks = judgement.checks
+    if judgement.error:
+        typer.echo(f"  checks could not be evaluated: {judgement.error}", err=True)
     if checks:
         from blfrun.checks import format_counts, headline
 
         typer.echo(f"  {headline(checks)}")
         typer.echo(f"  checks: {format_counts(checks)}; {sum(c.required for c in checks)} required")
     typer.echo(f"  wrote {out_dir}")
-    raise typer.Exit(_exit_code_of(checks, run.checks_error, run.status))
+    raise typer.Exit(_exit_code_of(checks, judgement.error, run.status))
 
 
 def _seconds(s: float) -> str:

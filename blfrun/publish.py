@@ -23,6 +23,7 @@ import errno
 import hashlib
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from blfrun.errors import BlfrunError
 from blfrun.io import (
@@ -37,9 +38,11 @@ from blfrun.io import (
     safe_name,
 )
 from blfrun.overrides import toml_value
-from blfrun.plugins import PluginError
 from blfrun.run import Run, write_run
 from blfrun.scenario import Scenario, scenario_hash
+
+if TYPE_CHECKING:
+    from blfrun.checks import Judgement
 
 __all__ = ["default_run_dir", "guard_run_dir", "publish_run", "is_own_run_folder", "MANIFEST", "RUN_ENTRIES"]
 
@@ -174,20 +177,6 @@ def _recover_checked(s: Scenario, out_dir: Path, force: bool) -> None:
         _check_run_dir(s, out_dir, force)
 
 
-def _attach_checks(run: Run) -> None:
-    """Theorem 1's constants and the checks into the run (so into summary.json), unless already there."""
-    if run.checks is not None or run.checks_error is not None:
-        return
-    from blfrun.checks import check_run
-
-    try:
-        check_run(run)
-    except PluginError:  # a broken plugin is a one-line error (exit 2), not a run whose checks failed
-        raise
-    except Exception as e:  # noqa: BLE001 - the run's results are still written; the error is reported
-        run.checks_error = f"{type(e).__name__}: {e}"
-
-
 def publish_run(
     run: Run,
     out_dir: Path,
@@ -197,8 +186,9 @@ def publish_run(
     force: bool = False,
     figure_formats: tuple[str, ...] = ("png",),
     series_format: str = "csv",
+    judgement: Judgement | None = None,
 ) -> Path:
-    """Evaluate the checks, write the run files and (optionally) the report, then swap the folder into place.
+    """Write the run files with the run's judgement and (optionally) the report, then swap the folder into place.
 
     Under the folder's lock: recover leftovers, :func:`guard_run_dir`'s checks, assemble, swap.
 
@@ -217,6 +207,9 @@ def publish_run(
         Formats of the report's figures (png, svg, pdf).
     series_format : {"csv", "parquet"}
         Format of the time series files (:func:`blfrun.run.write_run`).
+    judgement : Judgement, optional
+        What the checks say of the run (:func:`blfrun.checks.check_run`); when not given the run is judged here
+        (:func:`blfrun.checks.judge`: checks that cannot be evaluated are written as ``checks_error``).
 
     Returns
     -------
@@ -237,8 +230,11 @@ def publish_run(
         fault_point("publish.locked")
         tmp = make_sibling_dir(target)
         try:
-            _attach_checks(run)
-            write_run(run, tmp, series_format)
+            if judgement is None:
+                from blfrun.checks import judge
+
+                judgement = judge(run)
+            write_run(run, tmp, series_format, judgement=judgement)
             if report:
                 from blfrun.report import render_report
 

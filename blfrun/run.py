@@ -1,4 +1,8 @@
-"""A finished run: its time series, status, metrics, theory, checks and provenance; writing and reading run folders.
+"""A finished run: its time series, status, metrics and provenance; writing and reading run folders.
+
+A :class:`Run` is frozen. What the checks say of it (Theorem 1's constants, the checks, the verdict: a
+:class:`blfrun.checks.Judgement`) is a value of its own, handed beside the run to :meth:`Run.summary` and
+:func:`write_run`, which put it into summary.json.
 
 The time series are read as arrays through :meth:`Run.signal` (:class:`TimeSeries`: ``run.signal("z")`` is the
 (N, n) array of z at the output samples, ``run.signal("z", steps=True)`` the samples and the accepted integration
@@ -21,7 +25,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from importlib import import_module
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -46,15 +50,14 @@ if TYPE_CHECKING:
     import pandas as pd
 
     from blfrun.build import Setup
-    from blfrun.checks import Check, Verdict
     from blfrun.scenario import Scenario
-    from blfrun.theory import Theory
 
 __all__ = ["Run", "TimeSeries", "signals_frame", "write_run", "read_run", "SERIES", "STATUSES", "provenance",
            "SERIES_FORMATS", "SERIES_STEMS", "signals_matrix", "matrix_frame", "check_series_format", "series_file",
            "read_series", "read_summary", "series_frames", "run_integrity", "MAX_SERIES_BYTES"]  # fmt: skip
 
 _FIGURES, _NOTEBOOK = "blfrun.report.figures", "blfrun.report.notebook"  # see Run.plot
+_CHECKS = "blfrun.checks"  # see write_run
 
 STATUSES: tuple[str, ...] = tuple(RunStatus)  # kept for callers that list the statuses
 
@@ -342,9 +345,21 @@ def series_frames(cls: type, series: str) -> type:
     return cls
 
 
-@dataclass
+class Judged(Protocol):
+    """What :meth:`Run.summary` and :func:`write_run` take as a run's judgement (:class:`blfrun.checks.Judgement`):
+    the summary.json entries it makes. Named here so that this layer does not import the checks above it."""
+
+    def summary_entries(self) -> dict[str, Any]:
+        """``theory``, ``checks``, ``verdict``, ``checks_error`` (those it has), JSON-able."""
+        ...
+
+
+@dataclass(frozen=True, eq=False)
 class Run:
-    """Result of one simulation.
+    """Result of one simulation (frozen: :func:`dataclasses.replace` makes a changed copy).
+
+    Its judgement is not part of it: :func:`blfrun.checks.check_run` returns it (a
+    :class:`blfrun.checks.Judgement`), to be handed beside the run to :meth:`summary` and :func:`write_run`.
 
     Attributes
     ----------
@@ -366,11 +381,8 @@ class Run:
     provenance : dict
     departures : list of dict or None
         The departures from the paper's setting and what the run showed (:func:`blfrun.departures.run_report`).
-    theory, checks, verdict
-        Theorem 1's constants, the checks and their verdict (:func:`blfrun.checks.check_run`); None until
-        checked.
-    checks_error : str or None
-        Why the checks could not be evaluated (then ``checks`` is None).
+    setup : Setup or None
+        The model it ran (:func:`blfrun.simulate` keeps it, so the checks need not build it again).
     """
 
     scenario: Scenario
@@ -383,12 +395,13 @@ class Run:
     solver: dict
     provenance: dict
     departures: list[dict] | None = None
-    theory: Theory | None = None
-    checks: list[Check] | None = None
-    verdict: Verdict | None = None
-    checks_error: str | None = None
     setup: Setup | None = field(default=None, repr=False)
-    _series: TimeSeries | None = field(default=None, init=False, repr=False, compare=False)
+    _series: TimeSeries | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        frames = self.__dict__.get("_frames", (None, None))
+        if frames[0] is not None and frames[1] is not None:  # given as frames (read back, or a replaced copy)
+            object.__setattr__(self, "_series", TimeSeries(*frames))
 
     @classmethod
     def of_series(cls, scenario: Scenario, status: RunStatus, message: str, event: dict | None, series: TimeSeries,
@@ -396,7 +409,7 @@ class Run:
                   setup: Setup | None = None) -> Run:  # fmt: skip
         """A run over the series of a run just simulated (its frames are made when first read)."""
         run = cls(scenario, status, message, event, None, None, metrics, solver, provenance, departures, setup=setup)
-        object.__setattr__(run, "_series", series)
+        object.__setattr__(run, "_series", series)  # a constructor: the run is not yet handed out
         return run
 
     @property
@@ -406,9 +419,7 @@ class Run:
 
     @property
     def series(self) -> TimeSeries:
-        """The time series as arrays (rebuilt when ``data`` or ``steps`` is assigned)."""
-        if self._series is None:
-            self._series = TimeSeries(*self.__dict__["_frames"])
+        """The time series as arrays."""
         return self._series
 
     def signal(self, name: str, steps: bool = False) -> np.ndarray:
@@ -433,8 +444,9 @@ class Run:
         both = pd.concat([self.data.assign(step=False), self.steps.assign(step=True)], ignore_index=True)
         return both.iloc[self.series.order].reset_index(drop=True)
 
-    def summary(self) -> dict[str, Any]:
-        """The content of ``summary.json``."""
+    def summary(self, judgement: Judged | None = None) -> dict[str, Any]:
+        """The content of ``summary.json``, with the entries of ``judgement`` (:class:`blfrun.checks.Judgement`:
+        ``theory``, ``checks``, ``verdict``, ``checks_error``) when one is given."""
         out: dict[str, Any] = {
             "name": self.scenario.name,
             "status": str(self.status),
@@ -446,26 +458,22 @@ class Run:
         }
         if self.departures is not None:
             out["departures"] = self.departures
-        if self.theory is not None:
-            out["theory"] = self.theory.to_dict()
-        if self.checks is not None:
-            out["checks"] = [c.to_dict() for c in self.checks]
-        if self.verdict is not None:
-            out["verdict"] = self.verdict.to_dict()
-        if self.checks_error is not None:
-            out["checks_error"] = self.checks_error
+        if judgement is not None:
+            out.update(judgement.summary_entries())
         out["scenario"] = self.scenario.resolved_dict()
         return out
 
     # Notebook conveniences. They delegate to the report layer, which sits above this one: the module is named
     # and imported at call time, as pandas' DataFrame.plot resolves its plotting backend, so that the import graph
-    # stays one-way (docs/architecture.md, "The one upward reference").
+    # stays one-way (docs/architecture.md, "The upward references").
 
-    def plot(self, name: str | None = None, ax: Any = None) -> Any:
-        """A report figure of this run as a matplotlib Figure (see :func:`blfrun.report.figures.plot`)."""
-        return import_module(_FIGURES).plot(self, name, ax)
+    def plot(self, name: str | None = None, ax: Any = None, judgement: Judged | None = None) -> Any:
+        """A report figure of this run as a matplotlib Figure (see :func:`blfrun.report.figures.plot`); the run is
+        judged for it (Theorem 1's bounds) unless ``judgement`` is given."""
+        return import_module(_FIGURES).plot(self, name, ax, judgement=judgement)
 
     def _repr_html_(self) -> str:
+        """The run and its judgement (made for the display: :func:`blfrun.report.notebook.run_html`)."""
         return import_module(_NOTEBOOK).run_html(self)
 
 
@@ -596,8 +604,13 @@ def _csv_field(text: str) -> str:
     return text
 
 
-def write_run(run: Run, out_dir: Path, series_format: str = "csv") -> Path:
+def write_run(run: Run, out_dir: Path, series_format: str = "csv", *, judgement: Judged | None = None) -> Path:
     """Write ``timeseries.csv``, ``steps.csv``, ``scenario.json``, ``scenario.toml`` and ``summary.json``.
+
+    ``summary.json`` holds the run's judgement (Theorem 1's constants, the checks, the verdict): ``judgement``
+    when given (:func:`blfrun.checks.check_run`'s), else the run is judged here (:func:`blfrun.checks.judge`:
+    a run whose checks cannot be evaluated is written with ``checks_error``). An empty
+    :class:`~blfrun.checks.Judgement` writes none.
 
     ``scenario.toml`` is the resolved scenario (:func:`blfrun.scenario.scenario_to_toml`): ``blfrun simulate
     <run folder>/scenario.toml`` re-runs it. Every file is written atomically; ``summary.json`` is written last,
@@ -612,15 +625,21 @@ def write_run(run: Run, out_dir: Path, series_format: str = "csv") -> Path:
     series_format : {"csv", "parquet"}
         The format of the two series (``timeseries.parquet`` and ``steps.parquet`` with parquet, which needs
         pyarrow); the files of the other format, if the folder held them, are removed.
+    judgement : Judgement, optional
+        What the checks say of the run (computed here when not given).
 
     Raises
     ------
     ValueError
         For an unknown format, or parquet without pyarrow (nothing is written then).
+    PluginError
+        A broken plugin, when the run is judged here (nothing is written then).
     """
     from blfrun.scenario import scenario_to_toml
 
     check_series_format(series_format)
+    if judgement is None:  # the checks sit above this layer: named and imported at call time (as Run.plot)
+        judgement = import_module(_CHECKS).judge(run)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     files = {}
@@ -632,7 +651,7 @@ def write_run(run: Run, out_dir: Path, series_format: str = "csv") -> Path:
                 (out_dir / f"{stem}.{other}").unlink(missing_ok=True)
     atomic_write_json(out_dir / "scenario.json", run.scenario.resolved_dict())
     atomic_write_text(out_dir / "scenario.toml", scenario_to_toml(run.scenario, out_dir))
-    summary = run.summary()
+    summary = run.summary(judgement)
     scenario = summary.pop("scenario")  # the files before the scenario, which stays last
     written = json.loads(json_text({**summary, FILES_KEY: files, "scenario": scenario}))  # as a reader will see it
     atomic_write_json(out_dir / "summary.json", seal(written))

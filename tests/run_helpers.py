@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 import json
 from pathlib import Path
@@ -10,31 +11,36 @@ from pathlib import Path
 from helpers import make_scenario
 
 import blfrun
-from blfrun.checks import check_run
+from blfrun.checks import Judgement, check_run
 from blfrun.run import Run, write_run
 
 
 @functools.lru_cache(maxsize=16)
-def _cached(key: str) -> Run:
+def _cached(key: str) -> tuple[Run, Judgement]:
     sections = json.loads(key)
     run = blfrun.simulate(make_scenario(**sections))
-    check_run(run)
-    return run
+    return run, check_run(run)
+
+
+def _key(duration: float, sections: dict) -> str:
+    sim = {**sections.pop("simulation", {}), "duration": duration}
+    return json.dumps({**sections, "simulation": sim}, sort_keys=True)
 
 
 def short_run(duration: float = 2.0, **sections) -> Run:
-    """A checked run of the paper's scenario with some sections replaced and a short horizon (cached; a copy)."""
-    sim = {**sections.pop("simulation", {}), "duration": duration}
-    run = _cached(json.dumps({**sections, "simulation": sim}, sort_keys=True))
-    out = copy.copy(run)
-    out.data, out.steps = run.data.copy(), run.steps.copy()
-    out.theory, out.checks, out.verdict = (copy.deepcopy(x) for x in (run.theory, run.checks, run.verdict))
-    return out
+    """A run of the paper's scenario with some sections replaced and a short horizon (cached; a copy)."""
+    run, _ = _cached(_key(duration, sections))
+    return dataclasses.replace(run, data=run.data.copy(), steps=run.steps.copy())
 
 
-def run_folder(tmp: Path, run: Run, name: str = "run") -> Path:
-    """Write a run (with its checks) into ``tmp/name`` and return the folder."""
-    return write_run(run, Path(tmp) / name)
+def short_judgement(duration: float = 2.0, **sections) -> Judgement:
+    """The judgement of :func:`short_run` with the same arguments (cached; a copy)."""
+    return copy.deepcopy(_cached(_key(duration, sections))[1])
+
+
+def run_folder(tmp: Path, run: Run, name: str = "run", judgement: Judgement | None = None) -> Path:
+    """Write a run (with its checks: ``judgement``, else judged by write_run) into ``tmp/name``; the folder."""
+    return write_run(run, Path(tmp) / name, judgement=judgement)
 
 
 def edit_series(folder: Path, stem: str, edit) -> None:

@@ -78,12 +78,12 @@ def test_a_plugin_barrier_runs_through_the_controller_block_and_its_checks_say_w
     with pytest.raises(ValueError, match="engine 'compiled': the barrier kind 'half-constant' comes from a plugin"):
         select_engine(setup, "compiled")
     run = api.simulate(sc)
-    check_run(run)
+    judgement = check_run(run)
     k = 0.5 * setup.loop.params.k_const + 0.2  # the plugin's limits, not the paper's nor the constant barrier's
     np.testing.assert_allclose(run.data[["k_a_1", "k_a_2"]].to_numpy(), np.broadcast_to(k, (len(run.data), 2)),
                                rtol=1e-15)  # fmt: skip
     assert run.solver["engine"] == "reference" and "half-constant" in run.solver["engine_note"]
-    status = {c.name: c for c in run.checks}
+    status = {c.name: c for c in judgement.checks}
     # Theorem 1 does not cover a barrier that does not declare its limits within the box gaps: not evaluated
     for name in ("theorem-1-i", "lyapunov-34", "lyapunov-certificate"):
         assert status[name].status == "not-applicable", name
@@ -91,7 +91,7 @@ def test_a_plugin_barrier_runs_through_the_controller_block_and_its_checks_say_w
     assert status["barrier-resolution"].status == "not-applicable"
     assert "plugin barrier 'half-constant'" in status["barrier-resolution"].reason
     # Remark 1 is evaluated with the plugin's limits: |z(0)| < 0.5 k_const + 0.2 intersected with the box
-    r1 = run.theory.remark_1
+    r1 = judgement.theory.remark_1
     np.testing.assert_allclose(r1.k_a0, k, rtol=1e-15)
     assert status["remark-1"].status in ("passed", "failed") and 0 < status["remark-1"].value < 1
     # the box margin is measured on the run (limits wider than the gaps let x reach the face), not guaranteed

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 from helpers import ROOT, make_scenario
-from run_helpers import edit_series, run_folder, short_run
+from run_helpers import edit_series, run_folder, short_judgement, short_run
 
 import blfrun
 from blfrun.build import build
@@ -37,8 +37,7 @@ def by_name(checks) -> dict:
 
 @pytest.fixture
 def good():
-    run = short_run(2.0)
-    return run, run.theory
+    return short_run(2.0), short_judgement(2.0).theory
 
 
 def test_good_run_passes_everything_applicable(good):
@@ -51,7 +50,7 @@ def test_good_run_passes_everything_applicable(good):
         assert c.status == expected, (name, c.status, c.reason, c.where)
         assert c.as_expected and c.required
     assert "σ = 0.01 > 0" in checks["corollary-1"].reason
-    assert run.verdict.as_expected
+    assert short_judgement(2.0).verdict.as_expected
 
 
 def test_assumption_1_says_how_k_d_was_bounded(good):
@@ -200,7 +199,7 @@ def test_theorem_checks_not_applicable_with_the_reason(good, sections, needle):
 
 def test_corollary_1_passes_without_leakage_and_force_and_fails_on_a_rise():
     run = short_run(3.0, controller={"sigma": 0.0}, force={"kind": "none"})
-    th = run.theory
+    th = short_judgement(3.0, controller={"sigma": 0.0}, force={"kind": "none"}).theory
     checks = by_name(run_checks := evaluate_checks(view_of(run), th))
     c = checks["corollary-1"]
     assert c.status == "passed", (c.reason, c.detail)
@@ -249,7 +248,7 @@ def test_checks_from_a_saved_folder_equal_the_live_ones(tmp_path, good):
     run, _ = good
     folder = run_folder(tmp_path, run)
     summary, th, checks = check_folder(folder)
-    live = [c.to_dict() for c in run.checks]
+    live = [c.to_dict() for c in short_judgement(2.0).checks]
     assert [c.to_dict() for c in checks] == json.loads(json.dumps(live))
     assert summary["verdict"]["as_expected"]
     # a folder holding a different run (its records rewritten) is judged on what it holds
@@ -259,13 +258,10 @@ def test_checks_from_a_saved_folder_equal_the_live_ones(tmp_path, good):
 
 def test_constant_barrier_breaks_the_constraint_quickly():
     """A fast version of the shipped ablation: a constant barrier and a push into the face."""
-    run = short_run(
-        4.0,
-        controller={"barrier": "constant"},
-        initial={"x": [0.14, 0.0]},
-        force={"kind": "step", "time": 0.5, "amplitude": [8.0, 0.0]},
-    )
-    checks = by_name(evaluate_checks(view_of(run), run.theory))
+    sections = dict(controller={"barrier": "constant"}, initial={"x": [0.14, 0.0]},
+                    force={"kind": "step", "time": 0.5, "amplitude": [8.0, 0.0]})  # fmt: skip
+    run = short_run(4.0, **sections)
+    checks = by_name(evaluate_checks(view_of(run), short_judgement(4.0, **sections).theory))
     assert run.status == "barrier-crossed" and run.event["kind"] == "box"
     assert checks["theorem-1-ii"].status == "failed"
     assert checks["remark-1"].status == "failed" and checks["remark-1"].value == pytest.approx((0.02 / 0.3) ** 2)
@@ -278,11 +274,11 @@ def test_shipped_ablation_is_as_expected():
     run = blfrun.simulate(s)
     from blfrun.checks import check_run
 
-    _, checks = check_run(run)
-    checks = by_name(checks)
+    judgement = check_run(run)
+    checks = by_name(judgement.checks)
     assert run.status == "barrier-crossed"
     assert checks["theorem-1-ii"].status == "failed" and checks["theorem-1-ii"].as_expected
-    assert run.verdict.as_expected
+    assert judgement.verdict.as_expected
 
 
 @pytest.mark.slow
@@ -290,9 +286,9 @@ def test_paper_run_passes_every_applicable_check():
     run = blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml"))
     from blfrun.checks import check_run
 
-    _, checks = check_run(run)
-    assert run.verdict.as_expected
-    checks = by_name(checks)
+    judgement = check_run(run)
+    assert judgement.verdict.as_expected
+    checks = by_name(judgement.checks)
     assert checks["barrier-resolution"].data["measured_min"] == pytest.approx(checks["barrier-resolution"].value,
                                                                               rel=1e-3)  # fmt: skip
 
@@ -439,7 +435,7 @@ def test_a_run_that_stopped_early_is_not_evaluated_and_not_as_expected():
     assert run.status == "solver-failed"
     s = make_scenario(simulation={"max_steps": 20, "duration": 2.0},
                       checks={"required": ["theorem-1-ii", "lyapunov-certificate"]})  # fmt: skip
-    checks = by_name(evaluate_checks(view_of(run, s), run.theory))
+    checks = by_name(evaluate_checks(view_of(run, s), short_judgement(2.0, simulation={"max_steps": 20}).theory))
     for name in FOR_ALL_T:
         c = checks[name]
         assert c.status == "not-evaluated" and c.expected == "passed" and not c.as_expected, c.to_dict()
@@ -471,11 +467,12 @@ def test_an_infeasible_start_is_not_evaluated_where_the_hypotheses_hold():
     is missing stays not applicable."""
     run = short_run(1.0, controller={"barrier": "constant"}, initial={"x": [0.0, 0.0]})
     assert run.status == "infeasible-start"
-    checks = by_name(run.checks)
+    judgement = short_judgement(1.0, controller={"barrier": "constant"}, initial={"x": [0.0, 0.0]})
+    checks = by_name(judgement.checks)
     assert checks["theorem-1-ii"].status == "not-evaluated" and not checks["theorem-1-ii"].as_expected
     assert "never started" in checks["theorem-1-ii"].reason
     assert checks["theorem-1-i"].status == "not-applicable" and checks["theorem-1-i"].as_expected
-    assert not run.verdict.as_expected
+    assert not judgement.verdict.as_expected
 
 
 def test_a_check_that_cannot_be_computed_is_not_evaluated(good, monkeypatch):
@@ -503,7 +500,7 @@ def test_the_headline_separates_what_a_green_means(good):
             c.status = "failed"
     apply_expectations(crafted, ablation.checks, "ok")
     assert headline(crafted) == "as expected: the run failed what it was declared to fail (remark-1 failed)"
-    sigma0 = short_run(2.0, controller={"sigma": 0.0}, force={"kind": "none"})
+    sigma0 = short_judgement(2.0, controller={"sigma": 0.0}, force={"kind": "none"})
     line = headline([c.to_dict() for c in sigma0.checks])  # summary.json's form reads the same
     assert line.startswith("as expected: Theorem 1 not applicable (σ = 0") and line.endswith("Corollary 1 verified")
     # a hypothesis check failing, not required: green, but never "Theorem 1 verified (its hypotheses hold…)"
@@ -529,7 +526,7 @@ def test_a_check_cannot_change_what_the_verdict_is_judged_by(monkeypatch):
 
     run = short_run(1.0, simulation={"max_steps": 20})
     assert run.status == "solver-failed"
-    th = run.theory
+    th = short_judgement(1.0, simulation={"max_steps": 20}).theory
     spec = base._REGISTRY["actuation-sanity"]
 
     def meddling(view, th, cfg):

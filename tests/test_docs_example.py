@@ -21,8 +21,8 @@ REGENERATE = "blfrun simulate scenarios/paper.toml --out docs/example/paper --fo
 def test_committed_example_checks_equal_a_fresh_run():
     committed = json.loads((EXAMPLE / "summary.json").read_text())
     run = blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml"))
-    check_run(run)
-    fresh = {c.name: str(c.status) for c in run.checks if c.name in CHECK_NAMES}  # builtin: no plugin's
+    judgement = check_run(run)
+    fresh = {c.name: str(c.status) for c in judgement.checks if c.name in CHECK_NAMES}  # builtin: no plugin's
     stale = {c["name"]: c["status"] for c in committed["checks"]}
     assert stale == fresh, f"docs/example/paper is stale: regenerate it with `{REGENERATE}`"
     assert committed["status"] == run.status and committed["verdict"]["as_expected"]

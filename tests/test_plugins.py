@@ -86,10 +86,9 @@ def test_example_plugin_trajectory_and_check_run_from_a_toml_scenario(tmp_path):
 
 @example_installed
 def test_example_plugin_check_is_not_applicable_to_other_trajectories():
-    from run_helpers import short_run
+    from run_helpers import short_judgement
 
-    run = short_run(1.0)
-    peak = next(c for c in run.checks if c.name == "peak-speed")
+    peak = next(c for c in short_judgement(1.0).checks if c.name == "peak-speed")
     assert peak.status == "not-applicable" and "figure-eight" in peak.reason
 
 

@@ -15,7 +15,7 @@ from PIL import Image
 from run_helpers import run_folder, short_run
 
 import blfrun
-from blfrun.checks import check_names, check_run
+from blfrun.checks import Judgement, check_names, check_run
 from blfrun.publish import publish_run
 from blfrun.report import render_report
 from blfrun.report.animation import arm_points, make_animation
@@ -160,9 +160,7 @@ def test_old_folder_without_checks_gets_them_in_the_report(tmp_path):
     """A folder written before the checks existed (no checks/theory in summary.json) still renders a full report."""
     import json
 
-    run = short_run(2.0)
-    run.theory = run.checks = run.verdict = None
-    folder = run_folder(tmp_path, run)
+    folder = run_folder(tmp_path, short_run(2.0), judgement=Judgement())  # written unjudged
     summary = json.loads((folder / "summary.json").read_text())
     assert "checks" not in summary
     render_report(folder)
@@ -184,8 +182,7 @@ def test_three_dimensional_run_report(tmp_path):
     d["simulation"]["duration"] = 1.0
     d["checks"]["box_grid"] = 5
     run = blfrun.simulate(scenario_from_dict(d, s.base_dir, s.source))
-    check_run(run)
-    out = publish_run(run, tmp_path / "arm3", report=True, animation=True)
+    out = publish_run(run, tmp_path / "arm3", report=True, animation=True, judgement=check_run(run))
     p = assert_well_formed(out / "report.html")
     assert set(PAPER_FIGURES) <= {Path(r).name for r in p.refs}
     with Image.open(out / "figures" / "fig5_path.png") as im:

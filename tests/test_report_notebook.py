@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
-from run_helpers import run_folder, short_run
+from run_helpers import run_folder, short_judgement, short_run
 from sweep_helpers import write_sweep
 
-from blfrun.report.notebook import folder_html
+from blfrun.checks import Judgement
+from blfrun.report.notebook import folder_html, run_html
 from blfrun.sweep import run_sweep
 
 
@@ -40,10 +41,12 @@ def test_folder_html_says_when_the_folder_s_files_are_not_those_its_summary_reco
 
 def test_run_without_checks_says_so():
     run = short_run(2.0)
-    run.checks = run.verdict = run.theory = None  # a run nobody judged yet
-    html = run._repr_html_()
+    html = run_html(run, Judgement())  # shown without a judgement
     ET.fromstring(html)
     assert "not evaluated" in html
+    failed = run_html(run, Judgement(error="ValueError: no"))  # a judgement that could not be made
+    assert "checks: ValueError: no" in failed and "theorem-1-i" not in failed
+    assert run_html(run, short_judgement(2.0)) == run._repr_html_()  # the display judges the run
 
 
 def test_sweep_repr_html(tmp_path):

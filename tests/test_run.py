@@ -86,17 +86,55 @@ def test_a_simulated_runs_frames_are_made_when_read_and_its_files_equal_pandas_t
     np.testing.assert_array_equal(run.data.to_numpy(), run.series.blocks()[0])
 
 
-def test_assigning_a_frame_rebuilds_the_series_from_the_frames():
+def test_a_copy_given_a_frame_builds_its_series_from_the_frames():
+    import dataclasses
+
     import blfrun
 
     run = blfrun.simulate(make_scenario(simulation={"duration": 2.0}))
     steps = run.steps
     data = run.data.copy()
     data["V_2"] = 7.0
-    run.data = data
-    assert run.data is data and run.steps is steps  # the other frame is kept
-    assert np.all(run.signal("V_2") == 7.0)  # the series reads the new frame
-    assert run.series._unordered is None
+    new = dataclasses.replace(run, data=data)
+    assert new.data is data and new.steps is steps  # the other frame is kept
+    assert np.all(new.signal("V_2") == 7.0)  # the series reads the new frame
+    assert new.series._unordered is None
+    assert not np.all(run.signal("V_2") == 7.0) and run.data is not data  # the original is left alone
+
+
+def test_a_run_is_frozen_and_checking_it_does_not_change_it(tmp_path):
+    """Issue 22 item 3: `Run` was mutable and `check_run` wrote theory, checks and verdict into it. A run is now
+    frozen; its judgement is a value handed beside it, which write_run puts into summary.json."""
+    import copy
+    import dataclasses
+    import json
+
+    import blfrun
+    from blfrun.checks import Judgement, check_run
+    from blfrun.run import write_run
+
+    run = blfrun.simulate(make_scenario(simulation={"duration": 2.0}))
+    for name, value in (("status", "ok"), ("metrics", {}), ("data", run.data), ("checks", [])):
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(run, name, value)
+    before = {k: copy.deepcopy(v) for k, v in vars(run).items() if k not in ("_series", "setup", "scenario", "_frames")}
+    judgement = check_run(run)
+    assert isinstance(judgement, Judgement) and judgement.error is None
+    after = {k: v for k, v in vars(run).items() if k not in ("_series", "setup", "scenario", "_frames")}
+    assert after == before and set(vars(run)) >= set(before)  # nothing added, nothing changed
+    assert not hasattr(run, "checks") and not hasattr(run, "verdict") and not hasattr(run, "theory")
+    theory, checks = judgement  # the documented form of blfrun.check(run)
+    assert theory is judgement.theory and checks is judgement.checks and judgement.verdict.as_expected
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        judgement.verdict = None  # type: ignore[misc]
+    keys = list(run.summary(judgement))
+    assert keys[-4:] == ["theory", "checks", "verdict", "scenario"]
+    assert "checks" not in run.summary() and "checks" not in run.summary(Judgement())
+    given = json.loads((write_run(run, tmp_path / "given", judgement=judgement) / "summary.json").read_text())
+    judged = json.loads((write_run(run, tmp_path / "judged") / "summary.json").read_text())  # judged by write_run
+    unjudged = json.loads((write_run(run, tmp_path / "none", judgement=Judgement()) / "summary.json").read_text())
+    assert given == judged and given["checks"] == [c.to_dict() for c in checks]
+    assert not {"theory", "checks", "verdict", "checks_error"} & set(unjudged)
 
 
 @pytest.mark.parametrize("report", [False, True], ids=["no-report", "report"])
@@ -141,15 +179,15 @@ main()
 
 def test_a_copy_of_a_run_or_a_view_assigned_a_frame_leaves_the_original_alone():
     import copy
+    import dataclasses
 
     import blfrun
     from blfrun.checks import RunView
 
     run = blfrun.simulate(make_scenario(simulation={"duration": 2.0}))
-    run.data = run.data.copy()
+    run = dataclasses.replace(run, data=run.data.copy())
     n_steps = len(run.steps)
-    twin = copy.copy(run)
-    twin.steps = run.steps.iloc[:0]
+    twin = dataclasses.replace(copy.copy(run), steps=run.steps.iloc[:0])
     assert len(run.steps) == n_steps and len(run.signal("t", steps=True)) == len(run.data) + n_steps
     assert len(twin.signal("t", steps=True)) == len(run.data)
     view = RunView.from_run(run)

@@ -75,8 +75,9 @@ def test_signal_accessor_and_the_dataframe_export():
     assert np.array_equal(merged[["z_1", "z_2"]].to_numpy(), both) and merged["step"].sum() == len(run.steps)
     with pytest.raises(KeyError, match="no signal 'zz'"):
         run.signal("zz")
-    run.data = run.data.iloc[:3]  # a replaced frame is seen
-    assert run.signal("z").shape == (3, 2)
+    import dataclasses
+
+    assert dataclasses.replace(run, data=run.data.iloc[:3]).signal("z").shape == (3, 2)  # a replaced frame is seen
 
 
 def test_summary_keys_are_unchanged():
@@ -84,10 +85,10 @@ def test_summary_keys_are_unchanged():
     assert list(run.summary()) == ["name", "status", "message", "event", "metrics", "solver", "provenance", "scenario"]
     from blfrun.checks import check_run
 
-    check_run(run)
-    keys = list(run.summary())
-    assert keys[-4:] == ["theory", "checks", "verdict", "scenario"] and run.summary()["status"] == "ok"
-    assert isinstance(run.summary()["verdict"]["as_expected"], bool)
+    judgement = check_run(run)
+    keys = list(run.summary(judgement))
+    assert keys[-4:] == ["theory", "checks", "verdict", "scenario"] and run.summary(judgement)["status"] == "ok"
+    assert isinstance(run.summary(judgement)["verdict"]["as_expected"], bool)
 
 
 def test_jit_timer_measures_a_compilation():

@@ -53,12 +53,12 @@ def test_every_row_of_a_batched_sweep_equals_the_single_run(tmp_path):
     for i, r in enumerate(load_sweep(path).expand()):
         rec = _record(res, i)
         single = blfrun.simulate(r.scenario)
-        check_run(single)
+        judgement = check_run(single)
         assert (rec["status"], rec["message"], rec["event"]) == (single.status, single.message, single.event)
         want = {k: v for k, v in single.metrics.items() if k not in TIMES}
         assert rec["metrics"] == json.loads(json.dumps(want, default=float))  # bit for bit (JSON keeps every digit)
         assert [(c["name"], c["status"], c["value"]) for c in rec["checks"]] == [
-            (c.name, str(c.status), _scalar(c.value)) for c in single.checks
+            (c.name, str(c.status), _scalar(c.value)) for c in judgement.checks
         ]
         assert rec["scenario_hash"] == single.provenance["scenario_hash"]
 

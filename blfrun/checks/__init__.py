@@ -28,12 +28,14 @@ from blfrun.checks import lyapunov  # noqa: F401
 from blfrun.checks.base import Check, CheckFn, CheckSpec, Finding, RunView, check_names, register, registered, spec
 from blfrun.checks.formatting import format_counts, format_limit, format_value
 from blfrun.checks.verdict import (
+    Judgement,
     Verdict,
     apply_expectations,
     check_folder,
     check_run,
     evaluate_checks,
     headline,
+    judge,
     scenario_of_summary,
     validate_check_names,
     verdict,
@@ -45,6 +47,7 @@ __all__ = [
     "Finding",
     "RunView",
     "Verdict",
+    "Judgement",
     "register",
     "registered",
     "spec",
@@ -57,6 +60,7 @@ __all__ = [
     "headline",
     "validate_check_names",
     "check_run",
+    "judge",
     "check_folder",
     "scenario_of_summary",
     "format_value",

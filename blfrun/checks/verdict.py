@@ -1,9 +1,13 @@
-"""Evaluating the registered checks on a run, the expectations of ``[checks]`` and the verdict.
+"""Evaluating the registered checks on a run, the expectations of ``[checks]``, the verdict and the judgement.
 
 The verdict (:func:`apply_expectations`) compares every status with the scenario's expectation (``[checks]
 expect``; by default ``passed``, or ``not-applicable`` where a hypothesis is missing) and the run status with
 ``expect_status``: a run is *as expected* when every required check is. The check names of ``[checks]`` are
 validated here, where the registry is known (:func:`validate_check_names`).
+
+A run's judgement (:class:`Judgement`: Theorem 1's constants, the checks, the verdict, or why they could not be
+evaluated) is a value of its own, handed beside the (frozen) :class:`~blfrun.run.Run` it judges: :func:`check_run`
+makes it and never changes the run.
 """
 
 from __future__ import annotations
@@ -18,9 +22,12 @@ import numpy as np
 from blfrun.checks.base import Check, CheckSpec, RunView, check_names, not_applicable, registered
 from blfrun.checks.formatting import _get
 from blfrun.errors import ScenarioError
+from blfrun.plugins import PluginError
 from blfrun.statuses import CheckStage, CheckStatus, RunStatus
 
 if TYPE_CHECKING:
+    from collections.abc import Iterator
+
     from blfrun.run import Run
     from blfrun.scenario import ChecksConfig, Scenario
     from blfrun.theory import Theory
@@ -28,11 +35,13 @@ if TYPE_CHECKING:
 __all__ = [
     "ALWAYS_REQUIRED",
     "Verdict",
+    "Judgement",
     "evaluate_checks",
     "apply_expectations",
     "verdict",
     "headline",
     "check_run",
+    "judge",
     "check_folder",
     "scenario_of_summary",
     "validate_check_names",
@@ -46,7 +55,7 @@ NOT_EVALUATED = CheckStatus.NOT_EVALUATED
 ALWAYS_REQUIRED = ("run-status", "theorem-1-ii")
 
 
-@dataclass
+@dataclass(frozen=True)
 class Verdict:
     """Whether a run's required checks are as expected (summary.json's ``verdict``)."""
 
@@ -64,6 +73,50 @@ class Verdict:
         """Inverse of :meth:`to_dict`."""
         names = set(cls.__dataclass_fields__)
         return cls(**{k: v for k, v in d.items() if k in names})
+
+
+@dataclass(frozen=True)
+class Judgement:
+    """What the checks say of one run, handed beside it (the run itself is not changed).
+
+    ``theory, checks = judgement`` unpacks the first two (the documented form of ``blfrun.check(run)``).
+
+    Attributes
+    ----------
+    theory : Theory or None
+        Theorem 1's constants.
+    checks : tuple of Check or None
+        Every registered check, its expectation filled in.
+    verdict : Verdict or None
+        Whether the required checks are as expected.
+    error : str or None
+        Why the checks could not be evaluated (then the three above are None); summary.json's ``checks_error``.
+
+    An empty ``Judgement()`` writes none of these into summary.json (a run written unjudged).
+    """
+
+    theory: Theory | None = None
+    checks: tuple[Check, ...] | None = None
+    verdict: Verdict | None = None
+    error: str | None = None
+
+    def __iter__(self) -> Iterator[Any]:
+        """``theory, checks = blfrun.check(run)``."""
+        return iter((self.theory, self.checks))
+
+    def summary_entries(self) -> dict[str, Any]:
+        """The entries of summary.json it makes (``theory``, ``checks``, ``verdict``, ``checks_error``), JSON-able,
+        in that order; those that are None are left out."""
+        out: dict[str, Any] = {}
+        if self.theory is not None:
+            out["theory"] = self.theory.to_dict()
+        if self.checks is not None:
+            out["checks"] = [c.to_dict() for c in self.checks]
+        if self.verdict is not None:
+            out["verdict"] = self.verdict.to_dict()
+        if self.error is not None:
+            out["checks_error"] = self.error
+        return out
 
 
 def validate_check_names(scenario: Scenario) -> None:
@@ -216,11 +269,18 @@ def headline(checks: list[Check] | list[dict]) -> str:
 # --- entry points -----------------------------------------------------------------------------------------
 
 
-def check_run(run: Run) -> tuple[Theory, list[Check]]:
-    """Theory and checks of a finished run (its set-up must be attached, as :func:`blfrun.simulate` does).
+def check_run(run: Run) -> Judgement:
+    """The judgement of a finished run: Theorem 1's constants, the checks and their verdict.
 
-    The results are also stored in the run (``run.theory``, ``run.checks``, ``run.verdict``) so that they land in
-    summary.json.
+    The run is not changed (it is frozen); the judgement is handed beside it, to :func:`blfrun.run.write_run`
+    and :func:`blfrun.publish.publish_run` (``judgement=``), which write it into summary.json.
+    ``theory, checks = check_run(run)`` unpacks it. The run's set-up is used when it has one (as
+    :func:`blfrun.simulate` leaves it), else the scenario is built again.
+
+    Raises
+    ------
+    ScenarioError
+        If ``[checks]`` names a check that does not exist.
     """
     from blfrun.build import build
     from blfrun.engines import ENGINE_CHOICES
@@ -232,8 +292,24 @@ def check_run(run: Run) -> tuple[Theory, list[Check]]:
     used = used if used in ENGINE_CHOICES else solver.get("engine_request")
     th = compute_theory(setup, engine=used if used in ENGINE_CHOICES else None)
     checks = evaluate_checks(RunView.from_run(run), th)
-    run.theory, run.checks, run.verdict, run.checks_error = th, checks, verdict(checks), None
-    return th, checks
+    return Judgement(th, tuple(checks), verdict(checks))
+
+
+def judge(run: Run) -> Judgement:
+    """:func:`check_run`, or, when the checks cannot be evaluated, a judgement saying why (``error``): what the
+    writers of a run folder use when they are given no judgement, so that the run's results are still written.
+
+    Raises
+    ------
+    PluginError
+        A broken plugin (a one-line error, exit 2 on the command line), not a run whose checks failed.
+    """
+    try:
+        return check_run(run)
+    except PluginError:
+        raise
+    except Exception as e:  # noqa: BLE001 - the run's results are still written; the error is reported
+        return Judgement(error=f"{type(e).__name__}: {e}")
 
 
 def scenario_of_summary(summary: dict, run_dir: Path) -> Scenario:

@@ -174,11 +174,12 @@ class RunData:
         return self.summary.get("scenario") or {}
 
 
-def run_data(obj: Any) -> RunData:
+def run_data(obj: Any, judgement: Any = None) -> RunData:
     """A :class:`RunData` from a :class:`~blfrun.run.Run`, a run folder (path) or a :class:`RunData`.
 
-    This is the one place the figures read a ``Run`` object (through ``Run.summary()``, the content of
-    summary.json, so a run in memory and its saved folder draw the same figures).
+    This is the one place the figures read a ``Run`` object (through ``Run.summary(judgement)``, the content of
+    summary.json, so a run in memory and its saved folder draw the same figures). A run is judged here
+    (:func:`blfrun.checks.judge`) unless its ``judgement`` is given.
     """
     if isinstance(obj, RunData):
         return obj
@@ -187,7 +188,11 @@ def run_data(obj: Any) -> RunData:
 
         return RunData(*read_run(Path(obj)))
     if hasattr(obj, "summary") and hasattr(obj, "data") and hasattr(obj, "steps"):
-        return RunData(obj.summary(), obj.data, obj.steps)
+        if judgement is None:
+            from blfrun.checks import judge
+
+            judgement = judge(obj)
+        return RunData(obj.summary(judgement), obj.data, obj.steps)
     raise TypeError(f"expected a Run, a run folder or RunData, not {type(obj).__name__}")
 
 
@@ -757,18 +762,21 @@ def _draw(spec: FigureSpec, rd: RunData, ax: Axes | None) -> tuple[Figure, str] 
         return spec.draw(rd, ax)
 
 
-def plot(run: Any, name: str | None = None, ax: Axes | None = None) -> Figure:
+def plot(run: Any, name: str | None = None, ax: Axes | None = None, *, judgement: Any = None) -> Figure:
     """One report figure of a run, as a matplotlib Figure (for notebooks and scripts).
 
     Parameters
     ----------
     run : Run, path or RunData
-        A run in memory (checks evaluated or not), or a run folder.
+        A run in memory, or a run folder.
     name : str, optional
         A key of :data:`FIGURES` (default ``"errors"``, the paper's Fig. 6).
     ax : matplotlib Axes, optional
         Draw into this Axes (one-panel figures only: force, path for n = 2, xi, theta, tau, steps, and lyapunov
         when Theorem 1 does not apply).
+    judgement : Judgement, optional
+        What the checks say of a run in memory (Theorem 1's constants: the bounds drawn); judged here when not
+        given (:func:`blfrun.checks.judge`).
 
     Returns
     -------
@@ -785,7 +793,7 @@ def plot(run: Any, name: str | None = None, ax: Axes | None = None) -> Figure:
     name = DEFAULT_FIGURE if name is None else name
     if name not in FIGURES:
         raise KeyError(f"no figure {name!r}; figures: {', '.join(FIGURES)}")
-    out = _draw(FIGURES[name], run_data(run), ax)
+    out = _draw(FIGURES[name], run_data(run, judgement), ax)
     if out is None:
         raise ValueError(f"figure {name!r} has no data for this run (fewer than three integration steps logged)")
     _show_in_notebooks()

@@ -2,8 +2,8 @@
 
 The summaries are small, self-contained HTML fragments (inline styles only, every text escaped): the status, the
 verdict, the checks table and a few key metrics with their units for a run; the outcome counts, the checks verdict
-and the folder for a sweep. They read a run through ``Run.summary()`` (the content of summary.json), so the same
-function shows a run in memory and one read back from its folder (:func:`folder_html`).
+and the folder for a sweep. They read a run through ``Run.summary(judgement)`` (the content of summary.json), so
+the same function shows a run in memory and one read back from its folder (:func:`folder_html`).
 """
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ def summary_html(summary: dict) -> str:
     parts = [f"<div><b>blfrun run <code>{_e(name)}</code></b>: {_badge(status, status == expected_status)} "
              f"— {_e(summary.get('message', ''))}"]  # fmt: skip
     if checks is None:
-        why = summary.get("checks_error") or "not evaluated (blfrun.check_run(run) evaluates them)"
+        why = summary.get("checks_error") or "not evaluated (blfrun.check(run) evaluates them)"
         parts.append(f"<br/>checks: {_e(why)}")
     else:
         bad = [c["name"] for c in checks if c.get("required", True) and not c.get("as_expected")]
@@ -84,9 +84,15 @@ def summary_html(summary: dict) -> str:
     return "".join(parts)
 
 
-def run_html(run: Any) -> str:
-    """The compact HTML summary of a :class:`~blfrun.run.Run` (``Run._repr_html_``)."""
-    return summary_html(run.summary())
+def run_html(run: Any, judgement: Any = None) -> str:
+    """The compact HTML summary of a :class:`~blfrun.run.Run` (``Run._repr_html_``) with its judgement: the one
+    given, else the run is judged for the display (:func:`blfrun.checks.judge`, ~15 ms; the run is frozen, so
+    there is nowhere to keep an earlier one)."""
+    if judgement is None:
+        from blfrun.checks import judge
+
+        judgement = judge(run)
+    return summary_html(run.summary(judgement))
 
 
 def folder_html(run_dir: str | Path) -> str:

@@ -84,14 +84,12 @@ class Task:
 
 def evaluate_checks(run: Any) -> list[dict]:
     """The checks of a run (:func:`blfrun.checks.check_run`) as ``{name, status, required, as_expected, value}``."""
-    if run.checks is None:
-        from blfrun.checks import check_run
+    from blfrun.checks import check_run
 
-        check_run(run)
     return [
         {"name": c.name, "status": str(c.status), "required": bool(c.required),
          "as_expected": bool(True if c.as_expected is None else c.as_expected), "value": _scalar(c.value)}
-        for c in run.checks or []
+        for c in check_run(run).checks or ()
     ]  # fmt: skip
 
 

@@ -521,9 +521,9 @@ _WORST_NAME = re.compile(r"run-[0-9]{4,}")  # the folders _publish_worst names
 
 def publish_batch(items: list[tuple[Scenario, str]]) -> list[None]:
     """Simulate each scenario and publish it, with its checks and run report, into its folder (on a worker)."""
+    from blfrun.checks import check_run
     from blfrun.publish import is_own_run_folder, publish_run
     from blfrun.simulation import simulate
-    from blfrun.sweep.executors import evaluate_checks
 
     for scenario, name in items:
         folder = Path(name)
@@ -533,8 +533,7 @@ def publish_batch(items: list[tuple[Scenario, str]]) -> list[None]:
             (folder / "error.txt").unlink()  # an earlier attempt's error: the folder is empty again, publishable
         try:
             run = simulate(scenario)
-            evaluate_checks(run)
-            publish_run(run, folder, report=True, force=True)  # a worst-run folder is regenerated
+            publish_run(run, folder, report=True, force=True, judgement=check_run(run))  # a worst run, regenerated
         except Exception as e:  # the sweep report still links the row
             if not os.path.lexists(folder) or is_own_run_folder(folder) or not any(folder.iterdir()):
                 atomic_write_text(folder / "error.txt", f"{type(e).__name__}: {e}\n")  # (never a user's folder)
