@@ -797,7 +797,7 @@ def _load_target(path: Path, overrides: dict[str, Any], out: Path | None):
 
         s = load_scenario(path, overrides)
         validate_check_names(s)
-        target = Target(path, "scenario", s.name, build(s), s)
+        target = Target(path, "scenario", s.name, build(s), scenario=s)
     else:
         target = load_target(path)
     if out is not None:
