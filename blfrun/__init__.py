@@ -5,9 +5,9 @@ The library API mirrors the command line::
     import blfrun
     scenario = blfrun.load_scenario("scenarios/paper.toml", overrides={"simulation.duration": 5.0})
     run = blfrun.simulate(scenario, progress=True)   # a tqdm bar in Jupyter, when tqdm is installed
-    theory, checks = blfrun.check(run)                # Theorem 1, check by check
+    theory, checks = blfrun.check(run)                # Theorem 1, check by check (a Judgement; run is frozen)
     run.plot("errors")                                # a report figure (matplotlib Figure)
-    blfrun.write_run(run, "reports/paper")            # series_format="parquet" with pyarrow installed
+    blfrun.write_run(run, "reports/paper")            # judged for summary.json unless judgement= is given
 
 Every public name is listed in ``__all__`` (and by ``dir(blfrun)``, so tab completion finds the API), but the
 modules behind them are imported on first attribute access (PEP 562), so that ``import blfrun`` and
@@ -37,6 +37,7 @@ _API: dict[str, tuple[str, str]] = {
     # Theorem 1 and the checks
     "check": ("blfrun.checks", "check_run"),
     "check_run": ("blfrun.checks", "check_run"),
+    "Judgement": ("blfrun.checks", "Judgement"),
     "check_folder": ("blfrun.checks", "check_folder"),
     "compute_theory": ("blfrun.theory", "compute_theory"),
     # figures, reports, comparisons
