@@ -320,7 +320,7 @@ def series_frames(cls: type, series: str) -> type:
     """Make the fields ``data`` and ``steps`` of the dataclass ``cls`` the frames of its :class:`TimeSeries`
     attribute ``series``: the frame given (or assigned) when there is one, else the series' (a run just
     simulated makes its frames only when they are first read, :meth:`TimeSeries.of_matrix`). Assigning a frame
-    rebuilds the series from the two frames."""
+    rebuilds the series from the two frames (a frozen :class:`Run` is given them by its constructor only)."""
 
     def frame(i: int, name: str) -> property:
         def get(self: Any) -> pd.DataFrame:
