@@ -191,14 +191,15 @@ def test_results_csv_loads_when_no_run_finished(tmp_path):
     assert res.outcome.interrupted and res.table.empty
     df = pd.read_csv(res.out_dir / "results.csv")  # a header, no rows (was a 1-byte file: EmptyDataError)
     assert len(df) == 0 and {"run", "status", "message", "key"} <= set(df.columns)
-    assert res.summary() == f"tiny: 4 runs (0 executed, 0 resumed, 4 not run yet) in {res.outcome.wall_time_s:.1f} s"
+    took = f"runs took {res.outcome.wall_time_s:.1f} s"
+    assert res.summary() == f"tiny: 4 runs (0 executed, 0 resumed, 4 not run yet), {took}"
 
 
 def test_the_summary_line_counts_in_words(tmp_path):
     one = run_sweep(write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0]\n", "one"), tmp_path / "one", "serial",
                     report=False, progress=False)  # fmt: skip
     line = one.summary()
-    assert line.startswith("one: 1 run (1 executed, 0 resumed) in ") and line.endswith(" s — 1 ok"), line
+    assert line.startswith("one: 1 run (1 executed, 0 resumed), runs took ") and line.endswith(" s — 1 ok"), line
 
 
 def test_check_values_sit_beside_their_statuses(tmp_path):
@@ -262,7 +263,8 @@ def test_a_resume_judges_the_stored_runs_by_the_current_checks(tmp_path, count_s
     first = run_sweep(write_sweep(tmp_path, grid, header=CHECKED), out, "serial", report=False, progress=False)
     assert (first.table["check:actuation-sanity"] == "passed").all() and first.table["checks_as_expected"].all()
 
-    tight = CHECKED + "checks.limits.tau = 1e-3\n"  # |τ| is far above 1e-3 N·m
+    # |τ| is far above 1e-3 N·m; and actuation-sanity decides (the paper's scenario makes it advisory)
+    tight = CHECKED + "checks.limits.tau = 1e-3\nchecks.advisory = []\n"
     res = run_sweep(write_sweep(tmp_path, grid, header=tight), out, "serial", report=False, progress=False)
     table = pd.read_csv(out / "results.csv")
     assert res.outcome.executed == 3 and res.skipped == 0 and len(count_simulations) == 6
