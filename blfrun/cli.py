@@ -7,6 +7,8 @@ Exit codes (every command; ``--debug`` shows tracebacks instead of one-line erro
 - 2: bad input — a usage error (unknown option or command, missing argument, bad value: the usage line, a
   "did you mean" and ``Try 'blfrun CMD --help'``), or an invalid scenario/sweep/run folder (one line naming the
   file and the key); for ``check`` 2 takes precedence over 1;
+- 3: an internal error (a bug of blfrun or of a plugin's code, never bad input), or an optional output (the
+  report, the animation) that failed after the run folder was written: the run is kept;
 - 130: interrupted (Ctrl-C, SIGINT); what was finished is kept.
 
 Overrides follow Hydra's ``key=value`` and DVC's ``-S``: ``--set PATH=VALUE`` (or a bare ``PATH=VALUE`` argument
@@ -31,7 +33,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from typer.core import TyperCommand
 
-from blfrun.errors import BlfrunError
+from blfrun.errors import BlfrunError, OutputError
 
 if TYPE_CHECKING:
     from blfrun.checks import Check
@@ -936,11 +938,17 @@ def main(argv: list[str] | None = None) -> None:
         typer.echo(f"error: the input is {what} ({type(e).__name__}); simplify it (run with --debug for the "
                    "traceback)", err=True)  # fmt: skip
         sys.exit(2)
-    except Exception as e:
+    except OutputError as e:  # the run was kept; an optional output failed
         if _state["debug"]:
             raise
-        typer.echo(f"error: {type(e).__name__}: {e} (run with --debug for the traceback)", err=True)
-        sys.exit(2 if isinstance(e, (ValueError, OSError)) else 3)
+        typer.echo(f"error: {e}", err=True)
+        sys.exit(3)
+    except Exception as e:  # bad input is a BlfrunError (exit 2): anything else is blfrun's (or a plugin's) fault
+        if _state["debug"]:
+            raise
+        typer.echo(f"error: internal error, not your input: {type(e).__name__}: {e} (run with --debug for the "
+                   "traceback, and please report it)", err=True)  # fmt: skip
+        sys.exit(3)
 
 
 class _QuietPipe(io.RawIOBase):

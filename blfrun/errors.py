@@ -1,10 +1,11 @@
-"""Errors that the command line reports as one clear line with exit code 2 (no traceback)."""
+"""Errors that the command line reports as one clear line (no traceback): bad input with exit code 2, an optional
+output that failed after the run was kept with exit code 3."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["BlfrunError", "ScenarioError"]
+__all__ = ["BlfrunError", "ScenarioError", "OutputError"]
 
 
 class BlfrunError(Exception):
@@ -32,3 +33,8 @@ class ScenarioError(BlfrunError):
         if key:
             where += f": {key}"
         super().__init__(f"{where}: {message}")
+
+
+class OutputError(Exception):
+    """An optional output (the report, its figures, the animation) failed after the run itself was kept: not bad
+    input (exit 3, not 2); the message says what was written and how to try the output again."""

@@ -24,7 +24,7 @@ import hashlib
 import json
 from pathlib import Path
 
-from blfrun.errors import BlfrunError
+from blfrun.errors import BlfrunError, OutputError
 from blfrun.io import (
     TMP_MARKER,
     FolderLock,
@@ -239,10 +239,17 @@ def publish_run(
         try:
             _attach_checks(run)
             write_run(run, tmp, series_format)
+            failed_output = None
             if report:
                 from blfrun.report import render_report
 
-                render_report(tmp, animation=animation, figure_formats=figure_formats, series=run.series)
+                try:
+                    render_report(tmp, animation=animation, figure_formats=figure_formats, series=run.series)
+                except (BlfrunError, PluginError):  # bad input (a figure format) or a plugin's: said as such
+                    raise
+                except Exception as e:  # an optional output's own bug must not lose the run just simulated
+                    failed_output = f"{type(e).__name__}: {e}"
+                    _drop_report(tmp)
             entries = sorted(p.name for p in tmp.iterdir() if p.name != TMP_MARKER) + [MANIFEST]
             atomic_write_json(tmp / MANIFEST, {"format": 1, "entries": entries,
                                                "scenario_hash": scenario_hash(run.scenario)})  # fmt: skip
@@ -256,4 +263,16 @@ def publish_run(
                 raise BlfrunError(f"cannot write the run folder {out_dir}: {e.strerror}; the previous contents "
                                   "are kept") from e  # fmt: skip
             raise
+    if failed_output is not None:
+        raise OutputError(f"the report could not be drawn ({failed_output}); the run folder {out_dir} was written "
+                          f"without it (`blfrun report {out_dir}` tries again, `--debug` shows the traceback)")
     return out_dir
+
+
+def _drop_report(folder: Path) -> None:
+    """Remove what a failed report left in the folder being assembled: no half-drawn report is published."""
+    import shutil
+
+    for name in ("report.html", "animation.gif"):
+        (folder / name).unlink(missing_ok=True)
+    shutil.rmtree(folder / "figures", ignore_errors=True)

@@ -364,3 +364,44 @@ def test_report_check_and_compare_refuse_a_series_that_is_a_fifo_or_huge(run_dir
             pytest.fail(f"blfrun {args[0]} hung on a FIFO")
         assert r.returncode == 2 and "timeseries.csv" in r.stderr and "Traceback" not in r.stderr, (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_a_failing_report_keeps_the_run_and_exits_3(tmp_path, monkeypatch, capsys):
+    """`simulate X --animation` on an asymmetric box crashed in the animation with exit 2 (the bad-input code) and
+    the run just simulated was thrown away: an optional output's failure keeps the run, says so, exits 3."""
+    import blfrun.report
+    from blfrun.cli import main
+
+    def broken(*args, **kwargs):
+        raise ValueError("cannot convert float NaN to integer")
+
+    monkeypatch.setattr(blfrun.report, "render_report", broken)
+    out = tmp_path / "run"
+    src = tmp_path / "s.toml"
+    src.write_text('name = "s"\n[simulation]\nduration = 0.3\nengine = "reference"\n')
+    with pytest.raises(SystemExit) as exit_:
+        main(["simulate", str(src), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 3, err
+    assert "the report could not be drawn (ValueError: cannot convert float NaN to integer)" in err
+    assert f"the run folder {out} was written without it" in err and "Traceback" not in err
+    assert (out / "summary.json").is_file() and (out / "timeseries.csv").is_file()
+    assert not (out / "report.html").exists() and not (out / "figures").exists()
+
+
+def test_an_internal_error_is_never_the_bad_input_exit_code(tmp_path, monkeypatch, capsys):
+    """A ValueError or OSError raised by blfrun's own code was exit 2, the code of bad input."""
+    import blfrun.simulation
+    from blfrun.cli import main
+
+    def bug(*args, **kwargs):
+        raise ValueError("an internal inconsistency")
+
+    monkeypatch.setattr(blfrun.simulation, "simulate_setup", bug)
+    src = tmp_path / "s.toml"
+    src.write_text('name = "s"\n[simulation]\nduration = 0.3\nengine = "reference"\n')
+    with pytest.raises(SystemExit) as exit_:
+        main(["simulate", str(src), "--out", str(tmp_path / "run"), "--no-report"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 3, err
+    assert "internal error, not your input: ValueError: an internal inconsistency" in err
