@@ -13,10 +13,10 @@ from blfrun import memo
 
 PACKAGE = Path(__file__).resolve().parent.parent / "blfrun"
 
-# Module-level mutable containers that are not memo tables, and why.
+# Module-level mutable containers that are not memo tables, and why (by module file name: no two modules share one).
 NOT_CACHES = {
-    ("checks/base.py", "_REGISTRY"): "the registry of checks, filled by @register when the check modules import",
-    ("report/workers.py", "_STARTED"): "the figure workers this process started (to stop them), not a cache",
+    ("base.py", "_REGISTRY"): "the registry of checks, filled by @register when the check modules import",
+    ("workers.py", "_STARTED"): "the figure workers this process started (to stop them), not a cache",
     ("jitcache.py", "_DECLARED"): "the kernels' source lists, declared when their modules import (checked on use)",
     ("interrupts.py", "_pending"): "the signals received while a handler is installed (process state by nature)",
 }
@@ -119,7 +119,7 @@ def _module_caches(path: Path) -> list[str]:
         else:
             empty = isinstance(value, ast.Call) and not value.args and not value.keywords
             empty = empty and ast.unparse(value.func).split(".")[-1] in ("dict", "OrderedDict")
-        if empty and isinstance(target, ast.Name) and (rel, target.id) not in NOT_CACHES:
+        if empty and isinstance(target, ast.Name) and (path.name, target.id) not in NOT_CACHES:
             found.append(f"{rel}:{node.lineno} {target.id}")
     return found
 
