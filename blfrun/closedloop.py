@@ -2,14 +2,13 @@
 
 :class:`ClosedLoop` holds the assembled pieces as plain arrays (:class:`LoopParams`, and their packed form
 :func:`~blfrun.controller.pack_params`) and evaluates every signal of the loop at given times and states,
-vectorised over a leading batch axis. The controller's equations are not written here: the per-axis block
-(12), (13), (16)–(17), (20)–(22), (24), (33) and the task space (30)–(32) are the compiled functions of
-:mod:`blfrun.controller`, which the compiled kernels call too, run here over the batch
-(:func:`~blfrun.controller.axes_batch`, :func:`~blfrun.controller.task_space_batch`). What is numpy here is
-the plant block (the :class:`~blfrun.robots.base.Robot`: kinematics, regressor, dynamics, any robot) and the
-Lyapunov analysis V₂ (28), V̇₂ (29). The same evaluation is the right-hand side of the reference engine and
-the post-processing of every engine, so the time series a run writes are computed by the controller's one
-implementation.
+vectorised over a leading batch axis. Neither the controller's equations nor their composition are written
+here: the three compiled stages of :mod:`blfrun.loop_stages` (the controller block of :mod:`blfrun.controller`,
+v, v_r, a_r, ψ, f, τ, dθ̂/dt, τ_e, V₂ (28), dV₂ (29), the domain tests, dy) run over the batch of states between
+the calls of the plant block, which is numpy here (the :class:`~blfrun.robots.base.Robot`: kinematics,
+regressor, dynamics, any robot). The compiled kernels call the same stages around their compiled plants. The
+same evaluation is the right-hand side of the reference engine and the post-processing of every engine, so the
+time series a run writes are computed by the loop's one implementation.
 
 State vector: y = [q (n), q̇ (n), ζ (n), ζ̇ (n), θ̂ (p)].
 """
@@ -21,7 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from blfrun.controller import BATCH_FIELDS, axes_batch_of, pack_params, task_space_batch
+from blfrun.controller import pack_params
 from blfrun.domain import (
     CODE_BARRIER,
     CODE_BOX,
@@ -31,6 +30,7 @@ from blfrun.domain import (
     describe_code,
     first_violation,
 )
+from blfrun.loop_stages import P_ROWS, VEC, VEC_ROWS, batch_a_of, batch_b, batch_c
 from blfrun.packed_signals import SignalPack, pack_signals, signals_batch
 from blfrun.robots.base import Robot
 from blfrun.signals import ScalarSignal, Signal
@@ -43,21 +43,9 @@ __all__ = ["LoopParams", "ClosedLoop", "DOMAIN_OK", "CODE_BARRIER", "CODE_BOX", 
            "CODE_NONFINITE", "describe_code"]  # fmt: skip
 
 
-def _matvec(A: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """A x for one matrix and one vector."""
-    return A @ x
-
-
-def _batch_matvec(A: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """A x over matching leading batch axes."""
-    return np.einsum("...ij,...j->...i", A, x)
-
-
-def _quad(x: np.ndarray, A: np.ndarray, single: bool) -> np.ndarray:
-    """xᵀ A x (A batched or one matrix)."""
-    if single:
-        return x @ A @ x
-    return np.einsum("...i,...ij,...j->...", x, A, x)
+#: the signals of :meth:`ClosedLoop.evaluate` that are rows of the stages' n-vector bank as they are
+_VEC_SIGNALS = ("x", "dx", "x_d", "dx_d", "x_r", "dx_r", "ddx_r", "z", "k_a", "k_b", "xi", "alpha", "dalpha", "v",
+                "f_e", "f", "tau")  # fmt: skip
 
 
 def _rows(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
@@ -108,7 +96,7 @@ class ClosedLoop:
         self.n, self.p = robot.n, robot.n_params
         self.Gamma_inv = np.linalg.inv(params.Gamma)
         self.pack = pack_params(params, robot.theta_true)  # the controller's parameters as the compiled code takes them
-        self._axes_batch = axes_batch_of(params.barrier)  # the controller block with the barrier's limits
+        self._batch_a = batch_a_of(params.barrier)  # stage A with the barrier's limits
         self.t_stops = np.union1d(trajectory.breakpoints(), force.breakpoints())
         self._scalar: tuple[object, object, ScalarSignal, ScalarSignal] | None = None
         self._packed: tuple[object, object, SignalPack] | None = None
@@ -167,72 +155,65 @@ class ClosedLoop:
         return self._evaluate(t, y, single)
 
     def _evaluate(self, t: np.ndarray, y: np.ndarray, single: bool) -> dict[str, np.ndarray]:
-        P, robot = self.params, self.robot
-        mv = _matvec if single else _batch_matvec
-        q, dq, zeta, dzeta, theta_hat = self.split(y)
-        x = robot.fk(q) - P.origin
-        J = robot.jacobian(q)
+        robot, n, p = self.robot, self.n, self.p
+        batch = np.shape(y)[:-1]
+        m = int(np.prod(batch, dtype=int))
+        Y_state = _rows(y, (*batch, self.n_states)).reshape(m, self.n_states)
+        q, dq = Y_state[:, :n], Y_state[:, n : 2 * n]
+        # the numpy plant block: kinematics (3) (one robot call for the batch)
+        qb, dqb = (a.reshape(*batch, n) for a in (q, dq))
+        J = _rows(robot.jacobian(qb), (*batch, n, n)).reshape(m, n, n)
         Jinv = np.linalg.inv(J)
-        dx = mv(J, dq)  # (3)
+        Jdot = _rows(robot.jacobian_dot(qb, dqb), (*batch, n, n)).reshape(m, n, n)
+        vec = np.empty((m, len(VEC_ROWS), n))
+        vec[:, VEC.x] = (robot.fk(qb) - self.params.origin).reshape(m, n)
+        vec[:, VEC.dx] = np.einsum("rij,rj->ri", J, dq)  # (3)
         if single:
             tf = float(t)
             traj1, force1 = self._scalar_signals()
-            xd, dxd, ddxd = traj1.evaluate(tf)
-            f_e = force1.evaluate(tf)[0]
+            vec[0, VEC.x_d], vec[0, VEC.dx_d], vec[0, VEC.ddx_d] = traj1.evaluate(tf)
+            vec[0, VEC.f_e] = force1.evaluate(tf)[0]
         else:  # the compiled evaluation of the packed signals, over the flattened times
-            sg = np.empty((4, t.size, self.n))
-            signals_batch(self._signal_pack(), np.ascontiguousarray(t.reshape(-1)), self.n, sg)
-            xd, dxd, ddxd, f_e = (a.reshape(*t.shape, self.n) for a in sg)
-        # the controller block, per axis: (12), (13), (16)–(17), (20)–(22), (24), (33)
-        batch, n, p = np.shape(x)[:-1], self.n, self.p
-        m = int(np.prod(batch, dtype=int))
+            sg = np.empty((4, m, n))
+            signals_batch(self._signal_pack(), _rows(t, batch).reshape(m), n, sg)
+            for k, row in enumerate((VEC.x_d, VEC.dx_d, VEC.ddx_d, VEC.f_e)):
+                vec[:, row] = sg[k]
+        # stage A: the controller per axis, the domain tests 1–4, v, v_r, a_r (blfrun.loop_stages)
+        code = np.empty(m, np.int64)
+        self._batch_a(self.pack, Y_state, vec, Jinv, Jdot, code)
+        # the plant's regressor (5) at (q, q̇, v_r, a_r)
+        Y, y0 = robot.regressor(qb, dqb, vec[:, VEC.v_r].reshape(*batch, n), vec[:, VEC.a_r].reshape(*batch, n))
+        Y = _rows(Y, (*batch, n, p)).reshape(m, n, p)
+        vec[:, VEC.y0] = np.broadcast_to(y0, (*batch, n)).reshape(m, n)
+        # stage B: ψ, ψθ̂, f (31), τ (32), dθ̂/dt (30), τ_e and the joint torque
+        pv = np.empty((m, len(P_ROWS), p))
+        psi = np.empty((m, n, p))
+        batch_b(self.pack, Y_state, vec, pv, J, Jinv, Y, psi)
+        # the plant's dynamics (1) and its true mass matrix (for V₂)
+        tau_total = vec[:, VEC.tau_total].reshape(*batch, n)
+        vec[:, VEC.ddq] = np.reshape(robot.forward_dynamics(qb, dqb, tau_total), (m, n))
+        M = _rows(robot.mass_matrix(qb), (*batch, n, n)).reshape(m, n, n)
+        # stage C: V₂ (28), dV₂ (29), test 5, dy
+        dy = np.empty((m, self.n_states))
+        lyapunov = np.empty((3, m))
+        batch_c(self.pack, Y_state, vec, pv, Jinv, M, code, dy, lyapunov)
 
-        def flat(a: np.ndarray, *tail: int) -> np.ndarray:  # (m, *tail) rows for the compiled loops
-            return _rows(a, (*batch, *tail)).reshape(m, *tail)
+        def nv(row: int) -> np.ndarray:  # a row of the bank, in the caller's batch shape
+            return vec[:, row].reshape(*batch, n)
 
-        ax_out = np.empty((len(BATCH_FIELDS), m, n))
-        self._axes_batch(self.pack, *(flat(a, n) for a in (x, dx, xd, dxd, ddxd, f_e, zeta, dzeta)), ax_out)
-        ax = {k: ax_out[i].reshape(*batch, n) for i, k in enumerate(BATCH_FIELDS)}
-        z, alpha, dalpha = ax["z"], ax["alpha"], ax["dalpha"]
-        v = dx - alpha
-        # Regressor (5) with φ1 = α̇, φ2 = α through joint space: v_r = J⁻¹α, a_r = J⁻¹(α̇ − J̇ v_r).
-        Jdot = robot.jacobian_dot(q, dq)
-        v_r = mv(Jinv, alpha)
-        a_r = mv(Jinv, dalpha - mv(Jdot, v_r))
-        Y, y0 = robot.regressor(q, dq, v_r, a_r)
-        JinvT = np.swapaxes(Jinv, -1, -2)
-        psi = JinvT @ Y  # (..., n, p)
-        psi0 = mv(JinvT, y0)
-        psi_theta_hat = mv(psi, theta_hat) + psi0
-        # the controller block, task space: f (31), τ (32), dθ̂/dt (30)
-        f, tau, dtheta_hat = (np.empty((m, k)) for k in (n, n, p))
-        task_space_batch(self.pack, flat(psi, n, p), flat(psi_theta_hat, n), flat(v, n), flat(ax["weight"], n),
-                         flat(f_e, n), flat(J, n, n), flat(theta_hat, p), np.empty(p), f, tau, dtheta_hat)  # fmt: skip
-        f, tau, dtheta_hat = f.reshape(*batch, n), tau.reshape(*batch, n), dtheta_hat.reshape(*batch, p)
-        JT = np.swapaxes(J, -1, -2)
-        tau_e = mv(JT, f_e)  # f_e = J^{-T} τ_e (4)
-        ddq = robot.forward_dynamics(q, dq, tau + tau_e)  # (1)
-        # Lyapunov function (28) with the true M_x = J^{-T} M J^{-1} and θ̃ = θ̂ − θ.
-        M = robot.mass_matrix(q)
-        Mx = JinvT @ M @ Jinv
-        theta_tilde = theta_hat - robot.theta_true
-        V1 = ax["V1"].sum(axis=-1)
-        V2 = V1 + 0.5 * _quad(v, Mx, single) + 0.5 * _quad(theta_tilde, self.Gamma_inv, single)
-        # dV2/dt of (29) after the cancellations: Σ w(−κz − zS − z k̇/k) − vᵀK_v v − σ θ̃ᵀθ̂.
-        dV2 = (
-            (ax["weight"] * (-P.kappa_z * z - z * ax["S"] - z * ax["rate"])).sum(axis=-1)
-            - _quad(v, P.K_v, single)
-            - P.sigma * (theta_tilde @ theta_hat if single else np.einsum("...i,...i->...", theta_tilde, theta_hat))
-        )
-        dy = np.concatenate([dq, ddq, dzeta, ax["ddzeta"], dtheta_hat], axis=-1)
-        return {
-            "q": q, "dq": dq, "x": x, "dx": dx, "x_d": xd, "dx_d": dxd, "x_bar_r": xd + zeta,
-            "x_r": ax["x_r"], "dx_r": ax["dx_r"], "ddx_r": ax["ddx_r"], "z": z, "k_a": ax["k_a"],
-            "k_b": ax["k_b"], "xi": ax["xi"], "alpha": alpha, "dalpha": dalpha, "v": v, "f_e": f_e, "f": f,
-            "tau": tau, "theta_hat": theta_hat, "V_1": V1, "V_2": V2, "dV_2": dV2, "dy": dy,
-            "zeta": zeta, "dzeta": dzeta, "barrier_crossed": ax["crossed"] != 0.0,
-            "barrier_unresolved": ax["unresolved"] != 0.0,
-        }  # fmt: skip
+        def scalar(a: np.ndarray) -> np.ndarray:
+            return a.reshape(batch)[()]
+
+        y_b = Y_state.reshape(*batch, self.n_states)
+        sig = {name: nv(getattr(VEC, name)) for name in _VEC_SIGNALS}
+        zeta = y_b[..., 2 * n : 3 * n]
+        sig.update(
+            q=y_b[..., :n], dq=y_b[..., n : 2 * n], zeta=zeta, dzeta=y_b[..., 3 * n : 4 * n],
+            theta_hat=y_b[..., 4 * n :], x_bar_r=sig["x_d"] + zeta, V_1=scalar(lyapunov[0]),
+            V_2=scalar(lyapunov[1]), dV_2=scalar(lyapunov[2]), dy=dy.reshape(*batch, self.n_states),
+            barrier_crossed=nv(VEC.crossed) != 0.0, barrier_unresolved=nv(VEC.unresolved) != 0.0,
+        )  # fmt: skip
+        return sig
 
     def domain_code(self, sig: dict[str, np.ndarray]) -> int:
         """0 when a single evaluated state is inside the loop's domain, else the first violation's code, in the

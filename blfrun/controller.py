@@ -6,8 +6,8 @@ the only definition of the controller. Everything is a numba-compiled function o
 :func:`axis_block`) or of small arrays written with loops (the task space: :func:`control_force`,
 :func:`joint_torque`, :func:`adaptation_rate`), so that the compiled kernels of every robot call it inside their
 right-hand side and the numpy path (:class:`blfrun.closedloop.ClosedLoop`) calls it through compiled loops over a
-batch (:func:`axes_batch`, :func:`task_space_batch`). The robot enters only through the regressor, which the
-caller evaluates.
+batch. The composition around it (v, v_r, a_r, ψ, τ_e, V₂, the domain flags, dy) is :mod:`blfrun.loop_stages`,
+the one source of every engine. The robot enters only through the regressor, which the caller evaluates.
 
 The parameters travel in one packed layout with named fields, a record of :func:`loop_dtype` (a structured
 array numba compiles), shared by the numpy path and both compiled kernels.
@@ -22,16 +22,15 @@ import numpy as np
 from numba import njit
 
 from blfrun import barriers, reference
-from blfrun.barrier_models import MAX_BARRIER_PARAMS, BarrierSection
-from blfrun.barriers import barrier_code, barrier_parameters, is_plugin_barrier, limits, lyapunov_term, terms
-from blfrun.jitcache import BLOCK_JIT, UNCACHED_BLOCK_JIT, invalidate_stale_cache, recompile
+from blfrun.barrier_models import MAX_BARRIER_PARAMS
+from blfrun.barriers import barrier_code, barrier_parameters, limits, terms
+from blfrun.jitcache import BLOCK_JIT, invalidate_stale_cache
 from blfrun.modes import LambdaPlacement
 from blfrun.reference import SATURATION_CODES, admittance, saturate
 
 __all__ = [
     "LOOP_FIELDS", "loop_dtype", "pack_params", "stack_packs", "AxisTerms", "stabilizing_function", "axis_block",
-    "control_force", "joint_torque", "adaptation_rate", "axes_batch", "task_space_batch", "BATCH_FIELDS",
-    "LAMBDA_PLACEMENTS", "axis_limits", "axes_batch_of",
+    "control_force", "joint_torque", "adaptation_rate", "LAMBDA_PLACEMENTS", "axis_limits",
 ]  # fmt: skip
 
 LAMBDA_PLACEMENTS = tuple(LambdaPlacement)
@@ -120,10 +119,6 @@ class AxisTerms(NamedTuple):
     unresolved: bool  # a moving limit fell below k_resolution
 
 
-#: the rows of :func:`axes_batch`'s output: the fields of :class:`AxisTerms`, then V₁'s term (22)
-BATCH_FIELDS = (*AxisTerms._fields, "V1")
-
-
 @njit(**BLOCK_JIT)
 def stabilizing_function(z, dz, dx_r, ddx_r, k_a, k_b, dk_a, dk_b, ddk_a, ddk_b, kappa_z, lam, lam_inside):
     """The stabilizing function α (24) and α̇ in closed form, on one axis: (α, α̇, S).
@@ -152,7 +147,8 @@ def stabilizing_function(z, dz, dx_r, ddx_r, k_a, k_b, dk_a, dk_b, ddk_a, ddk_b,
 @njit(**BLOCK_JIT)
 def axis_limits(P, i, dx_r, ddx_r, gap_lo, gap_up):
     """The barrier of the record P on axis i, (16)–(17): the builtin :func:`~blfrun.barriers.limits` (a plugin
-    barrier's controller block, :func:`axes_batch_of`, is compiled with its own function in place of this one)."""
+    barrier's controller block, :func:`blfrun.loop_stages.batch_a_of`, is compiled with its own function in place of
+    this one)."""
     return limits(P.barrier, dx_r, ddx_r, gap_lo, gap_up, P.k_const[i])
 
 
@@ -214,68 +210,3 @@ def adaptation_rate(Gamma, psi, v, theta_hat, sigma, scratch, out):
         for k in range(p):
             s += Gamma[c, k] * scratch[k]
         out[c] = -s  # (30), corrected sign
-
-
-# --- the numpy path: the same functions over a batch ---------------------------------------------------------------
-@njit(**BLOCK_JIT)
-def axes_batch(packed, x, dx, x_d, dx_d, ddx_d, f_e, zeta, dzeta, out):
-    """:func:`axis_block` on every row (m, n) of the inputs into ``out`` (len(BATCH_FIELDS), m, n): the fields of
-    :class:`AxisTerms`, then the axis' term of V₁ (22); ``packed`` is a (1,) array of :func:`loop_dtype`."""
-    P = packed[0]
-    bounded = axis_limits(P, np.int64(0), 0.0, 0.0, 1.0, 1.0)[6]  # int64: a literal 0 compiles a specialisation
-    m, n = x.shape
-    for r in range(m):
-        for i in range(n):
-            a = axis_block(P, i, x[r, i], dx[r, i], x_d[r, i], dx_d[r, i], ddx_d[r, i], f_e[r, i], zeta[r, i],
-                           dzeta[r, i])  # fmt: skip
-            out[0, r, i] = a.ddzeta
-            out[1, r, i] = a.x_r
-            out[2, r, i] = a.dx_r
-            out[3, r, i] = a.ddx_r
-            out[4, r, i] = a.z
-            out[5, r, i] = a.k_a
-            out[6, r, i] = a.k_b
-            out[7, r, i] = a.xi
-            out[8, r, i] = a.weight
-            out[9, r, i] = a.rate
-            out[10, r, i] = a.alpha
-            out[11, r, i] = a.dalpha
-            out[12, r, i] = a.S
-            out[13, r, i] = a.crossed
-            out[14, r, i] = a.unresolved
-            out[15, r, i] = lyapunov_term(bounded, a.z, a.xi)
-
-
-@njit(**BLOCK_JIT)
-def task_space_batch(packed, psi, psi_theta_hat, v, weight, f_e, J, theta_hat, scratch, f, tau, dtheta_hat):
-    """(31), (32), (30) on every row of a batch: ψ (m, n, p), J (m, n, n), vectors (m, n) or (m, p); ``scratch``
-    a (p,) work array."""
-    P = packed[0]
-    m = v.shape[0]
-    for r in range(m):
-        control_force(P.K_v, v[r], psi_theta_hat[r], weight[r], f_e[r], f[r])  # (31)
-        joint_torque(J[r], f[r], tau[r])  # (32)
-        adaptation_rate(P.Gamma, psi[r], v[r], theta_hat[r], P.sigma, scratch, dtheta_hat[r])  # (30)
-
-
-def axes_batch_of(barrier: str | BarrierSection):
-    """:func:`axes_batch` for ``barrier``: the cached compiled one for a builtin barrier; for a plugin barrier the
-    same source compiled with the plugin's ``limits`` in place of :func:`axis_limits` (through
-    :func:`axis_block`), once per plugin class and process. Not cached on disk: numba's cache would not see a
-    change of the plugin's function."""
-    if not is_plugin_barrier(barrier):
-        return axes_batch
-    return _plugin_axes_batch(type(barrier))
-
-
-@functools.cache
-def _plugin_axes_batch(model: type[BarrierSection]):
-    plugin_limits = barriers.plugin_limits(model)
-
-    @njit(**UNCACHED_BLOCK_JIT)
-    def plugin_axis_limits(P, i, dx_r, ddx_r, gap_lo, gap_up):
-        return plugin_limits(dx_r, ddx_r, gap_lo, gap_up, P.k_const[i], P.barrier_params)
-
-    block = recompile(axis_block, "axis_block", axis_limits=plugin_axis_limits, BLOCK_JIT=UNCACHED_BLOCK_JIT)
-    return recompile(axes_batch, "axes_batch", axis_block=block, axis_limits=plugin_axis_limits,
-                     BLOCK_JIT=UNCACHED_BLOCK_JIT)  # fmt: skip

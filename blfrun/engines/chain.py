@@ -4,12 +4,10 @@
 :class:`~blfrun.robots.urdf.UrdfRobot` whose reduced model is a chain of revolute joints
 (:meth:`UrdfRobot.chain_arrays`), with a task of n = 2 or 3 axes and p uncertain parameters. The plant block is
 :mod:`blfrun.chain_dynamics` (kinematics (3), J⁻¹ by Gauss–Jordan, the Slotine–Li regressor Y = Y_SL Φ plus the
-friction columns, the true dynamics (1) M q̈ = τ + Jᵀf_e − (C q̇ + G + F)); the controller is the compiled block
-of :mod:`blfrun.controller` — each axis :func:`~blfrun.controller.axis_block`, the task space
-:func:`~blfrun.controller.control_force` (31), :func:`~blfrun.controller.joint_torque` (32),
-:func:`~blfrun.controller.adaptation_rate` (30) — the very functions of the two-link kernel and of the numpy
-path; the domain order is :func:`blfrun.domain.first_violation`. The domain tests that need no dynamics return
-before the dynamics are evaluated; the finiteness of the derivative and of V₂ is tested last.
+friction columns, the true dynamics (1) M q̈ = τ + Jᵀf_e − (C q̇ + G + F)); between its calls the right-hand side
+runs the three stages of :mod:`blfrun.loop_stages` (the controller block of :mod:`blfrun.controller`, v, v_r,
+a_r, ψ, τ_e, V₂, the domain tests, dy) — the very functions of the numpy path. The domain tests that need no
+dynamics return before the dynamics are evaluated; the finiteness of the derivative and of V₂ is tested last.
 
 The integrator is :func:`blfrun.integrate.dopri5` (its resumable form :func:`~blfrun.integrate.dopri5_steps`,
 run in chunks by :func:`blfrun.engines.compiled_loop.integrate_in_chunks`), compiled with this right-hand side
@@ -21,17 +19,17 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from blfrun import chain_dynamics as cd
 from blfrun import integrate as integrate_module
-from blfrun.controller import adaptation_rate, axis_block, control_force, joint_torque
-from blfrun.domain import CODE_NONFINITE, first_violation
 from blfrun.engines.base import STEP_LOG_CAPACITY, RawResult, assemble_result
 from blfrun.engines.compiled_loop import KERNEL_SOURCES, axpy, bind_rhs, copy, integrate_in_chunks, rms_scaled
 from blfrun.jitcache import BLOCK_JIT, invalidate_stale_cache
+from blfrun.loop_stages import P_ROWS, VEC, VEC_ROWS, matvec, stage_a, stage_b, stage_c
 from blfrun.packed_signals import pack_signals, run_signal
 
 __all__ = ["supports", "pack", "workspace", "rhs_function", "integrate", "integrate_many", "chain_plant_dtype"]
@@ -51,13 +49,10 @@ def chain_plant_dtype(n: int) -> np.dtype:
                      ("p_dynamic", np.int64)], align=True)  # fmt: skip
 
 
-# rows of the n-vector bank `vn`
-(_Q, _DQ, _X, _DX, _FE, _DDZE, _Z, _WT, _AL, _DAL, _V, _VR, _AR, _TMP, _Y0, _PSI0, _PTH, _F, _TAU, _BIAS, _DDQ,
- _JV, _ZERO, _UP, _UM, _UNIT, _COL, _CROSSED, _OUTSIDE, _UNRESOLVED) = range(30)  # fmt: skip
-_N_VN = 30  # the last three: the domain flags, 1.0 = True
-# rows of the p-vector bank `vp`
-_PU, _DTH, _TT = range(3)
-_N_VP = 3
+#: the rows of the plant block's n-vector bank (the stages' banks are blfrun.loop_stages'): q, q̇ as contiguous
+#: vectors, the right-hand side of M q̈ = …, the bias C q̇ + G, and the RNEA's work vectors
+PLANT_ROWS = ("q", "dq", "rhs", "bias", "zero", "up", "um", "unit", "col")
+PLANT = NamedTuple("ChainPlantRows", [(name, int) for name in PLANT_ROWS])(*range(len(PLANT_ROWS)))
 
 
 def workspace(n: int, p: int) -> tuple:
@@ -85,8 +80,9 @@ def workspace(n: int, p: int) -> tuple:
         np.zeros((n, p)),  # ψ
         np.zeros((n, n)),  # M
         np.zeros((n, n)),  # Cholesky factor
-        np.zeros((_N_VN, n)),
-        np.zeros((_N_VP, p)),
+        np.zeros((len(PLANT_ROWS), n)),  # the plant's vectors, rows PLANT
+        np.zeros((len(VEC_ROWS), n)),  # the stages' n-vector bank, rows blfrun.loop_stages.VEC
+        np.zeros((len(P_ROWS), p)),  # the stages' p-vector bank, rows blfrun.loop_stages.PV
     )
 
 
@@ -121,26 +117,6 @@ def _invert(A, G, Ai):
                         Ai[r, j] -= f * Ai[c, j]
 
 
-@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _mv(A, x, out):
-    """out = A x."""
-    for i in range(A.shape[0]):
-        s = 0.0
-        for j in range(A.shape[1]):
-            s += A[i, j] * x[j]
-        out[i] = s
-
-
-@njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _mtv(A, x, out):
-    """out = Aᵀ x."""
-    for j in range(A.shape[1]):
-        s = 0.0
-        for i in range(A.shape[0]):
-            s += A[i, j] * x[i]
-        out[j] = s
-
-
 # --- the closed loop ---------------------------------------------------------------------------------------------
 @njit(**BLOCK_JIT)
 def _rhs(t, y, args, out):
@@ -154,70 +130,47 @@ def _rhs(t, y, args, out):
     Pc = params[0]
     pl = plants[0]
     Rp, tp, axis, tf, rows, body, Phi, thk = rob
-    R, P, A, W, V, AJ, UJ, WL, AL, CL, pf, J, Jd, Ji, G, Yp, Ym, Ysl, Y, psi, M, L, vn, vp = ws
+    R, P, A, W, V, AJ, UJ, WL, AL, CL, pf, J, Jd, Ji, G, Yp, Ym, Ysl, Y, psi, M, L, pn, vec, pv = ws
     n = rows.shape[0]
-    p = Pc.theta_true.shape[0]
-    q = vn[_Q]
-    dq = vn[_DQ]
+    p = pv.shape[1]
+    no = n < 0  # False as a run-time bool (a literal False would compile a specialisation of the stages)
+    q = pn[PLANT.q]
+    dq = pn[PLANT.dq]
     for i in range(n):
         q[i] = y[i]
         dq[i] = y[n + i]
-    # kinematics (3)
+    # plant: kinematics (3), J, J̇, J⁻¹ (Gauss–Jordan)
     cd.placements(q, Rp, tp, axis, R, P, A)
     cd.frame_kinematics(dq, R, P, A, pl.frame_joint, tf, rows, pf, J, Jd, W, V)
-    x = vn[_X]
-    dx = vn[_DX]
     for i in range(n):
-        x[i] = pf[rows[i]] - Pc.origin[i]
-    _mv(J, dq, dx)
+        vec[VEC.x, i] = pf[rows[i]] - Pc.origin[i]
+    matvec(J, dq, vec[VEC.dx])
+    _invert(J, G, Ji)
     # desired trajectory and force
     s0, s1, s2, d0, d1, d2, a0, a1, a2 = run_signal(sig, 0, t, n, True)
     f0, f1, f2, _u0, _u1, _u2, _u3, _u4, _u5 = run_signal(sig, 1, t, n, False)
     xd = (s0, s1, s2)
     dxd = (d0, d1, d2)
     ddxd = (a0, a1, a2)
-    fe = vn[_FE]
-    fe[0] = f0
-    fe[1] = f1
-    if n > 2:
-        fe[2] = f2
-    # controller, per axis: (12), (13), (16)–(17), (20)–(22), (24)
-    finite = True
+    fe = (f0, f1, f2)
     for i in range(n):
-        a = axis_block(Pc, i, x[i], dx[i], xd[i], dxd[i], ddxd[i], fe[i], y[2 * n + i], y[3 * n + i])
-        vn[_DDZE, i] = a.ddzeta
-        vn[_Z, i] = a.z
-        vn[_WT, i] = a.weight
-        vn[_AL, i] = a.alpha
-        vn[_DAL, i] = a.dalpha
-        vn[_CROSSED, i] = a.crossed
-        vn[_OUTSIDE, i] = not abs(x[i]) < Pc.k_c[i]
-        vn[_UNRESOLVED, i] = a.unresolved
-        finite = finite and np.isfinite(x[i]) and np.isfinite(a.z) and np.isfinite(dq[i])
-    # domain tests 1–4 (blfrun.domain)
-    code = first_violation(finite, vn[_CROSSED], vn[_OUTSIDE], vn[_UNRESOLVED])
+        vec[VEC.x_d, i] = xd[i]
+        vec[VEC.dx_d, i] = dxd[i]
+        vec[VEC.ddx_d, i] = ddxd[i]
+        vec[VEC.f_e, i] = fe[i]
+    # stage A: the controller per axis, the domain tests 1–4, v, v_r, a_r (blfrun.loop_stages)
+    code = stage_a(Pc, y, vec, Ji, Jd, no)
     if code != 0:
         return code
-    # regressor (5) through joint space: v_r = J⁻¹α, a_r = J⁻¹(α̇ − J̇ v_r)
-    v = vn[_V]
-    for i in range(n):
-        v[i] = dx[i] - vn[_AL, i]
-    _invert(J, G, Ji)
-    vr = vn[_VR]
-    ar = vn[_AR]
-    tmp = vn[_TMP]
-    _mv(Ji, vn[_AL], vr)
-    _mv(Jd, vr, tmp)
-    for i in range(n):
-        tmp[i] = vn[_DAL, i] - tmp[i]
-    _mv(Ji, tmp, ar)
+    # plant: the regressor (5) at (q, q̇, v_r, a_r): Y = [Y_SL Φ, friction columns], y0 = Y_SL θ_known (+ known
+    # friction)
     g0 = pl.g0
-    zero = vn[_ZERO]
+    zero = pn[PLANT.zero]
     cd.pair_frames(R, P, A, AJ, UJ)
-    cd.slotine_li(dq, vr, ar, g0, R, P, A, AJ, UJ, vn[_UP], vn[_UM], zero, WL, AL, CL, Yp, Ym, Ysl)
-    # Y = [Y_SL Φ, friction columns], y0 = Y_SL θ_known (+ known friction)
+    cd.slotine_li(dq, vec[VEC.v_r], vec[VEC.a_r], g0, R, P, A, AJ, UJ, pn[PLANT.up], pn[PLANT.um], zero, WL, AL, CL,
+                  Yp, Ym, Ysl)  # fmt: skip
     pd = pl.p_dynamic
-    y0 = vn[_Y0]
+    y0 = vec[VEC.y0]
     nfull = Ysl.shape[1]
     for j in range(n):
         for c in range(pd):
@@ -245,76 +198,21 @@ def _rhs(t, y, args, out):
         if pl.estimate_coulomb:
             for j in range(n):
                 Y[j, c + j] = np.tanh(dq[j] / eps)
-    # ψ = J⁻ᵀ Y, ψ0 = J⁻ᵀ y0, ψθ̂ + ψ0
-    th = y[4 * n : 4 * n + p]
-    psi0 = vn[_PSI0]
-    pth = vn[_PTH]
-    for a in range(n):
-        for c in range(p):
-            s = 0.0
-            for k in range(n):
-                s += Ji[k, a] * Y[k, c]
-            psi[a, c] = s
-    _mtv(Ji, y0, psi0)
-    for a in range(n):
-        s = 0.0
-        for c in range(p):
-            s += psi[a, c] * th[c]
-        pth[a] = s + psi0[a]
-    # controller, task space: (31), (32), (30)
-    f = vn[_F]
-    tau = vn[_TAU]
-    dth = vp[_DTH]
-    control_force(Pc.K_v, v, pth, vn[_WT], fe, f)
-    joint_torque(J, f, tau)
-    adaptation_rate(Pc.Gamma, psi, v, th, Pc.sigma, vp[_PU], dth)
+    # stage B: ψ, ψθ̂, f (31), τ (32), dθ̂/dt (30), τ_e, the joint torque
+    stage_b(Pc, y, vec, pv, J, Ji, Y, psi)
     # plant (1): M q̈ = τ + Jᵀ f_e − (C q̇ + G + F) with the true parameters
-    bias = vn[_BIAS]
-    cd.mass_matrix(body, R, P, A, AJ, UJ, zero, vn[_UNIT], WL, AL, CL, vn[_COL], M)
+    bias = pn[PLANT.bias]
+    rhs = pn[PLANT.rhs]
+    cd.mass_matrix(body, R, P, A, AJ, UJ, zero, pn[PLANT.unit], WL, AL, CL, pn[PLANT.col], M)
     cd.rnea(dq, zero, g0, body, R, P, A, AJ, UJ, WL, AL, CL, bias)
-    _mtv(J, fe, tmp)  # τ_e = Jᵀ f_e
     for j in range(n):
         fr = 0.0
         if fric != FRIC_NONE:
             fr = pl.friction_viscous[j] * dq[j] + pl.friction_coulomb[j] * np.tanh(dq[j] / eps)
-        tmp[j] = (tau[j] + tmp[j]) - fr - bias[j]
-    ddq = vn[_DDQ]
-    cd.solve_spd(M, tmp, L, ddq)
-    # V_2 (28): only its finiteness enters the domain test (test 5); with tests 1–4 passed the terms of V_1 are
-    # finite, so they are left out here
-    jv = vn[_JV]
-    _mv(Ji, v, jv)
-    qm = 0.0
-    for a in range(n):
-        s = 0.0
-        for b in range(n):
-            s += M[a, b] * jv[b]
-        qm += jv[a] * s
-    tt = vp[_TT]
-    for c in range(p):
-        tt[c] = th[c] - Pc.theta_true[c]
-    qg = 0.0
-    for c in range(p):
-        s = 0.0
-        for k in range(p):
-            s += Pc.Gamma_inv[c, k] * tt[k]
-        qg += tt[c] * s
-    V2 = 0.5 * qm + 0.5 * qg
-    ok = np.isfinite(V2)
-    for i in range(n):
-        ok = ok and np.isfinite(ddq[i]) and np.isfinite(y[3 * n + i]) and np.isfinite(vn[_DDZE, i])
-    for c in range(p):
-        ok = ok and np.isfinite(dth[c])
-    if not ok:
-        return CODE_NONFINITE
-    for i in range(n):
-        out[i] = dq[i]
-        out[n + i] = ddq[i]
-        out[2 * n + i] = y[3 * n + i]
-        out[3 * n + i] = vn[_DDZE, i]
-    for c in range(p):
-        out[4 * n + c] = dth[c]
-    return 0
+        rhs[j] = vec[VEC.tau_total, j] - fr - bias[j]
+    cd.solve_spd(M, rhs, L, vec[VEC.ddq])
+    # stage C: V₂ (28), test 5, dy
+    return stage_c(Pc, y, vec, pv, Ji, M, code, no, no, out)[0]
 
 
 _steps = njit(cache=True, fastmath=False, nogil=True)(

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from blfrun import barriers, controller, domain, integrate, interrupts, packed_signals, reference
+from blfrun import barriers, controller, domain, integrate, interrupts, loop_stages, packed_signals, reference
 from blfrun.jitcache import recompile
 
 __all__ = ["bind_rhs", "axpy", "copy", "rms_scaled", "integrate_in_chunks", "CHUNK_SECONDS", "KERNEL_SOURCES"]
@@ -28,8 +28,8 @@ CHUNK_SECONDS = 0.05
 _FIRST_CHUNK = 1000  # attempted steps of the first call: ~1 ms of the two-link kernel, ~10 ms of a 3-joint chain
 
 #: the source files compiled into every kernel (numba's cache sees only the kernel's own file)
-KERNEL_SOURCES = [Path(__file__), *(Path(m.__file__) for m in (reference, barriers, controller, domain, integrate,
-                                                                packed_signals))]
+KERNEL_SOURCES = [Path(__file__), *(Path(m.__file__) for m in (reference, barriers, controller, loop_stages, domain,
+                                                                integrate, packed_signals))]
 
 
 def bind_rhs(func, name: str, rhs, **overrides):
