@@ -15,7 +15,7 @@ The section also declares what the theory needs (:attr:`BarrierSection.within_bo
 
 Contract: this module sits in the model layer (below :mod:`blfrun.scenario`), so a plugin's model module imports
 it without loading the plugins; the compiled use of ``limits`` is :mod:`blfrun.barriers` /
-:func:`blfrun.controller.axes_batch_of`.
+:func:`blfrun.loop_stages.batch_a_of`.
 """
 
 from __future__ import annotations

@@ -12,11 +12,11 @@ the error at all, whether its limits move with the reference). Everything else �
 V₁ (:func:`lyapunov_term`), α (24), the domain tests of every engine — follows from what :func:`limits`
 returns. All are numba-compiled scalar functions; the compiled kernels call them per axis, the numpy path
 through :func:`barrier_limits` / :func:`barrier_terms` (compiled loops over a batch) or
-:func:`blfrun.controller.axes_batch`. See docs/architecture.md, "Add a barrier variant".
+:func:`blfrun.loop_stages.batch_a`. See docs/architecture.md, "Add a barrier variant".
 
 A plugin barrier (entry-point group ``blfrun.barriers``, :class:`blfrun.barrier_models.BarrierSection`) has its
 own compiled ``limits`` with the same contract plus its float parameters; the packed record carries
-:data:`PLUGIN_CODE` and the parameters, and :func:`blfrun.controller.axes_batch_of` compiles the controller block
+:data:`PLUGIN_CODE` and the parameters, and :func:`blfrun.loop_stages.batch_a_of` compiles the controller block
 around the plugin's function for the numpy path (the compiled kernels hold only the builtin barriers:
 :func:`compiled_reason`). A ``barrier`` argument below is a :class:`BarrierMode` string or such a section.
 """
@@ -49,7 +49,7 @@ _TIME_VARYING = BARRIER_CODES[BarrierMode.TIME_VARYING]
 _CONSTANT = BARRIER_CODES[BarrierMode.CONSTANT]
 _NONE = BARRIER_CODES[BarrierMode.NONE]
 #: the code of a plugin barrier in the packed record (its limits are compiled in by
-#: :func:`blfrun.controller.axes_batch_of`; the builtin :func:`limits` does not know it)
+#: :func:`blfrun.loop_stages.batch_a_of`; the builtin :func:`limits` does not know it)
 PLUGIN_CODE = -1
 
 

@@ -49,8 +49,16 @@ invalidate_stale_cache("blfrun-twolink.sources", [__file__, columns_module.__fil
 #: The plant block's parameters (one record per run): link lengths, true point masses, gravity.
 PLANT_DTYPE = np.dtype([("l1", np.float64), ("l2", np.float64), ("m", np.float64, (2,)), ("g", np.float64, (2,))],
                        align=True)  # fmt: skip
-# rows of the workspace: the arrays the controller's task-space functions read and write
-_J, _PSI, _V, _PTH, _WT, _F, _TAU, _FE, _SCRATCH, _FLAGS = 0, 2, 4, 5, 6, 7, 8, 9, 10, 11
+#: the rows of the workspace (one array (rows, 2), :func:`workspace`): (name, number of rows), in order — the
+#: arrays the controller's task-space functions read and write, and the domain flags (barrier crossed, outside
+#: the box, unresolved; 1.0 = True)
+_WS_LAYOUT = (("J", 2), ("psi", 2), ("v", 1), ("psi_theta_hat", 1), ("weight", 1), ("f", 1), ("tau", 1), ("f_e", 1),
+              ("scratch", 1), ("flags", 3))  # fmt: skip
+#: the first row of each array of the workspace (``ws[WS.v]``, ``ws[WS.J : WS.J + 2]``); constants of the compiled code
+WS = NamedTuple("TwoLinkRows", [(name, int) for name, _rows in _WS_LAYOUT])(
+    *np.cumsum([0] + [rows for _name, rows in _WS_LAYOUT[:-1]]).tolist()
+)
+_WS_ROWS = sum(rows for _name, rows in _WS_LAYOUT)
 # :func:`_store` writes the stems of SERIES in this order (checked here, so a change of the layout fails loudly)
 _STORED = ("q", "dq", "x", "dx", "x_d", "x_bar_r", "x_r", "dx_r", "z", "k_a", "k_b", "xi", "alpha", "dalpha", "v",
            "f_e", "f", "tau", "theta_hat", "V_1", "V_2", "dV_2")  # fmt: skip
@@ -58,7 +66,6 @@ assert tuple(stem for stem, _kind in SERIES) == _STORED, "blfrun.columns.SERIES 
 _V_1, _V_2, _DV_2 = STEM_ID["V_1"], STEM_ID["V_2"], STEM_ID["dV_2"]
 _AXIS_1 = np.int64(0)  # the first axis' index, typed int64 (a literal 0 is typed Literal[int](0): see _rhs)
 _COLS = stem_offsets(2, 2)  # the first column of each stem in the output matrix (a constant of the machine code)
-_WS_ROWS = 14  # the last three: the domain flags (barrier crossed, outside the box, unresolved), 1.0 = True
 
 
 @njit(cache=True, fastmath=False)
@@ -121,7 +128,7 @@ def _rhs(t, y, args, out):
     a0 = axis_block(P, _AXIS_1, x0, dx0, xd0, dxd0, ddxd0, fe0, y[4], y[6])
     a1 = axis_block(P, _AXIS_1 + 1, x1, dx1, xd1, dxd1, ddxd1, fe1, y[5], y[7])
     # domain tests 1–4 (blfrun.domain)
-    fl = ws[_FLAGS : _FLAGS + 3]
+    fl = ws[WS.flags : WS.flags + 3]
     fl[0, 0] = a0.crossed
     fl[0, 1] = a1.crossed
     fl[1, 0] = not abs(x0) < P.k_c[0]
@@ -165,13 +172,13 @@ def _rhs(t, y, args, out):
     y1_0 = M1_00 * ar0 + G1_0
     y2_0 = Ma * ar0 + Mb * ar1 + (C00 * vr0 + C01 * vr1) + G2_0
     y2_1 = Mb * ar0 + Mc * ar1 + C10 * vr0 + G2_1
-    psi = ws[_PSI : _PSI + 2]
+    psi = ws[WS.psi : WS.psi + 2]
     psi[0, 0] = Ji00 * y1_0
     psi[1, 0] = Ji01 * y1_0
     psi[0, 1] = Ji00 * y2_0 + Ji10 * y2_1
     psi[1, 1] = Ji01 * y2_0 + Ji11 * y2_1
     th = y[8:10]
-    v, pth, wt, f, tau, fe = ws[_V], ws[_PTH], ws[_WT], ws[_F], ws[_TAU], ws[_FE]
+    v, pth, wt, f, tau, fe = ws[WS.v], ws[WS.psi_theta_hat], ws[WS.weight], ws[WS.f], ws[WS.tau], ws[WS.f_e]
     v[0] = v0
     v[1] = v1
     pth[0] = psi[0, 0] * th[0] + psi[0, 1] * th[1]
@@ -180,7 +187,7 @@ def _rhs(t, y, args, out):
     wt[1] = a1.weight
     fe[0] = fe0
     fe[1] = fe1
-    J = ws[_J : _J + 2]
+    J = ws[WS.J : WS.J + 2]
     J[0, 0] = J00
     J[0, 1] = J01
     J[1, 0] = J10
@@ -188,7 +195,7 @@ def _rhs(t, y, args, out):
     # controller, task space: (31), (32), (30)
     control_force(P.K_v, v, pth, wt, fe, f)
     joint_torque(J, f, tau)
-    adaptation_rate(P.Gamma, psi, v, th, P.sigma, ws[_SCRATCH], out[8:10])
+    adaptation_rate(P.Gamma, psi, v, th, P.sigma, ws[WS.scratch], out[8:10])
     # plant (1): M q̈ = τ + Jᵀ f_e − C q̇ − G with the true masses
     m1 = pl.m[0]
     m2 = pl.m[1]
