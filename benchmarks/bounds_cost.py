@@ -16,8 +16,8 @@ import time
 from pathlib import Path
 
 import blfrun
-from blfrun import build as build_module
-from blfrun import theory
+from blfrun.analysis import theory
+from blfrun.model import build as build_module
 
 
 def _clear_memos() -> None:

@@ -1,5 +1,5 @@
 """Cost of running the compiled kernels in chunks (issue 27: a Ctrl-C is acted on between them): the kernel alone,
-``blfrun.engines.compiled.integrate``, as it runs (chunks of ~50 ms, ``compiled_loop.CHUNK_SECONDS``) and in one
+``blfrun.sim.compiled.kernels.integrate``, as it runs (chunks of ~50 ms, ``compiled_loop.CHUNK_SECONDS``) and in one
 call (``compiled_loop._FIRST_CHUNK = 0``: the whole integration in the first call, what the kernel did before),
 alternately in this process so that both see the same machine at the same moments; prints the medians and the
 minima. The results are identical (tested: ``tests/test_engines.py::test_a_compiled_run_in_chunks_equals_…``).
@@ -23,9 +23,9 @@ CASES = [("paper 40 s", "paper", {}), ("paper 2000 s", "paper", {"simulation.dur
 
 def main() -> None:
     import blfrun
-    from blfrun.build import build
-    from blfrun.engines import compiled, compiled_loop
-
+    from blfrun.model.build import build
+    from blfrun.sim.compiled import kernel_loop as compiled_loop
+    from blfrun.sim.compiled import kernels as compiled
     pairs = int(sys.argv[1]) if len(sys.argv) > 1 else 5
     first = compiled_loop._FIRST_CHUNK
     for label, name, overrides in CASES:

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 
 import blfrun
-from blfrun.build import build
-from blfrun.engines import integrate_reference
-from blfrun.scenario import scenario_from_dict
+from blfrun.model.build import build
+from blfrun.scenario.schema import scenario_from_dict
+from blfrun.sim.engines import integrate_reference
 
 ROOT = Path(__file__).resolve().parents[1]
 

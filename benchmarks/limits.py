@@ -33,9 +33,9 @@ FIVE_SECONDS = '[simulation]\nduration = 5.0\n'
 
 
 def measure(args: list[str], cwd: Path) -> tuple[float, float, float, int]:
-    """(wall seconds, CPU seconds, peak RSS in MB, exit code) of ``python -m blfrun.cli ARGS``."""
+    """(wall seconds, CPU seconds, peak RSS in MB, exit code) of ``python -m blfrun.app.cli ARGS``."""
     t0 = time.perf_counter()
-    p = subprocess.Popen([sys.executable, "-m", "blfrun.cli", *args], cwd=cwd, stdout=subprocess.DEVNULL,
+    p = subprocess.Popen([sys.executable, "-m", "blfrun.app.cli", *args], cwd=cwd, stdout=subprocess.DEVNULL,
                          stderr=subprocess.PIPE)  # fmt: skip
     _, status, usage = os.wait4(p.pid, 0)
     wall = time.perf_counter() - t0
@@ -65,7 +65,7 @@ def scenario_case(name: str, body: str, files: dict[str, str], work: Path) -> No
 
 
 def case_sum(work: Path) -> None:
-    from blfrun.forces import MAX_SUM_TERMS
+    from blfrun.scenario.forces import MAX_SUM_TERMS
 
     terms = ", ".join(f'{{kind = "sinusoid", amplitude = [{1e-4 * (1 + k % 7):.6g}, 0.0], omega = '
                       f'{0.5 + 0.001 * k:.6g}}}' for k in range(MAX_SUM_TERMS))  # fmt: skip
@@ -73,7 +73,7 @@ def case_sum(work: Path) -> None:
 
 
 def case_waypoints(work: Path) -> None:
-    from blfrun.trajectories import MAX_WAYPOINTS
+    from blfrun.scenario.trajectories import MAX_WAYPOINTS
 
     n = MAX_WAYPOINTS
     times = [5.0 * k / (n - 1) for k in range(n)]
@@ -84,7 +84,7 @@ def case_waypoints(work: Path) -> None:
 
 
 def case_csv(work: Path) -> None:
-    from blfrun.forces import MAX_CSV_ROWS
+    from blfrun.scenario.forces import MAX_CSV_ROWS
 
     n = MAX_CSV_ROWS
     rows = "".join(f"{5.0 * k / n:.8f},{0.5 * math.sin(k / 50):.6f},0\n" for k in range(n))
@@ -92,8 +92,7 @@ def case_csv(work: Path) -> None:
 
 
 def case_sweep(work: Path) -> None:
-    from blfrun.sweep import spec
-
+    from blfrun.app.sweep import spec
     folder = work / "sweep"
     folder.mkdir()
     peaks = {}

@@ -45,8 +45,8 @@ sys.path.insert(0, str(HERE))
 import baseline  # noqa: E402
 
 import blfrun  # noqa: E402
-from blfrun.build import build  # noqa: E402
-from blfrun.engines import compiled as kernel  # noqa: E402
+from blfrun.model.build import build  # noqa: E402
+from blfrun.sim.compiled import kernels as kernel  # noqa: E402
 
 PAPER = ROOT / "scenarios" / "paper.toml"
 ROWS: list[tuple[str, str, str, str, str, bool]] = []  # target, baseline, blfrun, ratio, deviation, met
@@ -78,7 +78,7 @@ def scaled(scale: float):
 
 def cli(*args, env=None, n=1):
     exe = Path(sys.executable).with_name("blfrun")
-    cmd = [str(exe), *args] if exe.exists() else [sys.executable, "-m", "blfrun.cli", *args]
+    cmd = [str(exe), *args] if exe.exists() else [sys.executable, "-m", "blfrun.app.cli", *args]
     best = np.inf
     for _ in range(n):
         t0 = time.perf_counter()
@@ -121,7 +121,7 @@ def target2(t_base_single=None):
     t0 = time.perf_counter()
     res = kernel.integrate_many(setups, workers=2)
     t_ours = time.perf_counter() - t0
-    from blfrun.domain import describe_code
+    from blfrun.model.domain import describe_code
 
     counts: dict[str, int] = {}
     for r in res:
@@ -164,7 +164,7 @@ def target3():
 
 def target4():
     """arm3 on the compiled chain kernel: warm run, its accuracy, the reference engine, the CLI cold and warm."""
-    from blfrun.engines import integrate_reference
+    from blfrun.sim.engines import integrate_reference
 
     arm3 = ROOT / "scenarios" / "arm3.toml"
     sc = blfrun.load_scenario(arm3)
@@ -263,7 +263,7 @@ def paper_baseline() -> float:
 def sweep_baseline(sweep_file: Path, probes: int = 3) -> float:
     """The baseline's time for every run of a sweep, extrapolated from ``probes`` runs spread over the runs it
     implements (the paper's controller: the time-varying barrier; a run of the constant barrier costs as much)."""
-    from blfrun.sweep.spec import load_sweep
+    from blfrun.app.sweep.spec import load_sweep
 
     runs = load_sweep(sweep_file).expand()
     usable = [r for r in runs if r.scenario.controller.barrier == "time-varying"]
@@ -340,7 +340,7 @@ def target11():
     """``blfrun sweep`` of 2000 runs in a subprocess; the RSS of it and its workers sampled every 0.25 s."""
     with tempfile.TemporaryDirectory() as tmp:
         exe = Path(sys.executable).with_name("blfrun")
-        cmd = [str(exe) if exe.exists() else sys.executable, *([] if exe.exists() else ["-m", "blfrun.cli"]),
+        cmd = [str(exe) if exe.exists() else sys.executable, *([] if exe.exists() else ["-m", "blfrun.app.cli"]),
                "sweep", str(MEMORY2000), "--out", str(Path(tmp) / "m"), "--no-report"]  # fmt: skip
         t0 = time.perf_counter()
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)

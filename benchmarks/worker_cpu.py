@@ -1,5 +1,5 @@
 """CPU time of a sweep run inside a worker: units of 16 runs of ``benchmarks/sweeps/random256.toml`` executed in
-this process as a pool worker executes them (:func:`blfrun.sweep.executors.execute_batch`: build, integrate,
+this process as a pool worker executes them (:func:`blfrun.app.sweep.executors.execute_batch`: build, integrate,
 post-process, 14 checks, compact series), after a warm-up; prints the 10th percentile, the median and the
 minimum per run over every unit. A diagnostic beside target 9 of ``run.py`` (it leaves out the command's fixed
 costs and the parent's writes): the 10th percentile is what a noisy machine lets one compare between two source
@@ -18,9 +18,9 @@ HERE = Path(__file__).resolve().parent
 
 
 def main() -> None:
-    from blfrun.sweep.executors import Task, execute_batch, warm_up
-    from blfrun.sweep.spec import load_sweep
-    from blfrun.sweep.store import run_key
+    from blfrun.app.sweep.executors import Task, execute_batch, warm_up
+    from blfrun.app.sweep.spec import load_sweep
+    from blfrun.app.sweep.store import run_key
 
     repeats = int(sys.argv[1]) if len(sys.argv) > 1 else 3
     runs = load_sweep(HERE / "sweeps" / "random256.toml").expand()

@@ -21,38 +21,38 @@ __version__ = "0.1.0"
 # public name -> (module, attribute in it)
 _API: dict[str, tuple[str, str]] = {
     # scenarios
-    "load_scenario": ("blfrun.scenario", "load_scenario"),
-    "scenario_from_dict": ("blfrun.scenario", "scenario_from_dict"),
-    "scenario_hash": ("blfrun.scenario", "scenario_hash"),
-    "Scenario": ("blfrun.scenario", "Scenario"),
-    "write_starter": ("blfrun.starters", "write_starter"),
+    "load_scenario": ("blfrun.scenario.schema", "load_scenario"),
+    "scenario_from_dict": ("blfrun.scenario.schema", "scenario_from_dict"),
+    "scenario_hash": ("blfrun.scenario.schema", "scenario_hash"),
+    "Scenario": ("blfrun.scenario.schema", "Scenario"),
+    "write_starter": ("blfrun.scenario.starters", "write_starter"),
     # running and the result
-    "simulate": ("blfrun.simulation", "simulate"),
-    "simulate_setup": ("blfrun.simulation", "simulate_setup"),
-    "Run": ("blfrun.run", "Run"),
-    "RunStatus": ("blfrun.statuses", "RunStatus"),
-    "write_run": ("blfrun.run", "write_run"),
-    "read_run": ("blfrun.run", "read_run"),
-    "publish_run": ("blfrun.publish", "publish_run"),
+    "simulate": ("blfrun.results.simulate", "simulate"),
+    "simulate_setup": ("blfrun.results.simulate", "simulate_setup"),
+    "Run": ("blfrun.results.run", "Run"),
+    "RunStatus": ("blfrun.core.statuses", "RunStatus"),
+    "write_run": ("blfrun.results.run", "write_run"),
+    "read_run": ("blfrun.results.run", "read_run"),
+    "publish_run": ("blfrun.output.publish", "publish_run"),
     # Theorem 1 and the checks
     "check": ("blfrun.checks", "check_run"),
     "check_run": ("blfrun.checks", "check_run"),
     "Judgement": ("blfrun.checks", "Judgement"),
     "check_folder": ("blfrun.checks", "check_folder"),
-    "compute_theory": ("blfrun.theory", "compute_theory"),
+    "compute_theory": ("blfrun.analysis.theory", "compute_theory"),
     # figures, reports, comparisons
-    "plot": ("blfrun.report.figures", "plot"),
-    "render_report": ("blfrun.report", "render_report"),
-    "compare": ("blfrun.report.compare", "compare"),
+    "plot": ("blfrun.output.figures", "plot"),
+    "render_report": ("blfrun.output.run_report", "render_report"),
+    "compare": ("blfrun.output.compare", "compare"),
     # sweeps
-    "load_sweep": ("blfrun.sweep", "load_sweep"),
-    "sweep_from_dict": ("blfrun.sweep", "sweep_from_dict"),
-    "run_sweep": ("blfrun.sweep", "run_sweep"),
-    "Sweep": ("blfrun.sweep", "Sweep"),
-    "SweepResult": ("blfrun.sweep", "SweepResult"),
+    "load_sweep": ("blfrun.app.sweep", "load_sweep"),
+    "sweep_from_dict": ("blfrun.app.sweep", "sweep_from_dict"),
+    "run_sweep": ("blfrun.app.sweep", "run_sweep"),
+    "Sweep": ("blfrun.app.sweep", "Sweep"),
+    "SweepResult": ("blfrun.app.sweep", "SweepResult"),
     # errors
-    "BlfrunError": ("blfrun.errors", "BlfrunError"),
-    "ScenarioError": ("blfrun.errors", "ScenarioError"),
+    "BlfrunError": ("blfrun.core.errors", "BlfrunError"),
+    "ScenarioError": ("blfrun.core.errors", "ScenarioError"),
 }
 
 __all__ = ["__version__", *_API]

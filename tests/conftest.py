@@ -8,11 +8,12 @@ import pytest
 from helpers import ROOT
 
 import blfrun
-from blfrun.scenario import Scenario
+from blfrun.scenario.schema import Scenario
 
 # The Ctrl-C tests model a user at a terminal: SIGINT raises KeyboardInterrupt. A suite started with SIGINT ignored
 # (a background job of a non-interactive shell: `bash -c 'pytest' &`) would pass that on to every blfrun it starts,
-# which then rightly keeps it ignored (blfrun.interrupts), and every real-SIGINT test would fail. (A handler, unlike
+# which then rightly keeps it ignored (blfrun.runtime.interrupts), and every real-SIGINT test would fail. (A handler,
+# unlike
 # SIG_IGN, is not inherited across exec: the processes the tests start get the default, as from a terminal.)
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)

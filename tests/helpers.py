@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from blfrun.scenario import Scenario, scenario_from_dict
+from blfrun.scenario.schema import Scenario, scenario_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -21,8 +21,7 @@ def example_plugin_marker(group: str, name: str):
 
     import pytest
 
-    from blfrun import plugins
-
+    from blfrun.core import plugins
     missing = importlib.util.find_spec("blfrun_example_plugin") is None or not any(
         e.name == name for e in plugins.entry_points().get(group, ()))  # fmt: skip
     return pytest.mark.skipif(missing, reason=f"the example plugin (with {group} {name!r}) is not installed: "

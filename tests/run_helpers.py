@@ -11,8 +11,8 @@ from pathlib import Path
 from helpers import make_scenario
 
 import blfrun
-from blfrun.checks import Judgement, check_run
-from blfrun.run import Run, write_run
+from blfrun.analysis.checks import Judgement, check_run
+from blfrun.results.run import Run, write_run
 
 
 @functools.lru_cache(maxsize=16)
@@ -50,7 +50,7 @@ def edit_series(folder: Path, stem: str, edit) -> None:
 
     import pandas as pd
 
-    from blfrun.integrity import FILES_KEY, file_record, seal
+    from blfrun.results.integrity import FILES_KEY, file_record, seal
 
     path = Path(folder) / f"{stem}.csv"
     df = pd.read_csv(path)

@@ -29,9 +29,9 @@ def test_every_listed_name_resolves(name):
 
 
 def test_aliases_are_the_functions_they_name():
-    from blfrun.checks import check_run
-    from blfrun.report.figures import plot
-    from blfrun.run import Run
+    from blfrun.analysis.checks import check_run
+    from blfrun.output.figures import plot
+    from blfrun.results.run import Run
 
     assert blfrun.check is check_run
     assert blfrun.plot is plot
@@ -44,7 +44,8 @@ def test_unknown_name_is_an_attribute_error():
 
 
 def test_import_and_dir_stay_lazy():
-    code = ("import sys, blfrun; dir(blfrun); heavy = [m for m in ('numpy', 'pandas', 'matplotlib', 'blfrun.run') "
+    code = ("import sys, blfrun; dir(blfrun); "
+            "heavy = [m for m in ('numpy', 'pandas', 'matplotlib', 'blfrun.results.run') "
             "if m in sys.modules]; print(','.join(heavy))")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == ""

@@ -37,15 +37,16 @@ def _copy(tmp_path: Path) -> Path:
 
 def test_an_upward_import_breaks_the_layers(tmp_path):
     root = _copy(tmp_path)
-    modes = root / "blfrun" / "modes.py"
-    modes.write_text(modes.read_text() + "\n\ndef _late():\n    from blfrun.report import render_report  # noqa\n")
+    modes = root / "blfrun" / "core" / "modes.py"
+    modes.write_text(modes.read_text()
+                     + "\n\ndef _late():\n    from blfrun.output.run_report import render_report  # noqa\n")
     out = _lint(root)
-    assert out.returncode != 0 and "blfrun.modes -> blfrun.report" in out.stdout, out.stdout[-2000:]
+    assert out.returncode != 0 and "blfrun.core.modes -> blfrun.output.run_report" in out.stdout, out.stdout[-2000:]
 
 
 def test_a_cycle_inside_a_package_breaks_the_contract(tmp_path):
     root = _copy(tmp_path)
-    base = root / "blfrun" / "checks" / "base.py"
-    base.write_text(base.read_text() + "\n\ndef _late():\n    from blfrun.checks import verdict  # noqa\n")
+    base = root / "blfrun" / "analysis" / "checks" / "base.py"
+    base.write_text(base.read_text() + "\n\ndef _late():\n    from blfrun.analysis.checks import verdict  # noqa\n")
     out = _lint(root)
     assert out.returncode != 0 and "no import cycle" in out.stdout and "BROKEN" in out.stdout, out.stdout[-2000:]

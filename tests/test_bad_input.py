@@ -1,6 +1,6 @@
 """The bad-input catalogue (docs/bad-input.md), through the command line as a user meets it.
 
-Every row runs ``python -m blfrun.cli simulate <file> --out <an existing run folder>`` and asserts: exit code 2,
+Every row runs ``python -m blfrun.app.cli simulate <file> --out <an existing run folder>`` and asserts: exit code 2,
 one line on stderr naming the file (and the key), no traceback, and the existing run folder byte-identical
 afterwards. The subprocesses of all rows run concurrently (module fixture) to keep the suite fast.
 """
@@ -215,7 +215,7 @@ CATALOGUE = [
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=300
+        [sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=300
     )
 
 
@@ -423,9 +423,8 @@ def test_a_sweep_nested_too_deeply_is_refused(tmp_path):
 
 @pytest.mark.parametrize("exc", [RecursionError, MemoryError])
 def test_main_turns_recursion_and_memory_errors_into_exit_2(monkeypatch, capsys, exc):
-    """The last line of defence of ``blfrun.cli.main``: input that exhausts the stack or memory is bad input."""
-    from blfrun import cli
-
+    """The last line of defence of ``blfrun.app.cli.main``: input that exhausts the stack or memory is bad input."""
+    from blfrun.app import cli
     def boom(**_kw):
         raise exc("boom")
 

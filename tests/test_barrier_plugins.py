@@ -15,13 +15,14 @@ from numba import njit
 from test_plugins import blfrun, fake_dist, one_error_line
 
 import blfrun as api
-from blfrun import barriers, plugins
-from blfrun.barrier_models import BarrierSection
-from blfrun.build import build
-from blfrun.checks import check_run
-from blfrun.engines import select_engine
-from blfrun.reference import shape_reference
-from blfrun.scenario import load_scenario
+from blfrun.analysis.checks import check_run
+from blfrun.core import plugins
+from blfrun.model.blocks import barriers
+from blfrun.model.blocks.admittance import shape_reference
+from blfrun.model.build import build
+from blfrun.scenario.barrier_plugins import BarrierSection
+from blfrun.scenario.schema import load_scenario
+from blfrun.sim.engines import select_engine
 
 EXAMPLE = ROOT / "examples" / "plugin"
 SCALED = EXAMPLE / "scenarios" / "scaled-barrier.toml"
@@ -104,7 +105,7 @@ def test_a_plugin_barrier_runs_through_the_controller_block_and_its_checks_say_w
 
 @scaled_installed
 def test_scaled_barrier_is_in_the_schema_and_the_reference():
-    from blfrun.docgen import scenario_reference
+    from blfrun.app.docgen import scenario_reference
 
     schema = json.loads(blfrun("schema").stdout)
     assert schema["$defs"]["ScaledBarrier"]["properties"]["rho"]["maximum"] == 1
@@ -175,7 +176,7 @@ BARRIER_PLUGIN = """
 
     from numba import njit
 
-    from blfrun.barrier_models import BarrierSection
+    from blfrun.scenario.barrier_plugins import BarrierSection
 
 
     @njit
@@ -220,7 +221,7 @@ BARRIER_PLUGIN = """
 @pytest.mark.parametrize("name, value, needle", [
     ("plain", "fake_barrier:Plain", "Plain.limits must be a numba @njit function"),
     ("constant", "fake_barrier:Clash", "kind 'constant' is already a builtin kind (constant)"),
-    ("fine", "fake_barrier:limits", "expected a subclass of blfrun.barrier_models.BarrierSection"),
+    ("fine", "fake_barrier:limits", "expected a subclass of blfrun.scenario.barrier_plugins.BarrierSection"),
 ], ids=["not-compiled", "kind-clash", "not-a-model"])  # fmt: skip
 def test_a_broken_barrier_plugin_is_one_clear_line_naming_the_entry_point(tmp_path, name, value, needle):
     env = fake_dist(tmp_path, {"blfrun.barriers": {name: value}}, {"fake_barrier": BARRIER_PLUGIN})
@@ -252,7 +253,7 @@ CRACKING_BARRIER = """
 
     from numba import njit
 
-    from blfrun.barrier_models import BarrierSection
+    from blfrun.scenario.barrier_plugins import BarrierSection
 
 
     @njit(cache=False)

@@ -1,11 +1,12 @@
 """A new barrier variant is one edit, and the engines cannot disagree on it (docs/architecture.md's recipe).
 
 The test follows the recipe "Add a barrier variant" on a copy of the package: it names a toy variant in
-:class:`blfrun.modes.BarrierMode` and gives it a branch in :func:`blfrun.barriers.limits` — nothing else — then,
+:class:`blfrun.core.modes.BarrierMode` and gives it a branch in :func:`blfrun.model.blocks.barriers.limits` — nothing
+else — then,
 in a fresh interpreter with an empty numba cache, runs the paper's set-up under that barrier on the numpy path
 (``ClosedLoop.rhs``, the reference engine) and on the compiled two-link kernel. The domain codes must agree and
 the derivatives the controller drives (ζ̇, ζ̈, dθ̂/dt) to 1e-12 relative — in units of the factor 1/(1 − ξ²) by
-which the BLF amplifies rounding, as in test_engines_twolink (measured: ζ̈ identical, dθ̂/dt 7e-14); q̈ also
+which the BLF amplifies rounding, as in test_twolink_kernel (measured: ζ̈ identical, dθ̂/dt 7e-14); q̈ also
 passes through the two plant blocks (closed form and numpy, 2e-12 measured) and is held to 1e-11. The two
 engines' runs must follow each other, and the variant must change the loop (a silent fallback to another
 barrier would fail).
@@ -32,17 +33,17 @@ SCRIPT = r'''
 import dataclasses, json, sys
 import numpy as np
 import blfrun
-from blfrun.build import build
-from blfrun.closedloop import ClosedLoop
-from blfrun.engines import compiled, integrate_reference
-
-assert "toy" in blfrun.barriers.BARRIER_CODES
+from blfrun.model.build import build
+from blfrun.model.loop import ClosedLoop
+from blfrun.sim.engines import integrate_reference
+from blfrun.sim.compiled import kernels as compiled
+assert "toy" in blfrun.model.blocks.barriers.BARRIER_CODES
 sc = blfrun.load_scenario(sys.argv[1])
 sc = sc.model_copy(update={"simulation": sc.simulation.model_copy(update={"duration": 3.0, "rtol": 1e-10,
                                                                          "atol": 1e-12})})
 base = build(sc)
 old = base.loop
-toy = blfrun.barriers.Barrier.of("toy")
+toy = blfrun.model.blocks.barriers.Barrier.of("toy")
 loop = ClosedLoop(old.robot, old.trajectory, old.force, dataclasses.replace(old.params, barrier=toy))
 setup = dataclasses.replace(base, loop=loop)
 f = compiled.rhs_function(setup)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from helpers import make_scenario
 
-from blfrun.build import build, output_times
-from blfrun.errors import ScenarioError
+from blfrun.core.errors import ScenarioError
+from blfrun.model.build import build, output_times
 
 
 def test_paper_initial_state_is_the_origin():
@@ -58,8 +58,8 @@ def test_output_times_end_exactly_at_the_horizon():
 
 
 def test_departures_wrap_a_plain_closed_loop_on_the_measured_force():
-    from blfrun.closedloop import ClosedLoop
-    from blfrun.departures import DepartedLoop
+    from blfrun.model.departed import DepartedLoop
+    from blfrun.model.loop import ClosedLoop
 
     plain = build(make_scenario())
     dep = build(make_scenario(departures={"force_bias": [0.3, -0.4], "spike": {"amplitude": 2.0, "measured": False}}))
@@ -117,7 +117,7 @@ def test_k_d_on_an_asymmetric_box_is_the_exact_extremum():
 
 def test_a_force_bound_below_the_force_is_refused(monkeypatch):
     """F_e of Assumption 2 is the model's bound(); one below ‖f_e(t)‖ (a plugin's, say) is refused."""
-    from blfrun.forces import SinusoidForce
+    from blfrun.scenario.forces import SinusoidForce
 
     monkeypatch.setattr(SinusoidForce, "bound", lambda self, n, base_dir=None: 1.0)
     with pytest.raises(ScenarioError) as e:
@@ -142,7 +142,7 @@ def test_the_model_does_not_carry_the_scenario_and_nothing_reads_it_back():
     from pathlib import Path
 
     import blfrun
-    from blfrun.scenario import Scenario
+    from blfrun.scenario.schema import Scenario
 
     s = make_scenario()
     setup = build(s)
@@ -163,7 +163,7 @@ def test_the_barrier_is_one_frozen_value_made_by_build():
     the loop's parameters hold it, with its code, flags and reasons."""
     import dataclasses
 
-    from blfrun.barriers import BARRIER_CODES, Barrier
+    from blfrun.model.blocks.barriers import BARRIER_CODES, Barrier
 
     for mode, flags, theorem in (("time-varying", (True, True), False), ("constant", (True, False), True),
                                  ("none", (False, False), True)):  # fmt: skip

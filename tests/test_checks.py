@@ -10,8 +10,7 @@ from helpers import ROOT, make_scenario
 from run_helpers import edit_series, run_folder, short_judgement, short_run
 
 import blfrun
-from blfrun.build import build
-from blfrun.checks import (
+from blfrun.analysis.checks import (
     CHECK_NAMES,
     RunView,
     apply_expectations,
@@ -23,8 +22,9 @@ from blfrun.checks import (
     format_value,
     headline,
 )
-from blfrun.errors import ScenarioError
-from blfrun.theory import Theory, compute_theory
+from blfrun.analysis.theory import Theory, compute_theory
+from blfrun.core.errors import ScenarioError
+from blfrun.model.build import build
 
 
 def view_of(run, scenario=None) -> RunView:
@@ -226,7 +226,7 @@ def test_an_advisory_check_is_reported_but_does_not_decide(good, tmp_path):
                         ({"advisory": ["remark-1"], "required": ["remark-1"]}, "also in checks.required")):
         with pytest.raises(ScenarioError, match=needle):
             make_scenario(checks=bad)
-    from blfrun.checks import validate_check_names
+    from blfrun.analysis.checks import validate_check_names
 
     f = tmp_path / "s.toml"
     f.write_text('[checks]\nadvisory = ["actuation-sanit"]\n')
@@ -293,7 +293,7 @@ def test_constant_barrier_breaks_the_constraint_quickly():
 def test_shipped_ablation_is_as_expected():
     s = blfrun.load_scenario(ROOT / "scenarios" / "ablation-constant-barrier.toml")
     run = blfrun.simulate(s)
-    from blfrun.checks import check_run
+    from blfrun.analysis.checks import check_run
 
     judgement = check_run(run)
     checks = by_name(judgement.checks)
@@ -305,7 +305,7 @@ def test_shipped_ablation_is_as_expected():
 @pytest.mark.slow
 def test_paper_run_passes_every_applicable_check():
     run = blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml"))
-    from blfrun.checks import check_run
+    from blfrun.analysis.checks import check_run
 
     judgement = check_run(run)
     assert judgement.verdict.as_expected
@@ -319,8 +319,8 @@ def test_lyapunov_34_is_judged_on_the_simulated_run_not_the_closed_form(monkeypa
     """With (30)'s printed sign the closed form of dV_2/dt still satisfies (34) by algebra; the run does not."""
 
     import blfrun
-    import blfrun.closedloop as cl
-    from blfrun.checks import check_run
+    import blfrun.model.loop as cl
+    from blfrun.analysis.checks import check_run
 
     original = cl.ClosedLoop.evaluate
 
@@ -343,8 +343,8 @@ def test_lyapunov_34_is_judged_on_the_simulated_run_not_the_closed_form(monkeypa
 
 
 def test_one_registry_in_order_and_no_name_twice():
-    from blfrun.checks import CHECKS, check_names, register, registered
-    from blfrun.statuses import CheckStage
+    from blfrun.analysis.checks import CHECKS, check_names, register, registered
+    from blfrun.core.statuses import CheckStage
 
     specs = registered(plugins=False)
     assert CHECK_NAMES == check_names(plugins=False) == tuple(s.name for s in specs) == tuple(n for n, _ in CHECKS)
@@ -358,8 +358,8 @@ def test_one_registry_in_order_and_no_name_twice():
 
 def test_unknown_check_names_are_rejected_where_the_registry_is_known(good):
     """The registry validates `[checks]` names (scenario.py need not import the checks): file, key, closest name."""
-    from blfrun.checks import validate_check_names
-    from blfrun.scenario import ChecksConfig
+    from blfrun.analysis.checks import validate_check_names
+    from blfrun.scenario.schema import ChecksConfig
 
     run, th = good
     for cfg, key in ((ChecksConfig.model_construct(expect={"therem-1-ii": "passed"}), "checks.expect.therem-1-ii"),
@@ -373,7 +373,7 @@ def test_unknown_check_names_are_rejected_where_the_registry_is_known(good):
 
 
 def test_certificate_slack_is_judged_after_its_initial_rise():
-    from blfrun.checks.lyapunov import certificate_slack
+    from blfrun.analysis.checks.lyapunov import certificate_slack
 
     t = np.linspace(0.0, 10.0, 101)
     B = np.full_like(t, 2.0)
@@ -399,7 +399,7 @@ def test_certificate_value_on_a_good_run_is_not_the_initial_instant(good):
 def test_argworst_finds_what_nanargmax_finds():
     """argworst searches column by column when there is no NaN: the same entry as np.nanargmax / nanargmin of the
     whole array (the first in row-major order at ties), in C or Fortran order, with NaN and infinities."""
-    from blfrun.checks.base import argworst
+    from blfrun.analysis.checks.base import argworst
 
     def reference(a, largest):
         flat = np.nanargmax(a) if largest else np.nanargmin(a)
@@ -426,7 +426,7 @@ def test_argworst_finds_what_nanargmax_finds():
 def test_theorem_iii_leaves_out_an_undefined_dv2_and_reads_an_empty_series():
     """theorem-1-iii drops a dV_2 column that is NaN over the whole run (sampled control) — also on an empty series,
     where every column is vacuously NaN — and takes each column's peak as max(max, −min) of the rest."""
-    from blfrun.checks.theorem import theorem_iii
+    from blfrun.analysis.checks.theorem import theorem_iii
 
     run = short_run(3.0)
     th = compute_theory(run.setup)
@@ -498,8 +498,7 @@ def test_an_infeasible_start_is_not_evaluated_where_the_hypotheses_hold():
 
 def test_a_check_that_cannot_be_computed_is_not_evaluated(good, monkeypatch):
     run, th = good
-    from blfrun.checks import base
-
+    from blfrun.analysis.checks import base
     def broken(view, th, cfg):
         raise KeyError("x_9")
 
@@ -543,8 +542,7 @@ def test_the_run_status_is_expected_by_its_status_not_as_a_check():
 def test_a_check_cannot_change_what_the_verdict_is_judged_by(monkeypatch):
     """A (plugin's) check that set `view.status = "ok"` and declared its own expectations made a stopped run as
     expected (exit 0): the status and the [checks] section are taken before any check runs."""
-    from blfrun.checks import base
-
+    from blfrun.analysis.checks import base
     run = short_run(1.0, simulation={"max_steps": 20})
     assert run.status == "solver-failed"
     th = short_judgement(1.0, simulation={"max_steps": 20}).theory
@@ -594,7 +592,7 @@ def test_a_limit_that_is_not_positive_is_refused_naming_the_key(tmp_path, value)
 
     path = tmp_path / "s.toml"
     path.write_text(f'name = "s"\n[checks.limits]\ntau = {value}\n')
-    p = subprocess.run([sys.executable, "-m", "blfrun.cli", "check", str(path)], capture_output=True,
+    p = subprocess.run([sys.executable, "-m", "blfrun.app.cli", "check", str(path)], capture_output=True,
                        text=True, cwd=tmp_path)  # fmt: skip
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2 and len(lines) == 1 and "checks.limits.tau" in lines[0] and "s.toml" in lines[0], p.stderr

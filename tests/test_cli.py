@@ -14,7 +14,7 @@ SHORT = '[simulation]\nduration = 0.5\noutput_dt = 0.05\nengine = "reference"\n'
 
 
 def blfrun(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True, cwd=cwd,
+    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, cwd=cwd,
                           timeout=300)  # fmt: skip
 
 
@@ -189,12 +189,12 @@ def test_provenance_has_the_git_state_of_the_scenarios_repository(tmp_path):
     subprocess.run([*git, "add", "."], check=True)
     subprocess.run([*git, "commit", "-qm", "x"], check=True)
     head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True, check=True).stdout.strip()
-    from blfrun.run import provenance
-    from blfrun.scenario import load_scenario
+    from blfrun.results.run import provenance
+    from blfrun.scenario.schema import load_scenario
 
     assert provenance(load_scenario(p))["git"] == {"commit": head, "dirty": False}
     p.write_text(p.read_text() + "\n")
-    from blfrun.run import _git_state_of
+    from blfrun.results.run import _git_state_of
 
     _git_state_of.cache_clear()
     assert provenance(load_scenario(p))["git"] == {"commit": head, "dirty": True}

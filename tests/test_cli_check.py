@@ -13,8 +13,8 @@ import pytest
 from run_helpers import edit_series, run_folder, short_run
 from typer.testing import CliRunner
 
-from blfrun.checks import check_names
-from blfrun.cli import app
+from blfrun.analysis.checks import check_names
+from blfrun.app.cli import app
 
 runner = CliRunner()
 
@@ -80,7 +80,7 @@ def test_the_time_of_each_input_includes_building_it_and_is_never_a_bare_zero(go
     started) and for a run folder read in milliseconds."""
     import re
 
-    from blfrun.ci import load_target, run_target
+    from blfrun.app.ci import load_target, run_target
 
     toml = tmp_path / "s.toml"
     toml.write_text('name = "s"\n[simulation]\nduration = 0.5\n')
@@ -130,7 +130,7 @@ def test_console_script_exit_codes(good_folder, bad_folder, tmp_path):
     exit codes and flushes what the command printed."""
 
     def run(*args: str) -> subprocess.CompletedProcess:
-        return subprocess.run([sys.executable, "-c", "from blfrun.cli import entry; entry()", *args],
+        return subprocess.run([sys.executable, "-c", "from blfrun.app.cli import entry; entry()", *args],
                               capture_output=True, text=True)  # fmt: skip
 
     good = run("check", str(good_folder))
@@ -139,7 +139,7 @@ def test_console_script_exit_codes(good_folder, bad_folder, tmp_path):
     missing = run("check", str(tmp_path / "nope.toml"))
     assert missing.returncode == 2 and "nope.toml" in missing.stderr, missing
     assert run("check").returncode == 2
-    closed = subprocess.run([sys.executable, "-c", "from blfrun.cli import entry; entry()", "check",
+    closed = subprocess.run([sys.executable, "-c", "from blfrun.app.cli import entry; entry()", "check",
                              str(good_folder)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             close_fds=True, preexec_fn=lambda: os.close(1))  # fmt: skip
     assert closed.returncode == 0 and "Traceback" not in closed.stderr, closed.stderr  # stdout closed: no flush
@@ -176,7 +176,7 @@ def test_ci_is_not_green_when_the_theorem_could_not_be_judged(tmp_path):
     for name, body in cases.items():
         (f := tmp_path / f"{name}.toml").write_text(f'name = "{name}"\n{body}')
         files.append(str(f))
-    cli = [sys.executable, "-m", "blfrun.cli"]
+    cli = [sys.executable, "-m", "blfrun.app.cli"]
     r = subprocess.run([*cli, "check", *files, "--junit", str(tmp_path / "j.xml")], capture_output=True, text=True,
                        timeout=300)  # fmt: skip
     assert r.returncode == 1, r.stdout + r.stderr
@@ -197,8 +197,7 @@ def test_ci_is_not_green_when_the_theorem_could_not_be_judged(tmp_path):
 
 def _main(capsys, *args: str) -> tuple[int, str]:
     """``blfrun ARGS`` in this process (main: the exit code and stderr as the console script gives them)."""
-    from blfrun import cli
-
+    from blfrun.app import cli
     with pytest.raises(SystemExit) as e:
         cli.main(list(args))
     return e.value.code, capsys.readouterr().err
@@ -209,7 +208,7 @@ def a_sweep(tmp_path_factory) -> Path:
     """A real sweep folder (one run)."""
     from sweep_helpers import write_sweep
 
-    from blfrun.sweep import run_sweep
+    from blfrun.app.sweep import run_sweep
 
     tmp = tmp_path_factory.mktemp("sweep")
     return run_sweep(write_sweep(tmp, ""), tmp / "SWEEP", "serial", progress=False, report=False).out_dir
@@ -246,7 +245,7 @@ def test_a_closed_stdout_loses_neither_the_junit_nor_the_verdict(good_folder, ba
     written, the exit code is the verdict's (0 as expected, 1 not), nothing on stderr."""
     procs = {}
     for which, folder in (("0", good_folder), ("1", bad_folder)):  # both at once: the test waits for one
-        procs[which] = subprocess.Popen([sys.executable, "-m", "blfrun.cli", "check", str(folder), "--junit",
+        procs[which] = subprocess.Popen([sys.executable, "-m", "blfrun.app.cli", "check", str(folder), "--junit",
                                          str(tmp_path / f"{which}.xml")], stdout=subprocess.PIPE,
                                         stderr=subprocess.PIPE)  # fmt: skip
         procs[which].stdout.close()  # a real pipe, closed early: every write to it meets EPIPE
@@ -280,7 +279,7 @@ def test_two_scenarios_of_the_same_name_under_one_out_the_second_is_its_error_th
 
 
 def test_a_control_character_in_a_name_still_makes_well_formed_junit(tmp_path, capsys):
-    from blfrun.junit import SuiteResult, junit_xml
+    from blfrun.output.junit import SuiteResult, junit_xml
 
     scen = tmp_path / "s.toml"
     scen.write_text('name = "p\\u0001q\\u001fr"\n[simulation]\nduration = 0.2\nengine = "reference"\n')
@@ -330,7 +329,7 @@ def test_assumption_1_on_an_asymmetric_box_is_a_bound_not_a_sample(tmp_path):
     between = _asymmetric_lissajous(tmp_path / "between.toml", 0.1455 + 1e-6, w, math.pi / 2 - w * 0.5 * h)
     aliased = _asymmetric_lissajous(tmp_path / "aliased.toml", 0.2, 2 * math.pi / h, math.asin(0.1414 / 0.2))
     xml = tmp_path / "j.xml"
-    p = subprocess.run([sys.executable, "-c", "from blfrun.cli import entry; entry()", "check", str(between),
+    p = subprocess.run([sys.executable, "-c", "from blfrun.app.cli import entry; entry()", "check", str(between),
                         str(aliased), "--junit", str(xml), "--out", str(tmp_path / "runs")],
                        capture_output=True, text=True, timeout=600)  # fmt: skip
     assert p.returncode == 2, (p.stdout, p.stderr)

@@ -20,7 +20,7 @@ LONG = '[simulation]\nduration = 400.0\nengine = "reference"\n'  # minutes with 
 
 
 def blfrun(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True, cwd=cwd,
+    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, cwd=cwd,
                           timeout=300)  # fmt: skip
 
 
@@ -33,7 +33,7 @@ def scenario(folder: Path, name: str, text: str = "", sim: str = SHORT) -> Path:
 def interrupt(args: list[str], cwd: Path, after: float = 4.0, ready: Path | None = None) -> subprocess.CompletedProcess:
     """Start ``blfrun *args``, send SIGINT once it has worked for ``after`` seconds (counted from when ``ready``
     exists, if given: a fixed delay from the start is no measure of progress on a loaded machine), and wait."""
-    proc = subprocess.Popen([sys.executable, "-m", "blfrun.cli", *args], cwd=cwd, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "blfrun.app.cli", *args], cwd=cwd, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)  # fmt: skip
     deadline = time.monotonic() + 240
     while ready is not None and not ready.exists() and proc.poll() is None and time.monotonic() < deadline:
@@ -332,7 +332,7 @@ def test_check_junit_and_init_refuse_a_path_that_is_not_a_regular_file(tmp_path,
     r = blfrun("check", str(scenario(tmp_path, "good")), "--junit", str(tmp_path / "j.xml"), cwd=tmp_path)
     assert r.returncode == 2 and "--junit" in r.stderr and "not a regular file" in r.stderr, r.stderr
     assert "good (" not in r.stdout  # refused before anything runs
-    r = subprocess.run([sys.executable, "-m", "blfrun.cli", "init", "paper", str(tmp_path / "init"), "--force"],
+    r = subprocess.run([sys.executable, "-m", "blfrun.app.cli", "init", "paper", str(tmp_path / "init"), "--force"],
                        capture_output=True, text=True, cwd=tmp_path, timeout=60)  # a FIFO used to hang here
     assert r.returncode == 2 and "paper.toml" in r.stderr and "not a regular file" in r.stderr, r.stderr
     for path in (tmp_path / "j.xml", tmp_path / "init" / "paper.toml"):
@@ -356,7 +356,7 @@ def test_report_check_and_compare_refuse_a_series_that_is_a_fifo_or_huge(run_dir
     for args in (["report", str(folder)], ["check", str(folder)], ["compare", str(run_dir), str(folder),
                                                                      "--out", str(tmp_path / "cmp")]):
         try:
-            r = subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True,
+            r = subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True,
                                cwd=tmp_path, timeout=90)  # fmt: skip
         except subprocess.TimeoutExpired:
             if how == "fifo":
@@ -369,13 +369,13 @@ def test_report_check_and_compare_refuse_a_series_that_is_a_fifo_or_huge(run_dir
 def test_a_failing_report_keeps_the_run_and_exits_3(tmp_path, monkeypatch, capsys):
     """`simulate X --animation` on an asymmetric box crashed in the animation with exit 2 (the bad-input code) and
     the run just simulated was thrown away: an optional output's failure keeps the run, says so, exits 3."""
-    import blfrun.report
-    from blfrun.cli import main
+    import blfrun.output.run_report
+    from blfrun.app.cli import main
 
     def broken(*args, **kwargs):
         raise ValueError("cannot convert float NaN to integer")
 
-    monkeypatch.setattr(blfrun.report, "render_report", broken)
+    monkeypatch.setattr(blfrun.output.run_report, "render_report", broken)
     out = tmp_path / "run"
     src = tmp_path / "s.toml"
     src.write_text('name = "s"\n[simulation]\nduration = 0.3\nengine = "reference"\n')
@@ -391,13 +391,13 @@ def test_a_failing_report_keeps_the_run_and_exits_3(tmp_path, monkeypatch, capsy
 
 def test_an_internal_error_is_never_the_bad_input_exit_code(tmp_path, monkeypatch, capsys):
     """A ValueError or OSError raised by blfrun's own code was exit 2, the code of bad input."""
-    import blfrun.simulation
-    from blfrun.cli import main
+    import blfrun.results.simulate
+    from blfrun.app.cli import main
 
     def bug(*args, **kwargs):
         raise ValueError("an internal inconsistency")
 
-    monkeypatch.setattr(blfrun.simulation, "simulate_setup", bug)
+    monkeypatch.setattr(blfrun.results.simulate, "simulate_setup", bug)
     src = tmp_path / "s.toml"
     src.write_text('name = "s"\n[simulation]\nduration = 0.3\nengine = "reference"\n')
     with pytest.raises(SystemExit) as exit_:

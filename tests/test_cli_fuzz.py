@@ -1,7 +1,7 @@
 """Fuzzing the command line: random overrides (known keys, typos, hostile values) on ``blfrun validate``.
 
 Whatever the input, the command ends with exit 0 or 2 (validate has no 1), one ``error:`` line per problem, no
-traceback and no internal-error fallback, in bounded time. Runs in-process through :func:`blfrun.cli.main`.
+traceback and no internal-error fallback, in bounded time. Runs in-process through :func:`blfrun.app.cli.main`.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ from helpers import ROOT
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from blfrun.cli import main
-from blfrun.docgen import scenario_paths
+from blfrun.app.cli import main
+from blfrun.app.docgen import scenario_paths
 
 PAPER = str(ROOT / "scenarios" / "paper.toml")
 PATHS = scenario_paths()

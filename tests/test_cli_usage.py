@@ -16,7 +16,7 @@ PAPER = str(ROOT / "scenarios" / "paper.toml")
 
 
 def blfrun(*args: str, cwd: Path | None = None, env: dict | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True, cwd=cwd,
+    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, cwd=cwd,
                           timeout=120, env=None if env is None else {**os.environ, **env})  # fmt: skip
 
 
@@ -117,7 +117,8 @@ def test_help_is_fast():
 def test_shell_completion_script_and_completions(tmp_path):
     # typer detects the shell from the process's ancestors (the argument is not used): run it from a bash, as a user
     # does, so the test does not depend on what started pytest (a detached job has no shell above it)
-    r = subprocess.run(["bash", "-c", f"{shlex.quote(sys.executable)} -m blfrun.cli --show-completion bash; exit $?"],
+    cmd = f"{shlex.quote(sys.executable)} -m blfrun.app.cli --show-completion bash; exit $?"
+    r = subprocess.run(["bash", "-c", cmd],
                        capture_output=True, text=True, timeout=120)  # fmt: skip
     assert r.returncode == 0 and "_blfrun_completion" in r.stdout and "complete " in r.stdout, r.stderr
     assert "--install-completion" in blfrun("--help").stdout

@@ -10,12 +10,12 @@ import pytest
 from helpers import make_scenario
 
 import blfrun
-from blfrun.build import build
-from blfrun.closedloop import ClosedLoop
-from blfrun.departures import Actuator, DepartedLoop, JointFriction, Sensor
-from blfrun.departures_report import describe, theorem_rule
-from blfrun.errors import ScenarioError
-from blfrun.scenario import scenario_hash
+from blfrun.core.errors import ScenarioError
+from blfrun.model.build import build
+from blfrun.model.departed import Actuator, DepartedLoop, JointFriction, Sensor
+from blfrun.model.loop import ClosedLoop
+from blfrun.results.departures_summary import describe, theorem_rule
+from blfrun.scenario.schema import scenario_hash
 
 SHORT = {"duration": 0.4, "output_dt": 0.01, "engine": "reference"}
 NOISE = {"x": 1e-5, "dx": 1e-4, "f_e": 0.05, "seed": 7}
@@ -54,8 +54,8 @@ def test_the_compiled_engine_refuses_departures():
         build(make_scenario(departures={"force_bias": 0.1}, simulation={"engine": "compiled"}))
     assert e.value.key == "simulation.engine"
     setup = build(make_scenario(departures={"force_bias": 0.1}))
-    from blfrun.engines import integrate_setup
-    from blfrun.engines.compiled import COMPILED
+    from blfrun.sim.compiled.kernels import COMPILED
+    from blfrun.sim.engines import integrate_setup
 
     assert "does not model [departures]" in COMPILED.supports(setup)
     with pytest.raises(ValueError, match="compiled engine does not model"):
@@ -252,7 +252,7 @@ def test_summary_lists_the_departures_and_theorem1(tmp_path):
     }
     assert all(set(e) >= {"name", "setting", "summary", "voids_theorem1", "reason"} for e in entries)
     assert entries[1]["setting"]["seed"] == 7 and entries[5]["peak"] == pytest.approx(4.0)
-    from blfrun.theory import HYPOTHESIS_RULES, theorem_hypotheses
+    from blfrun.analysis.theory import HYPOTHESIS_RULES, theorem_hypotheses
 
     # listed explicitly in theory.HYPOTHESIS_RULES (an immutable tuple), not registered by an import side effect
     assert isinstance(HYPOTHESIS_RULES, tuple) and theorem_rule in HYPOTHESIS_RULES

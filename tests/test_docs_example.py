@@ -12,7 +12,7 @@ import re
 from helpers import ROOT
 
 import blfrun
-from blfrun.checks import CHECK_NAMES, check_run
+from blfrun.analysis.checks import CHECK_NAMES, check_run
 
 EXAMPLE = ROOT / "docs" / "example" / "paper"
 REGENERATE = "blfrun simulate scenarios/paper.toml --out docs/example/paper --force"

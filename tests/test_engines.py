@@ -1,12 +1,12 @@
-"""The engine list and the one function that picks an engine (blfrun.engines)."""
+"""The engine list and the one function that picks an engine (blfrun.sim.engines)."""
 
 from __future__ import annotations
 
 import pytest
 from helpers import make_scenario
 
-from blfrun.build import build
-from blfrun.engines import ENGINE_CHOICES, ENGINES, integrate_setup, select_engine
+from blfrun.model.build import build
+from blfrun.sim.engines import ENGINE_CHOICES, ENGINES, integrate_setup, select_engine
 
 
 def test_engines_are_named_once_and_every_choice_names_engines():
@@ -45,14 +45,14 @@ def test_an_engine_that_cannot_run_the_setup_says_why():
     ("arm3", {"simulation.duration": 4.0}),  # the chain kernel
 ])  # fmt: skip
 def test_a_compiled_run_in_chunks_equals_one_call_bit_for_bit(monkeypatch, name, overrides):
-    """The compiled kernels integrate in chunks (blfrun.engines.compiled_loop.integrate_in_chunks) so that a
+    """The compiled kernels integrate in chunks (blfrun.sim.compiled.kernel_loop.integrate_in_chunks) so that a
     signal is acted on between them; the state carries everything, so the result does not depend on the cuts."""
     import numpy as np
     from helpers import ROOT
 
     import blfrun
-    from blfrun.engines import compiled, compiled_loop
-
+    from blfrun.sim.compiled import kernel_loop as compiled_loop
+    from blfrun.sim.compiled import kernels as compiled
     s = build(blfrun.load_scenario(ROOT / "scenarios" / f"{name}.toml", overrides=overrides))
     monkeypatch.setattr(compiled_loop, "_FIRST_CHUNK", 0)  # a budget of 0: the whole integration in one call
     calls: list[float] = []

@@ -16,10 +16,10 @@ import pytest
 from fault_helpers import cli, snapshot, start, wait_for
 from sweep_helpers import write_sweep
 
-from blfrun import io
-from blfrun.errors import BlfrunError
-from blfrun.sweep import run_sweep
-from blfrun.sweep.executors import LocalExecutor, check_workers, make_executor, max_workers
+from blfrun.app.sweep import run_sweep
+from blfrun.app.sweep.executors import LocalExecutor, check_workers, make_executor, max_workers
+from blfrun.core import files as io
+from blfrun.core.errors import BlfrunError
 
 GRID = '[grid]\ncontroller.sigma = [0.0, 0.01]\n'
 GRID3 = '[grid]\ncontroller.sigma = [0.0, 0.01, 0.02]\n'
@@ -76,7 +76,7 @@ def test_a_sweep_never_writes_into_a_run_folder(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
     (run / "summary.json").write_text("{}")
-    (run / "timeseries.csv").write_text("t\n0\n")  # (a file called summary.json alone: blfrun.outputs)
+    (run / "timeseries.csv").write_text("t\n0\n")  # (a file called summary.json alone: blfrun.app.outputs)
     for out in (run, run / "inside", run / "figures" / "deeper"):
         with pytest.raises(BlfrunError, match="run"):
             run_sweep(write_sweep(tmp_path, GRID), out, "serial", report=False, progress=False)
@@ -201,7 +201,7 @@ def test_a_garbage_dask_address_is_a_clear_error(address):
 
 @pytest.mark.slow
 def test_ctrl_c_during_the_report_says_interrupted_and_marks_the_old_report_stale(tmp_path):
-    from blfrun.sweep.runner import STALE_MARK
+    from blfrun.app.sweep.runner import STALE_MARK
 
     out = tmp_path / "out"
     first = cli("sweep", str(write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0]\n", "s")), "--out", str(out),

@@ -1,4 +1,4 @@
-"""Tests of blfrun.forces: the paper's (47), continuity, sums, CSV data, bounds, validation."""
+"""Tests of blfrun.scenario.forces: the paper's (47), continuity, sums, CSV data, bounds, validation."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from pydantic import TypeAdapter, ValidationError
 
-from blfrun import forces
-from blfrun.forces import (
+from blfrun.scenario import forces
+from blfrun.scenario.forces import (
     DEFAULT_FORCE,
     ConstantForce,
     CsvForce,
@@ -21,7 +21,7 @@ from blfrun.forces import (
     StepForce,
     SumForce,
 )
-from blfrun.signals import ScalarSignal
+from blfrun.signals.piecewise import ScalarSignal
 
 ADAPTER = TypeAdapter(ForceConfig)
 

@@ -80,10 +80,10 @@ def _modules() -> list[str]:
 
 def test_importing_every_blfrun_module_does_no_io():
     modules = _modules()
-    assert "blfrun.console" in modules and "blfrun.engines.twolink" in modules and len(modules) > 50
+    assert "blfrun.app.console" in modules and "blfrun.sim.compiled.twolink_kernel" in modules and len(modules) > 50
     # the console first: the command line's process, where jitcache used to load BLAS into sys.modules at import
-    modules.remove("blfrun.console")
-    p = subprocess.run([sys.executable, "-c", PROBE, str(PACKAGE) + "/", "blfrun.console", *modules],
+    modules.remove("blfrun.app.console")
+    p = subprocess.run([sys.executable, "-c", PROBE, str(PACKAGE) + "/", "blfrun.app.console", *modules],
                        capture_output=True, text=True, timeout=300, cwd=ROOT)  # fmt: skip
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout.strip().splitlines()[-1])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from blfrun.integrate import STATUS_MAX_STEPS, STATUS_OK, STATUS_STOPPED, dopri5
+from blfrun.sim.integrate import STATUS_MAX_STEPS, STATUS_OK, STATUS_STOPPED, dopri5
 
 
 def oscillator(t, y, args, out):
@@ -63,7 +63,7 @@ def test_step_budget():
 @pytest.mark.parametrize("case", ["oscillator", "kink", "ramp", "budget"])
 def test_steps_in_chunks_equal_one_integration_bit_for_bit(case):
     """dopri5_steps (what the compiled kernels run in chunks) cut every 3 attempted steps is dopri5 exactly."""
-    from blfrun.integrate import STATUS_RUNNING, dopri5_result, dopri5_state, dopri5_steps
+    from blfrun.sim.integrate import STATUS_RUNNING, dopri5_result, dopri5_state, dopri5_steps
 
     def kink(t, y, args, out):
         out[0] = 1.0 if t < 1.234567 else -1.0

@@ -1,4 +1,4 @@
-"""A run folder's series files against what summary.json records of them (blfrun/integrity.py): every reader
+"""A run folder's series files against what summary.json records of them (blfrun/results/integrity.py): every reader
 refuses a missing, truncated, extended or altered file (exit 2, one line naming the file), and a folder written
 before the records is read with a note, never as verified."""
 
@@ -19,17 +19,17 @@ from helpers import ROOT
 from run_helpers import short_run
 from typer.testing import CliRunner
 
-from blfrun import cli
-from blfrun.errors import BlfrunError
-from blfrun.integrity import seal
-from blfrun.run import read_run, run_integrity, write_run
+from blfrun.app import cli
+from blfrun.core.errors import BlfrunError
+from blfrun.results.integrity import seal
+from blfrun.results.run import read_run, run_integrity, write_run
 
 runner = CliRunner()
 PAPER = str(ROOT / "scenarios" / "paper.toml")
 
 
 def _blfrun(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True, timeout=300)
+    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, timeout=300)
 
 
 def _main(capsys, *args: str) -> tuple[int, str]:
@@ -45,7 +45,8 @@ def _main(capsys, *args: str) -> tuple[int, str]:
 
 @pytest.fixture(scope="module")
 def library(tmp_path_factory) -> dict[str, Path]:
-    """A CSV and a parquet run folder written by :func:`blfrun.run.write_run` (a short run shared by the tests)."""
+    """A CSV and a parquet run folder written by :func:`blfrun.results.run.write_run` (a short run shared by the
+    tests)."""
     tmp = tmp_path_factory.mktemp("integrity-lib")
     run = short_run(2.0)
     out = {"csv": write_run(run, tmp / "csv")}

@@ -1,4 +1,5 @@
-"""blfrun.interrupts and blfrun.console: a Ctrl-C or SIGTERM is never lost, whoever swallows the exception and
+"""blfrun.runtime.interrupts and blfrun.app.console: a Ctrl-C or SIGTERM is never lost, whoever swallows the exception
+and
 whenever it lands, with real signals sent to real processes."""
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import textwrap
 import pytest
 from helpers import ROOT
 
-from blfrun import interrupts
+from blfrun.runtime import interrupts
 
 
 def _python(code: str, cwd, *args: str) -> subprocess.CompletedProcess:
@@ -92,10 +93,10 @@ def test_deferred_records_signals_and_hands_them_to_the_installed_handlers_when_
 
 # A real SIGINT sent to the process from inside pydantic's serializer callback (the barrier discriminator, called
 # by every model_dump of a scenario when a barrier plugin is installed): pydantic-core turns the KeyboardInterrupt
-# into a warning and returns, and before blfrun.interrupts the command went on and published the run (exit 0).
+# into a warning and returns, and before blfrun.runtime.interrupts the command went on and published the run (exit 0).
 _SWALLOWED = """
 import os, signal, sys
-import blfrun.scenario as S
+import blfrun.scenario.schema as S
 CALLER, ARGS = sys.argv[1], sys.argv[2:]
 if not S.barrier_plugins():
     sys.exit(77)
@@ -109,7 +110,7 @@ class Arming(tuple):  # BUILTIN_BARRIERS, read by the discriminator; sends SIGIN
             os.kill(os.getpid(), signal.SIGINT)
         return tuple.__contains__(self, item)
 S.BUILTIN_BARRIERS = Arming(S.BUILTIN_BARRIERS)
-from blfrun.cli import main
+from blfrun.app.cli import main
 sys.argv = ["blfrun", *ARGS]
 main()
 """
@@ -153,7 +154,7 @@ class Signalling(importlib.abc.MetaPathFinder):
 sys.meta_path.insert(0, Signalling())
 sys.argv = ["blfrun", "simulate", "scenarios/paper.toml", "--out", OUT, "--no-report", "--set",
             "simulation.duration=1"]
-from blfrun.console import entry
+from blfrun.app.console import entry
 entry()
 """
 
@@ -172,13 +173,13 @@ def test_the_console_script_is_blfrun_console_entry():
     from importlib.metadata import entry_points
 
     (ep,) = [e for e in entry_points(group="console_scripts") if e.name == "blfrun"]
-    assert ep.value == "blfrun.console:entry"
+    assert ep.value == "blfrun.app.console:entry"
 
 
 @pytest.mark.parametrize("fork", ["figure-workers", "compile-ahead"])
 def test_a_ctrl_c_while_the_command_forks_stops_it_at_once(tmp_path, fork):
     """blfrun simulate forks its figure workers (with the report) and, on a first use (an empty numba cache), the
-    process that compiles the theory's batch functions ahead (blfrun.warmup.compile_ahead). A Ctrl-C landing
+    process that compiles the theory's batch functions ahead (blfrun.app.warmup.compile_ahead). A Ctrl-C landing
     while either forked was handled in an after-fork hook (logging's), printed and dropped: the command ran on to
     its end (up to ~8 s on a first use) before exiting 130. It now stops at once. The signal is sent to the
     command's group, as a terminal's Ctrl-C, the moment its first child appears: that hit the window of
@@ -193,7 +194,7 @@ def test_a_ctrl_c_while_the_command_forks_stops_it_at_once(tmp_path, fork):
         args.append("--no-report")
     else:
         env["BLFRUN_REPORT_WORKERS"] = "2"
-    cmd = [sys.executable, "-c", "from blfrun.console import entry; entry()", "simulate", "scenarios/paper.toml",
+    cmd = [sys.executable, "-c", "from blfrun.app.console import entry; entry()", "simulate", "scenarios/paper.toml",
            *args]  # fmt: skip
     p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          start_new_session=True)  # fmt: skip
@@ -287,7 +288,7 @@ def test_a_signal_during_a_long_compiled_simulate_exits_130_promptly(tmp_path, s
 
     out = tmp_path / "run"
     master, slave = pty.openpty()
-    cmd = [sys.executable, "-c", "from blfrun.console import entry; entry()", "simulate", "scenarios/paper.toml",
+    cmd = [sys.executable, "-c", "from blfrun.app.console import entry; entry()", "simulate", "scenarios/paper.toml",
            "--out", str(out), "--no-report", *(a for kv in _LONG_PAPER for a in ("--set", kv))]  # fmt: skip
     proc = subprocess.Popen(cmd, cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=slave)
     os.close(slave)

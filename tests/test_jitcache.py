@@ -11,7 +11,7 @@ import sys
 import pytest
 from helpers import ROOT
 
-from blfrun import jitcache
+from blfrun.runtime import jitcache
 
 
 def _index(path, ok=True):
@@ -42,7 +42,7 @@ def test_a_run_recovers_from_a_truncated_cache(tmp_path):
     """On a copy of the package: compile, truncate every cache file, run again — the run succeeds (exit 0)."""
     shutil.copytree(ROOT / "blfrun", tmp_path / "blfrun", ignore=shutil.ignore_patterns("__pycache__"))
     env = {"PYTHONPATH": str(tmp_path), "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
-    cmd = [sys.executable, "-m", "blfrun.cli", "simulate", str(ROOT / "scenarios" / "paper.toml"), "--no-report",
+    cmd = [sys.executable, "-m", "blfrun.app.cli", "simulate", str(ROOT / "scenarios" / "paper.toml"), "--no-report",
            "--set", "simulation.duration=1"]  # fmt: skip
     first = subprocess.run([*cmd, "--out", str(tmp_path / "a")], env=env, cwd=tmp_path, capture_output=True, text=True,
                            timeout=600)
@@ -67,10 +67,10 @@ def test_numba_finds_blas_without_importing_scipy_linalg():
     code = """
 import sys
 import numpy as np
-import blfrun.console  # the command line's process
-import blfrun.jitcache
+import blfrun.app.console  # the command line's process
+import blfrun.runtime.jitcache
 assert "scipy.linalg.cython_blas" not in sys.modules  # not at import: at the first compiled use
-blfrun.jitcache.prepare()
+blfrun.runtime.jitcache.prepare()
 from numba import njit
 assert "scipy.linalg.cython_blas" in sys.modules and "scipy.linalg" not in sys.modules
 @njit(cache=False)
@@ -93,8 +93,8 @@ def test_a_library_process_keeps_scipy_as_it_is():
 
     code = """
 import sys
-import blfrun.jitcache
-blfrun.jitcache.prepare()
+import blfrun.runtime.jitcache
+blfrun.runtime.jitcache.prepare()
 assert "scipy.linalg.cython_blas" not in sys.modules
 import scipy.linalg.cython_blas
 assert scipy.linalg.cython_blas is sys.modules["scipy.linalg.cython_blas"]

@@ -1,4 +1,4 @@
-"""JUnit XML (blfrun/junit.py): well-formed XML 1.0 whatever the names, messages and plugin texts hold."""
+"""JUnit XML (blfrun/output/junit.py): well-formed XML 1.0 whatever the names, messages and plugin texts hold."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
-from blfrun.junit import SuiteResult, junit_xml, write_junit, xml_safe
+from blfrun.output.junit import SuiteResult, junit_xml, write_junit, xml_safe
 
 # what an attacker (a run folder's summary.json, a plugin's Finding, an error message) can put into a text
 HOSTILE = ["nul\x00", "esc\x1b[31m", "bell\x07", "lone \ud800 surrogate", "low \udfff", "]]>", "<!--", "&amp;",

@@ -1,8 +1,8 @@
-"""The closed loop's composition is written once (blfrun/loop_stages.py) over named banks.
+"""The closed loop's composition is written once (blfrun/model/stages.py) over named banks.
 
 The numerical agreement of the paths that run the stages is tested where the engines are (the chain kernel vs the
-numpy closed loop on random states, ``test_engines_chain.py``; the numpy loop vs the two-link kernel,
-``test_engines_twolink.py``; the derivatives, ``test_closedloop.py``). Here: that the controller block's functions
+numpy closed loop on random states, ``test_chain_kernel.py``; the numpy loop vs the two-link kernel,
+``test_twolink_kernel.py``; the derivatives, ``test_loop.py``). Here: that the controller block's functions
 are called from the stages only (so a kernel cannot compose them a second time unnoticed), and that the banks'
 rows are named once, without overlaps.
 """
@@ -14,14 +14,15 @@ import re
 import numpy as np
 from helpers import ROOT
 
-from blfrun import loop_stages
-from blfrun.engines import chain, twolink
+from blfrun.model import stages as loop_stages
+from blfrun.sim.compiled import chain_kernel as chain
+from blfrun.sim.compiled import twolink_kernel as twolink
 
 #: the controller block's functions a composition calls
 BLOCK_CALLS = re.compile(r"\b(axis_block|control_force|joint_torque|adaptation_rate)\(")
 #: the modules that may call them: the stages, the controller's own definitions, and the two-link kernel, whose
 #: closed-form composition stays until the stages are as fast for it (docs/architecture.md)
-ALLOWED = {"blfrun/loop_stages.py", "blfrun/controller.py", "blfrun/engines/twolink.py"}
+ALLOWED = {"blfrun/model/stages.py", "blfrun/model/blocks/controller.py", "blfrun/sim/compiled/twolink_kernel.py"}
 
 
 def test_the_controller_block_is_composed_by_the_stages_only():
@@ -32,11 +33,11 @@ def test_the_controller_block_is_composed_by_the_stages_only():
         if BLOCK_CALLS.search(code):
             callers.add(str(path.relative_to(ROOT)))
     assert callers - ALLOWED == set(), f"the controller block composed outside loop_stages.py: {callers - ALLOWED}"
-    assert "blfrun/loop_stages.py" in callers
+    assert "blfrun/model/stages.py" in callers
 
 
 def test_the_numpy_path_and_the_chain_kernel_call_the_three_stages():
-    for path in ("blfrun/closedloop.py", "blfrun/engines/chain.py"):
+    for path in ("blfrun/model/loop.py", "blfrun/sim/compiled/chain_kernel.py"):
         code = (ROOT / path).read_text()
         for stage in (("batch_a", "batch_b", "batch_c") if "closedloop" in path else ("stage_a", "stage_b",
                                                                                         "stage_c")):  # fmt: skip

@@ -1,4 +1,4 @@
-"""blfrun.memo: the one cache API (bounded LRU, value keys, thread-safe), and no memo table outside it."""
+"""blfrun.runtime.memo: the one cache API (bounded LRU, value keys, thread-safe), and no memo table outside it."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from blfrun import memo
+from blfrun.runtime import memo
 
 PACKAGE = Path(__file__).resolve().parent.parent / "blfrun"
 
@@ -126,4 +126,5 @@ def _module_caches(path: Path) -> list[str]:
 
 def test_no_memo_table_lives_outside_blfrun_memo():
     found = [f for p in sorted(PACKAGE.rglob("*.py")) if p.name != "memo.py" for f in _module_caches(p)]
-    assert found == [], "memo tables outside blfrun.memo (use memo.Memo or @memo.function):\n" + "\n".join(found)
+    assert found == [], ("memo tables outside blfrun.runtime.memo (use memo.Memo or @memo.function):\n"
+                         + "\n".join(found))

@@ -1,4 +1,4 @@
-"""The example notebook (examples/quickstart.ipynb) runs, and progress shows in Jupyter (blfrun.simulation).
+"""The example notebook (examples/quickstart.ipynb) runs, and progress shows in Jupyter (blfrun.results.simulate).
 
 The notebook is stored without outputs (plain .ipynb: it opens as is in Jupyter, VS Code and on GitHub, and a diff
 shows only what changed in its cells) and executed here with nbclient on a kernel registered for this test alone:
@@ -85,7 +85,7 @@ def test_example_notebook_executes(kernel_env):
     print(f"notebook executed in {elapsed:.1f} s")
 
 
-# --- progress (blfrun.simulation) -----------------------------------------------------------------------------
+# --- progress (blfrun.results.simulate) -----------------------------------------------------------------------------
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,5 @@
-"""The output-path rule (blfrun.outputs): no output is an input, or inside a run or sweep folder not the command's."""
+"""The output-path rule (blfrun.app.outputs): no output is an input, or inside a run or sweep folder not the
+command's."""
 
 from __future__ import annotations
 
@@ -7,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from blfrun.errors import BlfrunError
-from blfrun.outputs import blfrun_folder, check_output_path
+from blfrun.app.outputs import blfrun_folder, check_output_path
+from blfrun.core.errors import BlfrunError
 
 
 def _run_folder(path: Path) -> Path:

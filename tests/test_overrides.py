@@ -1,4 +1,4 @@
-"""Dotted paths, ``PATH=VALUE`` overrides and the TOML writer (blfrun.overrides)."""
+"""Dotted paths, ``PATH=VALUE`` overrides and the TOML writer (blfrun.scenario.overrides)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from blfrun.overrides import apply_overrides, dumps_toml, parse_override, parse_value, toml_value
+from blfrun.scenario.overrides import apply_overrides, dumps_toml, parse_override, parse_value, toml_value
 
 
 @pytest.mark.parametrize(

@@ -1,4 +1,4 @@
-"""Plugins by entry points (blfrun/plugins.py): the example plugin package used from a TOML scenario, and
+"""Plugins by entry points (blfrun/core/plugins.py): the example plugin package used from a TOML scenario, and
 throw-away plugin distributions (a dist-info folder on PYTHONPATH) for robots, broken plugins and kind clashes."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from helpers import ROOT, example_plugin_marker
 
-from blfrun import plugins
+from blfrun.core import plugins
 
 EXAMPLE = ROOT / "examples" / "plugin"
 FIGURE_EIGHT = EXAMPLE / "scenarios" / "figure-eight.toml"
@@ -23,7 +23,7 @@ example_installed = example_plugin_marker("blfrun.trajectories", "figure-eight")
 
 def blfrun(*args: str, env: dict | None = None, cwd: Path | None = None) -> subprocess.CompletedProcess:
     """``blfrun ARGS`` in a fresh process (entry points are read once per process)."""
-    return subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True, timeout=600,
+    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, timeout=600,
                           env={**os.environ, **(env or {})}, cwd=cwd)  # fmt: skip
 
 
@@ -54,7 +54,7 @@ def one_error_line(p: subprocess.CompletedProcess) -> str:
 
 @example_installed
 def test_example_plugin_kinds_are_in_the_schema_and_the_reference():
-    from blfrun.docgen import scenario_reference
+    from blfrun.app.docgen import scenario_reference
 
     schema = json.loads(blfrun("schema").stdout)
     mapping = schema["$defs"]["Scenario"]["properties"]["trajectory"] if "Scenario" in schema["$defs"] else \
@@ -96,7 +96,7 @@ def test_example_plugin_check_is_not_applicable_to_other_trajectories():
 def test_figure_eight_signal_has_exact_derivatives():
     import numpy as np
 
-    from blfrun.scenario import load_scenario
+    from blfrun.scenario.schema import load_scenario
 
     traj = load_scenario(FIGURE_EIGHT).trajectory
     sig = traj.build(2)
@@ -128,8 +128,8 @@ ROBOT_PLUGIN = """
 
     from pydantic import Field
 
-    from blfrun.robots.base import RobotSection
-    from blfrun.robots.twolink import TwoLink
+    from blfrun.plant.robot import RobotSection
+    from blfrun.plant.twolink import TwoLink
 
 
     class MyArm(TwoLink):
@@ -170,14 +170,14 @@ def test_a_plugin_robot_runs_on_the_reference_engine_with_a_note(tmp_path):
          "ModuleNotFoundError"),
         ({"blfrun.forces": {"oops": "fake_bad:NotAModel"}}, {"fake_bad": "class NotAModel:\n    pass\n"},
          "entry point 'oops = fake_bad:NotAModel' (group blfrun.forces, from fakeplug 0.1): expected a subclass of "
-         "blfrun.forces.Force"),
+         "blfrun.scenario.forces.Force"),
         ({"blfrun.trajectories": {"circle": "fake_clash:Circle"}},
-         {"fake_clash": "from typing import Literal\nfrom blfrun.trajectories import CircleTrajectory\n"
+         {"fake_clash": "from typing import Literal\nfrom blfrun.scenario.trajectories import CircleTrajectory\n"
                         "class Circle(CircleTrajectory):\n    kind: Literal['circle'] = 'circle'\n"},
          "kind 'circle' is already a builtin kind (CircleTrajectory)"),
         ({"blfrun.checks": {"nothing": "fake_check:not_a_check"}},
          {"fake_check": "def not_a_check(v, t, c):\n    pass\n"},
-         "is not a check registered with @blfrun.checks.register"),
+         "is not a check registered with @blfrun.analysis.checks.register"),
     ],
     ids=["import-error", "not-a-model", "kind-clash", "unregistered-check"],
 )
@@ -206,9 +206,9 @@ FAILING_PLUGIN = """
     from pathlib import Path
     from typing import Literal
 
-    from blfrun.robots.base import RobotSection
-    from blfrun.robots.twolink import TwoLink
-    from blfrun.trajectories import CircleTrajectory
+    from blfrun.plant.robot import RobotSection
+    from blfrun.plant.twolink import TwoLink
+    from blfrun.scenario.trajectories import CircleTrajectory
 
 
     class Boom(CircleTrajectory):
@@ -252,8 +252,8 @@ FAILING_PLUGIN = """
 """
 
 FAILING_CHECK = """
-    from blfrun.checks import Finding, register
-    from blfrun.statuses import CheckStatus, CheckStage
+    from blfrun.analysis.checks import Finding, register
+    from blfrun.core.statuses import CheckStatus, CheckStage
 
 
     @register("picky", "Fails as the scenario's name says", CheckStage.RUN)
@@ -301,7 +301,7 @@ def test_plugins_failing_on_some_inputs_are_errors_there_and_check_goes_on(tmp_p
                  f"boom.toml: trajectory: {BOOM} failed: RuntimeError: kaboom from the plugin (at fake_failing.py:"),
         "nothing": ('[trajectory]\nkind = "nothing"\n', "nothing.toml: trajectory: entry point 'nothing = "
                     "fake_failing:Nothing' (group blfrun.trajectories, from fakeplug 0.1): build(n, base_dir) "
-                    "returned None, expected a blfrun.signals.Signal"),
+                    "returned None, expected a blfrun.signals.piecewise.Signal"),
         "exits": ('[trajectory]\nkind = "exits"\n', "exits.toml: trajectory: entry point 'exits = "
                   "fake_failing:Exits' (group blfrun.trajectories, from fakeplug 0.1) failed: SystemExit: 7"),
         "brittle": ('[robot]\nkind = "brittle-arm"\n[initial]\nq = [0.5236, 2.0944]\n',
@@ -310,7 +310,7 @@ def test_plugins_failing_on_some_inputs_are_errors_there_and_check_goes_on(tmp_p
         "check-raises": ("", f"check-raises.toml: check 'picky': {PICKY} failed: KeyError: 'no such column in my "
                          "head' (at fake_picky.py:"),
         "check-none": ("", f"check-none.toml: check 'picky': {PICKY}: picky(view, theory, config) returned None, "
-                       "expected a blfrun.checks.Finding with a status of blfrun.statuses.CheckStatus ("),
+                       "expected a blfrun.analysis.checks.Finding with a status of blfrun.core.statuses.CheckStatus ("),
         "check-banana": ("", f"check-banana.toml: check 'picky': {PICKY}: picky(view, theory, config) returned "
                          "Finding(status='banana', value=1.0"),
         "check-surrogate": ("", f"check-surrogate.toml: check 'picky': {PICKY}: picky(view, theory, config) "
@@ -371,7 +371,7 @@ def test_a_keyboardinterrupt_a_plugin_raises_itself_is_its_error_not_an_interrup
     """A plugin raising KeyboardInterrupt with no signal (at import, or in a check) ended `check` with exit 130,
     "interrupted", no JUnit and the other inputs skipped. Under the command's signal handling a real Ctrl-C is
     remembered, so one raised by code is told apart: a plugin error, one line, the other inputs evaluated."""
-    check = ("from blfrun.checks import Finding, register\nfrom blfrun.statuses import CheckStage\n\n\n"
+    check = ("from blfrun.analysis.checks import Finding, register\nfrom blfrun.core.statuses import CheckStage\n\n\n"
              "@register('grumpy', 'raises Ctrl-C on the scenario named so', CheckStage.RUN)\n"
              "def grumpy(view, th, cfg):\n    if view.scenario.name == 'grumpy':\n"
              "        raise KeyboardInterrupt\n    return Finding('passed', 1.0, 2.0)\n")  # fmt: skip

@@ -4,7 +4,7 @@
    a short horizon — never violate the constraint: the run is ok with a positive margin on every axis, and (when
    the checks module is present) the Theorem 1 checks pass.
 2. Malformed input — junk TOML, wrong types at any key, out-of-range values — always ends with exit code 2 and one
-   line without a traceback (``blfrun.cli.main`` in-process; a valid file may exit 0).
+   line without a traceback (``blfrun.app.cli.main`` in-process; a valid file may exit 0).
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def assert_never_violated(s) -> None:
     assert min(run.metrics["min_constraint_margin"]) > 0
     assert run.metrics["max_abs_xi"] and max(run.metrics["max_abs_xi"]) < 1
     if HAVE_CHECKS:
-        from blfrun.checks import check_run
+        from blfrun.analysis.checks import check_run
 
         _, checks = check_run(run)
         by_name = {c.name: c for c in checks}
@@ -104,8 +104,7 @@ def test_feasible_scenarios_never_violate_the_constraint_many(s):
 
 
 def cli(argv: list[str], monkeypatch, capsys) -> tuple[int, str]:
-    from blfrun import cli as cli_module
-
+    from blfrun.app import cli as cli_module
     monkeypatch.setattr(sys, "argv", ["blfrun", *argv])
     cli_module._state["debug"] = False
     try:
@@ -219,7 +218,7 @@ CHECK_STATUSES = ("passed", "failed", "not-applicable", "not-evaluated")
 @st.composite
 def ci_scenarios(draw) -> dict:
     """Scenarios (as TOML sections) that reach every run status quickly, with random [checks] declarations."""
-    from blfrun.checks import CHECK_NAMES
+    from blfrun.analysis.checks import CHECK_NAMES
 
     sections = {
         "initial": {"x": [draw(floats(-0.9, 0.9)) * K_C, draw(floats(-0.9, 0.9)) * K_C]},

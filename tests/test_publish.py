@@ -16,9 +16,9 @@ from fault_helpers import cli, snapshot, start, wait_for
 from helpers import ROOT, make_scenario, processes_naming
 
 import blfrun
-from blfrun import io
-from blfrun.errors import BlfrunError
-from blfrun.publish import MANIFEST, guard_run_dir, publish_run
+from blfrun.core import files as io
+from blfrun.core.errors import BlfrunError
+from blfrun.output.publish import MANIFEST, guard_run_dir, publish_run
 
 SHORT = '[simulation]\nduration = 0.5\noutput_dt = 0.05\nengine = "reference"\n'
 
@@ -338,8 +338,7 @@ def test_out_a_symlink_replaces_what_it_points_to(tmp_path, short_run):
 def test_out_a_symlink_loop_is_refused_and_left_as_it_is(tmp_path, short_run, capsys):
     """docs/outputs.md: the link stays. A loop cannot be followed, so nothing is written and nothing replaced —
     by the library and by every command's --out (one line naming it, exit 2)."""
-    from blfrun import cli
-
+    from blfrun.app import cli
     (tmp_path / "loopA").symlink_to("loopB")
     (tmp_path / "loopB").symlink_to("loopA")
     loop = tmp_path / "loopA"
@@ -389,7 +388,7 @@ from pathlib import Path
 fs = Path(sys.argv[1])
 subprocess.run(["mount", "-t", "tmpfs", "-o", "size=192k", "tmpfs", str(fs)], check=True)
 def cli(*a):
-    return subprocess.run([sys.executable, "-m", "blfrun.cli", *a], capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *a], capture_output=True, text=True)
 def snap(f):
     return {p.relative_to(f).as_posix(): p.read_bytes().hex() for p in sorted(f.rglob("*")) if p.is_file()}
 a = cli("simulate", sys.argv[2], "--out", str(fs / "run"), "--no-report")
@@ -426,7 +425,7 @@ def test_a_full_disk_keeps_the_old_run_and_leaves_nothing(tmp_path):
 def test_a_scenario_with_overrides_gets_its_own_default_folder():
     """``--set`` never collides with the run of the file itself (Hydra names multirun folders by overrides too)."""
     import blfrun
-    from blfrun.publish import default_run_dir
+    from blfrun.output.publish import default_run_dir
 
     plain = blfrun.load_scenario(ROOT / "scenarios" / "paper.toml")
     over = blfrun.load_scenario(ROOT / "scenarios" / "paper.toml", {"controller.sigma": 0, "force.kind": "none"})

@@ -1,4 +1,4 @@
-"""Rich display (blfrun.report.notebook): a run's and a sweep's _repr_html_ are compact, escaped, well-formed."""
+"""Rich display (blfrun.output.notebook): a run's and a sweep's _repr_html_ are compact, escaped, well-formed."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import xml.etree.ElementTree as ET
 from run_helpers import run_folder, short_judgement, short_run
 from sweep_helpers import write_sweep
 
-from blfrun.checks import Judgement
-from blfrun.report.notebook import folder_html, run_html
-from blfrun.sweep import run_sweep
+from blfrun.analysis.checks import Judgement
+from blfrun.app.sweep import run_sweep
+from blfrun.output.notebook import folder_html, run_html
 
 
 def test_run_repr_html_shows_status_verdict_checks_and_metrics(tmp_path):

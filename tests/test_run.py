@@ -1,4 +1,5 @@
-"""blfrun/run.py: the CSV writer of a run's series writes what pandas' ``to_csv`` writes, byte for byte; a simulated
+"""blfrun/results/run.py: the CSV writer of a run's series writes what pandas' ``to_csv`` writes, byte for byte; a
+simulated
 run's series are one matrix, its DataFrames made when read."""
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ import pytest
 from helpers import make_scenario
 from run_helpers import short_run
 
-from blfrun.run import _csv_bytes
+from blfrun.results.run import _csv_bytes
 
 TRICKY = [0.0, -0.0, 1.0, 0.1, 1e-4, 1e-5, 1.5e-5, 1e15, 1e16, 1.2345678901234567e16, 123456789012345.6, np.inf,
           -np.inf, np.nan, 5e-324, 1.7976931348623157e308, 0.3, 2 / 3, -1e-300, 100.0, 1e22, 12345678.9]  # fmt: skip
@@ -54,7 +55,7 @@ def test_a_simulated_runs_series_merge_lazily_as_a_read_runs_do():
     """A run just simulated hands TimeSeries its matrix (samples, then steps) and the order; every accessor gives
     what a TimeSeries built from the two frames alone (a run read back) gives."""
     import blfrun
-    from blfrun.run import TimeSeries
+    from blfrun.results.run import TimeSeries
 
     run = blfrun.simulate(make_scenario(simulation={"duration": 2.0}))
     fresh = run.series
@@ -74,7 +75,7 @@ def test_a_simulated_runs_frames_are_made_when_read_and_its_files_equal_pandas_t
     """A run just simulated keeps its series as one matrix: the DataFrames are made on first read (blocks of the
     matrix), and write_run writes the CSVs from the arrays, the bytes pandas' to_csv writes for the frames."""
     import blfrun
-    from blfrun.run import write_run
+    from blfrun.results.run import write_run
 
     run = blfrun.simulate(make_scenario(simulation={"duration": 2.0}))
     assert run.series._frames == [None, None]
@@ -110,8 +111,8 @@ def test_a_run_is_frozen_and_checking_it_does_not_change_it(tmp_path):
     import json
 
     import blfrun
-    from blfrun.checks import Judgement, check_run
-    from blfrun.run import write_run
+    from blfrun.analysis.checks import Judgement, check_run
+    from blfrun.results.run import write_run
 
     run = blfrun.simulate(make_scenario(simulation={"duration": 2.0}))
     for name, value in (("status", "ok"), ("metrics", {}), ("data", run.data), ("checks", [])):
@@ -160,7 +161,7 @@ class NoPandas(importlib.abc.MetaPathFinder):
 import os
 LOG = sys.argv[3]
 sys.meta_path.insert(0, NoPandas())
-from blfrun.cli import main
+from blfrun.app.cli import main
 sys.argv = ["blfrun", "simulate", "scenarios/paper.toml", "--out", sys.argv[1], sys.argv[2],
             "--set", "simulation.duration=3"]
 main()
@@ -182,7 +183,7 @@ def test_a_copy_of_a_run_or_a_view_assigned_a_frame_leaves_the_original_alone():
     import dataclasses
 
     import blfrun
-    from blfrun.checks import RunView
+    from blfrun.analysis.checks import RunView
 
     run = blfrun.simulate(make_scenario(simulation={"duration": 2.0}))
     run = dataclasses.replace(run, data=run.data.copy())
@@ -202,8 +203,7 @@ def test_a_long_series_is_written_in_blocks_as_pandas_writes_it_in_bounded_memor
     # the cells of every row at once cost ~12 KB a step row: 200,000 waypoints (a step each) took 3.1 GB
     import tracemalloc
 
-    from blfrun import run as run_module
-
+    from blfrun.results import run as run_module
     rows = int(2.5 * getattr(run_module, "CSV_BLOCK_ROWS", 1024))  # rows over several blocks
     a = np.random.default_rng(5).standard_normal((rows, 70))
     a[::97, 3] = np.nan
@@ -219,15 +219,16 @@ def test_a_long_series_is_written_in_blocks_as_pandas_writes_it_in_bounded_memor
 
 
 def test_a_run_folder_is_validated_beside_the_code_that_reads_it(tmp_path):
-    """blfrun.run.validate_run_folder (what `blfrun report`, `check` and `compare` call before reading a folder, in
+    """blfrun.results.run.validate_run_folder (what `blfrun report`, `check` and `compare` call before reading a
+    folder, in
     the CLI before): an intact folder passes with no note; a summary.json with a status that is no run status, or a
     truncated series, is refused naming the file and the key."""
     import json
 
     from run_helpers import run_folder
 
-    from blfrun.errors import BlfrunError
-    from blfrun.run import validate_run_folder
+    from blfrun.core.errors import BlfrunError
+    from blfrun.results.run import validate_run_folder
 
     folder = run_folder(tmp_path, short_run(2.0))
     assert validate_run_folder(folder) is None

@@ -1,4 +1,5 @@
-"""Run folders with CSV or parquet series (blfrun/run.py: write_run, read_run, series_file; `--series-format`)."""
+"""Run folders with CSV or parquet series (blfrun/results/run.py: write_run, read_run, series_file;
+`--series-format`)."""
 
 from __future__ import annotations
 
@@ -12,10 +13,10 @@ from helpers import ROOT
 from run_helpers import short_run
 from typer.testing import CliRunner
 
-from blfrun import cli
-from blfrun.errors import BlfrunError
-from blfrun.publish import MANIFEST, RUN_ENTRIES, publish_run
-from blfrun.run import SERIES_FORMATS, check_series_format, read_run, read_series, series_file, write_run
+from blfrun.app import cli
+from blfrun.core.errors import BlfrunError
+from blfrun.output.publish import MANIFEST, RUN_ENTRIES, publish_run
+from blfrun.results.run import SERIES_FORMATS, check_series_format, read_run, read_series, series_file, write_run
 
 pytest.importorskip("pyarrow")
 runner = CliRunner()

@@ -9,9 +9,10 @@ import pytest
 from helpers import make_scenario
 
 import blfrun
-from blfrun import io, publish
-from blfrun.errors import BlfrunError
-from blfrun.publish import default_run_dir, guard_run_dir, publish_run
+from blfrun.core import files as io
+from blfrun.core.errors import BlfrunError
+from blfrun.output import publish
+from blfrun.output.publish import default_run_dir, guard_run_dir, publish_run
 
 SHORT = {"duration": 0.2, "output_dt": 0.05, "engine": "reference"}
 
@@ -62,7 +63,7 @@ def test_a_crash_while_writing_keeps_the_old_run(published, runs, monkeypatch):
             raise RuntimeError("crash mid-write")
         return io.atomic_write_json(path, data)
 
-    monkeypatch.setattr("blfrun.run.atomic_write_json", crash_on_summary)
+    monkeypatch.setattr("blfrun.results.run.atomic_write_json", crash_on_summary)
     with pytest.raises(RuntimeError, match="crash mid-write"):
         publish_run(runs[1], out, report=False, force=True)
     assert "scenario.json" in calls  # files were written before the crash …
@@ -75,7 +76,7 @@ def test_an_interrupt_while_writing_keeps_the_old_run(published, runs, monkeypat
     def interrupt(*args, **kwargs):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr("blfrun.run.atomic_write_text", interrupt)
+    monkeypatch.setattr("blfrun.results.run.atomic_write_text", interrupt)
     with pytest.raises(KeyboardInterrupt):
         publish_run(runs[1], out, report=False, force=True)
     assert snapshot(out) == before and leftovers(out.parent) == []

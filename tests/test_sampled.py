@@ -1,4 +1,4 @@
-"""The sampled-control engine (blfrun.engines.sampled): the engine contract, the controller read through its
+"""The sampled-control engine (blfrun.sim.sampled): the engine contract, the controller read through its
 public evaluation with explicit state, the held inputs in the result, and no mutation of the set-up."""
 
 from __future__ import annotations
@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from helpers import make_scenario
 
-from blfrun.build import build
-from blfrun.departures import departed_signals
-from blfrun.engines.base import RawResult
-from blfrun.engines.sampled import SAMPLED, sample_controller
+from blfrun.model.build import build
+from blfrun.model.departed import departed_signals
+from blfrun.sim.protocol import RawResult
+from blfrun.sim.sampled import SAMPLED, sample_controller
 
 FAST = {"duration": 0.1, "output_dt": 0.01, "engine": "reference"}
 
@@ -93,7 +93,7 @@ def test_departed_signals_write_the_held_inputs():
     free = setup.loop.evaluate(raw.t, raw.y)  # without the held inputs: the controller's continuous law
     assert not np.array_equal(free["tau"], sig["tau"])
     plain = build(make_scenario(simulation=FAST))
-    from blfrun.engines import integrate_setup
+    from blfrun.sim.engines import integrate_setup
 
     praw = integrate_setup(plain, "reference")
     for key, v in departed_signals(plain, praw).items():

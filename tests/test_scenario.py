@@ -9,8 +9,8 @@ import pytest
 from helpers import ROOT, make_scenario
 
 import blfrun
-from blfrun.errors import ScenarioError
-from blfrun.scenario import scenario_hash
+from blfrun.core.errors import ScenarioError
+from blfrun.scenario.schema import scenario_hash
 
 
 def write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
@@ -28,7 +28,7 @@ def test_paper_file_equals_the_defaults(paper):
 
 @pytest.mark.parametrize("path", sorted((ROOT / "scenarios").glob("*.toml")), ids=lambda p: p.stem)
 def test_every_shipped_scenario_validates_and_builds(path):
-    from blfrun.build import build
+    from blfrun.model.build import build
 
     setup = build(blfrun.load_scenario(path))
     assert setup.y0.shape == (setup.loop.n_states,)
@@ -95,7 +95,7 @@ def test_lambda_is_read_from_its_toml_name(tmp_path):
 
 
 def test_scenario_reference_doc_is_in_sync():
-    from blfrun.docgen import scenario_reference
+    from blfrun.app.docgen import scenario_reference
 
     committed = (ROOT / "docs" / "scenario-reference.md").read_text()
     regenerate = "regenerate: BLFRUN_NO_PLUGINS=1 blfrun schema --markdown > docs/scenario-reference.md"
@@ -109,7 +109,7 @@ def test_scenario_reference_doc_is_in_sync():
 def test_scenario_to_toml_round_trips_to_an_equal_scenario_and_hash(path, tmp_path):
     import tomllib
 
-    from blfrun.scenario import load_scenario, scenario_to_toml
+    from blfrun.scenario.schema import load_scenario, scenario_to_toml
 
     s = load_scenario(path)
     text = scenario_to_toml(s)
@@ -127,7 +127,7 @@ def test_scenario_to_toml_round_trips_to_an_equal_scenario_and_hash(path, tmp_pa
     elsewhere.write_text(scenario_to_toml(s, tmp_path))
     moved = load_scenario(elsewhere)
     assert moved.resolved_dict()["controller"] == s.resolved_dict()["controller"]
-    from blfrun.build import build
+    from blfrun.model.build import build
 
     np.testing.assert_array_equal(build(moved).y0, build(s).y0)
 
@@ -135,7 +135,7 @@ def test_scenario_to_toml_round_trips_to_an_equal_scenario_and_hash(path, tmp_pa
 def test_a_run_folders_scenario_json_loads(tmp_path, paper):
     import json
 
-    from blfrun.scenario import load_scenario
+    from blfrun.scenario.schema import load_scenario
 
     (tmp_path / "scenario.json").write_text(json.dumps(paper.resolved_dict()))
     for p in (tmp_path, tmp_path / "scenario.json"):
@@ -146,7 +146,7 @@ def test_a_run_folders_scenario_json_loads(tmp_path, paper):
 
 
 def test_overrides_apply_in_order_and_are_kept(tmp_path):
-    from blfrun.scenario import load_scenario
+    from blfrun.scenario.schema import load_scenario
 
     paper = ROOT / "scenarios" / "paper.toml"
     s = load_scenario(paper, {"controller.sigma": 0.0, "force.kind": "none", "controller.barrier": "constant"})
@@ -188,7 +188,7 @@ def test_strings_booleans_and_zero_stay_valid_where_they_belong():
 
 def test_a_spelt_out_key_suggests_the_abbreviated_one():
     """``start_time`` means ``t_start`` (same words, ``time`` written ``t``), not the closer spelling ``start``."""
-    from blfrun.config import closest_name
+    from blfrun.core.sections import closest_name
 
     assert closest_name("start_time", ["kind", "start", "goal", "t_start", "duration"]) == "t_start"
     assert closest_name("duraton", ["kind", "start", "goal", "t_start", "duration"]) == "duration"

@@ -1,4 +1,4 @@
-"""Tests of blfrun.signal_bounds: every kind's bound of its signal over a window is ≥ the true supremum and tight.
+"""Tests of blfrun.signals.bounds: every kind's bound of its signal over a window is ≥ the true supremum and tight.
 
 Each bound is compared with a dense sample (10⁶ points plus the breakpoints): it must never be below the sample's
 extreme, and must be within a tolerance of it (the sample's own miss, A ω² h²/8 ≈ 1e-10 relative, included).
@@ -14,11 +14,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from blfrun.forces import ConstantForce as ConstantF
-from blfrun.forces import CsvForce, NoForce, PulseForce, SinusoidForce, StepForce, SumForce
-from blfrun.signal_bounds import Curvature, certified_range, signal_range
-from blfrun.signals import Channel, Signal
-from blfrun.trajectories import (
+from blfrun.scenario.forces import ConstantForce as ConstantF
+from blfrun.scenario.forces import CsvForce, NoForce, PulseForce, SinusoidForce, StepForce, SumForce
+from blfrun.scenario.trajectories import (
     CircleTrajectory,
     ConstantTrajectory,
     LissajousTrajectory,
@@ -26,6 +24,8 @@ from blfrun.trajectories import (
     Trajectory,
     WaypointsTrajectory,
 )
+from blfrun.signals.bounds import Curvature, certified_range, signal_range
+from blfrun.signals.piecewise import Channel, Signal
 
 T = 23.7  # not a multiple of any period below
 

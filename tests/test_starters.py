@@ -10,12 +10,12 @@ from pathlib import Path
 import pytest
 from helpers import ROOT
 
-from blfrun.starters import STARTERS, StarterError, shipped_scenarios, starter_files, write_starter
-from blfrun.sweep.spec import load_sweep
+from blfrun.app.sweep.spec import load_sweep
+from blfrun.scenario.starters import STARTERS, StarterError, shipped_scenarios, starter_files, write_starter
 
 
 def blfrun(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True, cwd=cwd,
+    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, cwd=cwd,
                           timeout=600)  # fmt: skip
 
 

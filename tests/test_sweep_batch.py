@@ -1,4 +1,5 @@
-"""The sweep's batch path (:func:`blfrun.sweep.executors.execute_batch`, :func:`blfrun.simulation.simulate_many`):
+"""The sweep's batch path (:func:`blfrun.app.sweep.executors.execute_batch`,
+:func:`blfrun.results.simulate.simulate_many`):
 every row equals the single run of the same scenario, bit for bit."""
 
 from __future__ import annotations
@@ -12,14 +13,14 @@ from helpers import ROOT, make_scenario
 from sweep_helpers import HEADER, write_sweep
 
 import blfrun
-from blfrun.build import build
-from blfrun.checks import check_run
-from blfrun.simulation import simulate_many, simulate_setup
-from blfrun.sweep import run_sweep
-from blfrun.sweep.executors import _scalar
-from blfrun.sweep.runner import auto_batch_size
-from blfrun.sweep.spec import load_sweep
-from blfrun.sweep.store import ResultStore
+from blfrun.analysis.checks import check_run
+from blfrun.app.sweep import run_sweep
+from blfrun.app.sweep.executors import _scalar
+from blfrun.app.sweep.runner import auto_batch_size
+from blfrun.app.sweep.spec import load_sweep
+from blfrun.app.sweep.store import ResultStore
+from blfrun.model.build import build
+from blfrun.results.simulate import simulate_many, simulate_setup
 
 # random θ̂(0) and force amplitude, as the benchmark sweep (benchmarks/sweeps/random256.toml), on a 2 s horizon
 STEP = 'force = { kind = "step", time = 0.5, amplitude = [0.5, 1.0] }'
@@ -72,7 +73,7 @@ def test_a_row_equals_blfrun_simulate_on_the_command_line(tmp_path):
     out = tmp_path / "single"
     args = [a for k, v in sets.items() for a in ("--set", f"{k}={v}")]
     paper = str(ROOT / "scenarios" / "paper.toml")
-    cli = subprocess.run([sys.executable, "-m", "blfrun.cli", "simulate", paper, *args, "--out", str(out),
+    cli = subprocess.run([sys.executable, "-m", "blfrun.app.cli", "simulate", paper, *args, "--out", str(out),
                           "--no-report"], capture_output=True, text=True, timeout=300)  # fmt: skip
     assert cli.returncode == 0, cli.stderr
     summary = json.loads((out / "summary.json").read_text())

@@ -14,11 +14,11 @@ import pytest
 from fault_helpers import cli, start
 from sweep_helpers import HEADER, comparable, write_sweep
 
-from blfrun.errors import BlfrunError
-from blfrun.sweep import run_sweep
-from blfrun.sweep.executors import LocalExecutor, Progress, SerialExecutor, Task, execute, make_executor, run_tasks
-from blfrun.sweep.spec import load_sweep
-from blfrun.sweep.store import ResultStore, run_key
+from blfrun.app.sweep import run_sweep
+from blfrun.app.sweep.executors import LocalExecutor, Progress, SerialExecutor, Task, execute, make_executor, run_tasks
+from blfrun.app.sweep.spec import load_sweep
+from blfrun.app.sweep.store import ResultStore, run_key
+from blfrun.core.errors import BlfrunError
 
 # run 0: ok; run 1: crosses the barrier (no saturation under a 12 N step); run 2: raises inside simulate (see
 # `raising_runner`); run 3: ok again — the sweep goes on after both
@@ -33,7 +33,7 @@ controller.sigma = [0.01, 0.01, 0.5, 0.01]
 def raising_runner(task: Task):
     """:func:`execute` with a post-processing (``run_from_raw``, the simulation's last stage on every path) that
     raises inside the worker for σ = 0.5 (a bug in a run)."""
-    import blfrun.simulation as simulation
+    import blfrun.results.simulate as simulation
 
     real = simulation.run_from_raw
 
@@ -198,7 +198,7 @@ def test_a_dask_address_of_another_scheme_is_bad_input(tmp_path, address):
 
     pytest.importorskip("distributed")
     sweep = write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0, 0.01]\n")
-    r = subprocess.run([sys.executable, "-m", "blfrun.cli", "sweep", str(sweep), "--out", str(tmp_path / "out"),
+    r = subprocess.run([sys.executable, "-m", "blfrun.app.cli", "sweep", str(sweep), "--out", str(tmp_path / "out"),
                         "--executor", "dask", "--address", address], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert f"--address '{address}': only tcp://host:port scheduler addresses are supported" in r.stderr, r.stderr

@@ -12,14 +12,14 @@ import pandas as pd
 import pytest
 from sweep_helpers import HEADER, write_sweep
 
-from blfrun.errors import ScenarioError
-from blfrun.run import run_integrity
-from blfrun.sweep import run_sweep
-from blfrun.sweep.executors import LocalExecutor
-from blfrun.sweep.report import worst_runs
-from blfrun.sweep.runner import plan
-from blfrun.sweep.spec import load_sweep
-from blfrun.sweep.store import ResultStore
+from blfrun.app.sweep import run_sweep
+from blfrun.app.sweep.executors import LocalExecutor
+from blfrun.app.sweep.report import worst_runs
+from blfrun.app.sweep.runner import plan
+from blfrun.app.sweep.spec import load_sweep
+from blfrun.app.sweep.store import ResultStore
+from blfrun.core.errors import ScenarioError
+from blfrun.results.run import run_integrity
 
 MAP = """
 initial.x = [0.0, 0.0]
@@ -102,7 +102,7 @@ def test_parallel_validation_names_the_first_bad_run(tmp_path):
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "blfrun.cli", *args], capture_output=True, text=True, cwd=cwd,
+    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, cwd=cwd,
                           timeout=300)  # fmt: skip
 
 
@@ -134,7 +134,7 @@ def _synthetic(n_b: int):
     """A results table over a categorical axis ``a`` (2 values) × a numeric axis ``b`` (n_b values)."""
     import numpy as np
 
-    from blfrun.sweep.spec import Axis
+    from blfrun.app.sweep.spec import Axis
 
     rows = [{"run": i, "a": a, "b": b, "status": "ok" if (i % 3) else "barrier-crossed",
              "min_constraint_margin_1": 1e-3 * (1 + b), "max_abs_xi_1": 0.1 * b, "t_end": 1.0}
@@ -148,8 +148,7 @@ def test_metric_figures_lines_or_points_by_variant_count(tmp_path, monkeypatch, 
     """Few variants: one line per variant in one collection; more than MAX_VARIANTS: points coloured by status."""
     from matplotlib.collections import LineCollection, PathCollection
 
-    from blfrun.sweep import report as sr
-
+    from blfrun.app.sweep import report as sr
     drawn = {}
     orig = sr._figure
 
@@ -178,7 +177,7 @@ def test_metric_figures_lines_or_points_by_variant_count(tmp_path, monkeypatch, 
 def test_the_report_removes_only_its_own_worst_runs_and_never_follows_a_linked_worst(tmp_path):
     import shutil
 
-    from blfrun.errors import BlfrunError
+    from blfrun.core.errors import BlfrunError
 
     path = write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0, 0.01]\n", "w", top="worst = 1")
     out = tmp_path / "out"

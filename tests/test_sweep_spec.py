@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from sweep_helpers import HEADER, PAPER, write_sweep
 
-from blfrun.errors import ScenarioError
-from blfrun.sweep.spec import build_errors, get_path, load_sweep, parse_path, set_path, sweep_from_dict
+from blfrun.app.sweep.spec import build_errors, get_path, load_sweep, parse_path, set_path, sweep_from_dict
+from blfrun.core.errors import ScenarioError
 
 
 def test_grid_is_the_cartesian_product_first_axis_slowest(tmp_path):
@@ -218,8 +218,8 @@ def test_every_run_of_the_shipped_sweeps_passes_the_build_time_checks():
 
 
 def test_a_typo_in_a_sweep_section_gets_the_closest_key(tmp_path):
-    from blfrun.errors import ScenarioError
-    from blfrun.sweep.spec import sweep_from_dict
+    from blfrun.app.sweep.spec import sweep_from_dict
+    from blfrun.core.errors import ScenarioError
 
     with pytest.raises(ScenarioError) as e:
         sweep_from_dict({"name": "x", "base": {}, "gird": {"controller.sigma": [0.0, 0.01]}}, tmp_path)
@@ -261,7 +261,7 @@ def test_max_runs_has_a_hard_ceiling(tmp_path):
     p = write_sweep(tmp_path, "[grid]\ncontroller.sigma = { linspace = [0.0, 1.0, 1000000000] }\n",
                     top="max_runs = 1000000000000")  # fmt: skip
     for cmd in (["validate", str(p)], ["sweep", str(p), "--out", str(tmp_path / "out"), "--no-report"]):
-        r = subprocess.run([sys.executable, "-m", "blfrun.cli", *cmd], capture_output=True, text=True, timeout=120,
+        r = subprocess.run([sys.executable, "-m", "blfrun.app.cli", *cmd], capture_output=True, text=True, timeout=120,
                            preexec_fn=cap_memory)  # fmt: skip
         assert r.returncode == 2 and "max_runs: Input should be less than or equal to 10000000" in r.stderr, r.stderr
 
@@ -286,7 +286,7 @@ def test_a_scenario_file_given_as_a_sweep_says_so(tmp_path):
 
 
 def test_command_line_axes_build_the_same_sweep_as_a_file(tmp_path):
-    from blfrun.sweep.spec import split_values, sweep_from_args, sweep_to_toml
+    from blfrun.app.sweep.spec import split_values, sweep_from_args, sweep_to_toml
 
     assert split_values('0,0.01,[1, 2],{a = 1, b = 2},"x,y"') == ["0", "0.01", "[1, 2]", "{a = 1, b = 2}", '"x,y"']
     table = sweep_from_args(PAPER, ["controller.sigma=0,0.01", "reference.saturation=soft,hard",
@@ -316,7 +316,7 @@ trajectory.omega = [0.6, 0.5]
 
 @pytest.mark.parametrize("arg", ["controller.sigma", "=0,1", "controller.sigma="])
 def test_a_malformed_command_line_axis_says_how_to_write_it(arg):
-    from blfrun.sweep.spec import sweep_from_args
+    from blfrun.app.sweep.spec import sweep_from_args
 
     with pytest.raises(ValueError, match="write --grid PATH=V1,V2"):
         sweep_from_args(PAPER, [arg])
@@ -342,7 +342,7 @@ def test_a_sweep_beyond_the_memory_budget_is_refused_with_one_line_before_anythi
         p = write_sweep(tmp_path, body, name=f"big{k}", top="max_runs = 10000000")
         for command in commands:
             cmd = [command, str(p)] + (["--out", str(tmp_path / "out"), "--no-report"] if command == "sweep" else [])
-            r = subprocess.run([sys.executable, "-m", "blfrun.cli", *cmd], capture_output=True, text=True,
+            r = subprocess.run([sys.executable, "-m", "blfrun.app.cli", *cmd], capture_output=True, text=True,
                                timeout=120, preexec_fn=cap_memory)  # fmt: skip
             lines = r.stderr.strip().splitlines()
             assert r.returncode == 2 and len(lines) == 1, r.stderr[-2000:]
@@ -352,8 +352,7 @@ def test_a_sweep_beyond_the_memory_budget_is_refused_with_one_line_before_anythi
 
 
 def test_the_expansion_streams_and_any_point_is_computed_directly(tmp_path):
-    from blfrun.sweep import spec
-
+    from blfrun.app.sweep import spec
     sw = load_sweep(write_sweep(tmp_path, """
 [grid]
 controller.sigma = [0.0, 0.01, 0.02]

@@ -13,10 +13,10 @@ import pytest
 from fault_helpers import cli
 from sweep_helpers import HEADER, comparable, write_sweep
 
-import blfrun.simulation
-from blfrun.errors import BlfrunError
-from blfrun.sweep import run_sweep
-from blfrun.sweep.store import ResultStore, series_arrays, series_bytes
+import blfrun.results.simulate
+from blfrun.app.sweep import run_sweep
+from blfrun.app.sweep.store import ResultStore, series_arrays, series_bytes
+from blfrun.core.errors import BlfrunError
 
 GRID = """
 [grid]
@@ -30,13 +30,13 @@ def count_simulations(monkeypatch):
     """Count the simulations run in this process (the serial executor runs them here; every path ends in
     ``run_from_raw``)."""
     calls = []
-    real = blfrun.simulation.run_from_raw
+    real = blfrun.results.simulate.run_from_raw
 
     def counting(setup, *a, **k):
         calls.append(setup.name)
         return real(setup, *a, **k)
 
-    monkeypatch.setattr(blfrun.simulation, "run_from_raw", counting)
+    monkeypatch.setattr(blfrun.results.simulate, "run_from_raw", counting)
     return calls
 
 
@@ -167,10 +167,10 @@ def test_a_folder_that_is_not_a_sweep_is_refused(tmp_path):
 
 
 def test_an_interrupted_sweep_does_not_validate_its_points_again(tmp_path, monkeypatch):
-    import blfrun.sweep.runner as runner
-    from blfrun.sweep.runner import plan
-    from blfrun.sweep.spec import load_sweep
-    from blfrun.sweep.store import ResultStore
+    import blfrun.app.sweep.runner as runner
+    from blfrun.app.sweep.runner import plan
+    from blfrun.app.sweep.spec import load_sweep
+    from blfrun.app.sweep.store import ResultStore
 
     validated = []
     real = runner.build_errors
@@ -218,7 +218,7 @@ def test_check_values_sit_beside_their_statuses(tmp_path):
 
 
 def test_a_no_report_run_marks_the_earlier_report_stale(tmp_path):
-    from blfrun.sweep.runner import STALE_MARK
+    from blfrun.app.sweep.runner import STALE_MARK
 
     out = tmp_path / "out"
     first = run_sweep(write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0]\n", "s"), out, "serial", worst=0,
@@ -323,7 +323,7 @@ def test_a_resume_with_nothing_left_holds_about_a_kilobyte_a_run(tmp_path, monke
     the chunk does not hide the slope): the traced peak of a resume is under 6 KB a run (21 KB before)."""
     import tracemalloc
 
-    import blfrun.sweep.store as store_module
+    import blfrun.app.sweep.store as store_module
 
     # raising=False: the tree before had no TABLE_CHUNK, and the test must measure (and fail) there too
     monkeypatch.setattr(store_module, "TABLE_CHUNK", 64, raising=False)

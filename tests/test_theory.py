@@ -11,8 +11,7 @@ from helpers import ROOT, make_scenario
 from scipy.integrate import quad
 
 import blfrun
-from blfrun.build import build
-from blfrun.theory import (
+from blfrun.analysis.theory import (
     Theory,
     admittance_l1_gain,
     bound_factor,
@@ -25,7 +24,8 @@ from blfrun.theory import (
     theorem_hypotheses,
     worst_case_gap,
 )
-from blfrun.workspace import snake_order as _snake
+from blfrun.model.build import build
+from blfrun.plant.joint_box import snake_order as _snake
 
 
 @pytest.fixture(scope="module")
@@ -231,8 +231,8 @@ def test_admittance_response_is_the_exact_solution_of_12():
     tight DOP853 solve of (12), for a force mixing pulses, a windowed sinusoid and a step, over- and underdamped."""
     from scipy.integrate import solve_ivp
 
-    from blfrun.signals import ScalarSignal
-    from blfrun.theory import AdmittanceResponse
+    from blfrun.analysis.theory import AdmittanceResponse
+    from blfrun.signals.piecewise import ScalarSignal
 
     force = {"kind": "sum", "terms": [
         {"kind": "pulse", "amplitude": [1.0, 2.0]},
@@ -268,7 +268,7 @@ def test_reference_envelope_is_bounded_for_a_fast_force_and_certified_on_any_gri
     """A sinusoid at ω = 1e12 rad/s (the largest number a scenario accepts) costs no more than any force (its
     response shrinks as 1/ω, and the branch and bound counts a sinusoid too fast for an interval as a bounded
     wiggle); a first grid that would exceed the bound is coarsened, and the bounds stay the same."""
-    from blfrun.theory import ENVELOPE_MAX_SAMPLES, _reference_envelope
+    from blfrun.analysis.theory import ENVELOPE_MAX_SAMPLES, _reference_envelope
 
     st = build(make_scenario(force={"kind": "sinusoid", "amplitude": [5.0, 10.0], "omega": 1e12}))
     env = reference_envelope(st)
@@ -288,7 +288,7 @@ def test_reference_envelope_is_shared_by_runs_that_share_its_inputs():
 
 
 def test_theory_sections_are_typed(paper_theory):
-    from blfrun.theory import BarrierLimits, BoxSurvey, FeasibleSet, MuTerms, ReferenceEnvelope
+    from blfrun.analysis.theory import BarrierLimits, BoxSurvey, FeasibleSet, MuTerms, ReferenceEnvelope
 
     th = paper_theory
     assert isinstance(th.k_limits, BarrierLimits) and isinstance(th.k_limits.scenario, ReferenceEnvelope)
@@ -306,7 +306,7 @@ def test_reference_envelope_finds_a_crest_the_search_grid_straddles():
     others halfway between two, 6.5e-6 m below their top. A small pulse lifts one of those by 2e-6 m: that crest is
     the true max of x̄_r, and a search refined around the best samples (the even crests) misses it. The envelope is
     a bound: never above the smallest k_b of a dense sample, and within 1e-9 of it."""
-    from blfrun.theory import AdmittanceResponse
+    from blfrun.analysis.theory import AdmittanceResponse
 
     w = 2 * math.pi / 3.145
     traj = {"kind": "lissajous", "amplitude": [0.13, 0.05], "omega": [w, 0.5], "phase": [math.pi / 2 - w, 0.0]}
@@ -331,8 +331,8 @@ def test_force_peaks_are_bounds_not_samples():
 
 def test_the_particular_solution_of_a_sum_is_that_of_its_terms_bit_for_bit():
     # _particular solves every piece of every channel at once (a long sum has a channel a term)
-    from blfrun.forces import PulseForce, SinusoidForce, StepForce, SumForce
-    from blfrun.theory import _particular
+    from blfrun.analysis.theory import _particular
+    from blfrun.scenario.forces import PulseForce, SinusoidForce, StepForce, SumForce
 
     terms = [
         PulseForce(),

@@ -1,4 +1,4 @@
-"""Tests of blfrun.trajectories: the paper's (46), exact derivatives, continuity, bounds, validation."""
+"""Tests of blfrun.scenario.trajectories: the paper's (46), exact derivatives, continuity, bounds, validation."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import pytest
 from pydantic import TypeAdapter, ValidationError
 from scipy.interpolate import CubicSpline
 
-from blfrun import trajectories
-from blfrun.trajectories import (
+from blfrun.scenario import trajectories
+from blfrun.scenario.trajectories import (
     DEFAULT_TRAJECTORY,
     CircleTrajectory,
     ConstantTrajectory,
@@ -319,7 +319,7 @@ def test_bound_of_a_piece_mixing_a_ramp_and_a_sinusoid_is_a_bound_not_a_sample()
     """A plugin may build a piece with a polynomial and a sinusoid (no closed form for its extrema): its k_d is
     certified by branch and bound, never the maximum of a grid that can miss the crest (here ω = 900 rad/s, ~6
     samples a period on a 20001-point grid of 40 s)."""
-    from blfrun.signals import Channel, Signal
+    from blfrun.signals.piecewise import Channel, Signal
 
     class Mixed(trajectories.Trajectory):
         kind: str = "mixed"

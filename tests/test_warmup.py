@@ -1,4 +1,4 @@
-"""blfrun.warmup: compiling the theory's batch functions ahead, in a detached process, on a first use."""
+"""blfrun.app.warmup: compiling the theory's batch functions ahead, in a detached process, on a first use."""
 
 from __future__ import annotations
 
@@ -16,11 +16,11 @@ def test_compile_ahead_fills_an_empty_cache_from_a_detached_process(tmp_path):
     import time
 
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
-    start = "import os, blfrun.warmup as W; print(W.compile_ahead(), flush=True); os._exit(0)"
+    start = "import os, blfrun.app.warmup as W; print(W.compile_ahead(), flush=True); os._exit(0)"
     p = subprocess.run([sys.executable, "-c", start], env=env, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0 and p.stdout.strip() == "True", p.stderr
     index = """
-import os, blfrun.warmup as W
+import os, blfrun.app.warmup as W
 print(sum(os.path.exists(f._cache._cache_file._index_path) for f in W._batch_functions()))
 """
 
@@ -33,7 +33,7 @@ print(sum(os.path.exists(f._cache._cache_file._index_path) for f in W._batch_fun
         time.sleep(0.5)
     assert cached() == 3
     use = """
-import blfrun.warmup as W
+import blfrun.app.warmup as W
 W._compile_batch_functions()
 print(all(sum(f.stats.cache_hits.values()) >= 1 and not f.stats.cache_misses for f in W._batch_functions()),
       W.compile_ahead())

@@ -13,7 +13,7 @@ from typing import Literal
 from numba import njit
 from pydantic import Field
 
-from blfrun.barrier_models import BarrierSection
+from blfrun.scenario.barrier_plugins import BarrierSection
 
 
 @njit(cache=True, error_model="numpy")

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from blfrun.checks import Finding, RunView, register
-from blfrun.statuses import CheckStage, CheckStatus
+from blfrun.analysis.checks import Finding, RunView, register
+from blfrun.core.statuses import CheckStage, CheckStatus
 
 
 def _figure_eight(view: RunView, th) -> str | None:

@@ -12,9 +12,9 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from blfrun.config import AxisValues, finite_per_axis
-from blfrun.signals import Channel, Signal
-from blfrun.trajectories import Trajectory
+from blfrun.core.sections import AxisValues, finite_per_axis
+from blfrun.scenario.trajectories import Trajectory
+from blfrun.signals.piecewise import Channel, Signal
 
 
 class FigureEightTrajectory(Trajectory):

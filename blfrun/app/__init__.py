@@ -1,0 +1,1 @@
+"""The command line and everything only it uses: CLI, console entry, check targets, sweeps, docs generation."""

@@ -1,0 +1,1 @@
+"""Scenario → model: the plant, the blocks (admittance, barriers, controller, departures), the loop."""

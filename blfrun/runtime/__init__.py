@@ -1,0 +1,1 @@
+"""Process machinery beneath everything: signals that cannot be lost, the memo tables, numba's cache."""

@@ -1,0 +1,1 @@
+"""Piecewise signals with exact derivatives, their packed compiled form and their guaranteed bounds."""

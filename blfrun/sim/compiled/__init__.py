@@ -1,0 +1,1 @@
+"""The compiled engine: the two-link and serial-chain kernels around the one compiled loop."""

@@ -1,0 +1,304 @@
+"""The compiled closed loop of URDF robots: a serial chain of revolute joints (plant block) with the controller.
+
+:func:`_rhs` is :meth:`blfrun.model.loop.ClosedLoop.rhs` (derivative and domain code) for a
+:class:`~blfrun.plant.urdf.UrdfRobot` whose reduced model is a chain of revolute joints
+(:meth:`UrdfRobot.chain_arrays`), with a task of n = 2 or 3 axes and p uncertain parameters. The plant block is
+:mod:`blfrun.plant.chain_dynamics` (kinematics (3), J⁻¹ by Gauss–Jordan, the Slotine–Li regressor Y = Y_SL Φ plus the
+friction columns, the true dynamics (1) M q̈ = τ + Jᵀf_e − (C q̇ + G + F)); between its calls the right-hand side
+runs the three stages of :mod:`blfrun.model.stages` (the controller block of :mod:`blfrun.model.blocks.controller`, v,
+v_r,
+a_r, ψ, τ_e, V₂, the domain tests, dy) — the very functions of the numpy path. The domain tests that need no
+dynamics return before the dynamics are evaluated; the finiteness of the derivative and of V₂ is tested last.
+
+The integrator is :func:`blfrun.sim.integrate.dopri5` (its resumable form :func:`~blfrun.sim.integrate.dopri5_steps`,
+run in chunks by :func:`blfrun.sim.compiled.kernel_loop.integrate_in_chunks`), compiled with this right-hand side
+(``nogil``, so that :func:`integrate_many` runs set-ups on threads). Every array the right-hand side writes is
+allocated once per run (:func:`workspace`).
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from blfrun.model.stages import P_ROWS, VEC, VEC_ROWS, matvec, stage_a, stage_b, stage_c
+from blfrun.plant import chain_dynamics as cd
+from blfrun.runtime.jitcache import BLOCK_JIT, register_cache_sources
+from blfrun.signals.packed import pack_signals, run_signal
+from blfrun.sim import integrate as integrate_module
+from blfrun.sim.compiled.kernel_loop import KERNEL_SOURCES, axpy, bind_rhs, copy, integrate_in_chunks, rms_scaled
+from blfrun.sim.protocol import STEP_LOG_CAPACITY, RawResult, assemble_result
+
+__all__ = ["supports", "pack", "workspace", "rhs_function", "integrate", "integrate_many", "chain_plant_dtype"]
+
+register_cache_sources(
+    "blfrun-chain.sources", [__file__, cd.__file__, *KERNEL_SOURCES], ("chain_kernel.", "integrate.dopri5_steps_chain")
+)
+
+FRIC_NONE, FRIC_KNOWN, FRIC_ESTIMATED = 0, 1, 2
+
+
+def chain_plant_dtype(n: int) -> np.dtype:
+    """The plant block's scalar parameters (one record): friction, gravity, the frame and regressor layout."""
+    return np.dtype([("friction_viscous", np.float64, (n,)), ("friction_coulomb", np.float64, (n,)),
+                     ("friction_eps", np.float64), ("g0", np.float64, (3,)), ("frame_joint", np.int64),
+                     ("friction", np.int64), ("estimate_viscous", np.bool_), ("estimate_coulomb", np.bool_),
+                     ("p_dynamic", np.int64)], align=True)  # fmt: skip
+
+
+#: the rows of the plant block's n-vector bank (the stages' banks are blfrun.model.stages'): q, q̇ as contiguous
+#: vectors, the right-hand side of M q̈ = …, the bias C q̇ + G, and the RNEA's work vectors
+PLANT_ROWS = ("q", "dq", "rhs", "bias", "zero", "up", "um", "unit", "col")
+PLANT = NamedTuple("ChainPlantRows", [(name, int) for name in PLANT_ROWS])(*range(len(PLANT_ROWS)))
+
+
+def workspace(n: int, p: int) -> tuple:
+    """Every array the right-hand side writes, for a chain of n joints with p uncertain parameters."""
+    return (
+        np.zeros((n, 3, 3)),  # R
+        np.zeros((n, 3)),  # P
+        np.zeros((n, 3)),  # A
+        np.zeros((n, 3)),  # W
+        np.zeros((n, 3)),  # V
+        np.zeros((n, n, 3)),  # AJ
+        np.zeros((n, n, 3)),  # UJ
+        np.zeros((n, 3)),  # WL
+        np.zeros((n, 3)),  # AL
+        np.zeros((n, 3)),  # CL
+        np.zeros(3),  # frame position
+        np.zeros((n, n)),  # J
+        np.zeros((n, n)),  # J̇
+        np.zeros((n, n)),  # J⁻¹
+        np.zeros((n, n)),  # Gauss–Jordan scratch
+        np.zeros((n, 10 * n)),  # Y(q̇ + v_r)
+        np.zeros((n, 10 * n)),  # Y(q̇ − v_r)
+        np.zeros((n, 10 * n)),  # Y_SL
+        np.zeros((n, p)),  # Y
+        np.zeros((n, p)),  # ψ
+        np.zeros((n, n)),  # M
+        np.zeros((n, n)),  # Cholesky factor
+        np.zeros((len(PLANT_ROWS), n)),  # the plant's vectors, rows PLANT
+        np.zeros((len(VEC_ROWS), n)),  # the stages' n-vector bank, rows blfrun.model.stages.VEC
+        np.zeros((len(P_ROWS), p)),  # the stages' p-vector bank, rows blfrun.model.stages.PV
+    )
+
+
+# --- small dense algebra ---------------------------------------------------------------------------------------
+@njit(**BLOCK_JIT)
+def _invert(A, G, Ai):
+    """Ai = A⁻¹ by Gauss–Jordan elimination with partial pivoting (G: scratch copy of A)."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            G[i, j] = A[i, j]
+            Ai[i, j] = 1.0 if i == j else 0.0
+    for c in range(n):
+        piv = c
+        for r in range(c + 1, n):
+            if abs(G[r, c]) > abs(G[piv, c]):
+                piv = r
+        if piv != c:
+            for j in range(n):
+                G[c, j], G[piv, j] = G[piv, j], G[c, j]
+                Ai[c, j], Ai[piv, j] = Ai[piv, j], Ai[c, j]
+        d = G[c, c]
+        for j in range(n):
+            G[c, j] /= d
+            Ai[c, j] /= d
+        for r in range(n):
+            if r != c:
+                f = G[r, c]
+                if f != 0.0:
+                    for j in range(n):
+                        G[r, j] -= f * G[c, j]
+                        Ai[r, j] -= f * Ai[c, j]
+
+
+# --- the closed loop ---------------------------------------------------------------------------------------------
+@njit(**BLOCK_JIT)
+def _rhs(t, y, args, out):
+    """dy/dt of the chain's closed loop into ``out``; returns the domain code (0 inside the domain).
+
+    ``args`` = (params, plant, rob, sig, ws): the (1,) parameter records
+    (:func:`blfrun.model.blocks.controller.loop_dtype`),
+    the (1,) :func:`chain_plant_dtype` records, rob = (Rp, tp, axis, tf, rows, body_true, Φ, θ_known), the packed
+    trajectory (signal 0) and force (signal 1), ws = :func:`workspace`.
+    """
+    params, plants, rob, sig, ws = args
+    Pc = params[0]
+    pl = plants[0]
+    Rp, tp, axis, tf, rows, body, Phi, thk = rob
+    R, P, A, W, V, AJ, UJ, WL, AL, CL, pf, J, Jd, Ji, G, Yp, Ym, Ysl, Y, psi, M, L, pn, vec, pv = ws
+    n = rows.shape[0]
+    p = pv.shape[1]
+    no = n < 0  # False as a run-time bool (a literal False would compile a specialisation of the stages)
+    q = pn[PLANT.q]
+    dq = pn[PLANT.dq]
+    for i in range(n):
+        q[i] = y[i]
+        dq[i] = y[n + i]
+    # plant: kinematics (3), J, J̇, J⁻¹ (Gauss–Jordan)
+    cd.placements(q, Rp, tp, axis, R, P, A)
+    cd.frame_kinematics(dq, R, P, A, pl.frame_joint, tf, rows, pf, J, Jd, W, V)
+    for i in range(n):
+        vec[VEC.x, i] = pf[rows[i]] - Pc.origin[i]
+    matvec(J, dq, vec[VEC.dx])
+    _invert(J, G, Ji)
+    # desired trajectory and force
+    s0, s1, s2, d0, d1, d2, a0, a1, a2 = run_signal(sig, 0, t, n, True)
+    f0, f1, f2, _u0, _u1, _u2, _u3, _u4, _u5 = run_signal(sig, 1, t, n, False)
+    xd = (s0, s1, s2)
+    dxd = (d0, d1, d2)
+    ddxd = (a0, a1, a2)
+    fe = (f0, f1, f2)
+    for i in range(n):
+        vec[VEC.x_d, i] = xd[i]
+        vec[VEC.dx_d, i] = dxd[i]
+        vec[VEC.ddx_d, i] = ddxd[i]
+        vec[VEC.f_e, i] = fe[i]
+    # stage A: the controller per axis, the domain tests 1–4, v, v_r, a_r (blfrun.model.stages)
+    code = stage_a(Pc, y, vec, Ji, Jd, no)
+    if code != 0:
+        return code
+    # plant: the regressor (5) at (q, q̇, v_r, a_r): Y = [Y_SL Φ, friction columns], y0 = Y_SL θ_known (+ known
+    # friction)
+    g0 = pl.g0
+    zero = pn[PLANT.zero]
+    cd.pair_frames(R, P, A, AJ, UJ)
+    cd.slotine_li(dq, vec[VEC.v_r], vec[VEC.a_r], g0, R, P, A, AJ, UJ, pn[PLANT.up], pn[PLANT.um], zero, WL, AL, CL,
+                  Yp, Ym, Ysl)  # fmt: skip
+    pd = pl.p_dynamic
+    y0 = vec[VEC.y0]
+    nfull = Ysl.shape[1]
+    for j in range(n):
+        for c in range(pd):
+            s = 0.0
+            for k in range(nfull):
+                s += Ysl[j, k] * Phi[k, c]
+            Y[j, c] = s
+        for c in range(pd, p):
+            Y[j, c] = 0.0
+        s = 0.0
+        for k in range(nfull):
+            s += Ysl[j, k] * thk[k]
+        y0[j] = s
+    fric = pl.friction
+    eps = pl.friction_eps
+    if fric == FRIC_KNOWN:
+        for j in range(n):
+            y0[j] = y0[j] + (pl.friction_viscous[j] * dq[j] + pl.friction_coulomb[j] * np.tanh(dq[j] / eps))
+    elif fric == FRIC_ESTIMATED:
+        c = pd
+        if pl.estimate_viscous:
+            for j in range(n):
+                Y[j, c + j] = dq[j]
+            c += n
+        if pl.estimate_coulomb:
+            for j in range(n):
+                Y[j, c + j] = np.tanh(dq[j] / eps)
+    # stage B: ψ, ψθ̂, f (31), τ (32), dθ̂/dt (30), τ_e, the joint torque
+    stage_b(Pc, y, vec, pv, J, Ji, Y, psi)
+    # plant (1): M q̈ = τ + Jᵀ f_e − (C q̇ + G + F) with the true parameters
+    bias = pn[PLANT.bias]
+    rhs = pn[PLANT.rhs]
+    cd.mass_matrix(body, R, P, A, AJ, UJ, zero, pn[PLANT.unit], WL, AL, CL, pn[PLANT.col], M)
+    cd.rnea(dq, zero, g0, body, R, P, A, AJ, UJ, WL, AL, CL, bias)
+    for j in range(n):
+        fr = 0.0
+        if fric != FRIC_NONE:
+            fr = pl.friction_viscous[j] * dq[j] + pl.friction_coulomb[j] * np.tanh(dq[j] / eps)
+        rhs[j] = vec[VEC.tau_total, j] - fr - bias[j]
+    cd.solve_spd(M, rhs, L, vec[VEC.ddq])
+    # stage C: V₂ (28), test 5, dy
+    return stage_c(Pc, y, vec, pv, Ji, M, code, no, no, out)[0]
+
+
+_steps = njit(cache=True, fastmath=False, nogil=True)(
+    bind_rhs(integrate_module.dopri5_steps, "dopri5_steps_chain", _rhs, _axpy=axpy, _copy=copy,
+             _rms_scaled=rms_scaled)
+)
+
+
+# --- packing ---------------------------------------------------------------------------------------------------------
+def supports(setup) -> str | None:
+    """None when this kernel integrates ``setup`` (a plain closed loop of a :class:`~blfrun.plant.urdf.UrdfRobot`
+    whose model is a chain of revolute joints with a task of 2 or 3 axes), else why not."""
+    from blfrun.model.loop import ClosedLoop
+    from blfrun.plant.urdf import UrdfRobot
+
+    loop = setup.loop
+    if type(loop) is not ClosedLoop or getattr(loop, "departures", None) is not None:
+        return "the compiled engine does not model [departures]"
+    robot = loop.robot
+    if type(robot) is not UrdfRobot:
+        return "not a URDF robot"
+    if robot.n not in (2, 3):
+        return f"a task of {robot.n} axes (the chain kernel takes 2 or 3)"
+    if robot.chain_arrays() is None:
+        return "the URDF model is not a serial chain of revolute joints"
+    return loop.params.barrier.compiled_reason()  # a plugin barrier: the kernel holds the builtin ones
+
+
+def pack(setup) -> tuple:
+    """The right-hand side's ``args`` for ``setup`` (see :func:`_rhs`), with a fresh :func:`workspace`."""
+    why = supports(setup)
+    if why is not None:
+        raise ValueError(f"the chain kernel cannot integrate this set-up: {why}")
+    loop, robot = setup.loop, setup.loop.robot
+    c = robot.chain_arrays()
+    n, p = robot.n, robot.n_params
+    plant = np.zeros(1, chain_plant_dtype(n))
+    plant[0] = (c["friction_viscous"], c["friction_coulomb"], c["friction_eps"], -c["gravity"], c["frame_joint"],
+                {"none": FRIC_NONE, "known": FRIC_KNOWN, "estimated": FRIC_ESTIMATED}[c["friction"]],
+                "viscous" in c["friction_estimated"], "coulomb" in c["friction_estimated"], c["Phi"].shape[1])
+
+    def f64(a, shape=None):
+        a = np.ascontiguousarray(a, dtype=float)
+        return a.reshape(shape) if shape is not None else a
+
+    rob = (f64(c["placement_rotation"]), f64(c["placement_translation"]), f64(c["axis"]), f64(c["frame_translation"]),
+           np.ascontiguousarray(c["task_axes"], dtype=np.int64), f64(c["body_true"]), f64(c["Phi"]),
+           f64(c["theta_known"]))  # fmt: skip
+    return (loop.pack, plant, rob, pack_signals([loop.trajectory, loop.force], n), workspace(n, p))
+
+
+def rhs_function(setup):
+    """The compiled right-hand side of ``setup`` as a Python callable ``f(t, y, args, out) -> code``
+    (the calling convention of :meth:`blfrun.model.loop.ClosedLoop.rhs`; ``args`` is ignored)."""
+    args = pack(setup)
+
+    def f(t, y, _args, out):
+        return _rhs(float(t), np.ascontiguousarray(y, dtype=float), args, out)  # the overload dopri5 uses
+
+    return f
+
+
+# --- integration ------------------------------------------------------------------------------------------------------
+def integrate(setup, progress=None) -> RawResult:
+    """Integrate a chain set-up with the compiled kernel (``progress``: a callable of the fraction of simulated
+    time done, called between the kernel's chunks)."""
+    args = pack(setup)
+    sim = setup.simulation
+    N = setup.loop.n_states
+    t_out = np.asarray(setup.t_out, float)
+    stops = np.asarray(setup.loop.t_stops, float)
+    step_log = np.empty((STEP_LOG_CAPACITY, N + 1))  # only the rows written become resident
+    y_out, n_out, status, code, t_last, y_last, stats, _h = integrate_in_chunks(
+        _steps, args, np.asarray(setup.y0, float), t_out, stops, sim.rtol, sim.atol, sim.max_step, sim.max_steps,
+        step_log, progress,
+    )  # fmt: skip
+    return assemble_result(N, t_out, y_out, int(n_out), int(status), int(code), float(t_last), y_last,
+                           [step_log[: int(stats[4])].copy()], stats[:4], "compiled")  # fmt: skip
+
+
+def integrate_many(setups, workers: int | None = None) -> list[RawResult]:
+    """:func:`integrate` for each set-up, on ``workers`` threads (the compiled integrator releases the GIL)."""
+    setups = list(setups)
+    if len(setups) <= 1 or workers == 1:
+        return [integrate(s) for s in setups]
+    with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
+        return list(pool.map(integrate, setups))

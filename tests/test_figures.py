@@ -1,0 +1,160 @@
+"""The figure functions (blfrun.output.figures): one per report figure, returning Figures, thinning that keeps
+extrema, every format, units on the axes, Fig. 6's zoom panel."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+from run_helpers import run_folder, short_run
+
+from blfrun.output.figures import FIGURES, plot, run_data, thin
+from blfrun.output.run_report import render_report
+
+
+@pytest.fixture(scope="module")
+def run():
+    return short_run(3.0)
+
+
+@pytest.mark.parametrize("name", list(FIGURES))
+def test_every_figure_is_a_figure(run, name):
+    fig = plot(run, name)
+    assert isinstance(fig, Figure) and fig.axes
+    assert all(ax.lines or ax.patches for ax in fig.axes if ax.get_visible())
+
+
+def test_one_panel_figures_draw_into_a_given_axes(run):
+    for name, spec in FIGURES.items():
+        host = Figure()
+        ax = host.add_subplot()
+        if spec.single_panel:
+            assert plot(run, name, ax=ax) is host and ax.lines
+        else:
+            with pytest.raises(ValueError, match="several panels"):
+                plot(run, name, ax=ax)
+
+
+def test_run_plot_and_folder_draw_the_same(run, tmp_path):
+    folder = run_folder(tmp_path, run)
+    a, b = run.plot("errors"), plot(folder, "errors")
+    assert len(a.axes) == len(b.axes) == 4  # per axis: the paper's linear view and the symmetric-log zoom
+    ya = [ln.get_ydata() for ln in a.axes[1].lines]
+    yb = [ln.get_ydata() for ln in b.axes[1].lines]
+    assert all(np.allclose(p, q, equal_nan=True) for p, q in zip(ya, yb, strict=True))
+    assert run.plot().axes[1].get_yscale() == "symlog"  # the default figure is Fig. 6
+
+
+def test_series_tables_read_as_the_frames_do(run):
+    """The figure workers read a run just simulated as SeriesTables: every read the figures make (a column, the
+    columns of a stem, the samples and steps merged in time order) gives the frames' values."""
+    from blfrun.output.figures import RunData, SeriesArrays, _axes
+
+    arrays = SeriesArrays(tuple(run.series.columns), *run.series.blocks())
+    by_frames, by_tables = RunData({}, *arrays.frames()), RunData({}, *arrays.tables())
+    for a, b in ((by_frames.data, by_tables.data), (by_frames.steps, by_tables.steps),
+                 (by_frames.merged, by_tables.merged)):  # fmt: skip
+        assert len(a) == len(b) and tuple(a.columns) == b.columns
+        assert np.array_equal(a["t"].to_numpy(), b["t"].to_numpy())
+        for stem in ("x", "z", "tau", "theta_hat"):
+            assert np.array_equal(_axes(a, stem), _axes(b, stem), equal_nan=True)
+    assert len(by_tables.merged) == len(run.data) + len(run.steps)
+    assert np.all(np.diff(by_tables.merged["t"].to_numpy()) >= 0)
+    assert by_frames.window == by_tables.window
+
+
+def test_unknown_figure_lists_the_names(run):
+    with pytest.raises(KeyError, match="errors"):
+        plot(run, "nope")
+    with pytest.raises(TypeError):
+        run_data(42)
+
+
+def test_fig6_zoom_shows_the_smallest_barrier_limit(run):
+    rd = run_data(run)
+    fig = plot(rd, "errors")
+    m = rd.merged
+    for i in range(2):
+        zoom = fig.axes[2 * i + 1]
+        k_min = float(np.minimum(m[f"k_a_{i + 1}"], m[f"k_b_{i + 1}"]).min())
+        lin = zoom.yaxis.get_transform().linthresh
+        assert lin < k_min  # the limit lies in the logarithmic part, where it can be read
+        lo, hi = zoom.get_ylim()
+        assert hi >= m[f"k_b_{i + 1}"].max() and lo <= -m[f"k_a_{i + 1}"].max()
+
+
+def test_theta_axis_is_in_kg(run):
+    assert "kg" in plot(run, "theta").axes[0].get_ylabel()
+
+
+def test_thin_keeps_every_extremum():
+    rng = np.random.default_rng(1)
+    t = np.sort(rng.uniform(0, 40, 200_000))
+    y = np.sin(t) + 1e-3 * rng.standard_normal(t.size)
+    y[12345] = 5.0  # a spike one sample wide
+    y[150_000:150_100] = np.nan
+    tt, yy = thin(t, y, buckets=1000)
+    assert len(tt) < 5000 and np.all(np.diff(tt) >= 0)
+    assert 5.0 in yy and np.nanmin(yy) == np.nanmin(y)
+    assert np.isnan(yy).any()  # the gap stays a gap
+    # every pixel column keeps its own extrema
+    col = np.minimum(((t - t[0]) * (1000 / (t[-1] - t[0]))).astype(int), 999)
+    colk = np.minimum(((tt - t[0]) * (1000 / (t[-1] - t[0]))).astype(int), 999)
+    for c in (0, 321, 999):
+        assert np.nanmax(yy[colk == c]) == np.nanmax(y[col == c])
+        assert np.nanmin(yy[colk == c]) == np.nanmin(y[col == c])
+    short = np.arange(10.0)
+    assert thin(short, short)[0] is not None and len(thin(short, short)[0]) == 10
+
+
+@pytest.mark.slow
+def test_every_format_is_written_and_linked(run, tmp_path):
+    folder = run_folder(tmp_path, run)
+    render_report(folder, figure_formats=("png", "svg", "pdf"))
+    for spec in FIGURES.values():
+        for fmt in ("png", "svg", "pdf"):
+            assert (folder / "figures" / f"{spec.stem}.{fmt}").is_file()
+    html = (folder / "report.html").read_text()
+    assert 'src="figures/fig6_errors.png"' in html and 'href="figures/fig6_errors.pdf"' in html
+    before = {p.name: p.read_bytes() for p in (folder / "figures").iterdir()}
+    render_report(folder, figure_formats=("png", "svg", "pdf"))
+    assert before == {p.name: p.read_bytes() for p in (folder / "figures").iterdir()}  # no dates embedded
+    render_report(folder, figure_formats=("svg",))
+    assert 'src="figures/fig6_errors.svg"' in (folder / "report.html").read_text()
+    assert not list((folder / "figures").glob("*.png"))
+
+
+def test_bad_format_writes_nothing(run, tmp_path):
+    folder = run_folder(tmp_path, run)
+    render_report(folder)
+    with pytest.raises(ValueError, match="jpeg"):
+        render_report(folder, figure_formats=("png", "jpeg"))
+    assert (folder / "figures" / "fig6_errors.png").is_file()
+
+
+@pytest.mark.slow
+def test_serial_and_parallel_rendering_agree(run, tmp_path, monkeypatch):
+    a, b = run_folder(tmp_path, run, "a"), run_folder(tmp_path, run, "b")
+    monkeypatch.setenv("BLFRUN_REPORT_WORKERS", "1")
+    render_report(a)
+    monkeypatch.setenv("BLFRUN_REPORT_WORKERS", "2")
+    render_report(b)
+    pa, pb = sorted((a / "figures").iterdir()), sorted((b / "figures").iterdir())
+    assert [p.name for p in pa] == [p.name for p in pb]
+    assert all(p.read_bytes() == q.read_bytes() for p, q in zip(pa, pb, strict=True))
+    assert (a / "report.html").read_text() == (b / "report.html").read_text()
+
+
+def test_the_force_caption_and_markers_are_at_the_force_onset():
+    """A step at 0.5 s sampled every 0.01 s: "acts from t = 0.49 s" (the last zero sample) one sample early."""
+    step = short_run(1.0, force={"kind": "step", "time": 0.5, "amplitude": [2.0, 0.0]})
+    pulse = short_run(1.0, force={"kind": "pulse", "onset": 0.25, "rise": 0.1, "hold": 0.3, "fall": 0.1})
+    from blfrun.output.figures import fig_force
+
+    assert run_data(step).window == (0.5, None)
+    assert "acts from t = 0.5 s." in fig_force(run_data(step))[1]
+    assert run_data(pulse).window == pytest.approx((0.25, 0.75), abs=1e-12)  # smooth rise and fall: the zero samples
+    samples = run_data(step).data  # the samples alone (a folder written without steps): still the step's time
+    from blfrun.output.figures import force_window
+
+    assert force_window(samples) == (0.5, None)
