@@ -35,10 +35,10 @@ _API: dict[str, tuple[str, str]] = {
     "read_run": ("blfrun.results.run", "read_run"),
     "publish_run": ("blfrun.output.publish", "publish_run"),
     # Theorem 1 and the checks
-    "check": ("blfrun.checks", "check_run"),
-    "check_run": ("blfrun.checks", "check_run"),
-    "Judgement": ("blfrun.checks", "Judgement"),
-    "check_folder": ("blfrun.checks", "check_folder"),
+    "check": ("blfrun.analysis.checks", "check_run"),
+    "check_run": ("blfrun.analysis.checks", "check_run"),
+    "Judgement": ("blfrun.analysis.checks", "Judgement"),
+    "check_folder": ("blfrun.analysis.checks", "check_folder"),
     "compute_theory": ("blfrun.analysis.theory", "compute_theory"),
     # figures, reports, comparisons
     "plot": ("blfrun.output.figures", "plot"),
@@ -53,6 +53,22 @@ _API: dict[str, tuple[str, str]] = {
     # errors
     "BlfrunError": ("blfrun.core.errors", "BlfrunError"),
     "ScenarioError": ("blfrun.core.errors", "ScenarioError"),
+    # the plugin contract (docs/plugins.md): what a plugin's modules import, stable whatever the module layout
+    "Section": ("blfrun.core.sections", "Section"),
+    "AxisValues": ("blfrun.core.sections", "AxisValues"),
+    "finite_per_axis": ("blfrun.core.sections", "finite_per_axis"),
+    "Signal": ("blfrun.signals.piecewise", "Signal"),
+    "Channel": ("blfrun.signals.piecewise", "Channel"),
+    "Trajectory": ("blfrun.scenario.trajectories", "Trajectory"),
+    "Force": ("blfrun.scenario.forces", "Force"),
+    "Robot": ("blfrun.plant.robot", "Robot"),
+    "RobotSection": ("blfrun.plant.robot", "RobotSection"),
+    "BarrierSection": ("blfrun.scenario.barrier_plugins", "BarrierSection"),
+    "register": ("blfrun.analysis.checks", "register"),
+    "Finding": ("blfrun.analysis.checks", "Finding"),
+    "RunView": ("blfrun.analysis.checks", "RunView"),
+    "CheckStage": ("blfrun.core.statuses", "CheckStage"),
+    "CheckStatus": ("blfrun.core.statuses", "CheckStatus"),
 }
 
 __all__ = ["__version__", *_API]

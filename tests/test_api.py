@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import typing
 
 import pytest
 
@@ -25,7 +26,8 @@ def test_every_listed_name_resolves(name):
     value = getattr(blfrun, name)
     assert value is not None
     if name != "__version__":
-        assert callable(value)  # functions and classes only, no module-level data
+        # functions, classes and type aliases of the plugin contract (AxisValues) only, no module-level data
+        assert callable(value) or typing.get_origin(value) is not None
 
 
 def test_aliases_are_the_functions_they_name():

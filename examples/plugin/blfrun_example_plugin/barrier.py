@@ -13,7 +13,7 @@ from typing import Literal
 from numba import njit
 from pydantic import Field
 
-from blfrun.scenario.barrier_plugins import BarrierSection
+from blfrun import BarrierSection
 
 
 @njit(cache=True, error_model="numpy")

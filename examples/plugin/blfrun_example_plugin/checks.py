@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from blfrun.analysis.checks import Finding, RunView, register
-from blfrun.core.statuses import CheckStage, CheckStatus
+from blfrun import CheckStage, CheckStatus, Finding, RunView, register
 
 
 def _figure_eight(view: RunView, th) -> str | None:

@@ -12,9 +12,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from blfrun.core.sections import AxisValues, finite_per_axis
-from blfrun.scenario.trajectories import Trajectory
-from blfrun.signals.piecewise import Channel, Signal
+from blfrun import AxisValues, Channel, Signal, Trajectory, finite_per_axis
 
 
 class FigureEightTrajectory(Trajectory):
