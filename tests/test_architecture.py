@@ -50,3 +50,15 @@ def test_a_cycle_inside_a_package_breaks_the_contract(tmp_path):
     base.write_text(base.read_text() + "\n\ndef _late():\n    from blfrun.analysis.checks import verdict  # noqa\n")
     out = _lint(root)
     assert out.returncode != 0 and "no import cycle" in out.stdout and "BROKEN" in out.stdout, out.stdout[-2000:]
+
+
+def test_the_package_is_laid_out_as_the_pipeline_and_no_two_modules_share_a_name():
+    """40 modules sat directly in blfrun/ beside 5 packages, and names collided (reference.py, the admittance block,
+    vs engines/reference.py, the numpy engine): one folder per stage, no loose module, no name twice."""
+    package = Path(__file__).resolve().parent.parent / "blfrun"
+    stages = {"app", "output", "analysis", "results", "sim", "model", "scenario", "plant", "signals", "core", "runtime"}
+    loose = sorted(p.name for p in package.glob("*.py") if p.name != "__init__.py")
+    folders = {p.name for p in package.iterdir() if p.is_dir() and p.name != "__pycache__"}
+    assert loose == [] and folders == stages, (loose, folders ^ stages)
+    names = [p.name for p in package.rglob("*.py") if p.name != "__init__.py" and "__pycache__" not in p.parts]
+    assert sorted({n for n in names if names.count(n) > 1}) == []
