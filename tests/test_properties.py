@@ -69,7 +69,7 @@ def feasible_scenarios(draw):
     )
 
 
-HAVE_CHECKS = importlib.util.find_spec("blfrun.checks") is not None
+HAVE_CHECKS = importlib.util.find_spec("blfrun.analysis.checks") is not None
 THEOREM_CHECKS = ("theorem-1-i", "theorem-1-ii", "lyapunov-34", "lyapunov-certificate")
 
 

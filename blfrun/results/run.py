@@ -58,7 +58,7 @@ __all__ = ["Run", "TimeSeries", "signals_frame", "write_run", "read_run", "SERIE
            "MAX_SERIES_BYTES"]  # fmt: skip
 
 _FIGURES, _NOTEBOOK = "blfrun.output.figures", "blfrun.output.notebook"  # see Run.plot
-_CHECKS = "blfrun.checks"  # see write_run
+_CHECKS = "blfrun.analysis.checks"  # see write_run
 
 STATUSES: tuple[str, ...] = tuple(RunStatus)  # kept for callers that list the statuses
 

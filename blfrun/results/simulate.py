@@ -14,6 +14,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from blfrun.core.errors import ScenarioError
 from blfrun.core.statuses import RunStatus
 from blfrun.model.build import Setup, build
 from blfrun.model.departed import departed_signals
@@ -277,6 +278,12 @@ def simulate_setup(setup: Setup, engine: str | None = None, progress: ProgressLi
 
 
 def _simulate_setup(setup: Setup, engine: str | None, progress: ProgressLike, scenario: Scenario) -> Run:
+    from blfrun.sim.engines import select_engine
+
+    try:  # the engine asked for must support the model: bad input, said before anything runs
+        select_engine(setup, engine or setup.simulation.engine)
+    except ValueError as e:
+        raise ScenarioError(setup.source, "simulation.engine", str(e)) from None
     t0 = time.perf_counter()
     t_end = float(setup.t_out[-1])
     with jit_timer() as jit, _progress_callback(progress, f"simulating {setup.name}", t_end) as report:

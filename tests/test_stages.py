@@ -32,14 +32,14 @@ def test_the_controller_block_is_composed_by_the_stages_only():
         code = re.sub(r'"""(.|\n)*?"""', "", code)  # docstrings name the functions
         if BLOCK_CALLS.search(code):
             callers.add(str(path.relative_to(ROOT)))
-    assert callers - ALLOWED == set(), f"the controller block composed outside loop_stages.py: {callers - ALLOWED}"
+    assert callers - ALLOWED == set(), f"the controller block composed outside model/stages.py: {callers - ALLOWED}"
     assert "blfrun/model/stages.py" in callers
 
 
 def test_the_numpy_path_and_the_chain_kernel_call_the_three_stages():
     for path in ("blfrun/model/loop.py", "blfrun/sim/compiled/chain_kernel.py"):
         code = (ROOT / path).read_text()
-        for stage in (("batch_a", "batch_b", "batch_c") if "closedloop" in path else ("stage_a", "stage_b",
+        for stage in (("batch_a", "batch_b", "batch_c") if path.endswith("loop.py") else ("stage_a", "stage_b",
                                                                                         "stage_c")):  # fmt: skip
             assert f"{stage}(" in code, f"{path} does not call {stage}"
 
