@@ -8,7 +8,7 @@ import pytest
 from helpers import make_scenario
 
 from blfrun.model.build import build
-from blfrun.model.departed import departed_signals
+from blfrun.results.simulate import departed_signals
 from blfrun.sim.protocol import RawResult
 from blfrun.sim.sampled import SAMPLED, sample_controller
 

@@ -21,8 +21,9 @@ departures add; that power is the extra signal ``dV_2_departure`` (it is what vo
 Sampled control (a ``sample_rate``) is an engine, :mod:`blfrun.sim.sampled`: it drives the controller with
 explicit state (ζ, ζ̇, θ̂), holds τ between samples and returns the held inputs in ``RawResult.held``.
 :meth:`DepartedLoop.evaluate` takes them (``held=``) to write the signals of a sampled run — ``tau``, ``f`` and
-``f_e`` are the held values of the last sample, ``dV_2`` and ``dV_2_departure`` NaN; :func:`departed_signals` is
-the one call for any set-up. Nothing here mutates a loop or a set-up after it is built.
+``f_e`` are the held values of the last sample, ``dV_2`` and ``dV_2_departure`` NaN;
+:func:`blfrun.results.simulate.departed_signals` is the one call for any set-up. Nothing here mutates a loop or a
+set-up after it is built.
 """
 
 from __future__ import annotations
@@ -43,9 +44,7 @@ from blfrun.scenario.forces import PulseForce
 from blfrun.signals.piecewise import Signal
 
 if TYPE_CHECKING:
-    from blfrun.model.build import Setup
     from blfrun.scenario.schema import Scenario
-    from blfrun.sim.protocol import HeldInputs, RawResult
 
 __all__ = [
     # the schema, re-exported for `from blfrun.model.departed import DeparturesConfig`
@@ -63,7 +62,7 @@ __all__ = [
     "resolve",
     "make_loop",
     "measured_extra",
-    "departed_signals",
+    "HeldInputs",
 ]
 
 MAX_SAMPLES = 20_000_000  # controller samples a run may take (sample_rate × duration)
@@ -295,6 +294,16 @@ def measured_extra(d: Departures) -> float:
 # --- the departed closed loop ----------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class HeldInputs:
+    """What a sampled controller computed at its samples t_k and held until t_{k+1} (rows: samples)."""
+
+    t: np.ndarray  # (K,)
+    tau: np.ndarray  # (K, n) commanded torque
+    f: np.ndarray  # (K, n) task-space control force (31)
+    f_e: np.ndarray  # (K, n) measured force
+
+
 class DepartedLoop:
     """The closed loop with departures: the controller measures, the plant receives something else.
 
@@ -458,15 +467,3 @@ def make_loop(
     if dep is None:
         return ClosedLoop(robot, trajectory, force, params), 0.0
     return DepartedLoop(robot, trajectory, force, params, dep), measured_extra(dep)
-
-
-def departed_signals(setup: Setup, raw: RawResult, steps: bool = False) -> dict[str, np.ndarray]:
-    """Every signal of a run at its output samples (or at its logged ``steps``), whatever the loop and engine.
-
-    A sampled run's held inputs (``raw.held``) are what ``tau``, ``f`` and ``f_e`` were; any other loop is
-    evaluated as it is.
-    """
-    t, y = (raw.step_t, raw.step_y) if steps else (raw.t, raw.y)
-    if isinstance(setup.loop, DepartedLoop):
-        return setup.loop.evaluate(t, y, held=raw.held)
-    return setup.loop.evaluate(t, y)

@@ -112,7 +112,7 @@ def folder_html(run_dir: str | Path) -> str:
 
 
 def sweep_html(result: Any) -> str:
-    """The compact HTML summary of a :class:`~blfrun.app.sweep.runner.SweepResult` (``SweepResult._repr_html_``)."""
+    """The compact HTML summary of a :class:`~blfrun.app.sweep.result.SweepResult` (``SweepResult._repr_html_``)."""
     df = result.table
     name = result.sweep.name
     parts = [f"<div><b>blfrun sweep <code>{_e(name)}</code></b>: {len(result.runs)} runs "

@@ -18,9 +18,9 @@ from blfrun.model.departed import measured_extra
 
 if TYPE_CHECKING:
     from blfrun.model.build import Setup
+    from blfrun.model.departed import HeldInputs
     from blfrun.results.run import TimeSeries
     from blfrun.scenario.departures import DeparturesConfig
-    from blfrun.sim.protocol import HeldInputs
 
 __all__ = ["describe", "run_report", "theorem_rule"]
 

@@ -17,7 +17,7 @@ import numpy as np
 from blfrun.core.errors import ScenarioError
 from blfrun.core.statuses import RunStatus
 from blfrun.model.build import Setup, build
-from blfrun.model.departed import departed_signals
+from blfrun.model.departed import DepartedLoop
 from blfrun.model.layout import series_columns, stem_views
 from blfrun.model.loop import DOMAIN_OK, ClosedLoop, describe_code
 from blfrun.results.metrics import compute_metrics
@@ -370,3 +370,15 @@ def simulate(scenario: Scenario, engine: str | None = None, progress: ProgressLi
         If the scenario's hypotheses fail before simulating (see :func:`blfrun.model.build.build`).
     """
     return simulate_setup(build(scenario), engine, progress, scenario=scenario)
+
+
+def departed_signals(setup: Setup, raw: RawResult, steps: bool = False) -> dict[str, np.ndarray]:
+    """Every signal of a run at its output samples (or at its logged ``steps``), whatever the loop and engine.
+
+    A sampled run's held inputs (``raw.held``) are what ``tau``, ``f`` and ``f_e`` were; any other loop is
+    evaluated as it is.
+    """
+    t, y = (raw.step_t, raw.step_y) if steps else (raw.t, raw.y)
+    if isinstance(setup.loop, DepartedLoop):
+        return setup.loop.evaluate(t, y, held=raw.held)
+    return setup.loop.evaluate(t, y)

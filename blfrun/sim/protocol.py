@@ -14,10 +14,12 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from blfrun.model.departed import HeldInputs
+
 if TYPE_CHECKING:
     from blfrun.model.build import Setup
 
-__all__ = ["STEP_LOG_CAPACITY", "SolverStats", "HeldInputs", "RawResult", "Engine", "assemble_result"]
+__all__ = ["STEP_LOG_CAPACITY", "SolverStats", "RawResult", "Engine", "assemble_result"]
 
 STEP_LOG_CAPACITY = 400_000  # accepted steps kept for between-sample extrema (~32 MB for 10 states)
 
@@ -37,16 +39,6 @@ class SolverStats:
     def to_dict(self) -> dict[str, int | bool]:
         """JSON-able form (summary.json's ``solver`` section)."""
         return asdict(self)
-
-
-@dataclass(frozen=True)
-class HeldInputs:
-    """What a sampled controller computed at its samples t_k and held until t_{k+1} (rows: samples)."""
-
-    t: np.ndarray  # (K,)
-    tau: np.ndarray  # (K, n) commanded torque
-    f: np.ndarray  # (K, n) task-space control force (31)
-    f_e: np.ndarray  # (K, n) measured force
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ the plant is continuous (Drake's ``ZeroOrderHold`` between them). At each sample
 
 Outputs strictly inside an interval carry the held c; an output on t_{k+1} the updated one. The held τ, f and
 f_e travel in :attr:`RawResult.held <blfrun.sim.protocol.RawResult.held>`;
-:func:`blfrun.model.departed.departed_signals` writes the run's signals from them. The set-up is not modified.
+:func:`blfrun.results.simulate.departed_signals` writes the run's signals from them. The set-up is not modified.
 """
 
 from __future__ import annotations
@@ -25,11 +25,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from blfrun.model.departed import DepartedLoop
+from blfrun.model.departed import DepartedLoop, HeldInputs
 from blfrun.model.domain import DOMAIN_OK
 from blfrun.model.loop import ClosedLoop
 from blfrun.sim.integrate import STATUS_STOPPED, dopri5
-from blfrun.sim.protocol import STEP_LOG_CAPACITY, HeldInputs, RawResult, assemble_result
+from blfrun.sim.protocol import STEP_LOG_CAPACITY, RawResult, assemble_result
 
 if TYPE_CHECKING:
     from blfrun.model.build import Setup

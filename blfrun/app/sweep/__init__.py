@@ -9,7 +9,8 @@
 
 from __future__ import annotations
 
-from blfrun.app.sweep.runner import SweepResult, default_sweep_dir, run_sweep
+from blfrun.app.sweep.result import SweepResult
+from blfrun.app.sweep.runner import default_sweep_dir, run_sweep
 from blfrun.app.sweep.spec import Sweep, load_sweep, sweep_from_dict
 
 __all__ = ["run_sweep", "SweepResult", "default_sweep_dir", "Sweep", "load_sweep", "sweep_from_dict"]

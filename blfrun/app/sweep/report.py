@@ -36,7 +36,7 @@ if TYPE_CHECKING:
 
     import pandas as pd
 
-    from blfrun.app.sweep.runner import SweepResult
+    from blfrun.app.sweep.result import SweepResult
     from blfrun.app.sweep.spec import Axis
     from blfrun.scenario.schema import Scenario
 

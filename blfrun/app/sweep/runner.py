@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
@@ -29,6 +28,7 @@ from blfrun.app.sweep.executors import (
     map_batches,
     run_tasks,
 )
+from blfrun.app.sweep.result import SweepResult
 from blfrun.app.sweep.spec import RunSpec, Sweep, build_errors, load_sweep
 from blfrun.app.sweep.store import ResultStore, StoreWriteError, run_key
 from blfrun.core.errors import BlfrunError
@@ -44,44 +44,6 @@ SWEEPS_DIR = Path("reports") / "sweeps"
 # more runs to validate than this: on the workers. Fewer are built here (~0.45 ms a run, < 2 s), before the local pool
 # forks, so that its workers inherit the loaded build code (executors.warm_up)
 PARALLEL_VALIDATION = 4096
-
-
-@dataclass
-class SweepResult:
-    """What a sweep invocation produced."""
-
-    sweep: Sweep
-    out_dir: Path
-    table: pd.DataFrame
-    outcome: Outcome
-    runs: list[RunSpec]
-    keys: list[str]
-    skipped: int  # runs found finished in the store
-    report: Path | None = None
-    table_changed: bool = True  # results.csv differs from what was there before this invocation
-    stale_report: bool = False  # an earlier report.html was kept and marked stale
-    table_error: str | None = None  # why results.csv could not be written (a full disk)
-    report_time_s: float = 0.0  # writing the report, its worst runs re-simulated included
-
-    def summary(self) -> str:
-        """The one-line account: ``name: 12 runs (4 executed, 8 resumed), runs took 3.1 s — 10 ok, 2 barrier-crossed``
-        (the runs' time: the report's is :attr:`report_time_s`)."""
-        n = len(self.runs)
-        left = n - len(self.table)
-        stopped = f", {left} not run yet" if left and (self.outcome.interrupted or self.outcome.stopped) else ""
-        rejudged = int((self.table["checks_rejudged"] == True).sum()) if "checks_rejudged" in self.table else 0  # noqa: E712
-        again = f", {rejudged} re-judged under the current [checks]" if rejudged else ""
-        line = (f"{self.sweep.name}: {n} run{'s' if n != 1 else ''} ({self.outcome.executed} executed, "
-                f"{self.skipped} resumed{again}{stopped}), runs took {self.outcome.wall_time_s:.1f} s")  # fmt: skip
-        if not self.table.empty and "status" in self.table.columns:
-            counts = self.table["status"].value_counts()
-            line += " — " + ", ".join(f"{c} {s}" for s, c in counts.items())
-        return line
-
-    def _repr_html_(self) -> str:
-        from blfrun.output.notebook import sweep_html
-
-        return sweep_html(self)
 
 
 def default_sweep_dir(sweep: Sweep, root: Path = SWEEPS_DIR) -> Path:
