@@ -58,7 +58,7 @@ def test_the_package_is_laid_out_as_the_pipeline_and_no_two_modules_share_a_name
     package = Path(__file__).resolve().parent.parent / "blfrun"
     stages = {"app", "output", "analysis", "results", "sim", "model", "scenario", "plant", "signals", "core", "runtime"}
     loose = sorted(p.name for p in package.glob("*.py") if p.name != "__init__.py")
-    folders = {p.name for p in package.iterdir() if p.is_dir() and p.name != "__pycache__"}
+    folders = {p.name for p in package.iterdir() if p.is_dir() and any(p.rglob("*.py"))}  # not a stale __pycache__
     assert loose == [] and folders == stages, (loose, folders ^ stages)
     names = [p.name for p in package.rglob("*.py") if p.name != "__init__.py" and "__pycache__" not in p.parts]
     assert sorted({n for n in names if names.count(n) > 1}) == []
