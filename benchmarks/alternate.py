@@ -26,19 +26,19 @@ HERE = Path(__file__).resolve().parent.parent
 def main() -> None:
     other, pairs = Path(sys.argv[1]).resolve(), int(sys.argv[2]) if len(sys.argv) > 2 else 8
     command = sys.argv[3:]
-    exe = Path(sys.executable).with_name("blfrun")
     trees = {"this": HERE, "other": other}
     times: dict[tuple[str, str], list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(pairs):
             for name, root in trees.items():
                 env = {**os.environ, "PYTHONPATH": str(root)}
+                exe = console(root)
                 for mode in ("report", "no-report") if not command else (command[0],):
                     out = f"{tmp}/{name}-{mode}-{len(times.get((name, mode), []))}"
                     if command:
-                        args, ok = [str(exe), *command, "--out", out], (0, 1)
+                        args, ok = [*exe, *command, "--out", out], (0, 1)
                     else:
-                        args, ok = [str(exe), "simulate", "scenarios/paper.toml", "--out", out, "--force"], (0,)
+                        args, ok = [*exe, "simulate", "scenarios/paper.toml", "--out", out, "--force"], (0,)
                         args += ["--no-report"] if mode == "no-report" else []
                     t0 = time.perf_counter()
                     p = subprocess.run(args, cwd=root, env=env, capture_output=True, text=True)
@@ -48,6 +48,13 @@ def main() -> None:
     for (name, mode), v in times.items():
         print(f"{name:5s} {mode:9s} median {statistics.median(v):.2f} s  range {min(v):.2f}–{max(v):.2f} s  "
               f"({len(v)} runs, {root_of(trees[name])})")
+
+
+def console(root: Path) -> list[str]:
+    """The console script's entry of the tree ``root``, wherever its layout puts it (blfrun/app/console.py since the
+    stage folders, blfrun/console.py before), run as the installed script runs it."""
+    module = "blfrun.app.console" if (root / "blfrun" / "app" / "console.py").is_file() else "blfrun.console"
+    return [sys.executable, "-c", f"import sys; from {module} import entry; sys.exit(entry())"]
 
 
 def root_of(path: Path) -> str:
