@@ -33,11 +33,33 @@ def test_scenario_metric_and_check_differences(folders):
     mk = m["min_k_b"]
     assert mk.unit == "m" and mk.changed
     assert mk.delta[1] == pytest.approx([v - w for v, w in zip(mk.values[1], mk.values[0], strict=True)])
-    assert m["rhs_evaluations"].unit == "count"
+    # how a run was computed is not a result: the solver's facts stand apart, never among the metrics that differ
+    assert not {"rhs_evaluations", "wall_time_s", "compile_time_s"} & set(m)
+    solver = {r.name: r for r in cmp.solver}
+    assert solver["rhs_evaluations"].unit == "count" and "wall_time_s" in solver and "steps_accepted" in solver
     names = {c.name for c in cmp.checks}
     assert "theorem-1-i" in names and all(len(c.statuses) == 2 for c in cmp.checks)
     text = text_table(cmp)
     assert "controller.barrier" in text and "constant" in text and "min_k_b" in text and "Δ" in text
+    metrics_part, solver_part = text.split("solver (how each run was computed; not counted as differences)")
+    assert f"metrics: {sum(r.changed for r in cmp.metrics)} differ" in metrics_part
+    assert "rhs_evaluations" not in metrics_part and "wall_time_s" not in metrics_part
+    assert "rhs_evaluations" in solver_part
+
+
+def test_every_legend_lies_inside_its_figure(folders):
+    """Labels as long as folder paths (two runs of the same name) fit: the path figure's legend was cut off."""
+    from blfrun.output.compare import plot_compare
+
+    cmp = compare([folders[0], folders[0]])
+    assert min(len(lab) for lab in cmp.labels) > 30
+    for name, *_ in FIGURES:
+        fig = plot_compare(cmp, name)
+        fig.draw_without_rendering()
+        box = fig.bbox
+        for legend in [*fig.legends, *(a.get_legend() for a in fig.axes if a.get_legend())]:
+            ext = legend.get_window_extent()
+            assert box.x0 - 1 <= ext.x0 and ext.x1 <= box.x1 + 1 and box.y0 - 1 <= ext.y0 and ext.y1 <= box.y1 + 1, name
 
 
 def test_identical_runs_have_no_differences(folders):

@@ -7,7 +7,9 @@ Contract
   :class:`~blfrun.core.errors.BlfrunError` naming the folder.
 * :func:`compare` returns a :class:`Comparison`: the resolved scenario keys whose values differ (dotted paths into
   summary.json's ``scenario``), every metric with its unit and its change against the first run, every check's status
-  and value per run with the status changes marked.
+  and value per run with the status changes marked. The solver's facts (times, right-hand-side evaluations, steps:
+  :data:`SOLVER_FACTS` and summary.json's ``solver``) are kept apart, in ``Comparison.solver``: they describe how a
+  result was computed, not the result, so they are never counted among the metrics that differ.
 * :func:`text_table` is the terminal view; :func:`write_compare` writes ``compare.html`` and its overlaid figures
   (x against the box, z against the barriers, the margins to the box, θ̂, τ; one colour per run) into a folder,
   with the same figure style as the run report. Everything is read from the saved folders, never re-simulated.
@@ -67,6 +69,8 @@ COMPARE_FILE = "compare.html"
 COLORS = ["#000000", "#d62020", "#1f4fd1", "#2a9d3a", "#8e44ad", "#e67e22", "#17a2b8", "#7f7f7f"]
 COLOR_NAMES = ["black", "red", "blue", "green", "purple", "orange", "teal", "grey"]
 STYLES = ["-", "--", "-.", ":"]
+# metrics that are facts about the computation, not results (a rerun changes the times, a tolerance the counts)
+SOLVER_FACTS = ("wall_time_s", "compile_time_s", "rhs_evaluations")
 
 
 @dataclass
@@ -118,6 +122,7 @@ class Comparison:
     scenario: list[tuple[str, list[Any]]]  # differing resolved keys and their value in each run
     metrics: list[MetricRow] = field(default_factory=list)
     checks: list[CheckRow] = field(default_factory=list)
+    solver: list[MetricRow] = field(default_factory=list)  # how each run was computed: not a result, not a difference
 
     @property
     def labels(self) -> list[str]:
@@ -217,10 +222,16 @@ def compare(folders: Sequence[str | Path]) -> Comparison:
             diffs.append((k, ["(absent)" if v is missing else v for v in vals]))
     params = (runs[0].summary.get("theory") or {}).get("param_names")
     mkeys = list(dict.fromkeys(k for r in runs for k in (r.summary.get("metrics") or {})))
-    metrics = []
+    metrics, solver = [], []
     for k in mkeys:
         vals = [(r.summary.get("metrics") or {}).get(k) for r in runs]
-        metrics.append(MetricRow(k, metric_unit(k, params), vals, [_delta(v, vals[0]) for v in vals]))
+        row = MetricRow(k, metric_unit(k, params), vals, [_delta(v, vals[0]) for v in vals])
+        (solver if k in SOLVER_FACTS else metrics).append(row)
+    skeys = [k for k in dict.fromkeys(k for r in runs for k in (r.summary.get("solver") or {}))
+             if k not in SOLVER_FACTS and k != "t_end"]  # fmt: skip (t_end is a result: the status says it)
+    for k in skeys:
+        vals = [(r.summary.get("solver") or {}).get(k) for r in runs]
+        solver.append(MetricRow(k, metric_unit(k) if k != "engine" else "", vals, [_delta(v, vals[0]) for v in vals]))
     metrics.append(MetricRow("status", "", [r.summary.get("status") for r in runs], [None] * len(runs)))
     from blfrun.analysis.checks import format_value
 
@@ -231,7 +242,7 @@ def compare(folders: Sequence[str | Path]) -> Comparison:
         cs = [b.get(k) for b in by_run]
         checks.append(CheckRow(k, [c["status"] if c else None for c in cs], [format_value(c) if c else "—" for c in cs],
                                [c.get("as_expected") if c else None for c in cs]))  # fmt: skip
-    return Comparison(runs, diffs, metrics, checks)
+    return Comparison(runs, diffs, metrics, checks, solver)
 
 
 def _fmt(v: Any, width: int = 0) -> str:
@@ -275,7 +286,7 @@ def text_table(cmp: Comparison, width: int = 28) -> str:
     else:
         lines.append("scenario: identical resolved scenarios")
     lines.append("")
-    changed = [m for m in cmp.metrics if m.changed and m.name != "wall_time_s"]
+    changed = [m for m in cmp.metrics if m.changed]
     lines.append(f"metrics: {len(changed)} differ" + (" (Δ against [1])" if changed else ""))
     if changed:
         rows = []
@@ -292,6 +303,10 @@ def text_table(cmp: Comparison, width: int = 28) -> str:
         rows = [[c.name, *(f"{s or '—'}{'' if e is None or e else ' ✗'}" for s, e in
                            zip(c.statuses, c.as_expected, strict=True))] for c in ch]  # fmt: skip
         table(["check", *cols], rows)
+    if cmp.solver:  # how each run was computed, apart from what it computed
+        lines.append("")
+        lines.append("solver (how each run was computed; not counted as differences):")
+        table(["fact", "unit", *cols], [[m.name, m.unit, *(_fmt(v, width) for v in m.values)] for m in cmp.solver])
     return "\n".join(lines) + "\n"
 
 
@@ -333,8 +348,21 @@ def fig_path(cmp: Comparison) -> Figure:
     ax.set_aspect("equal")
     ax.set_xlabel("$x_1$ (m)")
     ax.set_ylabel("$x_2$ (m)")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.03, 1.0), frameon=False, borderaxespad=0, fontsize=8)
+    legend = ax.legend(loc="upper left", bbox_to_anchor=(1.03, 1.0), frameon=False, borderaxespad=0, fontsize=8)
+    _fit_width(fig, ax, legend)
     return fig
+
+
+def _fit_width(fig: Figure, ax: Any, legend: Any, pad: float = 0.12) -> None:
+    """Make the figure as wide as the axes and the legend to their right need (long run labels, folder paths when
+    names repeat, were cut off by a fixed margin); the axes keep their place and size in inches."""
+    fig.draw_without_rendering()  # lays out the equal-aspect axes and the legend
+    w, h = fig.get_size_inches()
+    right = max(legend.get_window_extent().x1, ax.get_window_extent().x1) / fig.dpi + pad
+    pos = ax.get_position(original=True)
+    left_in, width_in = pos.x0 * w, pos.width * w
+    fig.set_size_inches(right, h)
+    ax.set_position([left_in / right, pos.y0, width_in / right, pos.height], which="both")
 
 
 def fig_errors(cmp: Comparison) -> Figure:
@@ -540,10 +568,18 @@ def _html(cmp: Comparison, figures: list[tuple[str, str]], out_dir: Path) -> str
         for v, d in zip(m.values[1:], m.delta[1:], strict=True):
             dd = f'<br/><span class="small">Δ {_e(_signed(d))}</span>' if d is not None and m.changed else ""
             cells.append(f'<td class="num">{_e(_fmt(v))}{dd}</td>')
-        cls = ' class="changed"' if m.changed and m.name != "wall_time_s" else ""
+        cls = ' class="changed"' if m.changed else ""
         rows.append(f"<tr{cls}><td><code>{_e(m.name)}</code></td><td>{_e(m.unit)}</td>{''.join(cells)}</tr>")
-    body.append('<p class="small">Δ: the run\'s value minus run [1]\'s; highlighted rows differ.</p>'
+    n_diff = sum(m.changed for m in cmp.metrics)
+    body.append(f'<p class="small">{n_diff} of {len(cmp.metrics)} metrics differ (highlighted rows); Δ: the run\'s '
+                "value minus run [1]'s.</p>"
                 f"<table><tr><th>metric</th><th>unit</th>{head}</tr>{''.join(rows)}</table>")  # fmt: skip
+    if cmp.solver:
+        rows = [f"<tr><td><code>{_e(m.name)}</code></td><td>{_e(m.unit)}</td>"
+                + "".join(f'<td class="num">{_e(_fmt(v))}</td>' for v in m.values) + "</tr>" for m in cmp.solver]
+        body.append('<h3 id="solver">Solver</h3><p class="small">How each run was computed (times, evaluations, '
+                    "steps): facts about the computation, not results, so not counted among the metrics that "
+                    f"differ.</p><table><tr><th>fact</th><th>unit</th>{head}</tr>{''.join(rows)}</table>")  # fmt: skip
     body.append('<h2 id="figures">Figures</h2>')
     legend = ", ".join(f"[{i + 1}] {r.label}: {COLOR_NAMES[i % len(COLORS)]}" for i, r in enumerate(cmp.runs))
     body.append(f'<p class="small">One colour per run ({_e(legend)}).</p>')
