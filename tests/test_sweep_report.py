@@ -14,7 +14,7 @@ from sweep_helpers import HEADER, write_sweep
 
 from blfrun.app.sweep import run_sweep
 from blfrun.app.sweep.executors import LocalExecutor
-from blfrun.app.sweep.report import worst_runs
+from blfrun.app.sweep.report import worst_runs, worst_runs_why
 from blfrun.app.sweep.runner import plan
 from blfrun.app.sweep.spec import load_sweep
 from blfrun.app.sweep.store import ResultStore
@@ -31,7 +31,7 @@ controller.barrier = ["time-varying", "constant"]
 
 
 class _Links(HTMLParser):
-    VOID = {"meta", "img", "br", "hr", "link", "input"}
+    VOID = {"meta", "img", "br", "hr", "link", "input", "wbr"}
 
     def __init__(self) -> None:
         super().__init__()
@@ -87,6 +87,102 @@ def test_worst_runs_take_one_of_each_status_first():
     assert worst_runs(df, 3) == [2, 3, 5]  # crossed, infeasible, then the ok run whose checks are not as expected
     assert worst_runs(df, 5) == [2, 3, 5, 4, 1]
     assert worst_runs(df, 0) == []
+    why = dict(worst_runs_why(df, 6))  # every pick says why it is there: an ok run is not a failure
+    assert "status barrier-crossed" in why[2] and "margin to the box" in why[2]
+    assert why[5].startswith("worst ok run") and "checks not as expected" in why[5]
+    assert "not a failure" in why[0] and "not a failure" not in why[5]
+
+
+def _vector_sweep():
+    """The table of ``--grid controller.sigma=0,0.01,0.05 --grid 'force.amplitude=[8,0],[16,0]'`` (results.csv's
+    columns: a vector axis as one column per component), with metrics of which some are the same in every run."""
+    from blfrun.app.sweep.spec import Axis
+
+    rows = [{"run": i, "controller.sigma": s, "force.amplitude_1": a, "force.amplitude_2": 0, "status": "ok",
+             "min_constraint_margin_1": 0.0077 + 1e-5 * i, "max_abs_xi_1": 0.4828, "V2_max": 2.331, "t_end": 5.0,
+             "wall_time_s": 0.03, "check:run-status": "passed",
+             "check:theorem-1-i": "passed" if s else "not-applicable"}
+            for i, (s, a) in enumerate((s, a) for s in (0.0, 0.01, 0.05) for a in (8, 16))]  # fmt: skip
+    axes = [Axis("controller.sigma", "controller.sigma", (0.0, 0.01, 0.05), "grid"),
+            Axis("force.amplitude", "force.amplitude", ([8, 0], [16, 0]), "grid")]  # fmt: skip
+    return pd.DataFrame(rows), axes
+
+
+def test_a_vector_axis_is_one_parameter_not_one_per_component():
+    from blfrun.app.sweep import report as sr
+
+    df, axes = _vector_sweep()
+    df = sr._with_vector_axes(df, axes)
+    params = sr._params(axes, df)
+    assert [c for c, _ in params] == ["controller.sigma", "force.amplitude"]  # not amplitude_1 and amplitude_2
+    assert df["force.amplitude"].tolist()[:2] == ["[8, 0]", "[16, 0]"]
+
+
+def test_checks_grid_has_one_run_status_column(tmp_path, monkeypatch):
+    from blfrun.app.sweep import report as sr
+
+    fig = _spy_figure(monkeypatch)
+    df, axes = _vector_sweep()
+    df = sr._with_vector_axes(df, axes)
+    sr._plot_checks_grid(df, sr._params(axes, df), tmp_path / "g.png")
+    names = [t.get_text() for t in fig["fig"].axes[0].get_xticklabels()]
+    assert names.count("run-status") == 1 and "run status" not in names  # one column, not both
+
+
+def _spy_figure(monkeypatch) -> dict:
+    from blfrun.app.sweep import report as sr
+
+    drawn = {}
+    orig = sr._figure
+
+    def spy(*a, **k):
+        drawn["fig"] = orig(*a, **k)
+        return drawn["fig"]
+
+    monkeypatch.setattr(sr, "_figure", spy)
+    return drawn
+
+
+def test_metric_figure_drops_constant_panels_and_reads_like_the_run_report(tmp_path, monkeypatch):
+    """A metric the same in every run gets no panel (the caption names it); the run report's fonts, at sizes
+    readable at the page's width; a qualitative palette."""
+    from matplotlib.colors import to_rgb
+
+    from blfrun.app.sweep import report as sr
+
+    drawn = _spy_figure(monkeypatch)
+    df, axes = _vector_sweep()
+    df = sr._with_vector_axes(df, axes)
+    sm = sr.summary_metrics(df)
+    assert sr._plot_metrics_vs(df, sm, "controller.sigma", axes[0], ["force.amplitude"], False, tmp_path / "m.png")
+    fig = drawn["fig"]
+    titles = [a.get_title() for a in fig.axes if a.get_visible()]
+    assert titles == ["min margin to the box (m)"]  # max |ξ|, max V₂, time reached: constant, no panel
+    assert {"max V₂", "time reached (s)"} <= {label for label, _ in sr._constants(sm)}
+    texts = [t for a in fig.axes if a.get_visible() for t in [a.title, a.xaxis.label, *a.get_yticklabels()]]
+    assert all(t.get_fontname() == "STIXGeneral" for t in texts)  # the run report's style (figures.STYLE)
+    # text of ≥ 9 pt on a figure shown at ≤ ~1150 px: ≥ ~9 px on the page (it was 8 pt on a 16 in figure)
+    assert min(t.get_fontsize() for t in texts) >= 9 and fig.get_figwidth() <= 11
+    # 18 variants: no two drawn alike, no two of a line style in near-identical shades
+    many = pd.DataFrame({"a": [i // 3 for i in range(18)], "b": [i % 3 for i in range(18)]})
+    looks = sr._line_looks(many, ["a", "b"], sr._variant_labels(many, ["a", "b"]))
+    assert len(set(looks.values())) == 18
+    for g, (c, ls) in looks.items():
+        for h, (d, ms) in looks.items():
+            if g != h and ls == ms:
+                assert sum(abs(x - y) for x, y in zip(to_rgb(c), to_rgb(d), strict=True)) > 0.3
+
+
+def test_runs_table_wraps_long_headers_and_scrolls_sideways():
+    """A table of many axes fits the page (it ran off at 1400 px): headers may break at dots and underscores,
+    and its box scrolls sideways rather than cutting it."""
+    from blfrun.app.sweep import report as sr
+
+    df, axes = _vector_sweep()
+    df = sr._with_vector_axes(df, axes)
+    table = sr._runs_table(df, sr._params(axes, df), sr.summary_metrics(df), [], {}, Path("."))
+    assert "controller.<wbr>sigma" in table and "<div class='scroll'>" in table
+    assert "overflow-x:auto" in sr._CSS and "max-width:100%" in sr._CSS
 
 
 def test_parallel_validation_names_the_first_bad_run(tmp_path):

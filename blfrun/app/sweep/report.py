@@ -40,7 +40,7 @@ if TYPE_CHECKING:
     from blfrun.app.sweep.spec import Axis
     from blfrun.scenario.schema import Scenario
 
-__all__ = ["write_report", "summary_metrics", "worst_runs", "publish_batch", "SUMMARY_METRICS"]
+__all__ = ["write_report", "summary_metrics", "worst_runs", "worst_runs_why", "publish_batch", "SUMMARY_METRICS"]
 
 # (column, label, reduction over task axes of the per-axis columns, worse when)
 SUMMARY_METRICS: list[tuple[str, str, str, str]] = [
@@ -53,9 +53,11 @@ SUMMARY_METRICS: list[tuple[str, str, str, str]] = [
     ("max_abs_tau", "max |τ| (N·m)", "max", "high"),
     ("t_end", "time reached (s)", "max", "low"),
 ]
-MAX_VARIANTS = 48  # more variants than this: the metric figures show points coloured by status, not lines
-HUES = ["Blues", "Oranges", "Greens", "Purples", "Reds", "Greys"]
+# matplotlib's tab10: a qualitative palette, ten colours a reader tells apart
+PALETTE = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
+           "#17becf"]  # fmt: skip
 LINESTYLES = ["-", "--", ":", "-."]
+MAX_VARIANTS = len(PALETTE) * len(LINESTYLES)  # more: the metric figures show points coloured by status, not lines
 
 SEVERITY = {"error": 0, "non-finite": 1, "solver-failed": 2, "barrier-crossed": 3, "barrier-collapsed": 3,
             "precision-lost": 4, "infeasible-start": 5, "invalid": 6, "ok": 9}  # fmt: skip
@@ -85,7 +87,14 @@ def worst_runs(df: pd.DataFrame, k: int, diversify: list[str] | None = None) -> 
     worst of each (status, event kind, value of the ``diversify`` columns), then the rest.
 
     Within a status, runs whose checks are not as expected come first, then the smallest margin to the box.
+    :func:`worst_runs_why` gives each pick with the reason it was picked.
     """
+    return [i for i, _ in worst_runs_why(df, k, diversify)]
+
+
+def worst_runs_why(df: pd.DataFrame, k: int, diversify: list[str] | None = None) -> list[tuple[int, str]]:
+    """:func:`worst_runs` with the reason of each pick: which group it is the worst of and by what criterion
+    (status, checks not as expected, margin to the box) — an ``ok`` run is there for its margin, not a failure."""
     if k <= 0 or df.empty:
         return []
     margin = summary_metrics(df)["min_constraint_margin"].fillna(np.inf).to_numpy()
@@ -95,16 +104,26 @@ def worst_runs(df: pd.DataFrame, k: int, diversify: list[str] | None = None) -> 
     order = sorted(range(len(df)), key=lambda i: (SEVERITY.get(status[i], 7), 0 if unexpected[i] else 1, margin[i], i))
     cols = [c for c in ["status", "event_kind", *(diversify or [])] if c in df.columns]
     text = {c: [str(v) for v in df[c]] for c in cols}  # columns read once, not a pandas lookup per run
-    picked: list[int] = []
+    picked: dict[int, str] = {}
     for depth in (1, len(cols)):  # one per status, then one per finer signature
         seen = {tuple(text[c][i] for c in cols[:depth]) for i in picked}
         for i in order:
             sig = tuple(text[c][i] for c in cols[:depth])
             if len(picked) < k and sig not in seen and i not in picked:
-                picked.append(i)
+                finer = ", ".join(f"{_short(c)}={text[c][i]}" for c in cols[1:depth]
+                                  if text[c][i] not in ("", "nan", "None"))  # fmt: skip
+                picked[i] = f"worst {status[i]} run" + (f" with {finer}" if finer else "")
                 seen.add(sig)
-    picked += [i for i in order if i not in picked][: k - len(picked)]
-    return picked
+    for i in [i for i in order if i not in picked][: k - len(picked)]:
+        picked[i] = "next in the ranking"
+    out = []
+    for i, scope in picked.items():
+        why = [f"status {status[i]}"] if status[i] != "ok" else []
+        why += ["checks not as expected"] if unexpected[i] else []
+        why += [f"margin to the box {margin[i]:.3g} m"] if np.isfinite(margin[i]) else []
+        note = " — not a failure: among the closest to the box" if status[i] == "ok" and not unexpected[i] else ""
+        out.append((i, f"{scope}: {'; '.join(why) or 'no margin recorded'}{note}"))
+    return out
 
 
 # --- figures --------------------------------------------------------------------------------------------------
@@ -120,14 +139,21 @@ def _figure(w: float, h: float, layout: str | None = "constrained"):
 
 
 def _params(sweep_axes: list[Axis], df: pd.DataFrame) -> list[tuple[str, Axis]]:
-    """(column, axis) of every swept parameter; vector values give one column per component."""
-    out = []
+    """(column, axis) of every swept parameter, one per axis (a vector axis: see :func:`_with_vector_axes`)."""
+    return [(a.name, a) for a in sweep_axes if a.name in df.columns]
+
+
+def _with_vector_axes(df: pd.DataFrame, sweep_axes: list[Axis]) -> pd.DataFrame:
+    """The table with one column per vector axis, its value as text (``[8, 0]``), beside the per-component
+    columns results.csv has: a vector is one parameter, not a figure per component."""
+    extra = {}
     for a in sweep_axes:
         if a.name in df.columns:
-            out.append((a.name, a))
-        else:
-            out += [(c, a) for c in df.columns if re.fullmatch(rf"{re.escape(a.name)}_\d+", c)]
-    return out
+            continue
+        comps = [c for c in df.columns if re.fullmatch(rf"{re.escape(a.name)}_\d+", c)]
+        if comps:
+            extra[a.name] = ["[" + ", ".join(_fmt(v) for v in row) + "]" for row in df[comps].itertuples(index=False)]
+    return df.assign(**extra) if extra else df
 
 
 def _is_numeric(s: pd.Series) -> bool:
@@ -147,34 +173,24 @@ def _variant_labels(df: pd.DataFrame, cols: list[str]) -> pd.Series:
 
 
 def _line_looks(df: pd.DataFrame, cols: list[str], labels: pd.Series) -> dict[str, tuple[Any, str]]:
-    """Colour and line style of each variant: hue family by the first axis, line style by the axis with the
-    fewest values (≤ 4) among the others, shade within the family by the rest — so related lines look related."""
-    import matplotlib as mpl
-
+    """Colour and line style of each variant, from a qualitative palette (no two variants in near-identical
+    shades): with one or two other axes of few values, the colour says the first axis's value and the line style
+    the second's (related lines look related); otherwise the variants take the palette's colours in turn, then the
+    next line style."""
     groups = list(dict.fromkeys(labels.tolist()))
     if not cols:
-        return {g: ("#1f77b4", "-") for g in groups}
+        return {g: (PALETTE[0], "-") for g in groups}
     first = list(dict.fromkeys(df[cols[0]].map(_fmt)))
-    if len(first) > len(HUES):
-        cmap = mpl.colormaps["tab20"]
-        return {g: (cmap(i % 20), LINESTYLES[(i // 20) % 4]) for i, g in enumerate(groups)}
-    rest = cols[1:]
-    style_col = min((c for c in rest if df[c].nunique() <= len(LINESTYLES)), key=lambda c: df[c].nunique(),
-                    default=None)  # fmt: skip
-    shade_cols = [c for c in rest if c != style_col]
-    styles = list(dict.fromkeys(df[style_col].map(_fmt))) if style_col else []
-    shade_key = df[shade_cols].map(_fmt).agg(", ".join, axis=1) if shade_cols else None
-    shades = list(dict.fromkeys(shade_key)) if shade_key is not None else [""]
+    second = list(dict.fromkeys(df[cols[1]].map(_fmt))) if len(cols) == 2 else [""]
+    if len(cols) > 2 or len(first) > len(PALETTE) or len(second) > len(LINESTYLES):
+        n = len(PALETTE)
+        return {g: (PALETTE[i % n], LINESTYLES[(i // n) % len(LINESTYLES)]) for i, g in enumerate(groups)}
     out: dict[str, tuple[Any, str]] = {}
     for pos in range(len(df)):
         g = labels.iat[pos]
-        if g in out:
-            continue
-        fam = mpl.colormaps[HUES[first.index(_fmt(df[cols[0]].iat[pos]))]]
-        k = shades.index(shade_key.iat[pos]) if shade_key is not None else 0
-        level = 0.85 if len(shades) == 1 else 0.95 - 0.5 * k / (len(shades) - 1)
-        style = LINESTYLES[styles.index(_fmt(df[style_col].iat[pos]))] if style_col else "-"
-        out[g] = (fam(level), style)
+        if g not in out:
+            j = second.index(_fmt(df[cols[1]].iat[pos])) if len(cols) == 2 else 0
+            out[g] = (PALETTE[first.index(_fmt(df[cols[0]].iat[pos]))], LINESTYLES[j])
     return out
 
 
@@ -182,9 +198,44 @@ def _short(col: str) -> str:
     return col.rsplit(".", 1)[-1] if "." in col and "[" not in col else col
 
 
+def _constant(y: np.ndarray) -> str | None:
+    """The value of a metric that is the same in every run (as text), or None if it varies."""
+    fin = y[np.isfinite(y)]
+    if fin.size and fin.size < y.size:
+        return None  # finite in some runs only: that differs
+    if not fin.size:
+        return "no value"
+    return _fmt(float(fin[0])) if np.allclose(fin, fin[0], rtol=1e-9, atol=0.0) else None
+
+
+def _constants(sm: pd.DataFrame) -> list[tuple[str, str]]:
+    """(label, value) of the summary metrics that are the same in every run: no panel, a caption."""
+    out = []
+    for name, label, _, _ in SUMMARY_METRICS:
+        v = _constant(sm[name].to_numpy(dtype=float))
+        if v is not None:
+            out.append((label, v))
+    return out
+
+
 def _plot_metrics_vs(
     df: pd.DataFrame, sm: pd.DataFrame, col: str, axis: Axis, others: list[str], scatter: bool, path: Path
-) -> None:
+) -> bool:
+    """Draw the summary metrics that vary against one axis into ``path``; False (nothing drawn) when none varies.
+
+    A metric the same in every run gets no panel (:func:`_constants` names it in the caption)."""
+    constant = {label for label, _ in _constants(sm)}
+    metrics = [m for m in SUMMARY_METRICS if m[1] not in constant]
+    if not metrics:
+        return False
+    _styled(_draw_metrics_vs, df, sm, col, axis, others, scatter, path, metrics)  # the run report's fonts, sizes
+    return True
+
+
+def _draw_metrics_vs(
+    df: pd.DataFrame, sm: pd.DataFrame, col: str, axis: Axis, others: list[str], scatter: bool, path: Path,
+    metrics: list[tuple[str, str, str, str]],
+) -> None:  # fmt: skip
     import pandas as pd
     from matplotlib.colors import to_hex
 
@@ -208,20 +259,22 @@ def _plot_metrics_vs(
         groups = list(dict.fromkeys(labels.tolist()))
     look = _line_looks(df, group_cols, labels)
     ok = (df["status"] == "ok").to_numpy()
-    n = len(SUMMARY_METRICS)
-    ncol = 4
+    n = len(metrics)
+    ncol = min(3, n)  # ~3.3 in a panel: text at the run report's sizes reads at the page's width
     nrow = math.ceil(n / ncol)
     legend_rows = math.ceil(len(groups) / 3) if len(groups) > 1 and not scatter else (1 if scatter else 0)
     # a fixed layout (margins in inches): constrained layout would lay out this 8-panel figure twice per save
     rot = 0 if ticks is None or max(map(len, ticks)) <= 6 else (60 if len(ticks) > 8 else 25)
-    tick_h = 0.2 if not rot else 0.15 + 0.075 * max(map(len, ticks)) * math.sin(math.radians(rot))
-    legend_h = 0.0 if not legend_rows else 0.2 * legend_rows + (0.25 if not scatter else 0.1)
-    bottom = 0.35 + tick_h + legend_h  # x label, tick labels, legend
-    w, h = 16.0, 3.0 * nrow + 0.55 * (nrow - 1) + 0.55 + bottom
+    tick_h = 0.25 if not rot else 0.2 + 0.09 * max(map(len, ticks)) * math.sin(math.radians(rot))
+    legend_h = 0.0 if not legend_rows else 0.22 * legend_rows + (0.25 if not scatter else 0.05)
+    bottom = 0.4 + tick_h + legend_h  # x label, tick labels, legend
+    panel_w, panel_h, gap_w, gap_h, left = 2.45, 2.1, 0.85, 0.5, 0.85
+    w = left + ncol * panel_w + (ncol - 1) * gap_w + 0.2
+    h = 0.75 + nrow * panel_h + (nrow - 1) * gap_h + bottom
     fig = _figure(w, h, layout=None)
     axs = fig.subplots(nrow, ncol, squeeze=False, sharex=True).ravel()  # x tick labels on the bottom row
-    fig.subplots_adjust(left=0.75 / w, right=1 - 0.15 / w, top=1 - 0.55 / h, bottom=bottom / h,
-                        wspace=0.85 / ((w - 0.9 - 3 * 0.85) / ncol), hspace=0.55 / 3.0)  # fmt: skip
+    fig.subplots_adjust(left=left / w, right=1 - 0.2 / w, top=1 - 0.75 / h, bottom=bottom / h,
+                        wspace=gap_w / panel_w, hspace=gap_h / panel_h)  # fmt: skip
     # per run, computed once for every metric: its group, its x position and its colour
     gidx = pd.Series(labels.to_numpy()).map({g: i for i, g in enumerate(groups)}).to_numpy()
     xpos = x.copy()
@@ -243,7 +296,7 @@ def _plot_metrics_vs(
             handles[g] = Line2D([], [], ls=style, color=color, lw=1.5, **marker)
         members = [np.flatnonzero(gidx == i) for i in range(len(groups))]
         members = [m[np.argsort(x[m], kind="stable")] for m in members]
-    for k, (name, label, _, _) in enumerate(SUMMARY_METRICS):
+    for k, (name, label, _, _) in enumerate(metrics):
         ax = axs[k]
         y = sm[name].to_numpy(dtype=float)
         if scatter:
@@ -262,37 +315,34 @@ def _plot_metrics_vs(
             ax.scatter(xpos[ok], y[ok], c=list(colors[ok]), s=22, zorder=3)
             ax.scatter(xpos[~ok], y[~ok], c=list(colors[~ok]), marker="x", s=40, zorder=3, linewidths=1.6)
             ax.autoscale_view()
-        ax.set_title(label, fontsize=10)
+        ax.set_title(label, pad=11)  # above the axis's ×10ⁿ
         pos_y = y[np.isfinite(y)]
         if name != "t_end" and pos_y.size and pos_y.min() > 0 and pos_y.max() / pos_y.min() > 1e3:
             ax.set_yscale("log")  # margins and limits that span orders of magnitude (1e-15 … 1e-2 m)
         if ticks is not None:
-            ax.set_xticks(range(len(ticks)), ticks, rotation=rot, ha="right" if rot else "center",
-                          fontsize=7 if len(ticks) > 8 else 8)  # fmt: skip
+            ax.set_xticks(range(len(ticks)), ticks, rotation=rot, ha="right" if rot else "center")
         if k >= n - ncol:
-            ax.set_xlabel(_short(col), fontsize=9)
+            ax.set_xlabel(_short(col))
         if ax.get_yscale() == "linear":
             ax.ticklabel_format(axis="y", useOffset=False)  # no "1e-11+1.9438e-6" offsets
-        ax.grid(alpha=0.3)
-        ax.tick_params(labelsize=8)
     for ax in axs[n:]:
         ax.set_visible(False)
+    for ax in axs[max(0, n - ncol) : n]:
+        ax.xaxis.set_tick_params(labelbottom=True)  # a panel above an empty slot carries the tick labels
     title = f"metrics vs {col}"
     if scatter:
         from matplotlib.lines import Line2D
 
         present = list(dict.fromkeys(df["status"]))
         hs = [Line2D([], [], marker="o", ls="", color=_status_color(s), label=s) for s in present]
-        fig.legend(handles=hs, loc="lower center", ncols=min(6, len(hs)), fontsize=9, frameon=False,
-                   borderaxespad=0.2)  # fmt: skip
+        fig.legend(handles=hs, loc="lower center", ncols=min(6, len(hs)), frameon=False, borderaxespad=0.2)
     elif len(groups) > 1:
-        fig.legend(list(handles.values()), list(handles.keys()), loc="lower center", ncols=3, fontsize=8,
-                   frameon=False, title=", ".join(_short(c) for c in group_cols), title_fontsize=8,
-                   borderaxespad=0.2)  # fmt: skip
+        fig.legend(list(handles.values()), list(handles.keys()), loc="lower center", ncols=3, frameon=False,
+                   title=", ".join(_short(c) for c in group_cols), borderaxespad=0.2)  # fmt: skip
     # the scatter colours each run by its status (below): no crosses there
     key = ("colour: the run's status; a run that stopped early has its metrics up to the stop" if scatter
            else "● run reached its horizon, × run stopped early: metrics up to the stop")  # fmt: skip
-    fig.suptitle(f"{title}   ({key})", fontsize=11, y=1 - 0.12 / h)
+    fig.suptitle(f"{title}\n({key})", fontsize=11, y=1 - 0.08 / h, va="top")
     fig.savefig(path)
 
 
@@ -346,13 +396,15 @@ def _plot_checks_grid(df: pd.DataFrame, params: list[tuple[str, Axis]], path: Pa
     from matplotlib.colors import to_rgb
 
     check_cols = [c for c in df.columns if c.startswith("check:")]
-    cols = ["status", *check_cols]
-    names = ["run status", *[c[len("check:") :] for c in check_cols]]
+    # the run-status check is the run's status judged against its expectation: one column, not two beside it
+    cols = check_cols if "check:run-status" in check_cols else ["status", *check_cols]
+    names = ["run status" if c == "status" else c[len("check:") :] for c in cols]
     labels, members = _grid_rows(df, params)
     aggregated = any(isinstance(m, list) for m in members)
     img = np.ones((len(members), len(cols), 3))
     text: dict[tuple[int, int], str] = {}
     columns = {col: df[col].tolist() for col in cols}  # read once, not a pandas lookup per cell and run
+    status = df["status"].tolist()
     for r, m in enumerate(members):
         rows = m if isinstance(m, list) else [m]
         for c, col in enumerate(cols):
@@ -370,29 +422,30 @@ def _plot_checks_grid(df: pd.DataFrame, params: list[tuple[str, Axis]], path: Pa
                 text[(r, c)] = "n/a" if np.isnan(frac) else f"{sum(passed)}/{len(rows)}"
             else:
                 img[r, c] = to_rgb(colors[0])
-                if col == "status" and vals[0] != "ok":
-                    text[(r, c)] = str(vals[0])
-    h = max(2.5, 0.24 * len(members) + 2.4)
-    fig = _figure(max(9.0, 0.75 * len(cols) + 0.09 * max(map(len, labels)) + 2), h)
+                if col in ("status", "check:run-status") and status[m] != "ok":
+                    text[(r, c)] = str(status[m])  # what happened, on the cell that says whether it was expected
+    h = max(2.5, 0.26 * len(members) + 2.4)
+    fig = _figure(max(8.0, 0.55 * len(cols) + 0.075 * max(map(len, labels)) + 1.5), h)
     ax = fig.subplots()
     ax.imshow(img, aspect="auto", interpolation="nearest")
-    ax.set_xticks(range(len(cols)), names, rotation=40, ha="right", fontsize=8)
-    ax.set_yticks(range(len(members)), labels, fontsize=7 if len(members) > 30 else 8)
+    ax.grid(False)
+    ax.set_xticks(range(len(cols)), names, rotation=40, ha="right")
+    ax.set_yticks(range(len(members)), labels)
     ax.set_xticks(np.arange(-0.5, len(cols)), minor=True)
     ax.set_yticks(np.arange(-0.5, len(members)), minor=True)
     ax.grid(which="minor", color="white", lw=1)
     ax.tick_params(which="minor", length=0)
     for (r, c), t in text.items():
-        ax.text(c, r, t, ha="center", va="center", fontsize=6.5, color="white" if not aggregated else "black")
+        ax.text(c, r, t, ha="center", va="center", fontsize=7.5, color="white" if not aggregated else "black")
     if "checks_as_expected" in df.columns and not aggregated:
         for r, i in enumerate(members):
             if str(df["checks_as_expected"].iat[i]) == "False":
-                ax.annotate("✗", (len(cols) - 0.5, r), xytext=(4, 0), textcoords="offset points", va="center",
+                ax.annotate("×", (len(cols) - 0.5, r), xytext=(4, 0), textcoords="offset points", va="center",
                             fontsize=8, color="#d62728", annotation_clip=False)  # fmt: skip
     what = ("fraction passed per variant of the axes with few values" if aggregated
             else "green passed · red failed · grey not applicable · amber not evaluated;"
-            " ✗ = not as expected")  # fmt: skip
-    fig.suptitle(f"checks per run ({what})", fontsize=10)
+            " × = not as expected")  # fmt: skip
+    fig.suptitle(f"checks per run ({what})")
     fig.savefig(path)
 
 
@@ -401,6 +454,16 @@ def _mix(frac: float) -> tuple[float, float, float]:
 
     a, b = np.array(to_rgb("#d62728")), np.array(to_rgb("#2e9d48"))
     return tuple(a + (b - a) * float(frac))
+
+
+def _styled(draw: Callable[..., Any], *args: Any) -> Any:
+    """``draw(*args)`` in the run report's matplotlib style (:data:`blfrun.output.figures.STYLE`)."""
+    import matplotlib
+
+    from blfrun.output.figures import STYLE
+
+    with matplotlib.rc_context(STYLE):
+        return draw(*args)
 
 
 def _x0_axes(axes: list[Axis]) -> tuple[Axis, Axis] | None:
@@ -609,7 +672,8 @@ table{border-collapse:collapse;font-size:.85em;margin:.6em 0} th,td{border:1px s
 text-align:left;vertical-align:top} th{background:#f5f5f5} td.num{text-align:right;font-variant-numeric:tabular-nums}
 img{max-width:100%;border:1px solid #eee;margin:.5em 0} code{background:#f3f3f3;padding:0 .25em}
 .s{color:#fff;border-radius:3px;padding:0 .35em;white-space:nowrap} .muted{color:#777}
-.scroll{max-height:32em;overflow:auto;border:1px solid #eee}
+.scroll{max-height:32em;overflow:auto;overflow-x:auto;max-width:100%;border:1px solid #eee}
+.scroll table{margin:0;width:100%}
 """
 
 
@@ -650,27 +714,35 @@ def write_report(result: SweepResult, worst: int = 6, executor: Any = None) -> P
     if fig_dir.is_dir():
         shutil.rmtree(fig_dir)
     fig_dir.mkdir(parents=True)
-    df = result.table
     sweep = result.sweep
+    df = _with_vector_axes(result.table, sweep.axes)
     params = _params(sweep.axes, df) if not df.empty else []
     sm = summary_metrics(df) if not df.empty else pd.DataFrame()
     # the worst runs are published on the workers while the sweep's figures are drawn here
-    picks = worst_runs(df, worst, [c for c, a in params if not a.random][:1])
+    why = dict(worst_runs_why(df, worst, [c for c, a in params if not a.random][:1]))
+    picks = list(why)
     finish_worst = _publish_worst(result, df, picks, executor) if picks else dict
     figures: list[tuple[str, str]] = []
-    if not df.empty and _plot_x0_map(result, df, fig_dir / "x0_map.png"):
+    notes: list[str] = []  # what a figure would have shown had anything varied
+    if not df.empty and _styled(_plot_x0_map, result, df, fig_dir / "x0_map.png"):
         figures.append(("x0_map.png", "Remark 1: outcome of every start x(0) inside the box, per variant."))
     for col, axis in params:
         if _x0_axes(sweep.axes) and axis in _x0_axes(sweep.axes):
             continue  # shown by the map
+        if df[col].nunique(dropna=False) < 2:
+            continue  # an axis of one value (or one the table holds one of) varies nothing
         others = [c for c, a in params if a is not axis]
         scatter = any(a.random for _, a in params)  # random samples: no lines through them
         name = f"metrics_vs_{re.sub(r'[^A-Za-z0-9_.-]+', '_', col)}.png"
-        _plot_metrics_vs(df, sm, col, axis, others, scatter, fig_dir / name)
+        same = "; ".join(f"{label} = {v}" for label, v in _constants(sm))
+        if not _plot_metrics_vs(df, sm, col, axis, others, scatter, fig_dir / name):
+            notes.append(f"No summary metric differs between the runs: {same}.")
+            continue
         what = ", coloured by status." if scatter else ", one line per variant of the other axes."
-        figures.append((name, f"Summary metrics against {col}{what}"))
+        same = f" The same in every run (no panel): {same}." if same else ""
+        figures.append((name, f"Summary metrics against {col}{what}{same}"))
     if not df.empty:
-        _plot_checks_grid(df, params, fig_dir / "checks_grid.png")
+        _styled(_plot_checks_grid, df, params, fig_dir / "checks_grid.png")
     links = finish_worst()
 
     counts = df["status"].value_counts() if not df.empty else pd.Series(dtype=int)
@@ -700,17 +772,23 @@ def write_report(result: SweepResult, worst: int = 6, executor: Any = None) -> P
                      f"<td>{a.block}</td><td>{html.escape(vals)} ({len(a.values)})</td></tr>")  # fmt: skip
     parts.append("</table>")
     if picks:
-        parts.append("<h2>Worst runs</h2><p>Simulated again and published with their own run report.</p><table>"
-                     "<tr><th>run</th><th>values</th><th>status</th><th>message</th><th>report</th></tr>")  # fmt: skip
+        order = ", ".join(s for s, _ in sorted(SEVERITY.items(), key=lambda kv: kv[1]))
+        parts.append("<h2>Worst runs</h2><p>Simulated again and published with their own run report. Ranked by "
+                     f"status ({html.escape(order)}), then checks not as expected, then the smallest margin to the "
+                     "box; the worst of each status first, then of each event kind and value of the first axis. "
+                     "<i>why</i> says what put each run here.</p><div class='scroll'><table>"
+                     "<tr><th>run</th><th>values</th><th>status</th><th>why</th><th>message</th><th>report</th>"
+                     "</tr>")  # fmt: skip
         for pos in picks:
             idx = int(df["run"].iat[pos])
             link = links.get(pos)
             a = f"<a href='{html.escape(_link(link, out))}'>run {idx}</a>" if link else "–"
             parts.append(f"<tr><td>{idx}</td><td>{html.escape(result.runs[idx].label)}</td>"
-                         f"<td>{_status_badge(df['status'].iat[pos])}</td>"
+                         f"<td>{_status_badge(df['status'].iat[pos])}</td><td>{html.escape(why[pos])}</td>"
                          f"<td>{html.escape(str(df['message'].iat[pos]))}</td><td>{a}</td></tr>")  # fmt: skip
-        parts.append("</table>")
+        parts.append("</table></div>")
     parts.append("<h2>Figures</h2>")
+    parts += [f"<p>{html.escape(n)}</p>" for n in dict.fromkeys(notes)]
     for name, caption in figures:
         parts.append(f"<figure><img src='figures/{name}' alt='{html.escape(caption)}'>"
                      f"<figcaption>{html.escape(caption)}</figcaption></figure>")  # fmt: skip
@@ -723,6 +801,12 @@ def write_report(result: SweepResult, worst: int = 6, executor: Any = None) -> P
     return report
 
 
+def _breakable(text: str) -> str:
+    """Escaped text that may wrap after a dot or an underscore too (``controller.sigma``, ``amplitude_1``), so a
+    table of many axes fits the page instead of running off it."""
+    return re.sub(r"([._])", r"\1<wbr>", html.escape(text))
+
+
 def _runs_table(df: pd.DataFrame, params: list, sm: pd.DataFrame, picks: list[int], links: dict, out: Path,
                 limit: int = 400) -> str:  # fmt: skip
     if df.empty:
@@ -733,7 +817,7 @@ def _runs_table(df: pd.DataFrame, params: list, sm: pd.DataFrame, picks: list[in
     rows = [
         "<h2>Runs</h2>",
         f"<p class='muted'>first {limit} of {len(df)} rows</p>" if len(df) > limit else "",
-        "<div class='scroll'><table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr>",
+        "<div class='scroll'><table><tr>" + "".join(f"<th>{_breakable(h)}</th>" for h in head) + "</tr>",
     ]
     for pos in range(min(len(df), limit)):
         idx = int(df["run"].iat[pos])
