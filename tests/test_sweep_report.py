@@ -245,14 +245,8 @@ def test_metric_figures_lines_or_points_by_variant_count(tmp_path, monkeypatch, 
     from matplotlib.collections import LineCollection, PathCollection
 
     from blfrun.app.sweep import report as sr
-    drawn = {}
-    orig = sr._figure
 
-    def spy(*a, **k):
-        drawn["fig"] = orig(*a, **k)
-        return drawn["fig"]
-
-    monkeypatch.setattr(sr, "_figure", spy)
+    drawn = _spy_figure(monkeypatch)
     df, axes = _synthetic(n_b)
     sr._plot_metrics_vs(df, sr.summary_metrics(df), "a", axes[0], ["b"], False, tmp_path / "m.png")
     assert (tmp_path / "m.png").is_file()
