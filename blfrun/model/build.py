@@ -21,6 +21,7 @@ from blfrun.core import plugins
 from blfrun.core.errors import ScenarioError
 from blfrun.core.sections import per_axis
 from blfrun.model.blocks.barriers import Barrier
+from blfrun.model.blocks.controllers import Controller
 from blfrun.model.departed import make_loop
 from blfrun.model.loop import ClosedLoop, LoopParams
 from blfrun.plant.joint_box import box_grid, default_grid, ik_branch
@@ -31,8 +32,8 @@ from blfrun.scenario.schema import PAPER_Q0, ChecksConfig, Scenario, SimulationC
 from blfrun.signals.bounds import AxisRange, signal_range
 from blfrun.signals.piecewise import Signal
 
-__all__ = ["Setup", "build", "barrier_of", "MEMO_SECTIONS", "gain_matrix", "output_times", "check_box_regular",
-           "quiet_stderr"]
+__all__ = ["Setup", "build", "barrier_of", "controller_of", "MEMO_SECTIONS", "gain_matrix", "output_times",
+           "check_box_regular", "quiet_stderr"]
 
 
 #: the sections whose content (and files) the a-priori results are keyed by (:attr:`Setup.sections`)
@@ -144,6 +145,21 @@ def barrier_of(s: Scenario) -> Barrier:
         return Barrier.of(s.controller.barrier)
     except ValueError as e:
         raise ScenarioError(s.source, "controller.barrier", str(e)) from None
+
+
+def controller_of(s: Scenario) -> Controller:
+    """The :class:`~blfrun.model.blocks.controllers.Controller` of ``[controller]`` (its kind and parameters).
+
+    Raises
+    ------
+    ScenarioError
+        Naming the key (a pd gain without one value per task axis).
+    """
+    try:
+        return Controller.of(s.controller, s.n)
+    except ValueError as e:
+        key = next((f"controller.{k}" for k in ("K_p", "K_d", "f_max") if f"controller.{k}" in str(e)), "controller")
+        raise ScenarioError(s.source, key, str(e)) from None
 
 
 def _sections(s: Scenario) -> dict[str, str]:
@@ -449,6 +465,7 @@ def _build(s: Scenario) -> Setup:
         lam=c.lam,
         lam_inside=c.lambda_placement == "inside",
         k_resolution=s.simulation.k_resolution,
+        controller=controller_of(s),
     )
     loop, extra_F_e = make_loop(s, robot, trajectory, force, params)  # ClosedLoop, or DepartedLoop
     y0 = loop.initial_state(q0, dq0, th0)

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from blfrun.model.blocks.controller import pack_params
+from blfrun.model.blocks.controllers import BLF, Controller
 from blfrun.model.domain import (
     CODE_BARRIER,
     CODE_BOX,
@@ -77,6 +78,7 @@ class LoopParams:
     lam: float
     lam_inside: bool
     k_resolution: float  # smallest barrier limit double precision resolves here
+    controller: Controller = BLF  # the controller kind and its parameters, resolved once by the build
 
 
 class ClosedLoop:
@@ -221,7 +223,8 @@ class ClosedLoop:
                                                                       sig["barrier_unresolved"])))  # fmt: skip
         if code != DOMAIN_OK:
             return int(code)
-        if not np.all(np.isfinite(sig["dy"])) or not np.isfinite(sig["V_2"]):
+        analysed = self.params.controller.analysed  # V₂ is the blf controller's (NaN for the others)
+        if not np.all(np.isfinite(sig["dy"])) or (analysed and not np.isfinite(sig["V_2"])):
             return CODE_NONFINITE
         return DOMAIN_OK
 

@@ -37,9 +37,10 @@ from numba import njit
 
 from blfrun.model import domain
 from blfrun.model.blocks import admittance as reference
-from blfrun.model.blocks import barriers, controller
+from blfrun.model.blocks import barriers, controller, controllers
 from blfrun.model.blocks.barriers import Barrier, lyapunov_term
 from blfrun.model.blocks.controller import adaptation_rate, axis_block, axis_limits, control_force, joint_torque
+from blfrun.model.blocks.controllers import BLF_CODE, PD_CODE, pd_force
 from blfrun.model.domain import CODE_NONFINITE, first_violation
 from blfrun.model.layout import SERIES, STEM_ID
 from blfrun.runtime import memo
@@ -52,7 +53,8 @@ __all__ = ["VEC_ROWS", "P_ROWS", "VEC", "PV", "stage_a", "stage_b", "stage_c", "
 
 # the batch loops here call the functions of the controller block (and what it calls)
 register_cache_sources("blfrun-loop_stages.sources",
-                       [__file__, controller.__file__, reference.__file__, barriers.__file__, domain.__file__],
+                       [__file__, controller.__file__, controllers.__file__, reference.__file__, barriers.__file__,
+                        domain.__file__],
                        ("stages.",))  # fmt: skip
 
 #: The rows of the n-vector bank: every per-axis (or per-joint) quantity of the composition, in stage order.
@@ -128,6 +130,7 @@ def stage_a(P, y, vec, Jinv, Jdot, analysis):
     """
     n = vec.shape[1]
     finite = True
+    barrier = P.controller == BLF_CODE  # the barrier's domain tests are the blf controller's
     for i in range(n):
         a = axis_block(P, i, vec[VEC.x, i], vec[VEC.dx, i], vec[VEC.x_d, i], vec[VEC.dx_d, i], vec[VEC.ddx_d, i],
                        vec[VEC.f_e, i], y[2 * n + i], y[3 * n + i])  # fmt: skip
@@ -144,9 +147,9 @@ def stage_a(P, y, vec, Jinv, Jdot, analysis):
         vec[VEC.alpha, i] = a.alpha
         vec[VEC.dalpha, i] = a.dalpha
         vec[VEC.S, i] = a.S
-        vec[VEC.crossed, i] = a.crossed
+        vec[VEC.crossed, i] = a.crossed and barrier
         vec[VEC.outside, i] = not abs(vec[VEC.x, i]) < P.k_c[i]
-        vec[VEC.unresolved, i] = a.unresolved
+        vec[VEC.unresolved, i] = a.unresolved and barrier
         finite = finite and np.isfinite(vec[VEC.x, i]) and np.isfinite(a.z) and np.isfinite(y[n + i])
     if analysis:
         bounded = axis_limits(P, n - n, 0.0, 0.0, 1.0, 1.0)[6]  # (n - n: an int64 0, not a literal's specialisation)
@@ -187,10 +190,15 @@ def stage_b(P, y, vec, pv, J, Jinv, Y, psi):
         for c in range(p):
             s += psi[a, c] * th[c]
         pth[a] = s + psi0[a]
-    # the controller, task space: (31), (32), (30)
-    control_force(P.K_v, vec[VEC.v], pth, vec[VEC.weight], vec[VEC.f_e], vec[VEC.f])
-    joint_torque(J, vec[VEC.f], vec[VEC.tau])
-    adaptation_rate(P.Gamma, psi, vec[VEC.v], th, P.sigma, pv[PV.scratch], pv[PV.dtheta_hat])
+    # the controller, task space: the kind of the record (a run-time code: one compiled source for every kind)
+    if P.controller == PD_CODE:  # the saturated PD on x_r, no adaptation
+        pd_force(P.K_p, P.K_d, P.f_max, vec[VEC.x], vec[VEC.dx], vec[VEC.x_r], vec[VEC.dx_r], vec[VEC.f])
+        for c in range(p):
+            pv[PV.dtheta_hat, c] = 0.0
+    else:  # the blf controller: (31), (30)
+        control_force(P.K_v, vec[VEC.v], pth, vec[VEC.weight], vec[VEC.f_e], vec[VEC.f])
+        adaptation_rate(P.Gamma, psi, vec[VEC.v], th, P.sigma, pv[PV.scratch], pv[PV.dtheta_hat])
+    joint_torque(J, vec[VEC.f], vec[VEC.tau])  # (32)
     matvec_t(J, vec[VEC.f_e], vec[VEC.tau_e])  # f_e = J⁻ᵀ τ_e (4)
     for j in range(n):
         vec[VEC.tau_total, j] = vec[VEC.tau, j] + vec[VEC.tau_e, j]
@@ -203,53 +211,59 @@ def stage_c(P, y, vec, pv, Jinv, M, code, always, analysis, out):
 
     ``code`` is stage A's: the derivative is written when the state is inside the domain, or ``always`` (the
     numpy engine's evaluation writes every state's). Returns (code, V₁, V₂, dV₂): stage A's code if not 0, else
-    0 or :data:`~blfrun.model.domain.CODE_NONFINITE`; V₁ and dV₂ are 0 without ``analysis``.
+    0 or :data:`~blfrun.model.domain.CODE_NONFINITE`; V₁ and dV₂ are 0 without ``analysis``; all three are NaN
+    for a controller other than blf (the record's ``controller``), whose test 5 leaves V₂ out.
     """
     n = vec.shape[1]
     p = pv.shape[1]
     th = y[4 * n : 4 * n + p]
-    # V₂ (28) = V₁ + ½ vᵀM_x v + ½ θ̃ᵀΓ⁻¹θ̃ with M_x = J⁻ᵀMJ⁻¹ and θ̃ = θ̂ − θ
-    jv = vec[VEC.jv]
-    matvec(Jinv, vec[VEC.v], jv)
-    qm = 0.0
-    for a in range(n):
-        s = 0.0
-        for b in range(n):
-            s += M[a, b] * jv[b]
-        qm += jv[a] * s
-    tt = pv[PV.theta_tilde]
-    for c in range(p):
-        tt[c] = th[c] - P.theta_true[c]
-    qg = 0.0
-    for c in range(p):
-        s = 0.0
-        for k in range(p):
-            s += P.Gamma_inv[c, k] * tt[k]
-        qg += tt[c] * s
-    V2 = 0.5 * qm + 0.5 * qg  # only its finiteness enters test 5: with tests 1–4 passed V₁ is finite
-    V1 = 0.0
-    dV2 = 0.0
-    if analysis:
-        # dV₂/dt of (29) after the cancellations: Σ w(−κz − zS − z k̇/k) − vᵀK_v v − σ θ̃ᵀθ̂
-        v = vec[VEC.v]
-        K = P.K_v
-        wz = 0.0
-        for i in range(n):
-            z = vec[VEC.z, i]
-            wz += vec[VEC.weight, i] * (-P.kappa_z[i] * z - z * vec[VEC.S, i] - z * vec[VEC.rate, i])
-            V1 += vec[VEC.V1_term, i]
-        kv = 0.0
+    analysed = P.controller == BLF_CODE  # V₁, V₂, dV₂ are the blf controller's analysis: NaN for the others
+    V1 = np.nan
+    V2 = np.nan
+    dV2 = np.nan
+    if analysed:
+        # V₂ (28) = V₁ + ½ vᵀM_x v + ½ θ̃ᵀΓ⁻¹θ̃ with M_x = J⁻ᵀMJ⁻¹ and θ̃ = θ̂ − θ
+        jv = vec[VEC.jv]
+        matvec(Jinv, vec[VEC.v], jv)
+        qm = 0.0
         for a in range(n):
             s = 0.0
             for b in range(n):
-                s += K[a, b] * v[b]
-            kv += v[a] * s
-        tth = 0.0
+                s += M[a, b] * jv[b]
+            qm += jv[a] * s
+        tt = pv[PV.theta_tilde]
         for c in range(p):
-            tth += tt[c] * th[c]
-        dV2 = wz - kv - P.sigma * tth
+            tt[c] = th[c] - P.theta_true[c]
+        qg = 0.0
+        for c in range(p):
+            s = 0.0
+            for k in range(p):
+                s += P.Gamma_inv[c, k] * tt[k]
+            qg += tt[c] * s
+        V2 = 0.5 * qm + 0.5 * qg  # only its finiteness enters test 5: with tests 1–4 passed V₁ is finite
+        V1 = 0.0
+        dV2 = 0.0
+        if analysis:
+            # dV₂/dt of (29) after the cancellations: Σ w(−κz − zS − z k̇/k) − vᵀK_v v − σ θ̃ᵀθ̂
+            v = vec[VEC.v]
+            K = P.K_v
+            wz = 0.0
+            for i in range(n):
+                z = vec[VEC.z, i]
+                wz += vec[VEC.weight, i] * (-P.kappa_z[i] * z - z * vec[VEC.S, i] - z * vec[VEC.rate, i])
+                V1 += vec[VEC.V1_term, i]
+            kv = 0.0
+            for a in range(n):
+                s = 0.0
+                for b in range(n):
+                    s += K[a, b] * v[b]
+                kv += v[a] * s
+            tth = 0.0
+            for c in range(p):
+                tth += tt[c] * th[c]
+            dV2 = wz - kv - P.sigma * tth
     if code == 0:
-        ok = np.isfinite(V2)
+        ok = np.isfinite(V2) or not analysed
         for i in range(n):
             ok = ok and np.isfinite(vec[VEC.ddq, i]) and np.isfinite(y[3 * n + i]) and np.isfinite(vec[VEC.ddzeta, i])
         for c in range(p):

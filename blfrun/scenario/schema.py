@@ -271,9 +271,22 @@ class ReferenceConfig(Section):
     )
 
 
-class ControllerConfig(Section):
-    """Adaptive BLF backstepping controller (24), (30)–(33)."""
+#: the keys of ``[controller]`` that only the pd controller reads
+PD_KEYS = ("K_p", "K_d", "f_max")
 
+
+class ControllerConfig(Section):
+    """The controller: the paper's adaptive BLF backstepping (24), (30)–(33) (``kind = "blf"``, the default), or a
+    task-space saturated PD on the admittance reference x_r (``kind = "pd"``, a rival without adaptation: θ̂ stays
+    θ̂(0); Theorem 1 does not apply to it). The BLF keys are read by the blf controller only, ``K_p``, ``K_d``,
+    ``f_max`` by the pd controller only."""
+
+    kind: Literal["blf", "pd"] = Field(
+        "blf",
+        description="blf: the paper's adaptive BLF backstepping (24), (30)–(33); pd: f = sat_f_max(K_p (x_r − x) + "
+        "K_d (ẋ_r − ẋ)) per task axis, τ = Jᵀf, no adaptation (θ̂ = θ̂(0)), no gravity compensation; the admittance "
+        "(12) and the saturation (13) are the same for both.",
+    )
     kappa_z: PositiveAxisValues = Field(4.0, description="κ_z,i of (24) (1/s).")
     K_v: PositiveAxisValues | list[list[float]] = Field(
         1.0, description="K_v of (31): scalar, diagonal per axis, or full n×n matrix (N·s/m)."
@@ -303,8 +316,29 @@ class ControllerConfig(Section):
         "(|x_d| ≤ k_d). Under force the tracked x_r goes beyond k_d, so this barrier then no longer protects the box "
         "— which is what the constant-barrier ablation shows.",
     )
+    K_p: PositiveAxisValues | None = Field(
+        None, description="pd only (required there): the task-space stiffness K_p per axis (N/m)."
+    )
+    K_d: PositiveAxisValues | None = Field(
+        None, description="pd only (required there): the task-space damping K_d per axis (N·s/m)."
+    )
+    f_max: PositiveAxisValues | None = Field(
+        None, description="pd only: the saturation of the task force per axis, |f_i| ≤ f_max,i (N). Default: none."
+    )
 
     model_config = {**Section.model_config, "populate_by_name": True, "defer_build": True}  # see BarrierKinds
+
+    @field_validator(*PD_KEYS)
+    @classmethod
+    def _pd_key(cls, value: Any, info: Any) -> Any:
+        """The pd gains are the pd controller's: required by it, refused for blf (its gains are κ_z, K_v, Γ)."""
+        kind = info.data.get("kind", "blf")
+        if kind == "pd" and value is None and info.field_name != "f_max":
+            raise ValueError(f"the pd controller (controller.kind = \"pd\") needs {info.field_name} > 0 per axis")
+        if kind != "pd" and value is not None:
+            raise ValueError(f"{info.field_name} is a parameter of controller.kind = \"pd\"; the {kind} controller "
+                             "does not read it (set controller.kind = \"pd\" or remove the key)")  # fmt: skip
+        return value
 
     @field_validator("barrier", mode="before")
     @classmethod
@@ -569,6 +603,9 @@ class Scenario(Section):
         data = self.model_dump(mode="json", by_alias=True)
         if not self.departures.active:  # absent, so that hashes of scenarios without departures do not change
             data.pop("departures")
+        if self.controller.kind == "blf":  # likewise: the default controller hashes as before the kinds existed
+            for key in ("kind", *PD_KEYS):
+                data["controller"].pop(key)
         if self.task.box is None:
             data["task"]["k_c"] = self.task.resolved()[1].tolist()
         return data

@@ -65,6 +65,10 @@ LOOP_FIELDS = (
     ("Gamma", "pp"),  # (30)
     ("Gamma_inv", "pp"),  # for V₂ (28)
     ("theta_true", "p"),  # for θ̃ in V₂ (28)
+    ("controller", "int"),  # blfrun.model.blocks.controllers.CONTROLLER_CODES: what stages B and C compute
+    ("K_p", "n"),  # the pd controller's gains and force limit (blfrun.model.blocks.controllers.Controller)
+    ("K_d", "n"),
+    ("f_max", "n"),
 )
 
 
@@ -83,13 +87,16 @@ def pack_params(params, theta_true: np.ndarray) -> np.ndarray:
     n, p = len(params.k_c), len(theta_true)
     rec = np.zeros(1, loop_dtype(n, p))
     Gamma = np.asarray(params.Gamma, dtype=float)
+    ctl = params.controller
+    pd = ctl.code != 0  # the blf controller's record holds zeros there (unread)
     values = {
         "origin": params.origin, "k_c": params.k_c, "k_m": params.k_m, "k_v": params.k_v, "k_k": params.k_k,
         "k_const": params.k_const, "kappa_z": params.kappa_z, "beta": params.beta, "sigma": params.sigma,
         "lam": params.lam, "k_resolution": params.k_resolution, "saturation": SATURATION_CODES[params.saturation],
         "barrier": params.barrier.code, "barrier_params": params.barrier.packed_params(),
         "lam_inside": bool(params.lam_inside), "K_v": params.K_v,
-        "Gamma": Gamma, "Gamma_inv": np.linalg.inv(Gamma), "theta_true": theta_true,
+        "Gamma": Gamma, "Gamma_inv": np.linalg.inv(Gamma), "theta_true": theta_true, "controller": ctl.code,
+        "K_p": ctl.K_p if pd else 0.0, "K_d": ctl.K_d if pd else 0.0, "f_max": ctl.f_max if pd else 0.0,
     }  # fmt: skip
     for name, _kind in LOOP_FIELDS:
         rec[name][0] = values[name]

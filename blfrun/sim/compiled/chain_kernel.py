@@ -240,7 +240,8 @@ def supports(setup) -> str | None:
         return f"a task of {robot.n} axes (the chain kernel takes 2 or 3)"
     if robot.chain_arrays() is None:
         return "the URDF model is not a serial chain of revolute joints"
-    return loop.params.barrier.compiled_reason()  # a plugin barrier: the kernel holds the builtin ones
+    P = loop.params  # a plugin barrier (the kernel holds the builtin ones); every controller kind, by the stages
+    return P.barrier.compiled_reason() or P.controller.compiled_reason(closed_form=False)
 
 
 def pack(setup) -> tuple:

@@ -46,9 +46,12 @@ class CompiledEngine:
         reasons = [k.supports(setup) for k in _KERNELS]
         if any(r is None for r in reasons):
             return None
-        plugin = _plugin_robot(setup) or setup.loop.params.barrier.compiled_reason()
+        P = setup.loop.params
+        plugin = _plugin_robot(setup) or P.barrier.compiled_reason()
         if plugin is not None:
             return plugin
+        if P.controller.compiled_reason(closed_form=True) in reasons:  # the builtin arm with a controller kind
+            return P.controller.compiled_reason(closed_form=True)  # its closed-form kernel does not compose
         if getattr(setup.loop, "departures", None) is not None:
             return reasons[0]
         return "the compiled engine supports the builtin two-link arm and serial revolute URDF chains with 2 or 3 " \

@@ -354,7 +354,8 @@ def supports(setup) -> str | None:
         return "the compiled engine does not model [departures]"
     if type(setup.loop.robot) is not TwoLink:
         return "not the builtin two-link robot"
-    return setup.loop.params.barrier.compiled_reason()  # a plugin barrier: the kernel holds the builtin ones
+    P = setup.loop.params  # a plugin barrier, or a controller its closed form does not compose
+    return P.barrier.compiled_reason() or P.controller.compiled_reason(closed_form=True)
 
 
 _PACKS = memo.Memo("twolink.packs", 32)  # the packs of the last set-ups seen alone (see _pack_of)
