@@ -94,9 +94,14 @@ def _parametrisation_rule(setup: Setup) -> str | None:
     return None
 
 
-HYPOTHESIS_RULES: tuple[HypothesisRule, ...] = (_parametrisation_rule, departures_rule)
+def _controller_rule(setup: Setup) -> str | None:
+    return setup.loop.params.controller.theorem_reason()
+
+
+HYPOTHESIS_RULES: tuple[HypothesisRule, ...] = (_controller_rule, _parametrisation_rule, departures_rule)
 """Hypotheses of Theorem 1 and Corollary 1 beyond the controller's own, each ``rule(setup) -> reason or None``:
-the regressor spans the plant (Property 3), and no departure from the paper's setting (sampled control, sensor
+the controller is the BLF one (:meth:`blfrun.model.blocks.controllers.Controller.theorem_reason`), the regressor
+spans the plant (Property 3), and no departure from the paper's setting (sampled control, sensor
 noise, torque limits …: :func:`blfrun.results.departures_summary.theorem_rule`) voids the theorem. Listed here,
 explicitly: a new rule is one entry of this tuple."""
 
@@ -119,6 +124,8 @@ def theorem_hypotheses(setup: Setup) -> list[str]:
     """
     out: list[str] = []
     P = setup.loop.params
+    if P.controller.theorem_reason():  # another controller: the BLF controller's own hypotheses are not its
+        return _common_rules(setup)
     why = P.barrier.theorem_reason()  # the time-varying BLF, or a plugin barrier within the box gaps
     if why:
         out.append(why)
@@ -141,6 +148,8 @@ def corollary_hypotheses(setup: Setup) -> list[str]:
     """The hypotheses of Corollary 1 (σ = 0, f_e ≡ 0, the time-varying BLF) that a built scenario misses."""
     out: list[str] = []
     P = setup.loop.params
+    if P.controller.theorem_reason():
+        return _common_rules(setup)
     if P.sigma > 0:
         out.append(f"σ = {P.sigma:g} > 0: Corollary 1 is for the adaptation law without leakage")
     if setup.F_e > 0:

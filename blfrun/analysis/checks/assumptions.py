@@ -73,7 +73,15 @@ def jacobian(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
     )  # fmt: skip
 
 
+def _blf(view: RunView) -> str | None:
+    """Why the barrier's checks do not apply: a controller other than the BLF one has no barrier."""
+    kind = view.scenario.controller.kind
+    return None if kind == "blf" else f"the controller is '{kind}': the barrier is the BLF controller's"
+
+
 def _time_varying(view: RunView, th: Theory) -> str | None:
+    if _blf(view):
+        return _blf(view)
     barrier = th.k_limits.barrier
     if view.barrier.plugin:
         return f"the plugin barrier '{barrier}' defines its own limits: the a-priori envelope is of the box gaps " \
@@ -132,6 +140,8 @@ def barrier_resolution(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
 
 
 def _some_barrier(view: RunView, th: Theory) -> str | None:
+    if _blf(view):
+        return _blf(view)
     if not view.barrier.bounded:  # none, or a plugin barrier bounding nothing
         return "no barrier: every start is admitted, and nothing keeps the state in the box"
     return None

@@ -108,9 +108,11 @@ def theorem_iii(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
     # mask of non-finite entries and the NaN-aware passes are made only when one is not
     peaks_all = np.maximum(num.max(axis=0), -num.min(axis=0)) if len(num) else None
     finite = peaks_all is not None and bool(np.isfinite(peaks_all).all())
-    # a column undefined over the whole run (e.g. dV_2 under sampled control) is not a signal of this run
+    # a column undefined over the whole run (dV_2 under sampled control; V_1, V_2, dV_2 of a controller without the
+    # BLF analysis) is not a signal of this run
+    analysis = ("dV_2",) if view.scenario.controller.kind == "blf" else ("dV_2", "V_1", "V_2")
     keep = [j for j, c in enumerate(cols)
-            if finite or not (c.startswith("dV_2") and np.isnan(num[:, j]).all())]  # fmt: skip
+            if finite or not (c.startswith(analysis) and np.isnan(num[:, j]).all())]  # fmt: skip
     undefined = [c for j, c in enumerate(cols) if j not in keep]
     num = num if len(keep) == num.shape[1] else num[:, keep]
     cols = [cols[j] for j in keep]
@@ -173,10 +175,11 @@ def actuation_sanity(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
     worst = (-math.inf, "", 0, 0, 0.0)
     per: dict[str, float] = {}
     limits: dict[str, list[tuple[float, str, str]]] = {}
+    blf = view.scenario.controller.kind == "blf"
     for stem in type(cfg.limits).model_fields:
         a = np.abs(view.signal(stem))
         a = a[:, None] if a.ndim == 1 else a
-        if a.size == 0:
+        if a.size == 0 or (not blf and stem == "V_2" and np.isnan(a).all()):  # V_2 is the BLF controller's
             continue
         limits[stem] = lim = sanity_limits(stem, a.shape[1], th, cfg)
         r, c = argworst(a / np.array([v for v, _, _ in lim]))

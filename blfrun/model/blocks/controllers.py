@@ -85,7 +85,7 @@ class Controller:
         """Why a compiled kernel cannot run this controller, or None: the chain kernel runs every kind through the
         stages; the two-link kernel (``closed_form``) keeps its own closed-form composition of the blf controller."""
         if closed_form and self.code != BLF_CODE:
-            return (f"the controller kind {self.kind!r}: the compiled two-link kernel composes only the blf "
+            return (f"the controller is {self.kind!r}: the compiled two-link kernel composes only the blf "
                     "controller (in closed form), so it runs on the reference engine")  # fmt: skip
         return None
 
