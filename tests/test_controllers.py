@@ -1,0 +1,167 @@
+"""The controller block contract (blfrun.model.blocks.controllers), proven by a toy controller: ``controller.kind =
+"pd"``, a task-space saturated PD on the admittance reference x_r, added through the recipe of docs/architecture.md
+("Add a controller").
+
+* the default ``kind = "blf"`` leaves every shipped scenario's hash as it was (and so the stored results);
+* the pd controller's right-hand side and run on the compiled chain kernel (a URDF two-link) equal the numpy
+  engine's to rounding: one source (the stages, dispatching on the record's run-time controller code);
+* the builtin arm with pd on ``engine = "auto"`` runs on the reference engine, with the two-link kernel's reason;
+* bad pd parameters are refused naming the key (exit 2, one line);
+* Theorem 1's checks are not applicable to pd with the reason, while the run-status and box checks still run.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from helpers import ROOT
+
+import blfrun
+from blfrun.analysis.theory import corollary_hypotheses, theorem_hypotheses
+from blfrun.core.errors import ScenarioError
+from blfrun.model.build import build
+from blfrun.sim.compiled import chain_kernel as chain
+from blfrun.sim.compiled import kernels as compiled
+from blfrun.sim.compiled import twolink_kernel
+from blfrun.sim.engines import REFERENCE, integrate_reference, select_engine
+
+PD = {"controller.kind": "pd", "controller.K_p": 400.0, "controller.K_d": 40.0, "controller.f_max": 30.0}
+# the force pulse early, so that the admittance (12) moves x_r within the short runs
+EARLY = {"force.onset": 0.2, "force.rise": 0.3, "force.hold": 0.5, "force.fall": 0.3}
+NOT_BLF = "not applicable: Theorem 1 is about the BLF controller (controller.kind = blf)"
+
+# scenario_hash of the shipped scenarios before controller.kind existed (commit c8e96d2)
+OLD_HASHES = {
+    "paper.toml": "591de680ba46dbb6505ed038799694d6ce18542a354ee5ff9664b0f7e568cc44",
+    "paper-urdf.toml": "759d92099d21743e2ac5bc5d6a35d680827a174badc5ca4c52a02f945cef440b",
+    "arm3.toml": "a609d2a210b2d1771ad291000b934816ef3ffa420ba6fc06b04b97abec0b756e",
+    "ablation-constant-barrier.toml": "9312ec02afd411ec250c35a3a115fc4265c8fd2d1afc4eeaa654326db0977cd3",
+}
+
+
+def _setup(name: str, **overrides):
+    return build(blfrun.load_scenario(ROOT / "scenarios" / name, {**PD, **overrides}))
+
+
+@pytest.mark.parametrize("name", OLD_HASHES)
+def test_the_default_controller_keeps_the_scenario_hashes(name):
+    path = ROOT / "scenarios" / name
+    assert blfrun.scenario_hash(blfrun.load_scenario(path)) == OLD_HASHES[name]
+    explicit = blfrun.load_scenario(path, {"controller.kind": "blf"})
+    assert blfrun.scenario_hash(explicit) == OLD_HASHES[name]
+    assert blfrun.scenario_hash(blfrun.load_scenario(path, PD)) != OLD_HASHES[name]
+
+
+def test_the_controller_object_is_built_once_into_the_record():
+    s = _setup("paper-urdf.toml", **{"controller.K_p": [400.0, 300.0]})
+    c = s.loop.params.controller
+    assert (c.kind, c.code) == ("pd", 1) and c.theorem_reason() == NOT_BLF
+    rec = s.loop.pack[0]
+    assert rec["controller"] == 1
+    np.testing.assert_array_equal(rec["K_p"], [400.0, 300.0])
+    np.testing.assert_array_equal(rec["f_max"], [30.0, 30.0])
+    blf = build(blfrun.load_scenario(ROOT / "scenarios" / "paper-urdf.toml")).loop
+    assert blf.params.controller.kind == "blf" and blf.pack[0]["controller"] == 0
+
+
+def test_pd_law_and_analysis_on_the_numpy_engine():
+    s = _setup("paper-urdf.toml", **{"controller.f_max": 1e9})
+    loop = s.loop
+    y = s.y0.copy()
+    y[1] += 0.01  # off the reference
+    sig = loop.evaluate(1.0, y)
+    f = 400.0 * (sig["x_r"] - sig["x"]) + 40.0 * (sig["dx_r"] - sig["dx"])
+    np.testing.assert_allclose(sig["f"], f, rtol=1e-12)
+    np.testing.assert_allclose(sig["tau"], s.robot.jacobian(y[:2]).T @ f, rtol=1e-12)
+    assert np.all(sig["dy"][4:] == 0.0)  # no adaptation: dθ̂ = 0
+    assert np.isnan(sig["V_1"]) and np.isnan(sig["V_2"]) and np.isnan(sig["dV_2"])
+    assert loop.domain_code(sig) == 0  # V₂ is not the pd controller's: NaN is not a domain violation
+    sat = _setup("paper-urdf.toml", **{"controller.f_max": 0.5}).loop.evaluate(1.0, y)
+    assert np.max(np.abs(sat["f"])) == 0.5
+
+
+def test_pd_chain_kernel_rhs_equals_numpy():
+    s = _setup("paper-urdf.toml", **EARLY)
+    assert chain.supports(s) is None and compiled.COMPILED.supports(s) is None
+    f = compiled.rhs_function(s)
+    rng = np.random.default_rng(0)
+    N = len(s.y0)
+    a, b = np.zeros(N), np.zeros(N)
+    inside = 0
+    for _ in range(100):
+        t = rng.uniform(0.0, 2.0)
+        y = s.y0 + rng.normal(size=N) * np.r_[[0.05] * 2, [0.3] * 2, [0.01] * 2, [0.05] * 2, [0.3] * (N - 8)]
+        ca, cb = f(t, y, None, a), s.loop.rhs(t, y, None, b)
+        assert ca == cb
+        if cb == 0:
+            inside += 1
+            np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11 * np.abs(b).max())
+    assert inside >= 50
+
+
+def test_pd_chain_kernel_run_equals_reference_engine():
+    s = _setup("paper-urdf.toml", **EARLY, **{"simulation.duration": 2.0, "simulation.rtol": 1e-10,
+                                              "simulation.atol": 1e-12})  # fmt: skip
+    ref = integrate_reference(s)
+    out = compiled.integrate(s)
+    assert out.status == ref.status == 0 and len(out.t) == len(s.t_out)
+    scale = np.abs(ref.y).max(axis=0)
+    assert np.abs(ref.y[:, 4:6]).max() > 1e-4  # ζ moved: the admittance is in the run
+    np.testing.assert_allclose(out.y, ref.y, rtol=0, atol=1e-9 * max(1.0, scale.max()))
+    np.testing.assert_array_equal(out.y[:, 8:], ref.y[:, 8:])  # θ̂ constant
+    np.testing.assert_array_equal(out.y[:, 8:], np.broadcast_to(s.y0[8:], out.y[:, 8:].shape))
+
+
+def test_builtin_arm_with_pd_runs_on_the_reference_engine_with_the_reason():
+    s = _setup("paper.toml")
+    why = twolink_kernel.supports(s)
+    assert why is not None and "two-link kernel composes only the blf controller" in why
+    assert compiled.COMPILED.supports(s) == why
+    assert select_engine(s, "auto") is REFERENCE
+    with pytest.raises(ValueError, match="composes only the blf"):
+        select_engine(s, "compiled")
+
+
+@pytest.mark.parametrize(("overrides", "key", "words"), [
+    ({"controller.kind": "pd"}, "controller.K_p", "needs K_p"),
+    ({"controller.kind": "pd", "controller.K_p": 1.0}, "controller.K_d", "needs K_d"),
+    ({**PD, "controller.K_d": -1.0}, "controller.K_d", "greater than 0"),
+    ({**PD, "controller.f_max": 0.0}, "controller.f_max", "greater than 0"),
+    ({**PD, "controller.K_p": [1.0, 2.0, 3.0]}, "controller.K_p", "1 or 2 values"),
+    ({"controller.f_max": 3.0}, "controller.f_max", 'parameter of controller.kind = "pd"'),
+    ({"controller.kind": "pid"}, "controller.kind", "'blf' or 'pd'"),
+])  # fmt: skip
+def test_bad_pd_parameters_are_refused_naming_the_key(overrides, key, words):
+    args = [f"{k}={v!r}" if isinstance(v, str) else f"{k}={v}" for k, v in overrides.items()]
+    args = [a.replace("'", '"') for a in args]
+    cmd = [sys.executable, "-m", "blfrun.app.cli", "validate", str(ROOT / "scenarios" / "paper.toml"), *args]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2, p.stderr
+    line = p.stderr.strip()
+    assert "\n" not in line and "Traceback" not in line, line
+    assert f"paper.toml: {key}:" in line and words in line, line
+
+
+def test_build_refuses_a_pd_gain_of_the_wrong_length():
+    with pytest.raises(ScenarioError, match="controller.K_p"):
+        _setup("paper.toml", **{"controller.K_p": [1.0, 2.0, 3.0]})
+
+
+def test_theorem_checks_are_not_applicable_to_pd_and_the_box_checks_run():
+    s = blfrun.load_scenario(ROOT / "scenarios" / "paper.toml", {**PD, **EARLY, "simulation.duration": 1.5})
+    setup = build(s)
+    assert theorem_hypotheses(setup) == [NOT_BLF] and corollary_hypotheses(setup) == [NOT_BLF]
+    run = blfrun.simulate(s)
+    judgement = blfrun.check_run(run)
+    checks = {c.name: c for c in judgement.checks}
+    for name in ("theorem-1-i", "lyapunov-34", "lyapunov-certificate", "corollary-1"):
+        assert checks[name].status == "not-applicable" and NOT_BLF in checks[name].reason, name
+    for name in ("barrier-resolution", "remark-1"):
+        assert checks[name].status == "not-applicable" and "'pd'" in checks[name].reason, name
+    for name in ("run-status", "theorem-1-ii", "theorem-1-iii", "actuation-sanity"):
+        assert checks[name].status == "passed", (name, checks[name].reason)
+    assert "V_2" in checks["theorem-1-iii"].detail  # named as undefined, not judged
+    assert np.isnan(run.series.signal("V_2")).all()
