@@ -94,11 +94,20 @@ def _parametrisation_rule(setup: Setup) -> str | None:
     return None
 
 
-HYPOTHESIS_RULES: tuple[HypothesisRule, ...] = (_parametrisation_rule, departures_rule)
+def _violated_rule(setup: Setup) -> str | None:
+    # an ablation that breaks a pre-simulation hypothesis on purpose (build ran it because [checks.expect]
+    # declares the check failed): the theorem's quantities are not applicable, never a green computed without it
+    if not setup.hypotheses_violated:
+        return None
+    return "; ".join(f"{name} broken on purpose (declared failed): {msg}" for name, msg in setup.hypotheses_violated)
+
+
+HYPOTHESIS_RULES: tuple[HypothesisRule, ...] = (_parametrisation_rule, departures_rule, _violated_rule)
 """Hypotheses of Theorem 1 and Corollary 1 beyond the controller's own, each ``rule(setup) -> reason or None``:
-the regressor spans the plant (Property 3), and no departure from the paper's setting (sampled control, sensor
-noise, torque limits …: :func:`blfrun.results.departures_summary.theorem_rule`) voids the theorem. Listed here,
-explicitly: a new rule is one entry of this tuple."""
+the regressor spans the plant (Property 3), no departure from the paper's setting (sampled control, sensor
+noise, torque limits …: :func:`blfrun.results.departures_summary.theorem_rule`) voids the theorem, and no
+pre-simulation hypothesis (Assumption 1 / (14), (36)) is broken on purpose (``Setup.hypotheses_violated``).
+Listed here, explicitly: a new rule is one entry of this tuple."""
 
 
 def _common_rules(setup: Setup) -> list[str]:
@@ -875,6 +884,8 @@ class Theory(_Section):
     #: the robot's own limits for ``actuation-sanity`` (:meth:`blfrun.plant.robot.Robot.actuation_limits`): per
     #: signal stem, per joint ``[limit, unit, where it comes from]`` or None
     actuation_limits: dict[str, list] = field(default_factory=dict)
+    #: the hypothesis checks broken on purpose (``Setup.hypotheses_violated``), each with build's message
+    hypotheses_violated: dict[str, str] = field(default_factory=dict)
 
     def certificate(self, t: np.ndarray) -> np.ndarray:
         """V_2's certificate at times ``t`` (NaN when the theorem does not apply)."""
@@ -1035,4 +1046,5 @@ def _compute_theory(setup: Setup, grid: int | None, engine: str | None) -> Theor
         F_e=float(setup.F_e),
         notes=notes,
         actuation_limits=_plain(robot.actuation_limits()),
+        hypotheses_violated=dict(setup.hypotheses_violated),
     )

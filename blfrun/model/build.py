@@ -1,7 +1,9 @@
 """Scenario → closed loop: build the robot, signals and parameters, and validate feasibility up front.
 
 Problems that make a scenario meaningless before a single step (Assumption 1 / condition (14) broken, x(0)
-outside the box (36), an unreachable initial position) are :class:`ScenarioError` s naming the key.
+outside the box (36), an unreachable initial position) are :class:`ScenarioError` s naming the key — unless the
+scenario declares the hypothesis check failed (``[checks.expect]``, an ablation): then the violation is recorded on
+the :class:`Setup` (:attr:`Setup.hypotheses_violated`) and the scenario is built and run (:data:`HYPOTHESIS_GATES`).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -32,11 +35,17 @@ from blfrun.signals.bounds import AxisRange, signal_range
 from blfrun.signals.piecewise import Signal
 
 __all__ = ["Setup", "build", "barrier_of", "MEMO_SECTIONS", "gain_matrix", "output_times", "check_box_regular",
-           "quiet_stderr"]
+           "quiet_stderr", "HYPOTHESIS_GATES"]
 
 
 #: the sections whose content (and files) the a-priori results are keyed by (:attr:`Setup.sections`)
 MEMO_SECTIONS = ("robot", "trajectory", "force", "admittance", "reference", "task", "departures")
+
+#: the hypothesis checks build refuses a scenario for, and whether a declared failure of each can still be run:
+#: Assumption 1 / (14) broken leaves a well-defined closed loop (the soft saturation keeps x_r in the box), x(0)
+#: outside the box is a start outside the domain (reported as such, nothing integrated); a singular Jacobian in
+#: the box leaves the closed loop undefined where the run may go (J⁻¹, M_x) and μ of (35) without a value
+HYPOTHESIS_GATES = MappingProxyType({"assumption-1": True, "initial-in-box": True, "jacobian-nonsingular": False})
 
 
 @dataclass(frozen=True)
@@ -84,6 +93,9 @@ class Setup:
     x_d_range, force_range : AxisRange or None
         The guaranteed bounds of x_d (shifted) that k_d is taken from; of ``loop.force`` over the horizon, if
         computed.
+    hypotheses_violated : tuple of (str, str)
+        The hypothesis checks of :data:`HYPOTHESIS_GATES` the scenario breaks and declares failed (an ablation),
+        each with the message build would have refused it with; empty for a scenario build accepts as it is.
     """
 
     name: str
@@ -104,6 +116,7 @@ class Setup:
     sections: dict[str, str] = field(default_factory=dict, repr=False)
     x_d_range: AxisRange | None = None
     force_range: AxisRange | None = None
+    hypotheses_violated: tuple[tuple[str, str], ...] = ()
 
     @property
     def robot(self) -> Robot:
@@ -341,7 +354,9 @@ def build(s: Scenario) -> Setup:
     Raises
     ------
     ScenarioError
-        If a section cannot be built or Assumption 1, (14) or (36) fails.
+        If a section cannot be built, or Assumption 1, (14), (36) or the regular box fails without
+        ``[checks.expect]`` declaring its check failed (then the run is an ablation: :attr:`Setup.hypotheses_violated`),
+        or with it where such a run cannot be simulated (a singular box, a start out of reach).
     blfrun.core.plugins.PluginError
         If a plugin's code raises or returns what its contract does not allow (naming the file, the section and
         the entry point).
@@ -349,6 +364,30 @@ def build(s: Scenario) -> Setup:
     jitcache.prepare()  # numba's cache checked before anything compiled runs (once per process; not at import)
     with plugins.boundary(s.source, using=plugins.sections(s)):
         return _build(s)
+
+
+def _declared_failed(s: Scenario, name: str) -> bool:
+    """Whether ``[checks.expect]`` declares the hypothesis check ``name`` failed (an ablation of it)."""
+    return s.checks.expect.get(name) == "failed"
+
+
+def _gate(s: Scenario, name: str, err: ScenarioError, violated: list[tuple[str, str]]) -> None:
+    """Refuse the scenario with ``err``, unless it declares the hypothesis check ``name`` failed and that violation
+    can be run (:data:`HYPOTHESIS_GATES`): then it is recorded in ``violated``, with the refusal's message.
+
+    Raises
+    ------
+    ScenarioError
+        ``err`` as it is when nothing is declared; when the declared failure cannot be run, the same key with a
+        message saying so and why.
+    """
+    if not _declared_failed(s, name):
+        raise err
+    if not HYPOTHESIS_GATES[name]:
+        raise ScenarioError(err.path, err.key, f"{err.message}; checks.expect declares {name} failed, but such a "
+                            "run cannot be simulated: the closed loop inverts J (J⁻¹, M_x = J⁻ᵀMJ⁻¹), which has no "
+                            "value where J is singular or out of reach inside the box the run may visit")  # fmt: skip
+    violated.append((name, err.message))
 
 
 def _build(s: Scenario) -> Setup:
@@ -388,31 +427,41 @@ def _build(s: Scenario) -> Setup:
         raise ScenarioError(src, "trajectory", str(e)) from None
     k_d = x_d_range.abs_max()
     beta = s.reference.beta
+    violated: list[tuple[str, str]] = []  # hypotheses broken on purpose (declared failed): run as an ablation
     # Assumption 1: |x_d| ≤ k_d < k_c; (14): β k_c > k_d when the reference is saturated.
     limit = k_c if s.reference.saturation == "none" else beta * k_c
     if np.any(k_d >= limit):
         i = int(np.argmax(k_d - limit))
         when = float(x_d_range.t_abs_max()[i])
         what = "k_c (Assumption 1)" if s.reference.saturation == "none" else "β·k_c (condition (14))"
-        raise ScenarioError(
+        _gate(s, "assumption-1", ScenarioError(
             src,
             "trajectory",
             f"|x_d,{i + 1}| reaches {k_d[i]:.6g} m (at t = {when:.4g} s), which is not below "
             f"{what} = {limit[i]:.6g} m by {k_d[i] - limit[i]:.3g} m",
-        )
-    q0 = _initial_joints(s, robot, origin, shift)
+        ), violated)  # fmt: skip
+    try:
+        q0 = _initial_joints(s, robot, origin, shift)
+    except ScenarioError as e:
+        if e.key == "initial.x" and _declared_failed(s, "initial-in-box"):  # no joint angles: nothing to start
+            raise ScenarioError(src, e.key, f"{e.message}; checks.expect declares initial-in-box failed, but a start "
+                                "the robot cannot reach cannot be simulated (give one within reach)") from None
+        raise
     x0 = robot.fk(q0) - origin
     if s.initial.x is not None:  # judge the position as given: IK and FK may round a point on a face inwards
         x0 = np.asarray(s.initial.x, dtype=float) - shift
     if np.any(np.abs(x0) >= k_c):  # (36)
         i = int(np.argmax(np.abs(x0) - k_c))
-        raise ScenarioError(
+        _gate(s, "initial-in-box", ScenarioError(
             src,
             "initial",
             f"x(0) = {np.round(x0 + shift, 9).tolist()} m is outside the box: |x_{i + 1}(0)| = {abs(x0[i]):.6g} "
             f"≥ k_c = {k_c[i]:.6g} (condition (36))",
-        )
-    _check_box_regular_once(s, robot, origin, k_c, q0)
+        ), violated)  # fmt: skip
+    try:
+        _check_box_regular_once(s, robot, origin, k_c, q0)
+    except ScenarioError as e:
+        _gate(s, "jacobian-nonsingular", e, violated)
     dq0 = np.zeros(n) if s.initial.dq is None else np.asarray(s.initial.dq, dtype=float)
     p = robot.n_params
     c = s.controller
@@ -462,5 +511,5 @@ def _build(s: Scenario) -> Setup:
         simulation=s.simulation, checks=s.checks, robot_kind=s.robot.kind,
         departures=s.departures, scenario_hash=scenario_hash(s),
         overrides=dict(s.overrides or {}), plugin_sections=plugins.sections(s), sections=_sections(s),
-        x_d_range=x_d_range, force_range=force_range,
+        x_d_range=x_d_range, force_range=force_range, hypotheses_violated=tuple(violated),
     )  # fmt: skip

@@ -36,6 +36,7 @@ def assumption_1(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
         detail=f"smallest margin {a.limit_name} − k_d over the axes; k_d = {vec(a.k_d)} m bounds |x_d| over the "
         f"horizon ({how}), limit {vec(a.limit)} m",
         data={"margin": a.margin, "k_d": a.k_d, "limit": a.limit},
+        reason=th.hypotheses_violated.get("assumption-1"),
     )  # fmt: skip
 
 
@@ -48,6 +49,7 @@ def initial_in_box(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
         PASSED if margin[i] > 0 else FAILED, float(margin[i]), 0.0, ">", "m",
         where=f"axis {i + 1}, x(0) = {vec(th.initial.x0)} m", t=0.0, axis=i + 1,
         detail="smallest k_c,i − |x_i(0)| over the axes", data=th.initial.to_dict(),
+        reason=th.hypotheses_violated.get("initial-in-box"),
     )  # fmt: skip
 
 
