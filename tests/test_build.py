@@ -175,3 +175,51 @@ def test_the_barrier_is_one_frozen_value_made_by_build():
         assert int(setup.loop.pack["barrier"][0]) == b.code  # the packed record: the same code as before
         with pytest.raises(dataclasses.FrozenInstanceError):
             b.code = 0  # type: ignore[misc]
+
+
+def _refusal(**sections) -> ScenarioError:
+    with pytest.raises(ScenarioError) as e:
+        build(make_scenario(**sections))
+    return e.value
+
+
+def test_a_declared_failure_of_14_is_built_as_an_ablation_with_the_refusals_message():
+    """Issue 25: `--set trajectory.radius=0.149 --set 'checks.expect={assumption-1 = "failed"}'` was refused (exit
+    2) like the undeclared scenario; declared, it is built, the violation recorded, and Theorem 1 does not apply."""
+    from blfrun.analysis.theory import corollary_hypotheses, theorem_hypotheses
+
+    traj = {"kind": "circle", "radius": 0.149}
+    refused = _refusal(trajectory=traj)  # undeclared: still refused, same key and message
+    assert refused.key == "trajectory" and "(14)" in refused.message
+    setup = build(make_scenario(trajectory=traj, checks={"expect": {"assumption-1": "failed"}}))
+    assert setup.hypotheses_violated == (("assumption-1", refused.message),)
+    assert any(refused.message in r for r in theorem_hypotheses(setup))
+    assert any(refused.message in r for r in corollary_hypotheses(setup))
+    assert build(make_scenario()).hypotheses_violated == ()  # a scenario as it is records nothing
+    # declared something else (or passed): still refused
+    assert _refusal(trajectory=traj, checks={"expect": {"initial-in-box": "failed"}}).message == refused.message
+
+
+def test_a_declared_start_outside_the_box_is_built_and_never_integrated_36():
+    from blfrun.core.statuses import RunStatus
+    from blfrun.results.simulate import classify, start_result
+
+    refused = _refusal(initial={"x": [0.0, 0.16]})
+    setup = build(make_scenario(initial={"x": [0.0, 0.16]}, checks={"expect": {"initial-in-box": "failed"}}))
+    assert setup.hypotheses_violated == (("initial-in-box", refused.message),)
+    raw = start_result(setup)
+    assert raw is not None and raw.stats.steps_accepted == 0  # outside the domain: nothing to integrate
+    status, msg, _ = classify(setup, raw)
+    assert status == RunStatus.INFEASIBLE_START and refused.message in msg and "outside the box" in msg
+
+
+def test_a_declared_failure_that_cannot_be_simulated_is_still_refused_saying_why():
+    # a box reaching the stretched arm: J singular inside it (the closed loop inverts J)
+    box = {"origin": [0.0, 0.45], "k_c": [0.15, 0.15]}
+    plain = _refusal(task=box, initial={"x": [0.0, 0.0]})
+    declared = _refusal(task=box, initial={"x": [0.0, 0.0]}, checks={"expect": {"jacobian-nonsingular": "failed"}})
+    assert declared.key == plain.key and declared.message.startswith(plain.message)
+    assert "cannot be simulated" in declared.message and "singular" in declared.message
+    # a start out of reach: inverse kinematics has no joint angles to start from
+    far = _refusal(initial={"x": [0.0, 0.4]}, checks={"expect": {"initial-in-box": "failed"}})
+    assert far.key == "initial.x" and "inverse kinematics" in far.message and "cannot be simulated" in far.message

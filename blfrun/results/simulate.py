@@ -121,10 +121,15 @@ def classify(setup: Setup, raw: RawResult) -> tuple[RunStatus, str, dict | None]
         kind = "non-finite"
     if t == 0.0 and raw.stats.steps_accepted == 0 and status == RunStatus.BARRIER_CROSSED:
         status = RunStatus.INFEASIBLE_START
-        msg = (
-            f"the initial error violates the {setup.barrier} barrier on axis {coord} "
-            "(|ξ_i(0)| ≥ 1): this start is outside the barrier's set of feasible initial positions"
-        )
+        outside = dict(setup.hypotheses_violated).get("initial-in-box")
+        if outside is not None:  # an ablation of (36): the start is outside the box itself, not only the barrier
+            msg = f"{outside}, as declared (initial-in-box failed): the start is outside the domain, nothing was " \
+                  "integrated"
+        else:
+            msg = (
+                f"the initial error violates the {setup.barrier} barrier on axis {coord} "
+                "(|ξ_i(0)| ≥ 1): this start is outside the barrier's set of feasible initial positions"
+            )
     return status, msg, {"time": t, "coordinate": coord, "kind": kind}
 
 

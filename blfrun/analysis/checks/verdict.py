@@ -166,8 +166,8 @@ def _evaluate(spec: CheckSpec, view: RunView, th: Theory, cfg: ChecksConfig) -> 
         missing = None if spec.applies is None else spec.applies(view, th)
         if missing:
             return Check.of(spec, not_applicable(missing))
-        return _not_evaluated(spec, "the run never started: its initial state is outside the barrier's domain "
-                                    "(|ξ_i(0)| ≥ 1), so there is no trajectory to judge")  # fmt: skip
+        why = view.message or "its initial state is outside the domain"
+        return _not_evaluated(spec, f"the run never started ({why}), so there is no trajectory to judge")
     with np.errstate(all="ignore"):
         try:
             chk = spec.evaluate(view, th, cfg)
