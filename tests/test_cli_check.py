@@ -339,3 +339,49 @@ def test_assumption_1_on_an_asymmetric_box_is_a_bound_not_a_sample(tmp_path):
     assert f"{aliased}: trajectory: |x_d,1| reaches 0.2 m" in lines[1], lines
     errors = [c for c in junit(xml).iter("testcase") if c.find("error") is not None]
     assert len(errors) == 2 and "assumption-1" not in p.stdout
+
+
+@pytest.mark.slow
+def test_the_issues_ablation_of_assumption_1_runs_when_declared_and_is_refused_when_not(tmp_path):
+    """Issue 25: `blfrun simulate scenarios/paper.toml --set trajectory.radius=0.149 --set 'checks.expect=
+    {assumption-1 = "failed"}'` was refused with exit 2; declared, it runs as an ablation and says so (it fails on the
+    old code: exit 2 either way)."""
+    from helpers import ROOT
+
+    def blfrun(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True,
+                              timeout=300)  # fmt: skip
+
+    out = tmp_path / "run"
+    args = ["simulate", str(ROOT / "scenarios" / "paper.toml"), "--set", "trajectory.radius=0.149",
+            "--out", str(out), "--no-report"]  # fmt: skip
+    refused = blfrun(*args)
+    assert refused.returncode == 2 and "trajectory: |x_d,1| reaches 0.149 m" in refused.stderr, refused
+    assert "(14)" in refused.stderr and "Traceback" not in refused.stderr and not out.exists()
+    res = blfrun(*args, "--set", 'checks.expect={assumption-1 = "failed"}')
+    assert res.returncode == 0, res
+    assert "as expected: the run failed what it was declared to fail (assumption-1 failed)" in res.stdout
+    table = blfrun("check", str(out))
+    assert table.returncode == 0, table
+    rows = {line.split()[1]: line for line in table.stdout.splitlines() if line.startswith(("  ok", "  --"))}
+    assert rows["assumption-1"].split()[2:6] == ["failed", "-0.0035", "m", ">"], rows["assumption-1"]
+    for name in ("theorem-1-i", "lyapunov-34", "lyapunov-certificate"):  # need Assumption 1: never a green
+        assert "not-applicable" in rows[name], rows[name]
+    assert "passed" in rows["theorem-1-ii"]  # a fact of the run, judged as ever
+
+
+def test_a_start_outside_the_box_declared_is_an_infeasible_start_as_expected(tmp_path):
+    toml = tmp_path / "outside.toml"
+    toml.write_text(
+        'name = "outside"\n[initial]\nx = [-0.16, -0.145]\n[simulation]\nduration = 1.0\n'
+        '[checks]\nexpect_status = "infeasible-start"\nrequired = ["initial-in-box"]\n'
+        '[checks.expect]\ninitial-in-box = "failed"\ntheorem-1-ii = "not-evaluated"\n'
+    )
+    res = runner.invoke(app, ["check", str(toml)])
+    assert res.exit_code == 0, res.output
+    assert "as expected: the run failed what it was declared to fail (initial-in-box failed, run infeasible-start" \
+        in res.output
+    assert "|x_1(0)| = 0.16 ≥ k_c = 0.15 (condition (36)), as declared" in res.output  # the not-evaluated rows
+    toml.write_text(toml.read_text().replace('initial-in-box = "failed"\n', ""))
+    refused = runner.invoke(app, ["check", str(toml)])
+    assert refused.exit_code == 2 and "(36)" in refused.output, refused.output
