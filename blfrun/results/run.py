@@ -52,15 +52,35 @@ if TYPE_CHECKING:
     from blfrun.model.build import Setup
     from blfrun.scenario.schema import Scenario
 
-__all__ = ["Run", "TimeSeries", "signals_frame", "write_run", "read_run", "SERIES", "STATUSES", "provenance",
-           "SERIES_FORMATS", "SERIES_STEMS", "signals_matrix", "matrix_frame", "check_series_format", "series_file",
-           "read_series", "read_summary", "series_frames", "run_integrity", "validate_run_folder",
+__all__ = ["Run", "TimeSeries", "time_order", "signals_frame", "write_run", "read_run", "SERIES", "STATUSES",
+           "provenance", "SERIES_FORMATS", "SERIES_STEMS", "signals_matrix", "matrix_frame", "check_series_format",
+           "series_file", "read_series", "read_summary", "series_frames", "run_integrity", "validate_run_folder",
            "MAX_SERIES_BYTES"]  # fmt: skip
 
 _FIGURES, _NOTEBOOK = "blfrun.output.figures", "blfrun.output.notebook"  # see Run.plot
 _CHECKS = "blfrun.analysis.checks"  # see write_run
 
 STATUSES: tuple[str, ...] = tuple(RunStatus)  # kept for callers that list the statuses
+
+
+def time_order(t_samples: np.ndarray, t_steps: np.ndarray) -> np.ndarray:
+    """The permutation that merges a run's output samples and its accepted integration steps in time order.
+
+    The one definition of "samples and steps in time order": row ``r`` of the merged series is row ``order[r]`` of
+    the samples followed by the steps. Stable, so at equal times the samples come first (an early stop's last
+    sample and the step that reached it), each block in its own order.
+
+    Parameters
+    ----------
+    t_samples, t_steps : numpy.ndarray
+        The times of the samples and of the steps, (N,) and (N_steps,).
+
+    Returns
+    -------
+    numpy.ndarray
+        (N + N_steps,) indices into the samples then the steps.
+    """
+    return np.argsort(np.concatenate([t_samples, t_steps]), kind="stable")
 
 
 class TimeSeries:
@@ -92,6 +112,27 @@ class TimeSeries:
         self._setup(list(columns), unordered[:m], unordered, order)
         self._steps = unordered[m:]
         return self
+
+    @classmethod
+    def of_blocks(cls, samples: np.ndarray, steps: np.ndarray, columns: tuple[str, ...] | list[str]) -> TimeSeries:
+        """The series of two arrays, the samples (N, C) and the steps (N_steps, C), under ``columns``: no pandas (the
+        figure workers' form of a run, and a sweep's compact float32 series, :func:`blfrun.app.sweep.store.compact`).
+        The frames are made when first read."""
+        self = cls.__new__(cls)
+        self._frames = [None, None]
+        self._setup(list(columns), samples, None, None)
+        self._steps = steps
+        return self
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled as its two arrays (the figure workers unpickle it without importing pandas)."""
+        samples, steps = self.blocks()
+        return {"columns": self.columns, "samples": samples, "steps": steps}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self._frames = [None, None]
+        self._setup(list(state["columns"]), state["samples"], None, None)
+        self._steps = state["steps"]
 
     def _setup(self, columns: list[str], samples: np.ndarray, unordered: np.ndarray | None,
                order: np.ndarray | None) -> None:  # fmt: skip
@@ -145,9 +186,8 @@ class TimeSeries:
     def order(self) -> np.ndarray:
         """Indices that put the concatenated samples and steps in time order (stable: samples first at ties)."""
         if self._order is None:
-            t = self._samples[:, self._index["t"]]
-            ts = self.steps["t"].to_numpy(float) if len(self.steps) else np.zeros(0)
-            self._order = np.argsort(np.concatenate([t, ts]), kind="stable")
+            t = self._index["t"]
+            self._order = time_order(self._samples[:, t], self._step_array()[:, t])
         return self._order
 
     def _step_array(self) -> np.ndarray:

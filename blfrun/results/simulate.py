@@ -21,7 +21,7 @@ from blfrun.model.departed import departed_signals
 from blfrun.model.layout import series_columns, stem_views
 from blfrun.model.loop import DOMAIN_OK, ClosedLoop, describe_code
 from blfrun.results.metrics import compute_metrics
-from blfrun.results.run import Run, TimeSeries, provenance, signals_matrix
+from blfrun.results.run import Run, TimeSeries, provenance, signals_matrix, time_order
 from blfrun.scenario.schema import Scenario
 from blfrun.sim.compiled.kernels import outputs
 from blfrun.sim.engines import RawResult, SolverStats, evaluates, integrate_setup, start_code
@@ -188,7 +188,7 @@ def _series(setup: Setup, raw: RawResult, engine: str | None = None) -> tuple[np
     readers that need it merge lazily (:class:`blfrun.results.run.TimeSeries`).
     """
     t, y = np.concatenate([raw.t, raw.step_t]), np.concatenate([raw.y, raw.step_y])
-    order = np.argsort(t, kind="stable")
+    order = time_order(raw.t, raw.step_t)
     if type(setup.loop) is not ClosedLoop:
         with np.errstate(all="ignore"):
             sig, step_sig = departed_signals(setup, raw), departed_signals(setup, raw, steps=True)
