@@ -28,7 +28,7 @@ from blfrun.model.build import build
 
 
 def view_of(run, scenario=None) -> RunView:
-    return RunView(scenario or run.scenario, run.status, run.message, run.event, run.data, run.steps)
+    return RunView.of_frames(scenario or run.scenario, run.status, run.message, run.event, run.data, run.steps)
 
 
 def by_name(checks) -> dict:
@@ -430,17 +430,20 @@ def test_theorem_iii_leaves_out_an_undefined_dv2_and_reads_an_empty_series():
 
     run = short_run(3.0)
     th = compute_theory(run.setup)
-    empty = RunView(run.scenario, run.status, run.message, run.event, run.data.iloc[:0], run.steps.iloc[:0])
+    def frames(data, steps):
+        return RunView.of_frames(run.scenario, run.status, run.message, run.event, data, steps)
+
+    empty = frames(run.data.iloc[:0], run.steps.iloc[:0])
     f = theorem_iii(empty, th, run.scenario.checks)
     assert "dV_2 undefined in this run" in f.detail and "dV_2" not in f.data["max_abs"]
     data, steps = run.data.copy(), run.steps.copy()
     data["dV_2"], steps["dV_2"] = np.nan, np.nan
-    f = theorem_iii(RunView(run.scenario, run.status, run.message, run.event, data, steps), th, run.scenario.checks)
+    f = theorem_iii(frames(data, steps), th, run.scenario.checks)
     assert f.status == "passed" and "dV_2 undefined in this run" in f.detail and "dV_2" not in f.data["max_abs"]
     both = np.concatenate([data["tau_1"].to_numpy(), steps["tau_1"].to_numpy()])
     assert f.data["max_abs"]["tau_1"] == max(both.max(), -both.min())
     data.loc[3, "x_1"] = np.inf
-    f = theorem_iii(RunView(run.scenario, run.status, run.message, run.event, data, steps), th, run.scenario.checks)
+    f = theorem_iii(frames(data, steps), th, run.scenario.checks)
     assert f.status == "failed" and f.where.startswith("x_1 ")
 
 

@@ -107,7 +107,7 @@ def barrier_resolution(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
         "l1_gain": kl.l1_gain,
     }
     measured = None
-    if view.series is not None and view.series.n_samples:
+    if view.series.n_samples:
         mk = np.minimum(view.signal("k_a"), view.signal("k_b"))
         if mk.size:
             measured = float(np.nanmin(mk))

@@ -24,7 +24,7 @@ import numpy as np
 
 from blfrun.core.files import json_default
 from blfrun.core.statuses import CheckStage, CheckStatus, RunStatus
-from blfrun.results.run import TimeSeries, series_frames
+from blfrun.results.run import TimeSeries
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -261,25 +261,22 @@ class RunView:
     """What the checks read from a run: its scenario (the record of what ran: a plugin's check reads its own
     section there), its barrier, how it ended, and its time series.
 
-    :meth:`signal` reads the samples and the accepted integration steps merged in time order
-    (:class:`blfrun.results.run.TimeSeries`). ``barrier`` is the model's (:attr:`blfrun.model.build.Setup.barrier`),
-    or, for a
-    run folder read back, the build's :func:`~blfrun.model.build.barrier_of` its scenario.
+    ``series`` is the run's own :class:`blfrun.results.run.TimeSeries` (:meth:`from_run`: the same object, its
+    cached arrays shared) or the one of a run folder's frames (:meth:`of_frames`); the view keeps no series of
+    its own. :meth:`signal` reads the samples and the accepted integration steps merged in time order.
+    ``barrier`` is the model's (:attr:`blfrun.model.build.Setup.barrier`), or, for a run folder read back, the
+    build's :func:`~blfrun.model.build.barrier_of` its scenario.
     """
 
     scenario: Scenario
     status: RunStatus
     message: str
     event: dict | None
-    data: pd.DataFrame
-    steps: pd.DataFrame
-    series: TimeSeries | None = field(default=None, repr=False)
+    series: TimeSeries = field(repr=False)
     barrier: Barrier | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.status = RunStatus(self.status)
-        if self.series is None:
-            self.series = TimeSeries(*self.__dict__["_frames"])
         if self.barrier is None:
             from blfrun.model.build import barrier_of
 
@@ -287,10 +284,25 @@ class RunView:
 
     @classmethod
     def from_run(cls, run: Run) -> RunView:
-        """The view of a finished :class:`~blfrun.results.run.Run` (sharing its cached arrays and its model's
-        barrier)."""
+        """The view of a finished :class:`~blfrun.results.run.Run` (sharing its series and its model's barrier)."""
         barrier = None if run.setup is None else run.setup.barrier
-        return cls(run.scenario, run.status, run.message, run.event, None, None, run.series, barrier)
+        return cls(run.scenario, run.status, run.message, run.event, run.series, barrier)
+
+    @classmethod
+    def of_frames(cls, scenario: Scenario, status: RunStatus | str, message: str, event: dict | None,
+                  data: pd.DataFrame, steps: pd.DataFrame) -> RunView:  # fmt: skip
+        """The view of a run's two frames (a run folder read back: :func:`blfrun.results.run.read_run`)."""
+        return cls(scenario, RunStatus(status), message, event, TimeSeries(data, steps))
+
+    @property
+    def data(self) -> pd.DataFrame:
+        """The output samples as a DataFrame (the series' export format)."""
+        return self.series.data
+
+    @property
+    def steps(self) -> pd.DataFrame:
+        """The accepted integration steps as a DataFrame."""
+        return self.series.steps
 
     @property
     def n(self) -> int:
@@ -300,17 +312,14 @@ class RunView:
     @property
     def t_end(self) -> float:
         """Last simulated time."""
-        assert self.series is not None
         return float(self.series.signal("t")[-1]) if self.series.n_samples else 0.0
 
     def signal(self, name: str) -> np.ndarray:
         """A signal over the samples and steps in time order: (N, n) per axis, (N,) scalar."""
-        assert self.series is not None
         return self.series.signal(name, steps=True)
 
     def where(self, row: int, axis: int | None = None) -> tuple[str, float]:
         """An 'axis i at t = … s (integration step)' description of a row of the merged series, and its time."""
-        assert self.series is not None
         t = float(self.signal("t")[row])
         what = "integration step" if self.series.is_step()[row] else "output sample"
         ax = f"axis {axis + 1} " if axis is not None else ""
@@ -325,9 +334,6 @@ class RunView:
             axis = ev.get("coordinate")
             return True, kind, ev.get("time"), None if axis is None else int(axis) - 1
         return False, None, None, None
-
-
-series_frames(RunView, "series")
 
 
 def argworst(a: np.ndarray, largest: bool = True) -> tuple[int, int | None]:

@@ -101,7 +101,6 @@ def theorem_ii(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
 @register("theorem-1-iii", "Theorem 1 (iii): all closed-loop signals bounded (finite)", RUN)
 def theorem_iii(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
     """Theorem 1 (iii): every closed-loop signal finite over samples and integration steps."""
-    assert view.series is not None
     # finiteness and magnitudes do not depend on the time order: the samples, then the steps, unsorted
     cols, num = view.series.columns, view.series.unordered()
     # max |·| per column as max(max, −min), NaN-propagating: where every peak is finite every entry is, and the

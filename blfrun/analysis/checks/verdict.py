@@ -362,5 +362,5 @@ def check_folder(run_dir: Path, recompute_theory: bool = False) -> tuple[dict, T
         from blfrun.model.build import build
 
         th = compute_theory(build(scenario))
-    view = RunView(scenario, summary["status"], summary.get("message", ""), summary.get("event"), data, steps)
+    view = RunView.of_frames(scenario, summary["status"], summary.get("message", ""), summary.get("event"), data, steps)
     return summary, th, evaluate_checks(view, th)
