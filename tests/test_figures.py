@@ -46,21 +46,26 @@ def test_run_plot_and_folder_draw_the_same(run, tmp_path):
 
 
 def test_series_tables_read_as_the_frames_do(run):
-    """The figure workers read a run just simulated as SeriesTables: every read the figures make (a column, the
-    columns of a stem, the samples and steps merged in time order) gives the frames' values."""
-    from blfrun.output.figures import RunData, SeriesArrays, _axes
+    """The figures read a run's TimeSeries through SeriesTable views (no pandas): every read they make (a column,
+    the columns of a stem, the samples and steps merged in time order) gives the frames' values, whether the series
+    is the run's own, one made of its frames (a run folder read back) or one unpickled (a figure worker's)."""
+    import pickle
 
-    arrays = SeriesArrays(tuple(run.series.columns), *run.series.blocks())
-    by_frames, by_tables = RunData({}, *arrays.frames()), RunData({}, *arrays.tables())
-    for a, b in ((by_frames.data, by_tables.data), (by_frames.steps, by_tables.steps),
-                 (by_frames.merged, by_tables.merged)):  # fmt: skip
-        assert len(a) == len(b) and tuple(a.columns) == b.columns
-        assert np.array_equal(a["t"].to_numpy(), b["t"].to_numpy())
-        for stem in ("x", "z", "tau", "theta_hat"):
-            assert np.array_equal(_axes(a, stem), _axes(b, stem), equal_nan=True)
-    assert len(by_tables.merged) == len(run.data) + len(run.steps)
-    assert np.all(np.diff(by_tables.merged["t"].to_numpy()) >= 0)
-    assert by_frames.window == by_tables.window
+    from blfrun.output.figures import RunData, _axes
+
+    by_run, by_frames = RunData({}, run.series), RunData.from_series({}, (run.data.copy(), run.steps.copy()))
+    by_worker = pickle.loads(pickle.dumps(by_run))
+    assert by_run.series is run.series and by_worker.series._frames == [None, None]  # pickled as arrays only
+    for rd in (by_frames, by_worker):
+        for a, b in ((by_run.data, rd.data), (by_run.steps, rd.steps), (by_run.merged, rd.merged)):
+            assert len(a) == len(b) and a.columns == b.columns == tuple(run.data.columns)
+            assert np.array_equal(a["t"].to_numpy(), b["t"].to_numpy())
+            for stem in ("x", "z", "tau", "theta_hat"):
+                assert np.array_equal(_axes(a, stem), _axes(b, stem), equal_nan=True)
+        assert rd.window == by_run.window
+    assert np.array_equal(by_run.data["x_1"].to_numpy(), run.data["x_1"].to_numpy())
+    assert len(by_run.merged) == len(run.data) + len(run.steps)
+    assert np.all(np.diff(by_run.merged["t"].to_numpy()) >= 0)
 
 
 def test_unknown_figure_lists_the_names(run):
@@ -76,11 +81,12 @@ def test_fig6_zoom_shows_the_smallest_barrier_limit(run):
     m = rd.merged
     for i in range(2):
         zoom = fig.axes[2 * i + 1]
-        k_min = float(np.minimum(m[f"k_a_{i + 1}"], m[f"k_b_{i + 1}"]).min())
+        ka, kb = m[f"k_a_{i + 1}"].to_numpy(), m[f"k_b_{i + 1}"].to_numpy()
+        k_min = float(np.minimum(ka, kb).min())
         lin = zoom.yaxis.get_transform().linthresh
         assert lin < k_min  # the limit lies in the logarithmic part, where it can be read
         lo, hi = zoom.get_ylim()
-        assert hi >= m[f"k_b_{i + 1}"].max() and lo <= -m[f"k_a_{i + 1}"].max()
+        assert hi >= kb.max() and lo <= -ka.max()
 
 
 def test_theta_axis_is_in_kg(run):

@@ -178,7 +178,7 @@ main()
         assert len(list((tmp_path / "run" / "figures").glob("*.png"))) == 10
 
 
-def test_a_copy_of_a_run_or_a_view_assigned_a_frame_leaves_the_original_alone():
+def test_a_copy_of_a_run_assigned_a_frame_leaves_the_original_alone_and_a_view_shares_the_runs_series():
     import copy
     import dataclasses
 
@@ -192,11 +192,10 @@ def test_a_copy_of_a_run_or_a_view_assigned_a_frame_leaves_the_original_alone():
     assert len(run.steps) == n_steps and len(run.signal("t", steps=True)) == len(run.data) + n_steps
     assert len(twin.signal("t", steps=True)) == len(run.data)
     view = RunView.from_run(run)
-    t_end = view.t_end
-    view.data = view.data.copy()  # the view's series is rebuilt from its frames
-    assert view.t_end == t_end and view.signal("V_2").shape == (len(run.data) + n_steps,)
+    assert view.series is run.series and view.signal("V_2") is run.signal("V_2", steps=True)  # no copy of its own
+    assert view.signal("V_2").shape == (len(run.data) + n_steps,)
     given = run.data.iloc[:5]
-    assert RunView(run.scenario, run.status, run.message, run.event, given, run.steps, run.series).data is given
+    assert RunView.of_frames(run.scenario, run.status, run.message, run.event, given, run.steps).data is given
 
 
 def test_a_long_series_is_written_in_blocks_as_pandas_writes_it_in_bounded_memory():
@@ -242,3 +241,41 @@ def test_a_run_folder_is_validated_beside_the_code_that_reads_it(tmp_path):
     summary.write_text(json.dumps({**json.loads(summary.read_text()), "status": "fine"}))
     with pytest.raises(BlfrunError, match=r"summary.json: status: 'fine' is not a run status"):
         validate_run_folder(folder)
+
+
+def test_samples_and_steps_are_merged_in_time_order_once_and_every_reader_uses_that_merge(tmp_path):
+    """"Samples and steps in time order" is written once (:func:`blfrun.results.run.time_order`): the order a run
+    just simulated carries (simulate's) is a direct lexsort on (sample-before-step at ties, t), and so is the one
+    of its frames read back; the checks' view, the figures and a sweep's compact series read that one TimeSeries.
+    (Before, simulate, TimeSeries and the figures' SeriesTable/pandas sort each merged on their own, and the
+    figures held a copy of their own: RunData had no ``series``.)"""
+    import pickle
+
+    from blfrun.analysis.checks import RunView
+    from blfrun.app.sweep.store import series_arrays
+    from blfrun.output.figures import RunData
+    from blfrun.results.run import TimeSeries, read_run, time_order, write_run
+    from blfrun.results.simulate import _series
+
+    run = short_run(2.0)
+    t, ts = run.data["t"].to_numpy(), run.steps["t"].to_numpy()
+    assert len(ts) and np.isin(ts, t).any()  # ties between samples and steps exist: the tie rule is exercised
+    both = np.concatenate([t, ts])
+    lex = np.lexsort((np.arange(len(both)), both))  # by t, then samples (lower rows) first, each block in order
+    assert np.array_equal(run.series.order, lex) and np.array_equal(time_order(t, ts), lex)
+    merged_t = run.signal("t", steps=True)
+    assert np.array_equal(merged_t, both[lex]) and np.array_equal(run.series.is_step(), lex >= len(t))
+    _, read_data, read_steps = read_run(write_run(run, tmp_path / "run"))
+    assert np.array_equal(TimeSeries(read_data, read_steps).order, lex)
+    # one object: the checks' view and the figures read the run's own series, and the merge it made
+    view, rd = RunView.from_run(run), RunData({}, run.series)
+    assert view.series is run.series is rd.series
+    assert np.array_equal(rd.merged["t"].to_numpy(), merged_t) and np.shares_memory(rd.merged.values,
+                                                                                    run.series.matrix())
+    worker = pickle.loads(pickle.dumps(rd))  # what a figure worker draws from: the same arrays, merged the same way
+    assert np.array_equal(worker.merged.values, rd.merged.values, equal_nan=True)
+    # the sweep's compact series is taken from the run's TimeSeries and reads back as one
+    compact = series_arrays(run.series)
+    assert np.array_equal(compact["x_1"], run.signal("x")[:, 0][np.linspace(0, len(t) - 1, min(len(t), 500))
+                                                                  .astype(int)].astype(np.float32))
+    assert _series.__globals__["time_order"] is time_order  # simulate's order is this one function

@@ -307,7 +307,7 @@ def _n(cmp: Comparison) -> int:
 
 
 def _t_end(cmp: Comparison) -> float:
-    return max(float(r.rd.data["t"].iloc[-1]) for r in cmp.runs)
+    return max(float(r.rd.data["t"].to_numpy()[-1]) for r in cmp.runs)
 
 
 def fig_path(cmp: Comparison) -> Figure:

@@ -39,8 +39,10 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
+    from blfrun.results.run import TimeSeries
+
 __all__ = [
-    "FigureInfo", "FigureSpec", "FIGURES", "FORMATS", "RunData", "run_data", "plot", "render_one", "SeriesArrays",
+    "FigureInfo", "FigureSpec", "FIGURES", "FORMATS", "RunData", "run_data", "plot", "render_one",
     "SeriesTable", "save_figure", "check_formats", "thin", "force_window", "STYLE", "DPI", "warm",
 ]  # fmt: skip
 
@@ -92,10 +94,11 @@ class FigureInfo:
 
 
 class SeriesTable:
-    """A run's series as one (N, C) array under its column names: the reads the figures make of a DataFrame
-    (``table["t"].to_numpy()``, ``table[columns].to_numpy(dtype=float)``, ``table.columns``, ``len(table)``),
-    without pandas. The figure workers draw a run just simulated from these (:class:`SeriesArrays`): importing
-    pandas was a third of their start-up."""
+    """A view of one block of a run's :class:`~blfrun.results.run.TimeSeries` (its samples, its steps, or both
+    merged in time order) under its column names: the reads the figures make (``table["t"].to_numpy()``,
+    ``table[columns].to_numpy(dtype=float)``, ``table.columns``, ``len(table)``, ``table.get(column, default)``),
+    over the series' arrays, without pandas (the figure workers never import it: it was a third of their
+    start-up)."""
 
     def __init__(self, values: np.ndarray, columns: Sequence[str]) -> None:
         self.values = values
@@ -110,14 +113,9 @@ class SeriesTable:
             return _Selection(self.values[:, self._index[key]])
         return _Selection(self.values[:, [self._index[k] for k in key]])
 
-    def merged_with(self, steps: SeriesTable) -> SeriesTable:
-        """This table's rows and ``steps``' (the same columns) in time order (stable: this table's first at equal
-        times), as ``pandas.concat`` then ``sort_values("t", kind="stable")`` orders them."""
-        if steps.columns != self.columns:
-            raise ValueError("the samples and the steps of a run have the same columns")
-        both = np.concatenate([self.values, steps.values])
-        order = np.argsort(both[:, self._index["t"]], kind="stable")
-        return SeriesTable(both[order], self.columns)
+    def get(self, key: str, default: Any = None) -> Any:
+        """The column ``key`` as a read-only array, or ``default`` when there is none (as ``DataFrame.get``)."""
+        return self[key].to_numpy() if key in self._index else default
 
 
 @dataclass(frozen=True)
@@ -136,24 +134,31 @@ class _Selection:
 
 @dataclass
 class RunData:
-    """What the figures read from a run: its summary (summary.json's content) and its two time series, as
-    DataFrames (a run folder, a run in memory) or as :class:`SeriesTable` s (a run handed to the figure workers)."""
+    """What the figures read from a run: its summary (summary.json's content) and its
+    :class:`~blfrun.results.run.TimeSeries` (a run in memory's own, a run folder's read back, or the one a figure
+    worker unpickled: the same object whichever process draws). :attr:`data`, :attr:`steps` and :attr:`merged` are
+    :class:`SeriesTable` views of it."""
 
     summary: dict
-    data: pd.DataFrame | SeriesTable
-    steps: pd.DataFrame | SeriesTable
+    series: TimeSeries
 
     @cached_property
-    def merged(self) -> pd.DataFrame | SeriesTable:
-        """Samples and steps in time order (the closest approaches between samples included)."""
+    def data(self) -> SeriesTable:
+        """The output samples."""
+        return SeriesTable(self.series.blocks()[0], self.series.columns)
+
+    @cached_property
+    def steps(self) -> SeriesTable:
+        """The accepted integration steps."""
+        return SeriesTable(self.series.blocks()[1], self.series.columns)
+
+    @cached_property
+    def merged(self) -> SeriesTable:
+        """Samples and steps in time order (the closest approaches between samples included):
+        :meth:`TimeSeries.matrix <blfrun.results.run.TimeSeries.matrix>`, the one merge."""
         if len(self.steps) == 0:
             return self.data
-        if isinstance(self.data, SeriesTable) and isinstance(self.steps, SeriesTable):
-            return self.data.merged_with(self.steps)
-        import pandas as pd
-
-        both = pd.concat([self.data, self.steps], ignore_index=True)
-        return both.sort_values("t", kind="stable").reset_index(drop=True)
+        return SeriesTable(self.series.matrix(), self.series.columns)
 
     @cached_property
     def window(self) -> tuple[float | None, float | None]:
@@ -161,10 +166,13 @@ class RunData:
         return force_window(self.merged)  # the integrator's steps place the onset closer than the samples
 
     @classmethod
-    def from_series(cls, summary: dict, series: tuple[pd.DataFrame, pd.DataFrame] | SeriesArrays) -> RunData:
-        """A run's summary and its series, given as its two frames (read as they are) or as :class:`SeriesArrays`
-        (read as :class:`SeriesTable` s: no pandas)."""
-        return cls(summary, *(series.tables() if isinstance(series, SeriesArrays) else series))
+    def from_series(cls, summary: dict, series: TimeSeries | tuple[pd.DataFrame, pd.DataFrame]) -> RunData:
+        """A run's summary and its series: a :class:`~blfrun.results.run.TimeSeries`, or its two frames."""
+        if isinstance(series, tuple):
+            from blfrun.results.run import TimeSeries
+
+            series = TimeSeries(*series)
+        return cls(summary, series)
 
     @property
     def theory(self) -> dict:
@@ -189,17 +197,18 @@ def run_data(obj: Any, judgement: Any = None) -> RunData:
     if isinstance(obj, str | Path):
         from blfrun.results.run import read_run
 
-        return RunData(*read_run(Path(obj)))
-    if hasattr(obj, "summary") and hasattr(obj, "data") and hasattr(obj, "steps"):
+        summary, data, steps = read_run(Path(obj))
+        return RunData.from_series(summary, (data, steps))
+    if hasattr(obj, "summary") and hasattr(obj, "series"):
         if judgement is None:
             from blfrun.analysis.checks import judge
 
             judgement = judge(obj)
-        return RunData(obj.summary(judgement), obj.data, obj.steps)
+        return RunData(obj.summary(judgement), obj.series)
     raise TypeError(f"expected a Run, a run folder or RunData, not {type(obj).__name__}")
 
 
-def _axes(df: pd.DataFrame | SeriesTable, stem: str) -> np.ndarray:
+def _axes(df: SeriesTable | pd.DataFrame, stem: str) -> np.ndarray:
     cols = [c for c in df.columns if c.startswith(stem + "_") and c[len(stem) + 1 :].isdigit()]
     cols.sort(key=lambda c: int(c[len(stem) + 1 :]))
     return df[cols].to_numpy(dtype=float)
@@ -856,30 +865,10 @@ def render_one(rd: RunData, name: str, fig_dir: Path, formats: Sequence[str]) ->
     return FigureInfo(shown, spec.title, caption, files)
 
 
-@dataclass(frozen=True)
-class SeriesArrays:
-    """A run's two series as arrays under their column names: what a run in memory hands the figure workers,
-    which draw from them as they are (:class:`SeriesTable`; neither process imports pandas)."""
-
-    columns: tuple[str, ...]
-    samples: np.ndarray
-    steps: np.ndarray
-
-    def frames(self) -> tuple[pd.DataFrame, pd.DataFrame]:
-        """The samples and the steps as DataFrames (the frames a read of the run's folder gives)."""
-        from blfrun.results.run import matrix_frame
-
-        return matrix_frame(self.samples, self.columns), matrix_frame(self.steps, self.columns)
-
-    def tables(self) -> tuple[SeriesTable, SeriesTable]:
-        """The samples and the steps as :class:`SeriesTable` s (what the figures read, without pandas)."""
-        return SeriesTable(self.samples, self.columns), SeriesTable(self.steps, self.columns)
-
-
 def warm() -> None:
     """Load what drawing a figure needs by drawing a throw-away one: matplotlib, the fonts, the mathtext grammar,
     the legend, the symmetric-log scale and the PNG writer. (Not pandas: a run read from a folder brings it with
-    its frames, a run just simulated arrives as arrays, :class:`SeriesArrays`.)"""
+    its frames, a run just simulated arrives as its :class:`~blfrun.results.run.TimeSeries`, pickled as arrays.)"""
     import io
 
     import matplotlib

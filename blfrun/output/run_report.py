@@ -81,7 +81,7 @@ def render_report(run_dir: Path, animation: bool | None = None, *, figure_format
     Path
         The report.html written.
     """
-    from blfrun.output.figures import SeriesArrays, check_formats
+    from blfrun.output.figures import check_formats
     from blfrun.output.html import render_html
     from blfrun.output.workers import draw_figures
     from blfrun.results.run import read_run, read_summary
@@ -90,10 +90,10 @@ def render_report(run_dir: Path, animation: bool | None = None, *, figure_format
     run_dir = Path(run_dir)
     if series is None or animation or (run_dir / ANIMATION_FILE).is_file():
         summary, data, steps = read_run(run_dir)
-        frames: tuple | SeriesArrays = (data, steps)
+        frames: tuple | TimeSeries = (data, steps)
     else:
         summary = read_summary(run_dir)
-        frames = SeriesArrays(tuple(series.columns), *series.blocks())
+        frames = series
     checks = summary.get("checks")
     if checks is None and "checks_error" in summary:
         checks = []

@@ -46,7 +46,8 @@ from blfrun.runtime import interrupts
 if TYPE_CHECKING:
     import pandas as pd
 
-    from blfrun.output.figures import FigureInfo, SeriesArrays
+    from blfrun.output.figures import FigureInfo
+    from blfrun.results.run import TimeSeries
 
 __all__ = [
     "Drawing", "start", "stop", "draw_all", "started", "start_workers", "stop_workers", "draw_figures", "make_figures",
@@ -307,7 +308,7 @@ def stop_workers() -> None:
 
 def draw_figures(
     summary: dict,
-    series: tuple[pd.DataFrame, pd.DataFrame] | SeriesArrays,
+    series: TimeSeries | tuple[pd.DataFrame, pd.DataFrame],
     fig_dir: Path,
     formats: Sequence[str] = ("png",),
     workers: int | None = None,
@@ -318,8 +319,9 @@ def draw_figures(
     ----------
     summary : dict
         The run's summary.json (with ``theory`` for the bounds and the certificate).
-    series : (DataFrame, DataFrame) or SeriesArrays
-        Time series at the output samples and at the accepted integration steps, as frames or as arrays.
+    series : TimeSeries or (DataFrame, DataFrame)
+        The run's time series (the workers receive it pickled as its arrays: they never import pandas), or its
+        two frames (the output samples and the accepted integration steps).
     fig_dir : Path
         Folder to write the figures into (created).
     formats : sequence of str
@@ -329,6 +331,8 @@ def draw_figures(
         forked here); default :func:`default_workers`.
     """
     formats = check_formats(formats)
+    if isinstance(series, tuple):  # one TimeSeries for every process (the workers unpickle its arrays)
+        series = RunData.from_series(summary, series).series
     fig_dir = Path(fig_dir)
     fig_dir.mkdir(parents=True, exist_ok=True)
     here = functools.cache(lambda: RunData.from_series(summary, series))  # for the figures drawn in this process
