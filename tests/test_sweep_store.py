@@ -8,6 +8,7 @@ import stat
 import subprocess
 import threading
 
+import numpy as np
 import pandas as pd
 import pytest
 from fault_helpers import cli
@@ -87,6 +88,10 @@ def test_results_csv_has_one_row_per_run_with_values_status_metrics_checks(tmp_p
         pd.testing.assert_frame_equal(pd.read_parquet(res.out_dir / "results.parquet"), res.table)
     series = ResultStore(res.out_dir).load_series(df["key"][0])
     assert series["t"][-1] == pytest.approx(1.0) and series["x_1"].dtype.name == "float32"
+    ts = ResultStore(res.out_dir).load_timeseries(df["key"][0])  # the storage format read back as a TimeSeries
+    assert ts.signal("x").shape == (len(series["t"]), 2) and ts.signal("x").dtype.name == "float32"
+    assert np.array_equal(ts.signal("x")[:, 1], series["x_2"]) and np.array_equal(ts.signal("t", steps=True),
+                                                                                  series["t"])
     assert list((res.out_dir / "series").glob("part-*.parquet")) and not list((res.out_dir / "series").glob("*.npz"))
 
 

@@ -867,11 +867,14 @@ def render_one(rd: RunData, name: str, fig_dir: Path, formats: Sequence[str]) ->
 
 def warm() -> None:
     """Load what drawing a figure needs by drawing a throw-away one: matplotlib, the fonts, the mathtext grammar,
-    the legend, the symmetric-log scale and the PNG writer. (Not pandas: a run read from a folder brings it with
-    its frames, a run just simulated arrives as its :class:`~blfrun.results.run.TimeSeries`, pickled as arrays.)"""
+    the legend, the symmetric-log scale and the PNG writer; and the module of the
+    :class:`~blfrun.results.run.TimeSeries` a worker is sent. (Not pandas: every run, a run folder's too, arrives
+    as its TimeSeries pickled as arrays.)"""
     import io
 
     import matplotlib
+
+    import blfrun.results.run  # noqa: F401  (defines the TimeSeries a worker unpickles: ~70 ms, off the run's path)
 
     with matplotlib.rc_context(STYLE):
         fig, axs = _grid(2, 2.0)

@@ -52,7 +52,8 @@ if TYPE_CHECKING:
     from blfrun.scenario.schema import ChecksConfig, Scenario
 
 __all__ = ["ResultStore", "StoreWriteError", "run_key", "checks_digests", "rejudge", "results_frame",
-           "series_arrays", "series_bytes", "load_series", "SERIES_COLUMNS", "Series"]  # fmt: skip
+           "series_arrays", "series_bytes", "load_series", "compact_timeseries", "SERIES_COLUMNS",
+           "Series"]  # fmt: skip
 
 RECORD_FORMAT = 1
 RETRIED = ("error",)  # statuses a rerun does not count as finished
@@ -90,7 +91,12 @@ def run_key(scenario: Scenario) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
-Series = dict[str, np.ndarray]  # a run's compact series: column name → float32 samples
+# A run's compact series: column name → float32 samples. A storage format, not a seventh representation of a time
+# series: ≤ 500 thinned samples of a few key columns, no steps, in float32 (a sweep of 10,000 runs keeps ~200 MB,
+# not ~10 GB of the float64 series), stored as rows of a batch's columnar part file. It is made from a run's
+# TimeSeries in one place (series_arrays) and read back as one in one place (compact_timeseries), so that a
+# notebook reads a sweep's runs with the same run.signal-like API as a run.
+Series = dict[str, np.ndarray]
 
 
 class StoreWriteError(BlfrunError):
@@ -112,13 +118,12 @@ def _write_json(path: Path, data: Any) -> None:
     _write(path, (json_text(data) + "\n").encode())
 
 
-def series_arrays(data: pd.DataFrame | TimeSeries) -> Series:
-    """The key signals of a run's time series (its samples: a DataFrame, or the run's :class:`TimeSeries`, read
-    without making a frame), compact: float32, ≤ 500 samples + the last."""
-    if isinstance(data, TimeSeries):
-        columns, samples = list(data.columns), data.blocks()[0]
-    else:
-        columns, samples = list(data.columns), data.to_numpy(float)  # one block: a view
+def series_arrays(data: TimeSeries | pd.DataFrame) -> Series:
+    """The key signals of a run's :class:`TimeSeries` (its samples, read without making a frame; a DataFrame of
+    samples is taken as a series without steps), compact: float32, ≤ 500 samples + the last."""
+    if not isinstance(data, TimeSeries):
+        data = TimeSeries.of_blocks(data.to_numpy(float), np.zeros((0, data.shape[1])), list(data.columns))
+    columns, samples = list(data.columns), data.blocks()[0]
     where = {c: j for j, c in enumerate(columns)}
     cols = ["t"] + [c for c in columns if c.rsplit("_", 1)[0] in SERIES_COLUMNS] + ["V_2"]
     cols = [c for c in cols if c in where]
@@ -126,6 +131,14 @@ def series_arrays(data: pd.DataFrame | TimeSeries) -> Series:
     idx = np.unique(np.append(np.linspace(0, n - 1, min(n, SERIES_SAMPLES)).astype(int), n - 1)) if n else []
     rows = samples[idx]  # the kept rows only
     return {c: rows[:, where[c]].astype(np.float32) for c in cols}
+
+
+def compact_timeseries(series: Series) -> TimeSeries:
+    """A compact series (:func:`series_arrays`, :meth:`ResultStore.load_series`) as a :class:`TimeSeries` of float32
+    samples and no steps: ``ts.signal("x")`` is the (≤ 501, n) float32 array of x at the kept samples."""
+    columns = list(series)
+    samples = np.stack([series[c] for c in columns], axis=1) if columns else np.zeros((0, 0), np.float32)
+    return TimeSeries.of_blocks(samples, np.zeros((0, len(columns)), samples.dtype), columns)
 
 
 def series_bytes(series: Series) -> bytes:
@@ -207,6 +220,11 @@ class ResultStore:
                 return {c: table[c].to_numpy().astype(np.float32) for c in table.column_names
                         if c != "key" and table[c].null_count < table.num_rows}  # fmt: skip
         return None
+
+    def load_timeseries(self, key: str) -> TimeSeries | None:
+        """The compact series of ``key`` as a float32 :class:`TimeSeries` (:func:`compact_timeseries`), or None."""
+        series = self.load_series(key)
+        return None if series is None else compact_timeseries(series)
 
     def _records(self) -> dict[str, _Entry]:
         """Where every readable record on disk is, by key: the per-run files first, then the parts in the order
