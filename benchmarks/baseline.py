@@ -141,18 +141,19 @@ class PaperLoop:
         return np.concatenate([dq, ddq, dzeta, ddzeta, dth])
 
 
-def run_baseline(setup, rtol: float = 1e-8, atol: float = 1e-10):
-    """Integrate a set-up with the baseline; returns (solve_ivp result, wall time in s)."""
-    f = PaperLoop(setup.scenario)
+def run_baseline(setup, scenario, rtol: float = 1e-8, atol: float = 1e-10):
+    """Integrate a set-up (built from ``scenario``: the model does not carry it) with the baseline; returns
+    (solve_ivp result, wall time in s)."""
+    f = PaperLoop(scenario)
     t_out = setup.t_out
     t0 = time.perf_counter()
     sol = solve_ivp(f, (t_out[0], t_out[-1]), setup.y0, method="RK45", t_eval=t_out, rtol=rtol, atol=atol)
     return sol, time.perf_counter() - t0
 
 
-def check_against_reference(setup, n: int = 200, seed: int = 0) -> float:
+def check_against_reference(setup, scenario, n: int = 200, seed: int = 0) -> float:
     """Largest relative difference between the baseline and ClosedLoop.rhs on random in-domain states."""
-    f = PaperLoop(setup.scenario)
+    f = PaperLoop(scenario)
     rng = np.random.default_rng(seed)
     worst = 0.0
     out = np.zeros(len(setup.y0))

@@ -91,12 +91,13 @@ def cli(*args, env=None, n=1):
 
 # --- targets ---------------------------------------------------------------------------------------------------
 def target1():
-    s = build(blfrun.load_scenario(PAPER))
+    sc = blfrun.load_scenario(PAPER)
+    s = build(sc)
     kernel.integrate(s)  # warm (compiles or loads the cache)
     t_ours = best_of(lambda: kernel.integrate(s), 15)
     out = kernel.integrate(s)
-    sol, t_base = baseline.run_baseline(s)
-    t_base = min(t_base, baseline.run_baseline(s)[1])  # best of two, like blfrun's best of 15
+    sol, t_base = baseline.run_baseline(s, sc)
+    t_base = min(t_base, baseline.run_baseline(s, sc)[1])  # best of two, like blfrun's best of 15
     ref = kernel.solve_ivp_reference(s, "DOP853", 1e-10, 1e-12)
     xr = x_of(s, ref)
     dev_ours = np.abs(x_of(s, out.y) - xr).max()
@@ -104,7 +105,7 @@ def target1():
     ratio = t_base / t_ours
     st = list(out.stats.to_dict().values())  # rhs evaluations, accepted, rejected (error, domain)
     print(f"    rhs evaluations {st[0]}, accepted {st[1]}, rejected (error) {st[2]}, rejected (domain) {st[3]}; "
-          f"baseline nfev {sol.nfev}; baseline rhs check vs ClosedLoop {baseline.check_against_reference(s):.1e}")
+          f"baseline nfev {sol.nfev}; baseline rhs check vs ClosedLoop {baseline.check_against_reference(s, sc):.1e}")
     t_sim = best_of(lambda: blfrun.simulate(blfrun.load_scenario(PAPER)), 3)
     print(f"    whole blfrun.simulate (load, build, integrate, signals, metrics): {t_sim * 1e3:.0f} ms")
     row("1 single paper run (warm)", f"{t_base:.2f} s (dev {dev_base:.1e} m)", f"{t_ours * 1e3:.1f} ms",
@@ -115,7 +116,8 @@ def target1():
 def target2(t_base_single=None):
     scales = np.linspace(0.0, 3.0, 256)
     t0 = time.perf_counter()
-    setups = [build(scaled(a)) for a in scales]
+    scenarios = [scaled(a) for a in scales]
+    setups = [build(x) for x in scenarios]
     t_build = time.perf_counter() - t0
     kernel.integrate_many(setups[:2], workers=2)  # warm the parallel kernel
     t0 = time.perf_counter()
@@ -129,7 +131,7 @@ def target2(t_base_single=None):
         counts[key] = counts.get(key, 0) + 1
     # baseline: a few runs, extrapolated to 256
     probe = [0, 128, 255]
-    t_probe = [baseline.run_baseline(setups[i])[1] for i in probe]
+    t_probe = [baseline.run_baseline(setups[i], scenarios[i])[1] for i in probe]
     t_base = float(np.mean(t_probe)) * len(scales)
     # accuracy of a few runs against DOP853, up to where each run ended
     devs = []
@@ -255,8 +257,9 @@ _BASE: dict[str, float] = {}
 def paper_baseline() -> float:
     """The baseline's time for the paper run (best of two), measured once in this process."""
     if "paper" not in _BASE:
-        s = build(blfrun.load_scenario(PAPER))
-        _BASE["paper"] = min(baseline.run_baseline(s)[1] for _ in range(2))
+        sc = blfrun.load_scenario(PAPER)
+        s = build(sc)
+        _BASE["paper"] = min(baseline.run_baseline(s, sc)[1] for _ in range(2))
     return _BASE["paper"]
 
 
@@ -268,7 +271,7 @@ def sweep_baseline(sweep_file: Path, probes: int = 3) -> float:
     runs = load_sweep(sweep_file).expand()
     usable = [r for r in runs if r.scenario.controller.barrier == "time-varying"]
     idx = np.linspace(0, len(usable) - 1, probes).astype(int)
-    times = [baseline.run_baseline(build(usable[i].scenario))[1] for i in idx]
+    times = [baseline.run_baseline(build(usable[i].scenario), usable[i].scenario)[1] for i in idx]
     return float(np.mean(times)) * len(runs)
 
 
