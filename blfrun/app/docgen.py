@@ -20,11 +20,7 @@ __all__ = ["scenario_reference", "scenario_paths", "scenario_schema"]
 
 def _members(ann: Any, show: bool = True) -> list[type[BaseModel]]:
     """The model classes of an annotation, without the plugins' unless ``show``."""
-    if hasattr(ann, "union_group"):  # a lazily resolved union (blfrun.scenario.forces.AnyForce)
-        found = list(ann.members())
-    else:
-        found = model_members(ann)
-    return [m for m in found if show or not _plugins.is_plugin(m)]
+    return [m for m in model_members(ann) if show or not _plugins.is_plugin(m)]
 
 
 def _type_name(ann: Any, show: bool = True) -> str:
@@ -151,7 +147,8 @@ def _reference(Scenario: type[BaseModel], show: bool) -> str:
     ]
     seen: set[type] = set()
     for name, f in Scenario.model_fields.items():
-        for m in _members(f.annotation, show):
+        kinds = _members(f.annotation, show)
+        for m in kinds:
             if m in seen:
                 continue
             seen.add(m)
@@ -160,7 +157,7 @@ def _reference(Scenario: type[BaseModel], show: bool) -> str:
             out += [title, "", _plain((m.__doc__ or "").strip().split("\n\n")[0]), "", *_table(m, show), ""]
             for sub in m.model_fields.values():
                 for sm in _members(sub.annotation, show):
-                    if sm not in seen and sm is not m:
+                    if sm not in seen and sm not in kinds:  # (a kind of the section itself gets its own heading)
                         seen.add(sm)
                         k = _kind(sm)
                         head = f"### `{name}` term" + (f" `kind = \"{k}\"`" if k else f" `{sm.__name__}`")

@@ -272,9 +272,17 @@ def finite_per_axis(value: float | list[float], n: int, name: str) -> np.ndarray
     return arr
 
 
+def _lazy(ann: Any) -> bool:
+    """Whether ``ann`` is a lazy plugin union (:func:`blfrun.core.plugins.lazy_union`, ``AnyForce``,
+    ``BarrierKinds``: its plugin members resolved when first needed, through ``members()``)."""
+    return isinstance(ann, type) and not issubclass(ann, BaseModel) and hasattr(ann, "union_group")
+
+
 def model_members(ann: Any) -> list[type[BaseModel]]:
-    """Model classes inside an annotation (unions of sections)."""
+    """Model classes inside an annotation (unions of sections, lazy plugin unions resolved)."""
     out: list[type[BaseModel]] = []
+    if _lazy(ann):
+        return [m for a in ann.members() for m in model_members(a)]
     if isinstance(ann, type) and issubclass(ann, BaseModel):
         return [ann]
     for a in typing.get_args(ann):
@@ -284,6 +292,8 @@ def model_members(ann: Any) -> list[type[BaseModel]]:
 
 def _has_literal(ann: Any) -> bool:
     """Whether a ``Literal`` is among an annotation's members (through unions and ``Annotated``)."""
+    if _lazy(ann) and hasattr(ann, "resolved"):
+        ann = ann.resolved()
     return typing.get_origin(ann) is Literal or any(_has_literal(a) for a in typing.get_args(ann))
 
 
