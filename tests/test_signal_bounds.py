@@ -261,3 +261,12 @@ def test_the_fast_slack_of_many_sources_equals_the_direct_sum():
             w2 = w**2 / 8
             direct += np.sum(M[:, k, i] * w2 + np.minimum(Aw2[:, k, i] * w2, 2.0 * A[:, k, i]), axis=0)
         np.testing.assert_allclose(curv.slack(a, w, i), direct, rtol=1e-13, atol=0.0)
+
+
+def test_a_subnormal_amplitude_is_a_sinusoid_not_a_constant():
+    """A·ω underflows to 0 for A = 5e-324: the channel was taken as the constant A sin φ = 0 and its bound, 0, fell
+    below the samples (a falsifying example of the slow property test)."""
+    f = SinusoidForce(amplitude=[5e-324, 0.0], omega=[0.5, 0.0], phase=[0.0, 0.0]).build(2)
+    r = signal_range(f, 0.0, 2.0)
+    lo, hi = dense(f, 2.0, 2001)
+    assert r.hi[0] >= hi[0] == 5e-324 and r.lo[0] <= lo[0]

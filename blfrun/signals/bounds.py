@@ -422,7 +422,9 @@ def certified_range(
 
 
 def _is_constant(c: Channel) -> bool:
-    return len(c.origin) == 1 and not np.any(c.poly[0, :, 1:]) and not np.any(c.sin[0, :, 0] * c.sin[0, :, 1])
+    # A and ω tested apart: their product underflows to 0 for a subnormal A, and the sinusoid is not constant
+    return len(c.origin) == 1 and not np.any(c.poly[0, :, 1:]) and not np.any((c.sin[0, :, 0] != 0)
+                                                                              & (c.sin[0, :, 1] != 0))
 
 
 def _batched(signal: Signal) -> Callable[[np.ndarray], np.ndarray]:
