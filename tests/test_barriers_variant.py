@@ -80,12 +80,12 @@ print(json.dumps({
 
 
 def _apply_recipe(pkg) -> None:
-    modes = pkg / "modes.py"
+    modes = pkg / "core" / "modes.py"
     text = modes.read_text()
     anchor = '    CONSTANT = "constant"\n'
     assert text.count(anchor) == 1
     modes.write_text(text.replace(anchor, anchor + '    TOY = "toy"\n'))
-    barriers = pkg / "barriers.py"
+    barriers = pkg / "model" / "blocks" / "barriers.py"
     text = barriers.read_text()
     code_anchor = "_NONE = BARRIER_CODES[BarrierMode.NONE]\n"
     branch_anchor = "    if mode == _CONSTANT:\n"
