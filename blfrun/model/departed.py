@@ -441,14 +441,9 @@ class DepartedLoop:
         sig.update(dy=dy, f_e_true=f_true, tau_applied=tau_app, dV_2=dV2, dV_2_departure=power)
         return sig
 
-    def rhs(self, t: float, y: np.ndarray, args: object, out: np.ndarray) -> int:
-        """Right-hand side of the continuous departed loop (:func:`blfrun.sim.integrate.dopri5` convention)."""
-        with np.errstate(all="ignore"):
-            sig = self.evaluate(t, y)
-        code = self.domain_code(sig)
-        if code == DOMAIN_OK:
-            out[:] = sig["dy"]
-        return code
+    #: the right-hand side of the continuous departed loop (:func:`blfrun.sim.integrate.dopri5` convention):
+    #: :meth:`ClosedLoop.rhs` over this loop's ``evaluate`` and ``domain_code``
+    rhs = ClosedLoop.rhs
 
 
 def make_loop(
