@@ -216,9 +216,9 @@ def test_engines_pick_the_chain_kernel():
     assert raw.engine == "compiled" and raw.status == 0 and raw.stats.steps_accepted > 0
     assert integrate_setup(s, "reference").engine == "reference"
     paper = build(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml"))
-    # the builtin robot has its own kernel
+    # the builtin robot has its own kernel (the chain kernel runs it too, for what the closed form refuses)
     assert compiled.kernel_of(paper).__name__ == "blfrun.sim.compiled.twolink_kernel"
-    assert chain.supports(paper) is not None and compiled.kernel_of(s) is chain
+    assert chain.supports(paper) is None and compiled.kernel_of(s) is chain
     # integrate_many on threads gives, run by run, what integrate gives
     setups = [s, _arm3(simulation={"duration": 0.3})]
     for got, s_i in zip(compiled.integrate_many(setups, workers=2), setups, strict=True):

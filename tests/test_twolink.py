@@ -189,3 +189,43 @@ def test_batch_shapes_agree_with_per_sample_calls(arm):
             np.testing.assert_allclose(batched[name][k], val, atol=1e-14, err_msg=name)
     for name, shape in expected_shape.items():
         assert batched[name].shape == shape
+
+
+@pytest.mark.parametrize("gravity", [(0.0, 0.0), (0.0, -9.81), (3.0, -9.81)])
+def test_the_arm_as_a_chain_has_the_closed_forms_dynamics_and_regressor(gravity):
+    """:meth:`TwoLink.chain_arrays` fed to the chain's compiled recursive Newton–Euler (Y = Y_SL Φ): the chain
+    kernel's right-hand side of the builtin arm equals the numpy closed loop over the closed form (M, C, G, the
+    regressor (5)) to rounding, and the two-link kernel's; a wrong body parameter (the negative control) does not."""
+    import blfrun
+    from blfrun.model.build import build
+    from blfrun.sim.compiled import chain_kernel, twolink_kernel
+
+    s = build(blfrun.load_scenario(
+        __import__("helpers").ROOT / "scenarios" / "paper.toml",
+        {"robot.gravity": list(gravity), "robot.lengths": [0.3, 0.25], "robot.masses": [1.5, 0.8],
+         "controller.theta_hat_0": [0.7, 0.4], "force.onset": 0.1}))  # fmt: skip
+    chain_f, closed_f = chain_kernel.rhs_function(s), twolink_kernel.rhs_function(s)
+    a, b, c = (np.zeros(len(s.y0)) for _ in range(3))
+    rng = np.random.default_rng(3)
+    inside = 0
+    for _ in range(150):
+        y = s.y0 + rng.normal(size=10) * np.r_[0.05, 0.05, 0.3, 0.3, 0.01, 0.01, 0.05, 0.05, 0.3, 0.3]
+        t = rng.uniform(0.0, 20.0)
+        codes = chain_f(t, y, None, a), s.loop.rhs(t, y, None, b), closed_f(t, y, None, c)
+        assert codes[0] == codes[1] == codes[2]
+        if codes[1] == 0:
+            inside += 1
+            np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11 * np.abs(b).max())
+            np.testing.assert_allclose(a, c, rtol=1e-11, atol=1e-11 * np.abs(b).max())
+    assert inside >= 100
+    arrays = s.loop.robot.chain_arrays()
+    Phi = arrays["Phi"].copy()
+    Phi[6, 0] *= 1.01  # body 1's I_yy: out of the plane, no effect (the rotation is about z)
+    Phi[9, 0] *= 1.01  # body 1's I_zz: in the dynamics
+    wrong = type(s.loop.robot)(lengths=(0.3, 0.25), masses=(1.5, 0.8), gravity=gravity)
+    wrong.chain_arrays = lambda: {**arrays, "Phi": Phi, "body_true": (Phi @ wrong.theta_true).reshape(2, 10)}
+    bad = chain_kernel.rhs_function(type(s)(**{**s.__dict__, "loop": type(s.loop)(wrong, s.loop.trajectory,
+                                                                                   s.loop.force, s.loop.params)}))
+    y = s.y0 + np.r_[0.02, -0.03, 0.2, -0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    assert bad(1.0, y, None, a) == 0 and s.loop.rhs(1.0, y, None, b) == 0
+    assert np.abs(a[2:4] - b[2:4]).max() > 1e-6 * np.abs(b[2:4]).max()  # 1e5 × the agreement above

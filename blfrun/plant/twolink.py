@@ -156,6 +156,37 @@ class TwoLink(Robot):
         where = f"builtin two-link arm's documented limit: {ACTUATOR}"
         return {"tau": [(TORQUE_LIMIT, "N·m", where)] * self.n, "dq": [(SPEED_LIMIT, "rad/s", where)] * self.n}
 
+    def chain_arrays(self) -> dict:
+        """The arm as the compiled chain kernel's arrays (the format of
+        :meth:`blfrun.plant.urdf.UrdfRobot.chain_arrays`): two joints about z, joint 2 at (l1, 0, 0) of joint 1's
+        frame, a point mass at each link's end and the end effector at (l2, 0, 0) of joint 2's frame. The body
+        parameters [m, m c, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz] about each joint's origin are linear in the masses
+        θ = (m1, m2): θ_full = Φ θ, a unit point mass at (l, 0, 0) contributing [1, l, 0, 0, 0, 0, l², 0, 0, l²] —
+        the closed form's dynamics and regressor (5), from the chain's recursive Newton–Euler algorithm
+        (``tests/test_twolink.py``)."""
+        Phi = np.zeros((20, 2))
+        for j, length in enumerate((self.l1, self.l2)):
+            Phi[10 * j : 10 * j + 10, j] = [1.0, length, 0.0, 0.0, 0.0, 0.0, length**2, 0.0, 0.0, length**2]
+        body = (Phi @ self.theta_true).reshape(2, 10)
+        return {
+            "placement_rotation": np.stack([np.eye(3), np.eye(3)]),
+            "placement_translation": np.array([[0.0, 0.0, 0.0], [self.l1, 0.0, 0.0]]),
+            "axis": np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]),
+            "body_nominal": body.copy(),  # no nominal model beside the true one: the masses are all estimated
+            "body_true": body,
+            "frame_joint": 1,
+            "frame_translation": np.array([self.l2, 0.0, 0.0]),
+            "gravity": np.array([self.g[0], self.g[1], 0.0]),
+            "task_axes": np.array([0, 1], dtype=np.int64),
+            "Phi": Phi,
+            "theta_known": np.zeros(20),
+            "friction_viscous": np.zeros(2),
+            "friction_coulomb": np.zeros(2),
+            "friction_eps": 0.01,
+            "friction": "none",
+            "friction_estimated": [],
+        }
+
     def describe(self) -> dict:
         return {
             **super().describe(),
