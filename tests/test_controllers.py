@@ -5,7 +5,8 @@
 * the default ``kind = "blf"`` leaves every shipped scenario's hash as it was (and so the stored results);
 * the pd controller's right-hand side and run on the compiled chain kernel (a URDF two-link) equal the numpy
   engine's to rounding: one source (the stages, dispatching on the record's run-time controller code);
-* the builtin arm with pd on ``engine = "auto"`` runs on the reference engine, with the two-link kernel's reason;
+* the builtin arm with pd runs compiled on the chain kernel (the two-link kernel's closed form refuses, with its
+  reason), and agrees with the reference engine;
 * bad pd parameters are refused naming the key (exit 2, one line);
 * Theorem 1's checks are not applicable to pd with the reason, while the run-status and box checks still run.
 """
@@ -26,7 +27,7 @@ from blfrun.model.build import build
 from blfrun.sim.compiled import chain_kernel as chain
 from blfrun.sim.compiled import kernels as compiled
 from blfrun.sim.compiled import twolink_kernel
-from blfrun.sim.engines import REFERENCE, integrate_reference, select_engine
+from blfrun.sim.engines import integrate_reference, select_engine
 
 PD = {"controller.kind": "pd", "controller.K_p": 400.0, "controller.K_d": 40.0, "controller.f_max": 30.0}
 # the force pulse early, so that the admittance (12) moves x_r within the short runs
@@ -115,14 +116,16 @@ def test_pd_chain_kernel_run_equals_reference_engine():
     np.testing.assert_array_equal(out.y[:, 8:], np.broadcast_to(s.y0[8:], out.y[:, 8:].shape))
 
 
-def test_builtin_arm_with_pd_runs_on_the_reference_engine_with_the_reason():
-    s = _setup("paper.toml")
+def test_builtin_arm_with_pd_runs_on_the_chain_kernel_with_the_two_link_kernels_reason():
+    s = _setup("paper.toml", **EARLY, **{"simulation.duration": 1.0})
     why = twolink_kernel.supports(s)
     assert why is not None and "two-link kernel composes only the blf controller" in why
-    assert compiled.COMPILED.supports(s) == why
-    assert select_engine(s, "auto") is REFERENCE
-    with pytest.raises(ValueError, match="composes only the blf"):
-        select_engine(s, "compiled")
+    assert chain.supports(s) is None and compiled.kernel_of(s) is chain
+    assert select_engine(s, "auto") is compiled.COMPILED
+    out, ref = compiled.integrate(s), integrate_reference(s)
+    assert out.status == ref.status == 0
+    x = s.loop.robot.fk(out.y[:, :2])
+    assert np.abs(x - s.loop.robot.fk(ref.y[:, :2])).max() < 1e-7
 
 
 @pytest.mark.parametrize(("overrides", "key", "words"), [

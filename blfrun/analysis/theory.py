@@ -106,13 +106,22 @@ def _violated_rule(setup: Setup) -> str | None:
     return "; ".join(f"{name} broken on purpose (declared failed): {msg}" for name, msg in setup.hypotheses_violated)
 
 
+def _environment_rule(setup: Setup) -> str | None:
+    if not setup.environment_unbounded:
+        return None
+    return f"Assumption 2 needs an a-priori bound F_e of ‖f_e‖, and the environment's force has none: " \
+           f"{setup.environment_unbounded}"
+
+
 HYPOTHESIS_RULES: tuple[HypothesisRule, ...] = (_controller_rule, _parametrisation_rule, departures_rule,
-                                                _violated_rule)  # fmt: skip
+                                                _violated_rule, _environment_rule)  # fmt: skip
 """Hypotheses of Theorem 1 and Corollary 1 beyond the controller's own, each ``rule(setup) -> reason or None``:
 the controller is the BLF one (:meth:`blfrun.model.blocks.controllers.Controller.theorem_reason`), the regressor
 spans the plant (Property 3), no departure from the paper's setting (sampled control, sensor noise, torque
-limits …: :func:`blfrun.results.departures_summary.theorem_rule`) voids the theorem, and no pre-simulation
-hypothesis (Assumption 1 / (14), (36)) is broken on purpose (``Setup.hypotheses_violated``). Listed here,
+limits …: :func:`blfrun.results.departures_summary.theorem_rule`) voids the theorem, no pre-simulation
+hypothesis (Assumption 1 / (14), (36)) is broken on purpose (``Setup.hypotheses_violated``), and the
+``[[environment]]`` force has an a-priori bound over the box (``Setup.environment_unbounded``; a bounded one is in
+``Setup.F_e``). Listed here,
 explicitly: a new rule is one entry of this tuple."""
 
 

@@ -153,7 +153,8 @@ def _reference(Scenario: type[BaseModel], show: bool) -> str:
                 continue
             seen.add(m)
             kind = _kind(m)
-            title = f"## `[{name}]`" + (f" with `kind = \"{kind}\"`" if kind else "") + _origin(m)
+            table = f"[[{name}]]" if typing.get_origin(f.annotation) is list else f"[{name}]"  # an array of tables
+            title = f"## `{table}`" + (f" with `kind = \"{kind}\"`" if kind else "") + _origin(m)
             out += [title, "", _plain((m.__doc__ or "").strip().split("\n\n")[0]), "", *_table(m, show), ""]
             for sub in m.model_fields.values():
                 for sm in _members(sub.annotation, show):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -25,6 +26,7 @@ from blfrun.core.errors import ScenarioError
 from blfrun.core.sections import per_axis
 from blfrun.model.blocks.barriers import Barrier
 from blfrun.model.blocks.controllers import Controller
+from blfrun.model.blocks.environment import Environment
 from blfrun.model.departed import make_loop
 from blfrun.model.loop import ClosedLoop, LoopParams
 from blfrun.plant.joint_box import box_grid, default_grid, ik_branch
@@ -35,8 +37,8 @@ from blfrun.scenario.schema import PAPER_Q0, ChecksConfig, Scenario, SimulationC
 from blfrun.signals.bounds import AxisRange, signal_range
 from blfrun.signals.piecewise import Signal
 
-__all__ = ["Setup", "build", "barrier_of", "controller_of", "MEMO_SECTIONS", "gain_matrix", "output_times",
-           "check_box_regular", "quiet_stderr", "HYPOTHESIS_GATES"]
+__all__ = ["Setup", "build", "barrier_of", "controller_of", "environment_of", "MEMO_SECTIONS", "gain_matrix",
+           "output_times", "check_box_regular", "quiet_stderr", "HYPOTHESIS_GATES"]
 
 
 #: the sections whose content (and files) the a-priori results are keyed by (:attr:`Setup.sections`)
@@ -97,6 +99,9 @@ class Setup:
     hypotheses_violated : tuple of (str, str)
         The hypothesis checks of :data:`HYPOTHESIS_GATES` the scenario breaks and declares failed (an ablation),
         each with the message build would have refused it with; empty for a scenario build accepts as it is.
+    environment_unbounded : str or None
+        Why the ``[[environment]]`` force has no a-priori bound over the box (Assumption 2 then fails for it, and
+        ``F_e`` bounds the prescribed force alone), or None: no element, or ``F_e`` includes their bound.
     """
 
     name: str
@@ -118,6 +123,7 @@ class Setup:
     x_d_range: AxisRange | None = None
     force_range: AxisRange | None = None
     hypotheses_violated: tuple[tuple[str, str], ...] = ()
+    environment_unbounded: str | None = None
 
     @property
     def robot(self) -> Robot:
@@ -173,6 +179,27 @@ def controller_of(s: Scenario) -> Controller:
     except ValueError as e:
         key = next((f"controller.{k}" for k in ("K_p", "K_d", "f_max") if f"controller.{k}" in str(e)), "controller")
         raise ScenarioError(s.source, key, str(e)) from None
+
+
+def environment_of(s: Scenario, shift: np.ndarray) -> Environment:
+    """The :class:`~blfrun.model.blocks.environment.Environment` of ``[[environment]]`` (its elements in the loop's
+    frame, the box centre).
+
+    Raises
+    ------
+    ScenarioError
+        Naming the key: a per-axis value without one value per task axis, or elements with ``[departures]`` (whose
+        plant receives the prescribed force alone: not modelled yet).
+    """
+    if s.environment and s.departures.active:
+        raise ScenarioError(s.source, "environment", "[[environment]] elements with [departures] are not modelled "
+                            "yet: the departed plant and the sampled engine receive the prescribed force alone "
+                            "(remove one of the two)")  # fmt: skip
+    try:
+        return Environment.of(s.environment, s.n, shift)
+    except ValueError as e:
+        found = re.search(r"environment\[\d+\]\.\w+", str(e))
+        raise ScenarioError(s.source, found.group(0) if found else "environment", str(e)) from None
 
 
 def _sections(s: Scenario) -> dict[str, str]:
@@ -515,7 +542,10 @@ def _build(s: Scenario) -> Setup:
         lam_inside=c.lambda_placement == "inside",
         k_resolution=s.simulation.k_resolution,
         controller=controller_of(s),
+        environment=(environment := environment_of(s, shift)),
     )
+    # Assumption 2 for the environment's force: its bound over the box, or why there is none (the theory says so)
+    env_F_e, env_unbounded = environment.bound(k_c) if environment else (0.0, None)
     loop, extra_F_e = make_loop(s, robot, trajectory, force, params)  # ClosedLoop, or DepartedLoop
     y0 = loop.initial_state(q0, dq0, th0)
     t_out = output_times(duration, s.simulation.output_dt)
@@ -524,7 +554,8 @@ def _build(s: Scenario) -> Setup:
     from blfrun.scenario.schema import scenario_hash
 
     return Setup(
-        name=s.name, source=s.source, loop=loop, y0=y0, t_out=t_out, k_d=k_d, F_e=F_e + extra_F_e, shift=shift,
+        name=s.name, source=s.source, loop=loop, y0=y0, t_out=t_out, k_d=k_d,
+        F_e=F_e + extra_F_e + (0.0 if env_unbounded else env_F_e), shift=shift, environment_unbounded=env_unbounded,
         simulation=s.simulation, checks=s.checks, robot_kind=s.robot.kind,
         departures=s.departures, scenario_hash=scenario_hash(s),
         overrides=dict(s.overrides or {}), plugin_sections=plugins.sections(s), sections=_sections(s),

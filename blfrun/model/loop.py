@@ -1,4 +1,5 @@
-"""The closed loop: robot (plant block) + desired trajectory + force + the controller block.
+"""The closed loop: robot (plant block) + desired trajectory + force (the prescribed profile, and the environment
+block's elements, :mod:`blfrun.model.blocks.environment`) + the controller block.
 
 :class:`ClosedLoop` holds the assembled pieces as plain arrays (:class:`LoopParams`, and their packed form
 :func:`~blfrun.model.blocks.controller.pack_params`) and evaluates every signal of the loop at given times and states,
@@ -23,6 +24,7 @@ import numpy as np
 
 from blfrun.model.blocks.controller import pack_params
 from blfrun.model.blocks.controllers import BLF, Controller
+from blfrun.model.blocks.environment import NO_ENVIRONMENT, Environment
 from blfrun.model.domain import (
     CODE_BARRIER,
     CODE_BOX,
@@ -79,6 +81,7 @@ class LoopParams:
     lam_inside: bool
     k_resolution: float  # smallest barrier limit double precision resolves here
     controller: Controller = BLF  # the controller kind and its parameters, resolved once by the build
+    environment: Environment = NO_ENVIRONMENT  # the state-dependent force elements, resolved once by the build
 
 
 class ClosedLoop:
@@ -177,9 +180,9 @@ class ClosedLoop:
             signals_batch(self._signal_pack(), _rows(t, batch).reshape(m), n, sg)
             for k, row in enumerate((VEC.x_d, VEC.dx_d, VEC.ddx_d, VEC.f_e)):
                 vec[:, row] = sg[k]
-        # stage A: the controller per axis, the domain tests 1–4, v, v_r, a_r (blfrun.model.stages)
+        # stage A: the environment's force, the controller per axis, the domain tests 1–4, v, v_r, a_r
         code = np.empty(m, np.int64)
-        self._batch_a(self.pack, Y_state, vec, Jinv, Jdot, code)
+        self._batch_a(self.pack, _rows(t, batch).reshape(m), Y_state, vec, Jinv, Jdot, code)
         # the plant's regressor (5) at (q, q̇, v_r, a_r)
         Y, y0 = robot.regressor(qb, dqb, vec[:, VEC.v_r].reshape(*batch, n), vec[:, VEC.a_r].reshape(*batch, n))
         Y = _rows(Y, (*batch, n, p)).reshape(m, n, p)

@@ -3,10 +3,11 @@
 A closed loop evaluates, at a time t and a state y = [q (n), q̇ (n), ζ (n), ζ̇ (n), θ̂ (p)]:
 
 1. the plant's kinematics: x (relative to the task origin), ẋ = J q̇ (3), J, J⁻¹, J̇; the desired trajectory and the
-   force f_e(t) — the caller's;
-2. **stage A** (:func:`stage_a`): the controller on every task axis (:func:`blfrun.model.blocks.controller.axis_block`:
-(12),
-   (13), (16)–(17), (20)–(22), (24)), the domain flags and code of tests 1–4
+   prescribed force f_e(t) — the caller's;
+2. **stage A** (:func:`stage_a`): the environment block's force added to f_e
+   (:func:`blfrun.model.blocks.environment.environment_force`: f_e(t, x, ẋ)), the controller on every task axis
+   (:func:`blfrun.model.blocks.controller.axis_block`: (12), (13), (16)–(17), (20)–(22), (24)), the domain flags
+   and code of tests 1–4
    (:func:`blfrun.model.domain.first_violation`),
    v = ẋ − α, and the regressor's arguments v_r = J⁻¹α, a_r = J⁻¹(α̇ − J̇ v_r);
 3. the plant's regressor Y, y₀ at (q, q̇, v_r, a_r) (5) — the caller's;
@@ -37,10 +38,11 @@ from numba import njit
 
 from blfrun.model import domain
 from blfrun.model.blocks import admittance as reference
-from blfrun.model.blocks import barriers, controller, controllers
+from blfrun.model.blocks import barriers, controller, controllers, environment
 from blfrun.model.blocks.barriers import Barrier, lyapunov_term
 from blfrun.model.blocks.controller import adaptation_rate, axis_block, axis_limits, control_force, joint_torque
 from blfrun.model.blocks.controllers import BLF_CODE, PD_CODE, pd_force
+from blfrun.model.blocks.environment import environment_force
 from blfrun.model.domain import CODE_NONFINITE, first_violation
 from blfrun.model.layout import SERIES, STEM_ID
 from blfrun.runtime import memo
@@ -53,8 +55,8 @@ __all__ = ["VEC_ROWS", "P_ROWS", "VEC", "PV", "stage_a", "stage_b", "stage_c", "
 
 # the batch loops here call the functions of the controller block (and what it calls)
 register_cache_sources("blfrun-loop_stages.sources",
-                       [__file__, controller.__file__, controllers.__file__, reference.__file__, barriers.__file__,
-                        domain.__file__],
+                       [__file__, controller.__file__, controllers.__file__, environment.__file__, reference.__file__,
+                        barriers.__file__, domain.__file__],
                        ("stages.",))  # fmt: skip
 
 #: The rows of the n-vector bank: every per-axis (or per-joint) quantity of the composition, in stage order.
@@ -113,22 +115,27 @@ def matvec_t(A, x, out):
 
 # --- the stages --------------------------------------------------------------------------------------------------
 @njit(**BLOCK_JIT)
-def stage_a(P, y, vec, Jinv, Jdot, analysis):
-    """Stage A: the controller on every axis, the domain tests 1–4, v, v_r and a_r; returns the domain code.
+def stage_a(P, t, y, vec, Jinv, Jdot, analysis):
+    """Stage A: the environment's force, the controller on every axis, the domain tests 1–4, v, v_r and a_r;
+    returns the domain code.
 
     Parameters
     ----------
     P : record of :func:`blfrun.model.blocks.controller.loop_dtype`
+    t : float
+        The time.
     y : ndarray (4n + p,)
         The state.
     vec : ndarray (len(VEC_ROWS), n)
-        The n-vector bank, with the rows ``x``, ``dx``, ``x_d``, ``dx_d``, ``ddx_d``, ``f_e`` written.
+        The n-vector bank, with the rows ``x``, ``dx``, ``x_d``, ``dx_d``, ``ddx_d`` and ``f_e`` (the prescribed
+        force) written; the environment block adds its elements' force to ``f_e`` here.
     Jinv, Jdot : ndarray (n, n)
         J⁻¹ and J̇ at (q, q̇).
     analysis : bool
         Also write V₁'s term (22) of each axis (row ``V1_term``): the written signals need it, the derivative not.
     """
     n = vec.shape[1]
+    environment_force(P, t, vec[VEC.x], vec[VEC.dx], vec[VEC.f_e])  # f_e(t, x, ẋ): what (12), (31) and (4) receive
     finite = True
     barrier = P.controller == BLF_CODE  # the barrier's domain tests are the blf controller's
     for i in range(n):
@@ -306,14 +313,14 @@ def store_row(row, cols, t, y, vec, V1, V2, dV2):
 
 # --- the numpy engine: the same stages over a batch of states -------------------------------------------------------
 @njit(**BLOCK_JIT)
-def batch_a(packed, y, vec, Jinv, Jdot, code):
-    """:func:`stage_a` (with the analysis) on every state of a batch: y (m, 4n + p), vec (m, len(VEC_ROWS), n),
+def batch_a(packed, t, y, vec, Jinv, Jdot, code):
+    """:func:`stage_a` (with the analysis) on every state of a batch: t (m,), y (m, 4n + p), vec (m, len(VEC_ROWS), n),
     J⁻¹ and J̇ (m, n, n), the codes into ``code`` (m,); ``packed`` is a (1,) array of
     :func:`blfrun.model.blocks.controller.loop_dtype`."""
     P = packed[0]
     yes = y.shape[0] > 0  # True, as a run-time bool: a literal True would compile a specialisation of its own
     for r in range(y.shape[0]):
-        code[r] = stage_a(P, y[r], vec[r], Jinv[r], Jdot[r], yes)
+        code[r] = stage_a(P, t[r], y[r], vec[r], Jinv[r], Jdot[r], yes)
 
 
 @njit(**BLOCK_JIT)

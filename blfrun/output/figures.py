@@ -395,6 +395,12 @@ def fig_force(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     when = (
         "" if on is None else f" The force acts from t = {on:g} s" + ("" if off is None else f" to t = {off:g} s") + "."
     )
+    elements = (rd.summary.get("scenario") or {}).get("environment") or []
+    if elements:  # the force is not the profile alone: say which state-dependent terms it holds
+        kinds = ", ".join(f"{e.get('kind')} K(anchor − x) − Bẋ" if e.get("kind") == "spring" else str(e.get("kind"))
+                          for e in elements)  # fmt: skip
+        when = (f" It is the prescribed profile plus the [[environment]] elements' force, which depends on the "
+                f"robot's state ({kinds}).")  # fmt: skip
     return fig, "The external force f_e(t)." + when
 
 
@@ -435,6 +441,15 @@ def _box(ax: Axes, kx: float, ky: float) -> None:
     ax.add_patch(Rectangle((-kx, -ky), 2 * kx, 2 * ky, fill=False, ec="black", lw=1.2, zorder=1))
 
 
+def _anchors(ax: Axes, rd: RunData, n: int, a: int, b: int) -> None:
+    """The anchors of the run's ``[[environment]]`` springs (as given: the task frame), on the axes pair (a, b)."""
+    springs = [e for e in (rd.summary.get("scenario") or {}).get("environment") or [] if e.get("kind") == "spring"]
+    for k, e in enumerate(springs):
+        p = np.broadcast_to(np.asarray(e.get("anchor", 0.0), dtype=float), (n,))
+        ax.plot(p[a], p[b], marker="x", color="black", ms=6, mew=1.2, ls="none", zorder=5,
+                label="spring anchor" if k == 0 else None)  # fmt: skip
+
+
 def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     """Fig. 5: the end-effector path in the plane (or three projections in 3-D) with the box, x_d and x_r."""
     data = rd.data
@@ -451,7 +466,8 @@ def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
         _one_panel_only("path", ax)
         fig, axs2 = _grid(1, 2.45, cols=3, sharex=False, top=0.08, bottom=0.72, left=0.62, wgap=0.62)
         axs = list(axs2[0])
-    marks = [(w, m) for w, m in zip(rd.window, ("o", "s"), strict=True) if w is not None]
+    # x at the force's onset and offset (not at t = 0: that is x(0)'s marker)
+    marks = [(w, m) for w, m in zip(rd.window, ("o", "s"), strict=True) if w is not None and w > t[0]]
     for k, (a, b) in enumerate(pairs):
         ax = axs[k]
         _box(ax, k_c[a], k_c[b])
@@ -459,6 +475,7 @@ def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
         ax.plot(xr[:, a], xr[:, b], color=C_R, lw=0.9, label="$x_r$", zorder=3)
         ax.plot(xd[:, a], xd[:, b], color=C_D, lw=1.2, ls=(0, (1, 1.6)), label="$x_d$", zorder=4)
         ax.plot(x[0, a], x[0, b], marker="^", color="black", ms=5, ls="none", label="$x(0)$")
+        _anchors(ax, rd, n, a, b)
         for tt, m in marks:
             j = int(np.argmin(np.abs(t - tt)))
             ax.plot(x[j, a], x[j, b], marker=m, mfc="white", mec="black", ms=5, ls="none",
@@ -475,6 +492,8 @@ def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
         h, lab = axs[0].get_legend_handles_labels()
         fig.legend(h, lab, loc="lower center", ncol=len(lab), fontsize=8, frameon=False, borderaxespad=0.2)
     extra = "" if not marks else " Markers: x at " + " and ".join(f"t = {w:g} s" for w, _ in marks) + "."
+    if any(e.get("kind") == "spring" for e in (rd.summary.get("scenario") or {}).get("environment") or []):
+        extra += " ×: the anchor of each [[environment]] spring."
     where = "in the task plane" if n == 2 else "projected on the three coordinate planes"
     return fig, (
         f"The end-effector path x (black) {where}, tracking the reference x_r (red) inside the constrained task "

@@ -39,6 +39,7 @@ from blfrun.plant.urdf import UrdfRobotConfig
 from blfrun.runtime import memo
 from blfrun.scenario.barrier_plugins import BarrierSection, validate_barrier_model
 from blfrun.scenario.departures import DeparturesConfig
+from blfrun.scenario.elements import MAX_ELEMENTS, EnvironmentElement
 from blfrun.scenario.forces import AnyForce, ForceConfig, PulseForce
 from blfrun.scenario.overrides import (
     DEFAULT_KINDS,
@@ -553,6 +554,10 @@ class Scenario(Section):
     controller: ControllerConfig = Field(default_factory=ControllerConfig, description="Controller.")
     simulation: SimulationConfig = Field(default_factory=SimulationConfig, description="Simulation.")
     checks: ChecksConfig = Field(default_factory=ChecksConfig, description="Checks and expected outcomes.")
+    environment: list[EnvironmentElement] = Field(
+        default_factory=list, max_length=MAX_ELEMENTS,
+        description="Environment elements whose force depends on the robot's state, added to [force].",
+    )
     departures: DeparturesConfig = Field(
         default_factory=DeparturesConfig, description="Realistic departures from the paper (all off by default)."
     )
@@ -606,6 +611,8 @@ class Scenario(Section):
         if self.controller.kind == "blf":  # likewise: the default controller hashes as before the kinds existed
             for key in ("kind", *PD_KEYS):
                 data["controller"].pop(key)
+        if not self.environment:  # likewise: a scenario without an environment hashes as before the list existed
+            data.pop("environment")
         if self.task.box is None:
             data["task"]["k_c"] = self.task.resolved()[1].tolist()
         return data

@@ -84,6 +84,9 @@ def _blf(view: RunView) -> str | None:
 def _time_varying(view: RunView, th: Theory) -> str | None:
     if _blf(view):
         return _blf(view)
+    if view.scenario.environment:  # x_r through ζ of (12) depends on f_e(t, x, ẋ): no a-priori x_r of its own
+        return "the force has [[environment]] elements: x_r depends on the closed loop through f_e(t, x, ẋ), so " \
+               "the a-priori envelope (of the prescribed force alone) is not x_r's"
     barrier = th.k_limits.barrier
     if view.barrier.plugin:
         return f"the plugin barrier '{barrier}' defines its own limits: the a-priori envelope is of the box gaps " \

@@ -29,6 +29,7 @@ from blfrun.model.blocks.barriers import limits, terms
 from blfrun.runtime import memo
 from blfrun.runtime.jitcache import BLOCK_JIT, register_cache_sources
 from blfrun.scenario.barrier_plugins import MAX_BARRIER_PARAMS
+from blfrun.scenario.elements import MAX_ELEMENTS
 
 __all__ = [
     "LOOP_FIELDS", "loop_dtype", "pack_params", "stack_packs", "AxisTerms", "stabilizing_function", "axis_block",
@@ -69,6 +70,11 @@ LOOP_FIELDS = (
     ("K_p", "n"),  # the pd controller's gains and force limit (blfrun.model.blocks.controllers.Controller)
     ("K_d", "n"),
     ("f_max", "n"),
+    ("env_count", "int"),  # the environment block's elements (blfrun.model.blocks.environment.Environment.packed)
+    ("env_kind", "ek"),  # blfrun.model.blocks.environment.ELEMENT_CODES per slot (0: unused)
+    ("env_anchor", "en"),
+    ("env_K", "en"),
+    ("env_B", "en"),
 )
 
 
@@ -77,7 +83,8 @@ def loop_dtype(n: int, p: int) -> np.dtype:
     """The structured dtype of :data:`LOOP_FIELDS` for n task axes and p uncertain parameters."""
     kinds = {"n": (np.float64, (n,)), "": (np.float64, ()), "int": (np.int64, ()), "bool": (np.bool_, ()),
              "nn": (np.float64, (n, n)), "pp": (np.float64, (p, p)), "p": (np.float64, (p,)),
-             "b": (np.float64, (MAX_BARRIER_PARAMS,))}  # fmt: skip
+             "b": (np.float64, (MAX_BARRIER_PARAMS,)), "ek": (np.int64, (MAX_ELEMENTS,)),
+             "en": (np.float64, (MAX_ELEMENTS, n))}  # fmt: skip
     return np.dtype([(name, *kinds[kind]) for name, kind in LOOP_FIELDS], align=True)
 
 
@@ -97,6 +104,7 @@ def pack_params(params, theta_true: np.ndarray) -> np.ndarray:
         "lam_inside": bool(params.lam_inside), "K_v": params.K_v,
         "Gamma": Gamma, "Gamma_inv": np.linalg.inv(Gamma), "theta_true": theta_true, "controller": ctl.code,
         "K_p": ctl.K_p if pd else 0.0, "K_d": ctl.K_d if pd else 0.0, "f_max": ctl.f_max if pd else 0.0,
+        **params.environment.packed(n),
     }  # fmt: skip
     for name, _kind in LOOP_FIELDS:
         rec[name][0] = values[name]

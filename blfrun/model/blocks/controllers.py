@@ -83,10 +83,11 @@ class Controller:
 
     def compiled_reason(self, closed_form: bool) -> str | None:
         """Why a compiled kernel cannot run this controller, or None: the chain kernel runs every kind through the
-        stages; the two-link kernel (``closed_form``) keeps its own closed-form composition of the blf controller."""
+        stages (the builtin arm too, as a chain); the two-link kernel (``closed_form``) keeps its own closed-form
+        composition of the blf controller."""
         if closed_form and self.code != BLF_CODE:
             return (f"the controller is {self.kind!r}: the compiled two-link kernel composes only the blf "
-                    "controller (in closed form), so it runs on the reference engine")  # fmt: skip
+                    "controller (in closed form); the chain kernel runs it")  # fmt: skip
         return None
 
 

@@ -1,8 +1,10 @@
-"""The compiled closed loop of URDF robots: a serial chain of revolute joints (plant block) with the controller.
+"""The compiled closed loop of a serial chain of revolute joints (plant block) with the controller.
 
 :func:`_rhs` is :meth:`blfrun.model.loop.ClosedLoop.rhs` (derivative and domain code) for a
 :class:`~blfrun.plant.urdf.UrdfRobot` whose reduced model is a chain of revolute joints
-(:meth:`UrdfRobot.chain_arrays`), with a task of n = 2 or 3 axes and p uncertain parameters. The plant block is
+(:meth:`UrdfRobot.chain_arrays`), with a task of n = 2 or 3 axes and p uncertain parameters, and for the builtin
+two-link arm as such a chain (:meth:`blfrun.plant.twolink.TwoLink.chain_arrays`: what runs the controller kinds and
+environment elements the two-link kernel's closed form does not compose). The plant block is
 :mod:`blfrun.plant.chain_dynamics` (kinematics (3), J⁻¹ by Gauss–Jordan, the Slotine–Li regressor Y = Y_SL Φ plus the
 friction columns, the true dynamics (1) M q̈ = τ + Jᵀf_e − (C q̇ + G + F)); between its calls the right-hand side
 runs the three stages of :mod:`blfrun.model.stages` (the controller block of :mod:`blfrun.model.blocks.controller`, v,
@@ -160,8 +162,8 @@ def _rhs(t, y, args, out):
         vec[VEC.dx_d, i] = dxd[i]
         vec[VEC.ddx_d, i] = ddxd[i]
         vec[VEC.f_e, i] = fe[i]
-    # stage A: the controller per axis, the domain tests 1–4, v, v_r, a_r (blfrun.model.stages)
-    code = stage_a(Pc, y, vec, Ji, Jd, no)
+    # stage A: the environment's force, the controller per axis, the domain tests 1–4, v, v_r, a_r
+    code = stage_a(Pc, t, y, vec, Ji, Jd, no)
     if code != 0:
         return code
     # plant: the regressor (5) at (q, q̇, v_r, a_r): Y = [Y_SL Φ, friction columns], y0 = Y_SL θ_known (+ known
@@ -228,20 +230,22 @@ def supports(setup) -> str | None:
     """None when this kernel integrates ``setup`` (a plain closed loop of a :class:`~blfrun.plant.urdf.UrdfRobot`
     whose model is a chain of revolute joints with a task of 2 or 3 axes), else why not."""
     from blfrun.model.loop import ClosedLoop
+    from blfrun.plant.twolink import TwoLink
     from blfrun.plant.urdf import UrdfRobot
 
     loop = setup.loop
     if type(loop) is not ClosedLoop or getattr(loop, "departures", None) is not None:
         return "the compiled engine does not model [departures]"
     robot = loop.robot
-    if type(robot) is not UrdfRobot:
-        return "not a URDF robot"
+    if type(robot) not in (UrdfRobot, TwoLink):  # the builtin arm as a chain: the kinds its closed form refuses
+        return "neither a URDF robot nor the builtin two-link arm"
     if robot.n not in (2, 3):
         return f"a task of {robot.n} axes (the chain kernel takes 2 or 3)"
     if robot.chain_arrays() is None:
         return "the URDF model is not a serial chain of revolute joints"
     P = loop.params  # a plugin barrier (the kernel holds the builtin ones); every controller kind, by the stages
-    return P.barrier.compiled_reason() or P.controller.compiled_reason(closed_form=False)
+    return (P.barrier.compiled_reason() or P.controller.compiled_reason(closed_form=False)
+            or P.environment.compiled_reason(closed_form=False))
 
 
 def pack(setup) -> tuple:

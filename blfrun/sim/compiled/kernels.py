@@ -50,8 +50,9 @@ class CompiledEngine:
         plugin = _plugin_robot(setup) or P.barrier.compiled_reason()
         if plugin is not None:
             return plugin
-        if P.controller.compiled_reason(closed_form=True) in reasons:  # the builtin arm with a controller kind
-            return P.controller.compiled_reason(closed_form=True)  # its closed-form kernel does not compose
+        for block in (P.controller, P.environment):  # the builtin arm with a block its closed form does not compose
+            if block.compiled_reason(closed_form=True) in reasons:
+                return block.compiled_reason(closed_form=True)
         if getattr(setup.loop, "departures", None) is not None:
             return reasons[0]
         return "the compiled engine supports the builtin two-link arm and serial revolute URDF chains with 2 or 3 " \

@@ -355,7 +355,8 @@ def supports(setup) -> str | None:
     if type(setup.loop.robot) is not TwoLink:
         return "not the builtin two-link robot"
     P = setup.loop.params  # a plugin barrier, or a controller its closed form does not compose
-    return P.barrier.compiled_reason() or P.controller.compiled_reason(closed_form=True)
+    return (P.barrier.compiled_reason() or P.controller.compiled_reason(closed_form=True)
+            or P.environment.compiled_reason(closed_form=True))
 
 
 _PACKS = memo.Memo("twolink.packs", 32)  # the packs of the last set-ups seen alone (see _pack_of)

@@ -1,0 +1,154 @@
+"""The environment block: the interaction force of elements that depend on time and the robot's state.
+
+Contract: f_e(t, x, ẋ) = f_prescribed(t) + Σ_k f_k(t, x, ẋ). The prescribed profile (``[force]``: pulse, step,
+sinusoid, CSV, …) is the state-independent case, evaluated by the caller from its packed signal as before; the
+elements of ``[[environment]]`` (:mod:`blfrun.scenario.elements`) are added by :func:`environment_force`, which
+stage A of :mod:`blfrun.model.stages` calls first: so the admittance model (12), the control force (31) and
+τ_e = Jᵀf_e (4) all receive the same f_e, in every engine that runs the stages (numpy, compiled chain). Each element
+kind is a run-time code of the packed record (fields ``env_*`` of
+:func:`blfrun.model.blocks.controller.loop_dtype`), as the barrier's and the controller's are: one compiled source
+for every kind. One frozen :class:`Environment` per scenario carries the elements (in the loop's task frame, the
+box centre), the a-priori bound of their force over the box (Assumption 2, :meth:`Environment.bound`) and the
+reasons an engine cannot run them. See docs/architecture.md, "Add an environment".
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from blfrun.core.sections import per_axis
+from blfrun.runtime.jitcache import BLOCK_JIT
+from blfrun.scenario.elements import MAX_ELEMENTS
+
+__all__ = ["ELEMENT_CODES", "SPRING_CODE", "Element", "Environment", "NO_ENVIRONMENT", "environment_force",
+           "MAX_ELEMENTS"]  # fmt: skip
+
+#: the integer the compiled stages switch on, per element ``kind`` (0: an unused slot of the record)
+ELEMENT_CODES = {"spring": 1}
+SPRING_CODE = ELEMENT_CODES["spring"]
+
+
+@dataclass(frozen=True)
+class Element:
+    """One element, resolved for n task axes in the loop's frame (relative to the box centre).
+
+    Attributes
+    ----------
+    kind : str
+        ``spring``.
+    anchor, stiffness, damping : ndarray (n,)
+        The spring's anchor (m, the loop's frame), K (N/m) and B (N·s/m) per axis.
+    """
+
+    kind: str
+    anchor: np.ndarray
+    stiffness: np.ndarray
+    damping: np.ndarray
+
+    @property
+    def code(self) -> int:
+        return ELEMENT_CODES[self.kind]
+
+    def force(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+        """The element's force at task positions ``x`` and velocities ``dx`` (..., n) (numpy; the tests' oracle and
+        the report's): K (anchor − x) − B ẋ."""
+        return self.stiffness * (self.anchor - x) - self.damping * dx
+
+    def bound(self, k_c: np.ndarray) -> tuple[np.ndarray | None, str | None]:
+        """A bound of |f_i| on each axis for every x in the box |x_i| < k_c,i, or (None, why there is none)."""
+        if np.any(self.damping > 0):
+            return None, (f"the {self.kind}'s damping force B·ẋ has no a-priori bound (no bound of ẋ is known "
+                          "before the run)")  # fmt: skip
+        return self.stiffness * (np.abs(self.anchor) + k_c), None
+
+
+def _no(n: int = 0) -> tuple[Element, ...]:
+    return ()
+
+
+@dataclass(frozen=True)
+class Environment:
+    """The scenario's environment elements (empty: the prescribed force alone, the paper's setting)."""
+
+    elements: tuple[Element, ...] = field(default_factory=_no)
+
+    @classmethod
+    def of(cls, sections, n: int, shift: np.ndarray) -> Environment:
+        """The environment of the ``[[environment]]`` list for n task axes; anchors given from ``task.origin`` are
+        moved into the loop's frame (the box centre, ``shift`` from the origin).
+
+        Raises
+        ------
+        ValueError
+            Naming the key, when a per-axis value does not have n values.
+        """
+        out = []
+        for k, s in enumerate(sections):
+            key = f"environment[{k}]"
+            out.append(Element(s.kind, per_axis(s.anchor, n, f"{key}.anchor") - np.asarray(shift, dtype=float),
+                               per_axis(s.stiffness, n, f"{key}.stiffness"),
+                               per_axis(s.damping, n, f"{key}.damping")))  # fmt: skip
+        return cls(tuple(out))
+
+    def __bool__(self) -> bool:
+        return bool(self.elements)
+
+    def force(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+        """Σ_k f_k at task positions and velocities (..., n) in the loop's frame (numpy)."""
+        x = np.asarray(x, dtype=float)
+        total = np.zeros(np.broadcast_shapes(x.shape, np.shape(dx)))
+        for e in self.elements:
+            total = total + e.force(x, dx)
+        return total
+
+    def bound(self, k_c: np.ndarray) -> tuple[float, str | None]:
+        """F of Assumption 2 for the elements' sum over the box: (‖per-axis bounds‖, None), or (nan, why not).
+
+        Valid while x stays in the box — which is what Theorem 1's argument keeps on the whole horizon: up to the
+        first exit the force is within this bound, so the theorem's conclusion holds up to it, and by continuity
+        there is no exit.
+        """
+        k_c = np.asarray(k_c, dtype=float)
+        per_axis_bound = np.zeros_like(k_c)
+        for k, e in enumerate(self.elements):
+            b, why = e.bound(k_c)
+            if b is None:
+                return math.nan, f"environment[{k}]: {why}"
+            per_axis_bound += b
+        return float(np.linalg.norm(per_axis_bound)), None
+
+    def compiled_reason(self, closed_form: bool) -> str | None:
+        """Why a compiled kernel cannot run these elements, or None: the chain kernel runs them through the stages
+        (the builtin arm too, as a chain); the two-link kernel (``closed_form``) has its own composition, without
+        the environment block."""
+        if closed_form and self.elements:
+            return ("the scenario has [[environment]] elements: the compiled two-link kernel's closed form has no "
+                    "environment block; the chain kernel runs them")  # fmt: skip
+        return None
+
+    def packed(self, n: int) -> dict[str, np.ndarray | int]:
+        """The ``env_*`` fields of the packed record (:func:`blfrun.model.blocks.controller.loop_dtype`)."""
+        kinds = np.zeros(MAX_ELEMENTS, np.int64)
+        anchor, K, B = (np.zeros((MAX_ELEMENTS, n)) for _ in range(3))
+        for k, e in enumerate(self.elements):
+            kinds[k], anchor[k], K[k], B[k] = e.code, e.anchor, e.stiffness, e.damping
+        return {"env_count": len(self.elements), "env_kind": kinds, "env_anchor": anchor, "env_K": K, "env_B": B}
+
+
+#: the default: no element (a :class:`~blfrun.model.loop.LoopParams` built without one)
+NO_ENVIRONMENT = Environment()
+
+
+@njit(**BLOCK_JIT, inline="always")
+def environment_force(P, t, x, dx, out):
+    """Add the elements' force at time ``t``, task position ``x`` and velocity ``dx`` (the loop's frame) to ``out``
+    (the prescribed f_e(t), written by the caller). ``P`` is the packed record; its ``env_count`` is 0 for a
+    scenario without ``[[environment]]``, and nothing is added."""
+    for k in range(P.env_count):
+        if P.env_kind[k] == SPRING_CODE:  # a virtual spring–damper: K (anchor − x) − B ẋ
+            for i in range(out.shape[0]):
+                out[i] += P.env_K[k, i] * (P.env_anchor[k, i] - x[i]) - P.env_B[k, i] * dx[i]

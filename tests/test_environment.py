@@ -1,0 +1,196 @@
+"""The environment block contract (blfrun.model.blocks.environment), proven by its first element, a virtual
+spring–damper to an anchor (``[[environment]] kind = "spring"``), added through the recipe of docs/architecture.md
+("Add an environment").
+
+* f_e the loop evaluates is the prescribed force plus K (anchor − x) − B ẋ, with the anchor given from task.origin;
+* the block's force reaches the admittance (12), the controller (31) and τ_e (4) exactly as a prescribed force of
+  the same value does (negative control: without the element the derivative differs);
+* the compiled chain kernel's right-hand side and run equal the numpy engine's to rounding (one source: the stages),
+  and its run is within 1e-6 m of DOP853 rtol 1e-10 over the same equations;
+* the builtin arm runs compiled on the chain kernel (the two-link kernel's closed form refuses, with its reason);
+* Assumption 2: a spring without damping is bounded over the box (F_e includes K(|anchor| + k_c)); with damping
+  Theorem 1 is not applicable with the reason, and barrier-resolution (the a-priori x_r) is not applicable;
+* bad input is refused naming the key; no list leaves the scenario hash as it was.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import ROOT, make_scenario
+
+import blfrun
+from blfrun.analysis.theory import corollary_hypotheses, theorem_hypotheses
+from blfrun.core.errors import ScenarioError
+from blfrun.model.build import build
+from blfrun.sim.compiled import chain_kernel as chain
+from blfrun.sim.compiled import kernels as compiled
+from blfrun.sim.compiled import twolink_kernel
+from blfrun.sim.engines import integrate_reference, select_engine
+
+SPRING = {"kind": "spring", "anchor": [0.04, -0.02], "stiffness": [60.0, 30.0], "damping": [2.0, 1.0]}
+EARLY = {"force.onset": 0.2, "force.rise": 0.3, "force.hold": 0.5, "force.fall": 0.3}
+
+
+def _scenario(name: str = "paper.toml", env=(SPRING,), **overrides):
+    return blfrun.load_scenario(ROOT / "scenarios" / name, {**EARLY, "environment": list(env), **overrides})
+
+
+def _setup(name: str = "paper.toml", env=(SPRING,), **overrides):
+    return build(_scenario(name, env, **overrides))
+
+
+def _states(setup, rng, k=60):
+    N = len(setup.y0)
+    scale = np.r_[[0.05] * 2, [0.3] * 2, [0.01] * 2, [0.05] * 2, [0.3] * (N - 8)]
+    return [(rng.uniform(0.0, 2.0), setup.y0 + rng.normal(size=N) * scale) for _ in range(k)]
+
+
+def test_the_loop_adds_the_spring_force_to_the_prescribed_one():
+    s, bare = _setup(), _setup(env=())
+    rng = np.random.default_rng(1)
+    for t, y in _states(s, rng, 20):
+        sig, ref = s.loop.evaluate(t, y), bare.loop.evaluate(t, y)
+        x = sig["x"]  # the loop's frame: the box centre, here the task origin (symmetric box)
+        spring = np.array([60.0, 30.0]) * (np.array([0.04, -0.02]) - x) - np.array([2.0, 1.0]) * sig["dx"]
+        np.testing.assert_allclose(sig["f_e"], ref["f_e"] + spring, rtol=1e-13, atol=1e-13)
+        np.testing.assert_allclose(s.loop.params.environment.force(x, sig["dx"]), spring, rtol=1e-13)
+    # a batch of states (the compiled batch loops) gives the single-state values
+    ts, ys = np.array([t for t, _ in _states(s, rng, 8)]), np.array([y for _, y in _states(s, rng, 8)])
+    batch = s.loop.evaluate(ts, ys)
+    for k in range(len(ts)):
+        np.testing.assert_allclose(batch["f_e"][k], s.loop.evaluate(ts[k], ys[k])["f_e"], rtol=1e-14, atol=1e-15)
+
+
+def test_the_block_force_enters_the_loop_as_a_prescribed_force_of_the_same_value():
+    """At one state, the loop with the spring and the loop without it but a constant force equal to the spring's
+    (plus the pulse's at that time) have the same derivative: f_e reaches (12), (31) and (4) through one row."""
+    s = _setup()
+    y = s.y0.copy()
+    y[:2] += [0.02, -0.03]
+    y[2:4] = [0.2, -0.1]
+    t = 0.6  # inside the pulse
+    sig = s.loop.evaluate(t, y)
+    same = build(make_scenario(force={"kind": "constant", "amplitude": sig["f_e"].tolist()}))
+    other = same.loop.evaluate(t, y)
+    np.testing.assert_allclose(other["f_e"], sig["f_e"], rtol=0, atol=0)
+    np.testing.assert_allclose(sig["dy"], other["dy"], rtol=1e-12, atol=1e-12)
+    without = _setup(env=()).loop.evaluate(t, y)  # negative control: the element changes the derivative
+    assert np.abs(without["dy"] - sig["dy"]).max() > 1e-3
+
+
+def test_chain_kernel_rhs_equals_numpy_with_the_spring():
+    s = _setup("paper-urdf.toml")
+    assert chain.supports(s) is None and compiled.COMPILED.supports(s) is None
+    f = compiled.rhs_function(s)
+    a, b = np.zeros(len(s.y0)), np.zeros(len(s.y0))
+    inside = 0
+    for t, y in _states(s, np.random.default_rng(2), 100):
+        ca, cb = f(t, y, None, a), s.loop.rhs(t, y, None, b)
+        assert ca == cb
+        if cb == 0:
+            inside += 1
+            np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11 * np.abs(b).max())
+    assert inside >= 50
+
+
+def test_chain_kernel_run_equals_reference_engine_and_dop853():
+    tight = {"simulation.duration": 2.0, "simulation.rtol": 1e-10, "simulation.atol": 1e-12}
+    s = _setup("paper-urdf.toml", **tight)
+    out, ref = compiled.integrate(s), integrate_reference(s)
+    assert out.status == ref.status == 0 and len(out.t) == len(s.t_out)
+    x = s.loop.robot.fk(out.y[:, :2]) - s.loop.params.origin
+
+    def dev(y: np.ndarray) -> float:  # in x (m): the engines' step sequences differ (rounding), not their equations
+        return float(np.abs(x - (s.loop.robot.fk(y[:, :2]) - s.loop.params.origin)).max())
+
+    assert dev(ref.y) < 1e-7  # 2.2e-9 m measured (without the spring 3.4e-10 m)
+    assert dev(compiled.solve_ivp_reference(s, "DOP853", rtol=1e-10, atol=1e-12)) < 1e-6
+    # the spring moved the arm: the run differs from the one without it by far more than the tolerance
+    bare = compiled.integrate(_setup("paper-urdf.toml", env=(), **tight))
+    assert np.abs(bare.y[:, :2] - out.y[:, :2]).max() > 1e-3
+
+
+def test_builtin_arm_with_an_environment_runs_on_the_chain_kernel():
+    s = _setup(**{"simulation.duration": 1.0})
+    why = twolink_kernel.supports(s)
+    assert why is not None and "no environment block" in why
+    assert chain.supports(s) is None and compiled.kernel_of(s) is chain
+    assert select_engine(s, "auto") is compiled.COMPILED
+    out, ref = compiled.integrate(s), integrate_reference(s)
+    assert out.status == ref.status == 0
+    assert np.abs(s.loop.robot.fk(out.y[:, :2]) - s.loop.robot.fk(ref.y[:, :2])).max() < 1e-7
+
+
+def test_assumption_2_bound_of_an_undamped_spring_and_none_with_damping():
+    undamped = dict(SPRING, damping=0.0)
+    s, bare = _setup(env=(undamped,)), _setup(env=())
+    k_c = s.loop.params.k_c
+    bound = np.linalg.norm(np.array([60.0, 30.0]) * (np.abs([0.04, -0.02]) + k_c))
+    assert s.environment_unbounded is None
+    assert s.F_e == pytest.approx(bare.F_e + bound, rel=1e-12)
+    assert theorem_hypotheses(s) == theorem_hypotheses(bare)
+    damped = _setup()
+    assert "damping" in damped.environment_unbounded and damped.F_e == bare.F_e
+    missing = theorem_hypotheses(damped)
+    assert any("Assumption 2" in m and "damping" in m for m in missing)
+    assert any("Assumption 2" in m for m in corollary_hypotheses(damped))
+
+
+def test_checks_with_an_environment_say_why_the_a_priori_ones_do_not_apply():
+    run = blfrun.simulate(_scenario(**{"simulation.duration": 1.0}))
+    checks = {c.name: c for c in blfrun.check_run(run).checks}
+    assert checks["barrier-resolution"].status == "not-applicable"
+    assert "[[environment]]" in checks["barrier-resolution"].reason
+    assert checks["theorem-1-i"].status == "not-applicable" and "Assumption 2" in checks["theorem-1-i"].reason
+    assert checks["run-status"].status == "passed"
+
+
+@pytest.mark.parametrize(("element", "key", "words"), [
+    ({"kind": "spring", "stiffness": -1.0}, "environment.0.stiffness", "greater than or equal to 0"),
+    ({"kind": "spring", "stiffness": 2e6}, "environment.0.stiffness", "less than or equal to 1000000"),
+    ({"kind": "spring", "stiffness": 1.0, "damping": -0.1}, "environment.0.damping", "greater than or equal"),
+    ({"kind": "spring", "stiffnes": 1.0}, "environment.0", "stiffness"),
+    ({"kind": "wal", "stiffness": 1.0}, "environment.0.kind", "spring"),
+])  # fmt: skip
+def test_bad_elements_are_refused_naming_the_key(tmp_path, element, key, words):
+    body = "\n".join(f"{k} = {v!r}".replace("'", '"') for k, v in element.items())
+    path = tmp_path / "env.toml"
+    path.write_text(f"[[environment]]\n{body}\n")
+    with pytest.raises(ScenarioError) as e:
+        blfrun.load_scenario(path)
+    assert str(e.value).startswith(f"{path}: {key}"), str(e.value)
+    assert words in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize(("element", "extra", "key"), [
+    ({**SPRING, "anchor": [0.0, 0.0, 0.0]}, {}, "environment[0].anchor"),
+    (SPRING, {"departures.torque_limit": 5.0}, "environment"),
+])  # fmt: skip
+def test_build_refuses_naming_the_key(element, extra, key):
+    with pytest.raises(ScenarioError) as e:
+        _setup(env=(element,), **extra)
+    assert e.value.key == key, str(e.value)
+
+
+def test_no_environment_keeps_the_hash_and_an_element_changes_it():
+    path = ROOT / "scenarios" / "paper.toml"
+    plain = blfrun.load_scenario(path)
+    assert blfrun.scenario_hash(plain) == "591de680ba46dbb6505ed038799694d6ce18542a354ee5ff9664b0f7e568cc44"
+    with_spring = blfrun.load_scenario(path, {"environment": [SPRING]})
+    assert blfrun.scenario_hash(with_spring) != blfrun.scenario_hash(plain)
+
+
+def test_the_figures_say_the_force_holds_the_environment_and_draw_the_anchor():
+    from blfrun.output.figures import fig_force, fig_path, run_data
+
+    run = blfrun.simulate(_scenario(**{"simulation.duration": 0.5}))
+    rd = run_data(run)
+    fig, caption = fig_force(rd)
+    assert "[[environment]]" in caption and "K(anchor − x) − Bẋ" in caption
+    fig, caption = fig_path(rd)
+    anchor = [ln for ln in fig.axes[0].lines if ln.get_label() == "spring anchor"]
+    assert len(anchor) == 1 and list(anchor[0].get_xydata()[0]) == [0.04, -0.02]
+    assert "anchor of each [[environment]] spring" in caption
+    plain = run_data(blfrun.simulate(_scenario(env=(), **{"simulation.duration": 0.5})))
+    assert "[[environment]]" not in fig_force(plain)[1] and "anchor" not in fig_path(plain)[1]
