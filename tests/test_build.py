@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import make_scenario
+from helpers import ROOT, make_scenario
 
 from blfrun.core.errors import ScenarioError
 from blfrun.model.build import build, output_times
@@ -91,16 +91,19 @@ def test_a_lissajous_peak_between_samples_breaks_14():
     s = make_scenario(**_asym({"A": 0.1455 + 1e-6, "omega": w, "phase": np.pi / 2 - w * 0.5 * H}))
     with pytest.raises(ScenarioError) as e:
         build(s)
-    assert e.value.key == "trajectory" and "0.145501 m" in e.value.message and "(14)" in e.value.message
+    # said in the task frame of the scenario: x_d,1 = 0.05 + 0.145501 m, the band βk_c about the centre 0.05
+    msg = e.value.message
+    assert e.value.key == "trajectory" and "x_d,1 reaches 0.195501 m" in msg and "(14)" in msg
+    assert "(-0.0955, 0.1955) m" in msg and "task.box[0] = [-0.1, 0.2]" in msg
 
 
 def test_an_aliased_lissajous_leaving_the_box_breaks_14():
     """ω = 2π/h puts every sample at the same phase, where |x_d,1 − 0.05| = 0.1414 m; the curve reaches 0.2 m,
-    beyond k_c = 0.15 m: x_d leaves the box."""
+    beyond k_c = 0.15 m: x_d leaves the box (x_d,1 = 0.25 m in the task frame, beyond its face 0.2 m)."""
     s = make_scenario(**_asym({"A": 0.2, "omega": 2 * np.pi / H, "phase": float(np.arcsin(0.1414 / 0.2))}))
     with pytest.raises(ScenarioError) as e:
         build(s)
-    assert e.value.key == "trajectory" and "reaches 0.2 m" in e.value.message
+    assert e.value.key == "trajectory" and "reaches 0.25 m" in e.value.message
 
 
 def test_k_d_on_an_asymmetric_box_is_the_exact_extremum():
@@ -223,3 +226,35 @@ def test_a_declared_failure_that_cannot_be_simulated_is_still_refused_saying_why
     # a start out of reach: inverse kinematics has no joint angles to start from
     far = _refusal(initial={"x": [0.0, 0.4]}, checks={"expect": {"initial-in-box": "failed"}})
     assert far.key == "initial.x" and "inverse kinematics" in far.message and "cannot be simulated" in far.message
+
+
+# --- the messages quote the positions in the task frame (relative to task.origin), with the box [lo, hi] --------
+
+
+def test_the_initial_in_box_message_quotes_the_given_position_and_the_box():
+    """Issue 25: initial.x = [0.2, 0] on the box [-0.10, 0.20] (centre 0.05) was reported as |x_1(0)| = 0.15 ≥ k_c,
+    a centred value nobody wrote; it is x_1(0) = 0.2 m against task.box[0] = [-0.1, 0.2]."""
+    import blfrun
+
+    s = blfrun.load_scenario(ROOT / "scenarios" / "asymmetric-box.toml", {"initial.x": [0.2, 0.0]})
+    with pytest.raises(ScenarioError) as e:
+        build(s)
+    msg = e.value.message
+    assert e.value.key == "initial" and msg.startswith("x(0) = [0.2, 0.0] m is outside the box")
+    assert "x_1(0) = 0.2 m is not inside task.box[0] = [-0.1, 0.2] m" in msg and "k_c" not in msg
+
+
+def test_the_initial_in_box_message_of_a_symmetric_box_is_unchanged():
+    with pytest.raises(ScenarioError) as e:
+        build(make_scenario(initial={"x": [0.2, 0.0]}))
+    assert e.value.message == ("x(0) = [0.2, 0.0] m is outside the box: |x_1(0)| = 0.2 ≥ k_c = 0.15 "
+                               "(condition (36))")  # fmt: skip
+
+
+def test_setup_frame_is_the_box_as_given():
+    import blfrun
+
+    st = build(blfrun.load_scenario(ROOT / "scenarios" / "asymmetric-box.toml"))
+    assert st.frame.box.tolist() == [[-0.10, 0.20], [-0.05, 0.15]] and st.frame.origin.tolist() == [0.0, 0.3]
+    np.testing.assert_array_equal(st.frame.centre, st.shift)
+    np.testing.assert_array_equal(st.frame.centre + st.frame.origin, st.loop.params.origin)

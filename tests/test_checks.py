@@ -600,3 +600,56 @@ def test_a_limit_that_is_not_positive_is_refused_naming_the_key(tmp_path, value)
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2 and len(lines) == 1 and "checks.limits.tau" in lines[0] and "s.toml" in lines[0], p.stderr
     assert "Traceback" not in p.stderr
+
+
+# --- one coordinate frame: an asymmetric box is judged as [lo, hi] in the task frame of the series --------------
+
+ASYM = ROOT / "scenarios" / "asymmetric-box.toml"  # origin [0, 0.3], box [[-0.10, 0.20], [-0.05, 0.15]]
+
+
+@pytest.fixture(scope="module")
+def asym():
+    run = blfrun.simulate(blfrun.load_scenario(ASYM, {"simulation.duration": 1.0, "initial.x": [0.02, -0.01]}))
+    return run, check_run(run)
+
+
+def test_theorem_ii_measures_the_margin_to_the_box_as_given(asym):
+    """x_1 = −0.12 m is 0.02 m below the face lo = −0.10 (it would be inside ±k_c = ±0.15 about the origin), and
+    0.19 m is 0.01 m inside hi = 0.20."""
+    run, judgement = asym
+    th = judgement.theory
+    assert th.box_bounds == [[-0.10, 0.20], [-0.05, 0.15]]
+    ok = by_name(judgement.checks)["theorem-1-ii"]
+    assert ok.status == "passed" and "[-0.1, 0.2] × [-0.05, 0.15]" in ok.detail
+    for value, margin in ((-0.12, -0.02), (0.19, 0.01)):
+        steps = run.steps.copy()
+        steps.loc[len(steps) // 2, "x_1"] = value
+        v = RunView.of_frames(run.scenario, run.status, run.message, run.event, run.data, steps)
+        c = by_name(evaluate_checks(v, th))["theorem-1-ii"]
+        assert c.value == pytest.approx(min(margin, min(th.box_margin(run.signal("x", steps=True)).min(axis=0))))
+        assert (c.status == "failed") == (margin < 0)
+
+
+def test_the_pre_checks_quote_positions_in_the_task_frame(asym):
+    """x(0) is initial.x as given; x_r(0) = x_d(0) = the trajectory's start [0, 0]; the bounds of x_d are the
+    min-jerk's start as written (the horizon ends as the reach begins); the margin of x(0) is its distance to the
+    faces."""
+    _, judgement = asym
+    checks, th = by_name(judgement.checks), judgement.theory
+    np.testing.assert_allclose(th.initial.x0, [0.02, -0.01], atol=1e-15)
+    np.testing.assert_allclose(th.initial.margin, [0.12, 0.04], atol=1e-15)
+    assert "x(0) = [0.02, -0.01] m" in checks["initial-in-box"].where
+    np.testing.assert_allclose(th.remark_1.x_r0, [0.0, 0.0], atol=1e-15)
+    assert "x_r(0) = [0, 0] m" in checks["remark-1"].where
+    np.testing.assert_allclose(th.assumption_1.x_d_min, [0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(th.assumption_1.x_d_max, [0.0, 0.0], atol=1e-12)  # the reach starts at t = 1 s
+    assert "box centre (task frame)" in checks["assumption-1"].detail
+    np.testing.assert_allclose(th.box.argmin_sigma_J_x, [0.2, 0.15])  # a corner of the box as given
+
+
+def test_an_asymmetric_box_folder_is_judged_as_the_live_run(tmp_path, asym):
+    run, judgement = asym
+    folder = run_folder(tmp_path, run, judgement=judgement)
+    _, th, checks = check_folder(folder)
+    assert [c.to_dict() for c in checks] == json.loads(json.dumps([c.to_dict() for c in judgement.checks]))
+    assert th.box_bounds == [[-0.10, 0.20], [-0.05, 0.15]]

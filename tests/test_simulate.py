@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import make_scenario
+from helpers import ROOT, make_scenario
 
 import blfrun
 from blfrun.results.run import SERIES
@@ -82,7 +82,8 @@ def test_signal_accessor_and_the_dataframe_export():
 
 def test_summary_keys_are_unchanged():
     run = blfrun.simulate(make_scenario(simulation=SHORT))
-    assert list(run.summary()) == ["name", "status", "message", "event", "metrics", "solver", "provenance", "scenario"]
+    assert list(run.summary()) == ["name", "status", "message", "event", "frame", "metrics", "solver", "provenance",
+                                   "scenario"]  # frame: what the positions are relative to (docs/scenarios.md)
     from blfrun.analysis.checks import check_run
 
     judgement = check_run(run)
@@ -179,3 +180,47 @@ def test_a_reference_engine_run_never_calls_the_compiled_kernel(monkeypatch, sec
         run = blfrun.simulate(s, engine="reference" if engine_in == "argument" else None)
         th, _checks = check_run(run)
         assert th.V2_0 == run.signal("V_2")[0] or not np.isfinite(th.V2_0)
+
+
+# --- one coordinate frame: the positions of an asymmetric-box run are relative to task.origin ---------------
+
+ASYM = ROOT / "scenarios" / "asymmetric-box.toml"  # origin [0, 0.3], box [[-0.10, 0.20], [-0.05, 0.15]]
+
+
+def _asym_run(**overrides):
+    return blfrun.simulate(blfrun.load_scenario(ASYM, {"simulation.duration": 1.5, **overrides}))
+
+
+def test_an_asymmetric_box_run_writes_its_positions_in_the_task_frame():
+    """x(0) is initial.x as given, x_d(0) the trajectory's start (both relative to the origin, not the box centre),
+    z = x − x_r and k_a, k_b are those of the centred loop, and the box margin is measured to [lo, hi]."""
+    run = _asym_run(**{"initial.x": [0.02, -0.01]})
+    x, x_d, x_r, x_bar_r = (run.signal(k) for k in ("x", "x_d", "x_r", "x_bar_r"))
+    np.testing.assert_allclose(x[0], [0.02, -0.01], atol=1e-15)
+    np.testing.assert_allclose(x_d[0], [0.0, 0.0], atol=1e-15)  # min-jerk start = [0, 0] in the task frame
+    np.testing.assert_allclose(x_r[0], x_d[0], atol=1e-15)
+    np.testing.assert_allclose(x_bar_r[0], x_d[0], atol=1e-15)
+    np.testing.assert_allclose(run.signal("z"), x - x_r, atol=1e-15)  # frame-free
+    lo, hi = np.array([-0.10, -0.05]), np.array([0.20, 0.15])
+    xs = run.signal("x", steps=True)
+    np.testing.assert_allclose(run.metrics["min_constraint_margin"], np.minimum(hi - xs, xs - lo).min(axis=0),
+                               atol=1e-15)  # fmt: skip
+    np.testing.assert_allclose(run.metrics["max_abs_x"], np.abs(xs).max(axis=0))
+    s = run.summary()
+    assert s["frame"]["origin"] == [0.0, 0.3] and s["frame"]["box"] == [[-0.10, 0.20], [-0.05, 0.15]]
+    assert s["frame"]["positions"].startswith("task frame")
+
+
+def test_a_symmetric_box_states_its_frame_and_converts_nothing():
+    """shift 0: the task frame is the loop's own (nothing converted: to_task_frame hands the matrix back as it is),
+    and summary.json states the frame all the same."""
+    from blfrun.results.simulate import to_task_frame
+    from blfrun.scenario.frame import TaskFrame
+
+    m = np.arange(12.0).reshape(4, 3)
+    frame = TaskFrame.of_box([0.0, 0.3], k_c=[0.15, 0.1])
+    assert frame.symmetric and to_task_frame(m, ("t", "x_1", "x_2"), frame) is m and m[0, 1] == 1.0
+    moved = to_task_frame(m.copy(), ("t", "x_1", "x_2"), TaskFrame.of_box([0.0, 0.3], [[-0.1, 0.2], [-0.1, 0.1]]))
+    np.testing.assert_array_equal(moved, m + [0.0, 0.05, 0.0])  # only the position columns, by the centre
+    summary = blfrun.simulate(make_scenario(simulation=SHORT)).summary()
+    assert summary["frame"]["box"] == [[-0.15, 0.15], [-0.15, 0.15]] and summary["frame"]["centre"] == [0.0, 0.0]

@@ -43,7 +43,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import TYPE_CHECKING, Any, get_type_hints
 
 import numpy as np
@@ -275,8 +275,8 @@ class Assumption1(_Section):
     margin: list[float]
     t_max: list[float]
     sampled_max: list[float]  # the largest |x_d,i| on 20001 samples: never above k_d (a cross-check)
-    x_d_min: list[float] | None = None  # guaranteed lower bound of x_d,i over the horizon (centred frame)
-    x_d_max: list[float] | None = None  # guaranteed upper bound
+    x_d_min: list[float] | None = None  # guaranteed lower bound of x_d,i over the horizon (task frame)
+    x_d_max: list[float] | None = None  # guaranteed upper bound (task frame)
     method: list[str] | None = None  # how each axis's bound was obtained (exact extremum, or certified)
 
 
@@ -896,6 +896,33 @@ class Theory(_Section):
     actuation_limits: dict[str, list] = field(default_factory=dict)
     #: the hypothesis checks broken on purpose (``Setup.hypotheses_violated``), each with build's message
     hypotheses_violated: dict[str, str] = field(default_factory=dict)
+    #: the box [lo, hi] per axis in the task frame, the frame of every position here (x0, x_d_min/max, the survey's
+    #: points, x_r0); None in a summary written before it (its box was ±k_c about its positions' origin)
+    box_bounds: list[list[float]] | None = None
+
+    @property
+    def box_centre(self) -> np.ndarray | None:
+        """The centre of an asymmetric box in the task frame (what the sizes k_d, |x̄_r| are measured about); None
+        for a symmetric box (the task origin)."""
+        if self.box_bounds is None:
+            return None
+        c = np.asarray(self.box_bounds, dtype=float).mean(axis=1)
+        return c if np.any(c != 0) else None
+
+    def box_text(self) -> str:
+        """The box in the task frame for a check's detail: [lo, hi] per axis."""
+        if self.box_bounds is None:
+            return " × ".join(f"±{k:.6g}" for k in self.k_c)
+        return " × ".join(f"[{lo:.6g}, {hi:.6g}]" for lo, hi in self.box_bounds)
+
+    def box_margin(self, x: np.ndarray) -> np.ndarray:
+        """The distance of task-frame positions (…, n) to the box faces, min(hi − x, x − lo) (k_c − |x|, to the
+        bit, for a symmetric box or a summary without :attr:`box_bounds`)."""
+        x = np.asarray(x, dtype=float)
+        if self.box_bounds is None:
+            return np.asarray(self.k_c, dtype=float) - np.abs(x)
+        b = np.asarray(self.box_bounds, dtype=float)
+        return np.minimum(b[:, 1] - x, x - b[:, 0])
 
     def certificate(self, t: np.ndarray) -> np.ndarray:
         """V_2's certificate at times ``t`` (NaN when the theorem does not apply)."""
@@ -1031,7 +1058,7 @@ def _compute_theory(setup: Setup, grid: int | None, engine: str | None) -> Theor
     )
     cor = corollary_hypotheses(setup)
     notes: list[str] = []
-    return Theory(
+    theory = Theory(
         n=n,
         k_c=P.k_c.tolist(),
         applicable=bool(applicable),
@@ -1057,4 +1084,27 @@ def _compute_theory(setup: Setup, grid: int | None, engine: str | None) -> Theor
         notes=notes,
         actuation_limits=_plain(robot.actuation_limits()),
         hypotheses_violated=dict(setup.hypotheses_violated),
+        box_bounds=setup.frame.box.tolist(),
+    )
+    return _in_task_frame(theory, setup.frame.centre)
+
+
+def _in_task_frame(theory: Theory, centre: np.ndarray) -> Theory:
+    """The theory's positions (x(0), the bounds of x_d, the survey's points, x_r(0)), computed in the loop's
+    centred frame, in the task frame: the one conversion of the theory (the sizes — k_c, k_d, |x̄_r|, the gaps —
+    are the same in both; docs/scenarios.md, "Coordinate frame"). Nothing changes for a symmetric box."""
+    if not np.any(centre != 0):
+        return theory
+
+    def moved(v: list[float] | None) -> list[float] | None:
+        return None if v is None else (np.asarray(v, dtype=float) + centre).tolist()
+
+    a1, box = theory.assumption_1, theory.box
+    return replace(
+        theory,
+        initial=replace(theory.initial, x0=moved(theory.initial.x0)),
+        assumption_1=replace(a1, x_d_min=moved(a1.x_d_min), x_d_max=moved(a1.x_d_max)),
+        box=replace(box, first_unreachable=moved(box.first_unreachable), argmax_Mx_x=moved(box.argmax_Mx_x),
+                    argmin_sigma_J_x=moved(box.argmin_sigma_J_x)),  # fmt: skip
+        remark_1=replace(theory.remark_1, x_r0=moved(theory.remark_1.x_r0)),
     )

@@ -31,6 +31,7 @@ from blfrun.plant.joint_box import box_grid, default_grid, ik_branch
 from blfrun.plant.robot import Robot
 from blfrun.runtime import jitcache, memo
 from blfrun.scenario.departures import DeparturesConfig
+from blfrun.scenario.frame import TaskFrame
 from blfrun.scenario.schema import PAPER_Q0, ChecksConfig, Scenario, SimulationConfig
 from blfrun.signals.bounds import AxisRange, signal_range
 from blfrun.signals.piecewise import Signal
@@ -71,7 +72,10 @@ class Setup:
     k_d, F_e : ndarray, float
         The a-priori bounds of Assumption 1 (|x_d| ≤ k_d over the horizon) and Assumption 2 (‖f_e‖ ≤ F_e).
     shift : ndarray
-        The task-origin shift applied for an asymmetric box.
+        The task-origin shift applied for an asymmetric box (``frame.centre``).
+    frame : TaskFrame
+        The task frame and the box [lo, hi] in it: the loop works about the box centre, every position a run
+        shows is in this frame (:mod:`blfrun.scenario.frame`).
     simulation : SimulationConfig
         The integration settings (engine, tolerances, step limits, horizon, output spacing, k_resolution).
     checks : ChecksConfig
@@ -107,6 +111,7 @@ class Setup:
     k_d: np.ndarray
     F_e: float
     shift: np.ndarray
+    frame: TaskFrame
     simulation: SimulationConfig
     checks: ChecksConfig
     robot_kind: str
@@ -410,6 +415,7 @@ def _build(s: Scenario) -> Setup:
     src = s.source
     n = s.n
     origin, k_c, shift = s.task.resolved()
+    frame = s.task.frame()
     try:
         with quiet_stderr():  # URDF parsers print their own diagnostics; the error message says enough
             robot = s.robot.build(s.base_dir)
@@ -450,12 +456,18 @@ def _build(s: Scenario) -> Setup:
         i = int(np.argmax(k_d - limit))
         when = float(x_d_range.t_abs_max()[i])
         what = "k_c (Assumption 1)" if s.reference.saturation == "none" else "β·k_c (condition (14))"
-        _gate(s, "assumption-1", ScenarioError(
-            src,
-            "trajectory",
-            f"|x_d,{i + 1}| reaches {k_d[i]:.6g} m (at t = {when:.4g} s), which is not below "
-            f"{what} = {limit[i]:.6g} m by {k_d[i] - limit[i]:.3g} m",
-        ), violated)  # fmt: skip
+        if frame.symmetric:
+            said = (f"|x_d,{i + 1}| reaches {k_d[i]:.6g} m (at t = {when:.4g} s), which is not below "
+                    f"{what} = {limit[i]:.6g} m by {k_d[i] - limit[i]:.3g} m")  # fmt: skip
+        else:  # in the task frame: the bound is about the box centre, the band [c − limit, c + limit]
+            upper = abs(x_d_range.hi[i]) >= abs(x_d_range.lo[i])
+            reached = float((x_d_range.hi if upper else x_d_range.lo)[i] + frame.centre[i])
+            c = float(frame.centre[i])
+            said = (f"x_d,{i + 1} reaches {reached:.6g} m (at t = {when:.4g} s), which is not inside "
+                    f"({c - limit[i]:.6g}, {c + limit[i]:.6g}) m, {what} = {limit[i]:.6g} m about the box centre "
+                    f"{c:.6g} m of task.box[{i}] = [{frame.lo[i]:.6g}, {frame.hi[i]:.6g}], by "
+                    f"{k_d[i] - limit[i]:.3g} m")  # fmt: skip
+        _gate(s, "assumption-1", ScenarioError(src, "trajectory", said), violated)
     try:
         q0 = _initial_joints(s, robot, origin, shift)
     except ScenarioError as e:
@@ -466,14 +478,16 @@ def _build(s: Scenario) -> Setup:
     x0 = robot.fk(q0) - origin
     if s.initial.x is not None:  # judge the position as given: IK and FK may round a point on a face inwards
         x0 = np.asarray(s.initial.x, dtype=float) - shift
-    if np.any(np.abs(x0) >= k_c):  # (36)
+    if np.any(np.abs(x0) >= k_c):  # (36), judged about the centre; said in the task frame
         i = int(np.argmax(np.abs(x0) - k_c))
+        x0_task = frame.to_task(x0) if s.initial.x is None else np.asarray(s.initial.x, dtype=float)
+        if frame.symmetric:
+            said = f"|x_{i + 1}(0)| = {abs(x0[i]):.6g} ≥ k_c = {k_c[i]:.6g} (condition (36))"
+        else:
+            said = (f"x_{i + 1}(0) = {x0_task[i]:.6g} m is not inside task.box[{i}] = [{frame.lo[i]:.6g}, "
+                    f"{frame.hi[i]:.6g}] m (condition (36))")  # fmt: skip
         _gate(s, "initial-in-box", ScenarioError(
-            src,
-            "initial",
-            f"x(0) = {np.round(x0 + shift, 9).tolist()} m is outside the box: |x_{i + 1}(0)| = {abs(x0[i]):.6g} "
-            f"≥ k_c = {k_c[i]:.6g} (condition (36))",
-        ), violated)  # fmt: skip
+            src, "initial", f"x(0) = {np.round(x0_task, 9).tolist()} m is outside the box: {said}"), violated)
     try:
         _check_box_regular_once(s, robot, origin, k_c, q0)
     except ScenarioError as e:
@@ -525,6 +539,7 @@ def _build(s: Scenario) -> Setup:
 
     return Setup(
         name=s.name, source=s.source, loop=loop, y0=y0, t_out=t_out, k_d=k_d, F_e=F_e + extra_F_e, shift=shift,
+        frame=frame,
         simulation=s.simulation, checks=s.checks, robot_kind=s.robot.kind,
         departures=s.departures, scenario_hash=scenario_hash(s),
         overrides=dict(s.overrides or {}), plugin_sections=plugins.sections(s), sections=_sections(s),

@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from blfrun.scenario.frame import TaskFrame
 
 __all__ = ["compute_metrics"]
 
@@ -11,23 +16,25 @@ def _per_axis_min(a: np.ndarray) -> list[float]:
     return np.min(a, axis=0).tolist() if len(a) else []
 
 
-def compute_metrics(sig: dict[str, np.ndarray], k_c: np.ndarray, final: dict[str, np.ndarray]) -> dict:
+def compute_metrics(sig: dict[str, np.ndarray], frame: TaskFrame, final: dict[str, np.ndarray]) -> dict:
     """Metrics of ``summary.json``.
 
     Parameters
     ----------
     sig : dict
         Signals evaluated at every output sample *and* every accepted step (time order irrelevant), so that
-        extrema between samples are not missed.
-    k_c : ndarray (n,)
-        Box half-widths.
+        extrema between samples are not missed. Positions in the task frame.
+    frame : TaskFrame
+        The task frame and the box [lo, hi] in it: ``max_abs_x`` is the largest |x_i| from the task origin,
+        ``min_constraint_margin`` the smallest distance to a face, min(hi − x, x − lo) (k_c − |x| for a symmetric
+        box, to the bit).
     final : dict
         Signals at the last state of the run.
     """
     x, z = sig["x"], sig["z"]
     return {
         "max_abs_x": np.max(np.abs(x), axis=0).tolist(),
-        "min_constraint_margin": _per_axis_min(k_c - np.abs(x)),
+        "min_constraint_margin": _per_axis_min(frame.margin(x)),
         "min_barrier_margin_upper": _per_axis_min(sig["k_b"] - z),
         "min_barrier_margin_lower": _per_axis_min(z + sig["k_a"]),
         "min_k_b": _per_axis_min(sig["k_b"]),

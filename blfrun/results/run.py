@@ -45,6 +45,7 @@ from blfrun.results.integrity import (
     series_file,
 )
 from blfrun.runtime import memo
+from blfrun.scenario.frame import FRAME_KEY
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -495,6 +496,7 @@ class Run:
             "status": str(self.status),
             "message": self.message,
             "event": self.event,
+            FRAME_KEY: self.scenario.task.frame().to_dict(),  # what the positions here and in the series are in
             "metrics": self.metrics,
             "solver": self.solver,
             "provenance": self.provenance,

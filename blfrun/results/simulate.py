@@ -22,13 +22,14 @@ from blfrun.model.layout import series_columns, stem_views
 from blfrun.model.loop import DOMAIN_OK, ClosedLoop, describe_code
 from blfrun.results.metrics import compute_metrics
 from blfrun.results.run import Run, TimeSeries, provenance, signals_matrix, time_order
+from blfrun.scenario.frame import POSITION_STEMS, TaskFrame
 from blfrun.scenario.schema import Scenario
 from blfrun.sim.compiled.kernels import outputs
 from blfrun.sim.engines import RawResult, SolverStats, evaluates, integrate_setup, start_code
 from blfrun.sim.integrate import STATUS_MAX_STEPS, STATUS_OK, STATUS_STEP_UNDERFLOW, STATUS_STOPPED
 
 __all__ = ["simulate", "simulate_setup", "simulate_many", "run_from_raw", "start_result", "classify",
-           "jit_timer", "JitClock", "ProgressLike"]
+           "jit_timer", "JitClock", "ProgressLike", "to_task_frame"]
 
 ProgressLike = bool | Callable[[float], None] | None
 """What ``simulate(progress=...)`` accepts: a callable of the fraction done, True (a tqdm bar), or None/False."""
@@ -190,8 +191,34 @@ def _series(setup: Setup, raw: RawResult, engine: str | None = None) -> tuple[np
     evaluation (:func:`blfrun.sim.compiled.kernels.outputs`); otherwise the closed loop is evaluated over the
     samples and the steps together (row by row, so the values are those of separate calls); a sampled run's
     tau, f, f_e are the held inputs of ``raw.held``, per call. Nothing here depends on the time order: the
-    readers that need it merge lazily (:class:`blfrun.results.run.TimeSeries`).
+    readers that need it merge lazily (:class:`blfrun.results.run.TimeSeries`). The positions are in the task
+    frame (:func:`to_task_frame`).
     """
+    matrix, order, columns = _centred_series(setup, raw, engine)
+    return to_task_frame(matrix, columns, setup.frame), order, columns
+
+
+def to_task_frame(matrix: np.ndarray, columns: tuple[str, ...], frame: TaskFrame) -> np.ndarray:
+    """The loop's signals in the task frame: the position columns (:data:`blfrun.scenario.frame.POSITION_STEMS`)
+    of a series matrix moved, in place, from the loop's centred frame by the box centre.
+
+    The one place where a run's signals leave the centred frame of the closed loop (docs/scenarios.md,
+    "Coordinate frame"); nothing is touched for a symmetric box (the two frames are one), so such a run's series
+    is what the loop evaluated, to the bit.
+    """
+    if frame.symmetric:
+        return matrix
+    index = {c: j for j, c in enumerate(columns)}
+    for stem in POSITION_STEMS:
+        for i, c in enumerate(frame.centre.tolist()):
+            j = index.get(f"{stem}_{i + 1}")
+            if j is not None:
+                matrix[:, j] += c
+    return matrix
+
+
+def _centred_series(setup: Setup, raw: RawResult, engine: str | None) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+    """:func:`_series` in the loop's centred frame."""
     t, y = np.concatenate([raw.t, raw.step_t]), np.concatenate([raw.y, raw.step_y])
     order = time_order(raw.t, raw.step_t)
     if type(setup.loop) is not ClosedLoop:
@@ -249,7 +276,7 @@ def run_from_raw(
         unordered, order, columns = _series(setup, raw, engine)
         m = len(raw.t)
         samples = unordered[:m]  # views: the samples and the steps are blocks of the one matrix
-        metrics = compute_metrics(stem_views(unordered, columns), setup.loop.params.k_c,
+        metrics = compute_metrics(stem_views(unordered, columns), setup.frame,
                                   stem_views(samples[m - 1], columns))  # fmt: skip
     compiled = compile_time_s + jit.seconds
     wall = time.perf_counter() - wall_start - compiled

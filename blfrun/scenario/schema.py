@@ -40,6 +40,7 @@ from blfrun.runtime import memo
 from blfrun.scenario.barrier_plugins import BarrierSection, validate_barrier_model
 from blfrun.scenario.departures import DeparturesConfig
 from blfrun.scenario.forces import AnyForce, ForceConfig, PulseForce
+from blfrun.scenario.frame import TaskFrame
 from blfrun.scenario.overrides import (
     DEFAULT_KINDS,
     MAX_DEPTH,
@@ -205,8 +206,9 @@ class TaskConfig(Section):
     )
     box: list[tuple[float, float]] | None = Field(
         None,
-        description="Asymmetric box as [lo, hi] per axis relative to `origin` (m); resolved by moving the "
-        "origin to the box centre. Give either `k_c` or `box`.",
+        description="Asymmetric box as [lo, hi] per axis relative to `origin` (m). Every position, given or "
+        "written, stays relative to `origin`; the closed loop works about the box centre internally. Give either "
+        "`k_c` or `box`.",
     )
 
     @model_validator(mode="after")
@@ -220,6 +222,13 @@ class TaskConfig(Section):
                 if not lo < hi:
                     raise ValueError(f"box axis {i + 1}: lo = {lo} must be below hi = {hi}")
         return self
+
+    def frame(self) -> TaskFrame:
+        """The task frame and the box in it (:class:`blfrun.scenario.frame.TaskFrame`): every position a run
+        reads or writes is in it."""
+        if self.box is not None:
+            return TaskFrame.of_box(self.origin, self.box)
+        return TaskFrame.of_box(self.origin, k_c=self.resolved()[1])
 
     def resolved(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(origin of the centred frame in the base frame, half-widths k_c, shift from the given origin)."""

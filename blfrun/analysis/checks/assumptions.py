@@ -30,11 +30,21 @@ def assumption_1(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
     i = int(np.argmin(margin))
     over = np.asarray(a.sampled_max) - np.asarray(a.k_d)
     how = "; ".join(f"axis {j + 1}: {m}" for j, m in enumerate(a.method)) if a.method else "bound of |x_d|"
+    c = th.box_centre
+    about, band = "", ""
+    if c is not None:  # an asymmetric box: the paper's sizes are about its centre, the positions in the task frame
+        about = " − c"
+        lim = np.asarray(a.limit, dtype=float)
+        inside = " × ".join(f"({ci - li:.6g}, {ci + li:.6g})" for ci, li in zip(c, lim, strict=True))
+        band = f"; c = {vec(c)} m is the box centre (task frame): x_d must stay in {inside} m"
+        if a.x_d_min is not None and a.x_d_max is not None:
+            spans = " × ".join(f"[{lo:.6g}, {hi:.6g}]" for lo, hi in zip(a.x_d_min, a.x_d_max, strict=True))
+            band += f", it spans {spans} m"
     return Finding(
         PASSED if margin[i] > 0 and np.all(over <= 1e-12) else FAILED, float(margin[i]), 0.0, ">", "m",
         where=f"axis {i + 1}: |x_d| peaks at t = {a.t_max[i]:.6g} s", t=float(a.t_max[i]), axis=i + 1,
-        detail=f"smallest margin {a.limit_name} − k_d over the axes; k_d = {vec(a.k_d)} m bounds |x_d| over the "
-        f"horizon ({how}), limit {vec(a.limit)} m",
+        detail=f"smallest margin {a.limit_name} − k_d over the axes; k_d = {vec(a.k_d)} m bounds |x_d{about}| over "
+        f"the horizon ({how}), limit {vec(a.limit)} m{band}",
         data={"margin": a.margin, "k_d": a.k_d, "limit": a.limit},
         reason=th.hypotheses_violated.get("assumption-1"),
     )  # fmt: skip
@@ -48,7 +58,9 @@ def initial_in_box(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
     return Finding(
         PASSED if margin[i] > 0 else FAILED, float(margin[i]), 0.0, ">", "m",
         where=f"axis {i + 1}, x(0) = {vec(th.initial.x0)} m", t=0.0, axis=i + 1,
-        detail="smallest k_c,i − |x_i(0)| over the axes", data=th.initial.to_dict(),
+        detail="smallest k_c,i − |x_i(0)| over the axes" if th.box_centre is None else
+        f"smallest distance of x(0) to the faces of the box {th.box_text()} m (task frame) over the axes",
+        data=th.initial.to_dict(),
         reason=th.hypotheses_violated.get("initial-in-box"),
     )  # fmt: skip
 

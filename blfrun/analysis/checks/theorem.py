@@ -78,7 +78,7 @@ def theorem_i(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
 @register("theorem-1-ii", "Theorem 1 (ii): the constraint |x_i(t)| < k_c,i", RUN, for_all_t=True)
 def theorem_ii(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
     """Theorem 1 (ii): the constraint |x_i(t)| < k_c,i, with the smallest margin per axis."""
-    margin = np.asarray(th.k_c) - np.abs(view.signal("x"))
+    margin = th.box_margin(view.signal("x"))  # x in the task frame, the box [lo, hi] in it
     r, c = argworst(margin, largest=False)
     assert c is not None
     value = float(margin[r, c])
@@ -92,10 +92,17 @@ def theorem_ii(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
     horizon = "" if view.status == RunStatus.OK else f" (the run ended at t = {view.t_end:.9g} s: {view.status})"
     return Finding(
         PASSED if value > 0 else FAILED, value, 0.0, ">", "m", where=where, t=t, axis=c + 1, reason=reason,
-        detail=f"smallest k_c,i − |x_i| over samples and integration steps{horizon}; per axis "
+        detail=f"smallest {_margin_name(th)} over samples and integration steps{horizon}; per axis "
         f"{vec(np.nanmin(margin, axis=0))} m; {_guaranteed(th)}",
         data={"min_margin_per_axis": np.nanmin(margin, axis=0).tolist()},
     )  # fmt: skip
+
+
+def _margin_name(th: Theory) -> str:
+    """What the margin to the box is, in the task frame of the run's positions."""
+    if th.box_centre is None:
+        return "k_c,i − |x_i|"
+    return f"distance to the faces of the box {th.box_text()} m, min(hi_i − x_i, x_i − lo_i),"
 
 
 @register("theorem-1-iii", "Theorem 1 (iii): all closed-loop signals bounded (finite)", RUN)
