@@ -205,3 +205,29 @@ def test_a_full_disk_leaves_no_lock_or_temporary_behind(folders, tmp_path):
         code, err = res[what]
         assert code == 2 and needle in err and "No space left on device" in err, (what, err)
         assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+def test_the_overlaid_path_draws_each_box_as_given(tmp_path):
+    """Two runs of the asymmetric box: the boxes are [-0.10, 0.20] × [-0.05, 0.15] where the paths are (task frame),
+    and the margins are to those faces."""
+    import numpy as np
+    from helpers import ROOT
+
+    import blfrun
+    from blfrun.output.compare import fig_margins, fig_path
+
+    runs = [blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "asymmetric-box.toml",
+                                                 {"simulation.duration": 1.0, "initial.x": x0}))
+            for x0 in ([0.02, -0.01], [0.1, 0.1])]  # fmt: skip
+    cmp = compare([run_folder(tmp_path, r, f"r{i}") for i, r in enumerate(runs)])
+    ax = fig_path(cmp).axes[0]
+    rects = [p for p in ax.patches if type(p).__name__ == "Rectangle"]
+    assert rects and all(np.allclose([p.get_x(), p.get_y(), p.get_width(), p.get_height()], [-0.1, -0.05, 0.3, 0.2])
+                         for p in rects)  # fmt: skip
+    starts = [(ln.get_xdata()[0], ln.get_ydata()[0]) for ln in ax.lines if len(ln.get_xdata()) > 2]
+    np.testing.assert_allclose(starts, [[0.02, -0.01], [0.1, 0.1]], atol=1e-15)
+    assert ax.get_xlim()[0] < -0.1 and ax.get_xlim()[1] > 0.2
+    lines = fig_margins(cmp).axes[0].lines
+    x = runs[1].signal("x", steps=True)
+    m = np.minimum(np.array([0.2, 0.15]) - x, x - np.array([-0.1, -0.05])).min(axis=1)
+    np.testing.assert_allclose(lines[1].get_ydata(), m, atol=1e-15)

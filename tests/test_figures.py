@@ -164,3 +164,57 @@ def test_the_force_caption_and_markers_are_at_the_force_onset():
     from blfrun.output.figures import force_window
 
     assert force_window(samples) == (0.5, None)
+
+
+# --- one coordinate frame: an asymmetric box is drawn as task.box, where the positions are ----------------------
+
+
+@pytest.fixture(scope="module")
+def asym_run():
+    from helpers import ROOT
+
+    import blfrun
+
+    return blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "asymmetric-box.toml",
+                                                {"simulation.duration": 2.0, "initial.x": [0.02, -0.01]}))  # fmt: skip
+
+
+def test_the_path_figure_draws_the_box_as_given_around_the_path_in_the_task_frame(asym_run):
+    """Fig. 5 of the box [-0.10, 0.20] × [-0.05, 0.15]: the rectangle's corners are lo and hi (it was ±0.15 × ±0.10
+    about the box centre), x starts at initial.x, and the view is centred on the box."""
+    fig = asym_run.plot("path")
+    ax = fig.axes[0]
+    (box,) = [p for p in ax.patches if type(p).__name__ == "Rectangle"]
+    np.testing.assert_allclose([box.get_x(), box.get_y(), box.get_width(), box.get_height()],
+                               [-0.10, -0.05, 0.30, 0.20], atol=1e-15)  # fmt: skip
+    x = next(ln for ln in ax.lines if ln.get_label() == "$x$")
+    np.testing.assert_allclose([x.get_xdata()[0], x.get_ydata()[0]], [0.02, -0.01], atol=1e-15)
+    np.testing.assert_allclose([np.mean(ax.get_xlim()), np.mean(ax.get_ylim())], [0.05, 0.05])
+    assert any(ln.get_label() == "task origin" for ln in ax.lines)
+
+
+def test_the_reference_figure_draws_the_faces_and_the_band_about_the_centre(asym_run):
+    fig = asym_run.plot("reference")
+    beta = asym_run.scenario.reference.beta
+    for ax, (lo, hi), c, k in zip(fig.axes, [(-0.10, 0.20), (-0.05, 0.15)], [0.05, 0.05], [0.15, 0.10], strict=True):
+        levels = sorted(float(ln.get_ydata()[0]) for ln in ax.lines if len(set(ln.get_ydata())) == 1
+                        and ln.get_xdata()[0] == 0 and ln.get_xdata()[1] == 1)  # fmt: skip
+        np.testing.assert_allclose(levels, sorted([lo, hi, c - beta * k, c + beta * k]), atol=1e-15)
+        assert ax.get_ylim()[0] < lo and ax.get_ylim()[1] > hi
+
+
+def test_the_margins_figure_measures_to_the_faces(asym_run):
+    fig = asym_run.plot("margins")
+    x = asym_run.signal("x", steps=True)
+    lo, hi = np.array([-0.10, -0.05]), np.array([0.20, 0.15])
+    m = np.minimum(hi - x, x - lo)
+    top = fig.axes[0]
+    for i in range(2):
+        np.testing.assert_allclose(top.lines[i].get_ydata(), np.where(m[:, i] > 0, m[:, i], np.nan), atol=1e-15)
+
+
+def test_a_symmetric_box_is_drawn_as_before(run):
+    ax = run.plot("path").axes[0]
+    (box,) = [p for p in ax.patches if type(p).__name__ == "Rectangle"]
+    assert [box.get_x(), box.get_y(), box.get_width(), box.get_height()] == [-0.15, -0.15, 0.3, 0.3]
+    assert not any(ln.get_label() == "task origin" for ln in ax.lines)

@@ -189,3 +189,56 @@ def test_three_dimensional_run_report(tmp_path):
         assert im.size[0] > im.size[1]  # three projections side by side
     with Image.open(out / "animation.gif") as im:
         assert im.size[0] > im.size[1]  # top and side views
+
+
+# --- one coordinate frame: the report states it; a folder written before the frame is read in it -------------
+
+
+def _asym_folder(tmp_path, name="asym"):
+    run = blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "asymmetric-box.toml",
+                                               {"simulation.duration": 1.0, "initial.x": [0.02, -0.01]}))  # fmt: skip
+    return run, run_folder(tmp_path, run, name)
+
+
+def test_the_report_states_the_coordinate_frame(tmp_path):
+    _, folder = _asym_folder(tmp_path)
+    render_report(folder)
+    html = (folder / "report.html").read_text()
+    frame = re.search(r'<p id="frame"[^>]*>(.*?)</p>', html, re.S).group(1)
+    assert "task origin [0, 0.3] m" in frame and "box [-0.1, 0.2] × [-0.05, 0.15] m" in frame
+    assert "box centre c = [0.05, 0.05] m" in frame
+    sym = run_folder(tmp_path, short_run(1.0), "sym")
+    render_report(sym)
+    text = re.search(r'<p id="frame"[^>]*>(.*?)</p>', (sym / "report.html").read_text(), re.S).group(1)
+    assert "box [-0.15, 0.15] × [-0.15, 0.15] m" in text and "centre" not in text
+
+
+def test_a_folder_written_before_the_frame_is_read_in_the_task_frame(tmp_path):
+    """An asymmetric-box folder of an earlier version: no ``frame`` in summary.json, its series about the box centre.
+    read_run moves them to the task frame, so the figures draw them against task.box, and its checks agree."""
+    import json
+
+    from run_helpers import edit_series
+
+    from blfrun.analysis.checks import check_folder
+    from blfrun.results.integrity import seal
+
+    run, folder = _asym_folder(tmp_path)
+    centre = json.loads((folder / "summary.json").read_text())["frame"]["centre"]
+
+    def centred(df):
+        for stem in ("x", "x_d", "x_bar_r", "x_r"):
+            for i, c in enumerate(centre):
+                df[f"{stem}_{i + 1}"] -= c
+
+    for stem in ("timeseries", "steps"):
+        edit_series(folder, stem, centred)
+    summary = json.loads((folder / "summary.json").read_text())
+    summary.pop("frame")
+    summary["theory"].pop("box_bounds")
+    (folder / "summary.json").write_text(json.dumps(seal(summary), indent=2))
+    _, data, steps = read_run(folder)
+    np.testing.assert_allclose(data[["x_1", "x_2"]].to_numpy(), run.data[["x_1", "x_2"]].to_numpy(), atol=1e-15)
+    np.testing.assert_allclose(steps["x_r_1"].to_numpy(), run.steps["x_r_1"].to_numpy(), atol=1e-15)
+    live = {c.name: c.status for c in check_run(run).checks}
+    assert {c.name: c.status for c in check_folder(folder)[2]} == live

@@ -304,3 +304,23 @@ def test_the_report_removes_only_its_own_worst_runs_and_never_follows_a_linked_w
         run_sweep(path, out, "serial", progress=False)
     assert sorted(p.relative_to(foreign).as_posix() for p in foreign.rglob("*")) == ["run-0000", "run-0000/f.txt"]
     assert (out / "results.csv").read_bytes() == table and worst.is_symlink()
+
+
+def test_the_starts_map_geometry_is_in_the_task_frame():
+    """Remark 1's map of starts x(0) (the task frame of initial.x): on the asymmetric box, the box is task.box and
+    x_d(0), x_r(0) and the feasible set are where the sweep's x(0) are (they were about the box centre)."""
+    from types import SimpleNamespace
+
+    import numpy as np
+    from helpers import ROOT
+
+    import blfrun
+    from blfrun.app.sweep.report import _barrier_geometry
+
+    s = blfrun.load_scenario(ROOT / "scenarios" / "asymmetric-box.toml", {"initial.x": [0.02, -0.01]})
+    box, x_r0, lo, hi, x_d0 = _barrier_geometry(SimpleNamespace(runs=[SimpleNamespace(scenario=s)]), 0)
+    assert box.box.tolist() == [[-0.10, 0.20], [-0.05, 0.15]]
+    np.testing.assert_allclose(x_d0, [0.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(x_r0, [0.0, 0.0], atol=1e-15)
+    assert np.all(lo < [0.02, -0.01]) and np.all(hi > [0.02, -0.01])  # this start is feasible (it runs ok)
+    np.testing.assert_allclose([lo, hi], [[-0.10, -0.05], [0.20, 0.15]], atol=1e-15)  # the time-varying barrier

@@ -111,9 +111,9 @@ def make_animation(
     t = data["t"].to_numpy(dtype=float)
     x, xr, xd, fe = _axes(data, "x"), _axes(data, "x_r"), _axes(data, "x_d"), _axes(data, "f_e")
     n = x.shape[1]
-    from blfrun.output.figures import _half_widths
+    from blfrun.output.figures import task_box
 
-    k_c = _half_widths(summary, n)  # an asymmetric box about its centre, as x (its k_c is null: NaN pixels)
+    box = task_box(summary, n)  # [lo, hi] in the task frame of x (docs/scenarios.md, "Coordinate frame")
     pts = arm_points(summary, data, robot)
     views = [(0, 1)] if n == 2 else [(0, 1), (0, 2)]
     dt = max(frame_dt, (t[-1] - t[0]) / max_frames) if len(t) > 1 else frame_dt
@@ -126,8 +126,7 @@ def make_animation(
     # one world→pixel map per view, covering the box and the arm
     maps = []
     for a, b in views:
-        lo = np.array([-k_c[a], -k_c[b]])
-        hi = -lo
+        lo, hi = box.lo[[a, b]], box.hi[[a, b]]
         if pts is not None:
             P = pts[:, :, [a, b]].reshape(-1, 2)
             lo, hi = np.minimum(lo, np.nanmin(P, axis=0)), np.maximum(hi, np.nanmax(P, axis=0))
@@ -142,15 +141,14 @@ def make_animation(
         v = (size / 2 + 40) * SS - (p[b] - centre[1]) * s
         return float(u), float(v)
 
+    axis = np.arange(n)
     frames = []
     for j in idx:
         im = Image.new("RGB", (W, H), "white")
         d = ImageDraw.Draw(im)
         for vi, (a, b) in enumerate(views):
-            box = np.zeros(n)
-            c0 = px(vi, np.where(np.arange(n) == a, -k_c, np.where(np.arange(n) == b, k_c, box)))
-            c1 = px(vi, np.where(np.arange(n) == a, k_c, np.where(np.arange(n) == b, -k_c, box)))
-            d.rectangle([c0, c1], outline=(0, 0, 0), width=2 * SS)
+            c0, c1 = px(vi, np.where(axis == a, box.lo, box.hi)), px(vi, np.where(axis == a, box.hi, box.lo))
+            d.rectangle([c0, c1], outline=(0, 0, 0), width=2 * SS)  # (lo_a, hi_b) top left, (hi_a, lo_b)
             d.line([px(vi, p) for p in xd[:: max(1, len(xd) // 600)]], fill=(170, 190, 240), width=SS)
             trail = x[max(0, j - int(round(4.0 / max(t[1] - t[0], 1e-9)) if len(t) > 1 else 0)) : j + 1]
             if len(trail) > 1:

@@ -46,14 +46,14 @@ from blfrun.output.figures import (
     WIDTH,
     RunData,
     _axes,
-    _box,
+    _box_faces,
     _grid,
-    _half_widths,
     _legend_top,
     _plot,
     check_formats,
     run_data,
     save_figure,
+    task_box,
 )
 from blfrun.output.units import metric_unit
 
@@ -329,22 +329,22 @@ def fig_path(cmp: Comparison) -> Figure:
     """x of each run in the task plane (or the x₁–x₂ plane for n = 3) against its box."""
     fig, axs = _grid(1, 3.75, width=WIDTH * 0.9, sharex=False, left=0.72, right=2.0, top=0.12, bottom=0.5)
     ax = axs[0, 0]
-    lim = np.zeros(2)
+    lo, hi = np.full(2, np.inf), np.full(2, -np.inf)  # the union of the boxes, in the task frame of each run
+    boxes = []
     for i, r in enumerate(cmp.runs):
         x = _axes(r.rd.data, "x")
-        k_c = _half_widths(r.summary, x.shape[1])
-        from matplotlib.patches import Rectangle
-
+        box = task_box(r.summary, x.shape[1])
+        boxes.append(box.box[:2].tolist())
         look = _look(i)
-        ax.add_patch(Rectangle((-k_c[0], -k_c[1]), 2 * k_c[0], 2 * k_c[1], fill=False, ec=look["color"], lw=1.0,
-                               ls=look["ls"], zorder=1))  # fmt: skip
+        _box_faces(ax, box, 0, 1, ec=look["color"], lw=1.0, ls=look["ls"])
         ax.plot(x[:, 0], x[:, 1], lw=0.9, label=r.label, **look)
         ax.plot(x[-1, 0], x[-1, 1], marker="o", ms=4, color=look["color"], ls="none")
-        lim = np.maximum(lim, k_c[:2] * 1.12)
-    if len({tuple(_half_widths(r.summary, 2)) for r in cmp.runs}) == 1:
-        _box(ax, *_half_widths(cmp.runs[0].summary, 2)[:2])
-    ax.set_xlim(-lim[0], lim[0])
-    ax.set_ylim(-lim[1], lim[1])
+        lo, hi = np.minimum(lo, box.lo[:2]), np.maximum(hi, box.hi[:2])
+    if all(b == boxes[0] for b in boxes):
+        _box_faces(ax, task_box(cmp.runs[0].summary, 2), 0, 1)
+    pad = 0.06 * (hi - lo)  # as the ±1.12 k_c of one box
+    ax.set_xlim(lo[0] - pad[0], hi[0] + pad[0])
+    ax.set_ylim(lo[1] - pad[1], hi[1] + pad[1])
     ax.set_aspect("equal")
     ax.set_xlabel("$x_1$ (m)")
     ax.set_ylabel("$x_2$ (m)")
@@ -407,14 +407,15 @@ def fig_errors(cmp: Comparison) -> Figure:
 
 
 def fig_margins(cmp: Comparison) -> Figure:
-    """The smallest margin to the box over the axes, min_i (k_c,i − |x_i|), of each run, log scale."""
+    """The smallest margin to the box over the axes, min_i min(hi_i − x_i, x_i − lo_i) (k_c,i − |x_i| for a
+    symmetric box), of each run, log scale."""
     fig, axs = _grid(1, 2.6)
     ax = axs[0, 0]
     for i, r in enumerate(cmp.runs):
         m = r.rd.merged
         x = _axes(m, "x")
         with np.errstate(all="ignore"):
-            mm = np.min(_half_widths(r.summary, x.shape[1]) - np.abs(x), axis=1)
+            mm = np.min(task_box(r.summary, x.shape[1]).margin(x), axis=1)  # to the faces [lo, hi]
         _plot(ax, m["t"].to_numpy(), np.where(mm > 0, mm, np.nan), lw=0.9, label=r.label, **_look(i))
     ax.set_yscale("log")
     ax.set_ylabel("min margin to the box (m)")

@@ -40,6 +40,7 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
     from blfrun.results.run import TimeSeries
+    from blfrun.scenario.frame import TaskFrame
 
 __all__ = [
     "FigureInfo", "FigureSpec", "FIGURES", "FORMATS", "RunData", "run_data", "plot", "render_one",
@@ -352,13 +353,17 @@ def _time_axis(ax: Axes, t: np.ndarray) -> None:
     ax.set_xlim(lo, hi)
 
 
+def task_box(summary: dict, n: int) -> TaskFrame:
+    """The task frame of a run and its box [lo, hi] (summary.json's ``frame``, else its scenario's task), the frame
+    of its series: the figures draw the box where the positions are (docs/scenarios.md, "Coordinate frame")."""
+    from blfrun.scenario.frame import TaskFrame
+
+    return TaskFrame.of_summary(summary, n) or TaskFrame.of_box(np.zeros(n), k_c=0.15)
+
+
 def _half_widths(summary: dict, n: int) -> np.ndarray:
     """Box half-widths k_c of a run (an asymmetric ``box`` resolves to its half-widths about its centre)."""
-    task = summary["scenario"]["task"]
-    if task.get("k_c") is not None:
-        return np.asarray(task["k_c"], dtype=float) * np.ones(n)
-    box = np.asarray(task["box"], dtype=float)
-    return 0.5 * (box[:, 1] - box[:, 0])
+    return task_box(summary, n).k_c
 
 
 def _lines(ax: Axes, t: np.ndarray, a: np.ndarray, label: str, lw: float = 1.1) -> None:
@@ -405,7 +410,8 @@ def fig_reference(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     t = data["t"].to_numpy()
     xb, xr, xd = _axes(data, "x_bar_r"), _axes(data, "x_r"), _axes(data, "x_d")
     n = xr.shape[1]
-    k_c = _half_widths(rd.summary, n)
+    box = task_box(rd.summary, n)
+    k_c, c = box.k_c, box.centre
     beta = rd.scenario["reference"]["beta"]
     fig, axs = _grid(n, 1.9 * n + 0.3)
     for i in range(n):
@@ -413,26 +419,40 @@ def fig_reference(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
         _plot(ax, t, xb[:, i], color=C_BAR, lw=3.2, alpha=0.55, solid_capstyle="butt", label=r"$\bar{x}_r$")
         _plot(ax, t, xd[:, i], color=C_D, lw=1.0, label="$x_d$")
         _plot(ax, t, xr[:, i], color=C_R, lw=1.1, label="$x_r$")
-        for s in (1, -1):
-            ax.axhline(s * k_c[i], color="black", lw=0.8, ls=":")
-            ax.axhline(s * beta * k_c[i], color="0.5", lw=0.6, ls=(0, (1, 2)))
+        for face in (box.hi[i], box.lo[i]):
+            ax.axhline(face, color="black", lw=0.8, ls=":")
+        for s in (1, -1):  # the saturation band is about the box centre (13)
+            ax.axhline(c[i] + s * beta * k_c[i], color="0.5", lw=0.6, ls=(0, (1, 2)))
         _decorate(ax, rd)
         ax.set_ylabel(f"$x_{{{i + 1}}}$ (m)")
-        hi = max(np.nanmax(np.abs(xb[:, i])), k_c[i]) * 1.08
-        ax.set_ylim(-hi, hi)
+        hi = max(np.nanmax(np.abs(xb[:, i] - c[i])), k_c[i]) * 1.08
+        ax.set_ylim(c[i] - hi, c[i] + hi)
     _legend_top(axs[0, 0], 3)
     _time_label(axs[-1, 0], t)
     return fig, (
         "The reference trajectory x_r(t) (red), which deviates from the desired trajectory x_d(t) (blue), is obtained "
         "by saturating x̄_r(t) (thick grey). Vertical dashed lines: onset and offset of the external force; dotted: "
-        "the box ±k_c; fine dotted: the saturation onset ±βk_c."
-    )
+        + ("the box ±k_c; fine dotted: the saturation onset ±βk_c." if box.symmetric else
+           "the box faces lo, hi of task.box; fine dotted: the saturation onset c ± βk_c about the box centre c. "
+           "Positions relative to the task origin.")
+    )  # fmt: skip
 
 
-def _box(ax: Axes, kx: float, ky: float) -> None:
+def _box(ax: Axes, kx: float, ky: float, cx: float = 0.0, cy: float = 0.0, **kw: Any) -> None:
+    """The box of half-widths (kx, ky) about (cx, cy): [cx − kx, cx + kx] × [cy − ky, cy + ky]."""
     from matplotlib.patches import Rectangle
 
-    ax.add_patch(Rectangle((-kx, -ky), 2 * kx, 2 * ky, fill=False, ec="black", lw=1.2, zorder=1))
+    style = {"fill": False, "ec": "black", "lw": 1.2, "zorder": 1, **kw}
+    ax.add_patch(Rectangle((cx - kx, cy - ky), 2 * kx, 2 * ky, **style))
+
+
+def _box_faces(ax: Axes, box: TaskFrame, a: int, b: int, **kw: Any) -> None:
+    """The box [lo, hi] of the axes (a, b) as given (its faces exactly where task.box puts them)."""
+    from matplotlib.patches import Rectangle
+
+    style = {"fill": False, "ec": "black", "lw": 1.2, "zorder": 1, **kw}
+    lo, hi = box.lo, box.hi
+    ax.add_patch(Rectangle((lo[a], lo[b]), hi[a] - lo[a], hi[b] - lo[b], **style))
 
 
 def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
@@ -441,7 +461,8 @@ def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     t = data["t"].to_numpy()
     x, xr, xd = _axes(data, "x"), _axes(data, "x_r"), _axes(data, "x_d")
     n = x.shape[1]
-    k_c = _half_widths(rd.summary, n)
+    box = task_box(rd.summary, n)
+    k_c, c = box.k_c, box.centre
     pairs = [(0, 1)] if n == 2 else [(0, 1), (0, 2), (1, 2)]
     if n == 2:
         # a square plot and the legend to its right
@@ -454,7 +475,9 @@ def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     marks = [(w, m) for w, m in zip(rd.window, ("o", "s"), strict=True) if w is not None]
     for k, (a, b) in enumerate(pairs):
         ax = axs[k]
-        _box(ax, k_c[a], k_c[b])
+        _box_faces(ax, box, a, b)
+        if not box.symmetric:  # the origin the positions are relative to, inside or beside the box
+            ax.plot(0.0, 0.0, marker="+", color="0.35", ms=7, mew=1.0, ls="none", label="task origin", zorder=5)
         ax.plot(x[:, a], x[:, b], color=C_X, lw=1.0, label="$x$", zorder=2)
         ax.plot(xr[:, a], xr[:, b], color=C_R, lw=0.9, label="$x_r$", zorder=3)
         ax.plot(xd[:, a], xd[:, b], color=C_D, lw=1.2, ls=(0, (1, 1.6)), label="$x_d$", zorder=4)
@@ -464,8 +487,8 @@ def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
             ax.plot(x[j, a], x[j, b], marker=m, mfc="white", mec="black", ms=5, ls="none",
                     label=f"$x$ at $t$ = {tt:g} s")  # fmt: skip
         lim = np.array([k_c[a], k_c[b]]) * 1.12
-        ax.set_xlim(-lim[0], lim[0])
-        ax.set_ylim(-lim[1], lim[1])
+        ax.set_xlim(c[a] - lim[0], c[a] + lim[0])
+        ax.set_ylim(c[b] - lim[1], c[b] + lim[1])
         ax.set_aspect("equal")
         ax.set_xlabel(f"$x_{{{a + 1}}}$ (m)")
         ax.set_ylabel(f"$x_{{{b + 1}}}$ (m)")
@@ -479,6 +502,8 @@ def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     return fig, (
         f"The end-effector path x (black) {where}, tracking the reference x_r (red) inside the constrained task "
         f"space (square); the desired trajectory x_d is dotted.{extra}"
+        + ("" if box.symmetric else " Positions relative to the task origin (+); the box is task.box "
+           + " × ".join(f"[{lo:.4g}, {hi:.4g}]" for lo, hi in zip(box.lo, box.hi, strict=True)) + " m.")
     )
 
 
@@ -686,16 +711,18 @@ def fig_margins(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     t = m_["t"].to_numpy()
     x, ka, kb = _axes(m_, "x"), _axes(m_, "k_a"), _axes(m_, "k_b")
     n = x.shape[1]
-    k_c = _half_widths(rd.summary, n)
+    box = task_box(rd.summary, n)
     res = rd.scenario["simulation"].get("k_resolution")
     fig, axs = _grid(2, 4.4, gap=0.4)
     styles = ["-", "--", "-."]
     with np.errstate(all="ignore"):
-        m = k_c - np.abs(x)
+        m = box.margin(x)  # to the faces [lo, hi] of the task frame the series is in (k_c − |x| when symmetric)
         k = np.minimum(ka, kb)
     for i in range(n):
+        j = i + 1
+        name = f"$k_{{c,{j}}}-|x_{{{j}}}|$" if box.symmetric else f"$\\min(h_{{{j}}}-x_{{{j}}},x_{{{j}}}-l_{{{j}}})$"
         _plot(axs[0, 0], t, np.where(m[:, i] > 0, m[:, i], np.nan), color="black", ls=styles[i % 3], lw=0.9,
-              label=f"$k_{{c,{i + 1}}}-|x_{{{i + 1}}}|$")  # fmt: skip
+              label=name)  # fmt: skip
         _plot(axs[1, 0], t, np.where(k[:, i] > 0, k[:, i], np.nan), color="black", ls=styles[i % 3], lw=0.9,
               label=f"$\\min(k_{{a,{i + 1}}},k_{{b,{i + 1}}})$")  # fmt: skip
     if res:
@@ -711,7 +738,10 @@ def fig_margins(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     extra = "" if not mm else " Smallest margins: " + ", ".join(f"{v:.3g} m" for v in mm) + "."
     return fig, ("Distance of the end-effector to the faces of the box (top) and the smaller barrier limit (bottom), "
                  "log scale, from output samples and every integration step; the red line is the smallest limit "
-                 "double precision resolves." + extra)  # fmt: skip
+                 "double precision resolves." + extra
+                 + ("" if box.symmetric else " The faces are those of task.box, l_i and h_i (m): "
+                    + " × ".join(f"[{lo:.4g}, {hi:.4g}]" for lo, hi in zip(box.lo, box.hi, strict=True))
+                    + "."))  # fmt: skip
 
 
 def fig_steps(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str] | None:

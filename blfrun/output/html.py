@@ -204,6 +204,22 @@ def _figure(f: FigureInfo) -> str:
     return f"<figure>{img}<figcaption><b>{_e(f.title)}.</b> {_e(f.caption)}{links}</figcaption></figure>"
 
 
+def frame_note(summary: dict) -> str:
+    """The report's statement of the coordinate frame of every position it shows (docs/scenarios.md, "Coordinate
+    frame"); empty when the summary says nothing of the task."""
+    from blfrun.scenario.frame import TaskFrame
+
+    frame = TaskFrame.of_summary(summary)
+    if frame is None:
+        return ""
+    centre = "" if frame.symmetric else (
+        f" The closed loop works about the box centre c = {_num(frame.centre.tolist())} m (the paper's box ±k_c, "
+        f"k_c = {_num(frame.k_c.tolist())} m); k_d and the bounds of |x̄_r| in the theory are sizes about c.")
+    return (f'<p id="frame" class="small">Coordinate frame: {_e(frame.describe())}. Every position of this report '
+            f"— x, x_d, x_r, x̄_r, x(0), the figures, the checks — and of timeseries/steps is in this frame."
+            f"{_e(centre)}</p>")  # fmt: skip
+
+
 def render_html(summary: dict, checks: list[dict], figures: list[FigureInfo], animation: str | None = None) -> str:
     """The report page of one run.
 
@@ -239,6 +255,7 @@ def render_html(summary: dict, checks: list[dict], figures: list[FigureInfo], an
         + ('<a href="#animation">animation</a>' if animation else "")
         + '<a href="#metrics">metrics</a><a href="#provenance">provenance</a><a href="#scenario">scenario</a></nav>',
     ]
+    body.append(frame_note(summary))
     if summary.get("checks_error"):
         body.append(f'<p class="badge bad">The checks could not be evaluated: {_e(summary["checks_error"])}</p>')
     if ev:

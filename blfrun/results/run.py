@@ -722,8 +722,9 @@ def read_run(run_dir: Path) -> tuple[dict, pd.DataFrame, pd.DataFrame]:
     """Read a run folder: (summary, time series, steps), the series as CSV or parquet.
 
     Each series file is read once and verified against what summary.json records of it before it is parsed
-    (:func:`blfrun.results.integrity.read_verified`): every reader of a run folder comes through here. A folder written
-    before the records is read after the checks its summary allows (:func:`run_integrity` says so).
+    (:func:`blfrun.results.integrity.read_verified`): every reader of a run folder comes through here. The
+    positions are in the task frame (an older folder's asymmetric box, centred then, is moved on reading). A folder
+    written before the records is read after the checks its summary allows (:func:`run_integrity` says so).
 
     Raises
     ------
@@ -736,8 +737,27 @@ def read_run(run_dir: Path) -> tuple[dict, pd.DataFrame, pd.DataFrame]:
     run_dir = Path(run_dir)
     summary = read_summary(run_dir)
     files = read_verified(run_dir, summary).files
-    data, steps = (_parse_series(*files[stem]) for stem in SERIES_STEMS)
+    data, steps = (_legacy_frame(summary, _parse_series(*files[stem])) for stem in SERIES_STEMS)
     return summary, data, steps
+
+
+def _legacy_frame(summary: dict, df: pd.DataFrame) -> pd.DataFrame:
+    """A series of a folder written before summary.json stated its frame: an asymmetric box's positions were then
+    about the box centre; they are read in the task frame, as every reader now expects (docs/scenarios.md,
+    "Coordinate frame"). Any other series is returned as it is."""
+    from blfrun.scenario.frame import POSITION_STEMS, TaskFrame
+
+    if FRAME_KEY in summary:
+        return df
+    frame = TaskFrame.of_summary(summary)
+    if frame is None or frame.symmetric:
+        return df
+    df = df.copy()
+    for stem in POSITION_STEMS:
+        for i, c in enumerate(frame.centre.tolist()):
+            if f"{stem}_{i + 1}" in df.columns:
+                df[f"{stem}_{i + 1}"] = df[f"{stem}_{i + 1}"] + c
+    return df
 
 
 def run_integrity(run_dir: Path, summary: dict | None = None) -> str | None:

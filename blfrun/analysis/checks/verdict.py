@@ -362,5 +362,12 @@ def check_folder(run_dir: Path, recompute_theory: bool = False) -> tuple[dict, T
         from blfrun.model.build import build
 
         th = compute_theory(build(scenario))
+    elif th.box_bounds is None:  # a summary written before the frame: its series are read in the task frame
+        from dataclasses import replace
+
+        from blfrun.scenario.frame import TaskFrame
+
+        frame = TaskFrame.of_summary(summary)
+        th = th if frame is None else replace(th, box_bounds=frame.box.tolist())
     view = RunView.of_frames(scenario, summary["status"], summary.get("message", ""), summary.get("event"), data, steps)
     return summary, th, evaluate_checks(view, th)

@@ -499,7 +499,7 @@ def _plot_x0_map(result: SweepResult, df: pd.DataFrame, path: Path) -> bool:
         rows = np.flatnonzero((labels == g).to_numpy())
         geo = _barrier_geometry(result, int(df["run"].iat[rows[0]]))
         targets = [ax]
-        if geo is not None and geo[2] is not None and np.min((geo[3] - geo[2]) / (2 * geo[0])) < 0.2:
+        if geo is not None and geo[2] is not None and np.min((geo[3] - geo[2]) / (2 * geo[0].k_c)) < 0.2:
             # a feasible set much smaller than the box: zoom on it in an inset
             inset = ax.inset_axes([0.1, 0.5, 0.42, 0.42])
             targets.append(inset)
@@ -511,17 +511,18 @@ def _plot_x0_map(result: SweepResult, df: pd.DataFrame, path: Path) -> bool:
             cells = [Rectangle((x - d0 / 2, y - d1 / 2), d0, d1) for x, y in zip(xs, ys, strict=True)]
             target.add_collection(PatchCollection(cells, facecolors=cell_colors, edgecolors="white", linewidths=0.3))
             if geo is not None:
-                k_c, x_r0, lo, hi, x_d0 = geo
-                target.add_patch(Rectangle((-k_c[0], -k_c[1]), 2 * k_c[0], 2 * k_c[1], fill=False, lw=2, color="k"))
+                box, x_r0, lo, hi, x_d0 = geo
+                target.add_patch(Rectangle((box.lo[0], box.lo[1]), box.hi[0] - box.lo[0], box.hi[1] - box.lo[1],
+                                           fill=False, lw=2, color="k"))  # fmt: skip
                 if lo is not None:
                     target.add_patch(Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], fill=False, lw=1.8,
                                                ls="--", color="#1f4e9c"))  # fmt: skip
                 target.plot(*x_d0, marker="*", ms=13, color="#1f4e9c", mec="white", zorder=5)
         if geo is not None:
-            k_c, _, lo, hi, _ = geo
-            pad = 0.12 * k_c
-            ax.set_xlim(-k_c[0] - pad[0], k_c[0] + pad[0])
-            ax.set_ylim(-k_c[1] - pad[1], k_c[1] + pad[1])
+            box, _, lo, hi, _ = geo
+            pad = 0.12 * box.k_c
+            ax.set_xlim(box.lo[0] - pad[0], box.hi[0] + pad[0])
+            ax.set_ylim(box.lo[1] - pad[1], box.hi[1] + pad[1])
             if len(targets) > 1:
                 inset = targets[1]
                 half = 0.5 * (hi - lo) + 1.5 * np.array([d0, d1])
@@ -546,7 +547,7 @@ def _plot_x0_map(result: SweepResult, df: pd.DataFrame, path: Path) -> bool:
     hs = [Patch(color=_status_color(s), label=s) for s in present]
     from matplotlib.lines import Line2D
 
-    hs += [Line2D([], [], color="k", lw=2, label="box |xᵢ| < k_c"),
+    hs += [Line2D([], [], color="k", lw=2, label="box (task.box, or |xᵢ| < k_c)"),
            Line2D([], [], color="#1f4e9c", ls="--", lw=1.8, label="barrier's feasible set |ξ(0)| < 1"),
            Line2D([], [], color="#1f4e9c", marker="*", ls="", ms=11, label="x_d(0)")]  # fmt: skip
     fig.legend(handles=hs, loc="lower center", ncols=min(4, len(hs)), fontsize=9, frameon=False)
@@ -557,7 +558,8 @@ def _plot_x0_map(result: SweepResult, df: pd.DataFrame, path: Path) -> bool:
 
 
 def _barrier_geometry(result: SweepResult, run_index: int):
-    """(k_c, x_r(0), lower and upper corner of the feasible set of x(0), x_d(0)) of one run's scenario."""
+    """(task frame and box, x_r(0), lower and upper corner of the feasible set of x(0), x_d(0)) of one run's
+    scenario, every position in the task frame of the sweep's x(0) (the loop's centred values moved once, here)."""
     from blfrun.model.build import build
 
     try:
@@ -566,14 +568,14 @@ def _barrier_geometry(result: SweepResult, run_index: int):
             sig = setup.loop.evaluate(0.0, setup.y0)
     except Exception:  # the map is still useful without the overlay
         return None
-    k_c = setup.loop.params.k_c
-    x_r0 = np.asarray(sig["x_r"], dtype=float)
+    frame = setup.frame
+    x_r0 = frame.to_task(np.asarray(sig["x_r"], dtype=float))
     if not setup.barrier.bounded:
         lo = hi = None
     else:
         lo = x_r0 - np.asarray(sig["k_a"], dtype=float)
         hi = x_r0 + np.asarray(sig["k_b"], dtype=float)
-    return k_c, x_r0, lo, hi, np.asarray(sig["x_d"], dtype=float) + setup.shift
+    return frame, x_r0, lo, hi, frame.to_task(np.asarray(sig["x_d"], dtype=float))
 
 
 # --- worst runs -----------------------------------------------------------------------------------------------
