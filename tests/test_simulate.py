@@ -83,7 +83,7 @@ def test_signal_accessor_and_the_dataframe_export():
 def test_summary_keys_are_unchanged():
     run = blfrun.simulate(make_scenario(simulation=SHORT))
     assert list(run.summary()) == ["name", "status", "message", "event", "frame", "metrics", "solver", "provenance",
-                                   "scenario"]  # frame: what the positions are relative to (docs/scenarios.md)
+                                   "scenario"]  # frame: what the positions are relative to (docs/report.md)
     from blfrun.analysis.checks import check_run
 
     judgement = check_run(run)

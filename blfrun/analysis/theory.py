@@ -1092,7 +1092,7 @@ def _compute_theory(setup: Setup, grid: int | None, engine: str | None) -> Theor
 def _in_task_frame(theory: Theory, centre: np.ndarray) -> Theory:
     """The theory's positions (x(0), the bounds of x_d, the survey's points, x_r(0)), computed in the loop's
     centred frame, in the task frame: the one conversion of the theory (the sizes — k_c, k_d, |x̄_r|, the gaps —
-    are the same in both; docs/scenarios.md, "Coordinate frame"). Nothing changes for a symmetric box."""
+    are the same in both; docs/report.md, "Coordinate frame"). Nothing changes for a symmetric box."""
     if not np.any(centre != 0):
         return theory
 

@@ -113,7 +113,7 @@ def make_animation(
     n = x.shape[1]
     from blfrun.output.figures import task_box
 
-    box = task_box(summary, n)  # [lo, hi] in the task frame of x (docs/scenarios.md, "Coordinate frame")
+    box = task_box(summary, n)  # [lo, hi] in the task frame of x (docs/report.md, "Coordinate frame")
     pts = arm_points(summary, data, robot)
     views = [(0, 1)] if n == 2 else [(0, 1), (0, 2)]
     dt = max(frame_dt, (t[-1] - t[0]) / max_frames) if len(t) > 1 else frame_dt

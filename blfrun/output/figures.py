@@ -355,7 +355,7 @@ def _time_axis(ax: Axes, t: np.ndarray) -> None:
 
 def task_box(summary: dict, n: int) -> TaskFrame:
     """The task frame of a run and its box [lo, hi] (summary.json's ``frame``, else its scenario's task), the frame
-    of its series: the figures draw the box where the positions are (docs/scenarios.md, "Coordinate frame")."""
+    of its series: the figures draw the box where the positions are (docs/report.md, "Coordinate frame")."""
     from blfrun.scenario.frame import TaskFrame
 
     return TaskFrame.of_summary(summary, n) or TaskFrame.of_box(np.zeros(n), k_c=0.15)

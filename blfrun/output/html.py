@@ -205,7 +205,7 @@ def _figure(f: FigureInfo) -> str:
 
 
 def frame_note(summary: dict) -> str:
-    """The report's statement of the coordinate frame of every position it shows (docs/scenarios.md, "Coordinate
+    """The report's statement of the coordinate frame of every position it shows (docs/report.md, "Coordinate
     frame"); empty when the summary says nothing of the task."""
     from blfrun.scenario.frame import TaskFrame
 

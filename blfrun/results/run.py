@@ -743,7 +743,7 @@ def read_run(run_dir: Path) -> tuple[dict, pd.DataFrame, pd.DataFrame]:
 
 def _legacy_frame(summary: dict, df: pd.DataFrame) -> pd.DataFrame:
     """A series of a folder written before summary.json stated its frame: an asymmetric box's positions were then
-    about the box centre; they are read in the task frame, as every reader now expects (docs/scenarios.md,
+    about the box centre; they are read in the task frame, as every reader now expects (docs/report.md,
     "Coordinate frame"). Any other series is returned as it is."""
     from blfrun.scenario.frame import POSITION_STEMS, TaskFrame
 

@@ -202,7 +202,7 @@ def to_task_frame(matrix: np.ndarray, columns: tuple[str, ...], frame: TaskFrame
     """The loop's signals in the task frame: the position columns (:data:`blfrun.scenario.frame.POSITION_STEMS`)
     of a series matrix moved, in place, from the loop's centred frame by the box centre.
 
-    The one place where a run's signals leave the centred frame of the closed loop (docs/scenarios.md,
+    The one place where a run's signals leave the centred frame of the closed loop (docs/report.md,
     "Coordinate frame"); nothing is touched for a symmetric box (the two frames are one), so such a run's series
     is what the loop evaluated, to the bit.
     """

@@ -7,7 +7,7 @@ asymmetric ``task.box = [[lo, hi], …]`` is resolved by moving the loop's origi
 the barrier, the saturation, the theory's bounds). Every position that leaves it — the time series, the metrics,
 the messages, the checks, the figures, the report, the animation — is in the task frame, converted once where the
 run's signals are made (:func:`blfrun.results.simulate.run_from_raw`) and, for the theory's positions, once where
-the theory is made. summary.json states the frame (``frame``: :meth:`TaskFrame.to_dict`); docs/scenarios.md,
+the theory is made. summary.json states the frame (``frame``: :meth:`TaskFrame.to_dict`); docs/report.md,
 "Coordinate frame".
 """
 
