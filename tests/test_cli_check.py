@@ -319,7 +319,8 @@ def test_assumption_1_on_an_asymmetric_box_is_a_bound_not_a_sample(tmp_path):
       samples miss the crest by A(1 − cos(π/400)) ≈ 4.5e-6 m and `assumption-1` passed (margin 3.5e-6 m) while
       the curve breaks (14);
     * ``aliased``: ω = 2π/h puts every sample at the same phase, where |x_d,1 − 0.05| = 0.1414 m, while the curve
-      reaches 0.2 m > k_c: x_d leaves the box, and `assumption-1` passed with margin 0.0041 m.
+      reaches 0.2 m > k_c from the centre (0.25 m in the task frame, beyond the face 0.2 m): x_d leaves the box, and
+      `assumption-1` passed with margin 0.0041 m.
 
     Both are now refused before simulating (exit 2, one line each naming the file and the key), the exact crest
     in the message. On 565e783 the command exited 1 (``between`` as expected, ``aliased`` failing only its
@@ -335,8 +336,9 @@ def test_assumption_1_on_an_asymmetric_box_is_a_bound_not_a_sample(tmp_path):
     assert p.returncode == 2, (p.stdout, p.stderr)
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 2 and "Traceback" not in p.stderr, p.stderr
-    assert f"{between}: trajectory: |x_d,1| reaches 0.145501 m" in lines[0] and "(14)" in lines[0], lines
-    assert f"{aliased}: trajectory: |x_d,1| reaches 0.2 m" in lines[1], lines
+    # in the task frame of the scenario (issue 25): the crest x_d,1 = 0.05 + 0.145501 m, and 0.05 + 0.2 m
+    assert f"{between}: trajectory: x_d,1 reaches 0.195501 m" in lines[0] and "(14)" in lines[0], lines
+    assert f"{aliased}: trajectory: x_d,1 reaches 0.25 m" in lines[1], lines
     errors = [c for c in junit(xml).iter("testcase") if c.find("error") is not None]
     assert len(errors) == 2 and "assumption-1" not in p.stdout
 
