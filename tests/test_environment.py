@@ -151,7 +151,7 @@ def test_checks_with_an_environment_say_why_the_a_priori_ones_do_not_apply():
     ({"kind": "spring", "stiffness": 2e6}, "environment.0.stiffness", "less than or equal to 1000000"),
     ({"kind": "spring", "stiffness": 1.0, "damping": -0.1}, "environment.0.damping", "greater than or equal"),
     ({"kind": "spring", "stiffnes": 1.0}, "environment.0", "stiffness"),
-    ({"kind": "wal", "stiffness": 1.0}, "environment.0.kind", "spring"),
+    ({"kind": "wal", "stiffness": 1.0}, "environment.0.kind", "did you mean 'wall'"),
 ])  # fmt: skip
 def test_bad_elements_are_refused_naming_the_key(tmp_path, element, key, words):
     body = "\n".join(f"{k} = {v!r}".replace("'", '"') for k, v in element.items())
@@ -194,3 +194,124 @@ def test_the_figures_say_the_force_holds_the_environment_and_draw_the_anchor():
     assert "anchor of each [[environment]] spring" in caption
     plain = run_data(blfrun.simulate(_scenario(env=(), **{"simulation.duration": 0.5})))
     assert "[[environment]]" not in fig_force(plain)[1] and "anchor" not in fig_path(plain)[1]
+
+
+# --- walls: unilateral contact (Kelvin–Voigt, Hunt–Crossley) --------------------------------------------------------
+WALL = {"kind": "wall", "point": [0.1, 0.0], "normal": [-2.0, 0.0], "stiffness": 5000.0, "damping": 20.0}
+
+
+def _wall_force(x, dx, k, b, model="kelvin-voigt", n_exp=1.5, point=(0.1, 0.0), normal=(-1.0, 0.0)):
+    """The wall's law written out: δ = (point − x)·n̂, F = kδ + bδ̇ or kδⁿ + λδⁿδ̇, f = max(0, F) n̂ for δ > 0."""
+    nv = np.asarray(normal) / np.linalg.norm(normal)
+    d = float((np.asarray(point) - x) @ nv)
+    dd = float(-(dx @ nv))
+    if d <= 0:
+        return np.zeros(2)
+    F = k * d + b * dd if model == "kelvin-voigt" else k * d**n_exp + b * d**n_exp * dd
+    return max(F, 0.0) * nv
+
+
+@pytest.mark.parametrize("model", ["kelvin-voigt", "hunt-crossley"])
+def test_the_wall_pushes_in_contact_never_pulls_and_is_zero_out_of_contact(model):
+    # dampings at which a fast withdrawal releases (F < 0): b δ̇ < −k δ, or λ δ̇ < −k
+    wall = {**WALL, "model": model, "damping": 200.0 if model == "kelvin-voigt" else 5000.0}
+    s, bare = _setup(env=(wall,)), _setup(env=())
+    rng = np.random.default_rng(4)
+    seen = {"free": 0, "push": 0, "released": 0}
+    for _ in range(300):
+        y = s.y0.copy()
+        q = np.array([rng.uniform(-0.6, 0.6), rng.uniform(1.2, 2.2)])
+        y[:2], y[2:4] = q, rng.normal(size=2) * 3.0
+        t = rng.uniform(0.0, 2.0)
+        sig, ref = s.loop.evaluate(t, y), bare.loop.evaluate(t, y)
+        expect = _wall_force(sig["x"], sig["dx"], 5000.0, wall["damping"], model)
+        np.testing.assert_allclose(sig["f_e"] - ref["f_e"], expect, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(s.loop.params.environment.force(sig["x"], sig["dx"]), expect, rtol=1e-12,
+                                   atol=1e-12)  # fmt: skip
+        inside = sig["x"][0] > 0.1
+        seen["free" if not inside else "push" if np.any(expect) else "released"] += 1
+        assert expect[1] == 0.0 and expect[0] <= 0.0  # along n̂ = (−1, 0) only, never towards the wall
+    assert min(seen.values()) >= 5, seen  # every case met: free, pushing, and withdrawing fast enough to release
+
+
+def test_chain_kernel_rhs_equals_numpy_with_a_wall_in_and_out_of_contact():
+    s = _setup(env=(WALL, dict(WALL, point=[0.0, -0.1], normal=[0.0, 1.0], model="hunt-crossley", damping=1.0)))
+    f = compiled.rhs_function(s)
+    assert compiled.kernel_of(s) is chain
+    a, b = np.zeros(len(s.y0)), np.zeros(len(s.y0))
+    rng = np.random.default_rng(5)
+    seen = [0, 0]  # evaluated states out of contact, in contact
+    for _ in range(300):
+        y = s.y0.copy()
+        y[:2], y[2:4] = [rng.uniform(-0.6, 0.6), rng.uniform(1.2, 2.2)], rng.normal(size=2)
+        t = rng.uniform(0.0, 2.0)
+        ca, cb = f(t, y, None, a), s.loop.rhs(t, y, None, b)
+        assert ca == cb
+        if cb == 0:
+            np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11 * np.abs(b).max())
+            sig = s.loop.evaluate(t, y)
+            seen[bool(np.any(s.loop.params.environment.force(sig["x"], sig["dx"])))] += 1
+    assert min(seen) >= 15, seen
+
+
+def test_a_run_pressing_on_a_wall_is_within_1e6_m_of_dop853_across_the_contact_switching():
+    s = _setup(env=(WALL,), **{"simulation.duration": 3.0, "simulation.rtol": 1e-10, "simulation.atol": 1e-12})
+    out = compiled.integrate(s)
+    assert out.status == 0
+    x = s.loop.robot.fk(out.y[:, :2]) - s.loop.params.origin
+    assert x[:, 0].max() > 0.1 + 1e-3  # it pressed into the wall
+    Y = compiled.solve_ivp_reference(s, "DOP853", rtol=1e-10, atol=1e-12)
+    dev = float(np.abs(x - (s.loop.robot.fk(Y[:, :2]) - s.loop.params.origin)).max())
+    assert dev < 1e-6, dev
+    run = blfrun.simulate(_scenario(env=(WALL,), **{"simulation.duration": 3.0}))
+    m = run.metrics
+    assert m["contact_onsets"][0] >= 1 and m["contact_time"][0] > 0.0
+    # from the samples and the accepted steps: at least the samples' deepest penetration, and close to it
+    sampled = float(np.max(run.signal("x")[:, 0]) - 0.1)
+    assert sampled <= m["contact_max_penetration"][0] <= sampled * 1.05
+    assert m["contact_peak_force"][0] >= float(np.max(np.abs(run.signal("f_e")[:, 0]))) - 1e-9
+
+
+def test_wall_bounds_for_assumption_2():
+    undamped = dict(WALL, damping=0.0)
+    s, bare = _setup(env=(undamped,)), _setup(env=())
+    k_c = s.loop.params.k_c
+    assert s.environment_unbounded is None
+    assert s.F_e == pytest.approx(bare.F_e + 5000.0 * (k_c[0] - 0.1), rel=1e-12)  # δ_max at the face x₁ = k_c
+    hc = _setup(env=(dict(undamped, model="hunt-crossley", exponent=1.5),))
+    assert hc.F_e == pytest.approx(bare.F_e + 5000.0 * (k_c[0] - 0.1) ** 1.5, rel=1e-12)
+    assert "b·δ̇" in _setup(env=(WALL,)).environment_unbounded
+
+
+@pytest.mark.parametrize(("element", "key", "words"), [
+    (dict(WALL, normal=[0.0, 0.0]), "environment[0].normal", "normal is zero"),
+    (dict(WALL, point=[0.2, 0.0]), "environment[0].point", "never be touched"),
+    (dict(WALL, point=[0.05, 0.0], normal=[1.0, 0.0]), "environment[0].point", "inside the wall"),
+])  # fmt: skip
+def test_bad_walls_are_refused_at_build_naming_the_key(element, key, words):
+    with pytest.raises(ScenarioError) as e:
+        _setup(env=(element,))
+    assert e.value.key == key and words in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize(("change", "key", "words"), [
+    ({"stiffness": 50.0}, "environment.0.stiffness", "greater than or equal to 100"),
+    ({"model": "hertz"}, "environment.0.model", "kelvin-voigt"),
+    ({"exponent": 0.5}, "environment.0.exponent", "greater than or equal to 1"),
+])  # fmt: skip
+def test_bad_wall_values_are_refused_naming_the_key(tmp_path, change, key, words):
+    body = "\n".join(f"{k} = {v!r}".replace("'", '"') for k, v in {**WALL, **change}.items())
+    path = tmp_path / "wall.toml"
+    path.write_text(f"[[environment]]\n{body}\n")
+    with pytest.raises(ScenarioError) as e:
+        blfrun.load_scenario(path)
+    assert str(e.value).startswith(f"{path}: {key}") and words in str(e.value), str(e.value)
+
+
+def test_the_path_figure_draws_the_wall():
+    from blfrun.output.figures import fig_path, run_data
+
+    fig, caption = fig_path(run_data(blfrun.simulate(_scenario(env=(WALL,), **{"simulation.duration": 0.3}))))
+    lines = [ln for ln in fig.axes[0].lines if ln.get_label() == "wall"]
+    assert len(lines) == 1 and np.allclose(lines[0].get_xdata(), 0.1)
+    assert "Hatched: the side of each [[environment]] wall" in caption

@@ -207,6 +207,29 @@ def environment_of(s: Scenario, shift: np.ndarray) -> Environment:
         raise ScenarioError(s.source, found.group(0) if found else "environment", str(e)) from None
 
 
+def _check_walls(s: Scenario, environment: Environment, x0: np.ndarray, k_c: np.ndarray, shift: np.ndarray) -> None:
+    """Refuse a wall the run can never touch (the whole box on its free side) or one the start is inside of.
+
+    Raises
+    ------
+    ScenarioError
+        Naming ``environment[k].point``, with the penetration δ = (point − x)·n̂ in question (m).
+    """
+    for k, e in enumerate(environment.elements):
+        if not e.wall:
+            continue
+        key = f"environment[{k}].point"
+        deepest = float(e.anchor @ e.normal + np.abs(e.normal) @ k_c)  # δ is linear in x: largest at a corner
+        if deepest <= 0.0:
+            raise ScenarioError(s.source, key, f"the wall's plane does not reach into the box (the deepest point "
+                                f"of the box is {-deepest:.6g} m on its free side): the wall can never be touched")
+        d0 = float(e.penetration(x0))
+        if d0 > 0.0:
+            raise ScenarioError(s.source, key, f"x(0) = {np.round(x0 + shift, 9).tolist()} m is inside the wall "
+                                f"(penetration δ = {d0:.6g} m): a start in contact is not modelled; move the wall "
+                                "or the start to its free side")  # fmt: skip
+
+
 def _sections(s: Scenario) -> dict[str, str]:
     """Each section of :data:`MEMO_SECTIONS` with its files' digests, as text (see :attr:`Setup.sections`)."""
     from blfrun.scenario.schema import file_digests
@@ -559,6 +582,7 @@ def _build(s: Scenario) -> Setup:
         environment=(environment := environment_of(s, shift)),
     )
     # Assumption 2 for the environment's force: its bound over the box, or why there is none (the theory says so)
+    _check_walls(s, environment, x0, k_c, shift)
     env_F_e, env_unbounded = environment.bound(k_c) if environment else (0.0, None)
     loop, extra_F_e = make_loop(s, robot, trajectory, force, params)  # ClosedLoop, or DepartedLoop
     y0 = loop.initial_state(q0, dq0, th0)

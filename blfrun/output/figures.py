@@ -461,13 +461,30 @@ def _box_faces(ax: Axes, box: TaskFrame, a: int, b: int, **kw: Any) -> None:
     ax.add_patch(Rectangle((lo[a], lo[b]), hi[a] - lo[a], hi[b] - lo[b], **style))
 
 
+def _elements(rd: RunData, kind: str) -> list[dict]:
+    """The run's ``[[environment]]`` elements of one kind (as given: the task frame)."""
+    return [e for e in (rd.summary.get("scenario") or {}).get("environment") or [] if e.get("kind") == kind]
+
+
 def _anchors(ax: Axes, rd: RunData, n: int, a: int, b: int) -> None:
-    """The anchors of the run's ``[[environment]]`` springs (as given: the task frame), on the axes pair (a, b)."""
-    springs = [e for e in (rd.summary.get("scenario") or {}).get("environment") or [] if e.get("kind") == "spring"]
-    for k, e in enumerate(springs):
+    """The anchors of the run's springs and the walls' planes (hatched on the wall's side), on the axes pair (a, b)
+    of the path figure; a wall whose plane is not perpendicular to that coordinate plane is not drawn there."""
+    for k, e in enumerate(_elements(rd, "spring")):
         p = np.broadcast_to(np.asarray(e.get("anchor", 0.0), dtype=float), (n,))
         ax.plot(p[a], p[b], marker="x", color="black", ms=6, mew=1.2, ls="none", zorder=5,
                 label="spring anchor" if k == 0 else None)  # fmt: skip
+    for k, e in enumerate(_elements(rd, "wall")):
+        p = np.broadcast_to(np.asarray(e["point"], dtype=float), (n,))
+        nv = np.broadcast_to(np.asarray(e["normal"], dtype=float), (n,)).copy()
+        if np.any(np.delete(nv, [a, b])) or not np.any(nv[[a, b]]):
+            continue  # its trace on this projection is not a line
+        u = nv[[a, b]] / np.linalg.norm(nv[[a, b]])
+        along = np.array([-u[1], u[0]])
+        L = 10.0 * float(np.max(np.abs(ax.get_xlim() + ax.get_ylim())) + np.abs(p).max() + 1.0)
+        ends = [p[[a, b]] + s * L * along for s in (-1.0, 1.0)]
+        ax.plot(*np.array(ends).T, color="0.25", lw=1.4, zorder=1, label="wall" if k == 0 else None)
+        inside = np.array([*ends, ends[1] - L * u, ends[0] - L * u])
+        ax.fill(*inside.T, facecolor="0.9", edgecolor="0.55", hatch="///", lw=0.0, zorder=0)
 
 
 def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
@@ -515,8 +532,10 @@ def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
         h, lab = axs[0].get_legend_handles_labels()
         fig.legend(h, lab, loc="lower center", ncol=len(lab), fontsize=8, frameon=False, borderaxespad=0.2)
     extra = "" if not marks else " Markers: x at " + " and ".join(f"t = {w:g} s" for w, _ in marks) + "."
-    if any(e.get("kind") == "spring" for e in (rd.summary.get("scenario") or {}).get("environment") or []):
+    if _elements(rd, "spring"):
         extra += " ×: the anchor of each [[environment]] spring."
+    if _elements(rd, "wall"):
+        extra += " Hatched: the side of each [[environment]] wall (its plane, the thick grey line)."
     where = "in the task plane" if n == 2 else "projected on the three coordinate planes"
     return fig, (
         f"The end-effector path x (black) {where}, tracking the reference x_r (red) inside the constrained task "

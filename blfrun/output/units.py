@@ -10,6 +10,11 @@ __all__ = ["METRIC_UNITS", "SOLVER_UNITS", "metric_unit", "param_unit"]
 
 METRIC_UNITS: dict[str, str] = {
     "max_abs_x": "m",
+    "contact_max_penetration": "m",  # per wall of [[environment]]
+    "contact_peak_force": "N",
+    "contact_time": "s",
+    "contact_onsets": "count",
+    "contact_losses": "count",
     "min_constraint_margin": "m",
     "min_barrier_margin_upper": "m",
     "min_barrier_margin_lower": "m",

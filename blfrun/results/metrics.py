@@ -7,9 +7,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
+    from blfrun.model.blocks.environment import Environment
     from blfrun.scenario.frame import TaskFrame
 
-__all__ = ["compute_metrics"]
+__all__ = ["compute_metrics", "contact_metrics"]
 
 
 def _per_axis_min(a: np.ndarray) -> list[float]:
@@ -48,3 +49,38 @@ def compute_metrics(sig: dict[str, np.ndarray], frame: TaskFrame, final: dict[st
         "V2_final": float(final["V_2"]),
         "V2_max": float(np.max(sig["V_2"])),
     }
+
+
+def contact_metrics(t: np.ndarray, sig: dict[str, np.ndarray], frame: TaskFrame,
+                    environment: Environment) -> dict[str, list]:
+    """The contact of the end effector with each wall of ``environment`` over the run (none without walls), from
+    the same signals as :func:`compute_metrics` (samples and accepted steps at the times ``t``, put in time order
+    here).
+
+    Each metric is a list with one value per wall, in ``[[environment]]`` order: ``contact_max_penetration`` (m,
+    the largest δ), ``contact_peak_force`` (N, the largest ‖f‖ of the wall's law at the evaluated states),
+    ``contact_time`` (s, the time with δ > 0, the trapezoid of the indicator), ``contact_onsets`` (contacts made;
+    a start in contact is refused by build) and ``contact_losses`` (contacts lost after an onset: a wall pressed on
+    and held gives 1 onset and 0 or 1 loss; bouncing gives more).
+    """
+    walls = [e for e in environment.elements if e.wall]
+    if not walls:
+        return {}
+    t = np.asarray(t, dtype=float).reshape(-1)
+    order = np.argsort(t, kind="stable")
+    t = t[order]
+    x = np.asarray(sig["x"], dtype=float)[order] - frame.centre  # the loop's (centred) frame, the elements'
+    dx = np.asarray(sig["dx"], dtype=float)[order]
+    out: dict[str, list] = {k: [] for k in ("contact_max_penetration", "contact_peak_force", "contact_time",
+                                            "contact_onsets", "contact_losses")}  # fmt: skip
+    for e in walls:
+        d = e.penetration(x)
+        touching = d > 0.0
+        force = np.linalg.norm(e.force(x, dx), axis=-1)
+        contact = touching.astype(float)
+        out["contact_max_penetration"].append(float(max(0.0, d.max())))
+        out["contact_peak_force"].append(float(force.max()))
+        out["contact_time"].append(float(np.sum(0.5 * (contact[1:] + contact[:-1]) * np.diff(t))))
+        out["contact_onsets"].append(int(np.count_nonzero(touching[1:] & ~touching[:-1])))
+        out["contact_losses"].append(int(np.count_nonzero(~touching[1:] & touching[:-1])))
+    return out

@@ -20,7 +20,7 @@ from blfrun.model.build import Setup, build
 from blfrun.model.departed import DepartedLoop
 from blfrun.model.layout import series_columns, stem_views
 from blfrun.model.loop import DOMAIN_OK, ClosedLoop, describe_code
-from blfrun.results.metrics import compute_metrics
+from blfrun.results.metrics import compute_metrics, contact_metrics
 from blfrun.results.run import Run, TimeSeries, provenance, signals_matrix, time_order
 from blfrun.scenario.frame import POSITION_STEMS, TaskFrame
 from blfrun.scenario.schema import Scenario
@@ -276,8 +276,11 @@ def run_from_raw(
         unordered, order, columns = _series(setup, raw, engine)
         m = len(raw.t)
         samples = unordered[:m]  # views: the samples and the steps are blocks of the one matrix
-        metrics = compute_metrics(stem_views(unordered, columns), setup.frame,
-                                  stem_views(samples[m - 1], columns))  # fmt: skip
+        views = stem_views(unordered, columns)
+        metrics = compute_metrics(views, setup.frame, stem_views(samples[m - 1], columns))
+        # only with walls: the metrics of every other run are as they were
+        metrics.update(contact_metrics(unordered[:, columns.index("t")], views, setup.frame,
+                                       setup.loop.params.environment))  # fmt: skip
     compiled = compile_time_s + jit.seconds
     wall = time.perf_counter() - wall_start - compiled
     timing = {"wall_time_s": wall, **({"compile_time_s": compiled} if compiled > 0 else {})}

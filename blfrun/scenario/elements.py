@@ -2,15 +2,24 @@
 *and* the robot's state, summed with the prescribed ``[force]`` profile.
 
 Only the schema lives here; the block the closed loop evaluates is :mod:`blfrun.model.blocks.environment`. The
-first element kind is a virtual spring–damper to an anchor (a hand holding the end effector)::
+element kinds are a virtual spring–damper to an anchor (a hand holding the end effector) and a wall with
+unilateral contact::
 
     [[environment]]
     kind = "spring"
     anchor = [0.05, 0.0]           # m, task frame (from task.origin)
     stiffness = [200.0, 200.0]     # N/m per axis
-    damping = 0.0                  # N·s/m per axis (0: an a-priori bound of f_e exists, see docs/theory.md)
+    damping = 0.0                  # N·s/m per axis (0: an a-priori bound of f_e exists, docs/environment.md)
 
-f_e = K (anchor − x) − B ẋ on each axis. Without the list the force is the prescribed profile alone, as before.
+    [[environment]]
+    kind = "wall"
+    point = [0.1, 0.0]             # m, a point of the plane (task frame)
+    normal = [-1.0, 0.0]           # from the wall into free space
+    stiffness = 5000.0             # N/m
+    damping = 0.0                  # N·s/m
+
+f_e = K (anchor − x) − B ẋ on each axis for a spring; max(0, k δ + b δ̇) n̂ for a wall penetrated by δ > 0.
+Without the list the force is the prescribed profile alone, as before.
 """
 
 from __future__ import annotations
@@ -21,13 +30,19 @@ from pydantic import Field
 
 from blfrun.core.sections import AxisValues, Section
 
-__all__ = ["SpringElement", "EnvironmentElement", "MAX_ELEMENTS", "MAX_STIFFNESS"]
+__all__ = ["SpringElement", "WallElement", "EnvironmentElement", "MAX_ELEMENTS", "MAX_STIFFNESS",
+           "MIN_WALL_STIFFNESS", "WALL_MODELS"]  # fmt: skip
+
+#: the contact laws of a wall
+WALL_MODELS = ("kelvin-voigt", "hunt-crossley")
 
 #: the most elements one scenario may list (the packed record holds this many)
 MAX_ELEMENTS = 4
-#: the stiffest element accepted (N/m): stiffer contact is a different time scale than the loop's (issue-sized
-#: steps of 1e-7 s), and beyond what interaction studies use
+#: the stiffest element accepted (N/m): beyond what interaction studies use, and stiffer contact needs steps far
+#: below the loop's own time scales
 MAX_STIFFNESS = 1e6
+#: the softest wall accepted (N/m): softer is a spring, not a surface
+MIN_WALL_STIFFNESS = 1e2
 
 _Stiffness = Annotated[float, Field(ge=0, le=MAX_STIFFNESS)]
 _Damping = Annotated[float, Field(ge=0, le=1e5)]
@@ -46,5 +61,27 @@ class SpringElement(Section):
     )
 
 
-#: an element of ``[[environment]]`` (one kind so far; a union by ``kind`` as kinds are added)
-EnvironmentElement = SpringElement
+class WallElement(Section):
+    """A plane the end effector may press on, with unilateral contact: for a penetration δ = (point − x)·n̂ > 0
+    (n̂ the unit normal, pointing from the wall into free space), f_e = max(0, F) n̂ with F = k δ + b δ̇
+    (Kelvin–Voigt) or F = k δⁿ + λ δⁿ δ̇ (Hunt–Crossley); never adhesive (F < 0 gives no force), 0 out of contact."""
+
+    kind: Literal["wall"] = "wall"
+    point: AxisValues = Field(description="A point of the wall's plane in the task frame, from task.origin (m).")
+    normal: AxisValues = Field(description="The plane's normal, pointing from the wall into free space (any length "
+                               "but 0).")
+    stiffness: Annotated[float, Field(ge=MIN_WALL_STIFFNESS, le=MAX_STIFFNESS)] = Field(
+        description="Contact stiffness k (N/m; N/mⁿ for hunt-crossley), 1e2 to 1e6."
+    )
+    damping: _Damping = Field(
+        0.0, description="Contact damping: b (N·s/m) for kelvin-voigt, λ (s/m) for hunt-crossley; 0 keeps an "
+        "a-priori bound of f_e over the box (Theorem 1).",
+    )
+    model: Literal["kelvin-voigt", "hunt-crossley"] = Field("kelvin-voigt", description="The contact law.")
+    exponent: Annotated[float, Field(ge=1.0, le=3.0)] = Field(
+        1.5, description="Hunt–Crossley's exponent n (1.5: Hertzian contact); unused by kelvin-voigt."
+    )
+
+
+#: an element of ``[[environment]]``, by ``kind``
+EnvironmentElement = Annotated[SpringElement | WallElement, Field(discriminator="kind")]

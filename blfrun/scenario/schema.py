@@ -710,7 +710,10 @@ def format_validation_error(err: ValidationError, model: type) -> tuple[str, str
             builtin = [plugins.kind_of(m) for m in typing.get_args(typing.get_args(BUILTIN_UNIONS[section])[0])]
             msg = plugins.unknown_kind_message(plugins.GROUPS[section], tag, [k for k in builtin if k])
         else:
-            msg = f"unknown kind {tag!r}: {msg}"
+            expected = re.findall(r"'([^']+)'", str(e.get("ctx", {}).get("expected_tags", "")))
+            hint = difflib.get_close_matches(str(tag), expected, 1, 0.6)
+            msg = f"unknown kind {tag!r}" + (f" (did you mean '{hint[0]}'?)" if hint else "") + f": {msg}"
+            key = f"{key}.kind" if key else "kind"
     elif "input" in e and not isinstance(e["input"], dict):
         msg += f" (got {e['input']!r})"
         if isinstance(e["input"], str) and re.fullmatch(r"\s*[-+]?[\d.]+(e[-+]?\d+)?\s*[^\d\s.].*", e["input"]):

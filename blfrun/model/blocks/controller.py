@@ -75,6 +75,8 @@ LOOP_FIELDS = (
     ("env_anchor", "en"),
     ("env_K", "en"),
     ("env_B", "en"),
+    ("env_normal", "en"),  # a wall's unit normal
+    ("env_exp", "ee"),  # Hunt–Crossley's exponent (1 otherwise)
 )
 
 
@@ -84,7 +86,7 @@ def loop_dtype(n: int, p: int) -> np.dtype:
     kinds = {"n": (np.float64, (n,)), "": (np.float64, ()), "int": (np.int64, ()), "bool": (np.bool_, ()),
              "nn": (np.float64, (n, n)), "pp": (np.float64, (p, p)), "p": (np.float64, (p,)),
              "b": (np.float64, (MAX_BARRIER_PARAMS,)), "ek": (np.int64, (MAX_ELEMENTS,)),
-             "en": (np.float64, (MAX_ELEMENTS, n))}  # fmt: skip
+             "ee": (np.float64, (MAX_ELEMENTS,)), "en": (np.float64, (MAX_ELEMENTS, n))}  # fmt: skip
     return np.dtype([(name, *kinds[kind]) for name, kind in LOOP_FIELDS], align=True)
 
 

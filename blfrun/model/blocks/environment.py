@@ -24,12 +24,14 @@ from blfrun.core.sections import per_axis
 from blfrun.runtime.jitcache import BLOCK_JIT
 from blfrun.scenario.elements import MAX_ELEMENTS
 
-__all__ = ["ELEMENT_CODES", "SPRING_CODE", "Element", "Environment", "NO_ENVIRONMENT", "environment_force",
-           "MAX_ELEMENTS"]  # fmt: skip
+__all__ = ["ELEMENT_CODES", "SPRING_CODE", "WALL_KV_CODE", "WALL_HC_CODE", "Element", "Environment",
+           "NO_ENVIRONMENT", "environment_force", "MAX_ELEMENTS"]  # fmt: skip
 
-#: the integer the compiled stages switch on, per element ``kind`` (0: an unused slot of the record)
-ELEMENT_CODES = {"spring": 1}
+#: the integer the compiled stages switch on, per element ``kind`` (a wall per contact law; 0: an unused slot)
+ELEMENT_CODES = {"spring": 1, "wall/kelvin-voigt": 2, "wall/hunt-crossley": 3}
 SPRING_CODE = ELEMENT_CODES["spring"]
+WALL_KV_CODE = ELEMENT_CODES["wall/kelvin-voigt"]
+WALL_HC_CODE = ELEMENT_CODES["wall/hunt-crossley"]
 
 
 @dataclass(frozen=True)
@@ -39,31 +41,62 @@ class Element:
     Attributes
     ----------
     kind : str
-        ``spring``.
-    anchor, stiffness, damping : ndarray (n,)
-        The spring's anchor (m, the loop's frame), K (N/m) and B (N·s/m) per axis.
+        ``spring``, ``wall/kelvin-voigt`` or ``wall/hunt-crossley`` (:data:`ELEMENT_CODES`).
+    anchor : ndarray (n,)
+        The spring's anchor, or a point of the wall's plane (m, the loop's frame).
+    stiffness, damping : ndarray (n,)
+        The spring's K (N/m) and B (N·s/m) per axis; a wall's k and b (or λ) on every entry.
+    normal : ndarray (n,)
+        A wall's unit normal, from the wall into free space (zeros for a spring).
+    exponent : float
+        Hunt–Crossley's n (1 otherwise).
     """
 
     kind: str
     anchor: np.ndarray
     stiffness: np.ndarray
     damping: np.ndarray
+    normal: np.ndarray | None = None
+    exponent: float = 1.0
 
     @property
     def code(self) -> int:
         return ELEMENT_CODES[self.kind]
 
+    @property
+    def wall(self) -> bool:
+        return self.kind.startswith("wall/")
+
+    def penetration(self, x: np.ndarray) -> np.ndarray:
+        """A wall's penetration δ = (point − x)·n̂ at task positions (..., n) (> 0: in contact)."""
+        return np.einsum("...i,i->...", self.anchor - np.asarray(x, dtype=float), self.normal)
+
     def force(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
         """The element's force at task positions ``x`` and velocities ``dx`` (..., n) (numpy; the tests' oracle and
-        the report's): K (anchor − x) − B ẋ."""
-        return self.stiffness * (self.anchor - x) - self.damping * dx
+        the report's): K (anchor − x) − B ẋ for a spring; max(0, F(δ, δ̇)) n̂ in contact (δ > 0) for a wall."""
+        x, dx = np.asarray(x, dtype=float), np.asarray(dx, dtype=float)
+        if not self.wall:
+            return self.stiffness * (self.anchor - x) - self.damping * dx
+        d = self.penetration(x)
+        dd = -np.einsum("...i,i->...", dx, self.normal)
+        k, b = self.stiffness[0], self.damping[0]
+        with np.errstate(invalid="ignore"):
+            dn = np.where(d > 0, np.maximum(d, 0.0) ** self.exponent, 0.0)
+            F = k * d + b * dd if self.kind == "wall/kelvin-voigt" else k * dn + b * dn * dd
+        F = np.where(d > 0, np.maximum(F, 0.0), 0.0)  # unilateral, never adhesive
+        return F[..., None] * self.normal
 
     def bound(self, k_c: np.ndarray) -> tuple[np.ndarray | None, str | None]:
         """A bound of |f_i| on each axis for every x in the box |x_i| < k_c,i, or (None, why there is none)."""
         if np.any(self.damping > 0):
-            return None, (f"the {self.kind}'s damping force B·ẋ has no a-priori bound (no bound of ẋ is known "
-                          "before the run)")  # fmt: skip
-        return self.stiffness * (np.abs(self.anchor) + k_c), None
+            term = "B·ẋ" if not self.wall else ("b·δ̇" if self.kind == "wall/kelvin-voigt" else "λ·δⁿ·δ̇")
+            return None, (f"the {self.kind.split('/')[0]}'s damping force {term} has no a-priori bound (no bound of "
+                          "ẋ is known before the run)")  # fmt: skip
+        if not self.wall:
+            return self.stiffness * (np.abs(self.anchor) + k_c), None
+        # δ is linear in x: its largest value over the box is at a corner, (point·n̂) + Σ|n̂_i| k_c,i
+        deepest = max(0.0, float(self.anchor @ self.normal + np.abs(self.normal) @ k_c))
+        return self.stiffness[0] * deepest**self.exponent * np.abs(self.normal), None
 
 
 def _no(n: int = 0) -> tuple[Element, ...]:
@@ -87,11 +120,22 @@ class Environment:
             Naming the key, when a per-axis value does not have n values.
         """
         out = []
+        shift = np.asarray(shift, dtype=float)
         for k, s in enumerate(sections):
             key = f"environment[{k}]"
-            out.append(Element(s.kind, per_axis(s.anchor, n, f"{key}.anchor") - np.asarray(shift, dtype=float),
-                               per_axis(s.stiffness, n, f"{key}.stiffness"),
-                               per_axis(s.damping, n, f"{key}.damping")))  # fmt: skip
+            if s.kind == "spring":
+                out.append(Element(s.kind, per_axis(s.anchor, n, f"{key}.anchor") - shift,
+                                   per_axis(s.stiffness, n, f"{key}.stiffness"),
+                                   per_axis(s.damping, n, f"{key}.damping")))  # fmt: skip
+                continue
+            normal = per_axis(s.normal, n, f"{key}.normal")
+            length = float(np.linalg.norm(normal))
+            if not (length > 0.0 and np.isfinite(length)):
+                raise ValueError(f"{key}.normal: the wall's normal is zero: give the direction from the wall into "
+                                 "free space")  # fmt: skip
+            out.append(Element(f"wall/{s.model}", per_axis(s.point, n, f"{key}.point") - shift,
+                               np.full(n, s.stiffness), np.full(n, s.damping), normal / length,
+                               s.exponent if s.model == "hunt-crossley" else 1.0))  # fmt: skip
         return cls(tuple(out))
 
     def __bool__(self) -> bool:
@@ -133,10 +177,14 @@ class Environment:
     def packed(self, n: int) -> dict[str, np.ndarray | int]:
         """The ``env_*`` fields of the packed record (:func:`blfrun.model.blocks.controller.loop_dtype`)."""
         kinds = np.zeros(MAX_ELEMENTS, np.int64)
-        anchor, K, B = (np.zeros((MAX_ELEMENTS, n)) for _ in range(3))
+        exponent = np.ones(MAX_ELEMENTS)
+        anchor, K, B, normal = (np.zeros((MAX_ELEMENTS, n)) for _ in range(4))
         for k, e in enumerate(self.elements):
-            kinds[k], anchor[k], K[k], B[k] = e.code, e.anchor, e.stiffness, e.damping
-        return {"env_count": len(self.elements), "env_kind": kinds, "env_anchor": anchor, "env_K": K, "env_B": B}
+            kinds[k], anchor[k], K[k], B[k], exponent[k] = e.code, e.anchor, e.stiffness, e.damping, e.exponent
+            if e.normal is not None:
+                normal[k] = e.normal
+        return {"env_count": len(self.elements), "env_kind": kinds, "env_anchor": anchor, "env_K": K, "env_B": B,
+                "env_normal": normal, "env_exp": exponent}
 
 
 #: the default: no element (a :class:`~blfrun.model.loop.LoopParams` built without one)
@@ -149,6 +197,22 @@ def environment_force(P, t, x, dx, out):
     (the prescribed f_e(t), written by the caller). ``P`` is the packed record; its ``env_count`` is 0 for a
     scenario without ``[[environment]]``, and nothing is added."""
     for k in range(P.env_count):
-        if P.env_kind[k] == SPRING_CODE:  # a virtual spring–damper: K (anchor − x) − B ẋ
+        kind = P.env_kind[k]
+        if kind == SPRING_CODE:  # a virtual spring–damper: K (anchor − x) − B ẋ
             for i in range(out.shape[0]):
                 out[i] += P.env_K[k, i] * (P.env_anchor[k, i] - x[i]) - P.env_B[k, i] * dx[i]
+        elif kind == WALL_KV_CODE or kind == WALL_HC_CODE:  # unilateral contact with a plane, along n̂
+            d = 0.0  # penetration δ = (point − x)·n̂ and its rate δ̇ = −ẋ·n̂
+            dd = 0.0
+            for i in range(out.shape[0]):
+                d += (P.env_anchor[k, i] - x[i]) * P.env_normal[k, i]
+                dd -= dx[i] * P.env_normal[k, i]
+            if d > 0.0:
+                if kind == WALL_KV_CODE:  # Kelvin–Voigt: k δ + b δ̇
+                    F = P.env_K[k, 0] * d + P.env_B[k, 0] * dd
+                else:  # Hunt–Crossley: k δⁿ + λ δⁿ δ̇
+                    dn = d ** P.env_exp[k]
+                    F = P.env_K[k, 0] * dn + P.env_B[k, 0] * dn * dd
+                if F > 0.0:  # never adhesive: a wall pushes, it does not pull
+                    for i in range(out.shape[0]):
+                        out[i] += F * P.env_normal[k, i]
