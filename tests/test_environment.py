@@ -315,3 +315,17 @@ def test_the_path_figure_draws_the_wall():
     lines = [ln for ln in fig.axes[0].lines if ln.get_label() == "wall"]
     assert len(lines) == 1 and np.allclose(lines[0].get_xdata(), 0.1)
     assert "Hatched: the side of each [[environment]] wall" in caption
+
+
+def test_the_force_window_is_the_prescribed_profiles_not_the_contacts():
+    """Fig. 3/4's onset and offset markers: with a wall the measured f_e is non-zero at every contact; the window is
+    still the pulse's (its onset at 0.2 s here), the wall's force recomputed from x, ẋ and taken out."""
+    from blfrun.output.figures import force_window, run_data
+
+    run = blfrun.simulate(_scenario(env=(WALL,), **{
+        "simulation.duration": 2.5, "force.onset": 1.0}))  # fmt: skip
+    rd = run_data(run)
+    assert run.metrics["contact_onsets"][0] >= 1  # in contact before the pulse's onset
+    assert force_window(rd.merged)[0] < 1.0  # the raw f_e: the first contact
+    on, off = rd.window
+    assert on == pytest.approx(1.0, abs=1e-9) and off == pytest.approx(2.1, abs=1e-9)

@@ -164,7 +164,8 @@ class RunData:
     @cached_property
     def window(self) -> tuple[float | None, float | None]:
         """Onset and offset of the external force."""
-        return force_window(self.merged)  # the integrator's steps place the onset closer than the samples
+        elements = (self.summary.get("scenario") or {}).get("environment")
+        return force_window(self.merged, elements)  # the integrator's steps place the onset closer than the samples
 
     @classmethod
     def from_series(cls, summary: dict, series: TimeSeries | tuple[pd.DataFrame, pd.DataFrame]) -> RunData:
@@ -215,17 +216,32 @@ def _axes(df: SeriesTable | pd.DataFrame, stem: str) -> np.ndarray:
     return df[cols].to_numpy(dtype=float)
 
 
-def force_window(data: pd.DataFrame | SeriesTable) -> tuple[float | None, float | None]:
-    """Onset and offset of the external force, from the samples (with the integrator's steps, which stop at the
-    force's breakpoints).
+def force_window(data: pd.DataFrame | SeriesTable, elements: list | None = None) -> tuple[float | None, float | None]:
+    """Onset and offset of the prescribed external force, from the samples (with the integrator's steps, which stop
+    at the force's breakpoints).
 
     The onset lies between the last zero sample before the force acts and the first non-zero one, the offset
     between the last non-zero one and the first zero one after; of the two, the breakpoint is the one of fewer
-    decimals (a step at 8 s is at 8, not at the sample 7.99 before it), the zero sample on a tie.
+    decimals (a step at 8 s is at 8, not at the sample 7.99 before it), the zero sample on a tie. With
+    ``[[environment]]`` ``elements`` (the run's, as summary.json has them) their force, recomputed from x and ẋ, is
+    taken out of f_e first (to within 1e-9 of its size: the recomputation rounds): the window is the profile's, not
+    the contacts'.
     """
     f = _axes(data, "f_e")
     t = data["t"].to_numpy(dtype=float)
-    on = np.flatnonzero(np.any(np.abs(f) > 0, axis=1)) if f.size else np.zeros(0, int)
+    tol = 0.0
+    if elements and f.size:
+        from pydantic import TypeAdapter
+
+        from blfrun.model.blocks.environment import Environment
+        from blfrun.scenario.elements import EnvironmentElement
+
+        env = Environment.of(TypeAdapter(list[EnvironmentElement]).validate_python(elements), f.shape[1],
+                             np.zeros(f.shape[1]))  # in the task frame, as the series' x  # fmt: skip
+        f_env = env.force(_axes(data, "x"), _axes(data, "dx"))
+        f = f - f_env
+        tol = 1e-9 * (1.0 + float(np.max(np.abs(f_env))))
+    on = np.flatnonzero(np.any(np.abs(f) > tol, axis=1)) if f.size else np.zeros(0, int)
     if on.size == 0:
         return None, None
     onset = _rounder(float(t[on[0] - 1]), float(t[on[0]])) if on[0] > 0 else float(t[0])
@@ -402,8 +418,8 @@ def fig_force(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     )
     elements = (rd.summary.get("scenario") or {}).get("environment") or []
     if elements:  # the force is not the profile alone: say which state-dependent terms it holds
-        kinds = ", ".join(f"{e.get('kind')} K(anchor − x) − Bẋ" if e.get("kind") == "spring" else str(e.get("kind"))
-                          for e in elements)  # fmt: skip
+        laws = {"spring": "spring K(anchor − x) − Bẋ", "wall": "wall max(0, F(δ, δ̇)) n̂ in contact"}
+        kinds = ", ".join(laws.get(str(e.get("kind")), str(e.get("kind"))) for e in elements)
         when = (f" It is the prescribed profile plus the [[environment]] elements' force, which depends on the "
                 f"robot's state ({kinds}).")  # fmt: skip
     return fig, "The external force f_e(t)." + when
