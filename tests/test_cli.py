@@ -87,6 +87,20 @@ def test_a_shipped_scenario_is_addressed_by_its_name(tmp_path):
 
 
 @pytest.mark.slow
+def test_a_sweep_of_a_shipped_scenario_is_addressed_by_its_name(tmp_path):
+    """`blfrun sweep paper --grid …` was "paper: base: base scenario '…/paper' not found" where `blfrun simulate
+    paper` runs: the ad-hoc sweep's base is the shipped scenario of that name."""
+    out = tmp_path / "sweep"
+    r = blfrun("sweep", "paper", "--grid", "controller.sigma=0,0.05", "--set", "simulation.duration=0.2",
+               "--executor", "serial", "--no-report", "--out", str(out), cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert "2 runs (2 executed, 0 resumed)" in r.stdout and (out / "results.csv").is_file()
+    assert str(ROOT / "scenarios" / "paper.toml") in (out / "sweep.toml").read_text()
+    r = blfrun("sweep", "papr", "--grid", "controller.sigma=0,0.05", cwd=tmp_path)
+    assert r.returncode == 2 and "did you mean the shipped scenario 'paper'?" in r.stderr, r.stderr
+
+
+@pytest.mark.slow
 def test_validate_and_schema():
     assert blfrun("validate", str(ROOT / "scenarios" / "paper.toml")).returncode == 0
     r = blfrun("schema")

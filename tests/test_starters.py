@@ -26,7 +26,12 @@ def test_shipped_scenarios_of_a_source_checkout_are_the_root_scenarios():
 def test_list():
     r = blfrun("init", "--list")
     assert r.returncode == 0, r.stderr
-    assert [line.split()[0] for line in r.stdout.splitlines()] == ["paper", "urdf", "ablation"]
+    starters, shipped = r.stdout.split("\n\n")
+    assert [line.split()[0] for line in starters.splitlines()] == ["paper", "urdf", "ablation"]
+    # the shipped scenarios a bare name addresses (`blfrun simulate corner-start`) are listed, not only guessed
+    prefix = "shipped scenarios, by name (blfrun simulate NAME): "
+    assert shipped.startswith(prefix) and shipped.strip() == prefix + ", ".join(
+        sorted(p.stem for p in (ROOT / "scenarios").glob("*.toml")))  # fmt: skip
 
 
 @pytest.mark.parametrize("name", list(STARTERS))

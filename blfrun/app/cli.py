@@ -517,7 +517,9 @@ def sweep(
     files, overrides = _split_args(args, sets, "sweep")
     if len(files) != 1:
         raise typer.BadParameter(f"one sweep at a time (got {len(files)})", param_hint="'SWEEP'")
-    path = files[0]
+    from blfrun.scenario.schema import shipped_by_name
+
+    path = shipped_by_name(files[0])  # `blfrun sweep paper --grid …` as `blfrun simulate paper`
     axes = bool(grid or zip_ or random)
     generated = None
     if _is_sweep_file(path):
@@ -833,14 +835,21 @@ def init(
         Path, typer.Argument(metavar="DIR", help="Folder to write into (created if missing).")
     ] = Path("."),
     force: Annotated[bool, typer.Option("--force", help="Overwrite the starter's files if they exist.")] = False,
-    list_: Annotated[bool, typer.Option("--list", help="List the starters and exit.")] = False,
+    list_: Annotated[
+        bool, typer.Option("--list", help="List the starters, then the shipped scenarios by name, and exit.")
+    ] = False,
 ) -> None:
     """Write a commented starter scenario (and sweep file) into a folder; existing files are kept (exit 2)."""
     from blfrun.scenario.starters import STARTERS, study_name, write_starter
 
     if list_:
+        from blfrun.scenario.schema import shipped_names
+
         for s in STARTERS.values():
             typer.echo(f"{s.name:10s} {s.summary}")
+        names = shipped_names()
+        if names:  # what `blfrun simulate NAME` takes besides a file (an installed package may ship none)
+            typer.echo(f"\nshipped scenarios, by name (blfrun simulate NAME): {', '.join(names)}")
         return
     written = write_starter(template, directory, force=force)
     for path in written:

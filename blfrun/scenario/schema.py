@@ -68,6 +68,8 @@ __all__ = [
     "SanityLimits",
     "GENERIC_LIMITS",
     "load_scenario",
+    "shipped_by_name",
+    "shipped_names",
     "scenario_from_dict",
     "scenario_to_toml",
     "scenario_hash",
@@ -794,7 +796,14 @@ def _is_sweep(data: dict[str, Any]) -> bool:
     return "base" in data and not set(data) & (set(Scenario.model_fields) - {"name", "description"})
 
 
-def _shipped_names() -> list[str]:
+def shipped_names() -> list[str]:
+    """The names of the shipped scenarios (``paper``, ``corner-start``, …), sorted; none where none are found.
+
+    Returns
+    -------
+    list of str
+        The stems of the shipped scenario files.
+    """
     from blfrun.scenario.starters import StarterError, shipped_scenarios
 
     try:
@@ -803,18 +812,30 @@ def _shipped_names() -> list[str]:
         return []
 
 
-def _shipped_by_name(path: Path) -> Path:
-    """A bare name that is no file here (``paper``) is the shipped scenario of that name, if there is one."""
+def shipped_by_name(path: Path) -> Path:
+    """A bare name that is no file here (``paper``) is the shipped scenario of that name, if there is one.
+
+    Parameters
+    ----------
+    path : Path
+        A scenario argument as given on the command line.
+
+    Returns
+    -------
+    Path
+        The shipped scenario file of that name, or ``path`` itself (a path with a suffix or a folder, a file that
+        exists here, or a name that no shipped scenario has).
+    """
     from blfrun.scenario.starters import shipped_scenarios
 
-    if path.suffix or len(path.parts) != 1 or os.path.lexists(path) or str(path) not in _shipped_names():
+    if path.suffix or len(path.parts) != 1 or os.path.lexists(path) or str(path) not in shipped_names():
         return path
     return shipped_scenarios() / f"{path}.toml"
 
 
 def _shipped_hint(path: Path) -> str:
     """For a missing file: the shipped scenarios, the closest first, when ``path`` looks like a bare name."""
-    names = _shipped_names()
+    names = shipped_names()
     if path.suffix or len(path.parts) != 1 or not names:
         return ""
     close = difflib.get_close_matches(path.stem, names, n=1)
@@ -844,7 +865,7 @@ def load_scenario(path: str | Path, overrides: dict[str, Any] | None = None) -> 
         If the file is missing, not a regular file, not valid TOML/JSON (with line and column), a sweep file, or
         does not validate; an error caused by an override says so.
     """
-    path = _shipped_by_name(Path(path))
+    path = shipped_by_name(Path(path))
     if path.is_dir() and (path / "scenario.json").is_file():
         path = path / "scenario.json"
     try:
