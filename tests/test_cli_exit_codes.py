@@ -405,3 +405,17 @@ def test_an_internal_error_is_never_the_bad_input_exit_code(tmp_path, monkeypatc
     err = capsys.readouterr().err
     assert exit_.value.code == 3, err
     assert "internal error, not your input: ValueError: an internal inconsistency" in err
+
+
+def test_the_help_names_the_internal_error_exit_code():
+    """Exit 3 (an internal error, or a report that failed after the run was written) was missing from the help's
+    list of exit codes, which a user reads before docs/cli.md."""
+    from typer.testing import CliRunner
+
+    from blfrun.app.cli import app
+
+    runner = CliRunner()
+    top = " ".join(runner.invoke(app, ["--help"]).output.split())
+    assert "2 bad input, 3 internal error (never your input; a run whose report failed is kept)" in top, top
+    simulate = " ".join(runner.invoke(app, ["simulate", "--help"]).output.split())
+    assert "3 on an internal error or when the report failed after the run was written" in simulate, simulate

@@ -65,7 +65,7 @@ app = typer.Typer(
     name="blfrun",
     help="Adaptive admittance control under task-space constraints (Tee, Yan & Li, ICRA 2010): "
     "simulate scenarios, check Theorem 1, sweep ablations. Exit codes: 0 ok, 1 not as expected, 2 bad input, "
-    "130 interrupted.",
+    "3 internal error (never your input; a run whose report failed is kept), 130 interrupted.",
     no_args_is_help=True,
     add_completion=True,
     pretty_exceptions_enable=False,
@@ -265,7 +265,8 @@ def simulate(
 
     Exit 0 when the run's required checks are all as expected (the run-status check compares the status with
     checks.expect_status, "ok" by default), 1 when one is not (or the checks could not be evaluated), 2 on bad
-    input (nothing is written), 130 when interrupted (the run folder is left as it was).
+    input (nothing is written), 3 on an internal error or when the report failed after the run was written (the
+    run folder is kept without it), 130 when interrupted (the run folder is left as it was).
     """
     t0 = time.perf_counter()
     started = t0 - _process_age()  # the command's own start: Python's start-up and blfrun's imports before t0
