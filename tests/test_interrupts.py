@@ -121,7 +121,7 @@ def test_a_ctrl_c_swallowed_by_pydantic_still_exits_130_and_publishes_nothing(tm
     out = tmp_path / "run"
     p = _python(_SWALLOWED, ROOT, caller, "simulate", "scenarios/paper.toml", "--out", str(out), "--no-report")
     if p.returncode == 77:
-        pytest.skip("no barrier plugin installed (examples/plugin): no callable discriminator")
+        pytest.skip("the example plugin is not installed (no callable discriminator): pip install -e examples/plugin")
     assert p.returncode == 130, p.stderr
     assert "interrupted" in p.stderr and "Traceback" not in p.stderr
     assert not out.exists()
@@ -134,7 +134,7 @@ def test_a_ctrl_c_swallowed_while_a_sweep_validates_stops_the_sweep_with_130(tmp
                 "controller.sigma=0.0,0.01,0.02,0.03,0.04,0.05,0.06,0.07", "--set", "simulation.duration=30",
                 "--out", str(out), "--no-report", "--executor", "serial")  # fmt: skip
     if p.returncode == 77:
-        pytest.skip("no barrier plugin installed (examples/plugin): no callable discriminator")
+        pytest.skip("the example plugin is not installed (no callable discriminator): pip install -e examples/plugin")
     assert p.returncode == 130, p.stderr
     assert "interrupted: the finished runs are kept" in p.stderr and "Traceback" not in p.stderr
     assert "8 executed" not in p.stdout  # stopped, not run to the end

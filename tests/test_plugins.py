@@ -109,6 +109,21 @@ def test_figure_eight_signal_has_exact_derivatives():
         pytest.approx(traj.peak_speed(), rel=1e-6)  # fmt: skip
 
 
+def test_the_tests_that_need_the_example_plugin_say_so_and_the_readme_names_them():
+    """Without examples/plugin installed 11 tests skipped silently: each skip reason says what to install, and the
+    README names every test file that skips them (and says how long the suite takes)."""
+    mark = example_plugin_marker("blfrun.trajectories", "no-such-kind")  # never installed: the skip is taken
+    assert mark.kwargs["reason"].endswith("is not installed: pip install -e examples/plugin")
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    skips = ("example_plugin_marker(", "pip install -e examples/plugin\")")
+    needing = sorted(p.name for p in (ROOT / "tests").glob("test_*.py") if any(s in p.read_text() for s in skips))
+    assert {"test_plugins.py", "test_barrier_plugins.py", "test_interrupts.py"} <= set(needing)
+    for name in needing:
+        assert f"`tests/{name}`" in readme, name
+    assert "pip install -e examples/plugin" in readme and "`pytest -rs` lists them" in readme
+    assert "`pytest` takes ≈" in readme and "for a quick look while editing, run the file" in readme
+
+
 def test_unknown_kind_lists_builtin_and_plugin_kinds(tmp_path):
     f = tmp_path / "s.toml"
     f.write_text('[trajectory]\nkind = "cirle"\n')
