@@ -156,6 +156,34 @@ def test_an_asymmetric_box_has_an_animation(tmp_path):
     assert (frame < 60).all(axis=2).any()  # the box outline and the arm are drawn
 
 
+def test_the_animation_draws_the_box_as_given_around_x_in_the_task_frame(tmp_path, monkeypatch):
+    """The animation reads x in the task frame (relative to task.origin) and draws task.box as [lo, hi] there: an
+    outline of ±k_c about 0 around that x puts x(0) = 0 in the middle of a box [-0.12, 0.18] (fraction 0.5, not 0.4)."""
+    from PIL import ImageDraw
+
+    box = [[-0.12, 0.18], [-0.05, 0.15]]
+    folder = run_folder(tmp_path, short_run(1.0, task={"box": box}))
+    summary, data, _ = read_run(folder)
+    drawn: dict[str, list] = {"rectangle": [], "ellipse": []}
+    for name in drawn:
+        real = getattr(ImageDraw.ImageDraw, name)
+
+        def spy(self, xy, *args, _real=real, _name=name, **kwargs):
+            drawn[_name].append((xy, kwargs))
+            return _real(self, xy, *args, **kwargs)
+
+        monkeypatch.setattr(ImageDraw.ImageDraw, name, spy)
+    make_animation(summary, data, tmp_path / "a.gif", max_frames=2)
+    (u_lo, v_hi), (u_hi, v_lo) = drawn["rectangle"][0][0]  # the first frame's box: (lo_1, hi_2), (hi_1, lo_2)
+    # the end-effector's ring: the one black outline of a 14-pixel radius (×2 supersampling) per frame
+    rings = [xy for xy, kw in drawn["ellipse"] if kw.get("outline") == (0, 0, 0) and xy[2] - xy[0] == 28]
+    u_x, v_x = (rings[0][0] + rings[0][2]) / 2, (rings[0][1] + rings[0][3]) / 2
+    x0 = data[["x_1", "x_2"]].to_numpy()[0]  # the first frame's: the paper's start, at the task origin to 2e-6 m
+    (lo1, hi1), (lo2, hi2) = box
+    assert (u_x - u_lo) / (u_hi - u_lo) == pytest.approx((x0[0] - lo1) / (hi1 - lo1), abs=1e-9)  # 0.4
+    assert (v_lo - v_x) / (v_lo - v_hi) == pytest.approx((x0[1] - lo2) / (hi2 - lo2), abs=1e-9)  # 0.25
+
+
 def test_old_folder_without_checks_gets_them_in_the_report(tmp_path):
     """A folder written before the checks existed (no checks/theory in summary.json) still renders a full report."""
     import json
