@@ -65,7 +65,7 @@ app = typer.Typer(
     name="blfrun",
     help="Adaptive admittance control under task-space constraints (Tee, Yan & Li, ICRA 2010): "
     "simulate scenarios, check Theorem 1, sweep ablations. Exit codes: 0 ok, 1 not as expected, 2 bad input, "
-    "130 interrupted.",
+    "3 internal error (never your input; a run whose report failed is kept), 130 interrupted.",
     no_args_is_help=True,
     add_completion=True,
     pretty_exceptions_enable=False,
@@ -265,7 +265,8 @@ def simulate(
 
     Exit 0 when the run's required checks are all as expected (the run-status check compares the status with
     checks.expect_status, "ok" by default), 1 when one is not (or the checks could not be evaluated), 2 on bad
-    input (nothing is written), 130 when interrupted (the run folder is left as it was).
+    input (nothing is written), 3 on an internal error or when the report failed after the run was written (the
+    run folder is kept without it), 130 when interrupted (the run folder is left as it was).
     """
     t0 = time.perf_counter()
     started = t0 - _process_age()  # the command's own start: Python's start-up and blfrun's imports before t0
@@ -517,7 +518,9 @@ def sweep(
     files, overrides = _split_args(args, sets, "sweep")
     if len(files) != 1:
         raise typer.BadParameter(f"one sweep at a time (got {len(files)})", param_hint="'SWEEP'")
-    path = files[0]
+    from blfrun.scenario.schema import shipped_by_name
+
+    path = shipped_by_name(files[0])  # `blfrun sweep paper --grid …` as `blfrun simulate paper`
     axes = bool(grid or zip_ or random)
     generated = None
     if _is_sweep_file(path):
@@ -833,14 +836,21 @@ def init(
         Path, typer.Argument(metavar="DIR", help="Folder to write into (created if missing).")
     ] = Path("."),
     force: Annotated[bool, typer.Option("--force", help="Overwrite the starter's files if they exist.")] = False,
-    list_: Annotated[bool, typer.Option("--list", help="List the starters and exit.")] = False,
+    list_: Annotated[
+        bool, typer.Option("--list", help="List the starters, then the shipped scenarios by name, and exit.")
+    ] = False,
 ) -> None:
     """Write a commented starter scenario (and sweep file) into a folder; existing files are kept (exit 2)."""
     from blfrun.scenario.starters import STARTERS, study_name, write_starter
 
     if list_:
+        from blfrun.scenario.schema import shipped_names
+
         for s in STARTERS.values():
             typer.echo(f"{s.name:10s} {s.summary}")
+        names = shipped_names()
+        if names:  # what `blfrun simulate NAME` takes besides a file (an installed package may ship none)
+            typer.echo(f"\nshipped scenarios, by name (blfrun simulate NAME): {', '.join(names)}")
         return
     written = write_starter(template, directory, force=force)
     for path in written:
