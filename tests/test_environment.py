@@ -329,3 +329,77 @@ def test_the_force_window_is_the_prescribed_profiles_not_the_contacts():
     assert force_window(rd.merged)[0] < 1.0  # the raw f_e: the first contact
     on, off = rd.window
     assert on == pytest.approx(1.0, abs=1e-9) and off == pytest.approx(2.1, abs=1e-9)
+
+
+# --- a person's hand: an impedance around a minimum-jerk path ----------------------------------------------------
+HUMAN = {"kind": "human", "target": [0.25, 0.05], "t_start": 0.5, "duration": 1.0, "stiffness": [550.0, 400.0],
+         "damping": [23.0, 15.0]}  # fmt: skip
+
+
+def _min_jerk(t, t0, T):
+    """Flash & Hogan's profile written out: s = 10τ³ − 15τ⁴ + 6τ⁵, τ = (t − t0)/T in [0, 1]."""
+    tau = min(max((t - t0) / T, 0.0), 1.0)
+    return 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+
+
+def test_the_hands_force_follows_its_minimum_jerk_path_from_x0():
+    s, bare = _setup(env=(HUMAN,)), _setup(env=())
+    x0 = s.loop.robot.fk(s.y0[:2]) - s.loop.params.origin
+    rng = np.random.default_rng(6)
+    for t in [0.0, 0.3, 0.5, 0.71, 1.0, 1.49, 1.5, 2.7]:
+        y = s.y0.copy()
+        y[:4] += rng.normal(size=4) * [0.02, 0.02, 0.3, 0.3]
+        sig, ref = s.loop.evaluate(t, y), bare.loop.evaluate(t, y)
+        sj = _min_jerk(t, 0.5, 1.0)
+        h = 1e-6
+        dsj = (_min_jerk(t + h, 0.5, 1.0) - _min_jerk(t - h, 0.5, 1.0)) / (2 * h)
+        xh = x0 + (np.array([0.25, 0.05]) - x0) * sj
+        dxh = (np.array([0.25, 0.05]) - x0) * dsj
+        expect = np.array([550.0, 400.0]) * (xh - sig["x"]) + np.array([23.0, 15.0]) * (dxh - sig["dx"])
+        np.testing.assert_allclose(sig["f_e"] - ref["f_e"], expect, rtol=1e-8, atol=1e-8)
+
+
+def test_the_intended_velocity_is_the_derivative_of_the_intended_path_with_a_negative_control():
+    from blfrun.model.blocks.environment import min_jerk
+
+    t = np.linspace(-0.5, 2.5, 3001)
+    s, ds = min_jerk(t, 0.5, 1.0)
+    h = 1e-6
+    numeric = (min_jerk(t + h, 0.5, 1.0)[0] - min_jerk(t - h, 0.5, 1.0)[0]) / (2 * h)
+    assert np.abs(ds - numeric).max() < 1e-7 and s[0] == 0.0 and s[-1] == 1.0
+    wrong = 30.0 * np.clip(t - 0.5, 0, 1) ** 2 * (1.0 - np.clip(t - 0.5, 0, 1))  # one (1 − τ) short
+    assert np.abs(wrong - numeric).max() > 1e-2
+
+
+def test_chain_kernel_rhs_equals_numpy_with_a_hand_across_its_move():
+    s = _setup(env=(HUMAN,))
+    f = compiled.rhs_function(s)
+    a, b = np.zeros(len(s.y0)), np.zeros(len(s.y0))
+    inside = 0
+    for t, y in _states(s, np.random.default_rng(7), 100):
+        ca, cb = f(t, y, None, a), s.loop.rhs(t, y, None, b)
+        assert ca == cb
+        if cb == 0:
+            inside += 1
+            np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11 * np.abs(b).max())
+    assert inside >= 50
+
+
+def test_the_hands_bound_without_damping_and_none_with_it():
+    s, bare = _setup(env=(dict(HUMAN, damping=0.0),)), _setup(env=())
+    k_c = s.loop.params.k_c
+    x0 = s.loop.robot.fk(s.y0[:2]) - s.loop.params.origin
+    per_axis = np.array([550.0, 400.0]) * (np.maximum(np.abs(x0), np.abs([0.25, 0.05])) + k_c)
+    assert s.F_e == pytest.approx(bare.F_e + np.linalg.norm(per_axis), rel=1e-12)
+    assert "B_h·(ẋ_h* − ẋ)" in _setup(env=(HUMAN,)).environment_unbounded
+
+
+def test_the_shipped_human_guidance_keeps_the_box_while_the_hand_pulls_outside():
+    run = blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "human-guidance.toml",
+                                               {"simulation.duration": 4.0}))  # fmt: skip
+    assert run.status == "ok"
+    x = run.signal("x")
+    assert x[:, 0].max() > 0.14 and x[:, 0].max() < 0.15  # pulled up to the face, not through it
+    checks = {c.name: c for c in blfrun.check_run(run).checks}
+    assert checks["theorem-1-i"].status == "not-applicable" and "B_h" in checks["theorem-1-i"].reason
+    assert checks["theorem-1-ii"].status == "passed"

@@ -186,9 +186,9 @@ def controller_of(s: Scenario) -> Controller:
         raise ScenarioError(s.source, key, str(e)) from None
 
 
-def environment_of(s: Scenario, shift: np.ndarray) -> Environment:
+def environment_of(s: Scenario, shift: np.ndarray, x0: np.ndarray | None = None) -> Environment:
     """The :class:`~blfrun.model.blocks.environment.Environment` of ``[[environment]]`` (its elements in the loop's
-    frame, the box centre).
+    frame, the box centre; x(0), ``x0`` in that frame, is where a human's intended path starts by default).
 
     Raises
     ------
@@ -201,7 +201,7 @@ def environment_of(s: Scenario, shift: np.ndarray) -> Environment:
                             "yet: the departed plant and the sampled engine receive the prescribed force alone "
                             "(remove one of the two)")  # fmt: skip
     try:
-        return Environment.of(s.environment, s.n, shift)
+        return Environment.of(s.environment, s.n, shift, x0)
     except ValueError as e:
         found = re.search(r"environment\[\d+\]\.\w+", str(e))
         raise ScenarioError(s.source, found.group(0) if found else "environment", str(e)) from None
@@ -579,7 +579,7 @@ def _build(s: Scenario) -> Setup:
         lam_inside=c.lambda_placement == "inside",
         k_resolution=s.simulation.k_resolution,
         controller=controller_of(s),
-        environment=(environment := environment_of(s, shift)),
+        environment=(environment := environment_of(s, shift, x0)),
     )
     # Assumption 2 for the environment's force: its bound over the box, or why there is none (the theory says so)
     _check_walls(s, environment, x0, k_c, shift)

@@ -236,9 +236,10 @@ def force_window(data: pd.DataFrame | SeriesTable, elements: list | None = None)
         from blfrun.model.blocks.environment import Environment
         from blfrun.scenario.elements import EnvironmentElement
 
+        x = _axes(data, "x")
         env = Environment.of(TypeAdapter(list[EnvironmentElement]).validate_python(elements), f.shape[1],
-                             np.zeros(f.shape[1]))  # in the task frame, as the series' x  # fmt: skip
-        f_env = env.force(_axes(data, "x"), _axes(data, "dx"))
+                             np.zeros(f.shape[1]), x[int(np.argmin(t))])  # the task frame, as x  # fmt: skip
+        f_env = env.force(x, _axes(data, "dx"), t)
         f = f - f_env
         tol = 1e-9 * (1.0 + float(np.max(np.abs(f_env))))
     on = np.flatnonzero(np.any(np.abs(f) > tol, axis=1)) if f.size else np.zeros(0, int)
@@ -418,7 +419,8 @@ def fig_force(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     )
     elements = (rd.summary.get("scenario") or {}).get("environment") or []
     if elements:  # the force is not the profile alone: say which state-dependent terms it holds
-        laws = {"spring": "spring K(anchor − x) − Bẋ", "wall": "wall max(0, F(δ, δ̇)) n̂ in contact"}
+        laws = {"spring": "spring K(anchor − x) − Bẋ", "wall": "wall max(0, F(δ, δ̇)) n̂ in contact",
+                "human": "a person's hand K_h(x_h* − x) + B_h(ẋ_h* − ẋ)"}
         kinds = ", ".join(laws.get(str(e.get("kind")), str(e.get("kind"))) for e in elements)
         when = (f" It is the prescribed profile plus the [[environment]] elements' force, which depends on the "
                 f"robot's state ({kinds}).")  # fmt: skip
@@ -489,6 +491,14 @@ def _anchors(ax: Axes, rd: RunData, n: int, a: int, b: int) -> None:
         p = np.broadcast_to(np.asarray(e.get("anchor", 0.0), dtype=float), (n,))
         ax.plot(p[a], p[b], marker="x", color="black", ms=6, mew=1.2, ls="none", zorder=5,
                 label="spring anchor" if k == 0 else None)  # fmt: skip
+    for k, e in enumerate(_elements(rd, "human")):
+        goal = np.broadcast_to(np.asarray(e["target"], dtype=float), (n,))
+        x0 = _axes(rd.data, "x")[0]
+        start = x0 if e.get("start") is None else np.broadcast_to(np.asarray(e["start"], dtype=float), (n,))
+        ax.plot([start[a], goal[a]], [start[b], goal[b]], color="0.45", lw=0.9, ls=(0, (4, 2)), zorder=1,
+                label="hand's intended path" if k == 0 else None)  # fmt: skip
+        ax.plot(goal[a], goal[b], marker="*", color="black", ms=8, ls="none", zorder=5,
+                label="hand's target" if k == 0 else None)  # fmt: skip
     for k, e in enumerate(_elements(rd, "wall")):
         p = np.broadcast_to(np.asarray(e["point"], dtype=float), (n,))
         nv = np.broadcast_to(np.asarray(e["normal"], dtype=float), (n,)).copy()
@@ -550,6 +560,9 @@ def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     extra = "" if not marks else " Markers: x at " + " and ".join(f"t = {w:g} s" for w, _ in marks) + "."
     if _elements(rd, "spring"):
         extra += " ×: the anchor of each [[environment]] spring."
+    if _elements(rd, "human"):
+        extra += (" Dashed grey: the straight path a person's hand intends (minimum jerk in time), ★ its target"
+                  " (outside the axes when it lies far outside the box).")  # fmt: skip
     if _elements(rd, "wall"):
         extra += " Hatched: the side of each [[environment]] wall (its plane, the thick grey line)."
     where = "in the task plane" if n == 2 else "projected on the three coordinate planes"

@@ -18,7 +18,14 @@ unilateral contact::
     stiffness = 5000.0             # N/m
     damping = 0.0                  # N·s/m
 
-f_e = K (anchor − x) − B ẋ on each axis for a spring; max(0, k δ + b δ̇) n̂ for a wall penetrated by δ > 0.
+    [[environment]]
+    kind = "human"                 # a person's hand pulling along a minimum-jerk path to a target
+    target = [0.3, 0.0]            # m, task frame (outside the box: the barrier must hold)
+    t_start = 1.0                  # s
+    duration = 2.0                 # s
+
+f_e = K (anchor − x) − B ẋ on each axis for a spring; max(0, k δ + b δ̇) n̂ for a wall penetrated by δ > 0;
+K_h (x_h*(t) − x) + B_h (ẋ_h*(t) − ẋ) for a human hand.
 Without the list the force is the prescribed profile alone, as before.
 """
 
@@ -30,8 +37,8 @@ from pydantic import Field
 
 from blfrun.core.sections import AxisValues, Section
 
-__all__ = ["SpringElement", "WallElement", "EnvironmentElement", "MAX_ELEMENTS", "MAX_STIFFNESS",
-           "MIN_WALL_STIFFNESS", "WALL_MODELS"]  # fmt: skip
+__all__ = ["SpringElement", "WallElement", "HumanElement", "EnvironmentElement", "HUMAN_STIFFNESS", "HUMAN_DAMPING",
+           "MAX_ELEMENTS", "MAX_STIFFNESS", "MIN_WALL_STIFFNESS", "WALL_MODELS"]  # fmt: skip
 
 #: the contact laws of a wall
 WALL_MODELS = ("kelvin-voigt", "hunt-crossley")
@@ -83,5 +90,28 @@ class WallElement(Section):
     )
 
 
+#: the human arm's defaults (docs/environment.md, "A person's hand")
+HUMAN_STIFFNESS = 550.0
+HUMAN_DAMPING = 23.0
+
+
+class HumanElement(Section):
+    """A person's hand on the end effector, modelled as an impedance around the motion they intend:
+    f_h = K_h (x_h*(t) − x) + B_h (ẋ_h*(t) − ẋ), x_h* a minimum-jerk path (Flash & Hogan, J. Neurosci. 1985) from
+    ``start`` to ``target`` over [t_start, t_start + duration], held at its ends."""
+
+    kind: Literal["human"] = "human"
+    target: AxisValues = Field(description="Where the person moves the hand (m, task frame); may lie outside the box.")
+    start: AxisValues | None = Field(None, description="Where the intended path starts (m, task frame); default x(0).")
+    t_start: float = Field(0.0, ge=0, description="When the person starts to move (s).")
+    duration: float = Field(2.0, gt=0, le=1e4, description="How long the intended minimum-jerk move lasts (s).")
+    stiffness: _Stiffness | list[_Stiffness] = Field(
+        HUMAN_STIFFNESS, description="The hand's stiffness K_h per axis (N/m)."
+    )
+    damping: _Damping | list[_Damping] = Field(
+        HUMAN_DAMPING, description="The hand's damping B_h per axis (N·s/m); 0 keeps an a-priori bound of f_e."
+    )
+
+
 #: an element of ``[[environment]]``, by ``kind``
-EnvironmentElement = Annotated[SpringElement | WallElement, Field(discriminator="kind")]
+EnvironmentElement = Annotated[SpringElement | WallElement | HumanElement, Field(discriminator="kind")]

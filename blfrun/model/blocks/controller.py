@@ -77,6 +77,9 @@ LOOP_FIELDS = (
     ("env_B", "en"),
     ("env_normal", "en"),  # a wall's unit normal
     ("env_exp", "ee"),  # Hunt–Crossley's exponent (1 otherwise)
+    ("env_target", "en"),  # a human's target (its start is env_anchor)
+    ("env_t0", "ee"),  # a human's start time and move duration
+    ("env_T", "ee"),
 )
 
 

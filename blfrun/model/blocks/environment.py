@@ -24,14 +24,28 @@ from blfrun.core.sections import per_axis
 from blfrun.runtime.jitcache import BLOCK_JIT
 from blfrun.scenario.elements import MAX_ELEMENTS
 
-__all__ = ["ELEMENT_CODES", "SPRING_CODE", "WALL_KV_CODE", "WALL_HC_CODE", "Element", "Environment",
-           "NO_ENVIRONMENT", "environment_force", "MAX_ELEMENTS"]  # fmt: skip
+__all__ = ["ELEMENT_CODES", "SPRING_CODE", "WALL_KV_CODE", "WALL_HC_CODE", "HUMAN_CODE", "Element", "Environment",
+           "NO_ENVIRONMENT", "environment_force", "min_jerk", "MAX_ELEMENTS"]  # fmt: skip
 
 #: the integer the compiled stages switch on, per element ``kind`` (a wall per contact law; 0: an unused slot)
-ELEMENT_CODES = {"spring": 1, "wall/kelvin-voigt": 2, "wall/hunt-crossley": 3}
+ELEMENT_CODES = {"spring": 1, "wall/kelvin-voigt": 2, "wall/hunt-crossley": 3, "human": 4}
 SPRING_CODE = ELEMENT_CODES["spring"]
 WALL_KV_CODE = ELEMENT_CODES["wall/kelvin-voigt"]
 WALL_HC_CODE = ELEMENT_CODES["wall/hunt-crossley"]
+HUMAN_CODE = ELEMENT_CODES["human"]
+
+
+def min_jerk(t, t0: float, T: float):
+    """The minimum-jerk profile s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ of τ = (t − t0)/T clipped to [0, 1] (Flash & Hogan 1985),
+    and ds/dt: (s, ṡ). Numpy (arrays of t) and compiled (a float t) alike."""
+    tau = np.minimum(np.maximum((t - t0) / T, 0.0), 1.0)
+    tau2 = tau * tau
+    s = tau2 * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
+    ds = 30.0 * tau2 * (1.0 - tau) * (1.0 - tau) / T
+    return s, ds
+
+
+_min_jerk = njit(**BLOCK_JIT, inline="always")(min_jerk)
 
 
 @dataclass(frozen=True)
@@ -50,6 +64,9 @@ class Element:
         A wall's unit normal, from the wall into free space (zeros for a spring).
     exponent : float
         Hunt–Crossley's n (1 otherwise).
+    target, t_start, duration
+        A human's target (m, the loop's frame; ``anchor`` is the intended path's start), when it starts to move
+        (s) and for how long (s).
     """
 
     kind: str
@@ -58,6 +75,9 @@ class Element:
     damping: np.ndarray
     normal: np.ndarray | None = None
     exponent: float = 1.0
+    target: np.ndarray | None = None
+    t_start: float = 0.0
+    duration: float = 1.0
 
     @property
     def code(self) -> int:
@@ -71,10 +91,19 @@ class Element:
         """A wall's penetration δ = (point − x)·n̂ at task positions (..., n) (> 0: in contact)."""
         return np.einsum("...i,i->...", self.anchor - np.asarray(x, dtype=float), self.normal)
 
-    def force(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
-        """The element's force at task positions ``x`` and velocities ``dx`` (..., n) (numpy; the tests' oracle and
-        the report's): K (anchor − x) − B ẋ for a spring; max(0, F(δ, δ̇)) n̂ in contact (δ > 0) for a wall."""
+    def intended(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """A human's intended position x_h*(t) and velocity at times ``t`` (...,) → (..., n) each."""
+        s, ds = min_jerk(np.asarray(t, dtype=float)[..., None], self.t_start, self.duration)
+        return self.anchor + (self.target - self.anchor) * s, (self.target - self.anchor) * ds
+
+    def force(self, x: np.ndarray, dx: np.ndarray, t: np.ndarray | float = 0.0) -> np.ndarray:
+        """The element's force at task positions ``x`` and velocities ``dx`` (..., n) and times ``t`` (...,) (numpy;
+        the tests' oracle and the report's): K (anchor − x) − B ẋ for a spring; max(0, F(δ, δ̇)) n̂ in contact
+        (δ > 0) for a wall; K_h (x_h*(t) − x) + B_h (ẋ_h*(t) − ẋ) for a human."""
         x, dx = np.asarray(x, dtype=float), np.asarray(dx, dtype=float)
+        if self.kind == "human":
+            xh, dxh = self.intended(t)
+            return self.stiffness * (xh - x) + self.damping * (dxh - dx)
         if not self.wall:
             return self.stiffness * (self.anchor - x) - self.damping * dx
         d = self.penetration(x)
@@ -89,9 +118,11 @@ class Element:
     def bound(self, k_c: np.ndarray) -> tuple[np.ndarray | None, str | None]:
         """A bound of |f_i| on each axis for every x in the box |x_i| < k_c,i, or (None, why there is none)."""
         if np.any(self.damping > 0):
-            term = "B·ẋ" if not self.wall else ("b·δ̇" if self.kind == "wall/kelvin-voigt" else "λ·δⁿ·δ̇")
+            term = {"spring": "B·ẋ", "human": "B_h·(ẋ_h* − ẋ)", "wall/kelvin-voigt": "b·δ̇"}.get(self.kind, "λ·δⁿ·δ̇")
             return None, (f"the {self.kind.split('/')[0]}'s damping force {term} has no a-priori bound (no bound of "
                           "ẋ is known before the run)")  # fmt: skip
+        if self.kind == "human":  # x_h* runs monotonically from the start to the target: between the two
+            return self.stiffness * (np.maximum(np.abs(self.anchor), np.abs(self.target)) + k_c), None
         if not self.wall:
             return self.stiffness * (np.abs(self.anchor) + k_c), None
         # δ is linear in x: its largest value over the box is at a corner, (point·n̂) + Σ|n̂_i| k_c,i
@@ -110,9 +141,10 @@ class Environment:
     elements: tuple[Element, ...] = field(default_factory=_no)
 
     @classmethod
-    def of(cls, sections, n: int, shift: np.ndarray) -> Environment:
-        """The environment of the ``[[environment]]`` list for n task axes; anchors given from ``task.origin`` are
-        moved into the loop's frame (the box centre, ``shift`` from the origin).
+    def of(cls, sections, n: int, shift: np.ndarray, x0: np.ndarray | None = None) -> Environment:
+        """The environment of the ``[[environment]]`` list for n task axes; positions given from ``task.origin`` are
+        moved into the loop's frame (the box centre, ``shift`` from the origin); ``x0`` (the loop's frame) is a
+        human's default start.
 
         Raises
         ------
@@ -123,6 +155,14 @@ class Environment:
         shift = np.asarray(shift, dtype=float)
         for k, s in enumerate(sections):
             key = f"environment[{k}]"
+            if s.kind == "human":
+                start = (np.zeros(n) if x0 is None else np.asarray(x0, dtype=float)) if s.start is None else \
+                    per_axis(s.start, n, f"{key}.start") - shift
+                out.append(Element("human", start, per_axis(s.stiffness, n, f"{key}.stiffness"),
+                                   per_axis(s.damping, n, f"{key}.damping"),
+                                   target=per_axis(s.target, n, f"{key}.target") - shift, t_start=s.t_start,
+                                   duration=s.duration))  # fmt: skip
+                continue
             if s.kind == "spring":
                 out.append(Element(s.kind, per_axis(s.anchor, n, f"{key}.anchor") - shift,
                                    per_axis(s.stiffness, n, f"{key}.stiffness"),
@@ -141,12 +181,12 @@ class Environment:
     def __bool__(self) -> bool:
         return bool(self.elements)
 
-    def force(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
-        """Σ_k f_k at task positions and velocities (..., n) in the loop's frame (numpy)."""
+    def force(self, x: np.ndarray, dx: np.ndarray, t: np.ndarray | float = 0.0) -> np.ndarray:
+        """Σ_k f_k at task positions and velocities (..., n) in the loop's frame and times ``t`` (...,) (numpy)."""
         x = np.asarray(x, dtype=float)
         total = np.zeros(np.broadcast_shapes(x.shape, np.shape(dx)))
         for e in self.elements:
-            total = total + e.force(x, dx)
+            total = total + e.force(x, dx, t)
         return total
 
     def bound(self, k_c: np.ndarray) -> tuple[float, str | None]:
@@ -177,14 +217,17 @@ class Environment:
     def packed(self, n: int) -> dict[str, np.ndarray | int]:
         """The ``env_*`` fields of the packed record (:func:`blfrun.model.blocks.controller.loop_dtype`)."""
         kinds = np.zeros(MAX_ELEMENTS, np.int64)
-        exponent = np.ones(MAX_ELEMENTS)
-        anchor, K, B, normal = (np.zeros((MAX_ELEMENTS, n)) for _ in range(4))
+        exponent, t0, T = np.ones(MAX_ELEMENTS), np.zeros(MAX_ELEMENTS), np.ones(MAX_ELEMENTS)
+        anchor, K, B, normal, target = (np.zeros((MAX_ELEMENTS, n)) for _ in range(5))
         for k, e in enumerate(self.elements):
             kinds[k], anchor[k], K[k], B[k], exponent[k] = e.code, e.anchor, e.stiffness, e.damping, e.exponent
+            t0[k], T[k] = e.t_start, e.duration
             if e.normal is not None:
                 normal[k] = e.normal
+            if e.target is not None:
+                target[k] = e.target
         return {"env_count": len(self.elements), "env_kind": kinds, "env_anchor": anchor, "env_K": K, "env_B": B,
-                "env_normal": normal, "env_exp": exponent}
+                "env_normal": normal, "env_exp": exponent, "env_target": target, "env_t0": t0, "env_T": T}
 
 
 #: the default: no element (a :class:`~blfrun.model.loop.LoopParams` built without one)
@@ -201,6 +244,12 @@ def environment_force(P, t, x, dx, out):
         if kind == SPRING_CODE:  # a virtual spring–damper: K (anchor − x) − B ẋ
             for i in range(out.shape[0]):
                 out[i] += P.env_K[k, i] * (P.env_anchor[k, i] - x[i]) - P.env_B[k, i] * dx[i]
+        elif kind == HUMAN_CODE:  # a hand's impedance around its minimum-jerk path: K_h(x_h* − x) + B_h(ẋ_h* − ẋ)
+            sj, dsj = _min_jerk(t, P.env_t0[k], P.env_T[k])
+            for i in range(out.shape[0]):
+                move = P.env_target[k, i] - P.env_anchor[k, i]
+                out[i] += (P.env_K[k, i] * (P.env_anchor[k, i] + move * sj - x[i])
+                           + P.env_B[k, i] * (move * dsj - dx[i]))  # fmt: skip
         elif kind == WALL_KV_CODE or kind == WALL_HC_CODE:  # unilateral contact with a plane, along n̂
             d = 0.0  # penetration δ = (point − x)·n̂ and its rate δ̇ = −ẋ·n̂
             dd = 0.0
