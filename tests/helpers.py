@@ -43,3 +43,32 @@ def processes_naming(text: str, within: float = 10.0) -> list[str]:
     while found() and time.monotonic() < end:
         time.sleep(0.05)
     return found()
+
+
+def random_states(setup, rng, k: int = 100, t_max: float = 2.0) -> list:
+    """``k`` (t, y) pairs around a set-up's initial state: mostly inside the loop's domain, some outside."""
+    import numpy as np
+
+    N = len(setup.y0)
+    scale = np.r_[[0.05] * 2, [0.3] * 2, [0.01] * 2, [0.05] * 2, [0.3] * (N - 8)]
+    return [(rng.uniform(0.0, t_max), setup.y0 + rng.normal(size=N) * scale) for _ in range(k)]
+
+
+def assert_compiled_rhs_equals_numpy(setup, states, min_inside: int, rtol: float = 1e-11) -> None:
+    """The compiled kernel's right-hand side of ``setup`` equals the numpy closed loop's (``ClosedLoop.rhs``) on
+    ``states``: the same domain code everywhere, the same derivative to ``rtol`` where the state is inside, which
+    at least ``min_inside`` of them are."""
+    import numpy as np
+
+    from blfrun.sim.compiled import kernels as compiled
+
+    f = compiled.rhs_function(setup)
+    a, b = np.zeros(len(setup.y0)), np.zeros(len(setup.y0))
+    inside = 0
+    for t, y in states:
+        ca, cb = f(t, y, None, a), setup.loop.rhs(t, y, None, b)
+        assert ca == cb, (t, ca, cb)
+        if cb == 0:
+            inside += 1
+            np.testing.assert_allclose(a, b, rtol=rtol, atol=rtol * np.abs(b).max())
+    assert inside >= min_inside, inside

@@ -18,7 +18,7 @@ import sys
 
 import numpy as np
 import pytest
-from helpers import ROOT
+from helpers import ROOT, assert_compiled_rhs_equals_numpy, random_states
 
 import blfrun
 from blfrun.analysis.theory import corollary_hypotheses, theorem_hypotheses
@@ -87,20 +87,7 @@ def test_pd_law_and_analysis_on_the_numpy_engine():
 def test_pd_chain_kernel_rhs_equals_numpy():
     s = _setup("paper-urdf.toml", **EARLY)
     assert chain.supports(s) is None and compiled.COMPILED.supports(s) is None
-    f = compiled.rhs_function(s)
-    rng = np.random.default_rng(0)
-    N = len(s.y0)
-    a, b = np.zeros(N), np.zeros(N)
-    inside = 0
-    for _ in range(100):
-        t = rng.uniform(0.0, 2.0)
-        y = s.y0 + rng.normal(size=N) * np.r_[[0.05] * 2, [0.3] * 2, [0.01] * 2, [0.05] * 2, [0.3] * (N - 8)]
-        ca, cb = f(t, y, None, a), s.loop.rhs(t, y, None, b)
-        assert ca == cb
-        if cb == 0:
-            inside += 1
-            np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11 * np.abs(b).max())
-    assert inside >= 50
+    assert_compiled_rhs_equals_numpy(s, random_states(s, np.random.default_rng(0), 100), 50)
 
 
 def test_pd_chain_kernel_run_equals_reference_engine():

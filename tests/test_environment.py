@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import ROOT, make_scenario
+from helpers import ROOT, assert_compiled_rhs_equals_numpy, make_scenario, random_states
 
 import blfrun
 from blfrun.analysis.theory import corollary_hypotheses, theorem_hypotheses
@@ -41,9 +41,7 @@ def _setup(name: str = "paper.toml", env=(SPRING,), **overrides):
 
 
 def _states(setup, rng, k=60):
-    N = len(setup.y0)
-    scale = np.r_[[0.05] * 2, [0.3] * 2, [0.01] * 2, [0.05] * 2, [0.3] * (N - 8)]
-    return [(rng.uniform(0.0, 2.0), setup.y0 + rng.normal(size=N) * scale) for _ in range(k)]
+    return random_states(setup, rng, k)
 
 
 def test_the_loop_adds_the_spring_force_to_the_prescribed_one():
@@ -82,16 +80,7 @@ def test_the_block_force_enters_the_loop_as_a_prescribed_force_of_the_same_value
 def test_chain_kernel_rhs_equals_numpy_with_the_spring():
     s = _setup("paper-urdf.toml")
     assert chain.supports(s) is None and compiled.COMPILED.supports(s) is None
-    f = compiled.rhs_function(s)
-    a, b = np.zeros(len(s.y0)), np.zeros(len(s.y0))
-    inside = 0
-    for t, y in _states(s, np.random.default_rng(2), 100):
-        ca, cb = f(t, y, None, a), s.loop.rhs(t, y, None, b)
-        assert ca == cb
-        if cb == 0:
-            inside += 1
-            np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11 * np.abs(b).max())
-    assert inside >= 50
+    assert_compiled_rhs_equals_numpy(s, _states(s, np.random.default_rng(2), 100), 50)
 
 
 def test_chain_kernel_run_equals_reference_engine_and_dop853():
@@ -373,16 +362,8 @@ def test_the_intended_velocity_is_the_derivative_of_the_intended_path_with_a_neg
 
 def test_chain_kernel_rhs_equals_numpy_with_a_hand_across_its_move():
     s = _setup(env=(HUMAN,))
-    f = compiled.rhs_function(s)
-    a, b = np.zeros(len(s.y0)), np.zeros(len(s.y0))
-    inside = 0
-    for t, y in _states(s, np.random.default_rng(7), 100):
-        ca, cb = f(t, y, None, a), s.loop.rhs(t, y, None, b)
-        assert ca == cb
-        if cb == 0:
-            inside += 1
-            np.testing.assert_allclose(a, b, rtol=1e-11, atol=1e-11 * np.abs(b).max())
-    assert inside >= 50
+    assert compiled.kernel_of(s) is chain
+    assert_compiled_rhs_equals_numpy(s, _states(s, np.random.default_rng(7), 100), 50)
 
 
 def test_the_hands_bound_without_damping_and_none_with_it():
