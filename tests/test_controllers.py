@@ -32,7 +32,7 @@ from blfrun.sim.engines import integrate_reference, select_engine
 PD = {"controller.kind": "pd", "controller.K_p": 400.0, "controller.K_d": 40.0, "controller.f_max": 30.0}
 # the force pulse early, so that the admittance (12) moves x_r within the short runs
 EARLY = {"force.onset": 0.2, "force.rise": 0.3, "force.hold": 0.5, "force.fall": 0.3}
-NOT_BLF = "not applicable: Theorem 1 is about the BLF controller (controller.kind = blf)"
+NOT_BLF = "Theorem 1 is about the BLF controller (controller.kind = blf)"
 
 # scenario_hash of the shipped scenarios before controller.kind existed (commit c8e96d2)
 OLD_HASHES = {
@@ -122,7 +122,7 @@ def test_builtin_arm_with_pd_runs_on_the_chain_kernel_with_the_two_link_kernels_
     ({**PD, "controller.f_max": 0.0}, "controller.f_max", "greater than 0"),
     ({**PD, "controller.K_p": [1.0, 2.0, 3.0]}, "controller.K_p", "1 or 2 values"),
     ({"controller.f_max": 3.0}, "controller.f_max", 'parameter of controller.kind = "pd"'),
-    ({"controller.kind": "pid"}, "controller.kind", "'blf' or 'pd'"),
+    ({"controller.kind": "pid"}, "controller.kind", "'blf', 'pd' or 'ppc'"),
 ])  # fmt: skip
 def test_bad_pd_parameters_are_refused_naming_the_key(overrides, key, words):
     args = [f"{k}={v!r}" if isinstance(v, str) else f"{k}={v}" for k, v in overrides.items()]
@@ -155,3 +155,94 @@ def test_theorem_checks_are_not_applicable_to_pd_and_the_box_checks_run():
         assert checks[name].status == "passed", (name, checks[name].reason)
     assert "V_2" in checks["theorem-1-iii"].detail  # named as undefined, not judged
     assert np.isnan(run.series.signal("V_2")).all()
+
+
+# --- the prescribed-performance controller (kind = "ppc") ---------------------------------------------------------
+PPC = {"controller.kind": "ppc", "controller.k_1": 0.1, "controller.k_2": 10.0, "controller.rho_v0": 1.0,
+       "controller.rho_vinf": 0.5}  # fmt: skip
+
+
+def _ppc_law(t, x, dx, x_r, dx_r, k_c, k1=0.1, k2=10.0, rv0=1.0, rvinf=0.5, lam=1.0, rho0=0.0, rhoinf=0.0):
+    """The ppc law written out (docs/controllers.md): the box funnel ∩ ρ(t), ε₁, v_d, ξ₂, ε₂, f."""
+    upper, lower = k_c - x_r, k_c + x_r
+    if rho0 > 0:
+        rho = (rho0 - rhoinf) * np.exp(-lam * t) + rhoinf
+        upper, lower = np.minimum(upper, rho), np.minimum(lower, rho)
+    e1 = x - x_r
+    eps1 = np.log((1 + e1 / lower) / (1 - e1 / upper))
+    xi2 = (dx - (dx_r - k1 * eps1)) / ((rv0 - rvinf) * np.exp(-lam * t) + rvinf)
+    return -k2 * np.log((1 + xi2) / (1 - xi2)), lower, upper
+
+
+@pytest.mark.parametrize("funnel", [{}, {"controller.rho_0": 0.3, "controller.rho_inf": 0.05}])
+def test_ppc_law_on_the_numpy_engine(funnel):
+    s = build(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml", {**PPC, **funnel, **EARLY}))
+    y = s.y0.copy()
+    y[2:4] = [0.2, -0.1]  # moving, off x_r (x(0) = 0, x_r(0) = (0.14, 0))
+    seen = 0
+    for t in (0.0, 0.1, 0.2, 0.4):
+        sig = s.loop.evaluate(t, y)
+        f, lower, upper = _ppc_law(t, sig["x"], sig["dx"], sig["x_r"], sig["dx_r"], s.loop.params.k_c,
+                                   rho0=funnel.get("controller.rho_0", 0.0),
+                                   rhoinf=funnel.get("controller.rho_inf", 0.0))  # fmt: skip
+        if s.loop.domain_code(sig) != 0:
+            continue
+        seen += 1
+        np.testing.assert_allclose(sig["f"], f, rtol=1e-12)
+        np.testing.assert_allclose(sig["k_a"], lower, rtol=1e-14)
+        np.testing.assert_allclose(sig["k_b"], upper, rtol=1e-14)
+        np.testing.assert_allclose(sig["tau"], s.robot.jacobian(y[:2]).T @ f, rtol=1e-12)
+        assert np.all(sig["dy"][8:] == 0.0) and np.isnan(sig["V_2"])
+    assert seen >= 3
+
+
+def test_ppc_chain_kernel_rhs_equals_numpy_on_the_builtin_arm():
+    s = build(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml",
+                                   {**PPC, **EARLY, "controller.rho_0": 0.3, "controller.rho_inf": 0.1,
+                                    "controller.rho_v0": 3.0}))  # fmt: skip
+    assert compiled.kernel_of(s) is chain and "composes only the blf" in twolink_kernel.supports(s)
+    assert_compiled_rhs_equals_numpy(s, random_states(s, np.random.default_rng(8), 150), 40)
+
+
+def test_ppc_leaving_a_funnel_is_a_domain_violation():
+    s = build(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml", PPC))
+    y = s.y0.copy()
+    y[2] = 30.0  # a joint velocity whose task velocity error is far outside the velocity funnel
+    sig = s.loop.evaluate(0.5, y)
+    assert s.loop.domain_code(sig) == 1 and np.any(sig["barrier_crossed"])
+
+
+def test_the_shipped_ppc_scenario_keeps_its_funnels_and_the_box():
+    run = blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "ppc.toml", {"simulation.duration": 12.0}))
+    assert run.status == "ok"
+    checks = {c.name: c for c in blfrun.check_run(run).checks}
+    assert checks["ppc-funnels"].status == "passed" and checks["ppc-funnels"].value < 1.0
+    assert checks["theorem-1-ii"].status == "passed"
+    assert checks["theorem-1-i"].status == "not-applicable" and NOT_BLF in checks["theorem-1-i"].reason
+    blf = blfrun.check_run(blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml",
+                                                                {"simulation.duration": 1.0})))  # fmt: skip
+    assert {c.name: c for c in blf.checks}["ppc-funnels"].status == "not-applicable"
+
+
+def test_an_aggressive_ppc_stops_at_its_funnel_and_the_check_says_so():
+    run = blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "ppc.toml", {
+        "controller.k_1": 0.5, "controller.k_2": 20.0, "controller.rho_v0": 3.0, "controller.rho_vinf": 0.3,
+        "simulation.duration": 2.0}))  # fmt: skip
+    assert run.status == "barrier-crossed"
+    checks = {c.name: c for c in blfrun.check_run(run).checks}
+    assert checks["ppc-funnels"].status == "failed" and "unbounded actuation" in checks["ppc-funnels"].reason
+    if checks["theorem-1-ii"].reason:  # the box is judged on the margins, not assumed reached
+        assert "box face" not in checks["theorem-1-ii"].reason
+
+
+@pytest.mark.parametrize(("overrides", "key", "words"), [
+    ({"controller.kind": "ppc", "controller.k_2": 1.0, "controller.rho_v0": 1.0}, "controller.k_1", "needs k_1"),
+    ({**PPC, "controller.rho_vinf": 2.0}, "controller.rho_vinf", "must not exceed"),
+    ({**PPC, "controller.rho_v0": 0.1, "controller.rho_vinf": 0.05}, "controller.rho_v0", "outside the ppc velocity"),
+    ({**PPC, "controller.k_2": -1.0}, "controller.k_2", "greater than 0"),
+    ({"controller.k_1": 1.0}, "controller.k_1", 'parameter of controller.kind = "ppc"'),
+])  # fmt: skip
+def test_bad_ppc_parameters_are_refused_naming_the_key(overrides, key, words):
+    with pytest.raises(ScenarioError) as e:
+        build(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml", overrides))
+    assert e.value.key == key and words in str(e.value), str(e.value)

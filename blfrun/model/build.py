@@ -182,8 +182,10 @@ def controller_of(s: Scenario) -> Controller:
     try:
         return Controller.of(s.controller, s.n)
     except ValueError as e:
-        key = next((f"controller.{k}" for k in ("K_p", "K_d", "f_max") if f"controller.{k}" in str(e)), "controller")
-        raise ScenarioError(s.source, key, str(e)) from None
+        found = re.match(r"(controller\.\w+)(: )?", str(e))
+        key = found.group(1) if found else "controller"
+        message = str(e)[found.end():] if found and found.group(2) else str(e)
+        raise ScenarioError(s.source, key, message) from None
 
 
 def environment_of(s: Scenario, shift: np.ndarray, x0: np.ndarray | None = None) -> Environment:
@@ -205,6 +207,36 @@ def environment_of(s: Scenario, shift: np.ndarray, x0: np.ndarray | None = None)
     except ValueError as e:
         found = re.search(r"environment\[\d+\]\.\w+", str(e))
         raise ScenarioError(s.source, found.group(0) if found else "environment", str(e)) from None
+
+
+def _check_funnels(s: Scenario, loop: ClosedLoop, y0: np.ndarray) -> None:
+    """Refuse a ppc start outside its funnels, the hypothesis of its guarantee (the errors start inside).
+
+    Raises
+    ------
+    ScenarioError
+        Naming ``controller.rho_v0`` (the velocity error's funnel) or ``controller.rho_0`` (the position funnel, or
+        the box), with the start's errors.
+    """
+    from blfrun.model.blocks.controllers import ppc_axis
+
+    P = loop.pack[0]
+    with np.errstate(all="ignore"):
+        sig = loop.evaluate(0.0, y0)
+    for i in range(loop.n):
+        _f, xi1, lower, upper, xi2, inside = ppc_axis(P["ppc"], i, 0.0, P["k_c"][i], sig["x"][i], sig["dx"][i],
+                                                     sig["x_r"][i], sig["dx_r"][i])  # fmt: skip
+        if inside:
+            continue
+        e1 = float(sig["x"][i] - sig["x_r"][i])
+        if not -lower < e1 < upper:
+            raise ScenarioError(s.source, "controller.rho_0", f"the start is outside the ppc position funnel on axis "
+                                f"{i + 1}: e₁(0) = x − x_r = {e1:.6g} m, funnel (−{lower:.6g}, {upper:.6g}) m "
+                                "(the box's gaps, and ρ₀ when given); the guarantee needs the errors inside at t = 0")
+        rho_v0 = float(P["ppc"][5, i])
+        raise ScenarioError(s.source, "controller.rho_v0", f"the start is outside the ppc velocity funnel on axis "
+                            f"{i + 1}: |e₂(0)| = |ẋ − v_d| = {abs(xi2) * rho_v0:.6g} m/s ≥ ρ_v0 = {rho_v0:.6g} "
+                            "m/s; give rho_v0 above it (the guarantee needs the errors inside at t = 0)")
 
 
 def _check_walls(s: Scenario, environment: Environment, x0: np.ndarray, k_c: np.ndarray, shift: np.ndarray) -> None:
@@ -586,6 +618,8 @@ def _build(s: Scenario) -> Setup:
     env_F_e, env_unbounded = environment.bound(k_c) if environment else (0.0, None)
     loop, extra_F_e = make_loop(s, robot, trajectory, force, params)  # ClosedLoop, or DepartedLoop
     y0 = loop.initial_state(q0, dq0, th0)
+    if params.controller.kind == "ppc":
+        _check_funnels(s, loop, y0)
     t_out = output_times(duration, s.simulation.output_dt)
     if loop.force is not force:  # a departure's measured force (bias, spike): the theory bounds that one
         force_range = None

@@ -41,7 +41,7 @@ from blfrun.model.blocks import admittance as reference
 from blfrun.model.blocks import barriers, controller, controllers, environment
 from blfrun.model.blocks.barriers import Barrier, lyapunov_term
 from blfrun.model.blocks.controller import adaptation_rate, axis_block, axis_limits, control_force, joint_torque
-from blfrun.model.blocks.controllers import BLF_CODE, PD_CODE, pd_force
+from blfrun.model.blocks.controllers import BLF_CODE, PD_CODE, PPC_CODE, pd_force, ppc_axis
 from blfrun.model.blocks.environment import environment_force
 from blfrun.model.domain import CODE_NONFINITE, first_violation
 from blfrun.model.layout import SERIES, STEM_ID
@@ -158,6 +158,14 @@ def stage_a(P, t, y, vec, Jinv, Jdot, analysis):
         vec[VEC.outside, i] = not abs(vec[VEC.x, i]) < P.k_c[i]
         vec[VEC.unresolved, i] = a.unresolved and barrier
         finite = finite and np.isfinite(vec[VEC.x, i]) and np.isfinite(a.z) and np.isfinite(y[n + i])
+        if P.controller == PPC_CODE:  # its funnels are its barriers: their limits and ξ₁ in the rows of the BLF's
+            f, xi1, lower, upper, _xi2, inside = ppc_axis(P.ppc, i, t, P.k_c[i], vec[VEC.x, i], vec[VEC.dx, i],
+                                                          a.x_r, a.dx_r)  # fmt: skip
+            vec[VEC.f, i] = f  # stage B keeps it
+            vec[VEC.xi, i] = xi1
+            vec[VEC.k_a, i] = lower
+            vec[VEC.k_b, i] = upper
+            vec[VEC.crossed, i] = not inside  # a funnel left: the domain test of the barrier (code 1)
     if analysis:
         bounded = axis_limits(P, n - n, 0.0, 0.0, 1.0, 1.0)[6]  # (n - n: an int64 0, not a literal's specialisation)
         for i in range(n):
@@ -198,8 +206,9 @@ def stage_b(P, y, vec, pv, J, Jinv, Y, psi):
             s += psi[a, c] * th[c]
         pth[a] = s + psi0[a]
     # the controller, task space: the kind of the record (a run-time code: one compiled source for every kind)
-    if P.controller == PD_CODE:  # the saturated PD on x_r, no adaptation
-        pd_force(P.K_p, P.K_d, P.f_max, vec[VEC.x], vec[VEC.dx], vec[VEC.x_r], vec[VEC.dx_r], vec[VEC.f])
+    if P.controller == PD_CODE or P.controller == PPC_CODE:  # no adaptation
+        if P.controller == PD_CODE:  # the saturated PD on x_r; the ppc's f is stage A's (its funnels need t)
+            pd_force(P.K_p, P.K_d, P.f_max, vec[VEC.x], vec[VEC.dx], vec[VEC.x_r], vec[VEC.dx_r], vec[VEC.f])
         for c in range(p):
             pv[PV.dtheta_hat, c] = 0.0
     else:  # the blf controller: (31), (30)

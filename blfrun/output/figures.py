@@ -594,12 +594,14 @@ def fig_errors(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
     bf = rd.theory.get("bound_factor")
     # D̄ = bf·k_b and D̲ = bf·k_a of Theorem 1 (i) are drawn only where they stand visibly off the barriers
     show_d = bf is not None and np.isfinite(bf) and 1.0 - bf > 0.02
+    ppc = ((rd.summary.get("scenario") or {}).get("controller") or {}).get("kind") == "ppc"
+    upper_label, lower_label = (r"$\bar\rho$", r"$-\underline{\rho}$") if ppc else ("$k_b$", "$-k_a$")
     fig, axs = _grid(2 * n, 3.35 * n + 0.5, left=0.8, gap=0.12, height_ratios=[1.0, 1.25] * n)
     for i in range(n):
         lin, log = axs[2 * i, 0], axs[2 * i + 1, 0]
         for ax_ in (lin, log):
-            _plot(ax_, t, kb[:, i], color=C_R, lw=1.8, alpha=0.55, label="$k_b$")
-            _plot(ax_, t, -ka[:, i], color=C_D, lw=1.8, alpha=0.55, label="$-k_a$")
+            _plot(ax_, t, kb[:, i], color=C_R, lw=1.8, alpha=0.55, label=upper_label)
+            _plot(ax_, t, -ka[:, i], color=C_D, lw=1.8, alpha=0.55, label=lower_label)
             if show_d:
                 _plot(ax_, t, bf * kb[:, i], color="#7a0000", lw=0.7, ls=(0, (3, 2)), label=r"$\overline{D}$")
                 _plot(ax_, t, -bf * ka[:, i], color="#0a1f66", lw=0.7, ls=(0, (3, 2)), label=r"$-\underline{D}$")
@@ -633,9 +635,12 @@ def fig_errors(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
                  "test).")  # fmt: skip
     else:
         bound = ""
+    limits = ("the ppc controller's position funnel −ρ̲_i (blue) and ρ̄_i (red) — the box's gaps x_r to the faces, "
+              "intersected with its performance funnel ρ(t) when one is given —" if ppc else
+              "the time-varying barriers −k_a,i (blue) and k_b,i (red),")  # fmt: skip
     return fig, (
-        "The tracking errors z_i = x_i − x_r,i (black) stay between the time-varying barriers −k_a,i (blue) and k_b,i "
-        "(red), drawn from output samples and every integration step. For each axis the upper panel is the paper's "
+        f"The tracking errors z_i = x_i − x_r,i (black) stay between {limits} drawn from output samples and every "
+        "integration step. For each axis the upper panel is the paper's "
         "linear view; the lower one shows the same curves on a symmetric-log scale (linear within a tenth of the "
         "smallest barrier limit), where z and the plateaus of k_a, k_b near the faces can be read." + bound
     )

@@ -285,6 +285,11 @@ class ReferenceConfig(Section):
 
 #: the keys of ``[controller]`` that only the pd controller reads
 PD_KEYS = ("K_p", "K_d", "f_max")
+#: the prescribed-performance controller's keys (docs/controllers.md)
+PPC_KEYS = ("k_1", "k_2", "rho_0", "rho_inf", "l", "rho_v0", "rho_vinf")
+#: each controller kind's own keys, and those it requires
+KIND_KEYS = {"pd": PD_KEYS, "ppc": PPC_KEYS}
+KIND_REQUIRED = {"pd": ("K_p", "K_d"), "ppc": ("k_1", "k_2", "rho_v0")}
 
 
 class ControllerConfig(Section):
@@ -293,11 +298,12 @@ class ControllerConfig(Section):
     θ̂(0); Theorem 1 does not apply to it). The BLF keys are read by the blf controller only, ``K_p``, ``K_d``,
     ``f_max`` by the pd controller only."""
 
-    kind: Literal["blf", "pd"] = Field(
+    kind: Literal["blf", "pd", "ppc"] = Field(
         "blf",
         description="blf: the paper's adaptive BLF backstepping (24), (30)–(33); pd: f = sat_f_max(K_p (x_r − x) + "
-        "K_d (ẋ_r − ẋ)) per task axis, τ = Jᵀf, no adaptation (θ̂ = θ̂(0)), no gravity compensation; the admittance "
-        "(12) and the saturation (13) are the same for both.",
+        "K_d (ẋ_r − ẋ)) per task axis, τ = Jᵀf, no adaptation (θ̂ = θ̂(0)), no gravity compensation; ppc: the "
+        "low-complexity prescribed-performance controller (Bechlioulis & Rovithakis 2014; docs/controllers.md), "
+        "model-free; the admittance (12) and the saturation (13) are the same for all.",
     )
     kappa_z: PositiveAxisValues = Field(4.0, description="κ_z,i of (24) (1/s).")
     K_v: PositiveAxisValues | list[list[float]] = Field(
@@ -338,18 +344,43 @@ class ControllerConfig(Section):
         None, description="pd only: the saturation of the task force per axis, |f_i| ≤ f_max,i (N). Default: none."
     )
 
+    k_1: PositiveAxisValues | None = Field(
+        None, description="ppc only (required there): the position stage's gain k₁ per axis (m/s): v_d = ẋ_r − k₁ε₁."
+    )
+    k_2: PositiveAxisValues | None = Field(
+        None, description="ppc only (required there): the velocity stage's gain k₂ per axis (N): f = −k₂ε₂."
+    )
+    rho_0: PositiveAxisValues | None = Field(
+        None, description="ppc only: the position performance funnel's start ρ₀ (m), intersected with the box; "
+        "default: none (the box alone is the funnel).",
+    )
+    rho_inf: PositiveAxisValues | None = Field(
+        None, description="ppc only: the position funnel's limit ρ∞ < ρ₀ (m); default ρ₀/10."
+    )
+    l: float | None = Field(None, gt=0, description="ppc only: the funnels' decay rate l (1/s); default 1.")
+    rho_v0: PositiveAxisValues | None = Field(
+        None, description="ppc only (required there): the velocity-error funnel's start ρ_v0 (m/s); it must contain "
+        "the start's velocity error.",
+    )
+    rho_vinf: PositiveAxisValues | None = Field(
+        None, description="ppc only: the velocity-error funnel's limit ρ_v∞ ≤ ρ_v0 (m/s); default ρ_v0/10."
+    )
+
     model_config = {**Section.model_config, "populate_by_name": True, "defer_build": True}  # see BarrierKinds
 
-    @field_validator(*PD_KEYS)
+    @field_validator(*PD_KEYS, *PPC_KEYS)
     @classmethod
-    def _pd_key(cls, value: Any, info: Any) -> Any:
-        """The pd gains are the pd controller's: required by it, refused for blf (its gains are κ_z, K_v, Γ)."""
+    def _kind_key(cls, value: Any, info: Any) -> Any:
+        """A rival's parameters are its own: required by it where it has no default, refused for the other kinds
+        (the blf controller's gains are κ_z, K_v, Γ)."""
         kind = info.data.get("kind", "blf")
-        if kind == "pd" and value is None and info.field_name != "f_max":
-            raise ValueError(f"the pd controller (controller.kind = \"pd\") needs {info.field_name} > 0 per axis")
-        if kind != "pd" and value is not None:
-            raise ValueError(f"{info.field_name} is a parameter of controller.kind = \"pd\"; the {kind} controller "
-                             "does not read it (set controller.kind = \"pd\" or remove the key)")  # fmt: skip
+        owner = next(k for k, keys in KIND_KEYS.items() if info.field_name in keys)
+        if kind == owner and value is None and info.field_name in KIND_REQUIRED[owner]:
+            raise ValueError(f"the {owner} controller (controller.kind = \"{owner}\") needs {info.field_name} > 0 "
+                             "per axis")  # fmt: skip
+        if kind != owner and value is not None:
+            raise ValueError(f"{info.field_name} is a parameter of controller.kind = \"{owner}\"; the {kind} "
+                             f"controller does not read it (set controller.kind = \"{owner}\" or remove the key)")
         return value
 
     @field_validator("barrier", mode="before")
@@ -619,9 +650,9 @@ class Scenario(Section):
         data = self.model_dump(mode="json", by_alias=True)
         if not self.departures.active:  # absent, so that hashes of scenarios without departures do not change
             data.pop("departures")
-        if self.controller.kind == "blf":  # likewise: the default controller hashes as before the kinds existed
-            for key in ("kind", *PD_KEYS):
-                data["controller"].pop(key)
+        kind = self.controller.kind  # likewise: each kind hashes without the other kinds' keys, blf without its kind
+        for key in ("kind",) * (kind == "blf") + tuple(k for o, keys in KIND_KEYS.items() if o != kind for k in keys):
+            data["controller"].pop(key)
         if not self.environment:  # likewise: a scenario without an environment hashes as before the list existed
             data.pop("environment")
         if self.task.box is None:

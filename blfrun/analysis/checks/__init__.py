@@ -14,7 +14,8 @@ Modules by family: :mod:`~blfrun.analysis.checks.base` (the contract and the reg
 ``remark-1``), :mod:`~blfrun.analysis.checks.theorem` (``run-status``, ``theorem-1-i``, ``theorem-1-ii``,
 ``theorem-1-iii``
 and ``actuation-sanity``, which is not part of the theorem), :mod:`~blfrun.analysis.checks.lyapunov` (``lyapunov-34``,
-``lyapunov-certificate``, ``corollary-1``), :mod:`~blfrun.analysis.checks.verdict` (evaluation, expectations, verdict,
+``lyapunov-certificate``, ``corollary-1``), :mod:`~blfrun.analysis.checks.rivals` (the rival controllers' own
+guarantees: ``ppc-funnels``), :mod:`~blfrun.analysis.checks.verdict` (evaluation, expectations, verdict,
 entry points) and :mod:`~blfrun.analysis.checks.formatting`. The CI command's targets are :mod:`blfrun.app.ci`.
 """
 
@@ -25,6 +26,7 @@ from __future__ import annotations
 from blfrun.analysis.checks import assumptions  # noqa: F401
 from blfrun.analysis.checks import theorem  # noqa: F401
 from blfrun.analysis.checks import lyapunov  # noqa: F401
+from blfrun.analysis.checks import rivals  # noqa: F401
 
 # isort: on
 from blfrun.analysis.checks.base import (

@@ -85,7 +85,8 @@ def theorem_ii(view: RunView, th: Theory, cfg: ChecksConfig) -> Finding:
     where, t = view.where(r, c)
     crossed, kind, t_ev, ax_ev = view.crossing()
     reason = None
-    if crossed and (kind == "box" or view.barrier.name == BarrierMode.TIME_VARYING):
+    blf = view.scenario.controller.kind == "blf"  # a ppc funnel left is not the face reached
+    if crossed and (kind == "box" or (blf and view.barrier.name == BarrierMode.TIME_VARYING)):
         # the integrator stops at the last state inside the domain; the state reached the face there
         reason = f"the end-effector reached the box face on axis {(ax_ev or 0) + 1} at t = {t_ev:.9g} s"
         value, where, t, c = 0.0, f"axis {(ax_ev or 0) + 1} at t = {t_ev:.9g} s ({kind})", t_ev, ax_ev or 0

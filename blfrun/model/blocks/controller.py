@@ -26,6 +26,7 @@ from blfrun.model.blocks import admittance as reference
 from blfrun.model.blocks import barriers
 from blfrun.model.blocks.admittance import SATURATION_CODES, admittance, saturate
 from blfrun.model.blocks.barriers import limits, terms
+from blfrun.model.blocks.controllers import PPC_ROWS
 from blfrun.runtime import memo
 from blfrun.runtime.jitcache import BLOCK_JIT, register_cache_sources
 from blfrun.scenario.barrier_plugins import MAX_BARRIER_PARAMS
@@ -70,6 +71,7 @@ LOOP_FIELDS = (
     ("K_p", "n"),  # the pd controller's gains and force limit (blfrun.model.blocks.controllers.Controller)
     ("K_d", "n"),
     ("f_max", "n"),
+    ("ppc", "pn"),  # the ppc controller's parameters by row (blfrun.model.blocks.controllers.PPC_ROWS)
     ("env_count", "int"),  # the environment block's elements (blfrun.model.blocks.environment.Environment.packed)
     ("env_kind", "ek"),  # blfrun.model.blocks.environment.ELEMENT_CODES per slot (0: unused)
     ("env_anchor", "en"),
@@ -89,7 +91,8 @@ def loop_dtype(n: int, p: int) -> np.dtype:
     kinds = {"n": (np.float64, (n,)), "": (np.float64, ()), "int": (np.int64, ()), "bool": (np.bool_, ()),
              "nn": (np.float64, (n, n)), "pp": (np.float64, (p, p)), "p": (np.float64, (p,)),
              "b": (np.float64, (MAX_BARRIER_PARAMS,)), "ek": (np.int64, (MAX_ELEMENTS,)),
-             "ee": (np.float64, (MAX_ELEMENTS,)), "en": (np.float64, (MAX_ELEMENTS, n))}  # fmt: skip
+             "ee": (np.float64, (MAX_ELEMENTS,)), "en": (np.float64, (MAX_ELEMENTS, n)),
+             "pn": (np.float64, (len(PPC_ROWS), n))}  # fmt: skip
     return np.dtype([(name, *kinds[kind]) for name, kind in LOOP_FIELDS], align=True)
 
 
@@ -109,6 +112,7 @@ def pack_params(params, theta_true: np.ndarray) -> np.ndarray:
         "lam_inside": bool(params.lam_inside), "K_v": params.K_v,
         "Gamma": Gamma, "Gamma_inv": np.linalg.inv(Gamma), "theta_true": theta_true, "controller": ctl.code,
         "K_p": ctl.K_p if pd else 0.0, "K_d": ctl.K_d if pd else 0.0, "f_max": ctl.f_max if pd else 0.0,
+        "ppc": ctl.ppc if ctl.ppc.shape == (len(PPC_ROWS), n) else 0.0,
         **params.environment.packed(n),
     }  # fmt: skip
     for name, _kind in LOOP_FIELDS:

@@ -19,12 +19,17 @@ from numba import njit
 from blfrun.core.sections import per_axis
 from blfrun.runtime.jitcache import BLOCK_JIT
 
-__all__ = ["CONTROLLER_CODES", "BLF_CODE", "PD_CODE", "Controller", "BLF", "pd_force"]
+__all__ = ["CONTROLLER_CODES", "BLF_CODE", "PD_CODE", "PPC_CODE", "PPC_ROWS", "Controller", "BLF", "pd_force",
+           "ppc_axis"]  # fmt: skip
+
+#: the rows of :attr:`Controller.ppc` (and of the packed record's ``ppc``)
+PPC_ROWS = ("k_1", "k_2", "rho_0", "rho_inf", "l", "rho_v0", "rho_vinf")
 
 #: the integer the compiled stages switch on, per ``controller.kind``
-CONTROLLER_CODES = {"blf": 0, "pd": 1}
+CONTROLLER_CODES = {"blf": 0, "pd": 1, "ppc": 2}
 BLF_CODE = CONTROLLER_CODES["blf"]
 PD_CODE = CONTROLLER_CODES["pd"]
+PPC_CODE = CONTROLLER_CODES["ppc"]
 
 
 def _none(n: int = 0) -> np.ndarray:
@@ -42,7 +47,10 @@ class Controller:
     code : int
         :data:`CONTROLLER_CODES` of the kind (the packed record's ``controller``).
     K_p, K_d, f_max : ndarray (n,)
-        The pd gains and force limit (``inf`` without a limit); zeros (unused) for blf.
+        The pd gains and force limit (``inf`` without a limit); zeros (unused) for the other kinds.
+    ppc : ndarray (7, n)
+        The ppc parameters by row, :data:`PPC_ROWS` (k₁, k₂, ρ₀ — 0: no performance funnel —, ρ∞, l, ρ_v0, ρ_v∞);
+        zeros (unused) for the other kinds.
     """
 
     kind: str = "blf"
@@ -50,6 +58,7 @@ class Controller:
     K_p: np.ndarray = field(default_factory=_none)
     K_d: np.ndarray = field(default_factory=_none)
     f_max: np.ndarray = field(default_factory=_none)
+    ppc: np.ndarray = field(default_factory=lambda: np.zeros((len(PPC_ROWS), 0)))
 
     @classmethod
     def of(cls, section, n: int) -> Controller:
@@ -63,9 +72,26 @@ class Controller:
         """
         if section.kind == "blf":
             return cls()
+        if section.kind == "ppc":
+            def axis(key: str, default: np.ndarray | None = None) -> np.ndarray:
+                value = getattr(section, key)
+                return default if value is None else per_axis(value, n, f"controller.{key}")
+
+            rho_0 = axis("rho_0", np.zeros(n))
+            rho_inf = axis("rho_inf", rho_0 / 10.0)
+            rho_v0 = axis("rho_v0")
+            rho_vinf = axis("rho_vinf", rho_v0 / 10.0)
+            for key, lo, hi in (("rho_inf", rho_inf, rho_0), ("rho_vinf", rho_vinf, rho_v0)):
+                if section.kind == "ppc" and getattr(section, key) is not None and np.any(lo > hi):
+                    raise ValueError(f"controller.{key}: the funnel's limit must not exceed its start "
+                                     f"({key.replace('inf', '0')}): got {lo.tolist()} > {hi.tolist()}")  # fmt: skip
+            l_decay = np.full(n, 1.0 if section.l is None else section.l)
+            rows = np.stack([axis("k_1"), axis("k_2"), rho_0, rho_inf, l_decay, rho_v0, rho_vinf])
+            zero = np.zeros(n)
+            return cls("ppc", PPC_CODE, zero, zero, zero, rows)
         gains = [per_axis(getattr(section, key), n, f"controller.{key}") for key in ("K_p", "K_d")]
         f_max = np.full(n, np.inf) if section.f_max is None else per_axis(section.f_max, n, "controller.f_max")
-        return cls(section.kind, CONTROLLER_CODES[section.kind], *gains, f_max)
+        return cls(section.kind, CONTROLLER_CODES[section.kind], *gains, f_max, np.zeros((len(PPC_ROWS), n)))
 
     def __str__(self) -> str:
         return self.kind
@@ -79,7 +105,7 @@ class Controller:
         """Why Theorem 1 (and Corollary 1) does not cover this controller, or None."""
         if self.code == BLF_CODE:
             return None
-        return "not applicable: Theorem 1 is about the BLF controller (controller.kind = blf)"
+        return "Theorem 1 is about the BLF controller (controller.kind = blf)"
 
     def compiled_reason(self, closed_form: bool) -> str | None:
         """Why a compiled kernel cannot run this controller, or None: the chain kernel runs every kind through the
@@ -102,3 +128,37 @@ def pd_force(K_p, K_d, f_max, x, dx, x_r, dx_r, out):
     for i in range(out.shape[0]):
         f = K_p[i] * (x_r[i] - x[i]) + K_d[i] * (dx_r[i] - dx[i])
         out[i] = min(max(f, -f_max[i]), f_max[i])
+
+
+@njit(**BLOCK_JIT, inline="always")
+def ppc_axis(prm, i, t, k_c, x, dx, x_r, dx_r):
+    """The low-complexity prescribed-performance law on task axis i (Bechlioulis & Rovithakis, Automatica 2014;
+    docs/controllers.md), ``prm`` the (7, n) rows of :data:`PPC_ROWS`: (f, ξ₁, ρ̲, ρ̄, ξ₂, inside).
+
+    Position stage: e₁ = x − x_r in the funnel −ρ̲ < e₁ < ρ̄, the box's gaps ρ̄ = k_c − x_r, ρ̲ = k_c + x_r (so that
+    inside the funnel is inside the box), each intersected with ρ(t) = (ρ₀ − ρ∞)e^{−lt} + ρ∞ when ρ₀ > 0;
+    ε₁ = ln((1 + e₁/ρ̲)/(1 − e₁/ρ̄)) (0 at e₁ = 0, the symmetric ln((1 + ξ)/(1 − ξ)) when ρ̲ = ρ̄); the desired
+    velocity v_d = ẋ_r − k₁ε₁. Velocity stage: e₂ = ẋ − v_d in |e₂| < ρ_v(t) = (ρ_v0 − ρ_v∞)e^{−lt} + ρ_v∞,
+    ξ₂ = e₂/ρ_v, ε₂ = ln((1 + ξ₂)/(1 − ξ₂)), f = −k₂ε₂. ξ₁ = e₁/ρ̄ (e₁ > 0) or e₁/ρ̲, as ξ of (20)–(21); ``inside``
+    is False when either error is outside its funnel (f is then NaN)."""
+    k1, k2 = prm[0, i], prm[1, i]
+    rho0, rhoinf, lam = prm[2, i], prm[3, i], prm[4, i]
+    decay = np.exp(-lam * t)
+    upper = k_c - x_r
+    lower = k_c + x_r
+    if rho0 > 0.0:
+        rho = (rho0 - rhoinf) * decay + rhoinf
+        upper = min(upper, rho)
+        lower = min(lower, rho)
+    e1 = x - x_r
+    xi1 = e1 / upper if e1 > 0.0 else e1 / lower
+    rho_v = (prm[5, i] - prm[6, i]) * decay + prm[6, i]
+    inside = -lower < e1 < upper
+    if not inside:
+        return np.nan, xi1, lower, upper, np.nan, False
+    eps1 = np.log((1.0 + e1 / lower) / (1.0 - e1 / upper))
+    e2 = dx - (dx_r - k1 * eps1)
+    xi2 = e2 / rho_v
+    if not abs(xi2) < 1.0:
+        return np.nan, xi1, lower, upper, xi2, False
+    return -k2 * np.log((1.0 + xi2) / (1.0 - xi2)), xi1, lower, upper, xi2, True
