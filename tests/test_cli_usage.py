@@ -67,8 +67,8 @@ def test_a_missing_argument_names_it(command, args, needle):
 @pytest.mark.parametrize(
     ("command", "args", "needle"),
     [
-        ("simulate", [PAPER, "--engine", "compild"], "'--engine': 'compild' is not one of auto, compiled, reference "
-                                                     "(did you mean 'compiled'?)"),  # fmt: skip
+        ("simulate", [PAPER, "--engine", "compild"], "'--engine': 'compild' is not one of auto, compiled, reference, "
+                                                     "mujoco (did you mean 'compiled'?)"),  # fmt: skip
         ("check", [PAPER, "--engine", "refrence"], "(did you mean 'reference'?)"),
         ("sweep", [PAPER, "--workers", "x"], "Invalid value for '--workers'"),
         ("sweep", [PAPER, "--workers", "0"], "Invalid value for '--workers'"),

@@ -11,7 +11,9 @@ from blfrun.sim.engines import ENGINE_CHOICES, ENGINES, integrate_setup, select_
 
 def test_engines_are_named_once_and_every_choice_names_engines():
     names = [e.name for e in ENGINES]
-    assert len(set(names)) == len(names) and names[-1] == "reference"  # the reference engine runs anything else
+    # the reference engine runs anything else: the last that auto tries (MuJoCo, after it, only when asked for)
+    assert len(set(names)) == len(names) and ENGINE_CHOICES["auto"][-1] == "reference"
+    assert "mujoco" in names and "mujoco" not in ENGINE_CHOICES["auto"]
     assert all(callable(e.supports) and callable(e.integrate) for e in ENGINES)
     assert all(set(c) <= set(names) for c in ENGINE_CHOICES.values())
 

@@ -78,7 +78,7 @@ _state = {"debug": False, "interrupt_said": False}
 # derives from whichever ClickException typer raises, so take it from there (works with both kinds of typer).
 _CLICK_EXCEPTION: type[Exception] = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "ClickException")
 
-ENGINES = ("auto", "compiled", "reference")
+ENGINES = ("auto", "compiled", "reference", "mujoco")
 EXECUTORS = ("local", "dask", "serial")
 SERIES_FORMATS = ("csv", "parquet")  # = blfrun.results.run.SERIES_FORMATS (not imported here: --help stays fast)
 
@@ -182,7 +182,7 @@ SetOption = Annotated[
 ]  # fmt: skip
 EngineOption = Annotated[
     str | None,
-    typer.Option("--engine", metavar="[auto|compiled|reference]", callback=_one_of("--engine", ENGINES),
+    typer.Option("--engine", metavar="[auto|compiled|reference|mujoco]", callback=_one_of("--engine", ENGINES),
                  help="Integration engine (overrides the scenario's simulation.engine)."),
 ]  # fmt: skip
 

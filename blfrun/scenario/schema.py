@@ -417,11 +417,14 @@ class SimulationConfig(Section):
     max_steps: int = Field(
         5_000_000, gt=0, le=MAX_STEPS, description="Budget of attempted steps before `solver-failed`."
     )
-    engine: Literal["auto", "compiled", "reference"] = Field(
+    engine: Literal["auto", "compiled", "reference", "mujoco"] = Field(
         "auto",
         description="compiled: numba kernel (builtin two-link, serial revolute URDF chains); reference: the numpy "
-        "implementation (any robot, departures); "
-        "auto: compiled when available.",
+        "implementation (any robot, departures); auto: compiled when available; mujoco: the plant simulated by "
+        "MuJoCo under the controller sampled at departures.sample_rate (the extra blfrun[mujoco]; docs/mujoco.md).",
+    )
+    physics_timestep: float = Field(
+        1e-4, gt=0, le=0.01, description="mujoco only: MuJoCo's fixed timestep (s), a divisor of the control period."
     )
     k_resolution: float = Field(
         1e-13,
@@ -653,6 +656,8 @@ class Scenario(Section):
         kind = self.controller.kind  # likewise: each kind hashes without the other kinds' keys, blf without its kind
         for key in ("kind",) * (kind == "blf") + tuple(k for o, keys in KIND_KEYS.items() if o != kind for k in keys):
             data["controller"].pop(key)
+        if self.simulation.engine != "mujoco":  # likewise: a key only the mujoco engine reads
+            data["simulation"].pop("physics_timestep")
         if not self.environment:  # likewise: a scenario without an environment hashes as before the list existed
             data.pop("environment")
         if self.task.box is None:

@@ -10,7 +10,9 @@ the one ordered list of them; ``engine = "auto"`` takes the first that supports 
 * ``sampled`` — the controller sampled with a zero-order hold ([departures] with a sample rate);
 * ``compiled`` — :mod:`blfrun.sim.compiled.kernels`: the builtin two-link arm and URDF serial chains of revolute
   joints, no [departures];
-* ``reference`` — :mod:`blfrun.sim.numpy_engine`: any robot, the numpy closed loop.
+* ``reference`` — :mod:`blfrun.sim.numpy_engine`: any robot, the numpy closed loop;
+* ``mujoco`` — :mod:`blfrun.sim.mujoco_engine`: MuJoCo's simulation of the builtin arm under the sampled
+  controller (the extra ``blfrun[mujoco]``), only when asked for.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from collections.abc import Callable
 from blfrun.model.build import Setup
 from blfrun.sim.compiled import twolink_kernel
 from blfrun.sim.compiled.kernels import COMPILED, kernel_of
+from blfrun.sim.mujoco_engine import MUJOCO
 from blfrun.sim.numpy_engine import REFERENCE, integrate_reference
 from blfrun.sim.protocol import STEP_LOG_CAPACITY, Engine, RawResult, SolverStats
 from blfrun.sim.sampled import SAMPLED
@@ -33,15 +36,17 @@ ENGINES: tuple[Engine, ...] = (
     SAMPLED,
     COMPILED,
     REFERENCE,
+    MUJOCO,
 )
 
 #: what ``simulation.engine`` may ask for, and the engines each request accepts, in order: ``reference`` asks for
 #: the numpy path, which for sampled control is the sampled engine (it has no continuous-time alternative)
 ENGINE_CHOICES: dict[str, tuple[str, ...]] = {
-    "auto": tuple(e.name for e in ENGINES),
+    "auto": tuple(e.name for e in ENGINES if e is not MUJOCO),  # MuJoCo is an independent plant: asked for
     "compiled": ("compiled",),
     "reference": ("sampled", "reference"),
     "sampled": ("sampled",),
+    "mujoco": ("mujoco",),
 }
 
 
@@ -62,7 +67,7 @@ def select_engine(setup: Setup, engine: str = "auto") -> Engine:
         if why is None:
             return by_name[name]
         reasons.append(why)
-    hint = "" if engine == "auto" else "; use engine = 'auto'"
+    hint = "" if engine in ("auto", "mujoco") else "; use engine = 'auto'"  # (auto does not run MuJoCo)
     raise ValueError(f"engine {engine!r}: {reasons[-1]}{hint}")
 
 
