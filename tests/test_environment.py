@@ -83,6 +83,7 @@ def test_chain_kernel_rhs_equals_numpy_with_the_spring():
     assert_compiled_rhs_equals_numpy(s, _states(s, np.random.default_rng(2), 100), 50)
 
 
+@pytest.mark.slow
 def test_chain_kernel_run_equals_reference_engine_and_dop853():
     tight = {"simulation.duration": 2.0, "simulation.rtol": 1e-10, "simulation.atol": 1e-12}
     s = _setup("paper-urdf.toml", **tight)

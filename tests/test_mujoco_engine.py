@@ -44,6 +44,7 @@ def test_the_mjcf_arm_has_the_closed_forms_mass_matrix_and_bias_forces(gravity):
         np.testing.assert_allclose(data.site_xpos[site][:2], robot.fk(q), rtol=0, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_a_run_on_mujoco_agrees_with_the_sampled_engines_plant():
     s = _setup()
     assert select_engine(s, "mujoco") is mujoco_engine.MUJOCO and select_engine(s, "auto").name == "sampled"
@@ -61,7 +62,8 @@ def test_a_run_on_mujoco_agrees_with_the_sampled_engines_plant():
 
 def test_the_simulate_api_writes_a_mujoco_run_with_its_engine():
     run = blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml",
-                                               {**SAMPLED, "simulation.engine": "mujoco"}))  # fmt: skip
+                                               {**SAMPLED, "simulation.engine": "mujoco",
+                                                "simulation.duration": 0.2}))  # fmt: skip
     assert run.status == "ok" and run.solver["engine"] == "mujoco"
 
 
