@@ -258,3 +258,15 @@ def test_setup_frame_is_the_box_as_given():
     assert st.frame.box.tolist() == [[-0.10, 0.20], [-0.05, 0.15]] and st.frame.origin.tolist() == [0.0, 0.3]
     np.testing.assert_array_equal(st.frame.centre, st.shift)
     np.testing.assert_array_equal(st.frame.centre + st.frame.origin, st.loop.params.origin)
+
+
+def test_a_tiny_force_is_not_refused_for_a_bound_the_norm_underflowed_below():
+    """A falsifying example of the slow property test: a pulse of 3.48e-160 N has the exact bound 2‖A‖, but the
+    unscaled norm of its samples (squares of 1e-320: subnormal) came out 1e-5 above it and build refused it."""
+    from helpers import make_scenario
+
+    from blfrun.model.build import build
+
+    s = build(make_scenario(force={"kind": "pulse", "amplitude": [0.0, 3.4831004989188796e-160], "onset": 0.0,
+                                   "rise": 0.25, "hold": 0.0, "fall": 0.25}, simulation={"duration": 1.0}))  # fmt: skip
+    assert 0 < s.F_e <= 2 * 3.4831004989188796e-160 * (1 + 1e-12)

@@ -35,7 +35,7 @@ from blfrun.runtime import jitcache, memo
 from blfrun.scenario.departures import DeparturesConfig
 from blfrun.scenario.frame import TaskFrame
 from blfrun.scenario.schema import PAPER_Q0, ChecksConfig, Scenario, SimulationConfig
-from blfrun.signals.bounds import AxisRange, signal_range
+from blfrun.signals.bounds import AxisRange, scaled_norm, signal_range
 from blfrun.signals.piecewise import Signal
 
 __all__ = ["Setup", "build", "barrier_of", "controller_of", "environment_of", "MEMO_SECTIONS", "gain_matrix",
@@ -435,14 +435,14 @@ def _force_bound(s: Scenario, force: Signal, claimed: float, duration: float) ->
         return claimed, None
     rng = signal_range(force, 0.0, duration)
     t = np.concatenate([np.linspace(0.0, duration, 2001), rng.t_lo, rng.t_hi])
-    norm = np.linalg.norm(force.value(t), axis=-1)
+    norm = scaled_norm(force.value(t))
     j = int(np.argmax(norm))
     if not norm[j] <= claimed * (1.0 + 1e-12):
         raise ValueError(
             f"the force's bound F_e = {claimed:.9g} N (its kind {s.force.kind!r}'s bound()) is below "
             f"‖f_e(t)‖ = {norm[j]:.9g} N at t = {t[j]:.6g} s: Assumption 2 needs an upper bound"
         )
-    return min(claimed, float(np.linalg.norm(rng.abs_max()))), rng
+    return min(claimed, float(scaled_norm(rng.abs_max()))), rng
 
 
 def _is_bound(value: object) -> bool:

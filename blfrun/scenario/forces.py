@@ -36,6 +36,7 @@ from blfrun.core.sections import (
 )
 from blfrun.core.sections import finite_per_axis as _axis
 from blfrun.runtime import memo
+from blfrun.signals.bounds import scaled_norm
 from blfrun.signals.piecewise import Channel, Signal
 
 MAX_CSV_ROWS = 200_000  # force samples (one signal piece each): 200 s at 1 kHz
@@ -62,7 +63,7 @@ __all__ = [
 
 
 def _norm(v: np.ndarray) -> float:
-    return float(np.linalg.norm(v))
+    return float(scaled_norm(v))
 
 
 class Force(Section):
@@ -424,7 +425,7 @@ class CsvForce(Force):
     def bound(self, n: int, base_dir: Path | None = None) -> float:
         """Exact: the largest sample norm (the norm is convex along each linear piece)."""
         _, f = self.read(n, base_dir)
-        return float(np.max(np.linalg.norm(f, axis=1)))
+        return float(np.max(scaled_norm(f)))
 
 
 class NoForce(Force):

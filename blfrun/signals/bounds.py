@@ -28,9 +28,18 @@ from numpy.polynomial import polynomial as npoly
 
 from blfrun.signals.piecewise import COMPILED_MIN_TIMES, MAX_DEGREE, Channel, Signal
 
-__all__ = ["AxisRange", "Curvature", "signal_range", "certified_range", "signal_derivative_bounds", "DEFAULT_RTOL"]
+__all__ = ["AxisRange", "Curvature", "signal_range", "certified_range", "signal_derivative_bounds", "DEFAULT_RTOL",
+           "scaled_norm"]  # fmt: skip
 
 _EPS = float(np.finfo(float).eps)
+
+
+def scaled_norm(v: np.ndarray) -> np.ndarray:
+    """‖v‖ over the last axis, scaled by its largest entry first: the squares of a force of 1e-160 N are subnormal
+    and an unscaled norm loses digits (a pulse's 2‖A‖ came out 1e-5 below its own peak, and build refused it)."""
+    v = np.asarray(v, dtype=float)
+    m = np.max(np.abs(v), axis=-1, keepdims=True) if v.size else np.zeros((*v.shape[:-1], 1))
+    return m[..., 0] * np.linalg.norm(v / np.where(m > 0, m, 1.0), axis=-1)
 DEFAULT_RTOL = 1e-10  # the certified bounds are within this fraction of the signal's scale of the true extremum
 _GRID = 2049  # initial points of the branch and bound over a window
 _MAX_EVALS = 4_000_000  # per axis and side: past it the bound stays rigorous, only less tight
