@@ -246,3 +246,14 @@ def test_bad_ppc_parameters_are_refused_naming_the_key(overrides, key, words):
     with pytest.raises(ScenarioError) as e:
         build(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml", overrides))
     assert e.value.key == key and words in str(e.value), str(e.value)
+
+
+def test_ppc_with_departures_is_built_and_its_funnels_judged_at_the_start():
+    """The funnel test of the start reads the controller block's packed record, which a departed loop holds in its
+    controller (was: AttributeError, exit 3, for ppc with any [departures])."""
+    s = build(blfrun.load_scenario(ROOT / "scenarios" / "ppc.toml", {"departures.sample_rate": 1000.0}))
+    assert type(s.loop).__name__ == "DepartedLoop"
+    with pytest.raises(ScenarioError) as e:
+        build(blfrun.load_scenario(ROOT / "scenarios" / "ppc.toml", {
+            "departures.sample_rate": 1000.0, "controller.rho_v0": 0.1, "controller.rho_vinf": 0.05}))  # fmt: skip
+    assert e.value.key == "controller.rho_v0" and "outside the ppc velocity" in str(e.value), str(e.value)

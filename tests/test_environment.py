@@ -384,3 +384,20 @@ def test_the_shipped_human_guidance_keeps_the_box_while_the_hand_pulls_outside()
     checks = {c.name: c for c in blfrun.check_run(run).checks}
     assert checks["theorem-1-i"].status == "not-applicable" and "B_h" in checks["theorem-1-i"].reason
     assert checks["theorem-1-ii"].status == "passed"
+
+
+@pytest.mark.parametrize("duration", [1e-9, 1e-6, 1e-2])
+def test_a_hands_move_shorter_than_a_step_is_integrated_by_both_engines(duration):
+    """The move's start and end are stops of the integration: a 1e-6 s move of a damped hand is an impulse
+    B_h·(target − start) = 2.5 N·s, which fell between the stages of one step (both engines: |x| ≈ 2e-7 m at
+    t = 1 s; at 1e-2 s the compiled engine missed it and the numpy one caught it, 1.6e-2 m)."""
+    hand = {"kind": "human", "target": [0.05, 0.0], "t_start": 0.5, "duration": duration, "stiffness": 0.0,
+            "damping": 50.0}  # fmt: skip
+    s = build(blfrun.load_scenario(ROOT / "scenarios" / "human-guidance.toml",
+                                   {"environment": [hand], "simulation.duration": 1.0}))  # fmt: skip
+    assert {0.5, 0.5 + duration} <= set(s.loop.t_stops.tolist())
+    out, ref = compiled.integrate(s), integrate_reference(s)
+    assert out.status == ref.status == 0
+    x, x_ref = (s.loop.robot.fk(r.y[-1, :2]) - s.loop.params.origin for r in (out, ref))
+    assert x[0] > 0.015 and x_ref[0] > 0.015  # pushed by the impulse (0.0157–0.0159 m measured)
+    np.testing.assert_allclose(x, x_ref, atol=1e-8)

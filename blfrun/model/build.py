@@ -220,7 +220,7 @@ def _check_funnels(s: Scenario, loop: ClosedLoop, y0: np.ndarray) -> None:
     """
     from blfrun.model.blocks.controllers import ppc_axis
 
-    P = loop.pack[0]
+    P = getattr(loop, "controller", loop).pack[0]  # a DepartedLoop's controller block holds the packed record
     with np.errstate(all="ignore"):
         sig = loop.evaluate(0.0, y0)
     for i in range(loop.n):

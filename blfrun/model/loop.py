@@ -104,7 +104,8 @@ class ClosedLoop:
         self.Gamma_inv = np.linalg.inv(params.Gamma)
         self.pack = pack_params(params, robot.theta_true)  # the controller's parameters as the compiled code takes them
         self._batch_a = batch_a_of(params.barrier)  # stage A with the barrier's limits
-        self.t_stops = np.union1d(trajectory.breakpoints(), force.breakpoints())
+        self.t_stops = np.union1d(np.union1d(trajectory.breakpoints(), force.breakpoints()),
+                                  params.environment.breakpoints())  # fmt: skip
         self._scalar: tuple[object, object, ScalarSignal, ScalarSignal] | None = None
         self._packed: tuple[object, object, SignalPack] | None = None
         self._evaluated = memo.Memo("ClosedLoop.evaluate", 1)  # the last single-state evaluation (see evaluate)

@@ -181,6 +181,16 @@ class Environment:
     def __bool__(self) -> bool:
         return bool(self.elements)
 
+    def breakpoints(self) -> np.ndarray:
+        """Times where an element's force changes its law: a human's start and end of the intended move.
+
+        The integration stops there (:attr:`blfrun.model.loop.ClosedLoop.t_stops`), so that the move is integrated
+        as its own piece: a move much shorter than a step (its damping term B_h·ẋ_h* an impulse of B_h·(target −
+        start)) would otherwise fall between the stages of one step and be missed, or caught by one engine only.
+        """
+        times = [t for e in self.elements if e.kind == "human" for t in (e.t_start, e.t_start + e.duration)]
+        return np.unique(np.asarray(times, dtype=float))
+
     def force(self, x: np.ndarray, dx: np.ndarray, t: np.ndarray | float = 0.0) -> np.ndarray:
         """Σ_k f_k at task positions and velocities (..., n) in the loop's frame and times ``t`` (...,) (numpy)."""
         x = np.asarray(x, dtype=float)
