@@ -401,3 +401,18 @@ def test_a_hands_move_shorter_than_a_step_is_integrated_by_both_engines(duration
     x, x_ref = (s.loop.robot.fk(r.y[-1, :2]) - s.loop.params.origin for r in (out, ref))
     assert x[0] > 0.015 and x_ref[0] > 0.015  # pushed by the impulse (0.0157–0.0159 m measured)
     np.testing.assert_allclose(x, x_ref, atol=1e-8)
+
+
+@pytest.mark.parametrize(("element", "key", "words"), [
+    (dict(WALL, normal=[0.0, 0.0]), "environment[0].normal", "the wall's normal is zero"),
+    (dict(WALL, normal=[-1e-300, 0.0]), "environment[0].normal", "normal is zero"),  # its norm underflows
+    (dict(WALL, point=[0.15, 0.0], normal=[-1.0, 0.0]), "environment[0].point", "is 0 m on its free side"),  # x₁ = k_c
+    (dict(WALL, point=[-0.15, 0.0], normal=[1.0, 0.0]), "environment[0].point", "is 0 m on its free side"),
+])  # fmt: skip
+def test_a_bad_wall_names_its_key_once_and_a_wall_on_a_face_is_never_touched(element, key, words):
+    """The line names the key once (was 'environment[0].normal: environment[0].normal: …'), and a plane on a face
+    of the box says 0 m (was '-0 m')."""
+    with pytest.raises(ScenarioError) as e:
+        _setup(env=(element,))
+    assert e.value.key == key and words in str(e.value), str(e.value)
+    assert str(e.value).count(key) == 1 and "-0 m" not in str(e.value), str(e.value)

@@ -206,7 +206,8 @@ def environment_of(s: Scenario, shift: np.ndarray, x0: np.ndarray | None = None)
         return Environment.of(s.environment, s.n, shift, x0)
     except ValueError as e:
         found = re.search(r"environment\[\d+\]\.\w+", str(e))
-        raise ScenarioError(s.source, found.group(0) if found else "environment", str(e)) from None
+        key = found.group(0) if found else "environment"
+        raise ScenarioError(s.source, key, str(e).removeprefix(f"{key}: ")) from None  # the key once, not twice
 
 
 def _check_funnels(s: Scenario, loop: ClosedLoop, y0: np.ndarray) -> None:
@@ -254,7 +255,8 @@ def _check_walls(s: Scenario, environment: Environment, x0: np.ndarray, k_c: np.
         deepest = float(e.anchor @ e.normal + np.abs(e.normal) @ k_c)  # δ is linear in x: largest at a corner
         if deepest <= 0.0:
             raise ScenarioError(s.source, key, f"the wall's plane does not reach into the box (the deepest point "
-                                f"of the box is {-deepest:.6g} m on its free side): the wall can never be touched")
+                                f"of the box is {abs(deepest):.6g} m on its free side; a plane on a face does not "
+                                "touch the open box): the wall can never be touched")  # fmt: skip
         d0 = float(e.penetration(x0))
         if d0 > 0.0:
             raise ScenarioError(s.source, key, f"x(0) = {np.round(x0 + shift, 9).tolist()} m is inside the wall "
