@@ -205,6 +205,16 @@ CATALOGUE = [
         "[controller]\nsigma = " + "[" * 500 + "1" + "]" * 500 + "\n",
         ("line 3 (sigma): lists or tables nested more than 32 deep",),
     ),
+    Row(  # was the five tables printed whole on the line
+        "too-many-elements",
+        '[[environment]]\nkind = "spring"\nstiffness = 1.0\n' * 5,
+        ("environment: List should have at most 4 items", "(got a list of 5 items: [{'kind': 'spring'", "…)"),
+    ),
+    Row(
+        "environment-with-departures",
+        '[[environment]]\nkind = "spring"\nstiffness = 1.0\n[departures]\nsample_rate = 1000.0\n',
+        ("environment: [[environment]] elements with [departures] are not modelled yet",),
+    ),
     Row(
         "nesting-beyond-32",
         "[controller]\nsigma = " + "[" * 40 + "1" + "]" * 40 + "\n",

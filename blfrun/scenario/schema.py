@@ -748,13 +748,23 @@ def format_validation_error(err: ValidationError, model: type) -> tuple[str, str
             msg = f"unknown kind {tag!r}" + (f" (did you mean '{hint[0]}'?)" if hint else "") + f": {msg}"
             key = f"{key}.kind" if key else "kind"
     elif "input" in e and not isinstance(e["input"], dict):
-        msg += f" (got {e['input']!r})"
+        msg += f" (got {_cut(e['input'])})"
         if isinstance(e["input"], str) and re.fullmatch(r"\s*[-+]?[\d.]+(e[-+]?\d+)?\s*[^\d\s.].*", e["input"]):
             msg += "; give plain numbers in SI units (m, s, N, kg, rad), without a unit"
     n_more = len({tuple(x["loc"][:2]) for x in err.errors()}) - 1
     if n_more > 0:
         msg += f" [and {n_more} more problem(s)]"
     return key, msg
+
+
+def _cut(value: Any, limit: int = 160) -> str:
+    """``repr(value)`` for an error line, cut after ``limit`` characters (a list of five elements' tables was
+    printed whole): a long list says how many items it has."""
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    items = f"a list of {len(value)} items: " if isinstance(value, list) else ""
+    return f"{items}{text[:limit]}…"
 
 
 def scenario_from_dict(
