@@ -218,3 +218,20 @@ def test_a_symmetric_box_is_drawn_as_before(run):
     (box,) = [p for p in ax.patches if type(p).__name__ == "Rectangle"]
     assert [box.get_x(), box.get_y(), box.get_width(), box.get_height()] == [-0.15, -0.15, 0.3, 0.3]
     assert not any(ln.get_label() == "task origin" for ln in ax.lines)
+
+
+def test_labels_with_unicode_subscripts_draw_every_glyph():
+    """The sweep map's "x₁(0) (m)" and panels' "max V₂": STIXGeneral has no subscript digits; the style's fallback
+    font draws them (matplotlib warned "Glyph 8321 missing" and drew an empty box)."""
+    import warnings
+
+    import matplotlib.pyplot as plt
+
+    from blfrun.output.figures import STYLE
+
+    with plt.rc_context(STYLE), warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fig, ax = plt.subplots()
+        ax.set_xlabel("x₁(0) (m), max V₂, |xᵢ| < k_c")
+        fig.canvas.draw()
+        plt.close(fig)

@@ -51,7 +51,9 @@ DPI = 200
 WIDTH = 6.4  # inches: a full text width of a two-column paper is ~7.1 in
 FORMATS = ("png", "svg", "pdf")
 STYLE: dict[str, Any] = {
-    "font.family": "STIXGeneral",
+    # STIX for the text, DejaVu for the glyphs STIX lacks (the subscripts of "x₁(0)", "V₂" in labels): a glyph
+    # missing from the first font is drawn from the next, not as an empty box
+    "font.family": ["STIXGeneral", "DejaVu Serif"],
     "mathtext.fontset": "stix",
     "font.size": 10,
     "axes.labelsize": 10,
