@@ -62,8 +62,8 @@ def test_the_controller_object_is_built_once_into_the_record():
     assert (c.kind, c.code) == ("pd", 1) and c.theorem_reason() == NOT_BLF
     rec = s.loop.pack[0]
     assert rec["controller"] == 1
-    np.testing.assert_array_equal(rec["K_p"], [400.0, 300.0])
-    np.testing.assert_array_equal(rec["f_max"], [30.0, 30.0])
+    np.testing.assert_array_equal(rec["K_p"], [400.0, 300.0, 0.0])  # n = 2 of the record's MAX_AXES entries
+    np.testing.assert_array_equal(rec["f_max"], [30.0, 30.0, 0.0])
     blf = build(blfrun.load_scenario(ROOT / "scenarios" / "paper-urdf.toml")).loop
     assert blf.params.controller.kind == "blf" and blf.pack[0]["controller"] == 0
 

@@ -85,9 +85,18 @@ LOOP_FIELDS = (
 )
 
 
+#: the sizes every record is laid out for: the task axes the kernels take (2 or 3), and the uncertain parameters
+#: of a non-redundant chain of at most that many joints (10 inertial parameters and 2 friction coefficients per
+#: joint). One layout for all of them is one compiled specialisation of every kernel: numba types a record by its
+#: fields' shapes, so a layout per (n, p) compiled the chain kernel anew (~20 s) for each robot.
+MAX_AXES, MAX_PARAMS = 3, 36
+
+
 @memo.function("controller.loop_dtype", 64)
 def loop_dtype(n: int, p: int) -> np.dtype:
-    """The structured dtype of :data:`LOOP_FIELDS` for n task axes and p uncertain parameters."""
+    """The structured dtype of :data:`LOOP_FIELDS` for n task axes and p uncertain parameters: laid out for
+    :data:`MAX_AXES` and :data:`MAX_PARAMS` (or more, when n or p exceed them), the leading entries used."""
+    n, p = max(n, MAX_AXES), max(p, MAX_PARAMS)
     kinds = {"n": (np.float64, (n,)), "": (np.float64, ()), "int": (np.int64, ()), "bool": (np.bool_, ()),
              "nn": (np.float64, (n, n)), "pp": (np.float64, (p, p)), "p": (np.float64, (p,)),
              "b": (np.float64, (MAX_BARRIER_PARAMS,)), "ek": (np.int64, (MAX_ELEMENTS,)),
@@ -98,7 +107,7 @@ def loop_dtype(n: int, p: int) -> np.dtype:
 
 def pack_params(params, theta_true: np.ndarray) -> np.ndarray:
     """The packed parameters (a (1,) array of :func:`loop_dtype`) of a :class:`~blfrun.model.loop.LoopParams`
-    and the plant's true θ (for V₂)."""
+    and the plant's true θ (for V₂); an array of n or p entries fills the leading ones of its field."""
     n, p = len(params.k_c), len(theta_true)
     rec = np.zeros(1, loop_dtype(n, p))
     Gamma = np.asarray(params.Gamma, dtype=float)
@@ -115,8 +124,17 @@ def pack_params(params, theta_true: np.ndarray) -> np.ndarray:
         "ppc": ctl.ppc if ctl.ppc.shape == (len(PPC_ROWS), n) else 0.0,
         **params.environment.packed(n),
     }  # fmt: skip
-    for name, _kind in LOOP_FIELDS:
-        rec[name][0] = values[name]
+    for name, kind in LOOP_FIELDS:
+        value = values[name]
+        field = rec[name][0] if kind not in ("", "int", "bool") else None
+        if field is None:
+            rec[name][0] = value
+            continue
+        value = np.asarray(value)
+        if value.ndim == 0:  # a scalar filling the used entries (n, p)
+            value = np.broadcast_to(value, {"n": (n,), "nn": (n, n), "pp": (p, p), "p": (p,),
+                                            "en": (MAX_ELEMENTS, n), "pn": (len(PPC_ROWS), n)}.get(kind, field.shape))
+        field[tuple(slice(0, s) for s in value.shape)] = value
     return rec
 
 

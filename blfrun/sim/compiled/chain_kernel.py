@@ -27,6 +27,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from blfrun.model.blocks.controller import MAX_AXES
 from blfrun.model.stages import P_ROWS, VEC, VEC_ROWS, matvec, stage_a, stage_b, stage_c
 from blfrun.plant import chain_dynamics as cd
 from blfrun.runtime.jitcache import BLOCK_JIT, register_cache_sources
@@ -45,7 +46,9 @@ FRIC_NONE, FRIC_KNOWN, FRIC_ESTIMATED = 0, 1, 2
 
 
 def chain_plant_dtype(n: int) -> np.dtype:
-    """The plant block's scalar parameters (one record): friction, gravity, the frame and regressor layout."""
+    """The plant block's scalar parameters (one record): friction, gravity, the frame and regressor layout; laid
+    out for :data:`~blfrun.model.blocks.controller.MAX_AXES` joints (one compiled specialisation for 2 and 3)."""
+    n = max(n, MAX_AXES)
     return np.dtype([("friction_viscous", np.float64, (n,)), ("friction_coulomb", np.float64, (n,)),
                      ("friction_eps", np.float64), ("g0", np.float64, (3,)), ("frame_joint", np.int64),
                      ("friction", np.int64), ("estimate_viscous", np.bool_), ("estimate_coulomb", np.bool_),
@@ -257,7 +260,13 @@ def pack(setup) -> tuple:
     c = robot.chain_arrays()
     n, p = robot.n, robot.n_params
     plant = np.zeros(1, chain_plant_dtype(n))
-    plant[0] = (c["friction_viscous"], c["friction_coulomb"], c["friction_eps"], -c["gravity"], c["frame_joint"],
+    def padded(a):  # an n-vector in the record's MAX_AXES entries
+        out = np.zeros(max(n, MAX_AXES))
+        out[:n] = a
+        return out
+
+    plant[0] = (padded(c["friction_viscous"]), padded(c["friction_coulomb"]), c["friction_eps"], -c["gravity"],
+                c["frame_joint"],
                 {"none": FRIC_NONE, "known": FRIC_KNOWN, "estimated": FRIC_ESTIMATED}[c["friction"]],
                 "viscous" in c["friction_estimated"], "coulomb" in c["friction_estimated"], c["Phi"].shape[1])
 
