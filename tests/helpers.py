@@ -2,17 +2,58 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 from blfrun.scenario.schema import Scenario, scenario_from_dict
 
 ROOT = Path(__file__).resolve().parents[1]
 
+#: the command a user runs: the console script of this interpreter's environment (pip install -e), else the module
+BLFRUN = ([str(_script)] if (_script := Path(sys.executable).with_name("blfrun")).is_file()
+          else [sys.executable, "-m", "blfrun.app.cli"])  # fmt: skip
+
 
 def make_scenario(**sections) -> Scenario:
     """A scenario from the paper's defaults with whole sections (or top-level keys) replaced."""
     data: dict = {"name": "test", **sections}
     return scenario_from_dict(data, base_dir=ROOT / "scenarios")
+
+
+def cli_in_process(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """``blfrun *args`` run by :func:`blfrun.app.cli.main` in this process, with ``cwd`` as the working folder:
+    its exit code, stdout and stderr as a ``CompletedProcess``.
+
+    The code after the interpreter's start is the console script's (``blfrun.app.console.entry`` adds only the
+    SIGTERM handler and the fast exit), without ~2 s of imports and numba's first load per call. For what a command
+    says, returns and writes; what needs a process of its own (signals, hangs, start-up, process trees, a
+    traceback printed by the interpreter) runs ``blfrun`` as one. An exception that escapes ``main`` — what the
+    console script would print as a traceback — fails the test here.
+    """
+    import contextlib
+    import io
+    import os
+
+    from blfrun.app import cli
+
+    out, err = io.StringIO(), io.StringIO()
+    state = dict(cli._state)
+    here = os.getcwd()
+    try:
+        if cwd is not None:
+            os.chdir(cwd)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                cli.main(list(args))
+                code = 0
+            except SystemExit as e:
+                code = e.code if isinstance(e.code, int) else 0 if e.code is None else 1
+    finally:
+        os.chdir(here)
+        cli._state.clear()
+        cli._state.update(state)
+    return subprocess.CompletedProcess(["blfrun", *args], code, out.getvalue(), err.getvalue())
 
 
 def example_plugin_marker(group: str, name: str):
@@ -32,7 +73,6 @@ def processes_naming(text: str, within: float = 10.0) -> list[str]:
     """The pids of the processes whose command line holds ``text`` (figure workers carry their command's), other
     than this one, after waiting up to ``within`` seconds for them to end."""
     import os
-    import subprocess
     import time
 
     def found() -> list[str]:

@@ -1,21 +1,21 @@
 """The bad-input catalogue (docs/bad-input.md), through the command line as a user meets it.
 
-Every row runs ``python -m blfrun.app.cli simulate <file> --out <an existing run folder>`` and asserts: exit code 2,
-one line on stderr naming the file (and the key), no traceback, and the existing run folder byte-identical
-afterwards. The subprocesses of all rows run concurrently (module fixture) to keep the suite fast.
+Every row runs ``blfrun simulate <file> --out <an existing run folder>`` and asserts: exit code 2, one line on
+stderr naming the file (and the key), no traceback, and the existing run folder byte-identical afterwards. The
+rows run the command line's ``main`` in this process (:func:`helpers.cli_in_process`: the code the console script
+runs, without ~2 s of interpreter start and imports per row); a sample of rows, and every input that could hang a
+process (a FIFO, a device), runs ``blfrun`` as a process of its own, and must say the same.
 """
 
 from __future__ import annotations
 
 import re
 import subprocess
-import sys
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
-from helpers import ROOT
+from helpers import BLFRUN, ROOT, cli_in_process
 
 SHORT = '[simulation]\nduration = 0.3\noutput_dt = 0.05\nengine = "reference"\n'
 URDF = (ROOT / "scenarios" / "robots" / "twolink.urdf").as_posix()
@@ -223,10 +223,13 @@ CATALOGUE = [
 ]
 
 
+def _process(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """``blfrun *args`` as a process of its own (the console script, as a user runs it)."""
+    return subprocess.run([*BLFRUN, *args], capture_output=True, text=True, cwd=cwd, timeout=300)
+
+
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, cwd=cwd, timeout=300
-    )
+    return cli_in_process(*args, cwd=cwd)
 
 
 def snapshot(folder: Path) -> dict[str, bytes]:
@@ -235,12 +238,12 @@ def snapshot(folder: Path) -> dict[str, bytes]:
 
 @pytest.fixture(scope="module")
 def catalogue(tmp_path_factory):
-    """Run every row (and the sweep row) concurrently against one existing run folder."""
+    """Run every row (and the sweep row) against one existing run folder."""
     base = tmp_path_factory.mktemp("bad")
     good = base / "good.toml"
     good.write_text('name = "good"\n' + SHORT)
     run_dir = base / "run"
-    r = _cli("simulate", str(good), "--out", str(run_dir), "--no-report", cwd=base)
+    r = _process("simulate", str(good), "--out", str(run_dir), "--no-report", cwd=base)
     assert r.returncode == 0, r.stderr
     before = snapshot(run_dir)
     jobs: dict[str, tuple[Path, list[str]]] = {}
@@ -259,10 +262,8 @@ def catalogue(tmp_path_factory):
     sweep.write_text('name = "typo"\nbase = "good.toml"\n[grid]\n"controller.sigmaa" = [0.0, 0.01]\n')
     jobs["sweep-unknown-path"] = (sweep, ["sweep", str(sweep), "--out", str(base / "sweep-out"), "--no-report"])
     jobs["force-does-not-help"] = (jobs["jacobian-stretched"][0], [*jobs["jacobian-stretched"][1], "--force"])
-    with ThreadPoolExecutor(max_workers=4) as ex:
-        futures = {k: ex.submit(_cli, *cmd, cwd=d.parent) for k, (d, cmd) in jobs.items()}
-        results = {k: (jobs[k][0], f.result()) for k, f in futures.items()}
-    return results, run_dir, before
+    results = {k: (d, _cli(*cmd, cwd=d.parent)) for k, (d, cmd) in jobs.items()}
+    return results, run_dir, before, jobs
 
 
 def _assert_clean_error(path: Path, r: subprocess.CompletedProcess, needles: tuple[str, ...]) -> None:
@@ -275,37 +276,33 @@ def _assert_clean_error(path: Path, r: subprocess.CompletedProcess, needles: tup
 
 
 @pytest.mark.parametrize("row", CATALOGUE, ids=lambda r: r.id)
-@pytest.mark.slow  # the catalogue runs every row as a process at once: ~40 s of one test worker
 @pytest.mark.xdist_group("bad-input-catalogue")  # one worker builds the module fixture, not every worker
 def test_catalogue_row(catalogue, row):
-    results, run_dir, before = catalogue
+    results, run_dir, before, _jobs = catalogue
     path, r = results[row.id]
     _assert_clean_error(path, r, row.needles)
     assert snapshot(run_dir) == before
 
 
-@pytest.mark.slow  # the catalogue runs every row as a process at once: ~40 s of one test worker
 @pytest.mark.xdist_group("bad-input-catalogue")  # one worker builds the module fixture, not every worker
 def test_missing_scenario_file(catalogue):
-    results, run_dir, before = catalogue
+    results, run_dir, before, _jobs = catalogue
     path, r = results["missing-file"]
     _assert_clean_error(path, r, ("file not found",))
     assert snapshot(run_dir) == before
 
 
-@pytest.mark.slow  # the catalogue runs every row as a process at once: ~40 s of one test worker
 @pytest.mark.xdist_group("bad-input-catalogue")  # one worker builds the module fixture, not every worker
 def test_force_does_not_let_bad_input_touch_results(catalogue):
-    results, run_dir, before = catalogue
+    results, run_dir, before, _jobs = catalogue
     path, r = results["force-does-not-help"]
     _assert_clean_error(path, r, ("stretched",))
     assert snapshot(run_dir) == before
 
 
-@pytest.mark.slow  # the catalogue runs every row as a process at once: ~40 s of one test worker
 @pytest.mark.xdist_group("bad-input-catalogue")  # one worker builds the module fixture, not every worker
 def test_sweep_axis_naming_a_path_that_does_not_exist(catalogue):
-    results, _, _ = catalogue
+    results, _, _, _jobs = catalogue
     path, r = results["sweep-unknown-path"]
     if "No such command 'sweep'" in r.stderr:
         pytest.skip("the sweep command is not in this CLI yet")
@@ -313,10 +310,26 @@ def test_sweep_axis_naming_a_path_that_does_not_exist(catalogue):
     assert not (path.parent / "sweep-out").exists()
 
 
+#: rows run again as processes of their own: a TOML error, a model error, a build-time hypothesis, a URDF device,
+#: a CSV file, the sweep
+PROCESS_ROWS = ("toml-syntax", "unknown-key", "assumption-1", "urdf-is-a-device", "csv-missing", "sweep-unknown-path")
+
+
+@pytest.mark.xdist_group("bad-input-catalogue")
+def test_rows_run_as_processes_say_what_they_say_in_process(catalogue):
+    """The in-process rows are what the console script says: the same exit code and the same stderr."""
+    results, run_dir, before, jobs = catalogue
+    for key in PROCESS_ROWS:
+        path, cmd = jobs[key]
+        r = _process(*cmd, cwd=path.parent)
+        assert (r.returncode, r.stderr) == (results[key][1].returncode, results[key][1].stderr), key
+    assert snapshot(run_dir) == before
+
+
 def test_debug_shows_the_traceback_of_a_build_error(tmp_path):
     p = tmp_path / "s.toml"
     p.write_text("[task]\nk_c = 0.3\n")
-    r = _cli("--debug", "validate", str(p), cwd=tmp_path)
+    r = _process("--debug", "validate", str(p), cwd=tmp_path)  # the traceback the interpreter prints
     assert r.returncode != 0 and "Traceback" in r.stderr and "ScenarioError" in r.stderr
 
 
@@ -348,14 +361,14 @@ def test_a_scenario_path_that_is_not_a_regular_file_is_refused_without_hanging(t
     else:
         path, needle = Path("/dev/zero"), "is not a regular file"
     for cmd in ("validate", "simulate"):
-        r = _cli(cmd, str(path), cwd=tmp_path)  # the 300 s timeout of _cli would fail a hang
+        r = _process(cmd, str(path), cwd=tmp_path)  # the 300 s timeout would fail a hang
         _assert_clean_error(path, r, (needle,))
 
 
 def test_a_sweep_whose_base_is_a_device_is_refused(tmp_path):
     sweep = tmp_path / "sw.toml"
     sweep.write_text('name = "sw"\nbase = "/dev/zero"\n[grid]\n"controller.sigma" = [0.0, 0.01]\n')
-    r = _cli("sweep", str(sweep), "--out", str(tmp_path / "out"), "--no-report", cwd=tmp_path)
+    r = _process("sweep", str(sweep), "--out", str(tmp_path / "out"), "--no-report", cwd=tmp_path)
     _assert_clean_error(sweep, r, ("base: cannot read base scenario '/dev/zero': is not a regular file",))
     assert not (tmp_path / "out").exists()
 
@@ -461,4 +474,4 @@ def test_a_urdf_that_is_a_fifo_or_too_large_is_refused_unread(tmp_path, kind):
         needle = "r.urdf' is 300.0 MiB, larger than the 64 MiB accepted for a URDF file"
     p = tmp_path / "s.toml"
     p.write_text('name = "s"\n[robot]\nkind = "urdf"\nurdf = "r.urdf"\nframe = "ee"\ntask_axes = [0, 1]\n' + SHORT)
-    _assert_clean_error(p, _cli("validate", str(p), cwd=tmp_path), (needle,))
+    _assert_clean_error(p, (_process if kind == "fifo" else _cli)("validate", str(p), cwd=tmp_path), (needle,))

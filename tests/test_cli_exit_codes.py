@@ -1,4 +1,8 @@
-"""Every documented exit code of every command (docs/cli.md), as subprocesses: 0, 1, 2 and 130 on SIGINT."""
+"""Every documented exit code of every command (docs/cli.md): 0, 1, 2 and 130 on SIGINT.
+
+The commands run the command line's ``main`` in this process (:func:`helpers.cli_in_process`), except where the
+process is what is tested: SIGINT, inputs that could hang (FIFOs), the exit code of the console script itself.
+"""
 
 from __future__ import annotations
 
@@ -7,21 +11,23 @@ import os
 import re
 import signal
 import subprocess
-import sys
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
-from helpers import ROOT
+from helpers import BLFRUN, ROOT, cli_in_process
 
 SHORT = '[simulation]\nduration = 0.5\noutput_dt = 0.05\nengine = "reference"\n'
 LONG = '[simulation]\nduration = 400.0\nengine = "reference"\n'  # minutes with the reference engine
 
 
 def blfrun(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=300)  # fmt: skip
+    return cli_in_process(*args, cwd=cwd)
+
+
+def blfrun_process(*args: str, cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([*BLFRUN, *args], capture_output=True, text=True, cwd=cwd, timeout=timeout)
 
 
 def scenario(folder: Path, name: str, text: str = "", sim: str = SHORT) -> Path:
@@ -33,7 +39,7 @@ def scenario(folder: Path, name: str, text: str = "", sim: str = SHORT) -> Path:
 def interrupt(args: list[str], cwd: Path, after: float = 4.0, ready: Path | None = None) -> subprocess.CompletedProcess:
     """Start ``blfrun *args``, send SIGINT once it has worked for ``after`` seconds (counted from when ``ready``
     exists, if given: a fixed delay from the start is no measure of progress on a loaded machine), and wait."""
-    proc = subprocess.Popen([sys.executable, "-m", "blfrun.app.cli", *args], cwd=cwd, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([*BLFRUN, *args], cwd=cwd, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)  # fmt: skip
     deadline = time.monotonic() + 240
     while ready is not None and not ready.exists() and proc.poll() is None and time.monotonic() < deadline:
@@ -329,11 +335,11 @@ def test_check_junit_and_init_refuse_a_path_that_is_not_a_regular_file(tmp_path,
             os.mkfifo(path)
         else:
             path.symlink_to(target)
-    r = blfrun("check", str(scenario(tmp_path, "good")), "--junit", str(tmp_path / "j.xml"), cwd=tmp_path)
+    r = (blfrun_process if kind == "fifo" else blfrun)("check", str(scenario(tmp_path, "good")), "--junit",
+                                                       str(tmp_path / "j.xml"), cwd=tmp_path)  # fmt: skip
     assert r.returncode == 2 and "--junit" in r.stderr and "not a regular file" in r.stderr, r.stderr
     assert "good (" not in r.stdout  # refused before anything runs
-    r = subprocess.run([sys.executable, "-m", "blfrun.app.cli", "init", "paper", str(tmp_path / "init"), "--force"],
-                       capture_output=True, text=True, cwd=tmp_path, timeout=60)  # a FIFO used to hang here
+    r = blfrun_process("init", "paper", str(tmp_path / "init"), "--force", cwd=tmp_path, timeout=60)  # a FIFO hung
     assert r.returncode == 2 and "paper.toml" in r.stderr and "not a regular file" in r.stderr, r.stderr
     for path in (tmp_path / "j.xml", tmp_path / "init" / "paper.toml"):
         assert (path.is_fifo() if kind == "fifo" else path.is_symlink())
@@ -356,8 +362,7 @@ def test_report_check_and_compare_refuse_a_series_that_is_a_fifo_or_huge(run_dir
     for args in (["report", str(folder)], ["check", str(folder)], ["compare", str(run_dir), str(folder),
                                                                      "--out", str(tmp_path / "cmp")]):
         try:
-            r = subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True,
-                               cwd=tmp_path, timeout=90)  # fmt: skip
+            r = blfrun_process(*args, cwd=tmp_path, timeout=90)
         except subprocess.TimeoutExpired:
             if how == "fifo":
                 os.close(os.open(series, os.O_WRONLY | os.O_NONBLOCK))
