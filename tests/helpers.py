@@ -39,7 +39,8 @@ def cli_in_process(*args: str, cwd: Path | None = None) -> subprocess.CompletedP
 
     out, err = io.StringIO(), io.StringIO()
     state = dict(cli._state)
-    here = os.getcwd()
+    here, argv = os.getcwd(), sys.argv
+    sys.argv = ["blfrun", *args]  # what the run's provenance records as its command
     try:
         if cwd is not None:
             os.chdir(cwd)
@@ -51,6 +52,7 @@ def cli_in_process(*args: str, cwd: Path | None = None) -> subprocess.CompletedP
                 code = e.code if isinstance(e.code, int) else 0 if e.code is None else 1
     finally:
         os.chdir(here)
+        sys.argv = argv
         cli._state.clear()
         cli._state.update(state)
     return subprocess.CompletedProcess(["blfrun", *args], code, out.getvalue(), err.getvalue())

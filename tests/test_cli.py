@@ -4,18 +4,17 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-from helpers import ROOT
+from helpers import BLFRUN, ROOT, cli_in_process
 
 SHORT = '[simulation]\nduration = 0.5\noutput_dt = 0.05\nengine = "reference"\n'
 
 
 def blfrun(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=300)  # fmt: skip
+    """The command run by the command line's main in this process (helpers.cli_in_process)."""
+    return cli_in_process(*args, cwd=cwd)
 
 
 def scenario(tmp_path: Path, text: str = "", name: str = "short") -> Path:
@@ -62,8 +61,9 @@ def test_simulate_says_how_long_the_command_took_and_where_the_time_went(tmp_pat
     import re
     import time
 
-    t0 = time.perf_counter()
-    r = blfrun("simulate", str(scenario(tmp_path)), "--out", str(tmp_path / "run"), "--no-report")
+    t0 = time.perf_counter()  # a process of its own: its start-up is part of what is said
+    r = subprocess.run([*BLFRUN, "simulate", str(scenario(tmp_path)), "--out", str(tmp_path / "run"), "--no-report"],
+                       capture_output=True, text=True, timeout=300)  # fmt: skip
     wall = time.perf_counter() - t0
     assert r.returncode == 0, r.stderr
     (line,) = [ln for ln in r.stdout.splitlines() if ln.startswith("  took ")]
@@ -128,7 +128,8 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, text, needle):
 
 
 def test_debug_shows_the_traceback(tmp_path):
-    r = blfrun("--debug", "validate", str(scenario(tmp_path, "[controller\n")))
+    r = subprocess.run([*BLFRUN, "--debug", "validate", str(scenario(tmp_path, "[controller\n"))], capture_output=True,
+                       text=True, timeout=120)  # the traceback the interpreter prints: a process of its own
     assert r.returncode != 0 and "Traceback" in r.stderr
 
 

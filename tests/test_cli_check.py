@@ -10,6 +10,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
+from helpers import cli_in_process
 from run_helpers import edit_series, run_folder, short_run
 from typer.testing import CliRunner
 
@@ -351,8 +352,7 @@ def test_the_issues_ablation_of_assumption_1_runs_when_declared_and_is_refused_w
     from helpers import ROOT
 
     def blfrun(*args: str) -> subprocess.CompletedProcess:
-        return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True,
-                              timeout=300)  # fmt: skip
+        return cli_in_process(*args)
 
     out = tmp_path / "run"
     args = ["simulate", str(ROOT / "scenarios" / "paper.toml"), "--set", "trajectory.radius=0.149",

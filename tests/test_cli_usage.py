@@ -10,14 +10,18 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import ROOT
+from helpers import BLFRUN, ROOT, cli_in_process
 
 PAPER = str(ROOT / "scenarios" / "paper.toml")
 
 
 def blfrun(*args: str, cwd: Path | None = None, env: dict | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=120, env=None if env is None else {**os.environ, **env})  # fmt: skip
+    """The command run by the command line's main in this process (helpers.cli_in_process); with ``env`` (shell
+    completion reads its request from the environment) as the console script."""
+    if env is None:
+        return cli_in_process(*args, cwd=cwd)
+    return subprocess.run([*BLFRUN, *args], capture_output=True, text=True, cwd=cwd, timeout=120,
+                          env={**os.environ, **env})  # fmt: skip
 
 
 def assert_usage_error(r: subprocess.CompletedProcess, command: str, *needles: str) -> None:

@@ -10,6 +10,7 @@ import sys
 import xml.etree.ElementTree as ET
 
 import pytest
+from helpers import cli_in_process
 from run_helpers import run_folder, short_run
 
 from blfrun.core.errors import BlfrunError
@@ -102,8 +103,7 @@ def test_command_line(folders, tmp_path):
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", "compare", *args], capture_output=True, text=True,
-                          timeout=300)  # fmt: skip
+    return cli_in_process("compare", *args)
 
 
 def _files(folder):

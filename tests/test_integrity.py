@@ -10,12 +10,11 @@ import importlib.util
 import json
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 
 import pandas as pd
 import pytest
-from helpers import ROOT
+from helpers import ROOT, cli_in_process
 from run_helpers import short_run
 from typer.testing import CliRunner
 
@@ -29,7 +28,7 @@ PAPER = str(ROOT / "scenarios" / "paper.toml")
 
 
 def _blfrun(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, timeout=300)
+    return cli_in_process(*args)
 
 
 def _main(capsys, *args: str) -> tuple[int, str]:

@@ -4,19 +4,18 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
-from helpers import ROOT
+from helpers import ROOT, cli_in_process
 
 from blfrun.app.sweep.spec import load_sweep
 from blfrun.scenario.starters import STARTERS, StarterError, shipped_scenarios, starter_files, write_starter
 
 
 def blfrun(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, cwd=cwd,
-                          timeout=600)  # fmt: skip
+    """The command run by the command line's main in this process (helpers.cli_in_process)."""
+    return cli_in_process(*args, cwd=cwd)
 
 
 def test_shipped_scenarios_of_a_source_checkout_are_the_root_scenarios():
