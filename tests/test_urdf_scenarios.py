@@ -22,18 +22,20 @@ def load(name: str, **simulation) -> blfrun.Scenario:
     return scenario_from_dict(d, base_dir=s.base_dir, source=s.source)
 
 
-def same_steps_deviation(duration: float) -> float:
+def same_steps_deviation(duration: float, integrate=integrate_reference) -> float:
     """Max |x_builtin − x_urdf| when the URDF run is made to land on every step of the builtin run.
 
     Two adaptive runs of models that agree to 1e-12 still pick different step sequences, and then differ by
     their truncation errors (~rtol). Landing the second run on the first one's steps removes that, so what
-    remains is the difference of the models themselves, accumulated over the whole closed-loop trajectory.
+    remains is the difference of the models themselves, accumulated over the whole closed-loop trajectory. On the
+    reference engine the URDF model is Pinocchio's; with ``integrate`` = the compiled kernels, the builtin arm runs
+    the two-link kernel's closed form and the URDF arm the chain kernel's RNEA of the same URDF.
     """
     builtin = build(load("paper", duration=duration))
     urdf = build(load("paper-urdf", duration=duration))
-    a = integrate_reference(builtin)
+    a = integrate(builtin)
     urdf.loop.t_stops = np.union1d(urdf.loop.t_stops, a.step_t)
-    b = integrate_reference(urdf)
+    b = integrate(urdf)
     assert a.status == b.status == 0
     xa = builtin.robot.fk(a.y[:, :2])
     xb = urdf.robot.fk(b.y[:, :2])
@@ -47,7 +49,13 @@ def test_urdf_two_link_reproduces_the_builtin_paper_run_through_the_force_onset(
 
 @pytest.mark.slow
 def test_urdf_two_link_reproduces_the_builtin_paper_run_over_40_s():
-    assert same_steps_deviation(40.0) < 1e-9
+    """The whole horizon on the compiled kernels (Pinocchio's numpy path over 40 s took 90 s of a test worker; the
+    chain kernel's dynamics equal Pinocchio's in tests/test_chain_kernel.py, and the run through the force onset
+    above is Pinocchio's)."""
+    from blfrun.sim.compiled import kernels
+
+    assert kernels.kernel_of(build(load("paper-urdf", duration=1.0))).__name__.endswith("chain_kernel")
+    assert same_steps_deviation(40.0, kernels.integrate) < 1e-9
 
 
 def test_arm3_short_run_stays_in_its_3d_box():
