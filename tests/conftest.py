@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 
 import pytest
@@ -17,6 +18,11 @@ from blfrun.scenario.schema import Scenario
 # SIG_IGN, is not inherited across exec: the processes the tests start get the default, as from a terminal.)
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+
+# The blfrun processes the tests start (~150) import blfrun's ~170 modules each; with PYTHONDONTWRITEBYTECODE set
+# (some sandboxes and CI images set it) every one of them compiled those sources again (~0.25 s a process). A
+# user's environment writes bytecode; so do the processes of the suite, into the checkout's __pycache__ folders.
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 
 
 @pytest.fixture

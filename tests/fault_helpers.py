@@ -4,20 +4,21 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 import time
 from pathlib import Path
+
+from helpers import BLFRUN
 
 
 def cli(*args: str, env: dict | None = None, cwd: Path | None = None) -> subprocess.CompletedProcess:
     """Run ``blfrun ARGS`` to completion (``env`` added to this process's environment)."""
-    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, cwd=cwd,
+    return subprocess.run([*BLFRUN, *args], capture_output=True, text=True, cwd=cwd,
                           env={**os.environ, **(env or {})}, timeout=300)  # fmt: skip
 
 
 def start(*args: str, env: dict | None = None) -> subprocess.Popen:
     """Start ``blfrun ARGS`` in the background, its stdout and stderr piped."""
-    return subprocess.Popen([sys.executable, "-m", "blfrun.app.cli", *args], stdout=subprocess.PIPE,
+    return subprocess.Popen([*BLFRUN, *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env={**os.environ, **(env or {})})  # fmt: skip
 
 

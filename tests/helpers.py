@@ -48,8 +48,10 @@ def cli_in_process(*args: str, cwd: Path | None = None) -> subprocess.CompletedP
             try:
                 cli.main(list(args))
                 code = 0
-            except SystemExit as e:
+            except SystemExit as e:  # as blfrun.app.cli.entry: sys.exit("message") prints it, status 1
                 code = e.code if isinstance(e.code, int) else 0 if e.code is None else 1
+                if not isinstance(e.code, int | None):
+                    print(e.code, file=sys.stderr)
     finally:
         os.chdir(here)
         sys.argv = argv

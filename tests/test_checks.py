@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from helpers import ROOT, make_scenario
+from helpers import BLFRUN, ROOT, make_scenario
 from run_helpers import edit_series, run_folder, short_judgement, short_run
 
 import blfrun
@@ -591,11 +591,10 @@ def test_actuation_sanity_limits_come_from_the_robot_and_the_row_names_them(good
 def test_a_limit_that_is_not_positive_is_refused_naming_the_key(tmp_path, value):
     """A zero or negative `checks.limits` value: one line naming the file and the key, exit 2."""
     import subprocess
-    import sys
 
     path = tmp_path / "s.toml"
     path.write_text(f'name = "s"\n[checks.limits]\ntau = {value}\n')
-    p = subprocess.run([sys.executable, "-m", "blfrun.app.cli", "check", str(path)], capture_output=True,
+    p = subprocess.run([*BLFRUN, "check", str(path)], capture_output=True,
                        text=True, cwd=tmp_path)  # fmt: skip
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2 and len(lines) == 1 and "checks.limits.tau" in lines[0] and "s.toml" in lines[0], p.stderr

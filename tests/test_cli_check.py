@@ -10,7 +10,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
-from helpers import cli_in_process
+from helpers import BLFRUN, cli_in_process
 from run_helpers import edit_series, run_folder, short_run
 from typer.testing import CliRunner
 
@@ -177,7 +177,7 @@ def test_ci_is_not_green_when_the_theorem_could_not_be_judged(tmp_path):
     for name, body in cases.items():
         (f := tmp_path / f"{name}.toml").write_text(f'name = "{name}"\n{body}')
         files.append(str(f))
-    cli = [sys.executable, "-m", "blfrun.app.cli"]
+    cli = BLFRUN
     r = subprocess.run([*cli, "check", *files, "--junit", str(tmp_path / "j.xml")], capture_output=True, text=True,
                        timeout=300)  # fmt: skip
     assert r.returncode == 1, r.stdout + r.stderr
@@ -246,7 +246,7 @@ def test_a_closed_stdout_loses_neither_the_junit_nor_the_verdict(good_folder, ba
     written, the exit code is the verdict's (0 as expected, 1 not), nothing on stderr."""
     procs = {}
     for which, folder in (("0", good_folder), ("1", bad_folder)):  # both at once: the test waits for one
-        procs[which] = subprocess.Popen([sys.executable, "-m", "blfrun.app.cli", "check", str(folder), "--junit",
+        procs[which] = subprocess.Popen([*BLFRUN, "check", str(folder), "--junit",
                                          str(tmp_path / f"{which}.xml")], stdout=subprocess.PIPE,
                                         stderr=subprocess.PIPE)  # fmt: skip
         procs[which].stdout.close()  # a real pipe, closed early: every write to it meets EPIPE

@@ -14,11 +14,10 @@
 from __future__ import annotations
 
 import subprocess
-import sys
 
 import numpy as np
 import pytest
-from helpers import ROOT, assert_compiled_rhs_equals_numpy, random_states
+from helpers import BLFRUN, ROOT, assert_compiled_rhs_equals_numpy, random_states
 
 import blfrun
 from blfrun.analysis.theory import corollary_hypotheses, theorem_hypotheses
@@ -127,7 +126,7 @@ def test_builtin_arm_with_pd_runs_on_the_chain_kernel_with_the_two_link_kernels_
 def test_bad_pd_parameters_are_refused_naming_the_key(overrides, key, words):
     args = [f"{k}={v!r}" if isinstance(v, str) else f"{k}={v}" for k, v in overrides.items()]
     args = [a.replace("'", '"') for a in args]
-    cmd = [sys.executable, "-m", "blfrun.app.cli", "validate", str(ROOT / "scenarios" / "paper.toml"), *args]
+    cmd = [*BLFRUN, "validate", str(ROOT / "scenarios" / "paper.toml"), *args]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert p.returncode == 2, p.stderr
     line = p.stderr.strip()

@@ -6,13 +6,12 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import sys
 import textwrap
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
-from helpers import ROOT, example_plugin_marker
+from helpers import BLFRUN, ROOT, example_plugin_marker
 
 from blfrun.core import plugins
 
@@ -23,7 +22,7 @@ example_installed = example_plugin_marker("blfrun.trajectories", "figure-eight")
 
 def blfrun(*args: str, env: dict | None = None, cwd: Path | None = None) -> subprocess.CompletedProcess:
     """``blfrun ARGS`` in a fresh process (entry points are read once per process)."""
-    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, timeout=600,
+    return subprocess.run([*BLFRUN, *args], capture_output=True, text=True, timeout=600,
                           env={**os.environ, **(env or {})}, cwd=cwd)  # fmt: skip
 
 

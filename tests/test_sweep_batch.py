@@ -6,10 +6,9 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 
 import numpy as np
-from helpers import ROOT, make_scenario
+from helpers import BLFRUN, ROOT, make_scenario
 from sweep_helpers import HEADER, write_sweep
 
 import blfrun
@@ -73,7 +72,7 @@ def test_a_row_equals_blfrun_simulate_on_the_command_line(tmp_path):
     out = tmp_path / "single"
     args = [a for k, v in sets.items() for a in ("--set", f"{k}={v}")]
     paper = str(ROOT / "scenarios" / "paper.toml")
-    cli = subprocess.run([sys.executable, "-m", "blfrun.app.cli", "simulate", paper, *args, "--out", str(out),
+    cli = subprocess.run([*BLFRUN, "simulate", paper, *args, "--out", str(out),
                           "--no-report"], capture_output=True, text=True, timeout=300)  # fmt: skip
     assert cli.returncode == 0, cli.stderr
     summary = json.loads((out / "summary.json").read_text())

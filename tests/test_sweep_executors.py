@@ -12,6 +12,7 @@ import time
 import pandas as pd
 import pytest
 from fault_helpers import cli, start
+from helpers import BLFRUN
 from sweep_helpers import HEADER, comparable, write_sweep
 
 from blfrun.app.sweep import run_sweep
@@ -198,7 +199,7 @@ def test_a_dask_address_of_another_scheme_is_bad_input(tmp_path, address):
 
     pytest.importorskip("distributed")
     sweep = write_sweep(tmp_path, "[grid]\ncontroller.sigma = [0.0, 0.01]\n")
-    r = subprocess.run([sys.executable, "-m", "blfrun.app.cli", "sweep", str(sweep), "--out", str(tmp_path / "out"),
+    r = subprocess.run([*BLFRUN, "sweep", str(sweep), "--out", str(tmp_path / "out"),
                         "--executor", "dask", "--address", address], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert f"--address '{address}': only tcp://host:port scheduler addresses are supported" in r.stderr, r.stderr

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from html.parser import HTMLParser
 from pathlib import Path
 
 import pandas as pd
 import pytest
+from helpers import BLFRUN
 from sweep_helpers import HEADER, write_sweep
 
 from blfrun.app.sweep import run_sweep
@@ -198,7 +198,7 @@ def test_parallel_validation_names_the_first_bad_run(tmp_path):
 
 
 def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "blfrun.app.cli", *args], capture_output=True, text=True, cwd=cwd,
+    return subprocess.run([*BLFRUN, *args], capture_output=True, text=True, cwd=cwd,
                           timeout=300)  # fmt: skip
 
 

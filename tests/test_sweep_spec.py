@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import BLFRUN
 from sweep_helpers import HEADER, PAPER, write_sweep
 
 from blfrun.app.sweep.spec import build_errors, get_path, load_sweep, parse_path, set_path, sweep_from_dict
@@ -253,7 +254,6 @@ def test_max_runs_has_a_hard_ceiling(tmp_path):
     """``max_runs = 1e12`` let a 1e9-value linspace through to a MemoryError (exit 3) in validate and sweep."""
     import resource
     import subprocess
-    import sys
 
     def cap_memory() -> None:  # without the ceiling the child fails with a MemoryError, not the machine
         resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))
@@ -261,7 +261,7 @@ def test_max_runs_has_a_hard_ceiling(tmp_path):
     p = write_sweep(tmp_path, "[grid]\ncontroller.sigma = { linspace = [0.0, 1.0, 1000000000] }\n",
                     top="max_runs = 1000000000000")  # fmt: skip
     for cmd in (["validate", str(p)], ["sweep", str(p), "--out", str(tmp_path / "out"), "--no-report"]):
-        r = subprocess.run([sys.executable, "-m", "blfrun.app.cli", *cmd], capture_output=True, text=True, timeout=120,
+        r = subprocess.run([*BLFRUN, *cmd], capture_output=True, text=True, timeout=120,
                            preexec_fn=cap_memory)  # fmt: skip
         assert r.returncode == 2 and "max_runs: Input should be less than or equal to 10000000" in r.stderr, r.stderr
 
@@ -327,7 +327,6 @@ def test_a_sweep_beyond_the_memory_budget_is_refused_with_one_line_before_anythi
     """``random n = 10M`` under ``max_runs = 10M`` passed 5.5 GB drawing and expanding, then exit 3 (SystemError)."""
     import resource
     import subprocess
-    import sys
 
     def cap_memory() -> None:  # without the estimate the child fails for want of memory, not the machine
         resource.setrlimit(resource.RLIMIT_AS, (3 << 30, 3 << 30))
@@ -342,7 +341,7 @@ def test_a_sweep_beyond_the_memory_budget_is_refused_with_one_line_before_anythi
         p = write_sweep(tmp_path, body, name=f"big{k}", top="max_runs = 10000000")
         for command in commands:
             cmd = [command, str(p)] + (["--out", str(tmp_path / "out"), "--no-report"] if command == "sweep" else [])
-            r = subprocess.run([sys.executable, "-m", "blfrun.app.cli", *cmd], capture_output=True, text=True,
+            r = subprocess.run([*BLFRUN, *cmd], capture_output=True, text=True,
                                timeout=120, preexec_fn=cap_memory)  # fmt: skip
             lines = r.stderr.strip().splitlines()
             assert r.returncode == 2 and len(lines) == 1, r.stderr[-2000:]

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import BLFRUN
 from pydantic import ValidationError
 
 from blfrun.plant.twolink import TwoLink
@@ -388,7 +389,7 @@ def test_bad_mass_is_one_line_exit_2_from_the_cli(tmp_path):
     _twolink_with(tmp_path / "robots", "abc", name="twolink.urdf")
     scenario = tmp_path / "s.toml"
     scenario.write_text((ROBOTS.parent / "paper-urdf.toml").read_text().replace('name = "paper-urdf"', 'name = "s"'))
-    r = subprocess.run([sys.executable, "-m", "blfrun.app.cli", "validate", str(scenario)], capture_output=True,
+    r = subprocess.run([*BLFRUN, "validate", str(scenario)], capture_output=True,
                        text=True)
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()

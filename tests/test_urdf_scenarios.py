@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import subprocess
-import sys
 
 import numpy as np
 import pytest
-from helpers import ROOT
+from helpers import BLFRUN, ROOT
 
 import blfrun
 from blfrun.model.build import build
@@ -70,7 +69,7 @@ def test_ur5_with_the_wrist_locked_passes_blfrun_check(tmp_path):
     """The shipped real-arm scenario (needs the robots extra: example-robot-data-loaders)."""
     pytest.importorskip("example_robot_data")
     junit = tmp_path / "junit.xml"
-    r = subprocess.run([sys.executable, "-m", "blfrun.app.cli", "check", str(ROOT / "scenarios" / "ur5.toml"),
+    r = subprocess.run([*BLFRUN, "check", str(ROOT / "scenarios" / "ur5.toml"),
                         "--junit", str(junit)], capture_output=True, text=True, timeout=600)  # fmt: skip
     assert r.returncode == 0, r.stdout + r.stderr
     assert "ur5 (" in r.stdout and "run ok" in r.stdout and "as expected" in r.stdout

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import processes_naming
+from helpers import BLFRUN, processes_naming
 from run_helpers import run_folder, short_run
 
 from blfrun.output import workers
@@ -198,7 +198,7 @@ def test_cli_simulate_leaves_no_worker_behind(tmp_path, taken):
         out.mkdir()
         (out / "notes.txt").write_text("mine")
     env = {**os.environ, "BLFRUN_REPORT_WORKERS": "2"}
-    r = subprocess.run([sys.executable, "-m", "blfrun.app.cli", "simulate", str(ROOT / "scenarios" / "paper.toml"),
+    r = subprocess.run([*BLFRUN, "simulate", str(ROOT / "scenarios" / "paper.toml"),
                         "simulation.duration=0.5", "--out", str(out)], capture_output=True, text=True, env=env,
                        timeout=300)  # fmt: skip
     assert r.returncode == (2 if taken else 0), r.stderr
