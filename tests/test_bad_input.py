@@ -348,7 +348,8 @@ def test_the_catalogue_doc_names_a_test_for_every_row():
 # --- inputs that are not regular files, encodings, overrides (issue 14.10, 14.19, 12.1) ------------------------
 
 
-@pytest.mark.parametrize("kind", ["folder", "fifo", "device"])
+@pytest.mark.parametrize("kind", [pytest.param("folder", marks=pytest.mark.slow), "fifo",
+                                  pytest.param("device", marks=pytest.mark.slow)])  # fifo: the one that could hang
 def test_a_scenario_path_that_is_not_a_regular_file_is_refused_without_hanging(tmp_path, kind):
     import os
 

@@ -346,7 +346,7 @@ def test_check_junit_and_init_refuse_a_path_that_is_not_a_regular_file(tmp_path,
     assert target.read_text() == "mine"
 
 
-@pytest.mark.parametrize("how", ["fifo", "huge"])
+@pytest.mark.parametrize("how", ["fifo", pytest.param("huge", marks=pytest.mark.slow)])
 def test_report_check_and_compare_refuse_a_series_that_is_a_fifo_or_huge(run_dir, tmp_path, how):
     import shutil
 

@@ -13,11 +13,9 @@
 
 from __future__ import annotations
 
-import subprocess
-
 import numpy as np
 import pytest
-from helpers import BLFRUN, ROOT, assert_compiled_rhs_equals_numpy, random_states
+from helpers import ROOT, assert_compiled_rhs_equals_numpy, cli_in_process, random_states
 
 import blfrun
 from blfrun.analysis.theory import corollary_hypotheses, theorem_hypotheses
@@ -126,8 +124,7 @@ def test_builtin_arm_with_pd_runs_on_the_chain_kernel_with_the_two_link_kernels_
 def test_bad_pd_parameters_are_refused_naming_the_key(overrides, key, words):
     args = [f"{k}={v!r}" if isinstance(v, str) else f"{k}={v}" for k, v in overrides.items()]
     args = [a.replace("'", '"') for a in args]
-    cmd = [*BLFRUN, "validate", str(ROOT / "scenarios" / "paper.toml"), *args]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    p = cli_in_process("validate", str(ROOT / "scenarios" / "paper.toml"), *args)
     assert p.returncode == 2, p.stderr
     line = p.stderr.strip()
     assert "\n" not in line and "Traceback" not in line, line

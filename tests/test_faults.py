@@ -83,7 +83,7 @@ def test_a_sweep_never_writes_into_a_run_folder(tmp_path):
     assert sorted(os.listdir(run)) == ["summary.json", "timeseries.csv"]
 
 
-@pytest.mark.parametrize("existing", [False, True])
+@pytest.mark.parametrize("existing", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_an_invalid_sweep_writes_nothing_and_the_corrected_one_runs(tmp_path, existing):
     out = tmp_path / "out"
     if existing:
@@ -129,7 +129,8 @@ def test_workers_above_the_limit_are_refused_before_anything_starts(tmp_path, mo
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+@pytest.mark.parametrize("sig", [pytest.param(signal.SIGKILL, marks=pytest.mark.slow), signal.SIGTERM],
+                         ids=["SIGKILL", "SIGTERM"])  # fmt: skip
 def test_pool_workers_do_not_outlive_a_killed_sweep(tmp_path, sig):
     out = tmp_path / "out"
     proc = start("sweep", str(write_sweep(tmp_path, GRID3, "s")), "--out", str(out), "--workers", "2",

@@ -116,7 +116,7 @@ main()
 """
 
 
-@pytest.mark.parametrize("caller", ["scenario_hash", "write_run"])
+@pytest.mark.parametrize("caller", [pytest.param("scenario_hash", marks=pytest.mark.slow), "write_run"])
 def test_a_ctrl_c_swallowed_by_pydantic_still_exits_130_and_publishes_nothing(tmp_path, caller):
     out = tmp_path / "run"
     p = _python(_SWALLOWED, ROOT, caller, "simulate", "scenarios/paper.toml", "--out", str(out), "--no-report")

@@ -163,10 +163,11 @@ def test_property_a_lissajous_axis_bound_is_above_every_sample(p):
 
 
 @pytest.mark.slow
-@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(SINUSOIDS)
 def test_property_many_sinusoids(p):
-    """:func:`test_property_a_lissajous_axis_bound_is_above_every_sample` on 200 examples."""
+    """:func:`test_property_a_lissajous_axis_bound_is_above_every_sample` on 100 examples (10⁶ samples each, ~0.25 s
+    an example)."""
     _sinusoid_bound_holds(**p)
 
 

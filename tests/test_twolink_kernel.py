@@ -84,8 +84,11 @@ def _compare_outputs(setup, states):
         assert not bad.any(), (c, a[bad][:3], b[bad][:3])
 
 
+#: every combination; the fast suite runs the ones that hold each saturation, barrier and λ placement at least once
+#: (the others, 15 of 18 at ~1 s each, in the slow suite)
+FAST_OPTIONS = {("soft", "time-varying", "inside"), ("hard", "constant", "outside"), ("none", "none", "inside")}
 OPTIONS = [
-    (sat, bar, lam)
+    (sat, bar, lam) if (sat, bar, lam) in FAST_OPTIONS else pytest.param(sat, bar, lam, marks=pytest.mark.slow)
     for sat in ("soft", "hard", "none")
     for bar in ("time-varying", "constant", "none")
     for lam in ("inside", "outside")

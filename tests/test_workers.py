@@ -187,7 +187,7 @@ def test_workers_end_when_their_parent_dies(tmp_path):
     assert all(_gone(p, 30.0) for p in pids)
 
 
-@pytest.mark.parametrize("taken", [False, True], ids=["published", "refused"])
+@pytest.mark.parametrize("taken", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["published", "refused"])
 def test_cli_simulate_leaves_no_worker_behind(tmp_path, taken):
     """`blfrun simulate` with its report, or refused its output folder (exit 2, workers still warming): no figure
     worker outlives it (they are forked from it, so they carry its command line)."""
