@@ -253,3 +253,18 @@ def test_ppc_with_departures_is_built_and_its_funnels_judged_at_the_start():
         build(blfrun.load_scenario(ROOT / "scenarios" / "ppc.toml", {
             "departures.sample_rate": 1000.0, "controller.rho_v0": 0.1, "controller.rho_vinf": 0.05}))  # fmt: skip
     assert e.value.key == "controller.rho_v0" and "outside the ppc velocity" in str(e.value), str(e.value)
+
+
+def test_ppc_funnels_are_not_applicable_under_a_sampled_controller_and_judged_under_continuous_departures():
+    """Under a sampled controller the funnels are the law's domain at the samples only: the check said "passed,
+    every accepted integration step stayed inside them". It is not applicable there (the box is still checked);
+    a continuous departure (unmodelled friction) keeps the domain argument, and the check is evaluated."""
+    sampled = blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "ppc.toml", {
+        "departures.sample_rate": 200.0, "simulation.duration": 1.0}))  # fmt: skip
+    checks = {c.name: c for c in blfrun.check_run(sampled).checks}
+    assert checks["ppc-funnels"].status == "not-applicable", checks["ppc-funnels"]
+    assert "sampled" in checks["ppc-funnels"].reason and "theorem-1-ii" in checks["ppc-funnels"].reason
+    assert checks["theorem-1-ii"].status == "passed"  # the box, over samples and steps
+    friction = blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "ppc.toml", {
+        "departures.friction.viscous": 0.5, "simulation.duration": 1.0}))  # fmt: skip
+    assert {c.name: c for c in blfrun.check_run(friction).checks}["ppc-funnels"].status == "passed"

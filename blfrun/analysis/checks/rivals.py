@@ -20,7 +20,16 @@ __all__ = ["ppc_funnels"]
 
 def _ppc(view: RunView, th: Theory) -> str | None:
     kind = view.scenario.controller.kind
-    return None if kind == "ppc" else f"the funnels are the ppc controller's; the controller is '{kind}'"
+    if kind != "ppc":
+        return f"the funnels are the ppc controller's; the controller is '{kind}'"
+    rate = view.scenario.departures.sample_rate
+    if rate is not None:
+        # the continuous argument of ppc_funnels (the funnels are the integrator's domain) fails between samples
+        return (f"the controller is sampled (departures.sample_rate = {rate:g} Hz, zero-order hold on τ): the "
+                "funnels are the law's domain only at its samples, e₂ = ẋ − v_d is not recorded between them, and "
+                "the guarantee (Bechlioulis & Rovithakis 2014) is proved for continuous-time control; the box "
+                "itself is checked by theorem-1-ii")  # fmt: skip
+    return None
 
 
 @register("ppc-funnels", "PPC: e₁ = x − x_r and e₂ = ẋ − v_d inside their prescribed-performance funnels",
