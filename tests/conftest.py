@@ -25,6 +25,42 @@ if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
 os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
 
 
+def _kernels_cached() -> bool:
+    """Whether numba's cache holds the two kernels (their index files, where numba keeps them)."""
+    from pathlib import Path
+
+    import numba
+
+    package = Path(blfrun.__file__).resolve().parent
+    root = Path(numba.config.CACHE_DIR) if numba.config.CACHE_DIR else package / "sim" / "compiled" / "__pycache__"
+    return all(any(root.rglob(f"{name}-*.nbi")) for name in ("twolink_kernel._run", "chain_kernel._rhs"))
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """With an empty numba cache, on the xdist controller before its workers start: compile the kernels once, the
+    two-link's and the chain's in two processes at once (tests/precompile.py), instead of in every worker."""
+    import subprocess
+    import sys
+    import time
+
+    config = session.config
+    if hasattr(config, "workerinput") or not getattr(config.option, "numprocesses", None) or _kernels_cached():
+        return
+    t0 = time.perf_counter()
+    script = str(ROOT / "tests" / "precompile.py")
+    procs = [subprocess.Popen([sys.executable, script, part], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+             for part in ("twolink", "chain")]  # fmt: skip
+    for p in procs:
+        try:
+            p.wait(timeout=600)
+        except subprocess.TimeoutExpired:
+            p.kill()
+    reporter = config.pluginmanager.get_plugin("terminalreporter")
+    if reporter is not None:
+        reporter.write_line(f"blfrun: compiled the kernels into numba's cache in {time.perf_counter() - t0:.0f} s "
+                            "(tests/precompile.py)")  # fmt: skip
+
+
 @pytest.fixture
 def paper() -> Scenario:
     """The shipped paper scenario."""
