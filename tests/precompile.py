@@ -24,26 +24,28 @@ SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 SHORT = {"simulation.duration": 0.3, "simulation.output_dt": 0.05}
 
 
-def _through_every_entry(name: str) -> None:
-    """A short run of a shipped scenario (kernel, outputs, theory, checks), the compiled and the numpy right-hand
-    sides called as the tests call them."""
+def _through_every_entry(name: str, numpy_rhs: bool) -> None:
+    """A short run of a shipped scenario (kernel, outputs, theory, checks), the compiled right-hand side called as
+    the tests call it, and with ``numpy_rhs`` the numpy path's (its compiled stages are the same for every kernel:
+    compiled by one part only)."""
     scenario = blfrun.load_scenario(SCENARIOS / f"{name}.toml", SHORT)
     blfrun.check_run(blfrun.simulate(scenario))
     setup = build(scenario)
     out = np.zeros(len(setup.y0))
     kernels.rhs_function(setup)(0.1, setup.y0, None, out)
-    setup.loop.rhs(0.1, setup.y0, None, out)
+    if numpy_rhs:
+        setup.loop.rhs(0.1, setup.y0, None, out)
 
 
-def twolink() -> None:
-    _through_every_entry("paper")
+def twolink() -> None:  # ~34 s of one core from an empty cache, the numpy stages ~16 s of it
+    _through_every_entry("paper", numpy_rhs=True)
 
 
 def chain() -> None:
     from blfrun.plant import chain_dynamics
     from blfrun.plant.urdf import UrdfRobot
 
-    _through_every_entry("arm3")
+    _through_every_entry("arm3", numpy_rhs=False)  # the chain kernel: ~29 s
     r = UrdfRobot(SCENARIOS / "robots" / "arm3.urdf", "ee", [0, 1, 2])  # the chain functions one by one
     c, n = r.chain_arrays(), r.n
     v = np.zeros(n)

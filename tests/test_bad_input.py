@@ -310,9 +310,8 @@ def test_sweep_axis_naming_a_path_that_does_not_exist(catalogue):
     assert not (path.parent / "sweep-out").exists()
 
 
-#: rows run again as processes of their own: a TOML error, a model error, a build-time hypothesis, a URDF device,
-#: a CSV file, the sweep
-PROCESS_ROWS = ("toml-syntax", "unknown-key", "assumption-1", "urdf-is-a-device", "csv-missing", "sweep-unknown-path")
+#: rows run again as processes of their own: a TOML error, a build-time hypothesis, a URDF device, the sweep
+PROCESS_ROWS = ("toml-syntax", "assumption-1", "urdf-is-a-device", "sweep-unknown-path")
 
 
 @pytest.mark.xdist_group("bad-input-catalogue")
