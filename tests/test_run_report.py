@@ -105,6 +105,7 @@ def test_every_unit_in_the_report_is_one_a_reader_can_parse(published):
     assert "<td>V₂ ¹</td>" in text and "<td>V₂/s ¹</td>" in text and "¹ V₂ of (28) = V₁ + ½vᵀM_x v" in text
 
 
+@pytest.mark.slow  # two more full reports (~11 s of a worker); the report's content is judged by the tests above
 def test_report_command_rerenders_identically(published, tmp_path):
     import shutil
 
