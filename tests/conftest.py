@@ -32,8 +32,9 @@ def _kernels_cached() -> bool:
     import numba
 
     package = Path(blfrun.__file__).resolve().parent
-    root = Path(numba.config.CACHE_DIR) if numba.config.CACHE_DIR else package / "sim" / "compiled" / "__pycache__"
-    return all(any(root.rglob(f"{name}-*.nbi")) for name in ("twolink_kernel._run", "chain_kernel._rhs"))
+    root = Path(numba.config.CACHE_DIR) if numba.config.CACHE_DIR else package / "sim" / "__pycache__"
+    # the integrators bound to each kernel's right-hand side: what a run of each compiles last
+    return all(any(root.rglob(f"integrate.dopri5_steps_{kernel}-*.nbi")) for kernel in ("twolink", "chain"))
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
