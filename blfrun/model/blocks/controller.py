@@ -92,22 +92,26 @@ LOOP_FIELDS = (
 MAX_AXES, MAX_PARAMS = 3, 36
 
 
+def _field_kinds(n: int, p: int) -> dict[str, tuple[type, tuple[int, ...]]]:
+    """The dtype and shape of each kind of :data:`LOOP_FIELDS` for n axes and p parameters."""
+    return {"n": (np.float64, (n,)), "": (np.float64, ()), "int": (np.int64, ()), "bool": (np.bool_, ()),
+            "nn": (np.float64, (n, n)), "pp": (np.float64, (p, p)), "p": (np.float64, (p,)),
+            "b": (np.float64, (MAX_BARRIER_PARAMS,)), "ek": (np.int64, (MAX_ELEMENTS,)),
+            "ee": (np.float64, (MAX_ELEMENTS,)), "en": (np.float64, (MAX_ELEMENTS, n)),
+            "pn": (np.float64, (len(PPC_ROWS), n))}  # fmt: skip
+
+
 @memo.function("controller.loop_dtype", 64)
 def loop_dtype(n: int, p: int) -> np.dtype:
     """The structured dtype of :data:`LOOP_FIELDS` for n task axes and p uncertain parameters: laid out for
     :data:`MAX_AXES` and :data:`MAX_PARAMS` (or more, when n or p exceed them), the leading entries used."""
-    n, p = max(n, MAX_AXES), max(p, MAX_PARAMS)
-    kinds = {"n": (np.float64, (n,)), "": (np.float64, ()), "int": (np.int64, ()), "bool": (np.bool_, ()),
-             "nn": (np.float64, (n, n)), "pp": (np.float64, (p, p)), "p": (np.float64, (p,)),
-             "b": (np.float64, (MAX_BARRIER_PARAMS,)), "ek": (np.int64, (MAX_ELEMENTS,)),
-             "ee": (np.float64, (MAX_ELEMENTS,)), "en": (np.float64, (MAX_ELEMENTS, n)),
-             "pn": (np.float64, (len(PPC_ROWS), n))}  # fmt: skip
+    kinds = _field_kinds(max(n, MAX_AXES), max(p, MAX_PARAMS))
     return np.dtype([(name, *kinds[kind]) for name, kind in LOOP_FIELDS], align=True)
 
 
 def pack_params(params, theta_true: np.ndarray) -> np.ndarray:
     """The packed parameters (a (1,) array of :func:`loop_dtype`) of a :class:`~blfrun.model.loop.LoopParams`
-    and the plant's true θ (for V₂); an array of n or p entries fills the leading ones of its field."""
+    and the plant's true θ (for V₂); a value fills the leading n or p entries of its field (a scalar all of them)."""
     n, p = len(params.k_c), len(theta_true)
     rec = np.zeros(1, loop_dtype(n, p))
     Gamma = np.asarray(params.Gamma, dtype=float)
@@ -124,17 +128,10 @@ def pack_params(params, theta_true: np.ndarray) -> np.ndarray:
         "ppc": ctl.ppc if ctl.ppc.shape == (len(PPC_ROWS), n) else 0.0,
         **params.environment.packed(n),
     }  # fmt: skip
+    used = _field_kinds(n, p)
     for name, kind in LOOP_FIELDS:
-        value = values[name]
-        field = rec[name][0] if kind not in ("", "int", "bool") else None
-        if field is None:
-            rec[name][0] = value
-            continue
-        value = np.asarray(value)
-        if value.ndim == 0:  # a scalar filling the used entries (n, p)
-            value = np.broadcast_to(value, {"n": (n,), "nn": (n, n), "pp": (p, p), "p": (p,),
-                                            "en": (MAX_ELEMENTS, n), "pn": (len(PPC_ROWS), n)}.get(kind, field.shape))
-        field[tuple(slice(0, s) for s in value.shape)] = value
+        shape = used[kind][1]
+        rec[name][(0, *(slice(0, s) for s in shape))] = np.broadcast_to(values[name], shape)
     return rec
 
 

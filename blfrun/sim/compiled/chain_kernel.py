@@ -260,15 +260,11 @@ def pack(setup) -> tuple:
     c = robot.chain_arrays()
     n, p = robot.n, robot.n_params
     plant = np.zeros(1, chain_plant_dtype(n))
-    def padded(a):  # an n-vector in the record's MAX_AXES entries
-        out = np.zeros(max(n, MAX_AXES))
-        out[:n] = a
-        return out
-
-    plant[0] = (padded(c["friction_viscous"]), padded(c["friction_coulomb"]), c["friction_eps"], -c["gravity"],
-                c["frame_joint"],
+    plant[0] = (0.0, 0.0, c["friction_eps"], -c["gravity"], c["frame_joint"],
                 {"none": FRIC_NONE, "known": FRIC_KNOWN, "estimated": FRIC_ESTIMATED}[c["friction"]],
                 "viscous" in c["friction_estimated"], "coulomb" in c["friction_estimated"], c["Phi"].shape[1])
+    for name in ("friction_viscous", "friction_coulomb"):  # n joints of the record's MAX_AXES entries
+        plant[name][0, :n] = c[name]
 
     def f64(a, shape=None):
         a = np.ascontiguousarray(a, dtype=float)
