@@ -34,6 +34,10 @@ _API: dict[str, tuple[str, str]] = {
     "write_run": ("blfrun.results.run", "write_run"),
     "read_run": ("blfrun.results.run", "read_run"),
     "publish_run": ("blfrun.output.publish", "publish_run"),
+    # the controller in a loop of one's own (another simulator, a robot)
+    "controller_step": ("blfrun.sim.controller_step", "controller_step"),
+    "ControllerStep": ("blfrun.sim.controller_step", "ControllerStep"),
+    "OutsideDomain": ("blfrun.sim.controller_step", "OutsideDomain"),
     # Theorem 1 and the checks
     "check": ("blfrun.analysis.checks", "check_run"),
     "check_run": ("blfrun.analysis.checks", "check_run"),

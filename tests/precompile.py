@@ -39,6 +39,7 @@ def _through_every_entry(name: str, numpy_rhs: bool) -> None:
 
 def twolink() -> None:  # ~34 s of one core from an empty cache, the numpy stages ~16 s of it
     _through_every_entry("paper", numpy_rhs=True)
+    blfrun.controller_step(blfrun.load_scenario(SCENARIOS / "paper.toml"))  # the step API's call: ~1 s
 
 
 def chain() -> None:

@@ -211,11 +211,6 @@ CATALOGUE = [
         ("environment: List should have at most 4 items", "(got a list of 5 items: [{'kind': 'spring'", "…)"),
     ),
     Row(
-        "environment-with-departures",
-        '[[environment]]\nkind = "spring"\nstiffness = 1.0\n[departures]\nsample_rate = 1000.0\n',
-        ("environment: [[environment]] elements with [departures] are not modelled yet",),
-    ),
-    Row(
         "nesting-beyond-32",
         "[controller]\nsigma = " + "[" * 40 + "1" + "]" * 40 + "\n",
         ("controller.sigma: lists or tables nested more than 32 deep",),

@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from helpers import make_scenario
+from helpers import ROOT, make_scenario
 
 import blfrun
 from blfrun.core.errors import ScenarioError
@@ -16,6 +16,7 @@ from blfrun.model.departed import Actuator, DepartedLoop, JointFriction, Sensor
 from blfrun.model.loop import ClosedLoop
 from blfrun.results.departures_summary import describe, theorem_rule
 from blfrun.scenario.schema import scenario_hash
+from blfrun.sim.engines import integrate_setup
 
 SHORT = {"duration": 0.4, "output_dt": 0.01, "engine": "reference"}
 NOISE = {"x": 1e-5, "dx": 1e-4, "f_e": 0.05, "seed": 7}
@@ -269,3 +270,78 @@ def test_a_noisy_measurement_outside_the_barrier_stops_at_a_sample():
     assert r.event["time"] * 200.0 == pytest.approx(round(r.event["time"] * 200.0))
     assert r.departures[0]["stopped_at_sample"] is True
     assert min(r.metrics["min_constraint_margin"]) > 0  # the true end-effector is still inside the box
+
+
+# --- departures with an [[environment]] --------------------------------------------------------------------------
+
+WALL = {"kind": "wall", "point": [0.1, 0.0], "normal": [-1.0, 0.0], "stiffness": 2000.0, "damping": 10.0}
+
+
+def _wall_scenario(**overrides):
+    return blfrun.load_scenario(ROOT / "scenarios" / "paper.toml", {"environment": [WALL], **overrides})
+
+
+def _pressing(robot, origin):
+    """A joint state whose end effector is 8 mm into the wall, moving into it."""
+    target, q = origin + np.array([0.108, 0.03]), np.array([0.5236, 2.0944])
+    for _ in range(30):
+        q = q + np.linalg.solve(robot.jacobian(q), target - robot.fk(q))
+    return q, np.linalg.solve(robot.jacobian(q), np.array([0.05, 0.02]))
+
+
+def test_the_departed_plant_feels_the_environment_at_its_true_state_and_the_sensor_measures_it():
+    s = build(_wall_scenario(**{"departures.force_bias": [0.3, -0.2], "departures.friction.viscous": 0.1,
+                                "force.onset": 0.0}))  # fmt: skip
+    loop, robot = s.loop, s.robot
+    q, dq = _pressing(robot, loop.params.origin)
+    t, y = 0.5, np.concatenate([q, dq, s.y0[4:]])
+    sig = loop.evaluate(t, y)
+    wall = loop.params.environment.elements[0]
+    x, J = robot.fk(q) - loop.params.origin, robot.jacobian(q)
+    f_wall = wall.force(x, J @ dq)
+    assert f_wall[0] < -15.0  # the wall pushes back: 2000 N/m × 8 mm + 10 N·s/m × 0.05 m/s
+    np.testing.assert_allclose(sig["f_e_true"], loop.true_force.value(np.array(t)) + f_wall, rtol=1e-12)
+    np.testing.assert_allclose(sig["f_e"], sig["f_e_true"] + [0.3, -0.2], rtol=1e-12)  # the bias on the contact too
+    ddq = robot.forward_dynamics(q, dq, sig["tau_applied"] + J.T @ sig["f_e_true"] - 0.1 * dq)
+    np.testing.assert_allclose(sig["dy"][2:4], ddq, rtol=1e-12)
+
+
+def test_a_sampled_controller_measures_the_wall_at_the_true_state_not_at_its_noisy_joints():
+    """f_e at each sample = prescribed + the wall's force at the plant's state + the sample's force noise; the wall
+    at the controller's noisy measured position would be off by k·n_x (a negative control)."""
+    s = build(_wall_scenario(**{"departures.sample_rate": 1000.0, "departures.noise.x": 1e-3,
+                                "departures.noise.f_e": 0.05, "departures.noise.seed": 3,
+                                "simulation.duration": 0.6, "simulation.output_dt": 1e-3}))  # fmt: skip
+    raw = integrate_setup(s, "sampled")
+    assert raw.status == 0
+    loop, robot = s.loop, s.robot
+    wall = loop.params.environment.elements[0]
+    k = np.searchsorted(raw.t, raw.held.t)  # the outputs on the samples: the plant's state there
+    q, dq = raw.y[k, :2], raw.y[k, 2:4]
+    x = robot.fk(q) - loop.params.origin
+    f_wall = wall.force(x, np.einsum("rij,rj->ri", robot.jacobian(q), dq))
+    assert (f_wall[:, 0] < -5.0).sum() > 50  # samples in contact
+    noise = loop.departures.sensor.noise_draws(len(raw.held.t), 2)
+    expected = loop.force.value(raw.held.t) + f_wall + noise[:, 2]
+    np.testing.assert_allclose(raw.held.f_e, expected, rtol=0, atol=1e-9)
+    at_measured = wall.force(x + noise[:, 0], np.einsum("rij,rj->ri", robot.jacobian(q), dq))
+    assert np.abs(at_measured - f_wall).max() > 1.0
+
+
+@pytest.mark.slow
+def test_a_departed_run_pressing_on_a_wall_is_within_1e6_m_of_dop853():
+    from scipy.integrate import solve_ivp
+
+    s = build(_wall_scenario(**{"departures.friction.viscous": 0.1, "departures.force_bias": [0.2, 0.0],
+                                "simulation.duration": 1.0, "simulation.rtol": 1e-10, "simulation.atol": 1e-12}))
+    raw = integrate_setup(s, "reference")
+    assert raw.status == 0
+    loop, out = s.loop, np.zeros(len(s.y0))
+
+    def fun(t, y):
+        return out.copy() if loop.rhs(t, y, None, out) == 0 else np.full(len(y), np.nan)
+
+    ref = solve_ivp(fun, (0.0, 1.0), s.y0, "DOP853", t_eval=s.t_out, rtol=1e-10, atol=1e-12)
+    x, x_ref = (loop.robot.fk(Y[:, :2]) for Y in (raw.y, ref.y.T))
+    assert loop.params.environment.elements[0].penetration(x - loop.params.origin).max() > 0.01
+    assert float(np.abs(x - x_ref).max()) < 1e-6

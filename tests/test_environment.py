@@ -155,7 +155,6 @@ def test_bad_elements_are_refused_naming_the_key(tmp_path, element, key, words):
 
 @pytest.mark.parametrize(("element", "extra", "key"), [
     ({**SPRING, "anchor": [0.0, 0.0, 0.0]}, {}, "environment[0].anchor"),
-    (SPRING, {"departures.torque_limit": 5.0}, "environment"),
 ])  # fmt: skip
 def test_build_refuses_naming_the_key(element, extra, key):
     with pytest.raises(ScenarioError) as e:

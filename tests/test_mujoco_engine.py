@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import ROOT
+from helpers import ROOT, cli_in_process
 
 import blfrun
 from blfrun.model.build import build
@@ -20,8 +20,69 @@ SAMPLED = {"departures.sample_rate": 500.0, "simulation.duration": 1.0, "force.o
            "force.hold": 0.3, "force.fall": 0.2}  # fmt: skip
 
 
+WALL = {"kind": "wall", "point": [0.1, 0.0], "normal": [-1.0, 0.0], "stiffness": 2000.0}
+
+
 def _setup(**overrides):
     return build(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml", {**SAMPLED, **overrides}))
+
+
+def _in_contact(robot, origin, rng, k):
+    """k joint states whose end effector is 0–20 mm into the wall at x₁ = 0.1 m, with random joint velocities."""
+    out = []
+    for _ in range(k):
+        target = origin + np.array([0.1 + rng.uniform(0.0, 0.02), rng.uniform(-0.1, 0.1)])
+        q = np.array([0.5236, 2.0944])
+        for _ in range(30):  # Newton on the forward kinematics
+            q = q + np.linalg.solve(robot.jacobian(q), target - robot.fk(q))
+        out.append((q, rng.normal(scale=0.2, size=2)))
+    return out
+
+
+@pytest.mark.parametrize("impedance", [1e-4, 0.5])
+def test_a_mujoco_wall_is_the_walls_law_on_an_added_mass_with_a_negative_control(impedance):
+    """MuJoCo's contact force f = k_e δ + b_e δ̇ + δ̈/R, 1/R = d/((1 − d) A) (wall_solref), at states in contact
+    with velocities; the same without the added mass is off at d = 0.5 (the derivation matters)."""
+    s = _setup(environment=[{**WALL, "damping": 15.0}])
+    robot, origin = s.loop.robot, s.loop.params.origin
+    wall = s.loop.params.environment.elements[0]
+    plant = mujoco_engine.MujocoPlant(robot, 1e-4, [wall], origin, impedance)
+    A = float(plant.model.body_invweight0[mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_BODY, "ee"), 0])
+    added = impedance / ((1 - impedance) * A)
+    rng = np.random.default_rng(3)
+    worst_without, active = 0.0, 0
+    for q, dq in _in_contact(robot, origin, rng, 16):
+        plant.data.qpos[:], plant.data.qvel[:] = q, dq
+        f_applied = rng.normal(scale=5.0, size=2)
+        f_sensor, walls = plant.measure(f_applied)
+        assert plant.data.ncon == 1 and plant.data.efc_diagA[0] == pytest.approx(A, rel=1e-12)  # MuJoCo's own A
+        x = robot.fk(q) - origin
+        J = robot.jacobian(q)
+        delta, ddelta = wall.penetration(x), -wall.normal @ (J @ dq)
+        dddelta = -wall.normal @ (J @ plant.data.qacc)  # MuJoCo's constraint acceleration J q̈ (no J̇ q̇ term)
+        law = 2000.0 * delta + 15.0 * ddelta
+        if walls[0] == 0.0:  # the contact is not active: what it would give is adhesive (MuJoCo's cone)
+            assert law + added * dddelta <= 1e-9
+            continue
+        active += 1
+        assert walls[0] == pytest.approx(law + added * dddelta, rel=1e-9, abs=1e-9)
+        worst_without = max(worst_without, abs(walls[0] - law) / law)
+        # the sensor reads every force on the end effector: the applied one and the wall's along its normal
+        np.testing.assert_allclose(f_sensor, f_applied + walls[0] * wall.normal, rtol=1e-9, atol=1e-9)
+    assert active >= 10
+    assert worst_without > (1e-2 if impedance == 0.5 else -1.0), worst_without
+
+
+def test_the_force_sensor_reads_the_force_applied_at_the_end_effector():
+    s = _setup()
+    plant = mujoco_engine.MujocoPlant(s.loop.robot, 1e-4, [], s.loop.params.origin, 1e-4)
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        plant.data.qpos[:], plant.data.qvel[:] = rng.uniform(-np.pi, np.pi, 2), rng.normal(size=2)
+        f = rng.normal(scale=3.0, size=2)
+        reading, walls = plant.measure(f)
+        np.testing.assert_allclose(reading, f, rtol=1e-12, atol=1e-12)
+        assert walls.shape == (0,)
 
 
 @pytest.mark.parametrize("gravity", [(0.0, 0.0), (0.0, -9.81)])
@@ -71,20 +132,29 @@ def test_the_simulate_api_writes_a_mujoco_run_with_its_engine():
     ({"departures.sample_rate": None}, "set departures.sample_rate"),
     ({"departures.torque_limit": 5.0}, "not departures.torque_limit"),
     ({"simulation.physics_timestep": 3e-4}, "does not divide the control period"),
-    ({"environment": [{"kind": "spring", "stiffness": 10.0}]}, None),
+    ({"environment": [{**WALL, "model": "hunt-crossley", "damping": 0.1}]}, "is a hunt-crossley wall"),
 ])  # fmt: skip
 def test_what_the_mujoco_engine_does_not_run_it_says(overrides, words):
     overrides = dict(overrides)
     base = {k: v for k, v in SAMPLED.items() if not (k in overrides and overrides[k] is None)}
     overrides = {k: v for k, v in overrides.items() if v is not None}
-    if "environment" in overrides:  # with [departures] refused at build already, naming environment
-        with pytest.raises(blfrun.ScenarioError, match="environment"):
-            build(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml", {**base, **overrides}))
-        return
     s = build(blfrun.load_scenario(ROOT / "scenarios" / "paper.toml", {**base, **overrides}))
     assert words in mujoco_engine.MUJOCO.supports(s)
     with pytest.raises(ValueError, match=words):
         select_engine(s, "mujoco")
+
+
+def test_the_command_line_refuses_a_hunt_crossley_wall_on_mujoco_naming_the_engine(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text('name = "hc"\n[[environment]]\nkind = "wall"\npoint = [0.1, 0.0]\nnormal = [-1.0, 0.0]\n'
+                 'stiffness = 2000.0\nmodel = "hunt-crossley"\n[departures]\nsample_rate = 1000.0\n'
+                 '[simulation]\nengine = "mujoco"\nduration = 0.1\n')  # fmt: skip
+    r = cli_in_process("simulate", str(p), "--no-report", cwd=tmp_path)
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr == (f"error: {p}: simulation.engine: engine 'mujoco': environment[0] is a hunt-crossley wall: "
+                        "MuJoCo's soft contact is linear in the penetration (model = \"kelvin-voigt\" runs on "
+                        "MuJoCo)\n")  # fmt: skip
+    assert not (tmp_path / "reports").exists()
 
 
 def test_a_urdf_robot_is_refused_with_the_reason():
@@ -95,3 +165,34 @@ def test_a_urdf_robot_is_refused_with_the_reason():
 def test_without_the_extra_the_engine_names_it(monkeypatch):
     monkeypatch.setattr(mujoco_engine, "_available", lambda: False)
     assert mujoco_engine.MUJOCO.supports(_setup()) == "MuJoCo is not installed: pip install 'blfrun[mujoco]'"
+
+
+@pytest.mark.slow
+def test_a_wall_run_on_mujoco_agrees_with_the_sampled_engines_wall():
+    """The paper's arm pressing on the wall: MuJoCo's plane geom and contact solver against blfrun's Kelvin–Voigt
+    wall on its own plant, under the same 1 kHz controller, over the first contact (0.38–0.56 s) and after."""
+    s = build(blfrun.load_scenario(ROOT / "scenarios" / "mujoco-wall.toml", {"simulation.duration": 1.0}))
+    mj, own = integrate_setup(s, "mujoco"), integrate_setup(s, "sampled")
+    assert mj.status == own.status == 0
+    robot, origin = s.loop.robot, s.loop.params.origin
+    wall = s.loop.params.environment.elements[0]
+    x = robot.fk(mj.y[:, :2]) - origin
+    assert wall.penetration(x).max() > 0.02  # it pressed 2 cm and more into the wall
+    # measured 3.9e-6 m (5.5e-6 m over the scenario's 6 s): the added mass 1/R = 0.3 g at d = 1e-4 dominates (d =
+    # 1e-3 gave 5.6e-5 m, 1e-2 5.6e-4 m; halving MuJoCo's step changed nothing), then the two integrators
+    dev = float(np.abs(x - (robot.fk(own.y[:, :2]) - origin)).max())
+    assert dev < 1e-5, dev
+    kv = np.linalg.norm(wall.force(x, np.einsum("rij,rj->ri", robot.jacobian(mj.y[:, :2]), mj.y[:, 2:4])), axis=-1)
+    assert mj.wall_forces[:, 0].max() > 50.0
+    np.testing.assert_allclose(mj.wall_forces[:, 0], kv, rtol=0, atol=1e-3 * kv.max())
+
+
+def test_the_shipped_mujoco_wall_scenario_reports_the_contact_from_mujocos_solver():
+    run = blfrun.simulate(blfrun.load_scenario(ROOT / "scenarios" / "mujoco-wall.toml", {"simulation.duration": 0.7}))
+    assert run.status == "ok" and run.solver["engine"] == "mujoco"
+    m = run.metrics
+    assert m["contact_onsets"] == [1] and m["contact_losses"] == [1] and m["contact_peak_force"][0] > 50.0
+    f_true = run.signal("f_e_true")
+    # the controller's measured force at its samples is the sensor's; the peak is the solver's normal force
+    assert float(np.abs(f_true[:, 0]).max()) == pytest.approx(m["contact_peak_force"][0], rel=1e-12)
+    np.testing.assert_allclose(run.signal("f_e")[::10], f_true[::10], rtol=0, atol=1e-9)

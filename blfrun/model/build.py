@@ -195,13 +195,8 @@ def environment_of(s: Scenario, shift: np.ndarray, x0: np.ndarray | None = None)
     Raises
     ------
     ScenarioError
-        Naming the key: a per-axis value without one value per task axis, or elements with ``[departures]`` (whose
-        plant receives the prescribed force alone: not modelled yet).
+        Naming the key: a per-axis value without one value per task axis.
     """
-    if s.environment and s.departures.active:
-        raise ScenarioError(s.source, "environment", "[[environment]] elements with [departures] are not modelled "
-                            "yet: the departed plant and the sampled engine receive the prescribed force alone "
-                            "(remove one of the two)")  # fmt: skip
     try:
         return Environment.of(s.environment, s.n, shift, x0)
     except ValueError as e:

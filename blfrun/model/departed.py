@@ -36,6 +36,7 @@ import numpy as np
 
 from blfrun.core.errors import ScenarioError
 from blfrun.core.sections import finite_per_axis
+from blfrun.model.blocks.environment import NO_ENVIRONMENT, Environment
 from blfrun.model.domain import CODE_BOX, CODE_NONFINITE, DOMAIN_OK
 from blfrun.model.loop import ClosedLoop, LoopParams
 from blfrun.plant.robot import Robot
@@ -152,10 +153,13 @@ class DepartedPlant:
     ----------
     robot : Robot
     true_force : Signal
-        The force acting on the end-effector (the scenario's, plus an unmeasured or measured spike).
+        The prescribed force acting on the end-effector (the scenario's, plus an unmeasured or measured spike).
     friction : JointFriction or None
     origin, k_c : ndarray
         Task origin and box half-widths: the plant's own right-hand side stops at the box faces (36).
+    environment : Environment
+        The ``[[environment]]`` elements: f_e,true adds their force at the plant's true x, ẋ (the sensor measures
+        that force, whatever the controller's joint measurement).
     """
 
     def __init__(
@@ -165,10 +169,20 @@ class DepartedPlant:
         friction: JointFriction | None,
         origin: np.ndarray,
         k_c: np.ndarray,
+        environment: Environment = NO_ENVIRONMENT,
     ) -> None:
         self.robot, self.true_force, self.friction = robot, true_force, friction
-        self.origin, self.k_c = origin, k_c
+        self.origin, self.k_c, self.environment = origin, k_c, environment
         self.n = robot.n
+
+    def interaction_force(self, t: np.ndarray | float, q: np.ndarray, dq: np.ndarray, J: np.ndarray) -> np.ndarray:
+        """f_e,true at times ``t`` (...,) and joint states (..., n): the prescribed force plus the environment's
+        at x = Ω(q) − origin, ẋ = J q̇ (3)."""
+        f = self.true_force.value(t)
+        if not self.environment:
+            return f
+        x = self.robot.fk(q) - self.origin
+        return f + self.environment.force(x, _mv(J, dq), t)
 
     def friction_torque(self, dq: np.ndarray) -> np.ndarray:
         """τ_fric(q̇), zero without friction."""
@@ -178,7 +192,7 @@ class DepartedPlant:
         self, t: np.ndarray | float, q: np.ndarray, dq: np.ndarray, J: np.ndarray, tau_applied: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(q̈, f_e,true, τ_fric) of the departed plant (1), vectorised over a leading batch axis."""
-        f_true = self.true_force.value(t)
+        f_true = self.interaction_force(t, q, dq, J)
         tau_fric = self.friction_torque(dq)
         tau_total = tau_applied + _mv(np.swapaxes(J, -1, -2), f_true) - tau_fric
         return self.robot.forward_dynamics(q, dq, tau_total), f_true, tau_fric
@@ -335,7 +349,7 @@ class DepartedLoop:
         measured = d.sensor.measured_force(force, d.spike if d.spike_measured else None)
         true = force if d.spike is None else force + d.spike
         self.controller = ClosedLoop(robot, trajectory, measured, params)
-        self.plant = DepartedPlant(robot, true, d.friction, params.origin, params.k_c)
+        self.plant = DepartedPlant(robot, true, d.friction, params.origin, params.k_c, params.environment)
         self.departures = d
         self.t_stops = np.union1d(self.controller.t_stops, true.breakpoints())
 

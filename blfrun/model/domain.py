@@ -23,7 +23,7 @@ from blfrun.core.statuses import RunStatus
 from blfrun.runtime.jitcache import BLOCK_JIT
 
 __all__ = ["DOMAIN_OK", "CODE_BARRIER", "CODE_BOX", "CODE_RESOLUTION", "CODE_NONFINITE", "describe_code",
-           "first_violation"]  # fmt: skip
+           "violation_text", "first_violation"]  # fmt: skip
 
 DOMAIN_OK = 0
 CODE_BARRIER = 1  # 1 + i: |ξ_i| ≥ 1 or a non-positive barrier limit
@@ -41,6 +41,18 @@ def describe_code(code: int) -> tuple[RunStatus, int | None]:
     if CODE_RESOLUTION <= code < CODE_NONFINITE:
         return RunStatus.PRECISION_LOST, code - CODE_RESOLUTION
     return RunStatus.NON_FINITE, None
+
+
+def violation_text(code: int) -> str:
+    """What a domain code says, in words (for a message)."""
+    status, i = describe_code(code)
+    if status == RunStatus.BARRIER_CROSSED and code >= CODE_BOX:
+        return f"the end effector is outside the box on axis {i + 1}"
+    if status == RunStatus.BARRIER_CROSSED:
+        return f"the error z_{i + 1} is at its barrier (|ξ_{i + 1}| ≥ 1 or a barrier limit ≤ 0)"
+    if status == RunStatus.PRECISION_LOST:
+        return f"a barrier limit on axis {i + 1} is below what double precision resolves"
+    return "a value is not finite"
 
 
 @njit(**BLOCK_JIT, inline="always")

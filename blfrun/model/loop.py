@@ -17,7 +17,7 @@ State vector: y = [q (n), q̇ (n), ζ (n), ζ̇ (n), θ̂ (p)].
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -124,6 +124,13 @@ class ClosedLoop:
             self._packed = (self.trajectory, self.force, pack_signals([self.trajectory, self.force], self.n))
         return self._packed[2]
 
+    def sensing(self) -> ClosedLoop:
+        """This loop for a force sensor's reading handed to :meth:`evaluate` (``f_e``): without the environment,
+        whose force the reading holds (measured on the plant, not a formula at the controller's measured joints)."""
+        if not self.params.environment:
+            return self
+        return ClosedLoop(self.robot, self.trajectory, self.force, replace(self.params, environment=NO_ENVIRONMENT))
+
     # --- state layout ------------------------------------------------------------------------------
     @property
     def n_states(self) -> int:
@@ -141,23 +148,29 @@ class ClosedLoop:
         return np.concatenate([q0, dq0, zero, zero, theta_hat0]).astype(float)
 
     # --- evaluation ----------------------------------------------------------------------------------
-    def evaluate(self, t: np.ndarray | float, y: np.ndarray) -> dict[str, np.ndarray]:
+    def evaluate(self, t: np.ndarray | float, y: np.ndarray, f_e: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Every signal of the loop at times ``t`` (shape (...)) and states ``y`` (shape (..., n_states)).
+
+        ``f_e`` (broadcast to (..., n)), when given, is the force the controller measures there, in place of the
+        force signal's value (a sensor's reading: a sampled controller's, or another simulator's); the
+        environment's force is still added in stage A, so a loop measuring a sensor is built without one.
 
         Returns a dict of arrays keyed by the time-series column stems (``x``, ``z``, ``tau``, ``V_2`` …);
         ``dy`` is the right-hand side. Treat it as read-only: the last single-state evaluation is kept and
-        returned again for the same time and state (the start test and the theory both evaluate the initial
-        state).
+        returned again for the same time, state and force (the start test and the theory both evaluate the
+        initial state).
         """
         t = np.asarray(t, dtype=float)
         y = np.asarray(y, dtype=float)
         single = t.ndim == 0 and y.ndim == 1  # one state: matmul instead of einsum, scalar signals
         if single:
-            key = (float(t), y.tobytes(), memo.Identity(self.trajectory), memo.Identity(self.force))
-            return self._evaluated.get(key, lambda: self._evaluate(t, y, single))
-        return self._evaluate(t, y, single)
+            key = (float(t), y.tobytes(), memo.Identity(self.trajectory), memo.Identity(self.force),
+                   None if f_e is None else np.asarray(f_e, dtype=float).tobytes())  # fmt: skip
+            return self._evaluated.get(key, lambda: self._evaluate(t, y, single, f_e))
+        return self._evaluate(t, y, single, f_e)
 
-    def _evaluate(self, t: np.ndarray, y: np.ndarray, single: bool) -> dict[str, np.ndarray]:
+    def _evaluate(self, t: np.ndarray, y: np.ndarray, single: bool, f_e: np.ndarray | None = None
+                  ) -> dict[str, np.ndarray]:  # fmt: skip
         robot, n, p = self.robot, self.n, self.p
         batch = np.shape(y)[:-1]
         m = int(np.prod(batch, dtype=int))
@@ -181,6 +194,8 @@ class ClosedLoop:
             signals_batch(self._signal_pack(), _rows(t, batch).reshape(m), n, sg)
             for k, row in enumerate((VEC.x_d, VEC.dx_d, VEC.ddx_d, VEC.f_e)):
                 vec[:, row] = sg[k]
+        if f_e is not None:
+            vec[:, VEC.f_e] = np.broadcast_to(np.asarray(f_e, dtype=float), (*batch, n)).reshape(m, n)
         # stage A: the environment's force, the controller per axis, the domain tests 1–4, v, v_r, a_r
         code = np.empty(m, np.int64)
         self._batch_a(self.pack, _rows(t, batch).reshape(m), Y_state, vec, Jinv, Jdot, code)

@@ -426,6 +426,9 @@ def fig_force(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
         kinds = ", ".join(laws.get(str(e.get("kind")), str(e.get("kind"))) for e in elements)
         when = (f" It is the prescribed profile plus the [[environment]] elements' force, which depends on the "
                 f"robot's state ({kinds}).")  # fmt: skip
+        if (rd.summary.get("solver") or {}).get("engine") == "mujoco":
+            when += (" MuJoCo is the plant: this is its force sensor's reading at the end effector, with each wall's "
+                     "force from MuJoCo's contact solver.")  # fmt: skip
     return fig, "The external force f_e(t)." + when
 
 

@@ -51,14 +51,15 @@ def compute_metrics(sig: dict[str, np.ndarray], frame: TaskFrame, final: dict[st
     }
 
 
-def contact_metrics(t: np.ndarray, sig: dict[str, np.ndarray], frame: TaskFrame,
-                    environment: Environment) -> dict[str, list]:
+def contact_metrics(t: np.ndarray, sig: dict[str, np.ndarray], frame: TaskFrame, environment: Environment,
+                    wall_forces: np.ndarray | None = None) -> dict[str, list]:
     """The contact of the end effector with each wall of ``environment`` over the run (none without walls), from
     the same signals as :func:`compute_metrics` (samples and accepted steps at the times ``t``, put in time order
     here).
 
     Each metric is a list with one value per wall, in ``[[environment]]`` order: ``contact_max_penetration`` (m,
-    the largest δ), ``contact_peak_force`` (N, the largest ‖f‖ of the wall's law at the evaluated states),
+    the largest δ), ``contact_peak_force`` (N, the largest ‖f‖ of the wall's law at the evaluated states, or of
+    ``wall_forces``, one column per wall at the times ``t``, when an engine's contact solver gave them),
     ``contact_time`` (s, the time with δ > 0, the trapezoid of the indicator), ``contact_onsets`` (contacts made;
     a start in contact is refused by build) and ``contact_losses`` (contacts lost after an onset: a wall pressed on
     and held gives 1 onset and 0 or 1 loss; bouncing gives more).
@@ -73,10 +74,10 @@ def contact_metrics(t: np.ndarray, sig: dict[str, np.ndarray], frame: TaskFrame,
     dx = np.asarray(sig["dx"], dtype=float)[order]
     out: dict[str, list] = {k: [] for k in ("contact_max_penetration", "contact_peak_force", "contact_time",
                                             "contact_onsets", "contact_losses")}  # fmt: skip
-    for e in walls:
+    for k, e in enumerate(walls):
         d = e.penetration(x)
         touching = d > 0.0
-        force = np.linalg.norm(e.force(x, dx), axis=-1)
+        force = np.linalg.norm(e.force(x, dx), axis=-1) if wall_forces is None else wall_forces[order, k]
         contact = touching.astype(float)
         out["contact_max_penetration"].append(float(max(0.0, d.max())))
         out["contact_peak_force"].append(float(force.max()))

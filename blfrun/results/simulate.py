@@ -280,7 +280,8 @@ def run_from_raw(
         metrics = compute_metrics(views, setup.frame, stem_views(samples[m - 1], columns))
         # only with walls: the metrics of every other run are as they were
         metrics.update(contact_metrics(unordered[:, columns.index("t")], views, setup.frame,
-                                       setup.loop.params.environment))  # fmt: skip
+                                       setup.loop.params.environment,
+                                       raw.wall_forces if len(unordered) == m else None))  # fmt: skip
     compiled = compile_time_s + jit.seconds
     wall = time.perf_counter() - wall_start - compiled
     timing = {"wall_time_s": wall, **({"compile_time_s": compiled} if compiled > 0 else {})}
@@ -415,5 +416,8 @@ def departed_signals(setup: Setup, raw: RawResult, steps: bool = False) -> dict[
     """
     t, y = (raw.step_t, raw.step_y) if steps else (raw.t, raw.y)
     if isinstance(setup.loop, DepartedLoop):
-        return setup.loop.evaluate(t, y, held=raw.held)
+        sig = setup.loop.evaluate(t, y, held=raw.held)
+        if raw.f_e_true is not None and not steps:  # the engine's plant measured the force on it
+            sig["f_e_true"] = raw.f_e_true
+        return sig
     return setup.loop.evaluate(t, y)

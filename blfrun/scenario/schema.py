@@ -426,6 +426,13 @@ class SimulationConfig(Section):
     physics_timestep: float = Field(
         1e-4, gt=0, le=0.01, description="mujoco only: MuJoCo's fixed timestep (s), a divisor of the control period."
     )
+    contact_impedance: float = Field(
+        1e-4, ge=1e-4, le=0.9999,
+        description="mujoco only: MuJoCo's constraint impedance d of a wall's contact (solimp d0 = dmax). MuJoCo's "
+        "soft contact then acts as the wall's spring and damper on the end effector plus an added mass "
+        "d/((1 - d) A) (A: MuJoCo's inverse mass of the contact): 1e-4, MuJoCo's least, makes it the wall's law; "
+        "MuJoCo's default is 0.9-0.95 (docs/mujoco.md).",
+    )
     k_resolution: float = Field(
         1e-13,
         gt=0,
@@ -658,6 +665,8 @@ class Scenario(Section):
             data["controller"].pop(key)
         if self.simulation.engine != "mujoco":  # likewise: a key only the mujoco engine reads
             data["simulation"].pop("physics_timestep")
+        if self.simulation.engine != "mujoco" or not self.environment:  # read by the mujoco engine's walls only
+            data["simulation"].pop("contact_impedance")
         if not self.environment:  # likewise: a scenario without an environment hashes as before the list existed
             data.pop("environment")
         if self.task.box is None:

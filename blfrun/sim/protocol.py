@@ -55,6 +55,10 @@ class RawResult:
     engine: str
     stats: SolverStats
     held: HeldInputs | None = None  # sampled control only
+    # an engine whose plant is not blfrun's (MuJoCo) measures the force on it at t: (N, n) the interaction force
+    # at the end effector, (N, walls) each wall's normal contact force from its contact solver
+    f_e_true: np.ndarray | None = None
+    wall_forces: np.ndarray | None = None
 
 
 class Engine(Protocol):

@@ -4,7 +4,8 @@ The controller is a discrete-time block with explicit state c = (ζ, ζ̇, θ̂)
 the plant is continuous (Drake's ``ZeroOrderHold`` between them). At each sample t_k = k/rate:
 
 1. the :class:`~blfrun.model.departed.Sensor` measures: q, q̇ moved so that x and ẋ carry the sample's noise, and
-   f_e,meas + the sample's force noise;
+   f_e,meas + the sample's force noise, with the ``[[environment]]`` force at the plant's true state
+   (:meth:`ClosedLoop.sensing <blfrun.model.loop.ClosedLoop.sensing>`);
 2. the controller block is evaluated through its public :meth:`ClosedLoop.evaluate` on [q_m, q̇_m, c] — (12),
    (13), (16)–(24), (30)–(33), nothing re-derived here; a measurement outside its domain (say a noisy |ξ| ≥ 1)
    stops the run at t_k;
@@ -20,8 +21,7 @@ f_e travel in :attr:`RawResult.held <blfrun.sim.protocol.RawResult.held>`;
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -39,9 +39,8 @@ __all__ = ["ControllerSample", "SampledEngine", "SAMPLED", "sample_controller"]
 _LOG_CHUNK = 256  # accepted plant steps logged per sample interval at most
 
 
-@dataclass(frozen=True)
-class ControllerSample:
-    """The controller block's output at one sample."""
+class ControllerSample(NamedTuple):
+    """The controller block's output at one sample (a named tuple: made at every sample of a 1 kHz loop)."""
 
     code: int  # domain code of the measured state (blfrun.model.domain); 0 inside
     tau: np.ndarray  # (n,) commanded torque (32)
@@ -51,12 +50,13 @@ class ControllerSample:
 
 
 def sample_controller(
-    controller: ClosedLoop, t: float, q_m: np.ndarray, dq_m: np.ndarray, c: np.ndarray
+    controller: ClosedLoop, t: float, q_m: np.ndarray, dq_m: np.ndarray, c: np.ndarray, f_e: np.ndarray | None = None
 ) -> ControllerSample:
-    """Evaluate the controller block at one sample on a measured joint state and its own state c = (ζ, ζ̇, θ̂)."""
+    """Evaluate the controller block at one sample on a measured joint state, its own state c = (ζ, ζ̇, θ̂) and,
+    when given, the force sensor's reading ``f_e`` (else the controller's force signal and environment)."""
     n = controller.n
     with np.errstate(all="ignore"):
-        sig = controller.evaluate(t, np.concatenate([q_m, dq_m, c]))
+        sig = controller.evaluate(t, np.concatenate([q_m, dq_m, c]), f_e)
     return ControllerSample(controller.domain_code(sig), sig["tau"], sig["f"], sig["f_e"], sig["dy"][2 * n :])
 
 
@@ -86,7 +86,9 @@ class SampledEngine:
         ts = dep.sample_times(t_end)
         noise = sensor.noise_draws(len(ts), n)
         force_noise = bool(noise[:, 2].any())
-        force_stops = plant.true_force.breakpoints()
+        env = loop.params.environment
+        controller = loop.controller.sensing()  # a sensor's reading is its force (with the environment's)
+        force_stops = np.union1d(plant.true_force.breakpoints(), env.breakpoints())
         y_all = np.zeros((len(t_out), N))
         y_all[0] = setup.y0
         n_done = 1
@@ -100,11 +102,14 @@ class SampledEngine:
         k_done = 0
         for k, tk in enumerate(ts):
             tk1 = float(ts[k + 1]) if k + 1 < len(ts) else t_end
-            controller = loop.controller
-            if force_noise:  # the sensor's f_e at this sample: f_e,meas + n_f, constant over the evaluation
-                controller = ClosedLoop(robot, loop.trajectory, loop.force.shifted(noise[k, 2]), loop.params)
+            f_m = None  # the sensor's f_e at this sample: f_e,meas + n_f + the environment's at the true state
+            if force_noise or env:
+                f_m = loop.force.value(np.array(float(tk))) + noise[k, 2]
+                if env:
+                    J = robot.jacobian(yp[:n])
+                    f_m = f_m + env.force(robot.fk(yp[:n]) - loop.params.origin, J @ yp[n:], float(tk))
             q_m, dq_m = sensor.measured_joints(robot, yp[:n], yp[n:], noise[k, 0], noise[k, 1])
-            out = sample_controller(controller, float(tk), q_m, dq_m, c)
+            out = sample_controller(controller, float(tk), q_m, dq_m, c, f_m)
             code = out.code
             if code != DOMAIN_OK:  # the controller cannot evaluate (24), (33) on what it measures
                 status, t_last = STATUS_STOPPED, float(tk)

@@ -42,6 +42,7 @@ from blfrun.plant.twolink import TwoLink
 from blfrun.runtime import interrupts, memo
 from blfrun.runtime.jitcache import BLOCK_JIT, register_cache_sources
 from blfrun.signals.packed import SignalPack, pack_signals, run_signal
+from blfrun.signals.piecewise import Channel, Signal
 from blfrun.sim import integrate as integrate_module
 from blfrun.sim.compiled.kernel_loop import KERNEL_SOURCES, axpy, bind_rhs, copy, integrate_in_chunks, rms_scaled
 from blfrun.sim.protocol import STEP_LOG_CAPACITY, RawResult, assemble_result
@@ -390,6 +391,73 @@ def pack(setups) -> Batch:
         np.concatenate(t_outs), np.concatenate([[0], np.cumsum([len(t) for t in t_outs])]).astype(np.int64),
         np.concatenate(stops), np.concatenate([[0], np.cumsum([len(s) for s in stops])]).astype(np.int64),
     )  # fmt: skip
+
+
+def controller_reason(loop) -> str | None:
+    """None when this kernel's right-hand side evaluates the controller block of ``loop`` (a
+    :class:`~blfrun.model.loop.ClosedLoop` without an environment: a sensor's reading is its force), else why not."""
+    if type(loop.robot) is not TwoLink:
+        return "not the builtin two-link robot"
+    if loop.params.environment:
+        return "the loop has [[environment]] elements (the controller takes the force sensor's reading instead)"
+    P = loop.params
+    return P.barrier.compiled_reason() or P.controller.compiled_reason(closed_form=True)
+
+
+class ControllerArgs:
+    """The right-hand side's arguments for the controller block of ``loop`` alone, its force a constant signal
+    whose value each :meth:`evaluate` writes in place (:class:`blfrun.sim.controller_step.ControllerStep`)."""
+
+    def __init__(self, loop) -> None:
+        why = controller_reason(loop)
+        if why is not None:
+            raise ValueError(f"the two-link kernel cannot evaluate this controller: {why}")
+        rb = loop.robot
+        plant = np.zeros(1, PLANT_DTYPE)
+        plant[0] = (rb.l1, rb.l2, rb.theta_true, rb.g)
+        # one constant piece, packed non-zero so that its coefficient counts as in use (pack_signals)
+        poly, sin = Channel.empty_pieces(1, 2)
+        poly[0, :, 0] = 1.0
+        measured = Signal(2, (Channel(np.zeros(0), np.zeros(1), poly, sin),))
+        sg = pack_signals([loop.trajectory, measured], 2)
+        self._piece = int(sg.ptr[sg.off[1]])  # the measured force's piece in the pack
+        self._args = (loop.pack, plant, sg, 0, workspace.py_func(), np.empty(0))
+        self._y = np.empty(STATE_SIZE)
+        self._dy = np.empty(STATE_SIZE)
+        z2, z6 = np.zeros(2), np.zeros(6)
+        call = (self._args, self._piece, 0.0, z2, z2, z6, z2, self._y, self._dy)
+        _control(*call)  # the overload for these types: loaded from numba's cache (or compiled) once
+        self._call = _entry_point(_control, call)
+
+    def evaluate(self, t: float, q: np.ndarray, dq: np.ndarray, c: np.ndarray, f_e: np.ndarray
+                 ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """(domain code, τ, f, f_e, ċ) of the controller at time ``t`` on [q, q̇, c] and the force ``f_e`` (float64
+        arrays of 2, 2, 6 and 2 entries)."""
+        ws = self._args[4]
+        code = self._call(self._args, self._piece, t, q, dq, c, f_e, self._y, self._dy)
+        return code, ws[WS.tau].copy(), ws[WS.f].copy(), ws[WS.f_e].copy(), self._dy[4:].copy()
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _control(args, piece, t, q, dq, c, f_e, y, dy):
+    """:func:`_rhs` on y = [q, q̇, c] with the measured force f_e written into its constant piece of the pack."""
+    poly = args[2].poly
+    for i in range(2):
+        poly[piece, i, 0] = f_e[i]
+        y[i] = q[i]
+        y[2 + i] = dq[i]
+    for i in range(6):
+        y[4 + i] = c[i]
+    return _rhs(t, y, args, dy)
+
+
+def _entry_point(dispatcher, args: tuple):
+    """The compiled overload of a numba dispatcher for these arguments' types, called without the dispatcher's
+    type resolution (~3 µs of a 1 kHz loop's call); the dispatcher itself where numba does not offer it."""
+    try:
+        return dispatcher.overloads[tuple(numba.typeof(a) for a in args)].entry_point
+    except (AttributeError, KeyError, TypeError):
+        return dispatcher
 
 
 def rhs_function(setup):
