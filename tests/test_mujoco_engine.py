@@ -46,7 +46,7 @@ def test_a_mujoco_wall_is_the_walls_law_on_an_added_mass_with_a_negative_control
     s = _setup(environment=[{**WALL, "damping": 15.0}])
     robot, origin = s.loop.robot, s.loop.params.origin
     wall = s.loop.params.environment.elements[0]
-    plant = mujoco_engine.MujocoPlant(robot, 1e-4, [wall], origin, impedance)
+    plant = _plant(s, [wall], impedance)
     A = float(plant.model.body_invweight0[mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_BODY, "ee"), 0])
     added = impedance / ((1 - impedance) * A)
     rng = np.random.default_rng(3)
@@ -73,36 +73,49 @@ def test_a_mujoco_wall_is_the_walls_law_on_an_added_mass_with_a_negative_control
     assert worst_without > (1e-2 if impedance == 0.5 else -1.0), worst_without
 
 
-def test_the_force_sensor_reads_the_force_applied_at_the_end_effector():
-    s = _setup()
-    plant = mujoco_engine.MujocoPlant(s.loop.robot, 1e-4, [], s.loop.params.origin, 1e-4)
-    rng = np.random.default_rng(1)
-    for _ in range(10):
-        plant.data.qpos[:], plant.data.qvel[:] = rng.uniform(-np.pi, np.pi, 2), rng.normal(size=2)
-        f = rng.normal(scale=3.0, size=2)
-        reading, walls = plant.measure(f)
-        np.testing.assert_allclose(reading, f, rtol=1e-12, atol=1e-12)
-        assert walls.shape == (0,)
+def _plant(s, walls=(), impedance=1e-4):
+    return mujoco_engine.MujocoPlant(s.loop.robot, 1e-4, walls, s.loop.params.origin, impedance)
 
 
-@pytest.mark.parametrize("gravity", [(0.0, 0.0), (0.0, -9.81)])
-def test_the_mjcf_arm_has_the_closed_forms_mass_matrix_and_bias_forces(gravity):
-    s = _setup(**{"robot.gravity": list(gravity), "robot.masses": [1.5, 0.8], "robot.lengths": [0.3, 0.25]})
-    robot = s.loop.robot
-    model = mujoco.MjModel.from_xml_string(mujoco_engine.twolink_mjcf(robot, 1e-4))
-    data = mujoco.MjData(model)
+PLANTS = [
+    ("paper.toml", {"robot.gravity": [0.0, 0.0], "robot.masses": [1.5, 0.8], "robot.lengths": [0.3, 0.25]}),
+    ("paper.toml", {"robot.gravity": [0.0, -9.81]}),
+    ("paper-urdf.toml", {}),  # the same arm through MuJoCo's URDF compiler: point masses, a fixed-joint frame
+    ("arm3.toml", {}),  # a spatial arm under gravity, every link 20 % heavier than its URDF
+    ("ur5.toml", {}),  # meshes dropped, the wrist's three joints locked, a 2 kg payload at tool0
+]
+
+
+@pytest.mark.parametrize(("name", "overrides"), PLANTS, ids=["twolink", "twolink-gravity", "paper-urdf", "arm3", "ur5"])
+def test_mujocos_plant_has_blfruns_true_dynamics_task_frame_and_force_sensor(name, overrides):
+    """M, the bias forces and the task frame against blfrun's true plant (the closed form, Pinocchio's true
+    model), a force at the end effector acting there (4), and the sensor reading it."""
+    if name == "ur5.toml":
+        pytest.importorskip("example_robot_data", reason="the UR5 comes from example-robot-data: blfrun[robots]")
+    s = build(blfrun.load_scenario(ROOT / "scenarios" / name, {"departures.sample_rate": 500.0, **overrides}))
+    robot, n = s.loop.robot, s.loop.n
+    plant = _plant(s)
     rng = np.random.default_rng(0)
-    M = np.zeros((2, 2))
+    M = np.zeros((plant.model.nv, plant.model.nv))
     for _ in range(20):
-        q, dq = rng.uniform(-np.pi, np.pi, 2), rng.normal(size=2)
-        data.qpos[:], data.qvel[:] = q, dq
-        mujoco.mj_forward(model, data)
-        mujoco.mj_fullM(model, data, M)  # (MuJoCo ≥ 3.3; before, mj_fullM(model, M, data.qM))
-        np.testing.assert_allclose(M, robot.mass_matrix(q), rtol=1e-7, atol=1e-8)  # the point inertia: 1e-9
+        q, dq = np.asarray(s.y0[:n]) + rng.normal(scale=0.5, size=n), rng.normal(size=n)
+        plant.set_state(q, dq)
+        mujoco.mj_forward(plant.model, plant.data)
+        mujoco.mj_fullM(plant.model, plant.data, M)  # (MuJoCo ≥ 3.3; before, mj_fullM(model, M, data.qM))
+        scale = np.abs(robot.mass_matrix(q)).max()
+        # the point inertia 1e-9 kg·m² on the builtin arm's point masses (and the URDF's zero inertias)
+        np.testing.assert_allclose(M[np.ix_(plant.dof, plant.dof)], robot.mass_matrix(q), rtol=0, atol=1e-7 * scale)
         bias = robot.coriolis_matrix(q, dq) @ dq + robot.gravity(q)
-        np.testing.assert_allclose(data.qfrc_bias, bias, rtol=1e-7, atol=1e-8)
-        site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "ee")
-        np.testing.assert_allclose(data.site_xpos[site][:2], robot.fk(q), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(plant.data.qfrc_bias[plant.dof], bias, rtol=0,
+                                   atol=1e-7 * max(1.0, np.abs(bias).max()))  # fmt: skip
+        np.testing.assert_allclose(plant.data.site_xpos[plant.site][plant.axes], robot.fk(q), rtol=0, atol=1e-12)
+        # a force at the end effector acts there: q̈ = M⁻¹(Jᵀf − C q̇ − G) (4), and the sensor reads it
+        f = rng.normal(scale=3.0, size=n)
+        reading, walls = plant.measure(f)
+        ddq = robot.forward_dynamics(q, dq, robot.jacobian(q).T @ f)
+        np.testing.assert_allclose(plant.data.qacc[plant.dof], ddq, rtol=0, atol=1e-6 * max(1.0, np.abs(ddq).max()))
+        np.testing.assert_allclose(reading, f, rtol=0, atol=1e-9 * np.abs(f).max())
+        assert walls.shape == (0,)
 
 
 @pytest.mark.slow
@@ -157,9 +170,32 @@ def test_the_command_line_refuses_a_hunt_crossley_wall_on_mujoco_naming_the_engi
     assert not (tmp_path / "reports").exists()
 
 
-def test_a_urdf_robot_is_refused_with_the_reason():
-    s = build(blfrun.load_scenario(ROOT / "scenarios" / "paper-urdf.toml", {"departures.sample_rate": 500.0}))
-    assert "builtin two-link arm" in mujoco_engine.MUJOCO.supports(s)
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["paper-urdf.toml", "arm3.toml", "ur5.toml"])
+def test_a_urdf_robot_on_mujoco_agrees_with_the_sampled_engines_plant(name):
+    if name == "ur5.toml":
+        pytest.importorskip("example_robot_data", reason="the UR5 comes from example-robot-data: blfrun[robots]")
+    s = build(blfrun.load_scenario(ROOT / "scenarios" / name, {"departures.sample_rate": 1000.0,
+                                                               "simulation.duration": 0.5}))  # fmt: skip
+    mj, own = integrate_setup(s, "mujoco"), integrate_setup(s, "sampled")
+    assert mj.status == own.status == 0
+    r = s.loop.robot
+    x, x_own = r.fk(mj.y[:, : r.n]), r.fk(own.y[:, : r.n])
+    # measured 2.5e-9 (paper-urdf), 1.9e-10 (arm3), 2.5e-11 m (ur5) over 0.5 s: the two integrators
+    assert float(np.abs(x - x_own).max()) < 2e-8
+    assert np.abs(x - x[0]).max() > 1e-2
+
+
+def test_a_task_frame_mujoco_has_no_body_for_is_refused_naming_the_file(tmp_path):
+    scenario = ROOT / "scenarios" / "paper-urdf.toml"
+    r = cli_in_process("simulate", str(scenario), "--set", "robot.frame=ee_joint", "--set",
+                       "departures.sample_rate=500", "--set", "simulation.engine=mujoco", "--out", str(tmp_path / "o"),
+                       "--no-report", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 2, r.stderr
+    urdf = ROOT / "scenarios" / "robots" / "twolink.urdf"
+    assert r.stderr.startswith(f"error: {scenario}: simulation.engine: engine 'mujoco': MuJoCo cannot compile {urdf}: ")
+    assert "the task frame 'ee_joint' is not a link" in r.stderr and r.stderr.count("\n") == 1
+    assert not (tmp_path / "o").exists()
 
 
 def test_without_the_extra_the_engine_names_it(monkeypatch):

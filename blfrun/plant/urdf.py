@@ -185,6 +185,9 @@ class UrdfRobot(Robot):
         Coulomb smoothing velocity ε in rad/s.
     source : str, optional
         What to report as the model's origin in :meth:`describe` when ``urdf`` is a model.
+    urdf_file : str or Path, optional
+        The URDF file a model given as ``urdf`` was built from (``urdf_file`` is ``urdf`` itself for a file): what
+        another simulator loads (the MuJoCo engine); None when there is none.
     """
 
     def __init__(
@@ -203,10 +206,12 @@ class UrdfRobot(Robot):
         nominal_friction_known: bool = False,
         friction_eps: float = FRICTION_EPS,
         source: str | None = None,
+        urdf_file: str | Path | None = None,
     ) -> None:
         import pinocchio as pin
 
         self._pin = pin
+        self.urdf_file = None if urdf_file is None else str(urdf_file)
         self.frame = str(frame)
         self.locked_joints = {str(k): float(v) for k, v in (locked_joints or {}).items()}
         self.task_axes = [int(a) for a in task_axes]
@@ -233,6 +238,7 @@ class UrdfRobot(Robot):
         else:
             path = Path(urdf)
             self.urdf = str(source or path)
+            self.urdf_file = str(path)
             check_urdf_file(path)
             check_urdf_inertials(path)
             try:
@@ -779,9 +785,8 @@ class UrdfRobotConfig(RobotSection):
                 "example-robot-data-loaders (pip install 'blfrun[robots]'), which is not installed"
             ) from exc
         try:
-            wrapper = example_robot_data.load(self.example)
+            loader = example_robot_data.robots_loader.loader(self.example)
         except Exception as exc:
             raise ValueError(f"example_robot_data could not load {self.example!r}: {exc}") from exc
-        return UrdfRobot(
-            wrapper.model, self.frame, self.task_axes, source=f"example_robot_data:{self.example}", **kwargs
-        )
+        return UrdfRobot(loader.robot.model, self.frame, self.task_axes, source=f"example_robot_data:{self.example}",
+                         urdf_file=getattr(loader, "df_path", None), **kwargs)  # fmt: skip

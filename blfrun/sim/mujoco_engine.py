@@ -42,9 +42,12 @@ from blfrun.sim.protocol import RawResult, assemble_result
 if TYPE_CHECKING:
     from blfrun.model.blocks.environment import Element
     from blfrun.model.build import Setup
+    from blfrun.plant.robot import Robot
     from blfrun.plant.twolink import TwoLink
+    from blfrun.plant.urdf import UrdfRobot
 
-__all__ = ["MujocoEngine", "MUJOCO", "MujocoPlant", "twolink_mjcf", "wall_solref", "EXTRA_HINT", "TIP_RADIUS"]
+__all__ = ["MujocoEngine", "MUJOCO", "MujocoPlant", "twolink_mjcf", "urdf_spec", "plant_spec", "wall_solref",
+           "EXTRA_HINT", "TIP_RADIUS"]  # fmt: skip
 
 #: what a user without the extra is told
 EXTRA_HINT = "MuJoCo is not installed: pip install 'blfrun[mujoco]'"
@@ -57,30 +60,18 @@ _POINT_INERTIA = 1e-9
 #: MuJoCo's contact distance is the wall's −δ
 TIP_RADIUS = 0.005
 
-def twolink_mjcf(robot: TwoLink, timestep: float, walls: Sequence[Element] = (),
-                 origin: np.ndarray | None = None, impedance: float = 1e-4) -> str:  # fmt: skip
-    """The builtin two-link arm of (45) as an MJCF model: hinges about z, a point mass at each link's end (massless
-    visual capsules, no collisions), a massless end-effector body ``ee`` with the tip sphere, the site ``ee`` and a
-    force sensor, gravity in the plane, MuJoCo's RK4; each wall (its point and normal in the loop's frame, the box
-    centre ``origin`` in the base frame) a plane geom paired with the tip (frictionless, ``condim`` 1) at the
-    constraint ``impedance`` d, its ``solref`` set by :func:`wall_solref` once the model is compiled."""
+def twolink_mjcf(robot: TwoLink, timestep: float) -> str:
+    """The builtin two-link arm of (45) as an MJCF model: hinges ``q1``, ``q2`` about z, a point mass at each link's
+    end (massless visual capsules, no collisions), gravity in the plane, MuJoCo's RK4 (:func:`plant_spec` adds the
+    end effector, its sensor and the walls)."""
     l1, l2 = robot.l1, robot.l2
     m1, m2 = (float(m) for m in robot.theta_true)
     gx, gy = (float(g) for g in robot.g)
     I = _POINT_INERTIA
-    planes, pairs = [], []
-    for k, e in enumerate(walls):
-        nx, ny = (float(v) for v in e.normal)
-        px, py = (float(v) for v in np.asarray(origin, float) + e.anchor - TIP_RADIUS * e.normal)
-        planes.append(f'    <geom name="wall{k}" type="plane" pos="{px!r} {py!r} 0" zaxis="{nx!r} {ny!r} 0" '
-                      'size="0 0 1" contype="0" conaffinity="0"/>\n')  # fmt: skip
-        pairs.append(f'    <pair geom1="tip" geom2="wall{k}" condim="1" solref="-1 0" '
-                     f'solimp="{impedance!r} {impedance!r} 0.001 0.5 2"/>\n')  # fmt: skip
-    contact = f"  <contact>\n{''.join(pairs)}  </contact>\n" if pairs else ""
     return f"""<mujoco model="blfrun-twolink">
   <option timestep="{timestep!r}" integrator="RK4" gravity="{gx!r} {gy!r} 0"/>
   <worldbody>
-{''.join(planes)}    <body name="link1">
+    <body name="link1">
       <joint name="q1" type="hinge" axis="0 0 1" damping="0" armature="0"/>
       <inertial pos="{l1!r} 0 0" mass="{m1!r}" diaginertia="{I!r} {I!r} {I!r}"/>
       <geom type="capsule" fromto="0 0 0 {l1!r} 0 0" size="0.01" mass="0" contype="0" conaffinity="0"/>
@@ -88,19 +79,137 @@ def twolink_mjcf(robot: TwoLink, timestep: float, walls: Sequence[Element] = (),
         <joint name="q2" type="hinge" axis="0 0 1" damping="0" armature="0"/>
         <inertial pos="{l2!r} 0 0" mass="{m2!r}" diaginertia="{I!r} {I!r} {I!r}"/>
         <geom type="capsule" fromto="0 0 0 {l2!r} 0 0" size="0.01" mass="0" contype="0" conaffinity="0"/>
-        <body name="ee" pos="{l2!r} 0 0">
-          <inertial pos="0 0 0" mass="0" diaginertia="0 0 0"/>
-          <geom name="tip" type="sphere" size="{TIP_RADIUS!r}" mass="0" contype="0" conaffinity="0"/>
-          <site name="ee" size="{TIP_RADIUS!r}"/>
-        </body>
       </body>
     </body>
   </worldbody>
-{contact}  <sensor>
-    <force name="ee_force" site="ee"/>
-  </sensor>
 </mujoco>
 """
+
+
+def urdf_spec(robot: UrdfRobot):
+    """A URDF robot through MuJoCo's URDF compiler, as blfrun's true plant (``mujoco.MjSpec``).
+
+    Visual and collision elements are dropped before MuJoCo reads the file (meshes are optional, and contact is
+    the walls' alone); links joined by fixed joints stay bodies (the task frame is one); zero inertias get MuJoCo's
+    lower bound 1e-9 kg·m² (point masses, as the builtin arm's). Then the model becomes the plant blfrun
+    simulates: every mass and inertia times ``mass_scale``, the payload a point mass at the task frame, each
+    locked joint removed with its body turned to the locked angle, no joint damping, armature, friction, stiffness
+    or limits (blfrun's plant has none), blfrun's gravity.
+
+    Raises
+    ------
+    ValueError
+        MuJoCo's own message when it cannot read the file.
+    """
+    import xml.etree.ElementTree as ET
+
+    import mujoco
+
+    if robot.urdf_file is None:
+        raise ValueError(f"the robot {robot.urdf!r} has no URDF file for MuJoCo to read")
+    root = ET.parse(robot.urdf_file).getroot()
+    for link in root.iter("link"):
+        for tag in ("visual", "collision"):
+            for e in link.findall(tag):
+                link.remove(e)
+    for e in root.findall("mujoco"):
+        root.remove(e)
+    ET.SubElement(ET.SubElement(root, "mujoco"), "compiler", fusestatic="false", discardvisual="true",
+                  boundinertia=repr(_POINT_INERTIA))  # fmt: skip
+    spec = mujoco.MjSpec.from_string(ET.tostring(root, encoding="unicode"))
+    for body in spec.bodies:
+        if body.name != "world":
+            body.mass *= robot.mass_scale
+            body.inertia = np.asarray(body.inertia) * robot.mass_scale
+            body.fullinertia = np.asarray(body.fullinertia) * robot.mass_scale
+    for name, angle in robot.locked_joints.items():
+        _lock(spec, name, angle)
+    for joint in spec.joints:
+        for attr in ("damping", "armature", "frictionloss", "stiffness"):  # scalars or arrays, by MuJoCo version
+            value = getattr(joint, attr)
+            setattr(joint, attr, np.zeros_like(np.asarray(value, dtype=float)) if np.ndim(value) else 0.0)
+        joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+    if robot.payload_mass > 0:
+        payload = spec.body(robot.frame).add_body(name="blfrun_payload")
+        payload.mass, payload.ipos, payload.inertia = robot.payload_mass, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+        payload.explicitinertial = True  # a point mass at the frame (the inertia bound: 1e-9 kg·m²)
+    spec.option.gravity = np.asarray(robot.g, dtype=float)
+    return spec
+
+
+def _lock(spec, name: str, angle: float) -> None:
+    """Remove the 1-DoF joint ``name`` from ``spec``, its body placed where the joint at ``angle`` put it."""
+    import mujoco
+
+    joint = spec.joint(name)
+    body = joint.parent
+    axis = np.asarray(joint.axis, dtype=float) / np.linalg.norm(joint.axis)
+    p = np.asarray(joint.pos, dtype=float)
+    R_body = np.zeros(9)
+    mujoco.mju_quat2Mat(R_body, np.asarray(body.quat, dtype=float))
+    R_body = R_body.reshape(3, 3)
+    if joint.type == mujoco.mjtJoint.mjJNT_HINGE:  # a turn by angle about the axis through the joint's position
+        turn = np.zeros(4)
+        mujoco.mju_axisAngle2Quat(turn, axis, angle)
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, turn)
+        body.pos = np.asarray(body.pos, dtype=float) + R_body @ (p - R.reshape(3, 3) @ p)
+        q = np.zeros(4)
+        mujoco.mju_mulQuat(q, np.asarray(body.quat, dtype=float), turn)
+        body.quat = q
+    else:  # a slide by angle (m) along the axis
+        body.pos = np.asarray(body.pos, dtype=float) + R_body @ (angle * axis)
+    spec.delete(joint)
+
+
+def plant_spec(robot: Robot, timestep: float, walls: Sequence[Element] = (), origin: np.ndarray | None = None,
+               impedance: float = 1e-4):  # fmt: skip
+    """The MuJoCo model of the plant (``mujoco.MjSpec``): :func:`twolink_mjcf` or :func:`urdf_spec`, with MuJoCo's
+    RK4 at ``timestep``, a massless end-effector body ``blfrun_ee`` at the task frame carrying the tip sphere, the
+    site ``blfrun_ee`` and the force sensor ``blfrun_ee_force`` between it and its parent, and each wall (its point
+    and normal in the loop's frame, the box centre ``origin`` in the base frame) a plane geom paired with the tip
+    (frictionless, ``condim`` 1) at the constraint ``impedance`` d, its ``solref`` set by :func:`wall_solref` once
+    compiled."""
+    import mujoco
+
+    from blfrun.plant.twolink import TwoLink
+
+    if type(robot) is TwoLink:
+        spec = mujoco.MjSpec.from_string(twolink_mjcf(robot, timestep))
+        parent, at = spec.body("link2"), [robot.l2, 0.0, 0.0]
+    else:
+        spec = urdf_spec(robot)
+        parent, at = spec.body(robot.frame), [0.0, 0.0, 0.0]
+        if parent is None:
+            raise ValueError(f"the task frame {robot.frame!r} is not a link of {robot.urdf!r}: MuJoCo has bodies for "
+                             "links only")  # fmt: skip
+    spec.option.timestep = timestep
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_RK4
+    ee = parent.add_body(name="blfrun_ee", pos=at)
+    # massless, its centre of mass at the task frame (set: an unset one is placed by MuJoCo's compiler, which put
+    # it 0.3 m away and with it the point where xfrc_applied acts): the sensor reads the forces on it, nothing else
+    ee.mass, ee.ipos, ee.inertia, ee.explicitinertial = 0.0, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], True
+    ee.add_geom(name="blfrun_tip", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[TIP_RADIUS, 0, 0], contype=0, conaffinity=0)
+    ee.add_site(name="blfrun_ee", size=[TIP_RADIUS, 0, 0])
+    spec.add_sensor(name="blfrun_ee_force", type=mujoco.mjtSensor.mjSENS_FORCE, objtype=mujoco.mjtObj.mjOBJ_SITE,
+                    objname="blfrun_ee")  # fmt: skip
+    axes = _task_axes(robot)
+    for k, e in enumerate(walls):
+        normal, point = np.zeros(3), np.zeros(3)
+        normal[axes] = e.normal
+        point[axes] = np.asarray(origin, float) + e.anchor - TIP_RADIUS * e.normal
+        turn = np.zeros(4)  # a plane's normal is its z axis
+        mujoco.mju_quatZ2Vec(turn, normal)
+        spec.worldbody.add_geom(name=f"blfrun_wall{k}", type=mujoco.mjtGeom.mjGEOM_PLANE, pos=point, quat=turn,
+                                size=[0, 0, 1], contype=0, conaffinity=0)  # fmt: skip
+        spec.add_pair(geomname1="blfrun_tip", geomname2=f"blfrun_wall{k}", condim=1, solref=[-1.0, 0.0],
+                      solimp=[impedance, impedance, 0.001, 0.5, 2.0])  # fmt: skip
+    return spec
+
+
+def _task_axes(robot: Robot) -> list[int]:
+    """The base-frame axes of the task coordinates (the builtin arm's plane: x, y)."""
+    return [int(a) for a in getattr(robot, "task_axes", (0, 1))]
 
 
 def wall_solref(stiffness: float, damping: float, A: float, d: float) -> tuple[float, float]:
@@ -125,19 +234,29 @@ class MujocoEngine:
     name = "mujoco"
 
     def supports(self, setup: Setup) -> str | None:
-        """None for the builtin two-link arm with ``departures.sample_rate`` (and no other departure; Kelvin–Voigt
-        walls) when MuJoCo is installed, else why not."""
+        """None for the builtin two-link arm or a URDF robot that MuJoCo compiles, with ``departures.sample_rate``
+        (and no other departure; Kelvin–Voigt walls) when MuJoCo is installed, else why not."""
         from blfrun.plant.twolink import TwoLink
+        from blfrun.plant.urdf import UrdfRobot
 
         loop = setup.loop
         for k, e in enumerate(loop.params.environment.elements):  # what the scenario asks first, then the install
             if e.kind == "wall/hunt-crossley":
                 return (f"environment[{k}] is a hunt-crossley wall: MuJoCo's soft contact is linear in the "
                         "penetration (model = \"kelvin-voigt\" runs on MuJoCo)")  # fmt: skip
+        robot = loop.robot
+        if type(robot) not in (TwoLink, UrdfRobot):
+            return "the mujoco engine runs the builtin two-link arm and URDF robots, not a plugin's robot"
+        if type(robot) is UrdfRobot and (robot.friction_viscous is not None or robot.friction_coulomb is not None):
+            return ("robot.friction_viscous / friction_coulomb: the robot's joint friction is not modelled on the "
+                    "mujoco engine")  # fmt: skip
         if not _available():
             return EXTRA_HINT
-        if type(loop.robot) is not TwoLink:
-            return "the mujoco engine runs the builtin two-link arm (URDF robots through MuJoCo are not built yet)"
+        if type(robot) is UrdfRobot:
+            try:
+                plant_spec(robot, float(setup.simulation.physics_timestep)).compile()
+            except ValueError as e:  # MuJoCo's message: a file it cannot read, a frame it has no body for
+                return f"MuJoCo cannot compile {robot.urdf}: {' '.join(str(e).split())}"
         if not isinstance(loop, DepartedLoop) or loop.departures.sample_rate is None:
             return "the mujoco engine drives MuJoCo's plant from a sampled controller: set departures.sample_rate"
         d = setup.departures
@@ -167,8 +286,7 @@ class MujocoEngine:
         walls = [e for e in env.elements if e.wall]
         applied = replace(env, elements=tuple(e for e in env.elements if not e.wall))  # springs, humans
         plant = MujocoPlant(robot, dt, walls, loop.params.origin, float(setup.simulation.contact_impedance))
-        data = plant.data
-        data.qpos[:], data.qvel[:] = setup.y0[:n], setup.y0[n : 2 * n]
+        plant.set_state(setup.y0[:n], setup.y0[n : 2 * n])
         t_out = np.asarray(setup.t_out, float)
         t_end = float(t_out[-1])
         ts = loop.departures.sample_times(t_end)
@@ -182,7 +300,7 @@ class MujocoEngine:
         def f_applied(t: float) -> np.ndarray:  # the prescribed force and the springs' and humans' on the state
             f = prescribed.evaluate(t)[0]
             if applied:
-                q, dq = data.qpos[:n], data.qvel[:n]
+                q, dq = plant.q(), plant.dq()
                 f = f + applied.force(robot.fk(q) - origin, robot.jacobian(q) @ dq, t)
             return f
 
@@ -197,7 +315,7 @@ class MujocoEngine:
         for k, tk in enumerate(ts):
             f_m = plant.measure(f_applied(float(tk)))[0]  # the force sensor's reading
             try:
-                controller.step(float(tk), data.qpos[:n], data.qvel[:n], f_m)
+                controller.step(float(tk), plant.q(), plant.dq(), f_m)
             except OutsideDomain as e:
                 status, code, t_last = STATUS_STOPPED, e.code, float(tk)
                 break
@@ -212,7 +330,7 @@ class MujocoEngine:
                 plant.step(f_applied(t + 0.5 * dt), out.tau)  # τ under the zero-order hold
                 physics_steps += 1
                 t_now = float(tk) + (j + 1) * dt
-                q, dq = data.qpos[:n], data.qvel[:n]
+                q, dq = plant.q(), plant.dq()
                 if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
                     status, code, t_last = STATUS_STOPPED, CODE_NONFINITE, t_now
                     break
@@ -229,7 +347,7 @@ class MujocoEngine:
             t_now = float(tk) + steps * dt
             c = controller.state_at(t_now)  # ζ, ζ̇, θ̂ advance once per sample (forward Euler)
             if n_done < len(t_out) and abs(t_out[n_done] - t_now) < eps:  # an output on t_{k+1}: the updated c
-                y_all[n_done] = np.concatenate([data.qpos[:n], data.qvel[:n], c])
+                y_all[n_done] = np.concatenate([plant.q(), plant.dq(), c])
                 f_all[n_done], w_all[n_done] = plant.measure(f_applied(t_now))
                 n_done += 1
             if progress is not None and k % max(1, len(ts) // 40) == 0:
@@ -239,7 +357,7 @@ class MujocoEngine:
             progress(1.0)
         # MuJoCo's RK4 evaluates its dynamics 4 times a step; its steps are not logged (a fixed grid)
         counts = np.array([4 * physics_steps, physics_steps, 0, 0], dtype=np.int64)
-        last_state = np.concatenate([data.qpos[:n], data.qvel[:n], c])
+        last_state = np.concatenate([plant.q(), plant.dq(), c])
         raw = assemble_result(N, t_out, y_all, n_done, status, code, t_last if status else t_end, last_state, [],
                               counts, self.name, inputs)  # fmt: skip
         f_out, w_out = f_all[:n_done], w_all[:n_done]
@@ -250,47 +368,65 @@ class MujocoEngine:
 
 
 class MujocoPlant:
-    """The MuJoCo model and data of a run (Model/Data: the model is not changed after :func:`wall_solref`)."""
+    """The MuJoCo model and data of a run (Model/Data: the model is not changed after :func:`wall_solref`), with
+    the joint state and the end effector's force in blfrun's joint order and task axes."""
 
-    def __init__(self, robot: TwoLink, dt: float, walls: Sequence[Element], origin: np.ndarray,
+    def __init__(self, robot: Robot, dt: float, walls: Sequence[Element], origin: np.ndarray,
                  impedance: float) -> None:  # fmt: skip
         import mujoco
 
         self.mujoco = mujoco
-        self.model = mujoco.MjModel.from_xml_string(twolink_mjcf(robot, dt, walls, origin, impedance))
+        self.model = plant_spec(robot, dt, walls, origin, impedance).compile()
         self.data = mujoco.MjData(self.model)
         self.n = robot.n
-        ee = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "ee")
+        names = getattr(robot, "joint_names", ["q1", "q2"])  # blfrun's joint order
+        ids = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, name) for name in names]
+        self.qpos = np.array([self.model.jnt_qposadr[i] for i in ids])
+        self.dof = np.array([self.model.jnt_dofadr[i] for i in ids])
+        self.axes = np.array(_task_axes(robot))
+        ee = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "blfrun_ee")
         # the end effector's body: a force in xfrc_applied acts at the end effector, and MuJoCo maps it through
-        # its own Jacobian at every RK4 stage; the sensor between it and link2 reads every force on it
+        # its own Jacobian at every RK4 stage; the sensor between it and its parent reads every force on it
         self.ee_force = self.data.xfrc_applied[ee]
-        self.site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "ee")
-        sensor = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SENSOR, "ee_force")
+        self.site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "blfrun_ee")
+        sensor = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SENSOR, "blfrun_ee_force")
         self.reading = self.data.sensordata[self.model.sensor_adr[sensor] : self.model.sensor_adr[sensor] + 3]
         # MuJoCo's A of a tip–wall contact: the bodies' translational inverse weights at qpos0 (the world's is 0)
         A = float(self.model.body_invweight0[ee, 0])
         for k, e in enumerate(walls):
             self.model.pair_solref[k] = wall_solref(float(e.stiffness[0]), float(e.damping[0]), A, impedance)
-        self.geoms = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"wall{k}") for k in range(len(walls))]
+        self.geoms = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, f"blfrun_wall{k}")
+                      for k in range(len(walls))]  # fmt: skip
         self._wrench = np.zeros(6)
         mujoco.mj_forward(self.model, self.data)
 
+    def set_state(self, q: np.ndarray, dq: np.ndarray) -> None:
+        """The joint positions and velocities, in blfrun's order."""
+        self.data.qpos[self.qpos], self.data.qvel[self.dof] = q, dq
+
+    def q(self) -> np.ndarray:
+        """The joint positions in blfrun's order (a copy)."""
+        return self.data.qpos[self.qpos]
+
+    def dq(self) -> np.ndarray:
+        """The joint velocities in blfrun's order (a copy)."""
+        return self.data.qvel[self.dof]
+
     def step(self, f_e: np.ndarray, tau: np.ndarray) -> None:
-        """One physics step under the force ``f_e`` at the end effector and the joint torques ``tau``."""
-        n = self.n
-        self.ee_force[:n] = f_e
-        self.data.qfrc_applied[:n] = tau
+        """One physics step under the force ``f_e`` (task axes) at the end effector and the joint torques ``tau``."""
+        self.ee_force[self.axes] = f_e
+        self.data.qfrc_applied[self.dof] = tau
         self.mujoco.mj_step(self.model, self.data)
 
     def measure(self, f_e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(the force sensor's reading as the force on the end effector in the task frame, each wall's normal
+        """(the force sensor's reading as the force on the end effector along the task axes, each wall's normal
         contact force) at the current state, with ``f_e`` applied at the end effector."""
-        mj, n = self.mujoco, self.n
-        self.ee_force[:n] = f_e
+        mj = self.mujoco
+        self.ee_force[self.axes] = f_e
         mj.mj_forward(self.model, self.data)
-        # the sensor reads the force link2 exerts on the massless end-effector body, in the site's frame: minus
-        # the sum of the forces on that body
-        f = -(self.data.site_xmat[self.site].reshape(3, 3) @ self.reading)[:n]
+        # the sensor reads the force the parent exerts on the massless end-effector body, in the site's frame:
+        # minus the sum of the forces on that body
+        f = -(self.data.site_xmat[self.site].reshape(3, 3) @ self.reading)[self.axes]
         walls = np.zeros(len(self.geoms))
         for i in range(self.data.ncon):
             g = self.data.contact.geom[i]
