@@ -16,7 +16,7 @@ from run_helpers import run_folder, short_run
 
 import blfrun
 from blfrun.analysis.checks import Judgement, check_names, check_run
-from blfrun.output.animation import arm_points, make_animation
+from blfrun.output.animation import arm_points, make_animation, wall_shape
 from blfrun.output.html import to_toml
 from blfrun.output.publish import publish_run
 from blfrun.output.run_report import render_report
@@ -183,6 +183,21 @@ def test_the_animation_draws_the_box_as_given_around_x_in_the_task_frame(tmp_pat
     (lo1, hi1), (lo2, hi2) = box
     assert (u_x - u_lo) / (u_hi - u_lo) == pytest.approx((x0[0] - lo1) / (hi1 - lo1), abs=1e-9)  # 0.4
     assert (v_lo - v_x) / (v_lo - v_hi) == pytest.approx((x0[1] - lo2) / (hi2 - lo2), abs=1e-9)  # 0.25
+
+
+def test_the_animation_shades_a_walls_side_and_draws_its_plane(tmp_path):
+    """A wall at x₁ = 0.1 m with its normal towards −x₁ (free space on the box's side): the right edge of the view
+    (beyond the plane) is shaded, the left edge is not; a wall parallel to the view is not drawn."""
+    summary, data, _ = read_run(run_folder(tmp_path, short_run(1.0)))
+    wall = {"kind": "wall", "point": [0.1, 0.0], "normal": [-1.0, 0.0], "stiffness": 2000.0}
+    summary["scenario"]["environment"] = [wall]
+    with Image.open(make_animation(summary, data, tmp_path / "a.gif", max_frames=2)) as im:
+        frame = np.asarray(im.convert("RGB")).astype(int)
+    mid = frame.shape[0] // 2
+    assert np.abs(frame[mid, -3] - 232).max() <= 8 and (frame[mid, 2] == 255).all()
+    line, side = wall_shape(wall, 2, 0, 1, 0.4)
+    assert np.allclose(line[:, 0], 0.1) and (side[:, 0] >= 0.1).all()  # the plane, and the side beyond it
+    assert wall_shape({**wall, "normal": [0.0, 0.0, 1.0], "point": [0.0, 0.0, 0.1]}, 3, 0, 1, 0.4) is None
 
 
 def test_old_folder_without_checks_gets_them_in_the_report(tmp_path):

@@ -263,6 +263,32 @@ def test_metric_figures_lines_or_points_by_variant_count(tmp_path, monkeypatch, 
     assert len(lines) == 1 and len(lines[0].get_segments()) == 2
 
 
+def test_a_wall_sweep_gets_contact_panels_a_log_axis_and_controllers_named_by_kind(tmp_path, monkeypatch):
+    """A stiffness axis over orders of magnitude is drawn on a log scale, the contact metrics get panels (and a
+    sweep without walls none, not even "no value"), a table-valued axis is labelled by its kind first."""
+    from blfrun.app.sweep import report as sr
+    from blfrun.app.sweep.spec import Axis
+
+    drawn = _spy_figure(monkeypatch)
+    kinds = ['{"kind": "blf"}', '{"k_1": 0.1, "kind": "ppc"}']
+    stiff = (1e2, 1e3, 1e4, 1e5, 1e6)  # five values: a numeric axis (fewer are drawn as categories)
+    rows = [{"run": f"r{i}", "k": k, "c": c, "status": "ok", "min_constraint_margin_1": 1e-3 * (1 + i),
+             "t_end": 1.0 + i, "contact_peak_force_1": k * (1 + j) * 1e-2, "contact_onsets_1": i}
+            for i, (k, (j, c)) in enumerate((k, jc) for k in stiff for jc in enumerate(kinds))]  # fmt: skip
+    df = pd.DataFrame(rows)
+    axes = [Axis("k", "k", stiff, "grid"), Axis("c", "c", tuple(kinds), "grid")]
+    assert sr._plot_metrics_vs(df, sr.summary_metrics(df), "k", axes[0], ["c"], False, tmp_path / "m.png")
+    fig = drawn["fig"]
+    titles = [ax.get_title() for ax in fig.axes if ax.get_visible()]
+    assert "peak contact force (N)" in titles and "contacts made (bounces)" in titles
+    assert all(ax.get_xscale() == "log" for ax in fig.axes if ax.get_visible())
+    legend = [t.get_text() for lg in fig.legends for t in lg.get_texts()]
+    assert legend == ["blf", "ppc (k_1=0.1)"]
+    plain = df.drop(columns=["contact_peak_force_1", "contact_onsets_1"])
+    assert "contact_peak_force" not in sr.summary_metrics(plain)
+    assert all("contact" not in label for label, _ in sr._constants(sr.summary_metrics(plain)))
+
+
 @pytest.mark.slow
 def test_the_report_removes_only_its_own_worst_runs_and_never_follows_a_linked_worst(tmp_path):
     import shutil

@@ -65,6 +65,27 @@ def arm_points(summary: dict, data: pd.DataFrame, robot: Any = None) -> np.ndarr
     return None
 
 
+def _walls(summary: dict) -> list[dict]:
+    """The run's ``[[environment]]`` walls (as given: the task frame)."""
+    return [e for e in (summary.get("scenario") or {}).get("environment") or [] if e.get("kind") == "wall"]
+
+
+def wall_shape(wall: dict, n: int, a: int, b: int, span: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """A wall's trace on the view of the axes (a, b): its plane as a segment and the polygon of its side (points
+    of n coordinates, long enough to cross a view ``span`` wide), or None where the trace is not a line."""
+    p = np.broadcast_to(np.asarray(wall["point"], dtype=float), (n,))
+    normal = np.broadcast_to(np.asarray(wall["normal"], dtype=float), (n,))
+    if np.any(np.delete(normal, [a, b])) or not np.any(normal[[a, b]]):
+        return None
+    u = np.zeros(n)
+    u[[a, b]] = normal[[a, b]] / np.linalg.norm(normal[[a, b]])
+    along = np.zeros(n)
+    along[a], along[b] = -u[b], u[a]
+    L = 4.0 * span + float(np.abs(p).max())
+    line = np.array([p - L * along, p + L * along])
+    return line, np.array([line[0], line[1], line[1] - L * u, line[0] - L * u])
+
+
 def _font(size: int):
     from PIL import ImageFont
 
@@ -142,11 +163,17 @@ def make_animation(
         return float(u), float(v)
 
     axis = np.arange(n)
+    walls = [[wall_shape(e, n, a, b, span) for e in _walls(summary)] for a, b, _c, span in maps]
     frames = []
     for j in idx:
         im = Image.new("RGB", (W, H), "white")
         d = ImageDraw.Draw(im)
         for vi, (a, b) in enumerate(views):
+            for shape in walls[vi]:  # the wall's side shaded, its plane a grey line (as in the path figure)
+                if shape is not None:
+                    line, side = shape
+                    d.polygon([px(vi, p) for p in side], fill=(232, 232, 232))
+                    d.line([px(vi, p) for p in line], fill=(90, 90, 90), width=2 * SS)
             c0, c1 = px(vi, np.where(axis == a, box.lo, box.hi)), px(vi, np.where(axis == a, box.hi, box.lo))
             d.rectangle([c0, c1], outline=(0, 0, 0), width=2 * SS)  # (lo_a, hi_b) top left, (hi_a, lo_b)
             d.line([px(vi, p) for p in xd[:: max(1, len(xd) // 600)]], fill=(170, 190, 240), width=SS)

@@ -52,7 +52,11 @@ SUMMARY_METRICS: list[tuple[str, str, str, str]] = [
     ("V2_max", "max V₂", "max", "high"),
     ("max_abs_tau", "max |τ| (N·m)", "max", "high"),
     ("t_end", "time reached (s)", "max", "low"),
+    # with walls only (a sweep without them has no such column and no panel)
+    ("contact_peak_force", "peak contact force (N)", "max", "high"),
+    ("contact_onsets", "contacts made (bounces)", "max", "high"),
 ]
+_OPTIONAL_METRICS = {"contact_peak_force", "contact_onsets"}
 # matplotlib's tab10: a qualitative palette, ten colours a reader tells apart
 PALETTE = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22",
            "#17becf"]  # fmt: skip
@@ -75,7 +79,8 @@ def summary_metrics(df: pd.DataFrame) -> pd.DataFrame:
     for name, _, how, _ in SUMMARY_METRICS:
         cols = [c for c in df.columns if c == name or re.fullmatch(rf"{re.escape(name)}_\d+", c)]
         if not cols:
-            out[name] = pd.Series(np.nan, index=df.index)
+            if name not in _OPTIONAL_METRICS:
+                out[name] = pd.Series(np.nan, index=df.index)
             continue
         block = df[cols].apply(pd.to_numeric, errors="coerce")
         out[name] = block.min(axis=1) if how == "min" else block.max(axis=1)
@@ -168,8 +173,13 @@ def _variant_labels(df: pd.DataFrame, cols: list[str]) -> pd.Series:
     if not cols:
         return pd.Series(["all runs"] * len(df), index=df.index)
     if len(cols) == 1:
-        return df[cols[0]].map(_fmt)
-    return df[cols].map(_fmt).agg(", ".join, axis=1)
+        return df[cols[0]].map(_label)
+    return df[cols].map(_label).agg(", ".join, axis=1)
+
+
+def _label(v: Any) -> str:
+    """A value as a legend label: a table as ``kind (key=value, …)`` (:func:`_tick` uncut), else :func:`_fmt`."""
+    return _tick(v, 10**6) if isinstance(v, dict) or (isinstance(v, str) and v.startswith("{")) else _fmt(v)
 
 
 def _line_looks(df: pd.DataFrame, cols: list[str], labels: pd.Series) -> dict[str, tuple[Any, str]]:
@@ -212,6 +222,8 @@ def _constants(sm: pd.DataFrame) -> list[tuple[str, str]]:
     """(label, value) of the summary metrics that are the same in every run: no panel, a caption."""
     out = []
     for name, label, _, _ in SUMMARY_METRICS:
+        if name not in sm:
+            continue
         v = _constant(sm[name].to_numpy(dtype=float))
         if v is not None:
             out.append((label, v))
@@ -225,7 +237,7 @@ def _plot_metrics_vs(
 
     A metric the same in every run gets no panel (:func:`_constants` names it in the caption)."""
     constant = {label for label, _ in _constants(sm)}
-    metrics = [m for m in SUMMARY_METRICS if m[1] not in constant]
+    metrics = [m for m in SUMMARY_METRICS if m[0] in sm and m[1] not in constant]
     if not metrics:
         return False
     _styled(_draw_metrics_vs, df, sm, col, axis, others, scatter, path, metrics)  # the run report's fonts, sizes
@@ -321,6 +333,8 @@ def _draw_metrics_vs(
             ax.set_yscale("log")  # margins and limits that span orders of magnitude (1e-15 … 1e-2 m)
         if ticks is not None:
             ax.set_xticks(range(len(ticks)), ticks, rotation=rot, ha="right" if rot else "center")
+        elif x.size and np.all(x > 0) and x.max() / x.min() > 1e3:
+            ax.set_xscale("log")  # an axis over orders of magnitude (a stiffness from 1e2 to 1e6 N/m)
         if k >= n - ncol:
             ax.set_xlabel(_short(col))
         if ax.get_yscale() == "linear":
@@ -354,9 +368,13 @@ def _tick(v: Any, width: int = 30) -> str:
         except ValueError:
             pass
     if isinstance(v, dict):
+        rest = {k: x for k, x in v.items() if k != "kind"}
         inner = ", ".join(f"{k}={_tick(x, 10**6) if not isinstance(x, dict) else '{' + _tick(x, 10**6) + '}'}"
-                          for k, x in v.items())  # fmt: skip
-        text = inner or "(none)"
+                          for k, x in rest.items())  # fmt: skip
+        if "kind" in v:  # a block's kind first, its parameters after: "ppc (k_1=0.1, …)"
+            text = str(v["kind"]) + (f" ({inner})" if inner else "")
+        else:
+            text = inner or "(none)"
     else:
         text = _fmt(v)
     return text if len(text) <= width else text[: width - 1] + "…"
