@@ -16,7 +16,8 @@ from run_helpers import run_folder, short_run
 
 import blfrun
 from blfrun.analysis.checks import Judgement, check_names, check_run
-from blfrun.output.animation import arm_points, make_animation, wall_shape
+from blfrun.output.animation import arm_points, make_animation
+from blfrun.output.figures import wall_shape
 from blfrun.output.html import to_toml
 from blfrun.output.publish import publish_run
 from blfrun.output.run_report import render_report

@@ -70,22 +70,6 @@ def _walls(summary: dict) -> list[dict]:
     return [e for e in (summary.get("scenario") or {}).get("environment") or [] if e.get("kind") == "wall"]
 
 
-def wall_shape(wall: dict, n: int, a: int, b: int, span: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """A wall's trace on the view of the axes (a, b): its plane as a segment and the polygon of its side (points
-    of n coordinates, long enough to cross a view ``span`` wide), or None where the trace is not a line."""
-    p = np.broadcast_to(np.asarray(wall["point"], dtype=float), (n,))
-    normal = np.broadcast_to(np.asarray(wall["normal"], dtype=float), (n,))
-    if np.any(np.delete(normal, [a, b])) or not np.any(normal[[a, b]]):
-        return None
-    u = np.zeros(n)
-    u[[a, b]] = normal[[a, b]] / np.linalg.norm(normal[[a, b]])
-    along = np.zeros(n)
-    along[a], along[b] = -u[b], u[a]
-    L = 4.0 * span + float(np.abs(p).max())
-    line = np.array([p - L * along, p + L * along])
-    return line, np.array([line[0], line[1], line[1] - L * u, line[0] - L * u])
-
-
 def _font(size: int):
     from PIL import ImageFont
 
@@ -163,6 +147,8 @@ def make_animation(
         return float(u), float(v)
 
     axis = np.arange(n)
+    from blfrun.output.figures import wall_shape
+
     walls = [[wall_shape(e, n, a, b, span) for e in _walls(summary)] for a, b, _c, span in maps]
     frames = []
     for j in idx:

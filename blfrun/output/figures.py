@@ -504,18 +504,30 @@ def _anchors(ax: Axes, rd: RunData, n: int, a: int, b: int) -> None:
                 label="hand's intended path" if k == 0 else None)  # fmt: skip
         ax.plot(goal[a], goal[b], marker="*", color="black", ms=8, ls="none", zorder=5,
                 label="hand's target" if k == 0 else None)  # fmt: skip
+    span = float(np.max(np.abs(ax.get_xlim() + ax.get_ylim())))
     for k, e in enumerate(_elements(rd, "wall")):
-        p = np.broadcast_to(np.asarray(e["point"], dtype=float), (n,))
-        nv = np.broadcast_to(np.asarray(e["normal"], dtype=float), (n,)).copy()
-        if np.any(np.delete(nv, [a, b])) or not np.any(nv[[a, b]]):
+        shape = wall_shape(e, n, a, b, span)
+        if shape is None:
             continue  # its trace on this projection is not a line
-        u = nv[[a, b]] / np.linalg.norm(nv[[a, b]])
-        along = np.array([-u[1], u[0]])
-        L = 10.0 * float(np.max(np.abs(ax.get_xlim() + ax.get_ylim())) + np.abs(p).max() + 1.0)
-        ends = [p[[a, b]] + s * L * along for s in (-1.0, 1.0)]
-        ax.plot(*np.array(ends).T, color="0.25", lw=1.4, zorder=1, label="wall" if k == 0 else None)
-        inside = np.array([*ends, ends[1] - L * u, ends[0] - L * u])
-        ax.fill(*inside.T, facecolor="0.9", edgecolor="0.55", hatch="///", lw=0.0, zorder=0)
+        line, side = shape
+        ax.plot(line[:, a], line[:, b], color="0.25", lw=1.4, zorder=1, label="wall" if k == 0 else None)
+        ax.fill(side[:, a], side[:, b], facecolor="0.9", edgecolor="0.55", hatch="///", lw=0.0, zorder=0)
+
+
+def wall_shape(wall: dict, n: int, a: int, b: int, span: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """A wall's trace on the view of the axes (a, b): its plane as a segment and the polygon of its side (points
+    of n coordinates, long enough to cross a view ``span`` wide), or None where the trace is not a line."""
+    p = np.broadcast_to(np.asarray(wall["point"], dtype=float), (n,))
+    normal = np.broadcast_to(np.asarray(wall["normal"], dtype=float), (n,))
+    if np.any(np.delete(normal, [a, b])) or not np.any(normal[[a, b]]):
+        return None
+    u = np.zeros(n)
+    u[[a, b]] = normal[[a, b]] / np.linalg.norm(normal[[a, b]])
+    along = np.zeros(n)
+    along[a], along[b] = -u[b], u[a]
+    L = 4.0 * span + float(np.abs(p).max())
+    line = np.array([p - L * along, p + L * along])
+    return line, np.array([line[0], line[1], line[1] - L * u, line[0] - L * u])
 
 
 def fig_path(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str]:
