@@ -261,6 +261,42 @@ def test_a_run_pressing_on_a_wall_is_within_1e6_m_of_dop853_across_the_contact_s
     assert m["contact_peak_force"][0] >= float(np.max(np.abs(run.signal("f_e")[:, 0]))) - 1e-9
 
 
+def test_the_settled_force_is_the_series_springs_fixed_point_with_a_negative_control():
+    """F = k_e·(δ_d − F/k_n): the wall's law at x = x_d + F n̂/k_k (the admittance at rest), along an oblique
+    normal with per-axis k_k; the parallel sum (k_e + k_n) is not it; zero off the wall; NaN for Hunt–Crossley."""
+    from blfrun.model.blocks.environment import Element
+
+    n_hat = np.array([-0.6, -0.8])
+    e = Element("wall/kelvin-voigt", np.array([0.1, 0.05]), np.full(2, 3000.0), np.zeros(2), n_hat)
+    k_k = np.array([100.0, 400.0])
+    x_d = np.array([[0.13, 0.07], [0.12, 0.09], [0.0, 0.0]])
+    F = e.settled_force(x_d, k_k)
+    x = x_d + F[:, None] * n_hat / k_k  # where the admittance model at rest puts the reference under f_e = F n̂
+    np.testing.assert_allclose(np.linalg.norm(e.force(x, np.zeros_like(x)), axis=-1), F, rtol=1e-12, atol=1e-12)
+    assert F[0] > 1.0 and F[2] == 0.0
+    wrong = np.maximum(e.penetration(x_d), 0) * (3000.0 + 1 / np.sum(n_hat**2 / k_k))
+    assert np.abs(wrong - F).max() > 10.0
+    hc = Element("wall/hunt-crossley", e.anchor, e.stiffness, e.damping, n_hat, 1.5)
+    assert np.isnan(hc.settled_force(x_d, k_k)).all()
+
+
+def test_the_force_regulation_error_is_the_rms_over_the_contact_of_force_minus_settled():
+    from blfrun.model.blocks.environment import Element, Environment
+    from blfrun.results.metrics import contact_metrics
+    from blfrun.scenario.frame import TaskFrame
+
+    e = Element("wall/kelvin-voigt", np.array([0.1, 0.0]), np.full(2, 2000.0), np.zeros(2), np.array([-1.0, 0.0]))
+    t = np.linspace(0.0, 1.0, 5)
+    x = np.array([[0.09, 0.0], [0.105, 0.0], [0.11, 0.0], [0.095, 0.0], [0.101, 0.0]])
+    sig = {"x": x, "dx": np.zeros_like(x), "x_d": np.full_like(x, 0.12)}
+    m = contact_metrics(t, sig, TaskFrame.of_box(np.zeros(2), k_c=0.15), Environment((e,)), k_k=np.full(2, 100.0))
+    settled = 0.02 * 2000.0 * 100.0 / 2100.0
+    law = 2000.0 * np.array([0.005, 0.01, 0.001])  # the three samples in contact
+    assert m["contact_force_error"] == [pytest.approx(float(np.sqrt(np.mean((law - settled) ** 2))), rel=1e-12)]
+    assert "contact_force_error" not in contact_metrics(t, sig, TaskFrame.of_box(np.zeros(2), k_c=0.15),
+                                                        Environment((e,)))  # fmt: skip
+
+
 def test_wall_bounds_for_assumption_2():
     undamped = dict(WALL, damping=0.0)
     s, bare = _setup(env=(undamped,)), _setup(env=())
@@ -304,6 +340,17 @@ def test_the_path_figure_draws_the_wall():
     lines = [ln for ln in fig.axes[0].lines if ln.get_label() == "wall"]
     assert len(lines) == 1 and np.allclose(lines[0].get_xdata(), 0.1)
     assert "Hatched: the side of each [[environment]] wall" in caption
+
+
+def test_the_contact_figure_draws_the_walls_force_and_its_settled_value_only_with_walls():
+    from blfrun.output.figures import fig_contact, run_data
+
+    run = blfrun.simulate(_scenario(env=(WALL,), **{"simulation.duration": 1.0}))
+    fig, caption = fig_contact(run_data(run))
+    force, settled = (ln for ln in fig.axes[0].lines if ln.get_label() in ("contact force", "settled on $x_d$"))
+    assert max(force.get_ydata()) == pytest.approx(run.metrics["contact_peak_force"][0], rel=0.05)  # samples
+    assert max(settled.get_ydata()) > 0.0 and "force-regulation error" in caption
+    assert fig_contact(run_data(blfrun.simulate(_scenario(env=(SPRING,), **{"simulation.duration": 0.2})))) is None
 
 
 def test_the_force_window_is_the_prescribed_profiles_not_the_contacts():

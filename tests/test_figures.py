@@ -17,15 +17,29 @@ def run():
     return short_run(3.0)
 
 
+@pytest.fixture(scope="module")
+def wall_run():
+    wall = {"kind": "wall", "point": [0.1, 0.0], "normal": [-1.0, 0.0], "stiffness": 2000.0}
+    return short_run(1.0, environment=[wall])
+
+
 @pytest.mark.parametrize("name", list(FIGURES))
-def test_every_figure_is_a_figure(run, name):
-    fig = plot(run, name)
+def test_every_figure_is_a_figure(run, wall_run, name):
+    fig = plot(wall_run if name == "contact" else run, name)
     assert isinstance(fig, Figure) and fig.axes
     assert all(ax.lines or ax.patches for ax in fig.axes if ax.get_visible())
 
 
-def test_one_panel_figures_draw_into_a_given_axes(run):
+def test_a_figure_without_its_data_says_why(run):
+    with pytest.raises(ValueError, match=r"figure 'contact' has no data for this run \(the run has no "
+                       r"\[\[environment\]\] wall\)"):  # fmt: skip
+        plot(run, "contact")
+
+
+def test_one_panel_figures_draw_into_a_given_axes(run, wall_run):
     for name, spec in FIGURES.items():
+        if name == "contact":
+            run = wall_run
         host = Figure()
         ax = host.add_subplot()
         if spec.single_panel:

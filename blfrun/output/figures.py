@@ -4,8 +4,9 @@ Contract
 --------
 * :data:`FIGURES` is the one table of figures, in report order: a :class:`FigureSpec` per figure name
   (``"force"``, ``"reference"``, ``"path"``, ``"errors"``, ``"xi"``, ``"lyapunov"``, ``"theta"``, ``"tau"``,
-  ``"margins"``, ``"steps"``). Each spec's ``draw(rd, ax)`` draws into a new :class:`~matplotlib.figure.Figure`
-  (or into the given Axes, for one-panel figures) and returns the figure and its caption.
+  ``"margins"``, ``"steps"``, ``"contact"``). Each spec's ``draw(rd, ax)`` draws into a new
+  :class:`~matplotlib.figure.Figure` (or into the given Axes, for one-panel figures) and returns the figure and its
+  caption.
 * :func:`plot` is the notebook entry point (a :class:`~blfrun.results.run.Run`, a run folder or a :class:`RunData`);
   :func:`render_one` is what the report draws each figure with (in this process or in a figure worker, scheduled
   by :mod:`blfrun.output.workers`): the same drawing functions, then :func:`save_figure` in every requested format
@@ -854,6 +855,55 @@ def fig_steps(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str] | None:
                  f"{s.get('steps_accepted', len(t))} accepted steps; {rej}).")  # fmt: skip
 
 
+def _walls_of(rd: RunData, n: int) -> list:
+    """The run's walls as :class:`~blfrun.model.blocks.environment.Element` objects in the task frame (the frame
+    of the series), from its scenario's ``[[environment]]``: the one definition of their law."""
+    from pydantic import TypeAdapter
+
+    from blfrun.model.blocks.environment import Environment
+    from blfrun.scenario.elements import EnvironmentElement
+
+    walls = _elements(rd, "wall")
+    if not walls:
+        return []
+    sections = TypeAdapter(list[EnvironmentElement]).validate_python(walls)
+    return list(Environment.of(sections, n, np.zeros(n)).elements)
+
+
+def fig_contact(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str] | None:
+    """Each wall's contact force against time, with what the wall and the admittance model settle to on x_d (None
+    for a run without walls)."""
+    data = rd.data
+    x = _axes(data, "x")
+    n = x.shape[1]
+    walls = _walls_of(rd, n)
+    if not walls:
+        return None
+    t, dx, xd = data["t"].to_numpy(), _axes(data, "dx"), _axes(data, "x_d")
+    k_k = np.broadcast_to(np.asarray((rd.summary.get("scenario") or {}).get("admittance", {}).get("k_k", 100.0),
+                                     dtype=float), (n,))  # fmt: skip
+    fig, ax = _single(ax, 2.3)
+    styles = ["-", "--", "-.", ":"]
+    for k, e in enumerate(walls):
+        name = "" if len(walls) == 1 else f" (wall {k + 1})"
+        _plot(ax, t, np.linalg.norm(e.force(x, dx), axis=-1), color="black", ls=styles[k % 4],
+              label=f"contact force{name}")  # fmt: skip
+        settled = e.settled_force(xd, k_k)
+        if np.isfinite(settled).any():
+            _plot(ax, t, settled, color="#1f4fd1", ls=(0, (2, 2)), lw=0.9, label=f"settled on $x_d${name}")
+    _decorate(ax, rd)
+    ax.set_ylabel("force (N)")
+    _time_label(ax, t)
+    _legend_top(ax, 2)
+    engine = (rd.summary.get("solver") or {}).get("engine")
+    where = (" On MuJoCo this is the wall's law at MuJoCo's states; MuJoCo's own normal force (its added mass "
+             "aside, docs/mujoco.md) is in the contact metrics." if engine == "mujoco" else "")  # fmt: skip
+    return fig, ("The contact force of each [[environment]] wall at the output samples, |f| = max(0, F(δ, δ̇)), "
+                 "and (dashed) what the wall and the admittance model (12) settle to with the desired position at "
+                 "rest at x_d(t): springs in series, F = δ_d k_e k_n/(k_e + k_n), the saturation left out. Their "
+                 "difference over the contact is the force-regulation error (contact_force_error)." + where)
+
+
 # --- the table of figures ---------------------------------------------------------------------------------
 
 
@@ -866,6 +916,7 @@ class FigureSpec:
     title: str
     draw: Callable[[RunData, Any], tuple[Figure, str] | None]
     single_panel: bool  # whether ``ax=`` is accepted (for n = 2)
+    absent: str = ""  # when ``draw`` returns None (a run without the figure's data): why
 
 
 FIGURES: dict[str, FigureSpec] = {
@@ -880,7 +931,9 @@ FIGURES: dict[str, FigureSpec] = {
         FigureSpec("theta", "theta", "Parameter estimates", fig_theta, True),
         FigureSpec("tau", "tau", "Joint torques", fig_tau, True),
         FigureSpec("margins", "margins", "Margins to the box", fig_margins, False),
-        FigureSpec("steps", "steps", "Integrator step sizes", fig_steps, True),
+        FigureSpec("steps", "steps", "Integrator step sizes", fig_steps, True,
+                   "fewer than three integration steps logged"),
+        FigureSpec("contact", "contact", "Contact force", fig_contact, True, "the run has no [[environment]] wall"),
     )
 }
 DEFAULT_FIGURE = "errors"
@@ -926,7 +979,7 @@ def plot(run: Any, name: str | None = None, ax: Axes | None = None, *, judgement
         raise KeyError(f"no figure {name!r}; figures: {', '.join(FIGURES)}")
     out = _draw(FIGURES[name], run_data(run, judgement), ax)
     if out is None:
-        raise ValueError(f"figure {name!r} has no data for this run (fewer than three integration steps logged)")
+        raise ValueError(f"figure {name!r} has no data for this run ({FIGURES[name].absent})")
     _show_in_notebooks()
     return out[0]
 

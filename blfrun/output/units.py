@@ -15,6 +15,7 @@ METRIC_UNITS: dict[str, str] = {
     "contact_time": "s",
     "contact_onsets": "count",
     "contact_losses": "count",
+    "contact_force_error": "N",
     "min_constraint_margin": "m",
     "min_barrier_margin_upper": "m",
     "min_barrier_margin_lower": "m",

@@ -52,7 +52,7 @@ def compute_metrics(sig: dict[str, np.ndarray], frame: TaskFrame, final: dict[st
 
 
 def contact_metrics(t: np.ndarray, sig: dict[str, np.ndarray], frame: TaskFrame, environment: Environment,
-                    wall_forces: np.ndarray | None = None) -> dict[str, list]:
+                    wall_forces: np.ndarray | None = None, k_k: np.ndarray | None = None) -> dict[str, list]:
     """The contact of the end effector with each wall of ``environment`` over the run (none without walls), from
     the same signals as :func:`compute_metrics` (samples and accepted steps at the times ``t``, put in time order
     here).
@@ -61,8 +61,12 @@ def contact_metrics(t: np.ndarray, sig: dict[str, np.ndarray], frame: TaskFrame,
     the largest δ), ``contact_peak_force`` (N, the largest ‖f‖ of the wall's law at the evaluated states, or of
     ``wall_forces``, one column per wall at the times ``t``, when an engine's contact solver gave them),
     ``contact_time`` (s, the time with δ > 0, the trapezoid of the indicator), ``contact_onsets`` (contacts made;
-    a start in contact is refused by build) and ``contact_losses`` (contacts lost after an onset: a wall pressed on
-    and held gives 1 onset and 0 or 1 loss; bouncing gives more).
+    a start in contact is refused by build), ``contact_losses`` (contacts lost after an onset: a wall pressed on
+    and held gives 1 onset and 0 or 1 loss; bouncing gives more) and, with the admittance stiffness ``k_k``,
+    ``contact_force_error`` (N, the force-regulation error: the root mean square, over the samples in contact, of
+    the contact force minus what the wall and the admittance model settle to on x_d,
+    :meth:`~blfrun.model.blocks.environment.Element.settled_force`; NaN without a sample in contact or for a
+    Hunt–Crossley wall).
     """
     walls = [e for e in environment.elements if e.wall]
     if not walls:
@@ -72,8 +76,9 @@ def contact_metrics(t: np.ndarray, sig: dict[str, np.ndarray], frame: TaskFrame,
     t = t[order]
     x = np.asarray(sig["x"], dtype=float)[order] - frame.centre  # the loop's (centred) frame, the elements'
     dx = np.asarray(sig["dx"], dtype=float)[order]
-    out: dict[str, list] = {k: [] for k in ("contact_max_penetration", "contact_peak_force", "contact_time",
-                                            "contact_onsets", "contact_losses")}  # fmt: skip
+    names = ["contact_max_penetration", "contact_peak_force", "contact_time", "contact_onsets", "contact_losses"]
+    out: dict[str, list] = {k: [] for k in names + ["contact_force_error"] * (k_k is not None)}
+    x_d = None if k_k is None else np.asarray(sig["x_d"], dtype=float)[order] - frame.centre
     for k, e in enumerate(walls):
         d = e.penetration(x)
         touching = d > 0.0
@@ -84,4 +89,7 @@ def contact_metrics(t: np.ndarray, sig: dict[str, np.ndarray], frame: TaskFrame,
         out["contact_time"].append(float(np.sum(0.5 * (contact[1:] + contact[:-1]) * np.diff(t))))
         out["contact_onsets"].append(int(np.count_nonzero(touching[1:] & ~touching[:-1])))
         out["contact_losses"].append(int(np.count_nonzero(~touching[1:] & touching[:-1])))
+        if x_d is not None:
+            gap = (force - e.settled_force(x_d, k_k))[touching]
+            out["contact_force_error"].append(float(np.sqrt(np.mean(gap**2))) if gap.size else float("nan"))
     return out

@@ -281,7 +281,8 @@ def run_from_raw(
         # only with walls: the metrics of every other run are as they were
         metrics.update(contact_metrics(unordered[:, columns.index("t")], views, setup.frame,
                                        setup.loop.params.environment,
-                                       raw.wall_forces if len(unordered) == m else None))  # fmt: skip
+                                       raw.wall_forces if len(unordered) == m else None,
+                                       setup.loop.params.k_k))  # fmt: skip
     compiled = compile_time_s + jit.seconds
     wall = time.perf_counter() - wall_start - compiled
     timing = {"wall_time_s": wall, **({"compile_time_s": compiled} if compiled > 0 else {})}

@@ -115,6 +115,18 @@ class Element:
         F = np.where(d > 0, np.maximum(F, 0.0), 0.0)  # unilateral, never adhesive
         return F[..., None] * self.normal
 
+    def settled_force(self, x_d: np.ndarray, k_k: np.ndarray) -> np.ndarray:
+        """The contact force magnitude a Kelvin–Voigt wall and the admittance model (12) settle to with the
+        desired position at rest at ``x_d`` (..., n) and the reference tracked: at rest ζ = f_e/k_k, so with
+        x = x_d + ζ the wall and the admittance are springs in series along n̂,
+        F = max(0, δ_d) k_e k_n / (k_e + k_n), δ_d = (point − x_d)·n̂, k_n = 1/Σ n̂_i²/k_k,i (the saturation (13)
+        left out); NaN for a Hunt–Crossley wall (no closed form)."""
+        if self.kind != "wall/kelvin-voigt":
+            return np.full(np.shape(x_d)[:-1], np.nan)
+        k_n = 1.0 / float(np.sum(self.normal**2 / np.asarray(k_k, dtype=float)))
+        k_e = float(self.stiffness[0])
+        return np.maximum(self.penetration(x_d), 0.0) * k_e * k_n / (k_e + k_n)
+
     def bound(self, k_c: np.ndarray) -> tuple[np.ndarray | None, str | None]:
         """A bound of |f_i| on each axis for every x in the box |x_i| < k_c,i, or (None, why there is none)."""
         if np.any(self.damping > 0):
