@@ -101,15 +101,17 @@ def test_chain_kernel_run_equals_reference_engine_and_dop853():
     assert np.abs(bare.y[:, :2] - out.y[:, :2]).max() > 1e-3
 
 
-def test_builtin_arm_with_an_environment_runs_on_the_chain_kernel():
+def test_builtin_arm_with_an_environment_runs_on_the_two_link_kernel_as_on_the_chain_kernel():
+    """The closed form has the environment block (environment_force, the chain kernel's stage A's): the builtin
+    arm with elements runs on it, ~5× faster than as a chain (benchmarks/environment_cost.py), to the same run."""
     s = _setup(**{"simulation.duration": 1.0})
-    why = twolink_kernel.supports(s)
-    assert why is not None and "no environment block" in why
-    assert chain.supports(s) is None and compiled.kernel_of(s) is chain
-    assert select_engine(s, "auto") is compiled.COMPILED
-    out, ref = compiled.integrate(s), integrate_reference(s)
-    assert out.status == ref.status == 0
-    assert np.abs(s.loop.robot.fk(out.y[:, :2]) - s.loop.robot.fk(ref.y[:, :2])).max() < 1e-7
+    assert twolink_kernel.supports(s) is None and compiled.kernel_of(s) is twolink_kernel
+    assert chain.supports(s) is None and select_engine(s, "auto") is compiled.COMPILED
+    out, as_chain, ref = compiled.integrate(s), chain.integrate(s), integrate_reference(s)
+    assert out.status == as_chain.status == ref.status == 0
+    x = s.loop.robot.fk(out.y[:, :2])
+    for other in (as_chain, ref):
+        assert np.abs(x - s.loop.robot.fk(other.y[:, :2])).max() < 1e-7
 
 
 def test_assumption_2_bound_of_an_undamped_spring_and_none_with_damping():
@@ -223,10 +225,11 @@ def test_the_wall_pushes_in_contact_never_pulls_and_is_zero_out_of_contact(model
     assert min(seen.values()) >= 5, seen  # every case met: free, pushing, and withdrawing fast enough to release
 
 
-def test_chain_kernel_rhs_equals_numpy_with_a_wall_in_and_out_of_contact():
+@pytest.mark.parametrize("kernel", [twolink_kernel, chain], ids=["two-link", "chain"])
+def test_each_kernels_rhs_equals_numpy_with_a_wall_in_and_out_of_contact(kernel):
     s = _setup(env=(WALL, dict(WALL, point=[0.0, -0.1], normal=[0.0, 1.0], model="hunt-crossley", damping=1.0)))
-    f = compiled.rhs_function(s)
-    assert compiled.kernel_of(s) is chain
+    f = kernel.rhs_function(s)
+    assert compiled.kernel_of(s) is twolink_kernel
     a, b = np.zeros(len(s.y0)), np.zeros(len(s.y0))
     rng = np.random.default_rng(5)
     seen = [0, 0]  # evaluated states out of contact, in contact
@@ -407,9 +410,9 @@ def test_the_intended_velocity_is_the_derivative_of_the_intended_path_with_a_neg
     assert np.abs(wrong - numeric).max() > 1e-2
 
 
-def test_chain_kernel_rhs_equals_numpy_with_a_hand_across_its_move():
+def test_the_two_link_kernels_rhs_equals_numpy_with_a_hand_across_its_move():
     s = _setup(env=(HUMAN,))
-    assert compiled.kernel_of(s) is chain
+    assert compiled.kernel_of(s) is twolink_kernel
     assert_compiled_rhs_equals_numpy(s, _states(s, np.random.default_rng(7), 100), 50)
 
 

@@ -228,12 +228,8 @@ class Environment:
         return float(np.linalg.norm(per_axis_bound)), None
 
     def compiled_reason(self, closed_form: bool) -> str | None:
-        """Why a compiled kernel cannot run these elements, or None: the chain kernel runs them through the stages
-        (the builtin arm too, as a chain); the two-link kernel (``closed_form``) has its own composition, without
-        the environment block."""
-        if closed_form and self.elements:
-            return ("the scenario has [[environment]] elements: the compiled two-link kernel's closed form has no "
-                    "environment block; the chain kernel runs them")  # fmt: skip
+        """Why a compiled kernel cannot run these elements, or None: every kernel runs them, through
+        :func:`environment_force` (the chain kernel's stage A, the two-link kernel's closed form)."""
         return None
 
     def packed(self, n: int) -> dict[str, np.ndarray | int]:

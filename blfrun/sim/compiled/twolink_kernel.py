@@ -36,6 +36,7 @@ from blfrun.model.blocks.controller import (
     joint_torque,
     stack_packs,
 )
+from blfrun.model.blocks.environment import environment_force
 from blfrun.model.domain import CODE_NONFINITE, first_violation
 from blfrun.model.layout import SERIES, STEM_ID, stem_offsets
 from blfrun.plant.twolink import TwoLink
@@ -63,7 +64,7 @@ PLANT_DTYPE = np.dtype([("l1", np.float64), ("l2", np.float64), ("m", np.float64
 #: arrays the controller's task-space functions read and write, and the domain flags (barrier crossed, outside
 #: the box, unresolved; 1.0 = True)
 _WS_LAYOUT = (("J", 2), ("psi", 2), ("v", 1), ("psi_theta_hat", 1), ("weight", 1), ("f", 1), ("tau", 1), ("f_e", 1),
-              ("scratch", 1), ("flags", 3))  # fmt: skip
+              ("scratch", 1), ("x", 1), ("dx", 1), ("flags", 3))  # fmt: skip
 #: the first row of each array of the workspace (``ws[WS.v]``, ``ws[WS.J : WS.J + 2]``); constants of the compiled code
 WS = NamedTuple("TwoLinkRows", [(name, int) for name, _rows in _WS_LAYOUT])(
     *np.cumsum([0] + [rows for _name, rows in _WS_LAYOUT[:-1]]).tolist()
@@ -133,6 +134,11 @@ def _rhs(t, y, args, out):
     # desired trajectory and force
     xd0, xd1, _x2, dxd0, dxd1, _d2, ddxd0, ddxd1, _a2 = run_signal(sg, 2 * r, t, 2, True)
     fe0, fe1, _u0, _u1, _u2, _u3, _u4, _u5, _u6 = run_signal(sg, 2 * r + 1, t, 2, False)
+    if P.env_count > 0:  # the environment block: f_e(t, x, ẋ) adds the elements' force (nothing without them)
+        xe, dxe, fe = ws[WS.x], ws[WS.dx], ws[WS.f_e]
+        xe[0], xe[1], dxe[0], dxe[1], fe[0], fe[1] = x0, x1, dx0, dx1, fe0, fe1
+        environment_force(P, t, xe, dxe, fe)
+        fe0, fe1 = fe[0], fe[1]
     # controller, per axis: (12), (13), (16)–(17), (20)–(22), (24)
     # the axis as np.int64, not a literal: numba would compile axis_block once per literal value (0.3 s each)
     a0 = axis_block(P, _AXIS_1, x0, dx0, xd0, dxd0, ddxd0, fe0, y[4], y[6])
