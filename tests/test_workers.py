@@ -21,6 +21,9 @@ from blfrun.output.figures import FIGURES
 from blfrun.output.run_report import render_report
 from blfrun.output.workers import start_workers
 
+#: the figures of a run without [[environment]] walls: every one but the contact figure
+WALL_FREE_FIGURES = [name for name in FIGURES if name != "contact"]
+
 pytestmark = pytest.mark.skipif(not hasattr(os, "fork"), reason="the workers are forked")
 
 
@@ -158,7 +161,7 @@ def test_figures_go_to_the_folder_named_before_a_change_of_directory(run, tmp_pa
     start_workers()  # forked in a/
     monkeypatch.chdir(there)
     render_report(Path("run"))
-    assert len(list((there / "run" / "figures").glob("*.png"))) == len(FIGURES)
+    assert len(list((there / "run" / "figures").glob("*.png"))) == len(WALL_FREE_FIGURES)
     assert not list(here.rglob("*.png"))
 
 
@@ -206,7 +209,7 @@ def test_cli_simulate_leaves_no_worker_behind(tmp_path, taken):
     if taken:
         assert (out / "notes.txt").read_text() == "mine" and len(list(out.iterdir())) == 1
     else:
-        assert (out / "report.html").is_file() and len(list((out / "figures").iterdir())) == len(FIGURES)
+        assert (out / "report.html").is_file() and len(list((out / "figures").iterdir())) == len(WALL_FREE_FIGURES)
 
 
 def _ignores_sigint(pid: int) -> bool:
