@@ -96,3 +96,29 @@ def test_what_the_compiled_step_does_not_run_it_says():
     # a wall is in the sensor's reading: the step runs compiled without the environment block
     wall = controller_step(blfrun.load_scenario(ROOT / "scenarios" / "wall-contact.toml"))
     assert wall.engine == "compiled"
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_the_returned_torque_is_the_callers_to_change(compiled):
+    """τ changed in place by the caller (a clip, say) changes neither a later step of the same input nor another
+    controller of the same set-up (the numpy path returned a view into the loop's memo of its last evaluation)."""
+    s = build(_scenario())
+    a, b = ControllerStep(s, compiled=compiled), ControllerStep(s, compiled=compiled)
+    q0, z = np.array(s.y0[:2]), np.zeros(2)
+    tau = a.step(0.0, q0, z, z)
+    expected = tau.copy()
+    tau[:] = 0.0
+    a.reset()
+    np.testing.assert_array_equal(a.step(0.0, q0, z, z), expected)
+    np.testing.assert_array_equal(b.step(0.0, q0, z, z), expected)
+
+
+def test_a_non_finite_time_or_a_complex_measurement_is_refused():
+    ctl = controller_step(_scenario())
+    q0 = np.array(build(_scenario()).y0[:2])
+    with pytest.raises(ValueError, match="a sample time must be finite"):
+        ctl.step(float("inf"), q0, np.zeros(2), np.zeros(2))
+    with pytest.raises(ValueError, match="must be real"):
+        ctl.step(0.0, q0 + 0j, np.zeros(2), np.zeros(2))
+    with pytest.raises(ValueError, match="2 values"):
+        ctl.step(0.0, q0, np.zeros(3), np.zeros(2))

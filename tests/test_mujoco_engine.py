@@ -229,6 +229,9 @@ def test_the_shipped_mujoco_wall_scenario_reports_the_contact_from_mujocos_solve
     m = run.metrics
     assert m["contact_onsets"] == [1] and m["contact_losses"] == [1] and m["contact_peak_force"][0] > 50.0
     f_true = run.signal("f_e_true")
-    # the controller's measured force at its samples is the sensor's; the peak is the solver's normal force
-    assert float(np.abs(f_true[:, 0]).max()) == pytest.approx(m["contact_peak_force"][0], rel=1e-12)
-    np.testing.assert_allclose(run.signal("f_e")[::10], f_true[::10], rtol=0, atol=1e-9)
+    # the controller's measured force at its samples is the sensor's; the peak is the solver's normal force over
+    # every physics step (each one logged)
+    assert run.solver["steps_logged"] == run.solver["steps_accepted"] == 7000
+    peak = float(np.abs(run.signal("f_e_true", steps=True)[:, 0]).max())
+    assert peak == pytest.approx(m["contact_peak_force"][0], rel=1e-12) and peak > np.abs(f_true[:, 0]).max()
+    np.testing.assert_allclose(run.signal("f_e"), f_true, rtol=0, atol=1e-9)

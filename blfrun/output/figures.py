@@ -168,7 +168,10 @@ class RunData:
     def window(self) -> tuple[float | None, float | None]:
         """Onset and offset of the external force."""
         elements = (self.summary.get("scenario") or {}).get("environment")
-        return force_window(self.merged, elements)  # the integrator's steps place the onset closer than the samples
+        # on MuJoCo the force is its sensor's reading: a wall's force there differs from its law by the contact's
+        # added mass (~1e-4 of it at the default impedance, docs/mujoco.md)
+        rtol = 1e-3 if (self.summary.get("solver") or {}).get("engine") == "mujoco" else 1e-9
+        return force_window(self.merged, elements, rtol)  # the integrator's steps place the onset closer
 
     @classmethod
     def from_series(cls, summary: dict, series: TimeSeries | tuple[pd.DataFrame, pd.DataFrame]) -> RunData:
@@ -219,32 +222,29 @@ def _axes(df: SeriesTable | pd.DataFrame, stem: str) -> np.ndarray:
     return df[cols].to_numpy(dtype=float)
 
 
-def force_window(data: pd.DataFrame | SeriesTable, elements: list | None = None) -> tuple[float | None, float | None]:
+def force_window(data: pd.DataFrame | SeriesTable, elements: list | None = None, rtol: float = 1e-9
+                 ) -> tuple[float | None, float | None]:  # fmt: skip
     """Onset and offset of the prescribed external force, from the samples (with the integrator's steps, which stop
-    at the force's breakpoints).
+    at the force's breakpoints): of the force on the plant, ``f_e_true``, where a run with departures has it.
 
     The onset lies between the last zero sample before the force acts and the first non-zero one, the offset
     between the last non-zero one and the first zero one after; of the two, the breakpoint is the one of fewer
     decimals (a step at 8 s is at 8, not at the sample 7.99 before it), the zero sample on a tie. With
     ``[[environment]]`` ``elements`` (the run's, as summary.json has them) their force, recomputed from x and ẋ, is
-    taken out of f_e first (to within 1e-9 of its size: the recomputation rounds): the window is the profile's, not
-    the contacts'.
+    taken out of f_e first (to within ``rtol`` of its size: the recomputation rounds): the window is the profile's,
+    not the contacts'.
     """
-    f = _axes(data, "f_e")
+    # the force on the plant where a run has it (departures): a sampled controller's f_e is held between its
+    # samples, and a bias is not the profile's
+    f = _axes(data, "f_e_true") if "f_e_true_1" in data.columns else _axes(data, "f_e")
     t = data["t"].to_numpy(dtype=float)
     tol = 0.0
     if elements and f.size:
-        from pydantic import TypeAdapter
-
-        from blfrun.model.blocks.environment import Environment
-        from blfrun.scenario.elements import EnvironmentElement
-
         x = _axes(data, "x")
-        env = Environment.of(TypeAdapter(list[EnvironmentElement]).validate_python(elements), f.shape[1],
-                             np.zeros(f.shape[1]), x[int(np.argmin(t))])  # the task frame, as x  # fmt: skip
+        env = environment_of(elements, f.shape[1], x[int(np.argmin(t))])
         f_env = env.force(x, _axes(data, "dx"), t)
         f = f - f_env
-        tol = 1e-9 * (1.0 + float(np.max(np.abs(f_env))))
+        tol = rtol * (1.0 + float(np.max(np.abs(f_env))))
     on = np.flatnonzero(np.any(np.abs(f) > tol, axis=1)) if f.size else np.zeros(0, int)
     if on.size == 0:
         return None, None
@@ -855,19 +855,22 @@ def fig_steps(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str] | None:
                  f"{s.get('steps_accepted', len(t))} accepted steps; {rej}).")  # fmt: skip
 
 
-def _walls_of(rd: RunData, n: int) -> list:
-    """The run's walls as :class:`~blfrun.model.blocks.environment.Element` objects in the task frame (the frame
-    of the series), from its scenario's ``[[environment]]``: the one definition of their law."""
+def environment_of(elements: list[dict], n: int, x0: np.ndarray | None = None):
+    """A run's ``[[environment]]`` elements (as summary.json has them) as an
+    :class:`~blfrun.model.blocks.environment.Environment` in the task frame, the frame of the series (``x0``, a
+    hand's default start): the one definition of their laws, for the figures."""
     from pydantic import TypeAdapter
 
     from blfrun.model.blocks.environment import Environment
     from blfrun.scenario.elements import EnvironmentElement
 
+    return Environment.of(TypeAdapter(list[EnvironmentElement]).validate_python(elements), n, np.zeros(n), x0)
+
+
+def _walls_of(rd: RunData, n: int) -> list:
+    """The run's walls as :class:`~blfrun.model.blocks.environment.Element` objects in the task frame."""
     walls = _elements(rd, "wall")
-    if not walls:
-        return []
-    sections = TypeAdapter(list[EnvironmentElement]).validate_python(walls)
-    return list(Environment.of(sections, n, np.zeros(n)).elements)
+    return list(environment_of(walls, n).elements) if walls else []
 
 
 def fig_contact(rd: RunData, ax: Axes | None = None) -> tuple[Figure, str] | None:

@@ -281,7 +281,7 @@ def run_from_raw(
         # only with walls: the metrics of every other run are as they were
         metrics.update(contact_metrics(unordered[:, columns.index("t")], views, setup.frame,
                                        setup.loop.params.environment,
-                                       raw.wall_forces if len(unordered) == m else None,
+                                       raw.wall_forces,
                                        setup.loop.params.k_k))  # fmt: skip
     compiled = compile_time_s + jit.seconds
     wall = time.perf_counter() - wall_start - compiled
@@ -418,7 +418,7 @@ def departed_signals(setup: Setup, raw: RawResult, steps: bool = False) -> dict[
     t, y = (raw.step_t, raw.step_y) if steps else (raw.t, raw.y)
     if isinstance(setup.loop, DepartedLoop):
         sig = setup.loop.evaluate(t, y, held=raw.held)
-        if raw.f_e_true is not None and not steps:  # the engine's plant measured the force on it
-            sig["f_e_true"] = raw.f_e_true
+        if raw.f_e_true is not None:  # the engine's plant measured the force on it (samples, then steps)
+            sig["f_e_true"] = raw.f_e_true[len(raw.t) :] if steps else raw.f_e_true[: len(raw.t)]
         return sig
     return setup.loop.evaluate(t, y)

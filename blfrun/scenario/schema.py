@@ -665,7 +665,7 @@ class Scenario(Section):
             data["controller"].pop(key)
         if self.simulation.engine != "mujoco":  # likewise: a key only the mujoco engine reads
             data["simulation"].pop("physics_timestep")
-        if self.simulation.engine != "mujoco" or not self.environment:  # read by the mujoco engine's walls only
+        if self.simulation.engine != "mujoco" or not any(e.kind == "wall" for e in self.environment):  # walls only
             data["simulation"].pop("contact_impedance")
         if not self.environment:  # likewise: a scenario without an environment hashes as before the list existed
             data.pop("environment")

@@ -112,6 +112,8 @@ class ControllerStep:
             may be evaluated).
         """
         t = float(t)
+        if not np.isfinite(t):
+            raise ValueError(f"a sample time must be finite, not {t!r}")
         if self._t is not None and not t > self._t:
             raise ValueError(f"sample times must increase: t = {t!r} s after {self._t!r} s")
         c = self.state_at(t)  # (12), (30) by forward Euler over the hold, as a digital controller
@@ -128,6 +130,8 @@ class ControllerStep:
 
 def _floats(a: object, n: int) -> np.ndarray:
     """A measurement as n contiguous float64 values (what the compiled call takes), or a ValueError."""
+    if np.iscomplexobj(a):
+        raise ValueError("a measurement must be real, not complex")
     out = np.ascontiguousarray(a, dtype=np.float64)
     if out.shape != (n,):
         raise ValueError(f"a measurement of {n} values per joint or task axis was expected, not shape {out.shape}")

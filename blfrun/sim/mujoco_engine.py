@@ -37,7 +37,7 @@ from blfrun.model.domain import CODE_BOX, CODE_NONFINITE, DOMAIN_OK
 from blfrun.signals.piecewise import ScalarSignal
 from blfrun.sim.controller_step import ControllerStep, OutsideDomain
 from blfrun.sim.integrate import STATUS_STOPPED
-from blfrun.sim.protocol import RawResult, assemble_result
+from blfrun.sim.protocol import STEP_LOG_CAPACITY, RawResult, assemble_result
 
 if TYPE_CHECKING:
     from blfrun.model.blocks.environment import Element
@@ -274,8 +274,9 @@ class MujocoEngine:
         return None
 
     def integrate(self, setup: Setup, progress: Callable[[float], None] | None = None) -> RawResult:
-        """Simulate the set-up; the held inputs are in the result's ``held`` (as the sampled engine's), the force
-        sensor's reading and each wall's contact force at the outputs in ``f_e_true`` and ``wall_forces``."""
+        """Simulate the set-up; the held inputs are in the result's ``held`` (as the sampled engine's), every
+        physics step in its step log, the force sensor's reading and each wall's contact force at the output
+        samples and then at the logged steps in ``f_e_true`` and ``wall_forces``."""
         reason = self.supports(setup)
         if reason is not None:
             raise ValueError(reason)
@@ -309,6 +310,11 @@ class MujocoEngine:
         y_all[0] = setup.y0
         f_all[0], w_all[0] = plant.measure(f_applied(0.0))
         n_done = 1
+        # every physics step is logged (as the adaptive engines log their accepted steps): the margins and the
+        # contact between the output samples, each with the sensor's reading and the walls' forces
+        cap = min(STEP_LOG_CAPACITY, len(ts) * per_sample + 1)
+        log, log_f, log_w = np.empty((cap, 1 + N)), np.empty((cap, n)), np.empty((cap, len(walls)))
+        n_log = 0
         held = [np.zeros((len(ts), n)) for _ in range(3)]
         status, code, t_last, k_done, physics_steps = 0, DOMAIN_OK, 0.0, 0, 0
         eps = 0.5 * dt
@@ -338,9 +344,14 @@ class MujocoEngine:
                     status, code, t_last = STATUS_STOPPED, CODE_BOX, t_now
                     break
                 last = j + 1 == steps
+                measured = plant.measure(f_applied(t_now))
+                if n_log < cap:  # inside the interval the held c (the step's end, before the update at t_{k+1})
+                    log[n_log, 0], log[n_log, 1:] = t_now, np.concatenate([q, dq, c])
+                    log_f[n_log], log_w[n_log] = measured
+                    n_log += 1
                 if not last and n_done < len(t_out) and abs(t_out[n_done] - t_now) < eps:
                     y_all[n_done] = np.concatenate([q, dq, c])  # inside the interval: the held c
-                    f_all[n_done], w_all[n_done] = plant.measure(f_applied(t_now))
+                    f_all[n_done], w_all[n_done] = measured
                     n_done += 1
             if status != 0:
                 break
@@ -355,15 +366,17 @@ class MujocoEngine:
         inputs = HeldInputs(ts[:k_done].copy(), *(h[:k_done] for h in held)) if k_done else None
         if progress is not None:
             progress(1.0)
-        # MuJoCo's RK4 evaluates its dynamics 4 times a step; its steps are not logged (a fixed grid)
+        # MuJoCo's RK4 evaluates its dynamics 4 times a step; every step is accepted (a fixed grid)
         counts = np.array([4 * physics_steps, physics_steps, 0, 0], dtype=np.int64)
         last_state = np.concatenate([plant.q(), plant.dq(), c])
-        raw = assemble_result(N, t_out, y_all, n_done, status, code, t_last if status else t_end, last_state, [],
-                              counts, self.name, inputs)  # fmt: skip
+        raw = assemble_result(N, t_out, y_all, n_done, status, code, t_last if status else t_end, last_state,
+                              [log[:n_log]], counts, self.name, inputs)  # fmt: skip
         f_out, w_out = f_all[:n_done], w_all[:n_done]
         if len(raw.t) > n_done:  # the stop, after the last output: its state's force
             f_last, w_last = plant.measure(f_applied(raw.t_last))
             f_out, w_out = np.vstack([f_out, f_last]), np.vstack([w_out, w_last])
+        # at the output samples, then at the logged steps (the rows of the run's series)
+        f_out, w_out = np.vstack([f_out, log_f[:n_log]]), np.vstack([w_out, log_w[:n_log]])
         return replace(raw, f_e_true=f_out, wall_forces=w_out if walls else None)
 
 

@@ -55,8 +55,9 @@ class RawResult:
     engine: str
     stats: SolverStats
     held: HeldInputs | None = None  # sampled control only
-    # an engine whose plant is not blfrun's (MuJoCo) measures the force on it at t: (N, n) the interaction force
-    # at the end effector, (N, walls) each wall's normal contact force from its contact solver
+    # an engine whose plant is not blfrun's (MuJoCo) measures the force on it: the interaction force at the end
+    # effector (N + L, n) and each wall's normal contact force from its contact solver (N + L, walls), at the
+    # output samples t, then at the logged steps step_t
     f_e_true: np.ndarray | None = None
     wall_forces: np.ndarray | None = None
 

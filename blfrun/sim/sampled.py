@@ -57,7 +57,9 @@ def sample_controller(
     n = controller.n
     with np.errstate(all="ignore"):
         sig = controller.evaluate(t, np.concatenate([q_m, dq_m, c]), f_e)
-    return ControllerSample(controller.domain_code(sig), sig["tau"], sig["f"], sig["f_e"], sig["dy"][2 * n :])
+    # copies: the evaluation is the loop's memo of its last state, which a caller changing τ in place would change
+    return ControllerSample(controller.domain_code(sig), sig["tau"].copy(), sig["f"].copy(), sig["f_e"].copy(),
+                            sig["dy"][2 * n :].copy())  # fmt: skip
 
 
 class SampledEngine:
