@@ -155,6 +155,7 @@ def test_default_folder_stays_under_reports_whatever_the_name(tmp_path):
     assert (tmp_path / "reports" / "escape" / "summary.json").is_file()
 
 
+@pytest.mark.slow  # the asymmetric box report is also drawn by test_run_report
 def test_asymmetric_box_run_gets_its_report(tmp_path):
     """A box given as [lo, hi] has no k_c in the resolved scenario: the figures use its half-widths."""
     p = scenario(tmp_path, "[task]\norigin = [0.0, 0.3]\nbox = [[-0.10, 0.20], [-0.05, 0.15]]\n"

@@ -241,6 +241,7 @@ def test_junit_and_out_never_overwrite_an_input_or_write_into_a_run_or_sweep_fol
     assert [p.read_bytes() for p in guarded] == before and not D.exists() and not (tmp_path / "s" / "x").exists()
 
 
+@pytest.mark.slow  # a process with a closed pipe
 def test_a_closed_stdout_loses_neither_the_junit_nor_the_verdict(good_folder, bad_folder, tmp_path):
     """``blfrun check … --junit j.xml | head -1`` with the reader gone before the first line: the JUnit file is
     written, the exit code is the verdict's (0 as expected, 1 not), nothing on stderr."""

@@ -295,6 +295,7 @@ def test_sweep_refuses_an_absurd_worker_count(tmp_path):
     assert not (tmp_path / "sw").exists()
 
 
+@pytest.mark.slow  # the axes are tested in-process in test_sweep_spec
 def test_sweep_random_and_zip_axes_from_the_command_line(tmp_path):
     r = blfrun("sweep", str(scenario(tmp_path, "base")), "--random", "n=2", "--random", "seed=3", "--random",
                "controller.sigma={low = 0.0, high = 0.1}", "--zip", "controller.kappa_z=3,4", "--zip",

@@ -90,6 +90,7 @@ def test_bad_inputs(folders, tmp_path):
         compare([folders[0], tmp_path])
 
 
+@pytest.mark.slow  # the CLI layer over compare(), tested in-process here
 def test_command_line(folders, tmp_path):
     out = tmp_path / "page"
     cmd = [sys.executable, "-m", "blfrun.app.cli", "compare", *map(str, folders), "--out", str(out)]

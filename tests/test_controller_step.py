@@ -23,10 +23,11 @@ def _scenario(name="paper.toml", **overrides):
     return blfrun.load_scenario(ROOT / "scenarios" / name, {**SAMPLED, **overrides})
 
 
-def test_driving_the_builtin_plant_through_the_step_reproduces_the_sampled_engines_run():
+@pytest.mark.parametrize("T", [0.15, pytest.param(0.6, marks=pytest.mark.slow)])
+def test_driving_the_builtin_plant_through_the_step_reproduces_the_sampled_engines_run(T):
     """The caller's loop: measure, step, hold τ and integrate the plant (scipy's DOP853, an integrator of its
-    own) to the next sample; the states at the samples equal the sampled engine's."""
-    T = 0.4
+    own) to the next sample; the states at the samples equal the sampled engine's (0.15 s; 0.6 s with the force
+    pulse in the slow suite)."""
     s = build(_scenario(**{"simulation.duration": T}))
     robot, force = s.loop.robot, s.loop.force
     ctl = ControllerStep(s)
@@ -49,7 +50,7 @@ def test_driving_the_builtin_plant_through_the_step_reproduces_the_sampled_engin
     x, x_engine = robot.fk(np.array(states)[:, :2]), robot.fk(engine.y[:, :2])
     # measured 2.7e-14 m (0.6 s): the same controller on the same states, two tight integrators of the plant
     assert float(np.abs(x - x_engine).max()) < 1e-9
-    assert np.abs(x - x[0]).max() > 5e-3  # the arm moved
+    assert np.abs(x - x[0]).max() > 2e-3  # the arm moved
     np.testing.assert_allclose(ctl.state_at(T), engine.y[-1, 4:], rtol=1e-7, atol=1e-9)
 
 

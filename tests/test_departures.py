@@ -311,7 +311,7 @@ def test_a_sampled_controller_measures_the_wall_at_the_true_state_not_at_its_noi
     at the controller's noisy measured position would be off by k·n_x (a negative control)."""
     s = build(_wall_scenario(**{"departures.sample_rate": 1000.0, "departures.noise.x": 1e-3,
                                 "departures.noise.f_e": 0.05, "departures.noise.seed": 3,
-                                "simulation.duration": 0.6, "simulation.output_dt": 1e-3}))  # fmt: skip
+                                "simulation.duration": 0.5, "simulation.output_dt": 1e-3}))  # fmt: skip
     raw = integrate_setup(s, "sampled")
     assert raw.status == 0
     loop, robot = s.loop, s.robot

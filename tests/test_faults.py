@@ -235,6 +235,7 @@ def test_sigterm_while_the_table_is_written_leaves_the_whole_new_table(tmp_path)
     assert len(pd.read_csv(out / "results.csv")) == 3 and "3 runs (3 executed, 0 resumed)" in stdout
 
 
+@pytest.mark.slow  # signals to a process tree; the SIGINT variants stay fast
 def test_sigterm_during_a_resume_writes_the_table(tmp_path):
     """A resume interrupted before its table was rewritten left none when the earlier invocation had none (it was
     stopped while writing it, or killed): an interrupt anywhere under the folder's lock writes the table."""

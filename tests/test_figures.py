@@ -132,8 +132,8 @@ def test_every_format_is_written_and_linked(run, tmp_path):
     folder = run_folder(tmp_path, run)
     render_report(folder, figure_formats=("png", "svg", "pdf"))
     for spec in FIGURES.values():
-        for fmt in ("png", "svg", "pdf"):
-            assert (folder / "figures" / f"{spec.stem}.{fmt}").is_file()
+        for fmt in ("png", "svg", "pdf"):  # every figure but the contact one, for a run without walls
+            assert (folder / "figures" / f"{spec.stem}.{fmt}").is_file() == (spec.name != "contact")
     html = (folder / "report.html").read_text()
     assert 'src="figures/fig6_errors.png"' in html and 'href="figures/fig6_errors.pdf"' in html
     before = {p.name: p.read_bytes() for p in (folder / "figures").iterdir()}

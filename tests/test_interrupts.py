@@ -176,7 +176,7 @@ def test_the_console_script_is_blfrun_console_entry():
     assert ep.value == "blfrun.app.console:entry"
 
 
-@pytest.mark.parametrize("fork", ["figure-workers", "compile-ahead"])
+@pytest.mark.parametrize("fork", ["figure-workers", pytest.param("compile-ahead", marks=pytest.mark.slow)])
 def test_a_ctrl_c_while_the_command_forks_stops_it_at_once(tmp_path, fork):
     """blfrun simulate forks its figure workers (with the report) and, on a first use (an empty numba cache), the
     process that compiles the theory's batch functions ahead (blfrun.app.warmup.compile_ahead). A Ctrl-C landing

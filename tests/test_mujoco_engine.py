@@ -219,8 +219,9 @@ def test_a_wall_run_on_mujoco_agrees_with_the_sampled_engines_wall():
     dev = float(np.abs(x - (robot.fk(own.y[:, :2]) - origin)).max())
     assert dev < 1e-5, dev
     kv = np.linalg.norm(wall.force(x, np.einsum("rij,rj->ri", robot.jacobian(mj.y[:, :2]), mj.y[:, 2:4])), axis=-1)
-    assert mj.wall_forces[:, 0].max() > 50.0
-    np.testing.assert_allclose(mj.wall_forces[:, 0], kv, rtol=0, atol=1e-3 * kv.max())
+    at_samples = mj.wall_forces[: len(mj.t), 0]  # the samples' rows (the logged steps' follow)
+    assert at_samples.max() > 50.0 and len(mj.wall_forces) == len(mj.t) + len(mj.step_t)
+    np.testing.assert_allclose(at_samples, kv, rtol=0, atol=1e-3 * kv.max())
 
 
 def test_the_shipped_mujoco_wall_scenario_reports_the_contact_from_mujocos_solver():

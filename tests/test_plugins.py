@@ -381,6 +381,7 @@ def test_a_plugin_raising_a_base_exception_at_import_is_one_line(tmp_path):
            in line, line  # fmt: skip
 
 
+@pytest.mark.slow  # a rare plugin failure
 def test_a_keyboardinterrupt_a_plugin_raises_itself_is_its_error_not_an_interrupt(tmp_path):
     """A plugin raising KeyboardInterrupt with no signal (at import, or in a check) ended `check` with exit 130,
     "interrupted", no JUnit and the other inputs skipped. Under the command's signal handling a real Ctrl-C is

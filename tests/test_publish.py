@@ -119,6 +119,7 @@ def test_a_rerun_replaces_what_blfrun_wrote(tmp_path, short_run):
 # --- item 3: two concurrent writers of one folder ---------------------------------------------------------------
 
 
+@pytest.mark.slow  # two racing processes
 def test_a_second_simulate_into_the_same_folder_is_refused_while_the_first_publishes(tmp_path):
     out = tmp_path / "new"
     first = start("simulate", str(scenario(tmp_path)), "--out", str(out), "--no-report",
@@ -286,6 +287,7 @@ def test_recover_folder_restores_a_missing_target_and_removes_the_rest(tmp_path)
     assert io.recover_folder(target) == []
 
 
+@pytest.mark.slow  # a process each; its sibling refusals stay in the fast suite
 def test_a_refused_or_fresh_simulate_leaves_hidden_neighbours_of_out_alone(tmp_path):
     """Hidden files and folders beside --out that are not blfrun's leftovers survive, whatever the exit code."""
     hid = tmp_path / "hid"

@@ -138,7 +138,7 @@ def test_a_run_is_frozen_and_checking_it_does_not_change_it(tmp_path):
     assert not {"theory", "checks", "verdict", "checks_error"} & set(unjudged)
 
 
-@pytest.mark.parametrize("report", [False, True], ids=["no-report", "report"])
+@pytest.mark.parametrize("report", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["no-report", "report"])
 def test_simulate_never_imports_pandas(tmp_path, report):
     """The command line's parent process writes and checks a run from its arrays, and its figure workers draw
     from them (pandas costs ~0.3 s to import): an import of pandas in either fails this test (the workers are

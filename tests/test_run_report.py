@@ -201,6 +201,7 @@ def test_the_animation_shades_a_walls_side_and_draws_its_plane(tmp_path):
     assert wall_shape({**wall, "normal": [0.0, 0.0, 1.0], "point": [0.0, 0.0, 0.1]}, 3, 0, 1, 0.4) is None
 
 
+@pytest.mark.slow  # a rare folder shape
 def test_old_folder_without_checks_gets_them_in_the_report(tmp_path):
     """A folder written before the checks existed (no checks/theory in summary.json) still renders a full report."""
     import json
@@ -245,6 +246,7 @@ def _asym_folder(tmp_path, name="asym"):
     return run, run_folder(tmp_path, run, name)
 
 
+@pytest.mark.slow  # a full report; the frame itself is tested on the figures and the animation
 def test_the_report_states_the_coordinate_frame(tmp_path):
     _, folder = _asym_folder(tmp_path)
     render_report(folder)

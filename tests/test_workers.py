@@ -153,6 +153,7 @@ def test_a_stuck_worker_is_given_up_on(run, tmp_path, two, monkeypatch, stuck):
                 pass
 
 
+@pytest.mark.slow  # a change of directory around the workers
 def test_figures_go_to_the_folder_named_before_a_change_of_directory(run, tmp_path, two, monkeypatch):
     here, there = tmp_path / "a", tmp_path / "b"
     here.mkdir(), there.mkdir()
@@ -165,6 +166,7 @@ def test_figures_go_to_the_folder_named_before_a_change_of_directory(run, tmp_pa
     assert not list(here.rglob("*.png"))
 
 
+@pytest.mark.slow  # a killed process tree; the worker tests of one process stay fast
 def test_workers_end_when_their_parent_dies(tmp_path):
     """A parent killed without a chance to stop them (SIGKILL): its workers see their pipes close and end."""
     script = textwrap.dedent(
