@@ -308,7 +308,8 @@ class MujocoEngine:
         y_all = np.zeros((len(t_out), N))
         f_all, w_all = np.zeros((len(t_out), n)), np.zeros((len(t_out), len(walls)))
         y_all[0] = setup.y0
-        f_all[0], w_all[0] = plant.measure(f_applied(0.0))
+        measured = plant.measure(f_applied(0.0))  # the sensor and the walls at the current state (its latest step)
+        f_all[0], w_all[0] = measured
         n_done = 1
         # every physics step is logged (as the adaptive engines log their accepted steps): the margins and the
         # contact between the output samples, each with the sensor's reading and the walls' forces
@@ -319,7 +320,7 @@ class MujocoEngine:
         status, code, t_last, k_done, physics_steps = 0, DOMAIN_OK, 0.0, 0, 0
         eps = 0.5 * dt
         for k, tk in enumerate(ts):
-            f_m = plant.measure(f_applied(float(tk)))[0]  # the force sensor's reading
+            f_m = measured[0]  # the force sensor's reading at t_k: the interval's last step ended there
             try:
                 controller.step(float(tk), plant.q(), plant.dq(), f_m)
             except OutsideDomain as e:
@@ -359,7 +360,7 @@ class MujocoEngine:
             c = controller.state_at(t_now)  # ζ, ζ̇, θ̂ advance once per sample (forward Euler)
             if n_done < len(t_out) and abs(t_out[n_done] - t_now) < eps:  # an output on t_{k+1}: the updated c
                 y_all[n_done] = np.concatenate([plant.q(), plant.dq(), c])
-                f_all[n_done], w_all[n_done] = plant.measure(f_applied(t_now))
+                f_all[n_done], w_all[n_done] = measured
                 n_done += 1
             if progress is not None and k % max(1, len(ts) // 40) == 0:
                 progress(t_now / t_end)
