@@ -63,8 +63,9 @@ def contact_metrics(t: np.ndarray, sig: dict[str, np.ndarray], frame: TaskFrame,
     ``contact_time`` (s, the time with δ > 0, the trapezoid of the indicator), ``contact_onsets`` (contacts made;
     a start in contact is refused by build), ``contact_losses`` (contacts lost after an onset: a wall pressed on
     and held gives 1 onset and 0 or 1 loss; bouncing gives more) and, with the admittance stiffness ``k_k``,
-    ``contact_force_error`` (N, the force-regulation error: the root mean square, over the samples in contact, of
-    the contact force minus what the wall and the admittance model settle to on x_d,
+    ``contact_force_error`` (N, the force-regulation error: the root mean square, over the evaluated states in
+    contact — samples and steps alike, not weighted by time —, of the contact force minus what the wall and the
+    admittance model settle to on x_d,
     :meth:`~blfrun.model.blocks.environment.Element.settled_force`; NaN without a sample in contact or for a
     Hunt–Crossley wall).
     """
